@@ -1,0 +1,20 @@
+"""Angle wrapping."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def wrap_angle(a):
+    """Wrap angle(s) in radians into the half-open interval (-π, π].
+
+    Works on scalars (returns a float) and arrays (returns an array of the same shape).
+    ``wrap_angle(np.pi) == wrap_angle(-np.pi) == wrap_angle(3 * np.pi) == np.pi``.
+    """
+    arr = np.asarray(a, dtype=float)
+    # np.mod lands in [0, 2π); shifting by π maps that onto [-π, π), and the sign flip of both
+    # shifts moves the open end so that -π goes to +π.
+    wrapped = np.pi - np.mod(np.pi - arr, 2.0 * np.pi)
+    if wrapped.ndim == 0:
+        return float(wrapped)
+    return wrapped

@@ -1,0 +1,340 @@
+"""Kalman and extended Kalman filter steps as pure functions: state in, state out.
+
+Shapes: state ``x`` (n,), covariance ``P`` (n, n), control ``u`` (k,), measurement ``z`` (m,),
+process noise ``Q`` (n, n), measurement noise ``R`` (m, m). The ``*_batch`` variants take a leading
+run axis on ``x``, ``P``, ``z`` (and optionally ``u``, ``Q``, ``R``) and need model functions that
+accept stacks, as every model in :mod:`ekf_ref.models` does.
+"""
+
+from __future__ import annotations
+
+from typing import Callable, NamedTuple
+
+import numpy as np
+
+from ._validate import as_array, as_covariance, as_matrix, as_vector
+from .angles import wrap_angle
+
+
+class Prediction(NamedTuple):
+    """Result of a predict step: the prior mean and covariance."""
+
+    x: np.ndarray
+    P: np.ndarray
+
+
+class Update(NamedTuple):
+    """Result of an update step.
+
+    x, P: posterior mean and covariance; y: innovation (measurement minus prediction, angles
+    wrapped); S: innovation covariance ``H P Hᵀ + R``; K: Kalman gain. NIS is ``yᵀ S⁻¹ y``.
+    """
+
+    x: np.ndarray
+    P: np.ndarray
+    y: np.ndarray | None
+    S: np.ndarray | None
+    K: np.ndarray | None
+
+
+def subtract_residual(z, z_pred):
+    """Plain residual ``z - z_pred`` for measurements with no angular component."""
+    return np.subtract(z, z_pred)
+
+
+def range_bearing_residual(z, z_pred):
+    """Residual of stacked ``[r, φ, r, φ, ...]`` measurements with every bearing wrapped to (-π, π]."""
+    y = np.subtract(z, z_pred)
+    y[..., 1::2] = wrap_angle(y[..., 1::2])
+    return y
+
+
+# --- the shared algebra --------------------------------------------------------------------------
+
+
+def _T(A):
+    return np.swapaxes(A, -1, -2)
+
+
+def _symmetrize(P):
+    return 0.5 * (P + _T(P))
+
+
+def _solve_spd(S, B):
+    """``S⁻¹ B`` for a stack of small symmetric positive definite ``S``; closed forms for m ≤ 2.
+
+    numpy's per-call overhead dominates on 1×1 and 2×2 systems, so the explicit inverse (exact in
+    these sizes) is several times faster than ``np.linalg.solve`` there.
+    """
+    m = S.shape[-1]
+    if m == 1:
+        return B / S
+    if m == 2:
+        a, b, c, d = S[..., 0, 0], S[..., 0, 1], S[..., 1, 0], S[..., 1, 1]
+        det = a * d - b * c
+        inv = np.empty_like(S)
+        inv[..., 0, 0] = d
+        inv[..., 0, 1] = -b
+        inv[..., 1, 0] = -c
+        inv[..., 1, 1] = a
+        return (inv / det[..., None, None]) @ B
+    return np.linalg.solve(S, B)
+
+
+def _predict_cov(F, P, Q):
+    return _symmetrize(F @ P @ _T(F) + Q)
+
+
+def _update_core(x, P, y, H, R) -> Update:
+    """Kalman update given the innovation ``y`` and the (Jacobian) matrix ``H``; Joseph form."""
+    PHt = P @ _T(H)
+    S = H @ PHt + R
+    K = _T(_solve_spd(S, _T(PHt)))  # K = P Hᵀ S⁻¹, by solving: S is symmetric
+    x_new = x + (K @ y[..., None])[..., 0]
+    A = np.eye(P.shape[-1]) - K @ H
+    P_new = _symmetrize(A @ P @ _T(A) + K @ R @ _T(K))
+    return Update(x_new, P_new, y, S, K)
+
+
+def _check_gaussian(x, P, n_name="x", batch=False):
+    x = as_vector(n_name, x, batch=batch)
+    P = as_covariance("P", P, x.shape[-1], batch=batch)
+    if batch and P.shape[0] != x.shape[0]:
+        raise ValueError(f"P: expected {x.shape[0]} runs like x, got {P.shape[0]}")
+    return x, P
+
+
+def _check_model_output(name, value, shape):
+    """Model functions are the caller's: say which one returned what."""
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name}: returned {type(value).__name__}, expected an array of shape {shape}") from None
+    if arr.shape != shape:
+        raise ValueError(f"{name}: returned shape {arr.shape}, expected {shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name}: returned a non-finite value")
+    return arr
+
+
+# --- linear Kalman filter -----------------------------------------------------------------------
+
+
+def kf_predict(x, P, F, Q, B=None, u=None) -> Prediction:
+    """Linear predict: ``x⁻ = F x + B u``, ``P⁻ = F P Fᵀ + Q``.
+
+    x: (n,); P, F, Q: (n, n); optional B: (n, k) with u: (k,).
+    """
+    x, P = _check_gaussian(x, P)
+    n = x.shape[0]
+    F = as_matrix("F", F, n, n)
+    Q = as_covariance("Q", Q, n)
+    x_pred = F @ x
+    if (B is None) != (u is None):
+        raise ValueError("B and u: give both (control input) or neither")
+    if B is not None:
+        B = as_matrix("B", B, n, None)
+        x_pred = x_pred + B @ as_vector("u", u, B.shape[1])
+    return Prediction(x_pred, _predict_cov(F, P, Q))
+
+
+def kf_update(x, P, z, H, R) -> Update:
+    """Linear update: innovation ``y = z - H x``, gain ``K = P Hᵀ S⁻¹``, Joseph-form covariance.
+
+    x: (n,); P: (n, n); z: (m,); H: (m, n); R: (m, m).
+    """
+    x, P = _check_gaussian(x, P)
+    z = as_vector("z", z)
+    m, n = z.shape[0], x.shape[0]
+    H = as_matrix("H", H, m, n)
+    R = as_covariance("R", R, m)
+    return _update_core(x, P, z - H @ x, H, R)
+
+
+# --- extended Kalman filter ---------------------------------------------------------------------
+
+
+def ekf_predict(x, P, u, Q, f: Callable, F_jac: Callable, *, validate: bool = True) -> Prediction:
+    """EKF predict: the mean through the true model, the covariance through its Jacobian.
+
+    ``x⁻ = f(x, u)``, ``P⁻ = F P Fᵀ + Q`` with ``F = F_jac(x, u)`` evaluated at the current estimate.
+    x: (n,); P, Q: (n, n); u: whatever ``f`` takes.
+    """
+    if validate:
+        x, P = _check_gaussian(x, P)
+        Q = as_covariance("Q", Q, x.shape[0])
+    n = x.shape[-1]
+    F = F_jac(x, u)
+    x_pred = f(x, u)
+    if validate:
+        F = _check_model_output("F_jac", F, (n, n))
+        x_pred = _check_model_output("f", x_pred, (n,))
+    return Prediction(x_pred, _predict_cov(F, P, Q))
+
+
+def ekf_update(
+    x, P, z, R, h: Callable, H_jac: Callable, residual: Callable = range_bearing_residual, *, validate: bool = True
+) -> Update:
+    """EKF update: predict the measurement with the true ``h``, weigh it with the Jacobian ``H``.
+
+    ``y = residual(z, h(x))``, ``S = H P Hᵀ + R``, ``K = P Hᵀ S⁻¹``, ``x⁺ = x + K y``, and the
+    Joseph form ``P⁺ = (I - K H) P (I - K H)ᵀ + K R Kᵀ``, which stays symmetric and positive
+    semi-definite even when K is slightly off. x: (n,); P: (n, n); z: (m,); R: (m, m).
+    The default residual wraps every odd component (the bearings of ``[r, φ, ...]``); pass
+    :func:`subtract_residual` for measurements without angles.
+    """
+    if validate:
+        x, P = _check_gaussian(x, P)
+        z = as_vector("z", z)
+        R = as_covariance("R", R, z.shape[0])
+    m, n = z.shape[-1], x.shape[-1]
+    z_pred = h(x)
+    H = H_jac(x)
+    if validate:
+        z_pred = _check_model_output("h", z_pred, (m,))
+        H = _check_model_output("H_jac", H, (m, n))
+    return _update_core(x, P, residual(z, z_pred), H, R)
+
+
+def ekf_step(
+    x,
+    P,
+    u,
+    z,
+    Q,
+    R,
+    f: Callable,
+    h: Callable,
+    F_jac: Callable,
+    H_jac: Callable,
+    residual: Callable = range_bearing_residual,
+    *,
+    validate: bool = True,
+) -> Update:
+    """One predict-then-update cycle in the lesson's argument order.
+
+    ``f(x, u)`` and ``F_jac(x, u)`` move the estimate; ``h(x)`` and ``H_jac(x)`` (bind the landmark
+    with a lambda or functools.partial) are evaluated at the *predicted* state. ``z=None`` means no
+    measurement this step: the prediction is returned with ``y``, ``S`` and ``K`` set to None.
+    """
+    pred = ekf_predict(x, P, u, Q, f, F_jac, validate=validate)
+    if z is None:
+        return Update(pred.x, pred.P, None, None, None)
+    return ekf_update(pred.x, pred.P, z, R, h, H_jac, residual, validate=validate)
+
+
+# --- batched (leading axis = Monte Carlo run) ------------------------------------------------------
+
+
+def _broadcast_cov(name, C, runs, n, validate):
+    C = np.asarray(C, dtype=float)
+    if C.ndim == 2:
+        if validate:
+            C = as_covariance(name, C, n)
+        return C
+    if validate:
+        C = as_covariance(name, C, n, batch=True)
+        if C.shape[0] != runs:
+            raise ValueError(f"{name}: expected {runs} runs, got {C.shape[0]}")
+    return C
+
+
+def ekf_predict_batch(x, P, u, Q, f: Callable, F_jac: Callable, *, validate: bool = True) -> Prediction:
+    """:func:`ekf_predict` for N runs at once. x: (N, n); P: (N, n, n); u: (k,) or (N, k); Q: (n, n) or (N, n, n)."""
+    if validate:
+        x, P = _check_gaussian(x, P, batch=True)
+    N, n = x.shape
+    Q = _broadcast_cov("Q", Q, N, n, validate)
+    F = np.asarray(F_jac(x, u), dtype=float)
+    x_pred = np.asarray(f(x, u), dtype=float)
+    if validate:
+        F = _check_model_output("F_jac", F, (N, n, n))
+        x_pred = _check_model_output("f", x_pred, (N, n))
+    return Prediction(x_pred, _predict_cov(F, P, Q))
+
+
+def ekf_update_batch(
+    x,
+    P,
+    z,
+    R,
+    h: Callable,
+    H_jac: Callable,
+    residual: Callable = range_bearing_residual,
+    mask=None,
+    *,
+    validate: bool = True,
+) -> Update:
+    """:func:`ekf_update` for N runs at once. x: (N, n); P: (N, n, n); z: (N, m); R: (m, m) or (N, m, m).
+
+    ``mask`` (N,) bool: runs where it is False have no measurement and keep their prior (their
+    ``y`` is zero). Those runs' ``z`` may hold anything finite.
+    """
+    if validate:
+        x, P = _check_gaussian(x, P, batch=True)
+        z = as_array("z", z, (None,), batch=True)
+        if z.shape[0] != x.shape[0]:
+            raise ValueError(f"z: expected {x.shape[0]} runs like x, got {z.shape[0]}")
+    N, n = x.shape
+    m = z.shape[-1]
+    R = _broadcast_cov("R", R, N, m, validate)
+    z_pred = np.asarray(h(x), dtype=float)
+    H = np.asarray(H_jac(x), dtype=float)
+    if validate:
+        z_pred = _check_model_output("h", z_pred, (N, m))
+        H = _check_model_output("H_jac", H, (N, m, n))
+    y = residual(z, z_pred)
+    if mask is None:
+        return _update_core(x, P, y, H, R)
+    mask = np.asarray(mask, dtype=bool)
+    if mask.shape != (N,):
+        raise ValueError(f"mask: expected shape ({N},), got {mask.shape}")
+    y = np.where(mask[:, None], y, 0.0)
+    post = _update_core(x, P, y, H, R)
+    keep = ~mask
+    return Update(
+        np.where(keep[:, None], x, post.x),
+        np.where(keep[:, None, None], P, post.P),
+        y,
+        post.S,
+        np.where(keep[:, None, None], 0.0, post.K),
+    )
+
+
+def ekf_step_batch(
+    x,
+    P,
+    u,
+    z,
+    Q,
+    R,
+    f: Callable,
+    h: Callable,
+    F_jac: Callable,
+    H_jac: Callable,
+    residual: Callable = range_bearing_residual,
+    mask=None,
+    *,
+    validate: bool = True,
+) -> Update:
+    """:func:`ekf_step` for N runs at once; ``mask`` as in :func:`ekf_update_batch`."""
+    pred = ekf_predict_batch(x, P, u, Q, f, F_jac, validate=validate)
+    if z is None:
+        return Update(pred.x, pred.P, None, None, None)
+    return ekf_update_batch(pred.x, pred.P, z, R, h, H_jac, residual, mask, validate=validate)
+
+
+__all__ = [
+    "Prediction",
+    "Update",
+    "subtract_residual",
+    "range_bearing_residual",
+    "kf_predict",
+    "kf_update",
+    "ekf_predict",
+    "ekf_update",
+    "ekf_step",
+    "ekf_predict_batch",
+    "ekf_update_batch",
+    "ekf_step_batch",
+]
