@@ -15,6 +15,10 @@ def wrap_angle(a):
     # np.mod lands in [0, 2π); shifting by π maps that onto [-π, π), and the sign flip of both
     # shifts moves the open end so that -π goes to +π.
     wrapped = np.pi - np.mod(np.pi - arr, 2.0 * np.pi)
+    # For an input a hair above π (+2πk), np.mod rounds its tiny negative argument up to exactly 2π,
+    # which would give -π: fold that back onto the closed end.
     if wrapped.ndim == 0:
-        return float(wrapped)
+        w = float(wrapped)
+        return np.pi if w == -np.pi else w
+    wrapped[wrapped == -np.pi] = np.pi
     return wrapped

@@ -18,8 +18,12 @@ MIN_RANGE = 1e-9
 
 def _stack(name: str, value, n: int) -> np.ndarray:
     """A finite ``(n,)`` vector or ``(N, n)`` stack."""
-    arr = np.asarray(value, dtype=float) if value is not None else None
-    batch = arr is not None and arr.ndim == 2
+    try:
+        arr = np.asarray(value, dtype=float) if value is not None else None
+    except (TypeError, ValueError):
+        arr = None  # not numbers: as_array below says so, naming the argument
+    # 2-D means a stack of poses, except an (n, 1) column, which as_array rejects with a ravel hint.
+    batch = arr is not None and arr.ndim == 2 and arr.shape != (n, 1)
     return as_array(name, value, (n,), batch=batch)
 
 
@@ -71,7 +75,7 @@ def _offsets(x, landmark):
     r2 = dx * dx + dy * dy
     if np.any(r2 < MIN_RANGE**2):
         raise ValueError(
-            f"landmark: lies on top of the robot (range 0 at landmark {tuple(lm)}), "
+            f"landmark: lies on top of the robot (range 0 at landmark {tuple(lm.tolist())}), "
             "so the bearing is undefined"
         )
     return x, dx, dy, r2
@@ -110,8 +114,11 @@ def range_bearing_H(x, landmark):
 
 
 def _landmark_list(landmarks) -> np.ndarray:
-    lms = np.asarray(landmarks, dtype=float) if landmarks is not None else None
-    if lms is not None and lms.ndim == 1 and lms.shape == (2,):
+    try:
+        lms = np.asarray(landmarks, dtype=float) if landmarks is not None else None
+    except (TypeError, ValueError):
+        lms = landmarks  # not numbers: as_array below says so, naming the argument
+    if isinstance(lms, np.ndarray) and lms.shape == (2,):
         lms = lms[None, :]
     return as_array("landmarks", lms, (None, 2))
 

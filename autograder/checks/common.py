@@ -1,0 +1,100 @@
+"""What every check shares: calling learner code safely, shape/type/finiteness gates, seeds.
+
+A check either returns quietly (after printing one line of what it verified, to stdout) or raises
+:class:`CheckFailed` with a message a learner can act on. Nothing is written to stderr: nbgrader
+scores a test cell 0 if it writes there, so numpy warnings from a learner's NaN are silenced while
+learner code runs and the real problem is reported in the message instead.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import secrets
+import warnings
+
+import numpy as np
+
+#: Environment variable that fixes the hidden-input seed, so a disputed grade can be re-run exactly.
+SEED_ENV = "EKF_GRADING_SEED"
+#: Seed of the visible random checks: the same for every learner, so the notebook is reproducible.
+VISIBLE_SEED = 20261214
+
+
+class CheckFailed(AssertionError):
+    """A learner's answer is wrong; the message says how."""
+
+
+def grading_seed() -> int:
+    """The seed for hidden inputs: ``$EKF_GRADING_SEED`` if set, otherwise fresh randomness."""
+    value = os.environ.get(SEED_ENV, "").strip()
+    if value:
+        try:
+            return int(value)
+        except ValueError:
+            raise CheckFailed(f"{SEED_ENV} must be an integer, got {value!r}") from None
+    return secrets.randbelow(2**31)
+
+
+@contextlib.contextmanager
+def quiet():
+    """Silence numpy floating-point warnings while learner code runs (they would go to stderr)."""
+    with warnings.catch_warnings(), np.errstate(all="ignore"):
+        warnings.simplefilter("ignore")
+        yield
+
+
+def call(fn, *args, name: str | None = None):
+    """Call a learner's function; turn anything it raises into a readable :class:`CheckFailed`."""
+    name = name or getattr(fn, "__name__", "your function")
+    if not callable(fn):
+        raise CheckFailed(f"{name} is not a function (got {type(fn).__name__}); did you rename or overwrite it?")
+    try:
+        with quiet():
+            return fn(*args)
+    except NotImplementedError:
+        raise CheckFailed(f"{name} is not implemented yet: replace `raise NotImplementedError()` with your code") from None
+    except CheckFailed:
+        raise
+    except Exception as exc:  # noqa: BLE001 - any learner error becomes feedback
+        raise CheckFailed(f"{name}{_args_text(args)} raised {type(exc).__name__}: {exc}") from None
+
+
+def _args_text(args) -> str:
+    def short(a):
+        if isinstance(a, np.ndarray):
+            return np.array2string(a, precision=3, separator=", ")
+        return repr(a)
+
+    return "(" + ", ".join(short(a) for a in args) + ")"
+
+
+def as_result(value, shape: tuple, name: str, what: str = "array") -> np.ndarray:
+    """Check a returned value's type, shape and finiteness; return it as a float array."""
+    if value is None:
+        raise CheckFailed(f"{name} returned None, expected an {what} of shape {shape}: did you forget `return`?")
+    if isinstance(value, (str, bytes, dict, set)):
+        raise CheckFailed(f"{name} returned a {type(value).__name__}, expected a numpy {what} of shape {shape}")
+    try:
+        with quiet():
+            arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise CheckFailed(
+            f"{name} returned {type(value).__name__}, which is not a numeric {what} of shape {shape}"
+        ) from None
+    if arr.shape != shape:
+        hint = ""
+        if arr.shape == shape[::-1] and len(shape) == 2:
+            hint = " — transposed? rows are outputs, columns are inputs"
+        elif arr.size == int(np.prod(shape)):
+            hint = f" — same number of entries: reshape to {shape}"
+        raise CheckFailed(f"{name} returned shape {arr.shape}, expected {shape}{hint}")
+    if not np.all(np.isfinite(arr)):
+        kind = "NaN" if np.any(np.isnan(arr)) else "inf"
+        raise CheckFailed(f"{name} returned {kind} in {np.array2string(arr, precision=3)}: a division by zero?")
+    return arr
+
+
+def fmt(v: float) -> str:
+    """A signed number with 3 decimals, the way the feedback quotes entries."""
+    return f"{v:+.3f}"

@@ -1,0 +1,201 @@
+"""Jacobian checks: a learner's analytic Jacobian against finite differences, entry by entry.
+
+Each wrong entry is named (``∂φ/∂x``), quoted with the learner's value and the finite difference
+at the first point where it fails, and given a diagnosis when the pattern across all points fits
+one: sign flipped, off by a constant factor (a dropped chain-rule term), degrees instead of radians,
+missing, should be zero, constant where it should vary (a global used instead of the argument),
+evaluated at the wrong state, or the whole matrix transposed.
+"""
+
+from __future__ import annotations
+
+from typing import Callable, Sequence
+
+import numpy as np
+
+import ekf_ref
+
+from .common import VISIBLE_SEED, CheckFailed, as_result, call, fmt
+
+#: An entry passes if |yours - fd| <= ATOL + RTOL * |fd|. The central difference with ε = 1e-5 is
+#: accurate to ~1e-9 on these smooth models, so 1e-4 leaves a wide margin for correct answers
+#: while any real mistake (a sign, a factor, a swapped entry) is off by O(0.01) or more.
+ATOL = 1e-4
+RTOL = 1e-3
+#: Entries whose finite difference is below this are treated as zero when computing ratios.
+ZERO = 1e-6
+#: Number of random points per check; the lesson's point comes first.
+N_RANDOM = 25
+
+
+def _close(a, b):
+    return np.abs(a - b) <= ATOL + RTOL * np.abs(b)
+
+
+def _ratio_diagnosis(yours: np.ndarray, fd: np.ndarray) -> str:
+    """Explain one entry's error from its values at every checked point (1-D arrays)."""
+    nonzero = np.abs(fd) > ZERO
+    if not nonzero.any():
+        return "should be 0 everywhere"
+    if np.all(np.abs(yours[nonzero]) <= ZERO):
+        return "you have 0 but it is not zero — a missing term?"
+    if np.ptp(yours) <= ZERO and np.ptp(fd) > 10 * ATOL:
+        return "yours is the same at every point — computed from a global instead of the function's arguments?"
+    ratio = yours[nonzero] / fd[nonzero]
+    r = float(np.median(ratio))
+    if np.all(np.abs(ratio - r) <= 1e-3 * max(1.0, abs(r))):
+        if abs(r + 1) < 1e-3:
+            return "sign error?"
+        for factor, text in ((180 / np.pi, "degrees instead of radians?"), (np.pi / 180, "radians converted to degrees?")):
+            if abs(abs(r) - factor) < 1e-3 * factor:
+                return text
+        return f"off by a constant factor {r:.3g} — a dropped or extra chain-rule term?"
+    if np.all(ratio < 0):
+        return "wrong sign, and the size is off too"
+    return ""
+
+
+def check_jacobian(
+    candidate: Callable,
+    model: Callable,
+    points: Sequence[tuple],
+    *,
+    name: str,
+    in_names: Sequence[str],
+    out_names: Sequence[str],
+    describe: Callable[[tuple], str],
+    alternatives: dict[str, Callable[[tuple], tuple]] | None = None,
+    seed: int | None = None,
+) -> None:
+    """Compare ``candidate(*args)`` with the finite-difference Jacobian of ``model`` w.r.t. ``args[0]``.
+
+    points: argument tuples, the first one being the lesson's worked example. ``alternatives``
+    maps a description ("at the predicted pose instead of the current one") to a function giving
+    other arguments; if the candidate matches the finite difference there instead, that is said.
+    Raises :class:`CheckFailed` listing every wrong entry.
+    """
+    m, n = len(out_names), len(in_names)
+    yours, fds = [], []
+    for args in points:
+        J = as_result(call(candidate, *args, name=name), (m, n), name, "matrix")
+        fd = ekf_ref.fd_jacobian(lambda s, rest=args[1:]: model(s, *rest), args[0])
+        yours.append(J)
+        fds.append(fd)
+    yours, fds = np.array(yours), np.array(fds)
+    ok = _close(yours, fds)
+    where = f"checked at {len(points)} points" + (f", random ones from seed {seed}" if seed is not None else "")
+    if ok.all():
+        print(f"✓ {name} matches finite differences in all {m * n} entries ({where})")
+        return
+
+    if m == n and np.all(_close(yours, np.swapaxes(fds, 1, 2))):
+        raise CheckFailed(f"{name} is transposed: rows are outputs ({', '.join(out_names)}), columns are inputs")
+    for text, alt in (alternatives or {}).items():
+        alt_fd = np.array(
+            [ekf_ref.fd_jacobian(lambda s, rest=alt(a)[1:]: model(s, *rest), alt(a)[0]) for a in points]
+        )
+        if np.all(_close(yours, alt_fd)):
+            raise CheckFailed(f"{name} is evaluated {text}")
+
+    lines = []
+    for i in range(m):
+        for j in range(n):
+            if ok[:, i, j].all():
+                continue
+            k = int(np.argmin(ok[:, i, j]))
+            diag = _ratio_diagnosis(yours[:, i, j], fds[:, i, j])
+            lines.append(
+                f"  ∂{out_names[i]}/∂{in_names[j]}: yours {fmt(yours[k, i, j])}, finite difference "
+                f"{fmt(fds[k, i, j])} at {describe(points[k])}" + (f" — {diag}" if diag else "")
+            )
+    raise CheckFailed(f"{name} is wrong in {len(lines)} of {m * n} entries ({where}):\n" + "\n".join(lines))
+
+
+# --- the course's two Jacobians -------------------------------------------------------------------
+
+LESSON_POSE = np.array([2.0, 1.0, 0.3])
+LESSON_LANDMARK = np.array([5.0, 5.0])
+
+
+def _pose_text(x) -> str:
+    return "pose [" + ", ".join(f"{v:.3f}" for v in x) + "]"
+
+
+def random_measurement_points(rng: np.random.Generator, n: int = N_RANDOM) -> list[tuple]:
+    """Random (pose, landmark) pairs; a third of them put the landmark almost straight behind the
+    robot, where the bearing is near ±π and an unwrapped difference would jump by 2π."""
+    out = []
+    for k in range(n):
+        x = np.array([*rng.uniform(-10, 10, 2), rng.uniform(-np.pi, np.pi)])
+        dist = rng.uniform(1.0, 15.0)
+        if k % 3 == 0:
+            ang = x[2] + np.pi + rng.uniform(-1e-3, 1e-3)
+        else:
+            ang = rng.uniform(-np.pi, np.pi)
+        lm = x[:2] + dist * np.array([np.cos(ang), np.sin(ang)])
+        out.append((x, lm))
+    return out
+
+
+def check_range_bearing_H(candidate: Callable, *, seed: int | None = None, name: str = "range_bearing_H") -> None:
+    """Check a learner's ``range_bearing_H(x, landmark)`` at the lesson's pose and random poses."""
+    seed = VISIBLE_SEED if seed is None else seed
+    points = [(LESSON_POSE.copy(), LESSON_LANDMARK.copy())]
+    points += random_measurement_points(np.random.default_rng(seed))
+
+    def describe(args):
+        return f"{_pose_text(args[0])}, landmark [{args[1][0]:.2f}, {args[1][1]:.2f}]"
+
+    try:
+        check_jacobian(
+            candidate,
+            ekf_ref.range_bearing_h,
+            points,
+            name=name,
+            in_names=("x", "y", "θ"),
+            out_names=("r", "φ"),
+            describe=describe,
+            seed=seed,
+        )
+    except CheckFailed as exc:
+        msg = str(exc)
+        yours = np.array([as_result(call(candidate, *p, name=name), (2, 3), name) for p in points])
+        fds = np.array([ekf_ref.range_bearing_H(*p) for p in points])
+        flipped = np.array([[True, True, False], [True, True, False]])
+        if np.all(_close(yours[:, flipped], -fds[:, flipped])) and np.all(_close(yours[:, ~flipped], fds[:, ~flipped])):
+            msg += "\nAll four position entries are flipped: dx and dy are landmark minus robot (xL − x, yL − y)."
+        raise CheckFailed(msg) from None
+
+
+def random_motion_points(rng: np.random.Generator, n: int = N_RANDOM) -> list[tuple]:
+    """Random (pose, control) pairs, headings spread over the whole circle (some within 1e-6 of ±π)."""
+    out = []
+    for k in range(n):
+        th = np.pi - rng.uniform(0, 1e-6) if k % 5 == 0 else rng.uniform(-np.pi, np.pi)
+        x = np.array([*rng.uniform(-10, 10, 2), th])
+        u = np.array([rng.uniform(0.1, 2.0), rng.uniform(-0.5, 0.5)])
+        out.append((x, u))
+    return out
+
+
+def check_unicycle_F(candidate: Callable, *, seed: int | None = None, name: str = "unicycle_F") -> None:
+    """Check a learner's ``unicycle_F(x, u)`` at the lesson's pose (2, 1, 30°), v = 1, and random ones."""
+    seed = VISIBLE_SEED if seed is None else seed
+    points = [(np.array([2.0, 1.0, np.deg2rad(30.0)]), np.array([1.0, 0.0]))]
+    points += random_motion_points(np.random.default_rng(seed))
+
+    def after_turn(args):
+        x, u = args
+        return (np.array([x[0], x[1], x[2] + u[1]]), u)
+
+    check_jacobian(
+        candidate,
+        ekf_ref.unicycle_f,
+        points,
+        name=name,
+        in_names=("x", "y", "θ"),
+        out_names=("x'", "y'", "θ'"),
+        describe=lambda a: f"{_pose_text(a[0])}, u [{a[1][0]:.2f}, {a[1][1]:.2f}]",
+        alternatives={"at the heading after the turn (θ + ω) instead of the current heading θ": after_turn},
+        seed=seed,
+    )

@@ -1,0 +1,165 @@
+"""Checks of chapter 5's update exercises: the forward-difference Jacobian, the scalar bearing
+update and the full range-bearing update."""
+
+from __future__ import annotations
+
+from typing import Callable
+
+import numpy as np
+
+import ekf_ref
+
+from .common import VISIBLE_SEED, CheckFailed, as_result, call, fmt
+from .jacobian import LESSON_LANDMARK, LESSON_POSE, random_measurement_points
+
+#: Forward differences with step ε are off the true slope by about ε·|f''|/2; the test functions
+#: below have |f''| ≤ ~5 on the sampled region, so 5ε bounds a correct answer's error with margin,
+#: while a wrong step divisor (ε vs 2ε) or a swapped index misses by far more.
+FD_TOL_PER_EPS = 5.0
+
+
+def _test_functions(rng: np.random.Generator):
+    """Smooth R³ → R² functions with random coefficients and their exact Jacobians."""
+    a, b, c = rng.uniform(-1.5, 1.5, (3, 3))
+
+    def fun(x):
+        return np.array([a @ np.sin(x) + x[0] * x[1], np.cos(b @ x) + c @ x])
+
+    def jac(x):
+        row0 = a * np.cos(x) + np.array([x[1], x[0], 0.0])
+        row1 = -np.sin(b @ x) * b + c
+        return np.vstack([row0, row1])
+
+    return fun, jac
+
+
+def check_forward_jacobian(candidate: Callable, *, seed: int | None = None, name: str = "forward_jacobian") -> None:
+    """A learner's ``forward_jacobian(fun, x, eps)``: the lesson's r(2.001) check, then random functions."""
+    seed = VISIBLE_SEED if seed is None else seed
+    lm = LESSON_LANDMARK
+
+    def rng_h(x):
+        return ekf_ref.range_bearing_h(x, lm)
+
+    J = as_result(call(candidate, rng_h, LESSON_POSE.copy(), 1e-3, name=name), (2, 3), name, "matrix")
+    expected = (np.hypot(5 - 2.001, 4) - 5.0) / 1e-3  # the lesson's hand computation: (4.999400 - 5) / 0.001
+    if abs(J[0, 0] - expected) > 1e-6:
+        raise CheckFailed(
+            f"{name}: ∂r/∂x at the lesson's pose with ε = 0.001 is {fmt(J[0, 0])}, expected {fmt(expected)} "
+            f"= (r(2.001) − r(2)) / 0.001" + (" — did you divide by 2ε?" if abs(J[0, 0] * 2 - expected) < 1e-4 else "")
+        )
+    rng = np.random.default_rng(seed)
+    for trial in range(8):
+        fun, jac = _test_functions(rng)
+        x = rng.uniform(-1, 1, 3)
+        eps = float(10 ** rng.uniform(-6, -3))
+        got = as_result(call(candidate, fun, x.copy(), eps, name=name), (2, 3), name, "matrix")
+        bad = np.abs(got - jac(x)) > FD_TOL_PER_EPS * eps + 1e-6
+        if bad.any():
+            i, j = np.argwhere(bad)[0]
+            hint = " — rows must be outputs and columns inputs" if np.allclose(got, jac(x)[:, ::-1], atol=1e-2) else ""
+            raise CheckFailed(
+                f"{name}: on a test function at x = {np.round(x, 3).tolist()} with ε = {eps:.1e}, entry [{i}, {j}] is "
+                f"{fmt(got[i, j])}, the true slope is {fmt(jac(x)[i, j])}{hint} (seed {seed}, trial {trial})"
+            )
+    print(f"✓ {name} reproduces the lesson's −0.600 and matches 8 random functions (seed {seed})")
+
+
+def _scalar_reference(x, P, z, z_pred, H, R):
+    y = ekf_ref.wrap_angle(z - z_pred)
+    S = H * P * H + R
+    K = P * H / S
+    return x + K * y, (1 - K * H) * P, K
+
+
+def check_scalar_update(candidate: Callable, *, seed: int | None = None, name: str = "scalar_ekf_update") -> None:
+    """A learner's ``scalar_ekf_update(x, P, z, z_pred, H, R) -> (x_new, P_new, K)`` for a bearing."""
+    seed = VISIBLE_SEED if seed is None else seed
+    lesson_pred = float(np.arctan2(4, 3) - 0.3)
+    cases = [("the lesson's update", (0.3, 0.04, 0.50, lesson_pred, -1.0, 0.01))]
+    rng = np.random.default_rng(seed)
+    for _ in range(10):
+        cases.append(
+            (
+                "a random update",
+                (
+                    rng.uniform(-3, 3),
+                    rng.uniform(0.001, 0.5),
+                    rng.uniform(-3, 3),
+                    rng.uniform(-3, 3),
+                    rng.choice([-1.0, 1.0]) * rng.uniform(0.2, 2),
+                    rng.uniform(0.001, 0.2),
+                ),
+            )
+        )
+    # A bearing measured just past +π while the prediction is just short of it: the innovation
+    # is tiny, and only a wrapped residual sees that.
+    cases.append(("a bearing across ±π (z = −3.13, predicted +3.13)", (0.3, 0.04, -3.13, 3.13, -1.0, 0.01)))
+    for label, args in cases:
+        out = call(candidate, *args, name=name)
+        if not isinstance(out, (tuple, list)) or len(out) != 3:
+            raise CheckFailed(f"{name} must return three numbers (x_new, P_new, K), got {type(out).__name__} {out!r:.80}")
+        got = [float(as_result(v, (), f"{name} (item {i} of the result)", "number")) for i, v in enumerate(out)]
+        want = _scalar_reference(*args)
+        for what, g, w in zip(("x_new", "P_new", "K"), got, want):
+            if abs(g - w) > 1e-6 * max(1, abs(w)):
+                hint = ""
+                x, P, z, zp, H, R = args
+                unwrapped = x + (P * H / (H * P * H + R)) * (z - zp)
+                if what == "x_new" and abs(g - unwrapped) < 1e-6 and "±π" in label:
+                    hint = " — the innovation z − h must be wrapped into (−π, π] (angle-wrap bug)"
+                elif what == "P_new" and abs(g - (1 + P * H / (H * P * H + R) * H) * P) < 1e-9:
+                    hint = " — P_new = (1 − K·H)·P: check the sign"
+                elif what == "K" and abs(g - P / (H * P * H + R)) < 1e-9:
+                    hint = " — K = P·H / S: the Jacobian entry H belongs in the numerator"
+                raise CheckFailed(
+                    f"{name}{tuple(round(a, 4) for a in args)} on {label}: {what} is {fmt(g)}, expected {fmt(w)}{hint}"
+                )
+    print(f"✓ {name} reproduces K = −0.8, correction +0.102, P = 0.008 and {len(cases) - 1} more cases (seed {seed})")
+
+
+def check_ekf_update(candidate: Callable, *, seed: int | None = None, name: str = "ekf_update") -> None:
+    """A learner's ``ekf_update(x, P, z, R, h, H_jac) -> (x_new, P_new)`` for range-bearing sightings."""
+    seed = VISIBLE_SEED if seed is None else seed
+    rng = np.random.default_rng(seed)
+    points = [(LESSON_POSE.copy(), LESSON_LANDMARK.copy())] + random_measurement_points(rng, 12)
+    R = np.diag([0.15**2, 0.03**2])
+    for k, (x, lm) in enumerate(points):
+        A = rng.normal(size=(3, 3)) * [0.3, 0.3, 0.1]
+        P = A @ A.T + np.diag([0.01, 0.01, 0.001])
+        if k == 0:
+            P = np.diag([0.2**2, 0.2**2, 0.04])
+            z = np.array([5.0, 0.5])
+        else:
+            z = ekf_ref.range_bearing_h(x, lm) + rng.normal(size=2) * [0.3, 0.1]
+            z[1] = ekf_ref.wrap_angle(z[1])
+
+        def h(s, lm=lm):
+            return ekf_ref.range_bearing_h(s, lm)
+
+        def H_jac(s, lm=lm):
+            return ekf_ref.range_bearing_H(s, lm)
+
+        out = call(candidate, x.copy(), P.copy(), z.copy(), R.copy(), h, H_jac, name=name)
+        if not isinstance(out, (tuple, list)) or len(out) < 2:
+            raise CheckFailed(f"{name} must return (x_new, P_new), got {type(out).__name__}")
+        x_new = as_result(out[0], (3,), f"{name} (x_new)", "vector")
+        P_new = as_result(out[1], (3, 3), f"{name} (P_new)", "matrix")
+        ref = ekf_ref.ekf_update(x, P, z, R, h, H_jac)
+        where = "the lesson's pose" if k == 0 else f"random case {k} (seed {seed})"
+        if not np.allclose(x_new, ref.x, atol=1e-6):
+            hint = ""
+            raw = ekf_ref.ekf_update(x, P, z, R, h, H_jac, residual=ekf_ref.subtract_residual)
+            if np.allclose(x_new, raw.x, atol=1e-6):
+                hint = " — the bearing innovation must be wrapped into (−π, π] (angle-wrap bug)"
+            raise CheckFailed(
+                f"{name} at {where}: x_new = {np.round(x_new, 4).tolist()}, expected {np.round(ref.x, 4).tolist()}{hint}"
+            )
+        if not np.allclose(P_new, P_new.T, atol=1e-9):
+            raise CheckFailed(f"{name} at {where}: P_new is not symmetric (use the Joseph form, or symmetrize)")
+        if not np.allclose(P_new, ref.P, atol=1e-6):
+            raise CheckFailed(
+                f"{name} at {where}: P_new differs from the expected posterior by up to "
+                f"{np.max(np.abs(P_new - ref.P)):.3g} — check S = H P Hᵀ + R and K = P Hᵀ S⁻¹"
+            )
+    print(f"✓ {name} matches the reference update at {len(points)} cases, incl. bearings near ±π (seed {seed})")

@@ -1,0 +1,1 @@
+"""Course tooling: the `ekf-course` command (build, release, check, grade)."""
