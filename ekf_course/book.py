@@ -148,11 +148,16 @@ def build(root: Path = REPO, log=print) -> Path:
 
 
 def execution_report(root: Path = REPO) -> list[tuple[str, float | None]]:
-    """(notebook, seconds) from the execution cache; None where the time was not recorded."""
+    """(notebook, seconds of its cached execution) for every chapter of the book; None if not cached."""
     from jupyter_cache import get_cache
 
     cache = get_cache(root / "book" / "_build" / ".jupyter_cache")
     rows = []
-    for record in cache.list_cache_records():
-        rows.append((Path(record.uri).name, (record.data or {}).get("execution_seconds")))
-    return sorted(rows)
+    for path in sorted((root / "book" / "chapters").glob("*.ipynb")):
+        try:
+            record = cache.match_cache_notebook(nbformat.read(path, as_version=4))
+        except KeyError:
+            rows.append((path.name, None))
+            continue
+        rows.append((path.name, (record.data or {}).get("execution_seconds")))
+    return rows

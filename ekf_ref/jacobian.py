@@ -37,7 +37,7 @@ def fd_jacobian(fun, x, eps: float = FD_EPS, angle_outputs="auto"):
     else:
         wrap_idx = np.asarray(list(angle_outputs), dtype=int)
         if wrap_idx.size and (wrap_idx.min() < -m or wrap_idx.max() >= m):
-            raise ValueError(f"angle_outputs: indices {list(wrap_idx)} out of range for {m} outputs")
+            raise ValueError(f"angle_outputs: indices {wrap_idx.tolist()} out of range for {m} outputs")
     J = np.empty((m, n))
     for j in range(n):
         step = np.zeros(n)

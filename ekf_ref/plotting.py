@@ -120,7 +120,12 @@ def plot_trajectory(
     if est is not None:
         est = _path("est", est)
         (out["est"],) = ax.plot(
-            est[:, 0], est[:, 1], color=ESTIMATE_COLOR, linewidth=ESTIMATE_WIDTH, label="EKF estimate", zorder=3
+            est[:, 0],
+            est[:, 1],
+            color=ESTIMATE_COLOR,
+            linewidth=ESTIMATE_WIDTH,
+            label="EKF estimate",
+            zorder=3,
         )
     if covs is not None:
         if est is None:
@@ -129,9 +134,7 @@ def plot_trajectory(
         if covs.ndim != 3 or covs.shape[0] != est.shape[0]:
             raise ValueError(f"covs: expected shape ({est.shape[0]}, n, n) like est, got {covs.shape}")
         for k in range(0, est.shape[0], every):
-            out["ellipses"].append(
-                cov_ellipse(ax, est[k], covs[k], n_sigma, alpha=ELLIPSE_ALPHA, zorder=2)
-            )
+            out["ellipses"].append(cov_ellipse(ax, est[k], covs[k], n_sigma, alpha=ELLIPSE_ALPHA, zorder=2))
     if landmarks is not None:
         lms = as_array("landmarks", landmarks, (None, 2))
         out["landmarks"] = ax.scatter(
@@ -177,7 +180,9 @@ def plot_nis(ax, nis_values, dof: int, n_runs: int | None = None, confidence: fl
     if v.ndim not in (1, 2) or v.shape[-1] == 0:
         raise ValueError(f"nis_values: expected shape (T,) or (runs, T) with T >= 1, got {v.shape}")
     if np.any(np.isinf(v)) or np.any(v[~np.isnan(v)] < 0):
-        raise ValueError("nis_values: NIS is a squared norm: expected finite values >= 0 (NaN = no measurement)")
+        raise ValueError(
+            "nis_values: NIS is a squared norm: expected finite values >= 0 (NaN = no measurement)"
+        )
     if not (isinstance(dof, (int, np.integer)) and dof >= 1):
         raise ValueError(f"dof: expected an integer >= 1, got {dof!r}")
     if n_runs is None:
