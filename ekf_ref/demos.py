@@ -32,6 +32,8 @@ import numpy as np
 from IPython.display import HTML
 from matplotlib.animation import FuncAnimation
 from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
+from PIL import Image
 
 from . import plotting as pl
 from .angles import wrap_angle
@@ -49,6 +51,7 @@ STATIC = "static"
 FIGSIZE = (6.0, 4.0)
 #: Demos with a side panel (numbers, or a second view) are wider.
 WIDE_FIGSIZE = (8.5, 4.0)
+UPDATE_FIGSIZE = (7.6, 4.2)
 STATIC_DPI = 72
 LIVE_DPI = 90
 #: A static animation has at most this many frames (each is an embedded PNG).
@@ -69,6 +72,36 @@ _RENDER_RC = {
     "savefig.bbox": "standard",
     "savefig.facecolor": "white",
 }
+
+
+#: Colours kept when a PNG is palette-quantized: line art has few colours, and a palette PNG is
+#: about a third of the size of the RGBA one matplotlib writes.
+PNG_COLORS = 128
+
+
+def _compact_png(data: bytes) -> bytes:
+    """Re-encode PNG bytes with a palette of :data:`PNG_COLORS` colours."""
+    # Maximum coverage keeps small, rare colours (a thin red innovation) that median cut merges away.
+    with Image.open(io.BytesIO(data)) as im:
+        pal = im.convert("RGB").quantize(colors=PNG_COLORS, method=Image.Quantize.MAXCOVERAGE)
+    out = io.BytesIO()
+    pal.save(out, format="png", optimize=True)
+    return out.getvalue()
+
+
+class _CompactFigure(Figure):
+    """A figure whose PNGs written to a file object are palette-quantized.
+
+    The static animation's writer saves each frame with ``savefig(buffer, format="png")``; this is
+    the one place to shrink every embedded frame without touching the writer.
+    """
+
+    def savefig(self, fname, *args, **kwargs):
+        if kwargs.get("format") != "png" or not hasattr(fname, "write"):
+            return super().savefig(fname, *args, **kwargs)
+        buf = io.BytesIO()
+        super().savefig(buf, *args, **kwargs)
+        fname.write(_compact_png(buf.getvalue()))
 
 
 def demo_mode() -> str:
@@ -124,7 +157,7 @@ class Demo:
 
     def figure(self, dpi: float = LIVE_DPI, figsize=None, **params) -> Figure:
         """A new figure with one frame drawn for ``params`` (not registered with pyplot)."""
-        fig = Figure(figsize=figsize or self.figsize, dpi=dpi)
+        fig = _CompactFigure(figsize=figsize or self.figsize, dpi=dpi)
         self._render(fig, **params)
         return fig
 
@@ -157,7 +190,7 @@ class Demo:
     def static(self, max_frames: int = MAX_FRAMES) -> HTML:
         """The kernel-free form: a scrubbable JavaScript animation with every frame embedded."""
         frames = _thin(self.frames, max_frames)
-        fig = Figure(figsize=self.static_figsize, dpi=STATIC_DPI)
+        fig = _CompactFigure(figsize=self.static_figsize, dpi=STATIC_DPI)
 
         def update(i):
             self._render(fig, **frames[i])
@@ -215,6 +248,27 @@ def _limits(points, pad: float):
     return (float(lo[0]), float(hi[0])), (float(lo[1]), float(hi[1]))
 
 
+def _fill_equal(ax, xlim, ylim):
+    """Set equal aspect by widening ``xlim`` or ``ylim`` to the axes box's shape, so the box stays put.
+
+    (matplotlib's ``adjustable="datalim"`` would do this too, but logs a warning when both limits
+    are fixed, and a notebook cell that writes to stderr looks broken.)
+    """
+    fig_w, fig_h = ax.figure.get_size_inches()
+    pos = ax.get_position()
+    box = (pos.height * fig_h) / (pos.width * fig_w)
+    (x0, x1), (y0, y1) = xlim, ylim
+    if (y1 - y0) / (x1 - x0) < box:
+        grow = box * (x1 - x0) - (y1 - y0)
+        y0, y1 = y0 - grow / 2, y1 + grow / 2
+    else:
+        grow = (y1 - y0) / box - (x1 - x0)
+        x0, x1 = x0 - grow / 2, x1 + grow / 2
+    ax.set_xlim(x0, x1)
+    ax.set_ylim(y0, y1)
+    ax.set_aspect("equal", adjustable="box")
+
+
 def _ellipse_extent(mean, cov, n_sigma=N_SIGMA):
     """Corners of the bounding box of a position ellipse: (2, 2)."""
     half = n_sigma * np.sqrt(np.diag(np.asarray(cov)[:2, :2]))
@@ -247,8 +301,9 @@ def _finite(name, value) -> float:
 RANGE_Y = 3.0
 RANGE_X_LIM = (0.0, 12.0)
 RANGE_R_LIM = (0.0, 14.0)
-#: Chapter 0's bad straight line is the tangent at this far-away x.
-FAR_ANCHOR_X = 10.0
+#: Chapter 0's naive straight line is the tangent at x = 0, drawn once and never moved:
+#: as you walk away from it, it is anchored ever farther from where you are.
+FAR_ANCHOR_X = 0.0
 #: Slider (min, max, step) of "your x" in chapter 0 and of the anchor in chapter 3, metres.
 POSITION_SLIDER = (0.0, 10.0, 0.5)
 #: Half-width of "near you" (metres) for the tangent's worst error there.
@@ -315,7 +370,7 @@ def range_curve_frame(x_you: float, far_anchor: float = FAR_ANCHOR_X) -> RangeCu
 
 
 def draw_range_curve(ax, x_you: float = 3.0):
-    """Draw chapter 0's frame: the true range curve, the far-anchored line and your tangent."""
+    """Draw chapter 0's frame: the true range curve, the fixed (far-anchored) line and your tangent."""
     fr = range_curve_frame(x_you)
     ax.plot(fr.x, fr.r, color=pl.CURVE_COLOR, lw=2.5, label=f"true range r(x) = √(x² + {RANGE_Y**2:g})")
     ax.plot(
@@ -324,17 +379,17 @@ def draw_range_curve(ax, x_you: float = 3.0):
         color=pl.BAD_LINE_COLOR,
         ls="--",
         lw=1.5,
-        label=f"line anchored at x = {FAR_ANCHOR_X:g}",
+        label=f"line fixed at x = {FAR_ANCHOR_X:g}",
     )
     ax.plot(fr.x, fr.tangent, color=pl.TANGENT_COLOR, ls="--", lw=1.8, label="tangent where you stand")
-    ax.vlines(fr.x_you, fr.r_you, fr.far_you, color=pl.ERROR_COLOR, lw=3, label="far line's error at you")
+    ax.vlines(fr.x_you, fr.r_you, fr.far_you, color=pl.ERROR_COLOR, lw=3, label="fixed line's error at you")
     ax.plot(fr.x_you, fr.r_you, "o", color="black", ms=7, zorder=5, label="you")
     ax.set_xlim(*RANGE_X_LIM)
     ax.set_ylim(*RANGE_R_LIM)
     ax.set_xlabel("your x position [m]  (beacon at the origin, you at y = 3 m)")
     ax.set_ylabel("range to beacon [m]")
     ax.set_title(
-        f"You at x = {fr.x_you:.1f} m: the far line misreads the range by {fr.far_error:.2f} m;\n"
+        f"At x = {fr.x_you:.1f} m the line fixed at x = {FAR_ANCHOR_X:g} is off by {fr.far_error:.2f} m;\n"
         f"your tangent is off by at most {fr.tangent_error:.2f} m within ±{NEIGHBOURHOOD:g} m",
         fontsize=TITLE_SIZE,
     )
@@ -355,7 +410,7 @@ def _slider_controls(show, param: str, description: str, spec, value):
 
 
 def range_curve_demo() -> Demo:
-    """Chapter 0: the true range curve vs a far-anchored line vs the tangent where you stand.
+    """Chapter 0: the true range curve vs a line fixed at x = 0 vs the tangent where you stand.
 
     Live: a slider for your x. Static: one frame per slider value.
     """
@@ -458,7 +513,7 @@ UNICYCLE_START = (0.0, 0.0, 0.0)
 UNICYCLE_SPEED = 0.5
 UNICYCLE_STEPS = 20
 #: Slider (min, max, step) of the turn rate, radians per step.
-TURN_RATE_SLIDER = (0.0, 0.3, 0.02)
+TURN_RATE_SLIDER = (0.0, 0.2, 0.01)
 UNICYCLE_TURN = 0.12
 
 
@@ -511,9 +566,32 @@ def draw_unicycle(ax, turn_rate: float = UNICYCLE_TURN, step: int | None = None)
     fr = unicycle_frame(turn_rate)
     k = UNICYCLE_STEPS if step is None else int(np.clip(step, 0, UNICYCLE_STEPS))
     t, lin = fr.true[: k + 1], fr.linear[: k + 1]
-    ax.plot(t[:, 0], t[:, 1], color=pl.CURVE_COLOR, lw=2.2, marker=".", label="true path (cos/sin model)")
     ax.plot(
-        lin[:, 0], lin[:, 1], color=pl.TANGENT_COLOR, ls="--", lw=1.8, marker=".", label="frozen linear model"
+        t[:, 0],
+        t[:, 1],
+        color=pl.CURVE_COLOR,
+        lw=2.2,
+        marker=".",
+        label="true path (cos/sin model)",
+        zorder=3,
+    )
+    ax.plot(
+        lin[:, 0],
+        lin[:, 1],
+        color=pl.TANGENT_COLOR,
+        ls="--",
+        lw=1.8,
+        marker=".",
+        label="frozen linear model",
+        zorder=3,
+    )
+    # Thin red links join the poses of the same step; the thick one is the gap now.
+    ax.plot(
+        np.stack([t[:, 0], lin[:, 0]]),
+        np.stack([t[:, 1], lin[:, 1]]),
+        color=pl.ERROR_COLOR,
+        lw=0.7,
+        alpha=0.6,
     )
     ax.plot(
         [t[-1, 0], lin[-1, 0]],
@@ -521,13 +599,11 @@ def draw_unicycle(ax, turn_rate: float = UNICYCLE_TURN, step: int | None = None)
         color=pl.ERROR_COLOR,
         lw=2.5,
         label="gap (linearization error)",
+        zorder=1,
     )
     _robot(ax, t[-1], pl.CURVE_COLOR, 0.6)
     _robot(ax, lin[-1], pl.TANGENT_COLOR, 0.6)
-    xlim, ylim = _unicycle_limits()
-    ax.set_xlim(*xlim)
-    ax.set_ylim(*ylim)
-    ax.set_aspect("equal", adjustable="box")
+    _fill_equal(ax, *_unicycle_limits())
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
     ax.set_title(
@@ -583,13 +659,13 @@ def unicycle_demo() -> Demo:
 
 # --- chapter 4: the EKF predict step ------------------------------------------------------------------
 
-#: The lesson's worked example: at (2, 1) facing 30°, drive 1 m per step (and turn).
+#: The lesson's worked example: at (2, 1) facing 30°, drive 1 m per step (and turn right a little).
 PREDICT_START = (2.0, 1.0, np.deg2rad(30.0))
-PREDICT_CONTROL = (1.0, 0.25)
+PREDICT_CONTROL = (1.0, -0.08)
 PREDICT_P0_STD = (0.1, 0.1, 0.02)
 #: Process noise per step in the robot's own frame: along-track [m], cross-track [m], heading [rad].
 #: Odometry is worse at "how far" than at "which way", so the ellipse stretches along the travel.
-PREDICT_NOISE_STD = (0.15, 0.04, 0.02)
+PREDICT_NOISE_STD = (0.2, 0.03, 0.005)
 PREDICT_MAX_STEPS = 20
 
 
@@ -654,10 +730,7 @@ def draw_predict(ax, n_steps: int = 0):
     width, height, angle = pl.ellipse_axes(fr.P[-1][:2, :2], N_SIGMA)
     heading = np.degrees(fr.x[-1][2])
     ax.plot([], [], color=pl.ESTIMATE_COLOR, alpha=0.3, lw=0.8, label="earlier ellipses")
-    xlim, ylim = _predict_limits()
-    ax.set_xlim(*xlim)
-    ax.set_ylim(*ylim)
-    ax.set_aspect("equal", adjustable="box")
+    _fill_equal(ax, *_predict_limits())
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
     ax.set_title(
@@ -665,7 +738,7 @@ def draw_predict(ax, n_steps: int = 0):
         f"2σ ellipse {width:.2f} m × {height:.2f} m, long axis at {angle:.0f}° (heading {heading:.0f}°)",
         fontsize=TITLE_SIZE,
     )
-    ax.legend(loc="upper left", fontsize=LEGEND_SIZE)
+    ax.legend(loc="lower left", fontsize=LEGEND_SIZE)
     ax.grid(alpha=0.3)
 
 
@@ -718,7 +791,7 @@ def predict_demo() -> Demo:
 
 #: The lesson's worked example: predicted pose (2, 1, 0.3 rad), landmark at (5, 5).
 UPDATE_PRIOR = (2.0, 1.0, 0.3)
-UPDATE_P0_STD = (0.5, 0.5, 0.2)
+UPDATE_P0_STD = (0.8, 0.8, 0.2)
 #: Where the robot really is (it holds still during this demo).
 UPDATE_TRUTH = (2.3, 0.75, 0.22)
 #: Sensor noise std: range [m], bearing [rad] (the lesson's R = 0.01 rad² for the bearing).
@@ -829,90 +902,107 @@ def _ray_end(pose, r, bearing):
     return pose[0] + r * np.cos(ang), pose[1] + r * np.sin(ang)
 
 
+def _vec(v, fmt=".2f") -> str:
+    return "[" + ", ".join(f"{float(a):{fmt}}" for a in v) + "]"
+
+
 def _update_text(fr: UpdateFrame, n_updates: int) -> str:
+    """The numbers of one event, for the side panel."""
     if fr.action == START:
-        return "Prior x̂⁻ = [2, 1, 0.3]\nP = diag(σ²) with σ = 0.5 m,\n0.5 m, 0.2 rad\n\nPress Sense + Update."
+        return (
+            f"Prior  x̂⁻ = {_vec(fr.x)}\n"
+            f"std    σ  = {_vec(np.sqrt(np.diag(fr.P)))}\n"
+            f"sensor σ  = {_vec(UPDATE_R_STD)}\n\n"
+            "Press Sense + Update."
+        )
     if fr.action == PREDICT:
-        return "Predict (robot holds still):\nP⁻ = P + Q, the mean stays.\n\n" + _std_text(fr)
+        sx0, sy0 = np.sqrt(np.diag(fr.P_prior)[:2])
+        sx1, sy1 = np.sqrt(np.diag(fr.P)[:2])
+        return (
+            "Predict, robot holding still:\n"
+            "mean unchanged, P⁻ = P + Q\n\n"
+            f"σx  {sx0:.2f} → {sx1:.2f} m\n"
+            f"σy  {sy0:.2f} → {sy1:.2f} m"
+        )
     if fr.action == SKIPPED:
-        return f"Landmark within {MIN_SENSE_RANGE:g} m:\nno usable bearing,\nno update."
-    K = np.array2string(fr.K, precision=2, suppress_small=True, floatmode="fixed")
+        return f"Landmark within {MIN_SENSE_RANGE:g} m:\nits bearing is unreliable,\nno update."
+    rows = "\n".join("  " + _vec(row, "+.2f") for row in fr.K)
+    a0, c0 = directional_std(fr.P_prior, fr.x_prior, fr.landmark)
+    a1, c1 = directional_std(fr.P, fr.x_prior, fr.landmark)
     return (
-        f"Sense + Update #{n_updates}\n"
-        f"expected ẑ = h(x̂⁻)\n  = [{fr.z_pred[0]:.2f} m, {fr.z_pred[1]:.3f} rad]\n"
-        f"measured z\n  = [{fr.z[0]:.2f} m, {fr.z[1]:.3f} rad]\n"
-        f"innovation y = z − ẑ\n  = [{fr.y[0]:+.2f} m, {fr.y[1]:+.3f} rad]\n"
-        f"gain K (rows x, y, θ):\n{K}\n\n" + _std_text(fr)
+        f"Sense + Update #{n_updates}    [m, rad]\n"
+        f"expected ẑ = h(x̂⁻)  {_vec(fr.z_pred)}\n"
+        f"measured z          {_vec(fr.z)}\n"
+        f"innovation y = z − ẑ {_vec(fr.y, '+.2f')}\n"
+        f"gain K (rows x, y, θ):\n{rows}\n"
+        f"σ toward landmark {a0:.2f} → {a1:.2f} m\n"
+        f"σ across it       {c0:.2f} → {c1:.2f} m"
     )
 
 
-def _std_text(fr: UpdateFrame, landmark=None) -> str:
-    lm = fr.landmark if fr.landmark is not None else landmark
-    if lm is None:
-        sx0, sy0 = np.sqrt(np.diag(fr.P_prior)[:2])
-        sx1, sy1 = np.sqrt(np.diag(fr.P)[:2])
-        return f"σx {sx0:.2f} → {sx1:.2f} m\nσy {sy0:.2f} → {sy1:.2f} m"
-    a0, c0 = directional_std(fr.P_prior, fr.x_prior, lm)
-    a1, c1 = directional_std(fr.P, fr.x_prior, lm)
-    return f"σ toward landmark {a0:.2f} → {a1:.2f} m\nσ across            {c0:.2f} → {c1:.2f} m"
+def _update_legend_handles():
+    """Always the same entries, so the legend never changes size between frames."""
+    est, truth = pl.ESTIMATE_COLOR, pl.TRUTH_COLOR
+    return [
+        Line2D([], [], color=truth, marker="o", ls="none", label="true pose"),
+        Line2D([], [], color=est, marker="o", ls="none", label="estimate x̂"),
+        Line2D([], [], color=est, ls="--", alpha=0.6, label="2σ before"),
+        Line2D([], [], color=est, lw=2.2, label="2σ after"),
+        Line2D(
+            [], [], color=pl.LANDMARK_COLOR, marker=pl.LANDMARK_MARKER, ms=11, ls="none", label="landmark"
+        ),
+        Line2D([], [], color=est, ls=":", lw=1.5, label="expected ẑ = h(x̂⁻)"),
+        Line2D([], [], color=pl.CURVE_COLOR, lw=1.2, label="measured z, drawn from x̂⁻"),
+        Line2D([], [], color=pl.ERROR_COLOR, lw=2.5, label="innovation y"),
+    ]
 
 
 def draw_update(ax, events=(), landmark=UPDATE_LANDMARK, text_ax=None):
     """Draw chapter 5's frame after ``events``; ``landmark`` is where the landmark marker sits now.
 
     If the last event sensed this landmark, the expected and measured rays and the innovation are
-    drawn. The numbers (ẑ, z, y, K) go to ``text_ax`` when given.
+    drawn. With ``text_ax``, the numbers (ẑ, z, y, K) and the legend go there.
     """
     history = update_history(events)
     fr = history[-1]
     n_updates = sum(h.action == UPDATE for h in history)
     lm = np.asarray(landmark, dtype=float)
-    _robot(ax, UPDATE_TRUTH, pl.TRUTH_COLOR, 0.8, label="true pose")
-    pl.cov_ellipse(ax, fr.x_prior, fr.P_prior, N_SIGMA, ls="--", alpha=0.6, lw=1.2, label="2σ before")
-    pl.cov_ellipse(ax, fr.x, fr.P, N_SIGMA, lw=2.2, label="2σ after")
-    _robot(ax, fr.x, pl.ESTIMATE_COLOR, 0.8, label="estimate")
-    ax.scatter(
-        *lm,
-        marker=pl.LANDMARK_MARKER,
-        s=pl.LANDMARK_SIZE,
-        color=pl.LANDMARK_COLOR,
-        label="landmark",
-        zorder=6,
-    )
-    sensed_here = fr.action == UPDATE and np.allclose(fr.landmark, lm)
-    if sensed_here:
+    _robot(ax, UPDATE_TRUTH, pl.TRUTH_COLOR, 0.8)
+    pl.cov_ellipse(ax, fr.x_prior, fr.P_prior, N_SIGMA, ls="--", alpha=0.6, lw=1.2)
+    pl.cov_ellipse(ax, fr.x, fr.P, N_SIGMA, lw=2.2)
+    _robot(ax, fr.x, pl.ESTIMATE_COLOR, 0.8)
+    ax.scatter(*lm, marker=pl.LANDMARK_MARKER, s=pl.LANDMARK_SIZE, color=pl.LANDMARK_COLOR, zorder=6)
+    if fr.action == UPDATE and np.allclose(fr.landmark, lm):
         p = fr.x_prior
-        ax.plot(
-            [p[0], lm[0]], [p[1], lm[1]], color=pl.ESTIMATE_COLOR, ls=":", lw=1.5, label="expected ẑ = h(x̂⁻)"
-        )
+        ax.plot([p[0], lm[0]], [p[1], lm[1]], color=pl.ESTIMATE_COLOR, ls=":", lw=1.5)
         mx, my = _ray_end(p, fr.z[0], fr.z[1])
-        ax.plot([p[0], mx], [p[1], my], color=pl.CURVE_COLOR, lw=1.2, label="measured z (from x̂⁻)")
-        ax.plot([lm[0], mx], [lm[1], my], color=pl.ERROR_COLOR, lw=2.5, label="innovation y")
+        ax.plot([p[0], mx], [p[1], my], color=pl.CURVE_COLOR, lw=1.2)
+        ax.plot([lm[0], mx], [lm[1], my], color=pl.ERROR_COLOR, lw=2.5)
     ax.set_xlim(*UPDATE_LIMITS[0])
     ax.set_ylim(*UPDATE_LIMITS[1])
     ax.set_aspect("equal", adjustable="box")
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
-    label = ACTION_LABELS[fr.action]
-    where = f" at landmark ({fr.landmark[0]:.1f}, {fr.landmark[1]:.1f})" if fr.landmark is not None else ""
-    if fr.action == UPDATE:
-        a0, c0 = directional_std(fr.P_prior, fr.x_prior, fr.landmark)
-        a1, c1 = directional_std(fr.P, fr.x_prior, fr.landmark)
-        detail = f"σ toward landmark {a0:.2f} → {a1:.2f} m, across {c0:.2f} → {c1:.2f} m"
-    else:
-        detail = f"{n_updates} updates so far; trace of position P {np.trace(fr.P[:2, :2]):.2f} m²"
-    ax.set_title(f"Event {len(history) - 1}: {label}{where}\n{detail}", fontsize=TITLE_SIZE)
-    ax.legend(loc="lower left", fontsize=LEGEND_SIZE - 1, ncol=2)
+    where = f" at ({fr.landmark[0]:.1f}, {fr.landmark[1]:.1f})" if fr.landmark is not None else ""
+    area = np.pi * N_SIGMA**2 * np.sqrt(max(np.linalg.det(fr.P[:2, :2]), 0.0))
+    ax.set_title(
+        f"Event {len(history) - 1}: {ACTION_LABELS[fr.action]}{where}\n2σ ellipse area {area:.2f} m²",
+        fontsize=TITLE_SIZE,
+    )
     ax.grid(alpha=0.3)
-    if text_ax is not None:
-        text_ax.axis("off")
-        text_ax.text(
-            0.0, 1.0, _update_text(fr, n_updates), va="top", ha="left", family="monospace", fontsize=TEXT_SIZE
-        )
+    handles = _update_legend_handles()
+    if text_ax is None:
+        ax.legend(handles=handles, loc="lower left", fontsize=LEGEND_SIZE - 1, ncol=2)
+        return
+    text_ax.axis("off")
+    text_ax.text(
+        0.0, 1.0, _update_text(fr, n_updates), va="top", ha="left", family="monospace", fontsize=TEXT_SIZE
+    )
+    text_ax.legend(handles=handles, loc="lower left", fontsize=LEGEND_SIZE - 1, ncol=2, borderaxespad=0.0)
 
 
 def _render_update(fig, events=(), landmark=UPDATE_LANDMARK):
-    ax, text_ax = _two_axes(fig, width_ratios=(1.5, 1.0), wspace=0.1, margins={"right": 0.99})
+    ax, text_ax = _two_axes(fig, width_ratios=(1.0, 1.05), wspace=0.08, margins={"left": 0.07, "right": 0.99})
     draw_update(ax, events=events, landmark=landmark, text_ax=text_ax)
 
 
@@ -983,7 +1073,7 @@ def update_demo() -> Demo:
         _render_update,
         _script_frames(),
         _update_controls,
-        figsize=WIDE_FIGSIZE,
+        figsize=UPDATE_FIGSIZE,
         interval=BUTTON_INTERVAL_MS,
     )
 
@@ -1021,6 +1111,9 @@ LOCALIZER_STATIC_STEPS = (
     120,
 )
 LOCALIZER_ELLIPSE_EVERY = 10
+#: The localizer's ellipses (a few cm) would vanish on a 20 m map: they are drawn this many times
+#: their size, and the legend says so.
+LOCALIZER_ELLIPSE_SCALE = 5.0
 LOCALIZER_MAP_PAD = 1.5
 
 
@@ -1060,35 +1153,48 @@ def draw_localizer(
     T = scn.controls.shape[0]
     k = T if step is None else int(np.clip(step, 0, T))
     x, P = run.x[0], run.P[0]
+    n_sigma = N_SIGMA * LOCALIZER_ELLIPSE_SCALE
     pl.plot_trajectory(
-        ax, scn.truth[: k + 1], x[: k + 1], P[: k + 1], scn.landmarks, every=LOCALIZER_ELLIPSE_EVERY
+        ax,
+        scn.truth[: k + 1],
+        x[: k + 1],
+        P[: k + 1],
+        scn.landmarks,
+        every=LOCALIZER_ELLIPSE_EVERY,
+        n_sigma=n_sigma,
     )
-    pl.cov_ellipse(ax, x[k], P[k], N_SIGMA, lw=2.2)
+    pl.cov_ellipse(ax, x[k], P[k], n_sigma, lw=2.2)
     if k > 0:
         for j in np.flatnonzero(scn.visible[k - 1]):
             lm = scn.landmarks[j]
             ax.plot([x[k, 0], lm[0]], [x[k, 1], lm[1]], color=pl.CURVE_COLOR, lw=0.8, alpha=0.7)
     _robot(ax, scn.truth[k], pl.TRUTH_COLOR, 1.2)
     _robot(ax, x[k], pl.ESTIMATE_COLOR, 1.2)
-    ax.plot([], [], color=pl.ESTIMATE_COLOR, lw=1.2, label="2σ ellipses")
-    ax.plot([], [], color=pl.CURVE_COLOR, lw=0.8, label="landmark sightings")
-    err = float(np.hypot(*estimation_error(scn.truth[k], x[k])[:2]))
-    head_err = float(np.degrees(abs(estimation_error(scn.truth[k], x[k])[2])))
+    e = estimation_error(scn.truth[k], x[k])
+    err, head_err = float(np.hypot(e[0], e[1])), float(np.degrees(abs(e[2])))
     seen = run.nis[0, :k]
-    nis_avg = float(np.nanmean(seen)) if np.any(np.isfinite(seen)) else float("nan")
     nis_text = (
-        "no sightings yet" if not np.isfinite(nis_avg) else f"mean NIS so far {nis_avg:.1f} (honest ≈ 2)"
+        f"mean NIS so far {np.nanmean(seen):.1f} (honest ≈ 2)"
+        if np.any(np.isfinite(seen))
+        else "no sightings yet"
     )
     xlim, ylim = _localizer_limits()
     ax.set_xlim(*xlim)
     ax.set_ylim(*ylim)
     ax.set_aspect("equal", adjustable="box")
     init = "Bad init (confidently wrong)" if bad_init else "Good init"
-    ax.set_title(
-        f"{init}, step {k}/{T}\nerror {err:.2f} m, {head_err:.0f}°; {nis_text}",
-        fontsize=TITLE_SIZE,
-    )
-    ax.legend(loc="upper left", fontsize=LEGEND_SIZE - 1)
+    ax.set_title(f"{init}, step {k}/{T}\nerror {err:.2f} m, {head_err:.0f}°; {nis_text}", fontsize=TITLE_SIZE)
+    handles = [
+        Line2D([], [], color=pl.TRUTH_COLOR, lw=pl.TRUTH_WIDTH, label="truth"),
+        Line2D([], [], color=pl.ESTIMATE_COLOR, lw=pl.ESTIMATE_WIDTH, label="EKF estimate"),
+        Line2D([], [], color=pl.ESTIMATE_COLOR, lw=1.2, label=f"2σ ellipse, ×{LOCALIZER_ELLIPSE_SCALE:g}"),
+        Line2D([], [], color=pl.CURVE_COLOR, lw=0.8, label="sightings"),
+        Line2D(
+            [], [], color=pl.LANDMARK_COLOR, marker=pl.LANDMARK_MARKER, ms=9, ls="none", label="landmarks"
+        ),
+    ]
+    # The lower right corner of the map is empty for the whole loop.
+    ax.legend(handles=handles, loc="lower right", fontsize=LEGEND_SIZE - 1, framealpha=0.9)
     ax.grid(alpha=0.3)
 
 
@@ -1155,7 +1261,7 @@ class LinearizationFrame(NamedTuple):
 
     prior_cov: (3, 3); samples: (N, 3) poses; z: (N, 2) their [r, φ]; mc_mean, mc_cov: the cloud's
     mean (circular for φ) and covariance; lin_mean = h(μ), lin_cov = H P Hᵀ; range_bias: mc − lin
-    range mean (m); spread_ratio: linearized / Monte Carlo range std.
+    range mean (m); range_spread, bearing_spread: linearized / Monte Carlo std of each component.
     """
 
     prior_std: float
@@ -1167,7 +1273,8 @@ class LinearizationFrame(NamedTuple):
     lin_mean: np.ndarray
     lin_cov: np.ndarray
     range_bias: float
-    spread_ratio: float
+    range_spread: float
+    bearing_spread: float
 
 
 @lru_cache(maxsize=1)
@@ -1209,7 +1316,14 @@ def linearization_frame(prior_std: float) -> LinearizationFrame:
         lin_cov,
         float(mc_mean[0] - lin_mean[0]),
         float(np.sqrt(lin_cov[0, 0] / mc_cov[0, 0])),
+        float(np.sqrt(lin_cov[1, 1] / mc_cov[1, 1])),
     )
+
+
+def _percent(ratio: float) -> str:
+    """A ratio as a signed percentage change: 0.82 → "−18%"."""
+    pct = 100.0 * (ratio - 1.0)
+    return f"{'+' if round(pct) >= 0 else '−'}{abs(pct):.0f}%"
 
 
 _DEG = np.diag([1.0, 180.0 / np.pi])
@@ -1243,7 +1357,7 @@ def draw_linearization_error(ax, prior_std: float = 0.5, state_ax=None):
     fr = linearization_frame(prior_std)
     state_lim, meas_lim = _linearization_limits()
     dots = _meas_points(fr.z[:LIN_DOTS])
-    ax.scatter(dots[:, 0], dots[:, 1], s=3, color=pl.CURVE_COLOR, alpha=0.25, label="Monte Carlo h(samples)")
+    ax.scatter(dots[:, 0], dots[:, 1], s=3, color=pl.CURVE_COLOR, alpha=0.25, label="h(samples)")
     mc_m, lin_m = _meas_points(fr.mc_mean), _meas_points(fr.lin_mean)
     pl.cov_ellipse(ax, mc_m, _DEG @ fr.mc_cov @ _DEG, N_SIGMA, edgecolor=pl.CURVE_COLOR, lw=2, label="MC 2σ")
     pl.cov_ellipse(
@@ -1254,7 +1368,7 @@ def draw_linearization_error(ax, prior_std: float = 0.5, state_ax=None):
         edgecolor=pl.TANGENT_COLOR,
         lw=2,
         ls="--",
-        label="EKF 2σ (H P Hᵀ)",
+        label="EKF 2σ, H P Hᵀ",
     )
     ax.plot(*mc_m, "x", color=pl.CURVE_COLOR, ms=9, mew=2, label="MC mean")
     ax.plot(*lin_m, "+", color=pl.TANGENT_COLOR, ms=11, mew=2, label="EKF mean h(μ)")
@@ -1262,10 +1376,10 @@ def draw_linearization_error(ax, prior_std: float = 0.5, state_ax=None):
     ax.set_ylim(*meas_lim[1])
     ax.set_xlabel("range r [m]")
     ax.set_ylabel("bearing φ [deg]")
-    spread = 100.0 * (fr.spread_ratio - 1.0)
+    spreads = f"range {_percent(fr.range_spread)}, bearing {_percent(fr.bearing_spread)}"
     ax.set_title(
-        f"Prior std {fr.prior_std:.1f} m: EKF range mean off by {abs(fr.range_bias):.2f} m,\n"
-        f"EKF range spread {'+' if spread >= 0 else '−'}{abs(spread):.0f}% vs Monte Carlo",
+        f"Prior std {fr.prior_std:.1f} m: EKF range mean off by {abs(fr.range_bias):.2f} m;\n"
+        f"EKF spread vs Monte Carlo: {spreads}",
         fontsize=TITLE_SIZE,
     )
     ax.legend(loc="upper right", fontsize=LEGEND_SIZE - 1)

@@ -1,0 +1,344 @@
+"""Demos: frame functions against closed forms and the lesson's numbers; live and static forms."""
+
+import base64
+import logging
+import re
+import warnings
+
+import ipywidgets as widgets
+import matplotlib.pyplot as plt
+import numpy as np
+import pytest
+from matplotlib.figure import Figure
+
+from ekf_ref import demos as D
+
+# --- frames: chapters 0 and 3 ------------------------------------------------------------------------
+
+
+def test_tangent_at_3_is_the_lessons_line():
+    # r(x) = √(x² + 9): r(3) = √18 ≈ 4.243, r'(3) = 3/√18 ≈ 0.707.
+    fr = D.range_curve_frame(3.0)
+    assert fr.tangent == pytest.approx(np.sqrt(18) + 3 / np.sqrt(18) * (fr.x - 3.0))
+    assert (fr.r_you, D.range_slope(3.0)) == pytest.approx((4.243, 0.707), abs=5e-4)
+    assert fr.r == pytest.approx(np.sqrt(fr.x**2 + 9))
+
+
+def test_tangent_error_five_metres_out_is_the_lessons_0_76():
+    # At x = 8 the line says 4.243 + 0.707·5 = 7.78 while √73 = 8.54.
+    fr = D.tangent_frame(3.0)
+    assert fr.error_far == pytest.approx(np.sqrt(73) - (np.sqrt(18) + 5 * 3 / np.sqrt(18)))
+    # The lesson's 0.76 subtracts the rounded 8.54 − 7.78; unrounded it is 0.766 (the title says 0.77).
+    assert fr.error_far == pytest.approx(0.766, abs=5e-4)
+    assert fr.error_near == pytest.approx(5.0 - (np.sqrt(18) + 3 / np.sqrt(18)), abs=1e-12)  # r(4) = 5
+    assert fr.bar_tangent - fr.bar_curve == pytest.approx(
+        np.sqrt(18) + 3 / np.sqrt(18) * (fr.bar_x - 3) - np.sqrt(fr.bar_x**2 + 9)
+    )
+
+
+def test_fixed_line_misreads_more_as_you_walk_away_while_the_tangent_stays_close():
+    # The line fixed at x = 0 is the flat r = 3.
+    for x in (2.0, 5.0, 9.0):
+        fr = D.range_curve_frame(x)
+        assert fr.far_error == pytest.approx(np.sqrt(x * x + 9) - 3.0)
+        # Within ±1 m the tangent's error is at most the second-order bound max|r''|·1²/2 = 9/(2·27).
+        assert fr.tangent_error <= 9 / (2 * 27) + 1e-12
+    assert D.range_curve_frame(0.0).far_error == pytest.approx(0.0)
+
+
+def test_titles_show_computed_numbers():
+    fig = Figure()
+    ax = fig.add_subplot()
+    D.draw_tangent(ax, anchor=3.0)
+    err = np.sqrt(73) - (np.sqrt(18) + 5 * 3 / np.sqrt(18))
+    assert f"{err:.2f} m at x0 + 5 m" in ax.get_title()
+    ax.cla()
+    D.draw_range_curve(ax, x_you=4.0)
+    assert f"off by {np.sqrt(25) - 3:.2f} m" in ax.get_title()
+    assert ax.get_xlabel() and ax.get_ylabel() and ax.get_legend() is not None
+
+
+def test_frames_reject_non_finite_parameters():
+    for fn in (D.range_curve_frame, D.tangent_frame, D.unicycle_frame, D.linearization_frame):
+        with pytest.raises(ValueError, match="finite"):
+            fn(float("nan"))
+    with pytest.raises(ValueError, match="prior_std"):
+        D.linearization_frame(0.0)
+
+
+# --- chapter 2 ---------------------------------------------------------------------------------------
+
+
+def test_unicycle_true_path_is_the_sum_of_turning_steps():
+    w, v, n = 0.1, D.UNICYCLE_SPEED, D.UNICYCLE_STEPS
+    fr = D.unicycle_frame(w)
+    k = np.arange(n)
+    expected = np.vstack([[0, 0], np.cumsum(v * np.column_stack([np.cos(k * w), np.sin(k * w)]), axis=0)])
+    assert fr.true[:, :2] == pytest.approx(expected)
+    assert fr.linear[:, :2] == pytest.approx(np.column_stack([v * np.arange(n + 1), np.zeros(n + 1)]))
+    assert fr.gap == pytest.approx(np.linalg.norm(expected - fr.linear[:, :2], axis=1))
+
+
+def test_unicycle_frozen_line_is_exact_without_turning_and_peels_off_with_it():
+    assert D.unicycle_frame(0.0).gap == pytest.approx(np.zeros(D.UNICYCLE_STEPS + 1), abs=1e-12)
+    gaps = [D.unicycle_frame(w).gap[-1] for w in (0.02, 0.05, 0.1, 0.2)]
+    assert np.all(np.diff(gaps) > 0)
+    assert np.all(np.diff(D.unicycle_frame(0.1).gap) >= 0)
+
+
+# --- chapter 4 ---------------------------------------------------------------------------------------
+
+
+def test_predict_one_step_is_f_of_the_mean_and_F_P_Ft_plus_Q():
+    fr = D.predict_frame(1)
+    P0 = fr.P[0]
+    v, w = D.PREDICT_CONTROL
+    th = np.deg2rad(30.0)
+    # The lesson's numbers: from (2, 1) facing 30°, 1 m forward lands at (2.866, 1.5).
+    assert fr.x[1][:2] == pytest.approx((2 + np.cos(th), 1 + 0.5))
+    assert fr.x[1][:2] == pytest.approx((2.866, 1.5), abs=5e-4)
+    assert fr.x[1][2] == pytest.approx(th + w)
+    F = np.array([[1, 0, -v * np.sin(th)], [0, 1, v * np.cos(th)], [0, 0, 1]])
+    assert F[0, 2] == pytest.approx(-0.5) and F[1, 2] == pytest.approx(0.866, abs=5e-4)
+    # Process noise: along-track and cross-track stds turned by the heading.
+    a, c, h = D.PREDICT_NOISE_STD
+    along, across = np.array([np.cos(th), np.sin(th)]), np.array([-np.sin(th), np.cos(th)])
+    Q = np.zeros((3, 3))
+    Q[:2, :2] = a * a * np.outer(along, along) + c * c * np.outer(across, across)
+    Q[2, 2] = h * h
+    assert fr.F[0] == pytest.approx(F)
+    assert fr.Q[0] == pytest.approx(Q)
+    assert fr.P[1] == pytest.approx(F @ P0 @ F.T + Q)
+
+
+def test_predict_ellipse_grows_every_step():
+    fr = D.predict_frame(D.PREDICT_MAX_STEPS)
+    dets = np.linalg.det(fr.P[:, :2, :2])
+    assert np.all(np.diff(dets) > 0)
+    with pytest.raises(ValueError, match="n_steps"):
+        D.predict_frame(-1)
+
+
+# --- chapter 5 ---------------------------------------------------------------------------------------
+
+
+def test_first_update_matches_the_lesson_and_the_kalman_formulas():
+    lm = (5.0, 5.0)
+    start, up = D.update_history([(D.UPDATE, lm)])
+    assert start.action == D.START and up.action == D.UPDATE
+    # Lesson: from (2, 1, 0.3) the landmark at (5, 5) is 5 m away at bearing atan2(4, 3) − 0.3 ≈ 0.627.
+    assert up.z_pred == pytest.approx((5.0, np.arctan2(4, 3) - 0.3))
+    assert up.z_pred[1] == pytest.approx(0.627, abs=5e-4)
+    H = np.array([[-0.6, -0.8, 0.0], [0.16, -0.12, -1.0]])
+    P = np.diag(np.square(D.UPDATE_P0_STD))
+    R = np.diag(np.square(D.UPDATE_R_STD))
+    S = H @ P @ H.T + R
+    K = P @ H.T @ np.linalg.inv(S)
+    assert up.y == pytest.approx(up.z - up.z_pred)
+    assert up.S == pytest.approx(S)
+    assert up.K == pytest.approx(K)
+    assert up.x == pytest.approx(np.array(D.UPDATE_PRIOR) + K @ up.y)
+    assert up.P == pytest.approx((np.eye(3) - K @ H) @ P)
+
+
+def test_update_shrinks_the_ellipse_most_toward_the_landmark():
+    for lm in ((5.0, 5.0), (-2.0, 4.0), (6.0, 1.0)):
+        _, up = D.update_history([(D.UPDATE, lm)])
+        u = np.subtract(lm, up.x_prior[:2])
+        u /= np.linalg.norm(u)
+        n = np.array([-u[1], u[0]])
+        ratio_along = (u @ up.P[:2, :2] @ u) / (u @ up.P_prior[:2, :2] @ u)
+        ratio_across = (n @ up.P[:2, :2] @ n) / (n @ up.P_prior[:2, :2] @ n)
+        assert ratio_along < 0.5 * ratio_across
+        assert D.directional_std(up.P, up.x_prior, lm) == pytest.approx(
+            (np.sqrt(u @ up.P[:2, :2] @ u), np.sqrt(n @ up.P[:2, :2] @ n))
+        )
+
+
+def test_predict_while_holding_still_adds_Q_and_keeps_the_mean():
+    h = D.update_history([(D.UPDATE, (5.0, 5.0)), (D.PREDICT, None)])
+    assert h[2].x == pytest.approx(h[1].x)
+    assert h[2].P == pytest.approx(h[1].P + np.diag(np.square(D.UPDATE_Q_STD)))
+
+
+def test_update_history_replays_identically_and_skips_a_landmark_on_the_robot():
+    events = [(D.UPDATE, (5.0, 5.0)), (D.PREDICT, None), (D.UPDATE, (-2.0, 4.0))]
+    a, b = D.update_history(events), D.update_history(events)
+    assert all(np.array_equal(p.x, q.x) and np.array_equal(p.P, q.P) for p, q in zip(a, b, strict=True))
+    skipped = D.update_history([(D.UPDATE, D.UPDATE_TRUTH[:2])])[-1]
+    assert skipped.action == D.SKIPPED and np.array_equal(skipped.P, skipped.P_prior)
+    with pytest.raises(ValueError, match=r"events\[0\]"):
+        D.update_history([("jump", None)])
+    with pytest.raises(ValueError, match="landmark"):
+        D.update_history([(D.UPDATE, (1.0, np.nan))])
+
+
+# --- chapters 6 and 10 -------------------------------------------------------------------------------
+
+
+def test_bad_init_starts_far_off_while_claiming_centimetres():
+    good, bad = D.localizer_frame(), D.localizer_frame(bad_init=True)
+    err = lambda f, k: np.hypot(*(f.scenario.truth[k, :2] - f.run.x[0, k, :2]))  # noqa: E731
+    assert err(good, 0) < 1.0 and err(bad, 0) > 2.0
+    assert np.sqrt(bad.scenario.P0[0, 0]) == pytest.approx(0.05)
+    # Early sightings of the bad start are wildly surprising: NIS far above its expected 2.
+    assert np.nanmean(bad.run.nis[0, :5]) > 20 * np.nanmean(good.run.nis[0, :5])
+    with pytest.raises(ValueError, match="q_scale"):
+        D.localizer_frame(q_scale=0.0)
+
+
+def test_linearized_gaussian_is_H_P_Ht_in_closed_form():
+    # Mean at the origin, landmark at (3, 0): H = [[-1, 0, 0], [0, -1/3, -1]].
+    s, sth = 0.7, D.LIN_HEADING_STD
+    fr = D.linearization_frame(s)
+    assert fr.lin_mean == pytest.approx((3.0, 0.0))
+    assert fr.lin_cov == pytest.approx(np.diag([s * s, s * s / 9 + sth * sth]))
+
+
+def test_small_prior_agrees_with_monte_carlo_and_large_one_does_not():
+    small = D.linearization_frame(0.05)
+    assert np.diag(small.mc_cov) == pytest.approx(np.diag(small.lin_cov), rel=0.03)
+    assert abs(small.range_bias) < 1e-3
+    # Second order: E[r] ≈ r + σ²/(2r) for the sideways spread (Monte Carlo s.e. ≈ 0.004 here).
+    assert D.linearization_frame(0.5).range_bias == pytest.approx(0.25 / 6, abs=0.01)
+    big = D.linearization_frame(1.5)
+    assert big.range_bias > 0.3
+    assert big.bearing_spread < 0.9
+    biases = [D.linearization_frame(s).range_bias for s in (0.3, 0.6, 0.9, 1.2, 1.5)]
+    assert np.all(np.diff(biases) > 0)
+
+
+# --- the Demo objects --------------------------------------------------------------------------------
+
+
+def _walk(w):
+    yield w
+    for c in getattr(w, "children", ()):
+        yield from _walk(c)
+
+
+def _find(w, kind, description=None):
+    found = [
+        c for c in _walk(w) if isinstance(c, kind) and (description is None or c.description == description)
+    ]
+    assert found, f"no {kind.__name__} {description or ''} in the live demo"
+    return found[0]
+
+
+def _image(w):
+    (out,) = _find(w, widgets.Output).outputs
+    return base64.b64decode(out["data"]["image/png"])
+
+
+@pytest.fixture
+def quiet(caplog, capsys):
+    """Fail on any warning, log record or stderr output (nbgrader penalizes stderr in a cell)."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        with caplog.at_level(logging.WARNING):
+            yield
+    assert not [r for r in caplog.records if r.levelno >= logging.WARNING]
+    assert capsys.readouterr().err == ""
+
+
+@pytest.mark.parametrize("make", list(D.DEMOS.values()), ids=lambda f: f.__name__)
+def test_static_is_a_scrubbable_animation_leaving_no_figure_open(make, quiet):
+    plt.close("all")
+    html = make().static(max_frames=3).data
+    assert "<img" in html and "anim-slider" in html
+    assert "new Array(3)" in html and html.count("data:image/png;base64") == 3
+    assert re.search(r'value="once"[^>]*\s+checked>', html)  # plays once, then rests on the last frame
+    assert plt.get_fignums() == []
+
+
+def test_static_keeps_every_slider_value_up_to_the_frame_cap(quiet):
+    demo = D.tangent_demo()
+    assert [f["anchor"] for f in demo.frames] == pytest.approx(np.arange(0.0, 10.01, 0.5))
+    assert all(len(make().frames) <= D.MAX_FRAMES for make in D.DEMOS.values())
+    html = demo.static().data
+    assert html.count("data:image/png;base64") == len(demo.frames)
+    assert len(html) < 400_000
+
+
+def test_live_slider_redraws_the_figure(quiet):
+    w = D.tangent_demo().live()
+    assert isinstance(w, widgets.Widget)
+    before = _image(w)
+    assert before.startswith(b"\x89PNG")
+    _find(w, widgets.FloatSlider).value = 6.0
+    assert _image(w) != before
+
+
+def test_live_predict_buttons_step_and_reset(quiet):
+    w = D.predict_demo().live()
+    start = _image(w)
+    step = _find(w, widgets.Button, "Step (predict)")
+    step.click()
+    assert _image(w) != start
+    assert _find(w, widgets.Label).value.startswith("1 /")
+    _find(w, widgets.Button, "Reset").click()
+    assert _image(w) == start  # the drawing is a pure function of the presses
+
+
+def test_live_update_buttons_and_landmark_sliders(quiet):
+    w = D.update_demo().live()
+    images = [_image(w)]
+    _find(w, widgets.Button, "Sense + Update").click()
+    images.append(_image(w))
+    _find(w, widgets.Button, "Predict").click()
+    images.append(_image(w))
+    _find(w, widgets.FloatSlider, "landmark x [m]").value = -1.0
+    images.append(_image(w))
+    assert len(set(images)) == 4
+
+
+def test_live_localizer_toggle_and_run_slider(quiet):
+    w = D.localizer_demo().live()
+    full = _image(w)
+    _find(w, widgets.IntSlider, "step").value = 10
+    early = _image(w)
+    _find(w, widgets.ToggleButton, "Bad init").value = True
+    assert len({full, early, _image(w)}) == 3
+    assert _find(w, widgets.Play).max == D.localizer_frame().scenario.controls.shape[0]
+
+
+def test_demo_mode_comes_from_the_environment(monkeypatch):
+    monkeypatch.delenv(D.DEMO_MODE_ENV, raising=False)
+    assert D.demo_mode() == D.LIVE
+    monkeypatch.setenv(D.DEMO_MODE_ENV, " Static ")
+    assert D.demo_mode() == D.STATIC
+    monkeypatch.setenv(D.DEMO_MODE_ENV, "live")
+    assert D.demo_mode() == D.LIVE
+    monkeypatch.setenv(D.DEMO_MODE_ENV, "slideshow")
+    with pytest.raises(ValueError, match=D.DEMO_MODE_ENV):
+        D.demo_mode()
+
+
+def _tiny_demo():
+    def render(fig, v=1.0):
+        fig.clear()
+        ax = fig.add_subplot()
+        ax.plot([0, 1], [0, v], label="line")
+        ax.set_ylim(0, 3)
+
+    def controls(show):
+        s = widgets.FloatSlider(value=1.0, min=1.0, max=2.0)
+        s.observe(lambda change: show(v=change["new"]), names="value")
+        show(v=s.value)
+        return [s]
+
+    return D.Demo("tiny", render, [{"v": 1.0}, {"v": 2.0}], controls)
+
+
+def test_display_picks_live_widgets_or_the_static_animation(monkeypatch):
+    demo = _tiny_demo()
+    monkeypatch.setenv(D.DEMO_MODE_ENV, "live")
+    live = demo._repr_mimebundle_()
+    assert "application/vnd.jupyter.widget-view+json" in live and "text/html" not in live
+    monkeypatch.delenv(D.DEMO_MODE_ENV)
+    assert "application/vnd.jupyter.widget-view+json" in demo._repr_mimebundle_()
+    monkeypatch.setenv(D.DEMO_MODE_ENV, "static")
+    static = demo._repr_mimebundle_()
+    assert "application/vnd.jupyter.widget-view+json" not in static
+    assert static["text/html"].count("data:image/png;base64") == 2
+    assert plt.get_fignums() == []
