@@ -35,7 +35,9 @@ def chapters(root: Path = REPO) -> list[str]:
     """Assignment names: the ``chNN_slug`` folders of ``solutions/`` holding ``chNN_slug.ipynb``."""
     src = root / "solutions"
     return sorted(
-        p.name for p in src.iterdir() if p.is_dir() and CHAPTER_RE.match(p.name) and (p / f"{p.name}.ipynb").exists()
+        p.name
+        for p in src.iterdir()
+        if p.is_dir() and CHAPTER_RE.match(p.name) and (p / f"{p.name}.ipynb").exists()
     )
 
 
@@ -64,7 +66,9 @@ def generate(names: list[str] | None = None, root: Path = REPO, out: Path | None
         log(f"  release {name}")
         result = api.generate_assignment(name, force=True)
         if not result["success"]:
-            raise ReleaseError(f"nbgrader could not generate {name}:\n{result.get('log', '')}\n{result.get('error', '')}")
+            raise ReleaseError(
+                f"nbgrader could not generate {name}:\n{result.get('log', '')}\n{result.get('error', '')}"
+            )
     return out
 
 
@@ -89,7 +93,11 @@ def out_of_date(names: list[str] | None = None, root: Path = REPO, log=print) ->
     """Chapters whose committed release differs from what nbgrader generates now (nothing written)."""
     names = names or chapters(root)
     fresh = generate(names, root, log=log)
-    stale = [n for n in names if not (root / "lessons" / n).exists() or not _same_tree(fresh / n, root / "lessons" / n)]
+    stale = [
+        n
+        for n in names
+        if not (root / "lessons" / n).exists() or not _same_tree(fresh / n, root / "lessons" / n)
+    ]
     shutil.rmtree(fresh.parent, ignore_errors=True)
     return stale
 

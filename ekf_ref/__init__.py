@@ -26,13 +26,13 @@ from .models import (
     cv_F,
     cv_H,
     cv_Q,
-    range_bearing_h,
-    range_bearing_h_multi,
     range_bearing_H,
+    range_bearing_h,
     range_bearing_H_multi,
+    range_bearing_h_multi,
     range_to,
-    unicycle_f,
     unicycle_F,
+    unicycle_f,
 )
 from .scenario import Scenario, simulate
 

@@ -7,6 +7,8 @@ inside numpy.
 
 from __future__ import annotations
 
+from functools import cache
+
 import numpy as np
 
 #: Relative tolerance for "is this covariance symmetric?".
@@ -15,8 +17,10 @@ SYMMETRY_RTOL = 1e-8
 PSD_RTOL = 1e-10
 
 
-def _shape_text(shape) -> str:
-    return "(" + ", ".join("N" if s is None else str(s) for s in shape) + ("," if len(shape) == 1 else "") + ")"
+def _shape_text(shape, batch: bool = False) -> str:
+    """``(3,)``; ``(n, n)`` where any size will do; ``(N, 3)`` with the leading run axis."""
+    dims = (["N"] if batch else []) + ["n" if s is None else str(s) for s in shape]
+    return "(" + ", ".join(dims) + ("," if len(dims) == 1 else "") + ")"
 
 
 def as_array(name: str, value, shape: tuple, *, batch: bool = False) -> np.ndarray:
@@ -25,21 +29,21 @@ def as_array(name: str, value, shape: tuple, *, batch: bool = False) -> np.ndarr
     With ``batch=True`` one extra leading axis (the Monte Carlo run) is expected.
     """
     if value is None:
-        raise ValueError(f"{name}: expected an array of shape {_shape_text(shape)}, got None")
+        raise ValueError(f"{name}: expected an array of shape {_shape_text(shape, batch)}, got None")
     try:
         arr = np.asarray(value, dtype=float)
     except (TypeError, ValueError):
         raise ValueError(
-            f"{name}: expected numbers in an array of shape {_shape_text(shape)}, "
+            f"{name}: expected numbers in an array of shape {_shape_text(shape, batch)}, "
             f"got {type(value).__name__} {value!r:.60}"
         ) from None
     want = ((None,) if batch else ()) + tuple(shape)
     if arr.ndim != len(want) or any(w is not None and w != s for w, s in zip(want, arr.shape)):
         hint = ""
         if not batch and arr.ndim == 2 and 1 in arr.shape and len(shape) == 1:
-            hint = " (vectors are 1-D here: use x.ravel() instead of a column)"
-        raise ValueError(f"{name}: expected shape {_shape_text(want)}, got {arr.shape}{hint}")
-    if not np.all(np.isfinite(arr)):
+            hint = f" (vectors are 1-D here: use {name}.ravel() instead of a column)"
+        raise ValueError(f"{name}: expected shape {_shape_text(shape, batch)}, got {arr.shape}{hint}")
+    if not np.isfinite(arr).all():
         bad = np.argwhere(~np.isfinite(arr))[0]
         raise ValueError(
             f"{name}: contains a non-finite value ({arr[tuple(bad)]}) at index {tuple(int(i) for i in bad)}"
@@ -60,16 +64,30 @@ def as_matrix(name: str, value, rows: int | None, cols: int | None, *, batch: bo
 def as_covariance(name: str, value, n: int | None = None, *, batch: bool = False) -> np.ndarray:
     """A finite, symmetric, positive semi-definite ``n`` × ``n`` covariance."""
     arr = as_array(name, value, (n, n), batch=batch)
-    scale = max(float(np.max(np.abs(arr))), 1e-300)
-    asym = float(np.max(np.abs(arr - np.swapaxes(arr, -1, -2))))
+    scale = max(float(np.abs(arr).max()), 1e-300)
+    asym = float(np.abs(arr - arr.swapaxes(-1, -2)).max())
     if asym > SYMMETRY_RTOL * scale:
-        raise ValueError(f"{name}: covariance is not symmetric (largest |P - P.T| entry is {asym:.3g})")
-    eig_min = float(np.min(np.linalg.eigvalsh(arr)))
-    if eig_min < -PSD_RTOL * scale:
+        raise ValueError(
+            f"{name}: covariance is not symmetric (largest |{name} - {name}.T| entry is {asym:.3g})"
+        )
+    # Smallest eigenvalue >= -PSD_RTOL·scale  <=>  P + PSD_RTOL·scale·I has a Cholesky factor, which
+    # is much cheaper to try than the eigenvalues on a stack; those are computed only for the message.
+    try:
+        np.linalg.cholesky(arr + (PSD_RTOL * scale) * identity(arr.shape[-1]))
+    except np.linalg.LinAlgError:
+        eig_min = float(np.linalg.eigvalsh(arr).min())
         raise ValueError(
             f"{name}: covariance is not positive semi-definite (smallest eigenvalue {eig_min:.3g})"
-        )
+        ) from None
     return arr
+
+
+@cache
+def identity(n: int) -> np.ndarray:
+    """The read-only n × n identity, built once: ``np.eye`` costs a microsecond per call."""
+    eye = np.eye(n)
+    eye.setflags(write=False)
+    return eye
 
 
 def as_landmark(name: str, value) -> np.ndarray:

@@ -27,7 +27,9 @@ def _quadratic_form(v, C, v_name, C_name):
         raise ValueError(f"{v_name}: expected a vector (..., m), got a scalar")
     m = v.shape[-1]
     if C.shape != v.shape + (m,):
-        raise ValueError(f"{C_name}: expected shape {v.shape + (m,)} to match {v_name} {v.shape}, got {C.shape}")
+        raise ValueError(
+            f"{C_name}: expected shape {v.shape + (m,)} to match {v_name} {v.shape}, got {C.shape}"
+        )
     if not (np.all(np.isfinite(v)) and np.all(np.isfinite(C))):
         raise ValueError(f"{v_name}, {C_name}: contain a non-finite value")
     try:

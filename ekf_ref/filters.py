@@ -8,11 +8,12 @@ accept stacks, as every model in :mod:`ekf_ref.models` does.
 
 from __future__ import annotations
 
-from typing import Callable, NamedTuple
+from collections.abc import Callable
+from typing import NamedTuple
 
 import numpy as np
 
-from ._validate import as_array, as_covariance, as_matrix, as_vector
+from ._validate import as_array, as_covariance, as_matrix, as_vector, identity
 from .angles import wrap_angle
 
 
@@ -60,25 +61,24 @@ def _symmetrize(P):
     return 0.5 * (P + _T(P))
 
 
-def _solve_spd(S, B):
-    """``S⁻¹ B`` for a stack of small symmetric positive definite ``S``; closed forms for m ≤ 2.
+#: Signs that turn ``[[d, b], [c, a]]`` into the adjugate ``[[d, -b], [-c, a]]`` of ``[[a, b], [c, d]]``.
+_ADJUGATE_SIGNS = np.array([[1.0, -1.0], [-1.0, 1.0]])
+
+
+def _gain(PHt, S):
+    """``K = P Hᵀ S⁻¹`` for a (stack of) small symmetric positive definite ``S``; closed forms for m ≤ 2.
 
     numpy's per-call overhead dominates on 1×1 and 2×2 systems, so the explicit inverse (exact in
-    these sizes) is several times faster than ``np.linalg.solve`` there.
+    these sizes) is several times faster than ``np.linalg.solve`` there; larger ones are solved.
     """
     m = S.shape[-1]
     if m == 1:
-        return B / S
+        return PHt / S
     if m == 2:
-        a, b, c, d = S[..., 0, 0], S[..., 0, 1], S[..., 1, 0], S[..., 1, 1]
-        det = a * d - b * c
-        inv = np.empty_like(S)
-        inv[..., 0, 0] = d
-        inv[..., 0, 1] = -b
-        inv[..., 1, 0] = -c
-        inv[..., 1, 1] = a
-        return (inv / det[..., None, None]) @ B
-    return np.linalg.solve(S, B)
+        det = S[..., 0, 0] * S[..., 1, 1] - S[..., 0, 1] * S[..., 1, 0]
+        swapped = _T(S[..., ::-1, ::-1])  # [[d, b], [c, a]]
+        return PHt @ (swapped * (_ADJUGATE_SIGNS / det[..., None, None]))
+    return _T(np.linalg.solve(S, _T(PHt)))
 
 
 def _predict_cov(F, P, Q):
@@ -89,9 +89,9 @@ def _update_core(x, P, y, H, R) -> Update:
     """Kalman update given the innovation ``y`` and the (Jacobian) matrix ``H``; Joseph form."""
     PHt = P @ _T(H)
     S = H @ PHt + R
-    K = _T(_solve_spd(S, _T(PHt)))  # K = P Hᵀ S⁻¹, by solving: S is symmetric
+    K = _gain(PHt, S)
     x_new = x + (K @ y[..., None])[..., 0]
-    A = np.eye(P.shape[-1]) - K @ H
+    A = identity(P.shape[-1]) - K @ H
     P_new = _symmetrize(A @ P @ _T(A) + K @ R @ _T(K))
     return Update(x_new, P_new, y, S, K)
 
@@ -106,13 +106,17 @@ def _check_gaussian(x, P, n_name="x", batch=False):
 
 def _check_model_output(name, value, shape):
     """Model functions are the caller's: say which one returned what."""
+    if value is None:  # the classic: a model function that forgot its return
+        raise ValueError(f"{name}: returned None, expected an array of shape {shape}")
     try:
         arr = np.asarray(value, dtype=float)
     except (TypeError, ValueError):
-        raise ValueError(f"{name}: returned {type(value).__name__}, expected an array of shape {shape}") from None
+        raise ValueError(
+            f"{name}: returned {type(value).__name__}, expected an array of shape {shape}"
+        ) from None
     if arr.shape != shape:
         raise ValueError(f"{name}: returned shape {arr.shape}, expected {shape}")
-    if not np.all(np.isfinite(arr)):
+    if not np.isfinite(arr).all():
         raise ValueError(f"{name}: returned a non-finite value")
     return arr
 
@@ -173,7 +177,15 @@ def ekf_predict(x, P, u, Q, f: Callable, F_jac: Callable, *, validate: bool = Tr
 
 
 def ekf_update(
-    x, P, z, R, h: Callable, H_jac: Callable, residual: Callable = range_bearing_residual, *, validate: bool = True
+    x,
+    P,
+    z,
+    R,
+    h: Callable,
+    H_jac: Callable,
+    residual: Callable = range_bearing_residual,
+    *,
+    validate: bool = True,
 ) -> Update:
     """EKF update: predict the measurement with the true ``h``, weigh it with the Jacobian ``H``.
 
@@ -185,6 +197,12 @@ def ekf_update(
     """
     if validate:
         x, P = _check_gaussian(x, P)
+    return _ekf_update(x, P, z, R, h, H_jac, residual, validate)
+
+
+def _ekf_update(x, P, z, R, h, H_jac, residual, validate) -> Update:
+    """:func:`ekf_update` for a prior already checked (or trusted); checks z, R and the models."""
+    if validate:
         z = as_vector("z", z)
         R = as_covariance("R", R, z.shape[0])
     m, n = z.shape[-1], x.shape[-1]
@@ -220,7 +238,8 @@ def ekf_step(
     pred = ekf_predict(x, P, u, Q, f, F_jac, validate=validate)
     if z is None:
         return Update(pred.x, pred.P, None, None, None)
-    return ekf_update(pred.x, pred.P, z, R, h, H_jac, residual, validate=validate)
+    # the prior is ekf_predict's own output, from checked inputs: no need to check it again
+    return _ekf_update(pred.x, pred.P, z, R, h, H_jac, residual, validate)
 
 
 # --- batched (leading axis = Monte Carlo run) ------------------------------------------------------
@@ -272,6 +291,12 @@ def ekf_update_batch(
     """
     if validate:
         x, P = _check_gaussian(x, P, batch=True)
+    return _ekf_update_batch(x, P, z, R, h, H_jac, residual, mask, validate)
+
+
+def _ekf_update_batch(x, P, z, R, h, H_jac, residual, mask, validate) -> Update:
+    """:func:`ekf_update_batch` for a prior already checked (or trusted); checks z, R and the models."""
+    if validate:
         z = as_array("z", z, (None,), batch=True)
         if z.shape[0] != x.shape[0]:
             raise ValueError(f"z: expected {x.shape[0]} runs like x, got {z.shape[0]}")
@@ -321,7 +346,7 @@ def ekf_step_batch(
     pred = ekf_predict_batch(x, P, u, Q, f, F_jac, validate=validate)
     if z is None:
         return Update(pred.x, pred.P, None, None, None)
-    return ekf_update_batch(pred.x, pred.P, z, R, h, H_jac, residual, mask, validate=validate)
+    return _ekf_update_batch(pred.x, pred.P, z, R, h, H_jac, residual, mask, validate)
 
 
 __all__ = [

@@ -9,7 +9,7 @@ import numpy as np
 from .angles import wrap_angle
 from .consistency import nees, nis
 from .filters import ekf_predict_batch, ekf_update_batch
-from .models import range_bearing_H, range_bearing_h, unicycle_f, unicycle_F
+from .models import range_bearing_H, range_bearing_h, unicycle_F, unicycle_f
 from .scenario import Scenario
 
 

@@ -58,7 +58,8 @@ def unicycle_F(x, u):
     th = x[..., 2]
     v = u[..., 0]
     lead = np.broadcast_shapes(x.shape[:-1], u.shape[:-1])
-    F = np.broadcast_to(np.eye(3), lead + (3, 3)).copy()
+    F = np.zeros(lead + (3, 3))
+    F[..., 0, 0] = F[..., 1, 1] = F[..., 2, 2] = 1.0
     F[..., 0, 2] = -v * np.sin(th)
     F[..., 1, 2] = v * np.cos(th)
     return F
@@ -73,7 +74,7 @@ def _offsets(x, landmark):
     dx = lm[0] - x[..., 0]
     dy = lm[1] - x[..., 1]
     r2 = dx * dx + dy * dy
-    if np.any(r2 < MIN_RANGE**2):
+    if (r2 < MIN_RANGE**2).any():
         raise ValueError(
             f"landmark: lies on top of the robot (range 0 at landmark {tuple(lm.tolist())}), "
             "so the bearing is undefined"

@@ -9,7 +9,7 @@ evaluated at the wrong state, or the whole matrix transposed.
 
 from __future__ import annotations
 
-from typing import Callable, Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
@@ -40,13 +40,18 @@ def _ratio_diagnosis(yours: np.ndarray, fd: np.ndarray) -> str:
     if np.all(np.abs(yours[nonzero]) <= ZERO):
         return "you have 0 but it is not zero — a missing term?"
     if np.ptp(yours) <= ZERO and np.ptp(fd) > 10 * ATOL:
-        return "yours is the same at every point — computed from a global instead of the function's arguments?"
+        return (
+            "yours is the same at every point — computed from a global instead of the function's arguments?"
+        )
     ratio = yours[nonzero] / fd[nonzero]
     r = float(np.median(ratio))
     if np.all(np.abs(ratio - r) <= 1e-3 * max(1.0, abs(r))):
         if abs(r + 1) < 1e-3:
             return "sign error?"
-        for factor, text in ((180 / np.pi, "degrees instead of radians?"), (np.pi / 180, "radians converted to degrees?")):
+        for factor, text in (
+            (180 / np.pi, "degrees instead of radians?"),
+            (np.pi / 180, "radians converted to degrees?"),
+        ):
             if abs(abs(r) - factor) < 1e-3 * factor:
                 return text
         return f"off by a constant factor {r:.3g} — a dropped or extra chain-rule term?"
@@ -83,16 +88,21 @@ def check_jacobian(
         fds.append(fd)
     yours, fds = np.array(yours), np.array(fds)
     ok = _close(yours, fds)
-    where = f"checked at {len(points)} points" + (f", random ones from seed {seed}" if seed is not None else "")
+    where = f"checked at {len(points)} points" + (
+        f", random ones from seed {seed}" if seed is not None else ""
+    )
     if ok.all():
         print(f"✓ {name} matches finite differences in all {m * n} entries ({where})")
         return
 
     if m == n and np.all(_close(yours, np.swapaxes(fds, 1, 2))):
-        raise CheckFailed(f"{name} is transposed: rows are outputs ({', '.join(out_names)}), columns are inputs")
+        raise CheckFailed(
+            f"{name} is transposed: rows are outputs ({', '.join(out_names)}), columns are inputs"
+        )
     for text, alt in (alternatives or {}).items():
+        alt_points = [alt(a) for a in points]
         alt_fd = np.array(
-            [ekf_ref.fd_jacobian(lambda s, rest=alt(a)[1:]: model(s, *rest), alt(a)[0]) for a in points]
+            [ekf_ref.fd_jacobian(lambda s, rest=a[1:]: model(s, *rest), a[0]) for a in alt_points]
         )
         if np.all(_close(yours, alt_fd)):
             raise CheckFailed(f"{name} is evaluated {text}")
@@ -137,7 +147,9 @@ def random_measurement_points(rng: np.random.Generator, n: int = N_RANDOM) -> li
     return out
 
 
-def check_range_bearing_H(candidate: Callable, *, seed: int | None = None, name: str = "range_bearing_H") -> None:
+def check_range_bearing_H(
+    candidate: Callable, *, seed: int | None = None, name: str = "range_bearing_H"
+) -> None:
     """Check a learner's ``range_bearing_H(x, landmark)`` at the lesson's pose and random poses."""
     seed = VISIBLE_SEED if seed is None else seed
     points = [(LESSON_POSE.copy(), LESSON_LANDMARK.copy())]
@@ -162,7 +174,9 @@ def check_range_bearing_H(candidate: Callable, *, seed: int | None = None, name:
         yours = np.array([as_result(call(candidate, *p, name=name), (2, 3), name) for p in points])
         fds = np.array([ekf_ref.range_bearing_H(*p) for p in points])
         flipped = np.array([[True, True, False], [True, True, False]])
-        if np.all(_close(yours[:, flipped], -fds[:, flipped])) and np.all(_close(yours[:, ~flipped], fds[:, ~flipped])):
+        if np.all(_close(yours[:, flipped], -fds[:, flipped])) and np.all(
+            _close(yours[:, ~flipped], fds[:, ~flipped])
+        ):
             msg += "\nAll four position entries are flipped: dx and dy are landmark minus robot (xL − x, yL − y)."
         raise CheckFailed(msg) from None
 

@@ -3,7 +3,7 @@ update and the full range-bearing update."""
 
 from __future__ import annotations
 
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 
@@ -33,7 +33,9 @@ def _test_functions(rng: np.random.Generator):
     return fun, jac
 
 
-def check_forward_jacobian(candidate: Callable, *, seed: int | None = None, name: str = "forward_jacobian") -> None:
+def check_forward_jacobian(
+    candidate: Callable, *, seed: int | None = None, name: str = "forward_jacobian"
+) -> None:
     """A learner's ``forward_jacobian(fun, x, eps)``: the lesson's r(2.001) check, then random functions."""
     seed = VISIBLE_SEED if seed is None else seed
     lm = LESSON_LANDMARK
@@ -46,7 +48,8 @@ def check_forward_jacobian(candidate: Callable, *, seed: int | None = None, name
     if abs(J[0, 0] - expected) > 1e-6:
         raise CheckFailed(
             f"{name}: ∂r/∂x at the lesson's pose with ε = 0.001 is {fmt(J[0, 0])}, expected {fmt(expected)} "
-            f"= (r(2.001) − r(2)) / 0.001" + (" — did you divide by 2ε?" if abs(J[0, 0] * 2 - expected) < 1e-4 else "")
+            f"= (r(2.001) − r(2)) / 0.001"
+            + (" — did you divide by 2ε?" if abs(J[0, 0] * 2 - expected) < 1e-4 else "")
         )
     rng = np.random.default_rng(seed)
     for trial in range(8):
@@ -57,7 +60,11 @@ def check_forward_jacobian(candidate: Callable, *, seed: int | None = None, name
         bad = np.abs(got - jac(x)) > FD_TOL_PER_EPS * eps + 1e-6
         if bad.any():
             i, j = np.argwhere(bad)[0]
-            hint = " — rows must be outputs and columns inputs" if np.allclose(got, jac(x)[:, ::-1], atol=1e-2) else ""
+            hint = (
+                " — rows must be outputs and columns inputs"
+                if np.allclose(got, jac(x)[:, ::-1], atol=1e-2)
+                else ""
+            )
             raise CheckFailed(
                 f"{name}: on a test function at x = {np.round(x, 3).tolist()} with ε = {eps:.1e}, entry [{i}, {j}] is "
                 f"{fmt(got[i, j])}, the true slope is {fmt(jac(x)[i, j])}{hint} (seed {seed}, trial {trial})"
@@ -72,7 +79,9 @@ def _scalar_reference(x, P, z, z_pred, H, R):
     return x + K * y, (1 - K * H) * P, K
 
 
-def check_scalar_update(candidate: Callable, *, seed: int | None = None, name: str = "scalar_ekf_update") -> None:
+def check_scalar_update(
+    candidate: Callable, *, seed: int | None = None, name: str = "scalar_ekf_update"
+) -> None:
     """A learner's ``scalar_ekf_update(x, P, z, z_pred, H, R) -> (x_new, P_new, K)`` for a bearing."""
     seed = VISIBLE_SEED if seed is None else seed
     lesson_pred = float(np.arctan2(4, 3) - 0.3)
@@ -98,8 +107,12 @@ def check_scalar_update(candidate: Callable, *, seed: int | None = None, name: s
     for label, args in cases:
         out = call(candidate, *args, name=name)
         if not isinstance(out, (tuple, list)) or len(out) != 3:
-            raise CheckFailed(f"{name} must return three numbers (x_new, P_new, K), got {type(out).__name__} {out!r:.80}")
-        got = [float(as_result(v, (), f"{name} (item {i} of the result)", "number")) for i, v in enumerate(out)]
+            raise CheckFailed(
+                f"{name} must return three numbers (x_new, P_new, K), got {type(out).__name__} {out!r:.80}"
+            )
+        got = [
+            float(as_result(v, (), f"{name} (item {i} of the result)", "number")) for i, v in enumerate(out)
+        ]
         want = _scalar_reference(*args)
         for what, g, w in zip(("x_new", "P_new", "K"), got, want):
             if abs(g - w) > 1e-6 * max(1, abs(w)):
@@ -115,7 +128,9 @@ def check_scalar_update(candidate: Callable, *, seed: int | None = None, name: s
                 raise CheckFailed(
                     f"{name}{tuple(round(a, 4) for a in args)} on {label}: {what} is {fmt(g)}, expected {fmt(w)}{hint}"
                 )
-    print(f"✓ {name} reproduces K = −0.8, correction +0.102, P = 0.008 and {len(cases) - 1} more cases (seed {seed})")
+    print(
+        f"✓ {name} reproduces K = −0.8, correction +0.102, P = 0.008 and {len(cases) - 1} more cases (seed {seed})"
+    )
 
 
 def check_ekf_update(candidate: Callable, *, seed: int | None = None, name: str = "ekf_update") -> None:
@@ -156,10 +171,14 @@ def check_ekf_update(candidate: Callable, *, seed: int | None = None, name: str 
                 f"{name} at {where}: x_new = {np.round(x_new, 4).tolist()}, expected {np.round(ref.x, 4).tolist()}{hint}"
             )
         if not np.allclose(P_new, P_new.T, atol=1e-9):
-            raise CheckFailed(f"{name} at {where}: P_new is not symmetric (use the Joseph form, or symmetrize)")
+            raise CheckFailed(
+                f"{name} at {where}: P_new is not symmetric (use the Joseph form, or symmetrize)"
+            )
         if not np.allclose(P_new, ref.P, atol=1e-6):
             raise CheckFailed(
                 f"{name} at {where}: P_new differs from the expected posterior by up to "
                 f"{np.max(np.abs(P_new - ref.P)):.3g} — check S = H P Hᵀ + R and K = P Hᵀ S⁻¹"
             )
-    print(f"✓ {name} matches the reference update at {len(points)} cases, incl. bearings near ±π (seed {seed})")
+    print(
+        f"✓ {name} matches the reference update at {len(points)} cases, incl. bearings near ±π (seed {seed})"
+    )

@@ -77,7 +77,9 @@ def test_chi2_bounds_of_an_average_scale_the_pooled_quantiles(dof, n):
 
 def test_chi2_bounds_default_level_is_95_percent_two_sided():
     assert CONFIDENCE == 0.95
-    np.testing.assert_allclose(chi2_bounds(3, 10, confidence=0.99), np.array(stats.chi2.ppf([0.005, 0.995], 30)) / 10)
+    np.testing.assert_allclose(
+        chi2_bounds(3, 10, confidence=0.99), np.array(stats.chi2.ppf([0.005, 0.995], 30)) / 10
+    )
 
 
 def test_chi2_bounds_narrow_around_the_dof_as_samples_grow():

@@ -16,13 +16,22 @@ from ekf_ref import (
     ekf_update_batch,
     kf_predict,
     kf_update,
-    range_bearing_h,
     range_bearing_H,
+    range_bearing_h,
     range_bearing_residual,
     subtract_residual,
-    unicycle_f,
     unicycle_F,
+    unicycle_f,
 )
+
+
+def _h(lm):
+    return lambda s: range_bearing_h(s, lm)
+
+
+def _H(lm):
+    return lambda s: range_bearing_H(s, lm)
+
 
 # --- an independent textbook Kalman filter (explicit inverse, simple covariance form) -------------
 
@@ -168,14 +177,6 @@ def test_ekf_update_wraps_the_bearing_innovation_by_default():
 # --- step = predict + update ------------------------------------------------------------------------
 
 
-def _h(lm):
-    return lambda s: range_bearing_h(s, lm)
-
-
-def _H(lm):
-    return lambda s: range_bearing_H(s, lm)
-
-
 LM = np.array([5.0, 5.0])
 X0 = np.array([2.0, 1.0, 0.3])
 P0 = np.diag([0.04, 0.04, 0.01])
@@ -189,7 +190,7 @@ def test_ekf_step_equals_predict_then_update():
     step = ekf_step(X0, P0, U, Z, Q, R, unicycle_f, _h(LM), unicycle_F, _H(LM))
     pred = ekf_predict(X0, P0, U, Q, unicycle_f, unicycle_F)
     up = ekf_update(pred.x, pred.P, Z, R, _h(LM), _H(LM))
-    for a, b in zip(step, up):
+    for a, b in zip(step, up, strict=True):
         np.testing.assert_array_equal(a, b)
 
 
@@ -205,7 +206,7 @@ def test_ekf_step_without_a_measurement_returns_the_prediction():
 def test_ekf_step_validate_false_gives_the_same_numbers():
     checked = ekf_step(X0, P0, U, Z, Q, R, unicycle_f, _h(LM), unicycle_F, _H(LM))
     unchecked = ekf_step(X0, P0, U, Z, Q, R, unicycle_f, _h(LM), unicycle_F, _H(LM), validate=False)
-    for a, b in zip(checked, unchecked):
+    for a, b in zip(checked, unchecked, strict=True):
         np.testing.assert_array_equal(a, b)
 
 
@@ -223,7 +224,9 @@ N_RUNS = 25
 
 def _batch_inputs(seed):
     rng = np.random.default_rng(seed)
-    x = np.column_stack([rng.uniform(-3, 3, N_RUNS), rng.uniform(-3, 3, N_RUNS), rng.uniform(-np.pi, np.pi, N_RUNS)])
+    x = np.column_stack(
+        [rng.uniform(-3, 3, N_RUNS), rng.uniform(-3, 3, N_RUNS), rng.uniform(-np.pi, np.pi, N_RUNS)]
+    )
     A = rng.normal(size=(N_RUNS, 3, 3)) * 0.2
     P = A @ A.transpose(0, 2, 1) + 0.01 * np.eye(3)
     u = np.column_stack([rng.uniform(0, 1, N_RUNS), rng.uniform(-0.3, 0.3, N_RUNS)])

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from ekf_ref import fd_jacobian, range_bearing_h, range_bearing_H, unicycle_f, unicycle_F, wrap_angle
+from ekf_ref import fd_jacobian, range_bearing_H, range_bearing_h, unicycle_F, unicycle_f, wrap_angle
 from ekf_ref.jacobian import FD_EPS
 
 N_RANDOM = 300
@@ -23,7 +23,9 @@ def _landmark_at(pose, distance, bearing):
 
 def test_unicycle_F_matches_fd_at_random_poses_and_controls():
     rng = np.random.default_rng(101)
-    for x, v, w in zip(_random_poses(rng, N_RANDOM), rng.uniform(-3, 3, N_RANDOM), rng.uniform(-1, 1, N_RANDOM)):
+    for x, v, w in zip(
+        _random_poses(rng, N_RANDOM), rng.uniform(-3, 3, N_RANDOM), rng.uniform(-1, 1, N_RANDOM), strict=True
+    ):
         u = np.array([v, w])
         fd = fd_jacobian(lambda s, u=u: unicycle_f(s, u), x)
         np.testing.assert_allclose(unicycle_F(x, u), fd, atol=FD_ATOL)

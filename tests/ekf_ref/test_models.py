@@ -9,13 +9,13 @@ from ekf_ref import (
     cv_H,
     cv_Q,
     fd_jacobian,
-    range_bearing_h,
-    range_bearing_h_multi,
     range_bearing_H,
+    range_bearing_h,
     range_bearing_H_multi,
+    range_bearing_h_multi,
     range_to,
-    unicycle_f,
     unicycle_F,
+    unicycle_f,
 )
 
 # --- chapter 0: the range table, landmark at the origin, robot on the line y = 3 ------------------
