@@ -1,0 +1,214 @@
+"""Checks of chapter 0's warm-up: the range to a beacon at the origin and the table's slope column.
+
+``range_to(x, y)`` is the straight-line distance from ``(x, y)`` to the origin; it must work on
+single numbers and, element by element, on numpy arrays. ``slope_column(xs, y)`` is the change in
+range per metre of ``x`` between consecutive rows of the table: for positions ``xs`` (1-D,
+increasing) along the line at height ``y`` it returns the ``len(xs) - 1`` values
+``(r(xs[i+1]) - r(xs[i])) / (xs[i+1] - xs[i])``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+
+import ekf_ref
+
+from .common import VISIBLE_SEED, CheckFailed, as_result, call
+from .common import grading_seed as grading_seed  # hidden cells call _fresh.grading_seed()
+
+#: The lesson's table: the robot on the line y = 3, the beacon at the origin.
+TABLE_Y = 3.0
+TABLE_XS = (0.0, 1.0, 2.0, 3.0, 10.0)
+#: Distances are compared to 1e-9 relative: any formula that is right is right to rounding error,
+#: and every mistake diagnosed below is off by centimetres or more at the probed points.
+RTOL = 1e-9
+ATOL = 1e-9
+
+
+def _close(a, b) -> bool:
+    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    return a.shape == b.shape and bool(np.all(np.abs(a - b) <= ATOL + RTOL * np.abs(b)))
+
+
+def _fmt_arr(a) -> str:
+    a = np.asarray(a, dtype=float)
+    if a.ndim == 0:
+        return f"{float(a):.4f}"
+    return np.array2string(a, precision=4, separator=", ", suppress_small=True)
+
+
+# --- range_to ---------------------------------------------------------------------------------------
+
+
+def _range_alternatives(x, y) -> dict[str, np.ndarray]:
+    """Wrong formulas a learner might write, each with what to say about it."""
+    x, y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
+    with np.errstate(all="ignore"):
+        return {
+            "this is x² + y², the squared distance: take its square root (np.sqrt or np.hypot)": x**2 + y**2,
+            "this is |x| + |y|, the distance walking along the grid; the straight line is √(x² + y²) "
+            "(np.hypot(x, y))": np.abs(x) + np.abs(y),
+            "this is x² + y^1.41: in `x**2 + y**2**0.5` Python reads `y**(2**0.5)`, and only y is raised; "
+            "write `(x**2 + y**2) ** 0.5` or np.hypot(x, y)": x**2 + np.abs(y) ** np.sqrt(2.0),
+            "this is (x² + y²) / 2: `** 1/2` means `(** 1) / 2`; write `** 0.5` or np.sqrt": (x**2 + y**2)
+            / 2,
+            "this is x + y: the distance squares each offset, √(x² + y²)": x + y,
+            "this is √(x + y): square each offset before adding, √(x² + y²)": np.sqrt(x + y),
+            "this is |x|: the y argument is ignored": np.abs(x),
+            "this is |y|: the x argument is ignored": np.abs(y),
+            "this is √|x² − y²|: the squares are added, not subtracted": np.sqrt(np.abs(x**2 - y**2)),
+            "this is the right distance rounded: return it unrounded (round only when printing)": np.round(
+                np.hypot(x, y), 2
+            ),
+        }
+
+
+def _range_hint(seen) -> str:
+    """The wrong formula that explains every answer seen, if one does: ``seen`` is (x, y, got) triples."""
+    for k, text in enumerate(_range_alternatives(0.0, 1.0)):
+        alts = [list(_range_alternatives(x, y).values())[k] for x, y, _ in seen]
+        if all(np.all(np.isfinite(a)) and _close(g, a) for a, (_, _, g) in zip(alts, seen, strict=True)):
+            return f" — {text}"
+    return ""
+
+
+def _range_answer(candidate, name, x, y, label):
+    shape = np.shape(ekf_ref.range_to(x, y))
+    try:
+        out = call(candidate, x, y, name=name)
+    except CheckFailed as exc:
+        if shape != ():
+            raise CheckFailed(
+                f"{exc} — it has to work on whole numpy arrays too ({label}): use np.sqrt or np.hypot "
+                "(math.sqrt and math.hypot take single numbers only) and no `if` or `for` on the inputs"
+            ) from None
+        raise
+    return as_result(out, shape, name, "number" if shape == () else "array")
+
+
+def check_range_to(candidate: Callable, *, seed: int | None = None, name: str = "range_to") -> None:
+    """A learner's ``range_to(x, y)``: the lesson's table, random numbers, then numpy arrays."""
+    seed = VISIBLE_SEED if seed is None else seed
+    rng = np.random.default_rng(seed)
+    cases = [(x, TABLE_Y, "a row of the lesson's table") for x in TABLE_XS]
+    for _ in range(10):
+        x, y = (float(v) for v in rng.uniform(-20, 20, 2))
+        cases.append((x, y, f"random numbers (seed {seed})"))
+    xs = rng.uniform(-20, 20, 7)
+    gx, gy = np.meshgrid(rng.uniform(-5, 5, 5), rng.uniform(-5, 5, 4))
+    cases += [
+        (xs, TABLE_Y, "an array of x positions with y = 3"),
+        (xs, rng.uniform(-20, 20, 7), "arrays of x and y"),
+        (gx, gy, "a 4 × 5 grid from np.meshgrid"),
+    ]
+    wrong = None
+    seen = []
+    for x, y, label in cases:
+        try:
+            got = _range_answer(candidate, name, x, y, label)
+        except CheckFailed:
+            if wrong is None:
+                raise
+            break  # a wrong answer came first: report it, diagnosed from the answers so far
+        seen.append((x, y, got))
+        if wrong is None and not _close(got, ekf_ref.range_to(x, y)):
+            wrong = (x, y, got, label)
+    if wrong is not None:
+        x, y, got, label = wrong
+        raise CheckFailed(
+            f"{name}({_fmt_arr(x)}, {_fmt_arr(y)}) on {label} returned {_fmt_arr(got)}, expected "
+            f"{_fmt_arr(ekf_ref.range_to(x, y))}{_range_hint(seen)}"
+        )
+    print(
+        f"✓ {name} gives the table's 3.00, 3.16, 3.61, 4.24, 10.44 and works on numbers and arrays "
+        f"(seed {seed})"
+    )
+
+
+# --- slope_column -----------------------------------------------------------------------------------
+
+
+def reference_slope_column(xs, y) -> np.ndarray:
+    """``(r(xs[i+1]) - r(xs[i])) / (xs[i+1] - xs[i])`` for consecutive positions: (n - 1,)."""
+    xs = np.asarray(xs, dtype=float)
+    return np.diff(ekf_ref.range_to(xs, y)) / np.diff(xs)
+
+
+def _slope_alternatives(xs, y) -> dict[str, np.ndarray]:
+    r = ekf_ref.range_to(xs, y)
+    steps = np.diff(xs)
+    right = np.diff(r) / steps
+    return {
+        "these are the changes in range, not divided by the steps xs[i+1] − xs[i]: the column is per "
+        "metre of x, and these steps are not all 1 m": np.diff(r),
+        "the sign is flipped: each value is the later row minus the earlier one, r(xs[i+1]) − "
+        "r(xs[i])": -right,
+        "these are the changes of x² + y², the squared distance: is your range missing its square "
+        "root?": np.diff(xs**2 + y**2) / steps,
+        "each step is divided by the first step only: the steps between rows differ, divide each change by "
+        "its own step": np.diff(r) / steps[0],
+        "these are the local slopes x / r at the later rows; the column asks for the change between "
+        "consecutive rows (the local slope is chapter 3's subject)": xs[1:] / r[1:],
+        "these are the local slopes x / r at the earlier rows; the column asks for the change between "
+        "consecutive rows (the local slope is chapter 3's subject)": xs[:-1] / r[:-1],
+        "these are the right values rounded: return them unrounded": np.round(right, 2),
+    }
+
+
+def _check_slope_case(candidate, name, xs, y, label):
+    n = xs.shape[0]
+    out = call(candidate, xs.copy(), y, name=name)
+    if out is not None and not isinstance(out, (str, bytes, dict, set)):
+        try:
+            shape = np.shape(out)
+        except (TypeError, ValueError):
+            shape = None
+        if shape == (n,):
+            raise CheckFailed(
+                f"{name} returned {n} values for {n} positions, expected {n - 1}: there is one change per "
+                "pair of consecutive rows (no value for the first row — leave it out rather than "
+                "padding with "
+                "0 or NaN)"
+            )
+        if shape == (n - 2,) and n > 2:
+            raise CheckFailed(
+                f"{name} returned {n - 2} values for {n} positions, expected {n - 1}: an off-by-one in "
+                "the loop? "
+                f"Pairs run from (xs[0], xs[1]) to (xs[{n - 2}], xs[{n - 1}])"
+            )
+    got = as_result(out, (n - 1,), name, "array")
+    expected = reference_slope_column(xs, y)
+    if not _close(got, expected):
+        hint = ""
+        for text, alt in _slope_alternatives(xs, y).items():
+            if _close(got, alt):
+                hint = f" — {text}"
+                break
+        raise CheckFailed(
+            f"{name}(xs = {_fmt_arr(xs)}, y = {y:.4g}) on {label} returned {_fmt_arr(got)}, expected "
+            f"{_fmt_arr(expected)}{hint}"
+        )
+
+
+def random_rows(rng: np.random.Generator) -> tuple[np.ndarray, float]:
+    """Increasing positions with uneven steps (0.2 to 2.5 m) and a random height y ≠ 0."""
+    n = int(rng.integers(3, 9))
+    xs = rng.uniform(-10, 5) + np.concatenate([[0.0], np.cumsum(rng.uniform(0.2, 2.5, n - 1))])
+    y = float(rng.choice([-1.0, 1.0]) * rng.uniform(0.5, 6.0))
+    return xs, y
+
+
+def check_slope_column(candidate: Callable, *, seed: int | None = None, name: str = "slope_column") -> None:
+    """A learner's ``slope_column(xs, y)``: the lesson's rows x = 0, 1, 2, 3, then uneven random rows."""
+    seed = VISIBLE_SEED if seed is None else seed
+    _check_slope_case(candidate, name, np.array([0.0, 1.0, 2.0, 3.0]), TABLE_Y, "the lesson's table")
+    rng = np.random.default_rng(seed)
+    for _ in range(10):
+        xs, y = random_rows(rng)
+        _check_slope_case(candidate, name, xs, y, f"random uneven rows (seed {seed})")
+    print(
+        f"✓ {name} gives the table's +0.162, +0.443, +0.637 per metre and 10 uneven random tables "
+        f"(seed {seed})"
+    )

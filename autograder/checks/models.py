@@ -1,0 +1,341 @@
+"""Checks of chapter 2's nonlinear models: the unicycle motion ``unicycle_f(x, u)`` and the
+range-bearing measurement ``range_bearing_h(x, landmark)``, against :mod:`ekf_ref.models`.
+
+A wrong answer is compared with the usual variants of the formula, and the feedback names the one it
+matches at every probed point: turning before driving, cos and sin swapped, degrees, a heading or a
+bearing left unwrapped, ``arctan`` where ``atan2`` is needed (landmarks are probed in all four
+quadrants around the robot), a bearing measured from east instead of from the robot's heading,
+offsets taken robot-minus-landmark, ...
+"""
+
+from __future__ import annotations
+
+import itertools
+from collections.abc import Callable
+
+import numpy as np
+
+import ekf_ref
+
+from .common import VISIBLE_SEED, CheckFailed, as_result, call
+from .common import grading_seed as grading_seed  # hidden cells call _fresh.grading_seed()
+
+#: Positions and ranges must agree to this (metres); angles to ANGLE_TOL (radians) after wrapping
+#: the difference. Right formulas agree to ~1e-15; every diagnosed variant is off by > 1e-3.
+ATOL = 1e-9
+ANGLE_TOL = 1e-9
+#: Angles returned must lie in (-π, π]; this much slack absorbs rounding at the ends.
+WRAP_SLACK = 1e-9
+
+# The lesson's worked examples: a drive at 30°, and a sighting of the landmark at (5, 5).
+LESSON_MOTION = (np.array([2.0, 1.0, np.deg2rad(30.0)]), np.array([1.0, 0.0]))
+LESSON_TURN = (np.array([2.0, 1.0, np.deg2rad(30.0)]), np.array([1.0, np.deg2rad(20.0)]))
+LESSON_POSE = np.array([2.0, 1.0, 0.3])
+LESSON_LANDMARK = np.array([5.0, 5.0])
+
+
+def _wrap(a):
+    return ekf_ref.wrap_angle(np.asarray(a, dtype=float))
+
+
+def _in_range(a) -> bool:
+    a = np.asarray(a, dtype=float)
+    return bool(np.all((a > -np.pi - WRAP_SLACK) & (a <= np.pi + WRAP_SLACK)))
+
+
+def _same_angle(a, b) -> bool:
+    return bool(np.all(np.abs(_wrap(np.asarray(a) - np.asarray(b))) <= ANGLE_TOL))
+
+
+def _pose_text(x) -> str:
+    return "[" + ", ".join(f"{v:.4f}" for v in np.asarray(x, dtype=float)) + "]"
+
+
+def _call_keeping(candidate, name, args, arg_names):
+    """Call on copies; a function that writes into its inputs would corrupt the filter's state."""
+    copies = [np.array(a, dtype=float) for a in args]
+    kept = [c.copy() for c in copies]
+    out = call(candidate, *copies, name=name)
+    for arg_name, c, k in zip(arg_names, copies, kept, strict=True):
+        if not np.array_equal(c, k):
+            raise CheckFailed(
+                f"{name} changed its argument {arg_name} in place (e.g. `{arg_name}[0] += ...`): build a new "
+                "array and return it — the filter still needs the old one"
+            )
+    return out
+
+
+def _result(out, n, name):
+    shape = None
+    try:
+        shape = np.shape(out) if out is not None else None
+    except (TypeError, ValueError):
+        pass
+    if shape in ((n, 1), (1, n)):
+        raise CheckFailed(
+            f"{name} returned shape {shape}, expected ({n},): vectors are 1-D here (use np.array([a, b, c]))"
+        )
+    return as_result(out, (n,), name, "vector")
+
+
+def _explain(variants: dict, seen: list, matches: Callable) -> str:
+    """The simplest variant (fewest changes) that reproduces every answer seen, or ''."""
+    for text, fn in variants.items():
+        if all(matches(got, fn(*args)) for args, got in seen):
+            return text
+    return ""
+
+
+# --- the unicycle ------------------------------------------------------------------------------------
+
+
+def _unicycle(x, u, *, turn_first=False, swap=False, degrees=False, add_turn=True, wrap=True):
+    th = x[2] + u[1] if turn_first else x[2]
+    if degrees:
+        th = np.deg2rad(th)
+    c, s = np.cos(th), np.sin(th)
+    if swap:
+        c, s = s, c
+    heading = x[2] + u[1] if add_turn else x[2]
+    return np.array([x[0] + u[0] * c, x[1] + u[0] * s, _wrap(heading) if wrap else heading])
+
+
+UNICYCLE_VARIANTS = {
+    "you turn first and then drive (cos(θ + ω), sin(θ + ω)); this model drives forward along the current "
+    "heading θ first, then turns by ω": lambda x, u: _unicycle(x, u, turn_first=True),
+    "cos and sin are swapped: x changes by v cos θ, y by v sin θ": lambda x, u: _unicycle(x, u, swap=True),
+    "the angles are treated as degrees (np.deg2rad / np.radians applied): θ and ω are already in radians": (
+        lambda x, u: _unicycle(x, u, degrees=True)
+    ),
+    "the heading does not change: θ' = θ + ω": lambda x, u: _unicycle(x, u, add_turn=False),
+    "you turn first and then drive, and the heading is not wrapped": lambda x, u: _unicycle(
+        x, u, turn_first=True, wrap=False
+    ),
+}
+
+
+def random_motion_cases(rng: np.random.Generator, n: int = 12) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Poses all round the circle; every third one heads within 0.3 rad of ±π and turns across it."""
+    out = []
+    for k in range(n):
+        if k % 3 == 0:
+            side = rng.choice([-1.0, 1.0])
+            th = side * (np.pi - rng.uniform(0.0, 0.3))
+            om = side * rng.uniform(0.35, 0.8)  # carries the heading past ±π
+        else:
+            th, om = rng.uniform(-np.pi, np.pi), rng.uniform(-0.8, 0.8)
+        x = np.array([*rng.uniform(-10, 10, 2), th])
+        v = rng.uniform(0.2, 2.0) * (1 if k % 5 else -1)  # a few reversing moves
+        out.append((x, np.array([v, om])))
+    return out
+
+
+def check_unicycle_f(candidate: Callable, *, seed: int | None = None, name: str = "unicycle_f") -> None:
+    """A learner's ``unicycle_f(x, u)``: the lesson's drive at 30°, then random poses and controls."""
+    seed = VISIBLE_SEED if seed is None else seed
+    cases = [
+        ("the lesson's drive (2, 1, 30°), v = 1", LESSON_MOTION),
+        ("the lesson's drive with a 20° turn", LESSON_TURN),
+    ]
+    cases += [
+        (f"random case {k} (seed {seed})", c)
+        for k, c in enumerate(random_motion_cases(np.random.default_rng(seed)))
+    ]
+    seen, wrong = [], None
+    for label, (x, u) in cases:
+        try:
+            got = _result(_call_keeping(candidate, name, (x, u), ("x", "u")), 3, name)
+        except CheckFailed:
+            if wrong is None:
+                raise
+            break
+        seen.append(((x, u), got))
+        expected = ekf_ref.unicycle_f(x, u)
+        ok = np.all(np.abs(got[:2] - expected[:2]) <= ATOL) and _same_angle(got[2], expected[2])
+        if wrong is None and not ok:
+            wrong = (label, x, u, got, expected)
+        if wrong is None and not _in_range(got[2]):
+            raise CheckFailed(
+                f"{name}(x = {_pose_text(x)}, u = {_pose_text(u)}) on {label}: the heading "
+                f"{got[2]:.4f} is right "
+                "but not wrapped into (−π, π] — wrap θ + ω (ekf_ref.wrap_angle, or "
+                "np.arctan2(np.sin(a), np.cos(a)))"
+            )
+    if wrong is None:
+        print(
+            f"✓ {name} drives (2, 1, 30°) to (2.866, 1.500) and matches {len(cases) - 1} more moves "
+            f"(seed {seed})"
+        )
+        return
+    label, x, u, got, expected = wrong
+
+    def matches(g, alt):
+        return bool(np.all(np.abs(g[:2] - alt[:2]) <= 1e-6) and np.abs(g[2] - alt[2]) <= 1e-6)
+
+    hint = _explain(UNICYCLE_VARIANTS, seen, matches)
+    if not hint:
+        parts = [("x'", 0), ("y'", 1)]
+        bad = [p for p, i in parts if abs(got[i] - expected[i]) > ATOL]
+        if not _same_angle(got[2], expected[2]):
+            bad.append("θ'")
+        hint = f"wrong in {', '.join(bad)}: x' = x + v cos θ, y' = y + v sin θ, θ' = wrap(θ + ω)"
+    raise CheckFailed(
+        f"{name}(x = {_pose_text(x)}, u = {_pose_text(u)}) on {label} returned {_pose_text(got)}, "
+        f"expected {_pose_text(expected)} — {hint}"
+    )
+
+
+# --- range and bearing ----------------------------------------------------------------------------------
+
+
+def _bearing(x, lm, *, angle="atan2", offsets="landmark - robot", relative="minus", wrap=True, degrees=False):
+    dx, dy = lm[0] - x[0], lm[1] - x[1]
+    if offsets == "robot - landmark":
+        dx, dy = -dx, -dy
+    with np.errstate(all="ignore"):
+        if angle == "atan2":
+            a = np.arctan2(dy, dx)
+        elif angle == "arctan":
+            a = np.arctan(dy / dx)
+        else:  # arguments swapped
+            a = np.arctan2(dx, dy)
+    b = {"minus": a - x[2], "none": a, "reversed": x[2] - a}[relative]
+    if wrap:
+        b = _wrap(b)
+    return np.degrees(b) if degrees else b
+
+
+_ANGLE_TEXT = {
+    "arctan": "np.arctan(dy / dx) only knows the slope, so it cannot tell a landmark ahead-right from one "
+    "behind-left: use np.arctan2(dy, dx), which sees both signs",
+    "swapped": "the arguments of arctan2 are swapped: np.arctan2(dy, dx), y first",
+}
+_OFFSET_TEXT = (
+    "the offsets are taken robot minus landmark; they point from the robot to the landmark: "
+    "dx = xL − x, dy = yL − y"
+)
+_RELATIVE_TEXT = {
+    "none": "the bearing is measured from east, not from the robot's heading: subtract θ",
+    "reversed": "the bearing is θ − atan2(dy, dx); it is atan2(dy, dx) − θ (positive to the robot's left)",
+}
+
+
+def _bearing_variants() -> dict[str, Callable]:
+    """Every combination of the usual slips, fewest slips first, each with its explanation."""
+    options = []
+    for angle, offsets, relative, wrap, degrees in itertools.product(
+        ("atan2", "arctan", "swapped"),
+        ("landmark - robot", "robot - landmark"),
+        ("minus", "none", "reversed"),
+        (True, False),
+        (False, True),
+    ):
+        slips = []
+        if angle != "atan2":
+            slips.append(_ANGLE_TEXT[angle])
+        if offsets != "landmark - robot":
+            slips.append(_OFFSET_TEXT)
+        if relative != "minus":
+            slips.append(_RELATIVE_TEXT[relative])
+        if not wrap:
+            slips.append("the bearing is not wrapped into (−π, π]")
+        if degrees:
+            slips.append("the bearing is in degrees: keep radians")
+        if not slips:
+            continue
+        kw = dict(angle=angle, offsets=offsets, relative=relative, wrap=wrap, degrees=degrees)
+        options.append((len(slips), "; ".join(slips), kw))
+    options.sort(key=lambda o: o[0])
+    return {text: (lambda x, lm, kw=kw: _bearing(x, lm, **kw)) for _, text, kw in options}
+
+
+BEARING_VARIANTS = _bearing_variants()
+
+RANGE_VARIANTS = {
+    "the range is dx² + dy², the squared distance: take the square root": lambda dx, dy: dx**2 + dy**2,
+    "the range is |dx| + |dy|; the straight-line distance is √(dx² + dy²) (np.hypot)": lambda dx, dy: (
+        np.abs(dx) + np.abs(dy)
+    ),
+}
+
+
+def quadrant_cases(rng: np.random.Generator) -> list[tuple[np.ndarray, np.ndarray]]:
+    """One landmark in each quadrant around a random robot (dx, dy of every sign combination), one
+    straight behind it (bearing near ±π), and four at random."""
+    out = []
+    x = np.array([*rng.uniform(-5, 5, 2), rng.uniform(-np.pi, np.pi)])
+    for sx, sy in ((1, 1), (-1, 1), (-1, -1), (1, -1)):
+        out.append((x.copy(), x[:2] + np.array([sx, sy]) * rng.uniform(1.0, 8.0, 2)))
+    th = rng.uniform(-np.pi, np.pi)
+    xb = np.array([*rng.uniform(-5, 5, 2), th])
+    behind = th + np.pi + rng.uniform(-0.2, 0.2)
+    out.append((xb, xb[:2] + rng.uniform(2.0, 8.0) * np.array([np.cos(behind), np.sin(behind)])))
+    for _ in range(4):
+        xr = np.array([*rng.uniform(-10, 10, 2), rng.uniform(-np.pi, np.pi)])
+        a = rng.uniform(-np.pi, np.pi)
+        out.append((xr, xr[:2] + rng.uniform(1.0, 12.0) * np.array([np.cos(a), np.sin(a)])))
+    return out
+
+
+def check_range_bearing_h(
+    candidate: Callable, *, seed: int | None = None, name: str = "range_bearing_h"
+) -> None:
+    """A learner's ``range_bearing_h(x, landmark)``: the lesson's sighting, landmarks in all four
+    quadrants, one straight behind the robot, and random ones."""
+    seed = VISIBLE_SEED if seed is None else seed
+    cases = [("the lesson's sighting", (LESSON_POSE, LESSON_LANDMARK))]
+    # A robot facing 170° with the landmark at -170°: 20° to its left, not -340°.
+    facing = np.array([0.0, 0.0, np.deg2rad(170.0)])
+    behind_left = 4.0 * np.array([np.cos(np.deg2rad(-170.0)), np.sin(np.deg2rad(-170.0))])
+    cases.append(("the robot facing 170° with the landmark at −170°", (facing, behind_left)))
+    rng = np.random.default_rng(seed)
+    labels = [
+        "a landmark with dx > 0, dy > 0",
+        "a landmark with dx < 0, dy > 0",
+        "a landmark with dx < 0, dy < 0",
+    ]
+    labels += ["a landmark with dx > 0, dy < 0", "a landmark behind the robot"] + ["a random landmark"] * 4
+    cases += [(f"{label} (seed {seed})", c) for label, c in zip(labels, quadrant_cases(rng), strict=True)]
+    seen, wrong = [], None
+    for label, (x, lm) in cases:
+        try:
+            got = _result(_call_keeping(candidate, name, (x, lm), ("x", "landmark")), 2, name)
+        except CheckFailed:
+            if wrong is None:
+                raise
+            break
+        seen.append(((x, lm), got))
+        expected = ekf_ref.range_bearing_h(x, lm)
+        ok = abs(got[0] - expected[0]) <= ATOL and _same_angle(got[1], expected[1])
+        if wrong is None and not ok:
+            wrong = (label, x, lm, got, expected)
+        if wrong is None and not _in_range(got[1]):
+            raise CheckFailed(
+                f"{name}(x = {_pose_text(x)}, landmark = {_pose_text(lm)}) on {label}: the bearing "
+                f"{got[1]:.4f} is "
+                "the right direction but outside (−π, π] — wrap atan2(dy, dx) − θ (ekf_ref.wrap_angle)"
+            )
+    if wrong is None:
+        print(
+            f"✓ {name} gives r = 5.000, φ = 0.627 at the lesson's pose and matches landmarks in all four "
+            f"quadrants and behind the robot (seed {seed})"
+        )
+        return
+    label, x, lm, got, expected = wrong
+    hints = []
+    if not all(abs(g[0] - ekf_ref.range_bearing_h(*a)[0]) <= ATOL for a, g in seen):
+        for text, fn in RANGE_VARIANTS.items():
+            if all(abs(g[0] - fn(a[1][0] - a[0][0], a[1][1] - a[0][1])) <= 1e-6 for a, g in seen):
+                hints.append(text)
+                break
+        else:
+            hints.append("the range is √(dx² + dy²)")
+    if not all(_same_angle(g[1], ekf_ref.range_bearing_h(*a)[1]) for a, g in seen):
+        hint = _explain(
+            BEARING_VARIANTS, seen, lambda g, alt: bool(np.isfinite(alt) and abs(g[1] - alt) <= 1e-6)
+        )
+        hints.append(hint or "the bearing is wrap(atan2(dy, dx) − θ) with dx = xL − x, dy = yL − y")
+    raise CheckFailed(
+        f"{name}(x = {_pose_text(x)}, landmark = {_pose_text(lm)}) on {label} returned {_pose_text(got)}, "
+        f"expected {_pose_text(expected)} — {'; '.join(hints)}"
+    )

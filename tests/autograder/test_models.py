@@ -1,0 +1,198 @@
+"""Chapter 2's checks: unicycle_f and range_bearing_h pass right answers and name each slip."""
+
+import math
+
+import numpy as np
+import pytest
+
+from autograder.checks.common import CheckFailed
+from autograder.checks.models import check_range_bearing_h, check_unicycle_f
+
+SEEDS = range(60)
+
+
+# --- right answers, written without ekf_ref -------------------------------------------------------------
+
+
+def wrap(a):
+    return math.atan2(math.sin(a), math.cos(a))
+
+
+def unicycle_plain(x, u):
+    v, om = u
+    return np.array([x[0] + v * np.cos(x[2]), x[1] + v * np.sin(x[2]), wrap(x[2] + om)])
+
+
+def unicycle_mod(x, u):
+    th = (x[2] + u[1] + np.pi) % (2 * np.pi) - np.pi  # [-π, π): differs from (-π, π] only at -π itself
+    return np.array([x[0] + u[0] * math.cos(x[2]), x[1] + u[0] * math.sin(x[2]), th])
+
+
+def rb_plain(x, landmark):
+    dx, dy = landmark[0] - x[0], landmark[1] - x[1]
+    return np.array([math.hypot(dx, dy), wrap(math.atan2(dy, dx) - x[2])])
+
+
+def rb_list(x, landmark):
+    dx, dy = landmark[0] - x[0], landmark[1] - x[1]
+    phi = np.arctan2(dy, dx) - x[2]
+    return [np.sqrt(dx**2 + dy**2), np.arctan2(np.sin(phi), np.cos(phi))]
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+@pytest.mark.parametrize("answer", [unicycle_plain, unicycle_mod])
+def test_unicycle_passes_right_answers(answer, seed, capsys):
+    check_unicycle_f(answer, seed=seed)
+    assert "✓ unicycle_f drives (2, 1, 30°) to (2.866, 1.500)" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+@pytest.mark.parametrize("answer", [rb_plain, rb_list])
+def test_range_bearing_passes_right_answers(answer, seed, capsys):
+    check_range_bearing_h(answer, seed=seed)
+    assert "r = 5.000, φ = 0.627" in capsys.readouterr().out
+
+
+def _fails(check, fn, *fragments, seed=0):
+    with pytest.raises(CheckFailed) as info:
+        check(fn, seed=seed)
+    msg = str(info.value)
+    for fragment in fragments:
+        assert fragment in msg, msg
+    return msg
+
+
+# --- unicycle slips ----------------------------------------------------------------------------------
+
+
+def _uni(**kw):
+    def f(x, u):
+        v, om = u
+        th = x[2] + om if kw.get("turn_first") else x[2]
+        if kw.get("degrees"):
+            th = np.deg2rad(th)
+        c, s = np.cos(th), np.sin(th)
+        if kw.get("swap"):
+            c, s = s, c
+        heading = x[2] + om if not kw.get("no_turn") else x[2]
+        heading = heading if kw.get("no_wrap") else wrap(heading)
+        return np.array([x[0] + v * c, x[1] + v * s, heading])
+
+    return f
+
+
+@pytest.mark.parametrize("seed", range(10))
+@pytest.mark.parametrize(
+    ("kw", "fragment"),
+    [
+        ({"turn_first": True}, "you turn first and then drive (cos(θ + ω)"),
+        ({"swap": True}, "cos and sin are swapped"),
+        ({"degrees": True}, "treated as degrees"),
+        ({"no_turn": True}, "the heading does not change"),
+        ({"no_wrap": True}, "not wrapped into (−π, π]"),
+        ({"turn_first": True, "no_wrap": True}, "you turn first"),
+    ],
+)
+def test_unicycle_names_the_slip(kw, fragment, seed):
+    _fails(check_unicycle_f, _uni(**kw), fragment, seed=seed)
+
+
+def test_unicycle_heading_in_0_2pi_is_a_wrap_error():
+    _fails(
+        check_unicycle_f,
+        lambda x, u: np.array([*unicycle_plain(x, u)[:2], (x[2] + u[1]) % (2 * np.pi)]),
+        "not wrapped",
+    )
+
+
+def test_unicycle_unknown_slip_names_the_component():
+    _fails(check_unicycle_f, lambda x, u: unicycle_plain(x, u) + [0.0, 0.1, 0.0], "wrong in y'")
+
+
+def test_unicycle_writing_into_x_is_caught():
+    def in_place(x, u):
+        new = unicycle_plain(x, u)
+        x[:] = new
+        return x
+
+    _fails(check_unicycle_f, in_place, "changed its argument x in place")
+
+
+def test_unicycle_column_is_named():
+    _fails(check_unicycle_f, lambda x, u: unicycle_plain(x, u)[:, None], "vectors are 1-D")
+
+
+def test_unicycle_two_outputs_is_a_shape_error():
+    _fails(check_unicycle_f, lambda x, u: unicycle_plain(x, u)[:2], "shape (2,), expected (3,)")
+
+
+# --- range-bearing slips -------------------------------------------------------------------------------
+
+
+def _rb(angle="atan2", flip=False, relative="minus", wrapped=True, degrees=False, squared=False):
+    def h(x, lm):
+        dx, dy = lm[0] - x[0], lm[1] - x[1]
+        if flip:
+            dx, dy = -dx, -dy
+        a = {"atan2": np.arctan2(dy, dx), "arctan": np.arctan(dy / dx), "swapped": np.arctan2(dx, dy)}[angle]
+        b = {"minus": a - x[2], "none": a, "reversed": x[2] - a}[relative]
+        b = wrap(b) if wrapped else b
+        r = dx**2 + dy**2 if squared else np.hypot(dx, dy)
+        return np.array([r, np.degrees(b) if degrees else b])
+
+    return h
+
+
+@pytest.mark.parametrize("seed", range(10))
+@pytest.mark.parametrize(
+    ("kw", "fragments"),
+    [
+        ({"angle": "arctan"}, ["use np.arctan2(dy, dx)"]),
+        ({"angle": "swapped"}, ["arguments of arctan2 are swapped"]),
+        ({"flip": True}, ["robot minus landmark"]),
+        ({"relative": "none"}, ["measured from east"]),
+        ({"relative": "reversed"}, ["θ − atan2(dy, dx)"]),
+        ({"degrees": True}, ["in degrees"]),
+        ({"wrapped": False}, ["outside (−π, π]"]),
+        ({"angle": "arctan", "wrapped": False}, ["np.arctan2(dy, dx)"]),
+        ({"relative": "none", "degrees": True}, ["measured from east", "in degrees"]),
+        ({"squared": True}, ["squared distance"]),
+        ({"squared": True, "angle": "arctan"}, ["squared distance", "np.arctan2"]),
+    ],
+)
+def test_range_bearing_names_the_slip(kw, fragments, seed):
+    msg = _fails(check_range_bearing_h, _rb(**kw), *fragments, seed=seed)
+    if kw == {"angle": "arctan"}:
+        assert "offsets" not in msg and "east" not in msg  # the simplest explanation, not a combination
+
+
+def test_range_bearing_arctan_fails_only_off_the_right_half_plane():
+    # arctan is right whenever dx > 0: the failure must come from a landmark with dx < 0
+    msg = _fails(check_range_bearing_h, _rb(angle="arctan"), "use np.arctan2")
+    assert "dx < 0" in msg or "behind" in msg or "random" in msg
+
+
+def test_range_bearing_unwrapped_fails_at_the_lessons_behind_case():
+    msg = _fails(check_range_bearing_h, _rb(wrapped=False), "outside (−π, π]")
+    assert "facing 170°" in msg
+
+
+def test_range_bearing_manhattan_range_is_named():
+    def manhattan(x, lm):
+        out = rb_plain(x, lm)
+        out[0] = abs(lm[0] - x[0]) + abs(lm[1] - x[1])
+        return out
+
+    _fails(check_range_bearing_h, manhattan, "|dx| + |dy|")
+
+
+def test_range_bearing_writing_into_the_landmark_is_caught():
+    def in_place(x, lm):
+        lm -= x[:2]
+        return rb_plain(np.zeros(3) + [0, 0, x[2]], lm)
+
+    _fails(check_range_bearing_h, in_place, "changed its argument landmark in place")
+
+
+def test_range_bearing_crash_is_reported():
+    _fails(check_range_bearing_h, lambda x, lm: x.foo, "raised AttributeError")
