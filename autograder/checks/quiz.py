@@ -1,0 +1,170 @@
+"""Checks of chapter 7's quizzes: multiple-choice letters and one small computation.
+
+Answers are a dict ``{"q1": "b", ...}``. Letters are forgiven case, spaces and decoration
+(``"B"``, ``" b "``, ``"(b)"``, ``"b) because ..."`` all read as ``b``). The key stores only salted
+hashes of the right letters, so reading this file does not give them away; the computed question
+is checked by redoing the computation. A wrong answer is named with the section to reread, never
+with the answer.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import re
+
+from .common import (
+    CheckFailed,
+    grading_seed,  # noqa: F401 - hidden test cells call _fresh.grading_seed()
+)
+
+_SALT = "ekf-lesson7-use-cases"
+LETTERS = ("a", "b", "c", "d")
+
+
+def _digest(qid: str, letter: str) -> str:
+    return hashlib.sha256(f"{_SALT}:{qid}:{letter}".encode()).hexdigest()[:20]
+
+
+class _Question:
+    def __init__(self, qid: str, section: str, digest: str):
+        self.qid, self.section, self.digest = qid, section, digest
+
+
+#: The use-case quiz: question id -> section to reread, salted hash of the right letter.
+USE_CASE_QUESTIONS = (
+    _Question("q1", "section 1, GPS/INS", "9705e4134959fec2405c"),
+    _Question("q2", "section 2, aircraft and missile navigation", "e469fea4cc44e9fc8809"),
+    _Question("q3", "section 6, why the EKF dominated (the memory row)", "b948f40793d54c9f8737"),
+    _Question("q4", "section 5, EKF-SLAM", "44a71f6c38b2067ca698"),
+    _Question(
+        "q6",
+        "section 6 and its figure: how far the curve bends across your uncertainty",
+        "7a919bc3ac0ef8811db4",
+    ),
+)
+#: The computed question: an EKF-SLAM state of a POSE_DIM-number pose and N_LANDMARKS landmarks of
+#: LANDMARK_DIM numbers each; q5 asks how many entries its covariance matrix has.
+POSE_DIM = 3
+LANDMARK_DIM = 2
+N_LANDMARKS = 200
+Q5_SECTION = "section 5, EKF-SLAM"
+
+#: The marketing quiz: a) linear KF, b) EKF, c) particle filter, d) factor graph / batch smoother.
+MARKETING_QUESTIONS = (
+    _Question("m1", "section 7: is the model curved, and how small is the computer?", "dc3c813622fd3ad081b2"),
+    _Question(
+        "m2",
+        "section 7: does it keep only the latest estimate, or the whole history?",
+        "beb18938c8f6cd54a1e8",
+    ),
+    _Question("m3", "section 7: is anything curved at all?", "582d3623aa0843f0756c"),
+    _Question("m4", "section 7: how many places can its belief hold at once?", "09d00ae6cc0994980a93"),
+)
+
+
+def _letter(value):
+    """The letter a learner meant, or None if the value is not one."""
+    if value is None or isinstance(value, bool):
+        return None
+    if not isinstance(value, str):
+        return None
+    s = value.strip().lower()
+    m = re.fullmatch(r"[\(\[\"']*\s*([a-z])\s*[\)\]\.:,\"']*", s)
+    if m:
+        return m.group(1)
+    m = re.match(r"[\(\[]?\s*([a-z])\s*[\)\.:]\s+\S", s)  # "b) because it is a distance"
+    if m:
+        return m.group(1)
+    return None
+
+
+def _number(value):
+    if isinstance(value, bool) or value is None:
+        return None
+    if isinstance(value, str):
+        s = value.strip().replace(",", "").replace("_", "").replace(" ", "").replace("\u202f", "")
+        try:
+            value = float(s)
+        except ValueError:
+            return None
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        return None
+    return v
+
+
+def _gate(answers, name: str, ids) -> dict:
+    if answers is None:
+        raise CheckFailed(f"{name} is not implemented yet: it should be a dict like {{'{ids[0]}': 'a', ...}}")
+    if not isinstance(answers, dict):
+        raise CheckFailed(f"{name} must be a dict from question id to answer, got {type(answers).__name__}")
+    given = {str(k).strip().lower(): v for k, v in answers.items()}
+    unknown = sorted(set(given) - set(ids))
+    if unknown:
+        raise CheckFailed(f"{name} has unknown question id(s) {unknown}: the questions are {list(ids)}")
+    unanswered = [q for q in ids if given.get(q) is None]
+    if len(unanswered) == len(ids):
+        raise CheckFailed(f"{name} is not implemented yet: replace each None with your answer")
+    if unanswered:
+        raise CheckFailed(f"{name}: {', '.join(unanswered)} not answered yet (still None)")
+    return given
+
+
+def _grade_letters(given: dict, questions, name: str) -> list[str]:
+    wrong = []
+    for q in questions:
+        letter = _letter(given[q.qid])
+        if letter is None or letter not in LETTERS:
+            raise CheckFailed(
+                f"{name}[{q.qid!r}] = {given[q.qid]!r}: answer with one letter, one of {', '.join(LETTERS)}"
+            )
+        if _digest(q.qid, letter) != q.digest:
+            wrong.append(f"  {q.qid} is not right — reread {q.section}")
+    return wrong
+
+
+def _q5_feedback(value) -> str | None:
+    """None if right, else what to reread and, where the slip is recognisable, what it counted."""
+    v = _number(value)
+    if v is None:
+        return f"  q5 = {value!r} is not a number — reread {Q5_SECTION}"
+    n = POSE_DIM + LANDMARK_DIM * N_LANDMARKS
+    if v == n * n:
+        return None
+    hints = {
+        n: "that is the length of the state vector; the covariance has a row and a column for every entry of it",
+        (LANDMARK_DIM * N_LANDMARKS) ** 2: "the pose is part of the state too",
+        n
+        * (n + 1)
+        // 2: "that counts the distinct entries of a symmetric matrix; the question asks for all of them",
+        POSE_DIM**2 + N_LANDMARKS * LANDMARK_DIM**2: (
+            "that is a block-diagonal matrix, but every landmark is correlated with the pose and the others"
+        ),
+    }
+    hint = hints.get(v)
+    return f"  q5 is not right — {hint}" if hint else f"  q5 is not right — reread {Q5_SECTION}"
+
+
+def check_use_case_quiz(answers, *, name: str = "answers") -> None:
+    """The use-case quiz: five letters (q1-q4, q6) and one count (q5)."""
+    ids = ("q1", "q2", "q3", "q4", "q5", "q6")
+    given = _gate(answers, name, ids)
+    wrong = _grade_letters(given, USE_CASE_QUESTIONS, name)
+    q5 = _q5_feedback(given["q5"])
+    if q5:
+        wrong.append(q5)
+    wrong.sort()
+    if wrong:
+        raise CheckFailed(f"{name}: {len(ids) - len(wrong)} of {len(ids)} right.\n" + "\n".join(wrong))
+    print(f"✓ {name}: all {len(ids)} use-case questions right")
+
+
+def check_marketing_quiz(answers, *, name: str = "marketing") -> None:
+    """The reverse-engineering quiz: one letter (a KF, b EKF, c particle filter, d factor graph) per blurb."""
+    ids = tuple(q.qid for q in MARKETING_QUESTIONS)
+    given = _gate(answers, name, ids)
+    wrong = _grade_letters(given, MARKETING_QUESTIONS, name)
+    if wrong:
+        raise CheckFailed(f"{name}: {len(ids) - len(wrong)} of {len(ids)} right.\n" + "\n".join(wrong))
+    print(f"✓ {name}: all {len(ids)} products reverse-engineered correctly")

@@ -1,0 +1,447 @@
+"""Chapter 9's checks: nis, chi2_bounds, the case files and their diagnosis, and the fixes of the four
+traps. Right answers pass at many seeds; each diagnosed slip fails with its message."""
+
+import numpy as np
+import pytest
+from scipy import stats
+
+import ekf_ref
+from autograder.checks import debugging
+from autograder.checks.common import CheckFailed
+from autograder.checks.debugging import (
+    INIT_NEES_BOUND,
+    case_files,
+    check_chi2_bounds,
+    check_diagnosis,
+    check_fixed_H_jac,
+    check_honest_P0,
+    check_nis,
+    check_residual_values,
+    check_unobservable_direction,
+    check_wrapped_residual,
+    nis_summary,
+    run_filter,
+    single_landmark_scenario,
+    trap_scenario,
+)
+from autograder.checks.jacobian import check_range_bearing_H
+
+SEEDS = range(60)
+
+
+def fails(check, candidate, *fragments, **kw):
+    with pytest.raises(CheckFailed) as info:
+        check(candidate, **kw)
+    msg = str(info.value)
+    for fragment in fragments:
+        assert fragment in msg, f"{fragment!r} not in:\n{msg}"
+    return msg
+
+
+# --- nis -------------------------------------------------------------------------------------------------
+
+
+def nis_solve(y, S):
+    y, S = np.asarray(y, dtype=float), np.asarray(S, dtype=float)
+    return np.einsum("...i,...i->...", y, np.linalg.solve(S, y[..., None])[..., 0])
+
+
+def nis_inverse(y, S):
+    return np.einsum("...i,...ij,...j->...", y, np.linalg.inv(S), y)
+
+
+def nis_loop(y, S):
+    y, S = np.asarray(y, dtype=float), np.asarray(S, dtype=float)
+    flat_y, flat_S = y.reshape(-1, y.shape[-1]), S.reshape(-1, *S.shape[-2:])
+    out = np.array([a @ np.linalg.solve(B, a) for a, B in zip(flat_y, flat_S, strict=True)])
+    return out.reshape(y.shape[:-1]) if y.ndim > 1 else float(out[0])
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+@pytest.mark.parametrize("answer", [nis_solve, nis_inverse, nis_loop])
+def test_nis_passes_right_answers(answer, seed, capsys):
+    check_nis(answer, seed=seed)
+    assert "✓ nis gives 0.323" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize(
+    ("answer", "fragment"),
+    [
+        (lambda y, S: np.einsum("...i,...ij,...j->...", y, S, y), "instead of S⁻¹"),
+        (lambda y, S: np.sqrt(nis_solve(y, S)), "square root"),
+        (lambda y, S: np.sum(y**2 / np.diagonal(S, axis1=-2, axis2=-1), axis=-1), "only the diagonal"),
+        (lambda y, S: nis_solve(y, S) / np.shape(y)[-1], "divided by the dimension"),
+    ],
+)
+def test_nis_names_the_slip(answer, fragment):
+    fails(check_nis, answer, fragment)
+
+
+def test_nis_explains_leading_axes():
+    fails(check_nis, lambda y, S: float(y @ np.linalg.solve(S, y)), "raised", "leading axes")
+
+
+def test_nis_wants_one_value_per_innovation():
+    fails(check_nis, lambda y, S: np.sum(nis_solve(y, S)), "returned shape ()", "expected (50,)")
+
+
+# --- chi2_bounds ---------------------------------------------------------------------------------------
+
+
+def bounds_right(dof, n, confidence=0.95):
+    a = 1 - confidence
+    return stats.chi2.ppf(a / 2, dof * n) / n, stats.chi2.ppf(1 - a / 2, dof * n) / n
+
+
+def bounds_list(dof, n, confidence=0.95):
+    return list(ekf_ref.chi2_bounds(dof, n, confidence))
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+@pytest.mark.parametrize("answer", [bounds_right, bounds_list])
+def test_chi2_bounds_passes_right_answers(answer, seed, capsys):
+    check_chi2_bounds(answer, seed=seed)
+    assert "[0.051, 7.38]" in capsys.readouterr().out
+
+
+def _alpha(c):
+    return 1 - c
+
+
+@pytest.mark.parametrize(
+    ("answer", "fragment"),
+    [
+        (
+            lambda d, n, c=0.95: (
+                stats.chi2.ppf(_alpha(c), d * n) / n,
+                stats.chi2.ppf(1 - _alpha(c), d * n) / n,
+            ),
+            "instead of α/2",
+        ),
+        (
+            lambda d, n, c=0.95: (
+                stats.chi2.ppf(_alpha(c) / 2, d * n),
+                stats.chi2.ppf(1 - _alpha(c) / 2, d * n),
+            ),
+            "bounds of the sum",
+        ),
+        (
+            lambda d, n, c=0.95: (
+                stats.chi2.ppf(_alpha(c) / 2, d) / n,
+                stats.chi2.ppf(1 - _alpha(c) / 2, d) / n,
+            ),
+            "n·dof degrees of freedom",
+        ),
+        (
+            lambda d, n, c=0.95: (stats.chi2.ppf(_alpha(c) / 2, d), stats.chi2.ppf(1 - _alpha(c) / 2, d)),
+            "band of a single value",
+        ),
+        (lambda d, n, c=0.95: bounds_right(d, n), "confidence argument is ignored"),
+        (lambda d, n, c=0.95: bounds_right(d, n, c)[::-1], "swapped"),
+        (lambda d, n, c=0.95: (*bounds_right(d, n, c), 0.0), "two numbers"),
+    ],
+)
+def test_chi2_bounds_names_the_slip(answer, fragment):
+    fails(check_chi2_bounds, answer, fragment)
+
+
+# --- the case files and the diagnosis --------------------------------------------------------------------
+
+RIGHT = {"case_1": "wrap", "case_2": "observability", "case_3": "jacobian", "case_4": "linearization"}
+
+
+@pytest.fixture(scope="module")
+def traces():
+    return {name: run_filter(**case._asdict()) for name, case in case_files().items()}
+
+
+def test_case_1_fails_the_wrap_audit_only():
+    facts = debugging._case_facts(case_files())["case_1"]
+    assert not facts["wrap"] and facts["jacobian"] and facts["linearization"] < INIT_NEES_BOUND
+
+
+def test_case_3_fails_the_finite_difference_check_only():
+    facts = debugging._case_facts(case_files())["case_3"]
+    assert not facts["jacobian"] and facts["wrap"] and facts["linearization"] < INIT_NEES_BOUND
+
+
+def test_case_4_starts_outside_its_own_covariance():
+    facts = debugging._case_facts(case_files())["case_4"]
+    assert facts["jacobian"] and facts["wrap"] and facts["linearization"] > 100 * INIT_NEES_BOUND
+
+
+def test_case_2_has_a_healthy_nis_and_a_false_confidence(traces):
+    t = traces["case_2"]
+    assert case_files()["case_2"].scenario.landmarks.shape == (1, 2)
+    assert nis_summary(t.nis).verdict == "consistent"
+    assert t.nees[:, 60:].mean() > 10 * 3
+
+
+@pytest.mark.parametrize("name", ["case_1", "case_3", "case_4"])
+def test_the_other_cases_are_over_confident(traces, name):
+    assert nis_summary(traces[name].nis).verdict == "over-confident"
+
+
+@pytest.mark.parametrize(
+    "labels",
+    [
+        RIGHT,
+        {"case_1": "Angle-Wrap", "case_2": " observability ", "case_3": "JACOBIAN", "case_4": "bad init"},
+        {"case_1": 3, "case_2": "4", "case_3": "trap 1", "case_4": "(linearization)"},
+        {"Case_1": "wrap", "case_2": "unobservable", "case_3": "wrong jacobian", "case_4": "initialization"},
+    ],
+)
+def test_diagnosis_passes_the_right_labels_in_any_spelling(labels, capsys):
+    check_diagnosis(labels)
+    assert "✓ diagnosis" in capsys.readouterr().out
+
+
+def test_diagnosis_rules_out_each_wrong_label_with_a_fact():
+    msg = fails(
+        check_diagnosis,
+        {"case_1": "jacobian", "case_2": "wrap", "case_3": "linearization", "case_4": "observability"},
+        "4 of 4 cases mislabelled",
+        "case_1's F_jac and H_jac agree with finite differences",
+        "case_2's residual wraps",
+        "case_3 starts inside its own P0",
+        "case_4 drives among 6 landmarks",
+    )
+    for right in RIGHT.values():
+        assert f"'{right}'" not in msg  # never names the answer
+
+
+@pytest.mark.parametrize(
+    ("labels", "fragment"),
+    [
+        (None, "not implemented yet"),
+        ({k: None for k in RIGHT}, "not implemented yet"),
+        ({"case_1": "wrap"}, "case_2, case_3, case_4 not labelled yet"),
+        ({**RIGHT, "case_5": "wrap"}, "unknown case"),
+        ({**RIGHT, "case_2": "noise"}, "not one of the traps"),
+        (["wrap"], "must be a dict"),
+    ],
+)
+def test_diagnosis_gates_the_answer(labels, fragment):
+    fails(check_diagnosis, labels, fragment)
+
+
+# --- fix 1: the Jacobian ---------------------------------------------------------------------------------
+
+
+def H_single(x, landmark):
+    dx, dy = landmark[0] - x[0], landmark[1] - x[1]
+    r2 = dx * dx + dy * dy
+    r = np.sqrt(r2)
+    return np.array([[-dx / r, -dy / r, 0.0], [dy / r2, -dx / r2, -1.0]])
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+def test_fixed_H_jac_value_part_passes_the_right_answer(seed, capsys):
+    check_range_bearing_H(H_single, seed=seed, name="fixed_H_jac")
+    assert "✓" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_fixed_H_jac_passes_the_right_answer_with_the_rerun(seed, capsys):
+    check_fixed_H_jac(H_single, seed=seed)
+    out = capsys.readouterr().out
+    assert out.count("✓") == 1 and "trap 1 filter rerun with it is consistent" in out
+
+
+def test_fixed_H_jac_names_the_broken_entries():
+    def trap1(x, landmark):
+        H = H_single(x, landmark)
+        H[1, :2] *= -1
+        return H
+
+    fails(check_fixed_H_jac, trap1, "wrong in 2 of 6 entries", "∂φ/∂x", "sign error?")
+
+
+def test_fixed_H_jac_rerun_catches_a_jacobian_that_goes_wrong_later():
+    calls = {"n": 0}
+
+    def goes_bad(x, landmark):
+        calls["n"] += 1
+        H = H_single(x, landmark)
+        if calls["n"] > 500:  # right while the entries are checked, wrong inside the filter
+            H[1, :2] *= -1
+        return H
+
+    fails(check_fixed_H_jac, goes_bad, "trap 1 filter rerun with it is over-confident")
+
+
+# --- fix 2: an honest P0 ---------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "std",
+    [(1.0, 1.0, 0.5), (1.5, 1.5, np.pi / 4), (3.0, 3.0, np.pi / 2), (2.0, 1.2, 1.0), (10.0, 10.0, np.pi)],
+)
+def test_honest_P0_passes_honest_starts(std, capsys):
+    check_honest_P0(np.diag(std) ** 2)
+    assert "✓ P0_honest" in capsys.readouterr().out
+
+
+def test_honest_P0_passes_a_correlated_covariance(capsys):
+    A = np.diag([1.5, 1.5, 0.8])
+    C = np.array([[1.0, 0.3, 0.1], [0.3, 1.0, -0.2], [0.1, -0.2, 1.0]])
+    check_honest_P0(A @ C @ A)
+    assert "✓" in capsys.readouterr().out
+
+
+def test_honest_P0_rejects_the_confident_start_naming_the_component():
+    fails(check_honest_P0, np.diag([0.05, 0.05, 0.01]) ** 2, "off in θ", "σ", "within 3 σ", "σ²")
+
+
+def test_honest_P0_rejects_a_heading_std_too_small():
+    fails(check_honest_P0, np.diag([2.0, 2.0, 0.2]) ** 2, "off in θ")
+
+
+def test_honest_P0_rejects_a_huge_P0_by_its_first_innovations():
+    fails(
+        check_honest_P0, np.diag([30.0, 30.0, 3.0]) ** 2, "first 10 steps", "much larger than the installer"
+    )
+
+
+def test_honest_P0_reports_a_filter_that_does_not_settle(monkeypatch):
+    monkeypatch.setattr(debugging, "CONVERGED_ERROR", 0.01)
+    fails(check_honest_P0, np.diag([1.5, 1.5, 0.8]) ** 2, "does not settle")
+
+
+@pytest.mark.parametrize(
+    ("value", "fragment"),
+    [
+        (None, "not implemented yet"),
+        (np.zeros((3, 3)), "eigenvalue"),
+        (np.diag([1.0, 1.0, -0.1]), "eigenvalue"),
+        (np.array([[1.0, 0.5, 0], [0, 1.0, 0], [0, 0, 1.0]]), "not symmetric"),
+        (np.ones(3), "shape (3,), expected (3, 3)"),
+        (np.full((3, 3), np.nan), "NaN"),
+    ],
+)
+def test_honest_P0_gates_the_matrix(value, fragment):
+    fails(check_honest_P0, value, fragment)
+
+
+# --- fix 3: the wrapped residual ---------------------------------------------------------------------------
+
+
+def resid_right(z, z_pred):
+    y = np.asarray(z, dtype=float) - np.asarray(z_pred, dtype=float)
+    y[1::2] = np.arctan2(np.sin(y[1::2]), np.cos(y[1::2]))
+    return y
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+def test_wrapped_residual_value_part_passes_the_right_answer(seed):
+    check_residual_values(resid_right, seed=seed)
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_wrapped_residual_passes_the_right_answer_with_the_rerun(seed, capsys):
+    check_wrapped_residual(resid_right, seed=seed)
+    assert "✓ wrapped_residual" in capsys.readouterr().out
+
+
+def _every(z, zp):
+    return ekf_ref.wrap_angle(np.subtract(z, zp))
+
+
+def _first(z, zp):
+    y = np.subtract(z, zp)
+    y[1] = ekf_ref.wrap_angle(y[1])
+    return y
+
+
+def _mod(z, zp):
+    y = np.subtract(z, zp)
+    y[1::2] = np.mod(y[1::2], 2 * np.pi)
+    return y
+
+
+def _in_place(z, zp):
+    z -= zp
+    z[1::2] = ekf_ref.wrap_angle(z[1::2])
+    return z
+
+
+@pytest.mark.parametrize(
+    ("answer", "fragment"),
+    [
+        (np.subtract, "not wrapped at all"),
+        (_every, "ranges were wrapped too"),
+        (_first, "only the first bearing"),
+        (_mod, "[0, 2π)"),
+        (_in_place, "changed its inputs in place"),
+        (lambda z, zp: (z - zp)[::2], "returned shape (1,), expected (2,)"),
+    ],
+)
+def test_wrapped_residual_names_the_slip(answer, fragment):
+    fails(check_wrapped_residual, answer, fragment)
+
+
+# --- trap 4: the unobservable direction -----------------------------------------------------------------
+
+
+def n_right(x, landmark):
+    dx, dy = landmark[0] - x[0], landmark[1] - x[1]
+    n = np.array([dy, -dx, 1.0])
+    return n / np.linalg.norm(n)
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+@pytest.mark.parametrize("answer", [n_right, lambda x, lm: -n_right(x, lm)])
+def test_unobservable_direction_passes_either_sign(answer, seed, capsys):
+    check_unobservable_direction(answer, seed=seed)
+    assert "✓ unobservable_direction" in capsys.readouterr().out
+
+
+def _no_heading(x, lm):
+    n = n_right(x, lm) * [1, 1, 0]
+    return n / np.linalg.norm(n)
+
+
+def _reversed_heading(x, lm):
+    return n_right(x, lm) * [1, 1, -1]
+
+
+def _radial(x, lm):
+    d = np.array([lm[0] - x[0], lm[1] - x[1], 0.0])
+    return d / np.linalg.norm(d)
+
+
+@pytest.mark.parametrize(
+    ("answer", "fragment"),
+    [
+        (_no_heading, "also turns the robot"),
+        (_reversed_heading, "heading turns the wrong way"),
+        (_radial, "perpendicular to the line to the landmark"),
+        (lambda x, lm: 3 * n_right(x, lm), "has length 3"),
+        (lambda x, lm: np.zeros(3), "zero vector"),
+        (lambda x, lm: n_right(x, lm)[:2], "shape (2,), expected (3,)"),
+    ],
+)
+def test_unobservable_direction_names_the_slip(answer, fragment):
+    fails(check_unobservable_direction, answer, fragment)
+
+
+# --- the lesson's scenarios ------------------------------------------------------------------------------
+
+
+def test_the_reference_filter_is_consistent_on_the_trap_loop():
+    assert nis_summary(run_filter(trap_scenario()).nis).verdict == "consistent"
+
+
+def test_the_single_landmark_loop_is_falsely_confident_and_two_landmarks_fix_it():
+    one = run_filter(single_landmark_scenario())
+    assert nis_summary(one.nis).verdict == "consistent"
+    assert one.nees[:, 60:].mean() > 30
+    radius = debugging.LOOP_RADIUS
+    two = ekf_ref.simulate(
+        seed=debugging.TRAP_SEED,
+        runs=debugging.TRAP_RUNS,
+        landmarks=np.array([[0.0, radius], [6.0, radius + 4.0]]),
+        sensor_range=1e3,
+        p0_std=debugging.OBS_P0_STD,
+    )
+    assert run_filter(two).nees[:, 60:].mean() < 4
