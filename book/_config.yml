@@ -1,11 +1,11 @@
 # Jupyter Book 1 configuration. `ekf-course build` copies the executable chapters into
-# book/chapters/ (generated, not committed) and builds with warnings as errors.
+# book/chapters/ (generated, not committed) and builds with warnings as errors. See book/README.md.
 title: "The Extended Kalman Filter"
 author: "The EKF course contributors"
 copyright: "2026"
 logo: ""
 only_build_toc_files: true
-exclude_patterns: ["_build", "chapters/downloads/*", "**.ipynb_checkpoints", "node_modules"]
+exclude_patterns: ["_build", "_vendor", "node_modules", "chapters/downloads/*", "**.ipynb_checkpoints", "README.md"]
 
 execute:
   execute_notebooks: cache
@@ -14,6 +14,8 @@ execute:
   stderr_output: "warn"
 
 html:
+  # Without an icon, Chromium asks the server for /favicon.ico and logs the 404 as a console error.
+  favicon: "_static/favicon.svg"
   use_repository_button: false
   use_issues_button: false
   use_edit_page_button: false
@@ -32,9 +34,29 @@ parse:
     - deflist
 
 sphinx:
+  # book/_ext/ekf_book.py serves book/_vendor/ (made by `ekf-course setup`) as an extra static
+  # path, switches sphinx-thebe off and strips the CDN stylesheet of matplotlib's animations.
+  local_extensions:
+    ekf_book: _ext
+  # Merge the dictionaries below into Jupyter Book's own (html_theme_options) instead of replacing them.
+  recursive_update: true
   config:
-    nb_code_prompt_show: "Show solution"
-    nb_code_prompt_hide: "Hide solution"
+    # The theme's "download this page" button would offer the book form of the chapter (solutions
+    # included); the lesson notebook is linked from the top of each chapter instead.
+    html_theme_options:
+      use_download_button: false
+    # Paths below are relative to _static/, where the files of book/_vendor/ are copied.
+    mathjax_path: "mathjax/tex-chtml.js"
+    nb_ipywidgets_js:
+      "requirejs/require.js": {}
+      "html-manager/embed-amd.js": {}
     nb_render_markdown_format: myst
     nb_merge_streams: true
     suppress_warnings: ["mystnb.unknown_mime_type"]
+    # Nothing links the page sources (search reads the built pages): don't ship them.
+    html_copy_source: false
+    html_show_sourcelink: false
+    # pydata-sphinx-theme reads the default colour mode from the template context; without it a
+    # first visit logs "Got invalid theme mode" as a console error.
+    html_context:
+      default_mode: light

@@ -3,38 +3,75 @@
 Jupyter Book cannot read outside ``book/`` and would show nbgrader's markers as they are, so each
 solution notebook is copied into ``book/chapters/`` in its book form first:
 
-- solution cells lose their ``### BEGIN/END SOLUTION`` lines and fold behind "Show solution";
+- solution cells lose their ``### BEGIN/END SOLUTION`` lines and fold, with their output, behind
+  "Show solution" (markdown answers fold into a "Solution" dropdown);
 - test cells lose their hidden block entirely (it never reaches the HTML);
 - a note under the title links the downloadable lesson notebook (the release) and says how to
   check it;
 - a removed cell carries a fingerprint of ``ekf_ref`` and ``autograder``, so the execution cache
   is invalidated when the code a chapter runs changes, not only when the notebook does.
 
-The book's execution is cached by Jupyter Book (jupyter-cache), so a rebuild with nothing changed
-executes nothing.
+The book's execution is cached by Jupyter Book (jupyter-cache), and a book form is rewritten only
+when it changed, so a rebuild with nothing changed executes and re-reads nothing.
+
+After Jupyter Book succeeds, the built HTML is checked (:func:`check_html`): every internal link
+resolves to a file and an anchor, no page loads anything from the network, no nbgrader marker and
+no ipywidgets placeholder reached a page.
 """
 
 from __future__ import annotations
 
 import hashlib
+import json
 import os
 import re
 import shutil
 import subprocess
 import sys
 import time
+from html.parser import HTMLParser
 from pathlib import Path
+from urllib.parse import unquote, urldefrag, urlsplit
 
-import nbformat
-
+from . import vendor
 from .release import REPO, chapters, ensure_tools_on_path
 
 BOOK = REPO / "book"
 SOLUTION_MARKER = re.compile(r"^\s*### (BEGIN|END) SOLUTION\s*$")
-HIDDEN_BLOCK = re.compile(r"^[ \t]*### BEGIN HIDDEN TESTS.*?^[ \t]*### END HIDDEN TESTS[ \t]*\n?", re.M | re.S)
+HIDDEN_BLOCK = re.compile(
+    r"^[ \t]*### BEGIN HIDDEN TESTS.*?^[ \t]*### END HIDDEN TESTS[ \t]*\n?", re.M | re.S
+)
+MARK_SCHEME = re.compile(
+    r"^[ \t]*=== BEGIN MARK SCHEME ===.*?^[ \t]*=== END MARK SCHEME ===[ \t]*\n?", re.M | re.S
+)
 FINGERPRINT_PACKAGES = ("ekf_ref", "autograder")
-#: Environment of the kernels that execute the book: demos render their no-kernel form.
-BOOK_ENV = {"EKF_DEMO_MODE": "static", "MPLBACKEND": "agg"}
+#: Environment of the kernels that execute the book: demos render their no-kernel form, and figures
+#: are displayed inline (a non-interactive backend such as agg would display none of them).
+BOOK_ENV = {"EKF_DEMO_MODE": "static", "MPLBACKEND": "module://matplotlib_inline.backend_inline"}
+#: Folding prompts of a solution cell (other folded cells keep myst-nb's "Show code cell ...").
+SOLUTION_PROMPTS = {"code_prompt_show": "Show solution", "code_prompt_hide": "Hide solution"}
+#: Written after a successful build: what it was built from (see :func:`inputs_fingerprint`).
+STAMP = "ekf-build.json"
+
+
+#: Optional imports that cost seconds and that nothing in the build uses: jsonschema loads
+#: ``rfc3987_syntax`` (IRI formats) when it is installed, and that builds a grammar at import (2-3 s
+#: here, paid by every process that imports nbformat). Validation of notebooks never checks IRIs.
+SLOW_OPTIONAL_MODULES = ("rfc3987_syntax",)
+#: ``jupyter-book`` run by this interpreter, without :data:`SLOW_OPTIONAL_MODULES`.
+JUPYTER_BOOK = (
+    "import sys\n"
+    f"for name in {SLOW_OPTIONAL_MODULES!r}: sys.modules.setdefault(name, None)\n"
+    "sys.argv[0] = 'jupyter-book'\n"
+    "from jupyter_book.cli.main import main\n"
+    "main()"
+)
+
+
+def skip_slow_optional_imports() -> None:
+    """Make :data:`SLOW_OPTIONAL_MODULES` unimportable in this process (unless already imported)."""
+    for name in SLOW_OPTIONAL_MODULES:
+        sys.modules.setdefault(name, None)
 
 
 class BuildError(RuntimeError):
@@ -59,24 +96,41 @@ def strip_hidden_tests(source: str) -> str:
     return HIDDEN_BLOCK.sub("", source).rstrip() + "\n"
 
 
+def fold_markdown_answer(source: str) -> str:
+    """A written answer (a markdown solution cell) as a dropdown, without nbgrader's mark scheme."""
+    body = MARK_SCHEME.sub("", source).strip()
+    fence = "`" * max(4, 1 + max((len(m) for m in re.findall(r"`{3,}", body)), default=0))
+    return f"{fence}{{admonition}} Solution\n:class: dropdown solution\n\n{body}\n{fence}"
+
+
 def book_form(nb, name: str, fingerprint: str):
     """The book version of a solution notebook (a new notebook object)."""
+    import nbformat
+
     nb = nbformat.from_dict(nb)
     for cell in nb.cells:
         meta = cell.metadata.get("nbgrader", {})
         if cell.cell_type == "code" and meta.get("solution"):
             cell.source = strip_solution_markers(cell.source)
-            cell.metadata["tags"] = sorted(set(cell.metadata.get("tags", [])) | {"hide-input"})
+            # hide-cell folds the output too: a solution cell that prints would show the answer.
+            tags = set(cell.metadata.get("tags", [])) - {"hide-input", "hide-output"}
+            cell.metadata["tags"] = sorted(tags | {"hide-cell"})
+            cell.metadata["mystnb"] = {**cell.metadata.get("mystnb", {}), **SOLUTION_PROMPTS}
+        if cell.cell_type == "markdown" and meta.get("solution"):
+            cell.source = fold_markdown_answer(cell.source)
         if cell.cell_type == "code" and meta.get("grade"):
             cell.source = strip_hidden_tests(cell.source).rstrip("\n")
         cell.metadata.pop("nbgrader", None)
     note = nbformat.v4.new_markdown_cell(
         ":::{note}\n"
         f"This chapter is an exercise notebook. {{download}}`Download the lesson notebook <downloads/{name}.ipynb>`, "
-        "fill in the exercise cells, and check your work with\n"
-        f"`ekf-course check {name}.ipynb`. Solutions are folded behind *Show solution*.\n:::"
+        "open it in JupyterLab, fill in the exercise cells and run the test cell under each one; then check "
+        f"the whole notebook from a terminal with `ekf-course check {name}.ipynb`. "
+        "Here, each solution is folded behind *Show solution*.\n:::"
     )
-    stamp = nbformat.v4.new_code_cell(f"# library fingerprint {fingerprint}: re-executes the page when the code changes")
+    stamp = nbformat.v4.new_code_cell(
+        f"# library fingerprint {fingerprint}: re-executes the page when the code changes"
+    )
     stamp.metadata["tags"] = ["remove-cell"]
     first_md = next((i for i, c in enumerate(nb.cells) if c.cell_type == "markdown"), -1)
     nb.cells.insert(first_md + 1, note)
@@ -97,58 +151,117 @@ PARTS = (
 
 def write_toc(root: Path, names: list[str]) -> Path:
     """Generate ``book/_toc.yml`` from the chapters that exist, so it can never list a missing one."""
-    lines = ["# Generated by `ekf-course build` from solutions/: do not edit.", "format: jb-book", "root: intro", "parts:"]
+    lines = [
+        "# Generated by `ekf-course build` from solutions/: do not edit.",
+        "format: jb-book",
+        "root: intro",
+        "parts:",
+    ]
     for caption, numbers in PARTS:
         members = [n for n in names if int(n[2:4]) in numbers]
         if members:
             lines += [f'  - caption: "{caption}"', "    chapters:"]
             lines += [f"      - file: chapters/{n}" for n in members]
-    toc = root / "book" / "_toc.yml"
-    toc.write_text("\n".join(lines) + "\n")
-    return toc
+    _write_if_changed(root / "book" / "_toc.yml", ("\n".join(lines) + "\n").encode())
+    return root / "book" / "_toc.yml"
 
 
-def prepare(root: Path = REPO, names: list[str] | None = None) -> list[Path]:
-    """Write the book forms, the downloadable lessons and the table of contents."""
+def _write_if_changed(path: Path, data: bytes) -> bool:
+    """Write ``data`` unless the file already holds it: an untouched file keeps its mtime, so Sphinx
+    does not re-read the page."""
+    if path.is_file() and path.read_bytes() == data:
+        return False
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_bytes(data)
+    return True
+
+
+def prepare(root: Path = REPO, names: list[str] | None = None, log=None) -> list[Path]:
+    """Write the book forms, the downloadable lessons and the table of contents (each only if it
+    changed; ``log`` hears which did)."""
+    import nbformat
+
     names = names or chapters(root)
     out = root / "book" / "chapters"
     downloads = out / "downloads"
-    if out.exists():
-        shutil.rmtree(out)
-    downloads.mkdir(parents=True)
     fingerprint = library_fingerprint(root)
     written = []
     for name in names:
-        src = nbformat.read(root / "solutions" / name / f"{name}.ipynb", as_version=4)
-        target = out / f"{name}.ipynb"
-        nbformat.write(book_form(src, name, fingerprint), target)
         lesson = root / "lessons" / name / f"{name}.ipynb"
         if not lesson.exists():
             raise BuildError(f"{lesson.relative_to(root)} is missing: run `ekf-course release` first")
-        shutil.copy2(lesson, downloads / lesson.name)
+        src = nbformat.read(root / "solutions" / name / f"{name}.ipynb", as_version=4)
+        target = out / f"{name}.ipynb"
+        changed = _write_if_changed(
+            target, (nbformat.writes(book_form(src, name, fingerprint)) + "\n").encode()
+        )
+        changed |= _write_if_changed(downloads / lesson.name, lesson.read_bytes())
+        if changed and log:
+            log(f"    changed: {name}")
         written.append(target)
+    keep = {f"{n}.ipynb" for n in names}
+    for stale in [*out.glob("*.ipynb"), *downloads.glob("*.ipynb")]:
+        if stale.name not in keep:
+            stale.unlink()
     write_toc(root, names)
     return written
 
 
+def html_dir(root: Path = REPO) -> Path:
+    return root / "book" / "_build" / "html"
+
+
 def build(root: Path = REPO, log=print) -> Path:
-    """Run Jupyter Book (warnings are errors); returns the HTML folder."""
+    """Run Jupyter Book (warnings are errors), then check the HTML; returns the HTML folder."""
+    absent = vendor.missing(root / "book" / "_vendor")
+    if absent:
+        raise BuildError(f"the book's offline assets are missing ({', '.join(absent)}): {vendor.SETUP_HINT}")
     ensure_tools_on_path()
+    # Jupyter Book writes a failing notebook's traceback there and never removes it.
+    shutil.rmtree(html_dir(root) / "reports", ignore_errors=True)
     env = {**os.environ, **BOOK_ENV}
-    exe = Path(sys.executable).parent / "jupyter-book"
-    cmd = [str(exe), "build", str(root / "book"), "-W", "-n", "--keep-going"]
+    cmd = [sys.executable, "-c", JUPYTER_BOOK, "build", str(root / "book"), "-W", "-n", "--keep-going"]
     start = time.perf_counter()
     proc = subprocess.run(cmd, cwd=root, env=env, capture_output=True, text=True)
     elapsed = time.perf_counter() - start
     if proc.returncode != 0:
-        tail = "\n".join((proc.stdout + proc.stderr).splitlines()[-60:])
-        raise BuildError(f"jupyter-book build failed after {elapsed:.0f} s:\n{tail}")
-    log(f"  jupyter-book build: {elapsed:.1f} s")
-    return root / "book" / "_build" / "html"
+        out = ANSI.sub("", proc.stdout + proc.stderr)
+        tail = "\n".join(line for line in out.splitlines()[-60:] if "Kernel is running over TCP" not in line)
+        raise BuildError(f"jupyter-book build failed after {elapsed:.0f} s:\n{tail}{_failed_cells(out)}")
+    log(f"    jupyter-book build: {elapsed:.1f} s")
+    html = html_dir(root)
+    problems = check_html(html)
+    if problems:
+        listing = "\n".join(f"  {p}" for p in problems[:40])
+        more = f"\n  ... and {len(problems) - 40} more" if len(problems) > 40 else ""
+        raise BuildError(f"the built book has {len(problems)} problems:\n{listing}{more}")
+    log(
+        f"    checked {len(pages(html))} pages: links resolve, nothing fetched from the network, no nbgrader markers"
+    )
+    (root / "book" / "_build" / STAMP).write_text(json.dumps({"inputs": inputs_fingerprint(root)}) + "\n")
+    return html
+
+
+ANSI = re.compile(r"\x1b\[[0-9;]*m")
+ERR_LOG = re.compile(r"traceback saved in: (\S+\.err\.log)")
+
+
+def _failed_cells(log: str, lines: int = 12) -> str:
+    """The end of each failing notebook's traceback (Jupyter Book only names the file holding it)."""
+    parts = []
+    for path in dict.fromkeys(ERR_LOG.findall(log)):
+        try:
+            text = ANSI.sub("", Path(path).read_text(errors="replace"))
+        except OSError:
+            continue
+        tail = "\n".join(f"    {ln}" for ln in text.rstrip().splitlines()[-lines:])
+        parts.append(f"\n\n{Path(path).name[: -len('.err.log')]}: the failing cell ends with\n{tail}")
+    return "".join(parts)
 
 
 def execution_report(root: Path = REPO) -> list[tuple[str, float | None]]:
     """(notebook, seconds of its cached execution) for every chapter of the book; None if not cached."""
+    import nbformat
     from jupyter_cache import get_cache
 
     cache = get_cache(root / "book" / "_build" / ".jupyter_cache")
@@ -160,4 +273,262 @@ def execution_report(root: Path = REPO) -> list[tuple[str, float | None]]:
             rows.append((path.name, None))
             continue
         rows.append((path.name, (record.data or {}).get("execution_seconds")))
+    return rows
+
+
+# --- what a build was made from ---------------------------------------------------------------------
+
+RELEASE_STAMP = "ekf-release.json"
+
+
+def _tree_hash(*paths: Path) -> str:
+    digest = hashlib.sha256()
+    for base in paths:
+        files = sorted(p for p in base.rglob("*") if p.is_file()) if base.is_dir() else [base]
+        for path in files:
+            if path.is_file() and ".ipynb_checkpoints" not in path.parts:
+                digest.update(path.name.encode())
+                digest.update(path.read_bytes())
+    return digest.hexdigest()[:16]
+
+
+def _release_key(root: Path, name: str) -> dict:
+    from importlib.metadata import version  # not nbgrader itself: importing it takes seconds
+
+    source = _tree_hash(root / "solutions" / name, root / "nbgrader_config.py") + version("nbgrader")
+    return {"in": source, "out": _tree_hash(root / "lessons" / name)}
+
+
+def stale_releases(root: Path = REPO, names: list[str] | None = None) -> list[str]:
+    """Chapters whose ``lessons/`` may not be what nbgrader makes of ``solutions/`` now: their
+    source or their release changed since :func:`record_releases` (nbgrader takes seconds per
+    chapter, so a rebuild skips the ones that did not)."""
+    names = names or chapters(root)
+    stamp = root / "book" / "_build" / RELEASE_STAMP
+    known = json.loads(stamp.read_text()) if stamp.is_file() else {}
+    return [n for n in names if known.get(n) != _release_key(root, n)]
+
+
+def record_releases(root: Path = REPO, names: list[str] | None = None) -> None:
+    names = names or chapters(root)
+    stamp = root / "book" / "_build" / RELEASE_STAMP
+    known = json.loads(stamp.read_text()) if stamp.is_file() else {}
+    known.update({n: _release_key(root, n) for n in names})
+    stamp.parent.mkdir(parents=True, exist_ok=True)
+    stamp.write_text(json.dumps(known, indent=1, sort_keys=True) + "\n")
+
+
+#: Inputs of the book (globs under the repository root); the stamp lets tests reuse a fresh build.
+INPUT_GLOBS = (
+    "solutions/**/*.ipynb",
+    "lessons/**/*.ipynb",
+    "ekf_ref/**/*.py",
+    "autograder/**/*.py",
+    "ekf_course/**/*.py",
+    "book/*.md",
+    "book/_config.yml",
+    "book/_ext/*.py",
+    "book/_static/*",
+    "book/_vendor/manifest.json",
+)
+
+
+def inputs_fingerprint(root: Path = REPO) -> str:
+    digest = hashlib.sha256()
+    for pattern in INPUT_GLOBS:
+        for path in sorted(root.glob(pattern)):
+            if path.is_file() and "__pycache__" not in path.parts and ".ipynb_checkpoints" not in path.parts:
+                digest.update(str(path.relative_to(root)).encode())
+                digest.update(path.read_bytes())
+    return digest.hexdigest()[:16]
+
+
+def is_fresh(root: Path = REPO) -> bool:
+    """True if ``book/_build/html`` was built by :func:`build` from the current inputs."""
+    stamp = root / "book" / "_build" / STAMP
+    if not stamp.is_file() or not (html_dir(root) / "index.html").is_file():
+        return False
+    return json.loads(stamp.read_text()).get("inputs") == inputs_fingerprint(root)
+
+
+# --- checks of the built HTML ------------------------------------------------------------------------
+
+#: Never in a page: nbgrader's markers. The release's stub ``raise NotImplementedError`` is looked
+#: for in code cells only: prose may explain it, and code after an exercise may catch it.
+RELEASE_STUB = re.compile(r"raise\s+NotImplementedError")
+NBGRADER_MARKERS = (
+    "BEGIN SOLUTION",
+    "END SOLUTION",
+    "BEGIN HIDDEN TESTS",
+    "END HIDDEN TESTS",
+    "BEGIN MARK SCHEME",
+    "YOUR CODE HERE",
+    "YOUR ANSWER HERE",
+)
+WIDGET_VIEW = "application/vnd.jupyter.widget-view+json"
+#: Attributes that make the browser fetch something, by tag (``<a href>`` is only followed).
+RESOURCE_ATTRS = {
+    "script": "src",
+    "img": "src",
+    "iframe": "src",
+    "source": "src",
+    "video": "src",
+    "audio": "src",
+    "embed": "src",
+    "input": "src",
+}
+FETCHING_LINK_RELS = {"stylesheet", "preload", "icon", "shortcut", "modulepreload", "prefetch", "manifest"}
+SKIP_SCHEMES = ("mailto:", "javascript:", "data:", "tel:")
+
+
+class _PageParser(HTMLParser):
+    def __init__(self):
+        super().__init__(convert_charrefs=True)
+        self.ids: set[str] = set()
+        self.links: list[tuple[str, str, bool]] = []  # (tag, url, fetched by the browser)
+        self._in_code = 0
+        self.code_text: list[str] = []
+
+    def handle_starttag(self, tag, attrs):
+        a = dict(attrs)
+        for key in ("id", "name"):
+            if a.get(key) and (key == "id" or tag == "a"):
+                self.ids.add(a[key])
+        if tag == "a" and a.get("href") is not None:
+            self.links.append((tag, a["href"], False))
+        elif tag == "link" and a.get("href"):
+            rels = set((a.get("rel") or "").lower().split())
+            self.links.append((tag, a["href"], bool(rels & FETCHING_LINK_RELS)))
+        elif tag in RESOURCE_ATTRS and a.get(RESOURCE_ATTRS[tag]):
+            self.links.append((tag, a[RESOURCE_ATTRS[tag]], True))
+        if tag == "div" and (self._in_code or "cell_input" in (a.get("class") or "").split()):
+            self._in_code += 1
+
+    def handle_endtag(self, tag):
+        if self._in_code and tag == "div":
+            self._in_code -= 1
+
+    def handle_data(self, data):
+        if self._in_code:
+            self.code_text.append(data)
+
+
+def pages(html: Path) -> list[Path]:
+    """The book's HTML pages (not the themes' templates under ``_static``)."""
+    return sorted(
+        p for p in html.rglob("*.html") if p.relative_to(html).parts[0] not in ("_static", "_sources")
+    )
+
+
+_PARSED: dict[tuple, _PageParser] = {}
+
+
+def _parse(path: Path) -> _PageParser:
+    """A page's ids, links and code text (parsed once per version of the file)."""
+    stat = path.stat()
+    key = (str(path), stat.st_mtime_ns, stat.st_size)
+    if key not in _PARSED:
+        parser = _PageParser()
+        parser.feed(path.read_text(encoding="utf-8"))
+        parser.close()
+        _PARSED[key] = parser
+    return _PARSED[key]
+
+
+def check_links(html: Path) -> list[str]:
+    """Broken internal links and network fetches of every page, as readable lines (empty: all good).
+
+    Needs no network: an internal ``href``/``src`` must name a file of the build and, for an HTML
+    target with a ``#fragment``, an element with that id; a resource the browser would load by
+    itself (script, stylesheet, image...) must not be on another host. Outbound ``<a>`` links to
+    other sites are allowed and not followed.
+    """
+    html = html.resolve()
+    parsed = {p: _parse(p) for p in pages(html)}
+    ids = {p: parser.ids for p, parser in parsed.items()}
+    problems = []
+    for page, parser in parsed.items():
+        rel = page.relative_to(html)
+        for tag, url, fetched in parser.links:
+            url = url.strip()
+            if not url or url.lower().startswith(SKIP_SCHEMES):
+                continue
+            parts = urlsplit(url)
+            if parts.scheme or parts.netloc:
+                if fetched:
+                    problems.append(f"{rel}: <{tag}> loads {url} from the network")
+                continue
+            path, fragment = urldefrag(url)
+            path = unquote(urlsplit(path).path)
+            if not path:
+                target = page
+            elif path.startswith("/"):
+                problems.append(
+                    f"{rel}: <{tag}> {url} is absolute (breaks when the book is not at the site root)"
+                )
+                continue
+            else:
+                target = (page.parent / path).resolve()
+            if target.is_dir():
+                target = target / "index.html"
+            if html not in target.parents and target != html:
+                problems.append(f"{rel}: <{tag}> {url} points outside the book")
+                continue
+            if not target.is_file():
+                problems.append(f"{rel}: <{tag}> {url} -> missing file {target.relative_to(html)}")
+                continue
+            fragment = unquote(fragment)
+            if fragment and target.suffix == ".html":
+                known = ids.get(target)
+                if known is None:
+                    known = _parse(target).ids
+                if fragment not in known:
+                    problems.append(
+                        f"{rel}: <{tag}> {url} -> no anchor #{fragment} in {target.relative_to(html)}"
+                    )
+    return problems
+
+
+def check_content(html: Path) -> list[str]:
+    """nbgrader markers, ``raise NotImplementedError`` in code, or ipywidgets placeholders on any page."""
+    problems = []
+    for page in pages(html):
+        rel = page.relative_to(html)
+        text = page.read_text(encoding="utf-8")
+        for marker in NBGRADER_MARKERS:
+            if marker in text:
+                problems.append(f"{rel}: contains nbgrader's {marker!r}")
+        code = "".join(_parse(page).code_text)
+        if RELEASE_STUB.search(code):
+            problems.append(
+                f"{rel}: a code cell raises NotImplementedError (a release cell reached the book?)"
+            )
+        if WIDGET_VIEW in text:
+            problems.append(
+                f"{rel}: an ipywidgets output, which is a dead control without a kernel: show demos through "
+                "ekf_ref.demos.Demo (static under EKF_DEMO_MODE=static) or tag the cell remove-output"
+            )
+    return problems
+
+
+def check_html(html: Path) -> list[str]:
+    return check_links(html) + check_content(html)
+
+
+def page_weights(html: Path) -> list[tuple[str, int, int]]:
+    """(page, bytes of its HTML, bytes of the HTML plus every local file it loads by itself)."""
+    html = html.resolve()
+    rows = []
+    for page in pages(html):
+        total = page.stat().st_size
+        seen = set()
+        for _, url, fetched in _parse(page).links:
+            parts = urlsplit(url)
+            if not fetched or parts.scheme or parts.netloc or not parts.path:
+                continue
+            target = (page.parent / unquote(parts.path)).resolve()
+            if target.is_file() and target not in seen:
+                seen.add(target)
+                total += target.stat().st_size
+        rows.append((str(page.relative_to(html)), page.stat().st_size, total))
     return rows

@@ -1,5 +1,6 @@
 """The ``ekf-course`` command.
 
+    ekf-course setup            install the book's offline assets (npm) and check for Chromium
     ekf-course build            release every chapter, execute every notebook, build the book
     ekf-course release [--check] regenerate lessons/ from solutions/ (or only check it is in sync)
     ekf-course check NOTEBOOK   grade one notebook locally and print per-exercise feedback
@@ -11,8 +12,9 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from pathlib import Path
 
-from . import book, release
+from . import book, release, vendor
 
 
 def _print(msg: str = "") -> None:
@@ -34,13 +36,44 @@ def cmd_release(args) -> int:
     return 0
 
 
+def cmd_setup(args) -> int:
+    _print("1/2 vendor the book's offline assets (MathJax, require.js, the widget manager) with npm")
+    try:
+        vendor.install(log=_print)
+    except vendor.VendorError as exc:
+        _print(str(exc))
+        return 1
+    _print("2/2 the browser the browser tests drive")
+    found = vendor.ensure_chromium(log=_print)
+    if found:
+        _print(f"    chromium: {found}")
+    else:
+        _print("    chromium not found: the browser tests will be skipped. Install it with")
+        _print("    `sudo apt-get install chromium` (Debian/Ubuntu), or set EKF_CHROMIUM to its path.")
+    return 0
+
+
 def cmd_build(args) -> int:
     start = time.perf_counter()
+    book.skip_slow_optional_imports()
+    missing = vendor.missing()
+    if missing:
+        _print(f"the book's offline assets are missing ({', '.join(missing)}): {vendor.SETUP_HINT}")
+        return 1
     _print("1/3 release: lessons/ from solutions/")
-    changed = release.release(log=_print)
-    _print(f"    changed: {', '.join(changed) or 'none'}")
+    stale = book.stale_releases()
+    if stale:
+        try:
+            changed = release.release(stale, log=_print)
+        except release.ReleaseError as exc:
+            _print(str(exc))
+            return 1
+        book.record_releases(names=stale)
+        _print(f"    changed: {', '.join(changed) or 'none'}")
+    else:
+        _print("    every release is up to date with its source (nbgrader not run)")
     _print("2/3 prepare the book's chapters")
-    written = book.prepare()
+    written = book.prepare(log=_print)
     _print(f"    {len(written)} chapters")
     _print("3/3 execute every notebook and build the book (warnings are errors)")
     try:
@@ -48,9 +81,12 @@ def cmd_build(args) -> int:
     except book.BuildError as exc:
         _print(str(exc))
         return 1
-    _print("\nexecution report (seconds per notebook; cached notebooks are not re-run):")
+    weights = {Path(name).stem: (own, total) for name, own, total in book.page_weights(html)}
+    _print("\nexecution report (seconds per notebook, - if not cached; page weight: HTML, and all it loads)")
     for name, seconds in book.execution_report():
-        _print(f"  {name:40s} {'—' if seconds is None else f'{seconds:6.1f}'}")
+        own, total = weights.get(Path(name).stem, (0, 0))
+        took = "     -" if seconds is None else f"{seconds:6.1f}"
+        _print(f"  {name:40s} {took} s   {own / 1e6:5.2f} MB  {total / 1e6:5.2f} MB")
     _print(f"\nbook: {html / 'index.html'}")
     _print(f"done in {time.perf_counter() - start:.0f} s")
     return 0
@@ -65,12 +101,17 @@ def cmd_check(args) -> int:
 def cmd_grade(args) -> int:
     from autograder import classroom
 
-    return classroom.main(args.submissions, jobs=args.jobs, out=args.out, timeout=args.timeout)
+    return classroom.main(
+        args.submissions, jobs=args.jobs, out=args.out, timeout=args.timeout, seed=args.seed, force=args.force
+    )
 
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="ekf-course", description="Build, release and grade the EKF course.")
     sub = parser.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("setup", help="install the book's offline assets (npm) and check for Chromium")
+    p.set_defaults(func=cmd_setup)
 
     p = sub.add_parser("build", help="release every chapter, execute every notebook, build the book")
     p.set_defaults(func=cmd_build)
@@ -90,6 +131,8 @@ def main(argv=None) -> int:
     p.add_argument("--jobs", type=int, default=1, help="submissions graded in parallel (default 1)")
     p.add_argument("--out", default="grading", help="course directory to create (default ./grading)")
     p.add_argument("--timeout", type=int, default=60, help="seconds per cell (default 60)")
+    p.add_argument("--seed", type=int, help="batch seed of the hidden inputs (default: random, printed)")
+    p.add_argument("--force", action="store_true", help="replace the gradebook already in --out")
     p.set_defaults(func=cmd_grade)
 
     args = parser.parse_args(argv)

@@ -1,0 +1,179 @@
+"""The browser assets the built book serves itself, so that a page reads offline.
+
+By default a Jupyter Book page loads MathJax, require.js and the ipywidgets HTML manager from CDNs.
+``ekf-course setup`` installs them instead with npm (``book/package.json`` and
+``book/package-lock.json`` pin the versions; ``book/node_modules/`` is the install), and copies the
+few files a page needs into ``book/_vendor/`` (gitignored). The book's Sphinx extension
+(``book/_ext/ekf_book.py``) serves that folder as an extra static path and refuses to build
+without it.
+
+Network is needed only here, at install time; the build and the built pages never fetch anything.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+from pathlib import Path
+
+from .release import REPO
+
+BOOK = REPO / "book"
+VENDOR = BOOK / "_vendor"
+MANIFEST = "manifest.json"
+
+#: (npm package, folder inside it, files or globs kept, destination under ``_vendor/``).
+#: MathJax: the TeX → CommonHTML component, its woff2 fonts, and what it loads on demand (TeX
+#: extensions by autoload, the menu's lazy parts, the accessibility explorer and its speech engine).
+#: The widget manager: the AMD bundle (require.js loads it) and the icon fonts its CSS points to.
+ASSETS = (
+    ("mathjax", "es5", ("tex-chtml.js", "output/chtml/fonts/woff-v2/*", "input/tex/extensions/*"), "mathjax"),
+    ("mathjax", "es5", ("ui/*", "a11y/*", "sre/**/*"), "mathjax"),
+    ("requirejs", "", ("require.js",), "requirejs"),
+    ("@jupyter-widgets/html-manager", "dist", ("embed-amd.js", "*.woff2", "*.woff"), "html-manager"),
+)
+#: What the Sphinx configuration points at (relative to ``_vendor/``, served under ``_static/``).
+MATHJAX_JS = "mathjax/tex-chtml.js"
+REQUIRE_JS = "requirejs/require.js"
+WIDGETS_JS = "html-manager/embed-amd.js"
+ENTRY_POINTS = (MATHJAX_JS, REQUIRE_JS, WIDGETS_JS)
+
+SETUP_HINT = "run `ekf-course setup` first (it installs the book's offline assets with npm)"
+
+
+class VendorError(RuntimeError):
+    """The offline assets could not be installed, or are missing."""
+
+
+def missing(vendor: Path = VENDOR) -> list[str]:
+    """Entry points (and the manifest) that are not in ``vendor``: empty when the book can build."""
+    needed = (*ENTRY_POINTS, MANIFEST)
+    return [name for name in needed if not (vendor / name).is_file()]
+
+
+def manifest(vendor: Path = VENDOR) -> dict:
+    """The package versions ``vendor`` was made from (``{}`` when it was never made)."""
+    path = vendor / MANIFEST
+    return json.loads(path.read_text()) if path.is_file() else {}
+
+
+def _installed_versions(node_modules: Path) -> dict[str, str]:
+    versions = {}
+    for package, *_ in ASSETS:
+        meta = json.loads((node_modules / package / "package.json").read_text())
+        versions[package] = meta["version"]
+    return versions
+
+
+def _installed_as_locked(book: Path) -> bool:
+    """True if ``book/node_modules`` holds the locked version of every package the assets come from."""
+    lock = book / "package-lock.json"
+    if not lock.is_file():
+        return False
+    locked = json.loads(lock.read_text()).get("packages", {})
+    try:
+        installed = _installed_versions(book / "node_modules")
+    except (OSError, ValueError, KeyError):
+        return False
+    return all(locked.get(f"node_modules/{name}", {}).get("version") == v for name, v in installed.items())
+
+
+def npm_install(book: Path = BOOK, log=print) -> Path:
+    """``npm ci`` in ``book/`` (exactly the locked versions; no install scripts); returns node_modules.
+
+    Skipped when node_modules already holds the locked versions, so setup can be rerun offline."""
+    if _installed_as_locked(book):
+        log("  npm packages already installed at the locked versions")
+        return book / "node_modules"
+    npm = shutil.which("npm")
+    if npm is None:
+        raise VendorError(
+            "npm is not installed: install Node.js (e.g. `apt-get install nodejs npm`), then rerun"
+        )
+    lock = book / "package-lock.json"
+    cmd = [npm, "ci" if lock.exists() else "install", "--ignore-scripts", "--no-audit", "--no-fund"]
+    log(f"  {' '.join(cmd[1:])} (in {book})")
+    proc = subprocess.run(cmd, cwd=book, capture_output=True, text=True)
+    if proc.returncode != 0:
+        tail = "\n".join((proc.stdout + proc.stderr).splitlines()[-30:])
+        raise VendorError(f"npm failed (it needs the network at install time):\n{tail}")
+    return book / "node_modules"
+
+
+def copy_assets(node_modules: Path, vendor: Path = VENDOR) -> dict:
+    """Rebuild ``vendor`` from an npm install, keeping only :data:`ASSETS`; returns the manifest."""
+    if vendor.exists():
+        shutil.rmtree(vendor)
+    files = 0
+    size = 0
+    for package, folder, patterns, dest in ASSETS:
+        src = node_modules / package / folder
+        if not src.is_dir():
+            raise VendorError(f"{src} is missing: the npm install is incomplete")
+        for pattern in patterns:
+            matches = [p for p in src.glob(pattern) if p.is_file()]
+            if not matches:
+                raise VendorError(f"{package}: nothing matches {folder}/{pattern}")
+            for path in matches:
+                target = vendor / dest / path.relative_to(src)
+                target.parent.mkdir(parents=True, exist_ok=True)
+                shutil.copy2(path, target)
+                files += 1
+                size += path.stat().st_size
+    info = {"packages": _installed_versions(node_modules), "files": files, "bytes": size}
+    (vendor / MANIFEST).write_text(json.dumps(info, indent=2) + "\n")
+    return info
+
+
+def install(book: Path = BOOK, log=print) -> dict:
+    """Install the locked npm packages and vendor the pruned assets; returns the manifest."""
+    node_modules = npm_install(book, log=log)
+    info = copy_assets(node_modules, book / "_vendor")
+    versions = ", ".join(f"{k} {v}" for k, v in info["packages"].items())
+    log(
+        f"  vendored {info['files']} files ({info['bytes'] / 1e6:.1f} MB) into {book / '_vendor'}: {versions}"
+    )
+    return info
+
+
+# --- the browser the tests drive -------------------------------------------------------------------
+
+CHROMIUM_CANDIDATES = ("/usr/bin/chromium", "/usr/bin/chromium-browser")
+#: Headless flags for tests: no sandbox (containers, root), and none of Chromium's own network calls.
+CHROMIUM_ARGS = (
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--no-first-run",
+)
+
+
+def chromium_path() -> str | None:
+    """The system Chromium the browser tests drive (``EKF_CHROMIUM`` overrides), or None."""
+    override = os.environ.get("EKF_CHROMIUM")
+    if override:
+        return override if Path(override).is_file() else None
+    for candidate in CHROMIUM_CANDIDATES:
+        if Path(candidate).is_file():
+            return candidate
+    return shutil.which("chromium") or shutil.which("chromium-browser")
+
+
+def ensure_chromium(log=print) -> str | None:
+    """Return Chromium's path; if it is missing and we are root on Debian, ``apt-get install`` it."""
+    found = chromium_path()
+    if found:
+        return found
+    if os.geteuid() == 0 and shutil.which("apt-get"):
+        log("  chromium is missing: apt-get install -y chromium")
+        env = {**os.environ, "DEBIAN_FRONTEND": "noninteractive"}
+        subprocess.run(["apt-get", "update"], check=False, env=env)
+        subprocess.run(
+            ["apt-get", "install", "-y", "--no-install-recommends", "chromium"], check=False, env=env
+        )
+        return chromium_path()
+    return None

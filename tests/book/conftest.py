@@ -1,0 +1,80 @@
+"""Fixtures of the book tests: one build per session, served on loopback, one headless Chromium."""
+
+from __future__ import annotations
+
+import fcntl
+import functools
+import http.server
+import subprocess
+import sys
+import threading
+from pathlib import Path
+
+import pytest
+
+from ekf_course import book, vendor
+from ekf_course.release import REPO
+
+ARTIFACTS = REPO / "test-artifacts"
+
+
+@pytest.fixture(scope="session")
+def built_book() -> Path:
+    """``book/_build/html``, built by ``ekf-course build`` unless the last build is of these inputs."""
+    if vendor.missing():
+        pytest.fail(f"the book's offline assets are missing: {vendor.SETUP_HINT}")
+    lock_path = REPO / "book" / "_build" / ".tests.lock"
+    lock_path.parent.mkdir(parents=True, exist_ok=True)
+    with open(lock_path, "w") as lock:  # one build at a time (pytest -n runs a session per worker)
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if not book.is_fresh():
+            proc = subprocess.run(
+                [sys.executable, "-m", "ekf_course.cli", "build"], cwd=REPO, capture_output=True, text=True
+            )
+            assert proc.returncode == 0, (
+                f"ekf-course build failed:\n{proc.stdout[-6000:]}\n{proc.stderr[-3000:]}"
+            )
+    return book.html_dir()
+
+
+class _QuietHandler(http.server.SimpleHTTPRequestHandler):
+    def log_message(self, format, *args):  # noqa: A002 - the stdlib's name
+        pass
+
+
+@pytest.fixture(scope="session")
+def book_url(built_book):
+    """Base URL of the built book, served by ``http.server`` on 127.0.0.1 (a free port)."""
+    handler = functools.partial(_QuietHandler, directory=str(built_book))
+    server = http.server.ThreadingHTTPServer(("127.0.0.1", 0), handler)
+    thread = threading.Thread(target=server.serve_forever, daemon=True)
+    thread.start()
+    yield f"http://127.0.0.1:{server.server_address[1]}/"
+    server.shutdown()
+    server.server_close()
+
+
+@pytest.fixture(scope="module")
+def browser():
+    """Debian's Chromium, headless, driven by Playwright (skipped when either is missing).
+
+    Module-scoped: Playwright's sync API runs an event loop, and the UI tests start their own."""
+    sync_api = pytest.importorskip("playwright.sync_api")
+    exe = vendor.chromium_path()
+    if exe is None:
+        pytest.skip("chromium is not installed (`ekf-course setup` installs it as root; or set EKF_CHROMIUM)")
+    with sync_api.sync_playwright() as pw:
+        chromium = pw.chromium.launch(executable_path=exe, args=list(vendor.CHROMIUM_ARGS))
+        yield chromium
+        chromium.close()
+
+
+@pytest.fixture(scope="session")
+def screenshots() -> Path:
+    """``test-artifacts/screenshots/``, without the book's screenshots of an earlier run."""
+    folder = ARTIFACTS / "screenshots"
+    folder.mkdir(parents=True, exist_ok=True)
+    for old in folder.iterdir():
+        if old.is_file() and not old.name.startswith("jupyterlab_"):
+            old.unlink()
+    return folder
