@@ -4,39 +4,40 @@ Run by hand (not part of the test suite; filterpy is the ``bench`` extra)::
 
     python bench/bench_ekf.py            # about half a minute
     python bench/bench_ekf.py --quick    # fewer repeats, for a smoke run
+    mkdir /tmp/before && git archive HEAD ekf_ref | tar -x -C /tmp/before
+    python bench/bench_ekf.py --baseline /tmp/before   # also times the committed version
 
 Every comparison is timed in the same process, interleaved repeat by repeat, and reports the best
 (minimum) of the repeats, which is the least disturbed by other load on the machine. Both sides first
 run the same scenario and must agree on the estimates before anything is timed.
 
 (a) one EKF step (unicycle predict + range-bearing update to one landmark): ekf_ref.ekf_step with
-    validate=True (the default) and validate=False, against filterpy's ExtendedKalmanFilter using the
-    same model functions and residual. A second table times the filter arithmetic alone, with model
+    validate=True (the default, what learners call) and validate=False, against filterpy's
+    ExtendedKalmanFilter used idiomatically (F set from the same Jacobian, Q as an attribute,
+    ``update(z, HJacobian, Hx, R, residual=...)``) with the same model functions and residual, so a
+    faster model helps both sides alike. A second table times the filter arithmetic alone, with model
     functions that return precomputed arrays, which separates the filters from the shared models.
 (b) 50 runs x 200 steps: ekf_step_batch against a Python loop of ekf_step over the runs.
+
+``--baseline DIR`` also times the ``ekf_ref`` package found in DIR (an older checkout) in the same
+run, each version with its own model functions, against filterpy given those same functions.
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import os
 import sys
 import timeit
 from functools import partial
+from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
 import ekf_ref
-from ekf_ref import (
-    ekf_step,
-    ekf_step_batch,
-    range_bearing_H,
-    range_bearing_h,
-    range_bearing_residual,
-    simulate,
-    unicycle_F,
-    unicycle_f,
-)
+from ekf_ref import simulate
 
 try:
     from filterpy.kalman import ExtendedKalmanFilter
@@ -55,62 +56,76 @@ SCALAR_SPEEDUP_TARGET = 2.0
 BATCH_MS_TARGET = 20.0
 
 
+class Models(NamedTuple):
+    """The model functions and residual both filters are given."""
+
+    f: object
+    F_jac: object
+    h: object
+    H_jac: object
+    residual: object
+
+
 class UnicycleEKF(ExtendedKalmanFilter):
-    """filterpy's EKF with the unicycle as its state transition (filterpy's documented hook)."""
+    """filterpy's EKF with a nonlinear state transition, through its documented predict_x hook."""
+
+    def __init__(self, f, dim_x, dim_z):
+        super().__init__(dim_x=dim_x, dim_z=dim_z)
+        self.motion = f
 
     def predict_x(self, u=0):
-        self.x = unicycle_f(self.x, u)
+        self.x = self.motion(self.x, u)
+
+
+def lesson_models(lib, lm) -> Models:
+    """The lesson's models from ``lib`` (ekf_ref or a baseline), the landmark bound."""
+    return Models(
+        lib.unicycle_f,
+        lib.unicycle_F,
+        partial(lib.range_bearing_h, landmark=lm),
+        partial(lib.range_bearing_H, landmark=lm),
+        lib.range_bearing_residual,
+    )
+
+
+def constant_models(lib, scn, lm) -> Models:
+    """Model functions returning fixed, precomputed arrays: what is left is the filter's own work."""
+    x, u = scn.x0, scn.controls[0]
+    F, x1 = lib.unicycle_F(x, u), lib.unicycle_f(x, u)
+    H, z = lib.range_bearing_H(x1, lm), lib.range_bearing_h(x1, lm)
+    return Models(lambda x, u: x1, lambda x, u: F, lambda x: z, lambda x: H, lib.range_bearing_residual)
 
 
 # --- the two filters over one sequence -----------------------------------------------------------
 
 
-def lesson_models(lm):
-    """The models both filters share: f, F_jac, h, H_jac."""
-    return (
-        unicycle_f,
-        unicycle_F,
-        partial(range_bearing_h, landmark=lm),
-        partial(range_bearing_H, landmark=lm),
-    )
-
-
-def run_ekf_ref(scn, lm, validate=True, models=None):
-    f, F_jac, h, H_jac = models or lesson_models(lm)
+def run_ekf_ref(lib, scn, models: Models, validate=True):
     x, P = scn.x0, scn.P0
     xs = []
     for u, z in zip(scn.controls, scn.z[:, LANDMARK], strict=True):
-        x, P, *_ = ekf_step(x, P, u, z, scn.Q, scn.R, f, h, F_jac, H_jac, validate=validate)
+        m = models
+        x, P, *_ = lib.ekf_step(
+            x, P, u, z, scn.Q, scn.R, m.f, m.h, m.F_jac, m.H_jac, m.residual, validate=validate
+        )
         xs.append(x)
     return np.array(xs)
 
 
-def make_filterpy(scn):
-    kf = UnicycleEKF(dim_x=3, dim_z=2)
-    kf.Q, kf.R = scn.Q, scn.R
-    return kf
-
-
-def run_filterpy(scn, lm, kf, models=None):
-    f, F_jac, h, H_jac = models or lesson_models(lm)
+def run_filterpy(scn, models: Models, kf: UnicycleEKF):
     kf.x, kf.P = scn.x0.copy(), scn.P0.copy()  # 1-D state, as ekf_ref's
-    if models is not None:
-        kf.predict_x = lambda u=0: setattr(kf, "x", f(kf.x, u))
     xs = []
     for u, z in zip(scn.controls, scn.z[:, LANDMARK], strict=True):
-        kf.F = F_jac(kf.x, u)  # the Jacobian at the current estimate, before predict moves it
+        kf.F = models.F_jac(kf.x, u)  # the Jacobian at the current estimate, before predict moves it
         kf.predict(u)
-        kf.update(z, H_jac, h, residual=range_bearing_residual)
+        kf.update(z, models.H_jac, models.h, scn.R, residual=models.residual)
         xs.append(kf.x)
     return np.array(xs)
 
 
-def constant_models(scn, lm):
-    """Model functions returning fixed, precomputed arrays: what is left is the filter's own work."""
-    x, u = scn.x0, scn.controls[0]
-    F, x1 = unicycle_F(x, u), unicycle_f(x, u)
-    H, z = range_bearing_H(x1, lm), range_bearing_h(x1, lm)
-    return (lambda x, u: x1, lambda x, u: F, lambda x: z, lambda x: H)
+def make_filterpy(scn, models: Models) -> UnicycleEKF:
+    kf = UnicycleEKF(models.f, dim_x=3, dim_z=2)
+    kf.Q, kf.R = scn.Q, scn.R
+    return kf
 
 
 def best_of(candidates: dict, number: int, repeats: int) -> dict:
@@ -125,120 +140,142 @@ def best_of(candidates: dict, number: int, repeats: int) -> dict:
 # --- (a) -----------------------------------------------------------------------------------------
 
 
-def bench_scalar(repeats: int) -> float:
+def _scalar_candidates(libs: dict, scn, lm, model_maker) -> tuple[dict, dict]:
+    """Timed callables, and for each the filterpy candidate it is compared with (same models)."""
+    candidates, reference = {}, {}
+    for label, lib in libs.items():
+        models = model_maker(lib, scn, lm)
+        kf = make_filterpy(scn, models)
+        ours = run_ekf_ref(lib, scn, models)
+        np.testing.assert_allclose(run_ekf_ref(lib, scn, models, False), ours, rtol=0, atol=AGREE_ATOL)
+        np.testing.assert_allclose(run_filterpy(scn, models, kf), ours, rtol=0, atol=AGREE_ATOL)
+        fp = "filterpy ExtendedKalmanFilter" + ("" if label == "ekf_ref" else f", {label}'s models")
+        for validate in (True, False):
+            name = f"{label}.ekf_step (validate={validate})"
+            candidates[name] = partial(run_ekf_ref, lib, scn, models, validate)
+            reference[name] = fp
+        candidates[fp] = partial(run_filterpy, scn, models, kf)
+        reference[fp] = fp
+    return candidates, reference
+
+
+def bench_scalar(libs: dict, repeats: int) -> dict:
     scn = simulate(SCALAR_STEPS, seed=SEED)
     lm = scn.landmarks[LANDMARK]
-    kf = make_filterpy(scn)
-
-    ours = run_ekf_ref(scn, lm)
-    np.testing.assert_allclose(run_ekf_ref(scn, lm, validate=False), ours, rtol=0, atol=AGREE_ATOL)
-    np.testing.assert_allclose(run_filterpy(scn, lm, kf), ours, rtol=0, atol=AGREE_ATOL)
+    candidates, reference = _scalar_candidates(libs, scn, lm, lambda lib, s, m: lesson_models(lib, m))
     print(f"(a) one step, {SCALAR_STEPS} steps of the seed-{SEED} loop; estimates agree to {AGREE_ATOL:g}")
+    t = best_of(candidates, number=5, repeats=repeats)
+    ratios = _table(t, reference, SCALAR_STEPS)
 
-    t = best_of(
-        {
-            "ekf_ref.ekf_step (validate=True)": lambda: run_ekf_ref(scn, lm),
-            "ekf_ref.ekf_step (validate=False)": lambda: run_ekf_ref(scn, lm, validate=False),
-            "filterpy ExtendedKalmanFilter": lambda: run_filterpy(scn, lm, kf),
-        },
-        number=5,
-        repeats=repeats,
-    )
-    _table(t, "filterpy ExtendedKalmanFilter", SCALAR_STEPS)
-
-    models = constant_models(scn, lm)
-    kf_const = make_filterpy(scn)
     print("    filter arithmetic only (model functions return precomputed arrays):")
-    t_const = best_of(
-        {
-            "ekf_ref.ekf_step (validate=True)": lambda: run_ekf_ref(scn, lm, models=models),
-            "ekf_ref.ekf_step (validate=False)": lambda: run_ekf_ref(scn, lm, validate=False, models=models),
-            "filterpy ExtendedKalmanFilter": lambda: run_filterpy(scn, lm, kf_const, models=models),
-        },
-        number=5,
-        repeats=repeats,
-    )
-    _table(t_const, "filterpy ExtendedKalmanFilter", SCALAR_STEPS)
-    return t["filterpy ExtendedKalmanFilter"] / t["ekf_ref.ekf_step (validate=True)"]
+    candidates, reference = _scalar_candidates(libs, scn, lm, constant_models)
+    _table(best_of(candidates, number=5, repeats=repeats), reference, SCALAR_STEPS)
+    return ratios
 
 
-def _table(times: dict, reference: str, steps: int) -> None:
+def _table(times: dict, reference: dict, steps: int) -> dict:
+    """Print µs per step and the speed relative to filterpy with the same models; return the ratios."""
+    ratios = {}
     for name, seconds in times.items():
-        ratio = times[reference] / seconds
-        print(f"    {name:36s} {seconds / steps * 1e6:8.1f} µs/step   {ratio:5.2f}× filterpy's speed")
+        ratios[name] = times[reference[name]] / seconds
+        print(f"    {name:52s} {seconds / steps * 1e6:7.1f} µs/step  {ratios[name]:5.2f}× filterpy's speed")
+    return ratios
 
 
 # --- (b) -----------------------------------------------------------------------------------------
 
 
-def run_batch(scn, lm, validate=True):
-    h, H_jac = partial(range_bearing_h, landmark=lm), partial(range_bearing_H, landmark=lm)
+def run_batch(lib, scn, lm, validate=True):
+    m = lesson_models(lib, lm)
     x, P = scn.x0, np.broadcast_to(scn.P0, (scn.x0.shape[0], 3, 3))
     for k, u in enumerate(scn.controls):
-        x, P, *_ = ekf_step_batch(
-            x, P, u, scn.z[:, k, LANDMARK], scn.Q, scn.R, unicycle_f, h, unicycle_F, H_jac, validate=validate
+        x, P, *_ = lib.ekf_step_batch(
+            x, P, u, scn.z[:, k, LANDMARK], scn.Q, scn.R, m.f, m.h, m.F_jac, m.H_jac, validate=validate
         )
     return x, P
 
 
-def run_loop(scn, lm, validate=True):
-    h, H_jac = partial(range_bearing_h, landmark=lm), partial(range_bearing_H, landmark=lm)
+def run_loop(lib, scn, lm, validate=True):
+    m = lesson_models(lib, lm)
     xs, Ps = [], []
     for x, P, zs in zip(
         scn.x0, np.broadcast_to(scn.P0, (scn.x0.shape[0], 3, 3)), scn.z[:, :, LANDMARK], strict=True
     ):
         for u, z in zip(scn.controls, zs, strict=True):
-            x, P, *_ = ekf_step(x, P, u, z, scn.Q, scn.R, unicycle_f, h, unicycle_F, H_jac, validate=validate)
+            x, P, *_ = lib.ekf_step(x, P, u, z, scn.Q, scn.R, m.f, m.h, m.F_jac, m.H_jac, validate=validate)
         xs.append(x)
         Ps.append(P)
     return np.array(xs), np.array(Ps)
 
 
-def bench_batch(repeats: int) -> float:
+def bench_batch(libs: dict, repeats: int) -> dict:
     scn = simulate(BATCH_STEPS, seed=SEED, runs=BATCH_RUNS)
     lm = scn.landmarks[LANDMARK]
-    xb, Pb = run_batch(scn, lm)
-    xl, Pl = run_loop(scn, lm)
-    np.testing.assert_allclose(xb, xl, rtol=0, atol=AGREE_ATOL)
-    np.testing.assert_allclose(Pb, Pl, rtol=0, atol=AGREE_ATOL)
+    xl, Pl = run_loop(ekf_ref, scn, lm)
+    candidates = {}
+    for label, lib in libs.items():
+        xb, Pb = run_batch(lib, scn, lm)
+        np.testing.assert_allclose(xb, xl, rtol=0, atol=AGREE_ATOL)
+        np.testing.assert_allclose(Pb, Pl, rtol=0, atol=AGREE_ATOL)
+        for validate in (True, False):
+            candidates[f"{label}.ekf_step_batch (validate={validate})"] = partial(
+                run_batch, lib, scn, lm, validate
+            )
+    for validate in (True, False):
+        candidates[f"loop of ekf_ref.ekf_step (validate={validate})"] = partial(
+            run_loop, ekf_ref, scn, lm, validate
+        )
     print(
         f"\n(b) {BATCH_RUNS} runs x {BATCH_STEPS} steps; batched and looped estimates agree to {AGREE_ATOL:g}"
     )
-    t = best_of(
-        {
-            "ekf_step_batch (validate=True)": lambda: run_batch(scn, lm),
-            "ekf_step_batch (validate=False)": lambda: run_batch(scn, lm, validate=False),
-            "loop of ekf_step (validate=True)": lambda: run_loop(scn, lm),
-            "loop of ekf_step (validate=False)": lambda: run_loop(scn, lm, validate=False),
-        },
-        number=1,
-        repeats=repeats,
-    )
-    loop = t["loop of ekf_step (validate=True)"]
+    t = best_of(candidates, number=1, repeats=repeats)
+    loop = t["loop of ekf_ref.ekf_step (validate=True)"]
     for name, seconds in t.items():
-        print(f"    {name:36s} {seconds * 1e3:8.1f} ms   {loop / seconds:6.1f}× the validated loop")
-    return t["ekf_step_batch (validate=True)"] * 1e3
+        print(f"    {name:52s} {seconds * 1e3:7.1f} ms   {loop / seconds:6.1f}× the validated loop")
+    return {name: seconds * 1e3 for name, seconds in t.items()}
+
+
+def load_baseline(directory: str):
+    """The ``ekf_ref`` package in ``directory``, imported as ``ekf_ref_baseline`` beside this one."""
+    init = Path(directory) / "ekf_ref" / "__init__.py"
+    spec = importlib.util.spec_from_file_location(
+        "ekf_ref_baseline", init, submodule_search_locations=[str(init.parent)]
+    )
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module
+    spec.loader.exec_module(module)
+    return module
 
 
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="fewer repeats (noisier numbers)")
+    parser.add_argument("--baseline", metavar="DIR", help="also time the ekf_ref package in DIR")
     args = parser.parse_args(argv)
     repeats = 3 if args.quick else 9
+    libs = {"ekf_ref": ekf_ref}
+    if args.baseline:
+        libs["baseline"] = load_baseline(args.baseline)
+    where = ", ".join(f"{label} from {os.path.dirname(lib.__file__)}" for label, lib in libs.items())
     print(
-        f"numpy {np.__version__}, ekf_ref from {os.path.dirname(ekf_ref.__file__)}, "
+        f"numpy {np.__version__}, {where}, "
         f"OPENBLAS_CORETYPE={os.environ.get('OPENBLAS_CORETYPE', '(unset)')}, best of {repeats}\n"
     )
-    speedup = bench_scalar(repeats)
-    batch_ms = bench_batch(max(3, repeats // 3))
+    ratios = bench_scalar(libs, repeats)
+    batch_ms = bench_batch(libs, max(3, repeats // 3))
     print("\ntargets:")
-    print(
-        f"    scalar step >= {SCALAR_SPEEDUP_TARGET:.0f}x filterpy (validate=True): {speedup:.2f}x  "
-        f"{'met' if speedup >= SCALAR_SPEEDUP_TARGET else 'MISSED'}"
-    )
-    verdict = "met" if batch_ms <= BATCH_MS_TARGET else "MISSED"
-    target = f"batched {BATCH_RUNS} x {BATCH_STEPS} <= {BATCH_MS_TARGET:.0f} ms (validate=True)"
-    print(f"    {target}: {batch_ms:.1f} ms  {verdict}")
+    for validate in (True, False):
+        speedup = ratios[f"ekf_ref.ekf_step (validate={validate})"]
+        verdict = "met" if speedup >= SCALAR_SPEEDUP_TARGET else "MISSED"
+        print(
+            f"    scalar step >= {SCALAR_SPEEDUP_TARGET:.0f}x filterpy (validate={validate}):"
+            f" {speedup:5.2f}x  {verdict}"
+        )
+    for validate in (True, False):
+        ms = batch_ms[f"ekf_ref.ekf_step_batch (validate={validate})"]
+        verdict = "met" if ms <= BATCH_MS_TARGET else "MISSED"
+        target = f"batched {BATCH_RUNS} x {BATCH_STEPS} <= {BATCH_MS_TARGET:.0f} ms (validate={validate})"
+        print(f"    {target}: {ms:5.1f} ms  {verdict}")
 
 
 if __name__ == "__main__":

@@ -2,7 +2,11 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
+
+_TWO_PI = 2.0 * math.pi
 
 
 def wrap_angle(a):
@@ -11,6 +15,8 @@ def wrap_angle(a):
     Works on scalars (returns a float) and arrays (returns an array of the same shape).
     ``wrap_angle(np.pi) == wrap_angle(-np.pi) == wrap_angle(3 * np.pi) == np.pi``.
     """
+    if type(a) is float or type(a) is np.float64:
+        return wrap_float(float(a))
     arr = np.asarray(a, dtype=float)
     # np.mod lands in [0, 2π); shifting by π maps that onto [-π, π), and the sign flip of both
     # shifts moves the open end so that -π goes to +π.
@@ -22,3 +28,12 @@ def wrap_angle(a):
         return np.pi if w == -np.pi else w
     wrapped[wrapped == -np.pi] = np.pi
     return wrapped
+
+
+def wrap_float(a: float) -> float:
+    """:func:`wrap_angle` of one Python float, on floats: numpy's call overhead dwarfs one angle.
+
+    Python's ``%`` on floats is the same operation as ``np.mod`` (fmod, then the divisor's sign).
+    """
+    wrapped = math.pi - (math.pi - a) % _TWO_PI
+    return math.pi if wrapped == -math.pi else wrapped

@@ -13,8 +13,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from ._validate import as_array, as_covariance, as_matrix, as_vector, identity
-from .angles import wrap_angle
+from ._validate import as_array, as_covariance, as_matrix, as_vector, identity, is_clean, small_floats
+from .angles import wrap_angle, wrap_float
 
 
 class Prediction(NamedTuple):
@@ -45,54 +45,106 @@ def subtract_residual(z, z_pred):
 
 def range_bearing_residual(z, z_pred):
     """Residual of stacked ``[r, φ, r, φ, ...]`` measurements with every bearing wrapped to (-π, π]."""
+    zs, ps = small_floats(z, 2), small_floats(z_pred, 2)
+    if zs is not None and ps is not None:  # one landmark: floats beat numpy's overhead on a (2,)
+        return np.array([zs[0] - ps[0], wrap_float(zs[1] - ps[1])])
     y = np.subtract(z, z_pred)
     y[..., 1::2] = wrap_angle(y[..., 1::2])
     return y
 
 
 # --- the shared algebra --------------------------------------------------------------------------
-
-
-def _T(A):
-    return np.swapaxes(A, -1, -2)
+#
+# Each formula comes twice, for one system and for a stack of runs, because on a 3×3 numpy's
+# per-call overhead, not the arithmetic, is the cost. One system uses ``.dot`` on 2-D arrays, which
+# skips the gufunc machinery that makes ``@`` several times slower there; a stack uses ``@``.
 
 
 def _symmetrize(P):
-    return 0.5 * (P + _T(P))
+    """``(P + Pᵀ) / 2`` of one (n, n) matrix; the sum of P and a copy of Pᵀ is exactly symmetric."""
+    out = P.T.copy()  # a contiguous Pᵀ: ufuncs on a transposed view pay for the strided loop
+    out += P
+    out *= 0.5
+    return out
+
+
+def _gain(PHt, S):
+    """``K = P Hᵀ S⁻¹`` for one small symmetric positive definite ``S``: (n, m).
+
+    Closed forms for m <= 2, where they are exact and numpy's per-call overhead would make
+    ``np.linalg.solve`` cost more than the rest of the update; larger ones are solved.
+    """
+    m = S.shape[0]
+    if m == 1:
+        return PHt / S
+    if m == 2:
+        (a, b), (c, d) = S.tolist()
+        det = a * d - b * c
+        if det == 0.0:  # singular: numpy's inf and nan, with its warning, not a ZeroDivisionError
+            return PHt.dot(np.array([[d, -b], [-c, a]]) / np.float64(det))
+        inv = 1.0 / det
+        return PHt.dot(np.array([[d * inv, -b * inv], [-c * inv, a * inv]]))
+    return np.linalg.solve(S, PHt.T).T
+
+
+def _predict_cov(F, P, Q):
+    """``F P Fᵀ + Q``, symmetrized, for one system."""
+    FPFt = F.dot(P).dot(F.T)
+    FPFt += Q
+    return _symmetrize(FPFt)
+
+
+def _update_core(x, P, y, H, R) -> Update:
+    """Kalman update of one system given the innovation ``y`` and the (Jacobian) matrix ``H``; Joseph form."""
+    PHt = P.dot(H.T)
+    S = H.dot(PHt)
+    S += R
+    K = _gain(PHt, S)
+    A = identity(P.shape[0]) - K.dot(H)
+    joseph = A.dot(P).dot(A.T)
+    joseph += K.dot(R).dot(K.T)
+    return Update(x + K.dot(y), _symmetrize(joseph), y, S, K)
+
+
+def _T(A):
+    """The transpose of each matrix of a stack, copied contiguous: ``@`` with a transposed view as
+    its right operand takes several times longer on small matrices."""
+    return np.ascontiguousarray(np.swapaxes(A, -1, -2))
+
+
+def _symmetrize_batch(P):
+    return 0.5 * (P + np.swapaxes(P, -1, -2))
 
 
 #: Signs that turn ``[[d, b], [c, a]]`` into the adjugate ``[[d, -b], [-c, a]]`` of ``[[a, b], [c, d]]``.
 _ADJUGATE_SIGNS = np.array([[1.0, -1.0], [-1.0, 1.0]])
 
 
-def _gain(PHt, S):
-    """``K = P Hᵀ S⁻¹`` for a (stack of) small symmetric positive definite ``S``; closed forms for m ≤ 2.
-
-    numpy's per-call overhead dominates on 1×1 and 2×2 systems, so the explicit inverse (exact in
-    these sizes) is several times faster than ``np.linalg.solve`` there; larger ones are solved.
-    """
+def _gain_batch(PHt, S):
+    """:func:`_gain` for a stack of runs; the 2×2 inverse by its adjugate."""
     m = S.shape[-1]
     if m == 1:
         return PHt / S
     if m == 2:
         det = S[..., 0, 0] * S[..., 1, 1] - S[..., 0, 1] * S[..., 1, 0]
-        swapped = _T(S[..., ::-1, ::-1])  # [[d, b], [c, a]]
+        swapped = np.swapaxes(S[..., ::-1, ::-1], -1, -2)  # [[d, b], [c, a]]
         return PHt @ (swapped * (_ADJUGATE_SIGNS / det[..., None, None]))
-    return _T(np.linalg.solve(S, _T(PHt)))
+    return np.swapaxes(np.linalg.solve(S, np.swapaxes(PHt, -1, -2)), -1, -2)
 
 
-def _predict_cov(F, P, Q):
-    return _symmetrize(F @ P @ _T(F) + Q)
+def _predict_cov_batch(F, P, Q):
+    """:func:`_predict_cov` for a stack of runs."""
+    return _symmetrize_batch(F @ P @ _T(F) + Q)
 
 
-def _update_core(x, P, y, H, R) -> Update:
-    """Kalman update given the innovation ``y`` and the (Jacobian) matrix ``H``; Joseph form."""
+def _update_core_batch(x, P, y, H, R) -> Update:
+    """:func:`_update_core` for a stack of runs."""
     PHt = P @ _T(H)
     S = H @ PHt + R
-    K = _gain(PHt, S)
+    K = _gain_batch(PHt, S)
     x_new = x + (K @ y[..., None])[..., 0]
     A = identity(P.shape[-1]) - K @ H
-    P_new = _symmetrize(A @ P @ _T(A) + K @ R @ _T(K))
+    P_new = _symmetrize_batch(A @ P @ _T(A) + K @ R @ _T(K))
     return Update(x_new, P_new, y, S, K)
 
 
@@ -106,6 +158,8 @@ def _check_gaussian(x, P, n_name="x", batch=False):
 
 def _check_model_output(name, value, shape):
     """Model functions are the caller's: say which one returned what."""
+    if is_clean(value, shape):
+        return value
     if value is None:  # the classic: a model function that forgot its return
         raise ValueError(f"{name}: returned None, expected an array of shape {shape}")
     try:
@@ -132,7 +186,7 @@ def kf_predict(x, P, F, Q, B=None, u=None) -> Prediction:
     x, P = _check_gaussian(x, P)
     n = x.shape[0]
     F = as_matrix("F", F, n, n)
-    Q = as_covariance("Q", Q, n)
+    Q = as_covariance("Q", Q, n, remember=True)
     x_pred = F @ x
     if (B is None) != (u is None):
         raise ValueError("B and u: give both (control input) or neither")
@@ -151,7 +205,7 @@ def kf_update(x, P, z, H, R) -> Update:
     z = as_vector("z", z)
     m, n = z.shape[0], x.shape[0]
     H = as_matrix("H", H, m, n)
-    R = as_covariance("R", R, m)
+    R = as_covariance("R", R, m, remember=True)
     return _update_core(x, P, z - H @ x, H, R)
 
 
@@ -166,13 +220,15 @@ def ekf_predict(x, P, u, Q, f: Callable, F_jac: Callable, *, validate: bool = Tr
     """
     if validate:
         x, P = _check_gaussian(x, P)
-        Q = as_covariance("Q", Q, x.shape[0])
+        Q = as_covariance("Q", Q, x.shape[0], remember=True)
     n = x.shape[-1]
     F = F_jac(x, u)
     x_pred = f(x, u)
     if validate:
         F = _check_model_output("F_jac", F, (n, n))
         x_pred = _check_model_output("f", x_pred, (n,))
+    else:  # trusted, but the algebra calls their methods: a nested list from F_jac must still do
+        F, P = np.asarray(F), np.asarray(P)
     return Prediction(x_pred, _predict_cov(F, P, Q))
 
 
@@ -204,13 +260,15 @@ def _ekf_update(x, P, z, R, h, H_jac, residual, validate) -> Update:
     """:func:`ekf_update` for a prior already checked (or trusted); checks z, R and the models."""
     if validate:
         z = as_vector("z", z)
-        R = as_covariance("R", R, z.shape[0])
+        R = as_covariance("R", R, z.shape[0], remember=True)
     m, n = z.shape[-1], x.shape[-1]
     z_pred = h(x)
     H = H_jac(x)
     if validate:
         z_pred = _check_model_output("h", z_pred, (m,))
         H = _check_model_output("H_jac", H, (m, n))
+    else:  # as in ekf_predict
+        H, P = np.asarray(H), np.asarray(P)
     return _update_core(x, P, residual(z, z_pred), H, R)
 
 
@@ -249,7 +307,7 @@ def _broadcast_cov(name, C, runs, n, validate):
     C = np.asarray(C, dtype=float)
     if C.ndim == 2:
         if validate:
-            C = as_covariance(name, C, n)
+            C = as_covariance(name, C, n, remember=True)
         return C
     if validate:
         C = as_covariance(name, C, n, batch=True)
@@ -269,7 +327,7 @@ def ekf_predict_batch(x, P, u, Q, f: Callable, F_jac: Callable, *, validate: boo
     if validate:
         F = _check_model_output("F_jac", F, (N, n, n))
         x_pred = _check_model_output("f", x_pred, (N, n))
-    return Prediction(x_pred, _predict_cov(F, P, Q))
+    return Prediction(x_pred, _predict_cov_batch(F, P, Q))
 
 
 def ekf_update_batch(
@@ -310,12 +368,12 @@ def _ekf_update_batch(x, P, z, R, h, H_jac, residual, mask, validate) -> Update:
         H = _check_model_output("H_jac", H, (N, m, n))
     y = residual(z, z_pred)
     if mask is None:
-        return _update_core(x, P, y, H, R)
+        return _update_core_batch(x, P, y, H, R)
     mask = np.asarray(mask, dtype=bool)
     if mask.shape != (N,):
         raise ValueError(f"mask: expected shape ({N},), got {mask.shape}")
     y = np.where(mask[:, None], y, 0.0)
-    post = _update_core(x, P, y, H, R)
+    post = _update_core_batch(x, P, y, H, R)
     keep = ~mask
     return Update(
         np.where(keep[:, None], x, post.x),

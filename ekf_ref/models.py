@@ -3,14 +3,20 @@
 Poses are ``x = [x, y, θ]`` (metres, metres, radians); controls are ``u = [v, ω]``: drive forward a
 distance ``v`` along the current heading, then turn by ``ω``. Every model also accepts a stack of
 poses with a leading run axis, ``(N, 3)``, which the batched filters use.
+
+A single pose given as a finite float64 array, the filters' case, is computed with :mod:`math` on
+Python floats: numpy's per-call overhead on a (3,) array costs more than the arithmetic. Everything
+else (stacks, lists, bad input) takes the vectorized path, which also writes the error messages.
 """
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
-from ._validate import as_array, as_vector
-from .angles import wrap_angle
+from ._validate import as_array, as_vector, identity, small_floats
+from .angles import wrap_angle, wrap_float
 
 #: Ranges shorter than this (metres) make the bearing undefined.
 MIN_RANGE = 1e-9
@@ -18,13 +24,23 @@ MIN_RANGE = 1e-9
 
 def _stack(name: str, value, n: int) -> np.ndarray:
     """A finite ``(n,)`` vector or ``(N, n)`` stack."""
-    try:
-        arr = np.asarray(value, dtype=float) if value is not None else None
-    except (TypeError, ValueError):
-        arr = None  # not numbers: as_array below says so, naming the argument
+    arr = value
+    if type(value) is not np.ndarray:
+        try:
+            arr = np.asarray(value, dtype=float) if value is not None else None
+        except (TypeError, ValueError):
+            arr = None  # not numbers: as_array below says so, naming the argument
     # 2-D means a stack of poses, except an (n, 1) column, which as_array rejects with a ravel hint.
     batch = arr is not None and arr.ndim == 2 and arr.shape != (n, 1)
     return as_array(name, value, (n,), batch=batch)
+
+
+def _runs(x, u) -> tuple:
+    """The leading (run) axes of a result computed from x and u: either one's, or both broadcast."""
+    a, b = x.shape[:-1], u.shape[:-1]
+    if a == b or not b:
+        return a
+    return b if not a else np.broadcast_shapes(a, b)
 
 
 # --- motion: the unicycle -------------------------------------------------------------------------
@@ -36,11 +52,17 @@ def unicycle_f(x, u):
     x: (3,) or (N, 3) pose [x, y, θ]; u: (2,) or (N, 2) control [v, ω]. Returns the same shape as x,
     with the heading wrapped into (-π, π].
     """
+    xs = small_floats(x, 3)
+    us = small_floats(u, 2) if xs is not None else None
+    if us is not None:
+        px, py, th = xs
+        v, w = us
+        return np.array([px + v * math.cos(th), py + v * math.sin(th), wrap_float(th + w)])
     x = _stack("x", x, 3)
     u = _stack("u", u, 2)
     th = x[..., 2]
     v = u[..., 0]
-    out = np.empty(np.broadcast_shapes(x.shape, u.shape[:-1] + (3,)))
+    out = np.empty(_runs(x, u) + (3,))
     out[..., 0] = x[..., 0] + v * np.cos(th)
     out[..., 1] = x[..., 1] + v * np.sin(th)
     out[..., 2] = wrap_angle(th + u[..., 1])
@@ -53,12 +75,19 @@ def unicycle_F(x, u):
     x: (3,) or (N, 3); u: (2,) or (N, 2). Returns (3, 3) or (N, 3, 3): the identity plus the two
     heading terms ∂x'/∂θ = -v sin θ and ∂y'/∂θ = v cos θ.
     """
+    xs = small_floats(x, 3)
+    us = small_floats(u, 2) if xs is not None else None
+    if us is not None:
+        th, v = xs[2], us[0]
+        F = identity(3).copy()
+        F[0, 2] = -v * math.sin(th)
+        F[1, 2] = v * math.cos(th)
+        return F
     x = _stack("x", x, 3)
     u = _stack("u", u, 2)
     th = x[..., 2]
     v = u[..., 0]
-    lead = np.broadcast_shapes(x.shape[:-1], u.shape[:-1])
-    F = np.zeros(lead + (3, 3))
+    F = np.zeros(_runs(x, u) + (3, 3))
     F[..., 0, 0] = F[..., 1, 1] = F[..., 2, 2] = 1.0
     F[..., 0, 2] = -v * np.sin(th)
     F[..., 1, 2] = v * np.cos(th)
@@ -68,13 +97,26 @@ def unicycle_F(x, u):
 # --- measurement: range and bearing to a known landmark ----------------------------------------------
 
 
+def _one_pose_offsets(x, landmark):
+    """``(dx, dy, r², θ)`` as floats for one clean pose; None sends the caller down :func:`_offsets`."""
+    xs = small_floats(x, 3)
+    lm = small_floats(landmark, 2) if xs is not None else None
+    if lm is None:
+        return None
+    dx, dy = lm[0] - xs[0], lm[1] - xs[1]
+    r2 = dx * dx + dy * dy
+    if r2 < MIN_RANGE**2:
+        return None  # _offsets raises, with the message
+    return dx, dy, r2, xs[2]
+
+
 def _offsets(x, landmark):
     x = _stack("x", x, 3)
     lm = as_vector("landmark", landmark, 2)
     dx = lm[0] - x[..., 0]
     dy = lm[1] - x[..., 1]
     r2 = dx * dx + dy * dy
-    if (r2 < MIN_RANGE**2).any():
+    if r2.size and r2.min() < MIN_RANGE**2:  # min, not (r2 < …).any(): one reduction fewer
         raise ValueError(
             f"landmark: lies on top of the robot (range 0 at landmark {tuple(lm.tolist())}), "
             "so the bearing is undefined"
@@ -88,6 +130,10 @@ def range_bearing_h(x, landmark):
     x: (3,) or (N, 3); landmark: (2,). Returns (2,) or (N, 2) ``[r, φ]`` with
     ``φ = wrap(atan2(dy, dx) - θ)``, where ``dx = xL - x`` and ``dy = yL - y``.
     """
+    one = _one_pose_offsets(x, landmark)
+    if one is not None:
+        dx, dy, r2, th = one
+        return np.array([math.sqrt(r2), wrap_float(math.atan2(dy, dx) - th)])
     x, dx, dy, r2 = _offsets(x, landmark)
     out = np.empty(x.shape[:-1] + (2,))
     out[..., 0] = np.sqrt(r2)
@@ -103,6 +149,11 @@ def range_bearing_H(x, landmark):
         [[-dx/r,   -dy/r,    0],
          [ dy/r²,  -dx/r²,  -1]]
     """
+    one = _one_pose_offsets(x, landmark)
+    if one is not None:
+        dx, dy, r2, _ = one
+        r = math.sqrt(r2)
+        return np.array([[-dx / r, -dy / r, 0.0], [dy / r2, -dx / r2, -1.0]])
     x, dx, dy, r2 = _offsets(x, landmark)
     r = np.sqrt(r2)
     H = np.zeros(x.shape[:-1] + (2, 3))

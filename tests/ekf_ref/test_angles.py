@@ -65,3 +65,32 @@ def test_matches_atan2_of_sin_cos_away_from_the_boundary():
     away = np.abs(np.abs(reference) - np.pi) > 1e-6
     assert away.sum() > 9_900
     np.testing.assert_allclose(wrap_angle(a)[away], reference[away], atol=1e-12)
+
+
+def test_float_path_matches_the_array_path_bit_for_bit():
+    # One Python float is wrapped with math and %, an array with np.mod: they must agree exactly,
+    # at the boundary cases too.
+    rng = np.random.default_rng(8)
+    a = np.concatenate(
+        [
+            rng.uniform(-1e3, 1e3, 20_000),
+            np.pi * np.arange(-41, 42),
+            np.nextafter(np.pi * np.arange(-41, 42), np.inf),
+            np.nextafter(np.pi * np.arange(-41, 42), -np.inf),
+        ]
+    )
+    one_by_one = np.array([wrap_angle(v) for v in a.tolist()])
+    np.testing.assert_array_equal(one_by_one, wrap_angle(a))
+
+
+def test_numpy_scalar_in_gives_python_float_out():
+    out = wrap_angle(np.float64(3 * np.pi))
+    assert type(out) is float
+    assert out == np.pi
+
+
+def test_non_finite_float_wraps_to_nan_like_the_array_path():
+    assert math.isnan(wrap_angle(math.nan))
+    with np.errstate(invalid="ignore"):
+        assert np.isnan(wrap_angle(np.array([np.inf]))[0])
+    assert math.isnan(wrap_angle(math.inf))

@@ -18,6 +18,8 @@ from ekf_ref import (
     kf_update,
     range_bearing_H,
     range_bearing_h,
+    range_bearing_H_multi,
+    range_bearing_h_multi,
     range_bearing_residual,
     subtract_residual,
     unicycle_F,
@@ -288,3 +290,66 @@ def test_batched_step_without_a_measurement_returns_the_prediction():
     np.testing.assert_array_equal(batch.x, pred.x)
     np.testing.assert_array_equal(batch.P, pred.P)
     assert batch.y is None and batch.S is None and batch.K is None
+
+
+def test_batched_update_with_two_landmarks_equals_looping_update():
+    # m = 4: the batched gain is solved rather than taken in closed form
+    x, P, _, _, _ = _batch_inputs(6)
+    lms = np.array([[5.0, 5.0], [-4.0, 1.0]])
+    rng = np.random.default_rng(6)
+    z = np.column_stack([rng.uniform(3, 9, N_RUNS), rng.uniform(-3, 3, N_RUNS)] * 2)
+    R4 = np.diag([0.02, 0.001, 0.03, 0.002])
+    h, H = (lambda s: range_bearing_h_multi(s, lms)), (lambda s: range_bearing_H_multi(s, lms))
+    batch = ekf_update_batch(x, P, z, R4, h, H)
+    for i in range(N_RUNS):
+        one = ekf_update(x[i], P[i], z[i], R4, h, H)
+        for name in Update._fields:
+            np.testing.assert_allclose(getattr(batch, name)[i], getattr(one, name), rtol=0, atol=1e-12)
+
+
+def test_batched_update_with_a_scalar_measurement_equals_looping_update():
+    x, P, _, z, _ = _batch_inputs(7)
+    h = lambda s: range_bearing_h(s, LM)[..., 1:]  # noqa: E731 - bearing only, m = 1
+    H = lambda s: range_bearing_H(s, LM)[..., 1:, :]  # noqa: E731
+    batch = ekf_update_batch(x, P, z[:, 1:], [[0.01]], h, H)
+    for i in range(N_RUNS):
+        one = ekf_update(x[i], P[i], z[i, 1:], [[0.01]], h, H)
+        for name in Update._fields:
+            np.testing.assert_allclose(getattr(batch, name)[i], getattr(one, name), rtol=0, atol=1e-12)
+
+
+def test_batched_predict_with_a_process_noise_per_run_equals_looping_predict():
+    x, P, u, _, _ = _batch_inputs(8)
+    Qs = np.array([np.diag(q) for q in np.random.default_rng(8).uniform(1e-4, 1e-2, (N_RUNS, 3))])
+    batch = ekf_predict_batch(x, P, u, Qs, unicycle_f, unicycle_F)
+    for i in range(N_RUNS):
+        one = ekf_predict(x[i], P[i], u[i], Qs[i], unicycle_f, unicycle_F)
+        np.testing.assert_allclose(batch.P[i], one.P, rtol=0, atol=1e-12)
+
+
+def test_batched_step_results_are_symmetric_and_in_the_documented_layout():
+    x, P, u, z, _ = _batch_inputs(9)
+    step = ekf_step_batch(x, P, u, z, Q, R, unicycle_f, _h(LM), unicycle_F, _H(LM))
+    assert step.x.shape == (N_RUNS, 3) and step.P.shape == (N_RUNS, 3, 3)
+    assert step.S.shape == (N_RUNS, 2, 2) and step.K.shape == (N_RUNS, 3, 2)
+    np.testing.assert_array_equal(step.P, step.P.transpose(0, 2, 1))
+
+
+def test_ekf_step_validate_false_still_takes_model_functions_returning_lists():
+    F_list = lambda x, u: unicycle_F(x, u).tolist()  # noqa: E731
+    H_list = lambda x: range_bearing_H(x, LM).tolist()  # noqa: E731
+    arrays = ekf_step(X0, P0, U, Z, Q, R, unicycle_f, _h(LM), unicycle_F, _H(LM), validate=False)
+    lists = ekf_step(X0, P0, U, Z, Q, R, unicycle_f, _h(LM), F_list, H_list, validate=False)
+    for a, b in zip(arrays, lists, strict=True):
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-15)
+
+
+def test_singular_innovation_covariance_gives_non_finite_gain_not_an_exception():
+    # P = 0 and R = 0: S = 0, as the batched adjugate formula has it, inf and nan rather than a crash
+    with np.errstate(divide="ignore", invalid="ignore"):
+        up = ekf_update(X0, np.zeros((3, 3)), Z, np.zeros((2, 2)), _h(LM), _H(LM), validate=False)
+        batch = ekf_update_batch(
+            X0[None], np.zeros((1, 3, 3)), Z[None], np.zeros((2, 2)), _h(LM), _H(LM), validate=False
+        )
+    assert not np.isfinite(up.K).all()
+    np.testing.assert_array_equal(np.isfinite(up.K), np.isfinite(batch.K[0]))

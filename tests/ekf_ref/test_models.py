@@ -224,3 +224,55 @@ def test_cv_models_reject_a_bad_time_step(dt):
 def test_cv_Q_rejects_a_negative_spectral_density():
     with pytest.raises(ValueError, match="q: expected a finite spectral density >= 0"):
         cv_Q(0.1, -1.0)
+
+
+# --- one pose (math on floats) against a stack (numpy) ---------------------------------------------
+
+# math and numpy's vectorized loops may round the last bit of atan2 differently
+ONE_POSE_ATOL = 1e-14
+
+
+def _poses_and_controls(seed, count=200):
+    rng = np.random.default_rng(seed)
+    xs = np.column_stack(
+        [rng.uniform(-10, 10, count), rng.uniform(-10, 10, count), rng.uniform(-4, 4, count)]
+    )
+    us = np.column_stack([rng.uniform(0, 2, count), rng.uniform(-1, 1, count)])
+    return xs, us
+
+
+@pytest.mark.parametrize("model", [unicycle_f, unicycle_F])
+def test_motion_model_of_one_pose_matches_the_stacked_computation(model):
+    xs, us = _poses_and_controls(21)
+    stacked = model(xs, us)
+    one_by_one = np.array([model(x, u) for x, u in zip(xs, us, strict=True)])
+    np.testing.assert_allclose(one_by_one, stacked, rtol=0, atol=ONE_POSE_ATOL)
+
+
+@pytest.mark.parametrize("model", [range_bearing_h, range_bearing_H])
+def test_measurement_model_of_one_pose_matches_the_stacked_computation(model):
+    xs, _ = _poses_and_controls(22)
+    stacked = model(xs, LANDMARK)
+    one_by_one = np.array([model(x, LANDMARK) for x in xs])
+    np.testing.assert_allclose(one_by_one, stacked, rtol=0, atol=ONE_POSE_ATOL)
+
+
+@pytest.mark.parametrize(
+    "call",
+    [
+        lambda x: unicycle_f(x, [1.0, 0.1]),
+        lambda x: unicycle_F(x, [1.0, 0.1]),
+        lambda x: range_bearing_h(x, LANDMARK),
+        lambda x: range_bearing_H(x, LANDMARK),
+    ],
+)
+def test_lists_and_integer_poses_give_the_float_array_result(call):
+    expected = call(np.array([2.0, 1.0, 0.0]))
+    np.testing.assert_array_equal(call([2.0, 1.0, 0.0]), expected)
+    np.testing.assert_array_equal(call(np.array([2, 1, 0])), expected)
+
+
+def test_models_return_fresh_arrays():
+    F = unicycle_F(POSE, [1.0, 0.2])
+    F[0, 0] = 99.0  # must not leak into the next call (the identity is cached read-only)
+    assert unicycle_F(POSE, [1.0, 0.2])[0, 0] == 1.0

@@ -17,6 +17,7 @@ from ekf_ref import (
     unicycle_F,
     unicycle_f,
 )
+from ekf_ref._validate import PSD_RTOL, as_covariance
 
 X = np.array([2.0, 1.0, 0.3])
 P = np.diag([0.04, 0.04, 0.01])
@@ -301,3 +302,125 @@ def test_batch_non_psd_covariance_in_one_run_is_rejected():
 def test_batch_model_output_of_the_wrong_shape_is_reported_by_name():
     with pytest.raises(ValueError, match=r"^h: returned shape \(4, 3\), expected \(4, 2\)$"):
         ekf_update_batch(XS, PS, ZS, R, lambda s: s, H)
+
+
+# --- the fast paths give the full path's answers -----------------------------------------------
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
+def test_float_array_state_with_a_non_finite_value_is_reported_with_its_index(bad):
+    # a float64 ndarray takes the quick check first; its message must be the list's
+    with pytest.raises(ValueError, match=rf"^x: contains a non-finite value \({bad}\) at index \(1,\)$"):
+        predict(x=np.array([0.0, bad, 0.0]))
+
+
+@pytest.mark.parametrize("name", ["P", "Q"])
+def test_float_array_covariance_with_a_non_finite_value_is_reported_with_its_index(name):
+    C = np.diag([0.04, 0.04, 0.01])
+    C[2, 1] = np.inf
+    with pytest.raises(ValueError, match=rf"^{name}: contains a non-finite value \(inf\) at index \(2, 1\)$"):
+        predict(**{name: C})
+
+
+def test_model_given_a_float_array_with_a_non_finite_value_names_the_argument():
+    with pytest.raises(ValueError, match=r"^x: contains a non-finite value \(nan\) at index \(1,\)$"):
+        unicycle_f(np.array([0.0, np.nan, 0.0]), U)
+    with pytest.raises(ValueError, match=r"^u: contains a non-finite value \(inf\) at index \(0,\)$"):
+        unicycle_F(X, np.array([np.inf, 0.0]))
+
+
+def test_model_output_with_a_non_finite_value_in_a_float_array_is_reported_by_name():
+    with pytest.raises(ValueError, match="^H_jac: returned a non-finite value$"):
+        update(H_jac=lambda x: np.full((2, 3), np.nan))
+
+
+def test_huge_finite_values_pass_although_their_sum_overflows():
+    # the quick finiteness check sums the entries; an overflow must only mean "look closer"
+    big = np.array([1e308, 1e308, 0.0])
+    np.testing.assert_array_equal(unicycle_f(big, [0.0, 0.0]), big)
+    stack = np.full((10, 3), 1e200)
+    assert ekf_predict_batch(stack, np.tile(np.eye(3), (10, 1, 1)), U, Q, unicycle_f, unicycle_F).x.shape == (
+        10,
+        3,
+    )
+    predict(P=np.diag([1e300, 1e300, 1.0]))
+
+
+def test_a_remembered_noise_covariance_is_checked_again_once_changed_in_place():
+    R_mut = R.copy()
+    update(R=R_mut)
+    R_mut[1, 1] = -1.0
+    with pytest.raises(ValueError, match="R: covariance is not positive semi-definite"):
+        update(R=R_mut)
+
+
+def test_a_remembered_noise_covariance_must_still_fit_the_measurement():
+    R3 = np.eye(3) * 0.01
+    predict(Q=R3)  # remembered as a good 3 × 3 covariance
+    with pytest.raises(ValueError, match=r"^R: expected shape \(2, 2\), got \(3, 3\)$"):
+        update(R=R3)
+
+
+def test_remembered_covariances_are_bounded():
+    from ekf_ref import _validate
+
+    for k in range(3 * _validate.CHECKED_CACHE_SIZE):
+        predict(Q=np.eye(3) * (1.0 + k))
+    assert len(_validate._checked) <= _validate.CHECKED_CACHE_SIZE
+
+
+def _matrix_with_smallest_eigenvalue(rng, n, ratio):
+    """A symmetric n × n whose smallest eigenvalue is ratio · PSD_RTOL · (its largest |entry|)."""
+    Qm, _ = np.linalg.qr(rng.normal(size=(n, n)))
+    eig = np.concatenate([[1.0], rng.uniform(0.1, 1.0, n - 1)])
+    scale = np.abs(Qm @ np.diag(eig) @ Qm.T).max()  # the tiny eigenvalue barely moves it
+    eig[-1] = ratio * PSD_RTOL * scale
+    A = Qm @ np.diag(eig) @ Qm.T
+    A = 0.5 * (A + A.T)
+    return A / np.abs(A).max()  # largest |entry| 1, as the identities it is stacked with below
+
+
+def _lapack_accepts(A):
+    try:
+        np.linalg.cholesky(A + PSD_RTOL * np.abs(A).max() * np.eye(len(A)))
+    except np.linalg.LinAlgError:
+        return False
+    return True
+
+
+@pytest.mark.parametrize("n", [2, 3])
+@pytest.mark.parametrize("ratio", [-1e3, -3.0, -1.5, -0.5, 0.0, 0.5, 3.0])
+def test_closed_form_psd_check_agrees_with_lapack_cholesky_near_the_threshold(n, ratio):
+    # The test is "A + PSD_RTOL·scale·I has a Cholesky factor": LAPACK's here, a closed form in the
+    # checks, on floats for one matrix and on arrays of entries for a stack.
+    rng = np.random.default_rng(99 + n)
+    for _ in range(20):
+        A = _matrix_with_smallest_eigenvalue(rng, n, ratio)
+        accepted = _lapack_accepts(A)
+        assert accepted == (ratio > -1.0)  # eigenvalue ratio·shift: accepted iff above -shift
+        stack = np.stack([np.eye(n), A, np.eye(n)])
+        if accepted:
+            as_covariance("A", A, n)
+            as_covariance("A", stack, n, batch=True)
+        else:
+            with pytest.raises(ValueError, match="^A: covariance is not positive semi-definite"):
+                as_covariance("A", A, n)
+            with pytest.raises(ValueError, match="^A: covariance is not positive semi-definite"):
+                as_covariance("A", stack, n, batch=True)
+
+
+def test_one_by_one_covariance_threshold():
+    as_covariance("r", [[0.0]], 1)
+    with pytest.raises(
+        ValueError, match=r"^r: covariance is not positive semi-definite \(smallest eigenvalue -1e-09\)$"
+    ):
+        as_covariance("r", [[-1e-9]], 1)
+
+
+def test_batch_asymmetric_covariance_in_one_run_is_rejected():
+    bad = PS.copy()
+    bad[1, 0, 2] += 0.01
+    with pytest.raises(
+        ValueError, match=r"P: covariance is not symmetric \(largest \|P - P.T\| entry is 0.01\)"
+    ):
+        ekf_predict_batch(XS, bad, U, Q, unicycle_f, unicycle_F)
