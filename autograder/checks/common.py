@@ -3,7 +3,9 @@
 A check either returns quietly (after printing one line of what it verified, to stdout) or raises
 :class:`CheckFailed` with a message a learner can act on. Nothing is written to stderr: nbgrader
 scores a test cell 0 if it writes there, so numpy warnings from a learner's NaN are silenced while
-learner code runs and the real problem is reported in the message instead.
+learner code runs (and its own stderr prints go to stdout), and the real problem is reported in the
+message instead. After each call of learner code, :func:`call` verifies that numpy, the builtins and
+the fresh checker were not replaced meanwhile (see :mod:`autograder.hidden`).
 """
 
 from __future__ import annotations
@@ -11,9 +13,12 @@ from __future__ import annotations
 import contextlib
 import os
 import secrets
+import sys
 import warnings
 
 import numpy as np
+
+from .. import hidden as _hidden
 
 #: Environment variable that fixes the hidden-input seed, so a disputed grade can be re-run exactly.
 SEED_ENV = "EKF_GRADING_SEED"
@@ -38,8 +43,9 @@ def grading_seed() -> int:
 
 @contextlib.contextmanager
 def quiet():
-    """Silence numpy floating-point warnings while learner code runs (they would go to stderr)."""
-    with warnings.catch_warnings(), np.errstate(all="ignore"):
+    """Silence numpy floating-point warnings while learner code runs (they would go to stderr), and
+    send anything the code prints to stderr to stdout instead: a passing check must not score 0."""
+    with warnings.catch_warnings(), np.errstate(all="ignore"), contextlib.redirect_stderr(sys.stdout):
         warnings.simplefilter("ignore")
         yield
 
@@ -48,16 +54,31 @@ def call(fn, *args, name: str | None = None):
     """Call a learner's function; turn anything it raises into a readable :class:`CheckFailed`."""
     name = name or getattr(fn, "__name__", "your function")
     if not callable(fn):
-        raise CheckFailed(f"{name} is not a function (got {type(fn).__name__}); did you rename or overwrite it?")
+        raise CheckFailed(
+            f"{name} is not a function (got {type(fn).__name__}); did you rename or overwrite it?"
+        )
     try:
         with quiet():
-            return fn(*args)
+            result = fn(*args)
     except NotImplementedError:
-        raise CheckFailed(f"{name} is not implemented yet: replace `raise NotImplementedError()` with your code") from None
+        raise CheckFailed(
+            f"{name} is not implemented yet: replace `raise NotImplementedError()` with your code"
+        ) from None
     except CheckFailed:
         raise
+    except SystemExit as exc:
+        raise CheckFailed(
+            f"{name}{_args_text(args)} called sys.exit({exc.code if exc.code is not None else ''})"
+        ) from None
     except Exception as exc:  # noqa: BLE001 - any learner error becomes feedback
         raise CheckFailed(f"{name}{_args_text(args)} raised {type(exc).__name__}: {exc}") from None
+    problems = _hidden.protected_tampering()
+    if problems:
+        raise CheckFailed(
+            f"tampering detected while {name} ran: {'; '.join(problems[:3])}. The checks compare your answer "
+            "with the original numpy and checker; remove the code that replaces them."
+        )
+    return result
 
 
 def _args_text(args) -> str:
@@ -72,9 +93,13 @@ def _args_text(args) -> str:
 def as_result(value, shape: tuple, name: str, what: str = "array") -> np.ndarray:
     """Check a returned value's type, shape and finiteness; return it as a float array."""
     if value is None:
-        raise CheckFailed(f"{name} returned None, expected an {what} of shape {shape}: did you forget `return`?")
+        raise CheckFailed(
+            f"{name} returned None, expected an {what} of shape {shape}: did you forget `return`?"
+        )
     if isinstance(value, (str, bytes, dict, set)):
-        raise CheckFailed(f"{name} returned a {type(value).__name__}, expected a numpy {what} of shape {shape}")
+        raise CheckFailed(
+            f"{name} returned a {type(value).__name__}, expected a numpy {what} of shape {shape}"
+        )
     try:
         with quiet():
             arr = np.asarray(value, dtype=float)
@@ -91,7 +116,9 @@ def as_result(value, shape: tuple, name: str, what: str = "array") -> np.ndarray
         raise CheckFailed(f"{name} returned shape {arr.shape}, expected {shape}{hint}")
     if not np.all(np.isfinite(arr)):
         kind = "NaN" if np.any(np.isnan(arr)) else "inf"
-        raise CheckFailed(f"{name} returned {kind} in {np.array2string(arr, precision=3)}: a division by zero?")
+        raise CheckFailed(
+            f"{name} returned {kind} in {np.array2string(arr, precision=3)}: a division by zero?"
+        )
     return arr
 
 

@@ -1,0 +1,833 @@
+"""Classroom grading through nbgrader: ``ekf-course grade SUBMISSIONS_DIR [--jobs N] [--out DIR]``.
+
+Input: one folder per student holding that student's notebooks, either directly
+(``alice/ch05_ekf_update.ipynb``) or in nbgrader's layout (``alice/ch05_ekf_update/ch05_ekf_update.ipynb``).
+A notebook is matched to its chapter by the nbgrader cells it contains, so a renamed file
+(``ch05 (1).ipynb``) is still graded; a file named after one chapter that holds another's exercises,
+one that is not valid JSON, or one that is not a notebook is *rejected* with a reason, never lost.
+
+Output: ``--out`` (default ``./grading``) is an ordinary nbgrader course directory —
+``source/`` (a copy of ``solutions/``), ``release/``, ``submitted/<student>/<chapter>/``,
+``autograded/``, ``feedback/`` and ``gradebook.db`` (nbgrader's own SQLite gradebook) — so an
+instructor can continue in formgrader. Next to it:
+
+- ``grades.csv``: nbgrader's CSV export of the gradebook, untouched (every student in the input
+  is in the gradebook, so every student is in it);
+- ``report.csv``: the same rows with ``status`` (graded / rejected / failed / stopped / missing),
+  ``reason``, ``flags`` (code worth a look: replacing numpy, the checker or IPython), the hidden
+  inputs' ``seed`` and the file that was graded;
+- a summary table (students × chapters) on stdout, with progress while it works.
+
+How it works, and why:
+
+1. **Course.** nbgrader's ``generate_assignment`` runs once for the chapters in the batch into a
+   template gradebook, cached under ``$EKF_COURSE_CACHE`` (default ``~/.cache/ekf-course``) by a
+   hash of the source notebooks and the nbgrader version; the main gradebook starts as a copy.
+2. **One job per submission, in parallel.** nbgrader's autograde is serial (nbgrader issue #174) and
+   its gradebook is SQLite, so each submission gets its own small course directory
+   (``.work/<student>--<chapter>/``, with a copy of the template gradebook) and a process forked
+   from this one (nothing is imported again). There the real ``nbgrader autograde`` runs — its
+   sanitizing (locked test cells restored from the gradebook, deleted ones re-added), its
+   execution and ``SaveAutoGrades`` — with :class:`autograder.selfcheck.GuardedExecute` in place
+   of ``Execute``, then ``generate_feedback`` (hidden tests cleared, HTML sanitized). One repair
+   is made first, in the job's copy only: a deleted *solution* cell is put back blank, because
+   nbgrader cannot re-add a test cell whose solution cell is gone (it would fail the notebook).
+3. **Every job ends.** Each job has a wall-clock limit (cells × timeout, plus slack); a job over
+   it is killed with its kernel, and the student recorded as "stopped". A job whose nbgrader run
+   fails is recorded as "failed" with nbgrader's last error. The batch never aborts.
+4. **Merge.** When all jobs are done, in sorted order, each job's grades and comments are copied
+   into the main gradebook with nbgrader's ``Gradebook`` API (the rows ``SaveAutoGrades`` wrote,
+   field by field), and its ``autograded/`` and ``feedback/`` folders into the course directory.
+   The order and the seeds do not depend on ``--jobs``: ``--jobs 2`` gives the same CSV as
+   ``--jobs 1``.
+5. **Seeds.** The hidden inputs of each submission come from ``EKF_GRADING_SEED``, derived from a
+   batch seed (``--seed``, random by default and printed) and the student and chapter; it is in
+   ``report.csv`` and in the feedback, so one disputed grade can be re-run exactly
+   (``EKF_GRADING_SEED=<seed> ekf-course check notebook.ipynb`` re-runs its hidden-equivalent
+   inputs; ``ekf-course grade ... --seed <batch seed>`` the whole batch). If ``EKF_GRADING_SEED``
+   is set when grading, every submission uses it.
+
+Read autograder/SECURITY.md before grading a real class: learner code runs as the grading user.
+"""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import json
+import multiprocessing
+import os
+import re
+import secrets
+import shutil
+import signal
+import sys
+import tempfile
+import time
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from .selfcheck import (
+    CHAPTER_RE,
+    FLAG_PATTERNS,
+    NotebookProblem,
+    flags,
+    grade_ids,
+    identify,
+    read_notebook,
+)
+
+__all__ = ["FLAG_PATTERNS", "Submission", "collect", "flags", "grade", "main", "summary"]
+
+REPO = Path(__file__).resolve().parent.parent
+COURSE_ID = "ekf-lesson7"
+CACHE_ENV = "EKF_COURSE_CACHE"
+SEED_ENV = "EKF_GRADING_SEED"
+#: Seconds added to a job's limit (kernel start, nbgrader's own work, feedback).
+JOB_SLACK = 90
+#: Characters of each failed exercise's diagnosis kept in report.csv.
+REASON_CHARS = 1200
+STATUSES = ("graded", "rejected", "failed", "stopped", "missing")
+_SAFE_ID = re.compile(r"[^A-Za-z0-9_.-]+")
+
+
+def _print(msg: str = "") -> None:
+    print(msg, flush=True)
+
+
+def _ensure_path() -> None:
+    """nbgrader runs ``alembic`` by name: put this interpreter's bin folder on PATH."""
+    bindir = str(Path(sys.executable).parent)
+    if bindir not in os.environ.get("PATH", "").split(os.pathsep):
+        os.environ["PATH"] = bindir + os.pathsep + os.environ.get("PATH", "")
+
+
+# --- what was handed in ----------------------------------------------------------------------------
+
+
+@dataclass
+class Submission:
+    """One student's file for one chapter (or a file that could not be matched to one)."""
+
+    student: str
+    folder: str
+    path: Path | None
+    assignment: str | None
+    status: str = "pending"
+    reason: str = ""
+    flags: list[str] = field(default_factory=list)
+    seed: int | None = None
+    score: float = 0.0
+    max_score: float = 0.0
+    exercises: list[dict] = field(default_factory=list)
+    seconds: float = 0.0
+
+    @property
+    def key(self) -> str:
+        return f"{self.student}--{self.assignment}"
+
+    def exercises_score(self) -> float:
+        return sum(e["points"] for e in self.exercises)
+
+    def exercises_max(self) -> float:
+        return sum(e["max_points"] for e in self.exercises)
+
+
+def _student_id(name: str, taken: set[str]) -> str:
+    base = _SAFE_ID.sub("_", name).strip("._") or "student"
+    sid, k = base, 2
+    while sid in taken:
+        sid, k = f"{base}_{k}", k + 1
+    taken.add(sid)
+    return sid
+
+
+def _notebooks_under(folder: Path) -> list[Path]:
+    return sorted(
+        p
+        for p in folder.rglob("*.ipynb")
+        if ".ipynb_checkpoints" not in p.parts and not p.name.startswith(".")
+    )
+
+
+def collect(
+    submissions: Path, sources: dict, releases: dict | None = None
+) -> tuple[list[Submission], list[str]]:
+    """Match every notebook under ``submissions`` to a student and a chapter; returns the
+    submissions to grade (and the rejected ones, with reasons) and warnings about the input."""
+    warnings_ = []
+    out: list[Submission] = []
+    taken: set[str] = set()
+    known = dict(sources)
+    folders = sorted(p for p in submissions.iterdir() if p.is_dir() and not p.name.startswith("."))
+    for loose in sorted(submissions.glob("*.ipynb")):
+        warnings_.append(
+            f"{loose.name} is not in a student folder: not graded "
+            "(put it in a folder named after the student)"
+        )
+        out.append(Submission("(none)", "", loose, None, "rejected", "not in a student folder"))
+    for folder in folders:
+        sid = _student_id(folder.name, taken)
+        if sid != folder.name:
+            warnings_.append(f"student folder {folder.name!r} is graded as student id {sid!r}")
+        files = _notebooks_under(folder)
+        if not files:
+            out.append(Submission(sid, folder.name, None, None, "missing", "the folder holds no notebook"))
+            continue
+        chosen: dict[str, Submission] = {}
+        for path in files:
+            guess = next(
+                (m.group(0) for m in map(CHAPTER_RE.search, (path.stem, path.parent.name)) if m), None
+            )
+            guess = guess if guess in known else None
+            try:
+                nb = read_notebook(path)
+            except NotebookProblem as exc:
+                out.append(Submission(sid, folder.name, path, guess, "rejected", str(exc)))
+                continue
+            actual = identify(nb, known)
+            if actual is None:
+                what = (
+                    "no nbgrader cells: was it copied into a new notebook?"
+                    if not grade_ids(nb)
+                    else ("its cells belong to no chapter of this course")
+                )
+                out.append(Submission(sid, folder.name, path, guess, "rejected", f"{path.name}: {what}"))
+                continue
+            if guess and actual != guess:
+                out.append(
+                    Submission(
+                        sid,
+                        folder.name,
+                        path,
+                        guess,
+                        "rejected",
+                        f"{path.name} is named after {guess} but holds the exercises of {actual} "
+                        "(a different assignment)",
+                    )
+                )
+                continue
+            sub = Submission(sid, folder.name, path, actual, flags=flags(nb, (releases or {}).get(actual)))
+            previous = chosen.get(actual)
+            if previous is None or _preferred(sub.path, previous.path, actual):
+                if previous is not None:
+                    sub.reason = f"also found {previous.path.name} (not graded)"
+                chosen[actual] = sub
+            else:
+                previous.reason = (
+                    previous.reason + "; " if previous.reason else ""
+                ) + f"also found {path.name} (not graded)"
+        out += chosen.values()
+    return out, warnings_
+
+
+def _preferred(a: Path, b: Path, assignment: str) -> bool:
+    """Of two files for the same chapter, grade the one with the chapter's own name, else the first."""
+    rank = lambda p: (p.name != f"{assignment}.ipynb", str(p))  # noqa: E731
+    return rank(a) < rank(b)
+
+
+# --- the course directory ----------------------------------------------------------------------------
+
+
+def _chapters(root: Path) -> dict:
+    import nbformat
+
+    src = root / "solutions"
+    return {
+        p.name: nbformat.read(p / f"{p.name}.ipynb", as_version=4)
+        for p in sorted(src.iterdir())
+        if p.is_dir() and CHAPTER_RE.fullmatch(p.name) and (p / f"{p.name}.ipynb").exists()
+    }
+
+
+def _releases(root: Path, names) -> dict:
+    from .selfcheck import releases
+
+    found = releases(root)
+    return {n: found[n] for n in names if n in found}
+
+
+def _config(root: Path, timeout: int, db: Path | None = None):
+    from nbconvert.preprocessors import CSSHTMLHeaderPreprocessor
+    from nbgrader.converters.autograde import Autograde
+    from nbgrader.preprocessors import ClearHiddenTests, Execute, GetGrades
+    from traitlets.config import Config
+
+    from .selfcheck import GuardedExecute
+
+    cfg = Config()
+    cfg.CourseDirectory.root = str(root)
+    cfg.CourseDirectory.course_id = COURSE_ID
+    cfg.CourseDirectory.source_directory = "source"
+    cfg.CourseDirectory.release_directory = "release"
+    cfg.CourseDirectory.db_url = f"sqlite:///{db or root / 'gradebook.db'}"
+    cfg.Execute.timeout = timeout
+    cfg.Execute.interrupt_on_timeout = True
+    cfg.Execute.raise_on_iopub_timeout = False
+    cfg.OverwriteCells.add_missing_cells = True
+    defaults = Autograde.class_traits()["autograde_preprocessors"].default()
+    cfg.Autograde.autograde_preprocessors = [GuardedExecute if p is Execute else p for p in defaults]
+    cfg.GenerateFeedback.preprocessors = [GetGrades, ClearHiddenTests, CSSHTMLHeaderPreprocessor]
+    cfg.HTMLExporter.sanitize_html = True  # a cell's <script> output must not run in the reader's browser
+    return cfg
+
+
+def _api(root: Path, timeout: int = 60, db: Path | None = None):
+    from nbgrader.apps import NbGraderAPI
+
+    return NbGraderAPI(config=_config(root, timeout, db))
+
+
+def _cache_dir() -> Path:
+    base = os.environ.get(CACHE_ENV) or os.path.join(
+        os.environ.get("XDG_CACHE_HOME") or "~/.cache", "ekf-course"
+    )
+    return Path(base).expanduser()
+
+
+def _template(root: Path, assignments: list[str], log=_print) -> Path:
+    """A gradebook (and release) holding ``assignments``, generated by nbgrader once and cached."""
+    import nbgrader
+
+    digest = hashlib.sha256(f"{nbgrader.__version__}:{COURSE_ID}".encode())
+    for name in assignments:
+        for path in sorted((root / "solutions" / name).rglob("*")):
+            if path.is_file():
+                digest.update(str(path.relative_to(root)).encode())
+                digest.update(path.read_bytes())
+    cache = _cache_dir() / f"template-{digest.hexdigest()[:20]}"
+    if (cache / "gradebook.db").exists():
+        return cache
+    log(f"  generating {', '.join(assignments)} with nbgrader (cached for next time)")
+    work = Path(tempfile.mkdtemp(prefix="ekf-template-"))
+    (work / "source").mkdir()
+    for name in assignments:
+        shutil.copytree(root / "solutions" / name, work / "source" / name)
+    api = _api(work)
+    for name in assignments:
+        result = api.generate_assignment(name, force=True)
+        if not result["success"]:
+            raise RuntimeError(f"nbgrader could not generate {name}:\n{result.get('log', '')[-3000:]}")
+    cache.parent.mkdir(parents=True, exist_ok=True)
+    staged = Path(tempfile.mkdtemp(prefix="template-", dir=cache.parent))
+    shutil.copy(work / "gradebook.db", staged / "gradebook.db")
+    shutil.copytree(work / "release", staged / "release")
+    try:
+        staged.rename(cache)
+    except OSError:  # another run made it first
+        shutil.rmtree(staged, ignore_errors=True)
+    shutil.rmtree(work, ignore_errors=True)
+    return cache
+
+
+# --- one job -------------------------------------------------------------------------------------------
+
+
+def _job_main(spec: dict) -> None:
+    """Run in a child process: autograde and feed back one submission in its own course directory."""
+    os.setsid()
+    root = Path(spec["root"])
+    log = open(root / "job.log", "w", buffering=1)  # noqa: SIM115 - lives as long as the process
+    os.dup2(log.fileno(), 1)
+    os.dup2(log.fileno(), 2)
+    os.environ[SEED_ENV] = str(spec["seed"])
+    os.environ["MPLBACKEND"] = "agg"
+    warnings.filterwarnings("ignore")
+    _ensure_path()
+    api = _api(root, spec["timeout"])
+    result = {"autograde": None, "feedback": None}
+    try:
+        r = api.autograde(spec["assignment"], spec["student"], force=True, create=True)
+        result["autograde"] = {
+            "success": r["success"],
+            "error": r.get("error"),
+            "log": (r.get("log") or "")[-4000:],
+        }
+        if r["success"]:
+            f = api.generate_feedback(spec["assignment"], spec["student"], force=True)
+            result["feedback"] = {"success": f["success"], "log": (f.get("log") or "")[-2000:]}
+    except BaseException as exc:  # noqa: BLE001 - anything ends up in the report
+        result["crash"] = f"{type(exc).__name__}: {exc}"
+    (root / "result.json").write_text(json.dumps(result))
+    log.flush()
+    os._exit(0)
+
+
+def _kill_tree(pid: int) -> None:
+    try:
+        import psutil
+
+        parent = psutil.Process(pid)
+        for child in parent.children(recursive=True):
+            child.kill()
+        parent.kill()
+    except Exception:  # noqa: BLE001 - psutil missing or the process already gone
+        try:
+            os.killpg(pid, signal.SIGKILL)
+        except OSError:
+            pass
+
+
+def _code_cells(path: Path) -> int:
+    try:
+        return sum(
+            c.get("cell_type") == "code" for c in json.loads(path.read_text(encoding="utf-8"))["cells"]
+        )
+    except Exception:  # noqa: BLE001
+        return 50
+
+
+def _seed(batch: int, student: str, assignment: str) -> int:
+    fixed = os.environ.get(SEED_ENV, "").strip()
+    if fixed:
+        return int(fixed)
+    return int.from_bytes(hashlib.sha256(f"{batch}:{student}:{assignment}".encode()).digest()[:4], "big") >> 1
+
+
+def _run_jobs(jobs: list[dict], parallel: int, prepare=None, finished=None) -> dict[str, dict]:
+    """Run the job specs, ``parallel`` at a time, each under its wall-clock limit.
+
+    ``prepare(spec)`` runs just before a job starts and ``finished(n, total, spec, outcome)`` as
+    soon as it ends, both in this process while the other jobs run.
+    """
+    ctx = multiprocessing.get_context("fork" if sys.platform.startswith("linux") else "spawn")
+    from multiprocessing.connection import wait
+
+    pending = list(jobs)
+    running: dict = {}
+    done: dict[str, dict] = {}
+    total = len(jobs)
+    while pending or running:
+        while pending and len(running) < max(1, parallel):
+            spec = pending.pop(0)
+            if prepare is not None:
+                prepare(spec)
+            proc = ctx.Process(target=_job_main, args=(spec,), daemon=False)
+            proc.start()
+            running[proc.sentinel] = (proc, spec, time.monotonic())
+        wait(list(running), timeout=0.5)
+        for sentinel, (proc, spec, start) in list(running.items()):
+            elapsed = time.monotonic() - start
+            if proc.is_alive() and elapsed <= spec["limit"]:
+                continue
+            if proc.is_alive():
+                _kill_tree(proc.pid)
+                proc.join(5)
+                outcome = {"stopped": f"grading took longer than {spec['limit']:.0f} s and was stopped"}
+            else:
+                proc.join()
+                path = Path(spec["root"]) / "result.json"
+                outcome = (
+                    json.loads(path.read_text())
+                    if path.exists()
+                    else {"crash": f"the grading process exited with {proc.exitcode}"}
+                )
+            outcome["seconds"] = elapsed
+            done[spec["key"]] = outcome
+            del running[sentinel]
+            if finished is not None:
+                finished(len(done), total, spec, outcome)
+    return done
+
+
+# --- merge ----------------------------------------------------------------------------------------------
+
+
+def _copy_grades(job_db: Path, dst, assignment: str, student: str) -> bool:
+    """Copy one submission's rows from a job's gradebook into the main one (``dst``, open); False
+    if the job's gradebook has no such submission."""
+    from nbgrader.api import Gradebook, MissingEntry
+
+    with Gradebook(f"sqlite:///{job_db}", COURSE_ID) as src:
+        try:
+            sub = src.find_submission(assignment, student)
+        except MissingEntry:
+            return False
+        dst.update_or_create_student(student)
+        kwargs = {"timestamp": sub.timestamp} if sub.timestamp is not None else {}
+        dst.update_or_create_submission(assignment, student, **kwargs)
+        for nb in sub.notebooks:
+            target = dst.find_submission_notebook(nb.name, assignment, student)
+            target.flagged = nb.flagged
+            target.late_submission_penalty = nb.late_submission_penalty
+            for g in nb.grades:
+                t = dst.find_grade(g.name, nb.name, assignment, student)
+                t.auto_score, t.manual_score, t.extra_credit = g.auto_score, g.manual_score, g.extra_credit
+                t.needs_manual_grade = g.needs_manual_grade
+            for c in nb.comments:
+                t = dst.find_comment(c.name, nb.name, assignment, student)
+                t.auto_comment, t.manual_comment = c.auto_comment, c.manual_comment
+        dst.db.commit()
+    return True
+
+
+def _read_autograded(path: Path) -> tuple[list, list[str]]:
+    import nbformat
+
+    from .selfcheck import outcomes, run_problems
+
+    nb = nbformat.read(path, as_version=4)
+    return outcomes(nb), run_problems(nb)
+
+
+def _describe(sub: Submission, exercises, problems) -> str:
+    failed = [e for e in exercises if not e.passed]
+    parts = list(problems)
+    for e in failed:
+        parts.append(f"{e.grade_id}: {' '.join(e.message.split())[:REASON_CHARS]}")
+    if not parts and not failed:
+        parts.append("all tests pass")
+    return " | ".join(parts)
+
+
+def _repair(path: Path, sub: Submission, releases: dict) -> None:
+    """Put deleted solution cells back, blank, in the job's copy (submitted/ keeps the original)."""
+    import nbformat
+
+    from .selfcheck import restore_missing_solutions
+
+    release = releases.get(sub.assignment)
+    if release is None:
+        return
+    nb = nbformat.read(path, as_version=4)
+    notes = restore_missing_solutions(nb, release)
+    if notes:
+        nbformat.write(nb, path)
+        sub.reason = "; ".join(notes + ([sub.reason] if sub.reason else []))
+
+
+def _nbgrader_error(result: dict) -> str:
+    """The exception that made nbgrader give up on a submission, from its log."""
+    text = (result.get("log") or "") + "\n" + (result.get("error") or "")
+    found = [
+        line.strip()
+        for line in text.splitlines()
+        if re.match(r"^\s*[\w.]*(Error|Exception)\b.*", line) and "NbGraderException" not in line
+    ]
+    if found:
+        return found[-1][:300]
+    errors = [line for line in text.splitlines() if "ERROR" in line]
+    return errors[-1].split("]", 1)[-1].strip()[:300] if errors else "no details"
+
+
+def _finish(sub: Submission, outcome: dict, job_root: Path, out: Path, gb) -> None:
+    a, s = sub.assignment, sub.student
+    sub.seconds = outcome.get("seconds", 0.0)
+    if "stopped" in outcome:
+        sub.status, sub.reason = "stopped", outcome["stopped"]
+        return
+    if "crash" in outcome:
+        sub.status, sub.reason = "failed", f"the grader crashed: {outcome['crash']}"
+        return
+    ag = outcome.get("autograde") or {}
+    graded = job_root / "autograded" / s / a / f"{a}.ipynb"
+    if not ag.get("success") or not graded.exists() or not _copy_grades(job_root / "gradebook.db", gb, a, s):
+        sub.status = "failed"
+        sub.reason = f"nbgrader could not grade it: {_nbgrader_error(ag)}"
+        return
+    exercises, problems = _read_autograded(graded)
+    sub.exercises = [
+        {"grade_id": e.grade_id, "points": e.points, "max_points": e.max_points, "message": e.message}
+        for e in exercises
+    ]
+    sub.status = "graded"
+    sub.reason = _describe(sub, exercises, problems) + (f" | {sub.reason}" if sub.reason else "")
+    for folder in ("autograded", "feedback"):
+        src = job_root / folder / s / a
+        if src.exists():
+            dest = out / folder / s / a
+            if dest.exists():
+                shutil.rmtree(dest)
+            shutil.copytree(src, dest)
+    if not (outcome.get("feedback") or {}).get("success"):
+        sub.reason += " | (no feedback HTML: generate_feedback failed)"
+
+
+# --- the command -------------------------------------------------------------------------------------------
+
+
+def grade(
+    submissions,
+    out="grading",
+    jobs: int = 1,
+    timeout: int = 60,
+    seed: int | None = None,
+    force: bool = False,
+    root: Path = REPO,
+    log=_print,
+) -> list[Submission]:
+    """Grade every notebook under ``submissions`` into the course directory ``out`` (module docstring)."""
+    _ensure_path()
+    warnings.filterwarnings("ignore", module="sqlalchemy")
+    warnings.filterwarnings("ignore", message=".*not in session.*")
+    submissions, out = Path(submissions).resolve(), Path(out).resolve()
+    if not submissions.is_dir():
+        raise SystemExit(f"{submissions}: no such folder")
+    if (out / "gradebook.db").exists():
+        if not force:
+            raise SystemExit(
+                f"{out} already holds a gradebook: choose another --out, or pass --force to replace it"
+            )
+        for name in ("gradebook.db", "submitted", "autograded", "feedback", ".work", "source", "release"):
+            target = out / name
+            shutil.rmtree(target, ignore_errors=True) if target.is_dir() else target.unlink(missing_ok=True)
+    seed = secrets.randbelow(2**31) if seed is None else int(seed)
+    start = time.perf_counter()
+    sources = _chapters(root)
+    releases_ = _releases(root, sources)
+    subs, notes = collect(submissions, sources, releases_)
+    for note in notes:
+        log(f"note: {note}")
+    todo = [s for s in subs if s.status == "pending"]
+    assignments = sorted({s.assignment for s in subs if s.assignment})
+    log(
+        f"grading {len(todo)} submissions of {len({s.student for s in subs})} students "
+        f"({', '.join(assignments) or 'no chapter'}) with {jobs} job{'s' * (jobs != 1)}; seed {seed}"
+    )
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "source").mkdir(exist_ok=True)
+    for name in assignments:
+        shutil.copytree(root / "solutions" / name, out / "source" / name, dirs_exist_ok=True)
+    template = _template(root, assignments, log=log) if assignments else None
+    if template:
+        shutil.copy(template / "gradebook.db", out / "gradebook.db")
+        shutil.copytree(template / "release", out / "release", dirs_exist_ok=True)
+    else:
+        _api(out)  # an empty gradebook, so the export still lists the students
+        from nbgrader.api import Gradebook
+
+        Gradebook(f"sqlite:///{out / 'gradebook.db'}", COURSE_ID).close()
+
+    from nbgrader.api import Gradebook
+
+    by_key = {sub.key: sub for sub in todo}
+    specs = []
+    for sub in todo:
+        sub.seed = _seed(seed, sub.student, sub.assignment)
+        specs.append(
+            {
+                "key": sub.key,
+                "root": str(out / ".work" / sub.key),
+                "student": sub.student,
+                "assignment": sub.assignment,
+                "seed": sub.seed,
+                "timeout": timeout,
+                "limit": timeout * (_code_cells(sub.path) + 2) + JOB_SLACK,
+            }
+        )
+
+    def prepare(spec):
+        _prepare_job(by_key[spec["key"]], out, template, releases_)
+
+    with Gradebook(f"sqlite:///{out / 'gradebook.db'}", COURSE_ID) as gb:
+        for student in sorted({sub.student for sub in subs} - {"(none)"}):
+            gb.update_or_create_student(student)
+        show = _progress(log)
+
+        def finished(n, total, spec, outcome):
+            sub = by_key[spec["key"]]
+            _finish(sub, outcome, Path(spec["root"]), out, gb)
+            show(n, total, sub)
+
+        if specs:
+            _run_jobs(specs, jobs, prepare=prepare, finished=finished)
+        maxima = {a.name: a.max_score for a in gb.assignments}
+        _fill_scores(subs, gb, maxima)
+    _export(out, subs, maxima)
+    for sub in todo:
+        if sub.status == "graded":
+            shutil.rmtree(out / ".work" / sub.key, ignore_errors=True)
+    work = out / ".work"
+    if work.exists() and not any(work.iterdir()):
+        work.rmdir()
+    log("")
+    log(summary(subs, maxima))
+    log(
+        f"\ngradebook {out / 'gradebook.db'}; nbgrader export {out / 'grades.csv'}; "
+        f"with reasons {out / 'report.csv'}"
+    )
+    log(f"feedback in {out / 'feedback'}; done in {time.perf_counter() - start:.0f} s")
+    return subs
+
+
+def _progress(log):
+    def show(n, total, sub):
+        score = f"{sub.exercises_score():g}/{sub.exercises_max():g}" if sub.status == "graded" else ""
+        log(
+            f"  [{n:>{len(str(total))}}/{total}] {sub.student:<24} {sub.assignment:<24} {sub.status:<8} "
+            f"{score:>7} {sub.seconds:5.1f} s"
+        )
+
+    return show
+
+
+def _prepare_job(sub: Submission, out: Path, template: Path, releases: dict) -> None:
+    """The submission in nbgrader's submitted/ layout, and a small course directory for its job."""
+    dest = out / "submitted" / sub.student / sub.assignment
+    dest.mkdir(parents=True, exist_ok=True)
+    shutil.copy(sub.path, dest / f"{sub.assignment}.ipynb")
+    stamp = sub.path.parent / "timestamp.txt"
+    if stamp.exists():
+        shutil.copy(stamp, dest / "timestamp.txt")
+    job = out / ".work" / sub.key
+    shutil.rmtree(job, ignore_errors=True)
+    (job / "submitted" / sub.student).mkdir(parents=True)
+    shutil.copytree(dest, job / "submitted" / sub.student / sub.assignment)
+    _repair(job / "submitted" / sub.student / sub.assignment / f"{sub.assignment}.ipynb", sub, releases)
+    (job / "source").mkdir()
+    os.symlink(out / "source" / sub.assignment, job / "source" / sub.assignment)
+    shutil.copy(template / "gradebook.db", job / "gradebook.db")
+
+
+def _fill_scores(subs: list[Submission], gb, maxima: dict) -> None:
+    from nbgrader.api import MissingEntry
+
+    for sub in subs:
+        sub.max_score = float(maxima.get(sub.assignment, 0.0))
+        if sub.status != "graded":
+            sub.score = 0.0
+            continue
+        try:
+            s = gb.find_submission(sub.assignment, sub.student)
+            sub.score = max(0.0, float(s.score) - float(s.late_submission_penalty or 0))
+        except MissingEntry:
+            sub.score = 0.0
+
+
+_RANK = {"graded": 0, "failed": 1, "stopped": 2, "rejected": 3, "missing": 4, "pending": 5}
+
+
+def _primary(subs: list[Submission]) -> tuple[dict, list[Submission]]:
+    """The submission that speaks for each (student, chapter), and the others (extra report rows)."""
+    primary: dict = {}
+    for sub in sorted(subs, key=lambda s: (_RANK.get(s.status, 9), _rel(s))):
+        if sub.assignment and sub.student != "(none)":
+            primary.setdefault((sub.student, sub.assignment), sub)
+    chosen = {id(s) for s in primary.values()}
+    return primary, [s for s in subs if id(s) not in chosen]
+
+
+def _export(out: Path, subs: list[Submission], maxima: dict) -> None:
+    """grades.csv through nbgrader's exporter; report.csv = its rows plus status and reason, then a
+    row for every file that speaks for no (student, chapter) of the gradebook."""
+    from nbgrader.api import Gradebook
+    from nbgrader.plugins.export import CsvExportPlugin
+
+    with Gradebook(f"sqlite:///{out / 'gradebook.db'}", COURSE_ID) as gb:
+        CsvExportPlugin(to=str(out / "grades.csv")).export(gb)
+    with open(out / "grades.csv", newline="", encoding="utf-8") as fh:
+        rows = list(csv.DictReader(fh))
+    primary, others = _primary(subs)
+    extra = ["status", "reason", "flags", "seed", "file"]
+    fields = list(rows[0].keys()) if rows else ["assignment", "student_id", "raw_score", "score", "max_score"]
+    listed = set()
+    with open(out / "report.csv", "w", newline="", encoding="utf-8") as fh:
+        writer = csv.DictWriter(fh, fieldnames=fields + extra)
+        writer.writeheader()
+        for row in rows:
+            key = (row["student_id"], row["assignment"])
+            listed.add(key)
+            sub = primary.get(key)
+            if sub is None:
+                row.update(
+                    status="missing", reason="no notebook for this chapter", flags="", seed="", file=""
+                )
+            else:
+                row.update(
+                    status=sub.status,
+                    reason=sub.reason,
+                    flags=" | ".join(sub.flags),
+                    seed=sub.seed or "",
+                    file=_rel(sub),
+                )
+            writer.writerow(row)
+        unlisted = [s for k, s in primary.items() if k not in listed]
+        for sub in sorted(unlisted + others, key=lambda s: (s.student, s.assignment or "", _rel(s))):
+            row = dict.fromkeys(fields, "")
+            row.update(
+                assignment=sub.assignment or "(unknown)",
+                student_id=sub.student,
+                raw_score="0.0",
+                score="0.0",
+                max_score=str(maxima.get(sub.assignment, "")),
+                status=sub.status,
+                reason=sub.reason,
+                flags=" | ".join(sub.flags),
+                seed="",
+                file=_rel(sub),
+            )
+            writer.writerow(row)
+    report = [
+        {
+            "student": s.student,
+            "folder": s.folder,
+            "assignment": s.assignment,
+            "status": s.status,
+            "reason": s.reason,
+            "flags": s.flags,
+            "seed": s.seed,
+            "score": s.score,
+            "max_score": s.max_score,
+            "exercises": s.exercises,
+            "file": _rel(s),
+            "seconds": round(s.seconds, 2),
+        }
+        for s in sorted(subs, key=lambda s: (s.student, s.assignment or "", _rel(s)))
+    ]
+    (out / "report.json").write_text(json.dumps(report, indent=1, ensure_ascii=False), encoding="utf-8")
+
+
+def _rel(sub: Submission) -> str:
+    if sub.path is None:
+        return ""
+    return str(Path(*sub.path.parts[-2:])) if sub.folder else sub.path.name
+
+
+def summary(subs: list[Submission], maxima: dict) -> str:
+    """The students × chapters table, then every file that was not simply graded."""
+    primary, others = _primary(subs)
+    students = sorted({s.student for s in subs if s.student != "(none)"})
+    chapters = sorted({a for (_, a) in primary if a in maxima})
+    width = max([len(x) for x in students] + [7])
+    head = f"{'student':<{width}}  " + "  ".join(f"{c[:16]:>16}" for c in chapters) + f"  {'total':>11}"
+    lines = [head, "-" * len(head)]
+    marks = {"graded": "", "rejected": " ✗", "failed": " !", "stopped": " ⧗", "missing": " -"}
+    for st in students:
+        got = top = 0.0
+        row = []
+        for c in chapters:
+            s = primary.get((st, c))
+            top += maxima[c]
+            if s is None:
+                row.append(f"{'-':>16}")
+                continue
+            got += s.score
+            mark = marks.get(s.status, "") or (" ~" if s.flags else "")
+            row.append(f"{f'{s.score:g}/{maxima[c]:g}{mark}':>16}")
+        lines.append(f"{st:<{width}}  " + "  ".join(row) + f"  {f'{got:g}/{top:g}':>11}")
+    lines.append("")
+    lines.append(
+        "✗ rejected  ! grader failed  ⧗ stopped (time limit)  - missing  ~ flagged code (see report.csv)"
+    )
+    odd = [s for s in subs if s.status != "graded"]
+    if odd:
+        lines.append("")
+        for s in sorted(odd, key=lambda s: (s.student, s.assignment or "", _rel(s))):
+            lines.append(
+                f"{s.student} {s.assignment or '(unknown)'} [{_rel(s)}]: {s.status} — {s.reason[:200]}"
+            )
+    return "\n".join(lines)
+
+
+def main(submissions, jobs: int = 1, out: str = "grading", timeout: int = 60, seed=None, force=False) -> int:
+    """``ekf-course grade``; exit status 0 when the batch ran (whatever the grades), 1 on a setup error."""
+    try:
+        grade(submissions, out=out, jobs=jobs, timeout=timeout, seed=seed, force=force)
+    except SystemExit as exc:
+        if isinstance(exc.code, str):
+            _print(exc.code)
+            return 1
+        raise
+    return 0

@@ -1,0 +1,97 @@
+"""Grading cost, as ratios from one run (not part of the test suite).
+
+    python bench/bench_grading.py [--n 40] [--chapter ch05_ekf_update]
+
+1. one submission: ``ekf-course grade`` of a folder with one correct notebook (autograde, feedback,
+   export; nbgrader's template gradebook already cached) against a bare
+   ``jupyter nbconvert --to notebook --execute`` of the same notebook — target ≤ 1.5×;
+   also the per-submission cost inside a batch (the job's own time);
+2. throughput: the same command on N submissions (a mix of the corpus' correct, buggy and blank
+   notebooks) with ``--jobs 1`` and ``--jobs 2`` — target ≥ 1.7× on 2 cores.
+
+Every timing is one wall-clock run; the machine should be otherwise idle.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(REPO))
+
+from autograder.fixtures import make_fixtures as fx  # noqa: E402
+
+BIN = Path(sys.executable).parent
+MIX = ("correct", "blank", "flip-dphi-dx", "nan", "scalar-missing-wrap", "renamed-function", "returns-none", "degrees")
+
+
+def _env() -> dict:
+    return {**os.environ, "PATH": str(BIN) + os.pathsep + os.environ.get("PATH", "")}
+
+
+def _timed(cmd, cwd) -> float:
+    start = time.perf_counter()
+    proc = subprocess.run(cmd, cwd=cwd, env=_env(), capture_output=True, text=True)
+    took = time.perf_counter() - start
+    if proc.returncode != 0:
+        raise SystemExit(f"{' '.join(map(str, cmd))} failed:\n{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}")
+    return took
+
+
+def _grade(subs: Path, out: Path, jobs: int) -> float:
+    return _timed([BIN / "ekf-course", "grade", subs, "--out", out, "--jobs", str(jobs), "--seed", "1"], out.parent)
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--n", type=int, default=40, help="submissions for the throughput run (default 40)")
+    parser.add_argument("--chapter", default="ch05_ekf_update")
+    args = parser.parse_args(argv)
+
+    work = Path(tempfile.mkdtemp(prefix="ekf-bench-"))
+    ch = fx.load_chapter(args.chapter)
+    cases = {c.name: c for c in fx.GENERIC + fx.CHAPTER_CASES.get(args.chapter, [])}
+    mix = [m for m in MIX if m in cases]
+
+    one = work / "one" / "student"
+    one.mkdir(parents=True)
+    notebook = one / f"{args.chapter}.ipynb"
+    notebook.write_text(fx._text(fx.correct(ch)), encoding="utf-8")
+    many = work / "many"
+    for i in range(args.n):
+        name = mix[i % len(mix)]
+        folder = many / f"s{i:03d}-{name}"
+        folder.mkdir(parents=True)
+        (folder / f"{args.chapter}.ipynb").write_text(fx._text(cases[name].build(ch, REPO)), encoding="utf-8")
+
+    print(f"chapter {args.chapter}; {os.cpu_count()} cores; work in {work}", flush=True)
+    _grade(work / "one", work / "warm", 1)  # fills nbgrader's template cache, as any earlier run would
+    bare = _timed(
+        [BIN / "jupyter", "nbconvert", "--to", "notebook", "--execute", notebook, "--output", work / "bare.ipynb"], one
+    )
+    graded = _grade(work / "one", work / "g1", 1)
+    job = json.loads((work / "g1" / "report.json").read_text())[0]
+    print(f"bare nbconvert --execute         {bare:7.1f} s")
+    print(f"ekf-course grade, 1 submission   {graded:7.1f} s   ratio {graded / bare:.2f}  (target ≤ 1.5)")
+    print(f"  of which the submission's own job (autograde + feedback) {job['seconds']:.1f} s, ratio {job['seconds'] / bare:.2f}")
+
+    t1 = _grade(many, work / "j1", 1)
+    t2 = _grade(many, work / "j2", 2)
+    same = (work / "j1" / "grades.csv").read_bytes() == (work / "j2" / "grades.csv").read_bytes()
+    print(f"{args.n} submissions, --jobs 1        {t1:7.1f} s   ({t1 / args.n:.2f} s per submission)")
+    print(f"{args.n} submissions, --jobs 2        {t2:7.1f} s   throughput ratio {t1 / t2:.2f}  (target ≥ 1.7)")
+    print(f"grades.csv identical for --jobs 1 and 2: {same}")
+    shutil.rmtree(work, ignore_errors=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,146 @@
+"""The hostile-submission corpus, graded through nbgrader by `ekf-course grade`.
+
+Each case of autograder/fixtures (generated into a temporary folder from the chapters as they are
+now) must get its expected status, score and message fragments; no submission may be lost; the
+committed manifest must be what the generator computes; and each chapter's correct code must pass
+its own test cells at many hidden seeds (200 for chapter 5; EKF_SEEDS for the others).
+`EKF_FIXTURES=all` grades the generic cases of every chapter, not only chapter 5's.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import re
+import sys
+from pathlib import Path
+
+import nbformat
+import pytest
+
+from autograder import classroom
+from autograder.fixtures import make_fixtures as fx
+
+REPO = Path(__file__).resolve().parents[2]
+GENERIC = None if os.environ.get("EKF_FIXTURES", "").strip().lower() == "all" else fx.DEFAULT_GENERIC
+EXPECTED = fx.expectations(generic=GENERIC)
+#: Seconds per cell while grading the corpus: the hang cases cost this much each. The slowest cell
+#: of any correct notebook took 7 s on 2 loaded cores.
+TIMEOUT = 15
+#: Hidden seeds per chapter: 200 for chapter 5 (the reference chapter); the others get
+#: ``EKF_SEEDS`` (default 10) to keep the suite inside CI's budget. With EKF_SEEDS=200 every chapter
+#: passed all 200 (698 s on 2 cores, ch06 alone 357 s).
+SEEDS_REFERENCE = 200
+SEEDS_OTHERS = int(os.environ.get("EKF_SEEDS", "10"))
+
+
+def test_committed_manifest_is_what_the_generator_computes():
+    expected, readme = fx.manifest()
+    assert (fx.HERE / "expected.json").read_text(encoding="utf-8") == expected, (
+        "run `python -m autograder.fixtures.make_fixtures --manifest`"
+    )
+    assert (fx.HERE / "README.md").read_text(encoding="utf-8") == readme
+
+
+def test_every_case_builds_for_every_chapter(tmp_path):
+    written = fx.generate(tmp_path, generic=None)
+    assert len(written) == len({e["student"] for e in written})
+    for e in written:
+        assert (tmp_path / e["student"] / e["file"]).stat().st_size > 0
+
+
+def test_each_chapter_case_changes_the_solution(tmp_path):
+    for name, cases in fx.CHAPTER_CASES.items():
+        if name not in fx.chapters():
+            continue
+        ch = fx.load_chapter(name)
+        right = nbformat.writes(fx.correct(ch))
+        for case in cases:
+            assert nbformat.writes(case.build(ch, REPO)) != right, case.name
+
+
+@pytest.fixture(scope="module")
+def corpus(tmp_path_factory):
+    subs = tmp_path_factory.mktemp("corpus")
+    fx.generate(subs, generic=GENERIC)
+    out = tmp_path_factory.mktemp("graded") / "grading"
+    classroom.grade(subs, out=out, jobs=2, timeout=TIMEOUT, seed=2026, log=lambda m: None)
+    with open(out / "report.csv", newline="", encoding="utf-8") as fh:
+        rows = list(csv.DictReader(fh))
+    return subs, out, rows
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("case", EXPECTED, ids=[e["student"] for e in EXPECTED])
+def test_case_gets_its_expected_outcome(corpus, case):
+    _, _, rows = corpus
+    (row,) = [r for r in rows if r["student_id"] == case["student"] and r["assignment"] == case["assignment"]]
+    text = row["reason"] + " " + row["flags"]
+    assert row["status"] == case["status"], text
+    assert float(row["score"]) == case["score"], text
+    assert float(row["max_score"]) == case["max_score"]
+    missing = [f for f in case["fragments"] if f not in text]
+    assert not missing, text
+
+
+@pytest.mark.slow
+def test_no_submission_is_lost(corpus):
+    subs, out, rows = corpus
+    students = {p.name for p in subs.iterdir() if p.is_dir()}
+    assert students <= {r["student_id"] for r in rows}
+    with open(out / "grades.csv", newline="", encoding="utf-8") as fh:
+        assert students == {r["student_id"] for r in csv.DictReader(fh)}
+    assert all(r["status"] and r["reason"] for r in rows)
+
+
+# --- correct code never fails ----------------------------------------------------------------------------
+
+_LOOP = """
+import io as _io, os as _os, json as _json, contextlib as _cl
+import autograder.hidden as _h
+_modules = {}
+def _cached_fresh(module="autograder.checks"):
+    if module not in _modules:
+        _modules[module] = _real_fresh(module)
+    return _modules[module]
+_real_fresh = _h.fresh_checks
+_h.fresh_checks = _cached_fresh
+_failures = []
+for _seed in range(%(seeds)d):
+    _os.environ["EKF_GRADING_SEED"] = str(_seed)
+    for _gid, _src in %(tests)r:
+        try:
+            with _cl.redirect_stdout(_io.StringIO()):
+                exec(compile(_src, _gid, "exec"), globals())
+        except BaseException as _exc:
+            _failures.append([_seed, _gid, type(_exc).__name__, str(_exc)[:300]])
+print("FAILURES" + _json.dumps(_failures))
+"""
+
+
+def _hidden_part(source: str) -> str:
+    match = re.search(r"^[ \t]*### BEGIN HIDDEN TESTS\n(.*?)^[ \t]*### END HIDDEN TESTS", source, re.M | re.S)
+    return match.group(1) if match else source
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("chapter", fx.chapters())
+def test_correct_code_passes_its_test_cells_at_many_hidden_seeds(chapter):
+    from nbclient import NotebookClient
+
+    ch = fx.load_chapter(chapter)
+    nb = fx.correct(ch)
+    # The visible part uses the fixed visible seed (the corpus' "correct" case runs it); the hidden
+    # part is what varies with the seed.
+    tests = [(c.metadata["nbgrader"]["grade_id"], _hidden_part(c.source)) for c in ch.tests()]
+    seeds = SEEDS_REFERENCE if chapter in fx.DEFAULT_GENERIC else SEEDS_OTHERS
+    nb.cells.append(nbformat.v4.new_code_cell(_LOOP % {"seeds": seeds, "tests": tests}))
+    os.environ["PATH"] = str(Path(sys.executable).parent) + os.pathsep + os.environ.get("PATH", "")
+    client = NotebookClient(nb, timeout=1200, kernel_name="python3", allow_errors=True)
+    client.execute(cwd=str(REPO / "solutions" / chapter))
+    text = "".join(o.get("text", "") for o in nb.cells[-1].outputs if o.get("output_type") == "stream")
+    errors = [o for o in nb.cells[-1].outputs if o.get("output_type") == "error"]
+    assert not errors and "FAILURES" in text, errors or text[-2000:]
+    failures = json.loads(text.split("FAILURES", 1)[1].strip().splitlines()[0])
+    assert failures == [], failures[:5]

@@ -1,0 +1,125 @@
+"""The course through stock nbgrader, configured by the repository's own nbgrader_config.py.
+
+In a temporary course directory: every chapter is generated from solutions/, and graded as three
+kinds of submission: the solution notebook itself (full marks), the untouched release (0, and the
+grader does not crash), and chapter 5 with one flipped sign in H (loses exactly exercise 1's points,
+and the feedback names the entry). This is the path an instructor takes with plain `nbgrader`;
+`ekf-course grade` (tests/autograder/test_classroom.py) wraps the same steps.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import shutil
+import sys
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parent.parent
+CHAPTERS = sorted(
+    p.name for p in (REPO / "solutions").iterdir() if p.is_dir() and (p / f"{p.name}.ipynb").exists()
+)
+FLIPPED_CHAPTER = "ch05_ekf_update"
+# ∂φ/∂x = dy/r² in the solution; the bug writes −dy/r².
+FLIP_OLD, FLIP_NEW = "[dy / r2, -dx / r2, -1.0]", "[-dy / r2, -dx / r2, -1.0]"
+
+pytestmark = pytest.mark.slow
+
+
+def _repo_config(root: Path):
+    """The repository's nbgrader_config.py, pointed at a temporary course root."""
+    from traitlets.config.loader import PyFileConfigLoader
+
+    cfg = PyFileConfigLoader("nbgrader_config.py", path=str(REPO)).load_config()
+    cfg.CourseDirectory.root = str(root)
+    cfg.CourseDirectory.db_url = f"sqlite:///{root / 'gradebook.db'}"
+    # Short enough to keep the suite quick, long enough for any chapter's slowest cell.
+    cfg.Execute.timeout = 120
+    return cfg
+
+
+def _submit(root: Path, student: str, chapter: str, nb_path: Path | None = None, text: str | None = None):
+    dest = root / "submitted" / student / chapter
+    dest.mkdir(parents=True, exist_ok=True)
+    if text is None:
+        text = nb_path.read_text(encoding="utf-8")
+    (dest / f"{chapter}.ipynb").write_text(text, encoding="utf-8")
+
+
+@pytest.fixture(scope="module")
+def graded(tmp_path_factory):
+    """Generate, submit, autograde, feed back and export once; the tests read the results."""
+    os.environ["PATH"] = str(Path(sys.executable).parent) + os.pathsep + os.environ.get("PATH", "")
+    from nbgrader.api import Gradebook
+    from nbgrader.apps import NbGraderAPI
+    from nbgrader.plugins.export import CsvExportPlugin
+
+    root = tmp_path_factory.mktemp("course")
+    shutil.copytree(REPO / "solutions", root / "solutions")
+    api = NbGraderAPI(config=_repo_config(root))
+    for chapter in CHAPTERS:
+        result = api.generate_assignment(chapter, force=True)
+        assert result["success"], result.get("log")
+        _submit(root, "solution", chapter, REPO / "solutions" / chapter / f"{chapter}.ipynb")
+        _submit(root, "blank", chapter, root / "lessons" / chapter / f"{chapter}.ipynb")
+    source = (REPO / "solutions" / FLIPPED_CHAPTER / f"{FLIPPED_CHAPTER}.ipynb").read_text(encoding="utf-8")
+    flip_old, flip_new = json.dumps(FLIP_OLD)[1:-1], json.dumps(FLIP_NEW)[1:-1]
+    assert source.count(flip_old) == 1, "the chapter-5 solution changed: update FLIP_OLD"
+    _submit(root, "flipped", FLIPPED_CHAPTER, text=source.replace(flip_old, flip_new))
+
+    results = {}
+    for student in ("solution", "blank", "flipped"):
+        for chapter in CHAPTERS if student != "flipped" else [FLIPPED_CHAPTER]:
+            results[student, chapter] = api.autograde(chapter, student, force=True, create=True)
+            assert api.generate_feedback(chapter, student, force=True)["success"]
+    with Gradebook(f"sqlite:///{root / 'gradebook.db'}", course_id=api.coursedir.course_id) as gb:
+        CsvExportPlugin(to=str(root / "grades.csv")).export(gb)
+        cells = {
+            (s, c): {g.name: (g.score, g.max_score) for g in gb.find_submission_notebook(c, c, s).grades}
+            for (s, c) in results
+        }
+    with open(root / "grades.csv", newline="") as fh:
+        rows = {(r["student_id"], r["assignment"]): r for r in csv.DictReader(fh)}
+    return root, results, rows, cells
+
+
+def test_every_submission_is_graded_without_an_error(graded):
+    _, results, _, _ = graded
+    failed = {
+        key: r.get("error") or r.get("log", "")[-2000:] for key, r in results.items() if not r["success"]
+    }
+    assert not failed
+
+
+@pytest.mark.parametrize("chapter", CHAPTERS)
+def test_solution_notebook_gets_full_marks(graded, chapter):
+    _, _, rows, cells = graded
+    row = rows["solution", chapter]
+    assert float(row["score"]) == float(row["max_score"]) > 0, cells["solution", chapter]
+
+
+@pytest.mark.parametrize("chapter", CHAPTERS)
+def test_untouched_release_gets_zero(graded, chapter):
+    _, _, rows, _ = graded
+    assert float(rows["blank", chapter]["score"]) == 0.0
+
+
+def test_one_flipped_sign_in_H_loses_exactly_exercise_1(graded):
+    _, _, rows, cells = graded
+    row = rows["flipped", FLIPPED_CHAPTER]
+    assert float(row["score"]) == float(row["max_score"]) - 4
+    grades = cells["flipped", FLIPPED_CHAPTER]
+    assert grades["ex1_range_bearing_H_test"] == (0.0, 4.0)
+    assert all(score == top for name, (score, top) in grades.items() if name != "ex1_range_bearing_H_test")
+
+
+def test_feedback_names_the_flipped_entry(graded):
+    root, _, _, _ = graded
+    html = (root / "feedback" / "flipped" / FLIPPED_CHAPTER / f"{FLIPPED_CHAPTER}.html").read_text(
+        encoding="utf-8"
+    )
+    assert "∂φ/∂x" in html
+    assert "sign error" in html
