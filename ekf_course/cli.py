@@ -1,10 +1,10 @@
 """The ``ekf-course`` command.
 
-    ekf-course setup            install the book's offline assets (npm) and check for Chromium
-    ekf-course build            release every chapter, execute every notebook, build the book
-    ekf-course release [--check] regenerate lessons/ from solutions/ (or only check it is in sync)
-    ekf-course check NOTEBOOK   grade one notebook locally and print per-exercise feedback
-    ekf-course grade DIR        grade a folder of submissions through nbgrader
+ekf-course setup            install the book's offline assets (npm) and check for Chromium
+ekf-course build            release every chapter, execute every notebook, build the book
+ekf-course release [--check] regenerate lessons/ from solutions/ (or only check it is in sync)
+ekf-course check NOTEBOOK   grade one notebook locally and print per-exercise feedback
+ekf-course grade DIR        grade a folder of submissions through nbgrader
 """
 
 from __future__ import annotations
@@ -32,7 +32,9 @@ def cmd_release(args) -> int:
         _print("lessons/ is in sync with solutions/")
         return 0
     changed = release.release(names, log=_print)
-    _print(f"released {len(release.chapters()) if names is None else len(names)} chapters; changed: {', '.join(changed) or 'none'}")
+    _print(
+        f"released {len(release.chapters()) if names is None else len(names)} chapters; changed: {', '.join(changed) or 'none'}"
+    )
     return 0
 
 
@@ -107,7 +109,9 @@ def cmd_grade(args) -> int:
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="ekf-course", description="Build, release and grade the EKF course.")
+    parser = argparse.ArgumentParser(
+        prog="ekf-course", description="Build, release and grade the EKF course."
+    )
     sub = parser.add_subparsers(dest="command", required=True)
 
     p = sub.add_parser("setup", help="install the book's offline assets (npm) and check for Chromium")
@@ -127,7 +131,9 @@ def main(argv=None) -> int:
     p.set_defaults(func=cmd_check)
 
     p = sub.add_parser("grade", help="grade a folder of submissions through nbgrader")
-    p.add_argument("submissions", help="folder with one sub-folder per student, holding chNN_slug.ipynb files")
+    p.add_argument(
+        "submissions", help="folder with one sub-folder per student, holding chNN_slug.ipynb files"
+    )
     p.add_argument("--jobs", type=int, default=1, help="submissions graded in parallel (default 1)")
     p.add_argument("--out", default="grading", help="course directory to create (default ./grading)")
     p.add_argument("--timeout", type=int, default=60, help="seconds per cell (default 60)")

@@ -22,10 +22,14 @@ def test_there_are_chapters():
     assert "ch05_ekf_update" in chapters()
 
 
-@pytest.mark.parametrize("path", SOLUTIONS + LESSONS, ids=_ids(SOLUTIONS) + [f"{n}-release" for n in _ids(LESSONS)])
+@pytest.mark.parametrize(
+    "path", SOLUTIONS + LESSONS, ids=_ids(SOLUTIONS) + [f"{n}-release" for n in _ids(LESSONS)]
+)
 def test_notebook_is_committed_without_outputs(path: Path):
     nb = nbformat.read(path, as_version=4)
-    with_outputs = [i for i, c in enumerate(nb.cells) if c.cell_type == "code" and (c.outputs or c.execution_count)]
+    with_outputs = [
+        i for i, c in enumerate(nb.cells) if c.cell_type == "code" and (c.outputs or c.execution_count)
+    ]
     assert not with_outputs, f"{path.relative_to(REPO)}: cells {with_outputs} have outputs; strip them"
 
 
@@ -42,7 +46,9 @@ def test_grade_ids_are_unique_and_tests_have_points(path: Path):
     assert len(ids) == len(set(ids)), f"duplicate grade_id in {path.name}: {ids}"
     for m in metas:
         if m.get("grade"):
-            assert m.get("points", 0) > 0 and m.get("locked"), f"{m['grade_id']}: graded cells need points and a lock"
+            assert m.get("points", 0) > 0 and m.get("locked"), (
+                f"{m['grade_id']}: graded cells need points and a lock"
+            )
 
 
 @pytest.mark.parametrize("path", SOLUTIONS, ids=_ids(SOLUTIONS))
@@ -53,7 +59,9 @@ def test_solution_cells_have_markers_and_test_cells_hidden_tests(path: Path):
         if meta.get("solution") and cell.cell_type == "code":
             assert "### BEGIN SOLUTION" in cell.source and "### END SOLUTION" in cell.source, meta["grade_id"]
         if meta.get("grade"):
-            assert re.search(r"### BEGIN HIDDEN TESTS.*### END HIDDEN TESTS", cell.source, re.S), meta["grade_id"]
+            assert re.search(r"### BEGIN HIDDEN TESTS.*### END HIDDEN TESTS", cell.source, re.S), meta[
+                "grade_id"
+            ]
 
 
 @pytest.mark.parametrize("path", LESSONS, ids=_ids(LESSONS))
