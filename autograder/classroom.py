@@ -35,17 +35,18 @@ How it works, and why:
 3. **Every job ends.** Each job has a wall-clock limit (cells × timeout, plus slack); a job over
    it is killed with its kernel, and the student recorded as "stopped". A job whose nbgrader run
    fails is recorded as "failed" with nbgrader's last error. The batch never aborts.
-4. **Merge.** When all jobs are done, in sorted order, each job's grades and comments are copied
-   into the main gradebook with nbgrader's ``Gradebook`` API (the rows ``SaveAutoGrades`` wrote,
-   field by field), and its ``autograded/`` and ``feedback/`` folders into the course directory.
-   The order and the seeds do not depend on ``--jobs``: ``--jobs 2`` gives the same CSV as
-   ``--jobs 1``.
+4. **Merge.** As each job ends, this process copies its grades and comments into the main
+   gradebook with nbgrader's ``Gradebook`` API (the rows ``SaveAutoGrades`` wrote, field by field),
+   and its ``autograded/`` and ``feedback/`` folders into the course directory, while the other
+   jobs run. Students are created in sorted order before any job starts, and the seeds do not
+   depend on ``--jobs``, so the export is the same whatever the order in which jobs finish:
+   ``--jobs 2`` gives exactly the CSV of ``--jobs 1`` (tested).
 5. **Seeds.** The hidden inputs of each submission come from ``EKF_GRADING_SEED``, derived from a
    batch seed (``--seed``, random by default and printed) and the student and chapter; it is in
-   ``report.csv`` and in the feedback, so one disputed grade can be re-run exactly
-   (``EKF_GRADING_SEED=<seed> ekf-course check notebook.ipynb`` re-runs its hidden-equivalent
-   inputs; ``ekf-course grade ... --seed <batch seed>`` the whole batch). If ``EKF_GRADING_SEED``
-   is set when grading, every submission uses it.
+   ``report.csv`` and in the feedback, so one disputed grade can be re-run exactly: grade a folder
+   holding only that student with the same ``--seed`` (the seed depends on the student, not on the
+   rest of the batch), or with ``EKF_GRADING_SEED=<its seed>`` set — when that variable is set,
+   every submission of the batch uses it.
 
 Read autograder/SECURITY.md before grading a real class: learner code runs as the grading user.
 """

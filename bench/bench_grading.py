@@ -30,7 +30,16 @@ sys.path.insert(0, str(REPO))
 from autograder.fixtures import make_fixtures as fx  # noqa: E402
 
 BIN = Path(sys.executable).parent
-MIX = ("correct", "blank", "flip-dphi-dx", "nan", "scalar-missing-wrap", "renamed-function", "returns-none", "degrees")
+MIX = (
+    "correct",
+    "blank",
+    "flip-dphi-dx",
+    "nan",
+    "scalar-missing-wrap",
+    "renamed-function",
+    "returns-none",
+    "degrees",
+)
 
 
 def _env() -> dict:
@@ -47,7 +56,9 @@ def _timed(cmd, cwd) -> float:
 
 
 def _grade(subs: Path, out: Path, jobs: int) -> float:
-    return _timed([BIN / "ekf-course", "grade", subs, "--out", out, "--jobs", str(jobs), "--seed", "1"], out.parent)
+    return _timed(
+        [BIN / "ekf-course", "grade", subs, "--out", out, "--jobs", str(jobs), "--seed", "1"], out.parent
+    )
 
 
 def main(argv=None) -> int:
@@ -75,19 +86,33 @@ def main(argv=None) -> int:
     print(f"chapter {args.chapter}; {os.cpu_count()} cores; work in {work}", flush=True)
     _grade(work / "one", work / "warm", 1)  # fills nbgrader's template cache, as any earlier run would
     bare = _timed(
-        [BIN / "jupyter", "nbconvert", "--to", "notebook", "--execute", notebook, "--output", work / "bare.ipynb"], one
+        [
+            BIN / "jupyter",
+            "nbconvert",
+            "--to",
+            "notebook",
+            "--execute",
+            notebook,
+            "--output",
+            work / "bare.ipynb",
+        ],
+        one,
     )
     graded = _grade(work / "one", work / "g1", 1)
     job = json.loads((work / "g1" / "report.json").read_text())[0]
     print(f"bare nbconvert --execute         {bare:7.1f} s")
     print(f"ekf-course grade, 1 submission   {graded:7.1f} s   ratio {graded / bare:.2f}  (target ≤ 1.5)")
-    print(f"  of which the submission's own job (autograde + feedback) {job['seconds']:.1f} s, ratio {job['seconds'] / bare:.2f}")
+    print(
+        f"  of which the submission's own job (autograde + feedback) {job['seconds']:.1f} s, ratio {job['seconds'] / bare:.2f}"
+    )
 
     t1 = _grade(many, work / "j1", 1)
     t2 = _grade(many, work / "j2", 2)
     same = (work / "j1" / "grades.csv").read_bytes() == (work / "j2" / "grades.csv").read_bytes()
     print(f"{args.n} submissions, --jobs 1        {t1:7.1f} s   ({t1 / args.n:.2f} s per submission)")
-    print(f"{args.n} submissions, --jobs 2        {t2:7.1f} s   throughput ratio {t1 / t2:.2f}  (target ≥ 1.7)")
+    print(
+        f"{args.n} submissions, --jobs 2        {t2:7.1f} s   throughput ratio {t1 / t2:.2f}  (target ≥ 1.7)"
+    )
     print(f"grades.csv identical for --jobs 1 and 2: {same}")
     shutil.rmtree(work, ignore_errors=True)
     return 0

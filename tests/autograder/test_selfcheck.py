@@ -226,8 +226,15 @@ def test_replaced_numpy_function_is_caught_by_origin_without_a_snapshot(guarded,
 def test_replaced_builtin_is_tampering(guarded):
     import builtins
 
-    builtins.len = lambda x: 3
-    assert "the builtin len() was replaced" in hidden.tampering()
+    # round(), not len(): pytest-xdist's channel to the controller runs in this process and uses
+    # len() from another thread, so a replaced len() brings the worker down.
+    saved = builtins.round
+    builtins.round = lambda x, n=None: 3
+    try:
+        found = hidden.tampering()
+    finally:
+        builtins.round = saved
+    assert "the builtin round() was replaced" in found
 
 
 def test_fresh_checks_refuses_when_numpy_was_patched(guarded):
