@@ -69,3 +69,19 @@ def test_release_has_no_solutions_or_hidden_tests(path: Path):
     text = path.read_text()
     for marker in ("BEGIN SOLUTION", "END SOLUTION", "BEGIN HIDDEN TESTS", "fresh_checks"):
         assert marker not in text, f"{path.relative_to(REPO)} contains {marker!r}"
+
+
+def test_readme_lists_every_chapters_graded_cells_and_points():
+    rows = {}
+    for line in (REPO / "README.md").read_text().splitlines():
+        m = re.match(r"\| `(ch\d\d_\w+)` \| [^|]+ \| (\d+) \| (\d+) \|", line)
+        if m:
+            rows[m.group(1)] = (int(m.group(2)), int(m.group(3)))
+    actual = {}
+    for path in SOLUTIONS:
+        nb = nbformat.read(path, as_version=4)
+        graded = [c.metadata["nbgrader"] for c in nb.cells if c.metadata.get("nbgrader", {}).get("grade")]
+        actual[path.parent.name] = (len(graded), sum(m["points"] for m in graded))
+    assert rows == actual
+    total = re.search(r"\*\*total\*\* \| \*\*(\d+)\*\* \| \*\*(\d+)\*\*", (REPO / "README.md").read_text())
+    assert total and (int(total.group(1)), int(total.group(2))) == tuple(map(sum, zip(*actual.values())))
