@@ -123,6 +123,7 @@ class Submission:
     max_score: float = 0.0
     exercises: list[dict] = field(default_factory=list)
     seconds: float = 0.0
+    ids: set = field(default_factory=set)  # the grade ids of its cells
 
     @property
     def key(self) -> str:
@@ -210,6 +211,7 @@ def collect(
                 )
                 continue
             sub = Submission(sid, folder.name, path, actual, flags=flags(nb, (releases or {}).get(actual)))
+            sub.ids = set(grade_ids(nb))
             previous = chosen.get(actual)
             if previous is None or _preferred(sub.path, previous.path, actual):
                 if previous is not None:
@@ -349,6 +351,13 @@ def _job_main(spec: dict) -> None:
         if r["success"]:
             f = api.generate_feedback(spec["assignment"], spec["student"], force=True)
             result["feedback"] = {"success": f["success"], "log": (f.get("log") or "")[-2000:]}
+            # What the merge needs, read here (in parallel) rather than in the parent.
+            result["grades"] = _read_grades(root / "gradebook.db", spec["assignment"], spec["student"])
+            graded = (
+                root / "autograded" / spec["student"] / spec["assignment"] / f"{spec['assignment']}.ipynb"
+            )
+            if graded.exists():
+                result["exercises"], result["problems"] = _read_autograded(graded)
     except BaseException as exc:  # noqa: BLE001 - anything ends up in the report
         result["crash"] = f"{type(exc).__name__}: {exc}"
     (root / "result.json").write_text(json.dumps(result))
@@ -436,49 +445,70 @@ def _run_jobs(jobs: list[dict], parallel: int, prepare=None, finished=None) -> d
 # --- merge ----------------------------------------------------------------------------------------------
 
 
-def _copy_grades(job_db: Path, dst, assignment: str, student: str) -> bool:
-    """Copy one submission's rows from a job's gradebook into the main one (``dst``, open); False
-    if the job's gradebook has no such submission."""
+def _read_grades(job_db: Path, assignment: str, student: str) -> dict | None:
+    """One submission's rows in a job's gradebook (what ``SaveAutoGrades`` wrote), as plain data."""
     from nbgrader.api import Gradebook, MissingEntry
 
     with Gradebook(f"sqlite:///{job_db}", COURSE_ID) as src:
         try:
             sub = src.find_submission(assignment, student)
         except MissingEntry:
-            return False
-        dst.update_or_create_student(student)
-        kwargs = {"timestamp": sub.timestamp} if sub.timestamp is not None else {}
-        dst.update_or_create_submission(assignment, student, **kwargs)
-        for nb in sub.notebooks:
-            target = dst.find_submission_notebook(nb.name, assignment, student)
-            target.flagged = nb.flagged
-            target.late_submission_penalty = nb.late_submission_penalty
-            for g in nb.grades:
-                t = dst.find_grade(g.name, nb.name, assignment, student)
-                t.auto_score, t.manual_score, t.extra_credit = g.auto_score, g.manual_score, g.extra_credit
-                t.needs_manual_grade = g.needs_manual_grade
-            for c in nb.comments:
-                t = dst.find_comment(c.name, nb.name, assignment, student)
-                t.auto_comment, t.manual_comment = c.auto_comment, c.manual_comment
-        dst.db.commit()
-    return True
+            return None
+        return {
+            "timestamp": sub.timestamp.isoformat() if sub.timestamp is not None else None,
+            "notebooks": [
+                {
+                    "name": nb.name,
+                    "flagged": nb.flagged,
+                    "late_submission_penalty": nb.late_submission_penalty,
+                    "grades": [
+                        [g.name, g.auto_score, g.manual_score, g.extra_credit, g.needs_manual_grade]
+                        for g in nb.grades
+                    ],
+                    "comments": [[c.name, c.auto_comment, c.manual_comment] for c in nb.comments],
+                }
+                for nb in sub.notebooks
+            ],
+        }
 
 
-def _read_autograded(path: Path) -> tuple[list, list[str]]:
+def _write_grades(dst, assignment: str, student: str, rows: dict) -> None:
+    """Put a job's rows into the main gradebook (``dst``, open), field by field."""
+    dst.update_or_create_student(student)
+    kwargs = {"timestamp": rows["timestamp"]} if rows["timestamp"] is not None else {}
+    dst.update_or_create_submission(assignment, student, **kwargs)
+    for nb in rows["notebooks"]:
+        target = dst.find_submission_notebook(nb["name"], assignment, student)
+        target.flagged = nb["flagged"]
+        target.late_submission_penalty = nb["late_submission_penalty"]
+        for name, auto, manual, extra, needs in nb["grades"]:
+            t = dst.find_grade(name, nb["name"], assignment, student)
+            t.auto_score, t.manual_score, t.extra_credit, t.needs_manual_grade = auto, manual, extra, needs
+        for name, auto, manual in nb["comments"]:
+            t = dst.find_comment(name, nb["name"], assignment, student)
+            t.auto_comment, t.manual_comment = auto, manual
+    dst.db.commit()
+
+
+def _read_autograded(path: Path) -> tuple[list[dict], list[str]]:
     import nbformat
 
     from .selfcheck import outcomes, run_problems
 
-    nb = nbformat.read(path, as_version=4)
-    return outcomes(nb), run_problems(nb)
+    nb = nbformat.v4.reads(path.read_text(encoding="utf-8"))  # nbgrader wrote it: no validation needed
+    exercises = [
+        {"grade_id": e.grade_id, "points": e.points, "max_points": e.max_points, "message": e.message}
+        for e in outcomes(nb)
+    ]
+    return exercises, run_problems(nb)
 
 
-def _describe(sub: Submission, exercises, problems) -> str:
-    failed = [e for e in exercises if not e.passed]
+def _describe(sub: Submission, exercises: list[dict], problems: list[str]) -> str:
+    failed = [e for e in exercises if e["points"] < e["max_points"]]
     parts = list(problems)
     for e in failed:
-        parts.append(f"{e.grade_id}: {' '.join(e.message.split())[:REASON_CHARS]}")
-    if not parts and not failed:
+        parts.append(f"{e['grade_id']}: {' '.join(e['message'].split())[:REASON_CHARS]}")
+    if not parts:
         parts.append("all tests pass")
     return " | ".join(parts)
 
@@ -491,6 +521,13 @@ def _repair(path: Path, sub: Submission, releases: dict) -> None:
 
     release = releases.get(sub.assignment)
     if release is None:
+        return
+    solutions = {
+        c.metadata["nbgrader"]["grade_id"]
+        for c in release.cells
+        if c.metadata.get("nbgrader", {}).get("solution")
+    }
+    if solutions <= sub.ids:
         return
     nb = nbformat.read(path, as_version=4)
     notes = restore_missing_solutions(nb, release)
@@ -523,18 +560,16 @@ def _finish(sub: Submission, outcome: dict, job_root: Path, out: Path, gb) -> No
         sub.status, sub.reason = "failed", f"the grader crashed: {outcome['crash']}"
         return
     ag = outcome.get("autograde") or {}
-    graded = job_root / "autograded" / s / a / f"{a}.ipynb"
-    if not ag.get("success") or not graded.exists() or not _copy_grades(job_root / "gradebook.db", gb, a, s):
+    if not ag.get("success") or not outcome.get("grades") or "exercises" not in outcome:
         sub.status = "failed"
         sub.reason = f"nbgrader could not grade it: {_nbgrader_error(ag)}"
         return
-    exercises, problems = _read_autograded(graded)
-    sub.exercises = [
-        {"grade_id": e.grade_id, "points": e.points, "max_points": e.max_points, "message": e.message}
-        for e in exercises
-    ]
+    _write_grades(gb, a, s, outcome["grades"])
+    sub.exercises = outcome["exercises"]
     sub.status = "graded"
-    sub.reason = _describe(sub, exercises, problems) + (f" | {sub.reason}" if sub.reason else "")
+    sub.reason = _describe(sub, sub.exercises, outcome["problems"]) + (
+        f" | {sub.reason}" if sub.reason else ""
+    )
     for folder in ("autograded", "feedback"):
         src = job_root / folder / s / a
         if src.exists():

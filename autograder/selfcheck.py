@@ -59,7 +59,7 @@ UNDER_CHECKER_ENV = "EKF_UNDER_CHECKER"
 #: Characters of output kept per cell; the rest is replaced by a note.
 MAX_OUTPUT_CHARS = 200_000
 #: Seconds a kernel has to answer after a timed-out cell was interrupted before it is stopped.
-PROBE_SECONDS = 10
+PROBE_SECONDS = 5
 METADATA_KEY = "ekf_grading"
 REPO = Path(__file__).resolve().parent.parent
 CHAPTER_RE = re.compile(r"ch\d\d_[a-z0-9_]+")
@@ -684,7 +684,7 @@ def format_result(result: Result, width: int = 100, max_lines: int = 8) -> str:
     failed = sum(not e.passed for e in result.exercises)
     out.append("")
     if failed:
-        out.append(f"{failed} of {len(result.exercises)} exercises need work.")
+        out.append(f"{failed} of {len(result.exercises)} exercises need{'s' if failed == 1 else ''} work.")
     else:
         out.append("Every exercise passes. Grading runs the same tests at fresh random inputs too.")
     return "\n".join(out)

@@ -4,12 +4,12 @@
 
 1. one submission: ``ekf-course grade`` of a folder with one correct notebook (autograde, feedback,
    export; nbgrader's template gradebook already cached) against a bare
-   ``jupyter nbconvert --to notebook --execute`` of the same notebook — target ≤ 1.5×;
-   also the per-submission cost inside a batch (the job's own time);
+   ``jupyter nbconvert --to notebook --execute`` of the same notebook — target ≤ 1.5×; the median
+   of 3 alternating runs of each; also the per-submission cost inside a batch (the job's own time);
 2. throughput: the same command on N submissions (a mix of the corpus' correct, buggy and blank
    notebooks) with ``--jobs 1`` and ``--jobs 2`` — target ≥ 1.7× on 2 cores.
 
-Every timing is one wall-clock run; the machine should be otherwise idle.
+The throughput timings are one wall-clock run each; the machine should be otherwise idle.
 """
 
 from __future__ import annotations
@@ -18,6 +18,7 @@ import argparse
 import json
 import os
 import shutil
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -30,6 +31,7 @@ sys.path.insert(0, str(REPO))
 from autograder.fixtures import make_fixtures as fx  # noqa: E402
 
 BIN = Path(sys.executable).parent
+REPEAT = 3
 MIX = (
     "correct",
     "blank",
@@ -85,26 +87,26 @@ def main(argv=None) -> int:
 
     print(f"chapter {args.chapter}; {os.cpu_count()} cores; work in {work}", flush=True)
     _grade(work / "one", work / "warm", 1)  # fills nbgrader's template cache, as any earlier run would
-    bare = _timed(
-        [
-            BIN / "jupyter",
-            "nbconvert",
-            "--to",
-            "notebook",
-            "--execute",
-            notebook,
-            "--output",
-            work / "bare.ipynb",
-        ],
-        one,
-    )
-    graded = _grade(work / "one", work / "g1", 1)
-    job = json.loads((work / "g1" / "report.json").read_text())[0]
+    bares, grades, jobs = [], [], []
+    bare_cmd = [
+        BIN / "jupyter",
+        "nbconvert",
+        "--to",
+        "notebook",
+        "--execute",
+        notebook,
+        "--output",
+        work / "b",
+    ]
+    for k in range(REPEAT):  # alternate, so a burst of load on the machine hits both alike
+        bares.append(_timed(bare_cmd, one))
+        grades.append(_grade(work / "one", work / f"g{k}", 1))
+        jobs.append(json.loads((work / f"g{k}" / "report.json").read_text())[0]["seconds"])
+    bare, graded, job = (statistics.median(v) for v in (bares, grades, jobs))
+    print(f"median of {REPEAT} alternating runs of each:")
     print(f"bare nbconvert --execute         {bare:7.1f} s")
     print(f"ekf-course grade, 1 submission   {graded:7.1f} s   ratio {graded / bare:.2f}  (target ≤ 1.5)")
-    print(
-        f"  of which the submission's own job (autograde + feedback) {job['seconds']:.1f} s, ratio {job['seconds'] / bare:.2f}"
-    )
+    print(f"  the submission's own job       {job:7.1f} s   ratio {job / bare:.2f}  (autograde + feedback)")
 
     t1 = _grade(many, work / "j1", 1)
     t2 = _grade(many, work / "j2", 2)

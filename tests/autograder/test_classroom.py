@@ -152,7 +152,7 @@ def test_a_job_over_its_limit_is_stopped_and_the_others_finish(tmp_path, monkeyp
 # --- the batch through nbgrader ---------------------------------------------------------------------------
 
 
-SUBSET = ("correct", "blank", "flip-dphi-dx", "nan", "kernel-crash", "invalid-json")
+SUBSET = ("correct", "flip-dphi-dx", "kernel-crash", "invalid-json")
 
 
 @pytest.fixture(scope="module")
@@ -199,6 +199,19 @@ def test_every_student_of_the_input_is_in_the_export_with_a_status(batch):
         report["invalid-json"]["status"] == "rejected"
         and "not a valid notebook" in report["invalid-json"]["reason"]
     )
+
+
+@pytest.mark.slow
+def test_each_submission_gets_its_score(batch):
+    _, runs = batch
+    report = {r["student_id"]: r for r in _rows(runs[2][0] / "report.csv")}
+    got = {name: (report[name]["status"], float(report[name]["score"])) for name in SUBSET}
+    assert got == {
+        "correct": ("graded", 11.0),
+        "flip-dphi-dx": ("graded", 7.0),
+        "kernel-crash": ("graded", 8.0),
+        "invalid-json": ("rejected", 0.0),
+    }, {n: report[n]["reason"] for n in SUBSET}
 
 
 @pytest.mark.slow

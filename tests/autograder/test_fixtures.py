@@ -3,7 +3,7 @@
 Each case of autograder/fixtures (generated into a temporary folder from the chapters as they are
 now) must get its expected status, score and message fragments; no submission may be lost; the
 committed manifest must be what the generator computes; and each chapter's correct code must pass
-its own test cells at many hidden seeds (200 for chapter 5; EKF_SEEDS for the others).
+its own test cells at 200 hidden seeds (chapter 5; EKF_SEEDS=N adds the others at N seeds).
 `EKF_FIXTURES=all` grades the generic cases of every chapter, not only chapter 5's.
 """
 
@@ -28,11 +28,13 @@ EXPECTED = fx.expectations(generic=GENERIC)
 #: Seconds per cell while grading the corpus: the hang cases cost this much each. The slowest cell
 #: of any correct notebook took 7 s on 2 loaded cores.
 TIMEOUT = 15
-#: Hidden seeds per chapter: 200 for chapter 5 (the reference chapter); the others get
-#: ``EKF_SEEDS`` (default 10) to keep the suite inside CI's budget. With EKF_SEEDS=200 every chapter
-#: passed all 200 (698 s on 2 cores, ch06 alone 357 s).
+#: Hidden seeds: 200 for chapter 5, the reference chapter. The other chapters' checks are swept over
+#: seeds by their own tests (tests/autograder/test_<concept>.py); ``EKF_SEEDS=N`` runs their test
+#: cells here too, at N seeds. With EKF_SEEDS=200 every chapter passed all 200 (698 s on 2 cores,
+#: ch06 alone 357 s), too long for CI.
 SEEDS_REFERENCE = 200
-SEEDS_OTHERS = int(os.environ.get("EKF_SEEDS", "10"))
+SEEDS_OTHERS = int(os.environ.get("EKF_SEEDS", "0"))
+SEEDED = [c for c in fx.chapters() if c in fx.DEFAULT_GENERIC or SEEDS_OTHERS > 0]
 
 
 def test_committed_manifest_is_what_the_generator_computes():
@@ -125,7 +127,7 @@ def _hidden_part(source: str) -> str:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("chapter", fx.chapters())
+@pytest.mark.parametrize("chapter", SEEDED)
 def test_correct_code_passes_its_test_cells_at_many_hidden_seeds(chapter):
     from nbclient import NotebookClient
 

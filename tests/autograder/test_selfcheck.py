@@ -156,7 +156,7 @@ def test_the_table_shows_points_result_and_diagnosis(tmp_path):
     ]
     text = selfcheck.format_result(res)
     assert "0 / 4  FAIL" in text and "2 / 2  pass" in text and "sign error?" in text
-    assert "total" in text and "2 / 6" in text and "1 of 2 exercises need work" in text
+    assert "total" in text and "2 / 6" in text and "1 of 2 exercises needs work" in text
 
 
 def test_check_me_does_nothing_inside_a_check(monkeypatch, capsys):
@@ -177,18 +177,14 @@ def test_check_me_finds_the_notebook_from_the_session_name(monkeypatch, tmp_path
 
 @pytest.fixture
 def guarded():
-    """A snapshot taken now; numpy, builtins and our modules in sys.modules put back afterwards (other
-    tests hold the classes of the modules imported first, and fresh_checks replaces them)."""
-    import builtins
-
+    """A snapshot taken now; numpy and our modules in sys.modules put back afterwards (other tests
+    hold the classes of the modules imported first, and fresh_checks replaces them)."""
     saved_np = {k: getattr(np, k) for k in ("allclose", "abs", "isclose")}
-    saved_len = builtins.len
     saved_modules = {k: v for k, v in sys.modules.items() if k.split(".")[0] in ("autograder", "ekf_ref")}
     hidden.install_guard()
     yield
     for k, v in saved_np.items():
         setattr(np, k, v)
-    builtins.len = saved_len
     for k in [k for k in sys.modules if k.split(".")[0] in ("autograder", "ekf_ref")]:
         del sys.modules[k]
     sys.modules.update(saved_modules)
@@ -224,17 +220,18 @@ def test_replaced_numpy_function_is_caught_by_origin_without_a_snapshot(guarded,
 
 
 def test_replaced_builtin_is_tampering(guarded):
-    import builtins
+    # Not by replacing a real builtin: pytest-xdist's channel to the controller runs in this process
+    # and uses builtins from another thread. Make the snapshot remember a different len() instead,
+    # which is the same comparison.
+    reg = hidden._registry()
+    reg.builtins = {**reg.builtins, "len": lambda x: 3}
+    reg.fast_complete = False
+    assert "the builtin len() was replaced" in hidden.tampering()
 
-    # round(), not len(): pytest-xdist's channel to the controller runs in this process and uses
-    # len() from another thread, so a replaced len() brings the worker down.
-    saved = builtins.round
-    builtins.round = lambda x, n=None: 3
-    try:
-        found = hidden.tampering()
-    finally:
-        builtins.round = saved
-    assert "the builtin round() was replaced" in found
+
+def test_a_python_function_posing_as_a_builtin_is_caught_without_a_snapshot():
+    assert hidden._builtin_problem("len", lambda x: 3) == "the builtin len() was replaced"
+    assert hidden._builtin_problem("len", len) is None
 
 
 def test_fresh_checks_refuses_when_numpy_was_patched(guarded):
@@ -358,6 +355,7 @@ def test_a_hang_a_crash_and_a_warning_are_each_reported(tmp_path, ch5):
     for name, timeout in (("infinite-loop", 5), ("kernel-crash", 30), ("warning-but-correct", 30)):
         (tmp_path / name).mkdir()
         runs[name] = _check(_write(tmp_path / name, cases[name].build(ch5, REPO)), timeout=timeout)
+    assert runs["infinite-loop"].returncode == 1
     assert "timed out after 5 s" in runs["infinite-loop"].stdout and "7 / 11" in runs["infinite-loop"].stdout
     assert "the kernel died" in runs["kernel-crash"].stdout and "8 / 11" in runs["kernel-crash"].stdout
     assert runs["warning-but-correct"].returncode == 0 and "11 / 11" in runs["warning-but-correct"].stdout
