@@ -176,14 +176,16 @@ def _check_covariance(name: str, arr: np.ndarray) -> None:
         raise _not_psd_error(name, arr) from None
 
 
-def _check_small_covariance(name: str, arr: np.ndarray) -> None:
+def _check_small_covariance(name: str, arr: np.ndarray, f: list | None = None) -> None:
     """:func:`_check_covariance` on Python floats, for an (n, n) array with n <= SMALL_COV.
 
     The same tests with the same tolerances; only the Cholesky factorization is written out (see
     :func:`_cholesky_succeeds`), since numpy's call overhead is most of its cost on a 3×3.
+    ``f``: the entries of ``arr`` row by row, if the caller has them already.
     """
     n = arr.shape[0]
-    f = arr.ravel().tolist()  # entry (i, j) is f[i * n + j]
+    if f is None:
+        f = arr.ravel().tolist()  # entry (i, j) is f[i * n + j]
     scale = max(max(map(abs, f)), 1e-300)
     asym = max([abs(f[i] - f[j]) for i, j in _mirror_pairs(n)], default=0.0)
     if asym > SYMMETRY_RTOL * scale:

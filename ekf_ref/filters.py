@@ -8,12 +8,24 @@ accept stacks, as every model in :mod:`ekf_ref.models` does.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from typing import NamedTuple
 
 import numpy as np
 
-from ._validate import as_array, as_covariance, as_matrix, as_vector, identity, is_clean, small_floats
+from ._small import step_3_2
+from ._validate import (
+    _check_small_covariance,
+    _is_float_array,
+    as_array,
+    as_covariance,
+    as_matrix,
+    as_vector,
+    identity,
+    is_clean,
+    small_floats,
+)
 from .angles import wrap_angle, wrap_float
 
 
@@ -293,11 +305,108 @@ def ekf_step(
     with a lambda or functools.partial) are evaluated at the *predicted* state. ``z=None`` means no
     measurement this step: the prediction is returned with ``y``, ``S`` and ``K`` set to None.
     """
+    if z is not None and _is_lesson_case(x, P, z, Q, R):
+        return _ekf_step_3_2(x, P, u, z, Q, R, f, h, F_jac, H_jac, residual, validate)
     pred = ekf_predict(x, P, u, Q, f, F_jac, validate=validate)
     if z is None:
         return Update(pred.x, pred.P, None, None, None)
     # the prior is ekf_predict's own output, from checked inputs: no need to check it again
     return _ekf_update(pred.x, pred.P, z, R, h, H_jac, residual, validate)
+
+
+_ND, _F64 = np.ndarray, np.dtype(float)
+
+
+def _is_lesson_case(x, P, z, Q, R) -> bool:
+    """Float64 arrays of the lesson's shapes: 3 states, one range-bearing pair.
+
+    (:func:`._validate._is_float_array` five times, written out: this runs on every step.)
+    """
+    return (
+        type(x) is _ND
+        and type(P) is _ND
+        and type(z) is _ND
+        and type(Q) is _ND
+        and type(R) is _ND
+        and x.dtype == _F64
+        and P.dtype == _F64
+        and z.dtype == _F64
+        and Q.dtype == _F64
+        and R.dtype == _F64
+        and x.shape == (3,)
+        and P.shape == (3, 3)
+        and z.shape == (2,)
+        and Q.shape == (3, 3)
+        and R.shape == (2, 2)
+    )
+
+
+def _ekf_step_3_2(x, P, u, z, Q, R, f, h, F_jac, H_jac, residual, validate) -> Update:
+    """:func:`ekf_step` for :func:`_is_lesson_case` inputs, the products on floats (:mod:`._small`).
+
+    It checks what the numpy path checks, in the same order and with the same messages, and calls
+    the model functions in the same order, once each. Anything the kernel does not take (model
+    outputs of other types, a residual that returns a list, a singular S) goes to the numpy algebra.
+    """
+    p = P.ravel().tolist()
+    if validate:
+        if small_floats(x, 3) is None or not math.isfinite(sum(p)):
+            _check_gaussian(x, P)  # raises, naming the argument and the value
+        _check_small_covariance("P", P, p)
+        Q = as_covariance("Q", Q, 3, remember=True)
+    F = F_jac(x, u)
+    x_pred = f(x, u)
+    if validate:
+        F, Fs = _model_floats("F_jac", F, (3, 3))
+        x_pred, xs = _model_floats("f", x_pred, (3,))
+        if small_floats(z, 2) is None:
+            as_vector("z", z)  # raises: z holds inf or nan
+        R = as_covariance("R", R, 2, remember=True)
+    else:
+        Fs, xs = _trusted_floats(F, (3, 3)), _trusted_floats(x_pred, (3,))
+    z_pred = h(x_pred)
+    H = H_jac(x_pred)
+    if validate:
+        z_pred = _check_model_output("h", z_pred, (2,))
+        H, Hs = _model_floats("H_jac", H, (2, 3))
+    else:
+        Hs = _trusted_floats(H, (2, 3))
+    zs = small_floats(z_pred, 2) if residual is range_bearing_residual else None
+    if zs is not None:  # the default residual, on floats (z is a float64 (2,) array here)
+        z0, z1 = z.tolist()
+        y, ys = None, [z0 - zs[0], wrap_float(z1 - zs[1])]
+    else:
+        y = residual(z, z_pred)
+        ys = small_floats(y, 2)
+    if ys is not None and Fs is not None and xs is not None and Hs is not None:
+        try:
+            out = step_3_2(p, Q.ravel().tolist(), Fs, Hs, R.ravel().tolist(), xs, ys)
+        except ZeroDivisionError:
+            pass  # singular S: numpy's inf and nan below, with its warning
+        else:
+            out += ys
+            buf = np.array(out)  # one array; the results are views of disjoint parts of it
+            P_new, S, K = buf[3:12].reshape(3, 3), buf[12:16].reshape(2, 2), buf[16:22].reshape(3, 2)
+            return Update(buf[0:3], P_new, buf[22:] if y is None else y, S, K)
+    if y is None:
+        y = np.array(ys)
+    F, H = np.asarray(F), np.asarray(H)
+    return _update_core(x_pred, _predict_cov(F, P, Q), y, H, R)
+
+
+def _model_floats(name, value, shape):
+    """:func:`_check_model_output`, also returning the entries as floats, row by row."""
+    if _is_float_array(value, shape):
+        floats = value.ravel().tolist()
+        if math.isfinite(sum(floats)):  # inf or nan in any entry makes the sum non-finite
+            return value, floats
+    value = _check_model_output(name, value, shape)  # raises, or converts (a list, say)
+    return value, value.ravel().tolist()
+
+
+def _trusted_floats(value, shape):
+    """The entries of an unchecked float64 array of ``shape`` as floats; None for anything else."""
+    return value.ravel().tolist() if _is_float_array(value, shape) else None
 
 
 # --- batched (leading axis = Monte Carlo run) ------------------------------------------------------

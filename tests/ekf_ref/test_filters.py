@@ -192,8 +192,10 @@ def test_ekf_step_equals_predict_then_update():
     step = ekf_step(X0, P0, U, Z, Q, R, unicycle_f, _h(LM), unicycle_F, _H(LM))
     pred = ekf_predict(X0, P0, U, Q, unicycle_f, unicycle_F)
     up = ekf_update(pred.x, pred.P, Z, R, _h(LM), _H(LM))
+    # ekf_step takes the written-out float kernel here (3 states, 2 measurements), the two others
+    # numpy's products: the same formulas, so equal up to rounding in the last bits
     for a, b in zip(step, up, strict=True):
-        np.testing.assert_array_equal(a, b)
+        np.testing.assert_allclose(a, b, rtol=1e-13, atol=1e-16)
 
 
 def test_ekf_step_without_a_measurement_returns_the_prediction():
