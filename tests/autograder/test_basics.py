@@ -4,9 +4,9 @@ import math
 
 import numpy as np
 import pytest
+from check_helpers import fails
 
 from autograder.checks.basics import check_range_to, check_slope_column, reference_slope_column
-from autograder.checks.common import CheckFailed
 
 SEEDS = range(60)
 
@@ -63,12 +63,8 @@ def test_visible_ok_message_quotes_the_table(capsys):
 
 
 def _fails(check, fn, *fragments, seed=0):
-    with pytest.raises(CheckFailed) as info:
-        check(fn, seed=seed)
-    msg = str(info.value)
-    for fragment in fragments:
-        assert fragment in msg, msg
-    return msg
+    """These tests run each check at seed 0 unless they say otherwise."""
+    return fails(check, fn, *fragments, seed=seed)
 
 
 @pytest.mark.parametrize(

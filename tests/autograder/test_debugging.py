@@ -3,11 +3,11 @@ traps. Right answers pass at many seeds; each diagnosed slip fails with its mess
 
 import numpy as np
 import pytest
+from check_helpers import fails
 from scipy import stats
 
 import ekf_ref
 from autograder.checks import debugging
-from autograder.checks.common import CheckFailed
 from autograder.checks.debugging import (
     INIT_NEES_BOUND,
     case_files,
@@ -27,15 +27,6 @@ from autograder.checks.debugging import (
 from autograder.checks.jacobian import check_range_bearing_H
 
 SEEDS = range(60)
-
-
-def fails(check, candidate, *fragments, **kw):
-    with pytest.raises(CheckFailed) as info:
-        check(candidate, **kw)
-    msg = str(info.value)
-    for fragment in fragments:
-        assert fragment in msg, f"{fragment!r} not in:\n{msg}"
-    return msg
 
 
 # --- nis -------------------------------------------------------------------------------------------------

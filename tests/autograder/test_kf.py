@@ -4,8 +4,8 @@ import re
 
 import numpy as np
 import pytest
+from check_helpers import fails
 
-from autograder.checks.common import CheckFailed
 from autograder.checks.kf import (
     GRADING_CONFIDENCE,
     check_kf_consistency,
@@ -60,12 +60,8 @@ def test_update_passes_textbook_answers(answer, seed, capsys):
 
 
 def _fails(check, fn, *fragments, seed=0):
-    with pytest.raises(CheckFailed) as info:
-        check(fn, seed=seed)
-    msg = str(info.value)
-    for fragment in fragments:
-        assert fragment in msg, msg
-    return msg
+    """These tests run each check at seed 0 unless they say otherwise."""
+    return fails(check, fn, *fragments, seed=seed)
 
 
 # --- predict bugs -------------------------------------------------------------------------------------

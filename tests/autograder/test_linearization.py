@@ -4,8 +4,8 @@ import math
 
 import numpy as np
 import pytest
+from check_helpers import fails
 
-from autograder.checks.common import CheckFailed
 from autograder.checks.linearization import (
     check_max_step_within,
     check_tangent,
@@ -97,12 +97,8 @@ def test_max_step_passes_right_answers(answer, seed, capsys):
 
 
 def _fails(check, fn, *fragments, seed=0):
-    with pytest.raises(CheckFailed) as info:
-        check(fn, seed=seed)
-    msg = str(info.value)
-    for fragment in fragments:
-        assert fragment in msg, msg
-    return msg
+    """These tests run each check at seed 0 unless they say otherwise."""
+    return fails(check, fn, *fragments, seed=seed)
 
 
 # --- tangent slips --------------------------------------------------------------------------------------

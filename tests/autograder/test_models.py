@@ -4,8 +4,8 @@ import math
 
 import numpy as np
 import pytest
+from check_helpers import fails
 
-from autograder.checks.common import CheckFailed
 from autograder.checks.models import check_range_bearing_h, check_unicycle_f
 
 SEEDS = range(60)
@@ -54,12 +54,8 @@ def test_range_bearing_passes_right_answers(answer, seed, capsys):
 
 
 def _fails(check, fn, *fragments, seed=0):
-    with pytest.raises(CheckFailed) as info:
-        check(fn, seed=seed)
-    msg = str(info.value)
-    for fragment in fragments:
-        assert fragment in msg, msg
-    return msg
+    """These tests run each check at seed 0 unless they say otherwise."""
+    return fails(check, fn, *fragments, seed=seed)
 
 
 # --- unicycle slips ----------------------------------------------------------------------------------

@@ -3,9 +3,9 @@ they pass right answers at many seeds and fail each slip they claim to diagnose,
 
 import numpy as np
 import pytest
+from check_helpers import fails
 
 import ekf_ref
-from autograder.checks.common import CheckFailed
 from autograder.checks.practical import (
     NOMINAL_Q,
     QTUNE_TRUE_FACTOR,
@@ -19,16 +19,6 @@ from autograder.checks.practical import (
 )
 
 SEEDS = range(60)
-
-
-def fails(check, candidate, *fragments, **kw):
-    """Run ``check`` and assert that it fails with every message fragment."""
-    with pytest.raises(CheckFailed) as info:
-        check(candidate, **kw)
-    msg = str(info.value)
-    for fragment in fragments:
-        assert fragment in msg, f"{fragment!r} not in:\n{msg}"
-    return msg
 
 
 # --- wrap_angle: answers written without ekf_ref ---------------------------------------------------------

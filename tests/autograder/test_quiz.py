@@ -4,6 +4,7 @@ section to reread and never with the answer; the computed question recognises th
 import itertools
 
 import pytest
+from check_helpers import fails
 
 from autograder.checks.common import CheckFailed
 from autograder.checks.quiz import (
@@ -20,15 +21,6 @@ from autograder.checks.quiz import (
 # conveyor (a, KF), a kidnapped robot (c, particle filter).
 QUIZ = {"q1": "c", "q2": "b", "q3": "a", "q4": "d", "q5": 403**2, "q6": "b"}
 MARKETING = {"m1": "b", "m2": "d", "m3": "a", "m4": "c"}
-
-
-def fails(check, answers, *fragments):
-    with pytest.raises(CheckFailed) as info:
-        check(answers)
-    msg = str(info.value)
-    for fragment in fragments:
-        assert fragment in msg, f"{fragment!r} not in:\n{msg}"
-    return msg
 
 
 def test_the_quiz_passes_the_key(capsys):
