@@ -192,7 +192,7 @@ def plot_nis(ax, nis_values, dof: int, n_runs: int | None = None, confidence: fl
     steps = np.arange(avg.shape[0])
     label = "NIS" if n_runs == 1 else f"NIS, mean of {n_runs} runs"
     (line,) = ax.plot(steps, avg, color=ESTIMATE_COLOR, marker=".", linewidth=1.0, label=label)
-    band = f"{confidence:.0%} bounds"
+    band = f"{confidence * 100:g}% bounds"  # 99.9 %, not a rounded 100 %
     low_line = ax.axhline(low, color=ERROR_COLOR, linestyle="--", linewidth=1.2, label=band)
     high_line = ax.axhline(high, color=ERROR_COLOR, linestyle="--", linewidth=1.2)
     expected = ax.axhline(dof, color=REFERENCE_COLOR, linestyle=":", linewidth=1.2, label=f"expected = {dof}")

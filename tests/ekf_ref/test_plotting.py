@@ -193,3 +193,11 @@ def test_nis_all_nan_step_warns_nothing(ax):
 def test_nis_rejects_bad_input(ax, values, dof, match):
     with pytest.raises(ValueError, match=match):
         pl.plot_nis(ax, values, dof=dof)
+
+
+@pytest.mark.parametrize(
+    ("confidence", "label"), [(0.95, "95% bounds"), (0.999, "99.9% bounds"), (0.9, "90% bounds")]
+)
+def test_nis_band_label_shows_the_confidence_unrounded(ax, confidence, label):
+    out = pl.plot_nis(ax, np.ones(10), dof=2, confidence=confidence)
+    assert out["low"].get_label() == label
