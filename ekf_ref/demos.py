@@ -52,7 +52,7 @@ FIGSIZE = (6.0, 4.0)
 #: Demos with a side panel (numbers, or a second view) are wider.
 WIDE_FIGSIZE = (8.5, 4.0)
 UPDATE_FIGSIZE = (7.6, 4.2)
-STATIC_DPI = 72
+STATIC_DPI = 90  # as the live figures: at 72 the axis labels of the book's animations were hard to read
 LIVE_DPI = 90
 #: A static animation has at most this many frames (each is an embedded PNG).
 MAX_FRAMES = 30
