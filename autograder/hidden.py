@@ -27,6 +27,7 @@ from __future__ import annotations
 import builtins
 import importlib
 import inspect
+import operator
 import os
 import sys
 import types
@@ -65,6 +66,7 @@ _REGISTRY_DEFAULTS = {
     "hidden": None,  # (this module, its functions) at install_guard
     "fast": [],  # [(module dict, name, original)] for the quick sweep
     "fast_complete": False,
+    "fast_groups": [],  # [(module dict, names, originals)]: "fast" grouped by namespace
     "installed": False,
 }
 
@@ -275,6 +277,14 @@ def _take_snapshot(reg) -> None:
             table.append((namespace, name, original))
     reg.fast = table + [(vars(builtins), name, obj) for name, obj in reg.builtins.items()]
     reg.fast_complete = len(table) == len(reg.numpy)
+    # The same sweep grouped by namespace, so each group is one C-level loop (this runs after every
+    # call of learner code, thousands of times in a Monte Carlo check).
+    groups: dict[int, tuple] = {}
+    for namespace, name, original in reg.fast:
+        groups.setdefault(id(namespace), (namespace, [], []))
+        groups[id(namespace)][1].append(name)
+        groups[id(namespace)][2].append(original)
+    reg.fast_groups = [(ns, tuple(names), tuple(objs)) for ns, names, objs in groups.values()]
 
 
 def _untouched(reg) -> bool:
@@ -287,9 +297,12 @@ def _untouched(reg) -> bool:
         return False
     if any(sys.modules.get(ns) is None for ns in _NUMPY_NAMESPACES):
         return False
-    if not reg.fast_complete:
+    if not reg.fast_complete or not reg.fast_groups:  # (no groups: a snapshot by an older version)
         return False
-    return all(d.get(n) is o for d, n, o in reg.fast) and importlib.import_module.__module__ == "importlib"
+    for namespace, names, originals in reg.fast_groups:
+        if not all(map(operator.is_, map(namespace.get, names), originals)):
+            return False
+    return importlib.import_module.__module__ == "importlib"
 
 
 def tampering() -> list[str]:
