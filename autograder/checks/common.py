@@ -15,6 +15,7 @@ import os
 import secrets
 import sys
 import warnings
+from typing import NamedTuple
 
 import numpy as np
 
@@ -125,3 +126,25 @@ def as_result(value, shape: tuple, name: str, what: str = "array") -> np.ndarray
 def fmt(v: float) -> str:
     """A signed number with 3 decimals, the way the feedback quotes entries."""
     return f"{v:+.3f}"
+
+
+class NisSummary(NamedTuple):
+    """Average NIS over every sighting of every run, how many there were, the band and the verdict."""
+
+    average: float
+    count: int
+    low: float
+    high: float
+    verdict: str
+
+
+def nis_summary(nis_values, dof: int = 2) -> NisSummary:
+    """Summarize NIS values of ``dof``-dimensional sightings (NaN = no sighting) against the
+    two-sided 95 % chi² band of their average."""
+    import ekf_ref
+
+    v = np.asarray(nis_values, dtype=float)
+    v = v[~np.isnan(v)]
+    low, high = ekf_ref.chi2_bounds(dof, v.size)
+    avg = float(v.mean())
+    return NisSummary(avg, int(v.size), low, high, ekf_ref.verdict(avg, dof, v.size))

@@ -32,10 +32,12 @@ from .. import hidden as _hidden
 from .common import (
     VISIBLE_SEED,
     CheckFailed,
+    NisSummary,
     as_result,
     call,
     fmt,
     grading_seed,  # noqa: F401 - hidden test cells call _fresh.grading_seed()
+    nis_summary,
     quiet,
 )
 from .jacobian import check_range_bearing_H
@@ -171,24 +173,6 @@ def _rerun(name: str, scenario: ekf_ref.Scenario, **parts) -> Run:
             "with the original numpy and checker; remove the code that replaces them."
         )
     return run
-
-
-class NisSummary(NamedTuple):
-    """Average NIS over every sighting of every run, the count, the 95 % band and the verdict."""
-
-    average: float
-    count: int
-    low: float
-    high: float
-    verdict: str
-
-
-def nis_summary(nis_values, dof: int = 2) -> NisSummary:
-    v = np.asarray(nis_values, dtype=float)
-    v = v[~np.isnan(v)]
-    low, high = ekf_ref.chi2_bounds(dof, v.size)
-    avg = float(v.mean())
-    return NisSummary(avg, int(v.size), low, high, ekf_ref.verdict(avg, dof, v.size))
 
 
 def _nis_text(s: NisSummary) -> str:

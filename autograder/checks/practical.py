@@ -23,10 +23,12 @@ from .. import hidden as _hidden
 from .common import (
     VISIBLE_SEED,
     CheckFailed,
+    NisSummary,
     as_result,
     call,
     fmt,
     grading_seed,  # noqa: F401 - hidden test cells call _fresh.grading_seed()
+    nis_summary,
     quiet,
 )
 
@@ -522,25 +524,6 @@ def q_tuning_scenario() -> ekf_ref.Scenario:
     return ekf_ref.simulate(
         seed=QTUNE_SEED, runs=QTUNE_RUNS, q_std=QTUNE_TRUE_FACTOR * np.asarray(DEFAULT_Q_STD)
     )
-
-
-class NisSummary(NamedTuple):
-    """Average NIS over every sighting of every run, how many there were, the band and the verdict."""
-
-    average: float
-    count: int
-    low: float
-    high: float
-    verdict: str
-
-
-def nis_summary(nis_values) -> NisSummary:
-    """Summarize an array of NIS values of 2-D sightings (NaN = no sighting)."""
-    v = np.asarray(nis_values, dtype=float)
-    v = v[~np.isnan(v)]
-    low, high = ekf_ref.chi2_bounds(NIS_DOF, v.size)
-    avg = float(v.mean())
-    return NisSummary(avg, int(v.size), low, high, ekf_ref.verdict(avg, NIS_DOF, v.size))
 
 
 def tuned_nis(q_scale: float, scenario: ekf_ref.Scenario | None = None) -> NisSummary:
