@@ -384,15 +384,21 @@ def draw_range_curve(ax, x_you: float = 3.0):
     ax.plot(fr.x, fr.tangent, color=pl.TANGENT_COLOR, ls="--", lw=1.8, label="tangent where you stand")
     ax.vlines(fr.x_you, fr.r_you, fr.far_you, color=pl.ERROR_COLOR, lw=3, label="fixed line's error at you")
     ax.plot(fr.x_you, fr.r_you, "o", color="black", ms=7, zorder=5, label="you")
-    ax.set_xlim(*RANGE_X_LIM)
-    ax.set_ylim(*RANGE_R_LIM)
-    ax.set_xlabel("your x position [m]  (beacon at the origin, you at y = 3 m)")
-    ax.set_ylabel("range to beacon [m]")
-    ax.set_title(
+    _range_axes(
+        ax,
+        "your x position [m]  (beacon at the origin, you at y = 3 m)",
         f"At x = {fr.x_you:.1f} m the line fixed at x = {FAR_ANCHOR_X:g} is off by {fr.far_error:.2f} m;\n"
         f"your tangent is off by at most {fr.tangent_error:.2f} m within ±{NEIGHBOURHOOD:g} m",
-        fontsize=TITLE_SIZE,
     )
+
+
+def _range_axes(ax, xlabel: str, title: str) -> None:
+    """Limits, labels, title, legend and grid shared by the range-curve figures of chapters 0 and 3."""
+    ax.set_xlim(*RANGE_X_LIM)
+    ax.set_ylim(*RANGE_R_LIM)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel("range to beacon [m]")
+    ax.set_title(title, fontsize=TITLE_SIZE)
     ax.legend(loc="upper left", fontsize=LEGEND_SIZE)
     ax.grid(alpha=0.3)
 
@@ -476,17 +482,12 @@ def draw_tangent(ax, anchor: float = 3.0):
         fr.bar_x, fr.bar_curve, fr.bar_tangent, color=pl.ERROR_COLOR, lw=2.5, label="error (line − curve)"
     )
     ax.plot(fr.anchor, fr.r_anchor, "o", color="black", ms=7, zorder=5, label="anchor")
-    ax.set_xlim(*RANGE_X_LIM)
-    ax.set_ylim(*RANGE_R_LIM)
-    ax.set_xlabel("x position [m]")
-    ax.set_ylabel("range to beacon [m]")
-    ax.set_title(
+    _range_axes(
+        ax,
+        "x position [m]",
         f"Tangent at x0 = {fr.anchor:.1f} m: error {fr.error_near:.2f} m at x0 + {NEIGHBOURHOOD:g} m,\n"
         f"{fr.error_far:.2f} m at x0 + {FAR_OFFSET:g} m",
-        fontsize=TITLE_SIZE,
     )
-    ax.legend(loc="upper left", fontsize=LEGEND_SIZE)
-    ax.grid(alpha=0.3)
 
 
 def _render_tangent(fig, anchor=3.0):
