@@ -135,6 +135,17 @@ def test_chapter_equations_are_typeset(chapter):
     assert not raw, f"raw TeX visible in the prose: {raw[:5]}"
 
 
+def test_chapter_display_equations_fit_the_text_column(chapter):
+    # At 1280 px the text column is about 690 px wide; a wider equation is cut off behind a
+    # scroll bar. Long notes go in the prose, long lines are split into rows.
+    too_wide = chapter.page.evaluate(
+        """() => [...document.querySelectorAll('mjx-container[display="true"]')]
+            .filter(el => el.scrollWidth > el.clientWidth + 2)
+            .map(el => `${el.scrollWidth} px in ${el.clientWidth} px: ${el.textContent.slice(0, 50)}`)"""
+    )
+    assert not too_wide, f"{chapter.name}: display equations wider than the page: {too_wide}"
+
+
 def test_chapter_figures_are_present(chapter):
     images = chapter.page.locator(".cell_output img")
     assert images.count() > 0, "no figure in the chapter's outputs"
