@@ -89,10 +89,17 @@ def _is_float_array(value, want: tuple) -> bool:
 
 def _all_finite(arr: np.ndarray) -> bool:
     if arr.size > SMALL_FINITE:
-        return bool(np.isfinite(arr).all())
+        # The dot product with ones is the sum in one BLAS call, half the cost of isfinite().all();
+        # as below, inf or nan anywhere makes it non-finite, and an overflow takes the full path.
+        return math.isfinite(arr.ravel().dot(_ones(arr.size)))
     # A sum of Python floats is non-finite if any term is inf or nan (and, unlike numpy's, never
     # warns); finite terms whose sum overflows just take the full path, which finds nothing wrong.
     return math.isfinite(sum(arr.tolist() if arr.ndim == 1 else arr.ravel().tolist()))
+
+
+@cache
+def _ones(n: int) -> np.ndarray:
+    return np.ones(n)
 
 
 def small_floats(value, n: int) -> list | None:

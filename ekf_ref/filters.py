@@ -121,11 +121,13 @@ def _update_core(x, P, y, H, R) -> Update:
 def _T(A):
     """The transpose of each matrix of a stack, copied contiguous: ``@`` with a transposed view as
     its right operand takes several times longer on small matrices."""
-    return np.ascontiguousarray(np.swapaxes(A, -1, -2))
+    return A.swapaxes(-1, -2).copy()  # the method: np.swapaxes' dispatch costs more than the copy
 
 
 def _symmetrize_batch(P):
-    return 0.5 * (P + np.swapaxes(P, -1, -2))
+    out = P + P.swapaxes(-1, -2)
+    out *= 0.5
+    return out
 
 
 #: Signs that turn ``[[d, b], [c, a]]`` into the adjugate ``[[d, -b], [-c, a]]`` of ``[[a, b], [c, d]]``.
@@ -139,7 +141,7 @@ def _gain_batch(PHt, S):
         return PHt / S
     if m == 2:
         det = S[..., 0, 0] * S[..., 1, 1] - S[..., 0, 1] * S[..., 1, 0]
-        swapped = np.swapaxes(S[..., ::-1, ::-1], -1, -2)  # [[d, b], [c, a]]
+        swapped = S[..., ::-1, ::-1].swapaxes(-1, -2)  # [[d, b], [c, a]]
         return PHt @ (swapped * (_ADJUGATE_SIGNS / det[..., None, None]))
     return np.swapaxes(np.linalg.solve(S, np.swapaxes(PHt, -1, -2)), -1, -2)
 
