@@ -29,6 +29,7 @@ CHECKED_CACHE_SIZE = 32
 SMALL_FINITE = 16
 
 _FLOAT = np.dtype(float)
+_ALL = np.logical_and.reduce
 
 
 def _shape_text(shape, batch: bool = False) -> str:
@@ -89,17 +90,12 @@ def _is_float_array(value, want: tuple) -> bool:
 
 def _all_finite(arr: np.ndarray) -> bool:
     if arr.size > SMALL_FINITE:
-        # The dot product with ones is the sum in one BLAS call, half the cost of isfinite().all();
-        # as below, inf or nan anywhere makes it non-finite, and an overflow takes the full path.
-        return math.isfinite(arr.ravel().dot(_ones(arr.size)))
+        # The ufunc's reduce, not ndarray.all(), whose dispatch costs as much as the test. (Not a
+        # sum, as below: numpy warns on an overflowing or inf - inf sum, and a warning is stderr.)
+        return bool(_ALL(np.isfinite(arr), axis=None))
     # A sum of Python floats is non-finite if any term is inf or nan (and, unlike numpy's, never
     # warns); finite terms whose sum overflows just take the full path, which finds nothing wrong.
     return math.isfinite(sum(arr.tolist() if arr.ndim == 1 else arr.ravel().tolist()))
-
-
-@cache
-def _ones(n: int) -> np.ndarray:
-    return np.ones(n)
 
 
 def small_floats(value, n: int) -> list | None:

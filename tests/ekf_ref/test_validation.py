@@ -424,3 +424,24 @@ def test_batch_asymmetric_covariance_in_one_run_is_rejected():
         ValueError, match=r"P: covariance is not symmetric \(largest \|P - P.T\| entry is 0.01\)"
     ):
         ekf_predict_batch(XS, bad, U, Q, unicycle_f, unicycle_F)
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
+def test_a_non_finite_entry_in_a_large_array_is_named(bad):
+    # arrays above _validate.SMALL_FINITE entries take the vectorized finiteness test
+    from ekf_ref._validate import SMALL_FINITE, as_array
+
+    x = np.ones((50, 3))
+    assert x.size > SMALL_FINITE
+    x[37, 2] = bad
+    with pytest.raises(ValueError, match=r"x: contains a non-finite value .* at index \(37, 2\)"):
+        as_array("x", x, (3,), batch=True)
+
+
+def test_large_finite_values_whose_sum_overflows_are_accepted():
+    from ekf_ref._validate import as_array
+
+    x = np.full((50, 3), 1e308)
+    x[::2] = -1e308
+    x[1] = 1e308
+    assert as_array("x", x, (3,), batch=True) is not None
