@@ -246,12 +246,14 @@ def replay(
     landmark_index: Callable[[int, int], int] | None = None,
     F_at_pred: bool = False,
     lin_at_prior: str | None = None,
+    only_sighting: str | None = None,
 ) -> Tick:
     """From every learner posterior ``xs[:, k]``, do one reference tick (predict with ``u[k]``, then
     one update per visible landmark) under the given variation; all runs and steps at once.
 
     ``lin_at_prior``: evaluate h and H at the state *before the move* for the first update of each
-    tick (``"first"``) or for all of them (``"all"``).
+    tick (``"first"``) or for all of them (``"all"``). ``only_sighting``: apply only the ``"first"``
+    or the ``"last"`` sighting of each tick (the others still get their NIS computed).
     """
     N, T1 = xs.shape[:2]
     T, L = T1 - 1, batch.landmarks.shape[0]
@@ -267,6 +269,11 @@ def replay(
     P = F @ P @ np.swapaxes(F, -1, -2) + q * batch.Q
     P = 0.5 * (P + np.swapaxes(P, -1, -2))
     nis = np.full((N * T, L), np.nan)
+    applied = visible
+    if only_sighting is not None:  # the one landmark per row whose update is kept
+        order = np.arange(L) if only_sighting == "first" else np.arange(L)[::-1]
+        pick = order[np.argmax(visible[:, order], axis=1)]
+        applied = visible & (np.arange(L)[None, :] == pick[:, None])
     if update:
         R = r * batch.R
         for j in range(L):
@@ -291,8 +298,10 @@ def replay(
                 x, P, z[:, j], R, h, H_jac, residual=residual, mask=seen, validate=False
             )
             nis[seen, j] = ekf_ref.nis(up.y[seen], up.S[seen])
-            x, P = up.x, up.P
-            first = first & ~seen
+            keep = applied[:, j]
+            x = np.where(keep[:, None], up.x, x)
+            P = np.where(keep[:, None, None], up.P, P)
+            first = first & ~keep
     return Tick(x.reshape(N, T, 3), P.reshape(N, T, 3, 3), nis.reshape(N, T, L))
 
 
@@ -311,6 +320,18 @@ def _tick_matches(tick: Tick, xs, Ps) -> np.ndarray:
 _FLIP_BEARING = np.array([[1.0, 1.0, 1.0], [-1.0, -1.0, 1.0]])
 _FLIP_RANGE = np.array([[-1.0, -1.0, 1.0], [1.0, 1.0, 1.0]])
 _FLIP_OFFSETS = np.array([[-1.0, -1.0, 1.0], [-1.0, -1.0, 1.0]])
+
+DISCARD_LAST = (
+    "only the last sighting of each tick updates the estimate: is `x, P = ...` after the loop over the "
+    "landmarks instead of inside it? Every sighting must update x and P in turn"
+)
+DISCARD_FIRST = (
+    "only the first sighting of each tick updates the estimate (a `break` in the loop over the "
+    "landmarks?): every sighting must update x and P in turn"
+)
+#: Of the ticks with two or more sightings, the share on which the estimates must equal a filter that
+#: drops sightings (and not the reference) for :func:`discarded_sightings` to say so.
+DISCARD_SHARE = 0.9
 
 #: Classic mistakes, as variations of the replayed tick, with what to tell the learner.
 MISTAKES: list[tuple[str, dict]] = [
@@ -338,6 +359,8 @@ MISTAKES: list[tuple[str, dict]] = [
         "every sighting is matched with the last landmark (a late-binding lambda?)",
         {"landmark_index": lambda j, L: L - 1},
     ),
+    (DISCARD_LAST, {"only_sighting": "last"}),
+    (DISCARD_FIRST, {"only_sighting": "first"}),
     ("F is evaluated at the predicted state instead of the current estimate", {"F_at_pred": True}),
     (
         "h and H are evaluated at the state before the move: the update linearizes at the predicted state",
@@ -364,6 +387,22 @@ def likely_cause(batch, xs, Ps) -> str | None:
             except (ValueError, np.linalg.LinAlgError):
                 continue
             if m[off].mean() >= 0.95 and m.mean() >= 0.9:
+                return text
+    return None
+
+
+def discarded_sightings(batch, xs, Ps) -> str | None:
+    """Whether the estimates are those of a filter that applies one sighting per tick and drops
+    the others. Such a filter can still be consistent (it only knows less), so the verdict alone
+    does not catch it; one replayed tick from the learner's own estimates does."""
+    several = batch.visible.sum(-1) >= 2  # (N, T): the ticks where dropping sightings shows
+    if not several.any():
+        return None
+    with quiet():
+        ref = _tick_matches(replay(batch, xs, Ps), xs, Ps)
+        for text, which in ((DISCARD_LAST, "last"), (DISCARD_FIRST, "first")):
+            m = _tick_matches(replay(batch, xs, Ps, only_sighting=which), xs, Ps)
+            if np.mean((m & ~ref)[several]) >= DISCARD_SHARE:
                 return text
     return None
 
@@ -617,6 +656,13 @@ def _judge(batch, xs, Ps, name, seed, show, title):
             cause = likely_cause(batch, xs, Ps)
             where = first_departure(batch, xs, Ps)
         raise CheckFailed(_message(a, name, seed, cause, where, None if finite else _first_nonfinite(xs, Ps)))
+    dropped = discarded_sightings(batch, xs, Ps)
+    if dropped:
+        raise CheckFailed(
+            f"{name} is consistent but wastes sightings over {a.n_runs} simulated loops (seed {seed}): "
+            f"{dropped}.\n  position error: RMS {a.rms:.3g} m; the reference EKF, using every sighting, "
+            f"{a.ref_rms:.3g} m.\nfirst difference: {first_departure(batch, xs, Ps)}"
+        )
     return a
 
 

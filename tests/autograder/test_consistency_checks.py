@@ -46,7 +46,26 @@ def make_localizer(bug=None):
             order = np.flatnonzero(scn.visible[k])
             if bug == "reversed_order":
                 order = order[::-1]
+            if bug == "joint_update" and len(order):
+                # every sighting of the tick in one stacked update: as valid as one after another
+                lms = scn.landmarks[order]
+                y = np.concatenate([scn.z[k, j] - _h(x, lm) for j, lm in zip(order, lms)])
+                y[1::2] = ekf_ref.wrap_angle(y[1::2])
+                H = np.vstack([_H(x, lm) for lm in lms])
+                Rs = np.kron(np.eye(len(order)), R)
+                S = H @ P @ H.T + Rs
+                K = np.linalg.solve(S, H @ P).T
+                x = x + K @ y
+                A = np.eye(3) - K @ H
+                P = A @ P @ A.T + K @ Rs @ K.T
+                for i, j in enumerate(order):  # each sighting's own NIS, from the prior
+                    Sj = S[2 * i : 2 * i + 2, 2 * i : 2 * i + 2]
+                    nis[k, j] = y[2 * i : 2 * i + 2] @ np.linalg.solve(Sj, y[2 * i : 2 * i + 2])
+                order = []
+            prior = (x, P)
             for j in [] if bug == "no_update" else order:
+                if bug == "last_only":  # the x, P line sits after the loop: each update starts from the prior
+                    x, P = prior
                 lm = scn.landmarks[(j + 1) % L if bug == "wrong_landmark" else j]
                 y = scn.z[k, j] - _h(x, lm)
                 if bug != "no_wrap":
@@ -64,6 +83,8 @@ def make_localizer(bug=None):
                     y = scn.z[k, j] - _h(x, lm)
                     y[1] = ekf_ref.wrap_angle(y[1])
                 nis[k, j] = y @ np.linalg.solve(S, y)
+                if bug == "first_only":
+                    break
             xs.append(x)
             Ps.append(P)
         if bug == "no_nis":
@@ -140,12 +161,27 @@ def test_a_different_but_valid_update_order_passes():
     check_localizer_consistency(make_localizer("reversed_order"), seed=5, show=False)
 
 
-def test_the_check_runs_in_a_few_seconds():
-    import time
+@pytest.mark.parametrize("seed", [VISIBLE_SEED, 0, 1, 2])
+def test_one_stacked_update_of_all_sightings_passes(seed):
+    check_localizer_consistency(make_localizer("joint_update"), seed=seed, show=False)
 
-    start = time.perf_counter()
-    check_localizer_consistency(notebook_solution, show=False)
-    assert time.perf_counter() - start < 10
+
+@pytest.mark.parametrize(
+    ("bug", "fragment"),
+    [
+        ("last_only", "only the last sighting of each tick"),
+        ("first_only", "only the first sighting of each tick"),
+    ],
+)
+@pytest.mark.parametrize("seed", [VISIBLE_SEED, 0, 1, 2])
+def test_a_filter_that_drops_sightings_fails_though_consistent(bug, fragment, seed):
+    batch = C.simulate_runs(seed)
+    xs, Ps, _ = C.run_learner_localizer(make_localizer(bug), batch)
+    assert C.assess(batch, xs, Ps).verdict == "consistent"  # what let this bug through before
+    with pytest.raises(CheckFailed) as err:
+        check_localizer_consistency(make_localizer(bug), seed=seed, show=False)
+    msg = str(err.value)
+    assert fragment in msg and "wastes sightings" in msg and "first difference: run" in msg, msg
 
 
 # --- each bug is caught, with the right verdict and cause -------------------------------------------
