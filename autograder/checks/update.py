@@ -69,7 +69,22 @@ def check_forward_jacobian(
                 f"{name}: on a test function at x = {np.round(x, 3).tolist()} with ε = {eps:.1e}, entry [{i}, {j}] is "
                 f"{fmt(got[i, j])}, the true slope is {fmt(jac(x)[i, j])}{hint} (seed {seed}, trial {trial})"
             )
-    print(f"✓ {name} reproduces the lesson's −0.600 and matches 8 random functions (seed {seed})")
+    # A pose given as integers: a copy nudged in place stays an integer array and truncates x + ε.
+    fun, jac = _test_functions(rng)
+    x_int = np.array([1, -1, 0])
+    got = as_result(call(candidate, fun, x_int.copy(), 1e-4, name=name), (2, 3), name, "matrix")
+    bad = np.abs(got - jac(x_int.astype(float))) > FD_TOL_PER_EPS * 1e-4 + 1e-6
+    if bad.any():
+        i, j = np.argwhere(bad)[0]
+        raise CheckFailed(
+            f"{name}: at the integer x = [1, -1, 0] (dtype {x_int.dtype}) with ε = 1e-4, entry [{i}, {j}] is "
+            f"{fmt(got[i, j])}, the true slope is {fmt(jac(x_int.astype(float))[i, j])} — a copy of an integer "
+            "x nudged in place stays an integer, so x + ε is truncated: convert first with "
+            "x = np.asarray(x, dtype=float)"
+        )
+    print(
+        f"✓ {name} reproduces the lesson's −0.600 and matches 8 random functions and an integer x (seed {seed})"
+    )
 
 
 def _scalar_reference(x, P, z, z_pred, H, R):
@@ -79,13 +94,31 @@ def _scalar_reference(x, P, z, z_pred, H, R):
     return x + K * y, (1 - K * H) * P, K
 
 
+def _handles_mirror(candidate, args, name) -> bool:
+    """Whether the learner gets the mirror image of this ±π case right (z and z_pred negated): a
+    wrap written for one side of ±π only."""
+    x, P, z, zp, H, R = args
+    mirror = (x, P, -z, -zp, H, R)
+    try:
+        out = call(candidate, *mirror, name=name)
+        return abs(float(out[0]) - _scalar_reference(*mirror)[0]) <= 1e-6 * max(1, abs(x))
+    except Exception:  # noqa: BLE001 - only a hint: any failure means "no"
+        return False
+
+
 def check_scalar_update(
     candidate: Callable, *, seed: int | None = None, name: str = "scalar_ekf_update"
 ) -> None:
     """A learner's ``scalar_ekf_update(x, P, z, z_pred, H, R) -> (x_new, P_new, K)`` for a bearing."""
     seed = VISIBLE_SEED if seed is None else seed
     lesson_pred = float(np.arctan2(4, 3) - 0.3)
-    cases = [("the lesson's update", (0.3, 0.04, 0.50, lesson_pred, -1.0, 0.01))]
+    cases = [
+        ("the lesson's update", (0.3, 0.04, 0.50, lesson_pred, -1.0, 0.01)),
+        # A bearing measured just past ±π while the prediction is just short of the other side: the
+        # innovation is tiny, and only a residual wrapped at both ends sees that.
+        ("a bearing across ±π (z = −3.13, predicted +3.13)", (0.3, 0.04, -3.13, 3.13, -1.0, 0.01)),
+        ("a bearing across ±π (z = +3.13, predicted −3.13)", (0.3, 0.04, 3.13, -3.13, -1.0, 0.01)),
+    ]
     rng = np.random.default_rng(seed)
     for _ in range(10):
         cases.append(
@@ -101,9 +134,7 @@ def check_scalar_update(
                 ),
             )
         )
-    # A bearing measured just past +π while the prediction is just short of it: the innovation
-    # is tiny, and only a wrapped residual sees that.
-    cases.append(("a bearing across ±π (z = −3.13, predicted +3.13)", (0.3, 0.04, -3.13, 3.13, -1.0, 0.01)))
+    wrapped_ok = False  # an innovation outside (−π, π] was already handled right
     for label, args in cases:
         out = call(candidate, *args, name=name)
         if not isinstance(out, (tuple, list)) or len(out) != 3:
@@ -119,15 +150,24 @@ def check_scalar_update(
                 hint = ""
                 x, P, z, zp, H, R = args
                 unwrapped = x + (P * H / (H * P * H + R)) * (z - zp)
-                if what == "x_new" and abs(g - unwrapped) < 1e-6 and "±π" in label:
-                    hint = " — the innovation z − h must be wrapped into (−π, π] (angle-wrap bug)"
+                if what == "x_new" and abs(z - zp) > np.pi:
+                    one_side = (
+                        wrapped_ok or abs(g - unwrapped) >= 1e-6 or _handles_mirror(candidate, args, name)
+                    )
+                    hint = (
+                        f" — the innovation z − z_pred = {z - zp:+.3f} lies outside (−π, π] and must be "
+                        "wrapped: subtract 2π above π, add 2π below −π (angle-wrap bug"
+                        + ("; yours handles one side only?)" if one_side else ")")
+                    )
                 elif what == "P_new" and abs(g - (1 + P * H / (H * P * H + R) * H) * P) < 1e-9:
                     hint = " — P_new = (1 − K·H)·P: check the sign"
                 elif what == "K" and abs(g - P / (H * P * H + R)) < 1e-9:
                     hint = " — K = P·H / S: the Jacobian entry H belongs in the numerator"
                 raise CheckFailed(
-                    f"{name}{tuple(round(a, 4) for a in args)} on {label}: {what} is {fmt(g)}, expected {fmt(w)}{hint}"
+                    f"{name}{tuple(round(float(a), 4) for a in args)} on {label}: {what} is {fmt(g)}, "
+                    f"expected {fmt(w)}{hint}"
                 )
+        wrapped_ok = wrapped_ok or abs(args[2] - args[3]) > np.pi
     print(
         f"✓ {name} reproduces K = −0.8, correction +0.102, P = 0.008 and {len(cases) - 1} more cases (seed {seed})"
     )
@@ -137,7 +177,14 @@ def check_ekf_update(candidate: Callable, *, seed: int | None = None, name: str 
     """A learner's ``ekf_update(x, P, z, R, h, H_jac) -> (x_new, P_new)`` for range-bearing sightings."""
     seed = VISIBLE_SEED if seed is None else seed
     rng = np.random.default_rng(seed)
-    points = [(LESSON_POSE.copy(), LESSON_LANDMARK.copy())] + random_measurement_points(rng, 12)
+    # The lesson's pose, then a landmark straight behind the robot read just across ±π from either
+    # side (so a wrap written for one side only fails one of them), then random cases.
+    behind = [np.array([-5.0, 0.1]), np.array([-5.0, -0.1])]
+    points = (
+        [(LESSON_POSE.copy(), LESSON_LANDMARK.copy())]
+        + [(np.zeros(3), lm) for lm in behind]
+        + random_measurement_points(rng, 12)
+    )
     R = np.diag([0.15**2, 0.03**2])
     for k, (x, lm) in enumerate(points):
         A = rng.normal(size=(3, 3)) * [0.3, 0.3, 0.1]
@@ -145,6 +192,9 @@ def check_ekf_update(candidate: Callable, *, seed: int | None = None, name: str 
         if k == 0:
             P = np.diag([0.2**2, 0.2**2, 0.04])
             z = np.array([5.0, 0.5])
+        elif k <= len(behind):  # predicted φ = ±(π − 0.02), read 0.05 further round: across ±π
+            z = ekf_ref.range_bearing_h(x, lm) + np.array([0.1, 0.05 if lm[1] > 0 else -0.05])
+            z[1] = ekf_ref.wrap_angle(z[1])
         else:
             z = ekf_ref.range_bearing_h(x, lm) + rng.normal(size=2) * [0.3, 0.1]
             z[1] = ekf_ref.wrap_angle(z[1])
@@ -155,13 +205,28 @@ def check_ekf_update(candidate: Callable, *, seed: int | None = None, name: str 
         def H_jac(s, lm=lm):
             return ekf_ref.range_bearing_H(s, lm)
 
-        out = call(candidate, x.copy(), P.copy(), z.copy(), R.copy(), h, H_jac, name=name)
+        given = {"x": x.copy(), "P": P.copy(), "z": z.copy(), "R": R.copy()}
+        out = call(candidate, *given.values(), h, H_jac, name=name)
+        for arg, value in given.items():
+            original = {"x": x, "P": P, "z": z, "R": R}[arg]
+            if not np.array_equal(value, original):
+                raise CheckFailed(
+                    f"{name} changed its argument {arg} in place (e.g. `{arg} += ...` or `{arg} -= ...`): "
+                    f"the caller's {arg} is the prior and must stay as it was; build new arrays "
+                    f"(`x_new = x + K @ y`) and return them"
+                )
         if not isinstance(out, (tuple, list)) or len(out) < 2:
             raise CheckFailed(f"{name} must return (x_new, P_new), got {type(out).__name__}")
         x_new = as_result(out[0], (3,), f"{name} (x_new)", "vector")
         P_new = as_result(out[1], (3, 3), f"{name} (P_new)", "matrix")
         ref = ekf_ref.ekf_update(x, P, z, R, h, H_jac)
-        where = "the lesson's pose" if k == 0 else f"random case {k} (seed {seed})"
+        where = (
+            "the lesson's pose"
+            if k == 0
+            else f"a landmark behind the robot, read across ±π (case {k})"
+            if k <= len(behind)
+            else f"random case {k} (seed {seed})"
+        )
         if not np.allclose(x_new, ref.x, atol=1e-6):
             hint = ""
             raw = ekf_ref.ekf_update(x, P, z, R, h, H_jac, residual=ekf_ref.subtract_residual)
