@@ -614,6 +614,8 @@ INSTALL_POS_BOUND = 3.0
 INSTALL_HEADING_BOUND = np.deg2rad(90.0)
 #: Every start error must be within this many of P0's standard deviations (the 3σ rule).
 INIT_SIGMAS = 3.0
+#: The widest honest σ_θ: half a turn already says "any heading at all" (a uniform heading has σ = 104°).
+HEADING_STD_MAX = np.pi
 #: Average NIS of the first EARLY_STEPS steps must stay below EARLY_NIS_LIMIT: an honest P0 gives
 #: ~3.5 there (the first updates still linearize at a poor estimate), the confident P0 ~310 and a
 #: P0 of 30 m ~26.
@@ -659,6 +661,14 @@ def check_honest_P0(P0, *, name: str = "P0_honest") -> None:
             f"{z_scores[worst]:.1f} σ (σ_{label} = {unit(std[comp])}). The installer allows "
             f"{INSTALL_POS_BOUND:g} m and {np.degrees(INSTALL_HEADING_BOUND):.0f}°: a start error should be "
             f"within {INIT_SIGMAS:g} σ. Make σ_{label} larger (and remember the diagonal holds σ²)."
+        )
+    if std[2] > HEADING_STD_MAX:
+        degrees = " — a σ in degrees? P0 holds radians squared" if std[2] > 2 * np.pi else ""
+        raise CheckFailed(
+            f"{name}: σ_θ = {std[2]:.3g} rad ({np.degrees(std[2]):.0f}°) is more than half a turn: a "
+            f"heading cannot be off by more than 180°, so this claims more doubt than knowing nothing"
+            f"{degrees}. Cover the installer's {np.degrees(INSTALL_HEADING_BOUND):.0f}° with "
+            f"{INIT_SIGMAS:g} σ, and do not overdo it."
         )
     run = run_filter(scn, P0=P0)
     early = nis_summary(run.nis[:, :EARLY_STEPS])

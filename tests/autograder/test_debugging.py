@@ -436,3 +436,10 @@ def test_the_single_landmark_loop_is_falsely_confident_and_two_landmarks_fix_it(
         p0_std=debugging.OBS_P0_STD,
     )
     assert run_filter(two).nees[:, 60:].mean() < 4
+
+
+@pytest.mark.parametrize(
+    ("heading_std", "fragment"), [(45.0, "a σ in degrees?"), (2 * np.pi, "more than half a turn")]
+)
+def test_honest_P0_rejects_a_heading_std_wider_than_half_a_turn(heading_std, fragment):
+    fails(check_honest_P0, np.diag([1.5, 1.5, heading_std]) ** 2, "σ_θ", fragment)
