@@ -12,6 +12,8 @@ from __future__ import annotations
 import hashlib
 import re
 
+import numpy as np
+
 from .common import (
     CheckFailed,
     grading_seed,  # noqa: F401 - hidden test cells call _fresh.grading_seed()
@@ -82,11 +84,15 @@ def _number(value):
     if isinstance(value, bool) or value is None:
         return None
     if isinstance(value, str):
-        s = value.strip().replace(",", "").replace("_", "").replace(" ", "").replace("\u202f", "")
+        # thousands separators of every locale: commas, underscores, apostrophes and any space
+        # (the no-break and narrow no-break spaces included)
+        s = "".join(ch for ch in value if not ch.isspace() and ch not in ",_'’")
         try:
             value = float(s)
         except ValueError:
             return None
+    if isinstance(value, np.ndarray) and value.size == 1:  # n**2 with n = np.array([403])
+        value = value.reshape(()).item()
     try:
         v = float(value)
     except (TypeError, ValueError):

@@ -3,6 +3,7 @@ section to reread and never with the answer; the computed question recognises th
 
 import itertools
 
+import numpy as np
 import pytest
 from check_helpers import fails
 
@@ -42,7 +43,11 @@ def test_letters_are_forgiven_case_spaces_and_decoration(spell, capsys):
     assert capsys.readouterr().out.count("✓") == 2
 
 
-@pytest.mark.parametrize("q5", [162409, 162409.0, "162409", "162,409", "162 409"])
+@pytest.mark.parametrize(
+    "q5",
+    [162409, 162409.0, "162409", "162,409", "162 409", "162\u00a0409", "162\u202f409", "162'409", " 162409\n"]
+    + [np.int64(162409), np.array([403]) ** 2, np.array(162409.0)],
+)
 def test_the_count_is_forgiven_its_format(q5, capsys):
     check_use_case_quiz({**QUIZ, "q5": q5})
     assert "✓" in capsys.readouterr().out
