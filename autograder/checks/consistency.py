@@ -835,6 +835,11 @@ _EXPLAIN = {
 }
 
 
+def _verdict_key(text: str) -> str:
+    """A verdict word without case, spaces, hyphens or underscores: "Over confident" is "over-confident"."""
+    return "".join(ch for ch in text.lower() if ch.isalnum())
+
+
 def check_falsify_observations(observations, *, name: str = "observations") -> None:
     """The learner's dict of what the falsify sequence showed, against :func:`falsify_facts`."""
     if not isinstance(observations, dict):
@@ -856,7 +861,7 @@ def check_falsify_observations(observations, *, name: str = "observations") -> N
         if isinstance(want, bool):
             ok = isinstance(got, (bool, np.bool_)) and bool(got) == want
         elif isinstance(want, str):
-            ok = isinstance(got, str) and got.strip().lower() == want
+            ok = isinstance(got, str) and _verdict_key(got) == _verdict_key(want)
         elif want is None:
             ok = got is None
         else:

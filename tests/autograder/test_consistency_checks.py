@@ -403,6 +403,11 @@ def test_observations_accept_numpy_types_and_loose_spelling():
     check_falsify_observations(obs)
 
 
+@pytest.mark.parametrize("spelling", ["overconfident", "Over confident", "over_confident", "OVER-CONFIDENT"])
+def test_the_verdict_may_be_spelled_without_its_hyphen(spelling):
+    check_falsify_observations({**_right_answers(), "bad_init_verdict": spelling})
+
+
 @pytest.mark.parametrize(
     "key, value",
     [
