@@ -136,6 +136,15 @@ def check_unicycle_f(candidate: Callable, *, seed: int | None = None, name: str 
     cases = [
         ("the lesson's drive (2, 1, 30°), v = 1", LESSON_MOTION),
         ("the lesson's drive with a 20° turn", LESSON_TURN),
+        # a turn across ±π from either side, so a wrap written for one side only fails one of them
+        (
+            "heading 170°, turning +20° (to −170°)",
+            (np.array([1.0, 2.0, np.deg2rad(170.0)]), np.array([1.0, np.deg2rad(20.0)])),
+        ),
+        (
+            "heading −170°, turning −20° (to 170°)",
+            (np.array([1.0, 2.0, np.deg2rad(-170.0)]), np.array([1.0, np.deg2rad(-20.0)])),
+        ),
     ]
     cases += [
         (f"random case {k} (seed {seed})", c)
@@ -288,6 +297,10 @@ def check_range_bearing_h(
     facing = np.array([0.0, 0.0, np.deg2rad(170.0)])
     behind_left = 4.0 * np.array([np.cos(np.deg2rad(-170.0)), np.sin(np.deg2rad(-170.0))])
     cases.append(("the robot facing 170° with the landmark at −170°", (facing, behind_left)))
+    # and its mirror image (the bearing leaves (−π, π] on the other side)
+    facing_m = np.array([0.0, 0.0, np.deg2rad(-170.0)])
+    behind_right = 4.0 * np.array([np.cos(np.deg2rad(170.0)), np.sin(np.deg2rad(170.0))])
+    cases.append(("the robot facing −170° with the landmark at 170°", (facing_m, behind_right)))
     rng = np.random.default_rng(seed)
     labels = [
         "a landmark with dx > 0, dy > 0",

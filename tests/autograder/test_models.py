@@ -192,3 +192,35 @@ def test_range_bearing_writing_into_the_landmark_is_caught():
 
 def test_range_bearing_crash_is_reported():
     _fails(check_range_bearing_h, lambda x, lm: x.foo, "raised AttributeError")
+
+
+def _unicycle_wrap_one_side(upper):
+    def f(x, u):
+        th = x[2] + u[1]
+        if upper and th > np.pi:
+            th -= 2 * np.pi
+        if not upper and th < -np.pi:
+            th += 2 * np.pi
+        return np.array([x[0] + u[0] * np.cos(x[2]), x[1] + u[0] * np.sin(x[2]), th])
+
+    return f
+
+
+def _bearing_wrap_one_side(upper):
+    def h(x, landmark):
+        dx, dy = landmark[0] - x[0], landmark[1] - x[1]
+        phi = np.arctan2(dy, dx) - x[2]
+        if upper and phi > np.pi:
+            phi -= 2 * np.pi
+        if not upper and phi < -np.pi:
+            phi += 2 * np.pi
+        return np.array([np.hypot(dx, dy), phi])
+
+    return h
+
+
+@pytest.mark.parametrize("upper", [True, False])
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_a_wrap_on_one_side_of_pi_only_fails_at_every_seed(upper, seed):
+    _fails(check_unicycle_f, _unicycle_wrap_one_side(upper), "wrap", seed=seed)
+    _fails(check_range_bearing_h, _bearing_wrap_one_side(upper), "wrap", seed=seed)
