@@ -502,7 +502,55 @@ def check_ekf_step(
             raise CheckFailed(
                 f"{name} on {c.label}: P_new is not symmetric — use the Joseph form or symmetrize"
             )
+    _check_step_uses_its_models(candidate, name, seed, with_innovation)
     print(
-        f"✓ {name} matches the reference step on {len(cases)} cases, incl. bearings near ±180° after "
-        f"the move and a tick without a sighting (seed {seed})"
+        f"✓ {name} matches the reference step on {len(cases) + 1} cases, incl. bearings near ±180° after "
+        f"the move, a tick without a sighting and a model that is not the unicycle (seed {seed})"
     )
+
+
+def _generic_measurement():
+    """A made-up smooth measurement of a 3-state (no angle in it), and its Jacobian."""
+
+    def h(s):
+        return np.array([s[0] ** 2 + s[1], np.sin(s[2]) + s[0] * s[1]])
+
+    def H_jac(s):
+        return np.array([[2 * s[0], 1.0, 0.0], [s[1], s[0], np.cos(s[2])]])
+
+    return h, H_jac
+
+
+def _check_step_uses_its_models(candidate, name, seed, with_innovation) -> None:
+    """One step with a motion and a measurement model that are not the lesson's: a step that calls
+    unicycle_f or range_bearing_h itself instead of the functions it is given fails here."""
+    rng = np.random.default_rng(seed + 7919)
+    model = _smooth_model(rng)
+    h, H_jac = _generic_measurement()
+    x, u = np.array([0.4, -0.3, 0.2]), np.array([0.5, 0.1])
+    P, Q, R = _random_cov(rng, [0.2, 0.2, 0.1]), np.diag([0.01, 0.01, 0.005]), np.diag([0.02, 0.03])
+    z = h(model.f(x, u)) + rng.normal(size=2) * [0.1, 0.1]
+    label = "a made-up model that is not the unicycle (the f, F_jac, h, H_jac it is given)"
+    out = call(candidate, x.copy(), P.copy(), u.copy(), z.copy(), Q.copy(), R.copy(), model.f, h, model.F_jac, H_jac, name=name)  # fmt: skip
+    if isinstance(out, np.ndarray) or not isinstance(out, (tuple, list)) or len(out) < 2:
+        raise CheckFailed(f"{name} must return (x_new, P_new, ...), got {type(out).__name__} (on {label})")
+    g = (as_result(out[0], (3,), f"{name} (x_new) on {label}", "vector"), as_result(out[1], (3, 3), f"{name} (P_new) on {label}", "matrix"))  # fmt: skip
+    ref = ekf_ref.ekf_step(x, P, u, z, Q, R, model.f, h, model.F_jac, H_jac)
+    if _close(g[0], ref.x) and _close(g[1], ref.P):
+        return
+    lines = [f"{name} is wrong on {label} (seed {seed}):"]
+    lines.append(f"  x_new: yours {_vec(g[0])}, expected {_vec(ref.x)}")
+    lines.append(f"  P_new: yours {_mat(g[1])}, expected {_mat(ref.P)}")
+    uni = ekf_ref.ekf_predict(x, P, u, Q, ekf_ref.unicycle_f, ekf_ref.unicycle_F)
+    ignores = ekf_ref.ekf_update(uni.x, uni.P, z, R, h, H_jac)
+    if _close(g[0], ignores.x) and _close(g[1], ignores.P):
+        lines.append(
+            "  likely cause: the step calls the unicycle itself instead of the f and F_jac it is given "
+            "(use f(x, u) and F_jac(x, u), the arguments)"
+        )
+    else:
+        lines.append(
+            "  likely cause: the step does not use the model functions it is given (f, F_jac, h, H_jac) "
+            "as the arguments say, or hard-codes something of the unicycle or the range-bearing sensor"
+        )
+    raise CheckFailed("\n".join(lines))

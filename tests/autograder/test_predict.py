@@ -256,6 +256,39 @@ def test_step_check_names_the_mistake(bugs, fragment, seed):
     assert fragment in str(err.value), str(err.value)
 
 
+def step_ignores_f_and_F_jac(x, P, u, z, Q, R, f, h, F_jac, H_jac):
+    return step_ok(x, P, u, z, Q, R, ekf_ref.unicycle_f, h, ekf_ref.unicycle_F, H_jac)
+
+
+def step_ignores_h(x, P, u, z, Q, R, f, h, F_jac, H_jac):
+    lm = np.array([5.0, 5.0])
+    return step_ok(
+        x,
+        P,
+        u,
+        z,
+        Q,
+        R,
+        f,
+        lambda s: ekf_ref.range_bearing_h(s, lm),
+        F_jac,
+        lambda s: ekf_ref.range_bearing_H(s, lm),
+    )
+
+
+@pytest.mark.parametrize("seed", [0, 3, 777])
+def test_step_check_catches_a_step_that_calls_the_unicycle_itself(seed):
+    with pytest.raises(CheckFailed) as err:
+        check_ekf_step(step_ignores_f_and_F_jac, seed=seed)
+    msg = str(err.value)
+    assert "a made-up model that is not the unicycle" in msg and "calls the unicycle itself" in msg, msg
+
+
+def test_step_check_catches_a_step_with_its_own_measurement_model():
+    with pytest.raises(CheckFailed):
+        check_ekf_step(step_ignores_h, seed=0)
+
+
 def test_step_check_requires_z_none_to_return_the_prediction():
     def no_none(x, P, u, z, Q, R, f, h, F_jac, H_jac):
         return step_ok(x, P, u, np.zeros(2) if z is None else z, Q, R, f, h, F_jac, H_jac)
