@@ -134,7 +134,7 @@ def _symmetric(P) -> bool:
 
 def _call_unchanged(candidate, name, args, arg_names):
     """Call the learner's function on copies and complain if it wrote into one of its inputs."""
-    copies = [np.array(a, dtype=float) for a in args]
+    copies = [np.array(a) for a in args]  # the caller's dtype: an integer case stays integer
     kept = [c.copy() for c in copies]
     try:
         out = call(candidate, *copies, name=name)
@@ -198,6 +198,9 @@ def check_kf_predict(candidate: Callable, *, seed: int | None = None, name: str 
     F0, Q0 = ekf_ref.cv_F(LESSON_DT), ekf_ref.cv_Q(LESSON_DT, LESSON_Q_DENSITY)
     cases = [("the lesson's cart", (LESSON_X, LESSON_P, F0, Q0))]
     cases += [(f"random case {k} (seed {seed})", random_predict_case(rng)) for k in range(1, 13)]
+    # x, P and F typed as whole numbers, as a learner might: the result must not be truncated
+    ints = (np.array([0, 1]), np.array([[2, 1], [1, 1]]), np.array([[1, 1], [0, 1]]), Q0)
+    cases.append(("integer inputs (x, P and F given as int arrays)", ints))
     for label, (x, P, F, Q) in cases:
         out = _call_unchanged(candidate, name, (x, P, F, Q), ("x", "P", "F", "Q"))
         x_new, P_new = _unpack(out, x.shape[0], name)
@@ -205,14 +208,18 @@ def check_kf_predict(candidate: Callable, *, seed: int | None = None, name: str 
         if not (_close(x_new, ref.x) and _close(P_new, ref.P)):
             wrong = "x" if not _close(x_new, ref.x) else "P"
             got, want = (x_new, ref.x) if wrong == "x" else (P_new, ref.P)
-            raise CheckFailed(
-                f"{name} on {label}: {wrong} = {_round(got)}, expected {_round(want)} — "
-                f"{_predict_hints(x, P, F, Q, x_new, P_new)}"
-            )
+            hint = _predict_hints(x, P, F, Q, x_new, P_new)
+            if label.startswith("integer") and _close(got, np.trunc(want)):
+                hint = (
+                    "the inputs were integer arrays here, and your result was cut to whole numbers: an "
+                    "array made with np.zeros_like(x) or x.copy() keeps x's integer dtype. Compute with "
+                    "F @ x and F @ P @ F.T + Q, or start from np.zeros(x.shape)"
+                )
+            raise CheckFailed(f"{name} on {label}: {wrong} = {_round(got)}, expected {_round(want)} — {hint}")
         if not _symmetric(P_new):
             raise CheckFailed(f"{name} on {label}: P is not symmetric")
     print(
-        f"✓ {name} matches x⁻ = F x, P⁻ = F P Fᵀ + Q on the lesson's cart and 12 random models (seed {seed})"
+        f"✓ {name} matches x⁻ = F x, P⁻ = F P Fᵀ + Q on the lesson's cart, 12 random models and integer inputs (seed {seed})"
     )
 
 

@@ -314,3 +314,27 @@ def test_consistency_reports_a_crash_with_run_and_step():
         return predict_plain(x, P, F, Q)
 
     _fails(lambda p, seed: check_kf_consistency(p, update_joseph, seed=seed), flaky, "run 0, step 4", "NaN")
+
+
+def predict_zeros_like(x, P, F, Q):
+    """Fills arrays made like the inputs: integer inputs truncate the result."""
+    n = len(x)
+    x_pred, P_pred = np.zeros_like(x), np.zeros_like(P)
+    FP = F @ P
+    for i in range(n):
+        x_pred[i] = F[i] @ x
+        for j in range(n):
+            P_pred[i, j] = FP[i] @ F[j] + Q[i, j]
+    return x_pred, P_pred
+
+
+def test_predict_names_a_result_truncated_by_integer_inputs():
+    _fails(check_kf_predict, predict_zeros_like, "integer inputs", "np.zeros_like")
+
+
+def test_predict_with_float_arrays_made_like_the_inputs_passes_when_written_with_float_zeros(capsys):
+    def predict_float_zeros(x, P, F, Q):
+        return predict_zeros_like(np.asarray(x, float), np.asarray(P, float), F, Q)
+
+    check_kf_predict(predict_float_zeros, seed=0)
+    assert "integer inputs" in capsys.readouterr().out
