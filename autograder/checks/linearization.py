@@ -230,6 +230,8 @@ def check_max_step_within(
         ("the lesson's anchor", LESSON_X0, LESSON_TOL, LESSON_Y),
         ("the point beside the beacon", 0.0, LESSON_TOL, LESSON_Y),
         ("an anchor left of the beacon", -3.0, LESSON_TOL, LESSON_Y),
+        # far out the curve is nearly straight: the tangent holds for 12 m (a search capped at 10 m fails)
+        ("an anchor far from the beacon (x0 = 20)", 20.0, LESSON_TOL, LESSON_Y),
     ]
     cases += [(f"a random anchor (seed {seed})", *random_anchor(rng)) for _ in range(8)]
     seen, wrong = [], None

@@ -212,3 +212,15 @@ def test_max_step_with_wrong_defaults_is_named():
 
 def test_max_step_returning_an_array_is_a_shape_error():
     _fails(check_max_step_within, lambda x0, tol=0.05, y=3.0: np.array([1.0, 2.0]), "expected ()")
+
+
+def max_step_scan_capped(x0, tol=0.05, y=3.0):
+    """Scans d over [0, 10] m only."""
+    r0, slope = tangent_chain_rule(x0, y)
+    d = np.linspace(0.0, 10.0, 200001)
+    gap = np.abs(np.hypot(x0 + d, y) - (r0 + slope * d))
+    return float(d[gap <= tol].max())
+
+
+def test_max_step_catches_a_search_that_stops_at_10_m():
+    _fails(check_max_step_within, max_step_scan_capped, "x0 = 20")
