@@ -625,9 +625,22 @@ def check_kalman_gain(candidate: Callable, *, seed: int | None = None, name: str
             )
         )
     for what, P, H, R in cases:
-        K = as_result(
-            call(candidate, P.copy(), H.copy(), R.copy(), name=name), (P.shape[0], H.shape[0]), name, "matrix"
-        )
+        n, m = P.shape[0], H.shape[0]
+        try:
+            out = call(candidate, P.copy(), H.copy(), R.copy(), name=name)
+        except CheckFailed as exc:
+            if "broadcast" not in str(exc):
+                raise
+            raise CheckFailed(
+                f"{exc} (on {what}) — `/ S` divides entry by entry, which only works when S is 1 × 1; "
+                "K = P Hᵀ S⁻¹ needs the matrix inverse: np.linalg.solve(S, H @ P).T"
+            ) from None
+        if np.shape(out) == (m, n) and m != n:
+            raise CheckFailed(
+                f"{name} on {what}: K has shape {(m, n)}, expected {(n, m)} (n × m): "
+                "np.linalg.solve(S, H @ P) is Kᵀ — add .T"
+            )
+        K = as_result(out, (n, m), name, "matrix")
         ref = P @ H.T @ np.linalg.inv(H @ P @ H.T + R)
         if not np.allclose(K, ref, atol=GAIN_ATOL, rtol=GAIN_RTOL):
             i, j = np.unravel_index(np.argmax(np.abs(K - ref)), K.shape)

@@ -380,4 +380,12 @@ def test_kalman_gain_names_a_multiplied_S():
 
 
 def test_kalman_gain_names_S_on_the_wrong_side():
-    fails(check_kalman_gain, lambda P, H, R: np.linalg.inv(H @ P @ H.T + R) @ H @ P, "transposed?")
+    fails(check_kalman_gain, lambda P, H, R: np.linalg.inv(H @ P @ H.T + R) @ H @ P, "is Kᵀ — add .T")
+
+
+def test_kalman_gain_names_a_solve_without_its_transpose():
+    fails(check_kalman_gain, lambda P, H, R: np.linalg.solve(H @ P @ H.T + R, H @ P), "K has shape", "add .T")
+
+
+def test_kalman_gain_names_division_by_a_matrix_S():
+    fails(check_kalman_gain, lambda P, H, R: P @ H.T / (H @ P @ H.T + R), "divides entry by entry", "solve")
