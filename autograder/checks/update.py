@@ -46,10 +46,18 @@ def check_forward_jacobian(
     J = as_result(call(candidate, rng_h, LESSON_POSE.copy(), 1e-3, name=name), (2, 3), name, "matrix")
     expected = (np.hypot(5 - 2.001, 4) - 5.0) / 1e-3  # the lesson's hand computation: (4.999400 - 5) / 0.001
     if abs(J[0, 0] - expected) > 1e-6:
+        central = (np.hypot(5 - 2.001, 4) - np.hypot(5 - 1.999, 4)) / 2e-3
+        hint = ""
+        if abs(J[0, 0] * 2 - expected) < 1e-4:
+            hint = " — did you divide by 2ε?"
+        elif abs(J[0, 0] - central) < 1e-7:
+            hint = (
+                " — that is a central difference (r(x + ε) − r(x − ε)) / 2ε; this exercise asks for the "
+                "forward one, (r(x + ε) − r(x)) / ε, the lesson's hand computation"
+            )
         raise CheckFailed(
-            f"{name}: ∂r/∂x at the lesson's pose with ε = 0.001 is {fmt(J[0, 0])}, expected {fmt(expected)} "
-            f"= (r(2.001) − r(2)) / 0.001"
-            + (" — did you divide by 2ε?" if abs(J[0, 0] * 2 - expected) < 1e-4 else "")
+            f"{name}: ∂r/∂x at the lesson's pose with ε = 0.001 is {J[0, 0]:.6f}, expected {expected:.6f} "
+            f"= (r(2.001) − r(2)) / 0.001{hint}"
         )
     rng = np.random.default_rng(seed)
     for trial in range(8):

@@ -200,3 +200,13 @@ def test_ekf_update_catches_a_wrap_on_one_side_at_every_seed(answer, seed):
     fails(
         check_ekf_update, answer, "a landmark behind the robot, read across ±π", "angle-wrap bug", seed=seed
     )
+
+
+def fj_central(fun, x, eps=1e-5):
+    x = np.asarray(x, dtype=float)
+    return np.column_stack([(fun(x + eps * e) - fun(x - eps * e)) / (2 * eps) for e in np.eye(x.size)])
+
+
+def test_forward_jacobian_names_a_central_difference_with_enough_digits():
+    msg = fails(check_forward_jacobian, fj_central, "central difference", "forward one")
+    assert "is -0.600000, expected -0.599936" in msg, msg  # digits enough to tell them apart
