@@ -11,6 +11,7 @@ as the filter's own covariance says they should be.
 
 from __future__ import annotations
 
+import re
 from collections.abc import Callable
 from typing import NamedTuple
 
@@ -140,7 +141,14 @@ def _call_unchanged(candidate, name, args, arg_names):
         out = call(candidate, *copies, name=name)
     except CheckFailed as exc:
         msg = str(exc)
-        if "broadcast" in msg:
+        shapes = [tuple(map(int, m.split(","))) for m in re.findall(r"\((\d+,\d+)\)", msg.replace(" ", ""))]
+        squares = [sh for sh in shapes if sh[0] == sh[1]]
+        if "broadcast" in msg and len(squares) >= 2 and squares[0] != squares[1]:
+            msg += (
+                f" — a {squares[0][0]} × {squares[0][0]} and a {squares[1][0]} × {squares[1][0]} matrix meet: "
+                "an identity or zeros of a fixed size (np.eye(2))? Size it from the inputs, np.eye(len(x))"
+            )
+        elif "broadcast" in msg:
             msg += (
                 " — `*` and `/` work entry by entry and need matching shapes: products of matrices are `@`, "
                 "and dividing by a matrix S means multiplying by its inverse (np.linalg.inv or "

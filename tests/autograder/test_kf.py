@@ -338,3 +338,14 @@ def test_predict_with_float_arrays_made_like_the_inputs_passes_when_written_with
 
     check_kf_predict(predict_float_zeros, seed=0)
     assert "integer inputs" in capsys.readouterr().out
+
+
+def update_fixed_eye(x, P, z, H, R):
+    S = H @ P @ H.T + R
+    K = P @ H.T @ np.linalg.inv(S)
+    return x + K @ (z - H @ x), (np.eye(2) - K @ H) @ P
+
+
+def test_update_names_an_identity_of_fixed_size():
+    # the lesson's cart has 2 states; the random cases have up to 4
+    _fails(check_kf_update, update_fixed_eye, "np.eye(len(x))")
