@@ -265,6 +265,10 @@ def check_ekf_predict(candidate: Callable, *, seed: int | None = None, name: str
         try:
             out = call(candidate, x_in, P_in, c.u.copy(), c.Q.copy(), c.model.f, c.model.F_jac, name=name)
             x_out, P_out = _unpack_pair(out, name, "(x_pred, P_pred)")
+            if np.shape(x_out) == (n, n) and np.shape(P_out) == (n,):
+                raise CheckFailed(
+                    f"{name} returned (P_pred, x_pred): return them in the order (x_pred, P_pred)"
+                )
             where = f"on {c.label}" + (
                 " (it must work for any f and any state size)" if c.model is not UNICYCLE else ""
             )

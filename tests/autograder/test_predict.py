@@ -310,3 +310,10 @@ def test_predict_check_fails_a_function_that_only_handles_three_states():
 
     with pytest.raises(CheckFailed, match="any state size"):
         check_ekf_predict(three_only)
+
+
+def test_predict_check_names_outputs_in_the_wrong_order():
+    with pytest.raises(
+        CheckFailed, match=r"returned \(P_pred, x_pred\): return them in the order \(x_pred, P_pred\)"
+    ):
+        check_ekf_predict(lambda *a: predict_ok(*a)[::-1])
