@@ -735,9 +735,45 @@ def _residual_cases(rng):
     return cases
 
 
-def _residual_hints(z, zp, got) -> str:
+LOWER_ONLY = "the bearings were wrapped below −π only: one above +π must lose 2π as well"
+UPPER_ONLY = "the bearings were wrapped above +π only: one below −π must gain 2π as well"
+
+
+def _sides(z, zp) -> set:
+    """Which ends of (−π, π] the raw bearing differences of this case cross."""
+    b = (np.asarray(z) - np.asarray(zp))[1::2]
+    return {
+        side for side, crossed in (("below", np.any(b < -np.pi)), ("above", np.any(b > np.pi))) if crossed
+    }
+
+
+def _mirror_sides(candidate, z, zp, name) -> set:
+    """The sides of ±π the learner handles on the mirror image of this case (bearings negated):
+    a residual that is right there but wrong here wraps one side only."""
+    mz, mzp = z.copy(), zp.copy()
+    mz[1::2], mzp[1::2] = -mz[1::2], -mzp[1::2]
+    try:
+        got = np.asarray(call(candidate, mz.copy(), mzp.copy(), name=name), dtype=float)
+        right = got.shape == mz.shape and np.allclose(got, range_bearing_residual(mz, mzp), atol=RESID_ATOL)
+    except Exception:  # noqa: BLE001 - only a hint: any failure means "not handled"
+        right = False
+    return _sides(mz, mzp) if right else set()
+
+
+def _residual_hints(z, zp, got, wrapped_before: set = frozenset()) -> str:
+    """``wrapped_before``: the sides of ±π that earlier cases crossed and the learner got right."""
     y = z - zp
     alts = {}
+    b = y[1::2]
+    lower, upper = y.copy(), y.copy()
+    lower[1::2] = np.where(b < -np.pi, b + 2 * np.pi, b)
+    upper[1::2] = np.where(b > np.pi, b - 2 * np.pi, b)
+    # a wrap written for one side of ±π only: named when it wrapped something here, or when this
+    # case crosses the other side from one that an earlier case showed is handled
+    if not np.allclose(lower, y) or ("below" in wrapped_before and np.any(b > np.pi)):
+        alts[LOWER_ONLY] = lower
+    if not np.allclose(upper, y) or ("above" in wrapped_before and np.any(b < -np.pi)):
+        alts[UPPER_ONLY] = upper
     alts["the bearings were not wrapped at all (z − z_pred)"] = y
     every = ekf_ref.wrap_angle(y)
     alts["the ranges were wrapped too: only the odd entries (the bearings) are angles"] = every
@@ -773,6 +809,7 @@ def check_wrapped_residual(
 def check_residual_values(candidate: Callable, *, seed: int, name: str = "wrapped_residual") -> None:
     """The value part of :func:`check_wrapped_residual`: the lesson's ±179°, ranges, random stacks."""
     rng = np.random.default_rng(seed)
+    wrapped_before: set = set()
     for what, z, zp in _residual_cases(rng):
         z_in, zp_in = z.copy(), zp.copy()
         got = as_result(call(candidate, z_in, zp_in, name=name), z.shape, f"{name} on {what}", "vector")
@@ -785,8 +822,10 @@ def check_residual_values(candidate: Callable, *, seed: int, name: str = "wrappe
             i = int(np.argmax(np.abs(got - want)))
             raise CheckFailed(
                 f"{name} on {what}: z = {np.round(z, 4).tolist()}, z_pred = {np.round(zp, 4).tolist()}: entry {i} is "
-                f"{fmt(got[i])}, expected {fmt(want[i])}" + _residual_hints(z, zp, got)
+                f"{fmt(got[i])}, expected {fmt(want[i])}"
+                + _residual_hints(z, zp, got, wrapped_before | _mirror_sides(candidate, z, zp, name))
             )
+        wrapped_before |= _sides(z, zp)
 
 
 # --- trap 4: the unobservable direction -----------------------------------------------------------------

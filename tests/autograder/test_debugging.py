@@ -356,10 +356,24 @@ def _in_place(z, zp):
     return z
 
 
+def _lower_only(z, zp):
+    y = np.subtract(z, zp)
+    y[1::2] = np.where(y[1::2] < -np.pi, y[1::2] + 2 * np.pi, y[1::2])
+    return y
+
+
+def _upper_only(z, zp):
+    y = np.subtract(z, zp)
+    y[1::2] = np.where(y[1::2] > np.pi, y[1::2] - 2 * np.pi, y[1::2])
+    return y
+
+
 @pytest.mark.parametrize(
     ("answer", "fragment"),
     [
         (np.subtract, "not wrapped at all"),
+        (_lower_only, "wrapped below −π only"),
+        (_upper_only, "wrapped above +π only"),
         (_every, "ranges were wrapped too"),
         (_first, "only the first bearing"),
         (_mod, "[0, 2π)"),
