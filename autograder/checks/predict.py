@@ -384,7 +384,15 @@ def step_cases(seed: int, n: int = 10) -> list[StepCase]:
 
 
 def _step_variant(
-    c: StepCase, *, F_at_pred=False, q=1.0, lin_at_prior=False, wrap=True, predict=True, flip=1.0
+    c: StepCase,
+    *,
+    F_at_pred=False,
+    q=1.0,
+    lin_at_prior=False,
+    wrap=True,
+    predict=True,
+    flip=1.0,
+    correct_prior=False,
 ):
     """One step under a named mistake; returns (x, P, y, S)."""
     f, F_jac = ekf_ref.unicycle_f, ekf_ref.unicycle_F
@@ -404,7 +412,8 @@ def _step_variant(
     S = H @ P_pred @ H.T + c.R
     K = np.linalg.solve(S, H @ P_pred).T
     A = np.eye(3) - K @ H
-    return x_pred + K @ y, A @ P_pred @ A.T + K @ c.R @ K.T, y, S
+    base = c.x if correct_prior else x_pred
+    return base + K @ y, A @ P_pred @ A.T + K @ c.R @ K.T, y, S
 
 
 STEP_MISTAKES: dict[str, dict] = {
@@ -417,6 +426,9 @@ STEP_MISTAKES: dict[str, dict] = {
     "Q is missing from the predict: P⁻ = F P Fᵀ + Q": {"q": 0.0},
     "Q is added twice": {"q": 2.0},
     "the innovation has the wrong sign: y = z − h(x⁻), measurement minus prediction": {"flip": -1.0},
+    "the correction is added to the estimate before the move: x_new = x⁻ + K y, with x⁻ = f(x, u)": {
+        "correct_prior": True
+    },
 }
 
 

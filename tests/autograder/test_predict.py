@@ -220,7 +220,8 @@ def _step_with(**bugs):
         P_new = (np.eye(3) - K @ H) @ P_pred
         if bugs.get("asym"):
             P_new = P_new + np.array([[0, 1e-3, 0], [0, 0, 0], [0, 0, 0]])
-        return x_pred + K @ y, P_new, y, S
+        base = x if bugs.get("correct_prior") else x_pred
+        return base + K @ y, P_new, y, S
 
     return step
 
@@ -247,6 +248,7 @@ def test_step_check_passes_ekf_ref_and_the_textbook_covariance_form(seed):
         ({"no_Q": True}, "Q is missing"),
         ({"flip": True}, "wrong sign"),
         ({"asym": True}, "P_new"),
+        ({"correct_prior": True}, "added to the estimate before the move"),
     ],
 )
 @pytest.mark.parametrize("seed", [0, 3, 777])
