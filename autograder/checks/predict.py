@@ -192,7 +192,7 @@ def _F(c: Case, at=None):
 
 
 #: Ways to get the predicted covariance wrong: description -> P⁻ from (case).
-COV_MISTAKES: dict[str, Callable[[Case], np.ndarray]] = {
+COV_MISTAKES: dict[str, Callable[[Case], np.ndarray | None]] = {
     "F is evaluated at the predicted state f(x, u) instead of the current estimate x: "
     "compute F = F_jac(x, u) before moving the mean": lambda c: (lambda F: F @ c.P @ F.T + c.Q)(
         _F(c, c.model.f(c.x, c.u))
@@ -206,6 +206,10 @@ COV_MISTAKES: dict[str, Callable[[Case], np.ndarray]] = {
     "the product is in the wrong order: F P Fᵀ, not P Fᵀ F": lambda c: c.P @ _F(c).T @ _F(c) + c.Q,
     "the transpose is missing: F P Fᵀ, not F P F": lambda c: _F(c) @ c.P @ _F(c) + c.Q,
     "F is missing: the covariance must go through the Jacobian, F P Fᵀ + Q, not P + Q": lambda c: c.P + c.Q,
+    "the covariance ignores the F_jac you were given and uses the unicycle's Jacobian: call F_jac(x, u), "
+    "so that the function works for any motion model": lambda c: (
+        (lambda F: F @ c.P @ F.T + c.Q)(ekf_ref.unicycle_F(c.x, c.u)) if c.x.shape[0] == 3 else None
+    ),
 }
 
 

@@ -91,6 +91,12 @@ def test_predict_check_passes_ekf_ref_itself_and_list_outputs(seed):
     check_ekf_predict(predict_list_output, seed=seed)
 
 
+def predict_global_unicycle_F(x, P, u, Q, f, F_jac):
+    """Uses the unicycle's Jacobian (a notebook global) instead of the F_jac argument."""
+    F = ekf_ref.unicycle_F(x, u) if len(x) == 3 else F_jac(x, u)
+    return f(x, u), F @ P @ F.T + Q
+
+
 @pytest.mark.parametrize(
     "bad, fragments",
     [
@@ -104,6 +110,7 @@ def test_predict_check_passes_ekf_ref_itself_and_list_outputs(seed):
         (predict_not_symmetric, ["not symmetric"]),
         (predict_in_place, ["changed its input P in place"]),
         (predict_not_implemented, ["not implemented yet"]),
+        (predict_global_unicycle_F, ["P_pred", "ignores the F_jac you were given"]),
     ],
 )
 @pytest.mark.parametrize("seed", [0, 1, 2, 12345])
