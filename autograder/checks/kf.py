@@ -190,6 +190,7 @@ def _predict_hints(x, P, F, Q, x_new, P_new) -> str:
         ("this is Fᵀ P F + Q: the transpose goes on the right, F P Fᵀ", F.T @ P @ F + Q),
         ("this is F P F + Q: the second F must be transposed, F P Fᵀ", F @ P @ F + Q),
         ("this is P + Q: P must also be carried through the dynamics, F P Fᵀ + Q", P + Q),
+        ("Q is inside the sandwich, F (P + Q) Fᵀ: it is added after, P⁻ = F P Fᵀ + Q", F @ (P + Q) @ F.T),
         ("Q is added twice", F @ P @ F.T + 2 * Q),
     ):
         if _close(P_new, alt):
@@ -280,6 +281,10 @@ def _update_hints(x, P, z, H, R, x_new, P_new) -> str:
             (eye - K @ H) @ P @ (eye - K @ H).T,
         ),
         ("this is P − K H: the covariance is (I − K H) P⁻, P − K H P⁻", P - K @ H),
+        (
+            "this is twice the answer: symmetrizing is (P + Pᵀ) / 2, with the halving",
+            2 * (eye - K @ H) @ P,
+        ),
     ):
         if _close(P_new, alt):
             return text

@@ -349,3 +349,15 @@ def update_fixed_eye(x, P, z, H, R):
 def test_update_names_an_identity_of_fixed_size():
     # the lesson's cart has 2 states; the random cases have up to 4
     _fails(check_kf_update, update_fixed_eye, "np.eye(len(x))")
+
+
+def test_predict_names_Q_inside_the_sandwich():
+    _fails(check_kf_predict, lambda x, P, F, Q: (F @ x, F @ (P + Q) @ F.T), "Q is inside the sandwich")
+
+
+def test_update_names_a_symmetrization_without_its_half():
+    def update_no_half(x, P, z, H, R):
+        x_new, P_new = update_joseph(x, P, z, H, R)
+        return x_new, P_new + P_new.T
+
+    _fails(check_kf_update, update_no_half, "twice the answer", "(P + Pᵀ) / 2")
