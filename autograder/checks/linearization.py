@@ -104,6 +104,8 @@ def _slope_variants(x0, y):
         "x / r": 1 / (2 * r),
         "this is x0 / r²: divide by r, not r²": x0 / r**2,
         "this is y / r, the slope with respect to y; this tangent runs along x: x / r": y / r,
+        "the sign follows y: with the beacon offset y < 0, a form like sin(arctan(x0 / y)) or x0 / (y·√(1 + "
+        "(x0/y)²)) flips it; the slope is x0 / √(x0² + y²), whatever the sign of y": np.sign(y) * x0 / r,
         "the sign is lost for negative x0: moving right from a point left of the beacon brings you closer, "
         "so the range falls and the slope x / r is negative": abs(x0) / r,
         "the sign is flipped: the slope is x / r": -x0 / r,

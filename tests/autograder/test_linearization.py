@@ -224,3 +224,13 @@ def max_step_scan_capped(x0, tol=0.05, y=3.0):
 
 def test_max_step_catches_a_search_that_stops_at_10_m():
     _fails(check_max_step_within, max_step_scan_capped, "x0 = 20")
+
+
+def tangent_sin_arctan(x0, y=3.0):
+    """Right for y > 0 only: sin(arctan(x0 / y)) carries the sign of y."""
+    return math.hypot(x0, y), math.sin(math.atan(x0 / y))
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_tangent_names_a_slope_whose_sign_follows_y(seed):
+    _fails(check_tangent, tangent_sin_arctan, "the sign follows y", seed=seed)
