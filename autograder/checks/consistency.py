@@ -407,6 +407,44 @@ def discarded_sightings(batch, xs, Ps) -> str | None:
     return None
 
 
+STORED_PRIOR = (
+    "the estimate stored for each tick is its prediction, not its posterior: `estimates.append(x)` (and "
+    "P) sits between the predict and the updates; append them after the loop over the landmarks"
+)
+
+
+def stored_priors(batch, xs, Ps) -> bool:
+    """Whether ``xs[k + 1]`` is the prediction (with ``u[k]``) from ``xs[k]`` updated with the
+    sightings of tick k − 1: a loop that stores its estimate between the predict and the updates.
+    Those priors are consistent with the covariances stored beside them, so the verdict passes them."""
+    N, T1 = xs.shape[:2]
+    T, L = T1 - 1, batch.landmarks.shape[0]
+    shifted = np.zeros_like(batch.visible[:, :1])
+    vis_prev = np.concatenate([shifted, batch.visible[:, : T - 1]], axis=1)  # (N, T, L)
+    if not vis_prev.any():
+        return False
+    z_prev = np.concatenate([np.zeros_like(batch.z[:, :1]), batch.z[:, : T - 1]], axis=1)
+    with quiet():
+        x = xs[:, :T].reshape(N * T, 3)
+        P = Ps[:, :T].reshape(N * T, 3, 3)
+        z, vis = z_prev.reshape(N * T, L, 2), vis_prev.reshape(N * T, L)
+        for j in range(L):
+            if vis[:, j].any():
+                up = ekf_ref.ekf_update_batch(
+                    x, P, z[:, j], batch.R, _h(batch.landmarks[j]), _H(batch.landmarks[j]),
+                    mask=vis[:, j], validate=False,
+                )  # fmt: skip
+                x, P = up.x, up.P
+        u = np.broadcast_to(batch.controls, (N, T, 2)).reshape(N * T, 2)
+        pred = ekf_ref.ekf_predict_batch(
+            x, P, u, batch.Q, ekf_ref.unicycle_f, ekf_ref.unicycle_F, validate=False
+        )
+        m = _tick_matches(Tick(pred.x.reshape(N, T, 3), pred.P.reshape(N, T, 3, 3), None), xs, Ps)
+        ref = _tick_matches(replay(batch, xs, Ps), xs, Ps)
+    telling = vis_prev.any(-1)  # ticks after a tick with a sighting: there the two orders differ
+    return bool(np.mean((m & ~ref)[telling]) >= DISCARD_SHARE)
+
+
 def first_departure(batch, xs, Ps) -> str | None:
     """Where the learner's estimate first differs from one reference tick from its own previous one."""
     with quiet():
@@ -656,6 +694,12 @@ def _judge(batch, xs, Ps, name, seed, show, title):
             cause = likely_cause(batch, xs, Ps)
             where = first_departure(batch, xs, Ps)
         raise CheckFailed(_message(a, name, seed, cause, where, None if finite else _first_nonfinite(xs, Ps)))
+    if stored_priors(batch, xs, Ps):
+        raise CheckFailed(
+            f"{name} is consistent but returns the wrong estimates over {a.n_runs} simulated loops (seed "
+            f"{seed}): {STORED_PRIOR}.\n  position error: RMS {a.rms:.3g} m; the reference EKF's "
+            f"posteriors: {a.ref_rms:.3g} m."
+        )
     dropped = discarded_sightings(batch, xs, Ps)
     if dropped:
         raise CheckFailed(

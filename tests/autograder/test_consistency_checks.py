@@ -43,6 +43,9 @@ def make_localizer(bug=None):
                 [x[0] + u[0] * np.cos(x[2]), x[1] + u[0] * np.sin(x[2]), ekf_ref.wrap_angle(x[2] + u[1])]
             )
             P = F @ P @ F.T + Q
+            if bug == "stores_prior":  # the append sits between the predict and the updates
+                xs.append(x)
+                Ps.append(P)
             order = np.flatnonzero(scn.visible[k])
             if bug == "reversed_order":
                 order = order[::-1]
@@ -85,8 +88,9 @@ def make_localizer(bug=None):
                 nis[k, j] = y @ np.linalg.solve(S, y)
                 if bug == "first_only":
                     break
-            xs.append(x)
-            Ps.append(P)
+            if bug != "stores_prior":
+                xs.append(x)
+                Ps.append(P)
         if bug == "no_nis":
             nis[:] = np.nan
         if bug == "nis_zeros":
@@ -164,6 +168,16 @@ def test_a_different_but_valid_update_order_passes():
 @pytest.mark.parametrize("seed", [VISIBLE_SEED, 0, 1, 2])
 def test_one_stacked_update_of_all_sightings_passes(seed):
     check_localizer_consistency(make_localizer("joint_update"), seed=seed, show=False)
+
+
+@pytest.mark.parametrize("seed", [VISIBLE_SEED, 0, 1, 2])
+def test_a_filter_that_stores_its_predictions_fails_though_consistent(seed):
+    batch = C.simulate_runs(seed)
+    xs, Ps, _ = C.run_learner_localizer(make_localizer("stores_prior"), batch)
+    assert C.assess(batch, xs, Ps).verdict == "consistent"  # what let this bug through before
+    with pytest.raises(CheckFailed) as err:
+        check_localizer_consistency(make_localizer("stores_prior"), seed=seed, show=False)
+    assert "its prediction, not its posterior" in str(err.value), str(err.value)
 
 
 @pytest.mark.parametrize(
