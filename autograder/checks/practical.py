@@ -626,8 +626,9 @@ def check_kalman_gain(candidate: Callable, *, seed: int | None = None, name: str
         )
     for what, P, H, R in cases:
         n, m = P.shape[0], H.shape[0]
+        given = {"P": P.copy(), "H": H.copy(), "R": R.copy()}
         try:
-            out = call(candidate, P.copy(), H.copy(), R.copy(), name=name)
+            out = call(candidate, *given.values(), name=name)
         except CheckFailed as exc:
             if "broadcast" not in str(exc):
                 raise
@@ -635,6 +636,13 @@ def check_kalman_gain(candidate: Callable, *, seed: int | None = None, name: str
                 f"{exc} (on {what}) — `/ S` divides entry by entry, which only works when S is 1 × 1; "
                 "K = P Hᵀ S⁻¹ needs the matrix inverse: np.linalg.solve(S, H @ P).T"
             ) from None
+        for arg, value in given.items():
+            if not np.array_equal(value, {"P": P, "H": H, "R": R}[arg]):
+                raise CheckFailed(
+                    f"{name} changed its argument {arg} in place (on {what}), e.g. `S = R` then `S += ...`, "
+                    f"which writes into the caller's {arg}: the next call would get a different gain. "
+                    "Build S = H @ P @ H.T + R as a new array"
+                )
         if np.shape(out) == (m, n) and m != n:
             raise CheckFailed(
                 f"{name} on {what}: K has shape {(m, n)}, expected {(n, m)} (n × m): "

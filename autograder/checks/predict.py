@@ -457,9 +457,17 @@ def check_ekf_step(
         h, H_jac = _h(c.landmark), _H(c.landmark)
         x_in, P_in = c.x.copy(), c.P.copy()
         z_in = None if c.z is None else c.z.copy()
-        out = call(
-            candidate, x_in, P_in, c.u.copy(), z_in, c.Q.copy(), c.R.copy(), f, h, F_jac, H_jac, name=name
-        )
+        others = {"u": c.u.copy(), "Q": c.Q.copy(), "R": c.R.copy()}
+        out = call(candidate, x_in, P_in, others["u"], z_in, others["Q"], others["R"], f, h, F_jac, H_jac, name=name)  # fmt: skip
+        changed = [k for k, v in others.items() if not np.array_equal(v, getattr(c, k))]
+        if z_in is not None and not np.array_equal(z_in, c.z):
+            changed.insert(0, "z")
+        if changed:
+            raise CheckFailed(
+                f"{name} changed its argument {changed[0]} in place (on {c.label}), e.g. `y = z` then "
+                "`y -= ...` writes into the caller's z: in a loop that corrupts the measurements. "
+                "Compute y = z − h(x⁻) as a new array (and S = H P Hᵀ + R without `+=` on R)"
+            )
         need = 4 if with_innovation else 2
         if isinstance(out, np.ndarray) or not isinstance(out, (tuple, list)) or len(out) < need:
             what = "(x_new, P_new, y, S)" if with_innovation else "(x_new, P_new)"

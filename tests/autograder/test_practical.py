@@ -389,3 +389,12 @@ def test_kalman_gain_names_a_solve_without_its_transpose():
 
 def test_kalman_gain_names_division_by_a_matrix_S():
     fails(check_kalman_gain, lambda P, H, R: P @ H.T / (H @ P @ H.T + R), "divides entry by entry", "solve")
+
+
+def test_kalman_gain_catches_S_built_in_the_callers_R():
+    def gain_aliasing_R(P, H, R):
+        S = R
+        S += H @ P @ H.T
+        return P @ H.T @ np.linalg.inv(S)
+
+    fails(check_kalman_gain, gain_aliasing_R, "changed its argument R in place")

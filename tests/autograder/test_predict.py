@@ -326,3 +326,24 @@ def test_predict_check_names_outputs_in_the_wrong_order():
         CheckFailed, match=r"returned \(P_pred, x_pred\): return them in the order \(x_pred, P_pred\)"
     ):
         check_ekf_predict(lambda *a: predict_ok(*a)[::-1])
+
+
+def step_y_aliases_z(x, P, u, z, Q, R, f, h, F_jac, H_jac):
+    if z is None:
+        return step_ok(x, P, u, z, Q, R, f, h, F_jac, H_jac)
+    F = F_jac(x, u)
+    x_pred, P_pred = f(x, u), F @ P @ F.T + Q
+    y = z
+    y -= h(x_pred)  # writes into the caller's z
+    y[1] = ekf_ref.wrap_angle(y[1])
+    H = H_jac(x_pred)
+    S = H @ P_pred @ H.T + R
+    K = np.linalg.solve(S, H @ P_pred).T
+    A = np.eye(3) - K @ H
+    return x_pred + K @ y, A @ P_pred @ A.T + K @ R @ K.T, y, S
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_step_check_catches_an_innovation_written_into_z(seed):
+    with pytest.raises(CheckFailed, match="changed its argument z in place"):
+        check_ekf_step(step_y_aliases_z, seed=seed)
