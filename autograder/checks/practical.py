@@ -399,7 +399,26 @@ def _range_bearing_case(x, L) -> _JacobianCase:
             ("transposed (3 × 2 instead of 2 × 3)", lambda s: H(s).T),
             ("evaluated 0.5 m away from x", lambda s: H(np.asarray(s, dtype=float) + [0.5, 0.0, 0.0])),
             ("all zeros", lambda s: np.zeros((2, 3))),
+            ("with an extra leading axis, (1, 2, 3): np.allclose broadcasts it away", lambda s: H(s)[None]),
         ),
+    )
+
+
+def _range_only_case(x, L) -> _JacobianCase:
+    """A one-output sensor: its Jacobian is a 1 × 3 row, which a flat (3,) vector imitates."""
+
+    def h(s):
+        return ekf_ref.range_bearing_h(s, L)[:1]
+
+    def H(s):
+        return ekf_ref.range_bearing_H(s, L)[:1]
+
+    return _JacobianCase(
+        f"the range-only Jacobian (1 × 3) at pose {np.round(x, 3).tolist()}, landmark {np.round(L, 3).tolist()}",
+        h,
+        x,
+        H,
+        (("a flat (3,) vector instead of a 1 × 3 row: np.allclose broadcasts it away", lambda s: H(s)[0]),),
     )
 
 
@@ -439,6 +458,7 @@ def jacobian_test_cases(rng: np.random.Generator) -> list[_JacobianCase]:
         cases.append(
             _range_bearing_case(x, x[:2] + rng.uniform(2.0, 8.0) * np.array([np.cos(ang), np.sin(ang)]))
         )
+    cases.append(_range_only_case(np.array([2.0, 1.0, 0.3]), np.array([5.0, 5.0])))
     cases.append(_unicycle_case(np.array([1.0, -2.0, 2.0]), np.array([0.7, 0.1])))
     x = np.array([*rng.uniform(-4, 4, 2), rng.uniform(-3, 3)])
     cases.append(_unicycle_case(x, np.array([rng.uniform(0.3, 1.5), rng.uniform(-0.5, 0.5)])))

@@ -228,15 +228,16 @@ def good_test(H_jac, h, x):
     assert np.allclose(J, J_num, rtol=1e-6, atol=1e-6)
 
 
-def allclose_only(H_jac, h, x):
-    assert np.allclose(H_jac(x), ekf_ref.fd_jacobian(h, x), atol=1e-7)
+def asserts_with_numpy_testing(H_jac, h, x):
+    # np.testing.assert_allclose also compares the shapes
+    np.testing.assert_allclose(H_jac(x), ekf_ref.fd_jacobian(h, x), rtol=1e-6, atol=1e-7)
 
 
 @pytest.mark.parametrize("seed", SEEDS)
-@pytest.mark.parametrize("answer", [good_test, allclose_only])
+@pytest.mark.parametrize("answer", [good_test, asserts_with_numpy_testing])
 def test_jacobian_test_passes_tests_that_can_fail(answer, seed, capsys):
     check_jacobian_test(answer, seed=seed)
-    assert "✓ test_jacobian passes 5 correct Jacobians and fails all" in capsys.readouterr().out
+    assert "✓ test_jacobian passes 6 correct Jacobians and fails all" in capsys.readouterr().out
 
 
 def test_jacobian_test_rejects_a_test_that_cannot_fail():
@@ -263,9 +264,8 @@ def test_jacobian_test_rejects_a_shape_only_test():
 def test_jacobian_test_rejects_a_test_blind_to_square_transposes():
     def either_way(H_jac, h, x):
         J, J_num = np.asarray(H_jac(x)), ekf_ref.fd_jacobian(h, x)
-        assert np.allclose(J, J_num, atol=1e-6) or (
-            J.shape == J_num.T.shape and np.allclose(J.T, J_num, atol=1e-6)
-        )
+        assert J.shape == J_num.shape
+        assert np.allclose(J, J_num, atol=1e-6) or np.allclose(J.T, J_num, atol=1e-6)
 
     fails(check_jacobian_test, either_way, "transposed (same 3 × 3 shape")
 
@@ -398,3 +398,10 @@ def test_kalman_gain_catches_S_built_in_the_callers_R():
         return P @ H.T @ np.linalg.inv(S)
 
     fails(check_kalman_gain, gain_aliasing_R, "changed its argument R in place")
+
+
+def test_jacobian_test_without_a_shape_check_is_caught():
+    def test_allclose_only(H_jac, h, x):
+        assert np.allclose(H_jac(x), ekf_ref.fd_jacobian(h, x), rtol=1e-6, atol=1e-6)
+
+    fails(check_jacobian_test, test_allclose_only, "np.allclose broadcasts it away")
