@@ -598,6 +598,7 @@ def check_q_scale(q_scale, *, name: str = "q_scale") -> None:
 # --- the Kalman gain (chapter 10's cheat sheet) ---------------------------------------------------------
 
 GAIN_ATOL = 1e-9
+_FLOAT64 = np.dtype(float)
 GAIN_RTOL = 1e-7
 
 
@@ -606,8 +607,8 @@ def _random_spd(rng, n, scale=1.0):
     return A @ A.T + 0.1 * scale**2 * np.eye(n)
 
 
-def _gain_hints(P, H, R, K) -> str:
-    """Name the usual slip if ``K`` matches it."""
+def _gain_hints(P, H, R, K, dtype=_FLOAT64) -> str:
+    """Name the usual slip if ``K`` matches it (``dtype``: of what the learner returned)."""
     S = H @ P @ H.T + R
     alts = [
         (P @ H.T @ np.linalg.inv(H @ P @ H.T), "R is missing from S = H P Hᵀ + R"),
@@ -616,9 +617,14 @@ def _gain_hints(P, H, R, K) -> str:
     ]
     if H.shape[0] == H.shape[1]:
         alts.append((np.linalg.inv(S) @ H @ P, "S⁻¹ is on the wrong side: K = P Hᵀ S⁻¹"))
+    right = P @ H.T @ np.linalg.inv(S)
     for alt, text in alts:
-        if alt.shape == K.shape and np.allclose(K, alt, atol=1e-8, rtol=1e-6):
+        if alt.shape != K.shape or np.allclose(alt, right, atol=GAIN_ATOL, rtol=GAIN_RTOL):
+            continue  # a slip that gives the right answer on this case cannot be what went wrong
+        if np.allclose(K, alt, atol=1e-8, rtol=1e-6):
             return f" — {text}"
+    if dtype != np.float64 and np.allclose(K, right, rtol=1e-5, atol=1e-7):
+        return f" — K is right only to single precision (it came back as {dtype}): compute in float64"
     return ""
 
 
@@ -668,11 +674,15 @@ def check_kalman_gain(candidate: Callable, *, seed: int | None = None, name: str
                 f"{name} on {what}: K has shape {(m, n)}, expected {(n, m)} (n × m): "
                 "np.linalg.solve(S, H @ P) is Kᵀ — add .T"
             )
+        dtype = getattr(out, "dtype", np.dtype(float))
         K = as_result(out, (n, m), name, "matrix")
         ref = P @ H.T @ np.linalg.inv(H @ P @ H.T + R)
         if not np.allclose(K, ref, atol=GAIN_ATOL, rtol=GAIN_RTOL):
             i, j = np.unravel_index(np.argmax(np.abs(K - ref)), K.shape)
+            got, want = fmt(K[i, j]), fmt(ref[i, j])
+            if got == want:  # equal to the digits shown: show enough to tell them apart
+                got, want = f"{K[i, j]:+.9f}", f"{ref[i, j]:+.9f}"
             raise CheckFailed(
-                f"{name} on {what}: K[{i}, {j}] = {fmt(K[i, j])}, expected {fmt(ref[i, j])}{_gain_hints(P, H, R, K)}"
+                f"{name} on {what}: K[{i}, {j}] = {got}, expected {want}{_gain_hints(P, H, R, K, dtype)}"
             )
     print(f"✓ {name} reproduces K = −0.8 of the bearing update and {len(cases) - 1} more gains (seed {seed})")
