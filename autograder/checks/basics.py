@@ -76,9 +76,18 @@ def _range_hint(seen) -> str:
 
 def _range_answer(candidate, name, x, y, label):
     shape = np.shape(ekf_ref.range_to(x, y))
+    x_in, y_in = np.copy(x) if np.ndim(x) else x, np.copy(y) if np.ndim(y) else y
     try:
-        out = call(candidate, x, y, name=name)
+        out = call(candidate, x_in, y_in, name=name)
+        for arg, given, kept in (("x", x_in, x), ("y", y_in, y)):
+            if np.ndim(kept) and not np.array_equal(given, kept):
+                raise CheckFailed(
+                    f"{name} changed its input {arg} in place on {label} (e.g. `{arg} **= 2`): the caller's "
+                    f"array is not yours to change. Compute into a new one, e.g. np.sqrt(x**2 + y**2)"
+                )
     except CheckFailed as exc:
+        if "in place" in str(exc):
+            raise
         if shape != ():
             raise CheckFailed(
                 f"{exc} — it has to work on whole numpy arrays too ({label}): use np.sqrt or np.hypot "

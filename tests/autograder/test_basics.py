@@ -155,3 +155,14 @@ def test_slope_column_not_divided_by_step_passes_the_unit_table_but_fails_uneven
 
 def test_slope_column_returning_a_scalar_is_a_shape_error():
     _fails(check_slope_column, lambda xs, y: 0.5, "shape (), expected (3,)")
+
+
+def test_range_to_names_an_input_changed_in_place():
+    def range_squares_in_place(x, y):
+        x = np.asarray(x, dtype=float)
+        if x.ndim:
+            x **= 2  # writes into the caller's array
+            return np.sqrt(x + np.asarray(y) ** 2)
+        return math.sqrt(x * x + y * y)
+
+    _fails(check_range_to, range_squares_in_place, "changed its input x in place")
