@@ -238,8 +238,21 @@ def check_ekf_update(candidate: Callable, *, seed: int | None = None, name: str 
         if not np.allclose(x_new, ref.x, atol=1e-6):
             hint = ""
             raw = ekf_ref.ekf_update(x, P, z, R, h, H_jac, residual=ekf_ref.subtract_residual)
+
+            def mod_residual(zz, zp):
+                y = np.subtract(zz, zp)
+                y[1] = np.mod(y[1], 2 * np.pi)
+                return y
+
+            mod = ekf_ref.ekf_update(x, P, z, R, h, H_jac, residual=mod_residual)
             if np.allclose(x_new, raw.x, atol=1e-6):
                 hint = " — the bearing innovation must be wrapped into (−π, π] (angle-wrap bug)"
+            elif np.allclose(x_new, mod.x, atol=1e-6):
+                y1 = float(np.mod(z[1] - h(x)[1], 2 * np.pi))
+                hint = (
+                    f" — the bearing innovation came out as {y1:+.3f} rad: np.mod wraps into [0, 2π), so a "
+                    "small negative surprise becomes almost 2π; wrap into (−π, π] (ekf_ref.wrap_angle)"
+                )
             raise CheckFailed(
                 f"{name} at {where}: x_new = {np.round(x_new, 4).tolist()}, expected {np.round(ref.x, 4).tolist()}{hint}"
             )

@@ -210,3 +210,17 @@ def fj_central(fun, x, eps=1e-5):
 def test_forward_jacobian_names_a_central_difference_with_enough_digits():
     msg = fails(check_forward_jacobian, fj_central, "central difference", "forward one")
     assert "is -0.600000, expected -0.599936" in msg, msg  # digits enough to tell them apart
+
+
+def update_mod_2pi(x, P, z, R, h, H_jac):
+    H = H_jac(x)
+    y = z - h(x)
+    y[1] = np.mod(y[1], 2 * np.pi)
+    S = H @ P @ H.T + R
+    K = np.linalg.solve(S, H @ P).T
+    A = np.eye(3) - K @ H
+    return x + K @ y, A @ P @ A.T + K @ R @ K.T
+
+
+def test_ekf_update_names_a_wrap_into_0_2pi():
+    fails(check_ekf_update, update_mod_2pi, "np.mod wraps into [0, 2π)")
