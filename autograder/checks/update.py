@@ -71,7 +71,7 @@ def check_forward_jacobian(
             hint = (
                 " — rows must be outputs and columns inputs"
                 if np.allclose(got, jac(x)[:, ::-1], atol=1e-2)
-                else ""
+                else _nudge_hint(fun, x, eps, got)
             )
             raise CheckFailed(
                 f"{name}: on a test function at x = {np.round(x, 3).tolist()} with ε = {eps:.1e}, entry [{i}, {j}] is "
@@ -93,6 +93,26 @@ def check_forward_jacobian(
     print(
         f"✓ {name} reproduces the lesson's −0.600 and matches 8 random functions and an integer x (seed {seed})"
     )
+
+
+def _nudge_hint(fun, x, eps, got) -> str:
+    """Name a difference loop that never undoes its nudges: column j then differences at
+    x + ε(e₀ + … + e_j), against f(x) or against the previous column's point."""
+    f0 = np.asarray(fun(x))
+    points = [x + eps * np.r_[np.ones(j + 1), np.zeros(x.size - j - 1)] for j in range(x.size)]
+    vs_start = np.column_stack([(np.asarray(fun(p)) - f0) / eps for p in points])
+    steps = [x, *points]
+    vs_previous = np.column_stack(
+        [(np.asarray(fun(b)) - np.asarray(fun(a))) / eps for a, b in zip(steps, steps[1:])]
+    )
+    if np.allclose(got, vs_start, rtol=1e-6, atol=1e-9) or np.allclose(
+        got, vs_previous, rtol=1e-6, atol=1e-9
+    ):
+        return (
+            " — each column must nudge one coordinate of the original x: yours keeps the earlier nudges "
+            "(undo the nudge, or nudge a fresh copy of x, before the next column)"
+        )
+    return ""
 
 
 def _scalar_reference(x, P, z, z_pred, H, R):

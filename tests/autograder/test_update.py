@@ -224,3 +224,17 @@ def update_mod_2pi(x, P, z, R, h, H_jac):
 
 def test_ekf_update_names_a_wrap_into_0_2pi():
     fails(check_ekf_update, update_mod_2pi, "np.mod wraps into [0, 2π)")
+
+
+def fj_no_restore(fun, x, eps=1e-5):
+    x = np.array(x, dtype=float)
+    f0 = fun(x)
+    cols = []
+    for j in range(x.size):
+        x[j] += eps  # never undone: the next column starts from a nudged x
+        cols.append((fun(x) - f0) / eps)
+    return np.column_stack(cols)
+
+
+def test_forward_jacobian_names_nudges_that_are_never_undone():
+    fails(check_forward_jacobian, fj_no_restore, "keeps the earlier nudges")
