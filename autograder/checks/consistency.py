@@ -391,15 +391,15 @@ def likely_cause(batch, xs, Ps) -> str | None:
     return None
 
 
-def discarded_sightings(batch, xs, Ps) -> str | None:
+def discarded_sightings(batch, xs, Ps, ref) -> str | None:
     """Whether the estimates are those of a filter that applies one sighting per tick and drops
     the others. Such a filter can still be consistent (it only knows less), so the verdict alone
-    does not catch it; one replayed tick from the learner's own estimates does."""
+    does not catch it; one replayed tick from the learner's own estimates does. ``ref``: where the
+    estimates match the reference tick, ``_tick_matches(replay(batch, xs, Ps), xs, Ps)``."""
     several = batch.visible.sum(-1) >= 2  # (N, T): the ticks where dropping sightings shows
     if not several.any():
         return None
     with quiet():
-        ref = _tick_matches(replay(batch, xs, Ps), xs, Ps)
         for text, which in ((DISCARD_LAST, "last"), (DISCARD_FIRST, "first")):
             m = _tick_matches(replay(batch, xs, Ps, only_sighting=which), xs, Ps)
             if np.mean((m & ~ref)[several]) >= DISCARD_SHARE:
@@ -413,10 +413,11 @@ STORED_PRIOR = (
 )
 
 
-def stored_priors(batch, xs, Ps) -> bool:
+def stored_priors(batch, xs, Ps, ref) -> bool:
     """Whether ``xs[k + 1]`` is the prediction (with ``u[k]``) from ``xs[k]`` updated with the
     sightings of tick k − 1: a loop that stores its estimate between the predict and the updates.
-    Those priors are consistent with the covariances stored beside them, so the verdict passes them."""
+    Those priors are consistent with the covariances stored beside them, so the verdict passes them.
+    ``ref`` as in :func:`discarded_sightings`."""
     N, T1 = xs.shape[:2]
     T, L = T1 - 1, batch.landmarks.shape[0]
     shifted = np.zeros_like(batch.visible[:, :1])
@@ -440,7 +441,6 @@ def stored_priors(batch, xs, Ps) -> bool:
             x, P, u, batch.Q, ekf_ref.unicycle_f, ekf_ref.unicycle_F, validate=False
         )
         m = _tick_matches(Tick(pred.x.reshape(N, T, 3), pred.P.reshape(N, T, 3, 3), None), xs, Ps)
-        ref = _tick_matches(replay(batch, xs, Ps), xs, Ps)
     telling = vis_prev.any(-1)  # ticks after a tick with a sighting: there the two orders differ
     return bool(np.mean((m & ~ref)[telling]) >= DISCARD_SHARE)
 
@@ -694,13 +694,15 @@ def _judge(batch, xs, Ps, name, seed, show, title):
             cause = likely_cause(batch, xs, Ps)
             where = first_departure(batch, xs, Ps)
         raise CheckFailed(_message(a, name, seed, cause, where, None if finite else _first_nonfinite(xs, Ps)))
-    if stored_priors(batch, xs, Ps):
+    with quiet():  # one reference replay for both tests below
+        ref = _tick_matches(replay(batch, xs, Ps), xs, Ps)
+    if stored_priors(batch, xs, Ps, ref):
         raise CheckFailed(
             f"{name} is consistent but returns the wrong estimates over {a.n_runs} simulated loops (seed "
             f"{seed}): {STORED_PRIOR}.\n  position error: RMS {a.rms:.3g} m; the reference EKF's "
             f"posteriors: {a.ref_rms:.3g} m."
         )
-    dropped = discarded_sightings(batch, xs, Ps)
+    dropped = discarded_sightings(batch, xs, Ps, ref)
     if dropped:
         raise CheckFailed(
             f"{name} is consistent but wastes sightings over {a.n_runs} simulated loops (seed {seed}): "
