@@ -530,7 +530,7 @@ def check_ekf_step(
             raise CheckFailed(
                 f"{name} on {c.label}: P_new is not symmetric — use the Joseph form or symmetrize"
             )
-    _check_step_uses_its_models(candidate, name, seed, with_innovation)
+    _check_step_uses_its_models(candidate, name, seed)
     print(
         f"✓ {name} matches the reference step on {len(cases) + 1} cases, incl. bearings near ±180° after "
         f"the move, a tick without a sighting and a model that is not the unicycle (seed {seed})"
@@ -549,7 +549,7 @@ def _generic_measurement():
     return h, H_jac
 
 
-def _check_step_uses_its_models(candidate, name, seed, with_innovation) -> None:
+def _check_step_uses_its_models(candidate, name, seed) -> None:
     """One step with a motion and a measurement model that are not the lesson's: a step that calls
     unicycle_f or range_bearing_h itself instead of the functions it is given fails here."""
     rng = np.random.default_rng(seed + 7919)
