@@ -15,7 +15,7 @@ import numpy as np
 
 import ekf_ref
 
-from .common import VISIBLE_SEED, CheckFailed, as_result, call
+from .common import VISIBLE_SEED, CheckFailed, as_result, call, call_on_copies
 from .common import grading_seed as grading_seed  # hidden cells call _fresh.grading_seed()
 
 #: The lesson's table: the robot on the line y = 3, the beacon at the origin.
@@ -76,15 +76,13 @@ def _range_hint(seen) -> str:
 
 def _range_answer(candidate, name, x, y, label):
     shape = np.shape(ekf_ref.range_to(x, y))
-    x_in, y_in = np.copy(x) if np.ndim(x) else x, np.copy(y) if np.ndim(y) else y
     try:
-        out = call(candidate, x_in, y_in, name=name)
-        for arg, given, kept in (("x", x_in, x), ("y", y_in, y)):
-            if np.ndim(kept) and not np.array_equal(given, kept):
-                raise CheckFailed(
-                    f"{name} changed its input {arg} in place on {label} (e.g. `{arg} **= 2`): the caller's "
-                    f"array is not yours to change. Compute into a new one, e.g. np.sqrt(x**2 + y**2)"
-                )
+        out, changed = call_on_copies(candidate, {"x": x, "y": y}, name=name)
+        if changed:
+            raise CheckFailed(
+                f"{name} changed its input {changed[0]} in place on {label} (e.g. `{changed[0]} **= 2`): the "
+                "caller's array is not yours to change. Compute into a new one, e.g. np.sqrt(x**2 + y**2)"
+            )
     except CheckFailed as exc:
         if "in place" in str(exc):
             raise

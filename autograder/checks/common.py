@@ -82,6 +82,16 @@ def call(fn, *args, name: str | None = None):
     return result
 
 
+def call_on_copies(fn, args: dict, *, name: str | None = None) -> tuple[object, list[str]]:
+    """:func:`call` with ``args`` (name: value, in the order of the parameters), every numpy array
+    among them replaced by a copy in its own dtype. Returns the result and the names of the arrays
+    the function changed in place, in parameter order: the caller's inputs are not its to change."""
+    copies = {k: np.array(v) if isinstance(v, np.ndarray) else v for k, v in args.items()}
+    out = call(fn, *copies.values(), name=name)
+    changed = [k for k, v in args.items() if isinstance(v, np.ndarray) and not np.array_equal(copies[k], v)]
+    return out, changed
+
+
 def _args_text(args) -> str:
     def short(a):
         if isinstance(a, np.ndarray):

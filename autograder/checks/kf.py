@@ -19,7 +19,7 @@ import numpy as np
 
 import ekf_ref
 
-from .common import VISIBLE_SEED, CheckFailed, as_result, call
+from .common import VISIBLE_SEED, CheckFailed, as_result, call, call_on_copies
 from .common import grading_seed as grading_seed  # hidden cells call _fresh.grading_seed()
 
 #: Entries pass if |yours - expected| <= ATOL + RTOL·|expected|. Right formulas agree to ~1e-15;
@@ -135,10 +135,10 @@ def _symmetric(P) -> bool:
 
 def _call_unchanged(candidate, name, args, arg_names):
     """Call the learner's function on copies and complain if it wrote into one of its inputs."""
-    copies = [np.array(a) for a in args]  # the caller's dtype: an integer case stays integer
-    kept = [c.copy() for c in copies]
-    try:
-        out = call(candidate, *copies, name=name)
+    try:  # copies in the caller's dtype: an integer case stays integer
+        out, changed = call_on_copies(
+            candidate, dict(zip(arg_names, map(np.asarray, args), strict=True)), name=name
+        )
     except CheckFailed as exc:
         msg = str(exc)
         shapes = [tuple(map(int, m.split(","))) for m in re.findall(r"\((\d+,\d+)\)", msg.replace(" ", ""))]
@@ -162,12 +162,12 @@ def _call_unchanged(candidate, name, args, arg_names):
                 "np.linalg.solve(S, H @ P) is Kᵀ, so add .T)"
             )
         raise CheckFailed(msg) from None
-    for arg_name, c, k in zip(arg_names, copies, kept, strict=True):
-        if not np.array_equal(c, k):
-            raise CheckFailed(
-                f"{name} changed its argument {arg_name} in place (e.g. `{arg_name} += ...` or "
-                f"`{arg_name}[...] = ...`): compute new arrays and return them, leave the inputs alone"
-            )
+    if changed:
+        arg_name = changed[0]
+        raise CheckFailed(
+            f"{name} changed its argument {arg_name} in place (e.g. `{arg_name} += ...` or "
+            f"`{arg_name}[...] = ...`): compute new arrays and return them, leave the inputs alone"
+        )
     return out
 
 

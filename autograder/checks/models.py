@@ -17,7 +17,7 @@ import numpy as np
 
 import ekf_ref
 
-from .common import VISIBLE_SEED, CheckFailed, as_result, call
+from .common import VISIBLE_SEED, CheckFailed, as_result, call_on_copies
 from .common import grading_seed as grading_seed  # hidden cells call _fresh.grading_seed()
 
 #: Positions and ranges must agree to this (metres); angles to ANGLE_TOL (radians) after wrapping
@@ -53,15 +53,14 @@ def _pose_text(x) -> str:
 
 def _call_keeping(candidate, name, args, arg_names):
     """Call on copies; a function that writes into its inputs would corrupt the filter's state."""
-    copies = [np.array(a, dtype=float) for a in args]
-    kept = [c.copy() for c in copies]
-    out = call(candidate, *copies, name=name)
-    for arg_name, c, k in zip(arg_names, copies, kept, strict=True):
-        if not np.array_equal(c, k):
-            raise CheckFailed(
-                f"{name} changed its argument {arg_name} in place (e.g. `{arg_name}[0] += ...`): build a new "
-                "array and return it — the filter still needs the old one"
-            )
+    floats = {k: np.asarray(a, dtype=float) for k, a in zip(arg_names, args, strict=True)}
+    out, changed = call_on_copies(candidate, floats, name=name)
+    if changed:
+        arg_name = changed[0]
+        raise CheckFailed(
+            f"{name} changed its argument {arg_name} in place (e.g. `{arg_name}[0] += ...`): build a new "
+            "array and return it — the filter still needs the old one"
+        )
     return out
 
 

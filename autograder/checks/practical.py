@@ -26,6 +26,7 @@ from .common import (
     NisSummary,
     as_result,
     call,
+    call_on_copies,
     fmt,
     grading_seed,  # noqa: F401 - hidden test cells call _fresh.grading_seed()
     nis_summary,
@@ -652,9 +653,8 @@ def check_kalman_gain(candidate: Callable, *, seed: int | None = None, name: str
         )
     for what, P, H, R in cases:
         n, m = P.shape[0], H.shape[0]
-        given = {"P": P.copy(), "H": H.copy(), "R": R.copy()}
         try:
-            out = call(candidate, *given.values(), name=name)
+            out, changed = call_on_copies(candidate, {"P": P, "H": H, "R": R}, name=name)
         except CheckFailed as exc:
             if "broadcast" not in str(exc):
                 raise
@@ -662,13 +662,12 @@ def check_kalman_gain(candidate: Callable, *, seed: int | None = None, name: str
                 f"{exc} (on {what}) — `/ S` divides entry by entry, which only works when S is 1 × 1; "
                 "K = P Hᵀ S⁻¹ needs the matrix inverse: np.linalg.solve(S, H @ P).T"
             ) from None
-        for arg, value in given.items():
-            if not np.array_equal(value, {"P": P, "H": H, "R": R}[arg]):
-                raise CheckFailed(
-                    f"{name} changed its argument {arg} in place (on {what}), e.g. `S = R` then `S += ...`, "
-                    f"which writes into the caller's {arg}: the next call would get a different gain. "
-                    "Build S = H @ P @ H.T + R as a new array"
-                )
+        if changed:
+            raise CheckFailed(
+                f"{name} changed its argument {changed[0]} in place (on {what}), e.g. `S = R` then `S += ...`, "
+                f"which writes into the caller's {changed[0]}: the next call would get a different gain. "
+                "Build S = H @ P @ H.T + R as a new array"
+            )
         if np.shape(out) == (m, n) and m != n:
             raise CheckFailed(
                 f"{name} on {what}: K has shape {(m, n)}, expected {(n, m)} (n × m): "

@@ -18,7 +18,7 @@ import numpy as np
 
 import ekf_ref
 
-from .common import VISIBLE_SEED, CheckFailed, as_result, call
+from .common import VISIBLE_SEED, CheckFailed, as_result, call, call_on_copies
 from .common import grading_seed as grading_seed  # hidden cells call _fresh.grading_seed()
 from .jacobian import random_measurement_points
 
@@ -246,12 +246,13 @@ def _unpack_pair(out, name: str, what: str):
     return out[0], out[1]
 
 
-def _check_unchanged(name, c: Case, x_in, P_in):
-    if not np.array_equal(x_in, c.x):
+def _check_unchanged(name, c: Case, changed):
+    """Report x or P changed in place (``changed`` from :func:`call_on_copies`)."""
+    if "x" in changed:
         raise CheckFailed(
             f"{name} changed its input x in place (on {c.label}): work on a copy, or build a new array"
         )
-    if not np.array_equal(P_in, c.P):
+    if "P" in changed:
         raise CheckFailed(
             f"{name} changed its input P in place (on {c.label}), e.g. with `P += Q`: "
             "write `P_pred = F @ P @ F.T + Q` so that the caller's P is left alone"
@@ -265,9 +266,9 @@ def check_ekf_predict(candidate: Callable, *, seed: int | None = None, name: str
     got, deferred = [], None
     for c in cases:
         n = c.x.shape[0]
-        x_in, P_in = c.x.copy(), c.P.copy()
+        args = {"x": c.x, "P": c.P, "u": c.u, "Q": c.Q, "f": c.model.f, "F_jac": c.model.F_jac}
         try:
-            out = call(candidate, x_in, P_in, c.u.copy(), c.Q.copy(), c.model.f, c.model.F_jac, name=name)
+            out, changed = call_on_copies(candidate, args, name=name)
             x_out, P_out = _unpack_pair(out, name, "(x_pred, P_pred)")
             if np.shape(x_out) == (n, n) and np.shape(P_out) == (n,):
                 raise CheckFailed(
@@ -285,7 +286,7 @@ def check_ekf_predict(candidate: Callable, *, seed: int | None = None, name: str
             # unicycle cases, if anything, since that diagnosis is more useful.
             deferred = exc
             break
-        _check_unchanged(name, c, x_in, P_in)
+        _check_unchanged(name, c, changed)
         got.append((x_out, P_out))
     cases = cases[: len(got)]
 
@@ -455,16 +456,12 @@ def check_ekf_step(
     got = []
     for c in cases:
         h, H_jac = _h(c.landmark), _H(c.landmark)
-        x_in, P_in = c.x.copy(), c.P.copy()
-        z_in = None if c.z is None else c.z.copy()
-        others = {"u": c.u.copy(), "Q": c.Q.copy(), "R": c.R.copy()}
-        out = call(candidate, x_in, P_in, others["u"], z_in, others["Q"], others["R"], f, h, F_jac, H_jac, name=name)  # fmt: skip
-        changed = [k for k, v in others.items() if not np.array_equal(v, getattr(c, k))]
-        if z_in is not None and not np.array_equal(z_in, c.z):
-            changed.insert(0, "z")
-        if changed:
+        args = {"x": c.x, "P": c.P, "u": c.u, "z": c.z, "Q": c.Q, "R": c.R}
+        out, changed = call_on_copies(candidate, {**args, "f": f, "h": h, "F_jac": F_jac, "H_jac": H_jac}, name=name)  # fmt: skip
+        early = [k for k in ("z", "u", "Q", "R") if k in changed]  # x and P are reported below
+        if early:
             raise CheckFailed(
-                f"{name} changed its argument {changed[0]} in place (on {c.label}), e.g. `y = z` then "
+                f"{name} changed its argument {early[0]} in place (on {c.label}), e.g. `y = z` then "
                 "`y -= ...` writes into the caller's z: in a loop that corrupts the measurements. "
                 "Compute y = z − h(x⁻) as a new array (and S = H P Hᵀ + R without `+=` on R)"
             )
@@ -482,7 +479,7 @@ def check_ekf_step(
             S = as_result(out[3], (2, 2), f"{name} (S) on {c.label}", "matrix")
         elif with_innovation and (out[2] is not None or out[3] is not None):
             raise CheckFailed(f"{name} with z = None (no sighting) must return y = None and S = None")
-        if not (np.array_equal(x_in, c.x) and np.array_equal(P_in, c.P)):
+        if "x" in changed or "P" in changed:
             raise CheckFailed(
                 f"{name} changed its input x or P in place (on {c.label}): build new arrays instead"
             )

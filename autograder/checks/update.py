@@ -9,7 +9,7 @@ import numpy as np
 
 import ekf_ref
 
-from .common import VISIBLE_SEED, CheckFailed, as_result, call, fmt
+from .common import VISIBLE_SEED, CheckFailed, as_result, call, call_on_copies, fmt
 from .jacobian import LESSON_LANDMARK, LESSON_POSE, random_measurement_points
 
 #: Forward differences with step ε are off the true slope by about ε·|f''|/2; the test functions
@@ -233,16 +233,15 @@ def check_ekf_update(candidate: Callable, *, seed: int | None = None, name: str 
         def H_jac(s, lm=lm):
             return ekf_ref.range_bearing_H(s, lm)
 
-        given = {"x": x.copy(), "P": P.copy(), "z": z.copy(), "R": R.copy()}
-        out = call(candidate, *given.values(), h, H_jac, name=name)
-        for arg, value in given.items():
-            original = {"x": x, "P": P, "z": z, "R": R}[arg]
-            if not np.array_equal(value, original):
-                raise CheckFailed(
-                    f"{name} changed its argument {arg} in place (e.g. `{arg} += ...` or `{arg} -= ...`): "
-                    f"the caller's {arg} is the prior and must stay as it was; build new arrays "
-                    f"(`x_new = x + K @ y`) and return them"
-                )
+        args = {"x": x, "P": P, "z": z, "R": R, "h": h, "H_jac": H_jac}
+        out, changed = call_on_copies(candidate, args, name=name)
+        if changed:
+            arg = changed[0]
+            raise CheckFailed(
+                f"{name} changed its argument {arg} in place (e.g. `{arg} += ...` or `{arg} -= ...`): "
+                f"the caller's {arg} is the prior and must stay as it was; build new arrays "
+                f"(`x_new = x + K @ y`) and return them"
+            )
         if not isinstance(out, (tuple, list)) or len(out) < 2:
             raise CheckFailed(f"{name} must return (x_new, P_new), got {type(out).__name__}")
         x_new = as_result(out[0], (3,), f"{name} (x_new)", "vector")
