@@ -361,22 +361,23 @@ def _ekf_step_3_2(x, P, u, z, Q, R, f, h, F_jac, H_jac, residual, validate) -> U
     if validate:
         F, Fs = _model_floats("F_jac", F, (3, 3))
         x_pred, xs = _model_floats("f", x_pred, (3,))
-        if small_floats(z, 2) is None:
+        zs = small_floats(z, 2)
+        if zs is None:
             as_vector("z", z)  # raises: z holds inf or nan
         R = as_covariance("R", R, 2, remember=True)
     else:
         Fs, xs = _trusted_floats(F, (3, 3)), _trusted_floats(x_pred, (3,))
+        zs = z.tolist() if residual is range_bearing_residual else None
     z_pred = h(x_pred)
     H = H_jac(x_pred)
     if validate:
-        z_pred = _check_model_output("h", z_pred, (2,))
+        z_pred, ps = _model_floats("h", z_pred, (2,))
         H, Hs = _model_floats("H_jac", H, (2, 3))
     else:
         Hs = _trusted_floats(H, (2, 3))
-    zs = small_floats(z_pred, 2) if residual is range_bearing_residual else None
-    if zs is not None:  # the default residual, on floats (z is a float64 (2,) array here)
-        z0, z1 = z.tolist()
-        y, ys = None, [z0 - zs[0], wrap_float(z1 - zs[1])]
+        ps = small_floats(z_pred, 2) if residual is range_bearing_residual else None
+    if ps is not None and zs is not None and residual is range_bearing_residual:  # the default, on floats
+        y, ys = None, [zs[0] - ps[0], wrap_float(zs[1] - ps[1])]
     else:
         y = residual(z, z_pred)
         ys = small_floats(y, 2)
