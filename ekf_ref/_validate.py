@@ -110,6 +110,26 @@ def small_floats(value, n: int) -> list | None:
     return None
 
 
+def pair_floats(a, n: int, b, m: int) -> tuple | None:
+    """:func:`small_floats` of ``a`` (n,) and of ``b`` (m,) at once, as ``(a_floats, b_floats)``.
+
+    The one-pose models take a pose and a control or a landmark; one call instead of two is a
+    measurable part of a model that costs a few microseconds.
+    """
+    if (
+        type(a) is np.ndarray
+        and type(b) is np.ndarray
+        and a.dtype == _FLOAT
+        and b.dtype == _FLOAT
+        and a.shape == (n,)
+        and b.shape == (m,)
+    ):
+        fa, fb = a.tolist(), b.tolist()
+        if math.isfinite(sum(fa) + sum(fb)):  # see _all_finite
+            return fa, fb
+    return None
+
+
 def as_vector(name: str, value, n: int | None = None, *, batch: bool = False) -> np.ndarray:
     """A finite 1-D float vector of length ``n`` (or a stack of them with ``batch=True``)."""
     return as_array(name, value, (n,), batch=batch)
@@ -120,8 +140,8 @@ def as_matrix(name: str, value, rows: int | None, cols: int | None, *, batch: bo
     return as_array(name, value, (rows, cols), batch=batch)
 
 
-#: Contents (shape, bytes) of covariances that passed as_covariance(..., remember=True).
-_checked: set = set()
+#: Covariances that passed as_covariance(..., remember=True): (shape, bytes) -> entries as floats.
+_checked: dict = {}
 
 
 def as_covariance(
@@ -145,8 +165,22 @@ def as_covariance(
     if key is not None:
         if len(_checked) >= CHECKED_CACHE_SIZE:
             _checked.clear()  # many different matrices: a caller varying them, not a filter loop
-        _checked.add(key)
+        _checked[key] = arr.ravel().tolist()
     return arr
+
+
+def noise_floats(name: str, value: np.ndarray, n: int) -> list:
+    """The entries, row by row, of an (n, n) float64 noise covariance, checked as by
+    ``as_covariance(name, value, n, remember=True)``: the first time its contents are seen only.
+
+    For the EKF's float kernel, which needs Q and R as floats every step; callers have checked
+    that ``value`` is a float64 ndarray of shape (n, n).
+    """
+    floats = _checked.get((value.shape, value.tobytes()))
+    if floats is None:
+        as_covariance(name, value, n, remember=True)  # raises, naming it, or remembers it
+        floats = value.ravel().tolist()
+    return floats
 
 
 def _asymmetry_error(name: str, asym: float) -> ValueError:
@@ -189,8 +223,11 @@ def _check_small_covariance(name: str, arr: np.ndarray, f: list | None = None) -
     n = arr.shape[0]
     if f is None:
         f = arr.ravel().tolist()  # entry (i, j) is f[i * n + j]
-    scale = max(max(map(abs, f)), 1e-300)
-    asym = max([abs(f[i] - f[j]) for i, j in _mirror_pairs(n)], default=0.0)
+    scale = max(max(f), -min(f), 1e-300)  # the largest |entry|
+    if n == 3:  # the EKF's P, every step: the pairs written out
+        asym = max(abs(f[1] - f[3]), abs(f[2] - f[6]), abs(f[5] - f[7]))
+    else:
+        asym = max([abs(f[i] - f[j]) for i, j in _mirror_pairs(n)], default=0.0)
     if asym > SYMMETRY_RTOL * scale:
         raise _asymmetry_error(name, asym)
     if not _cholesky_succeeds(f, n, PSD_RTOL * scale):

@@ -17,13 +17,13 @@ import numpy as np
 from ._small import step_3_2
 from ._validate import (
     _check_small_covariance,
-    _is_float_array,
     as_array,
     as_covariance,
     as_matrix,
     as_vector,
     identity,
     is_clean,
+    noise_floats,
     small_floats,
 )
 from .angles import wrap_angle, wrap_float
@@ -352,38 +352,39 @@ def _ekf_step_3_2(x, P, u, z, Q, R, f, h, F_jac, H_jac, residual, validate) -> U
     """
     p = P.ravel().tolist()
     if validate:
-        if small_floats(x, 3) is None or not math.isfinite(sum(p)):
+        if not math.isfinite(sum(x.tolist()) + sum(p)):  # inf or nan somewhere (or a huge sum)
             _check_gaussian(x, P)  # raises, naming the argument and the value
         _check_small_covariance("P", P, p)
-        Q = as_covariance("Q", Q, 3, remember=True)
+        qs = noise_floats("Q", Q, 3)
+    else:
+        qs = Q.ravel().tolist()
     F = F_jac(x, u)
     x_pred = f(x, u)
+    zs = z.tolist()
     if validate:
         F, Fs = _model_floats("F_jac", F, (3, 3))
         x_pred, xs = _model_floats("f", x_pred, (3,))
-        zs = small_floats(z, 2)
-        if zs is None:
+        if not math.isfinite(sum(zs)):
             as_vector("z", z)  # raises: z holds inf or nan
-        R = as_covariance("R", R, 2, remember=True)
+        rs = noise_floats("R", R, 2)
     else:
         Fs, xs = _trusted_floats(F, (3, 3)), _trusted_floats(x_pred, (3,))
-        zs = z.tolist() if residual is range_bearing_residual else None
+        rs = R.ravel().tolist()
     z_pred = h(x_pred)
     H = H_jac(x_pred)
     if validate:
         z_pred, ps = _model_floats("h", z_pred, (2,))
         H, Hs = _model_floats("H_jac", H, (2, 3))
     else:
-        Hs = _trusted_floats(H, (2, 3))
-        ps = small_floats(z_pred, 2) if residual is range_bearing_residual else None
-    if ps is not None and zs is not None and residual is range_bearing_residual:  # the default, on floats
+        ps, Hs = _trusted_floats(z_pred, (2,)), _trusted_floats(H, (2, 3))
+    if ps is not None and residual is range_bearing_residual:  # the default, on floats
         y, ys = None, [zs[0] - ps[0], wrap_float(zs[1] - ps[1])]
     else:
         y = residual(z, z_pred)
         ys = small_floats(y, 2)
     if ys is not None and Fs is not None and xs is not None and Hs is not None:
         try:
-            out = step_3_2(p, Q.ravel().tolist(), Fs, Hs, R.ravel().tolist(), xs, ys)
+            out = step_3_2(p, qs, Fs, Hs, rs, xs, ys)
         except ZeroDivisionError:
             pass  # singular S: numpy's inf and nan below, with its warning
         else:
@@ -399,7 +400,7 @@ def _ekf_step_3_2(x, P, u, z, Q, R, f, h, F_jac, H_jac, residual, validate) -> U
 
 def _model_floats(name, value, shape):
     """:func:`_check_model_output`, also returning the entries as floats, row by row."""
-    if _is_float_array(value, shape):
+    if type(value) is _ND and value.dtype == _F64 and value.shape == shape:
         floats = value.ravel().tolist()
         if math.isfinite(sum(floats)):  # inf or nan in any entry makes the sum non-finite
             return value, floats
@@ -409,7 +410,9 @@ def _model_floats(name, value, shape):
 
 def _trusted_floats(value, shape):
     """The entries of an unchecked float64 array of ``shape`` as floats; None for anything else."""
-    return value.ravel().tolist() if _is_float_array(value, shape) else None
+    if type(value) is _ND and value.dtype == _F64 and value.shape == shape:
+        return value.ravel().tolist()
+    return None
 
 
 # --- batched (leading axis = Monte Carlo run) ------------------------------------------------------

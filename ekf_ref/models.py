@@ -15,11 +15,14 @@ import math
 
 import numpy as np
 
-from ._validate import as_array, as_vector, identity, small_floats
+from ._validate import as_array, as_vector, pair_floats
 from .angles import wrap_angle, wrap_float
 
 #: Ranges shorter than this (metres) make the bearing undefined.
 MIN_RANGE = 1e-9
+# Templates the one-pose models copy and fill in; never handed out themselves.
+_EYE3 = np.eye(3)
+_H_ZEROS = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
 
 
 def _stack(name: str, value, n: int) -> np.ndarray:
@@ -52,11 +55,9 @@ def unicycle_f(x, u):
     x: (3,) or (N, 3) pose [x, y, θ]; u: (2,) or (N, 2) control [v, ω]. Returns the same shape as x,
     with the heading wrapped into (-π, π].
     """
-    xs = small_floats(x, 3)
-    us = small_floats(u, 2) if xs is not None else None
-    if us is not None:
-        px, py, th = xs
-        v, w = us
+    one = pair_floats(x, 3, u, 2)
+    if one is not None:
+        (px, py, th), (v, w) = one
         return np.array([px + v * math.cos(th), py + v * math.sin(th), wrap_float(th + w)])
     x = _stack("x", x, 3)
     u = _stack("u", u, 2)
@@ -75,11 +76,10 @@ def unicycle_F(x, u):
     x: (3,) or (N, 3); u: (2,) or (N, 2). Returns (3, 3) or (N, 3, 3): the identity plus the two
     heading terms ∂x'/∂θ = -v sin θ and ∂y'/∂θ = v cos θ.
     """
-    xs = small_floats(x, 3)
-    us = small_floats(u, 2) if xs is not None else None
-    if us is not None:
-        th, v = xs[2], us[0]
-        F = identity(3).copy()
+    one = pair_floats(x, 3, u, 2)
+    if one is not None:
+        th, v = one[0][2], one[1][0]
+        F = _EYE3.copy()
         F[0, 2] = -v * math.sin(th)
         F[1, 2] = v * math.cos(th)
         return F
@@ -99,10 +99,10 @@ def unicycle_F(x, u):
 
 def _one_pose_offsets(x, landmark):
     """``(dx, dy, r², θ)`` as floats for one clean pose; None sends the caller down :func:`_offsets`."""
-    xs = small_floats(x, 3)
-    lm = small_floats(landmark, 2) if xs is not None else None
-    if lm is None:
+    one = pair_floats(x, 3, landmark, 2)
+    if one is None:
         return None
+    xs, lm = one
     dx, dy = lm[0] - xs[0], lm[1] - xs[1]
     r2 = dx * dx + dy * dy
     if r2 < MIN_RANGE**2:
@@ -153,7 +153,9 @@ def range_bearing_H(x, landmark):
     if one is not None:
         dx, dy, r2, _ = one
         r = math.sqrt(r2)
-        return np.array([[-dx / r, -dy / r, 0.0], [dy / r2, -dx / r2, -1.0]])
+        H = _H_ZEROS.copy()  # a copy and four entries: about half the time of np.array([[...], [...]])
+        H[0, 0], H[0, 1], H[1, 0], H[1, 1] = -dx / r, -dy / r, dy / r2, -dx / r2
+        return H
     x, dx, dy, r2 = _offsets(x, landmark)
     r = np.sqrt(r2)
     H = np.zeros(x.shape[:-1] + (2, 3))

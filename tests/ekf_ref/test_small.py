@@ -201,3 +201,21 @@ def test_unvalidated_step_with_a_nested_list_jacobian_still_works():
     F = p["F_jac"](None, None)
     step, up = _both(_bad(p, "F_jac", lambda x, u: F.tolist()), validate=False)
     np.testing.assert_allclose(step.P, up.P, rtol=1e-12)
+
+
+@pytest.mark.parametrize("name", ["Q", "R"])
+def test_a_noise_covariance_changed_in_place_between_steps_is_read_and_checked_again(name):
+    # The kernel remembers checked Q and R by their contents: a change must show in the numbers
+    # (no stale entries) and in the checks.
+    p = _problem(np.random.default_rng(8))
+    C = p[name]
+    _both(p)
+    C *= 4.0  # still a covariance, a different one
+    step, up = _both(p)
+    for a, b in zip(step, up, strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-10, atol=1e-13)
+    unchanged = _both(_bad(p, name, C / 4.0))[0]
+    assert not np.allclose(step.P, unchanged.P)
+    C[0, 0] = -1.0
+    with pytest.raises(ValueError, match=f"^{name}: covariance is not positive semi-definite"):
+        _both_step(p)
