@@ -71,8 +71,13 @@ _REGISTRY_DEFAULTS = {
 }
 
 
+_REGISTRY_NAMES = frozenset(_REGISTRY_DEFAULTS)
+
+
 def _registry() -> types.ModuleType:
     reg = sys.modules.get(REGISTRY)
+    if reg is not None and _REGISTRY_NAMES <= vars(reg).keys():  # after every learner call: one test
+        return reg
     if reg is None:
         reg = types.ModuleType(REGISTRY, "snapshot of the grading machinery, taken before learner code ran")
         sys.modules[REGISTRY] = reg

@@ -111,13 +111,16 @@ def as_result(value, shape: tuple, name: str, what: str = "array") -> np.ndarray
         raise CheckFailed(
             f"{name} returned a {type(value).__name__}, expected a numpy {what} of shape {shape}"
         )
-    try:
-        with quiet():
-            arr = np.asarray(value, dtype=float)
-    except (TypeError, ValueError):
-        raise CheckFailed(
-            f"{name} returned {type(value).__name__}, which is not a numeric {what} of shape {shape}"
-        ) from None
+    if type(value) is np.ndarray and value.dtype == np.float64:
+        arr = value  # what np.asarray would return, and no code of the learner's can run
+    else:
+        try:
+            with quiet():  # a list of numpy scalars, an object array: conversion can warn
+                arr = np.asarray(value, dtype=float)
+        except (TypeError, ValueError):
+            raise CheckFailed(
+                f"{name} returned {type(value).__name__}, which is not a numeric {what} of shape {shape}"
+            ) from None
     if arr.shape != shape:
         hint = ""
         if arr.shape == shape[::-1] and len(shape) == 2:
@@ -125,7 +128,7 @@ def as_result(value, shape: tuple, name: str, what: str = "array") -> np.ndarray
         elif arr.size == int(np.prod(shape)):
             hint = f" — same number of entries: reshape to {shape}"
         raise CheckFailed(f"{name} returned shape {arr.shape}, expected {shape}{hint}")
-    if not np.all(np.isfinite(arr)):
+    if not np.isfinite(arr).all():
         kind = "NaN" if np.any(np.isnan(arr)) else "inf"
         raise CheckFailed(
             f"{name} returned {kind} in {np.array2string(arr, precision=3)}: a division by zero?"
