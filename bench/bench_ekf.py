@@ -2,7 +2,7 @@
 
 Run by hand (not part of the test suite; filterpy is the ``bench`` extra)::
 
-    python bench/bench_ekf.py            # about half a minute
+    python bench/bench_ekf.py            # about ten seconds
     python bench/bench_ekf.py --quick    # fewer repeats, for a smoke run
     mkdir /tmp/before && git archive HEAD ekf_ref | tar -x -C /tmp/before
     python bench/bench_ekf.py --baseline /tmp/before   # also times the committed version
@@ -235,6 +235,21 @@ def bench_batch(libs: dict, repeats: int) -> dict:
     return {name: seconds * 1e3 for name, seconds in t.items()}
 
 
+def machine_yardstick(repeats: int) -> dict:
+    """numpy's per-call cost on this machine, in µs: the floor the batched step is built from.
+
+    Absolute times differ between machines by more than the targets' margins (one ``@`` on
+    (50, 3, 3) took 2.3 µs on one machine and 6 µs on another); these two let a reader compare.
+    """
+    rng = np.random.default_rng(0)
+    stack, vec = rng.random((BATCH_RUNS, 3, 3)), rng.random(BATCH_RUNS)
+    calls = {
+        f"one @ on ({BATCH_RUNS}, 3, 3)": lambda: stack @ stack,
+        f"one ufunc on ({BATCH_RUNS},)": lambda: vec + vec,
+    }
+    return {name: seconds * 1e6 for name, seconds in best_of(calls, number=2000, repeats=repeats).items()}
+
+
 def load_baseline(directory: str):
     """The ``ekf_ref`` package in ``directory``, imported as ``ekf_ref_baseline`` beside this one."""
     init = Path(directory) / "ekf_ref" / "__init__.py"
@@ -252,7 +267,7 @@ def main(argv=None) -> None:
     parser.add_argument("--quick", action="store_true", help="fewer repeats (noisier numbers)")
     parser.add_argument("--baseline", metavar="DIR", help="also time the ekf_ref package in DIR")
     args = parser.parse_args(argv)
-    repeats = 3 if args.quick else 9
+    repeats = 3 if args.quick else 15
     libs = {"ekf_ref": ekf_ref}
     if args.baseline:
         libs["baseline"] = load_baseline(args.baseline)
@@ -261,6 +276,8 @@ def main(argv=None) -> None:
         f"numpy {np.__version__}, {where}, "
         f"OPENBLAS_CORETYPE={os.environ.get('OPENBLAS_CORETYPE', '(unset)')}, best of {repeats}\n"
     )
+    yardstick = machine_yardstick(repeats)
+    print("this machine: " + ", ".join(f"{name} {us:.2f} µs" for name, us in yardstick.items()) + "\n")
     ratios = bench_scalar(libs, repeats)
     batch_ms = bench_batch(libs, max(3, repeats // 3))
     print("\ntargets:")
