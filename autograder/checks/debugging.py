@@ -15,6 +15,8 @@ from __future__ import annotations
 
 import contextlib
 import io
+import re
+import unicodedata
 from collections.abc import Callable
 from typing import NamedTuple
 
@@ -256,7 +258,9 @@ def _nis_cases(rng):
     return cases
 
 
-def _nis_hints(y, S, got, shape) -> str:
+def _nis_hints(y, S, got, shape, dtype) -> str:
+    """Name the slip ``got`` matches (``dtype``: of what the learner returned)."""
+    want = ref_nis(y, S)
     with quiet():
         Sinv = np.linalg.inv(S)
         alts = {
@@ -273,9 +277,18 @@ def _nis_hints(y, S, got, shape) -> str:
             / y.shape[-1],
         }
     for text, alt in alts.items():
-        if np.shape(alt) == shape and np.allclose(got, alt, rtol=1e-6, atol=1e-9):
+        if np.shape(alt) != shape or np.allclose(alt, want, rtol=NIS_RTOL, atol=NIS_ATOL):
+            continue  # a slip that gives the right answer on this case cannot be what went wrong
+        if np.allclose(got, alt, rtol=1e-6, atol=1e-9):
             return f" — {text}"
+    if dtype != np.float64 and np.allclose(got, want, rtol=1e-5, atol=1e-7):
+        return f" — right only to single precision (it came back as {dtype}): compute in float64"
     return ""
+
+
+def _dtype(value):
+    """The dtype of what a learner returned (float64 for plain Python numbers and lists)."""
+    return getattr(value, "dtype", np.dtype(float))
 
 
 def check_nis(candidate: Callable, *, seed: int | None = None, name: str = "nis") -> None:
@@ -284,8 +297,9 @@ def check_nis(candidate: Callable, *, seed: int | None = None, name: str = "nis"
     rng = np.random.default_rng(seed)
     for what, y, S in _nis_cases(rng):
         shape = y.shape[:-1]
+        y_in, S_in = y.copy(), S.copy()
         try:
-            out = _call(candidate, (y.copy(), S.copy()), name, what)
+            out = _call(candidate, (y_in, S_in), name, what)
         except CheckFailed as exc:
             if shape and len(shape) >= 1:
                 raise CheckFailed(
@@ -293,6 +307,12 @@ def check_nis(candidate: Callable, *, seed: int | None = None, name: str = "nis"
                     "np.einsum('...i,...i->...', y, that) work at any number of leading axes."
                 ) from None
             raise
+        changed = [k for k, a, b in (("y", y_in, y), ("S", S_in, S)) if not np.array_equal(a, b)]
+        if changed:
+            raise CheckFailed(
+                f"{name} changed its argument {' and '.join(changed)} in place on {what}: the caller's "
+                "innovation and covariance are not the function's to change — compute into new arrays"
+            )
         got = as_result(out, shape, f"{name} on {what}", "number" if shape == () else "array")
         want = ref_nis(y, S)
         if not np.allclose(got, want, rtol=NIS_RTOL, atol=NIS_ATOL):
@@ -300,7 +320,7 @@ def check_nis(candidate: Callable, *, seed: int | None = None, name: str = "nis"
             raise CheckFailed(
                 f"{name} on {what}: {'entry ' + str(tuple(int(i) for i in k)) + ' is ' if shape else ''}"
                 f"{float(np.asarray(got)[k]):.6g}, expected yᵀ S⁻¹ y = {float(np.asarray(want)[k]):.6g}"
-                + _nis_hints(y, S, got, shape)
+                + _nis_hints(y, S, got, shape, _dtype(out))
             )
     print(f"✓ {name} gives 0.323 for the lesson's innovation and matches yᵀ S⁻¹ y on stacks (seed {seed})")
 
@@ -338,6 +358,10 @@ def _bounds_hints(dof, n, conf, lo, hi) -> str:
             (stats.chi2.ppf(1 - alpha / 2, k) / n, stats.chi2.ppf(alpha / 2, k) / n),
             "low and high are swapped: return (low, high)",
         ),
+        (
+            (0.0, stats.chi2.ppf(conf, k) / n),
+            "that is a one-sided band: too small an average NIS is a failure too, so put α/2 in each tail",
+        ),
     )
     for (a, b), text in alts:
         if np.allclose([lo, hi], [a, b], rtol=BOUNDS_RTOL):
@@ -357,11 +381,15 @@ def check_chi2_bounds(candidate: Callable, *, seed: int | None = None, name: str
     for dof, n, conf in cases:
         args = (dof, n) if conf is None else (dof, n, conf)
         out = call(candidate, *args, name=name)
-        if not isinstance(out, (tuple, list, np.ndarray)) or len(out) != 2:
+        try:
+            items = list(out) if isinstance(out, (tuple, list, np.ndarray)) else None
+        except Exception:  # noqa: BLE001 - a sequence that cannot be iterated is no pair either
+            items = None
+        if items is None or len(items) != 2:
             raise CheckFailed(
                 f"{name}{args} must return two numbers (low, high), got {type(out).__name__} {out!r:.60}"
             )
-        lo, hi = (float(as_result(v, (), f"{name}{args} (item {i})", "number")) for i, v in enumerate(out))
+        lo, hi = (float(as_result(v, (), f"{name}{args} (item {i})", "number")) for i, v in enumerate(items))
         want = ekf_ref.chi2_bounds(dof, n, 0.95 if conf is None else conf)
         if not np.allclose([lo, hi], want, rtol=BOUNDS_RTOL):
             raise CheckFailed(
@@ -473,17 +501,42 @@ def case_files() -> dict[str, Suspect]:
 _ANSWERS = {"case_1": "wrap", "case_2": "observability", "case_3": "jacobian", "case_4": "linearization"}
 
 
-def _normalize_label(value):
+#: Words that name one trap inside a longer label ("unobservable direction", "angle-wrap bug",
+#: "trap #3"): a label that names exactly one trap this way is read as that trap.
+_KEYWORDS = {
+    "jacobian": re.compile(r"jacobian"),
+    "linearization": re.compile(r"lineari[sz]|initiali[sz]|bad_init|diverg"),
+    "wrap": re.compile(r"wrap"),
+    "observability": re.compile(r"observ"),
+}
+_TRAP_NUMBER = re.compile(r"(?<![0-9])([1-4])(?![0-9])")  # in a label that says "trap" or "#"
+
+
+def _label_traps(value) -> set:
+    """The traps a learner's label names: one for a readable label, none or several otherwise."""
     if isinstance(value, (bool, np.bool_)) or value is None:
-        return None
+        return set()
+    if isinstance(value, (float, np.floating)) and float(value).is_integer() and abs(value) < 10:
+        value = int(value)  # 3.0
     if isinstance(value, (int, np.integer)):
         value = str(int(value))
     if not isinstance(value, str):
-        return None
-    key = value.strip().lower().strip("()[].'\" ").replace("-", "_").replace(" ", "_")
+        return set()
+    key = unicodedata.normalize("NFKC", value).strip().lower().strip("()[].'\" ")
+    key = re.sub(r"[\s\-]+", "_", key)
     while "__" in key:
         key = key.replace("__", "_")
-    return _CANON.get(key)
+    if key in _CANON:
+        return {_CANON[key]}
+    named = {trap for trap, words in _KEYWORDS.items() if words.search(key)}
+    if "trap" in key or key.startswith("#"):
+        named |= {TRAPS[int(m) - 1] for m in _TRAP_NUMBER.findall(key)}
+    return named
+
+
+def _normalize_label(value):
+    named = _label_traps(value)
+    return next(iter(named)) if len(named) == 1 else None
 
 
 def _jacobians_agree(s: Suspect, rng) -> bool:
@@ -570,10 +623,16 @@ def check_diagnosis(labels, *, name: str = "diagnosis") -> None:
         raise CheckFailed(f"{name}: {', '.join(missing)} not labelled yet")
     canon = {}
     for k in sorted(_ANSWERS):
+        named = _label_traps(given[k])
+        if len(named) > 1:
+            raise CheckFailed(
+                f"{name}[{k!r}] = {given[k]!r:.80} names more than one trap "
+                f"({', '.join(t for t in TRAPS if t in named)}): each case has exactly one, choose it"
+            )
         c = _normalize_label(given[k])
         if c is None:
             raise CheckFailed(
-                f"{name}[{k!r}] = {given[k]!r} is not one of the traps: use one of {list(TRAPS)}"
+                f"{name}[{k!r}] = {given[k]!r:.80} is not one of the traps: use one of {list(TRAPS)}"
             )
         canon[k] = c
     wrong = [k for k in sorted(_ANSWERS) if canon[k] != _ANSWERS[k]]
@@ -699,6 +758,8 @@ def check_honest_P0(P0, *, name: str = "P0_honest") -> None:
 # --- fix 3: the wrapped residual -----------------------------------------------------------------------
 
 RESID_ATOL = 1e-9
+# a landmark at +90° and at −90°: their bearing differences are exactly ±π
+_UP, _DOWN = np.array([5.0, np.pi / 2]), np.array([5.0, -np.pi / 2])
 
 
 def _residual_cases(rng):
@@ -713,11 +774,21 @@ def _residual_cases(rng):
             np.array([4.0, 0.1]),
             np.array([4.2, 0.2]),
         ),
+        # The lesson's mirror image: a wrap written for one side of ±π fails one of the two. (After
+        # the small negative surprise, so that np.mod's [0, 2π) is named as such.)
+        (
+            "the lesson's bearings mirrored: measured +179°, predicted −179°",
+            np.array([5.0, np.deg2rad(179.0)]),
+            np.array([5.1, np.deg2rad(-179.0)]),
+        ),
         (
             "a range difference larger than π (12 m measured, 4 m predicted)",
             np.array([12.0, 0.3]),
             np.array([4.0, 0.2]),
         ),
+        # exactly half a turn, both ways: (−π, π] keeps +π and sends −π there
+        ("a surprise of exactly half a turn (+90° measured, −90° predicted)", _UP, _DOWN),
+        ("a surprise of exactly minus half a turn (−90° measured, +90° predicted)", _DOWN, _UP),
     ]
     for k in (1, 2, 3):
         for _ in range(2):
@@ -763,17 +834,27 @@ def _mirror_sides(candidate, z, zp, name) -> set:
 def _residual_hints(z, zp, got, wrapped_before: set = frozenset()) -> str:
     """``wrapped_before``: the sides of ±π that earlier cases crossed and the learner got right."""
     y = z - zp
-    alts = {}
+    closed = range_bearing_residual(z, zp)  # into [−π, π) instead: first, as "not wrapped" gives −π too
+    closed[1::2] = np.where(closed[1::2] == np.pi, -np.pi, closed[1::2])
+    alts = {
+        "half a turn came back as −π, but (−π, π] is open there: send −π to +π (ekf_ref.wrap_angle does)": closed
+    }
     b = y[1::2]
     lower, upper = y.copy(), y.copy()
     lower[1::2] = np.where(b < -np.pi, b + 2 * np.pi, b)
     upper[1::2] = np.where(b > np.pi, b - 2 * np.pi, b)
     # a wrap written for one side of ±π only: named when it wrapped something here, or when this
-    # case crosses the other side from one that an earlier case showed is handled
-    if not np.allclose(lower, y) or ("below" in wrapped_before and np.any(b > np.pi)):
+    # case crosses the other side from one that an earlier case showed is handled (not when earlier
+    # cases showed both sides handled: then it is this case's shape that is not)
+    handles_both = {"below", "above"} <= wrapped_before
+    if not handles_both and (not np.allclose(lower, y) or ("below" in wrapped_before and np.any(b > np.pi))):
         alts[LOWER_ONLY] = lower
-    if not np.allclose(upper, y) or ("above" in wrapped_before and np.any(b < -np.pi)):
+    if not handles_both and (not np.allclose(upper, y) or ("above" in wrapped_before and np.any(b < -np.pi))):
         alts[UPPER_ONLY] = upper
+    if handles_both and y.size > 2:
+        alts[
+            "this stack's bearings were not wrapped at all, though single ones were: wrap every odd entry, y[1::2]"
+        ] = y
     alts["the bearings were not wrapped at all (z − z_pred)"] = y
     every = ekf_ref.wrap_angle(y)
     alts["the ranges were wrapped too: only the odd entries (the bearings) are angles"] = every
@@ -847,7 +928,8 @@ def check_unobservable_direction(
         points.append((x, x[:2] + rng.uniform(1, 15) * np.array([np.cos(ang), np.sin(ang)])))
     for x, lm in points:
         where = f"pose {np.round(x, 3).tolist()}, landmark {np.round(lm, 3).tolist()}"
-        n = as_result(call(candidate, x.copy(), lm.copy(), name=name), (3,), f"{name} at {where}", "vector")
+        out = call(candidate, x.copy(), lm.copy(), name=name)
+        n = as_result(out, (3,), f"{name} at {where}", "vector")
         norm = float(np.linalg.norm(n))
         if norm < 1e-12:
             raise CheckFailed(
@@ -859,6 +941,11 @@ def check_unobservable_direction(
             )
         H = range_bearing_H(x, lm)
         Hn = H @ n
+        if np.max(np.abs(Hn)) > NULL_TOL and _dtype(out) != np.float64 and np.max(np.abs(Hn)) < 1e-5:
+            raise CheckFailed(
+                f"{name} at {where}: n = {np.round(n, 4).tolist()} is the right direction only to single "
+                f"precision (it came back as {_dtype(out)}, H n = [{Hn[0]:.1e}, {Hn[1]:.1e}]): compute in float64"
+            )
         if np.max(np.abs(Hn)) > NULL_TOL:
             dx, dy = lm - x[:2]
             rot = np.array([dy, -dx, 1.0]) / np.sqrt(dx * dx + dy * dy + 1)

@@ -1,7 +1,8 @@
 """Checks of chapter 7's quizzes: multiple-choice letters and one small computation.
 
 Answers are a dict ``{"q1": "b", ...}``. Letters are forgiven case, spaces and decoration
-(``"B"``, ``" b "``, ``"(b)"``, ``"b) because ..."`` all read as ``b``). The key stores only salted
+(``"B"``, ``" b "``, ``"(b)"``, ``"b) because ..."``, ``"b - EKF"``, a full-width ``"ｂ"`` all read as
+``b``); an answer that names a second option (``"b) or c)"``) is refused. The key stores only salted
 hashes of the right letters, so reading this file does not give them away; the computed question
 is checked by redoing the computation. A wrong answer is named with the section to reread, never
 with the answer.
@@ -11,6 +12,7 @@ from __future__ import annotations
 
 import hashlib
 import re
+import unicodedata
 
 import numpy as np
 
@@ -64,19 +66,27 @@ MARKETING_QUESTIONS = (
 )
 
 
+#: Another option named after the first letter: "(c)" or "c)" anywhere, "or b" / "or maybe b"
+#: (not "or a", which is English), or nothing but a letter ("b. c", "a. or b").
+_OTHER_OPTION = re.compile(
+    r"[\(\[]\s*[a-d]\s*[\)\]]|(?<![a-z])[a-d]\s*\)|\bor\s+(?:maybe\s+|perhaps\s+)?[b-d]\b"
+    r"|^\W*(?:or\s+(?:maybe\s+|perhaps\s+)?)?[a-d]\W*$"
+)
+
+
 def _letter(value):
-    """The letter a learner meant, or None if the value is not one."""
+    """The letter a learner meant; None if the value is not one; ``""`` if it names several."""
     if value is None or isinstance(value, bool):
         return None
     if not isinstance(value, str):
         return None
-    s = value.strip().lower()
+    s = unicodedata.normalize("NFKC", value).strip().lower()  # full-width "ｂ", "（c）" too
     m = re.fullmatch(r"[\(\[\"']*\s*([a-z])\s*[\)\]\.:,\"']*", s)
     if m:
         return m.group(1)
-    m = re.match(r"[\(\[]?\s*([a-z])\s*[\)\.:]\s+\S", s)  # "b) because it is a distance"
+    m = re.match(r"[\(\[]?\s*([a-z])\s*[\)\]\.:\-–—]\s*(\S.*)", s)  # "b) because …", "b - EKF"
     if m:
-        return m.group(1)
+        return "" if _OTHER_OPTION.search(m.group(2)) else m.group(1)
     return None
 
 
@@ -95,7 +105,9 @@ def _number(value):
         value = value.reshape(()).item()
     try:
         v = float(value)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError, ArithmeticError):
+        return None  # (an int too large for a float is no count of this quiz either)
+    except Exception:  # noqa: BLE001 - an object whose __float__ raises something else
         return None
     return v
 
@@ -121,6 +133,11 @@ def _grade_letters(given: dict, questions, name: str) -> list[str]:
     wrong = []
     for q in questions:
         letter = _letter(given[q.qid])
+        if letter == "":
+            raise CheckFailed(
+                f"{name}[{q.qid!r}] = {given[q.qid]!r} names more than one option: "
+                "choose one and answer with its letter alone"
+            )
         if letter is None or letter not in LETTERS:
             raise CheckFailed(
                 f"{name}[{q.qid!r}] = {given[q.qid]!r}: answer with one letter, one of {', '.join(LETTERS)}"
@@ -134,7 +151,7 @@ def _q5_feedback(value) -> str | None:
     """None if right, else what to reread and, where the slip is recognisable, what it counted."""
     v = _number(value)
     if v is None:
-        return f"  q5 = {value!r} is not a number — reread {Q5_SECTION}"
+        return f"  q5 = {value!r:.60} is not a number — reread {Q5_SECTION}"
     n = POSE_DIM + LANDMARK_DIM * N_LANDMARKS
     if v == n * n:
         return None

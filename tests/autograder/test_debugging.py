@@ -318,8 +318,10 @@ def test_honest_P0_gates_the_matrix(value, fragment):
 
 
 def resid_right(z, z_pred):
+    # arctan2(sin, cos), with its −π sent to +π: the exercise asks for (−π, π]
     y = np.asarray(z, dtype=float) - np.asarray(z_pred, dtype=float)
-    y[1::2] = np.arctan2(np.sin(y[1::2]), np.cos(y[1::2]))
+    b = np.arctan2(np.sin(y[1::2]), np.cos(y[1::2]))
+    y[1::2] = np.where(b == -np.pi, np.pi, b)
     return y
 
 
@@ -397,6 +399,7 @@ def n_right(x, landmark):
 @pytest.mark.parametrize("seed", SEEDS)
 @pytest.mark.parametrize("answer", [n_right, lambda x, lm: -n_right(x, lm)])
 def test_unobservable_direction_passes_either_sign(answer, seed, capsys):
+    # a line, not an arrow: the exercise says so ("either way round")
     check_unobservable_direction(answer, seed=seed)
     assert "✓ unobservable_direction" in capsys.readouterr().out
 
@@ -457,3 +460,110 @@ def test_the_single_landmark_loop_is_falsely_confident_and_two_landmarks_fix_it(
 )
 def test_honest_P0_rejects_a_heading_std_wider_than_half_a_turn(heading_std, fragment):
     fails(check_honest_P0, np.diag([1.5, 1.5, heading_std]) ** 2, "σ_θ", fragment)
+
+
+# --- found by a third adversarial pass -------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "labels",
+    [
+        {
+            "case_1": "angle-wrap bug",
+            "case_2": "unobservable direction",
+            "case_3": "jacobians",
+            "case_4": 2.0,
+        },
+        {
+            "case_1": "trap #3",
+            "case_2": "unobservability",
+            "case_3": "the Jacobian is transposed",
+            "case_4": "Trap 2",
+        },
+        {
+            "case_1": "wrap (trap 3)",
+            "case_2": "ｏｂｓｅｒｖａｂｉｌｉｔｙ",
+            "case_3": "#1",
+            "case_4": "bad linearisation",
+        },
+    ],
+)
+def test_diagnosis_reads_the_chapters_own_names_for_the_traps(labels, capsys):
+    check_diagnosis(labels)
+    assert "✓ diagnosis" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("label", ["wrap or jacobian", "trap 3 or 4", "observability/wrap"])
+def test_diagnosis_refuses_a_label_that_names_two_traps(label):
+    fails(check_diagnosis, {**RIGHT, "case_1": label}, "case_1", "names more than one trap")
+
+
+def _half_open(z, zp):  # [−π, π): the common (a + π) % 2π − π
+    y = np.asarray(z, float) - np.asarray(zp, float)
+    y[1::2] = (y[1::2] + np.pi) % (2 * np.pi) - np.pi
+    return y
+
+
+def _atan2(z, zp):  # arctan2(sin, cos) gives −π for −π
+    y = np.asarray(z, float) - np.asarray(zp, float)
+    y[1::2] = np.arctan2(np.sin(y[1::2]), np.cos(y[1::2]))
+    return y
+
+
+def _single_landmark_only(z, zp):
+    y = np.asarray(z, float) - np.asarray(zp, float)
+    if y.size == 2:
+        y[1] = ekf_ref.wrap_angle(y[1])
+    return y
+
+
+@pytest.mark.parametrize("seed", range(5))
+@pytest.mark.parametrize(
+    ("answer", "fragment"),
+    [
+        (_half_open, "half a turn came back as −π"),
+        (_atan2, "half a turn came back as −π"),
+        (_single_landmark_only, "this stack's bearings were not wrapped at all, though single ones were"),
+    ],
+)
+def test_wrapped_residual_wants_the_interval_open_at_minus_pi_and_every_stack(answer, fragment, seed):
+    fails(check_residual_values, answer, fragment, seed=seed)
+
+
+def test_unobservable_direction_names_single_precision():
+    fails(
+        check_unobservable_direction,
+        lambda x, lm: n_right(x, lm).astype(np.float32),
+        "only to single precision",
+        "float32",
+    )
+
+
+def test_nis_names_an_argument_changed_in_place():
+    def overwrites(y, S):
+        out = nis_solve(y, S)
+        y[...] = 0.0
+        return out
+
+    fails(check_nis, overwrites, "changed its argument y in place")
+
+
+def test_nis_does_not_blame_the_diagonal_for_a_single_precision_answer():
+    msg = fails(check_nis, lambda y, S: np.float32(nis_solve(y, S)), "only to single precision")
+    assert "diagonal" not in msg
+
+
+def test_chi2_bounds_names_a_one_sided_band():
+    fails(
+        check_chi2_bounds,
+        lambda dof, n, confidence=0.95: (0.0, stats.chi2.ppf(confidence, dof * n) / n),
+        "one-sided band",
+    )
+
+
+def test_chi2_bounds_refuses_a_sequence_whose_length_lies():
+    class Liar(list):
+        def __len__(self):
+            return 2
+
+    fails(check_chi2_bounds, lambda dof, n, confidence=0.95: Liar([1.0, 2.0, 3.0]), "two numbers (low, high)")

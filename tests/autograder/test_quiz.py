@@ -118,3 +118,36 @@ def test_no_other_combination_of_letters_passes():
             continue
         passing += 1
     assert passing == 1
+
+
+@pytest.mark.parametrize(
+    "spell", [lambda s: f"{s} - the EKF", lambda s: f"{s} — because", lambda s: s.translate(_FULL_WIDTH)]
+)
+def test_dashes_and_full_width_letters_read_as_the_letter(spell, capsys):
+    check_marketing_quiz({k: spell(v) for k, v in MARKETING.items()})
+    assert "✓" in capsys.readouterr().out
+
+
+_FULL_WIDTH = {ord(c): ord(c) - ord("a") + ord("ａ") for c in "abcd"}
+
+
+@pytest.mark.parametrize(
+    "hedge", ["{0}) {1})", "{0}) or {1})", "({0}) ({1})", "{0}. {1}", "{0}. or {1}", "{0}: or maybe {1}"]
+)
+def test_an_answer_naming_two_options_is_refused_even_when_the_first_is_right(hedge):
+    # the right letter first, then another: reading only the first would give the hedge the points
+    for q in MARKETING_QUESTIONS:
+        other = next(x for x in "dcba" if x != MARKETING[q.qid] and x != "a")
+        answer = hedge.format(MARKETING[q.qid], other)
+        fails(check_marketing_quiz, {**MARKETING, q.qid: answer}, "names more than one option", q.qid)
+
+
+def test_an_explanation_after_the_letter_is_not_a_hedge(capsys):
+    check_marketing_quiz({**MARKETING, "m1": "b) because a particle filter would be overkill on that chip"})
+    assert "✓" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("q5", [10**400, "1" * 400])
+def test_a_count_too_large_for_a_float_is_named_not_a_crash(q5):
+    msg = fails(check_use_case_quiz, {**QUIZ, "q5": q5}, "q5")
+    assert len(msg) < 400
