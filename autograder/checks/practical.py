@@ -377,6 +377,17 @@ def _scale_entry(i, j, factor):
     return edit
 
 
+def _wrong_at(point, fn, edit):
+    """A Jacobian function that is right everywhere except at ``point``, where ``edit`` spoils it: a
+    test that checks some other point of its own choosing cannot see it."""
+
+    def wrong(s):
+        J = np.array(fn(s), dtype=float)
+        return edit(J, point) if np.allclose(np.asarray(s, dtype=float), point, rtol=0, atol=1e-12) else J
+
+    return wrong
+
+
 def _range_bearing_case(x, L) -> _JacobianCase:
     def h(s):
         return ekf_ref.range_bearing_h(s, L)
@@ -397,6 +408,10 @@ def _range_bearing_case(x, L) -> _JacobianCase:
             ("∂φ/∂x with its sign flipped", _with(H, _flip(1, 0))),
             ("the bearing row missing a factor 1/r (dy/r instead of dy/r²)", _with(H, dy_over_r)),
             ("∂r/∂y off by 2 %", _with(H, _scale_entry(0, 1, 0.98))),
+            (
+                "∂r/∂x wrong at the pose x only: test at the x you are given, not a point of your own",
+                _wrong_at(x, H, _scale_entry(0, 0, 0.9)),
+            ),
             ("transposed (3 × 2 instead of 2 × 3)", lambda s: H(s).T),
             ("evaluated 0.5 m away from x", lambda s: H(np.asarray(s, dtype=float) + [0.5, 0.0, 0.0])),
             ("all zeros", lambda s: np.zeros((2, 3))),
@@ -474,6 +489,11 @@ def _run_learner_test(candidate, name, H_jac, h, x):
     except NotImplementedError:
         raise CheckFailed(
             f"{name} is not implemented yet: replace `raise NotImplementedError()` with your code"
+        ) from None
+    except SystemExit as exc:
+        raise CheckFailed(
+            f"{name} called sys.exit({exc.code if exc.code is not None else ''}): a test fails by raising "
+            "(assert ...), never by ending the program"
         ) from None
     except Exception as exc:  # noqa: BLE001 - a failing test is what we are looking for
         out = exc
@@ -564,6 +584,10 @@ def _as_positive_number(value, name: str) -> float:
         raise CheckFailed(f"{name} is the text {value!r}: it must be a number, without quotes")
     try:
         arr = np.asarray(value, dtype=float)
+    except OverflowError:
+        raise CheckFailed(
+            f"{name} = {value!r:.40} is too large for a float: a sensible scale is near 1"
+        ) from None
     except (TypeError, ValueError):
         raise CheckFailed(f"{name} is a {type(value).__name__}, not a number") from None
     if arr.size != 1:
@@ -663,10 +687,16 @@ def check_kalman_gain(candidate: Callable, *, seed: int | None = None, name: str
                 "K = P Hᵀ S⁻¹ needs the matrix inverse: np.linalg.solve(S, H @ P).T"
             ) from None
         if changed:
+            how = {
+                "R": "e.g. `S = R` then `S += ...`, which writes into the caller's R. Build S = H @ P @ H.T + R "
+                "as a new array",
+                "P": "e.g. `P -= ...` or `P[...] = ...`: the gain only reads P (the covariance update is "
+                "another function's job), so compute into new arrays",
+                "H": "e.g. `H *= ...` or `H[...] = ...`: compute into new arrays",
+            }[changed[0]]
             raise CheckFailed(
-                f"{name} changed its argument {changed[0]} in place (on {what}), e.g. `S = R` then `S += ...`, "
-                f"which writes into the caller's {changed[0]}: the next call would get a different gain. "
-                "Build S = H @ P @ H.T + R as a new array"
+                f"{name} changed its argument {changed[0]} in place (on {what}), {how}: the next call would "
+                "get a different gain."
             )
         if np.shape(out) == (m, n) and m != n:
             raise CheckFailed(

@@ -405,3 +405,33 @@ def test_jacobian_test_without_a_shape_check_is_caught():
         assert np.allclose(H_jac(x), ekf_ref.fd_jacobian(h, x), rtol=1e-6, atol=1e-6)
 
     fails(check_jacobian_test, test_allclose_only, "np.allclose broadcasts it away")
+
+
+def test_jacobian_test_at_a_point_of_its_own_is_caught():
+    def own_point(H_jac, h, x):
+        x0 = np.zeros_like(x) + 0.1  # ignores the x it is given
+        J, Jn = np.asarray(H_jac(x0), dtype=float), ekf_ref.fd_jacobian(h, x0)
+        assert J.shape == Jn.shape
+        assert np.allclose(J, Jn, atol=1e-6)
+
+    fails(check_jacobian_test, own_point, "wrong at the pose x only", "test at the x you are given")
+
+
+def test_jacobian_test_that_exits_is_named():
+    import sys
+
+    fails(check_jacobian_test, lambda H_jac, h, x: sys.exit(0), "called sys.exit(0)")
+
+
+def test_q_scale_too_large_for_a_float_is_named():
+    fails(check_q_scale, 10**400, "too large for a float")
+
+
+def test_kalman_gain_names_p_changed_in_place_with_advice_about_p():
+    def updates_P_too(P, H, R):
+        K = P @ H.T @ np.linalg.inv(H @ P @ H.T + R)
+        P -= K @ H @ P
+        return K
+
+    msg = fails(check_kalman_gain, updates_P_too, "changed its argument P in place", "P -= ...")
+    assert "S = R" not in msg
