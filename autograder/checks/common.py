@@ -92,11 +92,19 @@ def call_on_copies(fn, args: dict, *, name: str | None = None) -> tuple[object, 
     return out, changed
 
 
+#: Longest quote of one argument in a message: a whole scenario would bury the error itself.
+ARG_TEXT_MAX = 80
+
+
 def _args_text(args) -> str:
     def short(a):
         if isinstance(a, np.ndarray):
-            return np.array2string(a, precision=3, separator=", ")
-        return repr(a)
+            text = np.array2string(a, precision=3, separator=", ", threshold=12)
+        elif hasattr(a, "_fields"):  # a named tuple (a Scenario, say): its name and fields
+            text = f"{type(a).__name__}({', '.join(a._fields)})"
+        else:
+            text = repr(a)
+        return text if len(text) <= ARG_TEXT_MAX else text[: ARG_TEXT_MAX - 1] + "…"
 
     return "(" + ", ".join(short(a) for a in args) + ")"
 

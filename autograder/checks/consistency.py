@@ -136,6 +136,10 @@ def _gate_path(value, shape, what, name, run):
     return arr
 
 
+def _run_P0(batch: ekf_ref.Scenario, i: int) -> np.ndarray:
+    return batch.P0[i] if np.ndim(batch.P0) == 3 else batch.P0
+
+
 def run_learner_localizer(fn: Callable, batch: ekf_ref.Scenario, name: str = "run_localizer"):
     """Call ``fn(scenario)`` on every run; returns estimates (N, T+1, 3), covariances (N, T+1, 3, 3)
     and the reported NIS (N, T, L)."""
@@ -152,6 +156,22 @@ def run_learner_localizer(fn: Callable, batch: ekf_ref.Scenario, name: str = "ru
         Ps.append(_gate_path(out[1], (T1, 3, 3), "covariances", name, i))
         nis.append(_gate_path(out[2], (T1 - 1, L), "nis", name, i))
     return np.array(xs), np.array(Ps), np.array(nis)
+
+
+def _check_start(batch: ekf_ref.Scenario, xs, Ps, name: str) -> None:
+    """Row 0 is the start the scenario gives, ``x0`` and ``P0``: a consistent filter can begin
+    elsewhere and still pass the bands, but the exercise says what row 0 holds."""
+    for i in range(xs.shape[0]):
+        for what, row, start in (
+            ("estimates", xs[i, 0], batch.x0[i]),
+            ("covariances", Ps[i, 0], _run_P0(batch, i)),
+        ):
+            if not np.allclose(row, start, rtol=1e-9, atol=1e-12):
+                given = "scenario.x0" if what == "estimates" else "scenario.P0"
+                raise CheckFailed(
+                    f"{name}: row 0 of {what} (run {i}) is {np.round(row, 4).tolist()}, but it must be the "
+                    f"start, {given} = {np.round(start, 4).tolist()}: the estimate before any tick, as given"
+                )
 
 
 def _h(lm):
@@ -778,6 +798,7 @@ def check_localizer_consistency(
     batch = simulate_runs(seed, n_runs, **scenario_kw)
     xs, Ps, nis = run_learner_localizer(candidate, batch, name)
     a = _judge(batch, xs, Ps, name, seed, show, f"your {name}: {n_runs} loops, seed {seed}")
+    _check_start(batch, xs, Ps, name)
     _check_reported_nis(batch, xs, Ps, nis, name)
     print(
         f"✓ {name} is consistent over {n_runs} loops (seed {seed}): NEES ≈ {np.median(a.nees_avg):.2f} "

@@ -15,7 +15,7 @@ import numpy as np
 
 import ekf_ref
 
-from .common import VISIBLE_SEED, CheckFailed, as_result, call, fmt
+from .common import VISIBLE_SEED, CheckFailed, as_result, call, call_on_copies, fmt
 
 #: An entry passes if |yours - fd| <= ATOL + RTOL * |fd|. The central difference with ε = 1e-5 is
 #: accurate to ~1e-9 on these smooth models, so 1e-4 leaves a wide margin for correct answers
@@ -71,18 +71,29 @@ def check_jacobian(
     describe: Callable[[tuple], str],
     alternatives: dict[str, Callable[[tuple], tuple]] | None = None,
     seed: int | None = None,
+    arg_names: Sequence[str] = ("x", "u"),
 ) -> None:
     """Compare ``candidate(*args)`` with the finite-difference Jacobian of ``model`` w.r.t. ``args[0]``.
 
     points: argument tuples, the first one being the lesson's worked example. ``alternatives``
     maps a description ("at the predicted pose instead of the current one") to a function giving
     other arguments; if the candidate matches the finite difference there instead, that is said.
-    Raises :class:`CheckFailed` listing every wrong entry.
+    Raises :class:`CheckFailed` listing every wrong entry. ``arg_names``: the candidate's
+    parameters, to name one it changes in place (the finite difference would then be taken at a
+    point the learner moved, and a wrong Jacobian could pass).
     """
     m, n = len(out_names), len(in_names)
     yours, fds = [], []
     for args in points:
-        J = as_result(call(candidate, *args, name=name), (m, n), name, "matrix")
+        out, changed = call_on_copies(candidate, dict(zip(arg_names, args, strict=True)), name=name)
+        if changed:
+            raise CheckFailed(
+                f"{name} changed its argument {changed[0]} in place (at {describe(args)}): a Jacobian "
+                f"only reads the point it is evaluated at, and the caller still needs its {changed[0]}. "
+                f"Compute into new variables (`th = x[2] + ...`, `d = landmark - x[:2]`) instead of "
+                f"assigning into {changed[0]}"
+            )
+        J = as_result(out, (m, n), name, "matrix")
         fd = ekf_ref.fd_jacobian(lambda s, rest=args[1:]: model(s, *rest), args[0])
         yours.append(J)
         fds.append(fd)
@@ -168,6 +179,7 @@ def check_range_bearing_H(
             out_names=("r", "φ"),
             describe=describe,
             seed=seed,
+            arg_names=("x", "landmark"),
         )
     except CheckFailed as exc:
         msg = str(exc)

@@ -42,6 +42,16 @@ def _close(a, b) -> bool:
     return bool(np.all(np.abs(np.asarray(a) - np.asarray(b)) <= ATOL + RTOL * np.abs(np.asarray(b))))
 
 
+def _pose_close(a, b) -> bool:
+    """:func:`_close` for poses [x, y, θ], the headings compared modulo a turn: a learner may wrap
+    the posterior heading (the course's replay does), or leave it as x⁻ + K y."""
+    d = np.asarray(a, dtype=float) - np.asarray(b, dtype=float)
+    if d.shape != (3,):
+        return _close(a, b)
+    d[2] = ekf_ref.wrap_angle(d[2])
+    return bool(np.all(np.abs(d) <= ATOL + RTOL * np.abs(np.asarray(b, dtype=float))))
+
+
 def _vec(v) -> str:
     return np.array2string(np.asarray(v, dtype=float), precision=4, separator=", ", suppress_small=True)
 
@@ -372,6 +382,27 @@ def step_cases(seed: int, n: int = 10) -> list[StepCase]:
             " (landmark behind the robot: bearing near ±180°)" if k % 3 == 0 else ""
         )
         out.append(StepCase(label, x0, P, u, z, Q, STEP_R.copy(), lm))
+    # A landmark straight behind the pose after the move, read just across ±180° from either side:
+    # a step that never wraps (or wraps one side only) fails one of them at every seed.
+    for side, label in ((1.0, "from above"), (-1.0, "from below")):
+        u = np.array([0.5, 0.1])
+        th0 = -u[1]
+        x0 = np.array([-u[0] * np.cos(th0), -u[0] * np.sin(th0), th0])  # lands on (0, 0), heading 0
+        lm = np.array([-5.0, 0.1 * side])
+        z = ekf_ref.range_bearing_h(np.zeros(3), lm) + np.array([0.1, 0.05 * side])
+        z[1] = ekf_ref.wrap_angle(z[1])
+        out.append(
+            StepCase(
+                f"a landmark behind the robot after the move, read across ±180° {label}",
+                x0,
+                _random_cov(rng, [0.3, 0.3, 0.1]),
+                u,
+                z,
+                _random_cov(rng, [0.05, 0.05, 0.02]),
+                STEP_R.copy(),
+                lm,
+            )
+        )
     x = np.array([2.0, 1.0, 0.3])
     out.append(
         StepCase(
@@ -438,8 +469,8 @@ STEP_MISTAKES: dict[str, dict] = {
 
 
 def _matches(got, want, with_innovation: bool) -> bool:
-    parts = [0, 1] + ([2, 3] if with_innovation and want[2] is not None else [])
-    return all(_close(got[i], want[i]) for i in parts)
+    parts = [1] + ([2, 3] if with_innovation and want[2] is not None else [])
+    return _pose_close(got[0], want[0]) and all(_close(got[i], want[i]) for i in parts)
 
 
 def check_ekf_step(
@@ -507,7 +538,7 @@ def check_ekf_step(
         for i, label in enumerate(("x_new", "P_new", "y", "S")):
             if i >= 2 and (not with_innovation or r[i] is None):
                 continue
-            if not _close(g[i], r[i]):
+            if not (_pose_close if i == 0 else _close)(g[i], r[i]):
                 show = _vec if i in (0, 2) else _mat
                 lines.append(f"  {label}: yours {show(g[i])}, expected {show(r[i])}")
         if why:

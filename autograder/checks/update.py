@@ -77,6 +77,29 @@ def check_forward_jacobian(
                 f"{name}: on a test function at x = {np.round(x, 3).tolist()} with ε = {eps:.1e}, entry [{i}, {j}] is "
                 f"{fmt(got[i, j])}, the true slope is {fmt(jac(x)[i, j])}{hint} (seed {seed}, trial {trial})"
             )
+    # Another shape, R² → R³: J is m × n for any fun, not the lesson's 2 × 3.
+    x = rng.uniform(-1, 1, 2)
+    fixed_size = (
+        " — for a function from R² to R³ J is 3 × 2 (m outputs × n inputs): size J from f(x) and x, "
+        "and loop over x.size, not a fixed (2, 3)"
+    )
+    try:
+        out = call(candidate, _wide_fun, x.copy(), 1e-4, name=name)
+    except CheckFailed as exc:
+        raise CheckFailed(f"{exc}{fixed_size}") from None
+    if np.shape(out) != (3, 2):
+        raise CheckFailed(
+            f"{name}: for a function from R² to R³ at x = {np.round(x, 3).tolist()} it returned shape "
+            f"{np.shape(out)}, expected (3, 2){fixed_size}"
+        )
+    got = as_result(out, (3, 2), name, "matrix")
+    bad = np.abs(got - _wide_jac(x)) > FD_TOL_PER_EPS * 1e-4 + 1e-6
+    if bad.any():
+        i, j = np.argwhere(bad)[0]
+        raise CheckFailed(
+            f"{name}: on a function from R² to R³ at x = {np.round(x, 3).tolist()} with ε = 1e-4, entry "
+            f"[{i}, {j}] is {fmt(got[i, j])}, the true slope is {fmt(_wide_jac(x)[i, j])}"
+        )
     # A pose given as integers: a copy nudged in place stays an integer array and truncates x + ε.
     fun, jac = _test_functions(rng)
     x_int = np.array([1, -1, 0])
@@ -91,8 +114,42 @@ def check_forward_jacobian(
             "x = np.asarray(x, dtype=float)"
         )
     print(
-        f"✓ {name} reproduces the lesson's −0.600 and matches 8 random functions and an integer x (seed {seed})"
+        f"✓ {name} reproduces the lesson's −0.600 and matches 8 random functions, one from R² to R³ and an "
+        f"integer x (seed {seed})"
     )
+
+
+def _pose_close(a, b, atol=1e-6) -> bool:
+    """Poses equal to ``atol``, headings modulo a turn: wrapping the posterior heading is allowed."""
+    d = np.asarray(a, dtype=float) - np.asarray(b, dtype=float)
+    d[2] = ekf_ref.wrap_angle(d[2])
+    return bool(np.all(np.abs(d) <= atol))
+
+
+def _covariance_hint(P_new, P, H, R, K) -> str:
+    """x_new was right, so S and K are: name the covariance update's slip, if it is a known one."""
+    eye = np.eye(P.shape[0])
+    A = eye - K @ H
+    for alt, text in (
+        ((eye + K @ H) @ P, "the sign in (I − K H) is flipped: P⁺ = (I − K H) P"),
+        (A @ P @ A.T, "the Joseph form is missing its + K R Kᵀ term"),
+        (P - K @ H, "P⁺ = (I − K H) P multiplies P; P − K H subtracts a gain from a covariance"),
+        (P, "P_new is the prior P: the update must shrink it"),
+    ):
+        if np.allclose(P_new, alt, atol=1e-6):
+            return text
+    return (
+        "x_new is right, so S and K are: check the covariance update, P⁺ = (I − K H) P (or the Joseph form)"
+    )
+
+
+def _wide_fun(x):
+    """R² → R³, a shape unlike the lesson's."""
+    return np.array([x[0] * x[1], np.sin(x[0]), x[1] ** 2])
+
+
+def _wide_jac(x):
+    return np.array([[x[1], x[0]], [np.cos(x[0]), 0.0], [0.0, 2.0 * x[1]]])
 
 
 def _nudge_hint(fun, x, eps, got) -> str:
@@ -254,7 +311,7 @@ def check_ekf_update(candidate: Callable, *, seed: int | None = None, name: str 
             if k <= len(behind)
             else f"random case {k} (seed {seed})"
         )
-        if not np.allclose(x_new, ref.x, atol=1e-6):
+        if not _pose_close(x_new, ref.x):
             hint = ""
             raw = ekf_ref.ekf_update(x, P, z, R, h, H_jac, residual=ekf_ref.subtract_residual)
 
@@ -282,7 +339,7 @@ def check_ekf_update(candidate: Callable, *, seed: int | None = None, name: str 
         if not np.allclose(P_new, ref.P, atol=1e-6):
             raise CheckFailed(
                 f"{name} at {where}: P_new differs from the expected posterior by up to "
-                f"{np.max(np.abs(P_new - ref.P)):.3g} — check S = H P Hᵀ + R and K = P Hᵀ S⁻¹"
+                f"{np.max(np.abs(P_new - ref.P)):.3g} — " + _covariance_hint(P_new, P, H_jac(x), R, ref.K)
             )
     print(
         f"✓ {name} matches the reference update at {len(points)} cases, incl. bearings near ±π (seed {seed})"

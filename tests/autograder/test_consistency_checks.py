@@ -464,3 +464,25 @@ def test_nees_verdict_and_convergence_helpers():
     assert C.steps_to_converge(ekf_ref.run_localizer(scn)) <= 1  # the start is within ~0.25 m
     lost = ekf_ref.simulate(runs=50, seed=1, bad_init=True, landmarks=C.SINGLE_LANDMARK, sensor_range=30.0)
     assert C.steps_to_converge(ekf_ref.run_localizer(lost)) is None
+
+
+def test_a_localizer_that_starts_elsewhere_is_named():
+    good = make_localizer()
+
+    def humble_start(s):
+        x, P, nis = good(s)
+        P = np.array(P, dtype=float)
+        P[0] *= 100.0  # a consistent filter could start there, but row 0 is scenario.P0
+        return x, P, nis
+
+    with pytest.raises(CheckFailed, match="row 0 of covariances .* must be the start, scenario.P0"):
+        check_localizer_consistency(humble_start, show=False)
+
+
+def test_an_error_inside_the_localizer_is_quoted_without_the_whole_scenario():
+    def broken(s):
+        return s.controls[len(s.controls)]  # one past the end
+
+    with pytest.raises(CheckFailed) as info:
+        check_localizer_consistency(broken, show=False)
+    assert "IndexError" in str(info.value) and len(str(info.value)) < 400

@@ -347,3 +347,37 @@ def step_y_aliases_z(x, P, u, z, Q, R, f, h, F_jac, H_jac):
 def test_step_check_catches_an_innovation_written_into_z(seed):
     with pytest.raises(CheckFailed, match="changed its argument z in place"):
         check_ekf_step(step_y_aliases_z, seed=seed)
+
+
+# --- found by a third adversarial pass -------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("seed", range(0, 32, 3))
+def test_a_step_that_never_wraps_the_bearing_fails_at_every_seed(seed):
+    def no_wrap(x, P, u, z, Q, R, f, h, F_jac, H_jac):
+        r = ekf_ref.ekf_step(x, P, u, z, Q, R, f, h, F_jac, H_jac, residual=ekf_ref.subtract_residual)
+        return r.x, r.P, r.y, r.S
+
+    with pytest.raises(CheckFailed, match="the bearing innovation is not wrapped"):
+        check_ekf_step(no_wrap, seed=seed)
+
+
+def test_a_step_may_wrap_the_posterior_heading(capsys):
+    def wraps_heading(x, P, u, z, Q, R, f, h, F_jac, H_jac):
+        x_new, P_new, y, S = step_ok(x, P, u, z, Q, R, f, h, F_jac, H_jac)
+        x_new = x_new.copy()
+        x_new[2] = ekf_ref.wrap_angle(x_new[2])
+        return x_new, P_new, y, S
+
+    for seed in (7, 13):  # seeds where a posterior heading crosses ±π
+        check_ekf_step(wraps_heading, seed=seed)
+    assert capsys.readouterr().out.count("✓") == 2
+
+
+def test_unicycle_F_that_changes_its_x_in_place_is_named():
+    def turns_x(x, u):
+        x[2] += u[1]  # the heading after the turn, written into the caller's x
+        return np.array([[1.0, 0.0, -u[0] * np.sin(x[2])], [0.0, 1.0, u[0] * np.cos(x[2])], [0.0, 0.0, 1.0]])
+
+    with pytest.raises(CheckFailed, match="changed its argument x in place"):
+        check_unicycle_F(turns_x)

@@ -238,3 +238,62 @@ def fj_no_restore(fun, x, eps=1e-5):
 
 def test_forward_jacobian_names_nudges_that_are_never_undone():
     fails(check_forward_jacobian, fj_no_restore, "keeps the earlier nudges")
+
+
+# --- found by a third adversarial pass -------------------------------------------------------------------
+
+
+def test_update_may_wrap_the_posterior_heading(capsys):
+    def wraps_heading(x, P, z, R, h, H_jac):
+        x_new, P_new = update_right(x, P, z, R, h, H_jac)
+        x_new[2] = ekf_ref.wrap_angle(x_new[2])
+        return x_new, P_new
+
+    for seed in (7, 9, 10, 13, 29):  # seeds where a posterior heading crosses ±π
+        check_ekf_update(wraps_heading, seed=seed)
+    assert capsys.readouterr().out.count("✓") == 5
+
+
+@pytest.mark.parametrize(
+    ("edit", "fragment"),
+    [
+        (lambda x, P, K, H, R: (np.eye(3) + K @ H) @ P, "the sign in (I − K H) is flipped"),
+        (lambda x, P, K, H, R: (np.eye(3) - K @ H) @ P @ (np.eye(3) - K @ H).T, "missing its + K R Kᵀ term"),
+        (lambda x, P, K, H, R: P, "P_new is the prior P"),
+    ],
+)
+def test_update_names_the_covariance_slip_when_the_mean_is_right(edit, fragment):
+    def covariance_slip(x, P, z, R, h, H_jac):
+        x_new, _ = update_right(x, P, z, R, h, H_jac)
+        H = H_jac(x)
+        K = np.linalg.solve(H @ P @ H.T + R, H @ P).T
+        return x_new, edit(x, P, K, H, R)
+
+    msg = fails(check_ekf_update, covariance_slip, "P_new differs", fragment)
+    assert "check S = H P Hᵀ + R" not in msg
+
+
+def test_range_bearing_H_that_changes_its_landmark_in_place_is_named():
+    from autograder.checks.jacobian import check_range_bearing_H
+
+    def moves_landmark(x, landmark):
+        d = landmark
+        d -= x[:2]  # writes into the caller's landmark
+        dx, dy = d
+        r2 = dx**2 + dy**2
+        return np.array([[-dx / np.sqrt(r2), -dy / np.sqrt(r2), 0.0], [dy / r2, -dx / r2, -1.0]])
+
+    fails(check_range_bearing_H, moves_landmark, "changed its argument landmark in place")
+
+
+def test_forward_jacobian_of_a_fixed_2_by_3_size_is_named():
+    def fixed_size(fun, x, eps=1e-3):
+        x = np.asarray(x, dtype=float)
+        f0, J = np.asarray(fun(x)), np.zeros((2, 3))
+        for j in range(3):
+            nudged = x.copy()
+            nudged[j] += eps
+            J[:, j] = (np.asarray(fun(nudged)) - f0) / eps
+        return J
+
+    fails(check_forward_jacobian, fixed_size, "from R² to R³", "size J from f(x) and x")
