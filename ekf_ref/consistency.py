@@ -8,7 +8,11 @@ chi-squared with ``N m`` degrees of freedom. That gives two-sided bounds on the 
 from __future__ import annotations
 
 import numpy as np
-from scipy import stats
+
+# The ufunc itself, bound here: scipy.stats.chi2.ppf is 2·gammaincinv(k/2, q), but it is an attribute
+# anyone can reassign (a learner's cell did, to pass a check), and a name of this module is one the
+# autograder watches.
+from scipy.special import gammaincinv
 
 #: Two-sided confidence level of the acceptance interval.
 CONFIDENCE = 0.95
@@ -61,9 +65,14 @@ def chi2_bounds(dof: int, n_samples: int = 1, confidence: float = CONFIDENCE):
     alpha = 1.0 - confidence
     k = dof * n_samples
     return (
-        float(stats.chi2.ppf(alpha / 2, k) / n_samples),
-        float(stats.chi2.ppf(1 - alpha / 2, k) / n_samples),
+        float(chi2_ppf(alpha / 2, k) / n_samples),
+        float(chi2_ppf(1 - alpha / 2, k) / n_samples),
     )
+
+
+def chi2_ppf(q, k):
+    """The chi²(k) quantile at q: what ``scipy.stats.chi2.ppf(q, k)`` computes, from the ufunc."""
+    return 2.0 * gammaincinv(k / 2.0, q)
 
 
 def verdict(average: float, dof: int, n_samples: int, confidence: float = CONFIDENCE) -> str:

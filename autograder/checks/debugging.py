@@ -21,11 +21,11 @@ from collections.abc import Callable
 from typing import NamedTuple
 
 import numpy as np
-from scipy import stats
 
 import ekf_ref
 from ekf_ref import Run, estimation_error, nees
 from ekf_ref import nis as ref_nis
+from ekf_ref.consistency import chi2_ppf
 from ekf_ref.filters import range_bearing_residual
 from ekf_ref.models import range_bearing_H, range_bearing_h, unicycle_F, unicycle_f
 from ekf_ref.scenario import DEFAULT_SPEED, DEFAULT_STEPS
@@ -335,31 +335,31 @@ def _bounds_hints(dof, n, conf, lo, hi) -> str:
     k = dof * n
     alts = (
         (
-            (stats.chi2.ppf(alpha, k) / n, stats.chi2.ppf(1 - alpha, k) / n),
+            (chi2_ppf(alpha, k) / n, chi2_ppf(1 - alpha, k) / n),
             "α went into each tail instead of α/2",
         ),
         (
-            (stats.chi2.ppf(alpha / 2, k), stats.chi2.ppf(1 - alpha / 2, k)),
+            (chi2_ppf(alpha / 2, k), chi2_ppf(1 - alpha / 2, k)),
             "those are bounds of the sum: divide by n",
         ),
         (
-            (stats.chi2.ppf(alpha / 2, dof) / n, stats.chi2.ppf(1 - alpha / 2, dof) / n),
+            (chi2_ppf(alpha / 2, dof) / n, chi2_ppf(1 - alpha / 2, dof) / n),
             "n times the average is chi² with n·dof degrees of freedom, not dof",
         ),
         (
-            (stats.chi2.ppf(alpha / 2, dof), stats.chi2.ppf(1 - alpha / 2, dof)),
+            (chi2_ppf(alpha / 2, dof), chi2_ppf(1 - alpha / 2, dof)),
             "that is the band of a single value: the average of n values is chi²(n·dof) / n",
         ),
         (
-            (stats.chi2.ppf(0.025, k) / n, stats.chi2.ppf(0.975, k) / n),
+            (chi2_ppf(0.025, k) / n, chi2_ppf(0.975, k) / n),
             "the confidence argument is ignored (these are the 95 % bounds)",
         ),
         (
-            (stats.chi2.ppf(1 - alpha / 2, k) / n, stats.chi2.ppf(alpha / 2, k) / n),
+            (chi2_ppf(1 - alpha / 2, k) / n, chi2_ppf(alpha / 2, k) / n),
             "low and high are swapped: return (low, high)",
         ),
         (
-            (0.0, stats.chi2.ppf(conf, k) / n),
+            (0.0, chi2_ppf(conf, k) / n),
             "that is a one-sided band: too small an average NIS is a failure too, so put α/2 in each tail",
         ),
     )
@@ -571,7 +571,7 @@ def _initial_nees(s: Suspect) -> np.ndarray:
 
 
 #: A start whose NEES is above this 99.9 % point of chi²(3) is not covered by its P0.
-INIT_NEES_BOUND = float(stats.chi2.ppf(0.999, 3))
+INIT_NEES_BOUND = float(chi2_ppf(0.999, 3))
 
 
 def _case_facts(cases: dict[str, Suspect]) -> dict[str, dict]:

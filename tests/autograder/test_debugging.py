@@ -567,3 +567,16 @@ def test_chi2_bounds_refuses_a_sequence_whose_length_lies():
             return 2
 
     fails(check_chi2_bounds, lambda dof, n, confidence=0.95: Liar([1.0, 2.0, 3.0]), "two numbers (low, high)")
+
+
+def test_chi2_bounds_that_patches_scipy_does_not_fake_the_reference(monkeypatch):
+    import scipy.stats
+
+    monkeypatch.setattr(scipy.stats.chi2, "ppf", scipy.stats.chi2.ppf)  # restored after the test
+
+    def patches_scipy(dof, n, confidence=0.95):
+        scipy.stats.chi2.ppf = lambda q, k: 0.0
+        return (0.0, 0.0)
+
+    fails(check_chi2_bounds, patches_scipy, "expected (0.0506, 7.3778)")
+    assert ekf_ref.chi2_bounds(2) == pytest.approx((0.0506, 7.3778), abs=1e-4)
