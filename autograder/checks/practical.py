@@ -75,6 +75,15 @@ def _wrap_diagnosis(a: np.ndarray, out: np.ndarray, wrong: np.ndarray) -> str:
     expected = ekf_ref.wrap_angle(a)
     tol = WRAP_RTOL * np.maximum(1.0, np.abs(a))
     at_pi = np.abs(expected - np.pi) <= tol
+    if np.allclose(out, 180.0 - np.mod(180.0 - a, 360.0)):
+        return "that wraps into (−180, 180], as for degrees: the course's angles are radians, so wrap by 2π."
+    if np.allclose(out[wrong], a[wrong]) and np.any(np.abs(a[wrong]) > np.pi + tol[wrong]):
+        return "the angle came back unchanged: nothing was wrapped."
+    if np.all(np.abs(out[wrong] - expected[wrong]) <= 1e-5 * np.maximum(1.0, np.abs(a[wrong]))):
+        return (
+            "right only to about 7 digits: single precision (float32), or a rounded π such as 3.14159 — "
+            "compute in float64 with np.pi."
+        )
     gave_minus_pi = wrong & at_pi & (np.abs(out + np.pi) <= tol)
     if gave_minus_pi.any():
         plus_pi_ok = np.abs(a - np.pi) <= tol
@@ -97,9 +106,14 @@ def _wrap_diagnosis(a: np.ndarray, out: np.ndarray, wrong: np.ndarray) -> str:
             "right for |a| ≤ 3π but wrong for larger angles: removing a single 2π (an `if`) is not enough; "
             "remove whole turns (np.mod, or a `while` loop)."
         )
-    if np.allclose(out[wrong], a[wrong]):
-        return "the angle came back unchanged: nothing was wrapped."
     return ""
+
+
+def _two(got: float, want: float) -> tuple[str, str]:
+    """Two numbers as the feedback quotes them, with enough digits to tell them apart."""
+    if fmt(got) == fmt(want):
+        return f"{got:+.9f}", f"{want:+.9f}"
+    return fmt(got), fmt(want)
 
 
 def _wrap_call(candidate, a, name):
@@ -128,7 +142,8 @@ def check_wrap_angle(candidate: Callable, *, seed: int | None = None, name: str 
         all_out.append(out)
         all_wrong.append(wrong)
         if wrong:
-            failures.append(f"  {name}({label}) = {fmt(out)}, expected {fmt(ekf_ref.wrap_angle(a))}")
+            got, want = _two(out, ekf_ref.wrap_angle(a))
+            failures.append(f"  {name}({label}) = {got}, expected {want}")
     arrays = [
         ("an array of 7 angles in [−20, 20]", rng.uniform(-20, 20, 7)),
         ("a (3, 4) array of angles in [−50, 50]", rng.uniform(-50, 50, (3, 4))),
@@ -148,9 +163,10 @@ def check_wrap_angle(candidate: Callable, *, seed: int | None = None, name: str 
         all_wrong.extend(wrong.ravel())
         if wrong.any():
             k = tuple(int(i) for i in np.argwhere(wrong)[0])
+            got, want = _two(out[k], ekf_ref.wrap_angle(a[k]))
             failures.append(
-                f"  on {label}: entry {k} = {a[k]:.6g} wrapped to {fmt(out[k])}, expected "
-                f"{fmt(ekf_ref.wrap_angle(a[k]))} ({int(wrong.sum())} of {wrong.size} entries wrong)"
+                f"  on {label}: entry {k} = {a[k]:.6g} wrapped to {got}, expected {want} "
+                f"({int(wrong.sum())} of {wrong.size} entries wrong)"
             )
     if failures:
         diag = _wrap_diagnosis(np.array(all_a), np.array(all_out), np.array(all_wrong))

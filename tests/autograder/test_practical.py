@@ -435,3 +435,20 @@ def test_kalman_gain_names_p_changed_in_place_with_advice_about_p():
 
     msg = fails(check_kalman_gain, updates_P_too, "changed its argument P in place", "P -= ...")
     assert "S = R" not in msg
+
+
+@pytest.mark.parametrize(
+    ("answer", "fragment"),
+    [
+        (lambda a: a, "came back unchanged"),
+        (lambda a: np.asarray(ekf_ref.wrap_angle(a)).astype(np.float32), "single precision (float32)"),
+        (lambda a: 180 - np.mod(180 - np.asarray(a, dtype=float), 360), "as for degrees"),
+    ],
+)
+def test_wrap_angle_names_more_slips(answer, fragment):
+    fails(check_wrap_angle, answer, fragment)
+
+
+def test_wrap_angle_quotes_enough_digits_to_show_a_difference():
+    msg = fails(check_wrap_angle, lambda a: np.asarray(ekf_ref.wrap_angle(a)).astype(np.float32))
+    assert "+3.141592741, expected +3.141592654" in msg
