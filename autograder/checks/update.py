@@ -191,6 +191,10 @@ def _handles_mirror(candidate, args, name) -> bool:
         return False
 
 
+def _near(got: float, want: float) -> bool:
+    return abs(got - want) <= 1e-6 * max(1, abs(want))
+
+
 def check_scalar_update(
     candidate: Callable, *, seed: int | None = None, name: str = "scalar_ekf_update"
 ) -> None:
@@ -222,6 +226,8 @@ def check_scalar_update(
     wrapped_ok = False  # an innovation outside (−π, π] was already handled right
     for label, args in cases:
         out = call(candidate, *args, name=name)
+        if isinstance(out, np.ndarray) and out.shape == (3,):
+            out = list(out)  # three numbers, in an array: as good as a tuple
         if not isinstance(out, (tuple, list)) or len(out) != 3:
             raise CheckFailed(
                 f"{name} must return three numbers (x_new, P_new, K), got {type(out).__name__} {out!r:.80}"
@@ -230,12 +236,29 @@ def check_scalar_update(
             float(as_result(v, (), f"{name} (item {i} of the result)", "number")) for i, v in enumerate(out)
         ]
         want = _scalar_reference(*args)
-        for what, g, w in zip(("x_new", "P_new", "K"), got, want):
-            if abs(g - w) > 1e-6 * max(1, abs(w)):
+        if _near(got[1], want[2]) and _near(got[2], want[1]) and not _near(got[1], want[1]):
+            raise CheckFailed(
+                f"{name} on {label}: it returned (x_new, K, P_new); return them in the order (x_new, P_new, K)"
+            )
+        # K first: with K wrong, x_new and P_new are wrong too, and only K's hint says why
+        for i in (2, 0, 1):
+            what, g, w = ("x_new", "P_new", "K")[i], got[i], want[i]
+            if not _near(g, w):
                 hint = ""
                 x, P, z, zp, H, R = args
-                unwrapped = x + (P * H / (H * P * H + R)) * (z - zp)
-                if what == "x_new" and abs(z - zp) > np.pi:
+                K = P * H / (H * P * H + R)
+                unwrapped = x + K * (z - zp)
+                modded = x + K * np.mod(z - zp, 2 * np.pi)
+                if what == "x_new" and _near(g, modded) and not _near(modded, unwrapped):
+                    hint = (
+                        " — np.mod wraps the innovation into [0, 2π): a small negative surprise becomes almost "
+                        "2π; wrap into (−π, π] (ekf_ref.wrap_angle)"
+                    )
+                elif what == "x_new" and _near(g, x - K * ekf_ref.wrap_angle(z - zp)):
+                    hint = (
+                        " — the innovation has the wrong sign: y = z − z_pred, measurement minus prediction"
+                    )
+                elif what == "x_new" and abs(z - zp) > np.pi:
                     one_side = (
                         wrapped_ok or abs(g - unwrapped) >= 1e-6 or _handles_mirror(candidate, args, name)
                     )

@@ -297,3 +297,31 @@ def test_forward_jacobian_of_a_fixed_2_by_3_size_is_named():
         return J
 
     fails(check_forward_jacobian, fixed_size, "from R² to R³", "size J from f(x) and x")
+
+
+def _scalar(
+    x, P, z, z_pred, H, R, *, K_of=lambda P, H, S: P * H / S, y_of=lambda z, zp: ekf_ref.wrap_angle(z - zp)
+):
+    K = K_of(P, H, H * P * H + R)
+    return x + K * y_of(z, z_pred), (1 - K * H) * P, K
+
+
+def test_scalar_update_accepts_its_three_numbers_in_an_array(capsys):
+    check_scalar_update(lambda *a: np.array(_scalar(*a)))
+    assert "✓" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize(
+    ("answer", "fragment"),
+    [
+        (lambda *a: _scalar(*a, K_of=lambda P, H, S: P / S), "H belongs in the numerator"),
+        (lambda *a: _scalar(*a, y_of=lambda z, zp: np.mod(z - zp, 2 * np.pi)), "np.mod wraps the innovation"),
+        (
+            lambda *a: _scalar(*a, y_of=lambda z, zp: ekf_ref.wrap_angle(zp - z)),
+            "the innovation has the wrong sign",
+        ),
+        (lambda *a: (lambda r: (r[0], r[2], r[1]))(_scalar(*a)), "in the order (x_new, P_new, K)"),
+    ],
+)
+def test_scalar_update_names_more_slips(answer, fragment):
+    fails(check_scalar_update, answer, fragment)
