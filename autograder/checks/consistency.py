@@ -761,10 +761,14 @@ def _check_reported_nis(batch, xs, Ps, nis, name):
         bad = visible & ~good
         if bad.any():
             i, k, j = np.argwhere(bad)[0]
-            hint = ""
             y_est = nis[i, k, j]
             if y_est < tick.nis[i, k, j]:
-                hint = " — computed after the update? Use the innovation and S of the update itself"
+                hint = (
+                    " — too small: computed after the update, or without S⁻¹ (yᵀ y)? Use the innovation and "
+                    "S of the update itself, and np.linalg.solve(S, y)"
+                )
+            else:
+                hint = " — too large: S used where S⁻¹ belongs (yᵀ S y), or S without its R?"
             raise CheckFailed(
                 f"{name}: your estimates are right, but the NIS of landmark {j} at step {k} (run {i}) is "
                 f"{y_est:.4g}, expected {tick.nis[i, k, j]:.4g} = yᵀ S⁻¹ y with y = z − h(x⁻), "
@@ -776,10 +780,16 @@ def _check_reported_nis(batch, xs, Ps, nis, name):
     band = ekf_ref.chi2_bounds(2, xs.shape[0], CONFIDENCE)
     above, below = _fraction(avg, *band)
     if max(above, below) > MAX_OUTSIDE:
+        side = (
+            "above it: the innovations are larger than your S says"
+            if above >= below
+            else "below it: your S is larger than the innovations — R or Q inflated (3·R?), which the "
+            "estimates tolerate but the NIS shows"
+        )
         raise CheckFailed(
             f"{name}: your estimates are consistent, but the NIS you report is not: its run average is "
-            f"outside the band [{band[0]:.2f}, {band[1]:.2f}] at {max(above, below):.0%} of the steps — "
-            "NIS = yᵀ S⁻¹ y with the innovation y and S of each update"
+            f"outside the band [{band[0]:.2f}, {band[1]:.2f}] at {max(above, below):.0%} of the steps, "
+            f"{side}. NIS = yᵀ S⁻¹ y with the innovation y and S = H P⁻ Hᵀ + R of each update"
         )
 
 

@@ -85,7 +85,7 @@ def make_localizer(bug=None):
                 if bug == "nis_after_update":
                     y = scn.z[k, j] - _h(x, lm)
                     y[1] = ekf_ref.wrap_angle(y[1])
-                nis[k, j] = y @ np.linalg.solve(S, y)
+                nis[k, j] = y @ y if bug == "nis_without_S" else y @ np.linalg.solve(S, y)
                 if bug == "first_only":
                     break
             if bug != "stores_prior":
@@ -486,3 +486,8 @@ def test_an_error_inside_the_localizer_is_quoted_without_the_whole_scenario():
     with pytest.raises(CheckFailed) as info:
         check_localizer_consistency(broken, show=False)
     assert "IndexError" in str(info.value) and len(str(info.value)) < 400
+
+
+def test_nis_without_its_S_inverse_is_named_as_a_possibility():
+    with pytest.raises(CheckFailed, match=r"without S⁻¹ \(yᵀ y\)"):
+        check_localizer_consistency(make_localizer("nis_without_S"), show=False)
