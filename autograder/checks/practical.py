@@ -314,7 +314,8 @@ def _fd_case(candidate, name, case: _TestFunction, x, eps, where):
         got, _fd(case.fun, xf, FD_DEFAULT_EPS, "central"), FD_DEFAULT_EPS, scale
     ):
         raise CheckFailed(
-            msg + f" — you ignored the eps argument (your result is the one for ε = {FD_DEFAULT_EPS:g})."
+            msg + " — you ignored the eps argument: your result is a difference with some other step "
+            "(a hard-coded ε?), not with the ε you were given."
         )
     if m == n and _fd_close(got, ref.T, eps_used, scale):
         raise CheckFailed(msg + " — transposed: column j is the nudge of input j, row i is output i.")
