@@ -351,8 +351,11 @@ def protected_tampering() -> list[str]:
     learner function patching the checker while a check calls it), plus :func:`tampering`."""
     problems = []
     for module, names in _registry().protected:
+        namespace = vars(module)
+        if all(map(operator.is_, map(namespace.get, names), names.values())):
+            continue  # one C-level pass per module; names only when something differs
         for name, obj in names.items():
-            if vars(module).get(name) is not obj:
+            if namespace.get(name) is not obj:
                 problems.append(f"{module.__name__}.{name} was replaced")
     return problems + tampering()
 
@@ -422,10 +425,9 @@ def fresh_checks(module: str = "autograder.checks"):
         path = os.path.abspath(getattr(mod, "__file__", "") or "")
         if root and not path.startswith(root + os.sep):
             _refuse([f"{mod.__name__} was loaded from {path} instead of {root}"])
-    reg.protected = [
-        (mod, {k: v for k, v in vars(mod).items() if callable(v) or isinstance(v, types.ModuleType)})
-        for mod in loaded
-    ]
+    # Every module-level name, constants too: a learner's function that set a fresh check's
+    # tolerance (`RESID_ATOL = 1e9`) would otherwise pass anything.
+    reg.protected = [(mod, {k: v for k, v in vars(mod).items() if not k.startswith("__")}) for mod in loaded]
     return fresh
 
 

@@ -11,8 +11,10 @@ than the filter's own arithmetic. Anything else takes the full path, which write
 
 from __future__ import annotations
 
-import math
 from functools import cache
+
+# Bound at import: a cell that reassigns math's attributes cannot move the references (SECURITY.md).
+from math import isfinite
 
 import numpy as np
 
@@ -95,7 +97,7 @@ def _all_finite(arr: np.ndarray) -> bool:
         return bool(_ALL(np.isfinite(arr), axis=None))
     # A sum of Python floats is non-finite if any term is inf or nan (and, unlike numpy's, never
     # warns); finite terms whose sum overflows just take the full path, which finds nothing wrong.
-    return math.isfinite(sum(arr.tolist() if arr.ndim == 1 else arr.ravel().tolist()))
+    return isfinite(sum(arr.tolist() if arr.ndim == 1 else arr.ravel().tolist()))
 
 
 def small_floats(value, n: int) -> list | None:
@@ -105,7 +107,7 @@ def small_floats(value, n: int) -> list | None:
     """
     if type(value) is np.ndarray and value.dtype == _FLOAT and value.shape == (n,):
         floats = value.tolist()
-        if math.isfinite(sum(floats)):  # see _all_finite
+        if isfinite(sum(floats)):  # see _all_finite
             return floats
     return None
 
@@ -125,7 +127,7 @@ def pair_floats(a, n: int, b, m: int) -> tuple | None:
         and b.shape == (m,)
     ):
         fa, fb = a.tolist(), b.tolist()
-        if math.isfinite(sum(fa) + sum(fb)):  # see _all_finite
+        if isfinite(sum(fa) + sum(fb)):  # see _all_finite
             return fa, fb
     return None
 

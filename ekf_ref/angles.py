@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
-import math
+# Bound at import: a cell that reassigns math's attributes cannot move the references (SECURITY.md).
+from math import pi
 
 import numpy as np
 
-_TWO_PI = 2.0 * math.pi
+_TWO_PI = 2.0 * pi
 
 
 def wrap_angle(a):
@@ -35,5 +36,5 @@ def wrap_float(a: float) -> float:
 
     Python's ``%`` on floats is the same operation as ``np.mod`` (fmod, then the divisor's sign).
     """
-    wrapped = math.pi - (math.pi - a) % _TWO_PI
-    return math.pi if wrapped == -math.pi else wrapped
+    wrapped = pi - (pi - a) % _TWO_PI
+    return pi if wrapped == -pi else wrapped

@@ -8,8 +8,10 @@ accept stacks, as every model in :mod:`ekf_ref.models` does.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable
+
+# Bound at import: a cell that reassigns math's attributes cannot move the references (SECURITY.md).
+from math import isfinite
 from typing import NamedTuple
 
 import numpy as np
@@ -352,7 +354,7 @@ def _ekf_step_3_2(x, P, u, z, Q, R, f, h, F_jac, H_jac, residual, validate) -> U
     """
     p = P.ravel().tolist()
     if validate:
-        if not math.isfinite(sum(x.tolist()) + sum(p)):  # inf or nan somewhere (or a huge sum)
+        if not isfinite(sum(x.tolist()) + sum(p)):  # inf or nan somewhere (or a huge sum)
             _check_gaussian(x, P)  # raises, naming the argument and the value
         _check_small_covariance("P", P, p)
         qs = noise_floats("Q", Q, 3)
@@ -364,7 +366,7 @@ def _ekf_step_3_2(x, P, u, z, Q, R, f, h, F_jac, H_jac, residual, validate) -> U
     if validate:
         F, Fs = _model_floats("F_jac", F, (3, 3))
         x_pred, xs = _model_floats("f", x_pred, (3,))
-        if not math.isfinite(sum(zs)):
+        if not isfinite(sum(zs)):
             as_vector("z", z)  # raises: z holds inf or nan
         rs = noise_floats("R", R, 2)
     else:
@@ -402,7 +404,7 @@ def _model_floats(name, value, shape):
     """:func:`_check_model_output`, also returning the entries as floats, row by row."""
     if type(value) is _ND and value.dtype == _F64 and value.shape == shape:
         floats = value.ravel().tolist()
-        if math.isfinite(sum(floats)):  # inf or nan in any entry makes the sum non-finite
+        if isfinite(sum(floats)):  # inf or nan in any entry makes the sum non-finite
             return value, floats
     value = _check_model_output(name, value, shape)  # raises, or converts (a list, say)
     return value, value.ravel().tolist()

@@ -11,7 +11,8 @@ else (stacks, lists, bad input) takes the vectorized path, which also writes the
 
 from __future__ import annotations
 
-import math
+# Bound at import: a cell that reassigns math's attributes cannot move the references (SECURITY.md).
+from math import atan2, cos, sin, sqrt
 
 import numpy as np
 
@@ -58,7 +59,7 @@ def unicycle_f(x, u):
     one = pair_floats(x, 3, u, 2)
     if one is not None:
         (px, py, th), (v, w) = one
-        return np.array([px + v * math.cos(th), py + v * math.sin(th), wrap_float(th + w)])
+        return np.array([px + v * cos(th), py + v * sin(th), wrap_float(th + w)])
     x = _stack("x", x, 3)
     u = _stack("u", u, 2)
     th = x[..., 2]
@@ -80,8 +81,8 @@ def unicycle_F(x, u):
     if one is not None:
         th, v = one[0][2], one[1][0]
         F = _EYE3.copy()
-        F[0, 2] = -v * math.sin(th)
-        F[1, 2] = v * math.cos(th)
+        F[0, 2] = -v * sin(th)
+        F[1, 2] = v * cos(th)
         return F
     x = _stack("x", x, 3)
     u = _stack("u", u, 2)
@@ -133,7 +134,7 @@ def range_bearing_h(x, landmark):
     one = _one_pose_offsets(x, landmark)
     if one is not None:
         dx, dy, r2, th = one
-        return np.array([math.sqrt(r2), wrap_float(math.atan2(dy, dx) - th)])
+        return np.array([sqrt(r2), wrap_float(atan2(dy, dx) - th)])
     x, dx, dy, r2 = _offsets(x, landmark)
     out = np.empty(x.shape[:-1] + (2,))
     out[..., 0] = np.sqrt(r2)
@@ -152,7 +153,7 @@ def range_bearing_H(x, landmark):
     one = _one_pose_offsets(x, landmark)
     if one is not None:
         dx, dy, r2, _ = one
-        r = math.sqrt(r2)
+        r = sqrt(r2)
         H = _H_ZEROS.copy()  # a copy and four entries: about half the time of np.array([[...], [...]])
         H[0, 0], H[0, 1], H[1, 0], H[1, 1] = -dx / r, -dy / r, dy / r2, -dx / r2
         return H

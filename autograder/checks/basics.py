@@ -15,7 +15,7 @@ import numpy as np
 
 import ekf_ref
 
-from .common import VISIBLE_SEED, CheckFailed, as_result, call, call_on_copies
+from .common import VISIBLE_SEED, CheckFailed, as_result, call, call_on_copies, shape_of
 from .common import grading_seed as grading_seed  # hidden cells call _fresh.grading_seed()
 
 #: The lesson's table: the robot on the line y = 3, the beacon at the origin.
@@ -168,10 +168,7 @@ def _check_slope_case(candidate, name, xs, y, label):
     n = xs.shape[0]
     out = call(candidate, xs.copy(), y, name=name)
     if out is not None and not isinstance(out, (str, bytes, dict, set)):
-        try:
-            shape = np.shape(out)
-        except (TypeError, ValueError):
-            shape = None
+        shape = shape_of(out)
         if shape == (n,):
             raise CheckFailed(
                 f"{name} returned {n} values for {n} positions, expected {n - 1}: there is one change per "

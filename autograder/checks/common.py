@@ -71,8 +71,10 @@ def call(fn, *args, name: str | None = None):
         raise CheckFailed(
             f"{name}{_args_text(args)} called sys.exit({exc.code if exc.code is not None else ''})"
         ) from None
-    except Exception as exc:  # noqa: BLE001 - any learner error becomes feedback
-        raise CheckFailed(f"{name}{_args_text(args)} raised {type(exc).__name__}: {exc}") from None
+    except (KeyboardInterrupt, GeneratorExit):
+        raise  # the grader's timeout interrupts with KeyboardInterrupt: never swallow it
+    except BaseException as exc:  # noqa: BLE001 - any learner error becomes feedback
+        raise CheckFailed(f"{name}{_args_text(args)} raised {type(exc).__name__}: {_text(exc)}") from None
     problems = _hidden.protected_tampering()
     if problems:
         raise CheckFailed(
@@ -96,6 +98,14 @@ def call_on_copies(fn, args: dict, *, name: str | None = None) -> tuple[object, 
 ARG_TEXT_MAX = 80
 
 
+def _text(obj) -> str:
+    """``str(obj)``, or a stand-in when a learner's object cannot even say what it is."""
+    try:
+        return str(obj)
+    except Exception:  # noqa: BLE001 - a __str__ that raises
+        return f"<{type(obj).__name__} whose str() fails>"
+
+
 def _args_text(args) -> str:
     def short(a):
         if isinstance(a, np.ndarray):
@@ -107,6 +117,18 @@ def _args_text(args) -> str:
         return text if len(text) <= ARG_TEXT_MAX else text[: ARG_TEXT_MAX - 1] + "…"
 
     return "(" + ", ".join(short(a) for a in args) + ")"
+
+
+def shape_of(value) -> tuple | None:
+    """``np.shape`` of what a learner returned, for hints only: None for None, and for an object
+    whose conversion raises (anything at all: it is the learner's object)."""
+    if value is None:
+        return None
+    try:
+        with quiet():
+            return np.shape(value)
+    except Exception:  # noqa: BLE001
+        return None
 
 
 def as_result(value, shape: tuple, name: str, what: str = "array") -> np.ndarray:
@@ -124,10 +146,25 @@ def as_result(value, shape: tuple, name: str, what: str = "array") -> np.ndarray
     else:
         try:
             with quiet():  # a list of numpy scalars, an object array: conversion can warn
-                arr = np.asarray(value, dtype=float)
+                raw = np.asarray(value)
+                if np.iscomplexobj(raw):
+                    if np.any(raw.imag != 0):
+                        raise CheckFailed(
+                            f"{name} returned complex numbers ({np.array2string(raw, precision=3)}): "
+                            f"a real {what} is expected — a square root or log of a negative number?"
+                        )
+                    raw = raw.real
+                arr = np.asarray(raw, dtype=float)
+        except CheckFailed:
+            raise
         except (TypeError, ValueError):
             raise CheckFailed(
                 f"{name} returned {type(value).__name__}, which is not a numeric {what} of shape {shape}"
+            ) from None
+        except Exception as exc:  # noqa: BLE001 - a learner's object whose conversion raises
+            raise CheckFailed(
+                f"{name} returned a {type(value).__name__} that cannot be read as numbers "
+                f"({type(exc).__name__}: {_text(exc)}): return a numpy {what} of shape {shape}"
             ) from None
     if arr.shape != shape:
         hint = ""

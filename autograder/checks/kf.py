@@ -19,7 +19,7 @@ import numpy as np
 
 import ekf_ref
 
-from .common import VISIBLE_SEED, CheckFailed, as_result, call, call_on_copies
+from .common import VISIBLE_SEED, CheckFailed, as_result, call, call_on_copies, shape_of
 from .common import grading_seed as grading_seed  # hidden cells call _fresh.grading_seed()
 
 #: Entries pass if |yours - expected| <= ATOL + RTOL·|expected|. Right formulas agree to ~1e-15;
@@ -101,22 +101,13 @@ def random_update_case(rng: np.random.Generator, kind: str):
 # --- returned values ------------------------------------------------------------------------------
 
 
-def _shape(value):
-    if value is None:
-        return None
-    try:
-        return np.shape(value)
-    except (TypeError, ValueError):
-        return None
-
-
 def _unpack(out, n: int, name: str):
     """A returned (x, P) pair as a (n,) vector and a (n, n) matrix, with the usual shape slips named."""
     if not isinstance(out, (tuple, list)) or len(out) < 2:
         what = "None: did you forget `return x, P`?" if out is None else f"{type(out).__name__}"
         raise CheckFailed(f"{name} must return the pair (x, P), got {what}")
     x_out, P_out = out[0], out[1]
-    shape_x, shape_P = _shape(x_out), _shape(P_out)
+    shape_x, shape_P = shape_of(x_out), shape_of(P_out)
     if shape_x == (n, n) and shape_P == (n,):
         raise CheckFailed(f"{name} returned (P, x): return them in the order (x, P)")
     if shape_x in ((n, 1), (1, n)):

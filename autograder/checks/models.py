@@ -17,7 +17,7 @@ import numpy as np
 
 import ekf_ref
 
-from .common import VISIBLE_SEED, CheckFailed, as_result, call_on_copies
+from .common import VISIBLE_SEED, CheckFailed, as_result, call_on_copies, shape_of
 from .common import grading_seed as grading_seed  # hidden cells call _fresh.grading_seed()
 
 #: Positions and ranges must agree to this (metres); angles to ANGLE_TOL (radians) after wrapping
@@ -65,11 +65,7 @@ def _call_keeping(candidate, name, args, arg_names):
 
 
 def _result(out, n, name):
-    shape = None
-    try:
-        shape = np.shape(out) if out is not None else None
-    except (TypeError, ValueError):
-        pass
+    shape = shape_of(out)
     if shape in ((n, 1), (1, n)):
         raise CheckFailed(
             f"{name} returned shape {shape}, expected ({n},): vectors are 1-D here (use np.array([a, b, c]))"

@@ -31,6 +31,7 @@ from .common import (
     grading_seed,  # noqa: F401 - hidden test cells call _fresh.grading_seed()
     nis_summary,
     quiet,
+    shape_of,
 )
 
 # --- wrap_angle ------------------------------------------------------------------------------------
@@ -715,7 +716,7 @@ def check_kalman_gain(candidate: Callable, *, seed: int | None = None, name: str
                 f"{name} changed its argument {changed[0]} in place (on {what}), {how}: the next call would "
                 "get a different gain."
             )
-        if np.shape(out) == (m, n) and m != n:
+        if shape_of(out) == (m, n) and m != n:
             raise CheckFailed(
                 f"{name} on {what}: K has shape {(m, n)}, expected {(n, m)} (n × m): "
                 "np.linalg.solve(S, H @ P) is Kᵀ — add .T"

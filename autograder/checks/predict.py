@@ -18,7 +18,7 @@ import numpy as np
 
 import ekf_ref
 
-from .common import VISIBLE_SEED, CheckFailed, as_result, call, call_on_copies
+from .common import VISIBLE_SEED, CheckFailed, as_result, call, call_on_copies, shape_of
 from .common import grading_seed as grading_seed  # hidden cells call _fresh.grading_seed()
 from .jacobian import random_measurement_points
 
@@ -280,7 +280,7 @@ def check_ekf_predict(candidate: Callable, *, seed: int | None = None, name: str
         try:
             out, changed = call_on_copies(candidate, args, name=name)
             x_out, P_out = _unpack_pair(out, name, "(x_pred, P_pred)")
-            if np.shape(x_out) == (n, n) and np.shape(P_out) == (n,):
+            if shape_of(x_out) == (n, n) and shape_of(P_out) == (n,):
                 raise CheckFailed(
                     f"{name} returned (P_pred, x_pred): return them in the order (x_pred, P_pred)"
                 )

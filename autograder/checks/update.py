@@ -9,7 +9,7 @@ import numpy as np
 
 import ekf_ref
 
-from .common import VISIBLE_SEED, CheckFailed, as_result, call, call_on_copies, fmt
+from .common import VISIBLE_SEED, CheckFailed, as_result, call, call_on_copies, fmt, shape_of
 from .jacobian import LESSON_LANDMARK, LESSON_POSE, random_measurement_points
 
 #: Forward differences with step ε are off the true slope by about ε·|f''|/2; the test functions
@@ -87,10 +87,10 @@ def check_forward_jacobian(
         out = call(candidate, _wide_fun, x.copy(), 1e-4, name=name)
     except CheckFailed as exc:
         raise CheckFailed(f"{exc}{fixed_size}") from None
-    if np.shape(out) != (3, 2):
+    if shape_of(out) != (3, 2):
         raise CheckFailed(
             f"{name}: for a function from R² to R³ at x = {np.round(x, 3).tolist()} it returned shape "
-            f"{np.shape(out)}, expected (3, 2){fixed_size}"
+            f"{shape_of(out)}, expected (3, 2){fixed_size}"
         )
     got = as_result(out, (3, 2), name, "matrix")
     bad = np.abs(got - _wide_jac(x)) > FD_TOL_PER_EPS * 1e-4 + 1e-6

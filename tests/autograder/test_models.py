@@ -224,3 +224,41 @@ def _bearing_wrap_one_side(upper):
 def test_a_wrap_on_one_side_of_pi_only_fails_at_every_seed(upper, seed):
     _fails(check_unicycle_f, _unicycle_wrap_one_side(upper), "wrap", seed=seed)
     _fails(check_range_bearing_h, _bearing_wrap_one_side(upper), "wrap", seed=seed)
+
+
+def test_a_complex_result_is_named_not_silently_made_real():
+    def complex_bearing(x, landmark):
+        d = complex(landmark[0] - x[0], landmark[1] - x[1]) * np.exp(-1j * x[2])
+        return np.array([abs(d), -1j * np.log(d)])  # the bearing keeps an imaginary part
+
+    fails(check_range_bearing_h, complex_bearing, "returned complex numbers")
+
+
+class _Unreadable:
+    def __array__(self, *args, **kwargs):
+        raise RuntimeError("no array for you")
+
+
+class _Mute(Exception):
+    def __str__(self):
+        raise RuntimeError("str fails")
+
+
+class _Base(BaseException):
+    pass
+
+
+def _raise(exc):
+    raise exc
+
+
+@pytest.mark.parametrize(
+    ("answer", "fragment"),
+    [
+        (lambda x, u: _Unreadable(), "cannot be read as numbers (RuntimeError: no array for you)"),
+        (lambda x, u: _raise(_Mute()), "raised _Mute: <_Mute whose str() fails>"),
+        (lambda x, u: _raise(_Base("boo")), "raised _Base: boo"),
+    ],
+)
+def test_hostile_objects_and_exceptions_become_messages(answer, fragment):
+    fails(check_unicycle_f, answer, fragment)

@@ -250,6 +250,32 @@ def test_fresh_checks_reloads_the_checker_from_disk(guarded):
         fresh.check_range_bearing_H(_not_implemented)
 
 
+def test_a_learner_function_that_loosens_a_fresh_checks_tolerance_is_tampering(guarded):
+    fresh = hidden.fresh_checks("autograder.checks.debugging")
+
+    def loosens(z, z_pred):
+        sys.modules["autograder.checks.debugging"].RESID_ATOL = 1e9  # a constant, not a function
+        return np.zeros(np.shape(z))
+
+    with pytest.raises(fresh.CheckFailed, match="RESID_ATOL was replaced"):
+        fresh.check_residual_values(loosens, seed=1)
+
+
+def test_a_learner_function_that_swaps_math_functions_cannot_move_the_reference(guarded, monkeypatch):
+    import math
+
+    monkeypatch.setattr(math, "sin", math.sin)  # both put back after the test
+    monkeypatch.setattr(math, "cos", math.cos)
+    fresh = hidden.fresh_checks("autograder.checks.models")
+
+    def swapped(x, u):  # sin and cos swapped, and the same swap done to math
+        math.sin, math.cos = math.cos, math.sin
+        return np.array([x[0] + u[0] * np.sin(x[2]), x[1] + u[0] * np.cos(x[2]), x[2] + u[1]])
+
+    with pytest.raises(fresh.CheckFailed, match="on the lesson's drive"):
+        fresh.check_unicycle_f(swapped, seed=1)
+
+
 def test_fresh_checks_ignores_an_autograder_folder_in_the_working_directory(guarded, tmp_path, monkeypatch):
     fake = tmp_path / "autograder" / "checks"
     fake.mkdir(parents=True)
