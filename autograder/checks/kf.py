@@ -180,7 +180,12 @@ def _predict_hints(x, P, F, Q, x_new, P_new) -> str:
         ("this is F P without Fᵀ and without Q: P⁻ = F P Fᵀ + Q", F @ P),
         ("this is Fᵀ P F + Q: the transpose goes on the right, F P Fᵀ", F.T @ P @ F + Q),
         ("this is F P F + Q: the second F must be transposed, F P Fᵀ", F @ P @ F + Q),
-        ("this is P + Q: P must also be carried through the dynamics, F P Fᵀ + Q", P + Q),
+        (
+            "this is P + Q: P must also be carried through the dynamics, F P Fᵀ + Q (and if you wrote "
+            "F * P * F.T: `*` multiplies entry by entry, which leaves a diagonal P as it is; use `@`)",
+            P + Q,
+        ),
+        ("`*` multiplies entry by entry: the matrix product is `@`, P⁻ = F @ P @ F.T + Q", F * P * F.T + Q),
         ("Q is inside the sandwich, F (P + Q) Fᵀ: it is added after, P⁻ = F P Fᵀ + Q", F @ (P + Q) @ F.T),
         ("Q is added twice", F @ P @ F.T + 2 * Q),
     ):

@@ -330,6 +330,14 @@ def check_range_bearing_h(
         )
         return
     label, x, lm, got, expected = wrong
+    refs = [ekf_ref.range_bearing_h(*a) for a, _ in seen]
+    if all(
+        abs(g[1] - r[0]) <= ATOL and _same_angle(g[0], r[1]) for (_, g), r in zip(seen, refs, strict=True)
+    ):
+        raise CheckFailed(
+            f"{name}(x = {_pose_text(x)}, landmark = {_pose_text(lm)}) on {label} returned {_pose_text(got)}, "
+            f"expected {_pose_text(expected)} — the range and the bearing are swapped: return [r, φ]"
+        )
     hints = []
     if not all(abs(g[0] - ekf_ref.range_bearing_h(*a)[0]) <= ATOL for a, g in seen):
         for text, fn in RANGE_VARIANTS.items():

@@ -361,3 +361,7 @@ def test_update_names_a_symmetrization_without_its_half():
         return x_new, P_new + P_new.T
 
     _fails(check_kf_update, update_no_half, "twice the answer", "(P + Pᵀ) / 2")
+
+
+def test_predict_names_entry_by_entry_products():
+    fails(check_kf_predict, lambda x, P, F, Q: (F @ x, F * P * F.T + Q), "`*` multiplies entry by entry")

@@ -262,3 +262,13 @@ def _raise(exc):
 )
 def test_hostile_objects_and_exceptions_become_messages(answer, fragment):
     fails(check_unicycle_f, answer, fragment)
+
+
+def test_range_and_bearing_swapped_are_named():
+    import ekf_ref
+
+    fails(
+        check_range_bearing_h,
+        lambda x, lm: ekf_ref.range_bearing_h(x, lm)[::-1].copy(),
+        "the range and the bearing are swapped: return [r, φ]",
+    )
