@@ -131,6 +131,13 @@ def shape_of(value) -> tuple | None:
         return None
 
 
+def dtype_of(value) -> np.dtype:
+    """The dtype of what a learner returned, for precision hints (float64 for Python numbers and
+    lists, and for an object whose ``dtype`` is not a numpy dtype)."""
+    dtype = getattr(value, "dtype", None) if isinstance(value, (np.ndarray, np.generic)) else None
+    return dtype if isinstance(dtype, np.dtype) else np.dtype(float)
+
+
 def as_result(value, shape: tuple, name: str, what: str = "array") -> np.ndarray:
     """Check a returned value's type, shape and finiteness; return it as a float array."""
     if value is None:

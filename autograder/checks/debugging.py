@@ -37,6 +37,7 @@ from .common import (
     NisSummary,
     as_result,
     call,
+    dtype_of,
     fmt,
     grading_seed,  # noqa: F401 - hidden test cells call _fresh.grading_seed()
     nis_summary,
@@ -286,11 +287,6 @@ def _nis_hints(y, S, got, shape, dtype) -> str:
     return ""
 
 
-def _dtype(value):
-    """The dtype of what a learner returned (float64 for plain Python numbers and lists)."""
-    return getattr(value, "dtype", np.dtype(float))
-
-
 def check_nis(candidate: Callable, *, seed: int | None = None, name: str = "nis") -> None:
     """A learner's ``nis(y, S)``: the lesson's numbers, correlated S, and stacks with leading axes."""
     seed = VISIBLE_SEED if seed is None else seed
@@ -320,7 +316,7 @@ def check_nis(candidate: Callable, *, seed: int | None = None, name: str = "nis"
             raise CheckFailed(
                 f"{name} on {what}: {'entry ' + str(tuple(int(i) for i in k)) + ' is ' if shape else ''}"
                 f"{float(np.asarray(got)[k]):.6g}, expected yᵀ S⁻¹ y = {float(np.asarray(want)[k]):.6g}"
-                + _nis_hints(y, S, got, shape, _dtype(out))
+                + _nis_hints(y, S, got, shape, dtype_of(out))
             )
     print(f"✓ {name} gives 0.323 for the lesson's innovation and matches yᵀ S⁻¹ y on stacks (seed {seed})")
 
@@ -941,10 +937,10 @@ def check_unobservable_direction(
             )
         H = range_bearing_H(x, lm)
         Hn = H @ n
-        if np.max(np.abs(Hn)) > NULL_TOL and _dtype(out) != np.float64 and np.max(np.abs(Hn)) < 1e-5:
+        if np.max(np.abs(Hn)) > NULL_TOL and dtype_of(out) != np.float64 and np.max(np.abs(Hn)) < 1e-5:
             raise CheckFailed(
                 f"{name} at {where}: n = {np.round(n, 4).tolist()} is the right direction only to single "
-                f"precision (it came back as {_dtype(out)}, H n = [{Hn[0]:.1e}, {Hn[1]:.1e}]): compute in float64"
+                f"precision (it came back as {dtype_of(out)}, H n = [{Hn[0]:.1e}, {Hn[1]:.1e}]): compute in float64"
             )
         if np.max(np.abs(Hn)) > NULL_TOL:
             dx, dy = lm - x[:2]

@@ -27,6 +27,7 @@ from .common import (
     as_result,
     call,
     call_on_copies,
+    dtype_of,
     fmt,
     grading_seed,  # noqa: F401 - hidden test cells call _fresh.grading_seed()
     nis_summary,
@@ -721,7 +722,7 @@ def check_kalman_gain(candidate: Callable, *, seed: int | None = None, name: str
                 f"{name} on {what}: K has shape {(m, n)}, expected {(n, m)} (n × m): "
                 "np.linalg.solve(S, H @ P) is Kᵀ — add .T"
             )
-        dtype = getattr(out, "dtype", np.dtype(float))
+        dtype = dtype_of(out)
         K = as_result(out, (n, m), name, "matrix")
         ref = P @ H.T @ np.linalg.inv(H @ P @ H.T + R)
         if not np.allclose(K, ref, atol=GAIN_ATOL, rtol=GAIN_RTOL):
