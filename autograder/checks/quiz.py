@@ -69,8 +69,8 @@ MARKETING_QUESTIONS = (
 #: Another option named after the first letter: "(c)" or "c)" anywhere, "or b" / "or maybe b"
 #: (not "or a", which is English), or nothing but a letter ("b. c", "a. or b").
 _OTHER_OPTION = re.compile(
-    r"[\(\[]\s*[a-d]\s*[\)\]]|(?<![a-z])[a-d]\s*\)|\bor\s+(?:maybe\s+|perhaps\s+)?[b-d]\b"
-    r"|^\W*(?:or\s+(?:maybe\s+|perhaps\s+)?)?[a-d]\W*$"
+    r"[\(\[]\s*([a-d])\s*[\)\]]|(?<![a-z])([a-d])\s*\)|\bor\s+(?:maybe\s+|perhaps\s+)?([b-d])\b"
+    r"|^\W*(?:or\s+(?:maybe\s+|perhaps\s+)?)?([a-d])\W*$"
 )
 
 
@@ -86,7 +86,8 @@ def _letter(value):
         return m.group(1)
     m = re.match(r"[\(\[]?\s*([a-z])\s*[\)\]\.:\-–—]\s*(\S.*)", s)  # "b) because …", "b - EKF"
     if m:
-        return "" if _OTHER_OPTION.search(m.group(2)) else m.group(1)
+        named = {x for found in _OTHER_OPTION.findall(m.group(2)) for x in found if x}
+        return "" if named - {m.group(1)} else m.group(1)  # "b) I chose b)" names one option
     return None
 
 

@@ -142,8 +142,11 @@ def test_an_answer_naming_two_options_is_refused_even_when_the_first_is_right(he
         fails(check_marketing_quiz, {**MARKETING, q.qid: answer}, "names more than one option", q.qid)
 
 
-def test_an_explanation_after_the_letter_is_not_a_hedge(capsys):
-    check_marketing_quiz({**MARKETING, "m1": "b) because a particle filter would be overkill on that chip"})
+@pytest.mark.parametrize(
+    "answer", ["b) because a particle filter would be overkill on that chip", "b) I chose b) for the chip"]
+)
+def test_an_explanation_after_the_letter_is_not_a_hedge(answer, capsys):
+    check_marketing_quiz({**MARKETING, "m1": answer})
     assert "✓" in capsys.readouterr().out
 
 
