@@ -21,9 +21,12 @@ from .angles import wrap_angle, wrap_float
 
 #: Ranges shorter than this (metres) make the bearing undefined.
 MIN_RANGE = 1e-9
-# Templates the one-pose models copy and fill in; never handed out themselves.
+# Templates the one-pose models copy and fill in; never handed out themselves, and read-only (a
+# copy is writable) so that no cell can change what every later copy starts from.
 _EYE3 = np.eye(3)
 _H_ZEROS = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
+_EYE3.setflags(write=False)
+_H_ZEROS.setflags(write=False)
 
 
 def _stack(name: str, value, n: int) -> np.ndarray:
