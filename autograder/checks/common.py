@@ -131,6 +131,19 @@ def shape_of(value) -> tuple | None:
         return None
 
 
+def poses_close(a, b, atol: float, rtol: float = 0.0) -> bool:
+    """Poses [x, y, θ] equal within ``atol + rtol·|b|``, the headings compared modulo a turn: a
+    learner may wrap a posterior heading into (−π, π] or leave it as x⁻ + K y."""
+    import ekf_ref  # (as in nis_summary)
+
+    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    if a.shape != (3,) or b.shape != (3,):
+        return False
+    d = a - b
+    d[2] = ekf_ref.wrap_angle(d[2])
+    return bool(np.all(np.abs(d) <= atol + rtol * np.abs(b)))
+
+
 def dtype_of(value) -> np.dtype:
     """The dtype of what a learner returned, for precision hints (float64 for Python numbers and
     lists, and for an object whose ``dtype`` is not a numpy dtype)."""

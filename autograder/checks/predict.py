@@ -18,7 +18,7 @@ import numpy as np
 
 import ekf_ref
 
-from .common import VISIBLE_SEED, CheckFailed, as_result, call, call_on_copies, shape_of
+from .common import VISIBLE_SEED, CheckFailed, as_result, call, call_on_copies, poses_close, shape_of
 from .common import grading_seed as grading_seed  # hidden cells call _fresh.grading_seed()
 from .jacobian import random_measurement_points
 
@@ -43,13 +43,7 @@ def _close(a, b) -> bool:
 
 
 def _pose_close(a, b) -> bool:
-    """:func:`_close` for poses [x, y, θ], the headings compared modulo a turn: a learner may wrap
-    the posterior heading (the course's replay does), or leave it as x⁻ + K y."""
-    d = np.asarray(a, dtype=float) - np.asarray(b, dtype=float)
-    if d.shape != (3,):
-        return _close(a, b)
-    d[2] = ekf_ref.wrap_angle(d[2])
-    return bool(np.all(np.abs(d) <= ATOL + RTOL * np.abs(np.asarray(b, dtype=float))))
+    return poses_close(a, b, ATOL, RTOL)
 
 
 def _vec(v) -> str:

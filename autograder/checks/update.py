@@ -9,7 +9,7 @@ import numpy as np
 
 import ekf_ref
 
-from .common import VISIBLE_SEED, CheckFailed, as_result, call, call_on_copies, fmt, shape_of
+from .common import VISIBLE_SEED, CheckFailed, as_result, call, call_on_copies, fmt, poses_close, shape_of
 from .jacobian import LESSON_LANDMARK, LESSON_POSE, random_measurement_points
 
 #: Forward differences with step ε are off the true slope by about ε·|f''|/2; the test functions
@@ -117,13 +117,6 @@ def check_forward_jacobian(
         f"✓ {name} reproduces the lesson's −0.600 and matches 8 random functions, one from R² to R³ and an "
         f"integer x (seed {seed})"
     )
-
-
-def _pose_close(a, b, atol=1e-6) -> bool:
-    """Poses equal to ``atol``, headings modulo a turn: wrapping the posterior heading is allowed."""
-    d = np.asarray(a, dtype=float) - np.asarray(b, dtype=float)
-    d[2] = ekf_ref.wrap_angle(d[2])
-    return bool(np.all(np.abs(d) <= atol))
 
 
 def _covariance_hint(P_new, P, H, R, K) -> str:
@@ -334,7 +327,7 @@ def check_ekf_update(candidate: Callable, *, seed: int | None = None, name: str 
             if k <= len(behind)
             else f"random case {k} (seed {seed})"
         )
-        if not _pose_close(x_new, ref.x):
+        if not poses_close(x_new, ref.x, atol=1e-6):
             hint = ""
             raw = ekf_ref.ekf_update(x, P, z, R, h, H_jac, residual=ekf_ref.subtract_residual)
 
