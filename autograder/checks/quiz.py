@@ -106,9 +106,7 @@ def _number(value):
         value = value.reshape(()).item()
     try:
         v = float(value)
-    except (TypeError, ValueError, OverflowError, ArithmeticError):
-        return None  # (an int too large for a float is no count of this quiz either)
-    except Exception:  # noqa: BLE001 - an object whose __float__ raises something else
+    except Exception:  # noqa: BLE001 - not a number, an int too large for a float, a __float__ that raises
         return None
     return v
 
