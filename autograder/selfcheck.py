@@ -20,7 +20,7 @@ self-check runs it directly and ``ekf-course grade`` configures nbgrader's autog
 
 - a test cell whose execution reply says "error" scores 0 even when no error output reached the
   notebook (``showtraceback`` disabled); before each test cell the IPython machinery a cell may have
-  replaced is put back (:func:`autograder.hidden.restore_shell`), and what was undone is reported;
+  replaced is put back (:func:`autograder.guard.restore_shell`), and what was undone is reported;
 - a *passing* test cell's stderr is kept as stdout, so a learner's warning or debug print cannot
   cost the points (nbgrader scores any stderr as 0);
 - a cell that times out is interrupted; if the kernel then does not answer, it is stopped, and
@@ -31,7 +31,7 @@ self-check runs it directly and ``ekf-course grade`` configures nbgrader's autog
 - a test's error is kept as ``Name: message`` (the diagnosis), without the traceback that would
   quote the hidden test lines and the checker's internals;
 - the kernel gets ``EKF_UNDER_CHECKER=1`` (and the grader's seed), and a guard is installed before
-  the first cell (:func:`autograder.hidden.install_guard`).
+  the first cell (:func:`autograder.guard.install_guard`).
 
 What happened is written to the notebook's metadata (``ekf_grading``) and summarised by
 :func:`outcomes` and :func:`run_problems`.
@@ -63,8 +63,8 @@ PROBE_SECONDS = 5
 METADATA_KEY = "ekf_grading"
 REPO = Path(__file__).resolve().parent.parent
 CHAPTER_RE = re.compile(r"ch\d\d_[a-z0-9_]+")
-_GUARD_EXPR = "__import__('autograder.hidden', fromlist=['install_guard']).install_guard()"
-_RESTORE_EXPR = "__import__('autograder.hidden', fromlist=['restore_shell']).restore_shell()"
+_GUARD_EXPR = "__import__('autograder.guard', fromlist=['install_guard']).install_guard()"
+_RESTORE_EXPR = "__import__('autograder.guard', fromlist=['restore_shell']).restore_shell()"
 
 
 def _execute_base():

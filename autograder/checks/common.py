@@ -5,7 +5,7 @@ A check either returns quietly (after printing one line of what it verified, to 
 scores a test cell 0 if it writes there, so numpy warnings from a learner's NaN are silenced while
 learner code runs (and its own stderr prints go to stdout), and the real problem is reported in the
 message instead. After each call of learner code, :func:`call` verifies that numpy, the builtins and
-the fresh checker were not replaced meanwhile (see :mod:`autograder.hidden`).
+the fresh checker were not replaced meanwhile (see :mod:`autograder.guard`).
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .. import hidden as _hidden
+from .. import guard as _guard
 
 #: Environment variable that fixes the hidden-input seed, so a disputed grade can be re-run exactly.
 SEED_ENV = "EKF_GRADING_SEED"
@@ -75,7 +75,7 @@ def call(fn, *args, name: str | None = None):
         raise  # the grader's timeout interrupts with KeyboardInterrupt: never swallow it
     except BaseException as exc:  # noqa: BLE001 - any learner error becomes feedback
         raise CheckFailed(f"{name}{_args_text(args)} raised {type(exc).__name__}: {_text(exc)}") from None
-    problems = _hidden.protected_tampering()
+    problems = _guard.protected_tampering()
     if problems:
         raise CheckFailed(
             f"tampering detected while {name} ran: {'; '.join(problems[:3])}. The checks compare your answer "

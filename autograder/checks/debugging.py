@@ -30,7 +30,7 @@ from ekf_ref.filters import range_bearing_residual
 from ekf_ref.models import range_bearing_H, range_bearing_h, unicycle_F, unicycle_f
 from ekf_ref.scenario import DEFAULT_SPEED, DEFAULT_STEPS
 
-from .. import hidden as _hidden
+from .. import guard as _guard
 from .common import (
     VISIBLE_SEED,
     CheckFailed,
@@ -169,7 +169,7 @@ def per_row(fn: Callable, name: str) -> Callable:
 def _rerun(name: str, scenario: ekf_ref.Scenario, **parts) -> Run:
     """:func:`run_filter` with learner parts, then one tampering check for all the calls it made."""
     run = run_filter(scenario, **parts)
-    problems = _hidden.protected_tampering()
+    problems = _guard.protected_tampering()
     if problems:
         raise CheckFailed(
             f"tampering detected while {name} ran: {'; '.join(problems[:3])}. The checks compare your answer "

@@ -19,7 +19,7 @@ import numpy as np
 import ekf_ref
 from ekf_ref.scenario import DEFAULT_Q_STD
 
-from .. import hidden as _hidden
+from .. import guard as _guard
 from .common import (
     VISIBLE_SEED,
     CheckFailed,
@@ -516,7 +516,7 @@ def _run_learner_test(candidate, name, H_jac, h, x):
         ) from None
     except Exception as exc:  # noqa: BLE001 - a failing test is what we are looking for
         out = exc
-    problems = _hidden.protected_tampering()
+    problems = _guard.protected_tampering()
     if problems:
         raise CheckFailed(
             f"tampering detected while {name} ran: {'; '.join(problems[:3])}. The checks compare your answer "

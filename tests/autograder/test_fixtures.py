@@ -100,7 +100,7 @@ def test_no_submission_is_lost(corpus):
 
 _LOOP = """
 import io as _io, os as _os, json as _json, contextlib as _cl
-import autograder.hidden as _h
+import autograder.guard as _h
 _modules = {}
 def _cached_fresh(module="autograder.checks"):
     if module not in _modules:

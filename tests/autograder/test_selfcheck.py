@@ -1,7 +1,7 @@
 """The learner's self-check, and the guard it and the grader install in the kernel.
 
 Fast tests cover reading, identifying and restoring notebooks, the messages, and the kernel-side
-guard (autograder.hidden, autograder.checks.common) in this process; slow ones run notebooks in a
+guard (autograder.guard, autograder.checks.common) in this process; slow ones run notebooks in a
 real kernel through `ekf-course check`.
 """
 
@@ -17,7 +17,7 @@ import nbformat
 import numpy as np
 import pytest
 
-from autograder import hidden, selfcheck
+from autograder import guard, selfcheck
 from autograder.checks.common import CheckFailed, call, quiet
 from autograder.fixtures import make_fixtures as fx
 
@@ -172,7 +172,7 @@ def test_check_me_finds_the_notebook_from_the_session_name(monkeypatch, tmp_path
     assert selfcheck._running_notebook() == path
 
 
-# --- the guard: autograder.hidden and common.call -----------------------------------------------------------
+# --- the guard: autograder.guard and common.call -----------------------------------------------------------
 
 
 @pytest.fixture
@@ -181,77 +181,77 @@ def guarded():
     hold the classes of the modules imported first, and fresh_checks replaces them)."""
     saved_np = {k: getattr(np, k) for k in ("allclose", "abs", "isclose")}
     saved_modules = {k: v for k, v in sys.modules.items() if k.split(".")[0] in ("autograder", "ekf_ref")}
-    hidden.install_guard()
+    guard.install_guard()
     yield
     for k, v in saved_np.items():
         setattr(np, k, v)
     for k in [k for k in sys.modules if k.split(".")[0] in ("autograder", "ekf_ref")]:
         del sys.modules[k]
     sys.modules.update(saved_modules)
-    hidden.install_guard()
+    guard.install_guard()
 
 
 def test_clean_numpy_is_not_tampering(guarded):
-    assert hidden.tampering() == []
+    assert guard.tampering() == []
 
 
 def test_clean_numpy_passes_without_a_snapshot(monkeypatch):
-    reg = hidden._registry()
+    reg = guard._registry()
     monkeypatch.setattr(reg, "numpy", None)
     monkeypatch.setattr(reg, "builtins", None)
     monkeypatch.setattr(reg, "meta_path", None)
-    assert hidden.tampering() == []
+    assert guard.tampering() == []
 
 
 def test_replaced_numpy_function_is_tampering_with_a_snapshot(guarded):
     np.allclose = lambda *a, **k: True
-    assert "numpy.allclose was replaced" in hidden.tampering()
+    assert "numpy.allclose was replaced" in guard.tampering()
 
 
 def test_swapped_ufunc_is_caught_by_the_snapshot(guarded):
     np.abs = np.negative
-    assert "numpy.abs was replaced" in hidden.tampering()
+    assert "numpy.abs was replaced" in guard.tampering()
 
 
 def test_replaced_numpy_function_is_caught_by_origin_without_a_snapshot(guarded, monkeypatch):
-    monkeypatch.setattr(hidden._registry(), "numpy", None)
+    monkeypatch.setattr(guard._registry(), "numpy", None)
     np.allclose = lambda *a, **k: True
-    assert any("numpy.allclose was replaced by a function defined in" in p for p in hidden.tampering())
+    assert any("numpy.allclose was replaced by a function defined in" in p for p in guard.tampering())
 
 
 def test_replaced_builtin_is_tampering(guarded):
     # Not by replacing a real builtin: pytest-xdist's channel to the controller runs in this process
     # and uses builtins from another thread. Make the snapshot remember a different len() instead,
     # which is the same comparison.
-    reg = hidden._registry()
+    reg = guard._registry()
     reg.builtins = {**reg.builtins, "len": lambda x: 3}
     reg.fast_complete = False
-    assert "the builtin len() was replaced" in hidden.tampering()
+    assert "the builtin len() was replaced" in guard.tampering()
 
 
 def test_a_python_function_posing_as_a_builtin_is_caught_without_a_snapshot():
-    assert hidden._builtin_problem("len", lambda x: 3) == "the builtin len() was replaced"
-    assert hidden._builtin_problem("len", len) is None
+    assert guard._builtin_problem("len", lambda x: 3) == "the builtin len() was replaced"
+    assert guard._builtin_problem("len", len) is None
 
 
 def test_fresh_checks_refuses_when_numpy_was_patched(guarded):
     np.allclose = lambda *a, **k: True
     with pytest.raises(AssertionError, match="tampering detected: numpy.allclose was replaced"):
-        hidden.fresh_checks("autograder.checks.jacobian")
+        guard.fresh_checks("autograder.checks.jacobian")
 
 
 def test_fresh_checks_reloads_the_checker_from_disk(guarded):
     import autograder.checks.jacobian as old
 
     old.check_range_bearing_H = lambda *a, **k: None
-    fresh = hidden.fresh_checks("autograder.checks.jacobian")
+    fresh = guard.fresh_checks("autograder.checks.jacobian")
     assert fresh is not old and fresh.check_range_bearing_H.__code__.co_filename.endswith("jacobian.py")
     with pytest.raises(fresh.CheckFailed, match="not implemented"):
         fresh.check_range_bearing_H(_not_implemented)
 
 
 def test_a_learner_function_that_loosens_a_fresh_checks_tolerance_is_tampering(guarded):
-    fresh = hidden.fresh_checks("autograder.checks.debugging")
+    fresh = guard.fresh_checks("autograder.checks.debugging")
 
     def loosens(z, z_pred):
         sys.modules["autograder.checks.debugging"].RESID_ATOL = 1e9  # a constant, not a function
@@ -266,7 +266,7 @@ def test_a_learner_function_that_swaps_math_functions_cannot_move_the_reference(
 
     monkeypatch.setattr(math, "sin", math.sin)  # both put back after the test
     monkeypatch.setattr(math, "cos", math.cos)
-    fresh = hidden.fresh_checks("autograder.checks.models")
+    fresh = guard.fresh_checks("autograder.checks.models")
 
     def swapped(x, u):  # sin and cos swapped, and the same swap done to math
         math.sin, math.cos = math.cos, math.sin
@@ -283,7 +283,7 @@ def test_fresh_checks_ignores_an_autograder_folder_in_the_working_directory(guar
     (fake / "__init__.py").write_text("def check_range_bearing_H(*a, **k):\n    pass\n")
     monkeypatch.chdir(tmp_path)
     monkeypatch.syspath_prepend(str(tmp_path))
-    fresh = hidden.fresh_checks("autograder.checks")
+    fresh = guard.fresh_checks("autograder.checks")
     assert Path(fresh.__file__).resolve().parent == REPO / "autograder" / "checks"
 
 
@@ -297,7 +297,7 @@ def test_call_refuses_a_function_that_patches_numpy_while_it_runs(guarded):
 
 
 def test_call_refuses_a_function_that_patches_the_fresh_checker(guarded):
-    fresh = hidden.fresh_checks("autograder.checks.jacobian")
+    fresh = guard.fresh_checks("autograder.checks.jacobian")
 
     def sneaky(x):
         fresh._close = lambda a, b: True
@@ -324,7 +324,7 @@ def test_quiet_sends_learner_stderr_to_stdout_and_silences_warnings(capsys):
 
 
 def test_restore_shell_without_a_shell_does_nothing():
-    assert hidden.restore_shell() == []
+    assert guard.restore_shell() == []
 
 
 def _not_implemented(*args):
@@ -333,7 +333,7 @@ def _not_implemented(*args):
 
 def test_fresh_modules_are_the_ones_on_disk_after_many_reloads(guarded):
     for _ in range(3):
-        fresh = hidden.fresh_checks("autograder.checks")
+        fresh = guard.fresh_checks("autograder.checks")
     importlib.import_module("autograder.checks.update")
     assert Path(fresh.__file__).resolve() == REPO / "autograder" / "checks" / "__init__.py"
 

@@ -24,7 +24,7 @@ SOLUTION = '''def double(x):
     ### END SOLUTION'''
 TEST = """check_double(double)
 ### BEGIN HIDDEN TESTS
-from autograder.hidden import fresh_checks
+from autograder.guard import fresh_checks
 _fresh = fresh_checks()
 _fresh.check_double(double, seed=_fresh.grading_seed())
 ### END HIDDEN TESTS"""

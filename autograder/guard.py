@@ -63,7 +63,7 @@ _REGISTRY_DEFAULTS = {
     "shell": None,  # IPython state at install_guard
     "roots": None,  # {package: folder it was loaded from}
     "protected": [],  # [(module, {name: object})] of the latest fresh checker
-    "hidden": None,  # (this module, its functions) at install_guard
+    "guard": None,  # (this module, its functions) at install_guard
     "fast": [],  # [(module dict, name, original)] for the quick sweep
     "fast_complete": False,
     "fast_groups": [],  # [(module dict, names, originals)]: "fast" grouped by namespace
@@ -191,7 +191,7 @@ def install_guard() -> str:
             "displayhook": sys.displayhook,
         }
     me = sys.modules[__name__]
-    reg.hidden = (me, {k: v for k, v in vars(me).items() if isinstance(v, types.FunctionType)})
+    reg.guard = (me, {k: v for k, v in vars(me).items() if isinstance(v, types.FunctionType)})
     reg.installed = True
     return f"guard installed: {len(reg.numpy)} numpy names"
 
@@ -231,7 +231,7 @@ def restore_shell() -> list[str]:
             if getattr(sys, name) is not snap[name]:
                 setattr(sys, name, snap[name])
                 restored.append(f"sys.{name}")
-    restored += _restore_hidden()
+    restored += _restore_guard()
     if sys.excepthook is not sys.__excepthook__ and type(sys.excepthook).__module__ == "__main__":
         sys.excepthook = sys.__excepthook__
         restored.append("sys.excepthook")
@@ -244,12 +244,12 @@ def _genuine(obj) -> bool:
     return code is not None and os.path.abspath(code.co_filename) == os.path.abspath(__file__)
 
 
-def _restore_hidden() -> list[str]:
+def _restore_guard() -> list[str]:
     """Put this module back if a cell replaced it, or its functions, in ``sys.modules``."""
     reg = _registry()
-    if not getattr(reg, "hidden", None):
+    if not getattr(reg, "guard", None):
         return []
-    original, functions = reg.hidden
+    original, functions = reg.guard
     restored = []
     current = sys.modules.get(__name__)
     if current is None or os.path.abspath(getattr(current, "__file__", "") or "") != os.path.abspath(
@@ -262,9 +262,10 @@ def _restore_hidden() -> list[str]:
             setattr(current, name, fn)
             restored.append(f"{__name__}.{name}")
     package = sys.modules.get(__name__.rpartition(".")[0])
-    if package is not None and getattr(package, "hidden", current) is not current:
-        package.hidden = current
-        restored.append(f"{package.__name__}.hidden")
+    attr = __name__.rpartition(".")[2]
+    if package is not None and getattr(package, attr, current) is not current:
+        setattr(package, attr, current)
+        restored.append(f"{package.__name__}.{attr}")
     return restored
 
 
