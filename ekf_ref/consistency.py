@@ -8,11 +8,7 @@ chi-squared with ``N m`` degrees of freedom. That gives two-sided bounds on the 
 from __future__ import annotations
 
 import numpy as np
-
-# The ufunc itself, bound here: scipy.stats.chi2.ppf is 2·gammaincinv(k/2, q), but it is an attribute
-# anyone can reassign (a learner's cell did, to pass a check), and a name of this module is one the
-# autograder watches.
-from scipy.special import gammaincinv
+from scipy import special
 
 #: Two-sided confidence level of the acceptance interval.
 CONFIDENCE = 0.95
@@ -23,6 +19,7 @@ UNDER_CONFIDENT = "under-confident"
 
 
 def _quadratic_form(v, C, v_name, C_name):
+    """``vᵀ C⁻¹ v`` over any leading axes, by a solve. v: (..., m); C: (..., m, m)."""
     try:
         v, C = np.asarray(v, dtype=float), np.asarray(C, dtype=float)
     except (TypeError, ValueError):
@@ -71,8 +68,12 @@ def chi2_bounds(dof: int, n_samples: int = 1, confidence: float = CONFIDENCE):
 
 
 def chi2_ppf(q, k):
-    """The chi²(k) quantile at q: what ``scipy.stats.chi2.ppf(q, k)`` computes, from the ufunc."""
-    return 2.0 * gammaincinv(k / 2.0, q)
+    """The chi²(k) quantile at q, ``2 · P⁻¹(k/2, q)``: what ``scipy.stats.chi2.ppf(q, k)`` computes.
+
+    ``P⁻¹`` inverts the regularized lower incomplete gamma function (chi²(k) is Gamma(k/2, 2)).
+    One ufunc call instead of scipy.stats' distribution machinery.
+    """
+    return 2.0 * special.gammaincinv(k / 2.0, q)
 
 
 def verdict(average: float, dof: int, n_samples: int, confidence: float = CONFIDENCE) -> str:

@@ -2,72 +2,55 @@
 
 Poses are ``x = [x, y, θ]`` (metres, metres, radians); controls are ``u = [v, ω]``: drive forward a
 distance ``v`` along the current heading, then turn by ``ω``. Every model also accepts a stack of
-poses with a leading run axis, ``(N, 3)``, which the batched filters use.
+poses with a leading run axis, ``(N, 3)``, which the batched filters use: one vectorized body
+serves one pose and a stack alike.
 
-A single pose given as a finite float64 array, the filters' case, is computed with :mod:`math` on
-Python floats: numpy's per-call overhead on a (3,) array costs more than the arithmetic. Everything
-else (stacks, lists, bad input) takes the vectorized path, which also writes the error messages.
+Until issue 10 each model had a second body for one pose, on Python floats with :mod:`math`: about
+1.5 µs a call against 9-14 µs for numpy's. ``bench/bench_models.py`` times, in one run, the graded
+cells that call the one-pose models most (chapter 6, solution code, visible seed, best of 5 on two
+shared cores): ``check_ekf_step_consistency`` took 0.75 s with these bodies and 0.52 s with the
+float ones in front, ``check_localizer_consistency`` 1.01 s and 0.81 s, ``check_ekf_step`` 6 and
+5 ms. A quarter of a second on a cell of about a second is not a wait a learner notices, so the
+second body went: one formula per model, the one the lesson writes.
 """
 
 from __future__ import annotations
 
-# Bound at import: a cell that reassigns math's attributes cannot move the references (SECURITY.md).
-from math import atan2, cos, sin, sqrt
-
 import numpy as np
 
-from ._validate import as_array, as_vector, pair_floats
-from .angles import wrap_angle, wrap_float
+from ._validate import as_array, as_vector
+from .angles import wrap_angle
 
 #: Ranges shorter than this (metres) make the bearing undefined.
 MIN_RANGE = 1e-9
-# Templates the one-pose models copy and fill in; never handed out themselves, and read-only (a
-# copy is writable) so that no cell can change what every later copy starts from.
-_EYE3 = np.eye(3)
-_H_ZEROS = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
-_EYE3.setflags(write=False)
-_H_ZEROS.setflags(write=False)
 
 
 def _stack(name: str, value, n: int) -> np.ndarray:
     """A finite ``(n,)`` vector or ``(N, n)`` stack."""
-    arr = value
-    if type(value) is not np.ndarray:
-        try:
-            arr = np.asarray(value, dtype=float) if value is not None else None
-        except (TypeError, ValueError):
-            arr = None  # not numbers: as_array below says so, naming the argument
+    try:
+        ndim = np.ndim(value) if value is not None else 0
+    except ValueError:  # a ragged list: as_array below says so, naming the argument
+        ndim = 0
     # 2-D means a stack of poses, except an (n, 1) column, which as_array rejects with a ravel hint.
-    batch = arr is not None and arr.ndim == 2 and arr.shape != (n, 1)
+    batch = ndim == 2 and np.shape(value) != (n, 1)
     return as_array(name, value, (n,), batch=batch)
-
-
-def _runs(x, u) -> tuple:
-    """The leading (run) axes of a result computed from x and u: either one's, or both broadcast."""
-    a, b = x.shape[:-1], u.shape[:-1]
-    if a == b or not b:
-        return a
-    return b if not a else np.broadcast_shapes(a, b)
 
 
 # --- motion: the unicycle -------------------------------------------------------------------------
 
 
 def unicycle_f(x, u):
-    """Next pose after driving forward ``v`` and then turning ``ω``.
+    """Next pose after driving forward ``v`` and then turning ``ω``::
 
-    x: (3,) or (N, 3) pose [x, y, θ]; u: (2,) or (N, 2) control [v, ω]. Returns the same shape as x,
-    with the heading wrapped into (-π, π].
+        x' = x + v cos θ,   y' = y + v sin θ,   θ' = wrap(θ + ω)
+
+    x: (3,) or (N, 3) pose [x, y, θ]; u: (2,) or (N, 2) control [v, ω]. Returns the broadcast
+    shape of the two, (3,) or (N, 3).
     """
-    one = pair_floats(x, 3, u, 2)
-    if one is not None:
-        (px, py, th), (v, w) = one
-        return np.array([px + v * cos(th), py + v * sin(th), wrap_float(th + w)])
     x = _stack("x", x, 3)
     u = _stack("u", u, 2)
-    th = x[..., 2]
-    v = u[..., 0]
-    out = np.empty(_runs(x, u) + (3,))
+    th, v = x[..., 2], u[..., 0]
+    out = np.empty(np.broadcast_shapes(x.shape[:-1], u.shape[:-1]) + (3,))
     out[..., 0] = x[..., 0] + v * np.cos(th)
     out[..., 1] = x[..., 1] + v * np.sin(th)
     out[..., 2] = wrap_angle(th + u[..., 1])
@@ -75,23 +58,18 @@ def unicycle_f(x, u):
 
 
 def unicycle_F(x, u):
-    """Jacobian of :func:`unicycle_f` with respect to the pose.
+    """Jacobian of :func:`unicycle_f` with respect to the pose::
 
-    x: (3,) or (N, 3); u: (2,) or (N, 2). Returns (3, 3) or (N, 3, 3): the identity plus the two
-    heading terms ∂x'/∂θ = -v sin θ and ∂y'/∂θ = v cos θ.
+        [[1, 0, -v sin θ],
+         [0, 1,  v cos θ],
+         [0, 0,  1      ]]
+
+    x: (3,) or (N, 3); u: (2,) or (N, 2). Returns (3, 3) or (N, 3, 3).
     """
-    one = pair_floats(x, 3, u, 2)
-    if one is not None:
-        th, v = one[0][2], one[1][0]
-        F = _EYE3.copy()
-        F[0, 2] = -v * sin(th)
-        F[1, 2] = v * cos(th)
-        return F
     x = _stack("x", x, 3)
     u = _stack("u", u, 2)
-    th = x[..., 2]
-    v = u[..., 0]
-    F = np.zeros(_runs(x, u) + (3, 3))
+    th, v = x[..., 2], u[..., 0]
+    F = np.zeros(np.broadcast_shapes(x.shape[:-1], u.shape[:-1]) + (3, 3))
     F[..., 0, 0] = F[..., 1, 1] = F[..., 2, 2] = 1.0
     F[..., 0, 2] = -v * np.sin(th)
     F[..., 1, 2] = v * np.cos(th)
@@ -101,26 +79,14 @@ def unicycle_F(x, u):
 # --- measurement: range and bearing to a known landmark ----------------------------------------------
 
 
-def _one_pose_offsets(x, landmark):
-    """``(dx, dy, r², θ)`` as floats for one clean pose; None sends the caller down :func:`_offsets`."""
-    one = pair_floats(x, 3, landmark, 2)
-    if one is None:
-        return None
-    xs, lm = one
-    dx, dy = lm[0] - xs[0], lm[1] - xs[1]
-    r2 = dx * dx + dy * dy
-    if r2 < MIN_RANGE**2:
-        return None  # _offsets raises, with the message
-    return dx, dy, r2, xs[2]
-
-
 def _offsets(x, landmark):
+    """The checked pose and ``dx = xL - x``, ``dy = yL - y``, ``r² = dx² + dy²``."""
     x = _stack("x", x, 3)
     lm = as_vector("landmark", landmark, 2)
     dx = lm[0] - x[..., 0]
     dy = lm[1] - x[..., 1]
     r2 = dx * dx + dy * dy
-    if r2.size and r2.min() < MIN_RANGE**2:  # min, not (r2 < …).any(): one reduction fewer
+    if (r2 < MIN_RANGE**2).any():
         raise ValueError(
             f"landmark: lies on top of the robot (range 0 at landmark {tuple(lm.tolist())}), "
             "so the bearing is undefined"
@@ -129,15 +95,12 @@ def _offsets(x, landmark):
 
 
 def range_bearing_h(x, landmark):
-    """Expected range and bearing from pose ``x`` to a landmark at ``(xL, yL)``.
+    """Expected range and bearing from pose ``x`` to a landmark at ``(xL, yL)``::
 
-    x: (3,) or (N, 3); landmark: (2,). Returns (2,) or (N, 2) ``[r, φ]`` with
-    ``φ = wrap(atan2(dy, dx) - θ)``, where ``dx = xL - x`` and ``dy = yL - y``.
+        r = √(dx² + dy²),   φ = wrap(atan2(dy, dx) - θ),   with dx = xL - x, dy = yL - y
+
+    x: (3,) or (N, 3); landmark: (2,). Returns (2,) or (N, 2) ``[r, φ]``.
     """
-    one = _one_pose_offsets(x, landmark)
-    if one is not None:
-        dx, dy, r2, th = one
-        return np.array([sqrt(r2), wrap_float(atan2(dy, dx) - th)])
     x, dx, dy, r2 = _offsets(x, landmark)
     out = np.empty(x.shape[:-1] + (2,))
     out[..., 0] = np.sqrt(r2)
@@ -146,20 +109,13 @@ def range_bearing_h(x, landmark):
 
 
 def range_bearing_H(x, landmark):
-    """Jacobian of :func:`range_bearing_h` with respect to the pose.
-
-    x: (3,) or (N, 3); landmark: (2,). Returns (2, 3) or (N, 2, 3)::
+    """Jacobian of :func:`range_bearing_h` with respect to the pose::
 
         [[-dx/r,   -dy/r,    0],
          [ dy/r²,  -dx/r²,  -1]]
+
+    x: (3,) or (N, 3); landmark: (2,). Returns (2, 3) or (N, 2, 3).
     """
-    one = _one_pose_offsets(x, landmark)
-    if one is not None:
-        dx, dy, r2, _ = one
-        r = sqrt(r2)
-        H = _H_ZEROS.copy()  # a copy and four entries: about half the time of np.array([[...], [...]])
-        H[0, 0], H[0, 1], H[1, 0], H[1, 1] = -dx / r, -dy / r, dy / r2, -dx / r2
-        return H
     x, dx, dy, r2 = _offsets(x, landmark)
     r = np.sqrt(r2)
     H = np.zeros(x.shape[:-1] + (2, 3))

@@ -188,14 +188,24 @@ R = np.diag([0.15, 0.03]) ** 2
 Z = np.array([4.6, 0.55])
 
 
-def test_ekf_step_equals_predict_then_update():
+def test_ekf_step_is_the_textbook_predict_then_update_at_the_predicted_pose():
     step = ekf_step(X0, P0, U, Z, Q, R, unicycle_f, _h(LM), unicycle_F, _H(LM))
-    pred = ekf_predict(X0, P0, U, Q, unicycle_f, unicycle_F)
-    up = ekf_update(pred.x, pred.P, Z, R, _h(LM), _H(LM))
-    # ekf_step takes the written-out float kernel here (3 states, 2 measurements), the two others
-    # numpy's products: the same formulas, so equal up to rounding in the last bits
-    for a, b in zip(step, up, strict=True):
-        np.testing.assert_allclose(a, b, rtol=1e-13, atol=1e-16)
+    # written out independently: F and H by hand, the inverse of S, the simple covariance form
+    th, v = X0[2], U[0]
+    x_pred = X0 + np.array([v * np.cos(th), v * np.sin(th), U[1]])
+    F = np.array([[1.0, 0.0, -v * np.sin(th)], [0.0, 1.0, v * np.cos(th)], [0.0, 0.0, 1.0]])
+    P_pred = F @ P0 @ F.T + Q
+    dx, dy = LM - x_pred[:2]
+    r2 = dx * dx + dy * dy
+    H = np.array([[-dx, -dy, 0.0] / np.sqrt(r2), [dy / r2, -dx / r2, -1.0]])
+    y = Z - np.array([np.sqrt(r2), np.arctan2(dy, dx) - x_pred[2]])
+    S = H @ P_pred @ H.T + R
+    K = P_pred @ H.T @ np.linalg.inv(S)
+    np.testing.assert_allclose(step.y, y, rtol=1e-12)
+    np.testing.assert_allclose(step.S, S, rtol=1e-12)
+    np.testing.assert_allclose(step.K, K, rtol=1e-10)
+    np.testing.assert_allclose(step.x, x_pred + K @ y, rtol=1e-12)
+    np.testing.assert_allclose(step.P, (np.eye(3) - K @ H) @ P_pred, rtol=1e-9, atol=1e-15)
 
 
 def test_ekf_step_without_a_measurement_returns_the_prediction():
@@ -347,7 +357,7 @@ def test_ekf_step_validate_false_still_takes_model_functions_returning_lists():
 
 
 def test_singular_innovation_covariance_gives_non_finite_gain_not_an_exception():
-    # P = 0 and R = 0: S = 0, as the batched adjugate formula has it, inf and nan rather than a crash
+    # P = 0 and R = 0: S = 0, a NaN gain rather than a LinAlgError in the middle of a Monte Carlo
     with np.errstate(divide="ignore", invalid="ignore"):
         up = ekf_update(X0, np.zeros((3, 3)), Z, np.zeros((2, 2)), _h(LM), _H(LM), validate=False)
         batch = ekf_update_batch(
@@ -355,3 +365,40 @@ def test_singular_innovation_covariance_gives_non_finite_gain_not_an_exception()
         )
     assert not np.isfinite(up.K).all()
     np.testing.assert_array_equal(np.isfinite(up.K), np.isfinite(batch.K[0]))
+
+
+def test_one_singular_run_of_a_stack_leaves_the_others_solved():
+    x, P, _, z, Rs = _batch_inputs(10)
+    P[3], Rs[3] = 0.0, 0.0  # S = 0 in run 3 only
+    batch = ekf_update_batch(x, P, z, Rs, _h(LM), _H(LM), validate=False)
+    assert np.isnan(batch.K[3]).all()
+    for i in (0, 4, N_RUNS - 1):
+        one = ekf_update(x[i], P[i], z[i], Rs[i], _h(LM), _H(LM))
+        np.testing.assert_allclose(batch.K[i], one.K, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(batch.x[i], one.x, rtol=0, atol=1e-12)
+
+
+# --- an independent implementation: filterpy (the bench extra) ----------------------------------
+
+
+def test_ekf_step_follows_filterpys_extended_kalman_filter_around_the_loop():
+    kalman = pytest.importorskip("filterpy.kalman")
+    from ekf_ref import simulate
+
+    scn = simulate(120, seed=3)
+    lm = scn.landmarks[0]
+
+    class Unicycle(kalman.ExtendedKalmanFilter):
+        def predict_x(self, u=0):
+            self.x = unicycle_f(self.x, u)
+
+    fp = Unicycle(dim_x=3, dim_z=2)
+    fp.x, fp.P, fp.Q = scn.x0.copy(), scn.P0.copy(), scn.Q
+    x, P = scn.x0, scn.P0
+    for u, z in zip(scn.controls, scn.z[:, 0], strict=True):
+        x, P, *_ = ekf_step(x, P, u, z, scn.Q, scn.R, unicycle_f, _h(lm), unicycle_F, _H(lm))
+        fp.F = unicycle_F(fp.x, u)
+        fp.predict(u)
+        fp.update(z, _H(lm), _h(lm), scn.R, residual=range_bearing_residual)
+        np.testing.assert_allclose(x, fp.x, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(P, fp.P, rtol=1e-8, atol=1e-12)

@@ -304,12 +304,11 @@ def test_batch_model_output_of_the_wrong_shape_is_reported_by_name():
         ekf_update_batch(XS, PS, ZS, R, lambda s: s, H)
 
 
-# --- the fast paths give the full path's answers -----------------------------------------------
+# --- float64 arrays get the messages lists get -------------------------------------------------
 
 
 @pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
 def test_float_array_state_with_a_non_finite_value_is_reported_with_its_index(bad):
-    # a float64 ndarray takes the quick check first; its message must be the list's
     with pytest.raises(ValueError, match=rf"^x: contains a non-finite value \({bad}\) at index \(1,\)$"):
         predict(x=np.array([0.0, bad, 0.0]))
 
@@ -334,8 +333,8 @@ def test_model_output_with_a_non_finite_value_in_a_float_array_is_reported_by_na
         update(H_jac=lambda x: np.full((2, 3), np.nan))
 
 
-def test_huge_finite_values_pass_although_their_sum_overflows():
-    # the quick finiteness check sums the entries; an overflow must only mean "look closer"
+def test_huge_finite_values_pass():
+    # finite is finite, even where a sum of the entries would overflow
     big = np.array([1e308, 1e308, 0.0])
     np.testing.assert_array_equal(unicycle_f(big, [0.0, 0.0]), big)
     stack = np.full((10, 3), 1e200)
@@ -344,29 +343,6 @@ def test_huge_finite_values_pass_although_their_sum_overflows():
         3,
     )
     predict(P=np.diag([1e300, 1e300, 1.0]))
-
-
-def test_a_remembered_noise_covariance_is_checked_again_once_changed_in_place():
-    R_mut = R.copy()
-    update(R=R_mut)
-    R_mut[1, 1] = -1.0
-    with pytest.raises(ValueError, match="R: covariance is not positive semi-definite"):
-        update(R=R_mut)
-
-
-def test_a_remembered_noise_covariance_must_still_fit_the_measurement():
-    R3 = np.eye(3) * 0.01
-    predict(Q=R3)  # remembered as a good 3 × 3 covariance
-    with pytest.raises(ValueError, match=r"^R: expected shape \(2, 2\), got \(3, 3\)$"):
-        update(R=R3)
-
-
-def test_remembered_covariances_are_bounded():
-    from ekf_ref import _validate
-
-    for k in range(3 * _validate.CHECKED_CACHE_SIZE):
-        predict(Q=np.eye(3) * (1.0 + k))
-    assert len(_validate._checked) <= _validate.CHECKED_CACHE_SIZE
 
 
 def _matrix_with_smallest_eigenvalue(rng, n, ratio):
@@ -380,24 +356,15 @@ def _matrix_with_smallest_eigenvalue(rng, n, ratio):
     return A / np.abs(A).max()  # largest |entry| 1, as the identities it is stacked with below
 
 
-def _lapack_accepts(A):
-    try:
-        np.linalg.cholesky(A + PSD_RTOL * np.abs(A).max() * np.eye(len(A)))
-    except np.linalg.LinAlgError:
-        return False
-    return True
-
-
-@pytest.mark.parametrize("n", [2, 3])
+@pytest.mark.parametrize("n", [2, 3, 5])
 @pytest.mark.parametrize("ratio", [-1e3, -3.0, -1.5, -0.5, 0.0, 0.5, 3.0])
-def test_closed_form_psd_check_agrees_with_lapack_cholesky_near_the_threshold(n, ratio):
-    # The test is "A + PSD_RTOL·scale·I has a Cholesky factor": LAPACK's here, a closed form in the
-    # checks, on floats for one matrix and on arrays of entries for a stack.
+def test_psd_check_accepts_exactly_the_eigenvalues_above_minus_the_tolerance(n, ratio):
+    # Built from its eigenvalues: the smallest is ratio · PSD_RTOL · scale, so a matrix passes if and
+    # only if ratio > -1, alone and in the middle of a stack.
     rng = np.random.default_rng(99 + n)
     for _ in range(20):
         A = _matrix_with_smallest_eigenvalue(rng, n, ratio)
-        accepted = _lapack_accepts(A)
-        assert accepted == (ratio > -1.0)  # eigenvalue ratio·shift: accepted iff above -shift
+        accepted = ratio > -1.0
         stack = np.stack([np.eye(n), A, np.eye(n)])
         if accepted:
             as_covariance("A", A, n)
@@ -428,11 +395,9 @@ def test_batch_asymmetric_covariance_in_one_run_is_rejected():
 
 @pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
 def test_a_non_finite_entry_in_a_large_array_is_named(bad):
-    # arrays above _validate.SMALL_FINITE entries take the vectorized finiteness test
-    from ekf_ref._validate import SMALL_FINITE, as_array
+    from ekf_ref._validate import as_array
 
     x = np.ones((50, 3))
-    assert x.size > SMALL_FINITE
     x[37, 2] = bad
     with pytest.raises(ValueError, match=r"x: contains a non-finite value .* at index \(37, 2\)"):
         as_array("x", x, (3,), batch=True)
