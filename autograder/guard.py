@@ -4,10 +4,11 @@ Learner code runs in the same kernel as the tests. It may have replaced a check 
 ``allclose`` or ``ekf_ref`` itself, disabled IPython's traceback display, or left an ``autograder``
 folder in the working directory. A hidden cell therefore asks for :func:`fresh_checks`, which
 
-1. refuses ("tampering detected") if numpy's functions, the key builtins or the import machinery are
-   not the originals — compared by identity with a snapshot taken before learner code ran (the
-   grader installs it at kernel start with :func:`install_guard`), or, without a snapshot, by where
-   they were defined (a numpy function must come from numpy's files);
+1. refuses ("tampering detected") if numpy's functions, the key builtins, the import machinery, or
+   the public names of ``math``, ``scipy.special`` and ``scipy.optimize`` (which the references read
+   at check time) are not the originals — compared by identity with a snapshot taken before learner
+   code ran (the grader installs it at kernel start with :func:`install_guard`), or, without a
+   snapshot, by where they were defined (a numpy function must come from numpy's files);
 2. drops every ``ekf_ref`` and ``autograder`` module from ``sys.modules`` and imports them again from
    the folders they were first loaded from (not from the working directory), so the hidden check
    and the reference it compares with are the code on disk;
@@ -37,6 +38,13 @@ _OURS = ("ekf_ref", "autograder")
 REGISTRY = "_ekf_course_grading_guard"
 #: The numpy namespaces whose functions are snapshot and verified.
 _NUMPY_NAMESPACES = ("numpy", "numpy.linalg", "numpy.random", "numpy.fft")
+#: Other modules whose public names are snapshot and verified (by identity, against the snapshot
+#: only): what the references and checks read at check time besides numpy. ``math`` (a cell that
+#: swaps math.sin and math.cos would otherwise be re-imported into a matching reference),
+#: ``scipy.special`` (ekf_ref.consistency's chi² quantiles), ``scipy.optimize`` (brentq in
+#: autograder.checks.linearization), and ``scipy`` itself, whose attributes are those submodules.
+#: scipy.stats is not read by any check (ekf_ref computes chi² quantiles with scipy.special).
+_WATCHED_NAMESPACES = ("math", "scipy", "scipy.special", "scipy.optimize")
 #: Builtins a check relies on; a learner's replacement would be a Python function or class.
 _BUILTINS = (
     "abs", "all", "any", "bool", "callable", "dict", "enumerate", "float", "getattr", "hasattr", "int",
@@ -58,6 +66,8 @@ class Tampering(AssertionError):
 
 _REGISTRY_DEFAULTS = {
     "numpy": None,  # {(namespace, name): object}
+    "watched": None,  # {(namespace, name): object} of _WATCHED_NAMESPACES
+    "modules": None,  # {namespace: module object} of every namespace snapshot
     "builtins": None,  # {name: object}
     "meta_path": None,  # [finder]
     "shell": None,  # IPython state at install_guard
@@ -142,9 +152,10 @@ def _numpy_origin_problem(namespace: str, name: str, obj, npdir: str) -> str | N
     return f"{namespace}.{name} was replaced by a function defined in {where}"
 
 
-def _numpy_objects() -> dict:
+def _numpy_objects(namespaces=_NUMPY_NAMESPACES) -> dict:
+    """{(namespace, name): object} of the public names of ``namespaces`` (imported if need be)."""
     out = {}
-    for ns in _NUMPY_NAMESPACES:
+    for ns in namespaces:
         mod = sys.modules.get(ns) or importlib.import_module(ns)
         # vars(), not dir(): dir() lists numpy's lazy submodules, and getattr would import them all.
         for name, value in list(vars(mod).items()):
@@ -176,8 +187,9 @@ def _finder_problem(finder) -> str | None:
 
 
 def install_guard() -> str:
-    """Snapshot numpy, the builtins, the import hooks and the IPython shell. Called by the grader in
-    a fresh kernel before the notebook's first cell; returns a short status for the grader's log."""
+    """Snapshot numpy, math, scipy.special, scipy.optimize, the builtins, the import hooks and the
+    IPython shell. Called by the grader in a fresh kernel before the notebook's first cell; returns a
+    short status for the grader's log."""
     reg = _registry()
     _take_snapshot(reg)
     reg.roots = _package_roots()
@@ -270,19 +282,22 @@ def _restore_guard() -> list[str]:
 
 
 def _take_snapshot(reg) -> None:
-    """Record numpy's names, the builtins and the import hooks as they are now."""
+    """Record numpy's names, the watched modules' names, the builtins and the import hooks as they are now."""
     reg.numpy = _numpy_objects()
+    reg.watched = _numpy_objects(_WATCHED_NAMESPACES)
+    reg.modules = {ns: sys.modules[ns] for ns in _NUMPY_NAMESPACES + _WATCHED_NAMESPACES}
     reg.builtins = {name: getattr(builtins, name) for name in _BUILTINS}
     reg.meta_path = list(sys.meta_path)
     # (module dict, name, original) for a quick identity sweep; a name that is not in its module's
     # dict now (a lazy attribute) is left to the slow, complete comparison.
     table = []
-    for (ns, name), original in reg.numpy.items():
+    names = {**reg.numpy, **reg.watched}
+    for (ns, name), original in names.items():
         namespace = vars(sys.modules[ns])
         if namespace.get(name, _MISSING) is original:
             table.append((namespace, name, original))
     reg.fast = table + [(vars(builtins), name, obj) for name, obj in reg.builtins.items()]
-    reg.fast_complete = len(table) == len(reg.numpy)
+    reg.fast_complete = len(table) == len(names)
     # The same sweep grouped by namespace, so each group is one C-level loop (this runs after every
     # call of learner code, thousands of times in a Monte Carlo check).
     groups: dict[int, tuple] = {}
@@ -295,13 +310,13 @@ def _take_snapshot(reg) -> None:
 
 def _untouched(reg) -> bool:
     """True when nothing snapshot has changed (checked in well under a millisecond)."""
-    if reg.numpy is None or reg.builtins is None or reg.meta_path is None:
+    if reg.numpy is None or reg.builtins is None or reg.meta_path is None or not reg.modules:
         return False
     if len(sys.meta_path) != len(reg.meta_path) or any(
         a is not b for a, b in zip(sys.meta_path, reg.meta_path)
     ):
         return False
-    if any(sys.modules.get(ns) is None for ns in _NUMPY_NAMESPACES):
+    if any(sys.modules.get(ns) is not mod for ns, mod in reg.modules.items()):
         return False
     if not reg.fast_complete or not reg.fast_groups:  # (no groups: a snapshot by an older version)
         return False
@@ -312,7 +327,8 @@ def _untouched(reg) -> bool:
 
 
 def tampering() -> list[str]:
-    """What learner code has replaced among numpy, the key builtins and the import hooks."""
+    """What learner code has replaced among numpy, the watched modules (math, scipy.special,
+    scipy.optimize), the key builtins and the import hooks."""
     reg = _registry()
     if _untouched(reg):
         return []
@@ -329,6 +345,13 @@ def tampering() -> list[str]:
             why = _numpy_origin_problem(ns, name, obj, npdir)
             if why:
                 problems.append(why)
+    for (ns, name), original in (reg.watched or {}).items():
+        mod = sys.modules.get(ns)
+        if getattr(mod, name, None) is not original:
+            problems.append(f"{ns}.{name} was replaced")
+    for ns, mod in (reg.modules or {}).items():
+        if sys.modules.get(ns) is not mod:
+            problems.append(f"sys.modules[{ns!r}] was replaced")
     for name in _BUILTINS:
         current = getattr(builtins, name, None)
         if reg.builtins is not None:
@@ -400,8 +423,9 @@ def _refuse(problems: list[str]):
 def fresh_checks(module: str = "autograder.checks"):
     """Re-import ekf_ref and autograder from disk and return a fresh ``module`` (a checks module).
 
-    Raises CheckFailed ("tampering detected") if numpy, the builtins or the import machinery were
-    replaced, or if the fresh modules would come from anywhere but the course's own folders.
+    Raises CheckFailed ("tampering detected") if numpy, math, scipy.special, scipy.optimize, the
+    builtins or the import machinery were replaced, or if the fresh modules would come from anywhere
+    but the course's own folders.
     """
     problems = tampering()
     if problems:

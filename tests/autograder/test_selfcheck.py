@@ -261,7 +261,7 @@ def test_a_learner_function_that_loosens_a_fresh_checks_tolerance_is_tampering(g
         fresh.check_residual_values(loosens, seed=1)
 
 
-def test_a_learner_function_that_swaps_math_functions_cannot_move_the_reference(guarded, monkeypatch):
+def test_a_learner_function_that_swaps_math_functions_is_tampering(guarded, monkeypatch):
     import math
 
     monkeypatch.setattr(math, "sin", math.sin)  # both put back after the test
@@ -272,8 +272,62 @@ def test_a_learner_function_that_swaps_math_functions_cannot_move_the_reference(
         math.sin, math.cos = math.cos, math.sin
         return np.array([x[0] + u[0] * np.sin(x[2]), x[1] + u[0] * np.cos(x[2]), x[2] + u[1]])
 
-    with pytest.raises(fresh.CheckFailed, match="on the lesson's drive"):
+    with pytest.raises(
+        fresh.CheckFailed, match="tampering detected while unicycle_f ran: math.cos was replaced; math.sin"
+    ):
         fresh.check_unicycle_f(swapped, seed=1)
+
+
+def test_a_cell_that_swaps_math_functions_is_refused_by_fresh_checks(guarded, monkeypatch):
+    # Re-imported after the swap, a reference bound to math.sin and math.cos would take the swapped
+    # pair and agree with a sin/cos-swapped unicycle_f: the swap itself must be refused.
+    import math
+
+    sin, cos = math.sin, math.cos
+    monkeypatch.setattr(math, "sin", cos)
+    monkeypatch.setattr(math, "cos", sin)
+    with pytest.raises(
+        AssertionError, match=r"^tampering detected: math.cos was replaced; math.sin was replaced"
+    ):
+        guard.fresh_checks("autograder.checks.models")
+
+
+def test_a_cell_that_patches_scipy_special_is_refused_by_fresh_checks(guarded, monkeypatch):
+    # ekf_ref's chi² quantiles are scipy.special.gammaincinv: patched, a wrong chi2_bounds would match.
+    import scipy.special
+
+    monkeypatch.setattr(scipy.special, "gammaincinv", lambda a, q: 0.0 * q)
+    with pytest.raises(AssertionError, match="tampering detected: scipy.special.gammaincinv was replaced"):
+        guard.fresh_checks("autograder.checks.debugging")
+
+
+def test_a_cell_that_patches_brentq_is_refused_by_fresh_checks(guarded, monkeypatch):
+    import scipy.optimize
+
+    monkeypatch.setattr(scipy.optimize, "brentq", lambda f, a, b, **kw: 1.0)
+    with pytest.raises(AssertionError, match="tampering detected: scipy.optimize.brentq was replaced"):
+        guard.fresh_checks("autograder.checks.linearization")
+
+
+def test_a_replaced_module_in_sys_modules_is_tampering(guarded, monkeypatch):
+    import math
+    import types
+
+    fake = types.ModuleType("math")
+    fake.__dict__.update(vars(math))
+    monkeypatch.setitem(sys.modules, "math", fake)  # the same functions, in another module object
+    assert guard.tampering() == ["sys.modules['math'] was replaced"]
+
+
+def test_the_watched_modules_are_untouched_by_the_courses_own_imports(guarded):
+    import matplotlib.pyplot  # noqa: F401
+    import scipy.linalg  # noqa: F401
+    import scipy.stats  # noqa: F401
+
+    import ekf_ref.demos  # noqa: F401
+
+    assert guard.tampering() == []
+    assert guard._untouched(guard._registry())  # the quick sweep, not only the complete comparison
 
 
 def test_fresh_checks_ignores_an_autograder_folder_in_the_working_directory(guarded, tmp_path, monkeypatch):
