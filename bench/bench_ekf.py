@@ -1,11 +1,14 @@
 """Benchmark ekf_ref's EKF step against filterpy's, and the batched step against a loop.
 
-Run by hand (not part of the test suite; filterpy is the ``bench`` extra)::
+Information only: it prints times and ratios, and sets no target (the two targets of the first
+issue, scalar step >= 2x filterpy and 50 x 200 batch <= 20 ms, were retired by issue 10: nobody
+waits on the scalar step, and ekf_ref is written to be read). Run by hand (not part of the test
+suite; filterpy is the ``bench`` extra)::
 
     python bench/bench_ekf.py            # about ten seconds
     python bench/bench_ekf.py --quick    # fewer repeats, for a smoke run
-    mkdir /tmp/before && git archive HEAD ekf_ref | tar -x -C /tmp/before
-    python bench/bench_ekf.py --baseline /tmp/before   # also times the committed version
+    mkdir /tmp/before && git archive main ekf_ref | tar -x -C /tmp/before
+    python bench/bench_ekf.py --baseline /tmp/before   # also times that version, side by side
 
 Every comparison is timed in the same process, interleaved repeat by repeat, and reports the best
 (minimum) of the repeats, which is the least disturbed by other load on the machine. Both sides first
@@ -50,10 +53,6 @@ SCALAR_STEPS = 120
 BATCH_RUNS = 50
 BATCH_STEPS = 200
 AGREE_ATOL = 1e-9
-
-# targets from the issue
-SCALAR_SPEEDUP_TARGET = 2.0
-BATCH_MS_TARGET = 20.0
 
 
 class Models(NamedTuple):
@@ -280,19 +279,15 @@ def main(argv=None) -> None:
     print("this machine: " + ", ".join(f"{name} {us:.2f} µs" for name, us in yardstick.items()) + "\n")
     ratios = bench_scalar(libs, repeats)
     batch_ms = bench_batch(libs, max(3, repeats // 3))
-    print("\ntargets:")
+    print("\nside by side (information, no targets):")
     for validate in (True, False):
-        speedup = ratios[f"ekf_ref.ekf_step (validate={validate})"]
-        verdict = "met" if speedup >= SCALAR_SPEEDUP_TARGET else "MISSED"
-        print(
-            f"    scalar step >= {SCALAR_SPEEDUP_TARGET:.0f}x filterpy (validate={validate}):"
-            f" {speedup:5.2f}x  {verdict}"
-        )
+        cells = [f"{label} {ratios[f'{label}.ekf_step (validate={validate})']:4.2f}x" for label in libs]
+        print(f"    ekf_step vs filterpy, validate={validate!s:5}: " + "   ".join(cells))
     for validate in (True, False):
-        ms = batch_ms[f"ekf_ref.ekf_step_batch (validate={validate})"]
-        verdict = "met" if ms <= BATCH_MS_TARGET else "MISSED"
-        target = f"batched {BATCH_RUNS} x {BATCH_STEPS} <= {BATCH_MS_TARGET:.0f} ms (validate={validate})"
-        print(f"    {target}: {ms:5.1f} ms  {verdict}")
+        cells = [
+            f"{label} {batch_ms[f'{label}.ekf_step_batch (validate={validate})']:5.1f} ms" for label in libs
+        ]
+        print(f"    batch {BATCH_RUNS} x {BATCH_STEPS}, validate={validate!s:5}: " + "   ".join(cells))
 
 
 if __name__ == "__main__":
