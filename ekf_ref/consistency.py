@@ -51,7 +51,9 @@ def nees(e, P):
 
 
 def chi2_bounds(dof: int, n_samples: int = 1, confidence: float = CONFIDENCE):
-    """Two-sided acceptance interval for the *average* of ``n_samples`` chi²(dof) values.
+    """Two-sided acceptance interval for the *average* of ``n_samples`` chi²(dof) values::
+
+        low, high = chi2_ppf(α/2, k) / n,  chi2_ppf(1 - α/2, k) / n,   k = dof · n,  α = 1 - confidence
 
     Returns ``(low, high)``; for one sample this is the interval of a single NIS value.
     """
