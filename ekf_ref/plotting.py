@@ -2,7 +2,11 @@
 
 Each helper draws on an ``ax`` it is given and returns the artist(s) it made; none calls
 ``plt.show()``. The colours are the lesson's code: the true function or path blue (a robot's true
-pose faint grey), a linearization orange, the filter's estimate green, an error red.
+pose faint grey), a linearization orange, the filter's estimate green, an error vermillion.
+
+The colours are Okabe and Ito's palette ("Color Universal Design", 2002), chosen to stay distinct
+for the common forms of colour blindness; and every role also has its own line style, so that two
+lines never differ by colour alone (:data:`LINE_STYLES`, :func:`line_style`).
 """
 
 from __future__ import annotations
@@ -13,23 +17,63 @@ from matplotlib.patches import Ellipse
 from ._validate import as_array, as_covariance, as_vector
 from .consistency import CONFIDENCE, chi2_bounds
 
+#: Okabe–Ito colours by name (the palette's published sRGB values).
+OKABE_ITO = {
+    "orange": "#E69F00",
+    "sky blue": "#56B4E9",
+    "bluish green": "#009E73",
+    "yellow": "#F0E442",
+    "blue": "#0072B2",
+    "vermillion": "#D55E00",
+    "reddish purple": "#CC79A7",
+    "black": "#000000",
+}
+
 #: The true function (a range curve, a true unicycle path, a Monte Carlo cloud).
-CURVE_COLOR = "tab:blue"
+CURVE_COLOR = OKABE_ITO["blue"]
 #: A linearization: tangent lines, frozen linear predictions, the EKF's linearized Gaussian.
-TANGENT_COLOR = "tab:orange"
+TANGENT_COLOR = OKABE_ITO["orange"]
 #: The filter's estimate and its covariance ellipses.
-ESTIMATE_COLOR = "tab:green"
+ESTIMATE_COLOR = OKABE_ITO["bluish green"]
 #: The robot's true path, drawn faint so the estimate reads on top of it.
 TRUTH_COLOR = "0.55"
 #: Errors: gaps between a curve and its approximation, innovations, acceptance bounds.
-ERROR_COLOR = "tab:red"
+ERROR_COLOR = OKABE_ITO["vermillion"]
 #: A deliberately bad approximation (the far-anchored line of chapter 0).
-BAD_LINE_COLOR = "tab:purple"
+BAD_LINE_COLOR = OKABE_ITO["reddish purple"]
 LANDMARK_COLOR = "black"
 LANDMARK_MARKER = "*"
 LANDMARK_SIZE = 140
 #: Expected value lines (the dof of a chi² statistic).
 REFERENCE_COLOR = "0.3"
+
+#: The line style of each role, so that lines differ by more than their colour.
+CURVE_STYLE = "-"
+TANGENT_STYLE = "--"
+ESTIMATE_STYLE = "-"
+TRUTH_STYLE = "-"  # and TRUTH_WIDTH: wider than every other line
+ERROR_STYLE = "-."  # dash-dot: orange and vermillion are close for some eyes, their dashes are not
+BAD_LINE_STYLE = (0, (5, 1.5, 1, 1.5, 1, 1.5))  # dash-dot-dot
+REFERENCE_STYLE = ":"
+LINE_STYLES = {
+    "curve": (CURVE_COLOR, CURVE_STYLE),
+    "tangent": (TANGENT_COLOR, TANGENT_STYLE),
+    "estimate": (ESTIMATE_COLOR, ESTIMATE_STYLE),
+    "truth": (TRUTH_COLOR, TRUTH_STYLE),
+    "error": (ERROR_COLOR, ERROR_STYLE),
+    "bad_line": (BAD_LINE_COLOR, BAD_LINE_STYLE),
+    "reference": (REFERENCE_COLOR, REFERENCE_STYLE),
+}
+
+
+def line_style(role: str) -> dict:
+    """``color`` and ``linestyle`` keywords of a role of :data:`LINE_STYLES` (``ax.plot(x, y, **line_style("error"))``)."""
+    try:
+        color, style = LINE_STYLES[role]
+    except KeyError:
+        raise ValueError(f"role: expected one of {sorted(LINE_STYLES)}, got {role!r}") from None
+    return {"color": color, "linestyle": style}
+
 
 TRUTH_ALPHA = 0.8
 TRUTH_WIDTH = 2.5
@@ -193,9 +237,11 @@ def plot_nis(ax, nis_values, dof: int, n_runs: int | None = None, confidence: fl
     label = "NIS" if n_runs == 1 else f"NIS, mean of {n_runs} runs"
     (line,) = ax.plot(steps, avg, color=ESTIMATE_COLOR, marker=".", linewidth=1.0, label=label)
     band = f"{confidence * 100:g}% bounds"  # 99.9 %, not a rounded 100 %
-    low_line = ax.axhline(low, color=ERROR_COLOR, linestyle="--", linewidth=1.2, label=band)
-    high_line = ax.axhline(high, color=ERROR_COLOR, linestyle="--", linewidth=1.2)
-    expected = ax.axhline(dof, color=REFERENCE_COLOR, linestyle=":", linewidth=1.2, label=f"expected = {dof}")
+    low_line = ax.axhline(low, color=ERROR_COLOR, linestyle=ERROR_STYLE, linewidth=1.2, label=band)
+    high_line = ax.axhline(high, color=ERROR_COLOR, linestyle=ERROR_STYLE, linewidth=1.2)
+    expected = ax.axhline(
+        dof, color=REFERENCE_COLOR, linestyle=REFERENCE_STYLE, linewidth=1.2, label=f"expected = {dof}"
+    )
     ax.set_xlabel("time step")
     ax.set_ylabel("NIS  yᵀ S⁻¹ y")
     return {"nis": line, "low": low_line, "high": high_line, "expected": expected}
@@ -207,8 +253,11 @@ __all__ = [
     "ERROR_COLOR",
     "ESTIMATE_COLOR",
     "LANDMARK_COLOR",
+    "LINE_STYLES",
+    "OKABE_ITO",
     "TANGENT_COLOR",
     "TRUTH_COLOR",
+    "line_style",
     "cov_ellipse",
     "ellipse_axes",
     "plot_nis",

@@ -153,7 +153,7 @@ def test_nis_bounds_are_the_chi2_interval_of_one_value(ax):
     assert _hline_y(out["high"]) == pytest.approx(stats.chi2.ppf(0.975, 2))
     assert _hline_y(out["expected"]) == 2.0
     assert out["nis"].get_ydata() == pytest.approx(nis)
-    assert out["low"].get_linestyle() == "--" and out["high"].get_linestyle() == "--"
+    assert out["low"].get_linestyle() == "-." and out["high"].get_linestyle() == "-."
     assert ax.get_xlabel() and ax.get_ylabel()
 
 
@@ -201,3 +201,96 @@ def test_nis_rejects_bad_input(ax, values, dof, match):
 def test_nis_band_label_shows_the_confidence_unrounded(ax, confidence, label):
     out = pl.plot_nis(ax, np.ones(10), dof=2, confidence=confidence)
     assert out["low"].get_label() == label
+
+
+# --- colour-blind-safe palette and line styles --------------------------------------------------------
+
+#: Machado, Oliveira & Fernandes (2009), "A physiologically-based model for simulation of color vision
+#: deficiency", IEEE TVCG 15(6): the severity-1.0 matrices, applied to linear sRGB.
+CVD = {
+    "protanopia": [
+        [0.152286, 1.052583, -0.204868],
+        [0.114503, 0.786281, 0.099216],
+        [-0.003882, -0.048116, 1.051998],
+    ],
+    "deuteranopia": [
+        [0.367322, 0.860646, -0.227968],
+        [0.280085, 0.672501, 0.047413],
+        [-0.011820, 0.042940, 0.968881],
+    ],
+    "tritanopia": [
+        [1.255528, -0.076749, -0.178779],
+        [-0.078411, 0.930809, 0.147602],
+        [0.004733, 0.691367, 0.303900],
+    ],
+}
+ROLE_COLORS = ("CURVE_COLOR", "TANGENT_COLOR", "ESTIMATE_COLOR", "ERROR_COLOR", "BAD_LINE_COLOR")
+
+
+def _linear(rgb):
+    rgb = np.asarray(rgb, dtype=float)
+    return np.where(rgb <= 0.04045, rgb / 12.92, ((rgb + 0.055) / 1.055) ** 2.4)
+
+
+def _lab(linear_rgb):
+    """CIE L*a*b* (D65) of linear sRGB."""
+    m = np.array([[0.4124, 0.3576, 0.1805], [0.2126, 0.7152, 0.0722], [0.0193, 0.1192, 0.9505]])
+    xyz = m @ np.clip(linear_rgb, 0, 1) / np.array([0.95047, 1.0, 1.08883])
+    f = np.where(xyz > (6 / 29) ** 3, np.cbrt(xyz), xyz / (3 * (6 / 29) ** 2) + 4 / 29)
+    return np.array([116 * f[1] - 16, 500 * (f[0] - f[1]), 200 * (f[1] - f[2])])
+
+
+def _seen(color, deficiency=None):
+    from matplotlib.colors import to_rgb
+
+    lin = _linear(to_rgb(color))
+    if deficiency:
+        lin = np.asarray(CVD[deficiency]) @ lin
+    return _lab(lin)
+
+
+@pytest.mark.parametrize("deficiency", [None, *CVD])
+def test_role_colours_stay_apart_for_colour_blind_eyes(deficiency):
+    """Every pair of role colours differs by ΔE*ab ≥ 15 (plainly visible side by side) as seen with
+    each of the three dichromacies; the tab10 colours they replaced come down to 4.6 (orange and
+    green, protanopia) and 7.3 (green and red, deuteranopia)."""
+    colours = {name: _seen(getattr(pl, name), deficiency) for name in ROLE_COLORS}
+    close = [
+        (a, b, round(float(np.linalg.norm(colours[a] - colours[b])), 1))
+        for i, a in enumerate(ROLE_COLORS)
+        for b in ROLE_COLORS[i + 1 :]
+        if np.linalg.norm(colours[a] - colours[b]) < 15
+    ]
+    assert not close, f"{deficiency or 'normal vision'}: colours too close: {close}"
+
+
+def test_the_old_tab10_colours_fail_the_colour_test():
+    """The test above can fail: the tab10 estimate/tangent and estimate/error pairs are too close."""
+    assert np.linalg.norm(_seen("tab:orange", "protanopia") - _seen("tab:green", "protanopia")) < 15
+    assert np.linalg.norm(_seen("tab:green", "deuteranopia") - _seen("tab:red", "deuteranopia")) < 15
+
+
+def test_every_role_has_its_own_line_style_and_colour():
+    pairs = list(pl.LINE_STYLES.values())
+    assert len(set(pairs)) == len(pairs)
+    # Roles that share a style differ in lightness, not only in hue: solid lines are the curve
+    # (dark blue), the estimate and the truth, which is also drawn wider.
+    solid = [role for role, (_, style) in pl.LINE_STYLES.items() if style == "-"]
+    assert sorted(solid) == ["curve", "estimate", "truth"]
+    assert pl.TRUTH_WIDTH > pl.ESTIMATE_WIDTH
+    assert pl.line_style("error") == {"color": pl.ERROR_COLOR, "linestyle": "-."}
+    with pytest.raises(ValueError, match="role"):
+        pl.line_style("nope")
+
+
+def test_nis_plot_lines_differ_by_style_not_only_colour(ax):
+    out = pl.plot_nis(ax, np.ones(5), dof=2)
+    styles = {k: (line.get_linestyle(), line.get_marker()) for k, line in out.items() if k != "high"}
+    assert len(set(styles.values())) == len(styles), styles
+
+
+def test_trajectory_lines_differ_by_width_and_colour(ax):
+    truth = np.column_stack([np.arange(5.0), np.zeros(5), np.zeros(5)])
+    out = pl.plot_trajectory(ax, truth, truth + 0.1)
+    assert out["truth"].get_linewidth() > out["est"].get_linewidth()
+    assert out["truth"].get_color() != out["est"].get_color()
