@@ -5,7 +5,7 @@ author: "The EKF course contributors"
 copyright: "2026"
 logo: ""
 only_build_toc_files: true
-exclude_patterns: ["_build", "_vendor", "node_modules", "chapters/downloads/*", "**.ipynb_checkpoints", "README.md"]
+exclude_patterns: ["_build", "_vendor", "_templates", "node_modules", "chapters/downloads/*", "**.ipynb_checkpoints", "README.md"]
 
 execute:
   execute_notebooks: cache
@@ -41,6 +41,8 @@ sphinx:
   # Merge the dictionaries below into Jupyter Book's own (html_theme_options) instead of replacing them.
   recursive_update: true
   config:
+    # Two of the theme's components, redrawn for accessibility (see the comment in each file).
+    templates_path: ["_templates"]
     # The theme's "download this page" button would offer the book form of the chapter (solutions
     # included); the lesson notebook is linked from the top of each chapter instead.
     html_theme_options:

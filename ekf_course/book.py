@@ -45,9 +45,21 @@ MARK_SCHEME = re.compile(
     r"^[ \t]*=== BEGIN MARK SCHEME ===.*?^[ \t]*=== END MARK SCHEME ===[ \t]*\n?", re.M | re.S
 )
 FINGERPRINT_PACKAGES = ("ekf_ref", "autograder")
+#: Files outside those packages that change what a chapter's outputs are: how the book's kernels
+#: render figures.
+FINGERPRINT_FILES = ("ekf_course/figures.py", "ekf_course/prose.py")
 #: Environment of the kernels that execute the book: demos render their no-kernel form, and figures
 #: are displayed inline (a non-interactive backend such as agg would display none of them).
 BOOK_ENV = {"EKF_DEMO_MODE": "static", "MPLBACKEND": "module://matplotlib_inline.backend_inline"}
+#: The book's kernels start from their own IPython profile (``IPYTHONDIR``), whose one startup file
+#: renders figures the book's way (:mod:`ekf_course.figures`: legible text, alt text, a phone layout).
+KERNEL_PROFILE = Path("_build") / "ipython"
+KERNEL_STARTUP = (
+    "# Written by `ekf-course build`: the book's kernels render figures with ekf_course.figures.\n"
+    "from ekf_course import figures as _ekf_figures\n\n"
+    "_ekf_figures.install()\n"
+    "del _ekf_figures\n"
+)
 #: Folding prompts of a solution cell (other folded cells keep myst-nb's "Show code cell ...").
 SOLUTION_PROMPTS = {"code_prompt_show": "Show solution", "code_prompt_hide": "Hide solution"}
 #: Written after a successful build: what it was built from (see :func:`inputs_fingerprint`).
@@ -79,12 +91,13 @@ class BuildError(RuntimeError):
 
 
 def library_fingerprint(root: Path = REPO) -> str:
-    """Hash of every Python file of the packages the chapters import."""
+    """Hash of every Python file of the packages the chapters import, and of the kernels' figure code."""
     digest = hashlib.sha256()
-    for pkg in FINGERPRINT_PACKAGES:
-        for path in sorted((root / pkg).rglob("*.py")):
-            digest.update(str(path.relative_to(root)).encode())
-            digest.update(path.read_bytes())
+    files = [path for pkg in FINGERPRINT_PACKAGES for path in sorted((root / pkg).rglob("*.py"))]
+    files += [root / name for name in FINGERPRINT_FILES if (root / name).is_file()]
+    for path in files:
+        digest.update(str(path.relative_to(root)).encode())
+        digest.update(path.read_bytes())
     return digest.hexdigest()[:16]
 
 
@@ -211,21 +224,122 @@ def html_dir(root: Path = REPO) -> Path:
     return root / "book" / "_build" / "html"
 
 
+#: What Sphinx does not watch: a change to the book's extension or templates changes how every page
+#: is read and written, and a change to a static file alone is not even copied (Sphinx stops at "no
+#: targets are out of date"); so after any of them the next build re-reads and rewrites every page
+#: (``jupyter-book build --all``, about 10 s with every notebook from the cache).
+EXTENSION_PATHS = ("book/_ext", "book/_templates", "book/_static")
+
+
+def extension_fingerprint(root: Path = REPO) -> str:
+    digest = hashlib.sha256()
+    for name in EXTENSION_PATHS:
+        for path in sorted((root / name).rglob("*")):
+            if path.is_file() and "__pycache__" not in path.parts:
+                digest.update(str(path.relative_to(root)).encode())
+                digest.update(path.read_bytes())
+    return digest.hexdigest()[:16]
+
+
+def _last_stamp(root: Path) -> dict:
+    stamp = root / "book" / "_build" / STAMP
+    try:
+        return json.loads(stamp.read_text())
+    except (OSError, ValueError):
+        return {}
+
+
+def write_kernel_profile(root: Path = REPO) -> Path:
+    """The IPython profile folder of the book's kernels, with its startup file (written if changed)."""
+    folder = root / "book" / KERNEL_PROFILE
+    _write_if_changed(folder / "profile_default" / "startup" / "00-ekf-figures.py", KERNEL_STARTUP.encode())
+    return folder
+
+
+class Progress:
+    """Turns Jupyter Book's log, line by line, into a line per executed notebook (with its time),
+    one for the notebooks taken from the cache, and one when the HTML is written."""
+
+    READING = re.compile(r"^reading sources\.\.\. \[\s*\d+%\] (\S+)")
+    EXECUTING = re.compile(r"^(\S+?\.ipynb): Executing notebook")
+    EXECUTED = re.compile(r"^(\S+?\.ipynb): Executed notebook in ([\d.]+) seconds")
+    FAILED = re.compile(r"^(\S+?\.ipynb).*: Executing notebook failed")
+    CACHED = re.compile(r"^(\S+?\.ipynb): Using cached notebook")
+    WRITING = re.compile(r"^writing output\.\.\. \[")
+
+    def __init__(self, log, clock=time.perf_counter):
+        self.log, self.clock, self.start = log, clock, clock()
+        self.cached: list[str] = []
+        self.executed: list[tuple[str, float]] = []
+        self.writing = False
+
+    def _at(self) -> str:
+        return f"[{self.clock() - self.start:4.0f} s]"
+
+    def _flush_cached(self) -> None:
+        if self.cached:
+            self.log(f"    {self._at()} {len(self.cached)} notebook(s) unchanged, outputs from the cache")
+            self.cached = []
+
+    def feed(self, line: str) -> None:
+        line = ANSI.sub("", line).strip()
+        if m := self.CACHED.match(line):
+            self.cached.append(Path(m.group(1)).stem)
+        elif m := self.EXECUTING.match(line):
+            self._flush_cached()
+            self.log(f"    {self._at()} executing {Path(m.group(1)).stem} ...")
+        elif m := self.EXECUTED.match(line):
+            name, seconds = Path(m.group(1)).stem, float(m.group(2))
+            self.executed.append((name, seconds))
+            self.log(f"    {self._at()} executed {name} in {seconds:.1f} s")
+        elif m := self.FAILED.match(line):
+            self.log(f"    {self._at()} FAILED: {Path(m.group(1)).stem} (its traceback follows at the end)")
+        elif self.WRITING.match(line) and not self.writing:
+            self._flush_cached()
+            self.writing = True
+            self.log(f"    {self._at()} writing the HTML pages")
+
+    def close(self) -> None:
+        self._flush_cached()
+
+
 def build(root: Path = REPO, log=print) -> Path:
-    """Run Jupyter Book (warnings are errors), then check the HTML; returns the HTML folder."""
+    """Run Jupyter Book (warnings are errors), then check the HTML; returns the HTML folder.
+
+    Jupyter Book's log is read as it runs, so that ``log`` hears of every notebook executed."""
     absent = vendor.missing(root / "book" / "_vendor")
     if absent:
         raise BuildError(f"the book's offline assets are missing ({', '.join(absent)}): {vendor.SETUP_HINT}")
     ensure_tools_on_path()
     # Jupyter Book writes a failing notebook's traceback there and never removes it.
     shutil.rmtree(html_dir(root) / "reports", ignore_errors=True)
-    env = {**os.environ, **BOOK_ENV}
+    env = {
+        **os.environ,
+        **BOOK_ENV,
+        "IPYTHONDIR": str(write_kernel_profile(root)),
+        "PYTHONUNBUFFERED": "1",  # the log arrives line by line, not when the build ends
+    }
     cmd = [sys.executable, "-c", JUPYTER_BOOK, "build", str(root / "book"), "-W", "-n", "--keep-going"]
+    extension = extension_fingerprint(root)
+    if _last_stamp(root).get("extension") != extension:
+        cmd.append("--all")
+        log(
+            "    the book's extension, templates or static files changed: every page is read again "
+            "(outputs from the cache)"
+        )
     start = time.perf_counter()
-    proc = subprocess.run(cmd, cwd=root, env=env, capture_output=True, text=True)
+    progress = Progress(log)
+    lines = []
+    with subprocess.Popen(
+        cmd, cwd=root, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, bufsize=1
+    ) as proc:
+        for line in proc.stdout:
+            lines.append(line)
+            progress.feed(line)
+    progress.close()
     elapsed = time.perf_counter() - start
     if proc.returncode != 0:
-        out = ANSI.sub("", proc.stdout + proc.stderr)
+        out = ANSI.sub("", "".join(lines))
         tail = "\n".join(line for line in out.splitlines()[-60:] if "Kernel is running over TCP" not in line)
         raise BuildError(f"jupyter-book build failed after {elapsed:.0f} s:\n{tail}{_failed_cells(out)}")
     log(f"    jupyter-book build: {elapsed:.1f} s")
@@ -236,9 +350,11 @@ def build(root: Path = REPO, log=print) -> Path:
         more = f"\n  ... and {len(problems) - 40} more" if len(problems) > 40 else ""
         raise BuildError(f"the built book has {len(problems)} problems:\n{listing}{more}")
     log(
-        f"    checked {len(pages(html))} pages: links resolve, nothing fetched from the network, no nbgrader markers"
+        f"    checked {len(pages(html))} pages: links resolve, nothing fetched from the network, no nbgrader "
+        f"markers, {sum(cited_claims(html).values())} cited numbers agree with their outputs"
     )
-    (root / "book" / "_build" / STAMP).write_text(json.dumps({"inputs": inputs_fingerprint(root)}) + "\n")
+    stamp = {"inputs": inputs_fingerprint(root), "extension": extension}
+    (root / "book" / "_build" / STAMP).write_text(json.dumps(stamp) + "\n")
     return html
 
 
@@ -327,8 +443,9 @@ INPUT_GLOBS = (
     "ekf_course/**/*.py",
     "book/*.md",
     "book/_config.yml",
-    "book/_ext/*.py",
+    "book/_ext/**/*",
     "book/_static/*",
+    "book/_templates/*",
     "book/_vendor/manifest.json",
 )
 
@@ -511,8 +628,132 @@ def check_content(html: Path) -> list[str]:
     return problems
 
 
+# --- numbers in prose that restate another output ----------------------------------------------------
+
+#: A number as prose and printouts write it (``−`` or ``-``, ``6.4e-05``, ``0.`` from numpy).
+NUMBER = re.compile(r"[-\u2212+]?\d+(?:\.\d*)?(?:[eE][-\u2212+]?\d+)?")
+
+
+def _number(text: str) -> tuple[float, float]:
+    """(value, resolution) of a number as written: ``3.32`` is 3.32 to 0.01, ``6.4e-05`` to 1e-06."""
+    text = text.replace("\u2212", "-")
+    mantissa, _, exponent = text.lower().partition("e")
+    decimals = len(mantissa.partition(".")[2])
+    return float(text), 10.0 ** (int(exponent or 0) - decimals)
+
+
+class _ClaimParser(HTMLParser):
+    """The outputs of a page (text and image alt text, in order) and the cited numbers in them."""
+
+    def __init__(self):
+        super().__init__(convert_charrefs=True)
+        self.outputs: list[list[str]] = []  # text pieces of each .cell_output, in page order
+        self.claims: list[dict] = []  # label, nth, text, output (the index of the output holding it)
+        self._depth = 0
+        self._claim = None
+
+    def handle_starttag(self, tag, attrs):
+        a = dict(attrs)
+        classes = (a.get("class") or "").split()
+        if tag == "div":
+            if self._depth:
+                self._depth += 1
+            elif "cell_output" in classes:
+                self._depth = 1
+                self.outputs.append([])
+        if not self._depth:
+            return
+        if tag == "img" and a.get("alt"):
+            self.outputs[-1].append(" " + a["alt"] + " ")
+        if tag == "span" and "ekf-cites" in classes:
+            self._claim = {
+                "label": a.get("data-label", ""),
+                "nth": int(a.get("data-nth") or 1),
+                "text": "",
+                "output": len(self.outputs) - 1,
+            }
+
+    def handle_endtag(self, tag):
+        if tag == "span" and self._claim is not None:
+            self.claims.append(self._claim)
+            self._claim = None
+        if tag == "div" and self._depth:
+            self._depth -= 1
+
+    def handle_data(self, data):
+        if self._depth:
+            self.outputs[-1].append(data)
+            if self._claim is not None:
+                self._claim["text"] += data
+
+
+def _cited_number(outputs: list[str], claim: dict) -> tuple[str | None, str]:
+    """The number a claim cites, and where it was found (or None and why not)."""
+    label = " ".join(claim["label"].split())
+    here = claim["output"]
+    others = sorted((i for i in range(len(outputs)) if i != here), key=lambda i: (i > here, abs(i - here)))
+    for i in others:
+        text = outputs[i]
+        if label not in text:
+            continue
+        if text.count(label) > 1:
+            return None, f"{label!r} occurs {text.count(label)} times in output {i + 1}: cite a longer label"
+        numbers = NUMBER.findall(text[text.index(label) + len(label) :])
+        if len(numbers) < claim["nth"]:
+            return None, f"output {i + 1} has fewer than {claim['nth']} numbers after {label!r}"
+        return numbers[claim["nth"] - 1], f"output {i + 1} ({text[:70].strip()!r}...)"
+    return None, f"no other output on the page contains {label!r}"
+
+
+def check_claims(html: Path) -> list[str]:
+    """Cited numbers (:func:`ekf_course.prose.cited`) that disagree with the output they cite.
+
+    A page's computed prose marks a number that restates another output with the label the number
+    follows there. The cited output is the nearest one above the sentence whose text (or image
+    alternative text: a figure's titles and legend) contains the label, else the nearest below;
+    its ``nth`` number after the label must equal the prose's number to the precision of the less
+    precise of the two.
+    """
+    problems = []
+    for page in pages(html):
+        parser = _ClaimParser()
+        parser.feed(page.read_text(encoding="utf-8"))
+        parser.close()
+        outputs = [" ".join("".join(parts).split()) for parts in parser.outputs]
+        rel = page.relative_to(html)
+        for claim in parser.claims:
+            said = claim["text"].strip()
+            cited, where = _cited_number(outputs, claim)
+            if cited is None:
+                problems.append(f"{rel}: the prose's {said} cites {claim['label']!r}, but {where}")
+                continue
+            try:
+                (a, res_a), (b, res_b) = _number(said), _number(cited)
+            except ValueError:
+                problems.append(f"{rel}: the cited text {said!r} is not a number")
+                continue
+            if abs(a - b) > 0.5 * max(res_a, res_b) * (1 + 1e-9) + 1e-12:
+                problems.append(
+                    f"{rel}: the prose says {said} where {where} says {cited} "
+                    f"(number {claim['nth']} after {claim['label']!r})"
+                )
+    return problems
+
+
+def cited_claims(html: Path) -> dict[str, int]:
+    """How many cited numbers each page has (pages without any are left out)."""
+    counts = {}
+    for page in pages(html):
+        parser = _ClaimParser()
+        parser.feed(page.read_text(encoding="utf-8"))
+        parser.close()
+        if parser.claims:
+            counts[str(page.relative_to(html))] = len(parser.claims)
+    return counts
+
+
 def check_html(html: Path) -> list[str]:
-    return check_links(html) + check_content(html)
+    return check_links(html) + check_content(html) + check_claims(html)
 
 
 def page_weights(html: Path) -> list[tuple[str, int, int]]:

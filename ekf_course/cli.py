@@ -1,7 +1,8 @@
 """The ``ekf-course`` command.
 
-ekf-course setup            install the book's offline assets (npm) and check for Chromium
+ekf-course setup            install the book's offline assets (npm) and Chromium for the browser tests
 ekf-course build            release every chapter, execute every notebook, build the book
+ekf-course serve            serve the built book on http://127.0.0.1:8000/ (Ctrl-C stops)
 ekf-course release [--check] regenerate lessons/ from solutions/ (or only check it is in sync)
 ekf-course check NOTEBOOK   grade one notebook locally and print per-exercise feedback
 ekf-course grade DIR        grade a folder of submissions through nbgrader
@@ -46,9 +47,11 @@ def cmd_setup(args) -> int:
         _print(str(exc))
         return 1
     _print("2/2 the browser the browser tests drive")
-    found = vendor.ensure_chromium(log=_print)
+    found = vendor.ensure_chromium(log=_print, install=not args.no_browser)
     if found:
         _print(f"    chromium: {found}")
+    elif args.no_browser:
+        _print("    skipped (--no-browser): the browser tests will be skipped until Chromium is installed.")
     else:
         _print("    chromium not found: the browser tests will be skipped. Install it with")
         _print("    `sudo apt-get install chromium` (Debian/Ubuntu), or set EKF_CHROMIUM to its path.")
@@ -77,7 +80,7 @@ def cmd_build(args) -> int:
     _print("2/3 prepare the book's chapters")
     written = book.prepare(log=_print)
     _print(f"    {len(written)} chapters")
-    _print("3/3 execute every notebook and build the book (warnings are errors)")
+    _print("3/3 execute the notebooks that changed and build the book (warnings are errors)")
     try:
         html = book.build(log=_print)
     except book.BuildError as exc:
@@ -91,6 +94,29 @@ def cmd_build(args) -> int:
         _print(f"  {name:40s} {took} s   {own / 1e6:5.2f} MB  {total / 1e6:5.2f} MB")
     _print(f"\nbook: {html / 'index.html'}")
     _print(f"done in {time.perf_counter() - start:.0f} s")
+    return 0
+
+
+def cmd_serve(args) -> int:
+    from . import serve
+
+    html = book.html_dir()
+    if not (html / "index.html").is_file():
+        _print(f"there is no built book in {html}: run `ekf-course build` first")
+        return 1
+    try:
+        server = serve.make_server(html, args.port)
+    except OSError as exc:
+        _print(f"cannot listen on 127.0.0.1:{args.port} ({exc.strerror}): try another --port, or --port 0")
+        return 1
+    _print(f"serving {html}")
+    _print(f"open {serve.url_of(server)}  (this computer only; Ctrl-C stops)")
+    try:
+        server.serve_forever()
+    except KeyboardInterrupt:
+        _print("stopped")
+    finally:
+        server.server_close()
     return 0
 
 
@@ -114,23 +140,71 @@ def main(argv=None) -> int:
     )
     sub = parser.add_subparsers(dest="command", required=True)
 
-    p = sub.add_parser("setup", help="install the book's offline assets (npm) and check for Chromium")
+    p = sub.add_parser(
+        "setup",
+        help="install the book's offline assets (npm) and Chromium for the browser tests",
+        description="Install, with npm, the files the book serves itself so that it reads offline "
+        "(MathJax, require.js, the widget manager) and axe-core for the accessibility tests; then "
+        "make sure Chromium is there for the browser tests. As root on Debian/Ubuntu a missing "
+        "Chromium is installed system-wide with apt-get (it says so first). Needs the network; "
+        "rerunning it offline is fine once installed.",
+    )
+    p.add_argument(
+        "--no-browser",
+        action="store_true",
+        help="do not install Chromium (the browser tests are then skipped)",
+    )
     p.set_defaults(func=cmd_setup)
 
-    p = sub.add_parser("build", help="release every chapter, execute every notebook, build the book")
+    p = sub.add_parser(
+        "build",
+        help="release every chapter, execute every notebook, build the book",
+        description="Regenerate lessons/ from solutions/ where a source changed, execute the chapters "
+        "whose code changed (printing each one and its time as it runs), build the HTML book into "
+        "book/_build/html and check its links. About a minute from scratch, a few seconds when "
+        "nothing changed.",
+    )
     p.set_defaults(func=cmd_build)
 
-    p = sub.add_parser("release", help="regenerate lessons/ from solutions/")
+    p = sub.add_parser(
+        "serve",
+        help="serve the built book on loopback (search needs it; Ctrl-C stops)",
+        description="Serve book/_build/html on http://127.0.0.1:PORT/ with Python's http.server, "
+        "for this computer only. Opened as a file the book reads, but its search cannot show "
+        "snippets everywhere and browsers block some of its scripts; served, everything works.",
+    )
+    p.add_argument(
+        "--port", type=int, default=8000, help="port on 127.0.0.1 (default 8000; 0: any free port)"
+    )
+    p.set_defaults(func=cmd_serve)
+
+    p = sub.add_parser(
+        "release",
+        help="regenerate lessons/ from solutions/",
+        description="Generate the student notebooks in lessons/ from the nbgrader sources in "
+        "solutions/ (solutions and hidden tests removed). CI runs it with --check.",
+    )
     p.add_argument("chapters", nargs="*", help="chapter folders (default: all)")
     p.add_argument("--check", action="store_true", help="only check that lessons/ is in sync; exit 1 if not")
     p.set_defaults(func=cmd_release)
 
-    p = sub.add_parser("check", help="grade one notebook locally, with per-exercise feedback")
+    p = sub.add_parser(
+        "check",
+        help="grade one notebook locally, with per-exercise feedback",
+        description="Run a chapter notebook in a fresh kernel, top to bottom, with the hidden tests, "
+        "and print points, pass/fail and the diagnosis of each exercise. No network, no course "
+        "directory.",
+    )
     p.add_argument("notebook")
     p.add_argument("--timeout", type=int, default=60, help="seconds per cell (default 60)")
     p.set_defaults(func=cmd_check)
 
-    p = sub.add_parser("grade", help="grade a folder of submissions through nbgrader")
+    p = sub.add_parser(
+        "grade",
+        help="grade a folder of submissions through nbgrader",
+        description="Grade a class: nbgrader's autograde and feedback for every student's notebooks, "
+        "a gradebook exported as CSV, and a students x chapters table.",
+    )
     p.add_argument(
         "submissions", help="folder with one sub-folder per student, holding chNN_slug.ipynb files"
     )

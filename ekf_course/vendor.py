@@ -7,6 +7,9 @@ few files a page needs into ``book/_vendor/`` (gitignored). The book's Sphinx ex
 (``book/_ext/ekf_book.py``) serves that folder as an extra static path and refuses to build
 without it.
 
+The same npm install brings ``axe-core``, the accessibility audit the browser tests run on every
+page. It is never copied into ``_vendor/``: the book does not serve it, the tests inject it.
+
 Network is needed only here, at install time; the build and the built pages never fetch anything.
 """
 
@@ -40,6 +43,11 @@ REQUIRE_JS = "requirejs/require.js"
 WIDGETS_JS = "html-manager/embed-amd.js"
 ENTRY_POINTS = (MATHJAX_JS, REQUIRE_JS, WIDGETS_JS)
 
+#: npm packages only the tests use (from ``node_modules``): never served by the book.
+TEST_PACKAGES = ("axe-core",)
+#: The audit the browser tests inject into each page, relative to ``node_modules``.
+AXE_JS = "axe-core/axe.min.js"
+
 SETUP_HINT = "run `ekf-course setup` first (it installs the book's offline assets with npm)"
 
 
@@ -59,12 +67,18 @@ def manifest(vendor: Path = VENDOR) -> dict:
     return json.loads(path.read_text()) if path.is_file() else {}
 
 
-def _installed_versions(node_modules: Path) -> dict[str, str]:
+def _installed_versions(node_modules: Path, packages=None) -> dict[str, str]:
     versions = {}
-    for package, *_ in ASSETS:
+    for package in packages or dict.fromkeys(name for name, *_ in ASSETS):
         meta = json.loads((node_modules / package / "package.json").read_text())
         versions[package] = meta["version"]
     return versions
+
+
+def axe_js(book: Path = BOOK) -> Path | None:
+    """The axe-core script the browser tests inject (None if ``ekf-course setup`` has not run)."""
+    path = book / "node_modules" / AXE_JS
+    return path if path.is_file() else None
 
 
 def _installed_as_locked(book: Path) -> bool:
@@ -74,7 +88,8 @@ def _installed_as_locked(book: Path) -> bool:
         return False
     locked = json.loads(lock.read_text()).get("packages", {})
     try:
-        installed = _installed_versions(book / "node_modules")
+        packages = [*dict.fromkeys(name for name, *_ in ASSETS), *TEST_PACKAGES]
+        installed = _installed_versions(book / "node_modules", packages)
     except (OSError, ValueError, KeyError):
         return False
     return all(locked.get(f"node_modules/{name}", {}).get("version") == v for name, v in installed.items())
@@ -135,6 +150,8 @@ def install(book: Path = BOOK, log=print) -> dict:
     log(
         f"  vendored {info['files']} files ({info['bytes'] / 1e6:.1f} MB) into {book / '_vendor'}: {versions}"
     )
+    tools = _installed_versions(node_modules, TEST_PACKAGES)
+    log(f"  for the tests only (not served): {', '.join(f'{k} {v}' for k, v in tools.items())}")
     return info
 
 
@@ -163,13 +180,29 @@ def chromium_path() -> str | None:
     return shutil.which("chromium") or shutil.which("chromium-browser")
 
 
-def ensure_chromium(log=print) -> str | None:
-    """Return Chromium's path; if it is missing and we are root on Debian, ``apt-get install`` it."""
+#: Why setup installs a browser, said before it does.
+CHROMIUM_WHY = (
+    "the browser tests (tests/book/test_browser.py) open every page of the built book in headless "
+    "Chromium; nothing else needs it"
+)
+#: The reason the browser tests give when they skip.
+NO_CHROMIUM = (
+    "Chromium is not installed: the browser tests need it (`ekf-course setup` installs Debian's "
+    "package as root; or set EKF_CHROMIUM to a Chromium binary)"
+)
+
+
+def ensure_chromium(log=print, install: bool = True) -> str | None:
+    """Return Chromium's path; if it is missing, ``install`` is true and we are root on Debian,
+    say so and why, then ``apt-get install`` it (system-wide)."""
     found = chromium_path()
-    if found:
+    if found or not install:
         return found
     if os.geteuid() == 0 and shutil.which("apt-get"):
-        log("  chromium is missing: apt-get install -y chromium")
+        log(
+            f"  Chromium is missing. Installing Debian's chromium system-wide with apt-get, because {CHROMIUM_WHY}."
+        )
+        log("  (`ekf-course setup --no-browser` skips this; the browser tests are then skipped.)")
         env = {**os.environ, "DEBIAN_FRONTEND": "noninteractive"}
         subprocess.run(["apt-get", "update"], check=False, env=env)
         subprocess.run(

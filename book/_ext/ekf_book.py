@@ -1,4 +1,7 @@
-"""The book's own Sphinx extension: a page fetches nothing from the network.
+"""The book's own Sphinx extension: a page fetches nothing from the network, reads on a phone,
+searches cleanly and passes an accessibility audit.
+
+Offline:
 
 - serves ``book/_vendor/`` (MathJax, require.js, the widget manager; made by ``ekf-course setup``)
   as an extra static path, and stops the build with a clear message if it is missing;
@@ -7,21 +10,51 @@
 - removes the Font Awesome 4 stylesheet that matplotlib's HTML animations link from a CDN (the
   theme's own Font Awesome draws their buttons).
 
+Figures (the kernels' half is ``ekf_course/figures.py``):
+
+- a figure's PNG carries its text alternative, which becomes the ``alt`` of its ``<img>``
+  (unless the cell gave one), and its smallest text, which the browser tests read;
+- a figure that carries a phone layout is shown as two images, ``ekf-wide`` and ``ekf-narrow``
+  (lazy-loaded: the one a screen does not show is not fetched); ``custom.css`` shows the narrow
+  one below 720 px;
+- an animation's slider gets an accessible name.
+
+Search (``static/ekf-search.js`` on the search page):
+
+- math is not indexed: ``\\mathbf`` or ``aligned`` are not words of the book;
+- the snippet under a result is the page's own text without its math source, its code or the
+  theme's navigation, taken from ``_static/ekf-search-text.js`` (written here) instead of
+  downloading the page, so search shows snippets from a ``file://`` page too.
+
+Accessibility: myst-nb's "Show solution" toggle and two theme buttons had an ``aria-label`` that
+did not contain their visible text (axe's ``label-content-name-mismatch``): the toggle is redrawn
+here, the buttons by ``book/_templates/``.
+
 It is loaded through ``sphinx.local_extensions`` in ``_config.yml``.
 """
 
 from __future__ import annotations
 
+import base64
+import json
 import re
+from html import escape
+from pathlib import Path
 
 from docutils import nodes
 from sphinx.application import Sphinx
 from sphinx.errors import ConfigError
 
-from ekf_course import vendor
+from ekf_course import figures, vendor
+
+STATIC = Path(__file__).parent / "static"
+#: Written into the build's ``_static/``: the search page's text of every page.
+SEARCH_TEXT = "ekf-search-text.js"
 
 #: ``<link rel="stylesheet" href="https://.../font-awesome...css">`` as matplotlib writes it.
 CDN_STYLESHEET = re.compile(r"<link\b[^>]*\bhref=\"https?://[^\"]*font-awesome[^\"]*\"[^>]*>\s*", re.I | re.S)
+#: matplotlib's animation slider, which has no label.
+ANIM_SLIDER = re.compile(r'<input (id="_anim_slider\w+" type="range")')
 
 
 def check_vendor(app: Sphinx, config) -> None:
@@ -37,6 +70,7 @@ def check_vendor(app: Sphinx, config) -> None:
                 f"{path!r} (mathjax_path / nb_ipywidgets_js in _config.yml) is not a vendored file"
             )
     config.html_static_path.append(str(vendor.VENDOR))
+    config.html_static_path.append(str(STATIC))
 
 
 def disable_thebe(app: Sphinx) -> None:
@@ -47,18 +81,241 @@ def disable_thebe(app: Sphinx) -> None:
     app.registry.css_files = [(name, attrs) for name, attrs in app.registry.css_files if "thebe" not in name]
 
 
-def strip_cdn_stylesheets(app: Sphinx, doctree: nodes.document) -> None:
+def clean_raw_html(app: Sphinx, doctree: nodes.document) -> None:
+    """Matplotlib's animations: no CDN stylesheet, and a name for the slider."""
     for node in list(doctree.findall(nodes.raw)):
         if "html" not in node.get("format", "").split():
             continue
         text = node.astext()
         cleaned = CDN_STYLESHEET.sub("", text)
+        cleaned = ANIM_SLIDER.sub(r'<input \1 aria-label="Frame of the animation"', cleaned)
         if cleaned != text:
             node.replace_self(nodes.raw(cleaned, cleaned, format=node["format"]))
 
 
+# Kept for the name the tests and older notes use.
+strip_cdn_stylesheets = clean_raw_html
+
+
+# --- figures ------------------------------------------------------------------------------------------
+
+
+def _source_path(app: Sphinx, docname: str, uri: str) -> Path:
+    """The file an image ``uri`` of ``docname`` names (``/...`` is relative to the source folder)."""
+    if uri.startswith("/"):
+        return Path(app.srcdir) / uri.lstrip("/")
+    return (Path(app.srcdir) / docname).parent / uri
+
+
+def _write_if_changed(path: Path, data: bytes) -> None:
+    if not (path.is_file() and path.read_bytes() == data):
+        path.write_bytes(data)
+
+
+def describe_figures(app: Sphinx, doctree: nodes.document) -> None:
+    """Alt text from each figure's PNG, and the phone layout as a second, narrow image."""
+    docname = app.env.docname
+    for node in list(doctree.findall(nodes.image)):
+        uri = node["uri"]
+        if not uri.endswith(".png") or "://" in uri:
+            continue
+        path = _source_path(app, docname, uri)
+        if not path.is_file():
+            continue
+        png = path.read_bytes()
+        facts = figures.read_text_chunks(png)
+        if figures.ALT_KEY not in facts:
+            continue
+        if not node.get("alt"):
+            node["alt"] = facts[figures.ALT_KEY]
+        node["loading"] = "lazy"
+        narrow = facts.get(figures.NARROW_KEY)
+        if not narrow:
+            continue
+        wide_path = path.with_name(f"{path.stem}-wide.png")
+        narrow_path = path.with_name(f"{path.stem}-narrow.png")
+        _write_if_changed(wide_path, figures.without_text_chunks(png, [figures.NARROW_KEY]))
+        _write_if_changed(narrow_path, base64.b64decode(narrow))
+        node["uri"] = uri[: -len(path.name)] + wide_path.name
+        node["classes"] = [*node.get("classes", []), "ekf-wide"]
+        twin = nodes.image(
+            uri=uri[: -len(path.name)] + narrow_path.name,
+            alt=node["alt"],
+            loading="lazy",
+            classes=["ekf-narrow"],
+        )
+        node.parent.insert(node.parent.index(node) + 1, twin)
+
+
+# --- accessibility -----------------------------------------------------------------------------------
+
+
+def visit_hide_cell(self, node) -> None:
+    """myst-nb's toggle of a folded cell, without an ``aria-label`` that hid its visible text."""
+    classes = " ".join(node["classes"])
+    self.body.append(f'<details class="admonition hide {classes}">\n<summary>\n')
+    self.body.append(f'<p class="collapsed admonition-title">{escape(node["prompt_show"])}</p>\n')
+    self.body.append(f'<p class="expanded admonition-title">{escape(node["prompt_hide"])}</p>\n')
+    self.body.append("</summary>\n")
+
+
+def depart_hide_cell(self, node) -> None:
+    self.body.append("</details>\n")
+
+
+# --- search --------------------------------------------------------------------------------------------
+
+_GREEK = {
+    "alpha": "α",
+    "varepsilon": "ε",
+    "epsilon": "ε",
+    "theta": "θ",
+    "varphi": "φ",
+    "phi": "φ",
+    "sigma": "σ",
+    "nu": "ν",
+    "chi": "χ",
+    "pi": "π",
+    "partial": "∂",
+    "top": "ᵀ",
+    "Delta": "Δ",
+    "omega": "ω",
+    "mu": "μ",
+    "times": "×",
+    "cdot": "·",
+    "le": "≤",
+    "ge": "≥",
+    "pm": "±",
+    "approx": "≈",
+    "infty": "∞",
+    "to": "→",
+}
+_TEX_COMMAND = re.compile(r"\\([A-Za-z]+)")
+_TEX_FRAC = re.compile(r"\\frac\{([^{}]*)\}\{([^{}]*)\}")
+
+
+def tex_to_text(tex: str) -> str:
+    """Inline TeX as the few characters a reader would say (``\\hat{\\mathbf x}^-`` → ``x^-``)."""
+    text = _TEX_FRAC.sub(r"\1/\2", tex)
+    text = _TEX_COMMAND.sub(lambda m: _GREEK.get(m.group(1), " "), text)
+    text = re.sub(r"\\.", " ", text).replace("{", "").replace("}", "").replace("&", " ")
+    return " ".join(text.split())
+
+
+def _is_math(node) -> bool:
+    return isinstance(node, (nodes.math, nodes.math_block))
+
+
+def _page_html(node, mime_priority=()) -> str:
+    """A page's searchable text as minimal HTML: sections with their ids, prose, tables and
+    outputs (the form of each that an HTML page shows); no math source, no code cells, no raw
+    HTML (animations), no images."""
+    if isinstance(node, nodes.container) and node.get("nb_element") == "mime_bundle":
+        forms = {child.get("mime_type"): child for child in node.children}
+        chosen = next((forms[m] for m in mime_priority if m in forms), None)
+        return "" if chosen is None else _page_html(chosen, mime_priority)
+    if isinstance(node, nodes.Text):
+        return escape(node.astext())
+    if isinstance(node, (nodes.raw, nodes.image, nodes.comment, nodes.math_block, nodes.system_message)):
+        return ""
+    if isinstance(node, nodes.math):
+        return escape(tex_to_text(node.astext()))
+    if isinstance(node, nodes.container) and node.get("nb_element") == "cell_code_source":
+        return ""
+    inner = "".join(_page_html(child, mime_priority) for child in node.children)
+    if isinstance(node, nodes.section) and node["ids"]:
+        return f'<section id="{escape(node["ids"][0])}">{inner}</section>'
+    if isinstance(node, (nodes.paragraph, nodes.title, nodes.list_item, nodes.entry, nodes.literal_block)):
+        return inner + " "
+    return inner
+
+
+def collect_search_text(app: Sphinx, doctree: nodes.document) -> None:
+    env = app.env
+    if not hasattr(env, "ekf_search_text"):
+        env.ekf_search_text = {}
+    from myst_nb.core.render import get_mime_priority
+
+    priority = get_mime_priority("html", app.config.nb_mime_priority_overrides)
+    env.ekf_search_text[env.docname] = re.sub(r"\s+", " ", _page_html(doctree, priority)).strip()
+
+
+def purge_search_text(app: Sphinx, env, docname: str) -> None:
+    getattr(env, "ekf_search_text", {}).pop(docname, None)
+
+
+def merge_search_text(app: Sphinx, env, docnames, other) -> None:
+    env.ekf_search_text = {**getattr(env, "ekf_search_text", {}), **getattr(other, "ekf_search_text", {})}
+
+
+def write_search_text(app: Sphinx, exception) -> None:
+    if exception is not None or app.builder.format != "html":
+        return
+    texts = {
+        k: v for k, v in sorted(getattr(app.env, "ekf_search_text", {}).items()) if k in app.env.found_docs
+    }
+    body = "window.EKF_SEARCH_TEXT = " + json.dumps(texts, ensure_ascii=False, indent=0) + ";\n"
+    target = Path(app.outdir) / "_static" / SEARCH_TEXT
+    target.parent.mkdir(parents=True, exist_ok=True)
+    _write_if_changed(target, body.encode("utf-8"))
+
+
+def search_page_scripts(app: Sphinx, pagename, templatename, context, doctree) -> None:
+    if pagename == "search":
+        app.add_js_file(SEARCH_TEXT)
+        app.add_js_file("ekf-search.js")
+
+
+def _position(parent, child) -> int:
+    """The index of ``child`` among ``parent``'s children, by identity."""
+    return next(i for i, c in enumerate(parent.children) if c is child)
+
+
+def index_without_math(feed):
+    """Wrap :meth:`sphinx.search.IndexBuilder.feed` so that math source is not indexed.
+
+    Inline math in a title is indexed as its letters (``Deriving $H$`` stays "Deriving H"); all
+    other math is left out. The doctree is restored afterwards (it is then written as HTML).
+    """
+
+    def feed_without_math(self, docname, filename, title, doctree):
+        swapped = []
+        for node in list(doctree.findall(_is_math)):
+            in_title = isinstance(node.parent, nodes.title)
+            # An element, not a Text: Text nodes compare equal by value, so the restore below
+            # would find the first equal one instead of this one.
+            stand_in = nodes.inline("", tex_to_text(node.astext()) if in_title else "")
+            parent = node.parent
+            parent.children[_position(parent, node)] = stand_in
+            stand_in.parent = parent
+            swapped.append((parent, stand_in, node))
+        try:
+            return feed(self, docname, filename, title, doctree)
+        finally:
+            for parent, stand_in, node in reversed(swapped):
+                parent.children[_position(parent, stand_in)] = node
+                node.parent = parent
+
+    feed_without_math.__wrapped__ = feed
+    return feed_without_math
+
+
 def setup(app: Sphinx):
+    from myst_nb.sphinx_ import HideCodeCellNode
+    from sphinx.search import IndexBuilder
+
     disable_thebe(app)
     app.connect("config-inited", check_vendor)
-    app.connect("doctree-read", strip_cdn_stylesheets)
-    return {"version": "1", "parallel_read_safe": True, "parallel_write_safe": True}
+    app.connect("doctree-read", clean_raw_html)
+    # Before Sphinx's image collector (priority 500), which records each image's file.
+    app.connect("doctree-read", describe_figures, priority=400)
+    app.connect("doctree-read", collect_search_text)
+    app.connect("env-purge-doc", purge_search_text)
+    app.connect("env-merge-info", merge_search_text)
+    app.connect("html-page-context", search_page_scripts)
+    app.connect("build-finished", write_search_text)
+    app.add_js_file("ekf-book.js", loading_method="defer")
+    app.add_node(HideCodeCellNode, override=True, html=(visit_hide_cell, depart_hide_cell))
+    if not hasattr(IndexBuilder.feed, "__wrapped__"):
+        IndexBuilder.feed = index_without_math(IndexBuilder.feed)
+    return {"version": "2", "env_version": 2, "parallel_read_safe": True, "parallel_write_safe": True}

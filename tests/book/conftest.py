@@ -58,11 +58,15 @@ def book_url(built_book):
 def browser():
     """Debian's Chromium, headless, driven by Playwright (skipped when either is missing).
 
-    Module-scoped: Playwright's sync API runs an event loop, and the UI tests start their own."""
-    sync_api = pytest.importorskip("playwright.sync_api")
+    Module-scoped: Playwright's sync API runs an event loop, and the UI tests start their own.
+    Request it before ``built_book``/``book_url``: without Chromium the test is skipped before the
+    book is built."""
+    sync_api = pytest.importorskip(
+        "playwright.sync_api", reason="Playwright is not installed (pip install -e '.[dev]')"
+    )
     exe = vendor.chromium_path()
     if exe is None:
-        pytest.skip("chromium is not installed (`ekf-course setup` installs it as root; or set EKF_CHROMIUM)")
+        pytest.skip(vendor.NO_CHROMIUM)
     with sync_api.sync_playwright() as pw:
         chromium = pw.chromium.launch(executable_path=exe, args=list(vendor.CHROMIUM_ARGS))
         yield chromium

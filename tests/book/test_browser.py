@@ -2,18 +2,19 @@
 
 Every request that is not to the loopback server is aborted and recorded, so "nothing is fetched
 from the network" is checked by what the page tried, not by what happened to succeed. One
-screenshot per chapter goes to ``test-artifacts/screenshots/`` (look at them).
+screenshot per chapter goes to ``test-artifacts/screenshots/`` (look at them). Phones, figure
+text and accessibility are ``test_screens.py``.
 """
 
 from __future__ import annotations
 
 import json
 import re
-from dataclasses import dataclass, field
-from urllib.parse import urljoin, urlsplit
+from urllib.parse import urljoin
 
 import nbformat
 import pytest
+from book_pages import DESKTOP, Visit, assert_clean, close, load_images, open_page
 
 from ekf_course.release import REPO, chapters
 
@@ -21,61 +22,16 @@ pytestmark = pytest.mark.slow
 
 CHAPTERS = chapters()
 OTHER_PAGES = ("intro.html", "search.html", "genindex.html")
-LOOPBACK = {"127.0.0.1", "localhost"}
 #: TeX that would be visible if MathJax did not typeset it.
 RAW_TEX = re.compile(r"\$\$|\\\(|\\\[|\\begin\{|\\frac|\\mathbf|\\hat\{")
 
 
-@dataclass
-class Visit:
-    """One page open in its own browser context, with everything it logged and requested."""
-
-    page: object
-    url: str
-    console_errors: list = field(default_factory=list)
-    failed: list = field(default_factory=list)
-    off_host: list = field(default_factory=list)
-    bad_status: list = field(default_factory=list)
-
-
 def _open(browser, url: str) -> Visit:
-    context = browser.new_context(viewport={"width": 1280, "height": 900})
-    page = context.new_page()
-    visit = Visit(page, url)
-
-    def guard(route):
-        host = urlsplit(route.request.url).hostname
-        if host in LOOPBACK:
-            route.continue_()
-        else:
-            visit.off_host.append(route.request.url)
-            route.abort()
-
-    context.route("**/*", guard)
-    page.on("console", lambda msg: visit.console_errors.append(msg.text) if msg.type == "error" else None)
-    page.on("pageerror", lambda exc: visit.console_errors.append(f"uncaught: {exc}"))
-    page.on("requestfailed", lambda req: visit.failed.append(f"{req.url}: {req.failure}"))
-    page.on(
-        "response",
-        lambda res: visit.bad_status.append(f"{res.status} {res.url}") if res.status >= 400 else None,
-    )
-    page.goto(url, wait_until="load")
-    if page.locator("script[src*='mathjax']").count():
-        page.wait_for_function("() => window.MathJax && MathJax.startup && MathJax.startup.promise")
-        page.evaluate("() => MathJax.startup.promise.then(() => true)")
-    page.wait_for_load_state("networkidle")
-    return visit
+    return open_page(browser, url, DESKTOP)
 
 
-def _close(visit: Visit) -> None:
-    visit.page.context.close()
-
-
-def _assert_clean(visit: Visit) -> None:
-    assert not visit.off_host, f"tried to fetch from the network: {visit.off_host}"
-    assert not visit.failed, f"failed requests: {visit.failed}"
-    assert not visit.bad_status, f"HTTP errors: {visit.bad_status}"
-    assert not visit.console_errors, f"console errors: {visit.console_errors}"
+_close = close
+_assert_clean = assert_clean
 
 
 def _visible_prose(page) -> str:
@@ -149,8 +105,9 @@ def test_chapter_display_equations_fit_the_text_column(chapter):
 def test_chapter_figures_are_present(chapter):
     images = chapter.page.locator(".cell_output img")
     assert images.count() > 0, "no figure in the chapter's outputs"
+    load_images(chapter.page)  # figures are lazy-loaded; the phone layout of one is hidden here
     broken = chapter.page.evaluate(
-        "() => [...document.querySelectorAll('.cell_output img')]"
+        "() => [...document.querySelectorAll('.cell_output img')].filter(i => i.checkVisibility())"
         ".filter(i => !(i.complete && i.naturalWidth > 0)).map(i => i.src.slice(0, 60))"
     )
     assert not broken, f"figures that did not load: {broken}"
@@ -263,6 +220,87 @@ def test_search_finds_a_chapter_offline(browser, book_url):
         results.first.wait_for(timeout=10_000)
         hrefs = [results.nth(i).get_attribute("href") for i in range(results.count())]
         assert any("chapters/" in h for h in hrefs), hrefs
+        _assert_clean(visit)
+    finally:
+        _close(visit)
+
+
+#: Words of the theme's navigation and of the table of contents, which a snippet must not be.
+NAVIGATION = ("On this page", "Contents", "Previous", "Next", "Skip to main content")
+
+
+def _snippets(visit) -> list[tuple[str, str]]:
+    """(result link, snippet text) of every search result, once the snippets are in."""
+    page = visit.page
+    page.locator("#search-results ul.search li").first.wait_for(timeout=10_000)
+    page.wait_for_function(
+        "() => document.querySelector('#search-progress') === null || "
+        "document.querySelector('#search-progress').textContent.trim() === '' || "
+        "document.querySelectorAll('#search-results ul.search li p.context').length > 0",
+        timeout=15_000,
+    )
+    page.wait_for_timeout(500)  # the snippets come in one by one
+    return page.evaluate(
+        "() => [...document.querySelectorAll('#search-results ul.search li')].map(li => "
+        "[li.querySelector('a').getAttribute('href'), (li.querySelector('p.context') || {}).textContent || ''])"
+    )
+
+
+def _words(text: str) -> list[str]:
+    return re.findall(r"[a-z]{3,}", text.lower())
+
+
+def _assert_page_text(snippets, pages_text: dict[str, str]) -> None:
+    with_text = [(href, text) for href, text in snippets if text.strip()]
+    assert len(with_text) >= 3, f"too few results with a snippet: {snippets}"
+    for href, text in with_text:
+        raw = RAW_TEX.findall(text) + re.findall(r"\\(end|begin|mathbf|varphi|hat)\b", text)
+        assert not raw, f"{href}: the snippet shows math source {raw}: {text[:120]!r}"
+        assert not any(word in text for word in NAVIGATION), (
+            f"{href}: the snippet is navigation: {text[:120]!r}"
+        )
+        page = pages_text.get(href.split("#")[0])
+        if page is None:
+            continue
+        # Page text: a run of six words of the snippet (math stripped on both sides) is on the page.
+        words = _words(text)
+        runs = [" ".join(words[i : i + 6]) for i in range(max(1, len(words) - 5))]
+        assert any(run in page for run in runs), (
+            f"{href}: the snippet is not the page's prose: {text[:160]!r}"
+        )
+
+
+def _prose_of(built_book, href: str) -> str:
+    html = (built_book / href).read_text(encoding="utf-8")
+    article = html[html.find("<article") : html.find("</article>")]
+    article = re.sub(
+        r'<span class="math[^"]*">.*?</span>|<div class="math[^"]*">.*?</div>', " ", article, flags=re.S
+    )
+    return " ".join(_words(re.sub(r"<[^>]+>", " ", article)))
+
+
+@pytest.mark.parametrize("query", ["Jacobian", "innovation"])
+def test_search_snippets_are_page_text_without_math_source(browser, book_url, built_book, query):
+    visit = _open(browser, urljoin(book_url, f"search.html?q={query}"))
+    try:
+        snippets = _snippets(visit)
+        pages_text = {h.split("#")[0]: _prose_of(built_book, h.split("#")[0]) for h, _ in snippets}
+        _assert_page_text(snippets, pages_text)
+        _assert_clean(visit)
+    finally:
+        _close(visit)
+
+
+def test_search_works_with_snippets_from_a_file(browser, built_book):
+    """Opened as file://, Sphinx's search cannot download pages (CORS): the snippets come from the
+    page text the build wrote (_static/ekf-search-text.js), with no console error."""
+    url = (built_book / "search.html").resolve().as_uri() + "?q=Jacobian"
+    visit = _open(browser, url)
+    try:
+        snippets = _snippets(visit)
+        assert any(href.startswith("chapters/") for href, _ in snippets), snippets
+        pages_text = {h.split("#")[0]: _prose_of(built_book, h.split("#")[0]) for h, _ in snippets}
+        _assert_page_text(snippets, pages_text)
         _assert_clean(visit)
     finally:
         _close(visit)

@@ -1,0 +1,98 @@
+/* Every page (added by book/_ext/ekf_book.py): content wider than its column says that it scrolls.
+ *
+ * On a phone a display equation, a table, a code cell or a demo's frame can be wider than the
+ * text column. Such a box scrolls sideways; this script gives it the class "ekf-scrolls", whose
+ * style (custom.css) draws shadows at the edges that hide more content and a visible scroll bar,
+ * makes it reachable with the keyboard (Tab, then the arrow keys) and names it for screen
+ * readers. It runs after MathJax has typeset the page and again when the window is resized.
+ */
+(function () {
+  "use strict";
+  const SCROLLERS = [
+    // MathJax's container of a display equation is the box that scrolls (the theme's style).
+    ['mjx-container[display="true"]', "Equation"],
+    ["div.math", "Equation"],
+    ["span.math", "Formula"],
+    [".pst-scrollable-table-container", "Table"],
+    ["div.highlight pre", "Code"],
+    [".ekf-frame-scroll", "Animation frame"],
+  ];
+
+  function wrapFrames() {
+    // A demo's frame scrolls on its own, so that its controls stay in view under it.
+    document.querySelectorAll(".cell_output .animation > img").forEach((img) => {
+      const box = document.createElement("div");
+      box.className = "ekf-frame-scroll";
+      img.parentNode.insertBefore(box, img);
+      box.appendChild(img);
+    });
+  }
+
+  function hint(box, scrolls) {
+    // An image hides the edge shadows painted behind it: a frame that scrolls says so in words.
+    const next = box.nextElementSibling;
+    const has = next && next.classList.contains("ekf-scroll-hint");
+    if (scrolls && !has) {
+      const p = document.createElement("p");
+      p.className = "ekf-scroll-hint";
+      p.setAttribute("aria-hidden", "true");
+      p.textContent = "⇆ The frame is wider than the screen: swipe or scroll it sideways.";
+      box.after(p);
+    } else if (!scrolls && has) {
+      next.remove();
+    }
+  }
+
+  function mark() {
+    const counts = {};
+    for (const [selector, what] of SCROLLERS) {
+      document.querySelectorAll(selector).forEach((el) => {
+        const scrolls = el.scrollWidth > el.clientWidth + 1;
+        el.classList.toggle("ekf-scrolls", scrolls);
+        if (scrolls && !el.hasAttribute("tabindex")) {
+          el.setAttribute("tabindex", "0");
+          el.dataset.ekfFocusable = "1";
+        } else if (!scrolls && el.dataset.ekfFocusable) {
+          el.removeAttribute("tabindex");
+          delete el.dataset.ekfFocusable;
+        }
+        if (el.classList.contains("ekf-frame-scroll")) hint(el, scrolls);
+        if (scrolls && !el.hasAttribute("aria-label") && !el.hasAttribute("role")) {
+          el.setAttribute("role", "region");
+          counts[what] = (counts[what] || 0) + 1;
+          el.setAttribute("aria-label", `${what} ${counts[what]}, wider than the page: scroll sideways`);
+          el.dataset.ekfNamed = "1";
+        } else if (!scrolls && el.dataset.ekfNamed) {
+          el.removeAttribute("role");
+          el.removeAttribute("aria-label");
+          delete el.dataset.ekfNamed;
+        }
+      });
+    }
+  }
+
+  function afterMath() {
+    // MathJax typesets after the page has loaded; a box is only as wide as its typeset math.
+    const mj = window.MathJax;
+    const typeset = mj && mj.startup && mj.startup.promise ? mj.startup.promise : Promise.resolve();
+    typeset.then(() => {
+      mark();
+      document.documentElement.dataset.ekfScrollers = "ready";
+    });
+  }
+
+  function start() {
+    wrapFrames();
+    mark();
+    if (document.readyState === "complete") afterMath();
+    else window.addEventListener("load", afterMath);
+    let pending = null;
+    window.addEventListener("resize", () => {
+      clearTimeout(pending);
+      pending = setTimeout(mark, 150);
+    });
+  }
+
+  if (document.readyState === "loading") document.addEventListener("DOMContentLoaded", start);
+  else start();
+})();
