@@ -353,6 +353,7 @@ def build(root: Path = REPO, log=print) -> Path:
         f"    checked {len(pages(html))} pages: links resolve, nothing fetched from the network, no nbgrader "
         f"markers, {sum(cited_claims(html).values())} cited numbers agree with their outputs"
     )
+    record_execution_times(root, progress.executed)
     stamp = {"inputs": inputs_fingerprint(root), "extension": extension}
     (root / "book" / "_build" / STAMP).write_text(json.dumps(stamp) + "\n")
     return html
@@ -375,21 +376,49 @@ def _failed_cells(log: str, lines: int = 12) -> str:
     return "".join(parts)
 
 
-def execution_report(root: Path = REPO) -> list[tuple[str, float | None]]:
-    """(notebook, seconds of its cached execution) for every chapter of the book; None if not cached."""
-    import nbformat
-    from jupyter_cache import get_cache
+#: Seconds each chapter's execution took, as the build's log reported it (``{notebook: seconds}``).
+EXEC_TIMES = "ekf-exec-times.json"
 
-    cache = get_cache(root / "book" / "_build" / ".jupyter_cache")
-    rows = []
-    for path in sorted((root / "book" / "chapters").glob("*.ipynb")):
-        try:
-            record = cache.match_cache_notebook(nbformat.read(path, as_version=4))
-        except KeyError:
-            rows.append((path.name, None))
-            continue
-        rows.append((path.name, (record.data or {}).get("execution_seconds")))
-    return rows
+
+def record_execution_times(root: Path, executed: list[tuple[str, float]]) -> None:
+    path = root / "book" / "_build" / EXEC_TIMES
+    try:
+        known = json.loads(path.read_text())
+    except (OSError, ValueError):
+        known = {}
+    known.update({f"{name}.ipynb": seconds for name, seconds in executed})
+    path.write_text(json.dumps(known, indent=1, sort_keys=True) + "\n")
+
+
+def execution_report(root: Path = REPO) -> list[tuple[str, float | None]]:
+    """(notebook, seconds of its cached execution) for every chapter of the book; None if not cached.
+
+    The seconds are those the build's log reported when it executed the notebook (a no-change
+    rebuild reads one small file instead of hashing every notebook against the execution cache,
+    about 0.8 s); a notebook the record does not know is looked up in the cache."""
+    try:
+        known = json.loads((root / "book" / "_build" / EXEC_TIMES).read_text())
+    except (OSError, ValueError):
+        known = {}
+    paths = sorted((root / "book" / "chapters").glob("*.ipynb"))
+    rows = {p.name: known[p.name] for p in paths if p.name in known}
+    missing = [p for p in paths if p.name not in rows]
+    if missing:
+        import nbformat
+        from jupyter_cache import get_cache
+
+        cache = get_cache(root / "book" / "_build" / ".jupyter_cache")
+        for path in missing:
+            try:
+                record = cache.match_cache_notebook(nbformat.read(path, as_version=4))
+            except KeyError:
+                rows[path.name] = None
+                continue
+            rows[path.name] = (record.data or {}).get("execution_seconds")
+        found = [(p.stem, rows[p.name]) for p in missing if rows[p.name] is not None]
+        if found and (root / "book" / "_build").is_dir():
+            record_execution_times(root, found)  # the next report needs no lookup
+    return [(p.name, rows[p.name]) for p in paths]
 
 
 # --- what a build was made from ---------------------------------------------------------------------
@@ -499,15 +528,23 @@ SKIP_SCHEMES = ("mailto:", "javascript:", "data:", "tel:")
 
 
 class _PageParser(HTMLParser):
+    """A page's ids, links and code text; and its outputs (text and image alt text, in page order)
+    with the cited numbers in them (:func:`check_claims`)."""
+
     def __init__(self):
         super().__init__(convert_charrefs=True)
         self.ids: set[str] = set()
         self.links: list[tuple[str, str, bool]] = []  # (tag, url, fetched by the browser)
         self._in_code = 0
         self.code_text: list[str] = []
+        self.outputs: list[list[str]] = []  # text pieces of each .cell_output
+        self.claims: list[dict] = []  # label, nth, text, output (index of the output holding it)
+        self._in_output = 0
+        self._claim = None
 
     def handle_starttag(self, tag, attrs):
         a = dict(attrs)
+        classes = (a.get("class") or "").split()
         for key in ("id", "name"):
             if a.get(key) and (key == "id" or tag == "a"):
                 self.ids.add(a[key])
@@ -518,16 +555,42 @@ class _PageParser(HTMLParser):
             self.links.append((tag, a["href"], bool(rels & FETCHING_LINK_RELS)))
         elif tag in RESOURCE_ATTRS and a.get(RESOURCE_ATTRS[tag]):
             self.links.append((tag, a[RESOURCE_ATTRS[tag]], True))
-        if tag == "div" and (self._in_code or "cell_input" in (a.get("class") or "").split()):
+        if tag == "div" and (self._in_code or "cell_input" in classes):
             self._in_code += 1
+        if tag == "div":
+            if self._in_output:
+                self._in_output += 1
+            elif "cell_output" in classes:
+                self._in_output = 1
+                self.outputs.append([])
+        if not self._in_output:
+            return
+        if tag == "img" and a.get("alt"):
+            self.outputs[-1].append(" " + a["alt"] + " ")
+        if tag == "span" and "ekf-cites" in classes:
+            self._claim = {
+                "label": a.get("data-label", ""),
+                "nth": int(a.get("data-nth") or 1),
+                "text": "",
+                "output": len(self.outputs) - 1,
+            }
 
     def handle_endtag(self, tag):
         if self._in_code and tag == "div":
             self._in_code -= 1
+        if tag == "span" and self._claim is not None:
+            self.claims.append(self._claim)
+            self._claim = None
+        if tag == "div" and self._in_output:
+            self._in_output -= 1
 
     def handle_data(self, data):
         if self._in_code:
             self.code_text.append(data)
+        if self._in_output:
+            self.outputs[-1].append(data)
+            if self._claim is not None:
+                self._claim["text"] += data
 
 
 def pages(html: Path) -> list[Path]:
@@ -642,51 +705,6 @@ def _number(text: str) -> tuple[float, float]:
     return float(text), 10.0 ** (int(exponent or 0) - decimals)
 
 
-class _ClaimParser(HTMLParser):
-    """The outputs of a page (text and image alt text, in order) and the cited numbers in them."""
-
-    def __init__(self):
-        super().__init__(convert_charrefs=True)
-        self.outputs: list[list[str]] = []  # text pieces of each .cell_output, in page order
-        self.claims: list[dict] = []  # label, nth, text, output (the index of the output holding it)
-        self._depth = 0
-        self._claim = None
-
-    def handle_starttag(self, tag, attrs):
-        a = dict(attrs)
-        classes = (a.get("class") or "").split()
-        if tag == "div":
-            if self._depth:
-                self._depth += 1
-            elif "cell_output" in classes:
-                self._depth = 1
-                self.outputs.append([])
-        if not self._depth:
-            return
-        if tag == "img" and a.get("alt"):
-            self.outputs[-1].append(" " + a["alt"] + " ")
-        if tag == "span" and "ekf-cites" in classes:
-            self._claim = {
-                "label": a.get("data-label", ""),
-                "nth": int(a.get("data-nth") or 1),
-                "text": "",
-                "output": len(self.outputs) - 1,
-            }
-
-    def handle_endtag(self, tag):
-        if tag == "span" and self._claim is not None:
-            self.claims.append(self._claim)
-            self._claim = None
-        if tag == "div" and self._depth:
-            self._depth -= 1
-
-    def handle_data(self, data):
-        if self._depth:
-            self.outputs[-1].append(data)
-            if self._claim is not None:
-                self._claim["text"] += data
-
-
 def _cited_number(outputs: list[str], claim: dict) -> tuple[str | None, str]:
     """The number a claim cites, and where it was found (or None and why not)."""
     label = " ".join(claim["label"].split())
@@ -716,9 +734,7 @@ def check_claims(html: Path) -> list[str]:
     """
     problems = []
     for page in pages(html):
-        parser = _ClaimParser()
-        parser.feed(page.read_text(encoding="utf-8"))
-        parser.close()
+        parser = _parse(page)
         outputs = [" ".join("".join(parts).split()) for parts in parser.outputs]
         rel = page.relative_to(html)
         for claim in parser.claims:
@@ -744,9 +760,7 @@ def cited_claims(html: Path) -> dict[str, int]:
     """How many cited numbers each page has (pages without any are left out)."""
     counts = {}
     for page in pages(html):
-        parser = _ClaimParser()
-        parser.feed(page.read_text(encoding="utf-8"))
-        parser.close()
+        parser = _parse(page)
         if parser.claims:
             counts[str(page.relative_to(html))] = len(parser.claims)
     return counts

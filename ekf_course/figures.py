@@ -111,12 +111,27 @@ def without_text_chunks(png: bytes, keys) -> bytes:
 # --- what a figure says -----------------------------------------------------------------------------
 
 _TEX = re.compile(r"\$([^$]*)\$")
+_TEX_COMMAND = re.compile(r"\\([A-Za-z]+)")
+_GREEK = {
+    "alpha": "α",
+    "sigma": "σ",
+    "theta": "θ",
+    "varphi": "φ",
+    "phi": "φ",
+    "nu": "ν",
+    "chi": "χ",
+    "pi": "π",
+}
+
+
+def _math_words(tex: str) -> str:
+    text = _TEX_COMMAND.sub(lambda m: _GREEK.get(m.group(1), " "), tex)
+    return text.replace("{", "").replace("}", "").replace("\\", " ")
 
 
 def _plain(text: str) -> str:
-    """Label text without mathtext's dollars and backslashes (``$\\sigma$`` → ``sigma``)."""
-    text = _TEX.sub(lambda m: m.group(1).replace("\\", "").replace("{", "").replace("}", ""), text)
-    return " ".join(text.split())
+    """Label text without mathtext's markup (``$\\hat{x}$`` → ``x``, ``$\\sigma$`` → ``σ``)."""
+    return " ".join(_TEX.sub(lambda m: _math_words(m.group(1)), text).split())
 
 
 def _panels(fig):

@@ -43,8 +43,20 @@ class _QuietHandler(http.server.SimpleHTTPRequestHandler):
 
 
 @pytest.fixture(scope="session")
-def book_url(built_book):
-    """Base URL of the built book, served by ``http.server`` on 127.0.0.1 (a free port)."""
+def chromium() -> str:
+    """Chromium's path; skips the test, with the reason, before the book is built, when missing."""
+    exe = vendor.chromium_path()
+    if exe is None:
+        pytest.skip(vendor.NO_CHROMIUM)
+    return exe
+
+
+@pytest.fixture(scope="session")
+def book_url(chromium, built_book):
+    """Base URL of the built book, served by ``http.server`` on 127.0.0.1 (a free port).
+
+    Only the browser tests use it: it asks for Chromium first, so that without one they skip
+    instead of building the book for nothing."""
     handler = functools.partial(_QuietHandler, directory=str(built_book))
     server = http.server.ThreadingHTTPServer(("127.0.0.1", 0), handler)
     thread = threading.Thread(target=server.serve_forever, daemon=True)
@@ -55,22 +67,19 @@ def book_url(built_book):
 
 
 @pytest.fixture(scope="module")
-def browser():
+def browser(chromium):
     """Debian's Chromium, headless, driven by Playwright (skipped when either is missing).
 
     Module-scoped: Playwright's sync API runs an event loop, and the UI tests start their own.
-    Request it before ``built_book``/``book_url``: without Chromium the test is skipped before the
-    book is built."""
+    Without Chromium the test is skipped (by the session fixture ``chromium``) before the book is
+    built."""
     sync_api = pytest.importorskip(
         "playwright.sync_api", reason="Playwright is not installed (pip install -e '.[dev]')"
     )
-    exe = vendor.chromium_path()
-    if exe is None:
-        pytest.skip(vendor.NO_CHROMIUM)
     with sync_api.sync_playwright() as pw:
-        chromium = pw.chromium.launch(executable_path=exe, args=list(vendor.CHROMIUM_ARGS))
-        yield chromium
-        chromium.close()
+        browser = pw.chromium.launch(executable_path=chromium, args=list(vendor.CHROMIUM_ARGS))
+        yield browser
+        browser.close()
 
 
 @pytest.fixture(scope="session")

@@ -10,6 +10,7 @@ from pathlib import Path
 import nbformat
 import pytest
 import yaml
+from docutils import nodes
 from nbformat.v4 import new_code_cell, new_markdown_cell, new_notebook
 
 from ekf_course import book, vendor
@@ -342,7 +343,12 @@ def test_the_sphinx_extension_strips_matplotlibs_cdn_stylesheet():
 
 
 def test_setup_skips_npm_when_the_locked_versions_are_installed(tmp_path):
-    packages = {"mathjax": "3.2.2", "requirejs": "2.3.8", "@jupyter-widgets/html-manager": "1.0.15"}
+    packages = {
+        "mathjax": "3.2.2",
+        "requirejs": "2.3.8",
+        "@jupyter-widgets/html-manager": "1.0.15",
+        "axe-core": "4.14.1",
+    }
     lock = {"packages": {f"node_modules/{n}": {"version": v} for n, v in packages.items()}}
     (tmp_path / "package-lock.json").write_text(json.dumps(lock))
     for name, version in packages.items():
@@ -354,3 +360,292 @@ def test_setup_skips_npm_when_the_locked_versions_are_installed(tmp_path):
     assert logged == ["  npm packages already installed at the locked versions"]
     (tmp_path / "node_modules" / "mathjax" / "package.json").write_text('{"version": "3.2.1"}')
     assert not vendor._installed_as_locked(tmp_path)
+
+
+# --- the extension: figures, accessibility, search ---------------------------------------------------
+
+
+def _extension():
+    import sys
+
+    sys.path.insert(0, str(REPO / "book" / "_ext"))
+    try:
+        import ekf_book
+    finally:
+        sys.path.pop(0)
+    return ekf_book
+
+
+def test_tex_becomes_the_few_characters_a_reader_would_say():
+    ext = _extension()
+    assert ext.tex_to_text(r"\hat{\mathbf x}^-") == "x^-"
+    assert ext.tex_to_text(r"\partial\varphi/\partial\theta = -1") == "∂φ/∂θ = -1"
+    assert ext.tex_to_text(r"\frac{d_x}{r}") == "d_x/r"
+    assert ext.tex_to_text(r"2 \times 3") == "2 × 3"
+
+
+def _page_doctree():
+    from docutils.frontend import get_default_settings
+    from docutils.parsers.rst import Parser
+    from docutils.utils import new_document
+
+    doc = new_document("<test>", get_default_settings(Parser))
+    section = nodes.section(ids=["sec-1"])
+    section += nodes.title("", "", nodes.Text("Deriving "), nodes.math("", "H"))
+    para = nodes.paragraph("", "", nodes.Text("the gain "), nodes.math("", "K"), nodes.Text(" is "))
+    para += nodes.math("", r"\mathbf{negative}")
+    para += nodes.Text(" here.")
+    section += para
+    section += nodes.math_block("", r"\begin{aligned} S &= H P H^\top \end{aligned}")
+    code = nodes.container(nb_element="cell_code_source")
+    code += nodes.literal_block("", "secret_solution = 42")
+    section += code
+    bundle = nodes.container(nb_element="mime_bundle")
+    for mime, text in (
+        ("text/plain", "<IPython.core.display.Markdown object>"),
+        ("text/markdown", "NIS 1.99"),
+    ):
+        form = nodes.container(mime_type=mime)
+        form += nodes.paragraph("", text)
+        bundle += form
+    section += bundle
+    doc += section
+    return doc
+
+
+def test_search_text_is_prose_and_outputs_without_math_source_or_code():
+    ext = _extension()
+    html = ext._page_html(_page_doctree(), ["text/html", "text/markdown", "text/plain"])
+    assert html.startswith('<section id="sec-1">Deriving H ')
+    assert "the gain K is negative here." in " ".join(html.split())
+    assert "NIS 1.99" in html
+    for absent in ("aligned", "begin", "mathbf", "secret_solution", "IPython.core"):
+        assert absent not in html
+
+
+def test_math_is_left_out_of_the_index_and_the_page_is_restored_in_order():
+    from sphinx.search import IndexBuilder
+
+    ext = _extension()
+    seen = {}
+
+    def feed(self, docname, filename, title, doctree):
+        seen["text"] = doctree.astext()
+
+    doc = _page_doctree()
+    before = doc.pformat()
+    ext.index_without_math(feed)(None, "p", "p.html", "t", doc)
+    assert "mathbf" not in seen["text"] and "aligned" not in seen["text"]
+    assert "Deriving H" in seen["text"], "math in a title is indexed as its letters"
+    assert doc.pformat() == before, "the page must be written with its math where it was"
+    assert IndexBuilder.feed.__name__ in ("feed", "feed_without_math")
+
+
+def test_a_figure_png_gives_its_image_alt_text_and_a_phone_twin(tmp_path):
+    import matplotlib
+
+    matplotlib.use("agg")
+    import matplotlib.pyplot as plt
+    from IPython.core import pylabtools
+
+    from ekf_course import figures
+
+    ext = _extension()
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.4))
+    axes[0].set_title("how wrong")
+    png = figures.render_png(fig, pylabtools.print_figure)
+    plt.close(fig)
+    (tmp_path / "_build" / "jupyter_execute").mkdir(parents=True)
+    (tmp_path / "_build" / "jupyter_execute" / "abc.png").write_bytes(png)
+    doc = nodes.document(None, None)
+    para = nodes.paragraph()
+    para += nodes.image(uri="/_build/jupyter_execute/abc.png")
+    doc += para
+
+    class App:
+        srcdir = str(tmp_path)
+
+        class env:
+            docname = "chapters/ch01"
+
+    ext.describe_figures(App, doc)
+    wide, narrow = list(doc.findall(nodes.image))
+    assert wide["uri"].endswith("abc-wide.png") and "ekf-wide" in wide["classes"]
+    assert narrow["uri"].endswith("abc-narrow.png") and narrow["classes"] == ["ekf-narrow"]
+    assert wide["alt"] == narrow["alt"] and "“how wrong”" in wide["alt"]
+    assert wide["loading"] == narrow["loading"] == "lazy"
+    served = (tmp_path / "_build" / "jupyter_execute" / "abc-wide.png").read_bytes()
+    assert figures.NARROW_KEY not in figures.read_text_chunks(served), "the phone PNG is not sent twice"
+
+
+def test_the_solution_toggle_has_no_label_hiding_its_text():
+    ext = _extension()
+
+    class Writer:
+        body = []
+
+    node = {"classes": ["tag_hide-cell"], "prompt_show": "Show solution", "prompt_hide": "Hide solution"}
+    ext.visit_hide_cell(Writer, node)
+    html = "".join(Writer.body)
+    assert "<summary>" in html and "aria-label" not in html
+    assert '<p class="collapsed admonition-title">Show solution</p>' in html
+
+
+def test_the_animation_slider_gets_a_name():
+    from matplotlib._animation_data import DISPLAY_TEMPLATE
+
+    ext = _extension()
+    doc = nodes.document(None, None)
+    html = DISPLAY_TEMPLATE.replace("{{", "{").replace("}}", "}").replace("{id}", "abc123")
+    doc += nodes.raw("", html, format="html")
+    ext.clean_raw_html(None, doc)
+    assert 'type="range" aria-label="Frame of the animation"' in doc.astext()
+
+
+# --- build progress, setup, serve, the command line ----------------------------------------------------
+
+JB_LOG = """\x1b[01mreading sources... \x1b[39;49;00m[  8%] \x1b[35mchapters/ch00_why\x1b[39;49;00m
+/r/book/chapters/ch00_why.ipynb: Using cached notebook: ID=1 [mystnb]
+\x1b[01mreading sources... \x1b[39;49;00m[ 17%] \x1b[35mchapters/ch01_recap\x1b[39;49;00m
+/r/book/chapters/ch01_recap.ipynb: Executing notebook using local CWD [mystnb]
+/r/book/chapters/ch01_recap.ipynb: Executed notebook in 3.25 seconds [mystnb]
+/r/book/chapters/ch02_models.ipynb: WARNING: Executing notebook failed: CellExecutionError [mystnb.exec]
+writing output...
+\x1b[01mwriting output... \x1b[39;49;00m[ 50%] \x1b[32mchapters/ch00_why\x1b[39;49;00m
+\x1b[01mwriting output... \x1b[39;49;00m[100%] \x1b[32mchapters/ch01_recap\x1b[39;49;00m
+"""
+
+
+def test_build_progress_is_a_line_per_executed_notebook_with_its_time():
+    lines = []
+    clock = iter(range(100))
+    progress = book.Progress(lines.append, clock=lambda: next(clock))
+    for line in JB_LOG.splitlines():
+        progress.feed(line)
+    progress.close()
+    text = "\n".join(lines)
+    assert "executing ch01_recap ..." in text and "executed ch01_recap in 3.2 s" in text
+    assert "1 notebook(s) unchanged, outputs from the cache" in text
+    assert "FAILED: ch02_models" in text
+    assert text.count("writing the HTML pages") == 1, "the [mo] builder's 'writing output...' is not the HTML"
+    assert progress.executed == [("ch01_recap", 3.25)]
+
+
+def test_setup_says_why_before_it_installs_chromium_and_no_browser_skips_it(monkeypatch):
+    calls = []
+    monkeypatch.setattr(vendor, "chromium_path", lambda: None)
+    monkeypatch.setattr(vendor.os, "geteuid", lambda: 0)
+    monkeypatch.setattr(vendor.shutil, "which", lambda name: f"/usr/bin/{name}")
+    monkeypatch.setattr(vendor.subprocess, "run", lambda cmd, **kw: calls.append(cmd))
+    logged = []
+    assert vendor.ensure_chromium(log=logged.append, install=False) is None
+    assert calls == [] and logged == []
+    vendor.ensure_chromium(log=logged.append)
+    assert "system-wide with apt-get, because the browser tests" in logged[0]
+    assert "--no-browser" in logged[1]
+    assert calls[-1][:2] == ["apt-get", "install"], "it says so before apt-get runs"
+
+
+def test_the_browser_tests_skip_with_the_reason_when_chromium_is_missing():
+    import subprocess
+    import sys
+
+    env = {**os.environ, "EKF_CHROMIUM": "/nonexistent/chromium"}
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "pytest",
+            "-p",
+            "no:xdist",
+            "-o",
+            "addopts=--import-mode=importlib",
+            "-rs",
+            "-q",
+            str(REPO / "tests" / "book" / "test_browser.py::test_search_finds_a_chapter_offline"),
+        ],
+        cwd=REPO,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert "1 skipped" in proc.stdout, proc.stdout[-2000:]
+    assert "Chromium is not installed: the browser tests need it" in proc.stdout
+
+
+def test_axe_core_is_installed_for_the_tests_but_never_vendored_into_the_book():
+    assert "axe-core" in json.loads((REPO / "book" / "package.json").read_text())["dependencies"]
+    assert all(package != "axe-core" for package, *_ in vendor.ASSETS)
+    assert vendor.TEST_PACKAGES == ("axe-core",)
+
+
+def test_setup_reinstalls_when_the_test_only_package_is_missing(tmp_path):
+    packages = {"mathjax": "3.2.2", "requirejs": "2.3.8", "@jupyter-widgets/html-manager": "1.0.15"}
+    lock = {"packages": {f"node_modules/{n}": {"version": v} for n, v in packages.items()}}
+    lock["packages"]["node_modules/axe-core"] = {"version": "4.14.1"}
+    (tmp_path / "package-lock.json").write_text(json.dumps(lock))
+    for name, version in packages.items():
+        meta = tmp_path / "node_modules" / name / "package.json"
+        meta.parent.mkdir(parents=True)
+        meta.write_text(json.dumps({"version": version}))
+    assert not vendor._installed_as_locked(tmp_path), "axe-core is missing: npm ci must run"
+    meta = tmp_path / "node_modules" / "axe-core" / "package.json"
+    meta.parent.mkdir(parents=True)
+    meta.write_text(json.dumps({"version": "4.14.1"}))
+    assert vendor._installed_as_locked(tmp_path)
+    assert vendor.axe_js(tmp_path) is None  # the script itself is not there in this fake install
+
+
+def test_serve_answers_on_loopback_only(tmp_path):
+    import threading
+    import urllib.request
+
+    from ekf_course import serve
+
+    (tmp_path / "index.html").write_text("<p>the book</p>")
+    server = serve.make_server(tmp_path, 0)
+    try:
+        assert server.server_address[0] == "127.0.0.1"
+        threading.Thread(target=server.serve_forever, daemon=True).start()
+        url = serve.url_of(server)
+        assert url.startswith("http://127.0.0.1:")
+        assert urllib.request.urlopen(url + "index.html", timeout=5).read() == b"<p>the book</p>"
+    finally:
+        server.shutdown()
+        server.server_close()
+
+
+def test_serve_without_a_build_says_to_build(monkeypatch, tmp_path, capsys):
+    from ekf_course import cli
+
+    monkeypatch.setattr(book, "html_dir", lambda root=None: tmp_path / "none")
+    assert cli.main(["serve"]) == 1
+    assert "run `ekf-course build` first" in capsys.readouterr().out
+
+
+def test_serve_prints_the_url_and_stops_on_ctrl_c(monkeypatch, tmp_path, capsys):
+    from ekf_course import cli, serve
+
+    (tmp_path / "index.html").write_text("x")
+    monkeypatch.setattr(book, "html_dir", lambda root=None: tmp_path)
+
+    def interrupted(self, *args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(serve.http.server.ThreadingHTTPServer, "serve_forever", interrupted)
+    assert cli.main(["serve", "--port", "0"]) == 0
+    out = capsys.readouterr().out
+    assert "open http://127.0.0.1:" in out and "Ctrl-C stops" in out and "stopped" in out
+
+
+@pytest.mark.parametrize("command", ["setup", "build", "serve", "release", "check", "grade"])
+def test_every_sub_command_has_a_description(command, capsys):
+    from ekf_course import cli
+
+    with pytest.raises(SystemExit):
+        cli.main([command, "--help"])
+    text = capsys.readouterr().out
+    usage, _, rest = text.partition("\n\n")
+    description = rest.split("\n\n")[0]
+    assert len(description.split()) >= 12 and not description.startswith(("positional", "options")), text

@@ -291,7 +291,7 @@ def test_search_snippets_are_page_text_without_math_source(browser, book_url, bu
         _close(visit)
 
 
-def test_search_works_with_snippets_from_a_file(browser, built_book):
+def test_search_works_with_snippets_from_a_file(chromium, browser, built_book):
     """Opened as file://, Sphinx's search cannot download pages (CORS): the snippets come from the
     page text the build wrote (_static/ekf-search-text.js), with no console error."""
     url = (built_book / "search.html").resolve().as_uri() + "?q=Jacobian"

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import re
 import subprocess
 import sys
@@ -93,3 +94,40 @@ def test_a_rebuild_with_nothing_changed_executes_and_writes_nothing(built_book):
     for name in CHAPTERS:
         assert re.search(rf"{name}\.ipynb\s+\d+\.\d s", report), f"{name} is not in the execution cache"
     print(f"no-change rebuild: {elapsed:.1f} s")
+
+
+#: Words that only TeX source has (not "aligned" or "hat", which are English; not "sqrt", which code has).
+TEX_WORDS = {
+    "mathbf",
+    "frac",
+    "varphi",
+    "operatorname",
+    "varepsilon",
+    "overline",
+    "mathcal",
+    "bmatrix",
+}
+
+
+def _search_index(built_book) -> dict:
+    text = (built_book / "searchindex.js").read_text()
+    return json.loads(text[text.index("(") + 1 : text.rindex(")")])
+
+
+def test_the_search_index_holds_no_math_source(built_book):
+    index = _search_index(built_book)
+    terms = set(index["terms"]) | set(index["titleterms"])
+    assert not terms & TEX_WORDS, sorted(terms & TEX_WORDS)
+    assert {"jacobian", "innov"} & terms, "the index lost the prose too"
+
+
+def test_the_search_page_text_is_every_page_without_math_source_or_code(built_book):
+    text = (built_book / "_static" / "ekf-search-text.js").read_text(encoding="utf-8")
+    pages = json.loads(text[text.index("{") : text.rindex("}") + 1])
+    assert set(pages) == set(_search_index(built_book)["docnames"])
+    for name, html in pages.items():
+        for source in ("\\(", "\\[", "\\begin", "\\mathbf", "$$"):
+            assert source not in html, f"{name}: {source!r} in the search text"
+    ch05 = pages["chapters/ch05_ekf_update"]
+    assert 'id="exercise-1-code-h-4-points"' in ch05, "sections keep their ids (snippets per section)"
+    assert "def range_bearing_H" not in ch05, "code cells, solutions included, are not snippets"
