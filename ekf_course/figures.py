@@ -404,7 +404,10 @@ def install(shell=None) -> None:
     def print_figure(fig, fmt="png", bbox_inches="tight", base64=False, **kwargs):
         if fmt != "png":
             return original(fig, fmt, bbox_inches, base64, **kwargs)
-        data = render_png(fig, original, bbox_inches=bbox_inches, **kwargs)
+        try:
+            data = render_png(fig, original, bbox_inches=bbox_inches, **kwargs)
+        except Exception:  # never lose a figure: the browser tests flag one without its facts
+            data = original(fig, fmt, bbox_inches, False, **kwargs)
         if not base64:
             return data
         from base64 import b64encode
