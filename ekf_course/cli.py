@@ -168,10 +168,11 @@ def main(argv=None) -> int:
 
     p = sub.add_parser(
         "serve",
-        help="serve the built book on loopback (search needs it; Ctrl-C stops)",
+        help="serve the built book on http://127.0.0.1:8000/ (Ctrl-C stops)",
         description="Serve book/_build/html on http://127.0.0.1:PORT/ with Python's http.server, "
-        "for this computer only. Opened as a file the book reads, but its search cannot show "
-        "snippets everywhere and browsers block some of its scripts; served, everything works.",
+        "for this computer only, as any web host would serve it. (Opened as a file, "
+        "book/_build/html/index.html reads and searches too; browsers only restrict such pages "
+        "more.)",
     )
     p.add_argument(
         "--port", type=int, default=8000, help="port on 127.0.0.1 (default 8000; 0: any free port)"

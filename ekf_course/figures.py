@@ -19,7 +19,8 @@
   ``ekf:narrow``
       when the figure would be illegible in a phone's text column (:data:`PHONE_COLUMN_PX`), the
       same figure laid out for a phone, as a base64 PNG: the panels of a one-row grid stacked in
-      a column, :data:`NARROW_WIDTH_IN` wide. The extension shows it instead below 720 px.
+      a column, :data:`NARROW_WIDTH_IN` wide. The extension shows it instead below 720 px, with a
+      note that the left panel is now on top when it stacked panels (``ekf:stacked`` in its PNG).
 
 A matplotlib JavaScript animation (the demos' book form) gets the same text alternative, of its
 last frame, as the ``alt`` of its frame, and that frame's smallest text as
@@ -49,6 +50,8 @@ LEGIBLE_PX = 9.0
 ALT_KEY = "ekf:alt"
 MIN_TEXT_KEY = "ekf:min-text-px"
 NARROW_KEY = "ekf:narrow"
+#: In the phone layout's PNG: how many panels of one row it stacked (absent when none were).
+STACKED_KEY = "ekf:stacked"
 
 _INSTALLED = False
 
@@ -360,6 +363,8 @@ def _narrow_png(fig, print_figure, tries: int = 3, **kwargs) -> bytes:
     """The phone layout's PNG; made narrower (up to ``tries`` times) while what sticks out of the
     axes (a legend beside them, long tick labels) keeps it too wide to be legible on a phone."""
     raise_small_text(fig)  # a legend redrawn in columns has the size it was created with
+    stacked = _row_grid(fig) is None and len(fig.axes) > 1 and all(ax.get_subplotspec() for ax in fig.axes)
+    facts = {STACKED_KEY: str(len(fig.axes))} if stacked else {}
     for _ in range(tries):
         png = print_figure(fig, fmt="png", base64=False, **kwargs)
         min_px = smallest_text_px(fig)
@@ -369,7 +374,7 @@ def _narrow_png(fig, print_figure, tries: int = 3, **kwargs) -> bytes:
             break
         width, height = fig.get_size_inches()
         _lay_out(fig, max(2.5, width - (natural - target) / fig.dpi), height)
-    return add_text_chunks(png, {MIN_TEXT_KEY: f"{min_px:.2f}"})
+    return add_text_chunks(png, {MIN_TEXT_KEY: f"{min_px:.2f}", **facts})
 
 
 def render_png(fig, print_figure, **kwargs) -> bytes:

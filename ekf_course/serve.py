@@ -1,9 +1,10 @@
 """``ekf-course serve``: the built book over HTTP on loopback, with the standard library.
 
-Opened from a file (``file://``), a page of the book reads fine, but the theme's search box and
-other scripts that fetch files are refused by the browser's same-origin rule. Served, everything
-works. The server listens on 127.0.0.1 only (nothing on the network can reach it), serves only
-``book/_build/html``, logs nothing but errors, and stops with Ctrl-C.
+Opened from a file (``file://``), a page of the book reads, and its search works because the book
+answers the search page's downloads itself (``book/_ext/static/ekf-search.js``); but browsers
+refuse a ``file://`` page anything fetched, so a page served is the form every web host gives and
+the one to use. The server listens on 127.0.0.1 only (nothing on the network can reach it),
+serves only ``book/_build/html``, logs nothing but errors, and stops with Ctrl-C.
 """
 
 from __future__ import annotations

@@ -145,6 +145,16 @@ def describe_figures(app: Sphinx, doctree: nodes.document) -> None:
             classes=["ekf-narrow"],
         )
         node.parent.insert(node.parent.index(node) + 1, twin)
+        stacked = figures.read_text_chunks(base64.b64decode(narrow)).get(figures.STACKED_KEY)
+        if stacked:
+            # The prose says "on the left": on a phone the left panel is the top one.
+            note = nodes.paragraph(
+                "",
+                f"On a narrow screen the {stacked} panels of this figure are stacked: "
+                "the left one on top, the right one below.",
+                classes=["ekf-narrow-note"],
+            )
+            twin.parent.insert(twin.parent.index(twin) + 1, note)
 
 
 # --- accessibility -----------------------------------------------------------------------------------

@@ -470,6 +470,8 @@ def test_a_figure_png_gives_its_image_alt_text_and_a_phone_twin(tmp_path):
 
     ext.describe_figures(App, doc)
     wide, narrow = list(doc.findall(nodes.image))
+    [note] = [p for p in doc.findall(nodes.paragraph) if "ekf-narrow-note" in p["classes"]]
+    assert note.astext().startswith("On a narrow screen the 2 panels of this figure are stacked")
     assert wide["uri"].endswith("abc-wide.png") and "ekf-wide" in wide["classes"]
     assert narrow["uri"].endswith("abc-narrow.png") and narrow["classes"] == ["ekf-narrow"]
     assert wide["alt"] == narrow["alt"] and "“how wrong”" in wide["alt"]

@@ -92,6 +92,7 @@ def test_a_wide_two_panel_figure_gets_a_stacked_phone_layout_and_is_restored():
     assert narrow_px < wide_px and Image.open(io.BytesIO(narrow)).height > Image.open(io.BytesIO(png)).height
     min_px = float(figures.read_text_chunks(narrow)[figures.MIN_TEXT_KEY])
     assert min_px * min(1, figures.PHONE_COLUMN_PX / narrow_px) >= figures.LEGIBLE_PX
+    assert figures.read_text_chunks(narrow)[figures.STACKED_KEY] == "2"
     assert figures.needs_phone_layout(wide_px, min_px)
     # The figure is as it was (a cell may show it again).
     assert fig.get_size_inches() == pytest.approx(size)
@@ -109,6 +110,14 @@ def test_a_figure_legend_in_one_long_row_is_folded_for_the_phone():
     min_px = float(figures.read_text_chunks(narrow)[figures.MIN_TEXT_KEY])
     assert min_px * figures.PHONE_COLUMN_PX / _width(narrow) >= figures.LEGIBLE_PX, _width(narrow)
     assert fig.legends[0]._ncols == 5, "the wide figure keeps its legend"
+
+
+def test_a_single_panel_phone_layout_is_not_said_to_stack():
+    fig, ax = plt.subplots(figsize=(9, 3))
+    ax.plot([0, 1], label="a line")
+    ax.legend(fontsize=8)
+    narrow = base64.b64decode(figures.read_text_chunks(_png(fig))[figures.NARROW_KEY])
+    assert figures.STACKED_KEY not in figures.read_text_chunks(narrow)
 
 
 def test_a_figure_legible_on_a_phone_as_it_is_gets_no_phone_layout():
