@@ -10,6 +10,7 @@ increasing) along the line at height ``y`` it returns the ``len(xs) - 1`` values
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import NamedTuple
 
 import numpy as np
 
@@ -17,6 +18,7 @@ import ekf_ref
 
 from .common import VISIBLE_SEED, CheckFailed, as_result, call, call_on_copies, shape_of
 from .common import grading_seed as grading_seed  # hidden cells call _fresh.grading_seed()
+from .mistakes import Mistake, diagnose
 
 #: The lesson's table: the robot on the line y = 3, the beacon at the origin.
 TABLE_Y = 3.0
@@ -42,36 +44,68 @@ def _fmt_arr(a) -> str:
 # --- range_to ---------------------------------------------------------------------------------------
 
 
-def _range_alternatives(x, y) -> dict[str, np.ndarray]:
-    """Wrong formulas a learner might write, each with what to say about it."""
-    x, y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
-    with np.errstate(all="ignore"):
-        return {
-            "this is x² + y², the squared distance: take its square root (np.sqrt or np.hypot)": x**2 + y**2,
-            "this is |x| + |y|, the distance walking along the grid; the straight line is √(x² + y²) "
-            "(np.hypot(x, y))": np.abs(x) + np.abs(y),
-            "this is x² + y^1.41: in `x**2 + y**2**0.5` Python reads `y**(2**0.5)`, and only y is raised; "
-            "write `(x**2 + y**2) ** 0.5` or np.hypot(x, y)": x**2 + np.abs(y) ** np.sqrt(2.0),
-            "this is (x² + y²) / 2: `** 1/2` means `(** 1) / 2`; write `** 0.5` or np.sqrt": (x**2 + y**2)
-            / 2,
-            "this is x + y: the distance squares each offset, √(x² + y²)": x + y,
-            "this is √(x + y): square each offset before adding, √(x² + y²)": np.sqrt(x + y),
-            "this is |x|: the y argument is ignored": np.abs(x),
-            "this is |y|: the x argument is ignored": np.abs(y),
-            "this is √|x² − y²|: the squares are added, not subtracted": np.sqrt(np.abs(x**2 - y**2)),
-            "this is the right distance rounded: return it unrounded (round only when printing)": np.round(
-                np.hypot(x, y), 2
-            ),
-        }
+def _xy(case):
+    x, y = case
+    return np.asarray(x, dtype=float), np.asarray(y, dtype=float)
+
+
+def _range_mistake(hint: str, formula: Callable) -> Mistake:
+    """A wrong distance formula ``formula(x, y)`` on float arrays (case: the (x, y) given)."""
+    return Mistake(hint, lambda c: formula(*_xy(c)))
+
+
+#: Wrong formulas a learner might write for the distance to the origin.
+RANGE_MISTAKES = [
+    _range_mistake(
+        "this is x² + y², the squared distance: take its square root (np.sqrt or np.hypot)",
+        lambda x, y: x**2 + y**2,
+    ),
+    _range_mistake(
+        "this is |x| + |y|, the distance walking along the grid; the straight line is √(x² + y²) "
+        "(np.hypot(x, y))",
+        lambda x, y: np.abs(x) + np.abs(y),
+    ),
+    _range_mistake(
+        "this is x² + y^1.41: in `x**2 + y**2**0.5` Python reads `y**(2**0.5)`, and only y is raised; "
+        "write `(x**2 + y**2) ** 0.5` or np.hypot(x, y)",
+        lambda x, y: x**2 + np.abs(y) ** np.sqrt(2.0),
+    ),
+    _range_mistake(
+        "this is (x² + y²) / 2: `** 1/2` means `(** 1) / 2`; write `** 0.5` or np.sqrt",
+        lambda x, y: (x**2 + y**2) / 2,
+    ),
+    _range_mistake("this is x + y: the distance squares each offset, √(x² + y²)", lambda x, y: x + y),
+    _range_mistake(
+        "this is √(x + y): square each offset before adding, √(x² + y²)", lambda x, y: np.sqrt(x + y)
+    ),
+    _range_mistake("this is |x|: the y argument is ignored", lambda x, y: np.abs(x)),
+    _range_mistake("this is |y|: the x argument is ignored", lambda x, y: np.abs(y)),
+    _range_mistake(
+        "this is √|x² − y²|: the squares are added, not subtracted", lambda x, y: np.sqrt(np.abs(x**2 - y**2))
+    ),
+    _range_mistake(
+        "this is the right distance rounded: return it unrounded (round only when printing)",
+        lambda x, y: np.round(np.hypot(x, y), 2),
+    ),
+]
+
+
+def _matches(got, alt) -> bool:
+    return bool(np.all(np.isfinite(alt))) and _close(got, alt)
 
 
 def _range_hint(seen) -> str:
     """The wrong formula that explains every answer seen, if one does: ``seen`` is (x, y, got) triples."""
-    for k, text in enumerate(_range_alternatives(0.0, 1.0)):
-        alts = [list(_range_alternatives(x, y).values())[k] for x, y, _ in seen]
-        if all(np.all(np.isfinite(a)) and _close(g, a) for a, (_, _, g) in zip(alts, seen, strict=True)):
-            return f" — {text}"
-    return ""
+    hint = diagnose(
+        [g for _, _, g in seen],
+        [ekf_ref.range_to(x, y) for x, y, _ in seen],
+        [(x, y) for x, y, _ in seen],
+        RANGE_MISTAKES,
+        close=_matches,
+        right=_close,
+        across=True,
+    )
+    return f" — {hint}" if hint else ""
 
 
 def _range_answer(candidate, name, x, y, label):
@@ -143,25 +177,56 @@ def reference_slope_column(xs, y) -> np.ndarray:
     return np.diff(ekf_ref.range_to(xs, y)) / np.diff(xs)
 
 
-def _slope_alternatives(xs, y) -> dict[str, np.ndarray]:
-    r = ekf_ref.range_to(xs, y)
-    steps = np.diff(xs)
-    right = np.diff(r) / steps
-    return {
+class SlopeCase(NamedTuple):
+    """Positions xs (n,) along the line at height y, and the ranges r (n,) and steps (n - 1,) there."""
+
+    xs: np.ndarray
+    y: float
+
+    @property
+    def r(self) -> np.ndarray:
+        return ekf_ref.range_to(self.xs, self.y)
+
+    @property
+    def steps(self) -> np.ndarray:
+        return np.diff(self.xs)
+
+
+#: Wrong columns: changes not divided by their steps, the local slope instead, ...
+SLOPE_MISTAKES = [
+    Mistake(
         "these are the changes in range, not divided by the steps xs[i+1] − xs[i]: the column is per "
-        "metre of x, and these steps are not all 1 m": np.diff(r),
-        "the sign is flipped: each value is the later row minus the earlier one, r(xs[i+1]) − "
-        "r(xs[i])": -right,
-        "these are the changes of x² + y², the squared distance: is your range missing its square "
-        "root?": np.diff(xs**2 + y**2) / steps,
+        "metre of x, and these steps are not all 1 m",
+        lambda c: np.diff(c.r),
+    ),
+    Mistake(
+        "the sign is flipped: each value is the later row minus the earlier one, r(xs[i+1]) − r(xs[i])",
+        lambda c: -(np.diff(c.r) / c.steps),
+    ),
+    Mistake(
+        "these are the changes of x² + y², the squared distance: is your range missing its square root?",
+        lambda c: np.diff(c.xs**2 + c.y**2) / c.steps,
+    ),
+    Mistake(
         "each step is divided by the first step only: the steps between rows differ, divide each change by "
-        "its own step": np.diff(r) / steps[0],
+        "its own step",
+        lambda c: np.diff(c.r) / c.steps[0],
+    ),
+    Mistake(
         "these are the local slopes x / r at the later rows; the column asks for the change between "
-        "consecutive rows (the local slope is chapter 3's subject)": xs[1:] / r[1:],
+        "consecutive rows (the local slope is chapter 3's subject)",
+        lambda c: c.xs[1:] / c.r[1:],
+    ),
+    Mistake(
         "these are the local slopes x / r at the earlier rows; the column asks for the change between "
-        "consecutive rows (the local slope is chapter 3's subject)": xs[:-1] / r[:-1],
-        "these are the right values rounded: return them unrounded": np.round(right, 2),
-    }
+        "consecutive rows (the local slope is chapter 3's subject)",
+        lambda c: c.xs[:-1] / c.r[:-1],
+    ),
+    Mistake(
+        "these are the right values rounded: return them unrounded",
+        lambda c: np.round(np.diff(c.r) / c.steps, 2),
+    ),
+]
 
 
 def _check_slope_case(candidate, name, xs, y, label):
@@ -185,14 +250,10 @@ def _check_slope_case(candidate, name, xs, y, label):
     got = as_result(out, (n - 1,), name, "array")
     expected = reference_slope_column(xs, y)
     if not _close(got, expected):
-        hint = ""
-        for text, alt in _slope_alternatives(xs, y).items():
-            if _close(got, alt):
-                hint = f" — {text}"
-                break
+        hint = diagnose(got, expected, SlopeCase(xs, y), SLOPE_MISTAKES, close=_close)
         raise CheckFailed(
             f"{name}(xs = {_fmt_arr(xs)}, y = {y:.4g}) on {label} returned {_fmt_arr(got)}, expected "
-            f"{_fmt_arr(expected)}{hint}"
+            f"{_fmt_arr(expected)}{f' — {hint}' if hint else ''}"
         )
 
 

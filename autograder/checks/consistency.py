@@ -51,6 +51,7 @@ from ekf_ref.consistency import CONSISTENT, OVER_CONFIDENT, UNDER_CONFIDENT
 
 from .common import VISIBLE_SEED, CheckFailed, call, quiet
 from .common import grading_seed as grading_seed  # hidden cells call _fresh.grading_seed()
+from .mistakes import Mistake, diagnose
 
 DIVERGED = "diverged"
 
@@ -325,16 +326,24 @@ def replay(
     return Tick(x.reshape(N, T, 3), P.reshape(N, T, 3, 3), nis.reshape(N, T, L))
 
 
-def _tick_matches(tick: Tick, xs, Ps) -> np.ndarray:
-    """(N, T) bool: the learner's estimate at k+1 equals the replayed tick from its estimate at k."""
-    nx = xs[:, 1:]
-    nP = Ps[:, 1:]
-    diff = nx - tick.x
+def _matches_next(x_next, P_next, tick: Tick) -> np.ndarray:
+    """(N, T) bool: estimates x_next (N, T, 3), P_next (N, T, 3, 3) equal ``tick``'s."""
+    diff = x_next - tick.x
     diff[..., 2] = ekf_ref.wrap_angle(diff[..., 2])  # a heading may or may not have been wrapped yet
     ok_x = np.all(np.abs(diff) <= MATCH_RTOL * (1 + np.abs(tick.x)), axis=-1)
     scale = 1e-9 + np.max(np.abs(tick.P), axis=(-1, -2))
-    ok_P = np.max(np.abs(nP - tick.P), axis=(-1, -2)) <= MATCH_RTOL * scale
+    ok_P = np.max(np.abs(P_next - tick.P), axis=(-1, -2)) <= MATCH_RTOL * scale
     return ok_x & ok_P
+
+
+def _tick_matches(tick: Tick, xs, Ps) -> np.ndarray:
+    """(N, T) bool: the learner's estimate at k+1 equals the replayed tick from its estimate at k."""
+    return _matches_next(xs[:, 1:], Ps[:, 1:], tick)
+
+
+def _next(xs, Ps) -> Tick:
+    """The learner's estimates at steps 1..T, as a Tick to compare replays with."""
+    return Tick(xs[:, 1:], Ps[:, 1:], None)
 
 
 _FLIP_BEARING = np.array([[1.0, 1.0, 1.0], [-1.0, -1.0, 1.0]])
@@ -353,78 +362,96 @@ DISCARD_FIRST = (
 #: drops sightings (and not the reference) for :func:`discarded_sightings` to say so.
 DISCARD_SHARE = 0.9
 
+
+class Estimates(NamedTuple):
+    """A learner's estimates (N, T+1, 3) and covariances (N, T+1, 3, 3) on a batched scenario."""
+
+    batch: ekf_ref.Scenario
+    xs: np.ndarray
+    Ps: np.ndarray
+
+
+def _replayed(hint: str, **kw) -> Mistake:
+    """A classic mistake of the localizer, as the tick it replays from the learner's estimates."""
+    return Mistake(hint, lambda e: replay(e.batch, e.xs, e.Ps, **kw))
+
+
+#: Filters that apply one sighting per tick and drop the others (consistent, so only a replay sees them).
+DISCARDS = [_replayed(DISCARD_LAST, only_sighting="last"), _replayed(DISCARD_FIRST, only_sighting="first")]
 #: Classic mistakes, as variations of the replayed tick, with what to tell the learner.
-MISTAKES: list[tuple[str, dict]] = [
-    ("the update was skipped: the estimate only dead-reckons (no sighting is used)", {"update": False}),
-    ("Q is left out of the predict (P⁻ = F P Fᵀ + Q): the filter thinks its odometry is perfect", {"q": 0.0}),
-    ("R is 10 times too large: the filter distrusts a good sensor", {"r": 10.0}),
-    ("R is 10 times too small: the filter over-trusts the sensor", {"r": 0.1}),
-    (
+MISTAKES = [
+    _replayed("the update was skipped: the estimate only dead-reckons (no sighting is used)", update=False),
+    _replayed(
+        "Q is left out of the predict (P⁻ = F P Fᵀ + Q): the filter thinks its odometry is perfect", q=0.0
+    ),
+    _replayed("R is 10 times too large: the filter distrusts a good sensor", r=10.0),
+    _replayed("R is 10 times too small: the filter over-trusts the sensor", r=0.1),
+    _replayed(
         "the bearing innovation is not wrapped: near ±180° a tiny surprise becomes a jump of 2π",
-        {"residual": ekf_ref.subtract_residual},
+        residual=ekf_ref.subtract_residual,
     ),
-    ("the bearing row of H has the wrong sign in its x and y entries", {"H_sign": _FLIP_BEARING}),
-    ("the range row of H has the wrong sign", {"H_sign": _FLIP_RANGE}),
-    ("dx, dy in H have the wrong sign (they are landmark minus robot)", {"H_sign": _FLIP_OFFSETS}),
-    (
+    _replayed("the bearing row of H has the wrong sign in its x and y entries", H_sign=_FLIP_BEARING),
+    _replayed("the range row of H has the wrong sign", H_sign=_FLIP_RANGE),
+    _replayed("dx, dy in H have the wrong sign (they are landmark minus robot)", H_sign=_FLIP_OFFSETS),
+    _replayed(
         "each sighting is matched with the next landmark (index off by one)",
-        {"landmark_index": lambda j, L: (j + 1) % L},
+        landmark_index=lambda j, L: (j + 1) % L,
     ),
-    (
+    _replayed(
         "each sighting is matched with the previous landmark (index off by one)",
-        {"landmark_index": lambda j, L: (j - 1) % L},
+        landmark_index=lambda j, L: (j - 1) % L,
     ),
-    ("every sighting is matched with the first landmark", {"landmark_index": lambda j, L: 0}),
-    (
+    _replayed("every sighting is matched with the first landmark", landmark_index=lambda j, L: 0),
+    _replayed(
         "every sighting is matched with the last landmark (a late-binding lambda?)",
-        {"landmark_index": lambda j, L: L - 1},
+        landmark_index=lambda j, L: L - 1,
     ),
-    (DISCARD_LAST, {"only_sighting": "last"}),
-    (DISCARD_FIRST, {"only_sighting": "first"}),
-    ("F is evaluated at the predicted state instead of the current estimate", {"F_at_pred": True}),
-    (
+    *DISCARDS,
+    _replayed("F is evaluated at the predicted state instead of the current estimate", F_at_pred=True),
+    _replayed(
         "h and H are evaluated at the state before the move: the update linearizes at the predicted state",
-        {"lin_at_prior": "first"},
+        lin_at_prior="first",
     ),
-    (
+    _replayed(
         "h and H are evaluated at the state before the move for every sighting: each update linearizes "
         "at the current (predicted, then updated) state",
-        {"lin_at_prior": "all"},
+        lin_at_prior="all",
     ),
 ]
 
 
 def likely_cause(batch, xs, Ps) -> str | None:
-    """Name the classic mistake whose replayed tick reproduces the learner's estimates, if any."""
+    """Name the classic mistake whose replayed tick reproduces the learner's estimates, if any: at
+    95 % of the ticks where they differ from the reference tick, and at 90 % of all ticks."""
+    learner = _next(xs, Ps)
     with quiet():
-        ref = _tick_matches(replay(batch, xs, Ps), xs, Ps)
-        if ref.all():
-            return None
-        off = ~ref
-        for text, kw in MISTAKES:
-            try:
-                m = _tick_matches(replay(batch, xs, Ps, **kw), xs, Ps)
-            except (ValueError, np.linalg.LinAlgError):
-                continue
-            if m[off].mean() >= 0.95 and m.mean() >= 0.9:
-                return text
-    return None
+        reference = replay(batch, xs, Ps)
+    off = ~_matches_next(learner.x, learner.P, reference)
+    if not off.any():
+        return None
+
+    def reproduces(a: Tick, b: Tick) -> bool:
+        m = _matches_next(a.x, a.P, b)
+        return m[off].mean() >= 0.95 and m.mean() >= 0.9
+
+    return diagnose(learner, reference, Estimates(batch, xs, Ps), MISTAKES, close=reproduces)
 
 
-def discarded_sightings(batch, xs, Ps, ref) -> str | None:
+def discarded_sightings(batch, xs, Ps, reference: Tick) -> str | None:
     """Whether the estimates are those of a filter that applies one sighting per tick and drops
     the others. Such a filter can still be consistent (it only knows less), so the verdict alone
-    does not catch it; one replayed tick from the learner's own estimates does. ``ref``: where the
-    estimates match the reference tick, ``_tick_matches(replay(batch, xs, Ps), xs, Ps)``."""
+    does not catch it; one replayed tick from the learner's own estimates does. ``reference``: the
+    reference tick from the learner's estimates, ``replay(batch, xs, Ps)``."""
     several = batch.visible.sum(-1) >= 2  # (N, T): the ticks where dropping sightings shows
     if not several.any():
         return None
-    with quiet():
-        for text, which in ((DISCARD_LAST, "last"), (DISCARD_FIRST, "first")):
-            m = _tick_matches(replay(batch, xs, Ps, only_sighting=which), xs, Ps)
-            if np.mean((m & ~ref)[several]) >= DISCARD_SHARE:
-                return text
-    return None
+    learner = _next(xs, Ps)
+    off = ~_matches_next(learner.x, learner.P, reference)
+
+    def reproduces(a: Tick, b: Tick) -> bool:
+        return np.mean((_matches_next(a.x, a.P, b) & off)[several]) >= DISCARD_SHARE
+
+    return diagnose(learner, reference, Estimates(batch, xs, Ps), DISCARDS, close=reproduces)
 
 
 STORED_PRIOR = (
@@ -437,7 +464,7 @@ def stored_priors(batch, xs, Ps, ref) -> bool:
     """Whether ``xs[k + 1]`` is the prediction (with ``u[k]``) from ``xs[k]`` updated with the
     sightings of tick k − 1: a loop that stores its estimate between the predict and the updates.
     Those priors are consistent with the covariances stored beside them, so the verdict passes them.
-    ``ref`` as in :func:`discarded_sightings`."""
+    ``ref``: where the estimates match the reference tick, ``_tick_matches(replay(batch, xs, Ps), xs, Ps)``."""
     N, T1 = xs.shape[:2]
     T, L = T1 - 1, batch.landmarks.shape[0]
     shifted = np.zeros_like(batch.visible[:, :1])
@@ -715,14 +742,14 @@ def _judge(batch, xs, Ps, name, seed, show, title):
             where = first_departure(batch, xs, Ps)
         raise CheckFailed(_message(a, name, seed, cause, where, None if finite else _first_nonfinite(xs, Ps)))
     with quiet():  # one reference replay for both tests below
-        ref = _tick_matches(replay(batch, xs, Ps), xs, Ps)
-    if stored_priors(batch, xs, Ps, ref):
+        reference = replay(batch, xs, Ps)
+    if stored_priors(batch, xs, Ps, _tick_matches(reference, xs, Ps)):
         raise CheckFailed(
             f"{name} is consistent but returns the wrong estimates over {a.n_runs} simulated loops (seed "
             f"{seed}): {STORED_PRIOR}.\n  position error: RMS {a.rms:.3g} m; the reference EKF's "
             f"posteriors: {a.ref_rms:.3g} m."
         )
-    dropped = discarded_sightings(batch, xs, Ps, ref)
+    dropped = discarded_sightings(batch, xs, Ps, reference)
     if dropped:
         raise CheckFailed(
             f"{name} is consistent but wastes sightings over {a.n_runs} simulated loops (seed {seed}): "

@@ -44,6 +44,7 @@ from .common import (
     quiet,
 )
 from .jacobian import check_range_bearing_H
+from .mistakes import Mistake, diagnose
 
 # --- running a filter with swappable parts ------------------------------------------------------------
 
@@ -259,32 +260,50 @@ def _nis_cases(rng):
     return cases
 
 
+class Innovation(NamedTuple):
+    """Innovations y (..., m) and their covariances S (..., m, m)."""
+
+    y: np.ndarray
+    S: np.ndarray
+
+    def quadratic(self, M) -> np.ndarray:
+        return np.einsum("...i,...ij,...j->...", self.y, M, self.y)
+
+
+#: Ways to get yᵀ S⁻¹ y wrong.
+NIS_MISTAKES = [
+    Mistake("you multiplied by S instead of S⁻¹ (yᵀ S y)", lambda c: c.quadratic(c.S)),
+    Mistake(
+        "that is the square root of the NIS (a Mahalanobis distance); NIS is its square",
+        lambda c: np.sqrt(c.quadratic(np.linalg.inv(c.S))),
+    ),
+    Mistake(
+        "you used only the diagonal of S, ignoring its correlations",
+        lambda c: np.sum(c.y**2 / np.diagonal(c.S, axis1=-2, axis2=-1), axis=-1),
+    ),
+    Mistake(
+        "you divided by the dimension m: NIS is the plain quadratic form, averaging comes later",
+        lambda c: c.quadratic(np.linalg.inv(c.S)) / c.y.shape[-1],
+    ),
+]
+
+
+def _nis_close(rtol: float, atol: float):
+    return lambda a, b: np.shape(a) == np.shape(b) and bool(np.allclose(a, b, rtol=rtol, atol=atol))
+
+
 def _nis_hints(y, S, got, shape, dtype) -> str:
     """Name the slip ``got`` matches (``dtype``: of what the learner returned)."""
-    want = ref_nis(y, S)
-    with quiet():
-        Sinv = np.linalg.inv(S)
-        alts = {
-            "you multiplied by S instead of S⁻¹ (yᵀ S y)": np.einsum("...i,...ij,...j->...", y, S, y),
-            "that is the square root of the NIS (a Mahalanobis distance); NIS is its square": np.sqrt(
-                np.einsum("...i,...ij,...j->...", y, Sinv, y)
-            ),
-            "you used only the diagonal of S, ignoring its correlations": np.sum(
-                y**2 / np.diagonal(S, axis1=-2, axis2=-1), axis=-1
-            ),
-            "you divided by the dimension m: NIS is the plain quadratic form, averaging comes later": np.einsum(
-                "...i,...ij,...j->...", y, Sinv, y
-            )
-            / y.shape[-1],
-        }
-    for text, alt in alts.items():
-        if np.shape(alt) != shape or np.allclose(alt, want, rtol=NIS_RTOL, atol=NIS_ATOL):
-            continue  # a slip that gives the right answer on this case cannot be what went wrong
-        if np.allclose(got, alt, rtol=1e-6, atol=1e-9):
-            return f" — {text}"
-    if dtype != np.float64 and np.allclose(got, want, rtol=1e-5, atol=1e-7):
-        return f" — right only to single precision (it came back as {dtype}): compute in float64"
-    return ""
+    hint = diagnose(
+        got,
+        ref_nis(y, S),
+        Innovation(y, S),
+        NIS_MISTAKES,
+        close=_nis_close(1e-6, 1e-9),
+        right=_nis_close(NIS_RTOL, NIS_ATOL),
+        dtype=dtype,
+    )
+    return f" — {hint}" if hint else ""
 
 
 def check_nis(candidate: Callable, *, seed: int | None = None, name: str = "nis") -> None:
@@ -326,43 +345,53 @@ def check_nis(candidate: Callable, *, seed: int | None = None, name: str = "nis"
 BOUNDS_RTOL = 1e-6
 
 
-def _bounds_hints(dof, n, conf, lo, hi) -> str:
-    alpha = 1 - conf
-    k = dof * n
-    alts = (
-        (
-            (chi2_ppf(alpha, k) / n, chi2_ppf(1 - alpha, k) / n),
-            "α went into each tail instead of α/2",
-        ),
-        (
-            (chi2_ppf(alpha / 2, k), chi2_ppf(1 - alpha / 2, k)),
-            "those are bounds of the sum: divide by n",
-        ),
-        (
-            (chi2_ppf(alpha / 2, dof) / n, chi2_ppf(1 - alpha / 2, dof) / n),
-            "n times the average is chi² with n·dof degrees of freedom, not dof",
-        ),
-        (
-            (chi2_ppf(alpha / 2, dof), chi2_ppf(1 - alpha / 2, dof)),
-            "that is the band of a single value: the average of n values is chi²(n·dof) / n",
-        ),
-        (
-            (chi2_ppf(0.025, k) / n, chi2_ppf(0.975, k) / n),
-            "the confidence argument is ignored (these are the 95 % bounds)",
-        ),
-        (
-            (chi2_ppf(1 - alpha / 2, k) / n, chi2_ppf(alpha / 2, k) / n),
-            "low and high are swapped: return (low, high)",
-        ),
-        (
-            (0.0, chi2_ppf(conf, k) / n),
-            "that is a one-sided band: too small an average NIS is a failure too, so put α/2 in each tail",
-        ),
-    )
-    for (a, b), text in alts:
-        if np.allclose([lo, hi], [a, b], rtol=BOUNDS_RTOL):
-            return f" — {text}"
-    return ""
+class Band(NamedTuple):
+    """The band asked for: ``dof`` degrees of freedom per value, ``n`` values averaged, at ``confidence``."""
+
+    dof: int
+    n: int
+    confidence: float
+
+    @property
+    def alpha(self) -> float:
+        return 1 - self.confidence
+
+    def ppf(self, q: float, k: float | None = None) -> float:
+        """The chi² quantile at ``q`` with ``k`` degrees of freedom (default n·dof), divided by n."""
+        return chi2_ppf(q, self.dof * self.n if k is None else k) / self.n
+
+
+#: Ways to get the two-sided band of an average of n chi²(dof) values wrong, as (low, high).
+BOUNDS_MISTAKES = [
+    Mistake("α went into each tail instead of α/2", lambda b: (b.ppf(b.alpha), b.ppf(1 - b.alpha))),
+    Mistake(
+        "those are bounds of the sum: divide by n",
+        lambda b: (chi2_ppf(b.alpha / 2, b.dof * b.n), chi2_ppf(1 - b.alpha / 2, b.dof * b.n)),
+    ),
+    Mistake(
+        "n times the average is chi² with n·dof degrees of freedom, not dof",
+        lambda b: (b.ppf(b.alpha / 2, b.dof), b.ppf(1 - b.alpha / 2, b.dof)),
+    ),
+    Mistake(
+        "that is the band of a single value: the average of n values is chi²(n·dof) / n",
+        lambda b: (chi2_ppf(b.alpha / 2, b.dof), chi2_ppf(1 - b.alpha / 2, b.dof)),
+    ),
+    Mistake(
+        "the confidence argument is ignored (these are the 95 % bounds)",
+        lambda b: (b.ppf(0.025), b.ppf(0.975)),
+    ),
+    Mistake(
+        "low and high are swapped: return (low, high)", lambda b: (b.ppf(1 - b.alpha / 2), b.ppf(b.alpha / 2))
+    ),
+    Mistake(
+        "that is a one-sided band: too small an average NIS is a failure too, so put α/2 in each tail",
+        lambda b: (0.0, b.ppf(b.confidence)),
+    ),
+]
+
+
+def _bounds_close(a, b) -> bool:
+    return bool(np.allclose(a, b, rtol=BOUNDS_RTOL))
 
 
 def check_chi2_bounds(candidate: Callable, *, seed: int | None = None, name: str = "chi2_bounds") -> None:
@@ -390,7 +419,15 @@ def check_chi2_bounds(candidate: Callable, *, seed: int | None = None, name: str
         if not np.allclose([lo, hi], want, rtol=BOUNDS_RTOL):
             raise CheckFailed(
                 f"{name}{args} = ({lo:.4f}, {hi:.4f}), expected ({want[0]:.4f}, {want[1]:.4f})"
-                + _bounds_hints(dof, n, 0.95 if conf is None else conf, lo, hi)
+                + _hint_text(
+                    diagnose(
+                        [lo, hi],
+                        want,
+                        Band(dof, n, 0.95 if conf is None else conf),
+                        BOUNDS_MISTAKES,
+                        close=_bounds_close,
+                    )
+                )
             )
     print(
         f"✓ {name} matches scipy: one NIS of a range-bearing sighting lies in "
@@ -827,43 +864,105 @@ def _mirror_sides(candidate, z, zp, name) -> set:
     return _sides(mz, mzp) if right else set()
 
 
-def _residual_hints(z, zp, got, wrapped_before: set = frozenset()) -> str:
-    """``wrapped_before``: the sides of ±π that earlier cases crossed and the learner got right."""
-    y = z - zp
-    closed = range_bearing_residual(z, zp)  # into [−π, π) instead: first, as "not wrapped" gives −π too
+class Residual(NamedTuple):
+    """Stacked measurements z, z_pred [r0, φ0, r1, φ1, …], and the sides of ±π that earlier cases
+    crossed and the learner got right."""
+
+    z: np.ndarray
+    z_pred: np.ndarray
+    wrapped_before: frozenset
+
+    @property
+    def y(self) -> np.ndarray:
+        return self.z - self.z_pred
+
+    @property
+    def bearings(self) -> np.ndarray:
+        return self.y[1::2]
+
+    @property
+    def handles_both(self) -> bool:
+        return {"below", "above"} <= self.wrapped_before
+
+
+def _with_bearings(c: Residual, bearings) -> np.ndarray:
+    y = c.y
+    y[1::2] = bearings
+    return y
+
+
+def _closed_at_minus_pi(c: Residual) -> np.ndarray:
+    """Wrapped into [−π, π) instead of (−π, π]."""
+    closed = range_bearing_residual(c.z, c.z_pred)
     closed[1::2] = np.where(closed[1::2] == np.pi, -np.pi, closed[1::2])
-    alts = {
-        "half a turn came back as −π, but (−π, π] is open there: send −π to +π (ekf_ref.wrap_angle does)": closed
-    }
-    b = y[1::2]
-    lower, upper = y.copy(), y.copy()
-    lower[1::2] = np.where(b < -np.pi, b + 2 * np.pi, b)
-    upper[1::2] = np.where(b > np.pi, b - 2 * np.pi, b)
-    # a wrap written for one side of ±π only: named when it wrapped something here, or when this
-    # case crosses the other side from one that an earlier case showed is handled (not when earlier
-    # cases showed both sides handled: then it is this case's shape that is not)
-    handles_both = {"below", "above"} <= wrapped_before
-    if not handles_both and (not np.allclose(lower, y) or ("below" in wrapped_before and np.any(b > np.pi))):
-        alts[LOWER_ONLY] = lower
-    if not handles_both and (not np.allclose(upper, y) or ("above" in wrapped_before and np.any(b < -np.pi))):
-        alts[UPPER_ONLY] = upper
-    if handles_both and y.size > 2:
-        alts[
-            "this stack's bearings were not wrapped at all, though single ones were: wrap every odd entry, y[1::2]"
-        ] = y
-    alts["the bearings were not wrapped at all (z − z_pred)"] = y
-    every = ekf_ref.wrap_angle(y)
-    alts["the ranges were wrapped too: only the odd entries (the bearings) are angles"] = every
-    first = y.copy()
+    return closed
+
+
+def _lower_only(c: Residual) -> np.ndarray:
+    b = c.bearings
+    return _with_bearings(c, np.where(b < -np.pi, b + 2 * np.pi, b))
+
+
+def _upper_only(c: Residual) -> np.ndarray:
+    b = c.bearings
+    return _with_bearings(c, np.where(b > np.pi, b - 2 * np.pi, b))
+
+
+def _one_side_named(c: Residual, wrapped: np.ndarray, side: str, other_crossed: bool) -> bool:
+    """A wrap written for one side of ±π only is named when it wrapped something here, or when this
+    case crosses the other side from one that an earlier case showed is handled (not when earlier
+    cases showed both sides handled: then it is this case's shape that is not)."""
+    return not c.handles_both and (
+        not np.allclose(wrapped, c.y) or (side in c.wrapped_before and other_crossed)
+    )
+
+
+def _first_bearing_only(c: Residual) -> np.ndarray:
+    first = c.y
     first[1] = ekf_ref.wrap_angle(first[1])
-    alts["only the first bearing was wrapped: wrap every odd entry, y[1::2]"] = first
-    mod = y.copy()
-    mod[1::2] = np.mod(mod[1::2], 2 * np.pi)
-    alts["bearings land in [0, 2π) (np.mod): a small negative surprise became almost 2π"] = mod
-    for text, alt in alts.items():
-        if np.allclose(got, alt, atol=RESID_ATOL):
-            return f" — {text}"
-    return ""
+    return first
+
+
+#: Ways to get the stacked residual wrong ("[0, 2π)" last: "not wrapped" gives −π too).
+RESIDUAL_MISTAKES = [
+    Mistake(
+        "half a turn came back as −π, but (−π, π] is open there: send −π to +π (ekf_ref.wrap_angle does)",
+        _closed_at_minus_pi,
+    ),
+    Mistake(
+        LOWER_ONLY,
+        _lower_only,
+        lambda c: _one_side_named(c, _lower_only(c), "below", bool(np.any(c.bearings > np.pi))),
+    ),
+    Mistake(
+        UPPER_ONLY,
+        _upper_only,
+        lambda c: _one_side_named(c, _upper_only(c), "above", bool(np.any(c.bearings < -np.pi))),
+    ),
+    Mistake(
+        "this stack's bearings were not wrapped at all, though single ones were: wrap every odd entry, y[1::2]",
+        lambda c: c.y,
+        lambda c: c.handles_both and c.y.size > 2,
+    ),
+    Mistake("the bearings were not wrapped at all (z − z_pred)", lambda c: c.y),
+    Mistake(
+        "the ranges were wrapped too: only the odd entries (the bearings) are angles",
+        lambda c: ekf_ref.wrap_angle(c.y),
+    ),
+    Mistake("only the first bearing was wrapped: wrap every odd entry, y[1::2]", _first_bearing_only),
+    Mistake(
+        "bearings land in [0, 2π) (np.mod): a small negative surprise became almost 2π",
+        lambda c: _with_bearings(c, np.mod(c.bearings, 2 * np.pi)),
+    ),
+]
+
+
+def _residual_close(a, b) -> bool:
+    return bool(np.allclose(a, b, atol=RESID_ATOL))
+
+
+def _hint_text(hint: str | None) -> str:
+    return f" — {hint}" if hint else ""
 
 
 def check_wrapped_residual(
@@ -900,7 +999,15 @@ def check_residual_values(candidate: Callable, *, seed: int, name: str = "wrappe
             raise CheckFailed(
                 f"{name} on {what}: z = {np.round(z, 4).tolist()}, z_pred = {np.round(zp, 4).tolist()}: entry {i} is "
                 f"{fmt(got[i])}, expected {fmt(want[i])}"
-                + _residual_hints(z, zp, got, wrapped_before | _mirror_sides(candidate, z, zp, name))
+                + _hint_text(
+                    diagnose(
+                        got,
+                        want,
+                        Residual(z, zp, frozenset(wrapped_before | _mirror_sides(candidate, z, zp, name))),
+                        RESIDUAL_MISTAKES,
+                        close=_residual_close,
+                    )
+                )
             )
         wrapped_before |= _sides(z, zp)
 
@@ -937,12 +1044,19 @@ def check_unobservable_direction(
             )
         H = range_bearing_H(x, lm)
         Hn = H @ n
-        if np.max(np.abs(Hn)) > NULL_TOL and dtype_of(out) != np.float64 and np.max(np.abs(Hn)) < 1e-5:
-            raise CheckFailed(
-                f"{name} at {where}: n = {np.round(n, 4).tolist()} is the right direction only to single "
-                f"precision (it came back as {dtype_of(out)}, H n = [{Hn[0]:.1e}, {Hn[1]:.1e}]): compute in float64"
-            )
         if np.max(np.abs(Hn)) > NULL_TOL:
+            single = diagnose(
+                Hn,
+                np.zeros(2),
+                None,
+                [],
+                dtype=dtype_of(out),
+                single=lambda g, w: np.max(np.abs(g - w)) < 1e-5,
+                precision=f"{name} at {where}: n = {np.round(n, 4).tolist()} is the right direction only to "
+                f"single precision (it came back as {{dtype}}, H n = [{Hn[0]:.1e}, {Hn[1]:.1e}]): compute in float64",
+            )
+            if single:
+                raise CheckFailed(single)
             dx, dy = lm - x[:2]
             rot = np.array([dy, -dx, 1.0]) / np.sqrt(dx * dx + dy * dy + 1)
             hint = ""

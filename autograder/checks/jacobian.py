@@ -10,12 +10,14 @@ evaluated at the wrong state, or the whole matrix transposed.
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
+from typing import NamedTuple
 
 import numpy as np
 
 import ekf_ref
 
-from .common import VISIBLE_SEED, CheckFailed, as_result, call, call_on_copies, fmt
+from .common import VISIBLE_SEED, CheckFailed, as_result, call, call_on_copies, fmt  # noqa: F401
+from .mistakes import Mistake, diagnose
 
 #: An entry passes if |yours - fd| <= ATOL + RTOL * |fd|. The central difference with ε = 1e-5 is
 #: accurate to ~1e-9 on these smooth models, so 1e-4 leaves a wide margin for correct answers
@@ -60,6 +62,23 @@ def _ratio_diagnosis(yours: np.ndarray, fd: np.ndarray) -> str:
     return ""
 
 
+class JacobianPoint(NamedTuple):
+    """A point a Jacobian is checked at: the model's arguments (the state first), and the finite
+    difference of the model there."""
+
+    args: tuple
+    fd: np.ndarray
+
+
+def fd_at(model: Callable, args: tuple) -> np.ndarray:
+    """The finite-difference Jacobian of ``model(*args)`` with respect to ``args[0]``."""
+    return ekf_ref.fd_jacobian(lambda s, rest=args[1:]: model(s, *rest), args[0])
+
+
+def _all_close(a, b) -> bool:
+    return bool(np.all(_close(a, b)))
+
+
 def check_jacobian(
     candidate: Callable,
     model: Callable,
@@ -69,18 +88,21 @@ def check_jacobian(
     in_names: Sequence[str],
     out_names: Sequence[str],
     describe: Callable[[tuple], str],
-    alternatives: dict[str, Callable[[tuple], tuple]] | None = None,
+    mistakes: Sequence[Mistake] = (),
+    notes: Sequence[Mistake] = (),
     seed: int | None = None,
     arg_names: Sequence[str] = ("x", "u"),
 ) -> None:
     """Compare ``candidate(*args)`` with the finite-difference Jacobian of ``model`` w.r.t. ``args[0]``.
 
-    points: argument tuples, the first one being the lesson's worked example. ``alternatives``
-    maps a description ("at the predicted pose instead of the current one") to a function giving
-    other arguments; if the candidate matches the finite difference there instead, that is said.
-    Raises :class:`CheckFailed` listing every wrong entry. ``arg_names``: the candidate's
-    parameters, to name one it changes in place (the finite difference would then be taken at a
-    point the learner moved, and a wrong Jacobian could pass).
+    points: argument tuples, the first one being the lesson's worked example. ``mistakes`` and
+    ``notes``: Mistakes over a :class:`JacobianPoint`, giving the Jacobian each would return there; a
+    mistake that reproduces the candidate at every point is named instead of the wrong entries
+    (``f"{name} {hint}"``: "is evaluated at the predicted state"), a note after them (the list says
+    which entries are wrong, the note why). A transposed square Jacobian is always named. Raises
+    :class:`CheckFailed` listing every wrong entry. ``arg_names``: the candidate's parameters, to
+    name one it changes in place (the finite difference would then be taken at a point the learner
+    moved, and a wrong Jacobian could pass).
     """
     m, n = len(out_names), len(in_names)
     yours, fds = [], []
@@ -94,9 +116,8 @@ def check_jacobian(
                 f"assigning into {changed[0]}"
             )
         J = as_result(out, (m, n), name, "matrix")
-        fd = ekf_ref.fd_jacobian(lambda s, rest=args[1:]: model(s, *rest), args[0])
         yours.append(J)
-        fds.append(fd)
+        fds.append(fd_at(model, args))
     yours, fds = np.array(yours), np.array(fds)
     ok = _close(yours, fds)
     where = f"checked at {len(points)} points" + (
@@ -106,17 +127,15 @@ def check_jacobian(
         print(f"✓ {name} matches finite differences in all {m * n} entries ({where})")
         return
 
-    if m == n and np.all(_close(yours, np.swapaxes(fds, 1, 2))):
-        raise CheckFailed(
-            f"{name} is transposed: rows are outputs ({', '.join(out_names)}), columns are inputs"
-        )
-    for text, alt in (alternatives or {}).items():
-        alt_points = [alt(a) for a in points]
-        alt_fd = np.array(
-            [ekf_ref.fd_jacobian(lambda s, rest=a[1:]: model(s, *rest), a[0]) for a in alt_points]
-        )
-        if np.all(_close(yours, alt_fd)):
-            raise CheckFailed(f"{name} is evaluated {text}")
+    cases = [JacobianPoint(args, fd) for args, fd in zip(points, fds, strict=True)]
+    transposed = Mistake(
+        f"is transposed: rows are outputs ({', '.join(out_names)}), columns are inputs",
+        lambda p: p.fd.T,
+        lambda p: m == n,
+    )
+    why = diagnose(yours, fds, cases, [transposed, *mistakes], close=_all_close, across=True)
+    if why:
+        raise CheckFailed(f"{name} {why}")
 
     lines = []
     for i in range(m):
@@ -129,7 +148,12 @@ def check_jacobian(
                 f"  ∂{out_names[i]}/∂{in_names[j]}: yours {fmt(yours[k, i, j])}, finite difference "
                 f"{fmt(fds[k, i, j])} at {describe(points[k])}" + (f" — {diag}" if diag else "")
             )
-    raise CheckFailed(f"{name} is wrong in {len(lines)} of {m * n} entries ({where}):\n" + "\n".join(lines))
+    note = diagnose(yours, fds, cases, notes, close=_all_close, across=True)
+    raise CheckFailed(
+        f"{name} is wrong in {len(lines)} of {m * n} entries ({where}):\n"
+        + "\n".join(lines)
+        + (f"\n{note}" if note else "")
+    )
 
 
 # --- the course's two Jacobians -------------------------------------------------------------------
@@ -169,28 +193,29 @@ def check_range_bearing_H(
     def describe(args):
         return f"{_pose_text(args[0])}, landmark [{args[1][0]:.2f}, {args[1][1]:.2f}]"
 
-    try:
-        check_jacobian(
-            candidate,
-            ekf_ref.range_bearing_h,
-            points,
-            name=name,
-            in_names=("x", "y", "θ"),
-            out_names=("r", "φ"),
-            describe=describe,
-            seed=seed,
-            arg_names=("x", "landmark"),
-        )
-    except CheckFailed as exc:
-        msg = str(exc)
-        yours = np.array([as_result(call(candidate, *p, name=name), (2, 3), name) for p in points])
-        fds = np.array([ekf_ref.range_bearing_H(*p) for p in points])
-        flipped = np.array([[True, True, False], [True, True, False]])
-        if np.all(_close(yours[:, flipped], -fds[:, flipped])) and np.all(
-            _close(yours[:, ~flipped], fds[:, ~flipped])
-        ):
-            msg += "\nAll four position entries are flipped: dx and dy are landmark minus robot (xL − x, yL − y)."
-        raise CheckFailed(msg) from None
+    check_jacobian(
+        candidate,
+        ekf_ref.range_bearing_h,
+        points,
+        name=name,
+        in_names=("x", "y", "θ"),
+        out_names=("r", "φ"),
+        describe=describe,
+        notes=RANGE_BEARING_H_NOTES,
+        seed=seed,
+        arg_names=("x", "landmark"),
+    )
+
+
+#: The four position entries with their sign flipped, the heading column as it is.
+_OFFSETS_FLIPPED = np.array([[-1.0, -1.0, 1.0], [-1.0, -1.0, 1.0]])
+#: What the entry list of a wrong range_bearing_H cannot say by itself.
+RANGE_BEARING_H_NOTES = [
+    Mistake(
+        "All four position entries are flipped: dx and dy are landmark minus robot (xL − x, yL − y).",
+        lambda p: ekf_ref.range_bearing_H(*p.args) * _OFFSETS_FLIPPED,
+    ),
+]
 
 
 def random_motion_points(rng: np.random.Generator, n: int = N_RANDOM) -> list[tuple]:
@@ -222,6 +247,11 @@ def check_unicycle_F(candidate: Callable, *, seed: int | None = None, name: str 
         in_names=("x", "y", "θ"),
         out_names=("x'", "y'", "θ'"),
         describe=lambda a: f"{_pose_text(a[0])}, u [{a[1][0]:.2f}, {a[1][1]:.2f}]",
-        alternatives={"at the heading after the turn (θ + ω) instead of the current heading θ": after_turn},
+        mistakes=[
+            Mistake(
+                "is evaluated at the heading after the turn (θ + ω) instead of the current heading θ",
+                lambda p: fd_at(ekf_ref.unicycle_f, after_turn(p.args)),
+            )
+        ],
         seed=seed,
     )

@@ -21,6 +21,7 @@ import ekf_ref
 
 from .common import VISIBLE_SEED, CheckFailed, as_result, call, call_on_copies, shape_of
 from .common import grading_seed as grading_seed  # hidden cells call _fresh.grading_seed()
+from .mistakes import Mistake, diagnose
 
 #: Entries pass if |yours - expected| <= ATOL + RTOL·|expected|. Right formulas agree to ~1e-15;
 #: every slip diagnosed here is off by more than 1e-3 at the random inputs used.
@@ -165,35 +166,76 @@ def _call_unchanged(candidate, name, args, arg_names):
 # --- predict --------------------------------------------------------------------------------------
 
 
-def _predict_hints(x, P, F, Q, x_new, P_new) -> str:
-    if not _close(x_new, F @ x):
-        for text, alt in (
-            ("x @ F multiplies by Fᵀ: the mean is x⁻ = F x, `F @ x`", F.T @ x),
-            ("x came back unchanged: the mean moves too, x⁻ = F x", x),
-        ):
-            if _close(x_new, alt):
-                return text
-        return "the predicted mean is x⁻ = F x"
-    for text, alt in (
-        ("Q is missing: P⁻ = F P Fᵀ + Q (the prediction adds doubt)", F @ P @ F.T),
-        ("this is F P (+ Q): the covariance is sandwiched, P⁻ = F P Fᵀ + Q", F @ P + Q),
-        ("this is F P without Fᵀ and without Q: P⁻ = F P Fᵀ + Q", F @ P),
-        ("this is Fᵀ P F + Q: the transpose goes on the right, F P Fᵀ", F.T @ P @ F + Q),
-        ("this is F P F + Q: the second F must be transposed, F P Fᵀ", F @ P @ F + Q),
-        (
-            "this is P + Q: P must also be carried through the dynamics, F P Fᵀ + Q (and if you wrote "
-            "F * P * F.T: `*` multiplies entry by entry, which leaves a diagonal P as it is; use `@`)",
-            P + Q,
-        ),
-        ("`*` multiplies entry by entry: the matrix product is `@`, P⁻ = F @ P @ F.T + Q", F * P * F.T + Q),
-        ("Q is inside the sandwich, F (P + Q) Fᵀ: it is added after, P⁻ = F P Fᵀ + Q", F @ (P + Q) @ F.T),
-        ("Q is added twice", F @ P @ F.T + 2 * Q),
-    ):
-        if _close(P_new, alt):
-            return text
-    if not _symmetric(P_new):
+class PredictCase(NamedTuple):
+    """The inputs of a linear predict: x (n,), P (n, n), F (n, n), Q (n, n)."""
+
+    x: np.ndarray
+    P: np.ndarray
+    F: np.ndarray
+    Q: np.ndarray
+
+
+def _integer_inputs(c) -> bool:
+    return any(np.asarray(v).dtype.kind in "iub" for v in c)
+
+
+def _truncated(reference: Callable, part: str) -> Mistake:
+    """The right ``part`` of the result, cut to whole numbers (what an integer array written into
+    keeps), for cases given as integer arrays."""
+    return Mistake(
+        "the inputs were integer arrays here, and your result was cut to whole numbers: an array made "
+        "with np.zeros_like(x) or x.copy() keeps x's integer dtype. Compute with F @ x and F @ P @ F.T + Q, "
+        "or start from np.zeros(x.shape)",
+        lambda c: np.trunc(getattr(reference(c), part)),
+        _integer_inputs,
+    )
+
+
+def _kf_predicted(c: PredictCase):
+    return ekf_ref.kf_predict(c.x, c.P, c.F, c.Q)
+
+
+#: Ways to get the predicted mean x⁻ = F x wrong.
+KF_PREDICT_MEAN_MISTAKES = [
+    _truncated(_kf_predicted, "x"),
+    Mistake("x @ F multiplies by Fᵀ: the mean is x⁻ = F x, `F @ x`", lambda c: c.F.T @ c.x),
+    Mistake("x came back unchanged: the mean moves too, x⁻ = F x", lambda c: c.x),
+]
+#: Ways to get the predicted covariance P⁻ = F P Fᵀ + Q wrong.
+KF_PREDICT_COVARIANCE_MISTAKES = [
+    _truncated(_kf_predicted, "P"),
+    Mistake("Q is missing: P⁻ = F P Fᵀ + Q (the prediction adds doubt)", lambda c: c.F @ c.P @ c.F.T),
+    Mistake("this is F P (+ Q): the covariance is sandwiched, P⁻ = F P Fᵀ + Q", lambda c: c.F @ c.P + c.Q),
+    Mistake("this is F P without Fᵀ and without Q: P⁻ = F P Fᵀ + Q", lambda c: c.F @ c.P),
+    Mistake("this is Fᵀ P F + Q: the transpose goes on the right, F P Fᵀ", lambda c: c.F.T @ c.P @ c.F + c.Q),
+    Mistake("this is F P F + Q: the second F must be transposed, F P Fᵀ", lambda c: c.F @ c.P @ c.F + c.Q),
+    Mistake(
+        "this is P + Q: P must also be carried through the dynamics, F P Fᵀ + Q (and if you wrote "
+        "F * P * F.T: `*` multiplies entry by entry, which leaves a diagonal P as it is; use `@`)",
+        lambda c: c.P + c.Q,
+    ),
+    Mistake(
+        "`*` multiplies entry by entry: the matrix product is `@`, P⁻ = F @ P @ F.T + Q",
+        lambda c: c.F * c.P * c.F.T + c.Q,
+    ),
+    Mistake(
+        "Q is inside the sandwich, F (P + Q) Fᵀ: it is added after, P⁻ = F P Fᵀ + Q",
+        lambda c: c.F @ (c.P + c.Q) @ c.F.T,
+    ),
+    Mistake("Q is added twice", lambda c: c.F @ c.P @ c.F.T + 2 * c.Q),
+]
+
+
+def _predict_hint(c: PredictCase, wrong: str, got, want) -> str:
+    """What to say about the wrong part (``wrong``: "x" or "P") of a learner's predict."""
+    if wrong == "x":
+        return (
+            diagnose(got, want, c, KF_PREDICT_MEAN_MISTAKES, close=_close) or "the predicted mean is x⁻ = F x"
+        )
+    hint = diagnose(got, want, c, KF_PREDICT_COVARIANCE_MISTAKES, close=_close)
+    if hint is None and not _symmetric(got):
         return "P⁻ is not symmetric, and a covariance always is: F P Fᵀ + Q is symmetric when P and Q are"
-    return "P⁻ = F P Fᵀ + Q"
+    return hint or "P⁻ = F P Fᵀ + Q"
 
 
 def check_kf_predict(candidate: Callable, *, seed: int | None = None, name: str = "kf_predict") -> None:
@@ -213,13 +255,7 @@ def check_kf_predict(candidate: Callable, *, seed: int | None = None, name: str 
         if not (_close(x_new, ref.x) and _close(P_new, ref.P)):
             wrong = "x" if not _close(x_new, ref.x) else "P"
             got, want = (x_new, ref.x) if wrong == "x" else (P_new, ref.P)
-            hint = _predict_hints(x, P, F, Q, x_new, P_new)
-            if label.startswith("integer") and _close(got, np.trunc(want)):
-                hint = (
-                    "the inputs were integer arrays here, and your result was cut to whole numbers: an "
-                    "array made with np.zeros_like(x) or x.copy() keeps x's integer dtype. Compute with "
-                    "F @ x and F @ P @ F.T + Q, or start from np.zeros(x.shape)"
-                )
+            hint = _predict_hint(PredictCase(x, P, F, Q), wrong, got, want)
             raise CheckFailed(f"{name} on {label}: {wrong} = {_round(got)}, expected {_round(want)} — {hint}")
         if not _symmetric(P_new):
             raise CheckFailed(f"{name} on {label}: P is not symmetric")
@@ -231,62 +267,100 @@ def check_kf_predict(candidate: Callable, *, seed: int | None = None, name: str 
 # --- update ---------------------------------------------------------------------------------------
 
 
-def _update_hints(x, P, z, H, R, x_new, P_new) -> str:
-    m, n = H.shape
-    y = z - H @ x
-    S = H @ P @ H.T + R
-    Si = np.linalg.inv(S)
-    K = P @ H.T @ Si
-    eye = np.eye(n)
-    if not _close(x_new, x + K @ y):
-        gains = [
-            ("K = P Hᵀ S: S must be inverted, K = P Hᵀ S⁻¹", P @ H.T @ S),
-            ("R is missing from S: S = H P Hᵀ + R", P @ H.T @ np.linalg.inv(H @ P @ H.T)),
-            ("the gain has no P: K = P Hᵀ S⁻¹", H.T @ Si),
-        ]
-        if m == n:
-            gains += [
-                (
-                    "this gain is S⁻¹ H P, which is Kᵀ: S⁻¹ goes on the right, K = P Hᵀ S⁻¹ "
-                    "(with np.linalg.solve(S, H @ P), don't forget the final .T)",
-                    Si @ H @ P,
-                ),
-                ("this gain is S⁻¹ P Hᵀ: S⁻¹ goes on the right, K = P Hᵀ S⁻¹", Si @ P @ H.T),
-                (
-                    "P Hᵀ / S divides entry by entry; a matrix is inverted with np.linalg.solve or inv",
-                    P @ H.T / S,
-                ),
-            ]
-        for text, Kv in gains:
-            if _close(x_new, x + Kv @ y):
-                return text
-        for text, alt in (
-            ("the correction has the wrong sign: x̂ = x̂⁻ + K (z − H x̂⁻)", x - K @ y),
-            ("the innovation is z − H x̂⁻, measurement minus predicted measurement, not z alone", x + K @ z),
-            ("x came back unchanged: the update moves the estimate by K y", x),
-        ):
-            if _close(x_new, alt):
-                return text
-        return "x̂ = x̂⁻ + K (z − H x̂⁻) with K = P Hᵀ S⁻¹ and S = H P Hᵀ + R"
-    for text, alt in (
-        ("this is (I + K H) P: the update removes uncertainty, P = (I − K H) P⁻", (eye + K @ H) @ P),
-        ("P came back unchanged: a measurement shrinks the uncertainty, P = (I − K H) P⁻", P),
-        ("this is P (I − K H): the order matters, P = (I − K H) P⁻", P @ (eye - K @ H)),
-        (
-            "this is (I − K H) P (I − K H)ᵀ without the + K R Kᵀ of the Joseph form",
-            (eye - K @ H) @ P @ (eye - K @ H).T,
-        ),
-        ("this is P − K H: the covariance is (I − K H) P⁻, P − K H P⁻", P - K @ H),
-        (
-            "this is twice the answer: symmetrizing is (P + Pᵀ) / 2, with the halving",
-            2 * (eye - K @ H) @ P,
-        ),
-    ):
-        if _close(P_new, alt):
-            return text
-    if not _symmetric(P_new):
+class UpdateCase(NamedTuple):
+    """The inputs of a linear update, x (n,), P (n, n), z (m,), H (m, n), R (m, m), and what the
+    right update derives from them: the innovation y, its covariance S and the gain K. (A gain alone
+    has no x or z: they are None there.)"""
+
+    x: np.ndarray | None
+    P: np.ndarray
+    z: np.ndarray | None
+    H: np.ndarray
+    R: np.ndarray
+
+    @property
+    def y(self) -> np.ndarray:
+        return self.z - self.H @ self.x
+
+    @property
+    def S(self) -> np.ndarray:
+        return self.H @ self.P @ self.H.T + self.R
+
+    @property
+    def K(self) -> np.ndarray:
+        return self.P @ self.H.T @ np.linalg.inv(self.S)
+
+    @property
+    def eye(self) -> np.ndarray:
+        return np.eye(self.H.shape[1])
+
+
+def _square(c: UpdateCase) -> bool:
+    """As many measurements as states: only then can S⁻¹ stand on the wrong side of the gain."""
+    return c.H.shape[0] == c.H.shape[1]
+
+
+#: Ways to get the gain K = P Hᵀ S⁻¹ wrong, as chapter 1 names them.
+KF_GAIN_MISTAKES = [
+    Mistake("K = P Hᵀ S: S must be inverted, K = P Hᵀ S⁻¹", lambda c: c.P @ c.H.T @ c.S),
+    Mistake("R is missing from S: S = H P Hᵀ + R", lambda c: c.P @ c.H.T @ np.linalg.inv(c.H @ c.P @ c.H.T)),
+    Mistake("the gain has no P: K = P Hᵀ S⁻¹", lambda c: c.H.T @ np.linalg.inv(c.S)),
+    Mistake(
+        "this gain is S⁻¹ H P, which is Kᵀ: S⁻¹ goes on the right, K = P Hᵀ S⁻¹ "
+        "(with np.linalg.solve(S, H @ P), don't forget the final .T)",
+        lambda c: np.linalg.inv(c.S) @ c.H @ c.P,
+        _square,
+    ),
+    Mistake(
+        "this gain is S⁻¹ P Hᵀ: S⁻¹ goes on the right, K = P Hᵀ S⁻¹",
+        lambda c: np.linalg.inv(c.S) @ c.P @ c.H.T,
+        _square,
+    ),
+    Mistake(
+        "P Hᵀ / S divides entry by entry; a matrix is inverted with np.linalg.solve or inv",
+        lambda c: c.P @ c.H.T / c.S,
+        _square,
+    ),
+]
+#: Ways to get the posterior mean x̂ = x̂⁻ + K (z − H x̂⁻) wrong: every wrong gain, then the rest.
+KF_UPDATE_MEAN_MISTAKES = [m.then(lambda c, K: c.x + K @ c.y) for m in KF_GAIN_MISTAKES] + [
+    Mistake("the correction has the wrong sign: x̂ = x̂⁻ + K (z − H x̂⁻)", lambda c: c.x - c.K @ c.y),
+    Mistake(
+        "the innovation is z − H x̂⁻, measurement minus predicted measurement, not z alone",
+        lambda c: c.x + c.K @ c.z,
+    ),
+    Mistake("x came back unchanged: the update moves the estimate by K y", lambda c: c.x),
+]
+#: Ways to get the posterior covariance P = (I − K H) P⁻ wrong.
+KF_UPDATE_COVARIANCE_MISTAKES = [
+    Mistake(
+        "this is (I + K H) P: the update removes uncertainty, P = (I − K H) P⁻",
+        lambda c: (c.eye + c.K @ c.H) @ c.P,
+    ),
+    Mistake("P came back unchanged: a measurement shrinks the uncertainty, P = (I − K H) P⁻", lambda c: c.P),
+    Mistake("this is P (I − K H): the order matters, P = (I − K H) P⁻", lambda c: c.P @ (c.eye - c.K @ c.H)),
+    Mistake(
+        "this is (I − K H) P (I − K H)ᵀ without the + K R Kᵀ of the Joseph form",
+        lambda c: (c.eye - c.K @ c.H) @ c.P @ (c.eye - c.K @ c.H).T,
+    ),
+    Mistake("this is P − K H: the covariance is (I − K H) P⁻, P − K H P⁻", lambda c: c.P - c.K @ c.H),
+    Mistake(
+        "this is twice the answer: symmetrizing is (P + Pᵀ) / 2, with the halving",
+        lambda c: 2 * (c.eye - c.K @ c.H) @ c.P,
+    ),
+]
+
+
+def _update_hint(c: UpdateCase, wrong: str, got, want) -> str:
+    """What to say about the wrong part (``wrong``: "x" or "P") of a learner's update."""
+    if wrong == "x":
+        return diagnose(got, want, c, KF_UPDATE_MEAN_MISTAKES, close=_close) or (
+            "x̂ = x̂⁻ + K (z − H x̂⁻) with K = P Hᵀ S⁻¹ and S = H P Hᵀ + R"
+        )
+    hint = diagnose(got, want, c, KF_UPDATE_COVARIANCE_MISTAKES, close=_close)
+    if hint is None and not _symmetric(got):
         return "P is not symmetric: use (I − K H) P⁻ with the right K, or the Joseph form, and symmetrize"
-    return "P = (I − K H) P⁻"
+    return hint or "P = (I − K H) P⁻"
 
 
 def check_kf_update(candidate: Callable, *, seed: int | None = None, name: str = "kf_update") -> None:
@@ -310,7 +384,7 @@ def check_kf_update(candidate: Callable, *, seed: int | None = None, name: str =
             got, want = (x_new, ref.x) if wrong == "x" else (P_new, ref.P)
             raise CheckFailed(
                 f"{name} on {label}: {wrong} = {_round(got)}, expected {_round(want)} — "
-                f"{_update_hints(x, P, z, H, R, x_new, P_new)}"
+                f"{_update_hint(UpdateCase(x, P, z, H, R), wrong, got, want)}"
             )
         if not _symmetric(P_new):
             raise CheckFailed(

@@ -14,12 +14,14 @@ is the same as stepping right from ``−x0`` (the curve is symmetric), so one si
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import NamedTuple
 
 import numpy as np
 from scipy.optimize import brentq
 
 from .common import VISIBLE_SEED, CheckFailed, as_result, call
 from .common import grading_seed as grading_seed  # hidden cells call _fresh.grading_seed()
+from .mistakes import Mistake, diagnose
 
 LESSON_X0 = 3.0
 LESSON_Y = 3.0
@@ -94,34 +96,73 @@ def _pair(out, name) -> tuple[float, float]:
 # --- the tangent ---------------------------------------------------------------------------------------
 
 
-def _slope_variants(x0, y):
-    r = float(np.hypot(x0, y))
-    return {
+class Anchor(NamedTuple):
+    """Where a tangent is drawn: the anchor x0 on the line at height y, and the range r there."""
+
+    x0: float
+    y: float
+
+    @property
+    def r(self) -> float:
+        return float(np.hypot(self.x0, self.y))
+
+
+#: Wrong slopes of the tangent, each a classic slip of the chain rule or of the question.
+SLOPE_MISTAKES = [
+    Mistake(
         "this is 2·x0, the slope of x² + y² without the square root: the chain rule through √ gives "
-        "2x / (2√(x² + y²)) = x / r": 2 * x0,
-        "this is x0 / (2r): the 2 from the square root cancels the 2 from x², leaving x / r": x0 / (2 * r),
-        "this is 1 / (2r), the square root's derivative without the inner derivative 2x: the slope is "
-        "x / r": 1 / (2 * r),
-        "this is x0 / r²: divide by r, not r²": x0 / r**2,
-        "this is y / r, the slope with respect to y; this tangent runs along x: x / r": y / r,
+        "2x / (2√(x² + y²)) = x / r",
+        lambda a: 2 * a.x0,
+    ),
+    Mistake(
+        "this is x0 / (2r): the 2 from the square root cancels the 2 from x², leaving x / r",
+        lambda a: a.x0 / (2 * a.r),
+    ),
+    Mistake(
+        "this is 1 / (2r), the square root's derivative without the inner derivative 2x: the slope is x / r",
+        lambda a: 1 / (2 * a.r),
+    ),
+    Mistake("this is x0 / r²: divide by r, not r²", lambda a: a.x0 / a.r**2),
+    Mistake(
+        "this is y / r, the slope with respect to y; this tangent runs along x: x / r", lambda a: a.y / a.r
+    ),
+    Mistake(
         "the sign follows y: with the beacon offset y < 0, a form like sin(arctan(x0 / y)) or x0 / (y·√(1 + "
-        "(x0/y)²)) flips it; the slope is x0 / √(x0² + y²), whatever the sign of y": np.sign(y) * x0 / r,
+        "(x0/y)²)) flips it; the slope is x0 / √(x0² + y²), whatever the sign of y",
+        lambda a: np.sign(a.y) * a.x0 / a.r,
+    ),
+    Mistake(
         "the sign is lost for negative x0: moving right from a point left of the beacon brings you closer, "
-        "so the range falls and the slope x / r is negative": abs(x0) / r,
-        "the sign is flipped: the slope is x / r": -x0 / r,
+        "so the range falls and the slope x / r is negative",
+        lambda a: abs(a.x0) / a.r,
+    ),
+    Mistake("the sign is flipped: the slope is x / r", lambda a: -a.x0 / a.r),
+    Mistake(
         "this is r(x0 + 1) − r(x0), the change over a whole metre (chapter 0's table); the tangent needs the "
-        "slope at x0 itself, x / r": float(np.hypot(x0 + 1, y)) - r,
+        "slope at x0 itself, x / r",
+        lambda a: float(np.hypot(a.x0 + 1, a.y)) - a.r,
+    ),
+    Mistake(
         "this is r(x0) − r(x0 − 1), the change over the metre before x0; the tangent needs the slope at x0 "
-        "itself, x / r": r - float(np.hypot(x0 - 1, y)),
-        "this is x0 / r with y = 3 whatever y is: use the y argument": x0 / float(np.hypot(x0, LESSON_Y)),
-    }
+        "itself, x / r",
+        lambda a: a.r - float(np.hypot(a.x0 - 1, a.y)),
+    ),
+    Mistake(
+        "this is x0 / r with y = 3 whatever y is: use the y argument",
+        lambda a: a.x0 / float(np.hypot(a.x0, LESSON_Y)),
+    ),
+]
+#: Wrong values of the tangent at its anchor.
+VALUE_MISTAKES = [
+    Mistake("the value is x0² + y², the squared distance: take the square root", lambda a: a.x0**2 + a.y**2),
+    Mistake(
+        "the value uses y = 3 whatever y is: use the y argument", lambda a: float(np.hypot(a.x0, LESSON_Y))
+    ),
+]
 
 
-def _value_variants(x0, y):
-    return {
-        "the value is x0² + y², the squared distance: take the square root": x0**2 + y**2,
-        "the value uses y = 3 whatever y is: use the y argument": float(np.hypot(x0, LESSON_Y)),
-    }
+def _same(got: float, alt: float) -> bool:
+    return abs(got - alt) < 1e-9
 
 
 def check_tangent(candidate: Callable, *, seed: int | None = None, name: str = "tangent") -> None:
@@ -141,12 +182,10 @@ def check_tangent(candidate: Callable, *, seed: int | None = None, name: str = "
         if abs(value - s0) < 1e-9 and abs(slope - r0) < 1e-9 and abs(r0 - s0) > 1e-6:
             raise CheckFailed(f"{where} returned ({value:.4f}, {slope:.4f}): swapped — return (value, slope)")
         if abs(value - r0) > TANGENT_ATOL * max(1.0, r0):
-            hint = next(
-                (t for t, v in _value_variants(x0, y).items() if abs(value - v) < 1e-9), "r(x0) = √(x0² + y²)"
-            )
+            hint = diagnose(value, r0, Anchor(x0, y), VALUE_MISTAKES, close=_same) or "r(x0) = √(x0² + y²)"
             raise CheckFailed(f"{where}: value {value:.6f}, expected {r0:.6f} — {hint}")
         if abs(slope - s0) > TANGENT_ATOL:
-            hint = next((t for t, v in _slope_variants(x0, y).items() if abs(slope - v) < 1e-9), "")
+            hint = diagnose(slope, s0, Anchor(x0, y), SLOPE_MISTAKES, close=_same) or ""
             if not hint and abs(slope - s0) < 1e-3:
                 hint = (
                     "close but not exact: a finite difference? the chain rule gives the slope exactly, "
@@ -169,36 +208,54 @@ def check_tangent(candidate: Callable, *, seed: int | None = None, name: str = "
 # --- how far the tangent can be trusted --------------------------------------------------------------------
 
 
-def _step_variants(x0, tol, y):
-    """What a reach computed by another rule would be, each with what to say about it."""
-    r0, s0 = reference_tangent(x0, y)
-    right = reference_max_step(x0, tol, y)
-    left = reference_max_step(-x0, tol, y)
-    return {
-        "this is the position x0 + d where the tangent gives out; return the distance d from the anchor": x0
-        + right,
+class Reach(NamedTuple):
+    """How far the tangent at x0 (on the line at height y) stays within tol of the curve."""
+
+    x0: float
+    tol: float
+    y: float
+
+
+#: Reaches computed by another rule than the question's, each with what to say about it.
+STEP_MISTAKES = [
+    Mistake(
+        "this is the position x0 + d where the tangent gives out; return the distance d from the anchor",
+        lambda c: c.x0 + reference_max_step(c.x0, c.tol, c.y),
+    ),
+    Mistake(
         "this is the reach to the left (decreasing x); this function steps right, to x0 + d — the left reach "
-        "from x0 is the right reach from −x0": left,
-        "this is the smaller of the two sides; this function asks only about stepping right, to x0 + d": min(
-            left, right
-        ),
-        "the tol argument is ignored (this is the answer for 5 cm): use tol": reference_max_step(
-            x0, LESSON_TOL, y
-        ),
-        "the y argument is ignored (this is the answer for y = 3): use y": reference_max_step(
-            x0, tol, LESSON_Y
-        ),
+        "from x0 is the right reach from −x0",
+        lambda c: reference_max_step(-c.x0, c.tol, c.y),
+    ),
+    Mistake(
+        "this is the smaller of the two sides; this function asks only about stepping right, to x0 + d",
+        lambda c: min(reference_max_step(-c.x0, c.tol, c.y), reference_max_step(c.x0, c.tol, c.y)),
+    ),
+    Mistake(
+        "the tol argument is ignored (this is the answer for 5 cm): use tol",
+        lambda c: reference_max_step(c.x0, LESSON_TOL, c.y),
+    ),
+    Mistake(
+        "the y argument is ignored (this is the answer for y = 3): use y",
+        lambda c: reference_max_step(c.x0, c.tol, LESSON_Y),
+    ),
+    Mistake(
         "this is the quadratic estimate √(2·tol / r''(x0)) from the second derivative; it is only an "
-        "approximation — the question is about the actual gap between curve and tangent": float(
-            np.sqrt(2 * tol / (y**2 / r0**3))
-        ),
+        "approximation — the question is about the actual gap between curve and tangent",
+        lambda c: float(np.sqrt(2 * c.tol / (c.y**2 / reference_tangent(c.x0, c.y)[0] ** 3))),
+    ),
+    Mistake(
         "this is how far you can go before the range itself changes by tol; the question is how far the "
-        "tangent stays within tol of the curve, |r(x0 + d) − (r(x0) + r'(x0)·d)|": _first_crossing(
-            lambda d: np.abs(np.hypot(x0 + d, y) - r0) - tol
+        "tangent stays within tol of the curve, |r(x0 + d) − (r(x0) + r'(x0)·d)|",
+        lambda c: _first_crossing(
+            lambda d: np.abs(np.hypot(c.x0 + d, c.y) - reference_tangent(c.x0, c.y)[0]) - c.tol
         ),
-        "this measures the gap relative to the range (gap / r ≤ tol); tol is in metres: |gap| ≤ "
-        "tol": _first_crossing(lambda d: gap(x0, d, y) / np.hypot(x0 + d, y) - tol),
-    }
+    ),
+    Mistake(
+        "this measures the gap relative to the range (gap / r ≤ tol); tol is in metres: |gap| ≤ tol",
+        lambda c: _first_crossing(lambda d: gap(c.x0, d, c.y) / np.hypot(c.x0 + d, c.y) - c.tol),
+    ),
+]
 
 
 def _agrees(got: float, alt: float) -> bool:
@@ -265,11 +322,18 @@ def check_max_step_within(
     if got < 0:
         hint = "a distance: d ≥ 0 (this function steps right, to x0 + d)"
     else:
-        for k, text in enumerate(_step_variants(0.0, LESSON_TOL, LESSON_Y)):
-            alts = [list(_step_variants(*args).values())[k] for args, _ in seen]
-            if all(_agrees(g, a) for a, (_, g) in zip(alts, seen, strict=True)):
-                hint = text
-                break
+        hint = (
+            diagnose(
+                [g for _, g in seen],
+                [reference_max_step(*args) for args, _ in seen],
+                [Reach(*args) for args, _ in seen],
+                STEP_MISTAKES,
+                close=_agrees,
+                right=lambda g, w: abs(g - w) <= STEP_ATOL,
+                across=True,
+            )
+            or ""
+        )
         if not hint and abs(got - expected) <= STEP_CLOSE:
             hint = (
                 f"close, but not within a millimetre: the gap at your d is {gap(x0, got, y):.5f} m "

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import itertools
 from collections.abc import Callable
+from typing import NamedTuple
 
 import numpy as np
 
@@ -19,6 +20,7 @@ import ekf_ref
 
 from .common import VISIBLE_SEED, CheckFailed, as_result, call_on_copies, shape_of
 from .common import grading_seed as grading_seed  # hidden cells call _fresh.grading_seed()
+from .mistakes import Mistake, diagnose
 
 #: Positions and ranges must agree to this (metres); angles to ANGLE_TOL (radians) after wrapping
 #: the difference. Right formulas agree to ~1e-15; every diagnosed variant is off by > 1e-3.
@@ -73,14 +75,6 @@ def _result(out, n, name):
     return as_result(out, (n,), name, "vector")
 
 
-def _explain(variants: dict, seen: list, matches: Callable) -> str:
-    """The simplest variant (fewest changes) that reproduces every answer seen, or ''."""
-    for text, fn in variants.items():
-        if all(matches(got, fn(*args)) for args, got in seen):
-            return text
-    return ""
-
-
 # --- the unicycle ------------------------------------------------------------------------------------
 
 
@@ -95,18 +89,34 @@ def _unicycle(x, u, *, turn_first=False, swap=False, degrees=False, add_turn=Tru
     return np.array([x[0] + u[0] * c, x[1] + u[0] * s, _wrap(heading) if wrap else heading])
 
 
-UNICYCLE_VARIANTS = {
-    "you turn first and then drive (cos(θ + ω), sin(θ + ω)); this model drives forward along the current "
-    "heading θ first, then turns by ω": lambda x, u: _unicycle(x, u, turn_first=True),
-    "cos and sin are swapped: x changes by v cos θ, y by v sin θ": lambda x, u: _unicycle(x, u, swap=True),
-    "the angles are treated as degrees (np.deg2rad / np.radians applied): θ and ω are already in radians": (
-        lambda x, u: _unicycle(x, u, degrees=True)
+class Motion(NamedTuple):
+    """One move: the pose x (3,) and the control u = (v, ω)."""
+
+    x: np.ndarray
+    u: np.ndarray
+
+
+#: The usual slips of the unicycle, each as the motion it computes instead.
+UNICYCLE_MISTAKES = [
+    Mistake(
+        "you turn first and then drive (cos(θ + ω), sin(θ + ω)); this model drives forward along the current "
+        "heading θ first, then turns by ω",
+        lambda m: _unicycle(m.x, m.u, turn_first=True),
     ),
-    "the heading does not change: θ' = θ + ω": lambda x, u: _unicycle(x, u, add_turn=False),
-    "you turn first and then drive, and the heading is not wrapped": lambda x, u: _unicycle(
-        x, u, turn_first=True, wrap=False
+    Mistake(
+        "cos and sin are swapped: x changes by v cos θ, y by v sin θ",
+        lambda m: _unicycle(m.x, m.u, swap=True),
     ),
-}
+    Mistake(
+        "the angles are treated as degrees (np.deg2rad / np.radians applied): θ and ω are already in radians",
+        lambda m: _unicycle(m.x, m.u, degrees=True),
+    ),
+    Mistake("the heading does not change: θ' = θ + ω", lambda m: _unicycle(m.x, m.u, add_turn=False)),
+    Mistake(
+        "you turn first and then drive, and the heading is not wrapped",
+        lambda m: _unicycle(m.x, m.u, turn_first=True, wrap=False),
+    ),
+]
 
 
 def random_motion_cases(rng: np.random.Generator, n: int = 12) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -176,7 +186,18 @@ def check_unicycle_f(candidate: Callable, *, seed: int | None = None, name: str 
     def matches(g, alt):
         return bool(np.all(np.abs(g[:2] - alt[:2]) <= 1e-6) and np.abs(g[2] - alt[2]) <= 1e-6)
 
-    hint = _explain(UNICYCLE_VARIANTS, seen, matches)
+    def right(g, want):
+        return bool(np.all(np.abs(g[:2] - want[:2]) <= ATOL)) and _same_angle(g[2], want[2])
+
+    hint = diagnose(
+        [g for _, g in seen],
+        [ekf_ref.unicycle_f(*args) for args, _ in seen],
+        [Motion(*args) for args, _ in seen],
+        UNICYCLE_MISTAKES,
+        close=matches,
+        right=right,
+        across=True,
+    )
     if not hint:
         parts = [("x'", 0), ("y'", 1)]
         bad = [p for p, i in parts if abs(got[i] - expected[i]) > ATOL]
@@ -224,8 +245,24 @@ _RELATIVE_TEXT = {
 }
 
 
-def _bearing_variants() -> dict[str, Callable]:
-    """Every combination of the usual slips, fewest slips first, each with its explanation."""
+class Sighting(NamedTuple):
+    """One sighting: the pose x (3,) and the landmark (2,), and the offsets dx, dy between them."""
+
+    x: np.ndarray
+    landmark: np.ndarray
+
+    @property
+    def dx(self):
+        return self.landmark[0] - self.x[0]
+
+    @property
+    def dy(self):
+        return self.landmark[1] - self.x[1]
+
+
+def _bearing_mistakes() -> list[Mistake]:
+    """Every combination of the usual slips of the bearing, fewest slips first, each with its
+    explanation."""
     options = []
     for angle, offsets, relative, wrap, degrees in itertools.product(
         ("atan2", "arctan", "swapped"),
@@ -250,17 +287,21 @@ def _bearing_variants() -> dict[str, Callable]:
         kw = dict(angle=angle, offsets=offsets, relative=relative, wrap=wrap, degrees=degrees)
         options.append((len(slips), "; ".join(slips), kw))
     options.sort(key=lambda o: o[0])
-    return {text: (lambda x, lm, kw=kw: _bearing(x, lm, **kw)) for _, text, kw in options}
+    return [Mistake(text, lambda s, kw=kw: _bearing(s.x, s.landmark, **kw)) for _, text, kw in options]
 
 
-BEARING_VARIANTS = _bearing_variants()
-
-RANGE_VARIANTS = {
-    "the range is dx² + dy², the squared distance: take the square root": lambda dx, dy: dx**2 + dy**2,
-    "the range is |dx| + |dy|; the straight-line distance is √(dx² + dy²) (np.hypot)": lambda dx, dy: (
-        np.abs(dx) + np.abs(dy)
+#: The bearing's slips, alone and combined (71 of them).
+BEARING_MISTAKES = _bearing_mistakes()
+#: The range's slips.
+RANGE_MISTAKES = [
+    Mistake(
+        "the range is dx² + dy², the squared distance: take the square root", lambda s: s.dx**2 + s.dy**2
     ),
-}
+    Mistake(
+        "the range is |dx| + |dy|; the straight-line distance is √(dx² + dy²) (np.hypot)",
+        lambda s: np.abs(s.dx) + np.abs(s.dy),
+    ),
+]
 
 
 def quadrant_cases(rng: np.random.Generator) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -339,16 +380,27 @@ def check_range_bearing_h(
             f"expected {_pose_text(expected)} — the range and the bearing are swapped: return [r, φ]"
         )
     hints = []
-    if not all(abs(g[0] - ekf_ref.range_bearing_h(*a)[0]) <= ATOL for a, g in seen):
-        for text, fn in RANGE_VARIANTS.items():
-            if all(abs(g[0] - fn(a[1][0] - a[0][0], a[1][1] - a[0][1])) <= 1e-6 for a, g in seen):
-                hints.append(text)
-                break
-        else:
-            hints.append("the range is √(dx² + dy²)")
-    if not all(_same_angle(g[1], ekf_ref.range_bearing_h(*a)[1]) for a, g in seen):
-        hint = _explain(
-            BEARING_VARIANTS, seen, lambda g, alt: bool(np.isfinite(alt) and abs(g[1] - alt) <= 1e-6)
+    sightings = [Sighting(*a) for a, _ in seen]
+    if not all(abs(g[0] - r[0]) <= ATOL for (_, g), r in zip(seen, refs, strict=True)):
+        hint = diagnose(
+            [g[0] for _, g in seen],
+            [r[0] for r in refs],
+            sightings,
+            RANGE_MISTAKES,
+            close=lambda g, alt: abs(g - alt) <= 1e-6,
+            right=lambda g, want: abs(g - want) <= ATOL,
+            across=True,
+        )
+        hints.append(hint or "the range is √(dx² + dy²)")
+    if not all(_same_angle(g[1], r[1]) for (_, g), r in zip(seen, refs, strict=True)):
+        hint = diagnose(
+            [g[1] for _, g in seen],
+            [r[1] for r in refs],
+            sightings,
+            BEARING_MISTAKES,
+            close=lambda g, alt: bool(np.isfinite(alt) and abs(g - alt) <= 1e-6),
+            right=_same_angle,
+            across=True,
         )
         hints.append(hint or "the bearing is wrap(atan2(dy, dx) − θ) with dx = xL − x, dy = yL − y")
     raise CheckFailed(

@@ -34,6 +34,8 @@ from .common import (
     quiet,
     shape_of,
 )
+from .kf import UpdateCase
+from .mistakes import Mistake, diagnose
 
 # --- wrap_angle ------------------------------------------------------------------------------------
 
@@ -267,6 +269,54 @@ def _fd_order_text(candidate, name, case: _TestFunction, x) -> str:
     )
 
 
+class Quotient(NamedTuple):
+    """A difference quotient asked of the learner: ``fun`` at the float ``x`` with step ``eps`` (the
+    default where none was ``given``)."""
+
+    fun: Callable
+    x: np.ndarray
+    eps: float
+    given: bool
+
+
+def _kind(kind: str) -> Callable:
+    return lambda c: _fd(c.fun, c.x, c.eps, kind)
+
+
+FD_FORWARD = "you used a forward difference (f(x + εe_j) − f(x)) / ε, which is only first-order accurate."
+FD_BACKWARD = "you used a backward difference (f(x) − f(x − εe_j)) / ε, which is only first-order accurate."
+#: Other difference quotients than the central one, at the step given.
+FD_KIND_MISTAKES = [
+    Mistake(FD_FORWARD, _kind("forward")),
+    Mistake(FD_BACKWARD, _kind("backward")),
+    Mistake(
+        "you divided the central difference by ε instead of 2ε (the two points are 2ε apart).",
+        _kind("central_over_eps"),
+    ),
+    Mistake(
+        "you divided a one-sided difference by 2ε: the two points are only ε apart.",
+        _kind("forward_over_2eps"),
+    ),
+]
+FD_TRANSPOSED = Mistake(
+    "transposed: column j is the nudge of input j, row i is output i.",
+    lambda c: _fd(c.fun, c.x, c.eps, "central").T,
+    lambda c: np.asarray(c.fun(c.x)).size == c.x.size,
+)
+
+
+def _ignored_eps(scale: float) -> Mistake:
+    """A central difference at the default step where another was given (compared to the rounding of
+    a difference at that default step, for a function of size ``scale``)."""
+    return Mistake(
+        "you ignored the eps argument: your result is a difference with some other step (a hard-coded ε?), "
+        "not with the ε you were given.",
+        lambda c: _fd(c.fun, c.x, FD_DEFAULT_EPS, "central"),
+        lambda c: c.given,
+        close=lambda a, b: _fd_close(a, b, FD_DEFAULT_EPS, scale),
+    )
+
+
 def _fd_case(candidate, name, case: _TestFunction, x, eps, where):
     """Run one case; raise a diagnosed CheckFailed if it is wrong."""
     x = np.asarray(x)
@@ -291,36 +341,14 @@ def _fd_case(candidate, name, case: _TestFunction, x, eps, where):
         f"{got[i, j]:+.8f}, the central difference (f(x + εe_j) − f(x − εe_j)) / 2ε is {ref[i, j]:+.8f} "
         f"(true slope {true[i, j]:+.8f})"
     )
-    alternatives = [
-        (
-            "forward",
-            "you used a forward difference (f(x + εe_j) − f(x)) / ε, which is only first-order accurate",
-        ),
-        (
-            "backward",
-            "you used a backward difference (f(x) − f(x − εe_j)) / ε, which is only first-order accurate",
-        ),
-        (
-            "central_over_eps",
-            "you divided the central difference by ε instead of 2ε (the two points are 2ε apart)",
-        ),
-        ("forward_over_2eps", "you divided a one-sided difference by 2ε: the two points are only ε apart"),
-    ]
-    for kind, text in alternatives:
-        if _fd_close(got, _fd(case.fun, xf, eps_used, kind), eps_used, scale):
-            msg += f" — {text}."
-            if kind in ("forward", "backward"):
-                msg += _fd_order_text(candidate, name, case, xf)
-            raise CheckFailed(msg)
-    if eps is not None and _fd_close(
-        got, _fd(case.fun, xf, FD_DEFAULT_EPS, "central"), FD_DEFAULT_EPS, scale
-    ):
-        raise CheckFailed(
-            msg + " — you ignored the eps argument: your result is a difference with some other step "
-            "(a hard-coded ε?), not with the ε you were given."
-        )
-    if m == n and _fd_close(got, ref.T, eps_used, scale):
-        raise CheckFailed(msg + " — transposed: column j is the nudge of input j, row i is output i.")
+    close = lambda a, b: _fd_close(a, b, eps_used, scale)  # noqa: E731
+    mistakes = [*FD_KIND_MISTAKES, _ignored_eps(scale), FD_TRANSPOSED]
+    hint = diagnose(got, ref, Quotient(case.fun, xf, eps_used, eps is not None), mistakes, close=close)
+    if hint:
+        msg += f" — {hint}"
+        if hint in (FD_FORWARD, FD_BACKWARD):
+            msg += _fd_order_text(candidate, name, case, xf)
+        raise CheckFailed(msg)
     if not np.issubdtype(x.dtype, np.floating):
         raise CheckFailed(
             msg + f" — x was an integer array here ({x.dtype}): a copy of it nudged in place stays an "
@@ -651,25 +679,39 @@ def _random_spd(rng, n, scale=1.0):
     return A @ A.T + 0.1 * scale**2 * np.eye(n)
 
 
+def _same_shape_close(atol: float, rtol: float):
+    return lambda a, b: np.shape(a) == np.shape(b) and bool(np.allclose(a, b, atol=atol, rtol=rtol))
+
+
+#: Ways to get the gain K = P Hᵀ S⁻¹ wrong, over an UpdateCase (P, H, R), as chapter 10 names them.
+GAIN_MISTAKES = [
+    Mistake("R is missing from S = H P Hᵀ + R", lambda c: c.P @ c.H.T @ np.linalg.inv(c.H @ c.P @ c.H.T)),
+    Mistake("S is multiplied, not inverted: K = P Hᵀ S⁻¹", lambda c: c.P @ c.H.T @ c.S),
+    Mistake(
+        "S was inverted entry by entry (1/S) instead of as a matrix", lambda c: c.P @ c.H.T / np.diag(c.S)
+    ),
+    Mistake(
+        "S⁻¹ is on the wrong side: K = P Hᵀ S⁻¹",
+        lambda c: np.linalg.inv(c.S) @ c.H @ c.P,
+        lambda c: c.H.shape[0] == c.H.shape[1],
+    ),
+]
+
+
 def _gain_hints(P, H, R, K, dtype=_FLOAT64) -> str:
     """Name the usual slip if ``K`` matches it (``dtype``: of what the learner returned)."""
-    S = H @ P @ H.T + R
-    alts = [
-        (P @ H.T @ np.linalg.inv(H @ P @ H.T), "R is missing from S = H P Hᵀ + R"),
-        (P @ H.T @ S, "S is multiplied, not inverted: K = P Hᵀ S⁻¹"),
-        (P @ H.T / np.diag(S), "S was inverted entry by entry (1/S) instead of as a matrix"),
-    ]
-    if H.shape[0] == H.shape[1]:
-        alts.append((np.linalg.inv(S) @ H @ P, "S⁻¹ is on the wrong side: K = P Hᵀ S⁻¹"))
-    right = P @ H.T @ np.linalg.inv(S)
-    for alt, text in alts:
-        if alt.shape != K.shape or np.allclose(alt, right, atol=GAIN_ATOL, rtol=GAIN_RTOL):
-            continue  # a slip that gives the right answer on this case cannot be what went wrong
-        if np.allclose(K, alt, atol=1e-8, rtol=1e-6):
-            return f" — {text}"
-    if dtype != np.float64 and np.allclose(K, right, rtol=1e-5, atol=1e-7):
-        return f" — K is right only to single precision (it came back as {dtype}): compute in float64"
-    return ""
+    case = UpdateCase(None, P, None, H, R)
+    hint = diagnose(
+        K,
+        case.K,
+        case,
+        GAIN_MISTAKES,
+        close=_same_shape_close(1e-8, 1e-6),
+        right=_same_shape_close(GAIN_ATOL, GAIN_RTOL),
+        dtype=dtype,
+        precision="K is right only to single precision (it came back as {dtype}): compute in float64",
+    )
+    return f" — {hint}" if hint else ""
 
 
 def check_kalman_gain(candidate: Callable, *, seed: int | None = None, name: str = "kalman_gain") -> None:

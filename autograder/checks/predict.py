@@ -21,6 +21,7 @@ import ekf_ref
 from .common import VISIBLE_SEED, CheckFailed, as_result, call, call_on_copies, poses_close, shape_of
 from .common import grading_seed as grading_seed  # hidden cells call _fresh.grading_seed()
 from .jacobian import random_measurement_points
+from .mistakes import Mistake, diagnose
 
 #: The reference is deterministic and exact up to rounding; a correct answer differs from it by
 #: ~1e-15, any real mistake by 1e-3 or more.
@@ -176,72 +177,67 @@ def _unicycle_by_hand(c: Case, wrap: bool):
     return x
 
 
-#: Ways to get the predicted mean wrong: description -> x⁻ from (case), or None where it does not apply.
-MEAN_MISTAKES: dict[str, Callable[[Case], np.ndarray | None]] = {
-    "the mean is moved by the Jacobian, F @ x, instead of the true model f(x, u)": lambda c: (
-        c.model.F_jac(c.x, c.u) @ c.x
+#: Ways to get the predicted mean wrong: each gives x⁻ from the case (None where it does not apply).
+MEAN_MISTAKES = [
+    Mistake(
+        "the mean is moved by the Jacobian, F @ x, instead of the true model f(x, u)",
+        lambda c: c.model.F_jac(c.x, c.u) @ c.x,
     ),
-    "the mean was not moved at all: x⁻ = f(x, u)": lambda c: c.x,
-    "the heading is not wrapped into (−π, π] (a turn across +180° must come back near −180°), and the motion "
-    "is re-computed by hand instead of calling the f you were given: x⁻ = f(x, u)": lambda c: (
-        _unicycle_by_hand(c, False)
+    Mistake("the mean was not moved at all: x⁻ = f(x, u)", lambda c: c.x),
+    Mistake(
+        "the heading is not wrapped into (−π, π] (a turn across +180° must come back near −180°), and the "
+        "motion is re-computed by hand instead of calling the f you were given: x⁻ = f(x, u)",
+        lambda c: _unicycle_by_hand(c, False),
     ),
-    "the mean ignores the f you were given and re-computes the unicycle: call f(x, u), so that the "
-    "function works for any motion model": lambda c: _unicycle_by_hand(c, True),
-}
+    Mistake(
+        "the mean ignores the f you were given and re-computes the unicycle: call f(x, u), so that the "
+        "function works for any motion model",
+        lambda c: _unicycle_by_hand(c, True),
+    ),
+]
 
 
 def _F(c: Case, at=None):
     return np.asarray(c.model.F_jac(c.x if at is None else at, c.u), dtype=float)
 
 
-#: Ways to get the predicted covariance wrong: description -> P⁻ from (case).
-COV_MISTAKES: dict[str, Callable[[Case], np.ndarray | None]] = {
-    "F is evaluated at the predicted state f(x, u) instead of the current estimate x: "
-    "compute F = F_jac(x, u) before moving the mean": lambda c: (lambda F: F @ c.P @ F.T + c.Q)(
-        _F(c, c.model.f(c.x, c.u))
+def _sandwich(F, c: Case):
+    return F @ c.P @ F.T + c.Q
+
+
+#: Ways to get the predicted covariance wrong: each gives P⁻ from the case.
+COV_MISTAKES = [
+    Mistake(
+        "F is evaluated at the predicted state f(x, u) instead of the current estimate x: "
+        "compute F = F_jac(x, u) before moving the mean",
+        lambda c: _sandwich(_F(c, c.model.f(c.x, c.u)), c),
     ),
-    "Q is missing: P⁻ = F P Fᵀ + Q": lambda c: _F(c) @ c.P @ _F(c).T,
-    "Q is added twice": lambda c: _F(c) @ c.P @ _F(c).T + 2 * c.Q,
-    "Q is inside the sandwich: it is added after F P Fᵀ, not to P before it": lambda c: (
-        _F(c) @ (c.P + c.Q) @ _F(c).T
+    Mistake("Q is missing: P⁻ = F P Fᵀ + Q", lambda c: _F(c) @ c.P @ _F(c).T),
+    Mistake("Q is added twice", lambda c: _F(c) @ c.P @ _F(c).T + 2 * c.Q),
+    Mistake(
+        "Q is inside the sandwich: it is added after F P Fᵀ, not to P before it",
+        lambda c: _F(c) @ (c.P + c.Q) @ _F(c).T,
     ),
-    "the sandwich is the wrong way round: F P Fᵀ, not Fᵀ P F": lambda c: _F(c).T @ c.P @ _F(c) + c.Q,
-    "the product is in the wrong order: F P Fᵀ, not P Fᵀ F": lambda c: c.P @ _F(c).T @ _F(c) + c.Q,
-    "the transpose is missing: F P Fᵀ, not F P F": lambda c: _F(c) @ c.P @ _F(c) + c.Q,
-    "F is missing: the covariance must go through the Jacobian, F P Fᵀ + Q, not P + Q": lambda c: c.P + c.Q,
-    "the covariance ignores the F_jac you were given and uses the unicycle's Jacobian: call F_jac(x, u), "
-    "so that the function works for any motion model": lambda c: (
-        (lambda F: F @ c.P @ F.T + c.Q)(ekf_ref.unicycle_F(c.x, c.u)) if c.x.shape[0] == 3 else None
+    Mistake("the sandwich is the wrong way round: F P Fᵀ, not Fᵀ P F", lambda c: _F(c).T @ c.P @ _F(c) + c.Q),
+    Mistake("the product is in the wrong order: F P Fᵀ, not P Fᵀ F", lambda c: c.P @ _F(c).T @ _F(c) + c.Q),
+    Mistake("the transpose is missing: F P Fᵀ, not F P F", lambda c: _F(c) @ c.P @ _F(c) + c.Q),
+    Mistake(
+        "F is missing: the covariance must go through the Jacobian, F P Fᵀ + Q, not P + Q",
+        lambda c: c.P + c.Q,
     ),
-}
+    Mistake(
+        "the covariance ignores the F_jac you were given and uses the unicycle's Jacobian: call F_jac(x, u), "
+        "so that the function works for any motion model",
+        lambda c: _sandwich(ekf_ref.unicycle_F(c.x, c.u), c),
+        lambda c: c.x.shape[0] == 3,
+    ),
+]
 
 
 def reference_predict(c: Case):
     """The expected (x⁻, P⁻) of a case."""
     pred = ekf_ref.ekf_predict(c.x, c.P, c.u, c.Q, c.model.f, c.model.F_jac)
     return pred.x, pred.P
-
-
-def _diagnose(got, refs, cases, mistakes, which: int) -> str | None:
-    """The first mistake that explains item ``which`` of the learner's results: it matches them
-    wherever it applies, and it applies at every case where the learner is wrong."""
-    for text, wrong in mistakes.items():
-        explained = True
-        for g, r, c in zip(got, refs, cases, strict=True):
-            o = wrong(c)
-            wrong_here = not _close(g[which], r[which])
-            if o is None:
-                if wrong_here:
-                    explained = False
-                    break
-                continue
-            if not _close(g[which], o):
-                explained = False
-                break
-        if explained:
-            return text
-    return None
 
 
 def _unpack_pair(out, name: str, what: str):
@@ -299,7 +295,9 @@ def check_ekf_predict(candidate: Callable, *, seed: int | None = None, name: str
     bad_x = [k for k, ((gx, _), (rx, _)) in enumerate(zip(got, refs, strict=True)) if not _close(gx, rx)]
     if bad_x:
         k = bad_x[0]
-        why = _diagnose(got, refs, cases, MEAN_MISTAKES, 0)
+        why = diagnose(
+            [g[0] for g in got], [r[0] for r in refs], cases, MEAN_MISTAKES, close=_close, across=True
+        )
         problems.append(
             f"x_pred on {cases[k].label}: yours {_vec(got[k][0])}, expected f(x, u) = {_vec(refs[k][0])}"
             + (f" — {why}" if why else "")
@@ -307,7 +305,9 @@ def check_ekf_predict(candidate: Callable, *, seed: int | None = None, name: str
     bad_P = [k for k, ((_, gP), (_, rP)) in enumerate(zip(got, refs, strict=True)) if not _close(gP, rP)]
     if bad_P:
         k = bad_P[0]
-        why = _diagnose(got, refs, cases, COV_MISTAKES, 1)
+        why = diagnose(
+            [g[1] for g in got], [r[1] for r in refs], cases, COV_MISTAKES, close=_close, across=True
+        )
         gP = got[k][1]
         if why is None and np.max(np.abs(gP - gP.T)) > SYMMETRY_TOL * max(1.0, np.max(np.abs(gP))):
             why = "your P_pred is not symmetric: a covariance must equal its transpose (F P Fᵀ + Q is)"
@@ -446,20 +446,33 @@ def _step_variant(
     return base + K @ y, A @ P_pred @ A.T + K @ c.R @ K.T, y, S
 
 
-STEP_MISTAKES: dict[str, dict] = {
-    "the bearing innovation is not wrapped into (−π, π]: y[1] = wrap_angle(y[1])": {"wrap": False},
-    "h and H are evaluated at the state before the move: the update linearizes at the *predicted* state x⁻": {
-        "lin_at_prior": True
-    },
-    "the predict is skipped: update the prediction f(x, u), F P Fᵀ + Q, not x and P": {"predict": False},
-    "F is evaluated at the predicted state: F = F_jac(x, u) at the current estimate": {"F_at_pred": True},
-    "Q is missing from the predict: P⁻ = F P Fᵀ + Q": {"q": 0.0},
-    "Q is added twice": {"q": 2.0},
-    "the innovation has the wrong sign: y = z − h(x⁻), measurement minus prediction": {"flip": -1.0},
-    "the correction is added to the estimate before the move: x_new = x⁻ + K y, with x⁻ = f(x, u)": {
-        "correct_prior": True
-    },
-}
+def _step_mistake(hint: str, **kw) -> Mistake:
+    """A mistake of the step, as the step it computes (see :func:`_step_variant`)."""
+    return Mistake(hint, lambda c: _step_variant(c, **kw))
+
+
+STEP_MISTAKES = [
+    _step_mistake("the bearing innovation is not wrapped into (−π, π]: y[1] = wrap_angle(y[1])", wrap=False),
+    _step_mistake(
+        "h and H are evaluated at the state before the move: the update linearizes at the *predicted* state x⁻",
+        lin_at_prior=True,
+    ),
+    _step_mistake(
+        "the predict is skipped: update the prediction f(x, u), F P Fᵀ + Q, not x and P", predict=False
+    ),
+    _step_mistake(
+        "F is evaluated at the predicted state: F = F_jac(x, u) at the current estimate", F_at_pred=True
+    ),
+    _step_mistake("Q is missing from the predict: P⁻ = F P Fᵀ + Q", q=0.0),
+    _step_mistake("Q is added twice", q=2.0),
+    _step_mistake(
+        "the innovation has the wrong sign: y = z − h(x⁻), measurement minus prediction", flip=-1.0
+    ),
+    _step_mistake(
+        "the correction is added to the estimate before the move: x_new = x⁻ + K y, with x⁻ = f(x, u)",
+        correct_prior=True,
+    ),
+]
 
 
 def _matches(got, want, with_innovation: bool) -> bool:
@@ -518,14 +531,8 @@ def check_ekf_step(
     if bad:
         k = bad[0]
         c, g, r = cases[k], got[k], refs[k]
-        why = None
-        for text, kw in STEP_MISTAKES.items():
-            if all(
-                _matches(gg, _step_variant(cc, **kw), with_innovation)
-                for gg, cc in zip(got, cases, strict=True)
-            ):
-                why = text
-                break
+        matches = lambda g, want: _matches(g, want, with_innovation)  # noqa: E731
+        why = diagnose(got, refs, cases, STEP_MISTAKES, close=matches, across=True)
         if why is None and c.z is None:
             why = "with z = None there is nothing to update: return the prediction f(x, u), F P Fᵀ + Q"
         lines = [f"{name} is wrong on {c.label} (seed {seed}):"]

@@ -13,6 +13,7 @@ from __future__ import annotations
 import hashlib
 import re
 import unicodedata
+from typing import NamedTuple
 
 import numpy as np
 
@@ -20,6 +21,7 @@ from .common import (
     CheckFailed,
     grading_seed,  # noqa: F401 - hidden test cells call _fresh.grading_seed()
 )
+from .mistakes import Mistake, diagnose
 
 _SALT = "ekf-lesson7-use-cases"
 LETTERS = ("a", "b", "c", "d")
@@ -146,25 +148,45 @@ def _grade_letters(given: dict, questions, name: str) -> list[str]:
     return wrong
 
 
+class Slam(NamedTuple):
+    """An EKF-SLAM state: a pose of ``pose`` numbers and ``landmarks`` landmarks of ``per_landmark``."""
+
+    pose: int
+    per_landmark: int
+    landmarks: int
+
+    @property
+    def n(self) -> int:
+        return self.pose + self.per_landmark * self.landmarks
+
+
+Q5 = Slam(POSE_DIM, LANDMARK_DIM, N_LANDMARKS)
+#: What q5 counts instead of the n² entries of the covariance, when it is a recognisable slip.
+Q5_MISTAKES = [
+    Mistake(
+        "that is the length of the state vector; the covariance has a row and a column for every entry of it",
+        lambda c: c.n,
+    ),
+    Mistake("the pose is part of the state too", lambda c: (c.per_landmark * c.landmarks) ** 2),
+    Mistake(
+        "that counts the distinct entries of a symmetric matrix; the question asks for all of them",
+        lambda c: c.n * (c.n + 1) // 2,
+    ),
+    Mistake(
+        "that is a block-diagonal matrix, but every landmark is correlated with the pose and the others",
+        lambda c: c.pose**2 + c.landmarks * c.per_landmark**2,
+    ),
+]
+
+
 def _q5_feedback(value) -> str | None:
     """None if right, else what to reread and, where the slip is recognisable, what it counted."""
     v = _number(value)
     if v is None:
         return f"  q5 = {value!r:.60} is not a number — reread {Q5_SECTION}"
-    n = POSE_DIM + LANDMARK_DIM * N_LANDMARKS
-    if v == n * n:
+    if v == Q5.n * Q5.n:
         return None
-    hints = {
-        n: "that is the length of the state vector; the covariance has a row and a column for every entry of it",
-        (LANDMARK_DIM * N_LANDMARKS) ** 2: "the pose is part of the state too",
-        n
-        * (n + 1)
-        // 2: "that counts the distinct entries of a symmetric matrix; the question asks for all of them",
-        POSE_DIM**2 + N_LANDMARKS * LANDMARK_DIM**2: (
-            "that is a block-diagonal matrix, but every landmark is correlated with the pose and the others"
-        ),
-    }
-    hint = hints.get(v)
+    hint = diagnose(v, Q5.n * Q5.n, Q5, Q5_MISTAKES, close=lambda a, b: a == b)
     return f"  q5 is not right — {hint}" if hint else f"  q5 is not right — reread {Q5_SECTION}"
 
 

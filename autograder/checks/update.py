@@ -4,6 +4,7 @@ update and the full range-bearing update."""
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import NamedTuple
 
 import numpy as np
 
@@ -11,6 +12,7 @@ import ekf_ref
 
 from .common import VISIBLE_SEED, CheckFailed, as_result, call, call_on_copies, fmt, poses_close, shape_of
 from .jacobian import LESSON_LANDMARK, LESSON_POSE, random_measurement_points
+from .mistakes import Mistake, diagnose
 
 #: Forward differences with step ε are off the true slope by about ε·|f''|/2; the test functions
 #: below have |f''| ≤ ~5 on the sampled region, so 5ε bounds a correct answer's error with margin,
@@ -44,20 +46,12 @@ def check_forward_jacobian(
         return ekf_ref.range_bearing_h(x, lm)
 
     J = as_result(call(candidate, rng_h, LESSON_POSE.copy(), 1e-3, name=name), (2, 3), name, "matrix")
-    expected = (np.hypot(5 - 2.001, 4) - 5.0) / 1e-3  # the lesson's hand computation: (4.999400 - 5) / 0.001
+    expected = LESSON_FORWARD_DIFFERENCE
     if abs(J[0, 0] - expected) > 1e-6:
-        central = (np.hypot(5 - 2.001, 4) - np.hypot(5 - 1.999, 4)) / 2e-3
-        hint = ""
-        if abs(J[0, 0] * 2 - expected) < 1e-4:
-            hint = " — did you divide by 2ε?"
-        elif abs(J[0, 0] - central) < 1e-7:
-            hint = (
-                " — that is a central difference (r(x + ε) − r(x − ε)) / 2ε; this exercise asks for the "
-                "forward one, (r(x + ε) − r(x)) / ε, the lesson's hand computation"
-            )
+        hint = diagnose(J[0, 0], expected, None, LESSON_DIFFERENCE_MISTAKES, close=_within(1e-7))
         raise CheckFailed(
             f"{name}: ∂r/∂x at the lesson's pose with ε = 0.001 is {J[0, 0]:.6f}, expected {expected:.6f} "
-            f"= (r(2.001) − r(2)) / 0.001{hint}"
+            f"= (r(2.001) − r(2)) / 0.001{f' — {hint}' if hint else ''}"
         )
     rng = np.random.default_rng(seed)
     for trial in range(8):
@@ -68,14 +62,18 @@ def check_forward_jacobian(
         bad = np.abs(got - jac(x)) > FD_TOL_PER_EPS * eps + 1e-6
         if bad.any():
             i, j = np.argwhere(bad)[0]
-            hint = (
-                " — rows must be outputs and columns inputs"
-                if np.allclose(got, jac(x)[:, ::-1], atol=1e-2)
-                else _nudge_hint(fun, x, eps, got)
+            hint = diagnose(
+                got,
+                jac(x),
+                Difference(fun, x, eps, jac),
+                FORWARD_DIFFERENCE_MISTAKES,
+                close=_forward_close,
+                right=lambda g, w, eps=eps: bool(np.all(np.abs(g - w) <= FD_TOL_PER_EPS * eps + 1e-6)),
             )
             raise CheckFailed(
                 f"{name}: on a test function at x = {np.round(x, 3).tolist()} with ε = {eps:.1e}, entry [{i}, {j}] is "
-                f"{fmt(got[i, j])}, the true slope is {fmt(jac(x)[i, j])}{hint} (seed {seed}, trial {trial})"
+                f"{fmt(got[i, j])}, the true slope is {fmt(jac(x)[i, j])}{f' — {hint}' if hint else ''} "
+                f"(seed {seed}, trial {trial})"
             )
     # Another shape, R² → R³: J is m × n for any fun, not the lesson's 2 × 3.
     x = rng.uniform(-1, 1, 2)
@@ -119,21 +117,67 @@ def check_forward_jacobian(
     )
 
 
-def _covariance_hint(P_new, P, H, R, K) -> str:
-    """x_new was right, so S and K are: name the covariance update's slip, if it is a known one."""
-    eye = np.eye(P.shape[0])
-    A = eye - K @ H
-    for alt, text in (
-        ((eye + K @ H) @ P, "the sign in (I − K H) is flipped: P⁺ = (I − K H) P"),
-        (A @ P @ A.T, "the Joseph form is missing its + K R Kᵀ term"),
-        (P - K @ H, "P⁺ = (I − K H) P multiplies P; P − K H subtracts a gain from a covariance"),
-        (P, "P_new is the prior P: the update must shrink it"),
-    ):
-        if np.allclose(P_new, alt, atol=1e-6):
-            return text
-    return (
-        "x_new is right, so S and K are: check the covariance update, P⁺ = (I − K H) P (or the Joseph form)"
-    )
+class Linearized(NamedTuple):
+    """An EKF update's inputs: x (n,), P (n, n), z (m,), R (m, m), h and H_jac; and what the right
+    update derives from them: H = H_jac(x), the gain K."""
+
+    x: np.ndarray
+    P: np.ndarray
+    z: np.ndarray
+    R: np.ndarray
+    h: Callable
+    H_jac: Callable
+
+    @property
+    def H(self) -> np.ndarray:
+        return self.H_jac(self.x)
+
+    @property
+    def K(self) -> np.ndarray:
+        return ekf_ref.ekf_update(*self).K
+
+    @property
+    def eye(self) -> np.ndarray:
+        return np.eye(self.P.shape[0])
+
+
+def _mod_residual(zz, zp):
+    y = np.subtract(zz, zp)
+    y[1] = np.mod(y[1], 2 * np.pi)
+    return y
+
+
+#: Ways to get the EKF update's mean wrong (compared to 1e-6).
+EKF_UPDATE_MEAN_MISTAKES = [
+    Mistake(
+        "the bearing innovation must be wrapped into (−π, π] (angle-wrap bug)",
+        lambda c: ekf_ref.ekf_update(*c, residual=ekf_ref.subtract_residual).x,
+    ),
+    Mistake(
+        lambda c: (
+            f"the bearing innovation came out as {float(np.mod(c.z[1] - c.h(c.x)[1], 2 * np.pi)):+.3f} rad: "
+            "np.mod wraps into [0, 2π), so a small negative surprise becomes almost 2π; wrap into (−π, π] "
+            "(ekf_ref.wrap_angle)"
+        ),
+        lambda c: ekf_ref.ekf_update(*c, residual=_mod_residual).x,
+    ),
+]
+#: Ways to get the covariance update wrong once the mean (so S and K) is right.
+EKF_UPDATE_COVARIANCE_MISTAKES = [
+    Mistake("the sign in (I − K H) is flipped: P⁺ = (I − K H) P", lambda c: (c.eye + c.K @ c.H) @ c.P),
+    Mistake(
+        "the Joseph form is missing its + K R Kᵀ term",
+        lambda c: (c.eye - c.K @ c.H) @ c.P @ (c.eye - c.K @ c.H).T,
+    ),
+    Mistake(
+        "P⁺ = (I − K H) P multiplies P; P − K H subtracts a gain from a covariance", lambda c: c.P - c.K @ c.H
+    ),
+    Mistake("P_new is the prior P: the update must shrink it", lambda c: c.P),
+]
+
+
+def _allclose_6(a, b) -> bool:
+    return bool(np.allclose(a, b, atol=1e-6))
 
 
 def _wide_fun(x):
@@ -145,24 +189,69 @@ def _wide_jac(x):
     return np.array([[x[1], x[0]], [np.cos(x[0]), 0.0], [0.0, 2.0 * x[1]]])
 
 
-def _nudge_hint(fun, x, eps, got) -> str:
-    """Name a difference loop that never undoes its nudges: column j then differences at
-    x + ε(e₀ + … + e_j), against f(x) or against the previous column's point."""
-    f0 = np.asarray(fun(x))
-    points = [x + eps * np.r_[np.ones(j + 1), np.zeros(x.size - j - 1)] for j in range(x.size)]
-    vs_start = np.column_stack([(np.asarray(fun(p)) - f0) / eps for p in points])
-    steps = [x, *points]
-    vs_previous = np.column_stack(
-        [(np.asarray(fun(b)) - np.asarray(fun(a))) / eps for a, b in zip(steps, steps[1:])]
+class Difference(NamedTuple):
+    """A finite difference asked of the learner: ``fun`` at ``x`` with step ``eps`` (and ``jac``, the
+    exact Jacobian of fun)."""
+
+    fun: Callable
+    x: np.ndarray
+    eps: float
+    jac: Callable
+
+    def nudged(self, j: int) -> np.ndarray:
+        """x + ε(e₀ + … + e_j): where column j lands when earlier nudges are never undone."""
+        x = self.x
+        return x + self.eps * np.r_[np.ones(j + 1), np.zeros(x.size - j - 1)]
+
+
+def _kept_nudges_vs_start(c: Difference) -> np.ndarray:
+    f0 = np.asarray(c.fun(c.x))
+    return np.column_stack([(np.asarray(c.fun(c.nudged(j))) - f0) / c.eps for j in range(c.x.size)])
+
+
+def _kept_nudges_vs_previous(c: Difference) -> np.ndarray:
+    steps = [c.x, *(c.nudged(j) for j in range(c.x.size))]
+    return np.column_stack(
+        [(np.asarray(c.fun(b)) - np.asarray(c.fun(a))) / c.eps for a, b in zip(steps, steps[1:])]
     )
-    if np.allclose(got, vs_start, rtol=1e-6, atol=1e-9) or np.allclose(
-        got, vs_previous, rtol=1e-6, atol=1e-9
-    ):
-        return (
-            " — each column must nudge one coordinate of the original x: yours keeps the earlier nudges "
-            "(undo the nudge, or nudge a fresh copy of x, before the next column)"
-        )
-    return ""
+
+
+_KEPT_NUDGES = (
+    "each column must nudge one coordinate of the original x: yours keeps the earlier nudges "
+    "(undo the nudge, or nudge a fresh copy of x, before the next column)"
+)
+#: A difference loop that never undoes its nudges (column j then differences at x + ε(e₀ + … + e_j),
+#: against f(x) or against the previous column's point), or columns in the wrong order.
+FORWARD_DIFFERENCE_MISTAKES = [
+    Mistake(
+        "rows must be outputs and columns inputs",
+        lambda c: c.jac(c.x)[:, ::-1],
+        close=lambda a, b: bool(np.allclose(a, b, atol=1e-2)),
+    ),
+    Mistake(_KEPT_NUDGES, _kept_nudges_vs_start),
+    Mistake(_KEPT_NUDGES, _kept_nudges_vs_previous),
+]
+
+
+def _forward_close(a, b) -> bool:
+    return bool(np.allclose(a, b, rtol=1e-6, atol=1e-9))
+
+
+def _within(tol: float):
+    return lambda a, b: abs(a - b) < tol
+
+
+#: The lesson's hand computation of ∂r/∂x: (r(2.001) − r(2)) / 0.001 = (4.999400 − 5) / 0.001.
+LESSON_FORWARD_DIFFERENCE = (np.hypot(5 - 2.001, 4) - 5.0) / 1e-3
+#: What the two usual slips give there (compared to 1e-7, the first to 5e-5: 2ε is off by a factor).
+LESSON_DIFFERENCE_MISTAKES = [
+    Mistake("did you divide by 2ε?", lambda _: LESSON_FORWARD_DIFFERENCE / 2, close=_within(0.5e-4)),
+    Mistake(
+        "that is a central difference (r(x + ε) − r(x − ε)) / 2ε; this exercise asks for the forward one, "
+        "(r(x + ε) − r(x)) / ε, the lesson's hand computation",
+        lambda _: (np.hypot(5 - 2.001, 4) - np.hypot(5 - 1.999, 4)) / 2e-3,
+    ),
+]
 
 
 def _scalar_reference(x, P, z, z_pred, H, R):
@@ -186,6 +275,47 @@ def _handles_mirror(candidate, args, name) -> bool:
 
 def _near(got: float, want: float) -> bool:
     return abs(got - want) <= 1e-6 * max(1, abs(want))
+
+
+class ScalarUpdate(NamedTuple):
+    """A scalar update's inputs, and the gain K = P H / S of the right update."""
+
+    x: float
+    P: float
+    z: float
+    z_pred: float
+    H: float
+    R: float
+
+    @property
+    def S(self) -> float:
+        return self.H * self.P * self.H + self.R
+
+    @property
+    def K(self) -> float:
+        return self.P * self.H / self.S
+
+
+#: Ways to get x_new wrong (compared with _near).
+SCALAR_MEAN_MISTAKES = [
+    Mistake(
+        "np.mod wraps the innovation into [0, 2π): a small negative surprise becomes almost 2π; wrap into "
+        "(−π, π] (ekf_ref.wrap_angle)",
+        lambda c: c.x + c.K * np.mod(c.z - c.z_pred, 2 * np.pi),
+        lambda c: not _near(c.x + c.K * np.mod(c.z - c.z_pred, 2 * np.pi), c.x + c.K * (c.z - c.z_pred)),
+    ),
+    Mistake(
+        "the innovation has the wrong sign: y = z − z_pred, measurement minus prediction",
+        lambda c: c.x - c.K * ekf_ref.wrap_angle(c.z - c.z_pred),
+    ),
+]
+#: Ways to get P_new or K wrong (compared to 1e-9).
+SCALAR_COVARIANCE_MISTAKES = [
+    Mistake("P_new = (1 − K·H)·P: check the sign", lambda c: (1 + c.P * c.H / c.S * c.H) * c.P),
+]
+SCALAR_GAIN_MISTAKES = [
+    Mistake("K = P·H / S: the Jacobian entry H belongs in the numerator", lambda c: c.P / c.S),
+]
 
 
 def check_scalar_update(
@@ -237,36 +367,26 @@ def check_scalar_update(
         for i in (2, 0, 1):
             what, g, w = ("x_new", "P_new", "K")[i], got[i], want[i]
             if not _near(g, w):
-                hint = ""
-                x, P, z, zp, H, R = args
-                K = P * H / (H * P * H + R)
-                unwrapped = x + K * (z - zp)
-                modded = x + K * np.mod(z - zp, 2 * np.pi)
-                if what == "x_new" and _near(g, modded) and not _near(modded, unwrapped):
-                    hint = (
-                        " — np.mod wraps the innovation into [0, 2π): a small negative surprise becomes almost "
-                        "2π; wrap into (−π, π] (ekf_ref.wrap_angle)"
-                    )
-                elif what == "x_new" and _near(g, x - K * ekf_ref.wrap_angle(z - zp)):
-                    hint = (
-                        " — the innovation has the wrong sign: y = z − z_pred, measurement minus prediction"
-                    )
-                elif what == "x_new" and abs(z - zp) > np.pi:
-                    one_side = (
-                        wrapped_ok or abs(g - unwrapped) >= 1e-6 or _handles_mirror(candidate, args, name)
-                    )
-                    hint = (
-                        f" — the innovation z − z_pred = {z - zp:+.3f} lies outside (−π, π] and must be "
-                        "wrapped: subtract 2π above π, add 2π below −π (angle-wrap bug"
-                        + ("; yours handles one side only?)" if one_side else ")")
-                    )
-                elif what == "P_new" and abs(g - (1 + P * H / (H * P * H + R) * H) * P) < 1e-9:
-                    hint = " — P_new = (1 − K·H)·P: check the sign"
-                elif what == "K" and abs(g - P / (H * P * H + R)) < 1e-9:
-                    hint = " — K = P·H / S: the Jacobian entry H belongs in the numerator"
+                case = ScalarUpdate(*args)
+                if what == "x_new":
+                    hint = diagnose(g, w, case, SCALAR_MEAN_MISTAKES, close=_near)
+                    if hint is None and abs(case.z - case.z_pred) > np.pi:
+                        x, P, z, zp, H, R = args
+                        unwrapped = x + case.K * (z - zp)
+                        one_side = (
+                            wrapped_ok or abs(g - unwrapped) >= 1e-6 or _handles_mirror(candidate, args, name)
+                        )
+                        hint = (
+                            f"the innovation z − z_pred = {z - zp:+.3f} lies outside (−π, π] and must be "
+                            "wrapped: subtract 2π above π, add 2π below −π (angle-wrap bug"
+                            + ("; yours handles one side only?)" if one_side else ")")
+                        )
+                else:
+                    mistakes = SCALAR_COVARIANCE_MISTAKES if what == "P_new" else SCALAR_GAIN_MISTAKES
+                    hint = diagnose(g, w, case, mistakes, close=_within(1e-9), right=_near)
                 raise CheckFailed(
                     f"{name}{tuple(round(float(a), 4) for a in args)} on {label}: {what} is {fmt(g)}, "
-                    f"expected {fmt(w)}{hint}"
+                    f"expected {fmt(w)}{f' — {hint}' if hint else ''}"
                 )
         wrapped_ok = wrapped_ok or abs(args[2] - args[3]) > np.pi
     print(
@@ -327,26 +447,19 @@ def check_ekf_update(candidate: Callable, *, seed: int | None = None, name: str 
             if k <= len(behind)
             else f"random case {k} (seed {seed})"
         )
+        case = Linearized(x, P, z, R, h, H_jac)
         if not poses_close(x_new, ref.x, atol=1e-6):
-            hint = ""
-            raw = ekf_ref.ekf_update(x, P, z, R, h, H_jac, residual=ekf_ref.subtract_residual)
-
-            def mod_residual(zz, zp):
-                y = np.subtract(zz, zp)
-                y[1] = np.mod(y[1], 2 * np.pi)
-                return y
-
-            mod = ekf_ref.ekf_update(x, P, z, R, h, H_jac, residual=mod_residual)
-            if np.allclose(x_new, raw.x, atol=1e-6):
-                hint = " — the bearing innovation must be wrapped into (−π, π] (angle-wrap bug)"
-            elif np.allclose(x_new, mod.x, atol=1e-6):
-                y1 = float(np.mod(z[1] - h(x)[1], 2 * np.pi))
-                hint = (
-                    f" — the bearing innovation came out as {y1:+.3f} rad: np.mod wraps into [0, 2π), so a "
-                    "small negative surprise becomes almost 2π; wrap into (−π, π] (ekf_ref.wrap_angle)"
-                )
+            hint = diagnose(
+                x_new,
+                ref.x,
+                case,
+                EKF_UPDATE_MEAN_MISTAKES,
+                close=_allclose_6,
+                right=lambda g, w: poses_close(g, w, atol=1e-6),
+            )
             raise CheckFailed(
-                f"{name} at {where}: x_new = {np.round(x_new, 4).tolist()}, expected {np.round(ref.x, 4).tolist()}{hint}"
+                f"{name} at {where}: x_new = {np.round(x_new, 4).tolist()}, expected {np.round(ref.x, 4).tolist()}"
+                f"{f' — {hint}' if hint else ''}"
             )
         if not np.allclose(P_new, P_new.T, atol=1e-9):
             raise CheckFailed(
@@ -355,7 +468,12 @@ def check_ekf_update(candidate: Callable, *, seed: int | None = None, name: str 
         if not np.allclose(P_new, ref.P, atol=1e-6):
             raise CheckFailed(
                 f"{name} at {where}: P_new differs from the expected posterior by up to "
-                f"{np.max(np.abs(P_new - ref.P)):.3g} — " + _covariance_hint(P_new, P, H_jac(x), R, ref.K)
+                f"{np.max(np.abs(P_new - ref.P)):.3g} — "
+                + (
+                    diagnose(P_new, ref.P, case, EKF_UPDATE_COVARIANCE_MISTAKES, close=_allclose_6)
+                    or "x_new is right, so S and K are: check the covariance update, P⁺ = (I − K H) P (or the "
+                    "Joseph form)"
+                )
             )
     print(
         f"✓ {name} matches the reference update at {len(points)} cases, incl. bearings near ±π (seed {seed})"
