@@ -1,19 +1,11 @@
 """Checks called from the notebooks' test cells. Each raises CheckFailed with a learner-facing
-message, or prints one line of what it verified."""
+message, or prints one line of what it verified.
+
+One module per kind of function a learner writes (see CONTRIBUTING.md, "Checks"): a notebook imports
+each check from its module, ``from autograder.checks.update import check_ekf_update``, and its hidden
+cells re-import that module with ``fresh_checks("autograder.checks.update")``.
+"""
 
 from .common import SEED_ENV, VISIBLE_SEED, CheckFailed, grading_seed
-from .jacobian import check_jacobian, check_range_bearing_H, check_unicycle_F
-from .update import check_ekf_update, check_forward_jacobian, check_scalar_update
 
-__all__ = [
-    "SEED_ENV",
-    "VISIBLE_SEED",
-    "CheckFailed",
-    "check_ekf_update",
-    "check_forward_jacobian",
-    "check_jacobian",
-    "check_range_bearing_H",
-    "check_scalar_update",
-    "check_unicycle_F",
-    "grading_seed",
-]
+__all__ = ["SEED_ENV", "VISIBLE_SEED", "CheckFailed", "grading_seed"]

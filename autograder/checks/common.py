@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import re
 import secrets
 import sys
 import warnings
@@ -75,13 +76,19 @@ def call(fn, *args, name: str | None = None):
         raise  # the grader's timeout interrupts with KeyboardInterrupt: never swallow it
     except BaseException as exc:  # noqa: BLE001 - any learner error becomes feedback
         raise CheckFailed(f"{name}{_args_text(args)} raised {type(exc).__name__}: {_text(exc)}") from None
+    refuse_tampering(name)
+    return result
+
+
+def refuse_tampering(name: str) -> None:
+    """Raise if numpy, the builtins or the fresh checker were replaced while ``name`` ran (see
+    :func:`autograder.guard.protected_tampering`)."""
     problems = _guard.protected_tampering()
     if problems:
         raise CheckFailed(
             f"tampering detected while {name} ran: {'; '.join(problems[:3])}. The checks compare your answer "
             "with the original numpy and checker; remove the code that replaces them."
         )
-    return result
 
 
 def call_on_copies(fn, args: dict, *, name: str | None = None) -> tuple[object, list[str]]:
@@ -206,6 +213,104 @@ def fmt(v: float) -> str:
     return f"{v:+.3f}"
 
 
+def fmt_array(a) -> str:
+    """A number or an array with 4 decimals (distances and slopes)."""
+    a = np.asarray(a, dtype=float)
+    if a.ndim == 0:
+        return f"{float(a):.4f}"
+    return np.array2string(a, precision=4, separator=", ", suppress_small=True)
+
+
+def fmt_vector(v) -> str:
+    return np.array2string(np.asarray(v, dtype=float), precision=4, separator=", ", suppress_small=True)
+
+
+def fmt_matrix(M) -> str:
+    rows = np.asarray(M, dtype=float)
+    return "[" + "; ".join(" ".join(f"{v:+.4f}" for v in r) for r in rows) + "]"
+
+
+def rounded(a, digits=4):
+    """An array as a nested list of rounded numbers, for a message."""
+    return np.round(np.asarray(a, dtype=float), digits).tolist()
+
+
+# --- inputs and returned states ----------------------------------------------------------------------
+
+#: Largest |P − Pᵀ| a returned covariance may have, relative to its largest entry (and at least 1).
+SYMMETRY_TOL = 1e-9
+
+
+def is_symmetric(P, tol: float = SYMMETRY_TOL) -> bool:
+    return bool(np.max(np.abs(P - P.T)) <= tol * max(1.0, float(np.max(np.abs(P)))))
+
+
+def random_spd(rng: np.random.Generator, n: int, scale=1.0, ridge: float = 0.1) -> np.ndarray:
+    """A random well-conditioned symmetric positive definite (n, n) matrix ``A Aᵀ + ridge·diag(s²)``,
+    the columns of ``A ~ N(0, 1)`` scaled by ``scale`` (one number, or n of them)."""
+    scales = np.broadcast_to(np.asarray(scale, dtype=float), (n,))
+    A = rng.normal(size=(n, n)) * scales
+    return A @ A.T + np.diag(scales**2) * ridge
+
+
+def unpack_state(out, n: int, name: str):
+    """A returned (x, P) pair as a (n,) vector and a (n, n) matrix, with the usual shape slips named."""
+    if not isinstance(out, (tuple, list)) or len(out) < 2:
+        what = "None: did you forget `return x, P`?" if out is None else f"{type(out).__name__}"
+        raise CheckFailed(f"{name} must return the pair (x, P), got {what}")
+    x_out, P_out = out[0], out[1]
+    shape_x, shape_P = shape_of(x_out), shape_of(P_out)
+    if shape_x == (n, n) and shape_P == (n,):
+        raise CheckFailed(f"{name} returned (P, x): return them in the order (x, P)")
+    if shape_x in ((n, 1), (1, n)):
+        raise CheckFailed(
+            f"{name} returned x with shape {shape_x}, expected ({n},): vectors are 1-D in this course "
+            "(F @ x with x of shape (n,) stays 1-D; a column crept in — use .ravel() or avoid reshape(-1, 1))"
+        )
+    x_arr = as_result(x_out, (n,), f"{name} (x)", "vector")
+    P_arr = as_result(P_out, (n, n), f"{name} (P)", "matrix")
+    return x_arr, P_arr
+
+
+def call_unchanged(candidate, name, args, arg_names):
+    """Call a learner's filter step (kf_predict, kf_update) on copies of ``args`` and complain if it
+    wrote into one of them; a shape error gets what the linear filter's shapes are."""
+    try:  # copies in the caller's dtype: an integer case stays integer
+        out, changed = call_on_copies(
+            candidate, dict(zip(arg_names, map(np.asarray, args), strict=True)), name=name
+        )
+    except CheckFailed as exc:
+        msg = str(exc)
+        shapes = [tuple(map(int, m.split(","))) for m in re.findall(r"\((\d+,\d+)\)", msg.replace(" ", ""))]
+        squares = [sh for sh in shapes if sh[0] == sh[1]]
+        if "broadcast" in msg and len(squares) >= 2 and squares[0] != squares[1]:
+            msg += (
+                f" — a {squares[0][0]} × {squares[0][0]} and a {squares[1][0]} × {squares[1][0]} matrix meet: "
+                "an identity or zeros of a fixed size (np.eye(2))? Size it from the inputs, np.eye(len(x))"
+            )
+        elif "broadcast" in msg:
+            msg += (
+                " — `*` and `/` work entry by entry and need matching shapes: products of matrices are `@`, "
+                "and dividing by a matrix S means multiplying by its inverse (np.linalg.inv or "
+                "np.linalg.solve)"
+            )
+        elif any(s in msg for s in ("matmul", "shapes", "aligned", "dimension")):
+            msg += (
+                " — a product with mismatched shapes: with n states and m measurements, P is n × n, H "
+                "is m × n, "
+                "S = H P Hᵀ + R is m × m and K = P Hᵀ S⁻¹ is n × m (S⁻¹ multiplies from the right; "
+                "np.linalg.solve(S, H @ P) is Kᵀ, so add .T)"
+            )
+        raise CheckFailed(msg) from None
+    if changed:
+        arg_name = changed[0]
+        raise CheckFailed(
+            f"{name} changed its argument {arg_name} in place (e.g. `{arg_name} += ...` or "
+            f"`{arg_name}[...] = ...`): compute new arrays and return them, leave the inputs alone"
+        )
+    return out
+
+
 class NisSummary(NamedTuple):
     """Average NIS over every sighting of every run, how many there were, the band and the verdict."""
 
@@ -214,6 +319,10 @@ class NisSummary(NamedTuple):
     low: float
     high: float
     verdict: str
+
+
+def nis_text(s: NisSummary) -> str:
+    return f"average NIS {s.average:.3g} over {s.count} sightings (95 % band [{s.low:.2f}, {s.high:.2f}])"
 
 
 def nis_summary(nis_values, dof: int = 2) -> NisSummary:

@@ -1,4 +1,10 @@
-"""The "Filter by NIS" check: is a learner's localizer honest about its own uncertainty?
+"""The verdicts on whole filters: is a learner's filter honest about its own uncertainty?
+
+Chapter 1's linear KF is judged by the average NIS of its innovations on simulated targets
+(:func:`check_kf_consistency`); chapter 6's localizer, and its ``ekf_step`` in the loop, by NEES and
+NIS over Monte Carlo runs (:func:`check_localizer_consistency`, :func:`check_ekf_step_consistency`),
+as follows. The loops that produce the estimates are in :mod:`.harness`, the replays that name a
+mistake in :mod:`.probes`.
 
 A filter can run without crashing and still lie: report a small ellipse around a wrong estimate. The
 only way to grade that is statistics over many runs. The check simulates :data:`N_RUNS` loops of the
@@ -35,12 +41,11 @@ solution for 200 seeds.
 The learner's function gets each run with its truth and noise draws hidden (NaN), copied so that
 nothing it writes reaches the check. When the verdict is not ``consistent``, the check looks for the
 likely cause: it replays one tick of the filter from the learner's estimates under each classic
-mistake and names the one that reproduces the learner's next estimate.
+mistake and names the one that reproduces the learner's next estimate (:mod:`.probes`).
 """
 
 from __future__ import annotations
 
-import functools
 from collections.abc import Callable
 from typing import NamedTuple
 
@@ -49,15 +54,23 @@ import numpy as np
 import ekf_ref
 from ekf_ref.consistency import CONSISTENT, OVER_CONFIDENT, UNDER_CONFIDENT
 
-from .common import VISIBLE_SEED, CheckFailed, call, quiet
+from .common import VISIBLE_SEED, CheckFailed, quiet
 from .common import grading_seed as grading_seed  # hidden cells call _fresh.grading_seed()
-from .mistakes import Mistake, diagnose
+from .harness import (
+    N_RUNS,
+    filter_nis,
+    replay,
+    run_learner_localizer,
+    run_learner_step,
+    run_P0,
+    simulate_runs,
+    simulate_tracks,
+    tick_matches,
+)
+from .probes import STORED_PRIOR, discarded_sightings, first_departure, likely_cause, stored_priors
 
 DIVERGED = "diverged"
 
-#: Monte Carlo runs per check: enough for a tight band, few enough for a learner's Python loop to
-#: take about a second.
-N_RUNS = 30
 #: Two-sided confidence of the band that a run-averaged NEES or NIS must stay in.
 CONFIDENCE = 0.999
 #: Largest fraction of the time steps allowed above (or below) the band.
@@ -67,450 +80,12 @@ MAX_OUTSIDE = 0.2
 DIVERGED_M = 1.0
 #: A statistically consistent filter must still be nearly as accurate as the reference EKF.
 ACCURACY_RATIO = 3.0
-#: A learner's estimate "matches" a replayed tick if it agrees to this (relative) tolerance.
-MATCH_RTOL = 1e-6
+
 #: Learner covariances must be symmetric to this, relative to their largest entry.
 SYMMETRY_TOL = 1e-6
 
-#: The exercise-C protocol: the four configurations of the falsify sequence are run with these.
-FALSIFY_SEED = 0
-FALSIFY_RUNS = 200
-#: Steps at the start of a bad-init run over which its verdict is taken.
-FALSIFY_WINDOW = 20
-#: A run has converged once the median position error is below this and stays below it.
-CONVERGED_M = 0.2
-#: The single landmark of the unobservable case: the centre of the loop, always in range.
-SINGLE_LANDMARK = ((0.0, 9.55),)
-SINGLE_LANDMARK_RANGE = 30.0
 
-
-# --- simulated runs --------------------------------------------------------------------------------
-
-
-def simulate_runs(seed: int, n_runs: int = N_RUNS, **scenario_kw) -> ekf_ref.Scenario:
-    """``n_runs`` noise draws of the chapter-6 loop (a batched :class:`ekf_ref.Scenario`)."""
-    return ekf_ref.simulate(runs=n_runs, seed=seed, **scenario_kw)
-
-
-def single_run(batch: ekf_ref.Scenario, i: int, *, hide_truth: bool = False) -> ekf_ref.Scenario:
-    """Run ``i`` of a batched scenario as its own Scenario, in fresh copies (learner code may write
-    to them). With ``hide_truth`` the truth and the noise draws are NaN: a filter must not need them."""
-
-    def c(a):
-        return np.array(a, copy=True)
-
-    def secret(a):
-        return np.full(a.shape, np.nan) if hide_truth else c(a)
-
-    return batch._replace(
-        truth=secret(batch.truth[i]),
-        controls=c(batch.controls),
-        z=c(batch.z[i]),
-        visible=c(batch.visible[i]),
-        landmarks=c(batch.landmarks),
-        x0=c(batch.x0[i]),
-        P0=c(batch.P0),
-        Q=c(batch.Q),
-        R=c(batch.R),
-        process_noise=secret(batch.process_noise[i]),
-        sensor_noise=secret(batch.sensor_noise[i]),
-    )
-
-
-def _gate_path(value, shape, what, name, run):
-    """A learner's (T+1, ...) output: numbers of the right shape. Non-finite values are allowed here
-    (they make the verdict "diverged")."""
-    if value is None:
-        raise CheckFailed(f"{name} returned None for its {what}: did you forget to return it?")
-    try:
-        with quiet():
-            arr = np.asarray(value, dtype=float)
-    except (TypeError, ValueError):
-        raise CheckFailed(
-            f"{name}: its {what} is not an array of numbers of shape {shape} (run {run})"
-        ) from None
-    if arr.shape != shape:
-        hint = ""
-        if arr.shape[:1] == (shape[0] - 1,):
-            hint = " — one row short: include the initial estimate x0 (and P0) as row 0"
-        raise CheckFailed(f"{name}: its {what} has shape {arr.shape}, expected {shape} (run {run}){hint}")
-    return arr
-
-
-def _run_P0(batch: ekf_ref.Scenario, i: int) -> np.ndarray:
-    return batch.P0[i] if np.ndim(batch.P0) == 3 else batch.P0
-
-
-def run_learner_localizer(fn: Callable, batch: ekf_ref.Scenario, name: str = "run_localizer"):
-    """Call ``fn(scenario)`` on every run; returns estimates (N, T+1, 3), covariances (N, T+1, 3, 3)
-    and the reported NIS (N, T, L)."""
-    N, T1 = batch.truth.shape[:2]
-    L = batch.landmarks.shape[0]
-    xs, Ps, nis = [], [], []
-    for i in range(N):
-        out = call(fn, single_run(batch, i, hide_truth=True), name=name)
-        if isinstance(out, np.ndarray) or not isinstance(out, (tuple, list)) or len(out) < 3:
-            raise CheckFailed(
-                f"{name} must return three arrays (estimates, covariances, nis), got {type(out).__name__}"
-            )
-        xs.append(_gate_path(out[0], (T1, 3), "estimates", name, i))
-        Ps.append(_gate_path(out[1], (T1, 3, 3), "covariances", name, i))
-        nis.append(_gate_path(out[2], (T1 - 1, L), "nis", name, i))
-    return np.array(xs), np.array(Ps), np.array(nis)
-
-
-def _check_start(batch: ekf_ref.Scenario, xs, Ps, name: str) -> None:
-    """Row 0 is the start the scenario gives, ``x0`` and ``P0``: a consistent filter can begin
-    elsewhere and still pass the bands, but the exercise says what row 0 holds."""
-    for i in range(xs.shape[0]):
-        for what, row, start in (
-            ("estimates", xs[i, 0], batch.x0[i]),
-            ("covariances", Ps[i, 0], _run_P0(batch, i)),
-        ):
-            if not np.allclose(row, start, rtol=1e-9, atol=1e-12):
-                given = "scenario.x0" if what == "estimates" else "scenario.P0"
-                raise CheckFailed(
-                    f"{name}: row 0 of {what} (run {i}) is {np.round(row, 4).tolist()}, but it must be the "
-                    f"start, {given} = {np.round(start, 4).tolist()}: the estimate before any tick, as given"
-                )
-
-
-def _h(lm):
-    return lambda s: ekf_ref.range_bearing_h(s, lm)
-
-
-def _H(lm):
-    return lambda s: ekf_ref.range_bearing_H(s, lm)
-
-
-def run_learner_step(step: Callable, batch: ekf_ref.Scenario, name: str = "ekf_step"):
-    """Build the localizer loop around a learner's ``ekf_step(x, P, u, z, Q, R, f, h, F_jac, H_jac)``.
-
-    Each tick: one step with the odometry and the first visible landmark (``z=None`` if there is
-    none); every further sighting of the tick is a step that does not move (``u = (0, 0)``,
-    ``Q = 0``: the predict half is then the identity), so the result equals one predict followed by
-    one update per visible landmark, in landmark order. Returns estimates and covariances.
-    """
-    N, T1 = batch.truth.shape[:2]
-    T = T1 - 1
-    f, F_jac = ekf_ref.unicycle_f, ekf_ref.unicycle_F
-    hs = [_h(lm) for lm in batch.landmarks]
-    Hs = [_H(lm) for lm in batch.landmarks]
-    still, no_q = np.zeros(2), np.zeros((3, 3))
-    xs = np.full((N, T1, 3), np.nan)
-    Ps = np.full((N, T1, 3, 3), np.nan)
-
-    def one_step(i, k, u, Q, z, j, x, P):
-        h, H_jac = (hs[j], Hs[j]) if j is not None else (None, None)
-        args = (x.copy(), P.copy(), np.array(u), None if z is None else z.copy(), np.array(Q), batch.R.copy())
-        try:
-            out = step(*args, f, h, F_jac, H_jac)
-        except (NotImplementedError, CheckFailed):
-            raise
-        except Exception as exc:  # noqa: BLE001 - any learner error becomes feedback
-            what = (
-                "no landmark is in view, so it was called with z=None and should return the prediction alone"
-                if z is None
-                else f"with the sighting of landmark {j}"
-            )
-            raise CheckFailed(
-                f"{name} raised {type(exc).__name__}: {exc}\n(at step {k + 1} of run {i}: {what})"
-            ) from None
-        if isinstance(out, np.ndarray) or not isinstance(out, (tuple, list)) or len(out) < 2:
-            raise CheckFailed(f"{name} must return (x_new, P_new, ...), got {type(out).__name__}")
-        return _gate_path(out[0], (3,), "x_new", name, i), _gate_path(out[1], (3, 3), "P_new", name, i)
-
-    def one_run(i):
-        x, P = np.array(batch.x0[i], dtype=float), np.array(batch.P0, dtype=float)
-        xs[i, 0], Ps[i, 0] = x, P
-        for k in range(T):
-            seen = np.flatnonzero(batch.visible[i, k])
-            calls = [(batch.controls[k], batch.Q, None, None)] if seen.size == 0 else []
-            for n, j in enumerate(seen):
-                u, Q = (batch.controls[k], batch.Q) if n == 0 else (still, no_q)
-                calls.append((u, Q, batch.z[i, k, j], j))
-            for u, Q, z, j in calls:
-                x, P = one_step(i, k, u, Q, z, j, x, P)
-                if not (np.all(np.isfinite(x)) and np.all(np.isfinite(P))):
-                    break
-            xs[i, k + 1], Ps[i, k + 1] = x, P
-            if not (np.all(np.isfinite(x)) and np.all(np.isfinite(P))):
-                return  # diverged: the rest of the run stays NaN
-
-    for i in range(N):
-        # One guarded call per run (quiet numpy, readable errors, the tampering check), not per step.
-        call(one_run, i, name=name)
-    return xs, Ps
-
-
-# --- replaying one tick from the learner's estimates -----------------------------------------------
-
-
-class Tick(NamedTuple):
-    """One reference tick from each learner posterior: (N, T, 3), (N, T, 3, 3), NIS (N, T, L)."""
-
-    x: np.ndarray
-    P: np.ndarray
-    nis: np.ndarray
-
-
-def replay(
-    batch: ekf_ref.Scenario,
-    xs: np.ndarray,
-    Ps: np.ndarray,
-    *,
-    q: float = 1.0,
-    r: float = 1.0,
-    residual: Callable = ekf_ref.range_bearing_residual,
-    update: bool = True,
-    H_sign: np.ndarray | None = None,
-    landmark_index: Callable[[int, int], int] | None = None,
-    F_at_pred: bool = False,
-    lin_at_prior: str | None = None,
-    only_sighting: str | None = None,
-) -> Tick:
-    """From every learner posterior ``xs[:, k]``, do one reference tick (predict with ``u[k]``, then
-    one update per visible landmark) under the given variation; all runs and steps at once.
-
-    ``lin_at_prior``: evaluate h and H at the state *before the move* for the first update of each
-    tick (``"first"``) or for all of them (``"all"``). ``only_sighting``: apply only the ``"first"``
-    or the ``"last"`` sighting of each tick (the others still get their NIS computed).
-    """
-    N, T1 = xs.shape[:2]
-    T, L = T1 - 1, batch.landmarks.shape[0]
-    x = xs[:, :T].reshape(N * T, 3)
-    P = Ps[:, :T].reshape(N * T, 3, 3)
-    u = np.broadcast_to(batch.controls, (N, T, 2)).reshape(N * T, 2)
-    z = batch.z.reshape(N * T, L, 2)
-    visible = batch.visible.reshape(N * T, L)
-    x_before = x
-    first = np.ones(N * T, dtype=bool)
-    F = ekf_ref.unicycle_F(ekf_ref.unicycle_f(x, u) if F_at_pred else x, u)
-    x = ekf_ref.unicycle_f(x, u)
-    P = F @ P @ np.swapaxes(F, -1, -2) + q * batch.Q
-    P = 0.5 * (P + np.swapaxes(P, -1, -2))
-    nis = np.full((N * T, L), np.nan)
-    applied = visible
-    if only_sighting is not None:  # the one landmark per row whose update is kept
-        order = np.arange(L) if only_sighting == "first" else np.arange(L)[::-1]
-        pick = order[np.argmax(visible[:, order], axis=1)]
-        applied = visible & (np.arange(L)[None, :] == pick[:, None])
-    if update:
-        R = r * batch.R
-        for j in range(L):
-            seen = visible[:, j]
-            if not seen.any():
-                continue
-            lm = batch.landmarks[j if landmark_index is None else landmark_index(j, L)]
-
-            at_prior = first if lin_at_prior == "first" else np.full(N * T, lin_at_prior == "all")
-
-            def lin_point(s, at_prior=at_prior):
-                return np.where(at_prior[:, None], x_before, s)
-
-            def h(s, lm=lm):
-                return ekf_ref.range_bearing_h(lin_point(s), lm)
-
-            def H_jac(s, lm=lm):
-                H = ekf_ref.range_bearing_H(lin_point(s), lm)
-                return H if H_sign is None else H * H_sign
-
-            up = ekf_ref.ekf_update_batch(
-                x, P, z[:, j], R, h, H_jac, residual=residual, mask=seen, validate=False
-            )
-            nis[seen, j] = ekf_ref.nis(up.y[seen], up.S[seen])
-            keep = applied[:, j]
-            x = np.where(keep[:, None], up.x, x)
-            P = np.where(keep[:, None, None], up.P, P)
-            first = first & ~keep
-    return Tick(x.reshape(N, T, 3), P.reshape(N, T, 3, 3), nis.reshape(N, T, L))
-
-
-def _matches_next(x_next, P_next, tick: Tick) -> np.ndarray:
-    """(N, T) bool: estimates x_next (N, T, 3), P_next (N, T, 3, 3) equal ``tick``'s."""
-    diff = x_next - tick.x
-    diff[..., 2] = ekf_ref.wrap_angle(diff[..., 2])  # a heading may or may not have been wrapped yet
-    ok_x = np.all(np.abs(diff) <= MATCH_RTOL * (1 + np.abs(tick.x)), axis=-1)
-    scale = 1e-9 + np.max(np.abs(tick.P), axis=(-1, -2))
-    ok_P = np.max(np.abs(P_next - tick.P), axis=(-1, -2)) <= MATCH_RTOL * scale
-    return ok_x & ok_P
-
-
-def _tick_matches(tick: Tick, xs, Ps) -> np.ndarray:
-    """(N, T) bool: the learner's estimate at k+1 equals the replayed tick from its estimate at k."""
-    return _matches_next(xs[:, 1:], Ps[:, 1:], tick)
-
-
-def _next(xs, Ps) -> Tick:
-    """The learner's estimates at steps 1..T, as a Tick to compare replays with."""
-    return Tick(xs[:, 1:], Ps[:, 1:], None)
-
-
-_FLIP_BEARING = np.array([[1.0, 1.0, 1.0], [-1.0, -1.0, 1.0]])
-_FLIP_RANGE = np.array([[-1.0, -1.0, 1.0], [1.0, 1.0, 1.0]])
-_FLIP_OFFSETS = np.array([[-1.0, -1.0, 1.0], [-1.0, -1.0, 1.0]])
-
-DISCARD_LAST = (
-    "only the last sighting of each tick updates the estimate: is `x, P = ...` after the loop over the "
-    "landmarks instead of inside it? Every sighting must update x and P in turn"
-)
-DISCARD_FIRST = (
-    "only the first sighting of each tick updates the estimate (a `break` in the loop over the "
-    "landmarks?): every sighting must update x and P in turn"
-)
-#: Of the ticks with two or more sightings, the share on which the estimates must equal a filter that
-#: drops sightings (and not the reference) for :func:`discarded_sightings` to say so.
-DISCARD_SHARE = 0.9
-
-
-class Estimates(NamedTuple):
-    """A learner's estimates (N, T+1, 3) and covariances (N, T+1, 3, 3) on a batched scenario."""
-
-    batch: ekf_ref.Scenario
-    xs: np.ndarray
-    Ps: np.ndarray
-
-
-def _replayed(hint: str, **kw) -> Mistake:
-    """A classic mistake of the localizer, as the tick it replays from the learner's estimates."""
-    return Mistake(hint, lambda e: replay(e.batch, e.xs, e.Ps, **kw))
-
-
-#: Filters that apply one sighting per tick and drop the others (consistent, so only a replay sees them).
-DISCARDS = [_replayed(DISCARD_LAST, only_sighting="last"), _replayed(DISCARD_FIRST, only_sighting="first")]
-#: Classic mistakes, as variations of the replayed tick, with what to tell the learner.
-MISTAKES = [
-    _replayed("the update was skipped: the estimate only dead-reckons (no sighting is used)", update=False),
-    _replayed(
-        "Q is left out of the predict (P⁻ = F P Fᵀ + Q): the filter thinks its odometry is perfect", q=0.0
-    ),
-    _replayed("R is 10 times too large: the filter distrusts a good sensor", r=10.0),
-    _replayed("R is 10 times too small: the filter over-trusts the sensor", r=0.1),
-    _replayed(
-        "the bearing innovation is not wrapped: near ±180° a tiny surprise becomes a jump of 2π",
-        residual=ekf_ref.subtract_residual,
-    ),
-    _replayed("the bearing row of H has the wrong sign in its x and y entries", H_sign=_FLIP_BEARING),
-    _replayed("the range row of H has the wrong sign", H_sign=_FLIP_RANGE),
-    _replayed("dx, dy in H have the wrong sign (they are landmark minus robot)", H_sign=_FLIP_OFFSETS),
-    _replayed(
-        "each sighting is matched with the next landmark (index off by one)",
-        landmark_index=lambda j, L: (j + 1) % L,
-    ),
-    _replayed(
-        "each sighting is matched with the previous landmark (index off by one)",
-        landmark_index=lambda j, L: (j - 1) % L,
-    ),
-    _replayed("every sighting is matched with the first landmark", landmark_index=lambda j, L: 0),
-    _replayed(
-        "every sighting is matched with the last landmark (a late-binding lambda?)",
-        landmark_index=lambda j, L: L - 1,
-    ),
-    *DISCARDS,
-    _replayed("F is evaluated at the predicted state instead of the current estimate", F_at_pred=True),
-    _replayed(
-        "h and H are evaluated at the state before the move: the update linearizes at the predicted state",
-        lin_at_prior="first",
-    ),
-    _replayed(
-        "h and H are evaluated at the state before the move for every sighting: each update linearizes "
-        "at the current (predicted, then updated) state",
-        lin_at_prior="all",
-    ),
-]
-
-
-def likely_cause(batch, xs, Ps) -> str | None:
-    """Name the classic mistake whose replayed tick reproduces the learner's estimates, if any: at
-    95 % of the ticks where they differ from the reference tick, and at 90 % of all ticks."""
-    learner = _next(xs, Ps)
-    with quiet():
-        reference = replay(batch, xs, Ps)
-    off = ~_matches_next(learner.x, learner.P, reference)
-    if not off.any():
-        return None
-
-    def reproduces(a: Tick, b: Tick) -> bool:
-        m = _matches_next(a.x, a.P, b)
-        return m[off].mean() >= 0.95 and m.mean() >= 0.9
-
-    return diagnose(learner, reference, Estimates(batch, xs, Ps), MISTAKES, close=reproduces)
-
-
-def discarded_sightings(batch, xs, Ps, reference: Tick) -> str | None:
-    """Whether the estimates are those of a filter that applies one sighting per tick and drops
-    the others. Such a filter can still be consistent (it only knows less), so the verdict alone
-    does not catch it; one replayed tick from the learner's own estimates does. ``reference``: the
-    reference tick from the learner's estimates, ``replay(batch, xs, Ps)``."""
-    several = batch.visible.sum(-1) >= 2  # (N, T): the ticks where dropping sightings shows
-    if not several.any():
-        return None
-    learner = _next(xs, Ps)
-    off = ~_matches_next(learner.x, learner.P, reference)
-
-    def reproduces(a: Tick, b: Tick) -> bool:
-        return np.mean((_matches_next(a.x, a.P, b) & off)[several]) >= DISCARD_SHARE
-
-    return diagnose(learner, reference, Estimates(batch, xs, Ps), DISCARDS, close=reproduces)
-
-
-STORED_PRIOR = (
-    "the estimate stored for each tick is its prediction, not its posterior: `estimates.append(x)` (and "
-    "P) sits between the predict and the updates; append them after the loop over the landmarks"
-)
-
-
-def stored_priors(batch, xs, Ps, ref) -> bool:
-    """Whether ``xs[k + 1]`` is the prediction (with ``u[k]``) from ``xs[k]`` updated with the
-    sightings of tick k − 1: a loop that stores its estimate between the predict and the updates.
-    Those priors are consistent with the covariances stored beside them, so the verdict passes them.
-    ``ref``: where the estimates match the reference tick, ``_tick_matches(replay(batch, xs, Ps), xs, Ps)``."""
-    N, T1 = xs.shape[:2]
-    T, L = T1 - 1, batch.landmarks.shape[0]
-    shifted = np.zeros_like(batch.visible[:, :1])
-    vis_prev = np.concatenate([shifted, batch.visible[:, : T - 1]], axis=1)  # (N, T, L)
-    if not vis_prev.any():
-        return False
-    z_prev = np.concatenate([np.zeros_like(batch.z[:, :1]), batch.z[:, : T - 1]], axis=1)
-    with quiet():
-        x = xs[:, :T].reshape(N * T, 3)
-        P = Ps[:, :T].reshape(N * T, 3, 3)
-        z, vis = z_prev.reshape(N * T, L, 2), vis_prev.reshape(N * T, L)
-        for j in range(L):
-            if vis[:, j].any():
-                up = ekf_ref.ekf_update_batch(
-                    x, P, z[:, j], batch.R, _h(batch.landmarks[j]), _H(batch.landmarks[j]),
-                    mask=vis[:, j], validate=False,
-                )  # fmt: skip
-                x, P = up.x, up.P
-        u = np.broadcast_to(batch.controls, (N, T, 2)).reshape(N * T, 2)
-        pred = ekf_ref.ekf_predict_batch(
-            x, P, u, batch.Q, ekf_ref.unicycle_f, ekf_ref.unicycle_F, validate=False
-        )
-        m = _tick_matches(Tick(pred.x.reshape(N, T, 3), pred.P.reshape(N, T, 3, 3), None), xs, Ps)
-    telling = vis_prev.any(-1)  # ticks after a tick with a sighting: there the two orders differ
-    return bool(np.mean((m & ~ref)[telling]) >= DISCARD_SHARE)
-
-
-def first_departure(batch, xs, Ps) -> str | None:
-    """Where the learner's estimate first differs from one reference tick from its own previous one."""
-    with quiet():
-        tick = replay(batch, xs, Ps)
-        ok = _tick_matches(tick, xs, Ps)
-    if ok.all():
-        return None
-    i, k = np.argwhere(~ok)[0]
-    seen = np.flatnonzero(batch.visible[i, k])
-    fmt = np.array2string
-    return (
-        f"run {i}, step {k + 1} ({len(seen)} sighting{'s' if len(seen) != 1 else ''}, landmarks "
-        f"{seen.tolist()}): from your estimate at step {k}, one predict and update give "
-        f"x = {fmt(tick.x[i, k], precision=4, separator=', ')}, yours is "
-        f"{fmt(xs[i, k + 1], precision=4, separator=', ')}"
-    )
-
-
-# --- the assessment ---------------------------------------------------------------------------------
+# --- the assessment -----------------------------------------------------------------------------------
 
 
 class Assessment(NamedTuple):
@@ -610,6 +185,18 @@ def assess(batch, xs, Ps, *, confidence: float = CONFIDENCE) -> Assessment:
     )  # fmt: skip
 
 
+def nees_verdict(nees: np.ndarray, confidence: float = CONFIDENCE) -> str:
+    """The chapter's verdict on NEES values (N, K) at K steps: ``over-confident`` if more than
+    :data:`MAX_OUTSIDE` of the run-averaged values are above the band, ``under-confident`` if more
+    are below, otherwise ``consistent``."""
+    _, _, above, below = nees_fractions(nees, confidence)
+    if above > MAX_OUTSIDE:
+        return OVER_CONFIDENT
+    if below > MAX_OUTSIDE:
+        return UNDER_CONFIDENT
+    return CONSISTENT
+
+
 def _gate_covariances(Ps, name):
     """Every learner covariance must be symmetric and positive definite, or NEES means nothing."""
     N, T1 = Ps.shape[:2]
@@ -633,7 +220,7 @@ def _gate_covariances(Ps, name):
         )
 
 
-# --- figure and message -----------------------------------------------------------------------------
+# --- figure and message -------------------------------------------------------------------------------
 
 
 def show_figure(a: Assessment, title: str) -> None:
@@ -728,6 +315,25 @@ def _message(
     return "\n".join(lines)
 
 
+# --- the localizer and its ekf_step in the loop (chapter 6) -------------------------------------------
+
+
+def _check_start(batch: ekf_ref.Scenario, xs, Ps, name: str) -> None:
+    """Row 0 is the start the scenario gives, ``x0`` and ``P0``: a consistent filter can begin
+    elsewhere and still pass the bands, but the exercise says what row 0 holds."""
+    for i in range(xs.shape[0]):
+        for what, row, start in (
+            ("estimates", xs[i, 0], batch.x0[i]),
+            ("covariances", Ps[i, 0], run_P0(batch, i)),
+        ):
+            if not np.allclose(row, start, rtol=1e-9, atol=1e-12):
+                given = "scenario.x0" if what == "estimates" else "scenario.P0"
+                raise CheckFailed(
+                    f"{name}: row 0 of {what} (run {i}) is {np.round(row, 4).tolist()}, but it must be the "
+                    f"start, {given} = {np.round(start, 4).tolist()}: the estimate before any tick, as given"
+                )
+
+
 def _judge(batch, xs, Ps, name, seed, show, title):
     finite = np.all(np.isfinite(xs)) and np.all(np.isfinite(Ps))
     if finite:
@@ -743,7 +349,7 @@ def _judge(batch, xs, Ps, name, seed, show, title):
         raise CheckFailed(_message(a, name, seed, cause, where, None if finite else _first_nonfinite(xs, Ps)))
     with quiet():  # one reference replay for both tests below
         reference = replay(batch, xs, Ps)
-    if stored_priors(batch, xs, Ps, _tick_matches(reference, xs, Ps)):
+    if stored_priors(batch, xs, Ps, tick_matches(reference, xs, Ps)):
         raise CheckFailed(
             f"{name} is consistent but returns the wrong estimates over {a.n_runs} simulated loops (seed "
             f"{seed}): {STORED_PRIOR}.\n  position error: RMS {a.rms:.3g} m; the reference EKF's "
@@ -781,7 +387,7 @@ def _check_reported_nis(batch, xs, Ps, nis, name):
         raise CheckFailed(f"{name}: a NIS is negative; NIS = yᵀ S⁻¹ y is a squared length")
     with quiet():
         tick = replay(batch, xs, Ps)
-        exact = _tick_matches(tick, xs, Ps)
+        exact = tick_matches(tick, xs, Ps)
     if exact.all():
         # Your filter is the reference one step for step, so each NIS can be compared one to one.
         good = np.abs(nis - tick.nis) <= 1e-5 * (1 + np.abs(tick.nis))
@@ -868,124 +474,63 @@ def check_ekf_step_consistency(
     )
 
 
-# --- exercise C: the falsify sequence -----------------------------------------------------------------
+# --- the linear KF on simulated targets (chapter 1) ---------------------------------------------------
+
+#: Two-sided confidence of the NIS acceptance band used for grading. The band of
+#: ekf_ref.CONFIDENCE (95 %) would fail one correct filter in twenty; at 1 - 1e-6 a correct filter
+#: fails once in a million gradings, while the band, [1.79, 2.23] around the expected 2 for
+#: 40 × 50 innovations, stays far narrower than the slips it must catch: a forgotten Q averages ~65,
+#: R/10 in the update ~4.2, 10 R ~0.95, an update that does not shrink P ~0.07 (see the tests,
+#: which also run the reference filter at 200 seeds).
+GRADING_CONFIDENCE = 1.0 - 1e-6
+#: Steps at the start and end whose averages the feedback quotes, to show a trend.
+TREND_STEPS = 10
 
 
-def nees_verdict(nees: np.ndarray, confidence: float = CONFIDENCE) -> str:
-    """The chapter's verdict on NEES values (N, K) at K steps: ``over-confident`` if more than
-    :data:`MAX_OUTSIDE` of the run-averaged values are above the band, ``under-confident`` if more
-    are below, otherwise ``consistent``."""
-    _, _, above, below = nees_fractions(nees, confidence)
-    if above > MAX_OUTSIDE:
-        return OVER_CONFIDENT
-    if below > MAX_OUTSIDE:
-        return UNDER_CONFIDENT
-    return CONSISTENT
+def nis_verdict(values, m: int):
+    """``(average, low, high, verdict)`` of NIS values (runs, T) of m-dimensional innovations, with
+    the band of all ``runs × T`` values at :data:`GRADING_CONFIDENCE`."""
+    values = np.asarray(values, dtype=float)
+    avg = float(values.mean())
+    low, high = ekf_ref.chi2_bounds(m, values.size, GRADING_CONFIDENCE)
+    return avg, low, high, ekf_ref.verdict(avg, m, values.size, GRADING_CONFIDENCE)
 
 
-def steps_to_converge(run: ekf_ref.Run, tol: float = CONVERGED_M) -> int | None:
-    """First step from which the median (over runs) position error stays below ``tol``; None if never."""
-    med = np.median(np.linalg.norm(run.error[..., :2], axis=-1), axis=0)
-    below = med < tol
-    for k in range(below.shape[0]):
-        if below[k:].all():
-            return int(k)
-    return None
-
-
-def falsify_facts(seed: int = FALSIFY_SEED, runs: int = FALSIFY_RUNS) -> dict:
-    """What the four configurations of the falsify sequence (and the single-landmark case) show."""
-    return dict(_falsify_facts(int(seed), int(runs)))
-
-
-@functools.lru_cache(maxsize=4)
-def _falsify_facts(seed: int, runs: int) -> dict:
-    q3 = np.asarray(ekf_ref.scenario.DEFAULT_Q_STD) * 3
-    r3 = np.asarray(ekf_ref.scenario.DEFAULT_R_STD) * 3
-    honest = ekf_ref.simulate(runs=runs, seed=seed, q_std=q3, r_std=r3)
-    bad = ekf_ref.simulate(runs=runs, seed=seed, bad_init=True)
-    run_honest = ekf_ref.run_localizer(honest)
-    run_bad = ekf_ref.run_localizer(bad)
-    run_q10 = ekf_ref.run_localizer(bad, Q=10 * bad.Q)
-    single = ekf_ref.simulate(
-        runs=runs, seed=seed, bad_init=True, landmarks=SINGLE_LANDMARK, sensor_range=SINGLE_LANDMARK_RANGE
+def check_kf_consistency(
+    predict: Callable, update: Callable, *, seed: int | None = None, name: str = "your filter"
+) -> None:
+    """Track simulated targets with the learner's ``kf_predict`` and ``kf_update`` and test the
+    average NIS against its chi² band at :data:`GRADING_CONFIDENCE`."""
+    seed = VISIBLE_SEED if seed is None else seed
+    tracks = simulate_tracks(seed)
+    values = filter_nis(predict, update, tracks)
+    runs, steps = values.shape
+    m = tracks.H.shape[0]
+    avg, low, high, verdict = nis_verdict(values, m)
+    summary = (
+        f"averaged over {runs} runs × {steps} steps, the NIS of {name} is {avg:.2f}; an honest filter "
+        f"averages {m} (it lands between {low:.2f} and {high:.2f} in {GRADING_CONFIDENCE:.4%} of gradings)"
     )
-    single_recovers = any(
-        steps_to_converge(ekf_ref.run_localizer(single, Q=qf * single.Q)) is not None for qf in (1, 10)
+    if verdict == "consistent":
+        print(f"✓ {name} is consistent: {summary} (seed {seed})")
+        return
+    trend = (
+        f" The average over the first {TREND_STEPS} steps is {values[:, :TREND_STEPS].mean():.2f}, "
+        f"over the last {TREND_STEPS} {values[:, -TREND_STEPS:].mean():.2f}."
     )
-    conv_bad, conv_q10 = steps_to_converge(run_bad), steps_to_converge(run_q10)
-    return {
-        "honest_noise_consistent": nees_verdict(run_honest.nees[:, 1:]) == CONSISTENT,
-        "bad_init_verdict": nees_verdict(run_bad.nees[:, 1 : FALSIFY_WINDOW + 1]),
-        "q10_rescues": conv_q10 is not None and (conv_bad is None or conv_q10 < conv_bad),
-        "steps_to_converge_bad_init": conv_bad,
-        "steps_to_converge_q10": conv_q10,
-        "single_landmark_recovers": single_recovers,
-    }
-
-
-#: Allowed disagreement, in steps, on when a run has converged (a < vs ≤, or a first crossing).
-STEPS_TOL = 2
-
-_EXPLAIN = {
-    "honest_noise_consistent": "config (2): is the verdict on the NEES of every step 'consistent'?",
-    "bad_init_verdict": f"config (3): the verdict on the NEES of steps 1–{FALSIFY_WINDOW}",
-    "q10_rescues": "config (4) converges in fewer steps than config (3)?",
-    "steps_to_converge_bad_init": f"config (3): first step from which the median position error stays below "
-    f"{CONVERGED_M} m",
-    "steps_to_converge_q10": f"config (4): first step from which the median position error stays below "
-    f"{CONVERGED_M} m",
-    "single_landmark_recovers": "one landmark at the centre, bad init: does it converge, with Q or 10 Q?",
-}
-
-
-def _verdict_key(text: str) -> str:
-    """A verdict word without case, spaces, hyphens or underscores: "Over confident" is "over-confident"."""
-    return "".join(ch for ch in text.lower() if ch.isalnum())
-
-
-def check_falsify_observations(observations, *, name: str = "observations") -> None:
-    """The learner's dict of what the falsify sequence showed, against :func:`falsify_facts`."""
-    if not isinstance(observations, dict):
-        raise CheckFailed(
-            f"{name} must be a dict with the keys {sorted(_EXPLAIN)}, got {type(observations).__name__}"
+    if verdict == "over-confident":
+        why = (
+            "The innovations are larger than the filter's S says: its covariance is too small "
+            "(over-confident). "
+            "Usual causes: Q left out of the predict (the NIS then grows step after step), R shrunk, P "
+            "reduced too "
+            "much in the update, or a mean that moves the wrong way."
         )
-    missing = [k for k in _EXPLAIN if k not in observations]
-    if missing:
-        raise CheckFailed(f"{name} is missing {missing}")
-    empty = [k for k in _EXPLAIN if observations[k] is None]
-    if len(empty) == len(_EXPLAIN):
-        raise CheckFailed(
-            f"{name} is not implemented yet: fill in the values of the dict (they are all None)"
+    else:
+        why = (
+            "The innovations are smaller than the filter's S says: its covariance is too large "
+            "(under-confident). "
+            "Usual causes: an update that does not shrink P (or grows it, as (I + K H) P does), or Q or R "
+            "counted twice."
         )
-    facts = falsify_facts()
-    wrong = []
-    for key, want in facts.items():
-        got = observations[key]
-        if isinstance(want, bool):
-            ok = isinstance(got, (bool, np.bool_)) and bool(got) == want
-        elif isinstance(want, str):
-            ok = isinstance(got, str) and _verdict_key(got) == _verdict_key(want)
-        elif want is None:
-            ok = got is None
-        else:
-            try:
-                ok = abs(float(got) - want) <= STEPS_TOL
-            except (TypeError, ValueError):
-                ok = False
-        if not ok:
-            wrong.append(f"  {key} = {got!r} does not match what the runs show ({_EXPLAIN[key]})")
-    if observations.get("single_landmark_recovers") is True and not facts["single_landmark_recovers"]:
-        wrong[-1] += (
-            "\n    hint: with one landmark, turning the whole picture about it changes no measurement"
-        )
-    if wrong:
-        raise CheckFailed(
-            f"{name}: {len(wrong)} of {len(facts)} observations disagree with the runs "
-            f"(seed {FALSIFY_SEED}, {FALSIFY_RUNS} runs):\n" + "\n".join(wrong)
-        )
-    print(
-        f"✓ all {len(facts)} observations match the runs: the bad init takes "
-        f"{facts['steps_to_converge_bad_init']} steps to settle with the true Q and "
-        f"{facts['steps_to_converge_q10']} with 10 Q; one landmark never recovers"
-    )
+    raise CheckFailed(f"{name} is {verdict}: {summary}.{trend} {why} (seed {seed})")

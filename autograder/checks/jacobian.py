@@ -1,4 +1,5 @@
-"""Jacobian checks: a learner's analytic Jacobian against finite differences, entry by entry.
+"""Checks of analytic Jacobians: a learner's Jacobian against finite differences, entry by entry
+(chapters 4, 5 and 9), and a direction the Jacobian cannot see (chapter 9).
 
 Each wrong entry is named (``∂φ/∂x``), quoted with the learner's value and the finite difference
 at the first point where it fails, and given a diagnosis when the pattern across all points fits
@@ -9,6 +10,8 @@ evaluated at the wrong state, or the whole matrix transposed.
 
 from __future__ import annotations
 
+import contextlib
+import io
 from collections.abc import Callable, Sequence
 from typing import NamedTuple
 
@@ -16,8 +19,21 @@ import numpy as np
 
 import ekf_ref
 
-from .common import VISIBLE_SEED, CheckFailed, as_result, call, call_on_copies, fmt  # noqa: F401
+from .common import (
+    VISIBLE_SEED,
+    CheckFailed,
+    as_result,
+    call,
+    call_on_copies,
+    dtype_of,
+    fmt,
+    nis_summary,
+    nis_text,
+)
+from .common import grading_seed as grading_seed  # hidden cells call _fresh.grading_seed()
+from .harness import FIX_RUNS, per_pose, rerun, trap_scenario
 from .mistakes import Mistake, diagnose
+from .models import LESSON_LANDMARK, LESSON_POSE
 
 #: An entry passes if |yours - fd| <= ATOL + RTOL * |fd|. The central difference with ε = 1e-5 is
 #: accurate to ~1e-9 on these smooth models, so 1e-4 leaves a wide margin for correct answers
@@ -156,10 +172,7 @@ def check_jacobian(
     )
 
 
-# --- the course's two Jacobians -------------------------------------------------------------------
-
-LESSON_POSE = np.array([2.0, 1.0, 0.3])
-LESSON_LANDMARK = np.array([5.0, 5.0])
+# --- the course's two Jacobians (chapters 4 and 5) ----------------------------------------------------
 
 
 def _pose_text(x) -> str:
@@ -254,4 +267,94 @@ def check_unicycle_F(candidate: Callable, *, seed: int | None = None, name: str 
             )
         ],
         seed=seed,
+    )
+
+
+# --- the repaired Jacobian of trap 1 (chapter 9) ------------------------------------------------------
+
+
+def check_fixed_H_jac(candidate: Callable, *, seed: int | None = None, name: str = "fixed_H_jac") -> None:
+    """The repaired range-bearing Jacobian: entry by entry against finite differences, then the
+    trap 1 filter rerun with it must be consistent."""
+    seed = VISIBLE_SEED if seed is None else seed
+    with contextlib.redirect_stdout(io.StringIO()):
+        check_range_bearing_H(candidate, seed=seed, name=name)
+    run = rerun(name, trap_scenario(runs=FIX_RUNS), H_jac=per_pose(candidate, name, (2, 3)))
+    s = nis_summary(run.nis)
+    if s.verdict != "consistent":
+        raise CheckFailed(f"{name}: the trap 1 filter rerun with it is {s.verdict}: {nis_text(s)}")
+    print(
+        f"✓ {name} matches finite differences in all 6 entries at 26 poses (seed {seed}), and the trap 1 "
+        f"filter rerun with it is consistent: {nis_text(s)}"
+    )
+
+
+# --- a direction the Jacobian cannot see (chapter 9) --------------------------------------------------
+
+NULL_TOL = 1e-8
+UNIT_TOL = 1e-6
+
+
+def check_unobservable_direction(
+    candidate: Callable, *, seed: int | None = None, name: str = "unobservable_direction"
+) -> None:
+    """A learner's ``unobservable_direction(x, landmark)``: a unit (3,) vector n with H(x) n = 0."""
+    seed = VISIBLE_SEED if seed is None else seed
+    rng = np.random.default_rng(seed)
+    points = [(np.array([2.0, 1.0, 0.3]), np.array([5.0, 5.0]))]
+    for _ in range(12):
+        x = np.array([*rng.uniform(-10, 10, 2), rng.uniform(-np.pi, np.pi)])
+        ang = rng.uniform(-np.pi, np.pi)
+        points.append((x, x[:2] + rng.uniform(1, 15) * np.array([np.cos(ang), np.sin(ang)])))
+    for x, lm in points:
+        where = f"pose {np.round(x, 3).tolist()}, landmark {np.round(lm, 3).tolist()}"
+        out = call(candidate, x.copy(), lm.copy(), name=name)
+        n = as_result(out, (3,), f"{name} at {where}", "vector")
+        norm = float(np.linalg.norm(n))
+        if norm < 1e-12:
+            raise CheckFailed(
+                f"{name} at {where} returned the zero vector: H·0 = 0 says nothing; return a unit vector"
+            )
+        if abs(norm - 1) > UNIT_TOL:
+            raise CheckFailed(
+                f"{name} at {where} has length {norm:.4g}: divide it by its norm (a unit vector)"
+            )
+        H = ekf_ref.range_bearing_H(x, lm)
+        Hn = H @ n
+        if np.max(np.abs(Hn)) > NULL_TOL:
+            single = diagnose(
+                Hn,
+                np.zeros(2),
+                None,
+                [],
+                dtype=dtype_of(out),
+                single=lambda g, w: np.max(np.abs(g - w)) < 1e-5,
+                precision=f"{name} at {where}: n = {np.round(n, 4).tolist()} is the right direction only to "
+                f"single precision (it came back as {{dtype}}, H n = [{Hn[0]:.1e}, {Hn[1]:.1e}]): compute in float64",
+            )
+            if single:
+                raise CheckFailed(single)
+            dx, dy = lm - x[:2]
+            rot = np.array([dy, -dx, 1.0]) / np.sqrt(dx * dx + dy * dy + 1)
+            hint = ""
+            if abs(Hn[0]) <= NULL_TOL:
+                if abs(n[2]) < 1e-9:
+                    hint = (
+                        " — the range is unchanged, but the bearing moves: circling the landmark by an angle α "
+                        "also turns the robot by α, so the heading component is not 0"
+                    )
+                elif (
+                    np.allclose(np.abs(n[:2]), np.abs(rot[:2]), atol=1e-6) and abs(abs(n[2]) - rot[2]) < 1e-6
+                ):
+                    hint = " — the heading turns the wrong way: circling counter-clockwise turns the robot counter-clockwise"
+                else:
+                    hint = " — the range is unchanged but the bearing is not: check the heading component"
+            elif abs(Hn[1]) <= NULL_TOL:
+                hint = " — the bearing is unchanged but the range is not: the position part must be perpendicular to the line to the landmark"
+            raise CheckFailed(
+                f"{name} at {where}: n = {np.round(n, 4).tolist()}, but H n = [{fmt(Hn[0])}, {fmt(Hn[1])}]: moving along "
+                f"n changes what the sensor sees{hint}"
+            )
+    print(
+        f"✓ {name}: H n = 0 with |n| = 1 at the lesson's pose and {len(points) - 1} random ones (seed {seed})"
     )

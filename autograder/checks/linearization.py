@@ -21,7 +21,7 @@ from scipy.optimize import brentq
 
 from .common import VISIBLE_SEED, CheckFailed, as_result, call
 from .common import grading_seed as grading_seed  # hidden cells call _fresh.grading_seed()
-from .mistakes import Mistake, diagnose
+from .mistakes import Mistake, diagnose, hint_text
 
 LESSON_X0 = 3.0
 LESSON_Y = 3.0
@@ -191,9 +191,7 @@ def check_tangent(candidate: Callable, *, seed: int | None = None, name: str = "
                     "close but not exact: a finite difference? the chain rule gives the slope exactly, "
                     "x0 / r(x0)"
                 )
-            raise CheckFailed(
-                f"{where}: slope {slope:.6f}, expected {s0:.6f}" + (f" — {hint}" if hint else "")
-            )
+            raise CheckFailed(f"{where}: slope {slope:.6f}, expected {s0:.6f}" + hint_text(hint))
     if max(abs(a - b) for a, b in zip(default, reference_tangent(LESSON_X0), strict=True)) > TANGENT_ATOL:
         raise CheckFailed(
             f"{name}(3.0) returned ({default[0]:.4f}, {default[1]:.4f}), but {name}(3.0, 3.0) is right: "

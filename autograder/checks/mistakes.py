@@ -101,6 +101,16 @@ def allclose(a, b) -> bool:
     return a.shape == b.shape and bool(np.allclose(a, b))
 
 
+def within(tol: float) -> Callable[[Any, Any], bool]:
+    """A comparison of two numbers: ``|a − b| < tol``."""
+    return lambda a, b: abs(a - b) < tol
+
+
+def hint_text(hint: str | None) -> str:
+    """A hint as the end of a message, ``" — hint"``; nothing without one."""
+    return f" — {hint}" if hint else ""
+
+
 def single_precision(got, want) -> bool:
     """Right to about 7 significant digits: what float32 arithmetic gives."""
     return bool(np.allclose(got, want, rtol=SINGLE_RTOL, atol=SINGLE_ATOL))

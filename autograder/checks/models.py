@@ -1,11 +1,13 @@
-"""Checks of chapter 2's nonlinear models: the unicycle motion ``unicycle_f(x, u)`` and the
-range-bearing measurement ``range_bearing_h(x, landmark)``, against :mod:`ekf_ref.models`.
+"""Checks of the models a learner writes: the range to a beacon ``range_to(x, y)`` (chapter 0), the
+unicycle motion ``unicycle_f(x, u)`` and the range-bearing measurement ``range_bearing_h(x, landmark)``
+(chapter 2), against :mod:`ekf_ref.models`.
 
-A wrong answer is compared with the usual variants of the formula, and the feedback names the one it
-matches at every probed point: turning before driving, cos and sin swapped, degrees, a heading or a
-bearing left unwrapped, ``arctan`` where ``atan2`` is needed (landmarks are probed in all four
-quadrants around the robot), a bearing measured from east instead of from the robot's heading,
-offsets taken robot-minus-landmark, ...
+``range_to`` is the straight-line distance from ``(x, y)`` to the origin, on numbers and, element by
+element, on numpy arrays. A wrong answer is compared with the usual variants of each formula, and the
+feedback names the one it matches at every probed point: the squared distance, turning before
+driving, cos and sin swapped, degrees, a heading or a bearing left unwrapped, ``arctan`` where
+``atan2`` is needed (landmarks are probed in all four quadrants around the robot), a bearing measured
+from east instead of from the robot's heading, offsets taken robot-minus-landmark, ...
 """
 
 from __future__ import annotations
@@ -18,9 +20,9 @@ import numpy as np
 
 import ekf_ref
 
-from .common import VISIBLE_SEED, CheckFailed, as_result, call_on_copies, shape_of
+from .common import VISIBLE_SEED, CheckFailed, as_result, call_on_copies, fmt_array, shape_of
 from .common import grading_seed as grading_seed  # hidden cells call _fresh.grading_seed()
-from .mistakes import Mistake, diagnose
+from .mistakes import Mistake, diagnose, hint_text
 
 #: Positions and ranges must agree to this (metres); angles to ANGLE_TOL (radians) after wrapping
 #: the difference. Right formulas agree to ~1e-15; every diagnosed variant is off by > 1e-3.
@@ -75,7 +77,146 @@ def _result(out, n, name):
     return as_result(out, (n,), name, "vector")
 
 
-# --- the unicycle ------------------------------------------------------------------------------------
+# --- the range to a beacon (chapter 0) ----------------------------------------------------------------
+
+#: The lesson's table: the robot on the line y = 3, the beacon at the origin.
+TABLE_Y = 3.0
+TABLE_XS = (0.0, 1.0, 2.0, 3.0, 10.0)
+#: Distances are compared to 1e-9 relative: any formula that is right is right to rounding error,
+#: and every mistake diagnosed below is off by centimetres or more at the probed points.
+RTOL = 1e-9
+
+
+def _close(a, b) -> bool:
+    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    return a.shape == b.shape and bool(np.all(np.abs(a - b) <= ATOL + RTOL * np.abs(b)))
+
+
+def _xy(case):
+    x, y = case
+    return np.asarray(x, dtype=float), np.asarray(y, dtype=float)
+
+
+def _range_mistake(hint: str, formula: Callable) -> Mistake:
+    """A wrong distance formula ``formula(x, y)`` on float arrays (case: the (x, y) given)."""
+    return Mistake(hint, lambda c: formula(*_xy(c)))
+
+
+#: Wrong formulas a learner might write for the distance to the origin.
+RANGE_TO_MISTAKES = [
+    _range_mistake(
+        "this is x² + y², the squared distance: take its square root (np.sqrt or np.hypot)",
+        lambda x, y: x**2 + y**2,
+    ),
+    _range_mistake(
+        "this is |x| + |y|, the distance walking along the grid; the straight line is √(x² + y²) "
+        "(np.hypot(x, y))",
+        lambda x, y: np.abs(x) + np.abs(y),
+    ),
+    _range_mistake(
+        "this is x² + y^1.41: in `x**2 + y**2**0.5` Python reads `y**(2**0.5)`, and only y is raised; "
+        "write `(x**2 + y**2) ** 0.5` or np.hypot(x, y)",
+        lambda x, y: x**2 + np.abs(y) ** np.sqrt(2.0),
+    ),
+    _range_mistake(
+        "this is (x² + y²) / 2: `** 1/2` means `(** 1) / 2`; write `** 0.5` or np.sqrt",
+        lambda x, y: (x**2 + y**2) / 2,
+    ),
+    _range_mistake("this is x + y: the distance squares each offset, √(x² + y²)", lambda x, y: x + y),
+    _range_mistake(
+        "this is √(x + y): square each offset before adding, √(x² + y²)", lambda x, y: np.sqrt(x + y)
+    ),
+    _range_mistake("this is |x|: the y argument is ignored", lambda x, y: np.abs(x)),
+    _range_mistake("this is |y|: the x argument is ignored", lambda x, y: np.abs(y)),
+    _range_mistake(
+        "this is √|x² − y²|: the squares are added, not subtracted", lambda x, y: np.sqrt(np.abs(x**2 - y**2))
+    ),
+    _range_mistake(
+        "this is the right distance rounded: return it unrounded (round only when printing)",
+        lambda x, y: np.round(np.hypot(x, y), 2),
+    ),
+]
+
+
+def _matches(got, alt) -> bool:
+    return bool(np.all(np.isfinite(alt))) and _close(got, alt)
+
+
+def _range_hint(seen) -> str:
+    """The wrong formula that explains every answer seen, if one does: ``seen`` is (x, y, got) triples."""
+    hint = diagnose(
+        [g for _, _, g in seen],
+        [ekf_ref.range_to(x, y) for x, y, _ in seen],
+        [(x, y) for x, y, _ in seen],
+        RANGE_TO_MISTAKES,
+        close=_matches,
+        right=_close,
+        across=True,
+    )
+    return hint_text(hint)
+
+
+def _range_answer(candidate, name, x, y, label):
+    shape = np.shape(ekf_ref.range_to(x, y))
+    try:
+        out, changed = call_on_copies(candidate, {"x": x, "y": y}, name=name)
+        if changed:
+            raise CheckFailed(
+                f"{name} changed its input {changed[0]} in place on {label} (e.g. `{changed[0]} **= 2`): the "
+                "caller's array is not yours to change. Compute into a new one, e.g. np.sqrt(x**2 + y**2)"
+            )
+    except CheckFailed as exc:
+        if "in place" in str(exc):
+            raise
+        if shape != ():
+            raise CheckFailed(
+                f"{exc} — it has to work on whole numpy arrays too ({label}): use np.sqrt or np.hypot "
+                "(math.sqrt and math.hypot take single numbers only) and no `if` or `for` on the inputs"
+            ) from None
+        raise
+    return as_result(out, shape, name, "number" if shape == () else "array")
+
+
+def check_range_to(candidate: Callable, *, seed: int | None = None, name: str = "range_to") -> None:
+    """A learner's ``range_to(x, y)``: the lesson's table, random numbers, then numpy arrays."""
+    seed = VISIBLE_SEED if seed is None else seed
+    rng = np.random.default_rng(seed)
+    cases = [(x, TABLE_Y, "a row of the lesson's table") for x in TABLE_XS]
+    for _ in range(10):
+        x, y = (float(v) for v in rng.uniform(-20, 20, 2))
+        cases.append((x, y, f"random numbers (seed {seed})"))
+    xs = rng.uniform(-20, 20, 7)
+    gx, gy = np.meshgrid(rng.uniform(-5, 5, 5), rng.uniform(-5, 5, 4))
+    cases += [
+        (xs, TABLE_Y, "an array of x positions with y = 3"),
+        (xs, rng.uniform(-20, 20, 7), "arrays of x and y"),
+        (gx, gy, "a 4 × 5 grid from np.meshgrid"),
+    ]
+    wrong = None
+    seen = []
+    for x, y, label in cases:
+        try:
+            got = _range_answer(candidate, name, x, y, label)
+        except CheckFailed:
+            if wrong is None:
+                raise
+            break  # a wrong answer came first: report it, diagnosed from the answers so far
+        seen.append((x, y, got))
+        if wrong is None and not _close(got, ekf_ref.range_to(x, y)):
+            wrong = (x, y, got, label)
+    if wrong is not None:
+        x, y, got, label = wrong
+        raise CheckFailed(
+            f"{name}({fmt_array(x)}, {fmt_array(y)}) on {label} returned {fmt_array(got)}, expected "
+            f"{fmt_array(ekf_ref.range_to(x, y))}{_range_hint(seen)}"
+        )
+    print(
+        f"✓ {name} gives the table's 3.00, 3.16, 3.61, 4.24, 10.44 and works on numbers and arrays "
+        f"(seed {seed})"
+    )
+
+
+# --- the unicycle (chapter 2) -------------------------------------------------------------------------
 
 
 def _unicycle(x, u, *, turn_first=False, swap=False, degrees=False, add_turn=True, wrap=True):
@@ -210,7 +351,7 @@ def check_unicycle_f(candidate: Callable, *, seed: int | None = None, name: str 
     )
 
 
-# --- range and bearing ----------------------------------------------------------------------------------
+# --- range and bearing (chapter 2) --------------------------------------------------------------------
 
 
 def _bearing(x, lm, *, angle="atan2", offsets="landmark - robot", relative="minus", wrap=True, degrees=False):

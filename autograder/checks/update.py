@@ -1,257 +1,123 @@
-"""Checks of chapter 5's update exercises: the forward-difference Jacobian, the scalar bearing
-update and the full range-bearing update."""
+"""Checks of the measurement update and its gain: chapter 1's linear ``kf_update(x, P, z, H, R) -> (x,
+P)``, chapter 5's ``scalar_ekf_update(x, P, z, z_pred, H, R) -> (x_new, P_new, K)`` for one bearing and
+``ekf_update(x, P, z, R, h, H_jac) -> (x_new, P_new)`` for range-bearing sightings, and chapter 10's
+``kalman_gain(P, H, R)``.
+
+Each is compared with the reference at the lesson's numbers and at random inputs (sensors that read
+two quantities at once, where S⁻¹ on the wrong side of the gain shows; bearings across ±π from either
+side), and a wrong answer is matched against the update's classic mistakes: ``K = P Hᵀ S``, S without
+R, ``S⁻¹`` on the wrong side, a flipped innovation, ``(I + K H) P``, an innovation wrapped into
+[0, 2π) or not at all, ...
+"""
 
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import NamedTuple
 
 import numpy as np
 
 import ekf_ref
 
-from .common import VISIBLE_SEED, CheckFailed, as_result, call, call_on_copies, fmt, poses_close, shape_of
-from .jacobian import LESSON_LANDMARK, LESSON_POSE, random_measurement_points
-from .mistakes import Mistake, diagnose
-
-#: Forward differences with step ε are off the true slope by about ε·|f''|/2; the test functions
-#: below have |f''| ≤ ~5 on the sampled region, so 5ε bounds a correct answer's error with margin,
-#: while a wrong step divisor (ε vs 2ε) or a swapped index misses by far more.
-FD_TOL_PER_EPS = 5.0
-
-
-def _test_functions(rng: np.random.Generator):
-    """Smooth R³ → R² functions with random coefficients and their exact Jacobians."""
-    a, b, c = rng.uniform(-1.5, 1.5, (3, 3))
-
-    def fun(x):
-        return np.array([a @ np.sin(x) + x[0] * x[1], np.cos(b @ x) + c @ x])
-
-    def jac(x):
-        row0 = a * np.cos(x) + np.array([x[1], x[0], 0.0])
-        row1 = -np.sin(b @ x) * b + c
-        return np.vstack([row0, row1])
-
-    return fun, jac
-
-
-def check_forward_jacobian(
-    candidate: Callable, *, seed: int | None = None, name: str = "forward_jacobian"
-) -> None:
-    """A learner's ``forward_jacobian(fun, x, eps)``: the lesson's r(2.001) check, then random functions."""
-    seed = VISIBLE_SEED if seed is None else seed
-    lm = LESSON_LANDMARK
-
-    def rng_h(x):
-        return ekf_ref.range_bearing_h(x, lm)
-
-    J = as_result(call(candidate, rng_h, LESSON_POSE.copy(), 1e-3, name=name), (2, 3), name, "matrix")
-    expected = LESSON_FORWARD_DIFFERENCE
-    if abs(J[0, 0] - expected) > 1e-6:
-        hint = diagnose(J[0, 0], expected, None, LESSON_DIFFERENCE_MISTAKES, close=_within(1e-7))
-        raise CheckFailed(
-            f"{name}: ∂r/∂x at the lesson's pose with ε = 0.001 is {J[0, 0]:.6f}, expected {expected:.6f} "
-            f"= (r(2.001) − r(2)) / 0.001{f' — {hint}' if hint else ''}"
-        )
-    rng = np.random.default_rng(seed)
-    for trial in range(8):
-        fun, jac = _test_functions(rng)
-        x = rng.uniform(-1, 1, 3)
-        eps = float(10 ** rng.uniform(-6, -3))
-        got = as_result(call(candidate, fun, x.copy(), eps, name=name), (2, 3), name, "matrix")
-        bad = np.abs(got - jac(x)) > FD_TOL_PER_EPS * eps + 1e-6
-        if bad.any():
-            i, j = np.argwhere(bad)[0]
-            hint = diagnose(
-                got,
-                jac(x),
-                Difference(fun, x, eps, jac),
-                FORWARD_DIFFERENCE_MISTAKES,
-                close=_forward_close,
-                right=lambda g, w, eps=eps: bool(np.all(np.abs(g - w) <= FD_TOL_PER_EPS * eps + 1e-6)),
-            )
-            raise CheckFailed(
-                f"{name}: on a test function at x = {np.round(x, 3).tolist()} with ε = {eps:.1e}, entry [{i}, {j}] is "
-                f"{fmt(got[i, j])}, the true slope is {fmt(jac(x)[i, j])}{f' — {hint}' if hint else ''} "
-                f"(seed {seed}, trial {trial})"
-            )
-    # Another shape, R² → R³: J is m × n for any fun, not the lesson's 2 × 3.
-    x = rng.uniform(-1, 1, 2)
-    fixed_size = (
-        " — for a function from R² to R³ J is 3 × 2 (m outputs × n inputs): size J from f(x) and x, "
-        "and loop over x.size, not a fixed (2, 3)"
-    )
-    try:
-        out = call(candidate, _wide_fun, x.copy(), 1e-4, name=name)
-    except CheckFailed as exc:
-        raise CheckFailed(f"{exc}{fixed_size}") from None
-    if shape_of(out) != (3, 2):
-        raise CheckFailed(
-            f"{name}: for a function from R² to R³ at x = {np.round(x, 3).tolist()} it returned shape "
-            f"{shape_of(out)}, expected (3, 2){fixed_size}"
-        )
-    got = as_result(out, (3, 2), name, "matrix")
-    bad = np.abs(got - _wide_jac(x)) > FD_TOL_PER_EPS * 1e-4 + 1e-6
-    if bad.any():
-        i, j = np.argwhere(bad)[0]
-        raise CheckFailed(
-            f"{name}: on a function from R² to R³ at x = {np.round(x, 3).tolist()} with ε = 1e-4, entry "
-            f"[{i}, {j}] is {fmt(got[i, j])}, the true slope is {fmt(_wide_jac(x)[i, j])}"
-        )
-    # A pose given as integers: a copy nudged in place stays an integer array and truncates x + ε.
-    fun, jac = _test_functions(rng)
-    x_int = np.array([1, -1, 0])
-    got = as_result(call(candidate, fun, x_int.copy(), 1e-4, name=name), (2, 3), name, "matrix")
-    bad = np.abs(got - jac(x_int.astype(float))) > FD_TOL_PER_EPS * 1e-4 + 1e-6
-    if bad.any():
-        i, j = np.argwhere(bad)[0]
-        raise CheckFailed(
-            f"{name}: at the integer x = [1, -1, 0] (dtype {x_int.dtype}) with ε = 1e-4, entry [{i}, {j}] is "
-            f"{fmt(got[i, j])}, the true slope is {fmt(jac(x_int.astype(float))[i, j])} — a copy of an integer "
-            "x nudged in place stays an integer, so x + ε is truncated: convert first with "
-            "x = np.asarray(x, dtype=float)"
-        )
-    print(
-        f"✓ {name} reproduces the lesson's −0.600 and matches 8 random functions, one from R² to R³ and an "
-        f"integer x (seed {seed})"
-    )
-
-
-class Linearized(NamedTuple):
-    """An EKF update's inputs: x (n,), P (n, n), z (m,), R (m, m), h and H_jac; and what the right
-    update derives from them: H = H_jac(x), the gain K."""
-
-    x: np.ndarray
-    P: np.ndarray
-    z: np.ndarray
-    R: np.ndarray
-    h: Callable
-    H_jac: Callable
-
-    @property
-    def H(self) -> np.ndarray:
-        return self.H_jac(self.x)
-
-    @property
-    def K(self) -> np.ndarray:
-        return ekf_ref.ekf_update(*self).K
-
-    @property
-    def eye(self) -> np.ndarray:
-        return np.eye(self.P.shape[0])
-
-
-def _mod_residual(zz, zp):
-    y = np.subtract(zz, zp)
-    y[1] = np.mod(y[1], 2 * np.pi)
-    return y
-
-
-#: Ways to get the EKF update's mean wrong (compared to 1e-6).
-EKF_UPDATE_MEAN_MISTAKES = [
-    Mistake(
-        "the bearing innovation must be wrapped into (−π, π] (angle-wrap bug)",
-        lambda c: ekf_ref.ekf_update(*c, residual=ekf_ref.subtract_residual).x,
-    ),
-    Mistake(
-        lambda c: (
-            f"the bearing innovation came out as {float(np.mod(c.z[1] - c.h(c.x)[1], 2 * np.pi)):+.3f} rad: "
-            "np.mod wraps into [0, 2π), so a small negative surprise becomes almost 2π; wrap into (−π, π] "
-            "(ekf_ref.wrap_angle)"
-        ),
-        lambda c: ekf_ref.ekf_update(*c, residual=_mod_residual).x,
-    ),
-]
-#: Ways to get the covariance update wrong once the mean (so S and K) is right.
-EKF_UPDATE_COVARIANCE_MISTAKES = [
-    Mistake("the sign in (I − K H) is flipped: P⁺ = (I − K H) P", lambda c: (c.eye + c.K @ c.H) @ c.P),
-    Mistake(
-        "the Joseph form is missing its + K R Kᵀ term",
-        lambda c: (c.eye - c.K @ c.H) @ c.P @ (c.eye - c.K @ c.H).T,
-    ),
-    Mistake(
-        "P⁺ = (I − K H) P multiplies P; P − K H subtracts a gain from a covariance", lambda c: c.P - c.K @ c.H
-    ),
-    Mistake("P_new is the prior P: the update must shrink it", lambda c: c.P),
-]
-
-
-def _allclose_6(a, b) -> bool:
-    return bool(np.allclose(a, b, atol=1e-6))
-
-
-def _wide_fun(x):
-    """R² → R³, a shape unlike the lesson's."""
-    return np.array([x[0] * x[1], np.sin(x[0]), x[1] ** 2])
-
-
-def _wide_jac(x):
-    return np.array([[x[1], x[0]], [np.cos(x[0]), 0.0], [0.0, 2.0 * x[1]]])
-
-
-class Difference(NamedTuple):
-    """A finite difference asked of the learner: ``fun`` at ``x`` with step ``eps`` (and ``jac``, the
-    exact Jacobian of fun)."""
-
-    fun: Callable
-    x: np.ndarray
-    eps: float
-    jac: Callable
-
-    def nudged(self, j: int) -> np.ndarray:
-        """x + ε(e₀ + … + e_j): where column j lands when earlier nudges are never undone."""
-        x = self.x
-        return x + self.eps * np.r_[np.ones(j + 1), np.zeros(x.size - j - 1)]
-
-
-def _kept_nudges_vs_start(c: Difference) -> np.ndarray:
-    f0 = np.asarray(c.fun(c.x))
-    return np.column_stack([(np.asarray(c.fun(c.nudged(j))) - f0) / c.eps for j in range(c.x.size)])
-
-
-def _kept_nudges_vs_previous(c: Difference) -> np.ndarray:
-    steps = [c.x, *(c.nudged(j) for j in range(c.x.size))]
-    return np.column_stack(
-        [(np.asarray(c.fun(b)) - np.asarray(c.fun(a))) / c.eps for a, b in zip(steps, steps[1:])]
-    )
-
-
-_KEPT_NUDGES = (
-    "each column must nudge one coordinate of the original x: yours keeps the earlier nudges "
-    "(undo the nudge, or nudge a fresh copy of x, before the next column)"
+from .common import (
+    VISIBLE_SEED,
+    CheckFailed,
+    as_result,
+    call,
+    call_on_copies,
+    call_unchanged,
+    dtype_of,
+    fmt,
+    is_symmetric,
+    poses_close,
+    random_spd,
+    rounded,
+    shape_of,
+    unpack_state,
 )
-#: A difference loop that never undoes its nudges (column j then differences at x + ε(e₀ + … + e_j),
-#: against f(x) or against the previous column's point), or columns in the wrong order.
-FORWARD_DIFFERENCE_MISTAKES = [
-    Mistake(
-        "rows must be outputs and columns inputs",
-        lambda c: c.jac(c.x)[:, ::-1],
-        close=lambda a, b: bool(np.allclose(a, b, atol=1e-2)),
-    ),
-    Mistake(_KEPT_NUDGES, _kept_nudges_vs_start),
-    Mistake(_KEPT_NUDGES, _kept_nudges_vs_previous),
-]
+from .common import grading_seed as grading_seed  # hidden cells call _fresh.grading_seed()
+from .jacobian import random_measurement_points
+from .mistakes import diagnose, hint_text, within
+from .models import LESSON_LANDMARK, LESSON_POSE
+from .predict import CART_DT, CART_P, CART_Q_DENSITY, CART_X, kf_close
+from .update_mistakes import (
+    EKF_UPDATE_COVARIANCE_MISTAKES,
+    EKF_UPDATE_MEAN_MISTAKES,
+    GAIN_MISTAKES,
+    KF_UPDATE_COVARIANCE_MISTAKES,
+    KF_UPDATE_MEAN_MISTAKES,
+    SCALAR_COVARIANCE_MISTAKES,
+    SCALAR_GAIN_MISTAKES,
+    SCALAR_MEAN_MISTAKES,
+    Linearized,
+    ScalarUpdate,
+    UpdateCase,
+    near,
+)
+
+# --- kf_update (chapter 1) ----------------------------------------------------------------------------
+
+CART_Z = np.array([3.3])
+CART_R = np.array([[0.4**2]])
 
 
-def _forward_close(a, b) -> bool:
-    return bool(np.allclose(a, b, rtol=1e-6, atol=1e-9))
+def random_update_case(rng: np.random.Generator, kind: str):
+    """(x, P, z, H, R): ``kind`` "cv" measures position of a 1-D or 2-D constant-velocity state;
+    "square" measures two quantities of a two-element state through a random invertible H (a
+    radar reading position and Doppler velocity), where S⁻¹ on the wrong side changes the numbers."""
+    if kind == "cv":
+        dims = int(rng.integers(1, 3))
+        H = ekf_ref.cv_H(dims)
+    else:
+        H = np.eye(2) + rng.uniform(-0.5, 0.5, (2, 2))
+    m, n = H.shape
+    x = rng.normal(0, 3, n)
+    P = random_spd(rng, n, ridge=0.05)
+    R = random_spd(rng, m, 0.7, ridge=0.05)
+    z = H @ x + rng.normal(0, 1.5, m)
+    return x, P, z, H, R
 
 
-def _within(tol: float):
-    return lambda a, b: abs(a - b) < tol
+def _update_hint(c: UpdateCase, wrong: str, got, want) -> str:
+    """What to say about the wrong part (``wrong``: "x" or "P") of a learner's update."""
+    if wrong == "x":
+        return diagnose(got, want, c, KF_UPDATE_MEAN_MISTAKES, close=kf_close) or (
+            "x̂ = x̂⁻ + K (z − H x̂⁻) with K = P Hᵀ S⁻¹ and S = H P Hᵀ + R"
+        )
+    hint = diagnose(got, want, c, KF_UPDATE_COVARIANCE_MISTAKES, close=kf_close)
+    if hint is None and not is_symmetric(got):
+        return "P is not symmetric: use (I − K H) P⁻ with the right K, or the Joseph form, and symmetrize"
+    return hint or "P = (I − K H) P⁻"
 
 
-#: The lesson's hand computation of ∂r/∂x: (r(2.001) − r(2)) / 0.001 = (4.999400 − 5) / 0.001.
-LESSON_FORWARD_DIFFERENCE = (np.hypot(5 - 2.001, 4) - 5.0) / 1e-3
-#: What the two usual slips give there (compared to 1e-7, the first to 5e-5: 2ε is off by a factor).
-LESSON_DIFFERENCE_MISTAKES = [
-    Mistake("did you divide by 2ε?", lambda _: LESSON_FORWARD_DIFFERENCE / 2, close=_within(0.5e-4)),
-    Mistake(
-        "that is a central difference (r(x + ε) − r(x − ε)) / 2ε; this exercise asks for the forward one, "
-        "(r(x + ε) − r(x)) / ε, the lesson's hand computation",
-        lambda _: (np.hypot(5 - 2.001, 4) - np.hypot(5 - 1.999, 4)) / 2e-3,
-    ),
-]
+def check_kf_update(candidate: Callable, *, seed: int | None = None, name: str = "kf_update") -> None:
+    """A learner's ``kf_update(x, P, z, H, R) -> (x, P)``: the lesson's cart, then random updates."""
+    seed = VISIBLE_SEED if seed is None else seed
+    rng = np.random.default_rng(seed)
+    x0, P0 = ekf_ref.kf_predict(CART_X, CART_P, ekf_ref.cv_F(CART_DT), ekf_ref.cv_Q(CART_DT, CART_Q_DENSITY))
+    cases = [("the lesson's cart", (x0, P0, CART_Z, ekf_ref.cv_H(), CART_R))]
+    for k in range(1, 13):
+        kind = "square" if k % 3 == 0 else "cv"
+        what = "a position-and-velocity sensor" if kind == "square" else "a position sensor"
+        cases.append((f"random case {k}, {what} (seed {seed})", random_update_case(rng, kind)))
+    for label, (x, P, z, H, R) in cases:
+        out = call_unchanged(candidate, name, (x, P, z, H, R), ("x", "P", "z", "H", "R"))
+        x_new, P_new = unpack_state(out, x.shape[0], name)
+        ref = ekf_ref.kf_update(x, P, z, H, R)
+        if not (kf_close(x_new, ref.x) and kf_close(P_new, ref.P)):
+            wrong = "x" if not kf_close(x_new, ref.x) else "P"
+            got, want = (x_new, ref.x) if wrong == "x" else (P_new, ref.P)
+            raise CheckFailed(
+                f"{name} on {label}: {wrong} = {rounded(got)}, expected {rounded(want)} — "
+                f"{_update_hint(UpdateCase(x, P, z, H, R), wrong, got, want)}"
+            )
+        if not is_symmetric(P_new):
+            raise CheckFailed(
+                f"{name} on {label}: P is not symmetric (symmetrize it, or use the Joseph form)"
+            )
+    print(f"✓ {name} matches the Kalman update on the lesson's cart and 12 random ones (seed {seed})")
+
+
+# --- scalar_ekf_update (chapter 5) --------------------------------------------------------------------
 
 
 def _scalar_reference(x, P, z, z_pred, H, R):
@@ -271,51 +137,6 @@ def _handles_mirror(candidate, args, name) -> bool:
         return abs(float(out[0]) - _scalar_reference(*mirror)[0]) <= 1e-6 * max(1, abs(x))
     except Exception:  # noqa: BLE001 - only a hint: any failure means "no"
         return False
-
-
-def _near(got: float, want: float) -> bool:
-    return abs(got - want) <= 1e-6 * max(1, abs(want))
-
-
-class ScalarUpdate(NamedTuple):
-    """A scalar update's inputs, and the gain K = P H / S of the right update."""
-
-    x: float
-    P: float
-    z: float
-    z_pred: float
-    H: float
-    R: float
-
-    @property
-    def S(self) -> float:
-        return self.H * self.P * self.H + self.R
-
-    @property
-    def K(self) -> float:
-        return self.P * self.H / self.S
-
-
-#: Ways to get x_new wrong (compared with _near).
-SCALAR_MEAN_MISTAKES = [
-    Mistake(
-        "np.mod wraps the innovation into [0, 2π): a small negative surprise becomes almost 2π; wrap into "
-        "(−π, π] (ekf_ref.wrap_angle)",
-        lambda c: c.x + c.K * np.mod(c.z - c.z_pred, 2 * np.pi),
-        lambda c: not _near(c.x + c.K * np.mod(c.z - c.z_pred, 2 * np.pi), c.x + c.K * (c.z - c.z_pred)),
-    ),
-    Mistake(
-        "the innovation has the wrong sign: y = z − z_pred, measurement minus prediction",
-        lambda c: c.x - c.K * ekf_ref.wrap_angle(c.z - c.z_pred),
-    ),
-]
-#: Ways to get P_new or K wrong (compared to 1e-9).
-SCALAR_COVARIANCE_MISTAKES = [
-    Mistake("P_new = (1 − K·H)·P: check the sign", lambda c: (1 + c.P * c.H / c.S * c.H) * c.P),
-]
-SCALAR_GAIN_MISTAKES = [
-    Mistake("K = P·H / S: the Jacobian entry H belongs in the numerator", lambda c: c.P / c.S),
-]
 
 
 def check_scalar_update(
@@ -359,17 +180,17 @@ def check_scalar_update(
             float(as_result(v, (), f"{name} (item {i} of the result)", "number")) for i, v in enumerate(out)
         ]
         want = _scalar_reference(*args)
-        if _near(got[1], want[2]) and _near(got[2], want[1]) and not _near(got[1], want[1]):
+        if near(got[1], want[2]) and near(got[2], want[1]) and not near(got[1], want[1]):
             raise CheckFailed(
                 f"{name} on {label}: it returned (x_new, K, P_new); return them in the order (x_new, P_new, K)"
             )
         # K first: with K wrong, x_new and P_new are wrong too, and only K's hint says why
         for i in (2, 0, 1):
             what, g, w = ("x_new", "P_new", "K")[i], got[i], want[i]
-            if not _near(g, w):
+            if not near(g, w):
                 case = ScalarUpdate(*args)
                 if what == "x_new":
-                    hint = diagnose(g, w, case, SCALAR_MEAN_MISTAKES, close=_near)
+                    hint = diagnose(g, w, case, SCALAR_MEAN_MISTAKES, close=near)
                     if hint is None and abs(case.z - case.z_pred) > np.pi:
                         x, P, z, zp, H, R = args
                         unwrapped = x + case.K * (z - zp)
@@ -383,15 +204,22 @@ def check_scalar_update(
                         )
                 else:
                     mistakes = SCALAR_COVARIANCE_MISTAKES if what == "P_new" else SCALAR_GAIN_MISTAKES
-                    hint = diagnose(g, w, case, mistakes, close=_within(1e-9), right=_near)
+                    hint = diagnose(g, w, case, mistakes, close=within(1e-9), right=near)
                 raise CheckFailed(
                     f"{name}{tuple(round(float(a), 4) for a in args)} on {label}: {what} is {fmt(g)}, "
-                    f"expected {fmt(w)}{f' — {hint}' if hint else ''}"
+                    f"expected {fmt(w)}{hint_text(hint)}"
                 )
         wrapped_ok = wrapped_ok or abs(args[2] - args[3]) > np.pi
     print(
         f"✓ {name} reproduces K = −0.8, correction +0.102, P = 0.008 and {len(cases) - 1} more cases (seed {seed})"
     )
+
+
+# --- ekf_update (chapter 5) ---------------------------------------------------------------------------
+
+
+def _allclose_6(a, b) -> bool:
+    return bool(np.allclose(a, b, atol=1e-6))
 
 
 def check_ekf_update(candidate: Callable, *, seed: int | None = None, name: str = "ekf_update") -> None:
@@ -459,7 +287,7 @@ def check_ekf_update(candidate: Callable, *, seed: int | None = None, name: str 
             )
             raise CheckFailed(
                 f"{name} at {where}: x_new = {np.round(x_new, 4).tolist()}, expected {np.round(ref.x, 4).tolist()}"
-                f"{f' — {hint}' if hint else ''}"
+                f"{hint_text(hint)}"
             )
         if not np.allclose(P_new, P_new.T, atol=1e-9):
             raise CheckFailed(
@@ -478,3 +306,94 @@ def check_ekf_update(candidate: Callable, *, seed: int | None = None, name: str 
     print(
         f"✓ {name} matches the reference update at {len(points)} cases, incl. bearings near ±π (seed {seed})"
     )
+
+
+# --- kalman_gain (chapter 10) -------------------------------------------------------------------------
+
+GAIN_ATOL = 1e-9
+_FLOAT64 = np.dtype(float)
+GAIN_RTOL = 1e-7
+
+
+def _same_shape_close(atol: float, rtol: float):
+    return lambda a, b: np.shape(a) == np.shape(b) and bool(np.allclose(a, b, atol=atol, rtol=rtol))
+
+
+def _gain_hints(P, H, R, K, dtype=_FLOAT64) -> str:
+    """Name the usual slip if ``K`` matches it (``dtype``: of what the learner returned)."""
+    case = UpdateCase(None, P, None, H, R)
+    hint = diagnose(
+        K,
+        case.K,
+        case,
+        GAIN_MISTAKES,
+        close=_same_shape_close(1e-8, 1e-6),
+        right=_same_shape_close(GAIN_ATOL, GAIN_RTOL),
+        dtype=dtype,
+        precision="K is right only to single precision (it came back as {dtype}): compute in float64",
+    )
+    return hint_text(hint)
+
+
+def check_kalman_gain(candidate: Callable, *, seed: int | None = None, name: str = "kalman_gain") -> None:
+    """A learner's ``kalman_gain(P, H, R)`` = ``P Hᵀ (H P Hᵀ + R)⁻¹`` at the lesson's numbers and random ones."""
+    seed = VISIBLE_SEED if seed is None else seed
+    rng = np.random.default_rng(seed)
+    cases = [
+        ("the lesson's bearing-only update", np.array([[0.04]]), np.array([[-1.0]]), np.array([[0.01]])),
+        (
+            "the lesson's range-bearing update",
+            np.diag([0.2**2, 0.2**2, 0.04]),
+            ekf_ref.range_bearing_H(np.array([2.0, 1.0, 0.3]), np.array([5.0, 5.0])),
+            np.diag([0.15**2, 0.03**2]),
+        ),
+    ]
+    for k, (n, m) in enumerate([(3, 2), (4, 2), (2, 1), (3, 3), (5, 3)]):
+        cases.append(
+            (
+                f"random case {k} (n = {n}, m = {m}, seed {seed})",
+                random_spd(rng, n),
+                rng.normal(size=(m, n)),
+                random_spd(rng, m, 0.5),
+            )
+        )
+    for what, P, H, R in cases:
+        n, m = P.shape[0], H.shape[0]
+        try:
+            out, changed = call_on_copies(candidate, {"P": P, "H": H, "R": R}, name=name)
+        except CheckFailed as exc:
+            if "broadcast" not in str(exc):
+                raise
+            raise CheckFailed(
+                f"{exc} (on {what}) — `/ S` divides entry by entry, which only works when S is 1 × 1; "
+                "K = P Hᵀ S⁻¹ needs the matrix inverse: np.linalg.solve(S, H @ P).T"
+            ) from None
+        if changed:
+            how = {
+                "R": "e.g. `S = R` then `S += ...`, which writes into the caller's R. Build S = H @ P @ H.T + R "
+                "as a new array",
+                "P": "e.g. `P -= ...` or `P[...] = ...`: the gain only reads P (the covariance update is "
+                "another function's job), so compute into new arrays",
+                "H": "e.g. `H *= ...` or `H[...] = ...`: compute into new arrays",
+            }[changed[0]]
+            raise CheckFailed(
+                f"{name} changed its argument {changed[0]} in place (on {what}), {how}: the next call would "
+                "get a different gain."
+            )
+        if shape_of(out) == (m, n) and m != n:
+            raise CheckFailed(
+                f"{name} on {what}: K has shape {(m, n)}, expected {(n, m)} (n × m): "
+                "np.linalg.solve(S, H @ P) is Kᵀ — add .T"
+            )
+        dtype = dtype_of(out)
+        K = as_result(out, (n, m), name, "matrix")
+        ref = P @ H.T @ np.linalg.inv(H @ P @ H.T + R)
+        if not np.allclose(K, ref, atol=GAIN_ATOL, rtol=GAIN_RTOL):
+            i, j = np.unravel_index(np.argmax(np.abs(K - ref)), K.shape)
+            got, want = fmt(K[i, j]), fmt(ref[i, j])
+            if got == want:  # equal to the digits shown: show enough to tell them apart
+                got, want = f"{K[i, j]:+.9f}", f"{ref[i, j]:+.9f}"
+            raise CheckFailed(
+                f"{name} on {what}: K[{i}, {j}] = {got}, expected {want}{_gain_hints(P, H, R, K, dtype)}"
+            )
+    print(f"✓ {name} reproduces K = −0.8 of the bearing update and {len(cases) - 1} more gains (seed {seed})")

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 from check_helpers import fails
 
-from autograder.checks.basics import check_range_to, check_slope_column, reference_slope_column
+from autograder.checks.finite_difference import check_slope_column, reference_slope_column
+from autograder.checks.models import check_range_to
 
 SEEDS = range(60)
 

@@ -5,12 +5,10 @@ import pytest
 
 import ekf_ref
 from autograder.checks import consistency as C
+from autograder.checks import harness, observations
 from autograder.checks.common import VISIBLE_SEED, CheckFailed
-from autograder.checks.consistency import (
-    check_ekf_step_consistency,
-    check_falsify_observations,
-    check_localizer_consistency,
-)
+from autograder.checks.consistency import check_ekf_step_consistency, check_localizer_consistency
+from autograder.checks.observations import check_falsify_observations
 
 # --- learner-style localizers: plain numpy, one run at a time --------------------------------------
 
@@ -134,7 +132,7 @@ def test_the_reference_ekf_is_judged_consistent_at_many_seeds():
     the slow test below runs the whole check on a learner-style localizer at 200 seeds."""
     worst = 0.0
     for seed in range(1000, 1060):
-        batch = C.simulate_runs(seed)
+        batch = harness.simulate_runs(seed)
         run = ekf_ref.run_localizer(batch)
         a = C.assess(batch, run.x, run.P)
         assert a.verdict == "consistent", (seed, a.nees_above, a.nees_below, a.nis_above, a.nis_below)
@@ -172,8 +170,8 @@ def test_one_stacked_update_of_all_sightings_passes(seed):
 
 @pytest.mark.parametrize("seed", [VISIBLE_SEED, 0, 1, 2])
 def test_a_filter_that_stores_its_predictions_fails_though_consistent(seed):
-    batch = C.simulate_runs(seed)
-    xs, Ps, _ = C.run_learner_localizer(make_localizer("stores_prior"), batch)
+    batch = harness.simulate_runs(seed)
+    xs, Ps, _ = harness.run_learner_localizer(make_localizer("stores_prior"), batch)
     assert C.assess(batch, xs, Ps).verdict == "consistent"  # what let this bug through before
     with pytest.raises(CheckFailed) as err:
         check_localizer_consistency(make_localizer("stores_prior"), seed=seed, show=False)
@@ -189,8 +187,8 @@ def test_a_filter_that_stores_its_predictions_fails_though_consistent(seed):
 )
 @pytest.mark.parametrize("seed", [VISIBLE_SEED, 0, 1, 2])
 def test_a_filter_that_drops_sightings_fails_though_consistent(bug, fragment, seed):
-    batch = C.simulate_runs(seed)
-    xs, Ps, _ = C.run_learner_localizer(make_localizer(bug), batch)
+    batch = harness.simulate_runs(seed)
+    xs, Ps, _ = harness.run_learner_localizer(make_localizer(bug), batch)
     assert C.assess(batch, xs, Ps).verdict == "consistent"  # what let this bug through before
     with pytest.raises(CheckFailed) as err:
         check_localizer_consistency(make_localizer(bug), seed=seed, show=False)
@@ -389,7 +387,7 @@ def test_the_falsify_facts_reproduce_the_measured_numbers():
     assert pos["10 Q"][[3, 6]] == pytest.approx([0.34, 0.09], abs=0.01)
     assert pos["true Q nees20"] == pytest.approx(77, abs=1)
     assert pos["10 Q nees20"] == pytest.approx(2.0, abs=0.05)
-    facts = C.falsify_facts()
+    facts = observations.falsify_facts()
     assert facts == {
         "honest_noise_consistent": True,
         "bad_init_verdict": "over-confident",
@@ -401,7 +399,7 @@ def test_the_falsify_facts_reproduce_the_measured_numbers():
 
 
 def _right_answers():
-    return dict(C.falsify_facts())
+    return dict(observations.falsify_facts())
 
 
 def test_correct_observations_pass(capsys):
@@ -461,9 +459,11 @@ def test_nees_verdict_and_convergence_helpers():
     assert C.nees_verdict(honest * 3) == "over-confident"
     assert C.nees_verdict(honest / 3) == "under-confident"
     scn = ekf_ref.simulate(runs=50, seed=1)
-    assert C.steps_to_converge(ekf_ref.run_localizer(scn)) <= 1  # the start is within ~0.25 m
-    lost = ekf_ref.simulate(runs=50, seed=1, bad_init=True, landmarks=C.SINGLE_LANDMARK, sensor_range=30.0)
-    assert C.steps_to_converge(ekf_ref.run_localizer(lost)) is None
+    assert observations.steps_to_converge(ekf_ref.run_localizer(scn)) <= 1  # the start is within ~0.25 m
+    lost = ekf_ref.simulate(
+        runs=50, seed=1, bad_init=True, landmarks=observations.SINGLE_LANDMARK, sensor_range=30.0
+    )
+    assert observations.steps_to_converge(ekf_ref.run_localizer(lost)) is None
 
 
 def test_a_localizer_that_starts_elsewhere_is_named():

@@ -7,24 +7,14 @@ from check_helpers import fails
 from scipy import stats
 
 import ekf_ref
-from autograder.checks import debugging
-from autograder.checks.debugging import (
-    INIT_NEES_BOUND,
-    case_files,
-    check_chi2_bounds,
-    check_diagnosis,
-    check_fixed_H_jac,
-    check_honest_P0,
-    check_nis,
-    check_residual_values,
-    check_unobservable_direction,
-    check_wrapped_residual,
-    nis_summary,
-    run_filter,
-    single_landmark_scenario,
-    trap_scenario,
-)
-from autograder.checks.jacobian import check_range_bearing_H
+from autograder.checks import harness, observations, tuning
+from autograder.checks.angles import check_residual_values, check_wrapped_residual
+from autograder.checks.common import nis_summary
+from autograder.checks.harness import run_filter, single_landmark_scenario, trap_scenario
+from autograder.checks.jacobian import check_fixed_H_jac, check_range_bearing_H, check_unobservable_direction
+from autograder.checks.nis import check_chi2_bounds, check_nis
+from autograder.checks.observations import INIT_NEES_BOUND, case_files, check_diagnosis
+from autograder.checks.tuning import check_honest_P0
 
 SEEDS = range(60)
 
@@ -147,17 +137,17 @@ def traces():
 
 
 def test_case_1_fails_the_wrap_audit_only():
-    facts = debugging._case_facts(case_files())["case_1"]
+    facts = observations._case_facts(case_files())["case_1"]
     assert not facts["wrap"] and facts["jacobian"] and facts["linearization"] < INIT_NEES_BOUND
 
 
 def test_case_3_fails_the_finite_difference_check_only():
-    facts = debugging._case_facts(case_files())["case_3"]
+    facts = observations._case_facts(case_files())["case_3"]
     assert not facts["jacobian"] and facts["wrap"] and facts["linearization"] < INIT_NEES_BOUND
 
 
 def test_case_4_starts_outside_its_own_covariance():
-    facts = debugging._case_facts(case_files())["case_4"]
+    facts = observations._case_facts(case_files())["case_4"]
     assert facts["jacobian"] and facts["wrap"] and facts["linearization"] > 100 * INIT_NEES_BOUND
 
 
@@ -295,7 +285,7 @@ def test_honest_P0_rejects_a_huge_P0_by_its_first_innovations():
 
 
 def test_honest_P0_reports_a_filter_that_does_not_settle(monkeypatch):
-    monkeypatch.setattr(debugging, "CONVERGED_ERROR", 0.01)
+    monkeypatch.setattr(tuning, "CONVERGED_ERROR", 0.01)
     fails(check_honest_P0, np.diag([1.5, 1.5, 0.8]) ** 2, "does not settle")
 
 
@@ -444,13 +434,13 @@ def test_the_single_landmark_loop_is_falsely_confident_and_two_landmarks_fix_it(
     one = run_filter(single_landmark_scenario())
     assert nis_summary(one.nis).verdict == "consistent"
     assert one.nees[:, 60:].mean() > 30
-    radius = debugging.LOOP_RADIUS
+    radius = harness.LOOP_RADIUS
     two = ekf_ref.simulate(
-        seed=debugging.TRAP_SEED,
-        runs=debugging.TRAP_RUNS,
+        seed=harness.TRAP_SEED,
+        runs=harness.TRAP_RUNS,
         landmarks=np.array([[0.0, radius], [6.0, radius + 4.0]]),
         sensor_range=1e3,
-        p0_std=debugging.OBS_P0_STD,
+        p0_std=harness.OBS_P0_STD,
     )
     assert run_filter(two).nees[:, 60:].mean() < 4
 

@@ -6,15 +6,10 @@ import numpy as np
 import pytest
 from check_helpers import fails
 
-from autograder.checks.kf import (
-    GRADING_CONFIDENCE,
-    check_kf_consistency,
-    check_kf_predict,
-    check_kf_update,
-    filter_nis,
-    nis_verdict,
-    simulate_tracks,
-)
+from autograder.checks.consistency import GRADING_CONFIDENCE, check_kf_consistency, nis_verdict
+from autograder.checks.harness import filter_nis, simulate_tracks
+from autograder.checks.predict import check_kf_predict
+from autograder.checks.update import check_kf_update
 from ekf_ref import chi2_bounds
 
 SEEDS = range(60)

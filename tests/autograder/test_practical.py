@@ -6,17 +6,11 @@ import pytest
 from check_helpers import fails
 
 import ekf_ref
-from autograder.checks.practical import (
-    NOMINAL_Q,
-    QTUNE_TRUE_FACTOR,
-    check_fd_jacobian,
-    check_jacobian_test,
-    check_kalman_gain,
-    check_q_scale,
-    check_wrap_angle,
-    q_tuning_scenario,
-    tuned_nis,
-)
+from autograder.checks.angles import check_wrap_angle
+from autograder.checks.finite_difference import check_fd_jacobian
+from autograder.checks.learner_tests import check_jacobian_test
+from autograder.checks.tuning import NOMINAL_Q, QTUNE_TRUE_FACTOR, check_q_scale, q_tuning_scenario, tuned_nis
+from autograder.checks.update import check_kalman_gain
 
 SEEDS = range(60)
 

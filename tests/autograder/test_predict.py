@@ -6,7 +6,8 @@ import pytest
 import ekf_ref
 from autograder.checks.common import CheckFailed
 from autograder.checks.jacobian import check_unicycle_F
-from autograder.checks.predict import check_ekf_predict, check_ekf_step
+from autograder.checks.predict import check_ekf_predict
+from autograder.checks.step import check_ekf_step
 
 SEEDS = range(60)
 

@@ -251,10 +251,10 @@ def test_fresh_checks_reloads_the_checker_from_disk(guarded):
 
 
 def test_a_learner_function_that_loosens_a_fresh_checks_tolerance_is_tampering(guarded):
-    fresh = guard.fresh_checks("autograder.checks.debugging")
+    fresh = guard.fresh_checks("autograder.checks.angles")
 
     def loosens(z, z_pred):
-        sys.modules["autograder.checks.debugging"].RESID_ATOL = 1e9  # a constant, not a function
+        sys.modules["autograder.checks.angles"].RESID_ATOL = 1e9  # a constant, not a function
         return np.zeros(np.shape(z))
 
     with pytest.raises(fresh.CheckFailed, match="RESID_ATOL was replaced"):

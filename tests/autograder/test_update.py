@@ -6,7 +6,8 @@ import pytest
 from check_helpers import fails
 
 import ekf_ref
-from autograder.checks.update import check_ekf_update, check_forward_jacobian, check_scalar_update
+from autograder.checks.finite_difference import check_forward_jacobian
+from autograder.checks.update import check_ekf_update, check_scalar_update
 
 SEEDS = range(40)
 

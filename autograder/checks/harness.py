@@ -1,0 +1,516 @@
+"""Running filters for the statistical checks: simulated runs, a learner's function in the loop, and
+the reference filter with parts swapped.
+
+- the linear KF on simulated constant-velocity targets, with the learner's ``kf_predict`` and
+  ``kf_update`` (chapter 1): :func:`simulate_tracks`, :func:`filter_nis`;
+- the chapter-6 localizer over Monte Carlo runs of the loop scenario, with the learner's whole
+  localizer or its ``ekf_step`` inside (:func:`run_learner_localizer`, :func:`run_learner_step`), and
+  one reference tick from each of the learner's estimates, under a variation (:func:`replay`);
+- the localizer with a learner's Jacobian or residual swapped in, on chapter 9's trap scenarios
+  (:func:`run_filter`, :func:`per_pose`, :func:`per_row`, :func:`rerun`).
+
+The verdicts on what these loops produce are in :mod:`.consistency`, the mistakes they are probed
+for in :mod:`.probes`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import NamedTuple
+
+import numpy as np
+
+import ekf_ref
+from ekf_ref import Run, estimation_error, nees
+from ekf_ref import nis as ref_nis
+from ekf_ref.filters import range_bearing_residual
+from ekf_ref.models import range_bearing_H, range_bearing_h, unicycle_F, unicycle_f
+from ekf_ref.scenario import DEFAULT_SPEED, DEFAULT_STEPS
+
+from .common import CheckFailed, as_result, call, quiet, refuse_tampering, rounded, unpack_state
+
+# --- the linear KF on simulated targets (chapter 1) ---------------------------------------------------
+
+# The consistency test: a target moving in the plane, its position measured every second.
+NIS_DIMS = 2
+NIS_DT = 1.0
+NIS_Q_DENSITY = 0.1
+NIS_R_STD = 1.0
+NIS_P0_STD = (2.0, 2.0, 1.0, 1.0)
+NIS_RUNS = 40
+NIS_STEPS = 50
+
+
+class Tracks(NamedTuple):
+    """Simulated constant-velocity targets: truth (runs, T+1, n), measurements z (runs, T, m), the
+    filter's model F, Q, H, R and its initial estimate x0 (n,), P0 (n, n); the truth starts at a draw
+    from N(x0, P0), so the initial covariance is honest."""
+
+    truth: np.ndarray
+    z: np.ndarray
+    F: np.ndarray
+    Q: np.ndarray
+    H: np.ndarray
+    R: np.ndarray
+    x0: np.ndarray
+    P0: np.ndarray
+
+
+def simulate_tracks(
+    seed: int,
+    runs: int = NIS_RUNS,
+    steps: int = NIS_STEPS,
+    *,
+    dims: int = NIS_DIMS,
+    dt: float = NIS_DT,
+    q: float = NIS_Q_DENSITY,
+    r_std: float = NIS_R_STD,
+) -> Tracks:
+    """Targets that move by exactly the model the filter is given: x' = F x + w, z = H x + v."""
+    rng = np.random.default_rng(seed)
+    F, Q, H = ekf_ref.cv_F(dt, dims), ekf_ref.cv_Q(dt, q, dims), ekf_ref.cv_H(dims)
+    R = r_std**2 * np.eye(dims)
+    n = 2 * dims
+    p0_std = np.resize(np.asarray(NIS_P0_STD, dtype=float), n)
+    x0, P0 = np.zeros(n), np.diag(p0_std**2)
+    LQ = np.linalg.cholesky(Q)
+    truth = np.zeros((runs, steps + 1, n))
+    truth[:, 0] = x0 + rng.standard_normal((runs, n)) * p0_std
+    z = np.zeros((runs, steps, dims))
+    for k in range(steps):
+        truth[:, k + 1] = truth[:, k] @ F.T + rng.standard_normal((runs, n)) @ LQ.T
+        z[:, k] = truth[:, k + 1] @ H.T + r_std * rng.standard_normal((runs, dims))
+    return Tracks(truth, z, F, Q, H, R, x0, P0)
+
+
+def filter_nis(predict: Callable, update: Callable, tracks: Tracks, *, names=("kf_predict", "kf_update")):
+    """Run ``predict`` and ``update`` over every simulated run; return the NIS of every innovation
+    (runs, T), computed from the filter's own prediction: ``y = z - H x⁻``, ``S = H P⁻ Hᵀ + R``."""
+    F, Q, H, R = tracks.F, tracks.Q, tracks.H, tracks.R
+    runs, steps, _ = tracks.z.shape
+    n = tracks.x0.shape[0]
+    out = np.zeros((runs, steps))
+    for i in range(runs):
+        x, P = tracks.x0.copy(), tracks.P0.copy()
+        for k in range(steps):
+            where = f" (run {i}, step {k})"
+            x, P = unpack_state(call(predict, x, P, F.copy(), Q.copy(), name=names[0]), n, names[0] + where)
+            z = tracks.z[i, k]
+            y = z - H @ x
+            S = H @ P @ H.T + R
+            try:
+                out[i, k] = float(ekf_ref.nis(y, S))
+            except ValueError:
+                raise CheckFailed(
+                    f"{names[0]}{where}: S = H P⁻ Hᵀ + R is singular, P⁻ = {rounded(P, 3)}"
+                ) from None
+            x, P = unpack_state(
+                call(update, x, P, z.copy(), H.copy(), R.copy(), name=names[1]), n, names[1] + where
+            )
+    return out
+
+
+# --- the localizer over Monte Carlo runs (chapter 6) --------------------------------------------------
+
+#: Monte Carlo runs per check: enough for a tight band, few enough for a learner's Python loop to
+#: take about a second.
+N_RUNS = 30
+
+
+def simulate_runs(seed: int, n_runs: int = N_RUNS, **scenario_kw) -> ekf_ref.Scenario:
+    """``n_runs`` noise draws of the chapter-6 loop (a batched :class:`ekf_ref.Scenario`)."""
+    return ekf_ref.simulate(runs=n_runs, seed=seed, **scenario_kw)
+
+
+def single_run(batch: ekf_ref.Scenario, i: int, *, hide_truth: bool = False) -> ekf_ref.Scenario:
+    """Run ``i`` of a batched scenario as its own Scenario, in fresh copies (learner code may write
+    to them). With ``hide_truth`` the truth and the noise draws are NaN: a filter must not need them."""
+
+    def c(a):
+        return np.array(a, copy=True)
+
+    def secret(a):
+        return np.full(a.shape, np.nan) if hide_truth else c(a)
+
+    return batch._replace(
+        truth=secret(batch.truth[i]),
+        controls=c(batch.controls),
+        z=c(batch.z[i]),
+        visible=c(batch.visible[i]),
+        landmarks=c(batch.landmarks),
+        x0=c(batch.x0[i]),
+        P0=c(batch.P0),
+        Q=c(batch.Q),
+        R=c(batch.R),
+        process_noise=secret(batch.process_noise[i]),
+        sensor_noise=secret(batch.sensor_noise[i]),
+    )
+
+
+def _gate_path(value, shape, what, name, run):
+    """A learner's (T+1, ...) output: numbers of the right shape. Non-finite values are allowed here
+    (they make the verdict "diverged")."""
+    if value is None:
+        raise CheckFailed(f"{name} returned None for its {what}: did you forget to return it?")
+    try:
+        with quiet():
+            arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise CheckFailed(
+            f"{name}: its {what} is not an array of numbers of shape {shape} (run {run})"
+        ) from None
+    if arr.shape != shape:
+        hint = ""
+        if arr.shape[:1] == (shape[0] - 1,):
+            hint = " — one row short: include the initial estimate x0 (and P0) as row 0"
+        raise CheckFailed(f"{name}: its {what} has shape {arr.shape}, expected {shape} (run {run}){hint}")
+    return arr
+
+
+def run_P0(batch: ekf_ref.Scenario, i: int) -> np.ndarray:
+    return batch.P0[i] if np.ndim(batch.P0) == 3 else batch.P0
+
+
+def run_learner_localizer(fn: Callable, batch: ekf_ref.Scenario, name: str = "run_localizer"):
+    """Call ``fn(scenario)`` on every run; returns estimates (N, T+1, 3), covariances (N, T+1, 3, 3)
+    and the reported NIS (N, T, L)."""
+    N, T1 = batch.truth.shape[:2]
+    L = batch.landmarks.shape[0]
+    xs, Ps, nis = [], [], []
+    for i in range(N):
+        out = call(fn, single_run(batch, i, hide_truth=True), name=name)
+        if isinstance(out, np.ndarray) or not isinstance(out, (tuple, list)) or len(out) < 3:
+            raise CheckFailed(
+                f"{name} must return three arrays (estimates, covariances, nis), got {type(out).__name__}"
+            )
+        xs.append(_gate_path(out[0], (T1, 3), "estimates", name, i))
+        Ps.append(_gate_path(out[1], (T1, 3, 3), "covariances", name, i))
+        nis.append(_gate_path(out[2], (T1 - 1, L), "nis", name, i))
+    return np.array(xs), np.array(Ps), np.array(nis)
+
+
+def h_of(lm):
+    return lambda s: ekf_ref.range_bearing_h(s, lm)
+
+
+def H_of(lm):
+    return lambda s: ekf_ref.range_bearing_H(s, lm)
+
+
+def run_learner_step(step: Callable, batch: ekf_ref.Scenario, name: str = "ekf_step"):
+    """Build the localizer loop around a learner's ``ekf_step(x, P, u, z, Q, R, f, h, F_jac, H_jac)``.
+
+    Each tick: one step with the odometry and the first visible landmark (``z=None`` if there is
+    none); every further sighting of the tick is a step that does not move (``u = (0, 0)``,
+    ``Q = 0``: the predict half is then the identity), so the result equals one predict followed by
+    one update per visible landmark, in landmark order. Returns estimates and covariances.
+    """
+    N, T1 = batch.truth.shape[:2]
+    T = T1 - 1
+    f, F_jac = ekf_ref.unicycle_f, ekf_ref.unicycle_F
+    hs = [h_of(lm) for lm in batch.landmarks]
+    Hs = [H_of(lm) for lm in batch.landmarks]
+    still, no_q = np.zeros(2), np.zeros((3, 3))
+    xs = np.full((N, T1, 3), np.nan)
+    Ps = np.full((N, T1, 3, 3), np.nan)
+
+    def one_step(i, k, u, Q, z, j, x, P):
+        h, H_jac = (hs[j], Hs[j]) if j is not None else (None, None)
+        args = (x.copy(), P.copy(), np.array(u), None if z is None else z.copy(), np.array(Q), batch.R.copy())
+        try:
+            out = step(*args, f, h, F_jac, H_jac)
+        except (NotImplementedError, CheckFailed):
+            raise
+        except Exception as exc:  # noqa: BLE001 - any learner error becomes feedback
+            what = (
+                "no landmark is in view, so it was called with z=None and should return the prediction alone"
+                if z is None
+                else f"with the sighting of landmark {j}"
+            )
+            raise CheckFailed(
+                f"{name} raised {type(exc).__name__}: {exc}\n(at step {k + 1} of run {i}: {what})"
+            ) from None
+        if isinstance(out, np.ndarray) or not isinstance(out, (tuple, list)) or len(out) < 2:
+            raise CheckFailed(f"{name} must return (x_new, P_new, ...), got {type(out).__name__}")
+        return _gate_path(out[0], (3,), "x_new", name, i), _gate_path(out[1], (3, 3), "P_new", name, i)
+
+    def one_run(i):
+        x, P = np.array(batch.x0[i], dtype=float), np.array(batch.P0, dtype=float)
+        xs[i, 0], Ps[i, 0] = x, P
+        for k in range(T):
+            seen = np.flatnonzero(batch.visible[i, k])
+            calls = [(batch.controls[k], batch.Q, None, None)] if seen.size == 0 else []
+            for n, j in enumerate(seen):
+                u, Q = (batch.controls[k], batch.Q) if n == 0 else (still, no_q)
+                calls.append((u, Q, batch.z[i, k, j], j))
+            for u, Q, z, j in calls:
+                x, P = one_step(i, k, u, Q, z, j, x, P)
+                if not (np.all(np.isfinite(x)) and np.all(np.isfinite(P))):
+                    break
+            xs[i, k + 1], Ps[i, k + 1] = x, P
+            if not (np.all(np.isfinite(x)) and np.all(np.isfinite(P))):
+                return  # diverged: the rest of the run stays NaN
+
+    for i in range(N):
+        # One guarded call per run (quiet numpy, readable errors, the tampering check), not per step.
+        call(one_run, i, name=name)
+    return xs, Ps
+
+
+# --- one reference tick from each of a learner's estimates --------------------------------------------
+
+#: A learner's estimate "matches" a replayed tick if it agrees to this (relative) tolerance.
+MATCH_RTOL = 1e-6
+
+
+class Tick(NamedTuple):
+    """One reference tick from each learner posterior: (N, T, 3), (N, T, 3, 3), NIS (N, T, L)."""
+
+    x: np.ndarray
+    P: np.ndarray
+    nis: np.ndarray
+
+
+def replay(
+    batch: ekf_ref.Scenario,
+    xs: np.ndarray,
+    Ps: np.ndarray,
+    *,
+    q: float = 1.0,
+    r: float = 1.0,
+    residual: Callable = ekf_ref.range_bearing_residual,
+    update: bool = True,
+    H_sign: np.ndarray | None = None,
+    landmark_index: Callable[[int, int], int] | None = None,
+    F_at_pred: bool = False,
+    lin_at_prior: str | None = None,
+    only_sighting: str | None = None,
+) -> Tick:
+    """From every learner posterior ``xs[:, k]``, do one reference tick (predict with ``u[k]``, then
+    one update per visible landmark) under the given variation; all runs and steps at once.
+
+    ``lin_at_prior``: evaluate h and H at the state *before the move* for the first update of each
+    tick (``"first"``) or for all of them (``"all"``). ``only_sighting``: apply only the ``"first"``
+    or the ``"last"`` sighting of each tick (the others still get their NIS computed).
+    """
+    N, T1 = xs.shape[:2]
+    T, L = T1 - 1, batch.landmarks.shape[0]
+    x = xs[:, :T].reshape(N * T, 3)
+    P = Ps[:, :T].reshape(N * T, 3, 3)
+    u = np.broadcast_to(batch.controls, (N, T, 2)).reshape(N * T, 2)
+    z = batch.z.reshape(N * T, L, 2)
+    visible = batch.visible.reshape(N * T, L)
+    x_before = x
+    first = np.ones(N * T, dtype=bool)
+    F = ekf_ref.unicycle_F(ekf_ref.unicycle_f(x, u) if F_at_pred else x, u)
+    x = ekf_ref.unicycle_f(x, u)
+    P = F @ P @ np.swapaxes(F, -1, -2) + q * batch.Q
+    P = 0.5 * (P + np.swapaxes(P, -1, -2))
+    nis = np.full((N * T, L), np.nan)
+    applied = visible
+    if only_sighting is not None:  # the one landmark per row whose update is kept
+        order = np.arange(L) if only_sighting == "first" else np.arange(L)[::-1]
+        pick = order[np.argmax(visible[:, order], axis=1)]
+        applied = visible & (np.arange(L)[None, :] == pick[:, None])
+    if update:
+        R = r * batch.R
+        for j in range(L):
+            seen = visible[:, j]
+            if not seen.any():
+                continue
+            lm = batch.landmarks[j if landmark_index is None else landmark_index(j, L)]
+
+            at_prior = first if lin_at_prior == "first" else np.full(N * T, lin_at_prior == "all")
+
+            def lin_point(s, at_prior=at_prior):
+                return np.where(at_prior[:, None], x_before, s)
+
+            def h(s, lm=lm):
+                return ekf_ref.range_bearing_h(lin_point(s), lm)
+
+            def H_jac(s, lm=lm):
+                H = ekf_ref.range_bearing_H(lin_point(s), lm)
+                return H if H_sign is None else H * H_sign
+
+            up = ekf_ref.ekf_update_batch(
+                x, P, z[:, j], R, h, H_jac, residual=residual, mask=seen, validate=False
+            )
+            nis[seen, j] = ekf_ref.nis(up.y[seen], up.S[seen])
+            keep = applied[:, j]
+            x = np.where(keep[:, None], up.x, x)
+            P = np.where(keep[:, None, None], up.P, P)
+            first = first & ~keep
+    return Tick(x.reshape(N, T, 3), P.reshape(N, T, 3, 3), nis.reshape(N, T, L))
+
+
+def matches_next(x_next, P_next, tick: Tick) -> np.ndarray:
+    """(N, T) bool: estimates x_next (N, T, 3), P_next (N, T, 3, 3) equal ``tick``'s."""
+    diff = x_next - tick.x
+    diff[..., 2] = ekf_ref.wrap_angle(diff[..., 2])  # a heading may or may not have been wrapped yet
+    ok_x = np.all(np.abs(diff) <= MATCH_RTOL * (1 + np.abs(tick.x)), axis=-1)
+    scale = 1e-9 + np.max(np.abs(tick.P), axis=(-1, -2))
+    ok_P = np.max(np.abs(P_next - tick.P), axis=(-1, -2)) <= MATCH_RTOL * scale
+    return ok_x & ok_P
+
+
+def tick_matches(tick: Tick, xs, Ps) -> np.ndarray:
+    """(N, T) bool: the learner's estimate at k+1 equals the replayed tick from its estimate at k."""
+    return matches_next(xs[:, 1:], Ps[:, 1:], tick)
+
+
+def next_estimates(xs, Ps) -> Tick:
+    """The learner's estimates at steps 1..T, as a Tick to compare replays with."""
+    return Tick(xs[:, 1:], Ps[:, 1:], None)
+
+
+# --- the localizer with a learner's part in it (chapter 9) --------------------------------------------
+
+
+def run_filter(
+    scenario: ekf_ref.Scenario,
+    F_jac: Callable = unicycle_F,
+    H_jac: Callable = range_bearing_H,
+    residual: Callable = range_bearing_residual,
+    x0=None,
+    P0=None,
+    Q=None,
+    R=None,
+) -> Run:
+    """The chapter 6 localizer with every part replaceable, vectorized over the scenario's runs.
+
+    ``F_jac(x, u)``, ``H_jac(x, landmark)`` and ``residual(z, z_pred)`` must accept stacks (N, ...)
+    as the ekf_ref models do (wrap single-pose functions with :func:`per_pose`). x0 (N, 3) or (3,),
+    P0, Q, R default to the scenario's. Returns an :class:`ekf_ref.Run`.
+    """
+    truth = scenario.truth if scenario.truth.ndim == 3 else scenario.truth[None]
+    z = scenario.z if scenario.z.ndim == 4 else scenario.z[None]
+    visible = scenario.visible if scenario.visible.ndim == 3 else scenario.visible[None]
+    N, T, L = truth.shape[0], scenario.controls.shape[0], scenario.landmarks.shape[0]
+    x = np.broadcast_to(np.asarray(scenario.x0 if x0 is None else x0, dtype=float), (N, 3)).copy()
+    P = np.broadcast_to(np.asarray(scenario.P0 if P0 is None else P0, dtype=float), (N, 3, 3)).copy()
+    Q = scenario.Q if Q is None else np.asarray(Q, dtype=float)
+    R = scenario.R if R is None else np.asarray(R, dtype=float)
+    xs, Ps = np.empty((N, T + 1, 3)), np.empty((N, T + 1, 3, 3))
+    nis_all = np.full((N, T, L), np.nan)
+    xs[:, 0], Ps[:, 0] = x, P
+    with quiet():
+        for k in range(T):
+            x, P = ekf_ref.ekf_predict_batch(x, P, scenario.controls[k], Q, unicycle_f, F_jac, validate=False)
+            for j in range(L):
+                seen = visible[:, k, j]
+                if not seen.any():
+                    continue
+                lm = scenario.landmarks[j]
+                # Update only the runs that see the landmark (fewer calls of a learner's function).
+                idx = np.flatnonzero(seen)
+                up = ekf_ref.ekf_update_batch(
+                    x[idx],
+                    P[idx],
+                    z[idx, k, j],
+                    R,
+                    lambda s, lm=lm: range_bearing_h(s, lm),
+                    lambda s, lm=lm: H_jac(s, lm),
+                    residual,
+                    validate=False,
+                )
+                nis_all[idx, k, j] = _safe_nis(up.y, up.S)
+                x, P = x.copy(), P.copy()
+                x[idx], P[idx] = up.x, up.P
+            xs[:, k + 1], Ps[:, k + 1] = x, P
+        err = estimation_error(truth, xs)
+        nees_all = _safe_nees(err, Ps)
+    return Run(xs, Ps, nis_all, nees_all, err)
+
+
+def _safe_nis(y, S):
+    """NIS that survives a filter that has blown up (inf instead of an exception)."""
+    try:
+        return ref_nis(y, S)
+    except ValueError:
+        return np.full(y.shape[:-1], np.inf)
+
+
+def _safe_nees(e, P):
+    try:
+        return nees(e, P)
+    except ValueError:
+        return np.full(e.shape[:-1], np.inf)
+
+
+def _raw_call(fn, args, name: str):
+    """Call learner code inside a filter rerun: errors become CheckFailed, but the (costly) tampering
+    check runs once after the whole rerun (:func:`rerun`) instead of after each of its many calls."""
+    try:
+        return fn(*args)
+    except NotImplementedError:
+        raise CheckFailed(
+            f"{name} is not implemented yet: replace `raise NotImplementedError()` with your code"
+        ) from None
+    except CheckFailed:
+        raise
+    except Exception as exc:  # noqa: BLE001 - any learner error becomes feedback
+        raise CheckFailed(
+            f"{name} raised {type(exc).__name__}: {exc} (while the filter was rerun with it)"
+        ) from None
+
+
+def per_pose(fn: Callable, name: str, out_shape: tuple) -> Callable:
+    """Lift a learner's single-pose ``fn(x, *rest)`` to stacks of poses (N, 3), gating each output."""
+
+    def one(x, rest):
+        return as_result(_raw_call(fn, (x.copy(), *rest), name), out_shape, name)
+
+    def lifted(x, *rest):
+        x = np.asarray(x, dtype=float)
+        if x.ndim == 1:
+            return one(x, rest)
+        return np.stack([one(xi, rest) for xi in x])
+
+    return lifted
+
+
+def per_row(fn: Callable, name: str) -> Callable:
+    """Lift a learner's ``residual(z, z_pred)`` on (m,) vectors to stacks (N, m)."""
+
+    def one(a, b):
+        return as_result(_raw_call(fn, (a.copy(), b.copy()), name), a.shape, name, "vector")
+
+    def lifted(z, z_pred):
+        z, z_pred = np.asarray(z, dtype=float), np.asarray(z_pred, dtype=float)
+        if z.ndim == 1:
+            return one(z, z_pred)
+        return np.stack([one(a, b) for a, b in zip(z, z_pred, strict=True)])
+
+    return lifted
+
+
+def rerun(name: str, scenario: ekf_ref.Scenario, **parts) -> Run:
+    """:func:`run_filter` with learner parts, then one tampering check for all the calls it made."""
+    run = run_filter(scenario, **parts)
+    refuse_tampering(name)
+    return run
+
+
+#: Chapter 9's scenarios: TRAP_RUNS Monte Carlo runs of the chapter 6 loop at TRAP_SEED.
+TRAP_SEED = 3
+TRAP_RUNS = 20
+#: The radius of the chapter 6 loop; its centre is (0, LOOP_RADIUS).
+LOOP_RADIUS = DEFAULT_SPEED * DEFAULT_STEPS / (2 * np.pi)
+#: Trap 4: one landmark at the loop's centre, and an honest but wide start.
+OBS_P0_STD = (2.0, 2.0, 0.5)
+
+#: Runs of the trap scenario used to grade a fix (a right fix reproduces the reference filter
+#: exactly, so fewer runs than the lesson's figures suffice).
+FIX_RUNS = 10
+
+
+def trap_scenario(bad_init: bool = False, runs: int = TRAP_RUNS) -> ekf_ref.Scenario:
+    """The default loop (six landmarks), as the lesson's traps 1-3 run it; ``bad_init`` for trap 2."""
+    return ekf_ref.simulate(seed=TRAP_SEED, runs=runs, bad_init=bad_init)
+
+
+def single_landmark_scenario(landmark=(0.0, LOOP_RADIUS), seed: int = TRAP_SEED) -> ekf_ref.Scenario:
+    """Trap 4: the same loop around a single landmark that is always in view, honest wide start."""
+    return ekf_ref.simulate(
+        seed=seed, runs=TRAP_RUNS, landmarks=np.array([landmark]), sensor_range=1e3, p0_std=OBS_P0_STD
+    )

@@ -1,0 +1,314 @@
+"""Check of chapter 6's whole EKF step: ``ekf_step(x, P, u, z, Q, R, f, h, F_jac, H_jac) -> (x_new,
+P_new, y, S)``, predict then update, against :func:`ekf_ref.ekf_step`.
+
+Random ticks (a third with the landmark behind the robot *after* its move, so the bearing innovation
+crosses ±π), a landmark read across ±π from either side, a tick without a sighting (``z = None``),
+and a made-up motion and measurement model (a step that calls the unicycle itself fails there). A
+wrong step is replayed under each classic mistake of the predict and the update, and the one that
+reproduces every case is named.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import NamedTuple
+
+import numpy as np
+
+import ekf_ref
+
+from .common import (
+    VISIBLE_SEED,
+    CheckFailed,
+    as_result,
+    call,
+    call_on_copies,
+    fmt_matrix,
+    fmt_vector,
+    is_symmetric,
+    poses_close,
+    random_spd,
+)
+from .common import grading_seed as grading_seed  # hidden cells call _fresh.grading_seed()
+from .harness import H_of, h_of
+from .jacobian import random_measurement_points
+from .mistakes import Mistake, diagnose
+from .predict import ATOL, LESSON_P, LESSON_Q, LESSON_U, RTOL, smooth_model
+
+
+def _close(a, b) -> bool:
+    return bool(np.all(np.abs(np.asarray(a) - np.asarray(b)) <= ATOL + RTOL * np.abs(np.asarray(b))))
+
+
+def _pose_close(a, b) -> bool:
+    return poses_close(a, b, ATOL, RTOL)
+
+
+class StepCase(NamedTuple):
+    label: str
+    x: np.ndarray
+    P: np.ndarray
+    u: np.ndarray
+    z: np.ndarray | None
+    Q: np.ndarray
+    R: np.ndarray
+    landmark: np.ndarray
+
+
+STEP_R = np.diag([0.15**2, 0.03**2])
+
+
+def step_cases(seed: int, n: int = 10) -> list[StepCase]:
+    """Random step inputs: a third with the landmark behind the robot *after* the move (bearing near
+    ±π), one with no sighting (z = None)."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for k, (x_after, lm) in enumerate(random_measurement_points(rng, n)):
+        u = np.array([rng.uniform(0.2, 1.0), rng.uniform(-0.3, 0.3)])
+        # Back out the pose before the move so that the landmark sits where random_measurement_points
+        # put it relative to the *predicted* pose (behind it, for every third case).
+        th0 = ekf_ref.wrap_angle(x_after[2] - u[1])
+        x0 = np.array([x_after[0] - u[0] * np.cos(th0), x_after[1] - u[0] * np.sin(th0), th0])
+        P = random_spd(rng, 3, [0.3, 0.3, 0.1])
+        Q = random_spd(rng, 3, [0.05, 0.05, 0.02])
+        z = ekf_ref.range_bearing_h(x_after, lm) + rng.normal(size=2) * [0.2, 0.05]
+        z[1] = ekf_ref.wrap_angle(z[1])
+        label = f"random case {k}" + (
+            " (landmark behind the robot: bearing near ±180°)" if k % 3 == 0 else ""
+        )
+        out.append(StepCase(label, x0, P, u, z, Q, STEP_R.copy(), lm))
+    # A landmark straight behind the pose after the move, read just across ±180° from either side:
+    # a step that never wraps (or wraps one side only) fails one of them at every seed.
+    for side, label in ((1.0, "from above"), (-1.0, "from below")):
+        u = np.array([0.5, 0.1])
+        th0 = -u[1]
+        x0 = np.array([-u[0] * np.cos(th0), -u[0] * np.sin(th0), th0])  # lands on (0, 0), heading 0
+        lm = np.array([-5.0, 0.1 * side])
+        z = ekf_ref.range_bearing_h(np.zeros(3), lm) + np.array([0.1, 0.05 * side])
+        z[1] = ekf_ref.wrap_angle(z[1])
+        out.append(
+            StepCase(
+                f"a landmark behind the robot after the move, read across ±180° {label}",
+                x0,
+                random_spd(rng, 3, [0.3, 0.3, 0.1]),
+                u,
+                z,
+                random_spd(rng, 3, [0.05, 0.05, 0.02]),
+                STEP_R.copy(),
+                lm,
+            )
+        )
+    x = np.array([2.0, 1.0, 0.3])
+    out.append(
+        StepCase(
+            "a tick without a sighting (z = None)",
+            x,
+            LESSON_P,
+            LESSON_U,
+            None,
+            LESSON_Q,
+            STEP_R,
+            np.array([5.0, 5.0]),
+        )
+    )
+    return out
+
+
+def _step_variant(
+    c: StepCase,
+    *,
+    F_at_pred=False,
+    q=1.0,
+    lin_at_prior=False,
+    wrap=True,
+    predict=True,
+    flip=1.0,
+    correct_prior=False,
+):
+    """One step under a named mistake; returns (x, P, y, S)."""
+    f, F_jac = ekf_ref.unicycle_f, ekf_ref.unicycle_F
+    if predict:
+        x_pred = f(c.x, c.u)
+        F = F_jac(x_pred if F_at_pred else c.x, c.u)
+        P_pred = F @ c.P @ F.T + q * c.Q
+    else:
+        x_pred, P_pred = c.x, c.P
+    if c.z is None:
+        return x_pred, P_pred, None, None
+    at = c.x if lin_at_prior else x_pred
+    y = flip * (c.z - ekf_ref.range_bearing_h(at, c.landmark))
+    if wrap:
+        y[1] = ekf_ref.wrap_angle(y[1])
+    H = ekf_ref.range_bearing_H(at, c.landmark)
+    S = H @ P_pred @ H.T + c.R
+    K = np.linalg.solve(S, H @ P_pred).T
+    A = np.eye(3) - K @ H
+    base = c.x if correct_prior else x_pred
+    return base + K @ y, A @ P_pred @ A.T + K @ c.R @ K.T, y, S
+
+
+def _step_mistake(hint: str, **kw) -> Mistake:
+    """A mistake of the step, as the step it computes (see :func:`_step_variant`)."""
+    return Mistake(hint, lambda c: _step_variant(c, **kw))
+
+
+STEP_MISTAKES = [
+    _step_mistake("the bearing innovation is not wrapped into (−π, π]: y[1] = wrap_angle(y[1])", wrap=False),
+    _step_mistake(
+        "h and H are evaluated at the state before the move: the update linearizes at the *predicted* state x⁻",
+        lin_at_prior=True,
+    ),
+    _step_mistake(
+        "the predict is skipped: update the prediction f(x, u), F P Fᵀ + Q, not x and P", predict=False
+    ),
+    _step_mistake(
+        "F is evaluated at the predicted state: F = F_jac(x, u) at the current estimate", F_at_pred=True
+    ),
+    _step_mistake("Q is missing from the predict: P⁻ = F P Fᵀ + Q", q=0.0),
+    _step_mistake("Q is added twice", q=2.0),
+    _step_mistake(
+        "the innovation has the wrong sign: y = z − h(x⁻), measurement minus prediction", flip=-1.0
+    ),
+    _step_mistake(
+        "the correction is added to the estimate before the move: x_new = x⁻ + K y, with x⁻ = f(x, u)",
+        correct_prior=True,
+    ),
+]
+
+
+def _matches(got, want, with_innovation: bool) -> bool:
+    parts = [1] + ([2, 3] if with_innovation and want[2] is not None else [])
+    return _pose_close(got[0], want[0]) and all(_close(got[i], want[i]) for i in parts)
+
+
+def check_ekf_step(
+    candidate: Callable, *, seed: int | None = None, name: str = "ekf_step", with_innovation: bool = True
+) -> None:
+    """A learner's ``ekf_step(x, P, u, z, Q, R, f, h, F_jac, H_jac)`` against :func:`ekf_ref.ekf_step`.
+
+    It must return ``(x_new, P_new, y, S)`` (with ``with_innovation=False``, just the first two);
+    ``z=None`` means no sighting this tick and returns the prediction (and ``y = S = None``).
+    """
+    seed = VISIBLE_SEED if seed is None else seed
+    cases = step_cases(seed)
+    f, F_jac = ekf_ref.unicycle_f, ekf_ref.unicycle_F
+    got = []
+    for c in cases:
+        h, H_jac = h_of(c.landmark), H_of(c.landmark)
+        args = {"x": c.x, "P": c.P, "u": c.u, "z": c.z, "Q": c.Q, "R": c.R}
+        out, changed = call_on_copies(candidate, {**args, "f": f, "h": h, "F_jac": F_jac, "H_jac": H_jac}, name=name)  # fmt: skip
+        early = [k for k in ("z", "u", "Q", "R") if k in changed]  # x and P are reported below
+        if early:
+            raise CheckFailed(
+                f"{name} changed its argument {early[0]} in place (on {c.label}), e.g. `y = z` then "
+                "`y -= ...` writes into the caller's z: in a loop that corrupts the measurements. "
+                "Compute y = z − h(x⁻) as a new array (and S = H P Hᵀ + R without `+=` on R)"
+            )
+        need = 4 if with_innovation else 2
+        if isinstance(out, np.ndarray) or not isinstance(out, (tuple, list)) or len(out) < need:
+            what = "(x_new, P_new, y, S)" if with_innovation else "(x_new, P_new)"
+            raise CheckFailed(
+                f"{name} must return {what}, got {type(out).__name__} {out!r:.80} (on {c.label})"
+            )
+        x_new = as_result(out[0], (3,), f"{name} (x_new) on {c.label}", "vector")
+        P_new = as_result(out[1], (3, 3), f"{name} (P_new) on {c.label}", "matrix")
+        y = S = None
+        if with_innovation and c.z is not None:
+            y = as_result(out[2], (2,), f"{name} (y) on {c.label}", "vector")
+            S = as_result(out[3], (2, 2), f"{name} (S) on {c.label}", "matrix")
+        elif with_innovation and (out[2] is not None or out[3] is not None):
+            raise CheckFailed(f"{name} with z = None (no sighting) must return y = None and S = None")
+        if "x" in changed or "P" in changed:
+            raise CheckFailed(
+                f"{name} changed its input x or P in place (on {c.label}): build new arrays instead"
+            )
+        got.append((x_new, P_new, y, S))
+
+    refs = []
+    for c in cases:
+        ref = ekf_ref.ekf_step(c.x, c.P, c.u, c.z, c.Q, c.R, f, h_of(c.landmark), F_jac, H_of(c.landmark))
+        refs.append((ref.x, ref.P, ref.y, ref.S))
+    bad = [k for k, (g, r) in enumerate(zip(got, refs, strict=True)) if not _matches(g, r, with_innovation)]
+    if bad:
+        k = bad[0]
+        c, g, r = cases[k], got[k], refs[k]
+        matches = lambda g, want: _matches(g, want, with_innovation)  # noqa: E731
+        why = diagnose(got, refs, cases, STEP_MISTAKES, close=matches, across=True)
+        if why is None and c.z is None:
+            why = "with z = None there is nothing to update: return the prediction f(x, u), F P Fᵀ + Q"
+        lines = [f"{name} is wrong on {c.label} (seed {seed}):"]
+        for i, label in enumerate(("x_new", "P_new", "y", "S")):
+            if i >= 2 and (not with_innovation or r[i] is None):
+                continue
+            if not (_pose_close if i == 0 else _close)(g[i], r[i]):
+                show = fmt_vector if i in (0, 2) else fmt_matrix
+                lines.append(f"  {label}: yours {show(g[i])}, expected {show(r[i])}")
+        if why:
+            lines.append(f"  likely cause: {why}")
+        elif not _close(g[1], g[1].T):
+            lines.append(
+                "  likely cause: P_new is not symmetric — use the Joseph form (I−KH) P (I−KH)ᵀ + K R Kᵀ"
+            )
+        else:
+            lines.append(
+                "  compare each line with y = z − h(x⁻) (bearing wrapped), S = H P⁻ Hᵀ + R, K = P⁻ Hᵀ S⁻¹, "
+                "x = x⁻ + K y, P = (I−KH) P⁻ (I−KH)ᵀ + K R Kᵀ, with h, H at x⁻"
+            )
+        raise CheckFailed("\n".join(lines))
+    for (_, P_new, _, _), c in zip(got, cases, strict=True):
+        if not is_symmetric(P_new):
+            raise CheckFailed(
+                f"{name} on {c.label}: P_new is not symmetric — use the Joseph form or symmetrize"
+            )
+    _check_step_uses_its_models(candidate, name, seed)
+    print(
+        f"✓ {name} matches the reference step on {len(cases) + 1} cases, incl. bearings near ±180° after "
+        f"the move, a tick without a sighting and a model that is not the unicycle (seed {seed})"
+    )
+
+
+def _generic_measurement():
+    """A made-up smooth measurement of a 3-state (no angle in it), and its Jacobian."""
+
+    def h(s):
+        return np.array([s[0] ** 2 + s[1], np.sin(s[2]) + s[0] * s[1]])
+
+    def H_jac(s):
+        return np.array([[2 * s[0], 1.0, 0.0], [s[1], s[0], np.cos(s[2])]])
+
+    return h, H_jac
+
+
+def _check_step_uses_its_models(candidate, name, seed) -> None:
+    """One step with a motion and a measurement model that are not the lesson's: a step that calls
+    unicycle_f or range_bearing_h itself instead of the functions it is given fails here."""
+    rng = np.random.default_rng(seed + 7919)
+    model = smooth_model(rng)
+    h, H_jac = _generic_measurement()
+    x, u = np.array([0.4, -0.3, 0.2]), np.array([0.5, 0.1])
+    P, Q, R = random_spd(rng, 3, [0.2, 0.2, 0.1]), np.diag([0.01, 0.01, 0.005]), np.diag([0.02, 0.03])
+    z = h(model.f(x, u)) + rng.normal(size=2) * [0.1, 0.1]
+    label = "a made-up model that is not the unicycle (the f, F_jac, h, H_jac it is given)"
+    out = call(candidate, x.copy(), P.copy(), u.copy(), z.copy(), Q.copy(), R.copy(), model.f, h, model.F_jac, H_jac, name=name)  # fmt: skip
+    if isinstance(out, np.ndarray) or not isinstance(out, (tuple, list)) or len(out) < 2:
+        raise CheckFailed(f"{name} must return (x_new, P_new, ...), got {type(out).__name__} (on {label})")
+    g = (as_result(out[0], (3,), f"{name} (x_new) on {label}", "vector"), as_result(out[1], (3, 3), f"{name} (P_new) on {label}", "matrix"))  # fmt: skip
+    ref = ekf_ref.ekf_step(x, P, u, z, Q, R, model.f, h, model.F_jac, H_jac)
+    if _close(g[0], ref.x) and _close(g[1], ref.P):
+        return
+    lines = [f"{name} is wrong on {label} (seed {seed}):"]
+    lines.append(f"  x_new: yours {fmt_vector(g[0])}, expected {fmt_vector(ref.x)}")
+    lines.append(f"  P_new: yours {fmt_matrix(g[1])}, expected {fmt_matrix(ref.P)}")
+    uni = ekf_ref.ekf_predict(x, P, u, Q, ekf_ref.unicycle_f, ekf_ref.unicycle_F)
+    ignores = ekf_ref.ekf_update(uni.x, uni.P, z, R, h, H_jac)
+    if _close(g[0], ignores.x) and _close(g[1], ignores.P):
+        lines.append(
+            "  likely cause: the step calls the unicycle itself instead of the f and F_jac it is given "
+            "(use f(x, u) and F_jac(x, u), the arguments)"
+        )
+    else:
+        lines.append(
+            "  likely cause: the step does not use the model functions it is given (f, F_jac, h, H_jac) "
+            "as the arguments say, or hard-codes something of the unicycle or the range-bearing sensor"
+        )
+    raise CheckFailed("\n".join(lines))
