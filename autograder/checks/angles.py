@@ -17,9 +17,9 @@ import numpy as np
 import ekf_ref
 from ekf_ref.filters import range_bearing_residual
 
-from .common import VISIBLE_SEED, CheckFailed, as_result, call, fmt, nis_summary, nis_text
+from .common import VISIBLE_SEED, CheckFailed, as_result, call, fmt, nis_text
 from .common import grading_seed as grading_seed  # hidden cells call _fresh.grading_seed()
-from .harness import FIX_RUNS, per_row, rerun, trap_scenario
+from .harness import per_row, rerun_trap
 from .mistakes import Mistake, diagnose, hint_text
 
 # --- wrap_angle (chapter 8) ---------------------------------------------------------------------------
@@ -350,10 +350,7 @@ def check_wrapped_residual(
     filter rerun with it must be consistent."""
     seed = VISIBLE_SEED if seed is None else seed
     check_residual_values(candidate, seed=seed, name=name)
-    run = rerun(name, trap_scenario(runs=FIX_RUNS), residual=per_row(candidate, name))
-    s = nis_summary(run.nis)
-    if s.verdict != "consistent":
-        raise CheckFailed(f"{name}: the trap 3 filter rerun with it is {s.verdict}: {nis_text(s)}")
+    s = rerun_trap(name, 3, residual=per_row(candidate, name))
     print(
         f"✓ {name}: −179° vs +179° gives +2°, ranges untouched, stacks of 1-3 landmarks right (seed {seed}); "
         f"the trap 3 filter rerun with it: {nis_text(s)}"

@@ -63,9 +63,7 @@ def call(fn, *args, name: str | None = None):
         with quiet():
             result = fn(*args)
     except NotImplementedError:
-        raise CheckFailed(
-            f"{name} is not implemented yet: replace `raise NotImplementedError()` with your code"
-        ) from None
+        raise not_implemented(name) from None
     except CheckFailed:
         raise
     except SystemExit as exc:
@@ -78,6 +76,11 @@ def call(fn, *args, name: str | None = None):
         raise CheckFailed(f"{name}{_args_text(args)} raised {type(exc).__name__}: {_text(exc)}") from None
     refuse_tampering(name)
     return result
+
+
+def not_implemented(name: str) -> CheckFailed:
+    """What to say when a learner's function still raises NotImplementedError."""
+    return CheckFailed(f"{name} is not implemented yet: replace `raise NotImplementedError()` with your code")
 
 
 def refuse_tampering(name: str) -> None:

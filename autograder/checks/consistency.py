@@ -3,8 +3,8 @@
 Chapter 1's linear KF is judged by the average NIS of its innovations on simulated targets
 (:func:`check_kf_consistency`); chapter 6's localizer, and its ``ekf_step`` in the loop, by NEES and
 NIS over Monte Carlo runs (:func:`check_localizer_consistency`, :func:`check_ekf_step_consistency`),
-as follows. The loops that produce the estimates are in :mod:`.harness`, the replays that name a
-mistake in :mod:`.probes`.
+as follows. The loops that produce the estimates are in :mod:`.harness`, the replayed tick and the
+mistakes it names in :mod:`.probes`.
 
 A filter can run without crashing and still lie: report a small ellipse around a wrong estimate. The
 only way to grade that is statistics over many runs. The check simulates :data:`N_RUNS` loops of the
@@ -59,15 +59,21 @@ from .common import grading_seed as grading_seed  # hidden cells call _fresh.gra
 from .harness import (
     N_RUNS,
     filter_nis,
-    replay,
     run_learner_localizer,
     run_learner_step,
     run_P0,
     simulate_runs,
     simulate_tracks,
+)
+from .probes import (
+    STORED_PRIOR,
+    discarded_sightings,
+    first_departure,
+    likely_cause,
+    replay,
+    stored_priors,
     tick_matches,
 )
-from .probes import STORED_PRIOR, discarded_sightings, first_departure, likely_cause, stored_priors
 
 DIVERGED = "diverged"
 

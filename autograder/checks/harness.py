@@ -4,13 +4,12 @@ the reference filter with parts swapped.
 - the linear KF on simulated constant-velocity targets, with the learner's ``kf_predict`` and
   ``kf_update`` (chapter 1): :func:`simulate_tracks`, :func:`filter_nis`;
 - the chapter-6 localizer over Monte Carlo runs of the loop scenario, with the learner's whole
-  localizer or its ``ekf_step`` inside (:func:`run_learner_localizer`, :func:`run_learner_step`), and
-  one reference tick from each of the learner's estimates, under a variation (:func:`replay`);
+  localizer or its ``ekf_step`` inside (:func:`run_learner_localizer`, :func:`run_learner_step`);
 - the localizer with a learner's Jacobian or residual swapped in, on chapter 9's trap scenarios
   (:func:`run_filter`, :func:`per_pose`, :func:`per_row`, :func:`rerun`).
 
-The verdicts on what these loops produce are in :mod:`.consistency`, the mistakes they are probed
-for in :mod:`.probes`.
+The verdicts on what these loops produce are in :mod:`.consistency`; one reference tick from each of
+a learner's estimates, and the mistakes it is probed for, in :mod:`.probes`.
 """
 
 from __future__ import annotations
@@ -27,7 +26,19 @@ from ekf_ref.filters import range_bearing_residual
 from ekf_ref.models import range_bearing_H, range_bearing_h, unicycle_F, unicycle_f
 from ekf_ref.scenario import DEFAULT_SPEED, DEFAULT_STEPS
 
-from .common import CheckFailed, as_result, call, quiet, refuse_tampering, rounded, unpack_state
+from .common import (
+    CheckFailed,
+    NisSummary,
+    as_result,
+    call,
+    nis_summary,
+    nis_text,
+    not_implemented,
+    quiet,
+    refuse_tampering,
+    rounded,
+    unpack_state,
+)
 
 # --- the linear KF on simulated targets (chapter 1) ---------------------------------------------------
 
@@ -257,112 +268,6 @@ def run_learner_step(step: Callable, batch: ekf_ref.Scenario, name: str = "ekf_s
     return xs, Ps
 
 
-# --- one reference tick from each of a learner's estimates --------------------------------------------
-
-#: A learner's estimate "matches" a replayed tick if it agrees to this (relative) tolerance.
-MATCH_RTOL = 1e-6
-
-
-class Tick(NamedTuple):
-    """One reference tick from each learner posterior: (N, T, 3), (N, T, 3, 3), NIS (N, T, L)."""
-
-    x: np.ndarray
-    P: np.ndarray
-    nis: np.ndarray
-
-
-def replay(
-    batch: ekf_ref.Scenario,
-    xs: np.ndarray,
-    Ps: np.ndarray,
-    *,
-    q: float = 1.0,
-    r: float = 1.0,
-    residual: Callable = ekf_ref.range_bearing_residual,
-    update: bool = True,
-    H_sign: np.ndarray | None = None,
-    landmark_index: Callable[[int, int], int] | None = None,
-    F_at_pred: bool = False,
-    lin_at_prior: str | None = None,
-    only_sighting: str | None = None,
-) -> Tick:
-    """From every learner posterior ``xs[:, k]``, do one reference tick (predict with ``u[k]``, then
-    one update per visible landmark) under the given variation; all runs and steps at once.
-
-    ``lin_at_prior``: evaluate h and H at the state *before the move* for the first update of each
-    tick (``"first"``) or for all of them (``"all"``). ``only_sighting``: apply only the ``"first"``
-    or the ``"last"`` sighting of each tick (the others still get their NIS computed).
-    """
-    N, T1 = xs.shape[:2]
-    T, L = T1 - 1, batch.landmarks.shape[0]
-    x = xs[:, :T].reshape(N * T, 3)
-    P = Ps[:, :T].reshape(N * T, 3, 3)
-    u = np.broadcast_to(batch.controls, (N, T, 2)).reshape(N * T, 2)
-    z = batch.z.reshape(N * T, L, 2)
-    visible = batch.visible.reshape(N * T, L)
-    x_before = x
-    first = np.ones(N * T, dtype=bool)
-    F = ekf_ref.unicycle_F(ekf_ref.unicycle_f(x, u) if F_at_pred else x, u)
-    x = ekf_ref.unicycle_f(x, u)
-    P = F @ P @ np.swapaxes(F, -1, -2) + q * batch.Q
-    P = 0.5 * (P + np.swapaxes(P, -1, -2))
-    nis = np.full((N * T, L), np.nan)
-    applied = visible
-    if only_sighting is not None:  # the one landmark per row whose update is kept
-        order = np.arange(L) if only_sighting == "first" else np.arange(L)[::-1]
-        pick = order[np.argmax(visible[:, order], axis=1)]
-        applied = visible & (np.arange(L)[None, :] == pick[:, None])
-    if update:
-        R = r * batch.R
-        for j in range(L):
-            seen = visible[:, j]
-            if not seen.any():
-                continue
-            lm = batch.landmarks[j if landmark_index is None else landmark_index(j, L)]
-
-            at_prior = first if lin_at_prior == "first" else np.full(N * T, lin_at_prior == "all")
-
-            def lin_point(s, at_prior=at_prior):
-                return np.where(at_prior[:, None], x_before, s)
-
-            def h(s, lm=lm):
-                return ekf_ref.range_bearing_h(lin_point(s), lm)
-
-            def H_jac(s, lm=lm):
-                H = ekf_ref.range_bearing_H(lin_point(s), lm)
-                return H if H_sign is None else H * H_sign
-
-            up = ekf_ref.ekf_update_batch(
-                x, P, z[:, j], R, h, H_jac, residual=residual, mask=seen, validate=False
-            )
-            nis[seen, j] = ekf_ref.nis(up.y[seen], up.S[seen])
-            keep = applied[:, j]
-            x = np.where(keep[:, None], up.x, x)
-            P = np.where(keep[:, None, None], up.P, P)
-            first = first & ~keep
-    return Tick(x.reshape(N, T, 3), P.reshape(N, T, 3, 3), nis.reshape(N, T, L))
-
-
-def matches_next(x_next, P_next, tick: Tick) -> np.ndarray:
-    """(N, T) bool: estimates x_next (N, T, 3), P_next (N, T, 3, 3) equal ``tick``'s."""
-    diff = x_next - tick.x
-    diff[..., 2] = ekf_ref.wrap_angle(diff[..., 2])  # a heading may or may not have been wrapped yet
-    ok_x = np.all(np.abs(diff) <= MATCH_RTOL * (1 + np.abs(tick.x)), axis=-1)
-    scale = 1e-9 + np.max(np.abs(tick.P), axis=(-1, -2))
-    ok_P = np.max(np.abs(P_next - tick.P), axis=(-1, -2)) <= MATCH_RTOL * scale
-    return ok_x & ok_P
-
-
-def tick_matches(tick: Tick, xs, Ps) -> np.ndarray:
-    """(N, T) bool: the learner's estimate at k+1 equals the replayed tick from its estimate at k."""
-    return matches_next(xs[:, 1:], Ps[:, 1:], tick)
-
-
-def next_estimates(xs, Ps) -> Tick:
-    """The learner's estimates at steps 1..T, as a Tick to compare replays with."""
-    return Tick(xs[:, 1:], Ps[:, 1:], None)
-
-
 # --- the localizer with a learner's part in it (chapter 9) --------------------------------------------
 
 
@@ -443,9 +348,7 @@ def _raw_call(fn, args, name: str):
     try:
         return fn(*args)
     except NotImplementedError:
-        raise CheckFailed(
-            f"{name} is not implemented yet: replace `raise NotImplementedError()` with your code"
-        ) from None
+        raise not_implemented(name) from None
     except CheckFailed:
         raise
     except Exception as exc:  # noqa: BLE001 - any learner error becomes feedback
@@ -502,6 +405,15 @@ OBS_P0_STD = (2.0, 2.0, 0.5)
 #: Runs of the trap scenario used to grade a fix (a right fix reproduces the reference filter
 #: exactly, so fewer runs than the lesson's figures suffice).
 FIX_RUNS = 10
+
+
+def rerun_trap(name: str, trap: int, **parts) -> NisSummary:
+    """Trap ``trap``'s filter (:data:`FIX_RUNS` runs) rerun with a learner's part in it: the summary of
+    its NIS, or CheckFailed if that is not consistent."""
+    s = nis_summary(rerun(name, trap_scenario(runs=FIX_RUNS), **parts).nis)
+    if s.verdict != "consistent":
+        raise CheckFailed(f"{name}: the trap {trap} filter rerun with it is {s.verdict}: {nis_text(s)}")
+    return s
 
 
 def trap_scenario(bad_init: bool = False, runs: int = TRAP_RUNS) -> ekf_ref.Scenario:

@@ -27,11 +27,10 @@ from .common import (
     call_on_copies,
     dtype_of,
     fmt,
-    nis_summary,
     nis_text,
 )
 from .common import grading_seed as grading_seed  # hidden cells call _fresh.grading_seed()
-from .harness import FIX_RUNS, per_pose, rerun, trap_scenario
+from .harness import per_pose, rerun_trap
 from .mistakes import Mistake, diagnose
 from .models import LESSON_LANDMARK, LESSON_POSE
 
@@ -279,10 +278,7 @@ def check_fixed_H_jac(candidate: Callable, *, seed: int | None = None, name: str
     seed = VISIBLE_SEED if seed is None else seed
     with contextlib.redirect_stdout(io.StringIO()):
         check_range_bearing_H(candidate, seed=seed, name=name)
-    run = rerun(name, trap_scenario(runs=FIX_RUNS), H_jac=per_pose(candidate, name, (2, 3)))
-    s = nis_summary(run.nis)
-    if s.verdict != "consistent":
-        raise CheckFailed(f"{name}: the trap 1 filter rerun with it is {s.verdict}: {nis_text(s)}")
+    s = rerun_trap(name, 1, H_jac=per_pose(candidate, name, (2, 3)))
     print(
         f"✓ {name} matches finite differences in all 6 entries at 26 poses (seed {seed}), and the trap 1 "
         f"filter rerun with it is consistent: {nis_text(s)}"

@@ -16,7 +16,7 @@ import numpy as np
 
 import ekf_ref
 
-from .common import VISIBLE_SEED, CheckFailed, quiet, refuse_tampering
+from .common import VISIBLE_SEED, CheckFailed, not_implemented, quiet, refuse_tampering
 from .common import grading_seed as grading_seed  # hidden cells call _fresh.grading_seed()
 
 
@@ -163,9 +163,7 @@ def _run_learner_test(candidate, name, H_jac, h, x):
         with quiet():
             out = candidate(H_jac, h, x.copy())
     except NotImplementedError:
-        raise CheckFailed(
-            f"{name} is not implemented yet: replace `raise NotImplementedError()` with your code"
-        ) from None
+        raise not_implemented(name) from None
     except SystemExit as exc:
         raise CheckFailed(
             f"{name} called sys.exit({exc.code if exc.code is not None else ''}): a test fails by raising "

@@ -92,48 +92,44 @@ def _close(a, b) -> bool:
     return a.shape == b.shape and bool(np.all(np.abs(a - b) <= ATOL + RTOL * np.abs(b)))
 
 
-def _xy(case):
-    x, y = case
-    return np.asarray(x, dtype=float), np.asarray(y, dtype=float)
+class Offset(NamedTuple):
+    """Where the robot is, relative to the beacon: x and y (numbers or arrays of them, as floats)."""
 
-
-def _range_mistake(hint: str, formula: Callable) -> Mistake:
-    """A wrong distance formula ``formula(x, y)`` on float arrays (case: the (x, y) given)."""
-    return Mistake(hint, lambda c: formula(*_xy(c)))
+    x: np.ndarray
+    y: np.ndarray
 
 
 #: Wrong formulas a learner might write for the distance to the origin.
 RANGE_TO_MISTAKES = [
-    _range_mistake(
+    Mistake(
         "this is x² + y², the squared distance: take its square root (np.sqrt or np.hypot)",
-        lambda x, y: x**2 + y**2,
+        lambda c: c.x**2 + c.y**2,
     ),
-    _range_mistake(
+    Mistake(
         "this is |x| + |y|, the distance walking along the grid; the straight line is √(x² + y²) "
         "(np.hypot(x, y))",
-        lambda x, y: np.abs(x) + np.abs(y),
+        lambda c: np.abs(c.x) + np.abs(c.y),
     ),
-    _range_mistake(
+    Mistake(
         "this is x² + y^1.41: in `x**2 + y**2**0.5` Python reads `y**(2**0.5)`, and only y is raised; "
         "write `(x**2 + y**2) ** 0.5` or np.hypot(x, y)",
-        lambda x, y: x**2 + np.abs(y) ** np.sqrt(2.0),
+        lambda c: c.x**2 + np.abs(c.y) ** np.sqrt(2.0),
     ),
-    _range_mistake(
+    Mistake(
         "this is (x² + y²) / 2: `** 1/2` means `(** 1) / 2`; write `** 0.5` or np.sqrt",
-        lambda x, y: (x**2 + y**2) / 2,
+        lambda c: (c.x**2 + c.y**2) / 2,
     ),
-    _range_mistake("this is x + y: the distance squares each offset, √(x² + y²)", lambda x, y: x + y),
-    _range_mistake(
-        "this is √(x + y): square each offset before adding, √(x² + y²)", lambda x, y: np.sqrt(x + y)
+    Mistake("this is x + y: the distance squares each offset, √(x² + y²)", lambda c: c.x + c.y),
+    Mistake("this is √(x + y): square each offset before adding, √(x² + y²)", lambda c: np.sqrt(c.x + c.y)),
+    Mistake("this is |x|: the y argument is ignored", lambda c: np.abs(c.x)),
+    Mistake("this is |y|: the x argument is ignored", lambda c: np.abs(c.y)),
+    Mistake(
+        "this is √|x² − y²|: the squares are added, not subtracted",
+        lambda c: np.sqrt(np.abs(c.x**2 - c.y**2)),
     ),
-    _range_mistake("this is |x|: the y argument is ignored", lambda x, y: np.abs(x)),
-    _range_mistake("this is |y|: the x argument is ignored", lambda x, y: np.abs(y)),
-    _range_mistake(
-        "this is √|x² − y²|: the squares are added, not subtracted", lambda x, y: np.sqrt(np.abs(x**2 - y**2))
-    ),
-    _range_mistake(
+    Mistake(
         "this is the right distance rounded: return it unrounded (round only when printing)",
-        lambda x, y: np.round(np.hypot(x, y), 2),
+        lambda c: np.round(np.hypot(c.x, c.y), 2),
     ),
 ]
 
@@ -147,7 +143,7 @@ def _range_hint(seen) -> str:
     hint = diagnose(
         [g for _, _, g in seen],
         [ekf_ref.range_to(x, y) for x, y, _ in seen],
-        [(x, y) for x, y, _ in seen],
+        [Offset(np.asarray(x, dtype=float), np.asarray(y, dtype=float)) for x, y, _ in seen],
         RANGE_TO_MISTAKES,
         close=_matches,
         right=_close,

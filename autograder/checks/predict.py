@@ -151,19 +151,29 @@ KF_PREDICT_COVARIANCE_MISTAKES = [
     ),
     Mistake("Q is added twice", lambda c: c.F @ c.P @ c.F.T + 2 * c.Q),
 ]
+#: What to say of a wrong predict that no mistake explains: x, an asymmetric P, P.
+KF_PREDICT_TEXTS = (
+    "the predicted mean is x⁻ = F x",
+    "P⁻ is not symmetric, and a covariance always is: F P Fᵀ + Q is symmetric when P and Q are",
+    "P⁻ = F P Fᵀ + Q",
+)
 
 
-def _predict_hint(c: PredictCase, wrong: str, got, want) -> str:
-    """What to say about the wrong part (``wrong``: "x" or "P") of a learner's predict."""
-    if wrong == "x":
-        return (
-            diagnose(got, want, c, KF_PREDICT_MEAN_MISTAKES, close=kf_close)
-            or "the predicted mean is x⁻ = F x"
-        )
-    hint = diagnose(got, want, c, KF_PREDICT_COVARIANCE_MISTAKES, close=kf_close)
-    if hint is None and not is_symmetric(got):
-        return "P⁻ is not symmetric, and a covariance always is: F P Fᵀ + Q is symmetric when P and Q are"
-    return hint or "P⁻ = F P Fᵀ + Q"
+def kf_verdict(name: str, label: str, case, got, ref, mean_mistakes, covariance_mistakes, texts) -> None:
+    """Raise if a linear filter step's ``got`` = (x, P) is not the reference's ``ref``: the wrong part
+    (x first), yours and the expected, and the mistake that explains it; ``texts``: what to say
+    without one, (for x, for an asymmetric P, for P)."""
+    x_new, P_new = got
+    if kf_close(x_new, ref.x) and kf_close(P_new, ref.P):
+        return
+    if not kf_close(x_new, ref.x):
+        wrong, got, want = "x", x_new, ref.x
+        hint = diagnose(got, want, case, mean_mistakes, close=kf_close) or texts[0]
+    else:
+        wrong, got, want = "P", P_new, ref.P
+        hint = diagnose(got, want, case, covariance_mistakes, close=kf_close)
+        hint = hint or (texts[1] if not is_symmetric(got) else texts[2])
+    raise CheckFailed(f"{name} on {label}: {wrong} = {rounded(got)}, expected {rounded(want)} — {hint}")
 
 
 def check_kf_predict(candidate: Callable, *, seed: int | None = None, name: str = "kf_predict") -> None:
@@ -180,13 +190,10 @@ def check_kf_predict(candidate: Callable, *, seed: int | None = None, name: str 
         out = call_unchanged(candidate, name, (x, P, F, Q), ("x", "P", "F", "Q"))
         x_new, P_new = unpack_state(out, x.shape[0], name)
         ref = ekf_ref.kf_predict(x, P, F, Q)
-        if not (kf_close(x_new, ref.x) and kf_close(P_new, ref.P)):
-            wrong = "x" if not kf_close(x_new, ref.x) else "P"
-            got, want = (x_new, ref.x) if wrong == "x" else (P_new, ref.P)
-            hint = _predict_hint(PredictCase(x, P, F, Q), wrong, got, want)
-            raise CheckFailed(
-                f"{name} on {label}: {wrong} = {rounded(got)}, expected {rounded(want)} — {hint}"
-            )
+        kf_verdict(
+            name, label, PredictCase(x, P, F, Q), (x_new, P_new), ref, KF_PREDICT_MEAN_MISTAKES,
+            KF_PREDICT_COVARIANCE_MISTAKES, KF_PREDICT_TEXTS,
+        )  # fmt: skip
         if not is_symmetric(P_new):
             raise CheckFailed(f"{name} on {label}: P is not symmetric")
     print(

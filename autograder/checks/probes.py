@@ -1,5 +1,6 @@
 """Probes of a learner's localizer for the classic mistakes, by replaying one tick from its own
-estimates (:func:`.harness.replay`) under each of them.
+estimates (:func:`replay`) under each of them. The replay without a mistake is also what the NIS of a
+learner's estimates is recomputed from (:func:`.consistency.assess`).
 
 A filter that is not consistent is named by the mistake whose replay reproduces its estimates
 (:func:`likely_cause`), and where it first departs from one reference tick (:func:`first_departure`).
@@ -10,6 +11,7 @@ posterior (:func:`stored_priors`).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import NamedTuple
 
 import numpy as np
@@ -17,8 +19,116 @@ import numpy as np
 import ekf_ref
 
 from .common import quiet
-from .harness import H_of, Tick, h_of, matches_next, next_estimates, replay, tick_matches
+from .harness import H_of, h_of
 from .mistakes import Mistake, diagnose
+
+# --- one reference tick from each of a learner's estimates --------------------------------------------
+
+#: A learner's estimate "matches" a replayed tick if it agrees to this (relative) tolerance.
+MATCH_RTOL = 1e-6
+
+
+class Tick(NamedTuple):
+    """One reference tick from each learner posterior: (N, T, 3), (N, T, 3, 3), NIS (N, T, L)."""
+
+    x: np.ndarray
+    P: np.ndarray
+    nis: np.ndarray
+
+
+def replay(
+    batch: ekf_ref.Scenario,
+    xs: np.ndarray,
+    Ps: np.ndarray,
+    *,
+    q: float = 1.0,
+    r: float = 1.0,
+    residual: Callable = ekf_ref.range_bearing_residual,
+    update: bool = True,
+    H_sign: np.ndarray | None = None,
+    landmark_index: Callable[[int, int], int] | None = None,
+    F_at_pred: bool = False,
+    lin_at_prior: str | None = None,
+    only_sighting: str | None = None,
+) -> Tick:
+    """From every learner posterior ``xs[:, k]``, do one reference tick (predict with ``u[k]``, then
+    one update per visible landmark) under the given variation; all runs and steps at once.
+
+    ``lin_at_prior``: evaluate h and H at the state *before the move* for the first update of each
+    tick (``"first"``) or for all of them (``"all"``). ``only_sighting``: apply only the ``"first"``
+    or the ``"last"`` sighting of each tick (the others still get their NIS computed).
+    """
+    N, T1 = xs.shape[:2]
+    T, L = T1 - 1, batch.landmarks.shape[0]
+    x = xs[:, :T].reshape(N * T, 3)
+    P = Ps[:, :T].reshape(N * T, 3, 3)
+    u = np.broadcast_to(batch.controls, (N, T, 2)).reshape(N * T, 2)
+    z = batch.z.reshape(N * T, L, 2)
+    visible = batch.visible.reshape(N * T, L)
+    x_before = x
+    first = np.ones(N * T, dtype=bool)
+    F = ekf_ref.unicycle_F(ekf_ref.unicycle_f(x, u) if F_at_pred else x, u)
+    x = ekf_ref.unicycle_f(x, u)
+    P = F @ P @ np.swapaxes(F, -1, -2) + q * batch.Q
+    P = 0.5 * (P + np.swapaxes(P, -1, -2))
+    nis = np.full((N * T, L), np.nan)
+    applied = visible
+    if only_sighting is not None:  # the one landmark per row whose update is kept
+        order = np.arange(L) if only_sighting == "first" else np.arange(L)[::-1]
+        pick = order[np.argmax(visible[:, order], axis=1)]
+        applied = visible & (np.arange(L)[None, :] == pick[:, None])
+    if update:
+        R = r * batch.R
+        for j in range(L):
+            seen = visible[:, j]
+            if not seen.any():
+                continue
+            lm = batch.landmarks[j if landmark_index is None else landmark_index(j, L)]
+
+            at_prior = first if lin_at_prior == "first" else np.full(N * T, lin_at_prior == "all")
+
+            def lin_point(s, at_prior=at_prior):
+                return np.where(at_prior[:, None], x_before, s)
+
+            def h(s, lm=lm):
+                return ekf_ref.range_bearing_h(lin_point(s), lm)
+
+            def H_jac(s, lm=lm):
+                H = ekf_ref.range_bearing_H(lin_point(s), lm)
+                return H if H_sign is None else H * H_sign
+
+            up = ekf_ref.ekf_update_batch(
+                x, P, z[:, j], R, h, H_jac, residual=residual, mask=seen, validate=False
+            )
+            nis[seen, j] = ekf_ref.nis(up.y[seen], up.S[seen])
+            keep = applied[:, j]
+            x = np.where(keep[:, None], up.x, x)
+            P = np.where(keep[:, None, None], up.P, P)
+            first = first & ~keep
+    return Tick(x.reshape(N, T, 3), P.reshape(N, T, 3, 3), nis.reshape(N, T, L))
+
+
+def matches_next(x_next, P_next, tick: Tick) -> np.ndarray:
+    """(N, T) bool: estimates x_next (N, T, 3), P_next (N, T, 3, 3) equal ``tick``'s."""
+    diff = x_next - tick.x
+    diff[..., 2] = ekf_ref.wrap_angle(diff[..., 2])  # a heading may or may not have been wrapped yet
+    ok_x = np.all(np.abs(diff) <= MATCH_RTOL * (1 + np.abs(tick.x)), axis=-1)
+    scale = 1e-9 + np.max(np.abs(tick.P), axis=(-1, -2))
+    ok_P = np.max(np.abs(P_next - tick.P), axis=(-1, -2)) <= MATCH_RTOL * scale
+    return ok_x & ok_P
+
+
+def tick_matches(tick: Tick, xs, Ps) -> np.ndarray:
+    """(N, T) bool: the learner's estimate at k+1 equals the replayed tick from its estimate at k."""
+    return matches_next(xs[:, 1:], Ps[:, 1:], tick)
+
+
+def next_estimates(xs, Ps) -> Tick:
+    """The learner's estimates at steps 1..T, as a Tick to compare replays with."""
+    return Tick(xs[:, 1:], Ps[:, 1:], None)
+
+
+# --- the classic mistakes, replayed ------------------------------------------------------------------
 
 _FLIP_BEARING = np.array([[1.0, 1.0, 1.0], [-1.0, -1.0, 1.0]])
 _FLIP_RANGE = np.array([[-1.0, -1.0, 1.0], [1.0, 1.0, 1.0]])

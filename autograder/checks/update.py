@@ -30,7 +30,6 @@ from .common import (
     is_symmetric,
     poses_close,
     random_spd,
-    rounded,
     shape_of,
     unpack_state,
 )
@@ -38,7 +37,7 @@ from .common import grading_seed as grading_seed  # hidden cells call _fresh.gra
 from .jacobian import random_measurement_points
 from .mistakes import diagnose, hint_text, within
 from .models import LESSON_LANDMARK, LESSON_POSE
-from .predict import CART_DT, CART_P, CART_Q_DENSITY, CART_X, kf_close
+from .predict import CART_DT, CART_P, CART_Q_DENSITY, CART_X, kf_verdict
 from .update_mistakes import (
     EKF_UPDATE_COVARIANCE_MISTAKES,
     EKF_UPDATE_MEAN_MISTAKES,
@@ -77,16 +76,12 @@ def random_update_case(rng: np.random.Generator, kind: str):
     return x, P, z, H, R
 
 
-def _update_hint(c: UpdateCase, wrong: str, got, want) -> str:
-    """What to say about the wrong part (``wrong``: "x" or "P") of a learner's update."""
-    if wrong == "x":
-        return diagnose(got, want, c, KF_UPDATE_MEAN_MISTAKES, close=kf_close) or (
-            "x̂ = x̂⁻ + K (z − H x̂⁻) with K = P Hᵀ S⁻¹ and S = H P Hᵀ + R"
-        )
-    hint = diagnose(got, want, c, KF_UPDATE_COVARIANCE_MISTAKES, close=kf_close)
-    if hint is None and not is_symmetric(got):
-        return "P is not symmetric: use (I − K H) P⁻ with the right K, or the Joseph form, and symmetrize"
-    return hint or "P = (I − K H) P⁻"
+#: What to say of a wrong update that no mistake explains: x, an asymmetric P, P.
+KF_UPDATE_TEXTS = (
+    "x̂ = x̂⁻ + K (z − H x̂⁻) with K = P Hᵀ S⁻¹ and S = H P Hᵀ + R",
+    "P is not symmetric: use (I − K H) P⁻ with the right K, or the Joseph form, and symmetrize",
+    "P = (I − K H) P⁻",
+)
 
 
 def check_kf_update(candidate: Callable, *, seed: int | None = None, name: str = "kf_update") -> None:
@@ -103,13 +98,10 @@ def check_kf_update(candidate: Callable, *, seed: int | None = None, name: str =
         out = call_unchanged(candidate, name, (x, P, z, H, R), ("x", "P", "z", "H", "R"))
         x_new, P_new = unpack_state(out, x.shape[0], name)
         ref = ekf_ref.kf_update(x, P, z, H, R)
-        if not (kf_close(x_new, ref.x) and kf_close(P_new, ref.P)):
-            wrong = "x" if not kf_close(x_new, ref.x) else "P"
-            got, want = (x_new, ref.x) if wrong == "x" else (P_new, ref.P)
-            raise CheckFailed(
-                f"{name} on {label}: {wrong} = {rounded(got)}, expected {rounded(want)} — "
-                f"{_update_hint(UpdateCase(x, P, z, H, R), wrong, got, want)}"
-            )
+        kf_verdict(
+            name, label, UpdateCase(x, P, z, H, R), (x_new, P_new), ref, KF_UPDATE_MEAN_MISTAKES,
+            KF_UPDATE_COVARIANCE_MISTAKES, KF_UPDATE_TEXTS,
+        )  # fmt: skip
         if not is_symmetric(P_new):
             raise CheckFailed(
                 f"{name} on {label}: P is not symmetric (symmetrize it, or use the Joseph form)"
