@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from autograder.checks.mistakes import PRECISION_HINT, Mistake, diagnose
+from autograder.checks.update_mistakes import KF_GAIN_MISTAKES, UpdateCase
 
 
 class Point(NamedTuple):
@@ -205,8 +206,6 @@ def test_across_needs_equal_lengths():
 
 def test_the_gain_catalogue_skips_s_not_inverted_when_s_is_one():
     # H P Hᵀ + R = 1: K = P Hᵀ S is the right gain, and a gain off by a hair must not be called it.
-    from autograder.checks.update_mistakes import KF_GAIN_MISTAKES, UpdateCase
-
     P, H, R = np.array([[0.5]]), np.array([[1.0]]), np.array([[0.5]])
     case = UpdateCase(None, P, None, H, R)
     assert np.allclose(case.S, 1.0)

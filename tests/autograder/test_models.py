@@ -1,4 +1,5 @@
-"""Chapter 2's checks: unicycle_f and range_bearing_h pass right answers and name each slip."""
+"""The models' checks (autograder.checks.models): range_to, unicycle_f and range_bearing_h pass right
+answers written without ekf_ref at many seeds, and each classic slip fails with the message that names it."""
 
 import math
 
@@ -6,9 +7,101 @@ import numpy as np
 import pytest
 from check_helpers import fails
 
-from autograder.checks.models import check_range_bearing_h, check_unicycle_f
+from autograder.checks.models import check_range_bearing_h, check_range_to, check_unicycle_f
 
 SEEDS = range(60)
+
+
+# --- reference answers, written independently of ekf_ref --------------------------------------------
+
+
+def range_sqrt(x, y):
+    return np.sqrt(np.asarray(x, dtype=float) ** 2 + np.asarray(y, dtype=float) ** 2)
+
+
+def range_power(x, y):
+    return (x**2 + y**2) ** 0.5  # plain operators work on numbers and arrays alike
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+@pytest.mark.parametrize("answer", [range_sqrt, range_power, np.hypot])
+def test_range_to_passes_right_answers(answer, seed, capsys):
+    check_range_to(answer, seed=seed)
+    assert "✓ range_to" in capsys.readouterr().out
+
+
+def test_visible_ok_message_quotes_the_table(capsys):
+    check_range_to(np.hypot)
+    out = capsys.readouterr().out
+    assert "3.00, 3.16, 3.61, 4.24, 10.44" in out
+
+
+# --- range_to bugs ------------------------------------------------------------------------------------
+
+
+def _fails(check, fn, *fragments, seed=0):
+    """These tests run each check at seed 0 unless they say otherwise."""
+    return fails(check, fn, *fragments, seed=seed)
+
+
+@pytest.mark.parametrize(
+    ("bug", "fragment"),
+    [
+        (lambda x, y: x**2 + y**2, "squared distance"),
+        (lambda x, y: np.abs(x) + np.abs(y), "|x| + |y|"),
+        (lambda x, y: x**2 + y**2**0.5, "Python reads `y**(2**0.5)`"),
+        (lambda x, y: (x**2 + y**2) ** 1 / 2, "`** 1/2` means `(** 1) / 2`"),
+        (lambda x, y: x + y, "x + y"),
+        (lambda x, y: np.abs(x) + 0 * y, "y argument is ignored"),
+        (lambda x, y: np.sqrt(np.abs(x**2 - y**2)), "added, not subtracted"),
+        (lambda x, y: np.round(np.hypot(x, y), 2), "rounded"),
+    ],
+)
+def test_range_to_diagnoses_a_wrong_formula(bug, fragment):
+    _fails(check_range_to, bug, fragment)
+
+
+def test_range_to_built_on_math_sqrt_is_told_to_use_numpy():
+    _fails(check_range_to, lambda x, y: math.sqrt(x**2 + y**2), "whole numpy arrays", "np.sqrt")
+
+
+def test_range_to_with_an_if_on_the_input_is_told_to_use_numpy():
+    def with_if(x, y):
+        if x < 0:
+            x = -x
+        return np.hypot(x, y)
+
+    _fails(check_range_to, with_if, "no `if` or `for`")
+
+
+def test_range_to_returning_a_list_for_a_number_is_a_shape_error():
+    _fails(check_range_to, lambda x, y: [np.hypot(x, y)], "shape (1,), expected ()")
+
+
+def test_range_to_that_forgets_return_is_told_so():
+    _fails(check_range_to, lambda x, y: None, "forget `return`")
+
+
+def test_range_to_not_implemented_says_so():
+    def stub(x, y):
+        raise NotImplementedError()
+
+    _fails(check_range_to, stub, "not implemented yet")
+
+
+def test_range_to_nan_is_reported():
+    _fails(check_range_to, lambda x, y: np.hypot(x, y) / 0.0 * 0.0, "NaN")
+
+
+def test_range_to_names_an_input_changed_in_place():
+    def range_squares_in_place(x, y):
+        x = np.asarray(x, dtype=float)
+        if x.ndim:
+            x **= 2  # writes into the caller's array
+            return np.sqrt(x + np.asarray(y) ** 2)
+        return math.sqrt(x * x + y * y)
+
+    _fails(check_range_to, range_squares_in_place, "changed its input x in place")
 
 
 # --- right answers, written without ekf_ref -------------------------------------------------------------
@@ -51,11 +144,6 @@ def test_unicycle_passes_right_answers(answer, seed, capsys):
 def test_range_bearing_passes_right_answers(answer, seed, capsys):
     check_range_bearing_h(answer, seed=seed)
     assert "r = 5.000, φ = 0.627" in capsys.readouterr().out
-
-
-def _fails(check, fn, *fragments, seed=0):
-    """These tests run each check at seed 0 unless they say otherwise."""
-    return fails(check, fn, *fragments, seed=seed)
 
 
 # --- unicycle slips ----------------------------------------------------------------------------------

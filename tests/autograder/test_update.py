@@ -1,72 +1,162 @@
-"""Chapter 5's update checks (autograder.checks.update) on learner-style answers: right ones pass at
-many seeds, each bug class fails with the message a learner needs."""
+"""The measurement-update checks (autograder.checks.update): kf_update, scalar_ekf_update, ekf_update and
+kalman_gain pass right answers at many seeds and name each classic slip of the gain, the mean and the
+covariance."""
 
 import numpy as np
 import pytest
 from check_helpers import fails
 
 import ekf_ref
-from autograder.checks.finite_difference import check_forward_jacobian
-from autograder.checks.update import check_ekf_update, check_scalar_update
+from autograder.checks.update import check_ekf_update, check_kalman_gain, check_kf_update, check_scalar_update
 
-SEEDS = range(40)
-
-
-# --- forward_jacobian ---------------------------------------------------------------------------------
+SEEDS = range(60)
 
 
-def fj_right(fun, x, eps=1e-5):
-    x = np.asarray(x, dtype=float)
-    f0 = np.asarray(fun(x))
-    J = np.zeros((f0.size, x.size))
-    for j in range(x.size):
-        step = np.zeros_like(x)
-        step[j] = eps
-        J[:, j] = (np.asarray(fun(x + step)) - f0) / eps
-    return J
+# --- textbook answers, written without ekf_ref ----------------------------------------------------------
 
 
-def fj_vectorized(fun, x, eps=1e-5):
-    x = np.asarray(x, dtype=float)
-    f0 = fun(x)
-    return np.column_stack([(fun(x + eps * e) - f0) / eps for e in np.eye(x.size)])
+def update_inv(x, P, z, H, R):
+    S = H @ P @ H.T + R
+    K = P @ H.T @ np.linalg.inv(S)
+    return x + K @ (z - H @ x), (np.eye(len(x)) - K @ H) @ P
 
 
-def fj_int_copy(fun, x, eps=1e-5):
-    f0 = fun(x)
-    cols = []
-    for j in range(len(x)):
-        nudged = np.copy(x)  # keeps an integer dtype: x + eps is truncated
-        nudged[j] += eps
-        cols.append((fun(nudged) - f0) / eps)
-    return np.column_stack(cols)
+def update_joseph(x, P, z, H, R):
+    S = H @ P @ H.T + R
+    K = np.linalg.solve(S, H @ P).T
+    A = np.eye(len(x)) - K @ H
+    P_new = A @ P @ A.T + K @ R @ K.T
+    return x + K @ (z - H @ x), 0.5 * (P_new + P_new.T)
 
 
-def fj_over_2eps(fun, x, eps=1e-5):
-    return fj_right(fun, x, eps) / 2
+def update_lists(x, P, z, H, R):
+    x_new, P_new = update_joseph(x, P, z, H, R)
+    return [x_new.tolist(), P_new.tolist()]
 
 
-def fj_transposed(fun, x, eps=1e-5):
-    return fj_right(fun, x, eps).T
-
-
-@pytest.mark.parametrize("answer", [fj_right, fj_vectorized])
 @pytest.mark.parametrize("seed", SEEDS)
-def test_forward_jacobian_passes_right_answers(answer, seed, capsys):
-    check_forward_jacobian(answer, seed=seed)
-    assert "integer x" in capsys.readouterr().out
+@pytest.mark.parametrize("answer", [update_inv, update_joseph, update_lists])
+def test_update_passes_textbook_answers(answer, seed, capsys):
+    check_kf_update(answer, seed=seed)
+    assert "✓ kf_update" in capsys.readouterr().out
 
 
-def test_forward_jacobian_names_an_integer_x():
-    fails(check_forward_jacobian, fj_int_copy, "integer x = [1, -1, 0]", "dtype=float")
+def _fails(check, fn, *fragments, seed=0):
+    """These tests run each check at seed 0 unless they say otherwise."""
+    return fails(check, fn, *fragments, seed=seed)
 
 
-def test_forward_jacobian_names_division_by_2eps():
-    fails(check_forward_jacobian, fj_over_2eps, "did you divide by 2ε?")
+# --- update bugs --------------------------------------------------------------------------------------
 
 
-def test_forward_jacobian_names_a_transposed_result():
-    fails(check_forward_jacobian, fj_transposed, "shape")
+def _update_with_gain(gain):
+    def update(x, P, z, H, R):
+        S = H @ P @ H.T + R
+        K = gain(P, H, S, R)
+        return x + K @ (z - H @ x), (np.eye(len(x)) - K @ H) @ P
+
+    return update
+
+
+@pytest.mark.parametrize(
+    ("bug", "fragment"),
+    [
+        (_update_with_gain(lambda P, H, S, R: P @ H.T @ S), "S must be inverted"),
+        (_update_with_gain(lambda P, H, S, R: P @ H.T @ np.linalg.inv(H @ P @ H.T)), "R is missing from S"),
+        (_update_with_gain(lambda P, H, S, R: H.T @ np.linalg.inv(S)), "the gain has no P"),
+        (_update_with_gain(lambda P, H, S, R: np.linalg.solve(S, H @ P)), "is Kᵀ, so add .T"),
+        (_update_with_gain(lambda P, H, S, R: np.linalg.inv(S) @ P @ H.T), "mismatched shapes"),
+        (_update_with_gain(lambda P, H, S, R: P @ H.T / S), "entry by entry"),
+    ],
+)
+def test_update_diagnoses_a_wrong_gain(bug, fragment):
+    _fails(check_kf_update, bug, fragment)
+
+
+def _with(x_rule=None, P_rule=None):
+    def update(x, P, z, H, R):
+        S = H @ P @ H.T + R
+        K = P @ H.T @ np.linalg.inv(S)
+        eye = np.eye(len(x))
+        x_new = x + K @ (z - H @ x) if x_rule is None else x_rule(x, K, z, H)
+        P_new = (eye - K @ H) @ P if P_rule is None else P_rule(P, K, H, R, eye)
+        return x_new, P_new
+
+    return update
+
+
+@pytest.mark.parametrize(
+    ("bug", "fragment"),
+    [
+        (_with(x_rule=lambda x, K, z, H: x - K @ (z - H @ x)), "wrong sign"),
+        (_with(x_rule=lambda x, K, z, H: x + K @ (H @ x - z)), "wrong sign"),
+        (_with(x_rule=lambda x, K, z, H: x + K @ z), "not z alone"),
+        (_with(x_rule=lambda x, K, z, H: x), "x came back unchanged"),
+        (_with(P_rule=lambda P, K, H, R, eye: (eye + K @ H) @ P), "(I + K H) P"),
+        (_with(P_rule=lambda P, K, H, R, eye: P), "P came back unchanged"),
+        (_with(P_rule=lambda P, K, H, R, eye: P @ (eye - K @ H)), "the order matters"),
+        (_with(P_rule=lambda P, K, H, R, eye: (eye - K @ H) @ P @ (eye - K @ H).T), "without the + K R Kᵀ"),
+        (_with(P_rule=lambda P, K, H, R, eye: P - K @ H), "P − K H"),
+    ],
+)
+def test_update_diagnoses_a_wrong_mean_or_covariance(bug, fragment):
+    _fails(check_kf_update, bug, fragment)
+
+
+def test_update_non_symmetric_covariance_is_named():
+    def skewed(x, P, z, H, R):
+        x_new, P_new = update_joseph(x, P, z, H, R)
+        P_new[0, 1] += 1e-3
+        return x_new, P_new
+
+    _fails(check_kf_update, skewed, "not symmetric")
+
+
+def test_update_column_vector_is_named():
+    _fails(
+        check_kf_update, lambda x, P, z, H, R: (update_inv(x, P, z, H, R)[0][:, None], P), "vectors are 1-D"
+    )
+
+
+def test_update_writing_into_x_is_caught():
+    def in_place(x, P, z, H, R):
+        x_new, P_new = update_joseph(x, P, z, H, R)
+        x += 0.0 * x + (x_new - x)
+        return x, P_new
+
+    _fails(check_kf_update, in_place, "changed its argument x in place")
+
+
+def test_update_exception_is_reported_with_its_input():
+    def broken(x, P, z, H, R):
+        raise KeyError("oops")
+
+    _fails(check_kf_update, broken, "kf_update(", "raised KeyError")
+
+
+# --- more kf_update slips -----------------------------------------------------------------------------
+
+
+def update_fixed_eye(x, P, z, H, R):
+    S = H @ P @ H.T + R
+    K = P @ H.T @ np.linalg.inv(S)
+    return x + K @ (z - H @ x), (np.eye(2) - K @ H) @ P
+
+
+def test_update_names_an_identity_of_fixed_size():
+    # the lesson's cart has 2 states; the random cases have up to 4
+    _fails(check_kf_update, update_fixed_eye, "np.eye(len(x))")
+
+
+def test_update_names_a_symmetrization_without_its_half():
+    def update_no_half(x, P, z, H, R):
+        x_new, P_new = update_joseph(x, P, z, H, R)
+        return x_new, P_new + P_new.T
+
+    _fails(check_kf_update, update_no_half, "twice the answer", "(P + Pᵀ) / 2")
+
+
+EKF_SEEDS = range(40)
 
 
 # --- scalar_ekf_update ----------------------------------------------------------------------------------
@@ -111,7 +201,7 @@ def scalar_wrap_lower_only(x, P, z, z_pred, H, R):
 
 
 @pytest.mark.parametrize("answer", [scalar_right, scalar_joseph])
-@pytest.mark.parametrize("seed", SEEDS)
+@pytest.mark.parametrize("seed", EKF_SEEDS)
 def test_scalar_update_passes_right_answers(answer, seed, capsys):
     check_scalar_update(answer, seed=seed)
     assert "K = −0.8" in capsys.readouterr().out
@@ -160,7 +250,7 @@ def update_no_wrap(x, P, z, R, h, H_jac):
     return x + K @ (z - h(x)), (np.eye(3) - K @ H) @ P
 
 
-@pytest.mark.parametrize("seed", SEEDS)
+@pytest.mark.parametrize("seed", EKF_SEEDS)
 def test_ekf_update_passes_a_right_answer(seed, capsys):
     check_ekf_update(update_right, seed=seed)
     assert "matches the reference update" in capsys.readouterr().out
@@ -203,16 +293,6 @@ def test_ekf_update_catches_a_wrap_on_one_side_at_every_seed(answer, seed):
     )
 
 
-def fj_central(fun, x, eps=1e-5):
-    x = np.asarray(x, dtype=float)
-    return np.column_stack([(fun(x + eps * e) - fun(x - eps * e)) / (2 * eps) for e in np.eye(x.size)])
-
-
-def test_forward_jacobian_names_a_central_difference_with_enough_digits():
-    msg = fails(check_forward_jacobian, fj_central, "central difference", "forward one")
-    assert "is -0.600000, expected -0.599936" in msg, msg  # digits enough to tell them apart
-
-
 def update_mod_2pi(x, P, z, R, h, H_jac):
     H = H_jac(x)
     y = z - h(x)
@@ -225,20 +305,6 @@ def update_mod_2pi(x, P, z, R, h, H_jac):
 
 def test_ekf_update_names_a_wrap_into_0_2pi():
     fails(check_ekf_update, update_mod_2pi, "np.mod wraps into [0, 2π)")
-
-
-def fj_no_restore(fun, x, eps=1e-5):
-    x = np.array(x, dtype=float)
-    f0 = fun(x)
-    cols = []
-    for j in range(x.size):
-        x[j] += eps  # never undone: the next column starts from a nudged x
-        cols.append((fun(x) - f0) / eps)
-    return np.column_stack(cols)
-
-
-def test_forward_jacobian_names_nudges_that_are_never_undone():
-    fails(check_forward_jacobian, fj_no_restore, "keeps the earlier nudges")
 
 
 # --- found by a third adversarial pass -------------------------------------------------------------------
@@ -274,32 +340,6 @@ def test_update_names_the_covariance_slip_when_the_mean_is_right(edit, fragment)
     assert "check S = H P Hᵀ + R" not in msg
 
 
-def test_range_bearing_H_that_changes_its_landmark_in_place_is_named():
-    from autograder.checks.jacobian import check_range_bearing_H
-
-    def moves_landmark(x, landmark):
-        d = landmark
-        d -= x[:2]  # writes into the caller's landmark
-        dx, dy = d
-        r2 = dx**2 + dy**2
-        return np.array([[-dx / np.sqrt(r2), -dy / np.sqrt(r2), 0.0], [dy / r2, -dx / r2, -1.0]])
-
-    fails(check_range_bearing_H, moves_landmark, "changed its argument landmark in place")
-
-
-def test_forward_jacobian_of_a_fixed_2_by_3_size_is_named():
-    def fixed_size(fun, x, eps=1e-3):
-        x = np.asarray(x, dtype=float)
-        f0, J = np.asarray(fun(x)), np.zeros((2, 3))
-        for j in range(3):
-            nudged = x.copy()
-            nudged[j] += eps
-            J[:, j] = (np.asarray(fun(nudged)) - f0) / eps
-        return J
-
-    fails(check_forward_jacobian, fixed_size, "from R² to R³", "size J from f(x) and x")
-
-
 def _scalar(
     x, P, z, z_pred, H, R, *, K_of=lambda P, H, S: P * H / S, y_of=lambda z, zp: ekf_ref.wrap_angle(z - zp)
 ):
@@ -326,3 +366,65 @@ def test_scalar_update_accepts_its_three_numbers_in_an_array(capsys):
 )
 def test_scalar_update_names_more_slips(answer, fragment):
     fails(check_scalar_update, answer, fragment)
+
+
+# --- kalman_gain --------------------------------------------------------------------------------------------
+
+
+def gain_solve(P, H, R):
+    return np.linalg.solve(H @ P @ H.T + R, H @ P).T
+
+
+def gain_inverse(P, H, R):
+    return P @ H.T @ np.linalg.inv(H @ P @ H.T + R)
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+@pytest.mark.parametrize("answer", [gain_solve, gain_inverse])
+def test_kalman_gain_passes_right_answers(answer, seed, capsys):
+    check_kalman_gain(answer, seed=seed)
+    assert "✓ kalman_gain reproduces K = −0.8" in capsys.readouterr().out
+
+
+def test_kalman_gain_names_a_missing_R():
+    fails(
+        check_kalman_gain,
+        lambda P, H, R: P @ H.T @ np.linalg.inv(H @ P @ H.T),
+        "K[0, 0] = -1.000",
+        "R is missing",
+    )
+
+
+def test_kalman_gain_names_a_multiplied_S():
+    fails(check_kalman_gain, lambda P, H, R: P @ H.T @ (H @ P @ H.T + R), "multiplied, not inverted")
+
+
+def test_kalman_gain_names_S_on_the_wrong_side():
+    fails(check_kalman_gain, lambda P, H, R: np.linalg.inv(H @ P @ H.T + R) @ H @ P, "is Kᵀ — add .T")
+
+
+def test_kalman_gain_names_a_solve_without_its_transpose():
+    fails(check_kalman_gain, lambda P, H, R: np.linalg.solve(H @ P @ H.T + R, H @ P), "K has shape", "add .T")
+
+
+def test_kalman_gain_names_division_by_a_matrix_S():
+    fails(check_kalman_gain, lambda P, H, R: P @ H.T / (H @ P @ H.T + R), "divides entry by entry", "solve")
+
+
+def test_kalman_gain_catches_S_built_in_the_callers_R():
+    def gain_aliasing_R(P, H, R):
+        S = R
+        S += H @ P @ H.T
+        return P @ H.T @ np.linalg.inv(S)
+
+    fails(check_kalman_gain, gain_aliasing_R, "changed its argument R in place")
+
+
+def test_kalman_gain_names_p_changed_in_place_with_advice_about_p():
+    def updates_P_too(P, H, R):
+        K = P @ H.T @ np.linalg.inv(H @ P @ H.T + R)
+        P -= K @ H @ P
+        return K
+
+    msg = fails(check_kalman_gain, updates_P_too, "changed its argument P in place", "P -= ...")
+    assert "S = R" not in msg

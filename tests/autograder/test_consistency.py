@@ -1,14 +1,197 @@
-"""The "Filter by NIS" checks: a correct localizer always passes, each classic bug is caught and named."""
+"""The statistical checks of whole filters (autograder.checks.consistency, with harness and probes): a
+correct filter always passes, each classic bug is caught and named."""
+
+import re
 
 import numpy as np
 import pytest
+from check_helpers import fails
 
 import ekf_ref
 from autograder.checks import consistency as C
-from autograder.checks import harness, observations
-from autograder.checks.common import VISIBLE_SEED, CheckFailed
-from autograder.checks.consistency import check_ekf_step_consistency, check_localizer_consistency
-from autograder.checks.observations import check_falsify_observations
+from autograder.checks import harness
+from autograder.checks.common import VISIBLE_SEED, CheckFailed, nis_summary
+from autograder.checks.consistency import (
+    GRADING_CONFIDENCE,
+    check_ekf_step_consistency,
+    check_kf_consistency,
+    check_localizer_consistency,
+    nis_verdict,
+)
+from autograder.checks.harness import (
+    filter_nis,
+    run_filter,
+    simulate_tracks,
+    single_landmark_scenario,
+    trap_scenario,
+)
+from ekf_ref import chi2_bounds
+
+# --- textbook answers, written without ekf_ref ----------------------------------------------------------
+
+
+def predict_plain(x, P, F, Q):
+    return F @ x, F @ P @ F.T + Q
+
+
+def update_inv(x, P, z, H, R):
+    S = H @ P @ H.T + R
+    K = P @ H.T @ np.linalg.inv(S)
+    return x + K @ (z - H @ x), (np.eye(len(x)) - K @ H) @ P
+
+
+def update_joseph(x, P, z, H, R):
+    S = H @ P @ H.T + R
+    K = np.linalg.solve(S, H @ P).T
+    A = np.eye(len(x)) - K @ H
+    P_new = A @ P @ A.T + K @ R @ K.T
+    return x + K @ (z - H @ x), 0.5 * (P_new + P_new.T)
+
+
+def _fails(check, fn, *fragments, seed=0):
+    """These tests run each check at seed 0 unless they say otherwise."""
+    return fails(check, fn, *fragments, seed=seed)
+
+
+# --- NIS consistency ------------------------------------------------------------------------------------
+
+
+def batched_reference_nis(tracks):
+    """The optimal filter over all runs at once (written here, without the check's loop): (runs, T)."""
+    F, Q, H, R = tracks.F, tracks.Q, tracks.H, tracks.R
+    runs, steps, _ = tracks.z.shape
+    x = np.tile(tracks.x0, (runs, 1))
+    P = np.tile(tracks.P0, (runs, 1, 1))
+    out = np.zeros((runs, steps))
+    for k in range(steps):
+        x, P = x @ F.T, F @ P @ F.T + Q
+        y = tracks.z[:, k] - x @ H.T
+        S = H @ P @ H.T + R
+        out[:, k] = np.einsum("ri,ri->r", y, np.linalg.solve(S, y[..., None])[..., 0])
+        K = np.linalg.solve(S, H @ P).transpose(0, 2, 1)
+        x = x + np.einsum("rij,rj->ri", K, y)
+        P = (np.eye(x.shape[1]) - K @ H) @ P
+    return out
+
+
+def test_batched_reference_agrees_with_the_checks_loop():
+    tracks = simulate_tracks(11)
+    np.testing.assert_allclose(
+        batched_reference_nis(tracks), filter_nis(predict_plain, update_joseph, tracks), rtol=1e-9
+    )
+
+
+def test_grading_band_passes_the_optimal_filter_at_1000_seeds():
+    # A correct filter's NIS depends only on the seed (the noise), not on how the steps are coded, so
+    # the band's false-alarm rate is measured on the batched reference: 1000 seeds, not one failure.
+    for seed in range(1000):
+        avg, low, high, verdict = nis_verdict(batched_reference_nis(simulate_tracks(seed)), 2)
+        assert verdict == "consistent", (seed, avg, low, high)
+
+
+@pytest.mark.parametrize("seed", range(30))
+def test_reference_filter_passes_the_check(seed, capsys):
+    check_kf_consistency(predict_plain, update_joseph, seed=seed)
+    assert "is consistent" in capsys.readouterr().out
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", range(30, 200))
+def test_reference_filter_passes_the_check_at_170_more_seeds(seed, capsys):
+    # ~0.5 s each: the check calls learner code 4000 times; the band itself is tested at 1000 seeds above.
+    check_kf_consistency(predict_plain, update_inv, seed=seed)
+    assert "is consistent" in capsys.readouterr().out
+
+
+def test_nis_band_is_the_documented_one():
+    low, high = chi2_bounds(2, 40 * 50, GRADING_CONFIDENCE)
+    assert 1.75 < low < 1.8 and 2.2 < high < 2.25
+
+
+def test_reference_filter_average_nis_is_close_to_the_dimension():
+    values = filter_nis(predict_plain, update_inv, simulate_tracks(3))
+    assert values.shape == (40, 50)
+    assert abs(values.mean() - 2.0) < 0.15
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_forgotten_q_is_over_confident_with_a_growing_trend(seed):
+    msg = _fails(
+        lambda p, seed: check_kf_consistency(p, update_joseph, seed=seed),
+        lambda x, P, F, Q: (F @ x, F @ P @ F.T),
+        "over-confident",
+        "Q left out",
+        seed=seed,
+    )
+    found = re.search(r"first \d+ steps is (\d+\.\d+), over the last \d+ (\d+\.\d+)", msg)
+    first, last = float(found.group(1)), float(found.group(2))
+    assert last > first
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_shrunk_r_in_the_update_is_over_confident(seed):
+    _fails(
+        lambda u, seed: check_kf_consistency(predict_plain, u, seed=seed),
+        lambda x, P, z, H, R: update_joseph(x, P, z, H, R / 10),
+        "over-confident",
+        seed=seed,
+    )
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_inflated_r_in_the_update_is_under_confident(seed):
+    _fails(
+        lambda u, seed: check_kf_consistency(predict_plain, u, seed=seed),
+        lambda x, P, z, H, R: update_joseph(x, P, z, H, R * 10),
+        "under-confident",
+        seed=seed,
+    )
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_update_that_keeps_p_is_under_confident(seed):
+    _fails(
+        lambda u, seed: check_kf_consistency(predict_plain, u, seed=seed),
+        lambda x, P, z, H, R: (update_joseph(x, P, z, H, R)[0], P),
+        "under-confident",
+        "does not shrink P",
+        seed=seed,
+    )
+
+
+def test_consistency_reports_a_crash_with_run_and_step():
+    calls = {"n": 0}
+
+    def flaky(x, P, F, Q):
+        calls["n"] += 1
+        if calls["n"] == 5:
+            return F @ x, np.full_like(P, np.nan)
+        return predict_plain(x, P, F, Q)
+
+    _fails(lambda p, seed: check_kf_consistency(p, update_joseph, seed=seed), flaky, "run 0, step 4", "NaN")
+
+
+# --- chapter 9's trap scenarios -----------------------------------------------------------------------
+
+
+def test_the_reference_filter_is_consistent_on_the_trap_loop():
+    assert nis_summary(run_filter(trap_scenario()).nis).verdict == "consistent"
+
+
+def test_the_single_landmark_loop_is_falsely_confident_and_two_landmarks_fix_it():
+    one = run_filter(single_landmark_scenario())
+    assert nis_summary(one.nis).verdict == "consistent"
+    assert one.nees[:, 60:].mean() > 30
+    radius = harness.LOOP_RADIUS
+    two = ekf_ref.simulate(
+        seed=harness.TRAP_SEED,
+        runs=harness.TRAP_RUNS,
+        landmarks=np.array([[0.0, radius], [6.0, radius + 4.0]]),
+        sensor_range=1e3,
+        p0_std=harness.OBS_P0_STD,
+    )
+    assert run_filter(two).nees[:, 60:].mean() < 4
+
 
 # --- learner-style localizers: plain numpy, one run at a time --------------------------------------
 
@@ -198,6 +381,7 @@ def test_a_filter_that_drops_sightings_fails_though_consistent(bug, fragment, se
 
 # --- each bug is caught, with the right verdict and cause -------------------------------------------
 
+
 BUGS = [
     ("no_wrap", ["bearing innovation is not wrapped"]),
     ("H_sign", ["has diverged", "bearing row of H has the wrong sign"]),
@@ -372,98 +556,7 @@ def test_a_step_that_cannot_take_z_none_is_told_so():
         check_ekf_step_consistency(no_none, name="no_none", show=False, sensor_range=3.0)
 
 
-# --- exercise C: the falsify sequence ------------------------------------------------------------
-
-
-def test_the_falsify_facts_reproduce_the_measured_numbers():
-    """Independent numbers: the lead's measurement (200 runs, seed 0) of the bad-init transient."""
-    bad = ekf_ref.simulate(runs=200, seed=0, bad_init=True)
-    pos = {}
-    for label, q in (("true Q", 1), ("10 Q", 10)):
-        run = ekf_ref.run_localizer(bad, Q=q * bad.Q)
-        pos[label] = np.median(np.linalg.norm(run.error[..., :2], axis=-1), axis=0)
-        pos[label + " nees20"] = np.median(run.nees[:, :20])
-    assert pos["true Q"][[3, 10, 30]] == pytest.approx([1.45, 0.48, 0.07], abs=0.015)
-    assert pos["10 Q"][[3, 6]] == pytest.approx([0.34, 0.09], abs=0.01)
-    assert pos["true Q nees20"] == pytest.approx(77, abs=1)
-    assert pos["10 Q nees20"] == pytest.approx(2.0, abs=0.05)
-    facts = observations.falsify_facts()
-    assert facts == {
-        "honest_noise_consistent": True,
-        "bad_init_verdict": "over-confident",
-        "q10_rescues": True,
-        "steps_to_converge_bad_init": 25,
-        "steps_to_converge_q10": 4,
-        "single_landmark_recovers": False,
-    }
-
-
-def _right_answers():
-    return dict(observations.falsify_facts())
-
-
-def test_correct_observations_pass(capsys):
-    check_falsify_observations(_right_answers())
-    assert "✓ all 6 observations match" in capsys.readouterr().out
-
-
-def test_observations_accept_numpy_types_and_loose_spelling():
-    obs = _right_answers()
-    obs["q10_rescues"] = np.bool_(True)
-    obs["bad_init_verdict"] = " Over-Confident "
-    obs["steps_to_converge_bad_init"] = np.int64(24)
-    check_falsify_observations(obs)
-
-
-@pytest.mark.parametrize("spelling", ["overconfident", "Over confident", "over_confident", "OVER-CONFIDENT"])
-def test_the_verdict_may_be_spelled_without_its_hyphen(spelling):
-    check_falsify_observations({**_right_answers(), "bad_init_verdict": spelling})
-
-
-@pytest.mark.parametrize(
-    "key, value",
-    [
-        ("honest_noise_consistent", False),
-        ("bad_init_verdict", "diverged"),
-        ("q10_rescues", False),
-        ("steps_to_converge_bad_init", 10),
-        ("steps_to_converge_q10", 25),
-        ("single_landmark_recovers", True),
-        ("q10_rescues", "yes"),
-    ],
-)
-def test_each_wrong_observation_is_named(key, value):
-    obs = _right_answers()
-    obs[key] = value
-    with pytest.raises(CheckFailed) as err:
-        check_falsify_observations(obs)
-    assert f"{key} = {value!r}" in str(err.value)
-    assert "1 of 6 observations" in str(err.value)
-
-
-def test_observations_must_be_a_complete_dict():
-    with pytest.raises(CheckFailed, match="must be a dict"):
-        check_falsify_observations([1, 2])
-    obs = _right_answers()
-    del obs["q10_rescues"]
-    with pytest.raises(CheckFailed, match="missing \\['q10_rescues'\\]"):
-        check_falsify_observations(obs)
-    with pytest.raises(CheckFailed, match="not implemented yet"):
-        check_falsify_observations(dict.fromkeys(_right_answers()))
-
-
-def test_nees_verdict_and_convergence_helpers():
-    rng = np.random.default_rng(1)
-    honest = rng.chisquare(3, size=(200, 100))
-    assert C.nees_verdict(honest) == "consistent"
-    assert C.nees_verdict(honest * 3) == "over-confident"
-    assert C.nees_verdict(honest / 3) == "under-confident"
-    scn = ekf_ref.simulate(runs=50, seed=1)
-    assert observations.steps_to_converge(ekf_ref.run_localizer(scn)) <= 1  # the start is within ~0.25 m
-    lost = ekf_ref.simulate(
-        runs=50, seed=1, bad_init=True, landmarks=observations.SINGLE_LANDMARK, sensor_range=30.0
-    )
-    assert observations.steps_to_converge(ekf_ref.run_localizer(lost)) is None
+# --- more of what the learner's localizer reports -----------------------------------------------------
 
 
 def test_a_localizer_that_starts_elsewhere_is_named():

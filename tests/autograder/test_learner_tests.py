@@ -1,0 +1,117 @@
+"""check_jacobian_test (autograder.checks.learner_tests): a learner's test must pass every right Jacobian
+and fail every wrong one, loudly."""
+
+import numpy as np
+import pytest
+from check_helpers import fails
+
+import ekf_ref
+from autograder.checks.learner_tests import check_jacobian_test
+
+SEEDS = range(60)
+
+
+# --- test_jacobian: a test that can fail -----------------------------------------------------------------
+
+
+def good_test(H_jac, h, x):
+    J, J_num = np.asarray(H_jac(x), dtype=float), ekf_ref.fd_jacobian(h, x)
+    assert J.shape == J_num.shape
+    assert np.allclose(J, J_num, rtol=1e-6, atol=1e-6)
+
+
+def asserts_with_numpy_testing(H_jac, h, x):
+    # np.testing.assert_allclose also compares the shapes
+    np.testing.assert_allclose(H_jac(x), ekf_ref.fd_jacobian(h, x), rtol=1e-6, atol=1e-7)
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+@pytest.mark.parametrize("answer", [good_test, asserts_with_numpy_testing])
+def test_jacobian_test_passes_tests_that_can_fail(answer, seed, capsys):
+    check_jacobian_test(answer, seed=seed)
+    assert "✓ test_jacobian passes 6 correct Jacobians and fails all" in capsys.readouterr().out
+
+
+def test_jacobian_test_rejects_a_test_that_cannot_fail():
+    fails(check_jacobian_test, lambda H_jac, h, x: None, "cannot fail is a defect", "sign flipped")
+
+
+def test_jacobian_test_rejects_a_loose_tolerance():
+    def loose(H_jac, h, x):
+        J, J_num = np.asarray(H_jac(x)), ekf_ref.fd_jacobian(h, x)
+        assert J.shape == J_num.shape
+        assert np.allclose(J, J_num, atol=0.05)
+
+    fails(check_jacobian_test, loose, "passed a wrong Jacobian", "off by 2 %")
+
+
+def test_jacobian_test_rejects_a_shape_only_test():
+    fails(
+        check_jacobian_test,
+        lambda H_jac, h, x: np.shape(H_jac(x)) == (2, 3) or None,
+        "passed a wrong Jacobian",
+    )
+
+
+def test_jacobian_test_rejects_a_test_blind_to_square_transposes():
+    def either_way(H_jac, h, x):
+        J, J_num = np.asarray(H_jac(x)), ekf_ref.fd_jacobian(h, x)
+        assert J.shape == J_num.shape
+        assert np.allclose(J, J_num, atol=1e-6) or np.allclose(J.T, J_num, atol=1e-6)
+
+    fails(check_jacobian_test, either_way, "transposed (same 3 × 3 shape")
+
+
+def test_jacobian_test_rejects_a_test_that_returns_a_bool():
+    def returns(H_jac, h, x):
+        J, J_num = np.asarray(H_jac(x)), ekf_ref.fd_jacobian(h, x)
+        return J.shape == J_num.shape and bool(np.allclose(J, J_num, atol=1e-6))
+
+    fails(check_jacobian_test, returns, "returned False", "instead of raising")
+
+
+def test_jacobian_test_rejects_a_tolerance_tighter_than_the_finite_difference():
+    def strict(H_jac, h, x):
+        assert np.array_equal(np.asarray(H_jac(x)), ekf_ref.fd_jacobian(h, x))
+
+    fails(check_jacobian_test, strict, "fails on a correct Jacobian", "tolerance")
+
+
+def test_jacobian_test_rejects_a_test_of_a_global_instead_of_its_argument():
+    def global_H(H_jac, h, x):
+        good_test(lambda s: ekf_ref.fd_jacobian(h, s), h, x)
+
+    fails(check_jacobian_test, global_H, "passed a wrong Jacobian")
+
+
+def test_jacobian_test_reports_an_unimplemented_test():
+    def todo(H_jac, h, x):
+        raise NotImplementedError()
+
+    fails(check_jacobian_test, todo, "not implemented yet")
+
+
+# --- more tests that cannot fail ----------------------------------------------------------------------
+
+
+def test_jacobian_test_without_a_shape_check_is_caught():
+    def test_allclose_only(H_jac, h, x):
+        assert np.allclose(H_jac(x), ekf_ref.fd_jacobian(h, x), rtol=1e-6, atol=1e-6)
+
+    fails(check_jacobian_test, test_allclose_only, "np.allclose broadcasts it away")
+
+
+def test_jacobian_test_at_a_point_of_its_own_is_caught():
+    def own_point(H_jac, h, x):
+        x0 = np.zeros_like(x) + 0.1  # ignores the x it is given
+        J, Jn = np.asarray(H_jac(x0), dtype=float), ekf_ref.fd_jacobian(h, x0)
+        assert J.shape == Jn.shape
+        assert np.allclose(J, Jn, atol=1e-6)
+
+    fails(check_jacobian_test, own_point, "wrong at the pose x only", "test at the x you are given")
+
+
+def test_jacobian_test_that_exits_is_named():
+    import sys
+
+    fails(check_jacobian_test, lambda H_jac, h, x: sys.exit(0), "called sys.exit(0)")
