@@ -172,7 +172,8 @@ SCALAR_GAIN_MISTAKES = [
 
 class Linearized(NamedTuple):
     """An EKF update's inputs: x (n,), P (n, n), z (m,), R (m, m), h and H_jac; and what the right
-    update derives from them: H = H_jac(x), the gain K."""
+    update derives from them: H = H_jac(x), the innovation y (bearing wrapped), S and the gain K. These
+    are :class:`UpdateCase`'s names, so a catalogue over those applies to an EKF update unchanged."""
 
     x: np.ndarray
     P: np.ndarray
@@ -184,6 +185,14 @@ class Linearized(NamedTuple):
     @property
     def H(self) -> np.ndarray:
         return self.H_jac(self.x)
+
+    @property
+    def y(self) -> np.ndarray:
+        return ekf_ref.ekf_update(*self).y
+
+    @property
+    def S(self) -> np.ndarray:
+        return ekf_ref.ekf_update(*self).S
 
     @property
     def K(self) -> np.ndarray:

@@ -9,8 +9,14 @@ from typing import NamedTuple
 import numpy as np
 import pytest
 
+import ekf_ref
 from autograder.checks.mistakes import PRECISION_HINT, Mistake, diagnose
-from autograder.checks.update_mistakes import KF_GAIN_MISTAKES, UpdateCase
+from autograder.checks.update_mistakes import (
+    KF_GAIN_MISTAKES,
+    KF_UPDATE_MEAN_MISTAKES,
+    Linearized,
+    UpdateCase,
+)
 
 
 class Point(NamedTuple):
@@ -220,3 +226,43 @@ def test_the_gain_catalogue_skips_s_not_inverted_when_s_is_one():
     assert diagnose(case.P @ case.H.T @ case.S, case.K, case, KF_GAIN_MISTAKES, close=close) == (
         "K = P Hᵀ S: S must be inverted, K = P Hᵀ S⁻¹"
     )
+
+
+class _Fields(NamedTuple):
+    """The names a linear update's catalogue reads, filled in by hand."""
+
+    x: np.ndarray
+    P: np.ndarray
+    z: np.ndarray
+    H: np.ndarray
+    R: np.ndarray
+    y: np.ndarray
+    S: np.ndarray
+    K: np.ndarray
+    eye: np.ndarray
+
+
+def test_the_linear_updates_catalogue_applies_to_an_ekf_update_unchanged():
+    # Linearized has UpdateCase's names (H, y, S, K derived from the EKF's own h and H_jac): each
+    # mistake of the linear update computes at an EKF case what it computes from those fields written
+    # out by hand from the lesson's numbers (H from the formula, y with the bearing unwrapped: no
+    # bearing here is near ±π).
+    x, lm = np.array([2.0, 1.0, 0.3]), np.array([5.0, 5.0])
+    P, R = np.diag([0.04, 0.04, 0.04]), np.diag([0.15**2, 0.03**2])
+    z = np.array([5.1, 0.6])
+    ekf = Linearized(
+        x, P, z, R, lambda s: ekf_ref.range_bearing_h(s, lm), lambda s: ekf_ref.range_bearing_H(s, lm)
+    )
+    dx, dy = lm - x[:2]
+    r = np.hypot(dx, dy)
+    H = np.array([[-dx / r, -dy / r, 0.0], [dy / r**2, -dx / r**2, -1.0]])
+    y = z - np.array([r, np.arctan2(dy, dx) - x[2]])
+    S = H @ P @ H.T + R
+    hand = _Fields(x, P, z, H, R, y, S, P @ H.T @ np.linalg.inv(S), np.eye(3))
+    for mistake in KF_GAIN_MISTAKES + KF_UPDATE_MEAN_MISTAKES:
+        if mistake.applies is not None:  # S⁻¹ on the wrong side needs a square H; this one is 2 × 3
+            assert mistake.answer(ekf) is None
+            continue
+        np.testing.assert_allclose(
+            mistake.answer(ekf), mistake.answer(hand), rtol=1e-9, atol=1e-15, err_msg=mistake.hint
+        )

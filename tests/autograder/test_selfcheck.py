@@ -240,10 +240,10 @@ def test_fresh_checks_refuses_when_numpy_was_patched(guarded):
         guard.fresh_checks("autograder.checks.jacobian")
 
 
-def test_fresh_checks_reloads_the_checker_from_disk(guarded):
+def test_fresh_checks_reloads_the_checker_from_disk(guarded, monkeypatch):
     import autograder.checks.jacobian as old
 
-    old.check_range_bearing_H = lambda *a, **k: None
+    monkeypatch.setattr(old, "check_range_bearing_H", lambda *a, **k: None)  # put back for later tests
     fresh = guard.fresh_checks("autograder.checks.jacobian")
     assert fresh is not old and fresh.check_range_bearing_H.__code__.co_filename.endswith("jacobian.py")
     with pytest.raises(fresh.CheckFailed, match="not implemented"):
