@@ -75,11 +75,14 @@ class Mistake(NamedTuple):
         """What this mistake returns at ``case``: None if it does not apply there, :data:`RAISED` if
         its computation raises. A wrong formula may divide by zero: its numpy warnings are silenced
         (nothing a check computes may reach stderr)."""
+        with quiet():
+            return self._answer(case)
+
+    def _answer(self, case):
         try:
-            with quiet():
-                if self.applies is not None and not self.applies(case):
-                    return None
-                return self.compute(case)
+            if self.applies is not None and not self.applies(case):
+                return None
+            return self.compute(case)
         except Exception:  # noqa: BLE001 - rule 2: a mistake that cannot be computed is not the one
             return RAISED
 
@@ -139,28 +142,28 @@ def diagnose(
     ``want`` and ``case`` are sequences, one entry per input tried (see the module's docstring).
     """
     right = close if right is None else right
-    if across:
-        seen = list(zip(got, want, case, strict=True))
+    with quiet():  # a wrong formula may warn (1/0): nothing a check computes may reach stderr
+        if across:
+            seen = list(zip(got, want, case, strict=True))
+            for mistake in mistakes:
+                if _explains_all(mistake, seen, mistake.close or close, right):
+                    return mistake.text(case)
+            return None
         for mistake in mistakes:
-            if _explains_all(mistake, seen, mistake.close or close, right):
+            alt = mistake._answer(case)
+            if alt is None or alt is RAISED or _safely(right, alt, want):
+                continue  # rules 2 and 3
+            if _safely(mistake.close or close, got, alt):
                 return mistake.text(case)
-        return None
-    for mistake in mistakes:
-        alt = mistake.answer(case)
-        if alt is None or alt is RAISED or _quietly(right, alt, want):
-            continue  # rules 2 and 3
-        if _quietly(mistake.close or close, got, alt):
-            return mistake.text(case)
-    if dtype is not None and dtype != _FLOAT64 and _quietly(single, got, want):
-        return precision.format(dtype=dtype)
+        if dtype is not None and dtype != _FLOAT64 and _safely(single, got, want):
+            return precision.format(dtype=dtype)
     return None
 
 
-def _quietly(compare, a, b) -> bool:
-    """A comparison that cannot raise or warn: an answer that cannot be compared does not match."""
+def _safely(compare, a, b) -> bool:
+    """A comparison that cannot raise: an answer that cannot be compared does not match."""
     try:
-        with quiet():
-            return bool(compare(a, b))
+        return bool(compare(a, b))
     except Exception:  # noqa: BLE001 - a ragged or odd value simply does not match
         return False
 
@@ -171,14 +174,14 @@ def _explains_all(mistake: Mistake, seen, close, right) -> bool:
     somewhere."""
     wrong_somewhere = False
     for got, want, case in seen:
-        alt = mistake.answer(case)
+        alt = mistake._answer(case)
         if alt is RAISED:
             return False  # the learner's code returned something here: it is not this formula
         if alt is None:
-            if not _quietly(right, got, want):
+            if not _safely(right, got, want):
                 return False  # wrong here, and this mistake says nothing about here
             continue
-        if not _quietly(close, got, alt):
+        if not _safely(close, got, alt):
             return False
-        wrong_somewhere = wrong_somewhere or not _quietly(right, alt, want)
+        wrong_somewhere = wrong_somewhere or not _safely(right, alt, want)
     return wrong_somewhere
