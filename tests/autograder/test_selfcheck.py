@@ -298,7 +298,7 @@ def test_a_cell_that_patches_scipy_special_is_refused_by_fresh_checks(guarded, m
 
     monkeypatch.setattr(scipy.special, "gammaincinv", lambda a, q: 0.0 * q)
     with pytest.raises(AssertionError, match="tampering detected: scipy.special.gammaincinv was replaced"):
-        guard.fresh_checks("autograder.checks.debugging")
+        guard.fresh_checks("autograder.checks.nis")
 
 
 def test_a_cell_that_patches_brentq_is_refused_by_fresh_checks(guarded, monkeypatch):
