@@ -5,16 +5,15 @@ mistake is data, a :class:`Mistake`: the hint the learner gets and a function of
 giving what that mistake returns there. A check lists its mistakes and calls :func:`diagnose`, which
 names the first one that reproduces the answer. The rules every check shares live here:
 
-1. **Order.** Mistakes are tried in the order listed; the first that reproduces the answer is named.
-   Put the more specific mistake (``F P`` without Fᵀ *and* without Q) after the one it contains
-   only when the two cannot both match.
+1. **Order.** Mistakes are tried in the order listed; the first that reproduces the answer is named,
+   so a list puts the likelier (or the more telling) of two mistakes that can both match first.
 2. **Not applicable, or not computable.** A mistake whose ``applies(case)`` is false, whose
    ``compute(case)`` returns None, or whose computation raises (a singular matrix in a wrong formula)
    is skipped: it cannot be what went wrong.
 3. **Right here.** A mistake that gives the right answer at this input is skipped too: ``K = P Hᵀ S``
    is the right gain when S = 1, and naming it then would be a wrong diagnosis.
 4. **Precision.** An answer that no mistake explains, but that is right to single precision and came
-   back in a dtype other than float64, gets the precision hint.
+   back in a dtype other than float64 (float32, float16), gets the precision hint.
 
 A case is any object with named fields (a NamedTuple such as ``UpdateCase(x, P, z, H, R)``), so a
 catalogue, a list of Mistakes over one kind of case, serves every check of that kind of function,
@@ -25,8 +24,9 @@ wrong posterior mean: ``m.then(lambda c, K: c.x + K @ c.y)``).
 Several inputs at once (``across=True``: ``got``, ``want`` and ``case`` are equal-length sequences,
 one entry per input tried): a mistake explains the answers if it can be computed at every input,
 applies at every input where they are wrong, reproduces them at every input where it applies, and is
-wrong at one of them at least (rules 2 and 3 across the inputs; the precision rule is for one input). A check that keeps the answers it has seen uses this to name the one
-formula behind all of them, not one that happens to fit a single point.
+wrong at one of them at least (rules 2 and 3 across the inputs; rule 4 is for one input). A check
+that keeps the answers it has seen uses this to name the one formula behind all of them, not one
+that happens to fit a single point.
 
 What is not a Mistake: a *symptom* read off the answer itself, with no formula to recompute (every
 result in [0, 2π), a ratio to the finite difference that is the same at every point). The check that
@@ -44,8 +44,8 @@ from .common import quiet
 
 #: The precision hint of rule 4 (``{dtype}``: what the answer came back as).
 PRECISION_HINT = "right only to single precision (it came back as {dtype}): compute in float64"
-#: float32 carries about 7 significant digits: an answer right to these tolerances, and no closer,
-#: was computed in single precision (or rounded to it).
+#: float32 carries about 7 significant digits: an answer within these of the right one, but not
+#: within the check's own tolerance, was computed in single precision (or rounded to it).
 SINGLE_RTOL = 1e-5
 SINGLE_ATOL = 1e-7
 _FLOAT64 = np.dtype(float)
