@@ -529,7 +529,10 @@ SKIP_SCHEMES = ("mailto:", "javascript:", "data:", "tel:")
 
 class _PageParser(HTMLParser):
     """A page's ids, links and code text; and its outputs (text and image alt text, in page order)
-    with the cited numbers in them (:func:`check_claims`)."""
+    with the cited numbers in them (:func:`check_claims`).
+
+    An output's phone form (``ekf-narrow``: a figure's twin image, a demo's second animation) says
+    again what its wide form says, so its text is left out: a label would occur twice."""
 
     def __init__(self):
         super().__init__(convert_charrefs=True)
@@ -540,6 +543,7 @@ class _PageParser(HTMLParser):
         self.outputs: list[list[str]] = []  # text pieces of each .cell_output
         self.claims: list[dict] = []  # label, nth, text, output (index of the output holding it)
         self._in_output = 0
+        self._in_narrow = 0  # depth inside a <div class="ekf-narrow">
         self._claim = None
 
     def handle_starttag(self, tag, attrs):
@@ -563,7 +567,11 @@ class _PageParser(HTMLParser):
             elif "cell_output" in classes:
                 self._in_output = 1
                 self.outputs.append([])
-        if not self._in_output:
+            if self._in_narrow:
+                self._in_narrow += 1
+            elif "ekf-narrow" in classes:
+                self._in_narrow = 1
+        if not self._in_output or self._in_narrow or "ekf-narrow" in classes:
             return
         if tag == "img" and a.get("alt"):
             self.outputs[-1].append(" " + a["alt"] + " ")
@@ -583,11 +591,13 @@ class _PageParser(HTMLParser):
             self._claim = None
         if tag == "div" and self._in_output:
             self._in_output -= 1
+        if tag == "div" and self._in_narrow:
+            self._in_narrow -= 1
 
     def handle_data(self, data):
         if self._in_code:
             self.code_text.append(data)
-        if self._in_output:
+        if self._in_output and not self._in_narrow:
             self.outputs[-1].append(data)
             if self._claim is not None:
                 self._claim["text"] += data

@@ -199,6 +199,27 @@ def test_a_claim_whose_label_is_missing_or_ambiguous_is_reported(tmp_path):
     assert "no other output on the page contains 'nowhere'" in problems
 
 
+def test_the_phone_form_of_an_output_is_not_read_twice(tmp_path):
+    """A demo's phone animation and a figure's phone twin repeat the wide form's words."""
+    frame = '<img alt="“Bad init, step 0/120 error 3.32 m, 66°”" src="{}.png"{}>'
+    html = _page(
+        tmp_path,
+        _output("<p>The bad start is " + prose.cited(3.32, ".2f", "step 0/", nth=2) + " m away.</p>")
+        + _output(
+            f'<div class="ekf-wide">{frame.format("a", "")}</div>'
+            f'<div class="ekf-narrow"><div><p>stacked</p>{frame.format("b", "")}</div></div>'
+            + frame.format("c", ' class="ekf-narrow"')
+        ),
+    )
+    assert book.check_claims(html) == []
+    html = _page(
+        tmp_path,
+        _output("<p>" + prose.cited(3.32, ".2f", "step 0/", nth=2) + "</p>")
+        + _output(frame.format("a", "") + frame.format("b", "")),
+    )
+    assert "occurs 2 times" in book.check_claims(html)[0]  # without the class both would be read
+
+
 def test_the_nearest_output_above_is_the_one_cited(tmp_path):
     html = _page(
         tmp_path,
