@@ -16,8 +16,12 @@ unset for a learner running the notebook.
 Figures are :class:`matplotlib.figure.Figure` objects made without pyplot: none is registered with
 pyplot, so none leaks and the notebook's inline backend never shows one a second time.
 
-Layout: :mod:`.base` holds the shared machinery (modes, :class:`Demo`, the compact figure, the
-static form, sliders); each chapter's demo has its own module (:mod:`.range_curve` for chapter 0,
+Each :class:`Demo` draws its frames in the :class:`Form` of where they are shown: live in Jupyter,
+in the book, and for a two-panel demo also on a phone, panels stacked (why, and the sizes: the
+docstring of :mod:`.base`).
+
+Layout: :mod:`.base` holds the shared machinery (modes, :class:`Demo`, :class:`Form`, the compact
+figure, the static form, sliders); each chapter's demo has its own module (:mod:`.range_curve` for chapter 0,
 :mod:`.unicycle` 2, :mod:`.tangent` 3, :mod:`.predict` 4, :mod:`.update` 5, :mod:`.localizer` 6,
 :mod:`.linearization` 10). Every name is also available here, as ``ekf_ref.demos.update_demo``.
 """
@@ -27,14 +31,20 @@ from __future__ import annotations
 from .base import (  # noqa: F401
     BUTTON_INTERVAL_MS,
     DEMO_MODE_ENV,
+    DESKTOP_COLUMN_PX,
     EMBED_LIMIT_MB,
     FIGSIZE,
     LEGEND_SIZE,
+    LEGIBLE_PX,
     LIVE,
     LIVE_DPI,
     MARGINS,
     MAX_FRAMES,
     N_SIGMA,
+    NARROW_BREAKPOINT_PX,
+    ONE_PANEL_BOOK,
+    ONE_PANEL_LIVE,
+    PHONE_COLUMN_PX,
     PNG_COLORS,
     SLIDER_INTERVAL_MS,
     STATIC,
@@ -44,13 +54,18 @@ from .base import (  # noqa: F401
     UPDATE_FIGSIZE,
     WIDE_FIGSIZE,
     Demo,
+    Form,
     demo_mode,
+    shown_text_px,
 )
 from .linearization import (  # noqa: F401
+    LIN_BOOK,
     LIN_DOTS,
     LIN_HEADING_STD,
     LIN_LANDMARK,
+    LIN_LIVE,
     LIN_MEAN,
+    LIN_PHONE,
     LIN_SAMPLES,
     LIN_SEED,
     PRIOR_STD_SLIDER,
@@ -60,9 +75,12 @@ from .linearization import (  # noqa: F401
     linearization_frame,
 )
 from .localizer import (  # noqa: F401
+    LOCALIZER_BOOK,
     LOCALIZER_ELLIPSE_EVERY,
     LOCALIZER_ELLIPSE_SCALE,
+    LOCALIZER_LIVE,
     LOCALIZER_MAP_PAD,
+    LOCALIZER_PHONE,
     LOCALIZER_STATIC_STEPS,
     NOISE_SCALE_SLIDER,
     LocalizerFrame,
@@ -126,9 +144,12 @@ from .update import (  # noqa: F401
     SKIPPED,
     START,
     UPDATE,
+    UPDATE_BOOK,
     UPDATE_LANDMARK,
     UPDATE_LIMITS,
+    UPDATE_LIVE,
     UPDATE_P0_STD,
+    UPDATE_PHONE,
     UPDATE_PRIOR,
     UPDATE_Q_STD,
     UPDATE_R_STD,
@@ -158,6 +179,7 @@ __all__ = [
     "DEMOS",
     "DEMO_MODE_ENV",
     "Demo",
+    "Form",
     "demo_mode",
     "draw_linearization_error",
     "draw_localizer",

@@ -1,5 +1,42 @@
 """The machinery every demo shares: the display mode, :class:`Demo` with its live (widgets) and
-static (animation) forms, the compact figure, the drawing helpers and the slider rows.
+static (animation) forms, the :class:`Form` each is drawn in, the compact figure, the drawing
+helpers and the slider rows.
+
+Forms, and why the book has two for some demos
+----------------------------------------------
+A demo draws the same frames in up to three forms (:class:`Form`: figure size, font sizes, panels
+side by side or stacked):
+
+- ``live``: in Jupyter, as it always was (its sizes are the constants below: :data:`TITLE_SIZE`,
+  :data:`LEGEND_SIZE`, :data:`TEXT_SIZE`, matplotlib's 10 pt ticks). A notebook shows its figure
+  at its own size, where 7 pt legends at 90 dpi read well enough on a laptop.
+- ``book``: the static animation's frames. The book scales every frame to its text column
+  (:data:`DESKTOP_COLUMN_PX` at 1280 px, :data:`PHONE_COLUMN_PX` on a 390 px phone) and its text
+  must stay at least :data:`LEGIBLE_PX` on screen at both (issue 12; the browser tests measure it
+  as ``data-ekf-min-text-px`` × shown width / natural width).
+- ``phone``: only where the book form cannot be legible across a phone's column.
+
+A demo with **one panel** (chapters 0, 2, 3, 4) has a single book form, 6 in wide with no text under
+11.5 pt: 14.4 px in its 540 px frame, so 9.5 px when a phone scales it to 358 px and 14.4 px on a
+desktop. It is the same figure at both widths, so it costs nothing extra.
+
+A demo with **two panels** (chapter 5's plot and numbers, chapter 6's two starts, also on chapter
+9's page, chapter 10's two spaces) cannot do that: legible side by side at 358 px it would need
+17 px type in a 684 px frame, and its numbers would no longer fit beside the plot. It gets two
+forms, as ``ekf_course/figures.py`` gives a two-panel figure a phone layout. The book form keeps
+the panels side by side, 8 in = 720 px, with no text under 8.5 pt: 10.6 px, 10.2 px in the desktop
+column. The phone form stacks them, the left one on top, in one column 4 in = 360 px wide with no
+text under 7.5 pt (9.4 px, 9.3 px in the column), and says above the frame that it did. The static
+HTML carries both and a media query that shows one by the window's width
+(:data:`NARROW_BREAKPOINT_PX`, the book's own breakpoint), so it is right wherever the HTML is
+shown, not only in the book; the book's cited-number check reads the wide one only.
+
+Why not stack the panels for every screen: on a desktop that would cost what the localizer demo is
+for, its two starts side by side, and two maps stacked are taller than a desktop window, so the
+slider under them would be out of view while one watches them. The price of two forms is a second
+set of frames with about as many pixels as the first (half as wide, about twice as tall): measured
+by ``ekf-course build``, the HTML of those pages grows by 0.2 to 0.35 MB (chapter 10's from 0.44 to
+0.79 MB) and what a page loads in all by 6 to 9 %; no page doubles.
 """
 
 from __future__ import annotations
@@ -8,6 +45,7 @@ import base64
 import io
 import os
 from collections.abc import Callable, Sequence
+from typing import NamedTuple
 
 import ipywidgets as widgets
 import matplotlib as mpl
@@ -35,12 +73,78 @@ SLIDER_INTERVAL_MS = 400
 BUTTON_INTERVAL_MS = 900
 #: The static HTML embeds every frame; this ceiling (MB) is far above what the demos need.
 EMBED_LIMIT_MB = 20.0
+#: The live form's font sizes (points); its tick and axis labels are matplotlib's 10 pt.
 TITLE_SIZE = 10
 LEGEND_SIZE = 8
 TEXT_SIZE = 8.5
 #: Fixed margins so the axes never move between frames (a tight layout would re-fit each frame).
 MARGINS = {"left": 0.11, "right": 0.97, "bottom": 0.13, "top": 0.85}
 N_SIGMA = 2.0
+
+# --- where the book shows a frame (the numbers ekf_course/figures.py and the browser tests use) -----
+
+#: Smallest text height on screen the book aims at, in CSS pixels (issue 12: "at least ~9 px").
+LEGIBLE_PX = 9.0
+#: Width of the text column on a 390 px phone and on a 1280 px desktop, in CSS pixels.
+PHONE_COLUMN_PX = 358
+DESKTOP_COLUMN_PX = 688
+#: Up to this window width the page shows a demo's phone form, if it has one (the book's breakpoint).
+NARROW_BREAKPOINT_PX = 720
+
+
+class Form(NamedTuple):
+    """How one form of a demo draws its frames.
+
+    figsize: inches; title, legend, text: font sizes (pt) of the panel titles, the legends and a
+    panel of numbers; ticks: of the tick and axis labels (None: matplotlib's default, 10 pt);
+    stacked: two panels one above the other instead of side by side; margins: overrides of the
+    demo's figure margins (``subplots_adjust`` keywords).
+    """
+
+    figsize: tuple[float, float]
+    title: float = TITLE_SIZE
+    legend: float = LEGEND_SIZE
+    text: float = TEXT_SIZE
+    ticks: float | None = None
+    stacked: bool = False
+    margins: dict | None = None
+
+    @property
+    def smallest_pt(self) -> float:
+        """The smallest font size this form draws, in points."""
+        return min(self.title, self.legend, self.text, 10.0 if self.ticks is None else self.ticks)
+
+
+#: The live form of a one-panel demo, and its book form: the same frame with text large enough to
+#: stay legible when a phone scales the 540 px frame to its 358 px column (see the module's docstring).
+ONE_PANEL_LIVE = Form(FIGSIZE)
+ONE_PANEL_BOOK = Form(
+    (6.0, 4.6),
+    title=12.0,
+    legend=11.5,
+    text=11.5,
+    ticks=11.5,
+    margins={"left": 0.12, "right": 0.97, "bottom": 0.14, "top": 0.85},
+)
+
+
+def shown_text_px(min_text_px: float, natural_px: float, column_px: float) -> float:
+    """Height on screen of text ``min_text_px`` tall in a frame ``natural_px`` wide, in a column
+    ``column_px`` wide (a frame is scaled down to the column, never up)."""
+    return min_text_px * min(1.0, column_px / natural_px)
+
+
+#: Shows the phone form of a demo (``.ekf-narrow``) instead of its book form (``.ekf-wide``) on a
+#: narrow window, and scales a frame to its column. Scoped to ``.ekf-demo``: it styles nothing else.
+STATIC_STYLE = f"""<style>
+.ekf-demo > .ekf-narrow {{ display: none; }}
+@media (max-width: {NARROW_BREAKPOINT_PX}px) {{
+  .ekf-demo > .ekf-wide {{ display: none; }}
+  .ekf-demo > .ekf-narrow {{ display: block; }}
+}}
+.ekf-demo .animation img {{ max-width: 100%; height: auto; }}
+.ekf-demo p.ekf-narrow-note {{ display: block; margin: 0.2rem 0 0; font-size: 0.85rem; }}
+</style>"""
 
 _RENDER_RC = {
     "animation.embed_limit": EMBED_LIMIT_MB,
@@ -103,9 +207,11 @@ def _thin(frames: Sequence, max_frames: int) -> list:
 class Demo:
     """One demo, shown live (widgets) or static (an animation) depending on ``EKF_DEMO_MODE``.
 
-    render: ``render(fig, **params)`` draws one frame on a cleared figure; frames: the parameter
-    dicts of the static animation, in order; controls: ``controls(show)`` builds the widget rows
-    and calls ``show(**params)`` whenever a control changes (and once at the start).
+    render: ``render(fig, form, **params)`` draws one frame on a cleared figure in a :class:`Form`;
+    frames: the parameter dicts of the static animation, in order; controls: ``controls(show)``
+    builds the widget rows and calls ``show(**params)`` whenever a control changes (and once at the
+    start). live, book, phone: the forms of Jupyter, of the book's animation (default: the live
+    form) and of the book on a phone (default: none, the book form is shown on every screen).
     """
 
     def __init__(
@@ -115,14 +221,16 @@ class Demo:
         frames: Sequence[dict],
         controls: Callable,
         *,
-        figsize=FIGSIZE,
-        static_figsize=None,
+        live: Form = ONE_PANEL_LIVE,
+        book: Form | None = None,
+        phone: Form | None = None,
         interval: float = SLIDER_INTERVAL_MS,
     ):
         self.title = title
         self.frames = tuple(dict(f) for f in frames)
-        self.figsize = tuple(figsize)
-        self.static_figsize = tuple(static_figsize or figsize)
+        self.forms = {"live": live, "book": book or live}
+        if phone is not None:
+            self.forms["phone"] = phone
         self.interval = interval
         self._render = render
         self._controls = controls
@@ -130,15 +238,16 @@ class Demo:
     def __repr__(self) -> str:
         return f"<Demo {self.title!r}: {len(self.frames)} static frames>"
 
-    def figure(self, dpi: float = LIVE_DPI, figsize=None, **params) -> Figure:
-        """A new figure with one frame drawn for ``params`` (not registered with pyplot)."""
-        fig = _CompactFigure(figsize=figsize or self.figsize, dpi=dpi)
-        self._render(fig, **params)
+    def figure(self, dpi: float = LIVE_DPI, form: str = "live", **params) -> Figure:
+        """A new figure with one frame drawn for ``params`` in form ``form`` (not registered with pyplot)."""
+        spec = self.forms[form]
+        fig = _CompactFigure(figsize=spec.figsize, dpi=dpi)
+        self._render(fig, spec, **params)
         return fig
 
-    def png(self, dpi: float = LIVE_DPI, figsize=None, **params) -> bytes:
+    def png(self, dpi: float = LIVE_DPI, form: str = "live", **params) -> bytes:
         """One frame as PNG bytes."""
-        fig = self.figure(dpi=dpi, figsize=figsize, **params)
+        fig = self.figure(dpi=dpi, form=form, **params)
         buf = io.BytesIO()
         with mpl.rc_context(_RENDER_RC):
             fig.savefig(buf, format="png", dpi=dpi)
@@ -162,13 +271,14 @@ class Demo:
         rows = self._controls(show)
         return widgets.VBox([*rows, out])
 
-    def static(self, max_frames: int = MAX_FRAMES) -> HTML:
-        """The kernel-free form: a scrubbable JavaScript animation with every frame embedded."""
+    def animation(self, form: str = "book", max_frames: int = MAX_FRAMES) -> str:
+        """One form's frames as matplotlib's scrubbable JavaScript animation (HTML), every frame embedded."""
         frames = _thin(self.frames, max_frames)
-        fig = _CompactFigure(figsize=self.static_figsize, dpi=STATIC_DPI)
+        spec = self.forms[form]
+        fig = _CompactFigure(figsize=spec.figsize, dpi=STATIC_DPI)
 
         def update(i):
-            self._render(fig, **frames[i])
+            self._render(fig, spec, **frames[i])
             return []
 
         with mpl.rc_context({**_RENDER_RC, "savefig.dpi": STATIC_DPI}):
@@ -177,7 +287,26 @@ class Demo:
             )
             html = anim.to_jshtml(embed_frames=True, default_mode="once")
         fig.clear()
-        return HTML(html)
+        return html
+
+    def static(self, max_frames: int = MAX_FRAMES) -> HTML:
+        """The kernel-free form: the book form's animation and, if the demo has one, the phone
+        form's, of which the page shows one by its width (:data:`STATIC_STYLE`)."""
+        wide = self.animation("book", max_frames)
+        if "phone" not in self.forms:
+            return HTML(f'<div class="ekf-demo">{STATIC_STYLE}{wide}</div>')
+        narrow = self.animation("phone", max_frames)
+        note = ""
+        if self.forms["phone"].stacked and not self.forms["book"].stacked:
+            # The prose says "on the left": on a phone the left panel is the top one.
+            note = (
+                '<p class="ekf-narrow-note">On a narrow screen the 2 panels of this animation are '
+                "stacked: the left one on top, the right one below.</p>"
+            )
+        return HTML(
+            f'<div class="ekf-demo">{STATIC_STYLE}<div class="ekf-wide">{wide}</div>'
+            f'<div class="ekf-narrow">{note}{narrow}</div></div>'
+        )
 
     def _repr_mimebundle_(self, include=None, exclude=None):
         if demo_mode() == STATIC:
@@ -185,10 +314,10 @@ class Demo:
         return self.live()._repr_mimebundle_(include=include, exclude=exclude)
 
 
-def _one_axes(fig: Figure):
+def _one_axes(fig: Figure, form: Form | None = None):
     fig.clear()
     ax = fig.add_subplot()
-    fig.subplots_adjust(**MARGINS)
+    fig.subplots_adjust(**{**MARGINS, **((form and form.margins) or {})})
     return ax
 
 
@@ -197,6 +326,23 @@ def _two_axes(fig: Figure, width_ratios=(1.0, 1.0), wspace=0.3, margins=None):
     axes = fig.subplots(1, 2, gridspec_kw={"width_ratios": width_ratios})
     fig.subplots_adjust(**{**MARGINS, "left": 0.08, **(margins or {})}, wspace=wspace)
     return axes
+
+
+def _stacked_axes(fig: Figure, height_ratios=(1.0, 1.0), hspace=0.3, margins=None):
+    """Two axes one above the other (a phone form's layout of a two-panel demo)."""
+    fig.clear()
+    axes = fig.subplots(2, 1, gridspec_kw={"height_ratios": height_ratios})
+    fig.subplots_adjust(**{**MARGINS, **(margins or {})}, hspace=hspace)
+    return axes
+
+
+def _axis_fonts(ax, form: Form) -> None:
+    """Tick and axis labels at the form's size (the live form leaves matplotlib's)."""
+    if form.ticks is None:
+        return
+    ax.tick_params(labelsize=form.ticks)
+    ax.xaxis.label.set_fontsize(form.ticks)
+    ax.yaxis.label.set_fontsize(form.ticks)
 
 
 def _slider(kind, description, lo, hi, step, value, **kw):
@@ -279,9 +425,27 @@ def _slider_controls(show, param: str, description: str, spec, value):
 
 
 def _run_row(show_step, n_steps: int, interval_ms: int, value: int):
-    """A Play button ("Run") linked to a step slider; returns (row, step slider)."""
+    """A "Run" toggle that plays a step slider; returns (row, step slider).
+
+    The playing is ipywidgets' ``Play``, linked to the slider in the browser, so the steps come at
+    the browser's pace. Its own buttons are icons with no name (a screen reader hears "button"
+    three times), so it is hidden and driven by a toggle that says Run: Tab reaches it, Space or
+    Enter starts it and pauses it, and it springs back when the last step is reached.
+    """
     step = widgets.IntSlider(value=value, min=0, max=n_steps, description="step", continuous_update=True)
-    play = widgets.Play(value=value, min=0, max=n_steps, step=1, interval=interval_ms, description="Run")
+    play = widgets.Play(
+        value=value,
+        min=0,
+        max=n_steps,
+        step=1,
+        interval=interval_ms,
+        description="Run",
+        layout=widgets.Layout(display="none"),
+    )
+    run = widgets.ToggleButton(
+        value=False, description="Run", icon="play", tooltip="Play the steps one by one; press again to pause"
+    )
     widgets.jslink((play, "value"), (step, "value"))
+    widgets.jslink((run, "value"), (play, "playing"))
     step.observe(lambda change: show_step(), names="value")
-    return widgets.HBox([widgets.Label("Run"), play, step]), step
+    return widgets.HBox([run, step, play]), step

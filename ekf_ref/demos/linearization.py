@@ -13,11 +13,13 @@ from ..models import range_bearing_H, range_bearing_h
 from .base import (
     LEGEND_SIZE,
     N_SIGMA,
-    TITLE_SIZE,
     WIDE_FIGSIZE,
     Demo,
+    Form,
+    _axis_fonts,
     _finite,
     _slider_controls,
+    _stacked_axes,
     _two_axes,
     _values,
 )
@@ -33,6 +35,24 @@ LIN_SAMPLES = 20000
 #: Only this many samples are drawn as dots (the statistics use all of them).
 LIN_DOTS = 700
 LIN_SEED = 10
+#: The forms (see :mod:`.base`): the prior beside its image in measurement space; on a phone the
+#: prior above it.
+LIN_LIVE = Form(WIDE_FIGSIZE, legend=LEGEND_SIZE - 1)
+LIN_BOOK = Form(
+    (8.0, 4.2),
+    title=9.0,
+    legend=8.5,
+    ticks=8.5,
+    margins={"left": 0.08, "right": 0.98, "bottom": 0.12, "top": 0.87},
+)
+LIN_PHONE = Form(
+    (4.0, 7.8),
+    title=8.0,
+    legend=7.5,
+    ticks=7.5,
+    stacked=True,
+    margins={"left": 0.17, "right": 0.96, "bottom": 0.07, "top": 0.94},
+)
 
 
 class LinearizationFrame(NamedTuple):
@@ -128,7 +148,7 @@ def _linearization_limits():
     return state_lim, meas_lim
 
 
-def draw_linearization_error(ax, prior_std: float = 0.5, state_ax=None):
+def draw_linearization_error(ax, prior_std: float = 0.5, state_ax=None, form: Form = LIN_LIVE):
     """Draw chapter 10's frame: in measurement space, the Monte Carlo cloud vs the EKF's Gaussian.
 
     With ``state_ax``, also the prior cloud over the floor with the landmark.
@@ -159,10 +179,11 @@ def draw_linearization_error(ax, prior_std: float = 0.5, state_ax=None):
     ax.set_title(
         f"Prior std {fr.prior_std:.1f} m: EKF range mean off by {abs(fr.range_bias):.2f} m;\n"
         f"EKF spread vs Monte Carlo: {spreads}",
-        fontsize=TITLE_SIZE,
+        fontsize=form.title,
     )
-    ax.legend(loc="upper right", fontsize=LEGEND_SIZE - 1)
+    ax.legend(loc="upper right", fontsize=form.legend)
     ax.grid(alpha=0.3)
+    _axis_fonts(ax, form)
     if state_ax is not None:
         pts = fr.samples[:LIN_DOTS]
         state_ax.scatter(pts[:, 0], pts[:, 1], s=3, color=pl.CURVE_COLOR, alpha=0.25, label="prior samples")
@@ -180,15 +201,19 @@ def draw_linearization_error(ax, prior_std: float = 0.5, state_ax=None):
         state_ax.set_xlabel("x [m]")
         state_ax.set_ylabel("y [m]")
         state_ax.set_title(
-            f"Prior pose: σ = {fr.prior_std:.1f} m\nheading σ = {LIN_HEADING_STD:g} rad", fontsize=TITLE_SIZE
+            f"Prior pose: σ = {fr.prior_std:.1f} m\nheading σ = {LIN_HEADING_STD:g} rad", fontsize=form.title
         )
-        state_ax.legend(loc="lower left", fontsize=LEGEND_SIZE - 1)
+        state_ax.legend(loc="lower left", fontsize=form.legend)
         state_ax.grid(alpha=0.3)
+        _axis_fonts(state_ax, form)
 
 
-def _render_linearization(fig, prior_std=0.5):
-    state_ax, ax = _two_axes(fig, width_ratios=(1.0, 1.25), wspace=0.3)
-    draw_linearization_error(ax, prior_std=prior_std, state_ax=state_ax)
+def _render_linearization(fig, form=LIN_LIVE, prior_std=0.5):
+    if form.stacked:
+        state_ax, ax = _stacked_axes(fig, height_ratios=(1.0, 1.0), hspace=0.42, margins=form.margins)
+    else:
+        state_ax, ax = _two_axes(fig, width_ratios=(1.0, 1.25), wspace=0.3, margins=form.margins)
+    draw_linearization_error(ax, prior_std=prior_std, state_ax=state_ax, form=form)
 
 
 def linearization_error_demo() -> Demo:
@@ -201,5 +226,7 @@ def linearization_error_demo() -> Demo:
         _render_linearization,
         [{"prior_std": v} for v in _values(*PRIOR_STD_SLIDER)],
         lambda show: _slider_controls(show, "prior_std", "prior std [m]", PRIOR_STD_SLIDER, 0.5),
-        figsize=WIDE_FIGSIZE,
+        live=LIN_LIVE,
+        book=LIN_BOOK,
+        phone=LIN_PHONE,
     )

@@ -16,14 +16,16 @@ from .base import (
     LEGEND_SIZE,
     N_SIGMA,
     SLIDER_INTERVAL_MS,
-    TITLE_SIZE,
     Demo,
+    Form,
+    _axis_fonts,
     _finite,
     _limits,
     _one_axes,
     _robot,
     _run_row,
     _slider,
+    _stacked_axes,
     _two_axes,
 )
 
@@ -64,6 +66,24 @@ LOCALIZER_ELLIPSE_EVERY = 10
 #: their size, and the legend says so.
 LOCALIZER_ELLIPSE_SCALE = 5.0
 LOCALIZER_MAP_PAD = 1.5
+#: The forms (see :mod:`.base`): live, one map (the Bad init toggle picks the start); in the book
+#: both starts, side by side, or on a phone one above the other, with one legend under the maps.
+LOCALIZER_LIVE = Form((6.0, 5.0), legend=LEGEND_SIZE - 1)
+LOCALIZER_BOOK = Form(
+    (8.0, 4.6),
+    title=9.0,
+    legend=8.5,
+    ticks=8.5,
+    margins={"left": 0.07, "right": 0.99, "bottom": 0.16, "top": 0.89},
+)
+LOCALIZER_PHONE = Form(
+    (4.0, 8.4),
+    title=8.0,
+    legend=7.5,
+    ticks=7.5,
+    stacked=True,
+    margins={"left": 0.15, "right": 0.97, "bottom": 0.1, "top": 0.95},
+)
 
 
 class LocalizerFrame(NamedTuple):
@@ -95,9 +115,18 @@ def _localizer_limits():
 
 
 def draw_localizer(
-    ax, step: int | None = None, q_scale: float = 1.0, r_scale: float = 1.0, bad_init: bool = False
+    ax,
+    step: int | None = None,
+    q_scale: float = 1.0,
+    r_scale: float = 1.0,
+    bad_init: bool = False,
+    form: Form = LOCALIZER_LIVE,
+    legend: bool = True,
 ):
-    """Draw chapter 6's frame: truth, estimate and ellipses up to ``step`` (default: the whole loop)."""
+    """Draw chapter 6's frame: truth, estimate and ellipses up to ``step`` (default: the whole loop).
+
+    Returns the legend's handles; ``legend=False`` leaves the legend to the caller (one for two maps).
+    """
     scn, run = localizer_frame(float(q_scale), float(r_scale), bool(bad_init))
     T = scn.controls.shape[0]
     k = T if step is None else int(np.clip(step, 0, T))
@@ -132,7 +161,7 @@ def draw_localizer(
     ax.set_ylim(*ylim)
     ax.set_aspect("equal", adjustable="box")
     init = "Bad init (confidently wrong)" if bad_init else "Good init"
-    ax.set_title(f"{init}, step {k}/{T}\nerror {err:.2f} m, {head_err:.0f}°; {nis_text}", fontsize=TITLE_SIZE)
+    ax.set_title(f"{init}, step {k}/{T}\nerror {err:.2f} m, {head_err:.0f}°; {nis_text}", fontsize=form.title)
     handles = [
         Line2D([], [], color=pl.TRUTH_COLOR, lw=pl.TRUTH_WIDTH, label="truth"),
         Line2D([], [], color=pl.ESTIMATE_COLOR, lw=pl.ESTIMATE_WIDTH, label="EKF estimate"),
@@ -142,18 +171,43 @@ def draw_localizer(
             [], [], color=pl.LANDMARK_COLOR, marker=pl.LANDMARK_MARKER, ms=9, ls="none", label="landmarks"
         ),
     ]
-    # The lower right corner of the map is empty for the whole loop.
-    ax.legend(handles=handles, loc="lower right", fontsize=LEGEND_SIZE - 1, framealpha=0.9)
+    if legend:
+        # The lower right corner of the map is empty for the whole loop.
+        ax.legend(handles=handles, loc="lower right", fontsize=form.legend, framealpha=0.9)
     ax.grid(alpha=0.3)
+    _axis_fonts(ax, form)
+    return handles
 
 
-def _render_localizer(fig, step=None, q_scale=1.0, r_scale=1.0, inits=(False,)):
+def _render_localizer(fig, form=LOCALIZER_LIVE, step=None, q_scale=1.0, r_scale=1.0, inits=(False,)):
     if len(inits) == 1:
-        axes = [_one_axes(fig)]
+        axes = [_one_axes(fig, form)]
+    elif form.stacked:
+        axes = _stacked_axes(fig, hspace=0.2, margins=form.margins)
     else:
-        axes = _two_axes(fig, wspace=0.2, margins={"left": 0.07, "right": 0.99, "bottom": 0.11, "top": 0.86})
+        axes = _two_axes(fig, wspace=0.08, margins=form.margins)
     for ax, bad in zip(axes, inits, strict=True):
-        draw_localizer(ax, step=step, q_scale=q_scale, r_scale=r_scale, bad_init=bad)
+        handles = draw_localizer(
+            ax, step=step, q_scale=q_scale, r_scale=r_scale, bad_init=bad, form=form, legend=len(axes) == 1
+        )
+    if len(axes) == 1:
+        return
+    # The maps share their axes: the labels once, under the lower map or left of the left one.
+    if form.stacked:
+        axes[0].tick_params(labelbottom=False)
+        axes[0].set_xlabel("")
+    else:
+        axes[1].tick_params(labelleft=False)
+        axes[1].set_ylabel("")
+    fig.legend(
+        handles=handles,
+        loc="lower center",
+        ncols=3 if form.stacked else len(handles),
+        fontsize=form.legend,
+        frameon=False,
+        borderaxespad=0.3,
+        columnspacing=1.2,
+    )
 
 
 def _localizer_controls(show):
@@ -179,14 +233,16 @@ def localizer_demo() -> Demo:
     """Chapter 6: the full EKF localizer around the loop, good start vs confidently wrong start.
 
     Live: process- and sensor-noise sliders, a Bad init toggle and Run (plays the loop). Static: good
-    and bad init side by side at the steps in :data:`LOCALIZER_STATIC_STEPS`, default noise.
+    and bad init side by side (on a phone, good above bad) at the steps in
+    :data:`LOCALIZER_STATIC_STEPS`, default noise.
     """
     return Demo(
         "EKF localizer",
         _render_localizer,
         [{"step": k, "inits": (False, True)} for k in LOCALIZER_STATIC_STEPS],
         _localizer_controls,
-        figsize=(6.0, 5.0),
-        static_figsize=(9.5, 5.0),
+        live=LOCALIZER_LIVE,
+        book=LOCALIZER_BOOK,
+        phone=LOCALIZER_PHONE,
         interval=SLIDER_INTERVAL_MS,
     )

@@ -13,10 +13,12 @@ from ..filters import ekf_predict
 from ..models import unicycle_F, unicycle_f
 from .base import (
     BUTTON_INTERVAL_MS,
-    LEGEND_SIZE,
     N_SIGMA,
-    TITLE_SIZE,
+    ONE_PANEL_BOOK,
+    ONE_PANEL_LIVE,
     Demo,
+    Form,
+    _axis_fonts,
     _ellipse_extent,
     _fill_equal,
     _limits,
@@ -84,7 +86,7 @@ def _predict_limits():
     return _limits(pts, pad=0.5)
 
 
-def draw_predict(ax, n_steps: int = 0):
+def draw_predict(ax, n_steps: int = 0, form: Form = ONE_PANEL_LIVE):
     """Draw chapter 4's frame: the predicted path and covariance ellipses after ``n_steps`` predicts."""
     fr = predict_frame(n_steps)
     ax.plot(
@@ -103,14 +105,15 @@ def draw_predict(ax, n_steps: int = 0):
     ax.set_title(
         f"Predict only, step {n_steps}: P⁻ = F P Fᵀ + Q\n"
         f"2σ ellipse {width:.2f} m × {height:.2f} m, long axis at {angle:.0f}° (heading {heading:.0f}°)",
-        fontsize=TITLE_SIZE,
+        fontsize=form.title,
     )
-    ax.legend(loc="lower left", fontsize=LEGEND_SIZE)
+    ax.legend(loc="lower left", fontsize=form.legend)
     ax.grid(alpha=0.3)
+    _axis_fonts(ax, form)
 
 
-def _render_predict(fig, n_steps=0):
-    draw_predict(_one_axes(fig), n_steps=n_steps)
+def _render_predict(fig, form=ONE_PANEL_LIVE, n_steps=0):
+    draw_predict(_one_axes(fig, form), n_steps=n_steps, form=form)
 
 
 def _predict_controls(show):
@@ -150,5 +153,6 @@ def predict_demo() -> Demo:
         _render_predict,
         [{"n_steps": k} for k in range(PREDICT_MAX_STEPS + 1)],
         _predict_controls,
+        book=ONE_PANEL_BOOK,
         interval=BUTTON_INTERVAL_MS,
     )

@@ -10,7 +10,17 @@ import numpy as np
 
 from .. import plotting as pl
 from ..models import range_to
-from .base import LEGEND_SIZE, TITLE_SIZE, Demo, _finite, _one_axes, _slider_controls, _values
+from .base import (
+    ONE_PANEL_BOOK,
+    ONE_PANEL_LIVE,
+    Demo,
+    Form,
+    _axis_fonts,
+    _finite,
+    _one_axes,
+    _slider_controls,
+    _values,
+)
 
 # --- chapters 0 and 3: the range curve and its tangent ----------------------------------------------
 
@@ -86,7 +96,7 @@ def range_curve_frame(x_you: float, far_anchor: float = FAR_ANCHOR_X) -> RangeCu
     )
 
 
-def draw_range_curve(ax, x_you: float = 3.0):
+def draw_range_curve(ax, x_you: float = 3.0, form: Form = ONE_PANEL_LIVE):
     """Draw chapter 0's frame: the true range curve, the fixed (far-anchored) line and your tangent."""
     fr = range_curve_frame(x_you)
     ax.plot(fr.x, fr.r, color=pl.CURVE_COLOR, lw=2.5, label=f"true range r(x) = √(x² + {RANGE_Y**2:g})")
@@ -106,22 +116,24 @@ def draw_range_curve(ax, x_you: float = 3.0):
         "your x position [m]  (beacon at the origin, you at y = 3 m)",
         f"At x = {fr.x_you:.1f} m the line fixed at x = {FAR_ANCHOR_X:g} is off by {fr.far_error:.2f} m;\n"
         f"your tangent is off by at most {fr.tangent_error:.2f} m within ±{NEIGHBOURHOOD:g} m",
+        form,
     )
 
 
-def _range_axes(ax, xlabel: str, title: str) -> None:
+def _range_axes(ax, xlabel: str, title: str, form: Form = ONE_PANEL_LIVE) -> None:
     """Limits, labels, title, legend and grid shared by the range-curve figures of chapters 0 and 3."""
     ax.set_xlim(*RANGE_X_LIM)
     ax.set_ylim(*RANGE_R_LIM)
     ax.set_xlabel(xlabel)
     ax.set_ylabel("range to beacon [m]")
-    ax.set_title(title, fontsize=TITLE_SIZE)
-    ax.legend(loc="upper left", fontsize=LEGEND_SIZE)
+    ax.set_title(title, fontsize=form.title)
+    ax.legend(loc="upper left", fontsize=form.legend)
     ax.grid(alpha=0.3)
+    _axis_fonts(ax, form)
 
 
-def _render_range_curve(fig, x_you=3.0):
-    draw_range_curve(_one_axes(fig), x_you=x_you)
+def _render_range_curve(fig, form=ONE_PANEL_LIVE, x_you=3.0):
+    draw_range_curve(_one_axes(fig, form), x_you=x_you, form=form)
 
 
 def range_curve_demo() -> Demo:
@@ -134,4 +146,5 @@ def range_curve_demo() -> Demo:
         _render_range_curve,
         [{"x_you": v} for v in _values(*POSITION_SLIDER)],
         lambda show: _slider_controls(show, "x_you", "your x [m]", POSITION_SLIDER, 3.0),
+        book=ONE_PANEL_BOOK,
     )

@@ -7,7 +7,7 @@ from typing import NamedTuple
 import numpy as np
 
 from .. import plotting as pl
-from .base import Demo, _finite, _one_axes, _slider_controls, _values
+from .base import ONE_PANEL_BOOK, ONE_PANEL_LIVE, Demo, Form, _finite, _one_axes, _slider_controls, _values
 from .range_curve import (
     CURVE_POINTS,
     ERROR_BAR_X,
@@ -62,7 +62,7 @@ def tangent_frame(anchor: float) -> TangentFrame:
     )
 
 
-def draw_tangent(ax, anchor: float = 3.0):
+def draw_tangent(ax, anchor: float = 3.0, form: Form = ONE_PANEL_LIVE):
     """Draw chapter 3's frame: the curve, its tangent at ``anchor``, red error bars."""
     fr = tangent_frame(anchor)
     ax.plot(fr.x, fr.r, color=pl.CURVE_COLOR, lw=2.5, label=f"true range r(x) = √(x² + {RANGE_Y**2:g})")
@@ -82,11 +82,12 @@ def draw_tangent(ax, anchor: float = 3.0):
         "x position [m]",
         f"Tangent at x0 = {fr.anchor:.1f} m: error {fr.error_near:.2f} m at x0 + {NEIGHBOURHOOD:g} m,\n"
         f"{fr.error_far:.2f} m at x0 + {FAR_OFFSET:g} m",
+        form,
     )
 
 
-def _render_tangent(fig, anchor=3.0):
-    draw_tangent(_one_axes(fig), anchor=anchor)
+def _render_tangent(fig, form=ONE_PANEL_LIVE, anchor=3.0):
+    draw_tangent(_one_axes(fig, form), anchor=anchor, form=form)
 
 
 def tangent_demo() -> Demo:
@@ -99,4 +100,5 @@ def tangent_demo() -> Demo:
         _render_tangent,
         [{"anchor": v} for v in _values(*POSITION_SLIDER)],
         lambda show: _slider_controls(show, "anchor", "anchor x0 [m]", POSITION_SLIDER, 3.0),
+        book=ONE_PANEL_BOOK,
     )

@@ -11,9 +11,11 @@ import numpy as np
 from .. import plotting as pl
 from ..models import unicycle_f
 from .base import (
-    LEGEND_SIZE,
-    TITLE_SIZE,
+    ONE_PANEL_BOOK,
+    ONE_PANEL_LIVE,
     Demo,
+    Form,
+    _axis_fonts,
     _fill_equal,
     _finite,
     _limits,
@@ -79,7 +81,7 @@ def _unicycle_limits():
     return _limits(np.concatenate(pts), pad=0.8)
 
 
-def draw_unicycle(ax, turn_rate: float = UNICYCLE_TURN, step: int | None = None):
+def draw_unicycle(ax, turn_rate: float = UNICYCLE_TURN, step: int | None = None, form: Form = ONE_PANEL_LIVE):
     """Draw chapter 2's frame: the true path and the frozen linear path up to ``step`` (default: all)."""
     fr = unicycle_frame(turn_rate)
     k = UNICYCLE_STEPS if step is None else int(np.clip(step, 0, UNICYCLE_STEPS))
@@ -127,14 +129,15 @@ def draw_unicycle(ax, turn_rate: float = UNICYCLE_TURN, step: int | None = None)
     ax.set_title(
         f"Turn rate {fr.turn_rate:.2f} rad/step, {UNICYCLE_SPEED:g} m/step:\n"
         f"after {k} steps the frozen linear guess is {fr.gap[k]:.2f} m off",
-        fontsize=TITLE_SIZE,
+        fontsize=form.title,
     )
-    ax.legend(loc="upper left", fontsize=LEGEND_SIZE)
+    ax.legend(loc="upper left", fontsize=form.legend)
     ax.grid(alpha=0.3)
+    _axis_fonts(ax, form)
 
 
-def _render_unicycle(fig, turn_rate=UNICYCLE_TURN, step=None):
-    draw_unicycle(_one_axes(fig), turn_rate=turn_rate, step=step)
+def _render_unicycle(fig, form=ONE_PANEL_LIVE, turn_rate=UNICYCLE_TURN, step=None):
+    draw_unicycle(_one_axes(fig, form), turn_rate=turn_rate, step=step, form=form)
 
 
 def _unicycle_controls(show):
@@ -163,4 +166,5 @@ def unicycle_demo() -> Demo:
         _render_unicycle,
         [{"turn_rate": v} for v in _values(*TURN_RATE_SLIDER)],
         _unicycle_controls,
+        book=ONE_PANEL_BOOK,
     )

@@ -16,12 +16,13 @@ from .base import (
     BUTTON_INTERVAL_MS,
     LEGEND_SIZE,
     N_SIGMA,
-    TEXT_SIZE,
-    TITLE_SIZE,
     UPDATE_FIGSIZE,
     Demo,
+    Form,
+    _axis_fonts,
     _robot,
     _slider,
+    _stacked_axes,
     _two_axes,
 )
 
@@ -44,6 +45,20 @@ UPDATE_LIMITS = ((-3.8, 8.8), (-3.8, 8.8))
 MIN_SENSE_RANGE = 0.5
 UPDATE_SEED = 5
 START, PREDICT, UPDATE, SKIPPED = "start", "predict", "update", "skipped"
+
+#: The forms (see :mod:`.base`): the map beside its numbers and legend, live and in the book; on a
+#: phone the numbers and the legend under the map.
+UPDATE_LIVE = Form(UPDATE_FIGSIZE, legend=LEGEND_SIZE - 1)
+UPDATE_BOOK = Form((8.0, 4.5), title=10.5, legend=8.5, text=9.0, ticks=9.0, margins={"bottom": 0.11})
+UPDATE_PHONE = Form(
+    (4.0, 6.6),
+    title=8.5,
+    legend=7.5,
+    text=7.5,
+    ticks=7.5,
+    stacked=True,
+    margins={"left": 0.14, "right": 0.97, "bottom": 0.01, "top": 0.94},
+)
 ACTION_LABELS = {START: "Start", PREDICT: "Predict", UPDATE: "Sense + Update", SKIPPED: "Sense (too close)"}
 
 
@@ -195,7 +210,7 @@ def _update_legend_handles():
     ]
 
 
-def draw_update(ax, events=(), landmark=UPDATE_LANDMARK, text_ax=None):
+def draw_update(ax, events=(), landmark=UPDATE_LANDMARK, text_ax=None, form: Form = UPDATE_LIVE):
     """Draw chapter 5's frame after ``events``; ``landmark`` is where the landmark marker sits now.
 
     If the last event sensed this landmark, the expected and measured rays and the innovation are
@@ -225,23 +240,28 @@ def draw_update(ax, events=(), landmark=UPDATE_LANDMARK, text_ax=None):
     area = np.pi * N_SIGMA**2 * np.sqrt(max(np.linalg.det(fr.P[:2, :2]), 0.0))
     ax.set_title(
         f"Event {len(history) - 1}: {ACTION_LABELS[fr.action]}{where}\n2σ ellipse area {area:.2f} m²",
-        fontsize=TITLE_SIZE,
+        fontsize=form.title,
     )
     ax.grid(alpha=0.3)
+    _axis_fonts(ax, form)
     handles = _update_legend_handles()
     if text_ax is None:
-        ax.legend(handles=handles, loc="lower left", fontsize=LEGEND_SIZE - 1, ncol=2)
+        ax.legend(handles=handles, loc="lower left", fontsize=form.legend, ncol=2)
         return
     text_ax.axis("off")
     text_ax.text(
-        0.0, 1.0, _update_text(fr, n_updates), va="top", ha="left", family="monospace", fontsize=TEXT_SIZE
+        0.0, 1.0, _update_text(fr, n_updates), va="top", ha="left", family="monospace", fontsize=form.text
     )
-    text_ax.legend(handles=handles, loc="lower left", fontsize=LEGEND_SIZE - 1, ncol=2, borderaxespad=0.0)
+    text_ax.legend(handles=handles, loc="lower left", fontsize=form.legend, ncol=2, borderaxespad=0.0)
 
 
-def _render_update(fig, events=(), landmark=UPDATE_LANDMARK):
-    ax, text_ax = _two_axes(fig, width_ratios=(1.0, 1.05), wspace=0.08, margins={"left": 0.07, "right": 0.99})
-    draw_update(ax, events=events, landmark=landmark, text_ax=text_ax)
+def _render_update(fig, form=UPDATE_LIVE, events=(), landmark=UPDATE_LANDMARK):
+    if form.stacked:
+        ax, text_ax = _stacked_axes(fig, height_ratios=(1.0, 0.62), hspace=0.2, margins=form.margins)
+    else:
+        margins = {"left": 0.07, "right": 0.99, **(form.margins or {})}
+        ax, text_ax = _two_axes(fig, width_ratios=(1.0, 1.05), wspace=0.08, margins=margins)
+    draw_update(ax, events=events, landmark=landmark, text_ax=text_ax, form=form)
 
 
 #: The static animation's presses: sense the first landmark, predict, sense again, move the landmark
@@ -311,6 +331,8 @@ def update_demo() -> Demo:
         _render_update,
         _script_frames(),
         _update_controls,
-        figsize=UPDATE_FIGSIZE,
+        live=UPDATE_LIVE,
+        book=UPDATE_BOOK,
+        phone=UPDATE_PHONE,
         interval=BUTTON_INTERVAL_MS,
     )

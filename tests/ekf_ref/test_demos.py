@@ -244,9 +244,11 @@ def quiet(caplog, capsys):
 @pytest.mark.parametrize("make", list(D.DEMOS.values()), ids=lambda f: f.__name__)
 def test_static_is_a_scrubbable_animation_leaving_no_figure_open(make, quiet):
     plt.close("all")
-    html = make().static(max_frames=3).data
-    assert "<img" in html and "anim-slider" in html
-    assert "new Array(3)" in html and html.count("data:image/png;base64") == 3
+    demo = make()
+    html = demo.static(max_frames=3).data
+    forms = 2 if "phone" in demo.forms else 1  # one animation per form the book shows
+    assert html.count("<img") == forms and html.count('class="anim-slider"') == forms
+    assert html.count("new Array(3)") == forms and html.count("data:image/png;base64") == 3 * forms
     assert re.search(r'value="once"[^>]*\s+checked>', html)  # plays once, then rests on the last frame
     assert plt.get_fignums() == []
 
@@ -315,7 +317,7 @@ def test_demo_mode_comes_from_the_environment(monkeypatch):
 
 
 def _tiny_demo():
-    def render(fig, v=1.0):
+    def render(fig, form, v=1.0):
         fig.clear()
         ax = fig.add_subplot()
         ax.plot([0, 1], [0, v], label="line")
@@ -342,3 +344,213 @@ def test_display_picks_live_widgets_or_the_static_animation(monkeypatch):
     assert "application/vnd.jupyter.widget-view+json" not in static
     assert static["text/html"].count("data:image/png;base64") == 2
     assert plt.get_fignums() == []
+
+
+# --- the book's forms: legible on a phone and a desktop (issue 12) ----------------------------------
+
+#: Where the book shows a frame, measured in Chromium (tests/book/test_screens.py): the text column
+#: is 358 px wide on a 390 px phone and 688 px on a 1280 px desktop; text under 9 px is not legible.
+PHONE_COLUMN, DESKTOP_COLUMN, LEGIBLE = 358, 688, 9.0
+TWO_PANEL_DEMOS = [D.update_demo, D.localizer_demo, D.linearization_error_demo]
+
+
+def _drawn(demo, form, params):
+    """(figure, natural width in px) of one frame drawn as the book draws it (its PNG is the
+    figure's size: the frames are saved with ``bbox="standard"``)."""
+    fig = demo.figure(dpi=D.STATIC_DPI, form=form, **params)
+    return fig, fig.bbox.width
+
+
+def _columns(demo, form):
+    """The columns a form is shown in: a phone form on the phone; a book form on the desktop, and
+    on the phone too unless the demo has a phone form."""
+    if form == "phone":
+        return [PHONE_COLUMN]
+    return [DESKTOP_COLUMN] if "phone" in demo.forms else [PHONE_COLUMN, DESKTOP_COLUMN]
+
+
+@pytest.mark.parametrize("make", list(D.DEMOS.values()), ids=lambda f: f.__name__)
+def test_book_frames_are_legible_in_every_column_they_are_shown_in(make, quiet):
+    from ekf_course import figures
+
+    demo = make()
+    for form in ("book", "phone"):
+        if form not in demo.forms:
+            continue
+        for params in (demo.frames[0], demo.frames[-1]):
+            fig, natural = _drawn(demo, form, params)
+            text_px = figures.smallest_text_px(fig)  # every visible text, tick labels included
+            for column in _columns(demo, form):
+                shown = text_px * min(1.0, column / natural)
+                assert shown >= LEGIBLE, f"{form} form: {shown:.2f} px text in a {column} px column"
+
+
+def test_the_live_forms_would_not_be_legible_on_a_phone(quiet):
+    """The measure above can fail: the live forms (7–8 pt at 90 dpi, the book's old frames) are
+    under 9 px once a phone scales them to its column."""
+    from ekf_course import figures
+
+    for make in (D.update_demo, D.localizer_demo, D.tangent_demo):
+        demo = make()
+        fig, natural = _drawn(demo, "live", demo.frames[0])
+        assert figures.smallest_text_px(fig) * PHONE_COLUMN / natural < LEGIBLE
+
+
+def test_the_live_forms_keep_their_size_and_type():
+    """Jupyter shows what it showed before the book forms existed: the same figure sizes (pixels at
+    90 dpi of the previous release) and its smallest text still 7 pt (8.75 px) in the two-panel demos."""
+    from ekf_course import figures
+
+    sizes = {D.range_curve_demo: (540, 360), D.update_demo: (684, 378), D.localizer_demo: (540, 450)}
+    sizes[D.linearization_error_demo] = (765, 360)
+    for make, size in sizes.items():
+        demo = make()
+        png = demo.png(**demo.frames[0])
+        assert (int.from_bytes(png[16:20], "big"), int.from_bytes(png[20:24], "big")) == size
+    fig = D.update_demo().figure(**D.update_demo().frames[0])
+    assert figures.smallest_text_px(fig) == pytest.approx(7 * 90 / 72)
+
+
+def _panels(fig):
+    return [ax for ax in fig.axes if ax.get_visible()]
+
+
+@pytest.mark.parametrize("make", TWO_PANEL_DEMOS, ids=lambda f: f.__name__)
+def test_two_panel_demos_are_side_by_side_in_the_book_and_stacked_on_a_phone(make, quiet):
+    demo = make()
+    params = demo.frames[0]
+    left, right = (ax.get_position() for ax in _panels(demo.figure(dpi=D.STATIC_DPI, form="book", **params)))
+    assert left.x1 < right.x0 and left.y0 < right.y1 and right.y0 < left.y1  # one row
+    top, bottom = (ax.get_position() for ax in _panels(demo.figure(dpi=D.STATIC_DPI, form="phone", **params)))
+    assert bottom.y1 < top.y0 and top.x0 < bottom.x1 and bottom.x0 < top.x1  # one column
+    # The phone form is a phone's width: no wider than its column by more than a few pixels.
+    png = demo.png(dpi=D.STATIC_DPI, form="phone", **params)
+    assert int.from_bytes(png[16:20], "big") <= PHONE_COLUMN * 1.02
+
+
+@pytest.mark.parametrize("make", TWO_PANEL_DEMOS, ids=lambda f: f.__name__)
+def test_two_panel_frames_show_the_same_panels_in_both_forms(make, quiet):
+    """Stacking moves the panels, not what they say: the same titles in the same order."""
+    demo = make()
+    for params in (demo.frames[0], demo.frames[-1]):
+        titles = {
+            form: [ax.get_title() for ax in _panels(demo.figure(dpi=D.STATIC_DPI, form=form, **params))]
+            for form in ("live", "book", "phone")
+        }
+        assert titles["book"] == titles["phone"] and titles["book"][0]
+        if make is not D.localizer_demo:  # live, the localizer shows one start at a time
+            assert titles["live"] == titles["book"]
+
+
+def test_the_localizer_frames_draw_both_starts_with_one_legend(quiet):
+    demo = D.localizer_demo()
+    for form in ("book", "phone"):
+        fig = demo.figure(dpi=D.STATIC_DPI, form=form, **demo.frames[0])
+        titles = [ax.get_title() for ax in fig.axes]
+        assert titles[0].startswith("Good init") and titles[1].startswith("Bad init")
+        assert len(fig.legends) == 1 and not any(ax.get_legend() for ax in fig.axes)
+        assert [t.get_text() for t in fig.legends[0].get_texts()][0] == "truth"
+
+
+def _sticks_out(fig) -> list[str]:
+    """What of ``fig`` lies outside it, more than a pixel: a cut-off title, legend or tick label."""
+    fig.draw_without_rendering()
+    renderer = fig._get_renderer()
+    W, H = fig.bbox.width, fig.bbox.height
+    boxes = [
+        (f"panel {i} ({ax.get_title()[:30]!r})", ax.get_tightbbox(renderer)) for i, ax in enumerate(fig.axes)
+    ]
+    boxes += [("figure legend", legend.get_window_extent(renderer)) for legend in fig.legends]
+    return [what for what, bb in boxes if min(bb.x0, bb.y0, W - bb.x1, H - bb.y1) < -1.0]
+
+
+@pytest.mark.parametrize("make", list(D.DEMOS.values()), ids=lambda f: f.__name__)
+def test_nothing_of_a_book_frame_is_cut_off(make, quiet):
+    demo = make()
+    frames = D.base._thin(demo.frames, D.MAX_FRAMES)
+    # Evenly spaced frames and the first two: the localizer's longest titles (NIS in the thousands)
+    # come at its first steps.
+    picks = frames[:2] + D.base._thin(frames, 4)
+    for form in ("book", "phone"):
+        if form not in demo.forms:
+            continue
+        for params in picks:
+            out = _sticks_out(demo.figure(dpi=D.STATIC_DPI, form=form, **params))
+            assert not out, f"{form} form, frame {params}: cut off: {out}"
+
+
+def test_a_cut_off_title_is_seen():
+    fig = Figure(figsize=(2, 2))
+    fig.add_subplot().set_title("a title much too long for a figure two inches wide")
+    assert _sticks_out(fig) == ["panel 0 ('a title much too long for a fi')"]
+
+
+def test_a_two_panel_demo_brings_both_forms_and_picks_one_by_the_window_width(quiet):
+    html = D.update_demo().static(max_frames=2).data
+    wide, _, narrow = html.partition('<div class="ekf-narrow">')
+    assert '<div class="ekf-wide">' in wide and wide.count("data:image/png;base64") == 2
+    assert narrow.count("data:image/png;base64") == 2
+    assert "@media (max-width: 720px)" in html
+    assert ".ekf-demo > .ekf-wide { display: none; }" in html.split("@media")[1]
+    # The prose says "on the left": the phone form says where the left panel went.
+    assert "the left one on top" in narrow
+    # A one-panel demo is one animation, scaled to a phone's column.
+    one = D.tangent_demo().static(max_frames=2).data
+    assert "ekf-narrow" not in one.replace(".ekf-narrow", "") and one.count("data:image/png;base64") == 2
+    assert ".ekf-demo .animation img { max-width: 100%; height: auto; }" in one
+
+
+def test_the_book_uses_the_columns_and_threshold_the_browser_tests_measure():
+    from ekf_course import figures
+
+    assert (D.base.PHONE_COLUMN_PX, D.base.DESKTOP_COLUMN_PX, D.base.LEGIBLE_PX) == (
+        PHONE_COLUMN,
+        DESKTOP_COLUMN,
+        LEGIBLE,
+    )
+    assert (figures.PHONE_COLUMN_PX, figures.LEGIBLE_PX) == (PHONE_COLUMN, LEGIBLE)
+
+
+# --- the live controls from the keyboard ------------------------------------------------------------
+
+
+@pytest.mark.parametrize("make", list(D.DEMOS.values()), ids=lambda f: f.__name__)
+def test_every_visible_live_control_has_a_name(make, quiet):
+    """A button is named by its text and a slider by its description (what a screen reader says,
+    what a keyboard user reads before pressing); an icon-only control would be named by nothing."""
+    w = make().live()
+    controls = [
+        c
+        for c in _walk(w)
+        if isinstance(
+            c, (widgets.Button, widgets.ToggleButton, widgets.FloatSlider, widgets.IntSlider, widgets.Play)
+        )
+    ]
+    assert controls
+    for c in controls:
+        if isinstance(c, widgets.Play):  # icon buttons: hidden, driven by a named Run toggle
+            assert c.layout.display == "none"
+            continue
+        assert c.description.strip(), f"{type(c).__name__} without a description"
+
+
+@pytest.mark.parametrize("make", [D.unicycle_demo, D.localizer_demo], ids=lambda f: f.__name__)
+def test_run_is_a_named_toggle_that_plays_the_step_slider(make, quiet):
+    from ipywidgets.widgets.widget import _instances
+    from ipywidgets.widgets.widget_link import Link
+
+    w = make().live()
+    run = _find(w, widgets.ToggleButton, "Run")
+    play, step = _find(w, widgets.Play), _find(w, widgets.IntSlider, "step")
+    links = {
+        (id(link.source[0]), link.source[1], id(link.target[0]), link.target[1])
+        for link in list(_instances.values())
+        if isinstance(link, Link)
+    }
+    # In the browser: the toggle starts and stops the player, the player moves the slider.
+    assert (id(run), "value", id(play), "playing") in links
+    assert (id(play), "value", id(step), "value") in links
+    assert (play.min, play.max, play.value) == (step.min, step.max, step.value)
+    before = _image(w)
+    step.value = 3  # what the player does, one step at a time
+    assert _image(w) != before
