@@ -116,7 +116,9 @@ def test_chapter_figures_are_present(chapter):
 def test_chapter_animations_scrub_over_their_range(chapter):
     page = chapter.page
     expected = _demo_calls(chapter.name)
-    animations = page.locator("div.animation")
+    # The animations this window shows: a two-panel demo's phone form is hidden on a desktop (it
+    # is driven at phone width by test_screens.py).
+    animations = page.locator("div.animation:visible")
     assert animations.count() >= len(expected), (
         f"demos {sorted(expected)} but {animations.count()} animations"
     )

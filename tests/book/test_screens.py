@@ -42,11 +42,6 @@ PAGES = [f"chapters/{name}.html" for name in CHAPTERS] + ["intro.html", "search.
 SCREENS = {"phone": PHONE, "desktop": DESKTOP}
 #: axe-core impacts that fail a page (minor and moderate ones are reported by axe, not failed here).
 FAILING_IMPACTS = ("serious", "critical")
-DEMO_INTERNALS = "demo internals: follows the ekf_ref.demos package"
-#: Chapters whose demo frames have text under LEGIBLE_PX on a phone or a desktop: their fonts are
-#: set inside ekf_ref.demos (the update demo's side panel and legend, the localizer's legend), which
-#: another task is reworking. Strict: a chapter that becomes legible must leave this set.
-SMALL_DEMO_TEXT = {"ch05_ekf_update", "ch06_localizer", "ch09_debugging", "ch10_connections"}
 
 
 def _has_demo(path: str) -> bool:
@@ -120,11 +115,11 @@ def test_figure_text_is_legible(shown):
     assert not small, f"{shown.name} at {shown.screen} width: figure text under {LEGIBLE_PX} px: {small}"
 
 
-def test_demo_frame_text_is_legible(shown, request):
+def test_demo_frame_text_is_legible(shown):
+    """The frame a screen shows (a two-panel demo's phone form on a phone, its book form on a
+    desktop: ekf_ref/demos/base.py) has no text under LEGIBLE_PX once scaled to the column."""
     if not _has_demo(shown.path):
         pytest.skip("no demo on this page")
-    if shown.name in SMALL_DEMO_TEXT:
-        request.applymarker(pytest.mark.xfail(strict=True, reason=DEMO_INTERNALS))
     frames = [f for f in _figures(shown) if f["animation"]]
     assert frames, "a demo chapter without an animation"
     for frame in frames:
@@ -152,34 +147,96 @@ def test_no_serious_or_critical_accessibility_violations(shown, axe_source):
     assert not failing, f"{shown.name} at {shown.screen} width: {failing}"
 
 
+#: Pages whose demo has a phone form besides its book form (two panels: ekf_ref/demos/base.py).
+TWO_FORM_DEMOS = {"ch05_ekf_update", "ch06_localizer", "ch09_debugging", "ch10_connections"}
+#: The buttons of matplotlib's animation player, in their order, by their accessible names.
+PLAYER_BUTTONS = [
+    "Decrease speed",
+    "First frame",
+    "Previous frame",
+    "Play backwards",
+    "Pause",
+    "Play",
+    "Next frame",
+    "Last frame",
+    "Increase speed",
+]
+
+
+def _focused(page) -> dict:
+    return page.evaluate(
+        """() => { const el = document.activeElement;
+            return {label: el.getAttribute('aria-label'), type: el.type || '', value: el.value || '',
+                    inside: !!el.closest('div.animation'), outline: getComputedStyle(el).outlineStyle}; }"""
+    )
+
+
+def _drive_player(page, anim, name: str) -> None:
+    """Every control of one animation player, from the keyboard only."""
+    frame, slider = anim.locator("img").first, anim.locator("input.anim-slider")
+    last = int(slider.get_attribute("max"))
+    anim.scroll_into_view_if_needed()
+    slider.focus()
+    page.keyboard.press("Home")
+    start = frame.get_attribute("src")
+    page.keyboard.press("ArrowRight")
+    assert slider.input_value() == "1" and frame.get_attribute("src") != start, (
+        f"{name}: ArrowRight on the slider did nothing"
+    )
+    page.keyboard.press("End")
+    assert slider.input_value() == str(last), f"{name}: End did not reach the last frame"
+    page.keyboard.press("Home")
+
+    order = []  # Tab from the slider through the whole player, until the focus leaves it
+    for _ in range(len(PLAYER_BUTTONS) + 3):
+        page.keyboard.press("Tab")
+        now = _focused(page)
+        if not now["inside"]:
+            break
+        order.append(now)
+        if now["type"] != "radio":
+            assert now["outline"] != "none", f"{name}: {now['label']} shows no focus"
+    labels = [f["label"] for f in order if f["type"] != "radio"]
+    assert labels == PLAYER_BUTTONS, f"{name}: Tab reached {labels}"
+    assert [f["value"] for f in order if f["type"] == "radio"] == ["once"], order
+
+    def press(label, key):
+        anim.locator(f'button[aria-label="{label}"]').focus()
+        page.keyboard.press(key)
+        return slider.input_value()
+
+    assert press("Last frame", "Enter") == str(last), f"{name}: Enter on Last frame"
+    assert press("First frame", "Space") == "0", f"{name}: Space on First frame"
+    assert press("Next frame", "Enter") == "1", f"{name}: Enter on Next frame"
+    page.keyboard.press("Space")
+    assert slider.input_value() == "2", f"{name}: Space on Next frame"
+    assert frame.get_attribute("src") != start, f"{name}: the frame did not change"
+    assert press("Previous frame", "Enter") == "1", f"{name}: Enter on Previous frame"
+
+    anim.locator('input[type="radio"][value="once"]').focus()
+    page.keyboard.press("ArrowRight")
+    assert anim.locator('input[type="radio"][value="loop"]').is_checked(), (
+        f"{name}: ArrowRight on the repetition mode did not pick Loop"
+    )
+
+
 def test_demos_work_from_the_keyboard(shown):
-    """Tab reaches each animation's slider and buttons; arrows, Enter and Space drive them; the
-    control with the focus shows it."""
-    if not _has_demo(shown.path) or shown.screen != "desktop":
-        pytest.skip("no demo on this page" if not _has_demo(shown.path) else "checked once, at desktop width")
+    """On each screen, the animation it shows: Tab reaches its slider, every button and the
+    repetition mode, in order; arrows move the slider and the mode, Enter and Space press the
+    buttons; the control with the focus shows it; the form the screen hides (a two-panel demo's
+    phone form on a desktop, its book form on a phone) takes no focus."""
+    if not _has_demo(shown.path):
+        pytest.skip("no demo on this page")
     page = shown.page
-    animations = page.locator("div.animation")
-    for i in range(animations.count()):
-        anim = animations.nth(i)
-        frame = anim.locator("img").first
-        slider = anim.locator("input.anim-slider")
-        anim.scroll_into_view_if_needed()
-        slider.focus()
-        page.keyboard.press("Home")
-        start = frame.get_attribute("src")
-        page.keyboard.press("ArrowRight")
-        assert frame.get_attribute("src") != start, f"animation {i}: ArrowRight on the slider did nothing"
-        page.keyboard.press("Home")
-        for _ in range(12):  # Tab from the slider to the "Next frame" button
-            page.keyboard.press("Tab")
-            if page.evaluate("() => document.activeElement.getAttribute('aria-label')") == "Next frame":
-                break
-        else:
-            pytest.fail(f"animation {i}: Tab never reached its Next frame button")
-        outline = page.evaluate("() => getComputedStyle(document.activeElement).outlineStyle")
-        assert outline != "none", f"animation {i}: the focused button shows no focus"
-        page.keyboard.press("Enter")
-        after_enter = frame.get_attribute("src")
-        assert after_enter != start, f"animation {i}: Enter on Next frame did nothing"
-        page.keyboard.press("Space")
-        assert frame.get_attribute("src") != after_enter, f"animation {i}: Space on Next frame did nothing"
+    visible = page.locator("div.animation:visible")
+    assert visible.count() >= 1, "no visible animation"
+    unfocusable = page.evaluate(
+        """() => [...document.querySelectorAll('div.animation input, div.animation button')]
+            .filter(el => !el.checkVisibility())
+            .map(el => { el.focus(); return document.activeElement !== el; })"""
+    )
+    assert all(unfocusable), "a control of the hidden form takes the focus"
+    if shown.name in TWO_FORM_DEMOS:  # slider, buttons and three radios of the hidden player
+        assert len(unfocusable) == len(PLAYER_BUTTONS) + 4, "no hidden second form on a two-panel page"
+    for i in range(visible.count()):
+        _drive_player(page, visible.nth(i), f"{shown.name} at {shown.screen} width, animation {i}")
