@@ -42,6 +42,7 @@ by ``ekf-course build``, the HTML of those pages grows by 0.2 to 0.35 MB (chapte
 from __future__ import annotations
 
 import base64
+import html
 import io
 import os
 from collections.abc import Callable, Sequence
@@ -183,6 +184,15 @@ class _CompactFigure(Figure):
         fname.write(_compact_png(buf.getvalue()))
 
 
+def _png(fig: Figure, dpi: float) -> bytes:
+    """A drawn figure as PNG bytes (the figure is cleared: it is not drawn again)."""
+    buf = io.BytesIO()
+    with mpl.rc_context(_RENDER_RC):
+        fig.savefig(buf, format="png", dpi=dpi)
+    fig.clear()
+    return buf.getvalue()
+
+
 def demo_mode() -> str:
     """``"static"`` or ``"live"``, from ``EKF_DEMO_MODE`` (unset or empty means live)."""
     raw = os.environ.get(DEMO_MODE_ENV, "").strip().lower()
@@ -247,23 +257,33 @@ class Demo:
 
     def png(self, dpi: float = LIVE_DPI, form: str = "live", **params) -> bytes:
         """One frame as PNG bytes."""
-        fig = self.figure(dpi=dpi, form=form, **params)
-        buf = io.BytesIO()
-        with mpl.rc_context(_RENDER_RC):
-            fig.savefig(buf, format="png", dpi=dpi)
-        fig.clear()
-        return buf.getvalue()
+        return _png(self.figure(dpi=dpi, form=form, **params), dpi)
+
+    def alt_text(self, fig: Figure) -> str:
+        """What a drawn frame shows, in its own words: the demo's title and the panels' titles."""
+        titles = [" ".join(ax.get_title().split()) for ax in fig.axes if ax.get_title().strip()]
+        return f"Figure of the demo “{self.title}”: " + "; ".join(titles) if titles else self.title
 
     def live(self) -> widgets.Widget:
-        """The interactive form: control rows above an ``Output`` holding the current figure."""
+        """The interactive form: control rows above an ``Output`` holding the current figure.
+
+        The figure is an HTML ``<img>`` with the frame's titles as its ``alt`` (JupyterLab shows an
+        ``image/png`` output with no alt text at all), the PNG beside it for a front end without HTML.
+        """
         out = widgets.Output()
 
         def show(**params):
-            data = base64.b64encode(self.png(**params)).decode("ascii")
+            fig = self.figure(**params)
+            alt = self.alt_text(fig)
+            data = base64.b64encode(_png(fig, LIVE_DPI)).decode("ascii")
             out.outputs = (
                 {
                     "output_type": "display_data",
-                    "data": {"image/png": data, "text/plain": f"<figure: {self.title}>"},
+                    "data": {
+                        "text/html": f'<img alt="{html.escape(alt)}" src="data:image/png;base64,{data}">',
+                        "image/png": data,
+                        "text/plain": f"<figure: {self.title}>",
+                    },
                     "metadata": {},
                 },
             )
@@ -285,9 +305,9 @@ class Demo:
             anim = FuncAnimation(
                 fig, update, frames=len(frames), interval=self.interval, repeat=False, cache_frame_data=False
             )
-            html = anim.to_jshtml(embed_frames=True, default_mode="once")
+            player = anim.to_jshtml(embed_frames=True, default_mode="once")
         fig.clear()
-        return html
+        return player
 
     def static(self, max_frames: int = MAX_FRAMES) -> HTML:
         """The kernel-free form: the book form's animation and, if the demo has one, the phone

@@ -554,3 +554,20 @@ def test_run_is_a_named_toggle_that_plays_the_step_slider(make, quiet):
     before = _image(w)
     step.value = 3  # what the player does, one step at a time
     assert _image(w) != before
+
+
+def test_the_live_figure_says_what_it_shows(quiet):
+    """JupyterLab shows an image/png output without alt text: the live figure is also an HTML
+    image whose alt is the demo's title and the frame's titles, with the frame's own numbers."""
+    w = D.predict_demo().live()
+    _find(w, widgets.Button, "Step (predict)").click()
+    (out,) = _find(w, widgets.Output).outputs
+    page = out["data"]["text/html"]
+    alt = re.fullmatch(r'<img alt="([^"]*)" src="data:image/png;base64,([^"]+)">', page)
+    assert alt, page[:200]
+    assert alt.group(2) == out["data"]["image/png"]  # the same picture as the PNG beside it
+    # The 2σ ellipse after one predict, from the covariance's eigenvalues (not the demo's title code).
+    lam = np.linalg.eigvalsh(D.predict_frame(1).P[-1][:2, :2])
+    h1, w1 = 2 * D.N_SIGMA * np.sqrt(lam)
+    assert alt.group(1).startswith("Figure of the demo “EKF predict”: Predict only, step 1:")
+    assert f"{w1:.2f} m × {h1:.2f} m" in alt.group(1)
