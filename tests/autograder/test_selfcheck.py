@@ -1,4 +1,5 @@
-"""The learner's self-check, and the guard it and the grader install in the kernel.
+"""The learner's self-check, the notebook reading it shares with grading, and the guard it and the
+grader install in the kernel.
 
 Fast tests cover reading, identifying and restoring notebooks, the messages, and the kernel-side
 guard (autograder.guard, autograder.checks.common) in this process; slow ones run notebooks in a
@@ -17,7 +18,7 @@ import nbformat
 import numpy as np
 import pytest
 
-from autograder import guard, selfcheck
+from autograder import executor, guard, notebooks, selfcheck
 from autograder.checks.common import CheckFailed, call, quiet
 from autograder.fixtures import make_fixtures as fx
 
@@ -40,26 +41,26 @@ def _write(tmp_path, nb, name=f"{CH5}.ipynb") -> Path:
 
 
 def test_missing_file_is_a_clear_problem(tmp_path):
-    with pytest.raises(selfcheck.NotebookProblem, match="no such file"):
-        selfcheck.read_notebook(tmp_path / "nope.ipynb")
+    with pytest.raises(notebooks.NotebookProblem, match="no such file"):
+        notebooks.read_notebook(tmp_path / "nope.ipynb")
 
 
 def test_empty_file_says_it_is_empty(tmp_path):
     (tmp_path / "a.ipynb").write_text("")
-    with pytest.raises(selfcheck.NotebookProblem, match="empty"):
-        selfcheck.read_notebook(tmp_path / "a.ipynb")
+    with pytest.raises(notebooks.NotebookProblem, match="empty"):
+        notebooks.read_notebook(tmp_path / "a.ipynb")
 
 
 def test_broken_json_names_line_and_column(tmp_path):
     (tmp_path / "a.ipynb").write_text('{\n "cells": [\n  {"cell_type": \n')
-    with pytest.raises(selfcheck.NotebookProblem, match=r"broken at line 4, column 1"):
-        selfcheck.read_notebook(tmp_path / "a.ipynb")
+    with pytest.raises(notebooks.NotebookProblem, match=r"broken at line 4, column 1"):
+        notebooks.read_notebook(tmp_path / "a.ipynb")
 
 
 def test_json_that_is_not_a_notebook_is_refused(tmp_path):
     (tmp_path / "a.ipynb").write_text('{"answer": 42}')
-    with pytest.raises(selfcheck.NotebookProblem, match="JSON but not a notebook"):
-        selfcheck.read_notebook(tmp_path / "a.ipynb")
+    with pytest.raises(notebooks.NotebookProblem, match="JSON but not a notebook"):
+        notebooks.read_notebook(tmp_path / "a.ipynb")
 
 
 def test_main_exits_2_on_an_unreadable_notebook_and_leaves_it_alone(tmp_path, capsys):
@@ -75,18 +76,18 @@ def test_main_exits_2_on_an_unreadable_notebook_and_leaves_it_alone(tmp_path, ca
 
 
 def test_identify_finds_the_chapter_by_its_cells(ch5):
-    assert selfcheck.identify(fx.correct(ch5), {CH5: ch5.release, "other": nbformat.v4.new_notebook()}) == CH5
+    assert notebooks.identify(fx.correct(ch5), {CH5: ch5.release, "other": nbformat.v4.new_notebook()}) == CH5
 
 
 def test_identify_returns_none_for_a_foreign_notebook(ch5):
     foreign, _ = fx._other_notebook(fx.Chapter("ch99_x", ch5.source, ch5.release, []), REPO / "nowhere")
-    assert selfcheck.identify(foreign, {CH5: ch5.release}) is None
+    assert notebooks.identify(foreign, {CH5: ch5.release}) is None
 
 
 def test_edited_test_cell_is_restored_and_reported(ch5):
     nb = fx.correct(ch5)
     ch5.cell(nb, "ex1_range_bearing_H_test").source = 'print("✓ trust me")'
-    notes = selfcheck.restore_locked(nb, ch5.release)
+    notes = notebooks.restore_locked(nb, ch5.release)
     assert (
         ch5.cell(nb, "ex1_range_bearing_H_test").source
         == ch5.cell(ch5.release, "ex1_range_bearing_H_test").source
@@ -98,14 +99,14 @@ def test_edited_test_cell_is_restored_and_reported(ch5):
 
 def test_deleted_test_cell_is_put_back_after_its_solution(ch5):
     nb = fx._delete_tests(fx.correct(ch5))
-    notes = selfcheck.restore_locked(nb, ch5.release)
-    ids = selfcheck.grade_ids(nb)
-    assert ids == selfcheck.grade_ids(ch5.release)
+    notes = notebooks.restore_locked(nb, ch5.release)
+    ids = notebooks.grade_ids(nb)
+    assert ids == notebooks.grade_ids(ch5.release)
     assert len(notes) == 4 and all("deleted" in n for n in notes)
 
 
 def test_untouched_release_needs_no_restoring(ch5):
-    assert selfcheck.restore_locked(fx.blank(ch5), ch5.release) == []
+    assert notebooks.restore_locked(fx.blank(ch5), ch5.release) == []
 
 
 # --- messages ---------------------------------------------------------------------------------------------
@@ -127,17 +128,17 @@ def test_untouched_release_needs_no_restoring(ch5):
     ],
 )
 def test_explain_turns_an_error_into_a_diagnosis(ename, evalue, fragment):
-    assert fragment in selfcheck.explain(ename, evalue)
+    assert fragment in notebooks.explain(ename, evalue)
 
 
 def test_outcomes_score_like_nbgrader_and_label_by_heading(ch5):
     nb = fx.blank(ch5)
     for cell in nb.cells:
-        if selfcheck._is_grade(cell):
-            cell.outputs = [selfcheck._error_output("CheckFailed", "wrong")]
+        if notebooks.is_grade(cell):
+            cell.outputs = [executor._error_output("CheckFailed", "wrong")]
     cell = ch5.cell(nb, "ex2_forward_jacobian_test")
     cell.outputs = [nbformat.v4.new_output("stream", name="stdout", text="✓ fine\n")]
-    result = {e.grade_id: e for e in selfcheck.outcomes(nb)}
+    result = {e.grade_id: e for e in notebooks.outcomes(nb)}
     assert result["ex2_forward_jacobian_test"].points == 2 and result["ex2_forward_jacobian_test"].passed
     assert (
         result["ex1_range_bearing_H_test"].points == 0
@@ -151,8 +152,8 @@ def test_the_table_shows_points_result_and_diagnosis(tmp_path):
     path.write_text("{}")
     res = selfcheck.Result(path, CH5)
     res.exercises = [
-        selfcheck.Exercise("a", "Exercise 1 — code H", 0, 4, "∂φ/∂x: yours −0.160 — sign error?"),
-        selfcheck.Exercise("b", "Exercise 2 — forward", 2, 2),
+        notebooks.Exercise("a", "Exercise 1 — code H", 0, 4, "∂φ/∂x: yours −0.160 — sign error?"),
+        notebooks.Exercise("b", "Exercise 2 — forward", 2, 2),
     ]
     text = selfcheck.format_result(res)
     assert "0 / 4  FAIL" in text and "2 / 2  pass" in text and "sign error?" in text
@@ -160,7 +161,7 @@ def test_the_table_shows_points_result_and_diagnosis(tmp_path):
 
 
 def test_check_me_does_nothing_inside_a_check(monkeypatch, capsys):
-    monkeypatch.setenv(selfcheck.UNDER_CHECKER_ENV, "1")
+    monkeypatch.setenv(executor.UNDER_CHECKER_ENV, "1")
     selfcheck.check_me()
     assert "skipped" in capsys.readouterr().out
 

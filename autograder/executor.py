@@ -1,0 +1,360 @@
+"""The executor: nbgrader's ``Execute`` preprocessor made safe for hostile notebooks.
+
+:class:`GuardedExecute` runs a notebook's cells in a fresh kernel. The self-check
+(:mod:`autograder.selfcheck`) runs it directly; classroom grading and the repository's
+``nbgrader_config.py`` configure nbgrader's autograde with it (:mod:`autograder.pipeline`), with
+``sandbox = True``: then the kernel is started by :class:`autograder.sandbox.SandboxedKernelManager`.
+
+- a test cell whose execution reply says "error" scores 0 even when no error output reached the
+  notebook (``showtraceback`` disabled); before each test cell the IPython machinery a cell may have
+  replaced is put back (:func:`autograder.guard.restore_shell`), and what was undone is reported;
+- a *passing* test cell's stderr is kept as stdout, so a learner's warning or debug print cannot
+  cost the points (nbgrader scores any stderr as 0);
+- a cell that times out is interrupted; if the kernel then does not answer, it is stopped, and
+  every later test cell scores 0 with "not run" — an unexecuted test cell never gets full marks;
+- a kernel that dies (``os._exit``, a segfault, memory, the sandbox's CPU limit) ends the run the same
+  way instead of losing the submission, and tests that ran before keep their points;
+- a cell that hits a sandbox limit (memory, processes, file size, scratch space, CPU time) is reported
+  in plain words ("cell 7 stopped: it exceeded the 2 GiB memory limit");
+- output beyond ``max_output_chars`` per cell is cut (a cell printing 100 MB);
+- a test's error is kept as ``Name: message`` (the diagnosis), without the traceback that would
+  quote the hidden test lines and the checker's internals;
+- the kernel gets ``EKF_UNDER_CHECKER=1`` (and the grader's seed), and a guard is installed before
+  the first cell (:func:`autograder.guard.install_guard`).
+
+What happened is written to the notebook's metadata (``ekf_grading``) and summarised by
+:func:`run_problems` (and :func:`autograder.notebooks.outcomes` for the scores).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import time
+from queue import Empty
+
+import nbformat
+from nbclient.exceptions import CellTimeoutError, DeadKernelError
+from nbformat.notebooknode import NotebookNode
+from traitlets import Bool, Dict, Integer
+
+from .notebooks import _first_line, is_grade
+
+UNDER_CHECKER_ENV = "EKF_UNDER_CHECKER"
+#: Characters of output kept per cell; the rest is replaced by a note.
+MAX_OUTPUT_CHARS = 200_000
+#: Seconds a kernel has to answer after a timed-out cell was interrupted before it is stopped.
+PROBE_SECONDS = 5
+METADATA_KEY = "ekf_grading"
+_GUARD_EXPR = "__import__('autograder.guard', fromlist=['install_guard']).install_guard()"
+_RESTORE_EXPR = "__import__('autograder.guard', fromlist=['restore_shell']).restore_shell()"
+
+
+def _execute_base():
+    from nbgrader.preprocessors import Execute
+
+    return Execute
+
+
+def _error_output(ename: str, evalue: str) -> NotebookNode:
+    return nbformat.v4.new_output("error", ename=ename, evalue=evalue, traceback=[f"{ename}: {evalue}"])
+
+
+class GuardedExecute(_execute_base()):
+    """nbgrader's Execute preprocessor, hardened against what a submission can do (module docstring)."""
+
+    max_output_chars = Integer(MAX_OUTPUT_CHARS, help="characters of output kept per cell").tag(config=True)
+    probe_seconds = Integer(PROBE_SECONDS, help="seconds for a kernel to answer after an interrupt").tag(
+        config=True
+    )
+    kernel_env = Dict({}, help="extra environment variables of the kernel").tag(config=True)
+    sandbox = Bool(
+        False, help="start each kernel in a bubblewrap sandbox (autograder.sandbox); refuse if none"
+    ).tag(config=True)
+
+    # --- the run ------------------------------------------------------------------------------------
+
+    def create_kernel_manager(self):
+        if self.sandbox:
+            from .sandbox import SandboxedKernelManager
+
+            self.kernel_manager_class = SandboxedKernelManager
+        else:
+            self.log.warning(
+                "grading WITHOUT a sandbox: learner code runs as %s with its files, network and environment",
+                os.environ.get("USER") or os.getuid(),
+            )
+        return super().create_kernel_manager()
+
+    def preprocess(self, nb, resources=None, km=None):
+        self._events: list[dict] = []
+        self._stopped: str | None = None
+        self._guarded = False
+        self._reply = None
+        self._chars = 0
+        self._cut = False
+        self._done: set[int] = set()
+        from .sandbox import SandboxUnavailable
+
+        try:
+            nb, resources = super().preprocess(nb, resources, km)
+        except SandboxUnavailable:
+            raise  # never run unprotected because the sandbox failed: nbgrader reports the error
+        except Exception as exc:  # noqa: BLE001 - a kernel that cannot start or be shut down
+            problem = getattr(self.km, "sandbox_problem", lambda: "")()
+            if problem and "Traceback" not in problem:
+                raise SandboxUnavailable(f"the sandbox could not start the kernel: {problem}") from exc
+            if self._stopped is None:
+                self._stop(None, f"the notebook could not be run: {type(exc).__name__}: {_first_line(exc)}")
+            self._mark_unexecuted(nb)
+        nb.metadata[METADATA_KEY] = {"events": self._events, "stopped": self._stopped}
+        return nb, resources
+
+    async def async_start_new_kernel(self, **kwargs):
+        env = dict(kwargs.pop("env", None) or os.environ)
+        env.update(
+            {UNDER_CHECKER_ENV: "1", "MPLBACKEND": "agg", "PYTHONWARNINGS": "ignore::DeprecationWarning"}
+        )
+        env.update(self.kernel_env)
+        # The kernel's own stderr (ipykernel's start-up warnings) is not the notebook's output.
+        kwargs.setdefault("stderr", subprocess.DEVNULL)
+        await super().async_start_new_kernel(env=env, **kwargs)
+
+    def start_new_kernel(self, **kwargs):
+        # nbclient binds the sync name to its own coroutine; route it through the override.
+        from jupyter_core.utils import run_sync
+
+        return run_sync(self.async_start_new_kernel)(**kwargs)
+
+    def preprocess_cell(self, cell, resources, index):
+        if cell.cell_type != "code":
+            return cell, resources
+        if self._stopped is not None:
+            if is_grade(cell):
+                cell.outputs = [_error_output("NotRun", f"this test was not run: {self._stopped}")]
+            return cell, resources
+        if not self._guarded:
+            self._guarded = True
+            self._silent(_GUARD_EXPR)
+        grade = is_grade(cell)
+        if grade:
+            restored = self._silent(_RESTORE_EXPR)
+            if restored is None and self._responds():
+                # The kernel answers, but not the grader's check: how cells run was replaced.
+                why = "the kernel did not run the grader's check before it (was how cells run replaced?)"
+                cell.outputs = [_error_output("NotRun", f"this test was not run: {why}")]
+                self._event(index, "restored", f"cell {index + 1}: {why}")
+                self._done.add(index)
+                return cell, resources
+            if restored and restored != "[]":
+                self._event(index, "restored", f"undid a replacement before the test: {restored}")
+        self._reply = None
+        self._chars, self._cut = 0, False
+        self._done.add(index)
+        try:
+            cell, resources = super().preprocess_cell(cell, resources, index)
+        except DeadKernelError:
+            limit = getattr(self.km, "exit_reason", lambda: None)()
+            if limit:
+                self._stop(index, f"the kernel was stopped in cell {index + 1}: it {limit}")
+                text = f"the kernel was stopped while running this cell: it {limit}"
+            else:
+                why = "(os._exit, a crash, or out of memory)"
+                self._stop(index, f"the kernel died while running cell {index + 1} {why}")
+                text = f"the kernel died while running this cell {why}"
+            cell.outputs.append(_error_output("DeadKernelError", text))
+            return cell, resources
+        except CellTimeoutError as exc:
+            self._reply = {"content": {"status": "error", "ename": "CellTimeoutError", "evalue": str(exc)}}
+            cell.outputs.append(_error_output("CellTimeoutError", f"timed out after {self.timeout} s"))
+        content = (self._reply or {}).get("content", {})
+        status = content.get("status")
+        if content.get("ename") == "CellTimeoutError":
+            for out in cell.outputs:
+                if (
+                    out.get("output_type") == "error"
+                    and out.get("ename") == "CellTimeoutError"
+                    and not out.get("evalue")
+                ):
+                    out["evalue"] = f"timed out after {self.timeout} s"
+            self._event(
+                index, "timeout", f"cell {index + 1} timed out after {self.timeout} s and was interrupted"
+            )
+            if not self._responds():
+                self._stop(
+                    index,
+                    f"cell {index + 1} timed out after {self.timeout} s and the kernel ignored the interrupt",
+                )
+                self._kill()
+        if grade and status == "ok":
+            for out in cell.outputs:
+                if out.get("output_type") == "stream" and out.get("name") == "stderr":
+                    out["name"] = "stdout"
+                    self._event(index, "stderr", "stderr of a passing test kept as stdout")
+        if grade and status is None and not any(o.get("output_type") == "error" for o in cell.outputs):
+            # No reply at all: an unexecuted test must not get nbgrader's "no output, full marks".
+            cell.outputs.append(_error_output("NotRun", "this test produced no execution reply"))
+        elif grade and status == "error" and not any(o.get("output_type") == "error" for o in cell.outputs):
+            cell.outputs.append(_error_output(content.get("ename", "Error"), content.get("evalue", "")))
+        if grade:
+            self._shorten_tracebacks(cell)
+        limit = self._limit_hit(cell, content)
+        if limit:
+            self._event(index, "limit", f"cell {index + 1} stopped: it {limit}")
+        elif not grade and status == "error" and content.get("ename") not in (None, "CellTimeoutError"):
+            why = _first_line(content.get("evalue"))
+            self._event(
+                index,
+                "error",
+                f"cell {index + 1} (not a test) raised {content.get('ename')}" + (f": {why}" if why else ""),
+            )
+        return cell, resources
+
+    def on_cell_executed(self, **kwargs):
+        self._reply = kwargs.get("execute_reply")
+        return super().on_cell_executed(**kwargs)
+
+    def output(self, outs, msg, display_id, cell_index):
+        out = super().output(outs, msg, display_id, cell_index)
+        if out is None:
+            return out
+        size = _size(out)
+        self._chars += size
+        if self._chars <= self.max_output_chars:
+            return out
+        if outs and outs[-1] is out:
+            outs.pop()
+        if not self._cut:
+            self._cut = True
+            keep = max(0, self.max_output_chars - (self._chars - size))
+            if out.get("output_type") == "stream":
+                out["text"] = out["text"][:keep]
+                outs.append(out)
+            note = nbformat.v4.new_output(
+                "stream",
+                name="stdout",
+                text=f"\n[output cut by the grader after {self.max_output_chars:,} characters]\n",
+            )
+            outs.append(note)
+            self._event(
+                cell_index,
+                "output",
+                f"cell {cell_index + 1}: output cut after {self.max_output_chars:,} characters",
+            )
+        return None
+
+    @staticmethod
+    def _shorten_tracebacks(cell):
+        """A test's error shows as ``Name: message`` only: the diagnosis is in the message, and the
+        full traceback would quote the hidden test lines and the checker's internals."""
+        for out in cell.outputs:
+            if out.get("output_type") == "error":
+                out["traceback"] = [f"\x1b[0;31m{out.get('ename', 'Error')}\x1b[0m: {out.get('evalue', '')}"]
+
+    # --- helpers ------------------------------------------------------------------------------------
+
+    def _limit_hit(self, cell, content) -> str | None:
+        """The sandbox limit an error of this cell points to, in words (only for a sandboxed kernel)."""
+        limits = getattr(self.km, "limits", None)
+        if limits is None:
+            return None
+        from .sandbox import limit_hit
+
+        errors = [(o.get("ename"), o.get("evalue")) for o in cell.outputs if o.get("output_type") == "error"]
+        if content.get("status") == "error":
+            errors.append((content.get("ename"), content.get("evalue")))
+        for ename, evalue in errors:
+            kind = limit_hit(ename, evalue)
+            if kind:
+                return limits.message(kind)
+        return None
+
+    def _event(self, index, kind, text):
+        self._events.append({"cell": index, "kind": kind, "text": text})
+
+    def _stop(self, index, reason):
+        self._stopped = reason
+        self._event(index, "stopped", reason)
+
+    def _mark_unexecuted(self, nb):
+        for index, cell in enumerate(nb.cells):
+            if is_grade(cell) and index not in self._done:
+                cell.outputs = [_error_output("NotRun", f"this test was not run: {self._stopped}")]
+
+    def _silent(self, expression: str):
+        """Evaluate ``expression`` in the kernel without touching the notebook; its repr, or None."""
+        from jupyter_core.utils import ensure_async, run_sync
+
+        async def go():
+            msg_id = await ensure_async(
+                self.kc.execute("", silent=True, store_history=False, user_expressions={"r": expression})
+            )
+            reply = await self._wait_shell(msg_id, self.probe_seconds)
+            if reply is None:
+                return None
+            result = reply["content"].get("user_expressions", {}).get("r", {})
+            return result.get("data", {}).get("text/plain") if result.get("status") == "ok" else None
+
+        try:
+            return run_sync(go)()
+        except Exception:  # noqa: BLE001 - a broken kernel is reported by the next cell
+            return None
+
+    async def _wait_shell(self, msg_id, seconds):
+        from jupyter_core.utils import ensure_async
+
+        deadline = time.monotonic() + seconds
+        while (left := deadline - time.monotonic()) > 0:
+            try:
+                msg = await ensure_async(self.kc.shell_channel.get_msg(timeout=left))
+            except Empty:
+                return None
+            if msg["parent_header"].get("msg_id") == msg_id:
+                return msg
+        return None
+
+    def _responds(self) -> bool:
+        from jupyter_core.utils import ensure_async, run_sync
+
+        async def go():
+            msg_id = await ensure_async(self.kc.kernel_info())
+            return await self._wait_shell(msg_id, self.probe_seconds) is not None
+
+        try:
+            return run_sync(go)()
+        except Exception:  # noqa: BLE001
+            return False
+
+    def _kill(self):
+        from jupyter_core.utils import ensure_async, run_sync
+
+        async def go():
+            await ensure_async(self.km.shutdown_kernel(now=True))
+
+        try:
+            run_sync(go)()
+        except Exception:  # noqa: BLE001 - already dead
+            pass
+
+
+def _size(out) -> int:
+    if out.get("output_type") == "stream":
+        return len(out.get("text", ""))
+    if out.get("output_type") == "error":
+        return len(out.get("evalue", "")) + sum(map(len, out.get("traceback", [])))
+    return sum(len(v) if isinstance(v, str) else len(json.dumps(v)) for v in out.get("data", {}).values())
+
+
+def run_problems(nb) -> list[str]:
+    """What went wrong outside the test cells (stopped run, timeouts, cut output, undone tampering)."""
+    events = nb.metadata.get(METADATA_KEY, {}).get("events", [])
+    stopped = {ev["cell"] for ev in events if ev["kind"] == "stopped"}
+    seen, out = set(), []
+    for ev in events:
+        if ev["kind"] == "stderr" or (ev["kind"] == "timeout" and ev["cell"] in stopped):
+            continue
+        if ev["text"] not in seen:
+            seen.add(ev["text"])
+            out.append(ev["text"])
+    return out
