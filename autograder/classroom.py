@@ -29,14 +29,23 @@ How it works, and why:
    from this one (nothing is imported again). There the real ``nbgrader autograde`` runs — its
    sanitizing (locked test cells restored from the gradebook, deleted ones re-added), its
    execution and ``SaveAutoGrades`` — with :class:`autograder.selfcheck.GuardedExecute` in place
-   of ``Execute``, then ``generate_feedback`` (hidden tests cleared, HTML sanitized). One repair
-   is made first, in the job's copy only: a deleted *solution* cell is put back blank, because
-   nbgrader cannot re-add a test cell whose solution cell is gone (it would fail the notebook).
+   of ``Execute`` (configured by :mod:`autograder.pipeline`, as the repository's ``nbgrader_config.py``
+   is), then ``generate_feedback`` (hidden tests cleared, HTML sanitized). One repair is made first,
+   in the job's copy only: a deleted *solution* cell is put back blank, because nbgrader cannot
+   re-add a test cell whose solution cell is gone (it would fail the notebook).
+   **The kernel runs in a sandbox** (:mod:`autograder.sandbox`): nbgrader, the job's gradebook and its
+   output stay in the job process; only the kernel, where learner code runs, is inside, and it sees
+   none of them, nor any other submission, nor this course directory. Without a sandbox the batch
+   refuses to start, unless ``sandbox=False`` (``--no-sandbox``), which is printed on every run and
+   written into every row of ``report.csv``.
 3. **Every job ends.** Each job has a wall-clock limit (cells × timeout, plus slack); a job over
    it is killed with its kernel, and the student recorded as "stopped". A job whose nbgrader run
    fails is recorded as "failed" with nbgrader's last error. The batch never aborts.
-4. **Merge.** As each job ends, this process copies its grades and comments into the main
-   gradebook with nbgrader's ``Gradebook`` API (the rows ``SaveAutoGrades`` wrote, field by field),
+4. **Merge.** As each job ends, this process checks the job's grades against the notebook's own
+   test-cell outputs (a mismatch fails the submission with a reason: it is never exported), then
+   copies its grades and comments into the main gradebook with nbgrader's ``Gradebook`` API (the
+   rows ``SaveAutoGrades`` wrote, field by field, with ``manual_score`` and ``extra_credit`` reset:
+   nothing but the autograder gives points here),
    and its ``autograded/`` and ``feedback/`` folders into the course directory, while the other
    jobs run. Students are created in sorted order before any job starts, and the seeds do not
    depend on ``--jobs``, so the export is the same whatever the order in which jobs finish:
@@ -48,12 +57,14 @@ How it works, and why:
    rest of the batch), or with ``EKF_GRADING_SEED=<its seed>`` set — when that variable is set,
    every submission of the batch uses it.
 
-Read autograder/SECURITY.md before grading a real class: learner code runs as the grading user.
+Read autograder/SECURITY.md before grading a real class: what the sandbox guarantees, and what it
+cannot (the in-kernel checks can still be defeated by a targeted cell).
 """
 
 from __future__ import annotations
 
 import csv
+import dataclasses
 import hashlib
 import json
 import multiprocessing
@@ -69,7 +80,8 @@ import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .selfcheck import (
+from . import sandbox as sandboxing
+from .notebooks import (
     CHAPTER_RE,
     FLAG_PATTERNS,
     NotebookProblem,
@@ -79,7 +91,7 @@ from .selfcheck import (
     read_notebook,
 )
 
-__all__ = ["FLAG_PATTERNS", "Submission", "collect", "flags", "grade", "main", "summary"]
+__all__ = ["FLAG_PATTERNS", "GradeError", "Submission", "collect", "flags", "grade", "summary"]
 
 REPO = Path(__file__).resolve().parent.parent
 COURSE_ID = "ekf-lesson7"
@@ -90,7 +102,14 @@ JOB_SLACK = 90
 #: Characters of each failed exercise's diagnosis kept in report.csv.
 REASON_CHARS = 1200
 STATUSES = ("graded", "rejected", "failed", "stopped", "missing")
+#: Put in front of every report.csv reason of a batch graded with ``--no-sandbox``.
+UNPROTECTED = "UNPROTECTED (graded with --no-sandbox: learner code ran as the grader)"
 _SAFE_ID = re.compile(r"[^A-Za-z0-9_.-]+")
+
+
+class GradeError(Exception):
+    """The batch cannot start (bad arguments, no sandbox, an existing gradebook); the message says why.
+    ``ekf-course grade`` prints it and exits with status 1."""
 
 
 def _print(msg: str = "") -> None:
@@ -246,19 +265,16 @@ def _chapters(root: Path) -> dict:
 
 
 def _releases(root: Path, names) -> dict:
-    from .selfcheck import releases
+    from .notebooks import releases
 
     found = releases(root)
     return {n: found[n] for n in names if n in found}
 
 
-def _config(root: Path, timeout: int, db: Path | None = None):
-    from nbconvert.preprocessors import CSSHTMLHeaderPreprocessor
-    from nbgrader.converters.autograde import Autograde
-    from nbgrader.preprocessors import ClearHiddenTests, Execute, GetGrades
+def _config(root: Path, timeout: int, db: Path | None = None, sandbox: bool = True, limits=None):
     from traitlets.config import Config
 
-    from .selfcheck import GuardedExecute
+    from .pipeline import configure
 
     cfg = Config()
     cfg.CourseDirectory.root = str(root)
@@ -266,21 +282,13 @@ def _config(root: Path, timeout: int, db: Path | None = None):
     cfg.CourseDirectory.source_directory = "source"
     cfg.CourseDirectory.release_directory = "release"
     cfg.CourseDirectory.db_url = f"sqlite:///{db or root / 'gradebook.db'}"
-    cfg.Execute.timeout = timeout
-    cfg.Execute.interrupt_on_timeout = True
-    cfg.Execute.raise_on_iopub_timeout = False
-    cfg.OverwriteCells.add_missing_cells = True
-    defaults = Autograde.class_traits()["autograde_preprocessors"].default()
-    cfg.Autograde.autograde_preprocessors = [GuardedExecute if p is Execute else p for p in defaults]
-    cfg.GenerateFeedback.preprocessors = [GetGrades, ClearHiddenTests, CSSHTMLHeaderPreprocessor]
-    cfg.HTMLExporter.sanitize_html = True  # a cell's <script> output must not run in the reader's browser
-    return cfg
+    return configure(cfg, sandbox=sandbox, limits=limits, timeout=timeout)
 
 
-def _api(root: Path, timeout: int = 60, db: Path | None = None):
+def _api(root: Path, timeout: int = 60, db: Path | None = None, sandbox: bool = True, limits=None):
     from nbgrader.apps import NbGraderAPI
 
-    return NbGraderAPI(config=_config(root, timeout, db))
+    return NbGraderAPI(config=_config(root, timeout, db, sandbox, limits))
 
 
 def _cache_dir() -> Path:
@@ -339,7 +347,8 @@ def _job_main(spec: dict) -> None:
     os.environ["MPLBACKEND"] = "agg"
     warnings.filterwarnings("ignore")
     _ensure_path()
-    api = _api(root, spec["timeout"])
+    limits = sandboxing.Limits(**spec["limits"]) if spec.get("limits") else None
+    api = _api(root, spec["timeout"], sandbox=spec.get("sandbox", True), limits=limits)
     result = {"autograde": None, "feedback": None}
     try:
         r = api.autograde(spec["assignment"], spec["student"], force=True, create=True)
@@ -461,10 +470,9 @@ def _read_grades(job_db: Path, assignment: str, student: str) -> dict | None:
                     "name": nb.name,
                     "flagged": nb.flagged,
                     "late_submission_penalty": nb.late_submission_penalty,
-                    "grades": [
-                        [g.name, g.auto_score, g.manual_score, g.extra_credit, g.needs_manual_grade]
-                        for g in nb.grades
-                    ],
+                    # manual_score and extra_credit are reset: only the autograder gives points in a
+                    # job, so anything else there was forged (by learner code, without a sandbox).
+                    "grades": [[g.name, g.auto_score, None, None, g.needs_manual_grade] for g in nb.grades],
                     "comments": [[c.name, c.auto_comment, c.manual_comment] for c in nb.comments],
                 }
                 for nb in sub.notebooks
@@ -493,7 +501,8 @@ def _write_grades(dst, assignment: str, student: str, rows: dict) -> None:
 def _read_autograded(path: Path) -> tuple[list[dict], list[str]]:
     import nbformat
 
-    from .selfcheck import outcomes, run_problems
+    from .executor import run_problems
+    from .notebooks import outcomes
 
     nb = nbformat.v4.reads(path.read_text(encoding="utf-8"))  # nbgrader wrote it: no validation needed
     exercises = [
@@ -517,7 +526,7 @@ def _repair(path: Path, sub: Submission, releases: dict) -> None:
     """Put deleted solution cells back, blank, in the job's copy (submitted/ keeps the original)."""
     import nbformat
 
-    from .selfcheck import restore_missing_solutions
+    from .notebooks import restore_missing_solutions
 
     release = releases.get(sub.assignment)
     if release is None:
@@ -550,6 +559,23 @@ def _nbgrader_error(result: dict) -> str:
     return errors[-1].split("]", 1)[-1].strip()[:300] if errors else "no details"
 
 
+def _disagreement(rows: dict, exercises: list[dict]) -> str:
+    """Where the grades a job's gradebook holds differ from the points its autograded notebook's test
+    cells earn (``nbgrader.utils.determine_grade`` of each output, as ``SaveAutoGrades`` scores
+    them); empty when they agree."""
+    book = {}
+    for nb in rows["notebooks"]:
+        for name, auto, manual, extra, _needs in nb["grades"]:
+            book[name] = float(auto or 0) + float(manual or 0) + float(extra or 0)
+    own = {e["grade_id"]: float(e["points"]) for e in exercises}
+    wrong = [
+        f"{gid}: gradebook {book.get(gid, 0.0):g}, notebook {own.get(gid, 0.0):g}"
+        for gid in sorted(set(book) | set(own))
+        if abs(book.get(gid, 0.0) - own.get(gid, 0.0)) > 1e-9
+    ]
+    return "; ".join(wrong)
+
+
 def _finish(sub: Submission, outcome: dict, job_root: Path, out: Path, gb) -> None:
     a, s = sub.assignment, sub.student
     sub.seconds = outcome.get("seconds", 0.0)
@@ -563,6 +589,14 @@ def _finish(sub: Submission, outcome: dict, job_root: Path, out: Path, gb) -> No
     if not ag.get("success") or not outcome.get("grades") or "exercises" not in outcome:
         sub.status = "failed"
         sub.reason = f"nbgrader could not grade it: {_nbgrader_error(ag)}"
+        return
+    disagree = _disagreement(outcome["grades"], outcome["exercises"])
+    if disagree:
+        sub.status = "failed"
+        sub.reason = (
+            f"the job's gradebook disagrees with the notebook's own test outputs ({disagree}): "
+            "not exported; look at this submission and grade it again"
+        )
         return
     _write_grades(gb, a, s, outcome["grades"])
     sub.exercises = outcome["exercises"]
@@ -593,35 +627,100 @@ def grade(
     force: bool = False,
     root: Path = REPO,
     log=_print,
+    sandbox: bool = True,
+    limits: sandboxing.Limits | None = None,
 ) -> list[Submission]:
-    """Grade every notebook under ``submissions`` into the course directory ``out`` (module docstring)."""
+    """Grade every notebook under ``submissions`` into the course directory ``out`` (module docstring).
+
+    Raises :class:`GradeError` when the batch cannot start; once it has started it never aborts."""
+    start = time.perf_counter()
     _ensure_path()
     warnings.filterwarnings("ignore", module="sqlalchemy")
     warnings.filterwarnings("ignore", message=".*not in session.*")
-    submissions, out = Path(submissions).resolve(), Path(out).resolve()
-    if not submissions.is_dir():
-        raise SystemExit(f"{submissions}: no such folder")
-    if (out / "gradebook.db").exists():
-        if not force:
-            raise SystemExit(
-                f"{out} already holds a gradebook: choose another --out, or pass --force to replace it"
-            )
-        for name in ("gradebook.db", "submitted", "autograded", "feedback", ".work", "source", "release"):
-            target = out / name
-            shutil.rmtree(target, ignore_errors=True) if target.is_dir() else target.unlink(missing_ok=True)
+    limits = limits or sandboxing.Limits()
+    submissions, out = _directories(submissions, out, force)
+    _isolation(sandbox, limits, [submissions, out, _cache_dir()], log)
     seed = secrets.randbelow(2**31) if seed is None else int(seed)
-    start = time.perf_counter()
-    sources = _chapters(root)
-    releases_ = _releases(root, sources)
-    subs, notes = collect(submissions, sources, releases_)
-    for note in notes:
-        log(f"note: {note}")
+    subs, releases_ = _collect_batch(submissions, root, log)
     todo = [s for s in subs if s.status == "pending"]
     assignments = sorted({s.assignment for s in subs if s.assignment})
     log(
         f"grading {len(todo)} submissions of {len({s.student for s in subs})} students "
         f"({', '.join(assignments) or 'no chapter'}) with {jobs} job{'s' * (jobs != 1)}; seed {seed}"
     )
+    template = _course_directory(out, root, assignments, log)
+    specs = _job_specs(todo, out, seed, timeout, sandbox, limits)
+    maxima = _run_batch(out, subs, specs, template, releases_, jobs, log)
+    _export(out, subs, maxima, sandbox)
+    _tidy(out, todo)
+    log("")
+    log(summary(subs, maxima))
+    log(
+        f"\ngradebook {out / 'gradebook.db'}; nbgrader export {out / 'grades.csv'}; "
+        f"with reasons {out / 'report.csv'}"
+    )
+    log(f"feedback in {out / 'feedback'}; done in {time.perf_counter() - start:.0f} s")
+    if not sandbox:
+        log(f"WARNING: {UNPROTECTED}.")
+    return subs
+
+
+def _directories(submissions, out, force: bool) -> tuple[Path, Path]:
+    """The input folder (it must exist) and the course directory (emptied with ``force``)."""
+    submissions, out = Path(submissions).resolve(), Path(out).resolve()
+    if not submissions.is_dir():
+        raise GradeError(f"{submissions}: no such folder")
+    if out == submissions or _inside(out, submissions) or _inside(submissions, out):
+        raise GradeError(f"--out {out} and the submissions {submissions} must not contain each other")
+    if (out / "gradebook.db").exists():
+        if not force:
+            raise GradeError(
+                f"{out} already holds a gradebook: choose another --out, or pass --force to replace it"
+            )
+        for name in ("gradebook.db", "submitted", "autograded", "feedback", ".work", "source", "release"):
+            target = out / name
+            shutil.rmtree(target, ignore_errors=True) if target.is_dir() else target.unlink(missing_ok=True)
+    return submissions, out
+
+
+def _inside(path: Path, folder: Path) -> bool:
+    return path != folder and folder in path.parents
+
+
+def _isolation(sandbox: bool, limits, private: list[Path], log) -> None:
+    """Refuse to start without a sandbox (unless told to), or when a folder the kernels must not see
+    lies inside one they can read; warn loudly when told to grade unprotected."""
+    if not sandbox:
+        log(f"WARNING: {UNPROTECTED}. Use it only for notebooks you trust.")
+        return
+    why = sandboxing.unavailable(limits)
+    if why:
+        raise GradeError(f"cannot grade: {why}")
+    visible = [Path(p) for p in sandboxing.readonly_paths()]
+    for folder in private:
+        folder = folder.resolve()
+        for shown in visible:
+            if folder == shown or _inside(folder, shown) or _inside(shown, folder):
+                raise GradeError(
+                    f"cannot grade: {folder} and {shown}, which every sandboxed kernel can read, overlap; "
+                    "keep the submissions, the course directory and the cache outside the Python "
+                    "environment and the course package"
+                )
+    log(f"each kernel runs in a sandbox: {limits.describe()}")
+
+
+def _collect_batch(submissions: Path, root: Path, log) -> tuple[list[Submission], dict]:
+    """Every file of the input matched to a student and a chapter (or rejected), and the releases."""
+    sources = _chapters(root)
+    releases_ = _releases(root, sources)
+    subs, notes = collect(submissions, sources, releases_)
+    for note in notes:
+        log(f"note: {note}")
+    return subs, releases_
+
+
+def _course_directory(out: Path, root: Path, assignments: list[str], log) -> Path | None:
+    """``out`` as an nbgrader course directory: sources, release and a gradebook from the template."""
     out.mkdir(parents=True, exist_ok=True)
     (out / "source").mkdir(exist_ok=True)
     for name in assignments:
@@ -635,10 +734,12 @@ def grade(
         from nbgrader.api import Gradebook
 
         Gradebook(f"sqlite:///{out / 'gradebook.db'}", COURSE_ID).close()
+    return template
 
-    from nbgrader.api import Gradebook
 
-    by_key = {sub.key: sub for sub in todo}
+def _job_specs(todo: list[Submission], out: Path, seed: int, timeout: int, sandbox: bool, limits) -> list:
+    """One job per submission: its folder, seed, time limit and sandbox limits (plain data: it is
+    handed to a forked process)."""
     specs = []
     for sub in todo:
         sub.seed = _seed(seed, sub.student, sub.assignment)
@@ -651,8 +752,18 @@ def grade(
                 "seed": sub.seed,
                 "timeout": timeout,
                 "limit": timeout * (_code_cells(sub.path) + 2) + JOB_SLACK,
+                "sandbox": sandbox,
+                "limits": dataclasses.asdict(limits),
             }
         )
+    return specs
+
+
+def _run_batch(out: Path, subs: list[Submission], specs: list, template, releases_: dict, jobs: int, log):
+    """Run the jobs, merging each into the main gradebook as it ends; the chapters' maximum scores."""
+    from nbgrader.api import Gradebook
+
+    by_key = {sub.key: sub for sub in subs if sub.status == "pending"}
 
     def prepare(spec):
         _prepare_job(by_key[spec["key"]], out, template, releases_)
@@ -671,21 +782,17 @@ def grade(
             _run_jobs(specs, jobs, prepare=prepare, finished=finished)
         maxima = {a.name: a.max_score for a in gb.assignments}
         _fill_scores(subs, gb, maxima)
-    _export(out, subs, maxima)
+    return maxima
+
+
+def _tidy(out: Path, todo: list[Submission]) -> None:
+    """Remove the job folders of graded submissions (the others stay, with their job.log)."""
     for sub in todo:
         if sub.status == "graded":
             shutil.rmtree(out / ".work" / sub.key, ignore_errors=True)
     work = out / ".work"
     if work.exists() and not any(work.iterdir()):
         work.rmdir()
-    log("")
-    log(summary(subs, maxima))
-    log(
-        f"\ngradebook {out / 'gradebook.db'}; nbgrader export {out / 'grades.csv'}; "
-        f"with reasons {out / 'report.csv'}"
-    )
-    log(f"feedback in {out / 'feedback'}; done in {time.perf_counter() - start:.0f} s")
-    return subs
 
 
 def _progress(log):
@@ -745,9 +852,11 @@ def _primary(subs: list[Submission]) -> tuple[dict, list[Submission]]:
     return primary, [s for s in subs if id(s) not in chosen]
 
 
-def _export(out: Path, subs: list[Submission], maxima: dict) -> None:
+def _export(out: Path, subs: list[Submission], maxima: dict, sandbox: bool = True) -> None:
     """grades.csv through nbgrader's exporter; report.csv = its rows plus status and reason, then a
-    row for every file that speaks for no (student, chapter) of the gradebook."""
+    row for every file that speaks for no (student, chapter) of the gradebook. Without a sandbox every
+    reason starts with :data:`UNPROTECTED`."""
+    mark = "" if sandbox else f"{UNPROTECTED} | "
     from nbgrader.api import Gradebook
     from nbgrader.plugins.export import CsvExportPlugin
 
@@ -768,12 +877,16 @@ def _export(out: Path, subs: list[Submission], maxima: dict) -> None:
             sub = primary.get(key)
             if sub is None:
                 row.update(
-                    status="missing", reason="no notebook for this chapter", flags="", seed="", file=""
+                    status="missing",
+                    reason=mark + "no notebook for this chapter",
+                    flags="",
+                    seed="",
+                    file="",
                 )
             else:
                 row.update(
                     status=sub.status,
-                    reason=sub.reason,
+                    reason=mark + sub.reason,
                     flags=" | ".join(sub.flags),
                     seed=sub.seed or "",
                     file=_rel(sub),
@@ -789,7 +902,7 @@ def _export(out: Path, subs: list[Submission], maxima: dict) -> None:
                 score="0.0",
                 max_score=str(maxima.get(sub.assignment, "")),
                 status=sub.status,
-                reason=sub.reason,
+                reason=mark + sub.reason,
                 flags=" | ".join(sub.flags),
                 seed="",
                 file=_rel(sub),
@@ -855,15 +968,3 @@ def summary(subs: list[Submission], maxima: dict) -> str:
                 f"{s.student} {s.assignment or '(unknown)'} [{_rel(s)}]: {s.status} — {s.reason[:200]}"
             )
     return "\n".join(lines)
-
-
-def main(submissions, jobs: int = 1, out: str = "grading", timeout: int = 60, seed=None, force=False) -> int:
-    """``ekf-course grade``; exit status 0 when the batch ran (whatever the grades), 1 on a setup error."""
-    try:
-        grade(submissions, out=out, jobs=jobs, timeout=timeout, seed=seed, force=force)
-    except SystemExit as exc:
-        if isinstance(exc.code, str):
-            _print(exc.code)
-            return 1
-        raise
-    return 0

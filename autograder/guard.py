@@ -57,6 +57,18 @@ _SHELL_METHODS = (
     "run_cell_async", "run_code", "run_ast_nodes", "transform_cell", "should_run_async", "ex", "ev",
 )  # fmt: skip
 _SHELL_LISTS = ("input_transformers_cleanup", "input_transformers_post", "ast_transformers")
+#: The shell's parts that run every cell: replacing one of these objects, a method on its class (or
+#: a base class: ``type(get_ipython()).transform_cell = ...``) or on the object itself is undone too.
+_SHELL_PARTS = ("input_transformer_manager", "compile", "displayhook", "display_pub", "kernel")
+_PART_LISTS = ("cleanup_transforms", "line_transforms", "token_transformers")
+#: Modules whose functions run every cell: a new global there shadowing a builtin
+#: (``interactiveshell.exec = ...``) or a replaced function is undone; so are these builtins.
+_SHELL_MODULES = (
+    "IPython.core.interactiveshell", "IPython.core.inputtransformer2", "IPython.core.compilerop",
+    "ipykernel.zmqshell", "ipykernel.ipkernel", "ipykernel.kernelbase",
+)  # fmt: skip
+_CELL_BUILTINS = ("exec", "compile", "eval")
+_SHELL_PACKAGES = ("IPython", "ipykernel", "codeop")
 _MISSING = object()
 
 
@@ -195,12 +207,23 @@ def install_guard() -> str:
     reg.roots = _package_roots()
     shell = _shell()
     if shell is not None:
+        parts = {name: getattr(shell, name, None) for name in _SHELL_PARTS}
         reg.shell = {
             "methods": {name: vars(shell)[name] for name in _SHELL_METHODS if name in vars(shell)},
             "lists": {name: list(getattr(shell, name, [])) for name in _SHELL_LISTS},
             "stdout": sys.stdout,
             "stderr": sys.stderr,
             "displayhook": sys.displayhook,
+            "parts": parts,
+            "part_state": {name: _own_callables(obj) for name, obj in parts.items() if obj is not None},
+            "part_lists": {
+                name: list(getattr(parts["input_transformer_manager"], name, []))
+                for name in _PART_LISTS
+                if parts["input_transformer_manager"] is not None
+            },
+            "classes": _class_state([shell, *[p for p in parts.values() if p is not None]]),
+            "modules": _module_state(),
+            "builtins": {name: getattr(builtins, name) for name in _CELL_BUILTINS},
         }
     me = sys.modules[__name__]
     reg.guard = (me, {k: v for k, v in vars(me).items() if isinstance(v, types.FunctionType)})
@@ -243,10 +266,107 @@ def restore_shell() -> list[str]:
             if getattr(sys, name) is not snap[name]:
                 setattr(sys, name, snap[name])
                 restored.append(f"sys.{name}")
+    restored += _restore_parts(shell, snap)
     restored += _restore_guard()
     if sys.excepthook is not sys.__excepthook__ and type(sys.excepthook).__module__ == "__main__":
         sys.excepthook = sys.__excepthook__
         restored.append("sys.excepthook")
+    return restored
+
+
+def _callable_entry(value) -> bool:
+    return callable(value) or isinstance(value, (property, staticmethod, classmethod))
+
+
+def _shadows_method(obj, name: str) -> bool:
+    return any(_callable_entry(vars(cls).get(name)) for cls in type(obj).__mro__ if cls is not object)
+
+
+def _own_callables(obj) -> dict:
+    """What an object holds in its own ``__dict__`` under the name of one of its class's methods."""
+    own = getattr(obj, "__dict__", None)
+    if not isinstance(own, dict):
+        return {}
+    return {k: v for k, v in own.items() if _shadows_method(obj, k)}
+
+
+def _class_state(objects) -> list:
+    """(class, its callable entries) for every IPython/ipykernel class behind ``objects``."""
+    seen, out = set(), []
+    for obj in objects:
+        for cls in type(obj).__mro__:
+            if cls in seen or not cls.__module__.startswith(_SHELL_PACKAGES):
+                continue
+            seen.add(cls)
+            out.append((cls, {k: v for k, v in vars(cls).items() if _callable_entry(v)}))
+    return out
+
+
+def _module_state() -> list:
+    out = []
+    for name in _SHELL_MODULES:
+        module = sys.modules.get(name)
+        if module is not None:
+            out.append((module, {k: v for k, v in vars(module).items() if _callable_entry(v)}))
+    return out
+
+
+def _restore_parts(shell, snap) -> list[str]:
+    """Put back the shell's cell-running parts, their classes' methods, those modules' functions and
+    the builtins that run a cell, as they were at :func:`install_guard`; say what was undone."""
+    if "parts" not in snap:
+        return []
+    restored = []
+    for name, obj in snap["parts"].items():
+        if obj is not None and getattr(shell, name, None) is not obj:
+            setattr(shell, name, obj)
+            restored.append(f"get_ipython().{name}")
+    for name, saved in snap["part_state"].items():
+        obj = snap["parts"][name]
+        own = getattr(obj, "__dict__", {})
+        for attr, value in list(own.items()):
+            if _shadows_method(obj, attr) and saved.get(attr, _MISSING) is not value:
+                if attr in saved:
+                    own[attr] = saved[attr]
+                else:
+                    del own[attr]
+                restored.append(f"get_ipython().{name}.{attr}")
+    manager = snap["parts"].get("input_transformer_manager")
+    for name, original in snap["part_lists"].items():
+        if list(getattr(manager, name, []) or []) != original:
+            setattr(manager, name, list(original))
+            restored.append(f"get_ipython().input_transformer_manager.{name}")
+    for cls, saved in snap["classes"]:
+        current = {k: v for k, v in vars(cls).items() if _callable_entry(v)}
+        for attr in set(saved) | set(current):
+            if current.get(attr, _MISSING) is saved.get(attr, _MISSING):
+                continue
+            try:
+                if attr in saved:
+                    setattr(cls, attr, saved[attr])
+                else:
+                    delattr(cls, attr)
+            except (AttributeError, TypeError):  # pragma: no cover - a C type
+                continue
+            restored.append(f"{cls.__name__}.{attr} (the class)")
+    for module, saved in snap["modules"]:
+        namespace = vars(module)
+        for attr, value in list(namespace.items()):
+            if attr in saved:
+                if value is not saved[attr]:
+                    namespace[attr] = saved[attr]
+                    restored.append(f"{module.__name__}.{attr}")
+            elif attr in _CELL_BUILTINS or (hasattr(builtins, attr) and not attr.startswith("__")):
+                del namespace[attr]  # a new global shadowing a builtin the module's code calls
+                restored.append(f"{module.__name__}.{attr}")
+        for attr, value in saved.items():
+            if attr not in namespace:
+                namespace[attr] = value
+                restored.append(f"{module.__name__}.{attr}")
+    for name, original in snap["builtins"].items():
+        if getattr(builtins, name) is not original:
+            setattr(builtins, name, original)
+            restored.append(f"builtins.{name}")
     return restored
 
 

@@ -1,11 +1,11 @@
 """The ``ekf-course`` command.
 
-ekf-course setup            install the book's offline assets (npm) and Chromium for the browser tests
+ekf-course setup            install the book's offline assets (npm), Chromium and bubblewrap (as root)
 ekf-course build            release every chapter, execute every notebook, build the book
 ekf-course serve            serve the built book on http://127.0.0.1:8000/ (Ctrl-C stops)
 ekf-course release [--check] regenerate lessons/ from solutions/ (or only check it is in sync)
 ekf-course check NOTEBOOK   grade one notebook locally and print per-exercise feedback
-ekf-course grade DIR        grade a folder of submissions through nbgrader
+ekf-course grade DIR        grade a folder of submissions through nbgrader, each kernel sandboxed
 """
 
 from __future__ import annotations
@@ -46,7 +46,7 @@ def cmd_setup(args) -> int:
     except vendor.VendorError as exc:
         _print(str(exc))
         return 1
-    _print("2/2 the browser the browser tests drive")
+    _print("2/3 the browser the browser tests drive")
     found = vendor.ensure_chromium(log=_print, install=not args.no_browser)
     if found:
         _print(f"    chromium: {found}")
@@ -55,6 +55,14 @@ def cmd_setup(args) -> int:
     else:
         _print("    chromium not found: the browser tests will be skipped. Install it with")
         _print("    `sudo apt-get install chromium` (Debian/Ubuntu), or set EKF_CHROMIUM to its path.")
+    _print("3/3 bubblewrap, the sandbox `ekf-course grade` runs every submission's kernel in")
+    found = vendor.ensure_bwrap(log=_print)
+    if found:
+        _print(f"    bwrap: {found}")
+    else:
+        _print("    bwrap not found: `ekf-course grade` will refuse to grade. Install it with")
+        _print("    `sudo apt-get install bubblewrap` (Debian/Ubuntu; other Linux: the bubblewrap package),")
+        _print("    or grade in the container of autograder/SECURITY.md (macOS, Windows).")
     return 0
 
 
@@ -128,10 +136,49 @@ def cmd_check(args) -> int:
 
 def cmd_grade(args) -> int:
     from autograder import classroom
+    from autograder.sandbox import Limits
 
-    return classroom.main(
-        args.submissions, jobs=args.jobs, out=args.out, timeout=args.timeout, seed=args.seed, force=args.force
+    limits = Limits(
+        memory=args.memory,
+        procs=args.max_procs,
+        file_size=args.max_file_size,
+        cpu_time=args.cpu_time,
+        scratch=args.scratch,
     )
+    try:
+        classroom.grade(
+            args.submissions,
+            jobs=args.jobs,
+            out=args.out,
+            timeout=args.timeout,
+            seed=args.seed,
+            force=args.force,
+            sandbox=not args.no_sandbox,
+            limits=limits,
+        )
+    except classroom.GradeError as exc:
+        _print(str(exc))
+        return 1
+    return 0
+
+
+def _size(text: str) -> int:
+    from autograder.sandbox import parse_size
+
+    try:
+        return parse_size(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def _positive(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value <= 0:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a positive whole number")
+    return value
 
 
 def main(argv=None) -> int:
@@ -142,11 +189,12 @@ def main(argv=None) -> int:
 
     p = sub.add_parser(
         "setup",
-        help="install the book's offline assets (npm) and Chromium for the browser tests",
+        help="install the book's offline assets (npm), Chromium and bubblewrap",
         description="Install, with npm, the files the book serves itself so that it reads offline "
         "(MathJax, require.js, the widget manager) and axe-core for the accessibility tests; then "
-        "make sure Chromium is there for the browser tests. As root on Debian/Ubuntu a missing "
-        "Chromium is installed system-wide with apt-get (it says so first). Needs the network; "
+        "make sure Chromium is there for the browser tests and bubblewrap for the grading sandbox. "
+        "As root on Debian/Ubuntu a missing Chromium or bubblewrap is installed system-wide with "
+        "apt-get (it says so first). Needs the network; "
         "rerunning it offline is fine once installed.",
     )
     p.add_argument(
@@ -214,6 +262,30 @@ def main(argv=None) -> int:
     p.add_argument("--timeout", type=int, default=60, help="seconds per cell (default 60)")
     p.add_argument("--seed", type=int, help="batch seed of the hidden inputs (default: random, printed)")
     p.add_argument("--force", action="store_true", help="replace the gradebook already in --out")
+    box = p.add_argument_group(
+        "sandbox", "each submission's kernel runs in a bubblewrap sandbox with these limits"
+    )
+    box.add_argument("--memory", type=_size, default="2GiB", help="address space per process (default 2GiB)")
+    box.add_argument(
+        "--max-procs", type=_positive, default=64, help="processes and threads per kernel (default 64)"
+    )
+    box.add_argument(
+        "--max-file-size", type=_size, default="64MiB", help="largest file a kernel writes (default 64MiB)"
+    )
+    box.add_argument(
+        "--cpu-time", type=_positive, default=600, help="CPU seconds per kernel process (default 600)"
+    )
+    box.add_argument(
+        "--scratch",
+        type=_size,
+        default="256MiB",
+        help="a kernel's writable space, in memory (default 256MiB)",
+    )
+    box.add_argument(
+        "--no-sandbox",
+        action="store_true",
+        help="grade WITHOUT a sandbox (learner code runs as you); warned on every run and in report.csv",
+    )
     p.set_defaults(func=cmd_grade)
 
     args = parser.parse_args(argv)

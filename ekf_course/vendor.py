@@ -210,3 +210,22 @@ def ensure_chromium(log=print, install: bool = True) -> str | None:
         )
         return chromium_path()
     return None
+
+
+def ensure_bwrap(log=print) -> str | None:
+    """Return bwrap's path; if it is missing and we are root on Debian, ``apt-get install`` bubblewrap."""
+    found = shutil.which("bwrap")
+    if found:
+        return found
+    if os.geteuid() == 0 and shutil.which("apt-get"):
+        log(
+            "  bubblewrap is missing. Installing Debian's bubblewrap system-wide with apt-get, because "
+            "`ekf-course grade` runs every submission's kernel in its sandbox."
+        )
+        env = {**os.environ, "DEBIAN_FRONTEND": "noninteractive"}
+        subprocess.run(["apt-get", "update"], check=False, env=env)
+        subprocess.run(
+            ["apt-get", "install", "-y", "--no-install-recommends", "bubblewrap"], check=False, env=env
+        )
+        return shutil.which("bwrap")
+    return None

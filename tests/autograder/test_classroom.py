@@ -245,6 +245,6 @@ def test_an_existing_gradebook_is_not_overwritten(batch):
     subs, runs = batch
     out = runs[1][0]
     before = (out / "gradebook.db").read_bytes()
-    with pytest.raises(SystemExit, match="already holds a gradebook"):
+    with pytest.raises(classroom.GradeError, match="already holds a gradebook"):
         classroom.grade(subs, out=out, jobs=1, seed=7, log=lambda m: None)
     assert (out / "gradebook.db").read_bytes() == before
