@@ -141,6 +141,7 @@ class Submission:
     score: float = 0.0
     max_score: float = 0.0
     exercises: list[dict] = field(default_factory=list)
+    grades: dict | None = None  # the rows merged into the main gradebook (checked against exercises)
     seconds: float = 0.0
     ids: set = field(default_factory=set)  # the grade ids of its cells
 
@@ -599,6 +600,7 @@ def _finish(sub: Submission, outcome: dict, job_root: Path, out: Path, gb) -> No
         )
         return
     _write_grades(gb, a, s, outcome["grades"])
+    sub.grades = outcome["grades"]
     sub.exercises = outcome["exercises"]
     sub.status = "graded"
     sub.reason = _describe(sub, sub.exercises, outcome["problems"]) + (
@@ -781,6 +783,7 @@ def _run_batch(out: Path, subs: list[Submission], specs: list, template, release
         if specs:
             _run_jobs(specs, jobs, prepare=prepare, finished=finished)
         maxima = {a.name: a.max_score for a in gb.assignments}
+        _verify_main(subs, gb)
         _fill_scores(subs, gb, maxima)
     return maxima
 
@@ -822,6 +825,45 @@ def _prepare_job(sub: Submission, out: Path, template: Path, releases: dict) -> 
     (job / "source").mkdir()
     os.symlink(out / "source" / sub.assignment, job / "source" / sub.assignment)
     shutil.copy(template / "gradebook.db", job / "gradebook.db")
+
+
+def _main_rows(gb, assignment: str, student: str) -> dict:
+    """A submission's grade rows in the main gradebook, shaped like :func:`_read_grades`'s."""
+    sub = gb.find_submission(assignment, student)
+    return {
+        "notebooks": [
+            {
+                "name": nb.name,
+                "grades": [
+                    [g.name, g.auto_score, g.manual_score, g.extra_credit, g.needs_manual_grade]
+                    for g in nb.grades
+                ],
+            }
+            for nb in sub.notebooks
+        ]
+    }
+
+
+def _verify_main(subs: list[Submission], gb) -> None:
+    """Before the export: every graded submission's rows in the main gradebook must still give the
+    points its notebook's test cells earned. Rows changed while the batch ran (only possible from
+    outside the sandbox) are put back from the job's checked rows, and the reason says so."""
+    from nbgrader.api import MissingEntry
+
+    gb.db.expire_all()  # read what is on disk now, not what this session cached
+    for sub in subs:
+        if sub.status != "graded" or sub.grades is None:
+            continue
+        try:
+            changed = _disagreement(_main_rows(gb, sub.assignment, sub.student), sub.exercises)
+        except MissingEntry:
+            changed = "its rows were deleted"
+        if changed:
+            _write_grades(gb, sub.assignment, sub.student, sub.grades)
+            sub.reason += (
+                f" | the main gradebook was changed while the batch ran ({changed}): "
+                "restored from this submission's own results"
+            )
 
 
 def _fill_scores(subs: list[Submission], gb, maxima: dict) -> None:

@@ -24,9 +24,9 @@ Decisions (measured with bwrap 0.8 on Linux 6, as root and as an unprivileged us
   environment (``sys.prefix`` and the base interpreter's prefix); the folders the ``autograder`` and
   ``ekf_ref`` packages were imported from (for an editable install the repository's ``autograder/`` and
   ``ekf_ref/`` only, never ``solutions/``), which is where ``fresh_checks`` re-imports from. Writable:
-  one size-limited tmpfs at ``/home/learner`` (``$HOME``, ``$TMPDIR`` with ``/tmp`` pointing into it, and
-  the kernel's working folder, a copy of the notebook's folder). Fresh ``/proc`` and ``/dev``. Nothing
-  else: no gradebook, no other submission, no course folder, no grader home.
+  two size-limited tmpfs, ``/home/learner`` (``$HOME``, holding the kernel's working folder, a copy of
+  the notebook's folder, and its sockets) and ``/tmp``, each of the scratch size. Fresh ``/proc`` and
+  ``/dev``. Nothing else: no gradebook, no other submission, no course folder, no grader home.
 - **Namespaces**: new PID, network, IPC, UTS and mount namespaces; ``--die-with-parent`` and the PID
   namespace mean nothing started in the kernel outlives it (a double-forked daemon dies with it).
   Nested user namespaces are disabled (one could mount an unlimited tmpfs).
@@ -86,7 +86,7 @@ RUN = "/run/ekf"
 CONNECTION_FILE = f"{RUN}/kernel.json"
 SUBMISSION = f"{RUN}/submission"
 IPC = f"{HOME}/.ipc/kernel"
-TMPDIR = f"{HOME}/.tmp"
+TMPDIR = "/tmp"
 #: uid (and gid) of a sandboxed kernel when the grader is root: this plus the job's pid. Above the
 #: ranges systemd gives containers (up to 0x6FFF0000), below 2**31.
 UID_BASE = 1_900_000_000
@@ -158,7 +158,7 @@ class Limits:
     procs: int = 64  # processes and threads (RLIMIT_NPROC); an idle kernel has about 11
     file_size: int = 64 * MiB  # largest file it may write (RLIMIT_FSIZE)
     cpu_time: int = 600  # CPU seconds of each process (RLIMIT_CPU)
-    scratch: int = 256 * MiB  # its one writable tmpfs: home, working folder, temporary files
+    scratch: int = 256 * MiB  # each of its two writable tmpfs: home (with the working folder) and /tmp
 
     def describe(self) -> str:
         return (
@@ -331,7 +331,7 @@ os.execv(cfg["argv"][0], cfg["argv"])
 """
 
 
-def _inside_env(env: dict) -> dict[str, str]:
+def _inside_env(env: dict, python: str = sys.executable) -> dict[str, str]:
     out = {k: v for k, v in env.items() if k in SAFE_ENV or k.startswith("LC_")}
     for name in THREAD_ENV:
         out.setdefault(name, "1")
@@ -339,7 +339,7 @@ def _inside_env(env: dict) -> dict[str, str]:
     out.update(
         HOME=HOME,
         TMPDIR=TMPDIR,
-        PATH=os.pathsep.join([os.path.join(sys.prefix, "bin"), "/usr/local/bin", "/usr/bin", "/bin"]),
+        PATH=os.pathsep.join([os.path.dirname(python), "/usr/local/bin", "/usr/bin", "/bin"]),
         PYTHONNOUSERSITE="1",
         PYTHONDONTWRITEBYTECODE="1",
         USER="learner",
@@ -425,12 +425,26 @@ class Launch:
 
 
 class Sandbox:
-    """Builds the bwrap command line for one kernel (or one trial run)."""
+    """Builds the bwrap command line for one kernel (or one trial run).
 
-    def __init__(self, bwrap: str, limits: Limits):
+    ``python`` runs the shim inside (default: this interpreter); ``readonly`` replaces
+    :func:`readonly_paths` (the Python environment and the course packages); ``privileged`` says
+    whether bwrap will run as root (default: whether this process is root)."""
+
+    def __init__(
+        self,
+        bwrap: str,
+        limits: Limits,
+        *,
+        python: str | None = None,
+        readonly: list[str] | None = None,
+        privileged: bool | None = None,
+    ):
         self.bwrap = bwrap
         self.limits = limits
-        self.root = os.geteuid() == 0
+        self.python = python or sys.executable
+        self.readonly = readonly_paths() if readonly is None else list(readonly)
+        self.root = os.geteuid() == 0 if privileged is None else privileged
 
     def launch(
         self,
@@ -476,13 +490,14 @@ class Sandbox:
         group = f"root:x:0:\nlearner:x:{inside_uid}:\n"
         a += ["--perms", "0444", "--ro-bind-data", data(passwd.encode()), "/etc/passwd"]
         a += ["--perms", "0444", "--ro-bind-data", data(group.encode()), "/etc/group"]
-        made = {"/", "/etc", "/usr"}
-        for path in readonly_paths():
+        a += ["--proc", "/proc", "--dev", "/dev"]
+        # The writable tmpfs mounts first: a read-only folder under /tmp (a test's) goes on top.
+        for tmp in (HOME, TMPDIR):
+            a += ["--perms", "01777", "--size", str(self.limits.scratch), "--tmpfs", tmp]
+        made = {"/", "/etc", "/usr", HOME, TMPDIR}
+        for path in self.readonly:
             a += _parents(path, made)
             a += ["--ro-bind", path, path]
-        a += ["--proc", "/proc", "--dev", "/dev"]
-        a += ["--perms", "01777", "--size", str(self.limits.scratch), "--tmpfs", HOME]
-        a += ["--symlink", TMPDIR, "/tmp"]
         a += _parents(CONNECTION_FILE, made)
         for path, content in (files or {}).items():
             a += ["--perms", "0444", "--ro-bind-data", data(content), path]
@@ -493,18 +508,18 @@ class Sandbox:
         keep.append(r)
         a += ["--info-fd", str(w)]
         a += ["--clearenv"]
-        for name, value in sorted(_inside_env(env).items()):
+        for name, value in sorted(_inside_env(env, self.python).items()):
             a += ["--setenv", name, value]
         work = f"{HOME}/{os.path.basename(os.path.normpath(cwd))}" if cwd else f"{HOME}/work"
         cfg = {
             "rlimits": self.limits.rlimits(),
             "uid": uid,
-            "dirs": [TMPDIR, os.path.dirname(IPC)],
+            "dirs": [os.path.dirname(IPC)],
             "copy": SUBMISSION if cwd else None,
             "cwd": work,
             "argv": argv,
         }
-        a += ["--", sys.executable, "-I", "-S", "-c", _SHIM, json.dumps(cfg)]
+        a += ["--", self.python, "-I", "-S", "-c", _SHIM, json.dumps(cfg)]
         return Launch(a, tuple(fds), r, _close=fds)
 
 
