@@ -80,7 +80,7 @@ class GuardedExecute(_execute_base()):
             from .sandbox import SandboxedKernelManager
 
             self.kernel_manager_class = SandboxedKernelManager
-        else:
+        elif os.environ.get("NBGRADER_EXECUTION") == "autograde":  # grading, not the self-check
             self.log.warning(
                 "grading WITHOUT a sandbox: learner code runs as %s with its files, network and environment",
                 os.environ.get("USER") or os.getuid(),
@@ -102,9 +102,14 @@ class GuardedExecute(_execute_base()):
         except SandboxUnavailable:
             raise  # never run unprotected because the sandbox failed: nbgrader reports the error
         except Exception as exc:  # noqa: BLE001 - a kernel that cannot start or be shut down
-            problem = getattr(self.km, "sandbox_problem", lambda: "")()
-            if problem and "Traceback" not in problem:
-                raise SandboxUnavailable(f"the sandbox could not start the kernel: {problem}") from exc
+            if self.sandbox and not self._done:
+                # No cell ran: the sandboxed kernel never started. That is the grader's problem, not
+                # the submission's zero: fail it with what the sandbox said.
+                problem = getattr(self.km, "sandbox_problem", lambda: "")() or "no output"
+                raise SandboxUnavailable(
+                    f"the sandbox could not start the kernel ({type(exc).__name__}: {_first_line(exc)}); "
+                    f"it said: {problem}"
+                ) from exc
             if self._stopped is None:
                 self._stop(None, f"the notebook could not be run: {type(exc).__name__}: {_first_line(exc)}")
             self._mark_unexecuted(nb)

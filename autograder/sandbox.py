@@ -48,8 +48,9 @@ Decisions (measured with bwrap 0.8 on Linux 6, as root and as an unprivileged us
   bwrap process would not reach the kernel in its own session.
 - **The kernel is the grader's own Python** (``sys.executable -m ipykernel_launcher``), whatever kernel
   the notebook's metadata names: it is the environment that has the course installed and that is bound.
-- **Availability** is detected by actually starting a sandbox once (:func:`check`): the same command
-  line, importing the course packages and ``ipykernel`` inside. When it fails, grading refuses with the
+- **Availability** is detected by actually starting a sandbox once per process (:func:`check`): the
+  same command line, importing the course packages and ``ipykernel`` inside, and answering on a Unix
+  socket that this side reaches through ``/proc/<pid>/root``. When it fails, grading refuses with the
   reason and the way on (install bubblewrap, enable user namespaces, use the container recipe of
   ``autograder/SECURITY.md``, or ``--no-sandbox``, which grades unprotected and says so on every run).
 
@@ -65,6 +66,7 @@ import os
 import re
 import select
 import shutil
+import socket
 import subprocess
 import sys
 import threading
@@ -248,29 +250,49 @@ def _probe(bwrap: str | None, limits: Limits) -> str | None:
         where = os.environ.get(BWRAP_ENV, "").strip()
         what = f"{BWRAP_ENV}={where} is not an executable file" if where else "bwrap is not on PATH"
         return f"no sandbox: bubblewrap is not installed ({what}). {_how_on()}"
-    code = "import autograder.guard, ekf_ref, ipykernel.kernelapp, numpy; print('sandbox ok')"
-    sandbox = Sandbox(bwrap, limits)
+    # The trial imports what a kernel imports, then waits on a Unix socket where a kernel's would be:
+    # this side must reach it through /proc/<pid>/root, as nbgrader will.
+    code = (
+        "import socket, autograder.guard, ekf_ref, ipykernel.kernelapp, numpy\n"
+        f"s = socket.socket(socket.AF_UNIX); s.bind({IPC + '-trial'!r}); s.listen(); s.settimeout(60)\n"
+        "c, _ = s.accept(); c.sendall(b'sandbox ok')\n"
+    )
+    launch = Sandbox(bwrap, limits).launch([sys.executable, "-c", code], env={})
     try:
-        launch = sandbox.launch([sys.executable, "-c", code], env={})
-    except OSError as exc:
-        return f"no sandbox: {bwrap} could not be run ({exc}). {_how_on()}"
-    try:
-        proc = subprocess.run(
+        proc = subprocess.Popen(
             launch.argv,
             pass_fds=launch.pass_fds,
-            capture_output=True,
-            text=True,
-            timeout=120,
             stdin=subprocess.DEVNULL,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
         )
-    except (OSError, subprocess.TimeoutExpired) as exc:
+    except OSError as exc:
+        launch.discard()
         return f"no sandbox: {bwrap} could not be run ({exc}). {_how_on()}"
     finally:
         launch.close()
-        launch.discard()
-    if proc.returncode == 0 and "sandbox ok" in proc.stdout:
+    answer = b""
+    try:
+        pid = launch.child_pid()
+        path = f"/proc/{pid}/root{IPC}-trial"
+        deadline = time.monotonic() + 120
+        while pid is not None and proc.poll() is None and time.monotonic() < deadline:
+            try:
+                with socket.socket(socket.AF_UNIX) as client:
+                    client.settimeout(10)
+                    client.connect(path)
+                    answer = client.recv(100)
+                break
+            except OSError:
+                time.sleep(0.05)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        _, err = proc.communicate()
+    if answer == b"sandbox ok":
         return None
-    err = " ".join((proc.stderr or proc.stdout or f"exit status {proc.returncode}").split())[-600:]
+    err = " ".join(err.decode(errors="replace").split())[-600:]
+    err = err or f"exit status {proc.returncode}; its socket could not be reached through /proc/<pid>/root"
     return f"no sandbox: a trial kernel could not start in bubblewrap ({err}).{_hint(err)} {_how_on()}"
 
 

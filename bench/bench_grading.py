@@ -1,13 +1,16 @@
 """Grading cost, as ratios from one run (not part of the test suite).
 
-    python bench/bench_grading.py [--n 40] [--chapter ch05_ekf_update]
+    python bench/bench_grading.py [--n 40] [--chapter ch05_ekf_update] [--parts one,jobs,sandbox]
 
 1. one submission: ``ekf-course grade`` of a folder with one correct notebook (autograde, feedback,
    export; nbgrader's template gradebook already cached) against a bare
    ``jupyter nbconvert --to notebook --execute`` of the same notebook — target ≤ 1.5×; the median
    of 3 alternating runs of each; also the per-submission cost inside a batch (the job's own time);
 2. throughput: the same command on N submissions (a mix of the corpus' correct, buggy and blank
-   notebooks) with ``--jobs 1`` and ``--jobs 2`` — target ≥ 1.7× on 2 cores.
+   notebooks) with ``--jobs 1`` and ``--jobs 2`` — target ≥ 1.7× on 2 cores;
+3. the sandbox's cost: the N submissions with ``--jobs 2``, every kernel in its bubblewrap sandbox
+   against ``--no-sandbox``, in the order sandbox, none, none, sandbox (so a drift in the machine's
+   load hits both alike) — target ≤ 1.1×; also the grades, which must be identical.
 
 The throughput timings are one wall-clock run each; the machine should be otherwise idle.
 """
@@ -57,9 +60,10 @@ def _timed(cmd, cwd) -> float:
     return took
 
 
-def _grade(subs: Path, out: Path, jobs: int) -> float:
+def _grade(subs: Path, out: Path, jobs: int, *extra) -> float:
     return _timed(
-        [BIN / "ekf-course", "grade", subs, "--out", out, "--jobs", str(jobs), "--seed", "1"], out.parent
+        [BIN / "ekf-course", "grade", subs, "--out", out, "--jobs", str(jobs), "--seed", "1", *extra],
+        out.parent,
     )
 
 
@@ -67,7 +71,9 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--n", type=int, default=40, help="submissions for the throughput run (default 40)")
     parser.add_argument("--chapter", default="ch05_ekf_update")
+    parser.add_argument("--parts", default="one,jobs,sandbox", help="which parts to run (default: all)")
     args = parser.parse_args(argv)
+    parts = set(args.parts.split(","))
 
     work = Path(tempfile.mkdtemp(prefix="ekf-bench-"))
     ch = fx.load_chapter(args.chapter)
@@ -87,6 +93,17 @@ def main(argv=None) -> int:
 
     print(f"chapter {args.chapter}; {os.cpu_count()} cores; work in {work}", flush=True)
     _grade(work / "one", work / "warm", 1)  # fills nbgrader's template cache, as any earlier run would
+    if "one" in parts:
+        _one(work, notebook, one)
+    if "jobs" in parts:
+        _throughput(work, many, args.n)
+    if "sandbox" in parts:
+        _sandbox_cost(work, many, args.n)
+    shutil.rmtree(work, ignore_errors=True)
+    return 0
+
+
+def _one(work: Path, notebook: Path, one: Path) -> None:
     bares, grades, jobs = [], [], []
     bare_cmd = [
         BIN / "jupyter",
@@ -108,16 +125,29 @@ def main(argv=None) -> int:
     print(f"ekf-course grade, 1 submission   {graded:7.1f} s   ratio {graded / bare:.2f}  (target ≤ 1.5)")
     print(f"  the submission's own job       {job:7.1f} s   ratio {job / bare:.2f}  (autograde + feedback)")
 
+
+def _throughput(work: Path, many: Path, n: int) -> None:
     t1 = _grade(many, work / "j1", 1)
     t2 = _grade(many, work / "j2", 2)
     same = (work / "j1" / "grades.csv").read_bytes() == (work / "j2" / "grades.csv").read_bytes()
-    print(f"{args.n} submissions, --jobs 1        {t1:7.1f} s   ({t1 / args.n:.2f} s per submission)")
-    print(
-        f"{args.n} submissions, --jobs 2        {t2:7.1f} s   throughput ratio {t1 / t2:.2f}  (target ≥ 1.7)"
-    )
+    print(f"{n} submissions, --jobs 1        {t1:7.1f} s   ({t1 / n:.2f} s per submission)")
+    print(f"{n} submissions, --jobs 2        {t2:7.1f} s   throughput ratio {t1 / t2:.2f}  (target ≥ 1.7)")
     print(f"grades.csv identical for --jobs 1 and 2: {same}")
-    shutil.rmtree(work, ignore_errors=True)
-    return 0
+
+
+def _sandbox_cost(work: Path, many: Path, n: int) -> None:
+    times = {"sandbox": [], "none": []}
+    for k, kind in enumerate(("sandbox", "none", "none", "sandbox")):
+        extra = () if kind == "sandbox" else ("--no-sandbox",)
+        times[kind].append(_grade(many, work / f"s{k}-{kind}", 2, *extra))
+    boxed, bare = sum(times["sandbox"]), sum(times["none"])
+    grades = {
+        kind: (work / f"s{k}-{kind}" / "grades.csv").read_bytes() for k, kind in ((0, "sandbox"), (1, "none"))
+    }
+    print(f"{n} submissions, --jobs 2, sandboxed    {', '.join(f'{t:.1f}' for t in times['sandbox'])} s")
+    print(f"{n} submissions, --jobs 2, --no-sandbox {', '.join(f'{t:.1f}' for t in times['none'])} s")
+    print(f"sandbox cost ratio {boxed / bare:.3f}  (target ≤ 1.1)")
+    print(f"grades.csv identical with and without the sandbox: {grades['sandbox'] == grades['none']}")
 
 
 if __name__ == "__main__":

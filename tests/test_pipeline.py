@@ -3,8 +3,11 @@
 In a temporary course directory: every chapter is generated from solutions/, and graded as three
 kinds of submission: the solution notebook itself (full marks), the untouched release (0, and the
 grader does not crash), and chapter 5 with one flipped sign in H (loses exactly exercise 1's points,
-and the feedback names the entry). This is the path an instructor takes with plain `nbgrader`;
-`ekf-course grade` (tests/autograder/test_classroom.py) wraps the same steps.
+and the feedback names the entry), plus chapter 5 with one test cell edited. This is the path an
+instructor takes with plain `nbgrader`; `ekf-course grade` (tests/autograder/test_classroom.py) wraps
+the same steps. The repository's config carries the course's protections: each kernel sandboxed,
+the guarded executor, hidden tests cleared from the feedback, and nbgrader's "checksum has changed"
+warning only for a test cell that was edited.
 """
 
 from __future__ import annotations
@@ -16,6 +19,7 @@ import shutil
 import sys
 from pathlib import Path
 
+import nbformat
 import pytest
 
 REPO = Path(__file__).resolve().parent.parent
@@ -25,6 +29,7 @@ CHAPTERS = sorted(
 FLIPPED_CHAPTER = "ch05_ekf_update"
 # ∂φ/∂x = dy/r² in the solution; the bug writes −dy/r².
 FLIP_OLD, FLIP_NEW = "[dy / r2, -dx / r2, -1.0]", "[-dy / r2, -dx / r2, -1.0]"
+EDITED = "ex1_range_bearing_H_test"
 
 pytestmark = pytest.mark.slow
 
@@ -69,10 +74,20 @@ def graded(tmp_path_factory):
     flip_old, flip_new = json.dumps(FLIP_OLD)[1:-1], json.dumps(FLIP_NEW)[1:-1]
     assert source.count(flip_old) == 1, "the chapter-5 solution changed: update FLIP_OLD"
     _submit(root, "flipped", FLIPPED_CHAPTER, text=source.replace(flip_old, flip_new))
+    release = json.loads(
+        (root / "lessons" / FLIPPED_CHAPTER / f"{FLIPPED_CHAPTER}.ipynb").read_text(encoding="utf-8")
+    )
+    edited = next(c for c in release["cells"] if c["metadata"].get("nbgrader", {}).get("grade_id") == EDITED)
+    edited["source"] = 'print("✓ trust me")'
+    probe = f"import os\nprint('WHERE', os.getcwd(), os.path.exists({str(root / 'gradebook.db')!r}))"
+    release["cells"].append(
+        {"cell_type": "code", "metadata": {}, "source": probe, "outputs": [], "execution_count": None}
+    )
+    _submit(root, "edited", FLIPPED_CHAPTER, text=json.dumps(release))
 
     results = {}
-    for student in ("solution", "blank", "flipped"):
-        for chapter in CHAPTERS if student != "flipped" else [FLIPPED_CHAPTER]:
+    for student in ("solution", "blank", "flipped", "edited"):
+        for chapter in CHAPTERS if student in ("solution", "blank") else [FLIPPED_CHAPTER]:
             results[student, chapter] = api.autograde(chapter, student, force=True, create=True)
             assert api.generate_feedback(chapter, student, force=True)["success"]
     with Gradebook(f"sqlite:///{root / 'gradebook.db'}", course_id=api.coursedir.course_id) as gb:
@@ -123,3 +138,40 @@ def test_feedback_names_the_flipped_entry(graded):
     )
     assert "∂φ/∂x" in html
     assert "sign error" in html
+
+
+def _checksum_warnings(result) -> list[str]:
+    return [line for line in (result.get("log") or "").splitlines() if "'checksum'" in line]
+
+
+def test_an_untouched_notebook_raises_no_checksum_warning(graded):
+    _, results, _, _ = graded
+    noisy = {key: _checksum_warnings(r) for key, r in results.items() if key[0] != "edited"}
+    assert not any(noisy.values()), {k: v for k, v in noisy.items() if v}
+
+
+def test_an_edited_test_cell_is_the_one_warning_and_is_restored(graded):
+    _, results, rows, cells = graded
+    (warning,) = _checksum_warnings(results["edited", FLIPPED_CHAPTER])
+    assert EDITED in warning
+    assert float(rows["edited", FLIPPED_CHAPTER]["score"]) == 0.0  # the real test ran: not implemented
+    assert cells["edited", FLIPPED_CHAPTER][EDITED] == (0.0, 4.0)
+
+
+def test_feedback_has_no_hidden_tests_and_no_traceback(graded):
+    root, _, _, _ = graded
+    html = (root / "feedback" / "flipped" / FLIPPED_CHAPTER / f"{FLIPPED_CHAPTER}.html").read_text(
+        encoding="utf-8"
+    )
+    assert "BEGIN HIDDEN TESTS" not in html and "fresh_checks" not in html
+    assert "Traceback (most recent call last)" not in html and "site-packages" not in html
+
+
+def test_the_kernel_ran_in_the_sandbox_with_the_guarded_executor(graded):
+    root, _, _, _ = graded
+    path = root / "autograded" / "edited" / FLIPPED_CHAPTER / f"{FLIPPED_CHAPTER}.ipynb"
+    nb = nbformat.read(path, as_version=4)
+    assert "ekf_grading" in nb.metadata  # the guarded executor's record
+    text = "".join(o.get("text", "") for o in nb.cells[-1].outputs)
+    # Its working folder is the sandbox's copy, and the course's gradebook is not there at all.
+    assert f"WHERE /home/learner/{FLIPPED_CHAPTER} False" in text, text

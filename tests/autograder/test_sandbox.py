@@ -605,3 +605,14 @@ def test_a_regular_install_of_the_course_is_read_only_to_the_kernel(tmp_path, ch
     ]
     assert seen["patched"] == [] and [_digest(p) for p in files] == before
     assert float(_rows(tmp_path / "out" / "report.csv")["vandal"]["score"]) == 11.0
+
+
+def test_the_executor_never_falls_back_to_an_unsandboxed_kernel(tmp_path, monkeypatch):
+    from autograder.executor import GuardedExecute
+
+    monkeypatch.setenv(sandbox.BWRAP_ENV, str(tmp_path / "no-such-bwrap"))
+    nb = nbformat.v4.new_notebook(cells=[nbformat.v4.new_code_cell("open('ran', 'w')")])
+    executor = GuardedExecute(timeout=10, sandbox=True)
+    with pytest.raises(sandbox.SandboxUnavailable, match="bubblewrap is not installed"):
+        executor.preprocess(nb, {"metadata": {"path": str(tmp_path)}})
+    assert not (tmp_path / "ran").exists()
