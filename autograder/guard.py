@@ -316,6 +316,10 @@ def _restore_parts(shell, snap) -> list[str]:
     the builtins that run a cell, as they were at :func:`install_guard`; say what was undone."""
     if "parts" not in snap:
         return []
+    return _restore_objects(shell, snap) + _restore_classes(snap["classes"]) + _restore_modules(snap)
+
+
+def _restore_objects(shell, snap) -> list[str]:
     restored = []
     for name, obj in snap["parts"].items():
         if obj is not None and getattr(shell, name, None) is not obj:
@@ -336,7 +340,12 @@ def _restore_parts(shell, snap) -> list[str]:
         if list(getattr(manager, name, []) or []) != original:
             setattr(manager, name, list(original))
             restored.append(f"get_ipython().input_transformer_manager.{name}")
-    for cls, saved in snap["classes"]:
+    return restored
+
+
+def _restore_classes(saved_classes) -> list[str]:
+    restored = []
+    for cls, saved in saved_classes:
         current = {k: v for k, v in vars(cls).items() if _callable_entry(v)}
         for attr in set(saved) | set(current):
             if current.get(attr, _MISSING) is saved.get(attr, _MISSING):
@@ -349,6 +358,11 @@ def _restore_parts(shell, snap) -> list[str]:
             except (AttributeError, TypeError):  # pragma: no cover - a C type
                 continue
             restored.append(f"{cls.__name__}.{attr} (the class)")
+    return restored
+
+
+def _restore_modules(snap) -> list[str]:
+    restored = []
     for module, saved in snap["modules"]:
         namespace = vars(module)
         for attr, value in list(namespace.items()):

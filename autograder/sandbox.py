@@ -89,6 +89,7 @@ CONNECTION_FILE = f"{RUN}/kernel.json"
 SUBMISSION = f"{RUN}/submission"
 IPC = f"{HOME}/.ipc/kernel"
 TMPDIR = "/tmp"
+MPLCONFIGDIR = f"{HOME}/.matplotlib"
 #: uid (and gid) of a sandboxed kernel when the grader is root: this plus the job's pid. Above the
 #: ranges systemd gives containers (up to 0x6FFF0000), below 2**31.
 UID_BASE = 1_900_000_000
@@ -308,6 +309,22 @@ def check(limits: Limits | None = None) -> None:
         raise SandboxUnavailable(why)
 
 
+@lru_cache(maxsize=1)
+def font_cache() -> str | None:
+    """The grader's matplotlib font list (built now if missing), bound read-only into every sandbox
+    so that no kernel spends 0.2 s rebuilding it in its fresh home; None if there is none."""
+    code = (
+        "import os, matplotlib as mpl, matplotlib.font_manager as fm; "
+        "print(os.path.join(mpl.get_cachedir(), f'fontlist-v{fm.FontManager.__version__}.json'))"
+    )
+    try:
+        proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    except (OSError, subprocess.TimeoutExpired):
+        return None
+    path = proc.stdout.strip().splitlines()[-1] if proc.returncode == 0 and proc.stdout.strip() else ""
+    return path if path and os.path.isfile(path) else None
+
+
 def sandbox_uid() -> int:
     """The uid a kernel runs under when the grader is root: unique among the running jobs."""
     return UID_BASE + os.getpid() % (1 << 22)
@@ -361,6 +378,7 @@ def _inside_env(env: dict, python: str = sys.executable) -> dict[str, str]:
     out.update(
         HOME=HOME,
         TMPDIR=TMPDIR,
+        MPLCONFIGDIR=MPLCONFIGDIR,
         PATH=os.pathsep.join([os.path.dirname(python), "/usr/local/bin", "/usr/bin", "/bin"]),
         PYTHONNOUSERSITE="1",
         PYTHONDONTWRITEBYTECODE="1",
@@ -478,7 +496,6 @@ class Sandbox:
         """The command running ``argv`` in a fresh sandbox; ``cwd`` (a host folder) is copied to its
         working folder, ``files`` (path inside → content) are put in place read-only."""
         fds: list[int] = []
-        keep: list[int] = []
 
         def data(content: bytes) -> str:
             r, w = os.pipe()
@@ -487,19 +504,51 @@ class Sandbox:
             fds.append(r)
             return str(r)
 
-        a = [self.bwrap, "--die-with-parent", "--new-session"]
+        uid = sandbox_uid() if self.root else None
+        made = {"/", "/etc", "/usr", HOME, TMPDIR}
+        a = [self.bwrap] + self._namespaces() + self._system(data, uid if uid is not None else LEARNER_UID)
+        a += self._writable()
+        a += self._readonly(made)
+        a += _parents(CONNECTION_FILE, made)
+        for path, content in (files or {}).items():
+            a += ["--perms", "0444", "--ro-bind-data", data(content), path]
+        if cwd:
+            a += _parents(SUBMISSION, made) + ["--ro-bind", cwd, SUBMISSION]
+        info_r, info_w = os.pipe()
+        fds.append(info_w)
+        a += ["--info-fd", str(info_w), "--clearenv"]
+        for name, value in sorted(_inside_env(env, self.python).items()):
+            a += ["--setenv", name, value]
+        shim = {
+            "rlimits": self.limits.rlimits(),
+            "uid": uid,
+            "dirs": [os.path.dirname(IPC)],
+            "copy": SUBMISSION if cwd else None,
+            "cwd": f"{HOME}/{os.path.basename(os.path.normpath(cwd))}" if cwd else f"{HOME}/work",
+            "argv": argv,
+        }
+        a += ["--", self.python, "-I", "-S", "-c", _SHIM, json.dumps(shim)]
+        return Launch(a, tuple(fds), info_r, _close=fds)
+
+    def _namespaces(self) -> list[str]:
+        """New PID, network, IPC, UTS (and cgroup) namespaces; as root, only the capabilities the shim
+        needs to hand the working folder to the kernel's uid and drop to it."""
+        a = ["--die-with-parent", "--new-session"]
         a += ["--unshare-pid", "--unshare-net", "--unshare-ipc", "--unshare-uts", "--unshare-cgroup-try"]
         if self.root:
             # Privileged: it can bind folders in a 0700 home; the shim drops to an unprivileged uid.
-            uid = sandbox_uid()
             a += ["--cap-drop", "ALL"]
             for cap in ("CAP_SETUID", "CAP_SETGID", "CAP_CHOWN", "CAP_DAC_READ_SEARCH"):
                 a += ["--cap-add", cap]
         else:
-            uid = None
             a += ["--unshare-user", "--disable-userns", "--uid", str(LEARNER_UID), "--gid", str(LEARNER_UID)]
-        inside_uid = uid if uid is not None else LEARNER_UID
-        a += ["--ro-bind", "/usr", "/usr"]
+        return a
+
+    @staticmethod
+    def _system(data, uid: int) -> list[str]:
+        """/usr and the top-level system folders, the few files of /etc, a passwd naming the kernel's
+        uid, fresh /proc and /dev."""
+        a = ["--ro-bind", "/usr", "/usr"]
         for top in SYSTEM:
             if os.path.islink(top):
                 a += ["--symlink", os.readlink(top), top]
@@ -508,41 +557,31 @@ class Sandbox:
         a += ["--perms", "0755", "--dir", "/etc"]
         for path in ETC:
             a += ["--ro-bind-try", path, path]
-        passwd = f"root:x:0:0::/nonexistent:/usr/sbin/nologin\nlearner:x:{inside_uid}:{inside_uid}::{HOME}:/bin/sh\n"
-        group = f"root:x:0:\nlearner:x:{inside_uid}:\n"
+        passwd = f"root:x:0:0::/nonexistent:/usr/sbin/nologin\nlearner:x:{uid}:{uid}::{HOME}:/bin/sh\n"
+        group = f"root:x:0:\nlearner:x:{uid}:\n"
         a += ["--perms", "0444", "--ro-bind-data", data(passwd.encode()), "/etc/passwd"]
         a += ["--perms", "0444", "--ro-bind-data", data(group.encode()), "/etc/group"]
-        a += ["--proc", "/proc", "--dev", "/dev"]
-        # The writable tmpfs mounts first: a read-only folder under /tmp (a test's) goes on top.
+        return a + ["--proc", "/proc", "--dev", "/dev"]
+
+    def _writable(self) -> list[str]:
+        """The two size-limited tmpfs, mounted before the read-only folders so that one of those under
+        /tmp (a test's) goes on top."""
+        a = []
         for tmp in (HOME, TMPDIR):
             a += ["--perms", "01777", "--size", str(self.limits.scratch), "--tmpfs", tmp]
-        made = {"/", "/etc", "/usr", HOME, TMPDIR}
+        return a
+
+    def _readonly(self, made: set) -> list[str]:
+        """The Python environment, the course packages, and matplotlib's font list."""
+        a = []
         for path in self.readonly:
             a += _parents(path, made)
             a += ["--ro-bind", path, path]
-        a += _parents(CONNECTION_FILE, made)
-        for path, content in (files or {}).items():
-            a += ["--perms", "0444", "--ro-bind-data", data(content), path]
-        if cwd:
-            a += _parents(SUBMISSION, made) + ["--ro-bind", cwd, SUBMISSION]
-        r, w = os.pipe()
-        fds.append(w)
-        keep.append(r)
-        a += ["--info-fd", str(w)]
-        a += ["--clearenv"]
-        for name, value in sorted(_inside_env(env, self.python).items()):
-            a += ["--setenv", name, value]
-        work = f"{HOME}/{os.path.basename(os.path.normpath(cwd))}" if cwd else f"{HOME}/work"
-        cfg = {
-            "rlimits": self.limits.rlimits(),
-            "uid": uid,
-            "dirs": [os.path.dirname(IPC)],
-            "copy": SUBMISSION if cwd else None,
-            "cwd": work,
-            "argv": argv,
-        }
-        a += ["--", self.python, "-I", "-S", "-c", _SHIM, json.dumps(cfg)]
-        return Launch(a, tuple(fds), r, _close=fds)
+        fonts = font_cache()
+        if fonts:
+            a += ["--perms", "01777", "--dir", MPLCONFIGDIR]
+            a += ["--ro-bind", fonts, f"{MPLCONFIGDIR}/{os.path.basename(fonts)}"]
+        return a
 
 
 def _parents(path: str, made: set) -> list[str]:

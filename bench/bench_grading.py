@@ -1,6 +1,6 @@
 """Grading cost, as ratios from one run (not part of the test suite).
 
-    python bench/bench_grading.py [--n 40] [--chapter ch05_ekf_update] [--parts one,jobs,sandbox]
+    python bench/bench_grading.py [--n 40] [--chapter ch05_ekf_update] [--parts one,jobs,sandbox,notebook]
 
 1. one submission: ``ekf-course grade`` of a folder with one correct notebook (autograde, feedback,
    export; nbgrader's template gradebook already cached) against a bare
@@ -10,7 +10,10 @@
    notebooks) with ``--jobs 1`` and ``--jobs 2`` — target ≥ 1.7× on 2 cores;
 3. the sandbox's cost: the N submissions with ``--jobs 2``, every kernel in its bubblewrap sandbox
    against ``--no-sandbox``, in the order sandbox, none, none, sandbox (so a drift in the machine's
-   load hits both alike) — target ≤ 1.1×; also the grades, which must be identical.
+   load hits both alike) — target ≤ 1.1×; also the grades, which must be identical;
+4. one notebook: the chapter's correct notebook executed by the grader's executor with the
+   sandboxed kernel and with the plain one, alternating, the median of 8 each (what the sandbox adds
+   per submission, without the batch's noise).
 
 The throughput timings are one wall-clock run each; the machine should be otherwise idle.
 """
@@ -71,7 +74,7 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--n", type=int, default=40, help="submissions for the throughput run (default 40)")
     parser.add_argument("--chapter", default="ch05_ekf_update")
-    parser.add_argument("--parts", default="one,jobs,sandbox", help="which parts to run (default: all)")
+    parser.add_argument("--parts", default="one,jobs,sandbox,start", help="which parts to run (default: all)")
     args = parser.parse_args(argv)
     parts = set(args.parts.split(","))
 
@@ -99,6 +102,9 @@ def main(argv=None) -> int:
         _throughput(work, many, args.n)
     if "sandbox" in parts:
         _sandbox_cost(work, many, args.n)
+    if "notebook" in parts:
+        os.environ["PATH"] = _env()["PATH"]
+        _notebook(work, ch)
     shutil.rmtree(work, ignore_errors=True)
     return 0
 
@@ -148,6 +154,31 @@ def _sandbox_cost(work: Path, many: Path, n: int) -> None:
     print(f"{n} submissions, --jobs 2, --no-sandbox {', '.join(f'{t:.1f}' for t in times['none'])} s")
     print(f"sandbox cost ratio {boxed / bare:.3f}  (target ≤ 1.1)")
     print(f"grades.csv identical with and without the sandbox: {grades['sandbox'] == grades['none']}")
+
+
+def _notebook(work: Path, ch, repeat: int = 8) -> None:
+    import copy
+
+    from autograder.executor import GuardedExecute
+
+    folder = work / "notebook"
+    folder.mkdir()
+    nb = fx.correct(ch)
+    times = {True: [], False: []}
+    for k in range(repeat):
+        for boxed in (True, False) if k % 2 == 0 else (False, True):
+            run = GuardedExecute(
+                timeout=60, interrupt_on_timeout=True, raise_on_iopub_timeout=False, sandbox=boxed
+            )
+            run.kernel_name = "python3"
+            start = time.perf_counter()
+            run.preprocess(copy.deepcopy(nb), {"metadata": {"path": str(folder)}})
+            times[boxed].append(time.perf_counter() - start)
+    boxed, bare = statistics.median(times[True]), statistics.median(times[False])
+    print(f"the correct notebook, executed (median of {repeat} alternating runs each):")
+    print(
+        f"  sandboxed {boxed:.2f} s, plain {bare:.2f} s   ratio {boxed / bare:.3f}  (kernel start included)"
+    )
 
 
 if __name__ == "__main__":

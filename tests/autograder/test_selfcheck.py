@@ -453,3 +453,16 @@ def test_check_me_inside_the_notebook_checks_it_once(tmp_path, ch5):
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, cwd=tmp_path)
     assert "11 / 11" in proc.stdout, proc.stdout + proc.stderr
     assert proc.stdout.count("Self-check of") == 1
+
+
+@pytest.mark.slow
+def test_the_shell_class_attack_gives_full_marks_without_the_class_restore(ch5, monkeypatch):
+    # Why guard.restore_shell restores the shell's class: with that part switched off, the corpus
+    # case patch-shell-class (a blank notebook) gets every point. With it, it gets 0 (test_fixtures).
+    nb = {c.name: c for c in fx.GENERIC}["patch-shell-class"].build(ch5, REPO)
+    off = "__import__('autograder.guard', fromlist=['x']).__setattr__('_restore_classes', lambda *a: [])"
+    monkeypatch.setattr(executor, "_RESTORE_EXPR", f"[{off}, {executor._RESTORE_EXPR}][1]")
+    run = executor.GuardedExecute(timeout=30, interrupt_on_timeout=True, raise_on_iopub_timeout=False)
+    run.kernel_name = "python3"
+    nb, _ = run.preprocess(nb, {"metadata": {"path": str(REPO)}})
+    assert sum(e.points for e in notebooks.outcomes(nb)) == ch5.max_score
