@@ -28,7 +28,7 @@ How it works, and why:
    (``.work/<student>--<chapter>/``, with a copy of the template gradebook) and a process forked
    from this one (nothing is imported again). There the real ``nbgrader autograde`` runs — its
    sanitizing (locked test cells restored from the gradebook, deleted ones re-added), its
-   execution and ``SaveAutoGrades`` — with :class:`autograder.selfcheck.GuardedExecute` in place
+   execution and ``SaveAutoGrades`` — with :class:`autograder.executor.GuardedExecute` in place
    of ``Execute`` (configured by :mod:`autograder.pipeline`, as the repository's ``nbgrader_config.py``
    is), then ``generate_feedback`` (hidden tests cleared, HTML sanitized). One repair is made first,
    in the job's copy only: a deleted *solution* cell is put back blank, because nbgrader cannot
@@ -49,7 +49,9 @@ How it works, and why:
    and its ``autograded/`` and ``feedback/`` folders into the course directory, while the other
    jobs run. Students are created in sorted order before any job starts, and the seeds do not
    depend on ``--jobs``, so the export is the same whatever the order in which jobs finish:
-   ``--jobs 2`` gives exactly the CSV of ``--jobs 1`` (tested).
+   ``--jobs 2`` gives exactly the CSV of ``--jobs 1`` (tested). Before the export every graded
+   submission's rows in the main gradebook are checked once more against its own results; rows
+   changed meanwhile (only possible from outside a sandbox) are restored, and the reason says so.
 5. **Seeds.** The hidden inputs of each submission come from ``EKF_GRADING_SEED``, derived from a
    batch seed (``--seed``, random by default and printed) and the student and chapter; it is in
    ``report.csv`` and in the feedback, so one disputed grade can be re-run exactly: grade a folder

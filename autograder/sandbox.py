@@ -468,7 +468,8 @@ class Sandbox:
     """Builds the bwrap command line for one kernel (or one trial run).
 
     ``python`` runs the shim inside (default: this interpreter); ``readonly`` replaces
-    :func:`readonly_paths` (the Python environment and the course packages); ``privileged`` says
+    :func:`readonly_paths` (the Python environment and the course packages, and with them
+    matplotlib's font list); ``privileged`` says
     whether bwrap will run as root (default: whether this process is root)."""
 
     def __init__(
@@ -484,6 +485,7 @@ class Sandbox:
         self.limits = limits
         self.python = python or sys.executable
         self.readonly = readonly_paths() if readonly is None else list(readonly)
+        self.fonts = font_cache() if readonly is None else None  # it belongs to that environment
         self.root = os.geteuid() == 0 if privileged is None else privileged
 
     def launch(
@@ -577,10 +579,9 @@ class Sandbox:
         for path in self.readonly:
             a += _parents(path, made)
             a += ["--ro-bind", path, path]
-        fonts = font_cache()
-        if fonts:
+        if self.fonts:
             a += ["--perms", "01777", "--dir", MPLCONFIGDIR]
-            a += ["--ro-bind", fonts, f"{MPLCONFIGDIR}/{os.path.basename(fonts)}"]
+            a += ["--ro-bind", self.fonts, f"{MPLCONFIGDIR}/{os.path.basename(self.fonts)}"]
         return a
 
 
