@@ -74,7 +74,9 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--n", type=int, default=40, help="submissions for the throughput run (default 40)")
     parser.add_argument("--chapter", default="ch05_ekf_update")
-    parser.add_argument("--parts", default="one,jobs,sandbox,start", help="which parts to run (default: all)")
+    parser.add_argument(
+        "--parts", default="one,jobs,sandbox,notebook", help="which parts to run (default: all)"
+    )
     args = parser.parse_args(argv)
     parts = set(args.parts.split(","))
 
@@ -154,6 +156,21 @@ def _sandbox_cost(work: Path, many: Path, n: int) -> None:
     print(f"{n} submissions, --jobs 2, --no-sandbox {', '.join(f'{t:.1f}' for t in times['none'])} s")
     print(f"sandbox cost ratio {boxed / bare:.3f}  (target ≤ 1.1)")
     print(f"grades.csv identical with and without the sandbox: {grades['sandbox'] == grades['none']}")
+    if grades["sandbox"] != grades["none"]:
+        _show_differences(work / "s0-sandbox" / "report.csv", work / "s1-none" / "report.csv")
+
+
+def _show_differences(a: Path, b: Path) -> None:
+    """The rows whose score differs between two report.csv files, with both reasons."""
+    import csv
+
+    rows = [{r["student_id"]: r for r in csv.DictReader(open(p, encoding="utf-8"))} for p in (a, b)]
+    for student, row in rows[0].items():
+        other = rows[1].get(student, {})
+        if row["score"] != other.get("score"):
+            print(f"  {student}: {row['score']} sandboxed, {other.get('score')} without")
+            print(f"    sandboxed: {row['reason'][:300]}")
+            print(f"    without:   {other.get('reason', '')[:300]}")
 
 
 def _notebook(work: Path, ch, repeat: int = 8) -> None:
