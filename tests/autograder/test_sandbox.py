@@ -616,3 +616,19 @@ def test_the_executor_never_falls_back_to_an_unsandboxed_kernel(tmp_path, monkey
     with pytest.raises(sandbox.SandboxUnavailable, match="bubblewrap is not installed"):
         executor.preprocess(nb, {"metadata": {"path": str(tmp_path)}})
     assert not (tmp_path / "ran").exists()
+
+
+def test_setup_says_why_before_it_installs_bubblewrap(monkeypatch):
+    from ekf_course import vendor
+
+    calls, logged = [], []
+    found = iter([None, "/usr/bin/bwrap"])  # missing, then installed
+    monkeypatch.setattr(vendor.os, "geteuid", lambda: 0)
+    monkeypatch.setattr(
+        vendor.shutil, "which", lambda name: next(found) if name == "bwrap" else f"/usr/bin/{name}"
+    )
+    monkeypatch.setattr(vendor.subprocess, "run", lambda cmd, **kw: calls.append((cmd, list(logged))))
+    assert vendor.ensure_bwrap(log=logged.append) == "/usr/bin/bwrap"
+    install = next(logs for cmd, logs in calls if cmd[:2] == ["apt-get", "install"])
+    assert any("bubblewrap is missing" in line and "system-wide with apt-get" in line for line in install)
+    assert ["apt-get", "install", "-y", "--no-install-recommends", "bubblewrap"] in [cmd for cmd, _ in calls]
