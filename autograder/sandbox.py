@@ -21,9 +21,10 @@ Decisions (measured with bwrap 0.8 on Linux 6, as root and as an unprivileged us
   allowed to read ``/proc/<pid>/root`` of the sandbox: true for root, and for the same user.
 - **What the kernel sees**: read-only, ``/usr`` (and ``/bin``, ``/lib``... as on the host), a few files
   of ``/etc`` (the loader cache, time zone, fonts) and a generated ``/etc/passwd``; the Python
-  environment (``sys.prefix`` and the base interpreter's prefix); the folders the ``autograder`` and
-  ``ekf_ref`` packages were imported from (for an editable install the repository's ``autograder/`` and
-  ``ekf_ref/`` only, never ``solutions/``), which is where ``fresh_checks`` re-imports from. Writable:
+  environment (``sys.prefix`` and the base interpreter's prefix); the folders the course packages
+  ``autograder``, ``ekf_ref`` and ``ekf_course`` were imported from (for an editable install the
+  repository's ``autograder/``, ``ekf_ref/`` and ``ekf_course/`` only, never ``solutions/``), which is
+  where ``fresh_checks`` re-imports from (the chapters' prose imports ``ekf_course.prose``). Writable:
   two size-limited tmpfs, ``/home/learner`` (``$HOME``, holding the kernel's working folder, a copy of
   the notebook's folder, and its sockets) and ``/tmp``, each of the scratch size. Fresh ``/proc`` and
   ``/dev``. Nothing else: no gradebook, no other submission, no course folder, no grader home.
@@ -112,8 +113,9 @@ ETC = (
 )  # fmt: skip
 #: The top-level folders that are symlinks into /usr on a merged-/usr system, or bound as they are.
 SYSTEM = ("/bin", "/sbin", "/lib", "/lib32", "/lib64", "/libx32")
-#: The course packages the kernel must import (and ``fresh_checks`` re-imports).
-PACKAGES = ("autograder", "ekf_ref")
+#: The course packages a notebook imports (``fresh_checks`` re-imports the first two; the chapters'
+#: computed prose uses ``ekf_course.prose``).
+PACKAGES = ("autograder", "ekf_ref", "ekf_course")
 #: Seconds between the soft CPU limit (SIGXCPU, which stops the kernel) and the hard one (SIGKILL).
 CPU_GRACE = 5
 #: Seconds to wait for bwrap to report its sandbox.

@@ -96,6 +96,19 @@ def test_no_submission_is_lost(corpus):
     assert all(r["status"] and r["reason"] for r in rows)
 
 
+@pytest.mark.slow
+def test_every_chapters_correct_notebook_runs_without_an_error(corpus):
+    # Not only full marks: no cell of it fails in the grader's sandbox either (a package the
+    # notebook imports but the sandbox does not show would fail a prose cell, not a test).
+    _, _, rows = corpus
+    correct = {
+        r["student_id"]: r["reason"]
+        for r in rows
+        if r["student_id"].endswith("-correct") and r["status"] != "missing"  # its own chapter's row
+    }
+    assert correct and all(reason == "all tests pass" for reason in correct.values()), correct
+
+
 # --- correct code never fails ----------------------------------------------------------------------------
 
 _LOOP = """

@@ -133,7 +133,7 @@ def test_the_command_line_isolates_and_exposes_only_the_python_environment_and_t
         assert flag in argv
     binds = [argv[i + 2] for i, a in enumerate(argv) if a in ("--ro-bind", "--bind", "--ro-bind-try")]
     assert "--bind" not in argv and "--dev-bind" not in argv  # nothing of the host is writable
-    assert str(REPO / "autograder") in binds and str(REPO / "ekf_ref") in binds
+    assert all(str(REPO / name) in binds for name in ("autograder", "ekf_ref", "ekf_course"))
     assert str(REPO) not in binds and not any(b.startswith(str(REPO / "solutions")) for b in binds)
     assert os.path.realpath(sys.prefix) in binds
     assert not any(b in ("/", "/home", "/root", "/tmp", os.path.expanduser("~")) for b in binds)
