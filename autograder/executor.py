@@ -1,9 +1,11 @@
 """The executor: nbgrader's ``Execute`` preprocessor made safe for hostile notebooks.
 
-:class:`GuardedExecute` runs a notebook's cells in a fresh kernel. The self-check
-(:mod:`autograder.selfcheck`) runs it directly; classroom grading and the repository's
-``nbgrader_config.py`` configure nbgrader's autograde with it (:mod:`autograder.pipeline`), with
-``sandbox = True``: then the kernel is started by :class:`autograder.sandbox.SandboxedKernelManager`.
+:class:`GuardedExecute` runs a notebook's cells in a fresh kernel. Classroom grading and the
+repository's ``nbgrader_config.py`` configure nbgrader's autograde with it (:mod:`autograder.pipeline`),
+with ``sandbox = True``: then the kernel is started by :class:`autograder.sandbox.SandboxedKernelManager`.
+The self-check (:mod:`autograder.selfcheck`) runs :class:`SelfCheckExecute`, the same hardening on
+nbconvert's execute preprocessor (nbgrader is not imported), and listens to each cell as it ends
+(:class:`Listener`) to print each exercise's line as soon as its test has run.
 
 - a test cell whose execution reply says "error" scores 0 even when no error output reached the
   notebook (``showtraceback`` disabled); before each test cell the IPython machinery a cell may have
@@ -36,12 +38,12 @@ from queue import Empty
 
 import nbformat
 from nbclient.exceptions import CellTimeoutError, DeadKernelError
+from nbconvert.preprocessors import ExecutePreprocessor
 from nbformat.notebooknode import NotebookNode
-from traitlets import Bool, Dict, Integer
+from traitlets import Any, Bool, Dict, HasTraits, Integer, TraitError, Unicode
 
-from .notebooks import _first_line, is_grade
+from .notebooks import UNDER_CHECKER_ENV, _first_line, is_grade
 
-UNDER_CHECKER_ENV = "EKF_UNDER_CHECKER"
 #: Characters of output kept per cell; the rest is replaced by a note.
 MAX_OUTPUT_CHARS = 200_000
 #: Seconds a kernel has to answer after a timed-out cell was interrupted before it is stopped.
@@ -51,18 +53,25 @@ _GUARD_EXPR = "__import__('autograder.guard', fromlist=['install_guard']).instal
 _RESTORE_EXPR = "__import__('autograder.guard', fromlist=['restore_shell']).restore_shell()"
 
 
-def _execute_base():
-    from nbgrader.preprocessors import Execute
-
-    return Execute
-
-
 def _error_output(ename: str, evalue: str) -> NotebookNode:
     return nbformat.v4.new_output("error", ename=ename, evalue=evalue, traceback=[f"{ename}: {evalue}"])
 
 
-class GuardedExecute(_execute_base()):
-    """nbgrader's Execute preprocessor, hardened against what a submission can do (module docstring)."""
+class Listener:
+    """What the self-check hears while a notebook runs (:attr:`_Guard.listener`); the executor calls
+    these from the thread that runs the notebook. Every method does nothing here."""
+
+    def cell_started(self, index: int, cell) -> None:
+        """Code cell ``index`` is about to be sent to the kernel."""
+
+    def cell_done(self, index: int, cell) -> None:
+        """Code cell ``index`` is finished (run, timed out, not run): its outputs are final."""
+
+
+class _Guard(HasTraits):
+    """The hardening of the module docstring, on top of an execute preprocessor: nbgrader's
+    ``Execute`` for grading (:data:`GuardedExecute`), nbconvert's for the self-check
+    (:class:`SelfCheckExecute`)."""
 
     max_output_chars = Integer(MAX_OUTPUT_CHARS, help="characters of output kept per cell").tag(config=True)
     probe_seconds = Integer(PROBE_SECONDS, help="seconds for a kernel to answer after an interrupt").tag(
@@ -72,6 +81,8 @@ class GuardedExecute(_execute_base()):
     sandbox = Bool(
         False, help="start each kernel in a bubblewrap sandbox (autograder.sandbox); refuse if none"
     ).tag(config=True)
+    #: A :class:`Listener` told when each code cell starts and ends (the self-check's streaming).
+    listener = Any(None, allow_none=True)
 
     # --- the run ------------------------------------------------------------------------------------
 
@@ -95,6 +106,13 @@ class GuardedExecute(_execute_base()):
         self._chars = 0
         self._cut = False
         self._done: set[int] = set()
+        #: Seconds spent, by part: ``kernel`` (start and ready), ``guard`` (the first cell's wait),
+        #: ``restore`` (before each test cell), ``cells`` and ``tests`` (running them, guard and
+        #: restore included), ``shutdown``, ``total`` (the whole preprocess).
+        self.timings = dict.fromkeys(
+            ("kernel", "guard", "restore", "cells", "tests", "shutdown", "total"), 0.0
+        )
+        started = time.perf_counter()
         from .sandbox import SandboxUnavailable
 
         try:
@@ -114,6 +132,7 @@ class GuardedExecute(_execute_base()):
                 self._stop(None, f"the notebook could not be run: {type(exc).__name__}: {_first_line(exc)}")
             self._mark_unexecuted(nb)
         nb.metadata[METADATA_KEY] = {"events": self._events, "stopped": self._stopped}
+        self.timings["total"] = time.perf_counter() - started
         return nb, resources
 
     async def async_start_new_kernel(self, **kwargs):
@@ -124,27 +143,69 @@ class GuardedExecute(_execute_base()):
         env.update(self.kernel_env)
         # The kernel's own stderr (ipykernel's start-up warnings) is not the notebook's output.
         kwargs.setdefault("stderr", subprocess.DEVNULL)
+        started = time.perf_counter()
         await super().async_start_new_kernel(env=env, **kwargs)
+        self.timings["kernel"] += time.perf_counter() - started
 
+    async def async_start_new_kernel_client(self):
+        started = time.perf_counter()
+        try:
+            return await super().async_start_new_kernel_client()
+        finally:
+            self.timings["kernel"] += time.perf_counter() - started
+
+    async def _async_cleanup_kernel(self):
+        started = time.perf_counter()
+        try:
+            return await super()._async_cleanup_kernel()
+        finally:
+            self.timings["shutdown"] += time.perf_counter() - started
+
+    # nbclient binds the sync names to its own coroutines; route them through the overrides.
     def start_new_kernel(self, **kwargs):
-        # nbclient binds the sync name to its own coroutine; route it through the override.
         from jupyter_core.utils import run_sync
 
         return run_sync(self.async_start_new_kernel)(**kwargs)
 
+    def start_new_kernel_client(self):
+        from jupyter_core.utils import run_sync
+
+        return run_sync(self.async_start_new_kernel_client)()
+
+    def _cleanup_kernel(self):
+        from jupyter_core.utils import run_sync
+
+        return run_sync(self._async_cleanup_kernel)()
+
     def preprocess_cell(self, cell, resources, index):
         if cell.cell_type != "code":
             return cell, resources
+        listener = self.listener
+        if listener is not None and self._stopped is None:
+            listener.cell_started(index, cell)
+        started = time.perf_counter()
+        try:
+            return self._preprocess_cell(cell, resources, index)
+        finally:
+            self.timings["tests" if is_grade(cell) else "cells"] += time.perf_counter() - started
+            if listener is not None:
+                listener.cell_done(index, cell)
+
+    def _preprocess_cell(self, cell, resources, index):
         if self._stopped is not None:
             if is_grade(cell):
                 cell.outputs = [_error_output("NotRun", f"this test was not run: {self._stopped}")]
             return cell, resources
         if not self._guarded:
             self._guarded = True
+            started = time.perf_counter()
             self._silent(_GUARD_EXPR)
+            self.timings["guard"] = time.perf_counter() - started
         grade = is_grade(cell)
         if grade:
+            started = time.perf_counter()
             restored = self._silent(_RESTORE_EXPR)
+            self.timings["restore"] += time.perf_counter() - started
             if restored is None and self._responds():
                 # The kernel answers, but not the grader's check: how cells run was replaced.
                 why = "the kernel did not run the grader's check before it (was how cells run replaced?)"
@@ -218,7 +279,13 @@ class GuardedExecute(_execute_base()):
 
     def on_cell_executed(self, **kwargs):
         self._reply = kwargs.get("execute_reply")
-        return super().on_cell_executed(**kwargs)
+        # nbgrader's Execute has this method; on nbconvert's preprocessor the name is an unset
+        # hook (None).
+        try:
+            parent = super().on_cell_executed
+        except TraitError:
+            parent = None
+        return parent(**kwargs) if callable(parent) else None
 
     def output(self, outs, msg, display_id, cell_index):
         out = super().output(outs, msg, display_id, cell_index)
@@ -341,6 +408,74 @@ class GuardedExecute(_execute_base()):
             run_sync(go)()
         except Exception:  # noqa: BLE001 - already dead
             pass
+
+
+class SelfCheckExecute(_Guard, ExecutePreprocessor):
+    """The guarded executor on nbconvert's ``ExecutePreprocessor``, for the self-check.
+
+    It behaves as nbgrader's ``Execute`` does in :data:`GuardedExecute` (errors allowed, the timeout
+    interrupts, a reply's error recorded when no output carried it) without importing nbgrader,
+    whose package loads its Jupyter server extensions on import: about 0.8 s of CPU before the first
+    cell, which is a seventh of a short chapter's whole check (``bench/bench_check.py``)."""
+
+    allow_errors = Bool(True)
+    interrupt_on_timeout = Bool(True)
+    raise_on_iopub_timeout = Bool(False)
+    kernel_manager_class = Any(default_value=None, allow_none=True)
+    kernel_name = Unicode("python3")
+    error_on_timeout = Dict(
+        default_value={
+            "ename": "CellTimeoutError",
+            "evalue": "",
+            "traceback": ["\x1b[0;31mCellTimeoutError\x1b[0m: No reply from kernel before timeout"],
+        }
+    )
+
+    def __init__(self, *args, **kwargs):
+        from jupyter_client.manager import AsyncKernelManager
+
+        kwargs.setdefault("kernel_manager_class", AsyncKernelManager)
+        super().__init__(*args, **kwargs)
+
+    def on_cell_executed(self, **kwargs):
+        # nbgrader's Execute.on_cell_executed: an error reply whose error no output carried (a
+        # timeout) becomes an error output, so the cell scores 0.
+        cell, reply = kwargs["cell"], kwargs["execute_reply"]
+        content = reply["content"]
+        if content["status"] == "error" and not any(
+            o.output_type == "error" and o.get("ename") == content.get("ename") for o in cell.outputs
+        ):
+            cell.outputs.append(
+                nbformat.v4.new_output(
+                    "error",
+                    ename=content.get("ename", ""),
+                    evalue=content.get("evalue", ""),
+                    traceback=content.get("traceback")
+                    or ["ERROR: An error occurred while showtraceback was disabled"],
+                )
+            )
+        return super().on_cell_executed(**kwargs)
+
+
+def _guarded_execute():
+    from nbgrader.preprocessors import Execute
+
+    class GuardedExecute(_Guard, Execute):
+        """nbgrader's Execute preprocessor, hardened against what a submission can do (module
+        docstring)."""
+
+    GuardedExecute.__module__ = __name__
+    GuardedExecute.__qualname__ = "GuardedExecute"
+    return GuardedExecute
+
+
+def __getattr__(name):
+    # GuardedExecute is built on first use: importing nbgrader costs the self-check, which uses
+    # SelfCheckExecute, most of a second.
+    if name == "GuardedExecute":
+        cls = globals()["GuardedExecute"] = _guarded_execute()
+        return cls
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def _size(out) -> int:

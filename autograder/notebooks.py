@@ -18,6 +18,8 @@ from nbformat.notebooknode import NotebookNode
 
 REPO = Path(__file__).resolve().parent.parent
 CHAPTER_RE = re.compile(r"ch\d\d_[a-z0-9_]+")
+#: Set in the kernel by the grader and the self-check, so ``check_me`` never recurses.
+UNDER_CHECKER_ENV = "EKF_UNDER_CHECKER"
 
 
 def is_grade(cell) -> bool:
@@ -365,27 +367,78 @@ def _label(nb, index: int, gid: str) -> str:
     return gid
 
 
+def _partial_grade(output, max_points: float) -> float:
+    """nbgrader's partial credit: a test cell's result that is one number in [0, max_points]."""
+    grade = output["data"]["text/plain"]
+    if not grade:
+        raise KeyError("output ['data']['text/plain'] does not exist")
+    if isinstance(grade, list):
+        if len(grade) > 1:
+            return max_points
+        grade = grade[0]
+    try:
+        grade = float(grade)
+    except ValueError:
+        return max_points
+    if grade >= 0.0:
+        if grade > max_points:
+            raise ValueError("partial credit cannot be greater than maximum points for cell")
+        return grade
+    return max_points
+
+
+def determine_grade(cell) -> tuple[float | None, float]:
+    """The points nbgrader gives a test cell, ``(points, max_points)``: what
+    ``nbgrader.utils.determine_grade`` returns (the test suite compares the two on every kind of
+    output), without importing nbgrader, whose package loads its server extensions on import
+    (most of a second of the self-check). A manually graded answer cell is left to nbgrader."""
+    meta = cell.metadata["nbgrader"]
+    max_points = float(meta["points"])
+    if meta.get("solution"):
+        from nbgrader.utils import determine_grade as nbgrader_determine_grade
+
+        return nbgrader_determine_grade(cell)
+    if cell.cell_type != "code":
+        return None, max_points
+    for output in cell.outputs:
+        if output.output_type == "error" or (output.output_type == "stream" and output.name == "stderr"):
+            return 0, max_points
+        if output.output_type == "execute_result":
+            return _partial_grade(output, max_points), max_points
+    return max_points, max_points
+
+
+def exercise_cells(nb) -> list[tuple[int, str, str]]:
+    """``(cell index, grade id, label)`` of each scored test cell, before anything runs."""
+    return [
+        (
+            index,
+            cell.metadata["nbgrader"]["grade_id"],
+            _label(nb, index, cell.metadata["nbgrader"]["grade_id"]),
+        )
+        for index, cell in enumerate(nb.cells)
+        if is_grade(cell) and "points" in cell.metadata["nbgrader"]
+    ]
+
+
+def outcome(nb, index: int) -> Exercise:
+    """Test cell ``index``'s points (as nbgrader scores them) and its diagnosis, from its outputs."""
+    cell = nb.cells[index]
+    gid = cell.metadata["nbgrader"]["grade_id"]
+    points, max_points = determine_grade(cell)
+    message = ""
+    errors = [o for o in cell.get("outputs", []) if o.get("output_type") == "error"]
+    if errors:
+        message = explain(errors[-1].get("ename", ""), errors[-1].get("evalue", ""))
+        timeouts = [o for o in errors if o.get("ename") in ("CellTimeoutError", "KeyboardInterrupt")]
+        if timeouts:
+            message = explain("CellTimeoutError", max((o.get("evalue", "") for o in timeouts), key=len))
+    elif points is not None and points < max_points:
+        stderr = [o for o in cell.outputs if o.get("output_type") == "stream" and o.get("name") == "stderr"]
+        message = "wrote to stderr: " + _first_line(stderr[0]["text"]) if stderr else "partial credit"
+    return Exercise(gid, _label(nb, index, gid), float(points or 0), float(max_points), message)
+
+
 def outcomes(nb) -> list[Exercise]:
     """Each graded cell's points (as nbgrader scores them) and its diagnosis."""
-    from nbgrader.utils import determine_grade
-
-    result = []
-    for index, cell in enumerate(nb.cells):
-        if not is_grade(cell) or "points" not in cell.metadata["nbgrader"]:
-            continue
-        gid = cell.metadata["nbgrader"]["grade_id"]
-        points, max_points = determine_grade(cell)
-        message = ""
-        errors = [o for o in cell.get("outputs", []) if o.get("output_type") == "error"]
-        if errors:
-            message = explain(errors[-1].get("ename", ""), errors[-1].get("evalue", ""))
-            timeouts = [o for o in errors if o.get("ename") in ("CellTimeoutError", "KeyboardInterrupt")]
-            if timeouts:
-                message = explain("CellTimeoutError", max((o.get("evalue", "") for o in timeouts), key=len))
-        elif points is not None and points < max_points:
-            stderr = [
-                o for o in cell.outputs if o.get("output_type") == "stream" and o.get("name") == "stderr"
-            ]
-            message = "wrote to stderr: " + _first_line(stderr[0]["text"]) if stderr else "partial credit"
-        result.append(Exercise(gid, _label(nb, index, gid), float(points or 0), float(max_points), message))
-    return result
+    return [outcome(nb, index) for index, _, _ in exercise_cells(nb)]

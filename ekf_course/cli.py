@@ -131,7 +131,7 @@ def cmd_serve(args) -> int:
 def cmd_check(args) -> int:
     from autograder import selfcheck
 
-    return selfcheck.main(args.notebook, timeout=args.timeout)
+    return selfcheck.run_cli(args)
 
 
 def cmd_grade(args) -> int:
@@ -160,6 +160,12 @@ def cmd_grade(args) -> int:
         _print(str(exc))
         return 1
     return 0
+
+
+def _check_arguments(parser) -> None:
+    from autograder.selfcheck import add_arguments
+
+    add_arguments(parser)
 
 
 def _size(text: str) -> int:
@@ -240,12 +246,13 @@ def main(argv=None) -> int:
     p = sub.add_parser(
         "check",
         help="grade one notebook locally, with per-exercise feedback",
-        description="Run a chapter notebook in a fresh kernel, top to bottom, with the hidden tests, "
-        "and print points, pass/fail and the diagnosis of each exercise. No network, no course "
-        "directory.",
+        description="Run a chapter notebook in a fresh kernel, top to bottom, and print points, "
+        "pass/fail and the diagnosis of each exercise, each as soon as its test has run (and a "
+        "progress line while a cell runs long). The diagnosis is never cut; a long block of "
+        "numbers after it folds behind --verbose. Exit status 0 when every exercise passes, 1 when "
+        "one fails, 2 when the notebook cannot be checked. No network, no course directory.",
     )
-    p.add_argument("notebook")
-    p.add_argument("--timeout", type=int, default=60, help="seconds per cell (default 60)")
+    _check_arguments(p)
     p.set_defaults(func=cmd_check)
 
     p = sub.add_parser(

@@ -1,0 +1,110 @@
+"""The learner's wait: ``ekf-course check`` of a notebook against a bare nbconvert run of it.
+
+    python bench/bench_check.py [--chapter ch05_ekf_update] [--repeat 5] [--case correct]
+
+Both commands are run as a learner runs them, as fresh processes on the same file (a chapter's
+correct notebook, or a corpus case, written to a temporary folder): ``ekf-course check NB`` and
+``jupyter nbconvert --to notebook --execute NB --output OUT``. They alternate (check, bare, bare,
+check, ...) so a drift in the machine's load hits both alike; the medians and their ratio are
+printed. Target (issue 11): the check ≤ 1.3× the bare run.
+
+``--profile`` adds where the check's own time goes, from its ``--timings`` report (one extra run):
+reading and restoring the notebook, starting the kernel, the guard, each cell, the per-test-cell
+restore, shutting the kernel down.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import nbformat
+
+REPO = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(REPO))
+
+from autograder.fixtures import make_fixtures as fx  # noqa: E402
+
+BIN = Path(sys.executable).parent
+
+
+def _env() -> dict:
+    return {**os.environ, "PATH": str(BIN) + os.pathsep + os.environ.get("PATH", "")}
+
+
+def _timed(cmd, cwd) -> float:
+    start = time.perf_counter()
+    proc = subprocess.run(cmd, cwd=cwd, env=_env(), capture_output=True, text=True)
+    took = time.perf_counter() - start
+    if proc.returncode not in (0, 1):
+        sys.exit(f"{cmd[0]} failed ({proc.returncode}):\n{proc.stdout}\n{proc.stderr}")
+    return took
+
+
+def _notebook(chapter: str, case: str, folder: Path) -> Path:
+    ch = fx.load_chapter(chapter)
+    if case == "correct":
+        nb = fx.correct(ch)
+    else:
+        cases = {c.name: c for c in [*fx.GENERIC, *fx.CHAPTER_CASES.get(chapter, [])]}
+        nb = cases[case].build(ch, REPO)
+    path = folder / f"{chapter}.ipynb"
+    nbformat.write(nb, path)
+    return path
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--chapter", default="ch05_ekf_update")
+    parser.add_argument("--case", default="correct", help="correct, or a corpus case's name")
+    parser.add_argument("--repeat", type=int, default=5, help="runs of each command (default 5)")
+    parser.add_argument("--profile", action="store_true", help="also print the check's own timings")
+    args = parser.parse_args(argv)
+
+    with tempfile.TemporaryDirectory() as tmp:
+        folder = Path(tmp)
+        path = _notebook(args.chapter, args.case, folder)
+        check = [str(BIN / "ekf-course"), "check", path.name]
+        bare = [
+            str(BIN / "jupyter"),
+            "nbconvert",
+            "--to",
+            "notebook",
+            "--execute",
+            path.name,
+            "--output",
+            str(folder / "bare_out.ipynb"),
+        ]
+        _timed(bare, folder)  # warm the file cache and the bytecode of both
+        _timed(check, folder)
+        times = {"check": [], "bare": []}
+        for i in range(args.repeat):
+            order = ("check", "bare") if i % 2 == 0 else ("bare", "check")
+            for name in order:
+                times[name].append(_timed(check if name == "check" else bare, folder))
+        med = {k: statistics.median(v) for k, v in times.items()}
+        print(f"{args.chapter} ({args.case}), {args.repeat} runs each, alternating; load {os.getloadavg()[0]:.1f}")
+        for name in ("bare", "check"):
+            runs = " ".join(f"{t:.2f}" for t in times[name])
+            print(f"  {name:6s} median {med[name]:6.2f} s   runs: {runs}")
+        print(f"  ratio check / bare: {med['check'] / med['bare']:.2f}  (target ≤ 1.3)")
+        if args.profile:
+            proc = subprocess.run(
+                [*check, "--timings"], cwd=folder, env=_env(), capture_output=True, text=True
+            )
+            print("\nwhere the check's time goes (one run, --timings):")
+            print("\n".join(line for line in proc.stdout.splitlines() if line.startswith("  timing")))
+    return 0
+
+
+if __name__ == "__main__":
+    start = time.perf_counter()
+    code = main()
+    print(f"(bench took {time.perf_counter() - start:.0f} s)")
+    sys.exit(code)
