@@ -9,7 +9,9 @@ instructor who runs ``nbgrader autograde`` / ``generate_feedback`` directly gets
 - a deleted test cell put back from the source (``OverwriteCells.add_missing_cells``);
 - feedback with hidden tests cleared and HTML sanitized;
 - :class:`RestoreHiddenTests` before ``OverwriteCells``, so that nbgrader's "checksum has changed"
-  warning fires only for a test cell a student actually edited.
+  warning fires only for a test cell a student actually edited;
+- ``nbgrader validate`` that survives a kernel ignoring the interrupt, with a timeout message that
+  says which cell may hang (:func:`_configure_validate`).
 
 Why that warning fired for every test cell: ``generate_assignment`` records each locked cell's source and
 checksum in the gradebook *with* its hidden tests, then removes them (``ClearHiddenTests``) for the
@@ -92,9 +94,36 @@ def configure(cfg, *, sandbox: bool = True, limits=None, timeout: int | None = N
         cfg.SandboxedKernelManager.max_file_size = str(limits.file_size)
         cfg.SandboxedKernelManager.cpu_time = limits.cpu_time
         cfg.SandboxedKernelManager.scratch = str(limits.scratch)
+    _configure_validate(cfg)
     cfg.GenerateFeedback.preprocessors = [GetGrades, ClearHiddenTests, CSSHTMLHeaderPreprocessor]
     cfg.HTMLExporter.sanitize_html = True  # a cell's <script> output must not run in the reader's browser
     return cfg
+
+
+def _configure_validate(cfg) -> None:
+    """``nbgrader validate`` with this configuration (run from the repository root).
+
+    nbgrader's validator runs the notebook with its own ``Execute`` (not the guarded executor: it
+    is the student's check of their own notebook). With nbgrader's default
+    ``raise_on_iopub_timeout = True`` a cell that ignores the interrupt (``signal.signal(SIGINT,
+    SIG_IGN)`` and a loop) ended the whole validation with a traceback ("nbgrader encountered a
+    fatal error"); ``Execute.raise_on_iopub_timeout = False`` above keeps it going, and every later
+    test cell then fails with the timeout. Its message, nbgrader's "No reply from kernel before
+    timeout", is replaced for the validator alone (``Validator.Execute``, so grading keeps its own
+    messages) by one that says an earlier cell may be the one still running. The line width is
+    left at nbgrader's 90: a failed check's message is wrapped to fit it in the kernel
+    (:mod:`autograder.nbgrader_validate`), which also reaches students whose nbgrader does not
+    read this file."""
+    from .nbgrader_validate import wrap_message
+
+    text = (
+        "CellTimeoutError: no answer from the kernel before the timeout. This cell, or an earlier "
+        "one still running (an infinite loop? a cell that ignores the interrupt?), was "
+        "interrupted; `ekf-course check NOTEBOOK` names the cell that hangs."
+    )
+    lines = wrap_message(text)
+    lines[0] = "\x1b[0;31mCellTimeoutError\x1b[0m" + lines[0][len("CellTimeoutError") :]
+    cfg.Validator.Execute.error_on_timeout = {"ename": "CellTimeoutError", "evalue": "", "traceback": lines}
 
 
 def sandbox_wanted() -> bool:

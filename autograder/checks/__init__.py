@@ -9,3 +9,9 @@ cells re-import that module with ``fresh_checks("autograder.checks.update")``.
 from .common import SEED_ENV, VISIBLE_SEED, CheckFailed, grading_seed
 
 __all__ = ["SEED_ENV", "VISIBLE_SEED", "CheckFailed", "grading_seed"]
+
+# How a failed check reads under nbgrader's own Validate (autograder/nbgrader_validate.py): a no-op
+# unless nbgrader is validating.
+from ..nbgrader_validate import install as _install_validate_display  # noqa: E402
+
+_install_validate_display()
