@@ -4,16 +4,32 @@ It runs a notebook in a fresh kernel, with a timeout per cell, and prints one ro
 points earned / possible, pass or fail, and the checker's diagnosis. The learner's file is never
 written: the notebook is read, its locked test cells are restored from the course's release
 (``lessons/``) when that is found, and the copy in memory is executed with
-:class:`autograder.executor.GuardedExecute` (no sandbox: this is the learner's own machine, and the
+:class:`autograder.executor.SelfCheckExecute` (no sandbox: this is the learner's own machine, and the
 self-check is a learning aid, not a security boundary). Exit status 0 when every exercise passes, 1
 when one fails, 2 when the notebook could not be checked at all (missing file, not a notebook,
-another chapter's notebook). Inside a notebook, one line does the same::
+another chapter's notebook).
+
+While the learner waits (issue 13 §6): the header and notes are printed before the kernel starts,
+each exercise's row as soon as its test cell has run (:class:`Streamer`, told by the executor), and
+a "still running" line while a cell runs longer than :data:`PROGRESS_AFTER` seconds — on a terminal
+one line rewritten in place and erased before the next row, elsewhere (a pipe, a log, ``check_me``)
+a plain line every :data:`PROGRESS_AFTER` seconds, because ``\r`` in a log file is noise.
+
+A failure's message is never cut (issue 13 §2): by the checks' convention its first paragraph (the
+text before the first blank line) says what is wrong and the likely cause, and is always shown
+whole; the paragraphs after it (numbers, a table) are shown while the message stays within
+``--max-lines`` (:data:`MAX_LINES`), and one that does not fit is folded into a line that says how
+many lines it holds and that ``--verbose`` shows them (:func:`message_lines`). A message without a
+blank line is all diagnosis: it is shown whole, however long.
+
+Inside a notebook, one line does the same::
 
     from autograder.selfcheck import check_me; check_me()
 
 It finds the running notebook (Jupyter tells the kernel its path), runs the check in a separate
-process and prints the table; when the notebook is itself being checked or graded, the call does
-nothing (environment variable ``EKF_UNDER_CHECKER``), so a check never recurses.
+process and relays its rows under the cell as they come; when the notebook is itself being checked
+or graded, the call does nothing (environment variable ``EKF_UNDER_CHECKER``), so a check never
+recurses.
 """
 
 from __future__ import annotations
