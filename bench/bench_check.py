@@ -8,6 +8,9 @@ correct notebook, or a corpus case, written to a temporary folder): ``ekf-course
 check, ...) so a drift in the machine's load hits both alike; the medians and their ratio are
 printed. Target (issue 11): the check ≤ 1.3× the bare run.
 
+``--baseline DIR`` adds a third command, the check of another checkout (``git archive main | tar -x
+-C DIR``), run as ``python -m ekf_course.cli check`` with ``PYTHONPATH=DIR``, in the same rotation.
+
 ``--profile`` adds where the check's own time goes, from its ``--timings`` report (one extra run):
 reading and restoring the notebook, starting the kernel, the guard, each cell, the per-test-cell
 restore, shutting the kernel down.
@@ -38,9 +41,9 @@ def _env() -> dict:
     return {**os.environ, "PATH": str(BIN) + os.pathsep + os.environ.get("PATH", "")}
 
 
-def _timed(cmd, cwd) -> float:
+def _timed(cmd, cwd, env=None) -> float:
     start = time.perf_counter()
-    proc = subprocess.run(cmd, cwd=cwd, env=_env(), capture_output=True, text=True)
+    proc = subprocess.run(cmd, cwd=cwd, env=env or _env(), capture_output=True, text=True)
     took = time.perf_counter() - start
     if proc.returncode not in (0, 1):
         sys.exit(f"{cmd[0]} failed ({proc.returncode}):\n{proc.stdout}\n{proc.stderr}")
@@ -65,6 +68,7 @@ def main(argv=None) -> int:
     parser.add_argument("--case", default="correct", help="correct, or a corpus case's name")
     parser.add_argument("--repeat", type=int, default=5, help="runs of each command (default 5)")
     parser.add_argument("--profile", action="store_true", help="also print the check's own timings")
+    parser.add_argument("--baseline", type=Path, help="another checkout's tree, checked in the same rotation")
     args = parser.parse_args(argv)
 
     with tempfile.TemporaryDirectory() as tmp:
@@ -81,19 +85,28 @@ def main(argv=None) -> int:
             "--output",
             str(folder / "bare_out.ipynb"),
         ]
-        _timed(bare, folder)  # warm the file cache and the bytecode of both
-        _timed(check, folder)
-        times = {"check": [], "bare": []}
+        commands = {"bare": (bare, None), "check": (check, None)}
+        if args.baseline:
+            env = {**_env(), "PYTHONPATH": str(args.baseline.resolve())}
+            commands["baseline"] = ([sys.executable, "-m", "ekf_course.cli", "check", path.name], env)
+        for cmd, env in commands.values():  # warm the file cache and the bytecode of each
+            _timed(cmd, folder, env)
+        names = list(commands)
+        times = {name: [] for name in names}
         for i in range(args.repeat):
-            order = ("check", "bare") if i % 2 == 0 else ("bare", "check")
-            for name in order:
-                times[name].append(_timed(check if name == "check" else bare, folder))
+            for name in names if i % 2 == 0 else names[::-1]:
+                times[name].append(_timed(*commands[name][:1], folder, commands[name][1]))
         med = {k: statistics.median(v) for k, v in times.items()}
-        print(f"{args.chapter} ({args.case}), {args.repeat} runs each, alternating; load {os.getloadavg()[0]:.1f}")
-        for name in ("bare", "check"):
+        load = os.getloadavg()[0]
+        print(
+            f"{args.chapter} ({args.case}), {args.repeat} runs each, alternating; load {load:.1f} at the end"
+        )
+        for name in names:
             runs = " ".join(f"{t:.2f}" for t in times[name])
-            print(f"  {name:6s} median {med[name]:6.2f} s   runs: {runs}")
+            print(f"  {name:8s} median {med[name]:6.2f} s   runs: {runs}")
         print(f"  ratio check / bare: {med['check'] / med['bare']:.2f}  (target ≤ 1.3)")
+        if args.baseline:
+            print(f"  ratio baseline check / bare: {med['baseline'] / med['bare']:.2f}")
         if args.profile:
             proc = subprocess.run(
                 [*check, "--timings"], cwd=folder, env=_env(), capture_output=True, text=True
