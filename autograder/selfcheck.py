@@ -307,6 +307,8 @@ class Streamer:
     def cell_done(self, index, cell):
         with self._lock:
             self._current = None
+            self._erase()  # a finished cell is no longer "still running"
+            self.stream.flush()
         if index in self.rows:
             exercise = outcome(self.nb, index)
             self.printed.add(exercise.grade_id)

@@ -260,11 +260,12 @@ def test_rows_stream_as_tests_end_and_a_pipe_gets_plain_progress_lines():
 
 def test_a_terminal_gets_one_progress_line_rewritten_and_erased_before_the_next_row():
     stream = _Tty()
-    seen = _run_fake(stream, tty=True, hold=1.6)
+    seen = _run_fake(stream, tty=True, hold=2.6)
     during = seen[2][len(seen[1]) :]
-    assert "\r  … still running cell 3" in during and "\n" not in during
+    assert during.count("\r  … still running cell 3") >= 2 and "\n" not in during  # in place, each second
+    assert during.endswith("\r\x1b[K")  # erased as soon as the cell ended
     after = seen[4][len(seen[2]) :]
-    assert after.startswith("\r\x1b[K  Exercise 2 — part 2")
+    assert after.startswith("  Exercise 2 — part 2")
 
 
 def test_a_fast_cell_gets_no_progress_line():
