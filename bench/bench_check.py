@@ -6,7 +6,9 @@ Both commands are run as a learner runs them, as fresh processes on the same fil
 correct notebook, or a corpus case, written to a temporary folder): ``ekf-course check NB`` and
 ``jupyter nbconvert --to notebook --execute NB --output OUT``. They alternate (check, bare, bare,
 check, ...) so a drift in the machine's load hits both alike; the medians and their ratio are
-printed. Target (issue 11): the check ≤ 1.3× the bare run.
+printed, and the median CPU time of each (user + system of the command and the kernel it waited for),
+which a loaded machine disturbs less than wall time. Target (issue 11): the check ≤ 1.3× the bare
+run.
 
 ``--baseline DIR`` adds a third command, the check of another checkout (``git archive main | tar -x
 -C DIR``), run as ``python -m ekf_course.cli check`` with ``PYTHONPATH=DIR``, in the same rotation.
@@ -20,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import resource
 import statistics
 import subprocess
 import sys
@@ -41,12 +44,23 @@ def _env() -> dict:
     return {**os.environ, "PATH": str(BIN) + os.pathsep + os.environ.get("PATH", "")}
 
 
-def _timed(cmd, cwd, env=None) -> float:
-    start = time.perf_counter()
+#: CPU seconds (user + system) of each timed command and everything it waited for (the kernel).
+CPU: dict[str, list[float]] = {}
+
+
+def _cpu() -> float:
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return usage.ru_utime + usage.ru_stime
+
+
+def _timed(cmd, cwd, env=None, name=None) -> float:
+    cpu, start = _cpu(), time.perf_counter()
     proc = subprocess.run(cmd, cwd=cwd, env=env or _env(), capture_output=True, text=True)
     took = time.perf_counter() - start
     if proc.returncode not in (0, 1):
         sys.exit(f"{cmd[0]} failed ({proc.returncode}):\n{proc.stdout}\n{proc.stderr}")
+    if name:
+        CPU.setdefault(name, []).append(_cpu() - cpu)
     return took
 
 
@@ -95,7 +109,7 @@ def main(argv=None) -> int:
         times = {name: [] for name in names}
         for i in range(args.repeat):
             for name in names if i % 2 == 0 else names[::-1]:
-                times[name].append(_timed(*commands[name][:1], folder, commands[name][1]))
+                times[name].append(_timed(commands[name][0], folder, commands[name][1], name))
         med = {k: statistics.median(v) for k, v in times.items()}
         load = os.getloadavg()[0]
         print(
@@ -107,6 +121,13 @@ def main(argv=None) -> int:
         print(f"  ratio check / bare: {med['check'] / med['bare']:.2f}  (target ≤ 1.3)")
         if args.baseline:
             print(f"  ratio baseline check / bare: {med['baseline'] / med['bare']:.2f}")
+        cpu = {k: statistics.median(v) for k, v in CPU.items()}
+        print(
+            "  CPU seconds (user + system, the kernel included), medians: "
+            + ", ".join(f"{k} {v:.2f}" for k, v in cpu.items())
+        )
+        print(f"  CPU ratio check / bare: {cpu['check'] / cpu['bare']:.2f}", end="")
+        print(f"; baseline / bare: {cpu['baseline'] / cpu['bare']:.2f}" if args.baseline else "")
         if args.profile:
             proc = subprocess.run(
                 [*check, "--timings"], cwd=folder, env=_env(), capture_output=True, text=True
