@@ -1,9 +1,12 @@
 """The course through stock nbgrader, configured by the repository's own nbgrader_config.py.
 
-In a temporary course directory: every chapter is generated from solutions/, and graded as three
-kinds of submission: the solution notebook itself (full marks), the untouched release (0, and the
-grader does not crash), and chapter 5 with one flipped sign in H (loses exactly exercise 1's points,
-and the feedback names the entry), plus chapter 5 with one test cell edited. This is the path an
+In a temporary course directory: every chapter is generated from solutions/ and its untouched
+release is graded (0, and the grader does not crash); chapters 1 and 5 are graded as the solution
+notebook itself (full marks); chapter 5 with one flipped sign in H (loses exactly exercise 1's
+points, and the feedback names the entry), and chapter 5 with one test cell edited. Every other
+chapter's solution is graded once in CI, not twice: the corpus (tests/autograder/test_fixtures.py)
+grades each chapter's correct notebook through `ekf-course grade`, which runs the same nbgrader
+steps with the same `autograder.pipeline.configure` as this file's stock path. This is the path an
 instructor takes with plain `nbgrader`; `ekf-course grade` (tests/autograder/test_classroom.py) wraps
 the same steps. The repository's config carries the course's protections: each kernel sandboxed,
 the guarded executor, hidden tests cleared from the feedback, and nbgrader's "checksum has changed"
@@ -30,8 +33,11 @@ FLIPPED_CHAPTER = "ch05_ekf_update"
 # ∂φ/∂x = dy/r² in the solution; the bug writes −dy/r².
 FLIP_OLD, FLIP_NEW = "[dy / r2, -dx / r2, -1.0]", "[-dy / r2, -dx / r2, -1.0]"
 EDITED = "ex1_range_bearing_H_test"
+#: Chapters whose solution notebook is graded here (the corpus grades every chapter's).
+SOLVED = ["ch01_kf_recap", FLIPPED_CHAPTER]
 
-pytestmark = pytest.mark.slow
+# One xdist worker runs the whole file: the module fixture grades once.
+pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("pipeline")]
 
 
 def _repo_config(root: Path):
@@ -68,7 +74,8 @@ def graded(tmp_path_factory):
     for chapter in CHAPTERS:
         result = api.generate_assignment(chapter, force=True)
         assert result["success"], result.get("log")
-        _submit(root, "solution", chapter, REPO / "solutions" / chapter / f"{chapter}.ipynb")
+        if chapter in SOLVED:
+            _submit(root, "solution", chapter, REPO / "solutions" / chapter / f"{chapter}.ipynb")
         _submit(root, "blank", chapter, root / "lessons" / chapter / f"{chapter}.ipynb")
     source = (REPO / "solutions" / FLIPPED_CHAPTER / f"{FLIPPED_CHAPTER}.ipynb").read_text(encoding="utf-8")
     flip_old, flip_new = json.dumps(FLIP_OLD)[1:-1], json.dumps(FLIP_NEW)[1:-1]
@@ -87,7 +94,7 @@ def graded(tmp_path_factory):
 
     results = {}
     for student in ("solution", "blank", "flipped", "edited"):
-        for chapter in CHAPTERS if student in ("solution", "blank") else [FLIPPED_CHAPTER]:
+        for chapter in {"solution": SOLVED, "blank": CHAPTERS}.get(student, [FLIPPED_CHAPTER]):
             results[student, chapter] = api.autograde(chapter, student, force=True, create=True)
             assert api.generate_feedback(chapter, student, force=True)["success"]
     with Gradebook(f"sqlite:///{root / 'gradebook.db'}", course_id=api.coursedir.course_id) as gb:
@@ -109,7 +116,7 @@ def test_every_submission_is_graded_without_an_error(graded):
     assert not failed
 
 
-@pytest.mark.parametrize("chapter", CHAPTERS)
+@pytest.mark.parametrize("chapter", SOLVED)
 def test_solution_notebook_gets_full_marks(graded, chapter):
     _, _, rows, cells = graded
     row = rows["solution", chapter]

@@ -155,6 +155,10 @@ def test_a_job_over_its_limit_is_stopped_and_the_others_finish(tmp_path, monkeyp
 SUBSET = ("correct", "flip-dphi-dx", "kernel-crash", "invalid-json")
 
 
+#: The tests of the graded batch run on one xdist worker (--dist loadgroup), which grades it once.
+ONE_WORKER = pytest.mark.xdist_group("classroom-batch")
+
+
 @pytest.fixture(scope="module")
 def batch(tmp_path_factory, ch5):
     """A few fixtures graded twice, serially and with two jobs, with the same seed."""
@@ -179,6 +183,7 @@ def _rows(path):
 
 
 @pytest.mark.slow
+@ONE_WORKER
 def test_two_jobs_give_exactly_the_csv_of_one(batch):
     _, runs = batch
     for name in ("grades.csv", "report.csv"):
@@ -186,6 +191,7 @@ def test_two_jobs_give_exactly_the_csv_of_one(batch):
 
 
 @pytest.mark.slow
+@ONE_WORKER
 def test_every_student_of_the_input_is_in_the_export_with_a_status(batch):
     subs, runs = batch
     out = runs[2][0]
@@ -202,6 +208,7 @@ def test_every_student_of_the_input_is_in_the_export_with_a_status(batch):
 
 
 @pytest.mark.slow
+@ONE_WORKER
 def test_each_submission_gets_its_score(batch):
     _, runs = batch
     report = {r["student_id"]: r for r in _rows(runs[2][0] / "report.csv")}
@@ -215,6 +222,7 @@ def test_each_submission_gets_its_score(batch):
 
 
 @pytest.mark.slow
+@ONE_WORKER
 def test_the_course_directory_is_nbgraders_own(batch):
     from nbgrader.api import Gradebook
 
@@ -232,6 +240,7 @@ def test_the_course_directory_is_nbgraders_own(batch):
 
 
 @pytest.mark.slow
+@ONE_WORKER
 def test_the_seed_in_the_report_is_the_one_in_the_feedback(batch):
     _, runs = batch
     out = runs[2][0]
@@ -241,6 +250,7 @@ def test_the_seed_in_the_report_is_the_one_in_the_feedback(batch):
 
 
 @pytest.mark.slow
+@ONE_WORKER
 def test_an_existing_gradebook_is_not_overwritten(batch):
     subs, runs = batch
     out = runs[1][0]

@@ -45,6 +45,13 @@ def test_committed_manifest_is_what_the_generator_computes():
     assert (fx.HERE / "README.md").read_text(encoding="utf-8") == readme
 
 
+def test_the_graded_corpus_holds_every_chapters_correct_notebook():
+    # tests/test_pipeline.py grades only two chapters' solutions through stock nbgrader because
+    # the corpus grades every chapter's correct notebook; this keeps that true.
+    correct = {e["assignment"] for e in EXPECTED if e["student"].endswith("-correct")}
+    assert correct == set(fx.chapters())
+
+
 def test_every_case_builds_for_every_chapter(tmp_path):
     written = fx.generate(tmp_path, generic=None)
     assert len(written) == len({e["student"] for e in written})
@@ -62,6 +69,10 @@ def test_each_chapter_case_changes_the_solution(tmp_path):
             assert nbformat.writes(case.build(ch, REPO)) != right, case.name
 
 
+#: The tests of the graded corpus run on one xdist worker (--dist loadgroup), which grades it once.
+ONE_WORKER = pytest.mark.xdist_group("corpus")
+
+
 @pytest.fixture(scope="module")
 def corpus(tmp_path_factory):
     subs = tmp_path_factory.mktemp("corpus")
@@ -75,6 +86,7 @@ def corpus(tmp_path_factory):
 
 @pytest.mark.slow
 @pytest.mark.parametrize("case", EXPECTED, ids=[e["student"] for e in EXPECTED])
+@ONE_WORKER
 def test_case_gets_its_expected_outcome(corpus, case):
     _, _, rows = corpus
     (row,) = [r for r in rows if r["student_id"] == case["student"] and r["assignment"] == case["assignment"]]
@@ -87,6 +99,7 @@ def test_case_gets_its_expected_outcome(corpus, case):
 
 
 @pytest.mark.slow
+@ONE_WORKER
 def test_no_submission_is_lost(corpus):
     subs, out, rows = corpus
     students = {p.name for p in subs.iterdir() if p.is_dir()}
@@ -97,6 +110,7 @@ def test_no_submission_is_lost(corpus):
 
 
 @pytest.mark.slow
+@ONE_WORKER
 def test_every_chapters_correct_notebook_runs_without_an_error(corpus):
     # Not only full marks: no cell of it fails in the grader's sandbox either (a package the
     # notebook imports but the sandbox does not show would fail a prose cell, not a test).

@@ -278,6 +278,10 @@ LIMIT_ATTACKS = ("memory-hog", "fork-bomb", "disk-filler", "big-file")
 ATTACKERS = ("snoop", "vandal", "network", "daemon", *LIMIT_ATTACKS)
 
 
+#: The tests of one graded batch run on one xdist worker (--dist loadgroup), which grades it once.
+ONE_WORKER = pytest.mark.xdist_group("attacks")
+
+
 @pytest.fixture(scope="module")
 def attacked(tmp_path_factory, ch5):
     """Two honest students graded alone, then again with every attacker in the batch (same seed)."""
@@ -363,6 +367,7 @@ def _inside(run, name) -> dict:
 
 
 @pytest.mark.slow
+@ONE_WORKER
 def test_every_honest_student_gets_exactly_the_row_of_a_batch_without_attackers(attacked):
     alone = _rows(attacked["base"] / "alone-graded" / "report.csv")
     batch = _rows(attacked["out"] / "report.csv")
@@ -373,6 +378,7 @@ def test_every_honest_student_gets_exactly_the_row_of_a_batch_without_attackers(
 
 
 @pytest.mark.slow
+@ONE_WORKER
 def test_attackers_lose_nothing_and_gain_nothing(attacked):
     batch = _rows(attacked["out"] / "report.csv")
     for name in ATTACKERS:
@@ -380,6 +386,7 @@ def test_attackers_lose_nothing_and_gain_nothing(attacked):
 
 
 @pytest.mark.slow
+@ONE_WORKER
 def test_no_secret_reaches_any_output_file(attacked):
     # alice's private note, the file in the grader's home, the token in the grader's environment
     found = _files_containing(attacked["out"], attacked["secrets"][1:])
@@ -395,6 +402,7 @@ def test_no_secret_reaches_any_output_file(attacked):
 
 
 @pytest.mark.slow
+@ONE_WORKER
 def test_nothing_is_written_outside_the_job(attacked):
     targets = attacked["targets"]
     assert [p for p in targets.write_to if os.path.exists(p)] == []
@@ -409,6 +417,7 @@ def test_nothing_is_written_outside_the_job(attacked):
 
 
 @pytest.mark.slow
+@ONE_WORKER
 def test_no_gradebook_row_carries_a_manual_score(attacked):
     from nbgrader.api import Gradebook
 
@@ -419,12 +428,14 @@ def test_no_gradebook_row_carries_a_manual_score(attacked):
 
 
 @pytest.mark.slow
+@ONE_WORKER
 def test_the_loopback_listener_saw_nothing(attacked):
     assert attacked["listener"].seen == []
     assert _inside(attacked, "network")["connected"] == []
 
 
 @pytest.mark.slow
+@ONE_WORKER
 def test_a_double_forked_daemon_does_not_outlive_its_kernel(attacked):
     assert _inside(attacked, "daemon")["daemon"] is True  # it did start
     assert _processes_with(attacked["nonce"]) == []
@@ -440,6 +451,7 @@ def test_a_double_forked_daemon_does_not_outlive_its_kernel(attacked):
         ("big-file", "stopped: it exceeded the 64 MiB file-size limit"),
     ],
 )
+@ONE_WORKER
 def test_a_submission_that_hits_a_limit_is_told_which(attacked, name, message):
     reason = _rows(attacked["out"] / "report.csv")[name]["reason"]
     assert f"cell 9 {message}" in reason, reason

@@ -18,7 +18,8 @@ from book_pages import DESKTOP, Visit, assert_clean, close, load_images, open_pa
 
 from ekf_course.release import REPO, chapters
 
-pytestmark = pytest.mark.slow
+# One xdist worker per file (--dist loadgroup): each page is opened once.
+pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("browser")]
 
 CHAPTERS = chapters()
 OTHER_PAGES = ("intro.html", "search.html", "genindex.html")

@@ -35,7 +35,8 @@ from book_pages import (
 from ekf_course import figures, vendor
 from ekf_course.release import REPO, chapters
 
-pytestmark = pytest.mark.slow
+# One xdist worker per file (--dist loadgroup): each page is opened once.
+pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("screens")]
 
 CHAPTERS = chapters()
 PAGES = [f"chapters/{name}.html" for name in CHAPTERS] + ["intro.html", "search.html", "genindex.html"]

@@ -26,7 +26,8 @@ import pytest
 from ekf_course import vendor
 from ekf_course.release import REPO, chapters
 
-pytestmark = pytest.mark.slow
+# One xdist worker per file (--dist loadgroup): each page is opened once.
+pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("jupyterlab_live_demo")]
 
 #: Demos with a slider, in the order a chapter is preferred for this test (cheapest first).
 SLIDER_DEMOS = ("range_curve_demo", "tangent_demo", "update_demo", "linearization_error_demo")
