@@ -13,7 +13,11 @@ folder in the working directory. A hidden cell therefore asks for :func:`fresh_c
    the folders they were first loaded from (not from the working directory), so the hidden check
    and the reference it compares with are the code on disk;
 3. records the fresh modules' functions, so :func:`autograder.checks.common.call` can refuse a
-   learner function that patches them, or numpy, while the check is calling it.
+   learner function that patches them, or numpy, while the check is calling it: after every call,
+   or, in a check's loop of thousands of calls (:class:`autograder.checks.common.LearnerCalls`),
+   after the last call and after calls drawn at random. A replacement that a learner's function
+   undoes before it returns changes only that learner's answer; one still in place is found before
+   any verdict; the argument for the loop is in LearnerCalls' docstring.
 
 :func:`restore_shell` (run by the grader before every test cell) puts back the IPython machinery a
 cell may have replaced (``showtraceback``, input transformers, ``run_cell``...) and says what it

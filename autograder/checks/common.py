@@ -5,12 +5,15 @@ A check either returns quietly (after printing one line of what it verified, to 
 scores a test cell 0 if it writes there, so numpy warnings from a learner's NaN are silenced while
 learner code runs (and its own stderr prints go to stdout), and the real problem is reported in the
 message instead. After each call of learner code, :func:`call` verifies that numpy, the builtins and
-the fresh checker were not replaced meanwhile (see :mod:`autograder.guard`).
+the fresh checker were not replaced meanwhile (see :mod:`autograder.guard`); a check that calls
+learner code thousands of times does that through :class:`LearnerCalls`, once at the end and at
+calls drawn at random, for the reasons given there.
 """
 
 from __future__ import annotations
 
 import contextlib
+import math
 import os
 import re
 import secrets
@@ -43,17 +46,35 @@ def grading_seed() -> int:
     return secrets.randbelow(2**31)
 
 
+#: How many :func:`quiet` blocks are open: inside one, another is a no-op (it costs some 60 µs to
+#: enter, thousands of times in a Monte Carlo check whose whole loop is already quiet).
+_QUIET_DEPTH = [0]
+
+
 @contextlib.contextmanager
 def quiet():
     """Silence numpy floating-point warnings while learner code runs (they would go to stderr), and
-    send anything the code prints to stderr to stdout instead: a passing check must not score 0."""
+    send anything the code prints to stderr to stdout instead: a passing check must not score 0.
+
+    Re-entrant and cheap inside an open block: one ``quiet()`` around a loop covers every call in it.
+    """
+    if _QUIET_DEPTH[0] > 0:
+        yield
+        return
     with warnings.catch_warnings(), np.errstate(all="ignore"), contextlib.redirect_stderr(sys.stdout):
         warnings.simplefilter("ignore")
-        yield
+        _QUIET_DEPTH[0] += 1
+        try:
+            yield
+        finally:
+            _QUIET_DEPTH[0] -= 1
 
 
-def call(fn, *args, name: str | None = None):
-    """Call a learner's function; turn anything it raises into a readable :class:`CheckFailed`."""
+def call(fn, *args, name: str | None = None, verify: bool = True):
+    """Call a learner's function; turn anything it raises into a readable :class:`CheckFailed`.
+
+    ``verify``: check for tampering right after the call (:func:`refuse_tampering`). Only
+    :class:`LearnerCalls` passes False, for the calls of a loop it verifies itself."""
     name = name or getattr(fn, "__name__", "your function")
     if not callable(fn):
         raise CheckFailed(
@@ -74,7 +95,8 @@ def call(fn, *args, name: str | None = None):
         raise  # the grader's timeout interrupts with KeyboardInterrupt: never swallow it
     except BaseException as exc:  # noqa: BLE001 - any learner error becomes feedback
         raise CheckFailed(f"{name}{_args_text(args)} raised {type(exc).__name__}: {_text(exc)}") from None
-    refuse_tampering(name)
+    if verify:
+        refuse_tampering(name)
     return result
 
 
@@ -92,6 +114,74 @@ def refuse_tampering(name: str) -> None:
             f"tampering detected while {name} ran: {'; '.join(problems[:3])}. The checks compare your answer "
             "with the original numpy and checker; remove the code that replaces them."
         )
+
+
+#: The chance that :class:`LearnerCalls` verifies the grading machinery after any one call.
+SAMPLED_VERIFY = 1 / 16
+
+
+class LearnerCalls:
+    """Many calls of learner code in one loop (a Monte Carlo check calls it thousands of times):
+    one :func:`quiet` around the whole loop, and the tampering check after the last call and
+    after calls drawn at random, instead of after every call (some 100-200 µs each).
+
+    ::
+
+        reference = ...                     # everything the verdict compares with, computed first
+        with LearnerCalls("kf_update") as calls:
+            for ...:
+                out = calls(update, x, P, ...)   # call(), without its per-call tampering check
+                store(out)                       # only storing: no verdict between the calls
+        verdict(reference, stored)          # after the final check, with the original functions
+
+    Why this keeps :func:`call`'s guarantee (no verdict computed with a function that learner code
+    replaced). A replacement is either undone before the learner's function returns, or it is still
+    in place afterwards. One that is undone (transient) only changed what ran while it was in
+    place: the learner's own code and the functions it called, i.e. the learner's answer, which is
+    what gets judged. One that is still in place when the loop ends is found by the check on
+    :meth:`__exit__`, which raises "tampering detected" before the verdict. What remains is a
+    replacement that lasts from one call to a later one and is undone before the end: it can only
+    have changed what the check did *between* those calls. So between calls a check using this
+    class computes nothing its verdict relies on: the reference values exist before the first call,
+    and between calls it only gates and stores the answers (a gate fooled by a replacement lets a bad
+    answer through to the verdict, which then sees it with the original functions) and hands the
+    learner's own output back to it (so a replacement can only change what the learner is judged
+    on, never the reference it is judged against). The calls checked at random (each with chance
+    :data:`SAMPLED_VERIFY`, drawn with :mod:`secrets`, so learner code cannot know which) catch
+    such a lasting replacement early, and name the call, in all but a fraction ``(1 − p)^k`` of the
+    loops where it lasts k calls.
+    """
+
+    def __init__(self, name: str, *, rate: float = SAMPLED_VERIFY):
+        self.name = name
+        self._rate = rate
+        self._quiet = None
+        self._wait = self._gap()  # calls until the next check
+
+    def _gap(self) -> int:
+        """Calls to the next checked one: geometric with mean 1/rate, from :mod:`secrets`."""
+        u = (secrets.randbits(53) + 0.5) / 2**53
+        return int(math.log(u) / math.log1p(-self._rate)) if self._rate < 1 else 0
+
+    def __enter__(self):
+        self._quiet = quiet()
+        self._quiet.__enter__()
+        return self
+
+    def __call__(self, fn, *args, name: str | None = None):
+        result = call(fn, *args, name=name or self.name, verify=False)
+        if self._wait == 0:
+            refuse_tampering(name or self.name)
+            self._wait = self._gap()
+        else:
+            self._wait -= 1
+        return result
+
+    def __exit__(self, *exc):
+        self._quiet.__exit__(*exc)
+        if exc[0] is None:  # (after a failure there is no verdict to protect, as in call())
+            refuse_tampering(self.name)
+        return False
 
 
 def call_on_copies(fn, args: dict, *, name: str | None = None) -> tuple[object, list[str]]:
@@ -262,7 +352,9 @@ def unpack_state(out, n: int, name: str):
         what = "None: did you forget `return x, P`?" if out is None else f"{type(out).__name__}"
         raise CheckFailed(f"{name} must return the pair (x, P), got {what}")
     x_out, P_out = out[0], out[1]
-    shape_x, shape_P = shape_of(x_out), shape_of(P_out)
+    # (np.shape of an ndarray is its .shape: no learner code can run, so no quiet() is needed)
+    shape_x = x_out.shape if type(x_out) is np.ndarray else shape_of(x_out)
+    shape_P = P_out.shape if type(P_out) is np.ndarray else shape_of(P_out)
     if shape_x == (n, n) and shape_P == (n,):
         raise CheckFailed(f"{name} returned (P, x): return them in the order (x, P)")
     if shape_x in ((n, 1), (1, n)):
