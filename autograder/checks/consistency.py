@@ -4,12 +4,25 @@ Chapter 1's linear KF is judged by the average NIS of its innovations on simulat
 (:func:`check_kf_consistency`); chapter 6's localizer, and its ``ekf_step`` in the loop, by NEES and
 NIS over Monte Carlo runs (:func:`check_localizer_consistency`, :func:`check_ekf_step_consistency`),
 as follows. The loops that produce the estimates are in :mod:`.harness`, the replayed tick and the
-mistakes it names in :mod:`.probes`.
+mistakes it names in :mod:`.probes`. Why the checks catch what they catch, and how rarely a right
+filter fails, with the measured rates: ``POWER.md`` next to this file.
 
-A filter can run without crashing and still lie: report a small ellipse around a wrong estimate. The
-only way to grade that is statistics over many runs. The check simulates :data:`N_RUNS` loops of the
-chapter-6 scenario (:func:`ekf_ref.simulate`, seeded), runs the learner's localizer on each one, and
-looks at three things:
+A filter can run without crashing and still lie: report a small ellipse around a wrong estimate.
+Chapter 6's checks answer in two stages, and stop as soon as the answer is certain.
+
+**1. Tick for tick** (:data:`EXACT_RUNS` runs). The learner's function runs on a few of the
+:data:`N_RUNS` simulated runs, chosen (from the reference EKF's run, before any learner call) to
+contain the ticks where mistakes show: a bearing innovation across ±180°, and, for the step, ticks
+with no landmark in view. From each of the learner's estimates the reference EKF does one tick; if
+that reproduces every next estimate (to :data:`.probes.MATCH_RTOL`), the learner's filter *is* the
+reference EKF on these runs, or one of the right :data:`.probes.ALTERNATIVES`, and as consistent as
+it: no statistic is needed and none can fail it. If instead a classic mistake's tick reproduces
+them (:data:`.probes.MISTAKES`: Q or R scaled, Q left out, an unwrapped bearing, a sign in H, the
+wrong landmark, sightings dropped, the estimate before the move returned on a blind tick, ...), the
+answer is certain too, and it names the mistake. The same holds for estimates that contain NaN or
+that are one array updated in place.
+
+**2. The statistics** (all :data:`N_RUNS` runs; a filter that is neither). The check looks at
 
 * **NEES** ``eᵀ P⁻¹ e`` of the learner's estimates (the simulator knows the truth). Averaged over the
   runs at each time step it should lie in the two-sided band :func:`ekf_ref.chi2_bounds` (3, N).
@@ -18,7 +31,10 @@ looks at three things:
   update with each visible landmark), which gives the innovation each sighting should have had. The
   NIS the learner reports is not trusted; it is compared with these afterwards. Per step, the mean
   over a run's sightings, averaged over the runs, should lie in chi2_bounds(2, N) (a conservative
-  band when a step has two sightings).
+  band when a step has two sightings). Because the replayed tick uses the true Q and R, this NIS
+  sees a covariance that is wrong *after* an update, but not a Q or an R that is wrong inside the
+  learner's own predict or update: NEES sees those, and so does the NIS the learner reports (its
+  own y and S), which the message quotes beside them.
 * **position error** against the reference EKF run on the very same noise.
 
 Verdict, in this order: ``diverged`` (a NaN, or an RMS position error above :data:`DIVERGED_M`
@@ -33,15 +49,15 @@ recomputed ones (otherwise its own run average must pass the band).
 Thresholds. The band is the :data:`CONFIDENCE` = 99.9 % interval, and up to a fifth of the steps may
 fall outside it. Measured with the reference EKF over 1000 seeds of 30 runs: at most 5.8 % of the
 steps were above the NEES band (2.5 % below; NIS: 1.7 % above, 0.8 % below), so a correct filter
-has a wide margin; every bug in ``tests/autograder/test_consistency_checks.py`` (no angle wrap, a
-wrong Jacobian sign, Q left out, R × 10, no update, the wrong landmark) puts far more than a fifth
-of the steps outside, or the error past the limits. The test suite runs the check on a correct
-solution for 200 seeds.
+has a wide margin. Stage 2 is the whole check as it was before issue 11, on the same runs, so every
+mistake that departs from the reference at stage 1 is caught at least as often as before; stage 1
+catches more (POWER.md).
 
 The learner's function gets each run with its truth and noise draws hidden (NaN), copied so that
 nothing it writes reaches the check. When the verdict is not ``consistent``, the check looks for the
 likely cause: it replays one tick of the filter from the learner's estimates under each classic
-mistake and names the one that reproduces the learner's next estimate (:mod:`.probes`).
+mistake and names the one that reproduces the learner's next estimate (:mod:`.probes`); when none
+does, it says what was measured and lists the candidates, most likely first.
 """
 
 from __future__ import annotations
@@ -64,13 +80,19 @@ from .harness import (
     run_P0,
     simulate_runs,
     simulate_tracks,
+    step_loop_runs,
+    subset,
 )
 from .probes import (
     STORED_PRIOR,
+    Tick,
     discarded_sightings,
+    exact_ticks,
     first_departure,
     likely_cause,
     replay,
+    reported_nis_cause,
+    sightings,
     stored_priors,
     tick_matches,
 )
@@ -146,12 +168,16 @@ def nees_fractions(nees: np.ndarray, confidence: float = CONFIDENCE):
     return avg, band, *_fraction(avg, *band)
 
 
-def assess(batch, xs, Ps, *, confidence: float = CONFIDENCE) -> Assessment:
-    """The verdict on a learner's estimates (N, T+1, 3) and covariances (N, T+1, 3, 3)."""
+def assess(
+    batch, xs, Ps, *, confidence: float = CONFIDENCE, tick: Tick | None = None, reference=None
+) -> Assessment:
+    """The verdict on a learner's estimates (N, T+1, 3) and covariances (N, T+1, 3, 3). ``tick``:
+    the replayed tick from them, if already computed; ``reference``: the reference EKF's estimates
+    on ``batch``, if known (else it is run)."""
     N, T1 = xs.shape[:2]
     truth = batch.truth
-    ref = ekf_ref.run_localizer(batch)
-    ref_pos = np.linalg.norm(ref.error[..., :2], axis=-1)
+    ref_x = ekf_ref.run_localizer(batch).x if reference is None else reference
+    ref_pos = np.linalg.norm(ekf_ref.estimation_error(truth, ref_x)[..., :2], axis=-1)
     ref_rms = float(np.sqrt(np.mean(ref_pos**2)))
     ref_final = float(np.median(ref_pos[:, -1]))
     nan_T = np.full(T1 - 1, np.nan)
@@ -167,7 +193,7 @@ def assess(batch, xs, Ps, *, confidence: float = CONFIDENCE) -> Assessment:
         rms = float(np.sqrt(np.mean(pos**2)))
         final = float(np.median(pos[:, -1]))
         nees = ekf_ref.nees(err, Ps)
-        tick = replay(batch, xs, Ps)
+        tick = replay(batch, xs, Ps) if tick is None else tick
     nis_step = step_nis(tick.nis)
     nees_avg, nees_band, nees_above, nees_below = nees_fractions(nees[:, 1:], confidence)
     nis_avg = run_average(nis_step)
@@ -263,17 +289,56 @@ def show_figure(a: Assessment, title: str) -> None:
         plt.close(fig)
 
 
-_CAUSES = {
-    OVER_CONFIDENT: (
-        "the covariance is too small for the actual errors: Q missing or too small, R too small, an "
-        "unwrapped bearing (NIS spikes in the thousands), a wrong Jacobian sign or the wrong landmark"
-    ),
-    UNDER_CONFIDENT: "the covariance is larger than the errors: Q or R too large (R × 10?), or P0 inflated",
-    DIVERGED: (
-        "the estimate runs away from the truth: check that every sighting is used, with its own landmark, "
-        "the sign of H and the bearing wrap"
-    ),
+#: What each verdict means, for the first line of the message.
+_MEANING = {
+    OVER_CONFIDENT: "its covariances claim less doubt than its errors show",
+    UNDER_CONFIDENT: "its covariances claim more doubt than its errors show",
+    DIVERGED: "its estimate runs away from the truth",
 }
+#: Sightings whose recomputed NIS is beyond this are jumps no Gaussian explains: a 2π bearing.
+NIS_SPIKE = 1000.0
+
+
+def _said(side: str) -> str:
+    """A statistic's own verdict, in the words of a message whose overall verdict may differ."""
+    return "within its band" if side == CONSISTENT else side
+
+
+def _side(above: float, below: float) -> str:
+    """A statistic's own verdict from its fractions of steps above and below its band."""
+    if above > MAX_OUTSIDE:
+        return OVER_CONFIDENT
+    if below > MAX_OUTSIDE:
+        return UNDER_CONFIDENT
+    return CONSISTENT
+
+
+def _candidates(a: Assessment, own: tuple | None, spikes: float) -> list[str]:
+    """The likely causes of an inconsistent verdict when no classic mistake reproduces the
+    estimates, most likely first, from what was measured."""
+    nees_side, nis_side = _side(a.nees_above, a.nees_below), _side(a.nis_above, a.nis_below)
+    if a.verdict == OVER_CONFIDENT:
+        out = []
+        if spikes > NIS_SPIKE:
+            out.append(f"an unwrapped bearing innovation (a recomputed NIS reaches {spikes:.3g})")
+        if nees_side == OVER_CONFIDENT and nis_side == CONSISTENT:
+            out.append(
+                "Q too small in the predict (the NIS recomputed with the true Q cannot see it; NEES can"
+                + (", and so can the NIS you report" if own and own[0] == OVER_CONFIDENT else "")
+                + ")"
+            )
+        out += ["R too small in the update", "Q too small or missing in the predict"]
+        out += ["a wrong sign in a Jacobian", "the wrong landmark for a sighting"]
+    elif a.verdict == UNDER_CONFIDENT:
+        out = ["R too large (R × 10?)", "Q too large", "P inflated somewhere (P0, or an update that grows P)"]
+    else:
+        out = [
+            "a sighting skipped, or used with another landmark",
+            "a wrong sign in H (dx, dy are landmark minus robot)",
+            "a bearing innovation that is not wrapped",
+            "an update that does not move the estimate (K y added to the wrong state)",
+        ]
+    return list(dict.fromkeys(out))  # (each once, in order)
 
 
 def _first_nonfinite(xs, Ps) -> str | None:
@@ -284,23 +349,82 @@ def _first_nonfinite(xs, Ps) -> str | None:
     return f", first at step {k} of run {i} (in {int(bad.any(axis=1).sum())} of {bad.shape[0]} runs)"
 
 
+def _own_nis(batch, nis) -> tuple | None:
+    """The NIS a localizer reports (its own y and S), averaged over all its sightings: its verdict
+    against the 99.9 % band of that average, the average, the count and the band; None when it
+    reports none that can be read (missing, negative). The innovations of a consistent filter are
+    independent, so the average of n of them has the band of chi²(2n)/n."""
+    if nis is None:
+        return None
+    seen = batch.visible
+    values = nis[seen]
+    if values.size == 0 or not np.all(np.isfinite(values)) or np.any(values < 0):
+        return None
+    band = ekf_ref.chi2_bounds(2, values.size, CONFIDENCE)
+    avg = float(values.mean())
+    side = OVER_CONFIDENT if avg > band[1] else UNDER_CONFIDENT if avg < band[0] else CONSISTENT
+    return side, avg, values.size, band
+
+
 def _message(
-    a: Assessment, name: str, seed: int, cause: str | None, where: str | None, where_nan: str | None = None
+    a: Assessment,
+    name: str,
+    seed: int,
+    cause: str | None,
+    where: str | None,
+    where_nan: str | None = None,
+    own: tuple | None = None,
+    spikes: float = 0.0,
 ) -> str:
+    """Diagnosis first (what is wrong, and the cause or the ranked candidates), then the numbers."""
     state = "has diverged" if a.verdict == DIVERGED else f"is {a.verdict}"
-    lines = [f"{name} {state} over {a.n_runs} simulated loops (seed {seed}):"]
+    head = f"{name} {state} over {a.n_runs} simulated loops (seed {seed}): {_MEANING.get(a.verdict, '')}."
+    if where_nan:
+        head += f" Its estimates or covariances contain NaN or inf{where_nan}."
+    if cause:
+        head += (
+            f" Likely cause: {cause} (one reference tick with that mistake, from each of your estimates, "
+            "reproduces your next estimate)."
+        )
+    else:
+        ranked = _candidates(a, own, spikes)
+        head += (
+            " No classic mistake reproduces your estimates; candidates, most likely first: "
+            + "; ".join(f"({n}) {c}" for n, c in enumerate(ranked, 1))
+            + "."
+        )
+    lines = [head, ""]
     if np.isfinite(a.rms):
         lo, hi = a.nees_band
+        nees_side, nis_side = _side(a.nees_above, a.nees_below), _side(a.nis_above, a.nis_below)
         lines.append(
-            f"  NEES (needs the truth): median over time {np.nanmedian(a.nees_avg):.3g} (expected 3); the "
-            f"run average is above the 99.9 % band [{lo:.2f}, {hi:.2f}] at {a.nees_above:.0%} of the steps, "
-            f"below it at {a.nees_below:.0%}"
+            f"  NEES (needs the truth): {_said(nees_side)} — median over time {np.nanmedian(a.nees_avg):.3g} "
+            f"(expected 3); the run average is above the 99.9 % band [{lo:.2f}, {hi:.2f}] at "
+            f"{a.nees_above:.0%} of the steps, below it at {a.nees_below:.0%}"
         )
+        if own is not None:
+            side, avg, n, (lo, hi) = own
+            if side == nees_side != CONSISTENT:
+                said = f"{side}, as NEES says"
+            elif side == CONSISTENT and nees_side != CONSISTENT:
+                said = f"within its band: {n} sightings are too few for it to see what NEES sees"
+            else:
+                said = _said(side)
+            lines.append(
+                f"  NIS you report (your own y and S, what a robot can test): {said} — its average over all "
+                f"{n} sightings is {avg:.3g} (expected 2, 99.9 % band [{lo:.2f}, {hi:.2f}])"
+            )
         lo, hi = a.nis_band
+        blind = ""
+        if nis_side == CONSISTENT and nees_side != CONSISTENT:
+            blind = (
+                "; it cannot see a Q or R that is wrong inside your own predict or update: each replayed "
+                "tick uses the true ones"
+            )
         lines.append(
-            f"  NIS (recomputed from your estimates): median over time {np.nanmedian(a.nis_avg):.3g} "
-            f"(expected 2); above the band [{lo:.2f}, {hi:.2f}] at {a.nis_above:.0%} of the steps, below "
-            f"at {a.nis_below:.0%}"
+            f"  NIS recomputed from your estimates with the true Q and R: {_said(nis_side)} — median over "
+            f"time {np.nanmedian(a.nis_avg):.3g} (expected 2); above the band [{lo:.2f}, {hi:.2f}] at "
+            f"{a.nis_above:.0%} of the steps, below at {a.nis_below:.0%}{blind}"
         )
         lines.append(
             f"  position error: RMS {a.rms:.3g} m, final (median) {a.final:.3g} m; the reference EKF on the "
@@ -312,10 +436,6 @@ def _message(
     allowed = f"(allowed: at most {MAX_OUTSIDE:.0%} of the steps outside each band, an RMS error below "
     allowed += f"{ACCURACY_RATIO:g}× the reference's and {DIVERGED_M:g} m)"
     lines.append("  " + allowed)
-    if cause:
-        lines.append(f"likely cause: {cause}")
-    else:
-        lines.append(f"likely cause: {_CAUSES.get(a.verdict, '')}")
     if where:
         lines.append(f"first difference: {where}")
     return "\n".join(lines)
@@ -323,8 +443,68 @@ def _message(
 
 # --- the localizer and its ekf_step in the loop (chapter 6) -------------------------------------------
 
+#: Runs the learner's function gets in stage 1 (tick for tick); the other runs only if it needs stage 2.
+EXACT_RUNS = 3
+#: Runs stage 1 may add, one at a time, until its runs have shown a bearing across ±180° (and, for
+#: the step, a tick without a sighting) in the learner's own ticks.
+MORE_RUNS = 3
+#: A sighting whose bearing reading is this close to ±180° (radians, about 3 σ of the sensor) is
+#: likely to have its innovation across ±180°: where an unwrapped bearing shows.
+NEAR_PI = 0.1
 
-def _check_start(batch: ekf_ref.Scenario, xs, Ps, name: str) -> None:
+
+def first_runs(batch: ekf_ref.Scenario) -> list[int]:
+    """Every run of ``batch``, those where mistakes show most first: the most bearing readings near
+    ±180°, then the most ticks without a sighting, then in order. From the scenario alone: nothing
+    the learner's code runs decides it."""
+    near = np.sum(batch.visible & (np.abs(batch.z[..., 1]) > np.pi - NEAR_PI), axis=(1, 2))
+    blind = np.sum(~batch.visible.any(-1), axis=1)
+    order = sorted(range(near.size), key=lambda i: (-near[i], -blind[i], i))
+    if blind.max() > 0 and blind[order[:EXACT_RUNS]].max() == 0:  # a blind tick among the first runs
+        most = int(np.argmax(blind))
+        order.remove(most)
+        order.insert(1, most)
+    return order
+
+
+def _covered(batch: ekf_ref.Scenario, some: ekf_ref.Scenario, tick: Tick) -> bool:
+    """Whether the runs ``some`` of ``batch`` showed what stage 1 needs to have seen: an innovation
+    across ±180° in the replayed tick (when ``batch`` has a reading near ±180° at all), and a tick
+    without a sighting (when ``batch`` has one)."""
+    crossed = bool(np.any(np.abs(tick.y_raw[..., 1]) > np.pi))  # (NaN where not seen: False)
+    near = bool(np.any(batch.visible & (np.abs(batch.z[..., 1]) > np.pi - NEAR_PI)))
+    blind_needed = bool(np.any(~batch.visible.any(-1)))
+    blind_seen = bool(np.any(~some.visible.any(-1)))
+    return (crossed or not near) and (blind_seen or not blind_needed)
+
+
+def _stage_one_runs(batch, learn, name, seed, show, title, *, alternatives, localizer):
+    """Run ``learn(runs, wrote)`` on the first runs of ``batch`` (ordered by :func:`first_runs`) and
+    answer if that is certain: returns ``(found, n, outputs, wrote)`` for the first ``n`` runs, with
+    ``found`` as :func:`_stage_one` returns it (None, or a cause: stage 2 decides the verdict)."""
+    N = batch.x0.shape[0]
+    wrote: list = []
+    outs = None
+    n = 0
+    while True:
+        new = list(range(n, min(N, max(EXACT_RUNS, n + 1))))
+        more = learn(new, wrote)
+        outs = more if outs is None else [np.concatenate([a, b]) for a, b in zip(outs, more, strict=True)]
+        n += len(new)
+        some = subset(batch, range(n))
+        nis = outs[2] if localizer else None
+        found = _stage_one(
+            some, outs[0], outs[1], name, seed, show, title.format(n), alternatives, wrote, range(n), nis
+        )
+        if found is None or found[0]:
+            return found, n, outs, wrote
+        if _covered(batch, some, found[2]):
+            return found, n, outs, wrote
+        if n >= min(N, EXACT_RUNS + MORE_RUNS):
+            return None, n, outs, wrote  # not shown what it must: the statistics of all runs decide
+
+
+def _check_start(batch: ekf_ref.Scenario, xs, Ps, name: str, wrote=()) -> None:
     """Row 0 is the start the scenario gives, ``x0`` and ``P0``: a consistent filter can begin
     elsewhere and still pass the bands, but the exercise says what row 0 holds."""
     for i in range(xs.shape[0]):
@@ -334,13 +514,80 @@ def _check_start(batch: ekf_ref.Scenario, xs, Ps, name: str) -> None:
         ):
             if not np.allclose(row, start, rtol=1e-9, atol=1e-12):
                 given = "scenario.x0" if what == "estimates" else "scenario.P0"
+                also = ""
+                if any(f == given.split(".")[1] for _, f in wrote):
+                    also = (
+                        f" — your function also wrote into {given}: row 0 is that array itself, changed in place "
+                        f"later (copy it first: {given}.copy())"
+                    )
                 raise CheckFailed(
                     f"{name}: row 0 of {what} (run {i}) is {np.round(row, 4).tolist()}, but it must be the "
-                    f"start, {given} = {np.round(start, 4).tolist()}: the estimate before any tick, as given"
+                    f"start, {given} = {np.round(start, 4).tolist()}: the estimate before any tick, as given{also}"
                 )
 
 
-def _judge(batch, xs, Ps, name, seed, show, title):
+def _check_aliasing(batch, xs, Ps, name, wrote, runs) -> None:
+    """Estimates (or covariances) that are one array updated in place: every row the same, and the
+    learner's function changed its scenario's x0 (P0). Certain, so said before any statistic."""
+    for what, field, values in (("estimates", "x0", xs), ("covariances", "P0", Ps)):
+        written = sorted({r for r, f in wrote if f == field and r in runs})
+        if not written:
+            continue
+        row = list(runs).index(written[0])
+        same = np.all(values[row] == values[row][-1])
+        if same:
+            raise CheckFailed(
+                f"{name}: every row of its {what} (run {written[0]}) is the same, the last {field[0]}: the "
+                f"{field[0]} it updates is scenario.{field} itself, changed in place (`{field[0]} += ...` or "
+                f"`{field[0]}[...] = ...`), so each row it appended is that one array. Start from a copy, "
+                f"{field[0]} = scenario.{field}.copy(), or build new arrays (x = x + K @ y)."
+            )
+
+
+def _stage_one(batch, xs, Ps, name, seed, show, title, with_alternatives, wrote=(), runs=(), nis=None):
+    """What the first runs make certain: ``("", what, tick)`` if the estimates are the reference's
+    tick for tick (``what``: "" or the alternative), ``(cause, "", None)`` if a classic mistake's
+    tick reproduces them but these few runs' statistics cannot give its verdict, or None (stage 2
+    decides). Raises for an aliased estimate, NaN, and a named mistake whose statistics show."""
+    _check_aliasing(batch, xs, Ps, name, wrote, runs)
+    finite = np.all(np.isfinite(xs)) and np.all(np.isfinite(Ps))
+    if finite:
+        _gate_covariances(Ps, name)
+        exact = exact_ticks(batch, xs, Ps)
+        if exact is not None and (with_alternatives or not exact[0]):
+            return ("", *exact)
+    cause = likely_cause(batch, xs, Ps) if finite else None
+    if finite and cause is None:
+        return None
+    a = assess(batch, xs, Ps)
+    if a.verdict == CONSISTENT:  # a named mistake that a few runs' statistics do not show: all runs will
+        return cause, "", None
+    if show:
+        show_figure(a, title)
+    where_nan = None if finite else _first_nonfinite(xs, Ps)
+    where = first_departure(batch, xs, Ps) if finite else None
+    own = _own_nis(batch, nis) if finite else None
+    raise CheckFailed(_message(a, name, seed, cause, where, where_nan, own, _spikes(batch, xs, Ps)))
+
+
+def _named_but_consistent(a: Assessment, batch, xs, Ps, name, seed, cause) -> CheckFailed:
+    """A mistake that one replayed tick names for certain, in a filter whose statistics pass."""
+    return CheckFailed(
+        f"{name} is wrong, though its NEES and NIS over {a.n_runs} simulated loops (seed {seed}) are "
+        f"consistent: {cause} — one reference tick with that mistake, from each of your estimates, "
+        "reproduces your next estimate.\n\n"
+        + _message(a, name, seed, cause, first_departure(batch, xs, Ps)).split("\n\n", 1)[1]
+    )
+
+
+def _spikes(batch, xs, Ps) -> float:
+    if not (np.all(np.isfinite(xs)) and np.all(np.isfinite(Ps))):
+        return 0.0
+    with quiet():
+        return float(np.nanmax(replay(batch, xs, Ps).nis, initial=0.0))
+
+
+def _judge(batch, xs, Ps, name, seed, show, title, nis=None):
     finite = np.all(np.isfinite(xs)) and np.all(np.isfinite(Ps))
     if finite:
         _gate_covariances(Ps, name)
@@ -352,27 +599,34 @@ def _judge(batch, xs, Ps, name, seed, show, title):
         if finite:
             cause = likely_cause(batch, xs, Ps)
             where = first_departure(batch, xs, Ps)
-        raise CheckFailed(_message(a, name, seed, cause, where, None if finite else _first_nonfinite(xs, Ps)))
+        own = _own_nis(batch, nis) if finite else None
+        raise CheckFailed(
+            _message(
+                a, name, seed, cause, where, None if finite else _first_nonfinite(xs, Ps), own,
+                _spikes(batch, xs, Ps),
+            )
+        )  # fmt: skip
     with quiet():  # one reference replay for both tests below
         reference = replay(batch, xs, Ps)
     if stored_priors(batch, xs, Ps, tick_matches(reference, xs, Ps)):
         raise CheckFailed(
             f"{name} is consistent but returns the wrong estimates over {a.n_runs} simulated loops (seed "
-            f"{seed}): {STORED_PRIOR}.\n  position error: RMS {a.rms:.3g} m; the reference EKF's "
+            f"{seed}): {STORED_PRIOR}.\n\n  position error: RMS {a.rms:.3g} m; the reference EKF's "
             f"posteriors: {a.ref_rms:.3g} m."
         )
     dropped = discarded_sightings(batch, xs, Ps, reference)
     if dropped:
         raise CheckFailed(
             f"{name} is consistent but wastes sightings over {a.n_runs} simulated loops (seed {seed}): "
-            f"{dropped}.\n  position error: RMS {a.rms:.3g} m; the reference EKF, using every sighting, "
+            f"{dropped}.\n\n  position error: RMS {a.rms:.3g} m; the reference EKF, using every sighting, "
             f"{a.ref_rms:.3g} m.\nfirst difference: {first_departure(batch, xs, Ps)}"
         )
     return a
 
 
-def _check_reported_nis(batch, xs, Ps, nis, name):
-    """The NIS the learner reports: NaN where nothing was seen, yᵀ S⁻¹ y of each sighting elsewhere."""
+def _check_reported_nis(batch, xs, Ps, nis, name, tick: Tick | None = None):
+    """The NIS the learner reports: NaN where nothing was seen, yᵀ S⁻¹ y of each sighting elsewhere
+    (``tick``: the replayed tick its estimates equal, when they do)."""
     visible = batch.visible
     missing = visible & ~np.isfinite(nis)
     if missing.any():
@@ -391,27 +645,24 @@ def _check_reported_nis(batch, xs, Ps, nis, name):
         )
     if np.any(nis[visible] < 0):
         raise CheckFailed(f"{name}: a NIS is negative; NIS = yᵀ S⁻¹ y is a squared length")
-    with quiet():
-        tick = replay(batch, xs, Ps)
-        exact = tick_matches(tick, xs, Ps)
-    if exact.all():
+    if tick is None:
+        with quiet():
+            reference = replay(batch, xs, Ps)
+            if tick_matches(reference, xs, Ps).all():
+                tick = reference
+    if tick is not None:
         # Your filter is the reference one step for step, so each NIS can be compared one to one.
         good = np.abs(nis - tick.nis) <= 1e-5 * (1 + np.abs(tick.nis))
         bad = visible & ~good
         if bad.any():
             i, k, j = np.argwhere(bad)[0]
-            y_est = nis[i, k, j]
-            if y_est < tick.nis[i, k, j]:
-                hint = (
-                    " — too small: computed after the update, or without S⁻¹ (yᵀ y)? Use the innovation and "
-                    "S of the update itself, and np.linalg.solve(S, y)"
-                )
-            else:
-                hint = " — too large: S used where S⁻¹ belongs (yᵀ S y), or S without its R?"
+            with quiet():
+                why = reported_nis_cause(nis[visible], sightings(batch, tick))
             raise CheckFailed(
-                f"{name}: your estimates are right, but the NIS of landmark {j} at step {k} (run {i}) is "
-                f"{y_est:.4g}, expected {tick.nis[i, k, j]:.4g} = yᵀ S⁻¹ y with y = z − h(x⁻), "
-                "S = H P⁻ Hᵀ + R" + hint
+                f"{name}: your estimates are right, but the NIS you report is not yᵀ S⁻¹ y (with y = z − h(x⁻) "
+                f"and S = H P⁻ Hᵀ + R of each update): {why}.\n\n"
+                f"  the first that differs: landmark {j} at step {k} (run {i}), yours {nis[i, k, j]:.4g}, "
+                f"expected {tick.nis[i, k, j]:.4g}"
             )
         return
     # A different but consistent filter: its own NIS must then pass the same band.
@@ -427,9 +678,35 @@ def _check_reported_nis(batch, xs, Ps, nis, name):
         )
         raise CheckFailed(
             f"{name}: your estimates are consistent, but the NIS you report is not: its run average is "
-            f"outside the band [{band[0]:.2f}, {band[1]:.2f}] at {max(above, below):.0%} of the steps, "
-            f"{side}. NIS = yᵀ S⁻¹ y with the innovation y and S = H P⁻ Hᵀ + R of each update"
+            f"{side}. NIS = yᵀ S⁻¹ y with the innovation y and S = H P⁻ Hᵀ + R of each update.\n\n"
+            f"  outside the band [{band[0]:.2f}, {band[1]:.2f}] at {max(above, below):.0%} of the steps"
         )
+
+
+def _joined(one, two):
+    """Stage-1 results and stage-2 results, run after run."""
+    return [np.concatenate([a, b]) for a, b in zip(one, two, strict=True)]
+
+
+def localizer_runs(seed: int, n_runs: int = N_RUNS, **scenario_kw) -> ekf_ref.Scenario:
+    """The simulated runs :func:`check_localizer_consistency` uses at ``seed``, in the order of
+    :func:`first_runs` (the statistics of all of them do not depend on the order)."""
+    batch = simulate_runs(seed, n_runs, **scenario_kw)
+    return subset(batch, first_runs(batch))
+
+
+def step_runs(seed: int, n_runs: int = N_RUNS, **scenario_kw) -> ekf_ref.Scenario:
+    """The simulated runs :func:`check_ekf_step_consistency` uses at ``seed``, ordered likewise."""
+    batch = step_loop_runs(seed, n_runs, **scenario_kw)
+    return subset(batch, first_runs(batch))
+
+
+def _exact_pass(some, xs, Ps, tick, show, title) -> Assessment:
+    """The statistics of estimates that are the reference EKF's (shown, not judged)."""
+    a = assess(some, xs, Ps, tick=tick, reference=xs)
+    if show:
+        show_figure(a, title)
+    return a
 
 
 def check_localizer_consistency(
@@ -442,12 +719,36 @@ def check_localizer_consistency(
     **scenario_kw,
 ) -> None:
     """A learner's ``run_localizer(scenario) -> (estimates (T+1, 3), covariances (T+1, 3, 3), nis (T, L))``
-    is consistent over ``n_runs`` seeded loops; displays the NIS and NEES plots."""
+    is consistent over ``n_runs`` seeded loops: tick for tick on :data:`EXACT_RUNS` of them, or by
+    NEES and NIS over all (see the module's docstring); displays the NIS and NEES plots."""
     seed = VISIBLE_SEED if seed is None else seed
-    batch = simulate_runs(seed, n_runs, **scenario_kw)
-    xs, Ps, nis = run_learner_localizer(candidate, batch, name)
-    a = _judge(batch, xs, Ps, name, seed, show, f"your {name}: {n_runs} loops, seed {seed}")
-    _check_start(batch, xs, Ps, name)
+    batch = localizer_runs(seed, n_runs, **scenario_kw)
+    title = f"your {name}: {{}} loops, seed {seed}"
+
+    def learn(runs, wrote):
+        return run_learner_localizer(candidate, batch, name, runs=runs, wrote=wrote)
+
+    found, n, (xs, Ps, nis), wrote = _stage_one_runs(
+        batch, learn, name, seed, show, title, alternatives=True, localizer=True
+    )
+    if found is not None and not found[0]:
+        _, what, tick = found
+        some = subset(batch, range(n))
+        _check_start(some, xs, Ps, name, wrote)
+        _check_reported_nis(some, xs, Ps, nis, name, tick)
+        a = _exact_pass(some, xs, Ps, tick, show, title.format(n))
+        how = f" ({what})" if what else ""
+        print(
+            f"✓ {name} reproduces the reference EKF{how} tick for tick over {n} simulated loops "
+            f"(seed {seed}), so it is as consistent: NEES ≈ {np.median(a.nees_avg):.2f} (expected 3), "
+            f"NIS ≈ {np.median(a.nis_avg):.2f} (expected 2), RMS error {a.rms:.3f} m"
+        )
+        return
+    xs, Ps, nis = _joined((xs, Ps, nis), learn(range(n, batch.x0.shape[0]), wrote))
+    a = _judge(batch, xs, Ps, name, seed, show, title.format(n_runs), nis)
+    if found is not None:
+        raise _named_but_consistent(a, batch, xs, Ps, name, seed, found[0])
+    _check_start(batch, xs, Ps, name, wrote)
     _check_reported_nis(batch, xs, Ps, nis, name)
     print(
         f"✓ {name} is consistent over {n_runs} loops (seed {seed}): NEES ≈ {np.median(a.nees_avg):.2f} "
@@ -466,13 +767,34 @@ def check_ekf_step_consistency(
     **scenario_kw,
 ) -> None:
     """A learner's ``ekf_step(x, P, u, z, Q, R, f, h, F_jac, H_jac) -> (x_new, P_new, ...)``, run in the
-    localizer loop (see :func:`run_learner_step`), is consistent over ``n_runs`` seeded loops."""
+    localizer loop (see :func:`run_learner_step`) on :func:`step_loop_runs` (ticks with no landmark
+    in view, noise other than the lesson's), is consistent: tick for tick on :data:`EXACT_RUNS`
+    runs, or by NEES and NIS over ``n_runs``."""
     seed = VISIBLE_SEED if seed is None else seed
-    batch = simulate_runs(seed, n_runs, **scenario_kw)
-    xs, Ps = run_learner_step(candidate, batch, name)
-    a = _judge(
-        batch, xs, Ps, name, seed, show, f"your {name} in the localizer loop: {n_runs} loops, seed {seed}"
+    batch = step_runs(seed, n_runs, **scenario_kw)
+    title = f"your {name} in the localizer loop: {{}} loops, seed {seed}"
+
+    def learn(runs, wrote):
+        return run_learner_step(candidate, batch, name, runs=runs)
+
+    found, n, (xs, Ps), _ = _stage_one_runs(
+        batch, learn, name, seed, show, title, alternatives=False, localizer=False
     )
+    if found is not None and not found[0]:
+        some = subset(batch, range(n))
+        a = _exact_pass(some, xs, Ps, found[2], show, title.format(n))
+        blind = int(np.sum(~some.visible.any(-1)))
+        print(
+            f"✓ {name}, looped over {n} simulated loops (seed {seed}, {blind} ticks without a "
+            f"landmark in view), reproduces the reference EKF tick for tick, so it is as consistent: NEES ≈ "
+            f"{np.median(a.nees_avg):.2f} (expected 3), NIS ≈ {np.median(a.nis_avg):.2f} (expected 2), "
+            f"RMS error {a.rms:.3f} m"
+        )
+        return
+    xs, Ps = _joined((xs, Ps), learn(range(n, batch.x0.shape[0]), None))
+    a = _judge(batch, xs, Ps, name, seed, show, title.format(n_runs))
+    if found is not None:
+        raise _named_but_consistent(a, batch, xs, Ps, name, seed, found[0])
     print(
         f"✓ {name}, looped over {n_runs} simulated loops (seed {seed}), is consistent: NEES ≈ "
         f"{np.median(a.nees_avg):.2f} (expected 3), NIS ≈ {np.median(a.nis_avg):.2f} (expected 2), "
@@ -520,23 +842,20 @@ def check_kf_consistency(
     if verdict == "consistent":
         print(f"✓ {name} is consistent: {summary} (seed {seed})")
         return
-    trend = (
-        f" The average over the first {TREND_STEPS} steps is {values[:, :TREND_STEPS].mean():.2f}, "
-        f"over the last {TREND_STEPS} {values[:, -TREND_STEPS:].mean():.2f}."
-    )
+    first, last = values[:, :TREND_STEPS].mean(), values[:, -TREND_STEPS:].mean()
+    trend = f"The average over the first {TREND_STEPS} steps is {first:.2f}, over the last {TREND_STEPS} {last:.2f}."
     if verdict == "over-confident":
-        why = (
-            "The innovations are larger than the filter's S says: its covariance is too small "
-            "(over-confident). "
-            "Usual causes: Q left out of the predict (the NIS then grows step after step), R shrunk, P "
-            "reduced too "
-            "much in the update, or a mean that moves the wrong way."
-        )
+        what = "the innovations are larger than the filter's S says: its covariance is too small"
+        causes = ["R shrunk", "P reduced too much in the update", "a mean that moves the wrong way"]
+        q = "Q left out of the predict (the NIS then grows step after step)"
+        causes.insert(0 if last > 2 * first else 1, q)  # a growing NIS: Q first
     else:
-        why = (
-            "The innovations are smaller than the filter's S says: its covariance is too large "
-            "(under-confident). "
-            "Usual causes: an update that does not shrink P (or grows it, as (I + K H) P does), or Q or R "
-            "counted twice."
-        )
-    raise CheckFailed(f"{name} is {verdict}: {summary}.{trend} {why} (seed {seed})")
+        what = "the innovations are smaller than the filter's S says: its covariance is too large"
+        causes = [
+            "an update that does not shrink P (or grows it, as (I + K H) P does)",
+            "Q or R counted twice",
+        ]
+    raise CheckFailed(
+        f"{name} is {verdict}: {what}. Usual causes, most likely first: {'; '.join(causes)}.\n\n"
+        f"  {summary}. {trend} (seed {seed})"
+    )

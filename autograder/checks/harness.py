@@ -28,9 +28,9 @@ from ekf_ref.scenario import DEFAULT_SPEED, DEFAULT_STEPS
 
 from .common import (
     CheckFailed,
+    LearnerCalls,
     NisSummary,
     as_result,
-    call,
     nis_summary,
     nis_text,
     not_implemented,
@@ -96,29 +96,54 @@ def simulate_tracks(
 
 def filter_nis(predict: Callable, update: Callable, tracks: Tracks, *, names=("kf_predict", "kf_update")):
     """Run ``predict`` and ``update`` over every simulated run; return the NIS of every innovation
-    (runs, T), computed from the filter's own prediction: ``y = z - H x⁻``, ``S = H P⁻ Hᵀ + R``."""
+    (runs, T), computed from the filter's own prediction: ``y = z - H x⁻``, ``S = H P⁻ Hᵀ + R``.
+
+    The learner's functions are called in one :class:`LearnerCalls` loop that only stores each
+    prediction; the NIS of all of them is computed after the loop, in one batch.
+    """
     F, Q, H, R = tracks.F, tracks.Q, tracks.H, tracks.R
     runs, steps, _ = tracks.z.shape
     n = tracks.x0.shape[0]
-    out = np.zeros((runs, steps))
-    for i in range(runs):
-        x, P = tracks.x0.copy(), tracks.P0.copy()
-        for k in range(steps):
-            where = f" (run {i}, step {k})"
-            x, P = unpack_state(call(predict, x, P, F.copy(), Q.copy(), name=names[0]), n, names[0] + where)
-            z = tracks.z[i, k]
-            y = z - H @ x
-            S = H @ P @ H.T + R
-            try:
-                out[i, k] = float(ekf_ref.nis(y, S))
-            except ValueError:
-                raise CheckFailed(
-                    f"{names[0]}{where}: S = H P⁻ Hᵀ + R is singular, P⁻ = {rounded(P, 3)}"
-                ) from None
-            x, P = unpack_state(
-                call(update, x, P, z.copy(), H.copy(), R.copy(), name=names[1]), n, names[1] + where
-            )
-    return out
+    x_pred = np.zeros((runs, steps, n))
+    P_pred = np.zeros((runs, steps, n, n))
+    with LearnerCalls(names[0]) as calls:
+        for i in range(runs):
+            x, P = tracks.x0.copy(), tracks.P0.copy()
+            for k in range(steps):
+                where = f" (run {i}, step {k})"
+                x, P = unpack_state(
+                    calls(predict, x, P, F.copy(), Q.copy(), name=names[0]), n, names[0] + where
+                )
+                x_pred[i, k], P_pred[i, k] = x, P
+                z = tracks.z[i, k]
+                try:
+                    out = calls(update, x, P, z.copy(), H.copy(), R.copy(), name=names[1])
+                except CheckFailed:
+                    _refuse_singular_S(P, H, R, names[0] + where)  # the earlier cause, if it is one
+                    raise
+                x, P = unpack_state(out, n, names[1] + where)
+    y = tracks.z - x_pred @ H.T
+    S = H @ P_pred @ H.T + R
+    try:
+        return ekf_ref.nis(y, S)
+    except ValueError:
+        i, k = next((i, k) for i, k in np.ndindex(runs, steps) if _singular(S[i, k]))
+        _refuse_singular_S(P_pred[i, k], H, R, f"{names[0]} (run {i}, step {k})")
+        raise
+
+
+def _singular(S) -> bool:
+    try:
+        np.linalg.solve(S, np.ones(S.shape[0]))
+    except np.linalg.LinAlgError:
+        return True
+    return False
+
+
+def _refuse_singular_S(P, H, R, where: str) -> None:
+    """The prediction ``P`` (of ``where``) makes S = H P Hᵀ + R singular: say so."""
+    if _singular(H @ P @ H.T + R):
+        raise CheckFailed(f"{where}: S = H P⁻ Hᵀ + R is singular, P⁻ = {rounded(P, 3)}")
 
 
 # --- the localizer over Monte Carlo runs (chapter 6) --------------------------------------------------
@@ -131,6 +156,22 @@ N_RUNS = 30
 def simulate_runs(seed: int, n_runs: int = N_RUNS, **scenario_kw) -> ekf_ref.Scenario:
     """``n_runs`` noise draws of the chapter-6 loop (a batched :class:`ekf_ref.Scenario`)."""
     return ekf_ref.simulate(runs=n_runs, seed=seed, **scenario_kw)
+
+
+def subset(batch: ekf_ref.Scenario, runs) -> ekf_ref.Scenario:
+    """The runs ``runs`` (a list of indices) of a batched scenario, as a batched scenario."""
+    runs = np.asarray(runs, dtype=int)
+    per_run = dict(
+        truth=batch.truth[runs],
+        z=batch.z[runs],
+        visible=batch.visible[runs],
+        x0=batch.x0[runs],
+        process_noise=batch.process_noise[runs],
+        sensor_noise=batch.sensor_noise[runs],
+    )
+    if np.ndim(batch.P0) == 3:
+        per_run["P0"] = batch.P0[runs]
+    return batch._replace(**per_run)
 
 
 def single_run(batch: ekf_ref.Scenario, i: int, *, hide_truth: bool = False) -> ekf_ref.Scenario:
@@ -182,22 +223,48 @@ def run_P0(batch: ekf_ref.Scenario, i: int) -> np.ndarray:
     return batch.P0[i] if np.ndim(batch.P0) == 3 else batch.P0
 
 
-def run_learner_localizer(fn: Callable, batch: ekf_ref.Scenario, name: str = "run_localizer"):
-    """Call ``fn(scenario)`` on every run; returns estimates (N, T+1, 3), covariances (N, T+1, 3, 3)
-    and the reported NIS (N, T, L)."""
+#: The scenario fields a localizer is given and could write into (its copy of them).
+_GIVEN = ("controls", "z", "visible", "landmarks", "x0", "P0", "Q", "R")
+
+
+def run_learner_localizer(
+    fn: Callable, batch: ekf_ref.Scenario, name: str = "run_localizer", runs=None, wrote: list | None = None
+):
+    """Call ``fn(scenario)`` on every run (or on the runs listed in ``runs``, in that order);
+    returns estimates (n, T+1, 3), covariances (n, T+1, 3, 3) and the reported NIS (n, T, L) of
+    those runs. ``wrote``: a list that gets ``(run, field)`` for every field of its scenario that
+    ``fn`` changed in place (its own copy: nothing reaches the check, but an estimate that *is*
+    ``scenario.x0``, updated in place, explains a run of identical rows)."""
     N, T1 = batch.truth.shape[:2]
     L = batch.landmarks.shape[0]
-    xs, Ps, nis = [], [], []
-    for i in range(N):
-        out = call(fn, single_run(batch, i, hide_truth=True), name=name)
-        if isinstance(out, np.ndarray) or not isinstance(out, (tuple, list)) or len(out) < 3:
-            raise CheckFailed(
-                f"{name} must return three arrays (estimates, covariances, nis), got {type(out).__name__}"
-            )
-        xs.append(_gate_path(out[0], (T1, 3), "estimates", name, i))
-        Ps.append(_gate_path(out[1], (T1, 3, 3), "covariances", name, i))
-        nis.append(_gate_path(out[2], (T1 - 1, L), "nis", name, i))
+    runs = range(N) if runs is None else runs
+    xs, Ps, nis, given = [], [], [], []
+    with LearnerCalls(name) as calls:
+        for i in runs:
+            scenario = single_run(batch, i, hide_truth=True)
+            given.append((i, scenario))
+            out = calls(fn, scenario)
+            if isinstance(out, np.ndarray) or not isinstance(out, (tuple, list)) or len(out) < 3:
+                raise CheckFailed(
+                    f"{name} must return three arrays (estimates, covariances, nis), got {type(out).__name__}"
+                )
+            xs.append(_gate_path(out[0], (T1, 3), "estimates", name, i))
+            Ps.append(_gate_path(out[1], (T1, 3, 3), "covariances", name, i))
+            nis.append(_gate_path(out[2], (T1 - 1, L), "nis", name, i))
+    if wrote is not None:
+        for i, scenario in given:
+            original = single_run(batch, i, hide_truth=True)
+            wrote += [(i, f) for f in _GIVEN if not _same(getattr(scenario, f), getattr(original, f))]
     return np.array(xs), np.array(Ps), np.array(nis)
+
+
+def _same(a, b) -> bool:
+    """``a`` is still the array ``b`` it was given as (a learner may have rebound or resized it)."""
+    try:
+        a = np.asarray(a)
+        return a.shape == b.shape and bool(np.array_equal(a, b, equal_nan=True))
+    except Exception:  # noqa: BLE001 - a field the learner replaced by something odd
+        return False
 
 
 def h_of(lm):
@@ -208,22 +275,41 @@ def H_of(lm):
     return lambda s: ekf_ref.range_bearing_H(s, lm)
 
 
-def run_learner_step(step: Callable, batch: ekf_ref.Scenario, name: str = "ekf_step"):
+#: The scenario of the step-in-the-loop check: the chapter-6 loop with a shorter sensor range, so
+#: that about one tick in eight sees no landmark (the step gets z=None), and noise other than the
+#: lesson's, so that a step that ignores its Q or R argument (or types in the lesson's) is off. The
+#: reference EKF stays consistent there: over 100 seeds of 30 runs, at most 2.5 % of the steps were
+#: outside a band (20 % allowed).
+STEP_LOOP_SCENARIO = {
+    "sensor_range": 5.0,
+    "q_std": tuple(1.25 * np.asarray(ekf_ref.scenario.DEFAULT_Q_STD)),
+    "r_std": tuple(2.0 * np.asarray(ekf_ref.scenario.DEFAULT_R_STD)),
+}
+
+
+def step_loop_runs(seed: int, n_runs: int = N_RUNS, **scenario_kw) -> ekf_ref.Scenario:
+    """The runs of the step-in-the-loop check: :data:`STEP_LOOP_SCENARIO`, overridden by ``scenario_kw``."""
+    return simulate_runs(seed, n_runs, **{**STEP_LOOP_SCENARIO, **scenario_kw})
+
+
+def run_learner_step(step: Callable, batch: ekf_ref.Scenario, name: str = "ekf_step", runs=None):
     """Build the localizer loop around a learner's ``ekf_step(x, P, u, z, Q, R, f, h, F_jac, H_jac)``.
 
     Each tick: one step with the odometry and the first visible landmark (``z=None`` if there is
     none); every further sighting of the tick is a step that does not move (``u = (0, 0)``,
     ``Q = 0``: the predict half is then the identity), so the result equals one predict followed by
-    one update per visible landmark, in landmark order. Returns estimates and covariances.
+    one update per visible landmark, in landmark order. Returns estimates and covariances of every
+    run (or of the runs listed in ``runs``, in that order).
     """
     N, T1 = batch.truth.shape[:2]
     T = T1 - 1
+    runs = list(range(N) if runs is None else runs)
     f, F_jac = ekf_ref.unicycle_f, ekf_ref.unicycle_F
     hs = [h_of(lm) for lm in batch.landmarks]
     Hs = [H_of(lm) for lm in batch.landmarks]
     still, no_q = np.zeros(2), np.zeros((3, 3))
-    xs = np.full((N, T1, 3), np.nan)
-    Ps = np.full((N, T1, 3, 3), np.nan)
+    xs = np.full((len(runs), T1, 3), np.nan)
+    Ps = np.full((len(runs), T1, 3, 3), np.nan)
 
     def one_step(i, k, u, Q, z, j, x, P):
         h, H_jac = (hs[j], Hs[j]) if j is not None else (None, None)
@@ -245,9 +331,9 @@ def run_learner_step(step: Callable, batch: ekf_ref.Scenario, name: str = "ekf_s
             raise CheckFailed(f"{name} must return (x_new, P_new, ...), got {type(out).__name__}")
         return _gate_path(out[0], (3,), "x_new", name, i), _gate_path(out[1], (3, 3), "P_new", name, i)
 
-    def one_run(i):
+    def one_run(row, i):
         x, P = np.array(batch.x0[i], dtype=float), np.array(batch.P0, dtype=float)
-        xs[i, 0], Ps[i, 0] = x, P
+        xs[row, 0], Ps[row, 0] = x, P
         for k in range(T):
             seen = np.flatnonzero(batch.visible[i, k])
             calls = [(batch.controls[k], batch.Q, None, None)] if seen.size == 0 else []
@@ -258,13 +344,15 @@ def run_learner_step(step: Callable, batch: ekf_ref.Scenario, name: str = "ekf_s
                 x, P = one_step(i, k, u, Q, z, j, x, P)
                 if not (np.all(np.isfinite(x)) and np.all(np.isfinite(P))):
                     break
-            xs[i, k + 1], Ps[i, k + 1] = x, P
+            xs[row, k + 1], Ps[row, k + 1] = x, P
             if not (np.all(np.isfinite(x)) and np.all(np.isfinite(P))):
                 return  # diverged: the rest of the run stays NaN
 
-    for i in range(N):
-        # One guarded call per run (quiet numpy, readable errors, the tampering check), not per step.
-        call(one_run, i, name=name)
+    # One guarded call per run (readable errors), checked for tampering at the end and at random
+    # runs; the step itself is called bare inside it: its outputs are only stored and fed back.
+    with LearnerCalls(name) as guarded:
+        for row, i in enumerate(runs):
+            guarded(one_run, row, i, name=name)
     return xs, Ps
 
 

@@ -1,12 +1,15 @@
 """Probes of a learner's localizer for the classic mistakes, by replaying one tick from its own
 estimates (:func:`replay`) under each of them. The replay without a mistake is also what the NIS of a
-learner's estimates is recomputed from (:func:`.consistency.assess`).
+learner's estimates is recomputed from (:func:`.consistency.assess`), and what a learner's filter is
+compared with tick for tick first (:func:`exact_ticks`).
 
 A filter that is not consistent is named by the mistake whose replay reproduces its estimates
 (:func:`likely_cause`), and where it first departs from one reference tick (:func:`first_departure`).
 Two mistakes leave a filter consistent, so the verdict alone misses them: one sighting used per tick
 and the others dropped (:func:`discarded_sightings`), and the prediction stored instead of the
-posterior (:func:`stored_priors`).
+posterior (:func:`stored_priors`). Two ways of writing the localizer differ from the reference and
+are right (:data:`ALTERNATIVES`); a wrong NIS next to right estimates is named by
+:func:`reported_nis_cause`.
 """
 
 from __future__ import annotations
@@ -29,11 +32,17 @@ MATCH_RTOL = 1e-6
 
 
 class Tick(NamedTuple):
-    """One reference tick from each learner posterior: (N, T, 3), (N, T, 3, 3), NIS (N, T, L)."""
+    """One reference tick from each learner posterior: (N, T, 3), (N, T, 3, 3), NIS (N, T, L); and,
+    per sighting, the innovation y (wrapped) and y_raw (not), its S (N, T, L, 2, 2) and the
+    estimate right after that sighting's update, x_post (N, T, L, 3) (NaN where not seen)."""
 
     x: np.ndarray
     P: np.ndarray
     nis: np.ndarray
+    y: np.ndarray | None = None
+    y_raw: np.ndarray | None = None
+    S: np.ndarray | None = None
+    x_post: np.ndarray | None = None
 
 
 def replay(
@@ -43,6 +52,8 @@ def replay(
     *,
     q: float = 1.0,
     r: float = 1.0,
+    Q: np.ndarray | None = None,
+    R: np.ndarray | None = None,
     residual: Callable = ekf_ref.range_bearing_residual,
     update: bool = True,
     H_sign: np.ndarray | None = None,
@@ -50,13 +61,20 @@ def replay(
     F_at_pred: bool = False,
     lin_at_prior: str | None = None,
     only_sighting: str | None = None,
+    blind: str | None = None,
+    reverse: bool = False,
+    joint: bool = False,
 ) -> Tick:
     """From every learner posterior ``xs[:, k]``, do one reference tick (predict with ``u[k]``, then
     one update per visible landmark) under the given variation; all runs and steps at once.
 
-    ``lin_at_prior``: evaluate h and H at the state *before the move* for the first update of each
-    tick (``"first"``) or for all of them (``"all"``). ``only_sighting``: apply only the ``"first"``
-    or the ``"last"`` sighting of each tick (the others still get their NIS computed).
+    ``q``, ``r`` scale the scenario's Q and R; ``Q``, ``R`` replace them. ``lin_at_prior``: evaluate
+    h and H at the state *before the move* for the first update of each tick (``"first"``) or for
+    all of them (``"all"``). ``only_sighting``: apply only the ``"first"`` or the ``"last"``
+    sighting of each tick (the others still get their NIS computed). ``blind``: on a tick without
+    a sighting, ``"keep"`` the estimate before the move, or predict with ``"no_Q"``. ``reverse``:
+    the sightings in reverse landmark order. ``joint``: all sightings of a tick in one stacked
+    update (each sighting's NIS from its own block of the stacked S).
     """
     N, T1 = xs.shape[:2]
     T, L = T1 - 1, batch.landmarks.shape[0]
@@ -65,21 +83,34 @@ def replay(
     u = np.broadcast_to(batch.controls, (N, T, 2)).reshape(N * T, 2)
     z = batch.z.reshape(N * T, L, 2)
     visible = batch.visible.reshape(N * T, L)
-    x_before = x
+    Q = q * (batch.Q if Q is None else Q)
+    R = r * (batch.R if R is None else R)
+    x_before, P_before = x, P
     first = np.ones(N * T, dtype=bool)
     F = ekf_ref.unicycle_F(ekf_ref.unicycle_f(x, u) if F_at_pred else x, u)
     x = ekf_ref.unicycle_f(x, u)
-    P = F @ P @ np.swapaxes(F, -1, -2) + q * batch.Q
+    P = F @ P @ np.swapaxes(F, -1, -2) + Q
     P = 0.5 * (P + np.swapaxes(P, -1, -2))
+    none_seen = ~visible.any(-1)
+    if blind == "keep":
+        x = np.where(none_seen[:, None], x_before, x)
+        P = np.where(none_seen[:, None, None], P_before, P)
+    elif blind == "no_Q":
+        P = np.where(none_seen[:, None, None], P - Q, P)
     nis = np.full((N * T, L), np.nan)
+    y_all = np.full((N * T, L, 2), np.nan)
+    y_raw_all = np.full((N * T, L, 2), np.nan)
+    S_all = np.full((N * T, L, 2, 2), np.nan)
+    x_post = np.full((N * T, L, 3), np.nan)
     applied = visible
     if only_sighting is not None:  # the one landmark per row whose update is kept
         order = np.arange(L) if only_sighting == "first" else np.arange(L)[::-1]
         pick = order[np.argmax(visible[:, order], axis=1)]
         applied = visible & (np.arange(L)[None, :] == pick[:, None])
-    if update:
-        R = r * batch.R
-        for j in range(L):
+    if update and joint:
+        x, P = _joint(batch, x, P, z, visible, R, (nis, y_all, y_raw_all, S_all, x_post))
+    elif update:
+        for j in range(L - 1, -1, -1) if reverse else range(L):
             seen = visible[:, j]
             if not seen.any():
                 continue
@@ -101,11 +132,53 @@ def replay(
                 x, P, z[:, j], R, h, H_jac, residual=residual, mask=seen, validate=False
             )
             nis[seen, j] = ekf_ref.nis(up.y[seen], up.S[seen])
+            y_all[seen, j], S_all[seen, j] = up.y[seen], up.S[seen]
+            y_raw_all[seen, j] = (z[:, j] - h(x))[seen]
+            x_post[seen, j] = up.x[seen]
             keep = applied[:, j]
             x = np.where(keep[:, None], up.x, x)
             P = np.where(keep[:, None, None], up.P, P)
             first = first & ~keep
-    return Tick(x.reshape(N, T, 3), P.reshape(N, T, 3, 3), nis.reshape(N, T, L))
+    return Tick(
+        x.reshape(N, T, 3),
+        P.reshape(N, T, 3, 3),
+        nis.reshape(N, T, L),
+        y_all.reshape(N, T, L, 2),
+        y_raw_all.reshape(N, T, L, 2),
+        S_all.reshape(N, T, L, 2, 2),
+        x_post.reshape(N, T, L, 3),
+    )
+
+
+def _joint(batch, x, P, z, visible, R, out):
+    """All sightings of each row in one stacked update, rows grouped by what they see."""
+    nis, y_all, y_raw_all, S_all, x_post = out
+    x, P = x.copy(), P.copy()
+    patterns, which = np.unique(visible, axis=0, return_inverse=True)
+    for p, pattern in enumerate(patterns):
+        seen = np.flatnonzero(pattern)
+        rows = np.flatnonzero(which.ravel() == p)
+        if seen.size == 0:
+            continue
+        lms = batch.landmarks[seen]
+        up = ekf_ref.ekf_update_batch(
+            x[rows],
+            P[rows],
+            z[rows][:, seen].reshape(rows.size, -1),
+            np.kron(np.eye(seen.size), R),
+            lambda s, lms=lms: ekf_ref.range_bearing_h_multi(s, lms),
+            lambda s, lms=lms: ekf_ref.range_bearing_H_multi(s, lms),
+            validate=False,
+        )
+        z_pred = ekf_ref.range_bearing_h_multi(x[rows], lms)
+        for n, j in enumerate(seen):
+            block = slice(2 * n, 2 * n + 2)
+            y_all[rows, j], S_all[rows, j] = up.y[:, block], up.S[:, block, block]
+            y_raw_all[rows, j] = z[rows, j] - z_pred[:, block]
+            nis[rows, j] = ekf_ref.nis(up.y[:, block], up.S[:, block, block])
+            x_post[rows, j] = up.x
+        x[rows], P[rows] = up.x, up.P
+    return x, P
 
 
 def matches_next(x_next, P_next, tick: Tick) -> np.ndarray:
@@ -201,7 +274,57 @@ MISTAKES = [
         "at the current (predicted, then updated) state",
         lin_at_prior="all",
     ),
+    # Q or R off by a factor: the filter is the reference with the wrong noise, which statistics
+    # see only when the factor is large, a replay always.
+    _replayed("Q is 10 times too small: use the Q given (scenario.Q) in the predict", q=0.1),
+    _replayed("Q is half the Q given: use scenario.Q itself in the predict", q=0.5),
+    _replayed("Q is twice the Q given (added twice?): P⁻ = F P Fᵀ + Q, once", q=2.0),
+    _replayed("Q is 10 times too large: use the Q given (scenario.Q) in the predict", q=10.0),
+    _replayed("R is half the R given: use scenario.R itself in the update", r=0.5),
+    _replayed("R is twice the R given (added twice?): S = H P⁻ Hᵀ + R, once", r=2.0),
+    _replayed(
+        "R is the lesson's default, not the R the step is given: use the argument R",
+        R=np.diag(np.asarray(ekf_ref.scenario.DEFAULT_R_STD) ** 2),
+    ),
+    _replayed(
+        "Q is the lesson's default, not the Q the step is given: use the argument Q",
+        Q=np.diag(np.asarray(ekf_ref.scenario.DEFAULT_Q_STD) ** 2),
+    ),
+    # A tick without a sighting (z=None for a step): the prediction alone.
+    _replayed(
+        "with no landmark in view (z=None) the estimate before the move is returned: return the "
+        "prediction f(x, u), F P Fᵀ + Q",
+        blind="keep",
+    ),
+    _replayed(
+        "with no landmark in view (z=None) the prediction leaves out Q: P⁻ = F P Fᵀ + Q on every tick",
+        blind="no_Q",
+    ),
 ]
+
+#: Localizers written differently from the reference and right: a replay that reproduces one of
+#: them tick for tick is as good as the reference's (these differ from it by linearization terms of
+#: second order, up to a tenth of a standard deviation at ticks with two sightings).
+ALTERNATIVES = [
+    _replayed("the sightings of each tick in reverse landmark order", reverse=True),
+    _replayed("all sightings of a tick in one stacked update", joint=True),
+]
+
+
+def exact_ticks(batch, xs, Ps) -> tuple[str, Tick] | None:
+    """Whether every estimate of the learner is one reference tick from its previous one (within
+    :data:`MATCH_RTOL`): then its filter *is* the reference EKF on these runs. Returns ``("",
+    tick)`` for the reference, ``(what, tick)`` for one of the :data:`ALTERNATIVES`, or None."""
+    learner = next_estimates(xs, Ps)
+    with quiet():
+        reference = replay(batch, xs, Ps)
+        if matches_next(learner.x, learner.P, reference).all():
+            return "", reference
+        for alternative in ALTERNATIVES:
+            tick = alternative.answer(Estimates(batch, xs, Ps))
+            if isinstance(tick, Tick) and matches_next(learner.x, learner.P, tick).all():
+                return alternative.text(None), tick
+    return None
 
 
 def likely_cause(batch, xs, Ps) -> str | None:
@@ -286,9 +409,144 @@ def first_departure(batch, xs, Ps) -> str | None:
     i, k = np.argwhere(~ok)[0]
     seen = np.flatnonzero(batch.visible[i, k])
     fmt = np.array2string
+    sights = (
+        f"{len(seen)} sighting{'s' if len(seen) != 1 else ''}, landmarks {seen.tolist()}"
+        if len(seen)
+        else "no landmark in view: a step gets z=None"
+    )
     return (
-        f"run {i}, step {k + 1} ({len(seen)} sighting{'s' if len(seen) != 1 else ''}, landmarks "
-        f"{seen.tolist()}): from your estimate at step {k}, one predict and update give "
+        f"run {i}, step {k + 1} ({sights}): from your estimate at step {k}, one predict and update give "
         f"x = {fmt(tick.x[i, k], precision=4, separator=', ')}, yours is "
         f"{fmt(xs[i, k + 1], precision=4, separator=', ')}"
+        + (
+            f"; the covariance differs: standard deviations {fmt(np.sqrt(np.diag(tick.P[i, k])), precision=4, separator=', ')}, "
+            f"yours {fmt(np.sqrt(np.abs(np.diag(Ps[i, k + 1]))), precision=4, separator=', ')}"
+            if np.allclose(xs[i, k + 1], tick.x[i, k], rtol=1e-4, atol=1e-6)
+            else ""
+        )
+    )
+
+
+# --- the NIS a learner reports next to right estimates ---------------------------------------------------
+
+
+class Sightings(NamedTuple):
+    """Every sighting of a replayed tick, flattened: the innovation y (n, 2) wrapped and y_raw not,
+    its S (n, 2, 2), R, the innovation after that sighting's own update, y_after (n, 2), and the
+    index of each sighting's tick among the ticks (n,), for a tick's average."""
+
+    y: np.ndarray
+    y_raw: np.ndarray
+    S: np.ndarray
+    R: np.ndarray
+    y_after: np.ndarray
+    tick: np.ndarray
+
+    def quadratic(self, y, S) -> np.ndarray:
+        return np.einsum("ni,ni->n", y, np.linalg.solve(S, y[..., None])[..., 0])
+
+    def nis(self) -> np.ndarray:
+        return self.quadratic(self.y, self.S)
+
+
+def sightings(batch, tick: Tick) -> Sightings:
+    """The sightings of ``tick`` (replayed on ``batch``) in the order of ``batch.visible``'s True entries."""
+    seen = batch.visible
+    y_after = np.full(tick.y.shape, np.nan)
+    for j, lm in enumerate(batch.landmarks):
+        m = seen[..., j]
+        if m.any():
+            y_after[m, j] = ekf_ref.range_bearing_residual(
+                batch.z[m, j], ekf_ref.range_bearing_h(tick.x_post[m, j], lm)
+            )
+    ticks = np.broadcast_to(np.arange(seen[..., 0].size).reshape(seen.shape[:-1])[..., None], seen.shape)
+    return Sightings(tick.y[seen], tick.y_raw[seen], tick.S[seen], batch.R, y_after[seen], ticks[seen])
+
+
+def _tick_mean(c: Sightings) -> np.ndarray:
+    nis = c.nis()
+    total = np.bincount(c.tick, weights=nis)
+    count = np.bincount(c.tick)
+    return (total / np.maximum(count, 1))[c.tick]
+
+
+#: What a NIS that is not yᵀ S⁻¹ y usually is, computed from each sighting's own y and S.
+NIS_REPORT_MISTAKES = [
+    Mistake(
+        "yᵀ y, the squared length of the innovation without S⁻¹: NIS = y @ np.linalg.solve(S, y)",
+        lambda c: np.einsum("ni,ni->n", c.y, c.y),
+    ),
+    Mistake(
+        "yᵀ S y: S where S⁻¹ belongs — NIS = y @ np.linalg.solve(S, y)",
+        lambda c: np.einsum("ni,nij,nj->n", c.y, c.S, c.y),
+    ),
+    Mistake(
+        "half of yᵀ S⁻¹ y: divided by the two measurement dimensions? The NIS is the plain quadratic form",
+        lambda c: 0.5 * c.nis(),
+    ),
+    Mistake(
+        "the square root of yᵀ S⁻¹ y (a Mahalanobis distance): the NIS is its square",
+        lambda c: np.sqrt(c.nis()),
+    ),
+    Mistake(
+        "computed after the update: y must be the innovation of the update itself, z − h(x⁻), not z − h(x⁺)",
+        lambda c: c.quadratic(c.y_after, c.S),
+    ),
+    Mistake(
+        "computed with S without its R: S = H P⁻ Hᵀ + R, the S of the update",
+        lambda c: c.quadratic(c.y, c.S - c.R),
+    ),
+    Mistake(
+        "computed from the bearing innovation before it is wrapped (it shows only near ±180°): use the "
+        "wrapped y of the update",
+        lambda c: c.quadratic(c.y_raw, c.S),
+    ),
+    Mistake(
+        "the average of the tick's sightings, stored in each of them: store each sighting's own NIS",
+        _tick_mean,
+    ),
+]
+
+
+def _nis_close(a, b) -> bool:
+    a, b = np.asarray(a), np.asarray(b)
+    return a.shape == b.shape and bool(np.allclose(a, b, rtol=1e-5, atol=1e-9))
+
+
+def reported_nis_cause(got: np.ndarray, case: Sightings) -> str:
+    """What a reported NIS ``got`` (n,) is, when it is not yᵀ S⁻¹ y: the mistake that reproduces it
+    at every sighting, or what was measured and the candidates, most likely first."""
+    want = case.nis()
+    hint = diagnose(got, want, case, NIS_REPORT_MISTAKES, close=_nis_close)
+    if hint:
+        return f"it is {hint}"
+    bad = ~np.isclose(got, want, rtol=1e-5, atol=1e-9)
+    ratio = got[bad] / np.where(want[bad] > 0, want[bad], np.nan)
+    small = float(np.mean(ratio < 1))
+    measured = (
+        f"{bad.mean():.0%} of the sightings differ; there, yours is smaller at {small:.0%} of them, "
+        f"{np.nanmin(ratio):.3g} to {np.nanmax(ratio):.3g} times yᵀ S⁻¹ y (median {np.nanmedian(ratio):.3g})"
+    )
+    if bad.mean() < 0.2:
+        candidates = [
+            "a bearing innovation that is not wrapped (it shows only near ±180°)",
+            "another sighting's NIS in this slot (the index j of the loop?)",
+            "an average over the tick's sightings",
+        ]
+    elif np.nanmax(ratio) - np.nanmin(ratio) < 1e-6 * np.nanmax(np.abs(ratio)):
+        candidates = [f"a constant factor {np.nanmedian(ratio):.3g} in the formula"]
+    elif small >= 0.5:
+        candidates = [
+            "computed after the update (from z − h(x⁺))",
+            "S⁻¹ left out or replaced by S (yᵀ y, yᵀ S y)",
+            "the innovation of another sighting or tick",
+        ]
+    else:
+        candidates = [
+            "S without its R, or with P instead of P⁻",
+            "a bearing innovation that is not wrapped",
+            "the innovation of another sighting or tick",
+        ]
+    return f"no classic mistake reproduces it: {measured}. Candidates, most likely first: " + "; ".join(
+        f"({n}) {c}" for n, c in enumerate(candidates, 1)
     )

@@ -333,7 +333,9 @@ def test_a_correct_localizer_passes_the_full_check(seed):
 @pytest.mark.parametrize("seed", [VISIBLE_SEED, 0, 1, 2, 3, 4])
 def test_a_correct_localizer_passes(seed, capsys):
     assert check_localizer_consistency(make_localizer(), seed=seed, show=False) is None
-    assert "✓ run_localizer is consistent over 30 loops" in capsys.readouterr().out
+    assert "✓ run_localizer reproduces the reference EKF tick for tick over 3 simulated loops" in (
+        capsys.readouterr().out
+    )
 
 
 @pytest.mark.parametrize("seed", [VISIBLE_SEED, 11])
@@ -455,9 +457,8 @@ def test_nan_estimates_are_diverged():
         x[60:] = np.nan
         return x, P, nis
 
-    with pytest.raises(
-        CheckFailed, match="has diverged.*\n.*NaN or inf, first at step 60 of run 0 \\(in 30 of 30"
-    ):
+    # NaN is certain at the first runs: the check stops there
+    with pytest.raises(CheckFailed, match="has diverged.*NaN or inf, first at step 60 of run 0 \\(in 3 of 3"):
         check_localizer_consistency(blows_up, show=False)
 
 
@@ -522,7 +523,11 @@ def step_ok(x, P, u, z, Q, R, f, h, F_jac, H_jac, bug=None):
 @pytest.mark.parametrize("seed", [VISIBLE_SEED, 0, 1])
 def test_a_correct_step_passes(seed, capsys):
     check_ekf_step_consistency(step_ok, seed=seed, show=False)
-    assert "✓ ekf_step, looped over 30" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert (
+        "✓ ekf_step, looped over 3 simulated loops" in out
+        and "reproduces the reference EKF tick for tick" in out
+    )
 
 
 def test_ekf_ref_step_passes():
@@ -581,6 +586,160 @@ def test_an_error_inside_the_localizer_is_quoted_without_the_whole_scenario():
     assert "IndexError" in str(info.value) and len(str(info.value)) < 400
 
 
-def test_nis_without_its_S_inverse_is_named_as_a_possibility():
-    with pytest.raises(CheckFailed, match=r"without S⁻¹ \(yᵀ y\)"):
+def test_nis_without_its_S_inverse_is_named():
+    with pytest.raises(CheckFailed, match=r"it is yᵀ y, the squared length of the innovation without S⁻¹"):
         check_localizer_consistency(make_localizer("nis_without_S"), show=False)
+
+
+# --- stage 1: tick for tick, on the runs where mistakes show (issue 11) ----------------------------------
+
+import learner_variants as V  # noqa: E402
+
+
+def _counting(fn):
+    calls = []
+
+    def counted(*args):
+        calls.append(1)
+        return fn(*args)
+
+    return counted, calls
+
+
+@pytest.mark.parametrize("seed", [VISIBLE_SEED, 0, 5])
+def test_a_right_localizer_is_run_on_the_first_runs_only(seed):
+    counted, calls = _counting(make_localizer())
+    check_localizer_consistency(counted, seed=seed, show=False)
+    assert C.EXACT_RUNS <= len(calls) <= C.EXACT_RUNS + C.MORE_RUNS
+
+
+def test_the_first_runs_show_a_bearing_across_180_degrees():
+    # Chosen from the readings, before the learner runs: an unwrapped bearing shows there.
+    for seed in range(20):
+        batch = C.localizer_runs(seed)
+        ref = ekf_ref.run_localizer(harness.subset(batch, range(C.EXACT_RUNS + C.MORE_RUNS)))
+        tick = C.replay(harness.subset(batch, range(C.EXACT_RUNS + C.MORE_RUNS)), ref.x, ref.P)
+        assert np.any(np.abs(tick.y_raw[..., 1]) > np.pi), seed
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_an_unwrapped_bearing_is_named_at_every_seed(seed):
+    with pytest.raises(CheckFailed, match="bearing innovation is not wrapped"):
+        check_localizer_consistency(make_localizer("no_wrap"), seed=seed, show=False)
+
+
+@pytest.mark.parametrize("bug", V.LOCALIZER_ALTERNATIVES)
+@pytest.mark.parametrize("seed", [VISIBLE_SEED, 3])
+def test_right_alternatives_are_recognised_tick_for_tick(bug, seed, capsys):
+    check_localizer_consistency(V.localizer(bug), seed=seed, show=False)
+    assert "reproduces the reference EKF (" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize(
+    ("bug", "fragment"),
+    [
+        ("Q_x2", "Q is twice the Q given"),
+        ("Q_half", "Q is half the Q given"),
+        ("R_x2", "R is twice the R given"),
+        ("R_half", "R is half the R given"),
+    ],
+)
+def test_q_or_r_off_by_two_is_named_though_the_statistics_pass(bug, fragment):
+    msg = fails(check_localizer_consistency, V.localizer(bug), fragment, seed=0, show=False)
+    assert msg.index(fragment) < msg.index("\n\n")  # the diagnosis comes first
+
+
+# --- issue 13: the diagnoses of chapter 6's localizer --------------------------------------------------------
+
+
+def test_q_ten_times_too_small_is_named_and_the_nis_lines_say_which_statistic_sees_it():
+    msg = fails(
+        check_localizer_consistency,
+        V.localizer("Q_div10"),
+        "is over-confident",
+        "Q is 10 times too small",
+        "NIS you report (your own y and S, what a robot can test): over-confident, as NEES says",
+        "cannot see a Q or R that is wrong inside your own predict or update",
+        seed=0,
+        show=False,
+    )
+    assert "NIS spikes" not in msg
+
+
+@pytest.mark.parametrize(
+    ("bug", "fragment", "wrong"),
+    [
+        # issue 13: these were blamed on "after the update, or without S⁻¹", or on "yᵀ S y, or S without R"
+        ("nis_S_not_inverse", "it is yᵀ S y: S where S⁻¹ belongs", "after the update"),
+        ("nis_half", "it is half of yᵀ S⁻¹ y", "after the update"),
+        ("nis_tick_mean", "it is the average of the tick's sightings", "S without its R"),
+        ("nis_unwrapped", "before it is wrapped", "yᵀ S y"),
+        ("nis_after_update", "it is computed after the update", "yᵀ S y"),
+        ("nis_no_R", "it is computed with S without its R", "after the update"),
+        ("nis_without_S", "it is yᵀ y", "after the update"),
+    ],
+)
+@pytest.mark.parametrize("seed", [VISIBLE_SEED, 0])
+def test_a_wrong_reported_nis_is_named_for_what_it_is(bug, fragment, wrong, seed):
+    msg = fails(check_localizer_consistency, V.localizer(bug), fragment, seed=seed, show=False)
+    head = msg.split("\n\n")[0]
+    assert fragment in head and wrong not in head, msg
+
+
+def test_a_nis_no_mistake_explains_gets_what_was_measured_and_ranked_candidates():
+    right = V.localizer()
+
+    def scaled(scn):
+        x, P, nis = right(scn)
+        return x, P, nis * np.where(np.arange(nis.shape[0])[:, None] % 2 == 0, 1.0, 1.7)  # odd ticks
+
+    msg = fails(check_localizer_consistency, scaled, "no classic mistake reproduces it", show=False)
+    assert "of the sightings differ" in msg and "Candidates, most likely first: (1)" in msg
+
+
+def test_an_estimate_that_is_scenario_x0_updated_in_place_is_named():
+    msg = fails(
+        check_localizer_consistency,
+        V.aliasing_localizer(),
+        "is scenario.x0 itself, changed in place",
+        "x = scenario.x0.copy()",
+        seed=0,
+        show=False,
+    )
+    for wrong in ("landmark", "sign of H", "wrap"):
+        assert wrong not in msg
+
+
+def test_an_uncertain_failure_lists_candidates_most_likely_first():
+    right = V.localizer()
+
+    def inflated(scn):  # P grows by 5 % a tick, a mistake no replay knows
+        x, P, nis = right(scn)
+        return x, P * (1.05 ** np.arange(len(P)))[:, None, None], nis
+
+    msg = fails(check_localizer_consistency, inflated, "candidates, most likely first: (1)", show=False)
+    assert msg.index("(1)") < msg.index("\n\n")
+
+
+# --- issue 13: the step in the loop sees z=None and its R ----------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("bug", "fragment"),
+    [
+        ("none_keeps_prior", "with no landmark in view (z=None) the estimate before the move is returned"),
+        ("none_no_Q", "with no landmark in view (z=None) the prediction leaves out Q"),
+        ("R_default", "R is the lesson's default, not the R the step is given"),
+        ("Q_default", "Q is the lesson's default"),
+    ],
+)
+def test_a_step_that_mishandles_z_none_or_ignores_its_R_fails_the_loop_too(bug, fragment):
+    # Each of these got the loop point before issue 13 (the loop had no blind tick and the lesson's R).
+    fails(check_ekf_step_consistency, V.step(bug), fragment, seed=0, show=False)
+
+
+def test_the_step_loop_has_blind_ticks_and_noise_other_than_the_lessons():
+    batch = C.step_runs(0)
+    assert (~batch.visible.any(-1)).mean() > 0.05
+    assert not np.allclose(batch.R, ekf_ref.simulate(runs=1).R)
+    assert not np.allclose(batch.Q, ekf_ref.simulate(runs=1).Q)
