@@ -56,6 +56,20 @@ def falsify_facts(seed: int = FALSIFY_SEED, runs: int = FALSIFY_RUNS) -> dict:
     return dict(_falsify_facts(int(seed), int(runs)))
 
 
+#: What the exercise's protocol (seed :data:`FALSIFY_SEED`, :data:`FALSIFY_RUNS` runs) shows:
+#: ``falsify_facts()``, written down because computing it takes five 200-run localizer runs, about
+#: half a second, twice per graded cell (visible and hidden check), for an answer that never changes.
+#: ``tests/autograder/test_observations.py`` recomputes it (and the numbers behind it) with ekf_ref.
+FALSIFY_FACTS = {
+    "honest_noise_consistent": True,
+    "bad_init_verdict": "over-confident",
+    "q10_rescues": True,
+    "steps_to_converge_bad_init": 25,
+    "steps_to_converge_q10": 4,
+    "single_landmark_recovers": False,
+}
+
+
 @functools.lru_cache(maxsize=4)
 def _falsify_facts(seed: int, runs: int) -> dict:
     q3 = np.asarray(ekf_ref.scenario.DEFAULT_Q_STD) * 3
@@ -116,7 +130,7 @@ def check_falsify_observations(observations, *, name: str = "observations") -> N
         raise CheckFailed(
             f"{name} is not implemented yet: fill in the values of the dict (they are all None)"
         )
-    facts = falsify_facts()
+    facts = dict(FALSIFY_FACTS)
     wrong = []
     for key, want in facts.items():
         got = observations[key]
@@ -138,9 +152,12 @@ def check_falsify_observations(observations, *, name: str = "observations") -> N
             "\n    hint: with one landmark, turning the whole picture about it changes no measurement"
         )
     if wrong:
+        keys = [line.split(" = ")[0].strip() for line in wrong]
         raise CheckFailed(
-            f"{name}: {len(wrong)} of {len(facts)} observations disagree with the runs "
-            f"(seed {FALSIFY_SEED}, {FALSIFY_RUNS} runs):\n" + "\n".join(wrong)
+            f"{name}: {len(wrong)} of {len(facts)} observations disagree with the runs (seed {FALSIFY_SEED}, "
+            f"{FALSIFY_RUNS} runs): {', '.join(keys)}. Rerun that configuration and read the value again "
+            f"(a step count is right within {STEPS_TOL} ticks of the runs' own; the verdicts and the "
+            "yes/no answers exactly).\n\n" + "\n".join(wrong)
         )
     print(
         f"✓ all {len(facts)} observations match the runs: the bad init takes "
@@ -385,8 +402,8 @@ def check_diagnosis(labels, *, name: str = "diagnosis") -> None:
         facts = _case_facts(case_files())
         lines = [f"  {_rule_out(k, canon[k], facts[k][canon[k]])}" for k in wrong]
         raise CheckFailed(
-            f"{name}: {len(wrong)} of 4 cases mislabelled:\n"
+            f"{name}: {len(wrong)} of 4 cases mislabelled ({', '.join(wrong)}): a fact of each of those case "
+            "files rules out the label you gave it, and each trap appears exactly once.\n\n"
             + "\n".join(lines)
-            + "\n(Each trap appears exactly once.)"
         )
     print(f"✓ {name}: all four case files diagnosed correctly")

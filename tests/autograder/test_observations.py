@@ -1,6 +1,8 @@
 """The checks of conclusions drawn from runs (autograder.checks.observations): chapter 6's falsify
 observations and chapter 9's case-file diagnosis."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 from check_helpers import fails
@@ -16,6 +18,8 @@ from autograder.checks.observations import (
     check_diagnosis,
     check_falsify_observations,
 )
+
+REPO = Path(__file__).resolve().parents[2]
 
 # --- the case files and the diagnosis --------------------------------------------------------------------
 
@@ -158,6 +162,8 @@ def test_the_falsify_facts_reproduce_the_measured_numbers():
         "steps_to_converge_q10": 4,
         "single_landmark_recovers": False,
     }
+    # The check compares with the facts written down in the module: they must be these.
+    assert observations.FALSIFY_FACTS == facts
 
 
 def _right_answers():
@@ -200,7 +206,29 @@ def test_each_wrong_observation_is_named(key, value):
     with pytest.raises(CheckFailed) as err:
         check_falsify_observations(obs)
     assert f"{key} = {value!r}" in str(err.value)
-    assert "1 of 6 observations" in str(err.value)
+    head = str(err.value).split("\n\n")[0]  # the diagnosis stands alone, the details follow
+    assert "1 of 6 observations" in head and key in head and "within 2 ticks" in head
+
+
+def test_step_counts_within_the_stated_tolerance_pass_and_beyond_it_fail():
+    right = _right_answers()
+    tol = observations.STEPS_TOL
+    check_falsify_observations({**right, "steps_to_converge_q10": right["steps_to_converge_q10"] + tol})
+    with pytest.raises(CheckFailed, match="steps_to_converge_q10"):
+        check_falsify_observations(
+            {**right, "steps_to_converge_q10": right["steps_to_converge_q10"] + tol + 1}
+        )
+
+
+def test_the_chapter_states_the_step_tolerance_in_the_exercise():
+    # issue 13: a rule the check applies must be strict or stated; the chapter computes the sentence
+    # from STEPS_TOL, in the cell after the exercise's statement.
+    import nbformat
+
+    nb = nbformat.read(REPO / "solutions" / "ch06_localizer" / "ch06_localizer.ipynb", as_version=4)
+    ids = [c.metadata.get("nbgrader", {}).get("grade_id") for c in nb.cells]
+    before = nb.cells[: ids.index("ex3_falsify")]
+    assert any("STEPS_TOL" in c.source and c.cell_type == "code" for c in before[-3:])
 
 
 def test_observations_must_be_a_complete_dict():
