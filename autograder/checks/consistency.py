@@ -446,7 +446,7 @@ def _message(
 #: Runs the learner's function gets in stage 1 (tick for tick); the other runs only if it needs stage 2.
 EXACT_RUNS = 3
 #: Runs stage 1 may add, one at a time, until its runs have shown a bearing across ±180° (and, for
-#: the step, a tick without a sighting) in the learner's own ticks.
+#: the step, a tick without a sighting) in the learner's own ticks (a mistake there shows only there).
 MORE_RUNS = 3
 #: A sighting whose bearing reading is this close to ±180° (radians, about 3 σ of the sensor) is
 #: likely to have its innovation across ±180°: where an unwrapped bearing shows.
@@ -496,12 +496,15 @@ def _stage_one_runs(batch, learn, name, seed, show, title, *, alternatives, loca
         found = _stage_one(
             some, outs[0], outs[1], name, seed, show, title.format(n), alternatives, wrote, range(n), nis
         )
-        if found is None or found[0]:
+        if (
+            found is None
+            or found[0]
+            or _covered(batch, some, found[2])
+            or n >= min(N, EXACT_RUNS + MORE_RUNS)
+        ):
+            # (an exact filter that has not shown a crossing by then is still the reference EKF on
+            # those runs: passing it keeps a right filter away from any statistical test)
             return found, n, outs, wrote
-        if _covered(batch, some, found[2]):
-            return found, n, outs, wrote
-        if n >= min(N, EXACT_RUNS + MORE_RUNS):
-            return None, n, outs, wrote  # not shown what it must: the statistics of all runs decide
 
 
 def _check_start(batch: ekf_ref.Scenario, xs, Ps, name: str, wrote=()) -> None:
