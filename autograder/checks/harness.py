@@ -202,6 +202,8 @@ def single_run(batch: ekf_ref.Scenario, i: int, *, hide_truth: bool = False) -> 
 def _gate_path(value, shape, what, name, run):
     """A learner's (T+1, ...) output: numbers of the right shape. Non-finite values are allowed here
     (they make the verdict "diverged")."""
+    if isinstance(value, np.ndarray) and value.dtype == np.float64 and value.shape == shape:
+        return value  # what np.asarray would return: the common case, without a quiet() block per step
     if value is None:
         raise CheckFailed(f"{name} returned None for its {what}: did you forget to return it?")
     try:
