@@ -1,13 +1,15 @@
 """How long a learner waits after shift-enter on a graded test cell, over every chapter, in one run.
 
-    python bench/bench_test_cells.py [CHAPTER ...] [--repeat N]
+    python bench/bench_test_cells.py [CHAPTER ...] [--repeat N] [--baseline DIR]
 
 Executes each solution notebook (hidden tests included, as grading runs them) in a fresh kernel with
 nbclient and reads the wall time of every graded test cell from nbclient's own timing metadata
 (``execute_input`` to ``execute_reply``). Prints the slowest cells, the median, and the ratio of the
 slowest to the median: issue 11's target is slowest ≤ 8 × median (and ≤ 2 s on a quiet 2-core
 machine). With ``--repeat N`` each notebook runs N times and each cell keeps its fastest time, which
-takes most of a shared machine's noise out. Nothing is asserted: this is a benchmark, not a test.
+takes most of a shared machine's noise out. ``--baseline DIR`` runs another checkout's notebooks
+with its own packages, chapter by chapter interleaved with this one, and prints both summaries (the
+before and after of one run). Nothing is asserted: this is a benchmark, not a test.
 """
 
 from __future__ import annotations
@@ -52,39 +54,70 @@ def graded_cell_times(path: Path) -> dict[str, float]:
     return out
 
 
+def _run(root: Path, chapter: str) -> dict[str, float]:
+    """One execution of ``chapter``'s solution notebook of the checkout at ``root``; its kernel
+    imports that checkout's packages (PYTHONPATH) when it is not this one."""
+    env = os.environ.get("PYTHONPATH")
+    if root != REPO:
+        os.environ["PYTHONPATH"] = str(root) + (os.pathsep + env if env else "")
+    try:
+        return graded_cell_times(root / "solutions" / chapter / f"{chapter}.ipynb")
+    finally:
+        if env is None:
+            os.environ.pop("PYTHONPATH", None)
+        else:
+            os.environ["PYTHONPATH"] = env
+
+
+def _summary(label: str, best: dict[tuple[str, str], float], repeat: int, top: int) -> None:
+    times = sorted(best.items(), key=lambda kv: kv[1])
+    median = statistics.median(best.values())
+    print(f"\n{label}: slowest graded test cells (fastest of {repeat} run(s) each):")
+    for (chapter, gid), seconds in times[-top:][::-1]:
+        print(f"  {seconds:6.2f} s  {seconds / median:5.1f} × median   {chapter} {gid}")
+    slowest = times[-1][1]
+    print(
+        f"{label}: {len(times)} graded cells: median {median:.2f} s, slowest {slowest:.2f} s, "
+        f"slowest / median = {slowest / median:.1f} (target ≤ 8, and ≤ 2 s)"
+    )
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("chapters", nargs="*", help="chapter folders (default: every chapter)")
     parser.add_argument("--repeat", type=int, default=1, help="runs per notebook; the fastest counts")
     parser.add_argument("--top", type=int, default=8, help="how many of the slowest cells to list")
+    parser.add_argument(
+        "--baseline",
+        default=None,
+        help="another checkout (e.g. `git archive main | tar -x -C DIR`), run interleaved with this one",
+    )
     args = parser.parse_args(argv)
     os.environ.setdefault("MPLBACKEND", "agg")
     os.environ.setdefault("EKF_DEMO_MODE", "static")
-    folders = sorted(p for p in (REPO / "solutions").iterdir() if p.is_dir())
+    roots = {"this checkout": REPO}
+    if args.baseline:
+        roots["baseline"] = Path(args.baseline).resolve()
+    chapters = sorted(p.name for p in (REPO / "solutions").iterdir() if p.is_dir())
     if args.chapters:
-        folders = [p for p in folders if p.name in args.chapters]
-    best: dict[tuple[str, str], float] = {}
-    for folder in folders:
-        path = folder / f"{folder.name}.ipynb"
-        start = time.perf_counter()
-        for _ in range(max(1, args.repeat)):
-            for gid, seconds in graded_cell_times(path).items():
-                key = (folder.name[:4], gid)
-                best[key] = min(seconds, best.get(key, float("inf")))
-        print(f"  {folder.name:<24} {time.perf_counter() - start:6.1f} s", flush=True)
-    if not best:
+        chapters = [c for c in chapters if c in args.chapters]
+    best: dict[str, dict[tuple[str, str], float]] = {label: {} for label in roots}
+    repeat = max(1, args.repeat)
+    for chapter in chapters:
+        for _ in range(repeat):
+            for label, root in roots.items():  # interleaved: a busy minute slows both alike
+                if not (root / "solutions" / chapter).is_dir():
+                    continue
+                start = time.perf_counter()
+                for gid, seconds in _run(root, chapter).items():
+                    key = (chapter[:4], gid)
+                    best[label][key] = min(seconds, best[label].get(key, float("inf")))
+                print(f"  {chapter:<24} {label:<14} {time.perf_counter() - start:6.1f} s", flush=True)
+    if not best["this checkout"]:
         print("no graded cells found", file=sys.stderr)
         return 1
-    times = sorted(best.items(), key=lambda kv: kv[1])
-    median = statistics.median(best.values())
-    print(f"\nslowest graded test cells (fastest of {max(1, args.repeat)} run(s) each):")
-    for (chapter, gid), seconds in times[-args.top :][::-1]:
-        print(f"  {seconds:6.2f} s  {seconds / median:5.1f} × median   {chapter} {gid}")
-    slowest = times[-1][1]
-    print(
-        f"\n{len(times)} graded cells: median {median:.2f} s, slowest {slowest:.2f} s, "
-        f"slowest / median = {slowest / median:.1f} (target ≤ 8, and ≤ 2 s)"
-    )
+    for label in roots:
+        _summary(label, best[label], repeat, args.top)
     return 0
 
 
