@@ -446,7 +446,9 @@ def _message(
 #: Runs the learner's function gets in stage 1 (tick for tick); the other runs only if it needs stage 2.
 EXACT_RUNS = 3
 #: Runs stage 1 may add, one at a time, until its runs have shown a bearing across ±180° (and, for
-#: the step, a tick without a sighting) in the learner's own ticks (a mistake there shows only there).
+#: the step, a tick without a sighting) in the learner's own ticks (a mistake there shows only there);
+#: if they have not by then, it takes all the other runs at once, so that a mistake that shows in any
+#: run is seen (an unwrapped bearing in the step loop: 97.5 % of 200 seeds with the cap, POWER.md).
 MORE_RUNS = 3
 #: A sighting whose bearing reading is this close to ±180° (radians, about 3 σ of the sensor) is
 #: likely to have its innovation across ±180°: where an unwrapped bearing shows.
@@ -487,7 +489,10 @@ def _stage_one_runs(batch, learn, name, seed, show, title, *, alternatives, loca
     outs = None
     n = 0
     while True:
-        new = list(range(n, min(N, max(EXACT_RUNS, n + 1))))
+        if n < EXACT_RUNS + MORE_RUNS:
+            new = list(range(n, min(N, max(EXACT_RUNS, n + 1))))
+        else:
+            new = list(range(n, N))
         more = learn(new, wrote)
         outs = more if outs is None else [np.concatenate([a, b]) for a, b in zip(outs, more, strict=True)]
         n += len(new)
@@ -496,14 +501,9 @@ def _stage_one_runs(batch, learn, name, seed, show, title, *, alternatives, loca
         found = _stage_one(
             some, outs[0], outs[1], name, seed, show, title.format(n), alternatives, wrote, range(n), nis
         )
-        if (
-            found is None
-            or found[0]
-            or _covered(batch, some, found[2])
-            or n >= min(N, EXACT_RUNS + MORE_RUNS)
-        ):
-            # (an exact filter that has not shown a crossing by then is still the reference EKF on
-            # those runs: passing it keeps a right filter away from any statistical test)
+        if found is None or found[0] or _covered(batch, some, found[2]) or n >= N:
+            # (an exact filter on every run is the reference EKF there, crossing or not: passing it
+            # keeps a right filter away from any statistical test)
             return found, n, outs, wrote
 
 

@@ -743,3 +743,14 @@ def test_the_step_loop_has_blind_ticks_and_noise_other_than_the_lessons():
     assert (~batch.visible.any(-1)).mean() > 0.05
     assert not np.allclose(batch.R, ekf_ref.simulate(runs=1).R)
     assert not np.allclose(batch.Q, ekf_ref.simulate(runs=1).Q)
+
+
+@pytest.mark.parametrize("seed", [85, 132, 186])
+def test_an_unwrapped_bearing_that_crosses_only_after_the_first_runs_is_caught(seed):
+    # At these seeds no bearing innovation of the first six step-loop runs crosses ±180°, one of a
+    # later run does: stage 1 then takes the other runs too (with a cap of six, the check passed).
+    batch = C.step_runs(seed)
+    first = harness.subset(batch, range(C.EXACT_RUNS + C.MORE_RUNS))
+    ref = ekf_ref.run_localizer(first)
+    assert not np.any(np.abs(C.replay(first, ref.x, ref.P).y_raw[..., 1]) > np.pi)
+    fails(check_ekf_step_consistency, V.step("no_wrap"), "not wrapped", seed=seed, show=False)
