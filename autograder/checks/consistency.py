@@ -450,6 +450,8 @@ EXACT_RUNS = 3
 #: if they have not by then, it takes all the other runs at once, so that a mistake that shows in any
 #: run is seen (an unwrapped bearing in the step loop: 97.5 % of 200 seeds with the cap, POWER.md).
 MORE_RUNS = 3
+#: Times the step check draws its runs again (seed + 1) when an exact step has crossed ±180° in none.
+MAX_REDRAWS = 2
 #: A sighting whose bearing reading is this close to ±180° (radians, about 3 σ of the sensor) is
 #: likely to have its innovation across ±180°: where an unwrapped bearing shows.
 NEAR_PI = 0.1
@@ -767,12 +769,15 @@ def check_ekf_step_consistency(
     n_runs: int = N_RUNS,
     name: str = "ekf_step",
     show: bool = True,
+    _redraw: int = 0,
     **scenario_kw,
 ) -> None:
     """A learner's ``ekf_step(x, P, u, z, Q, R, f, h, F_jac, H_jac) -> (x_new, P_new, ...)``, run in the
     localizer loop (see :func:`run_learner_step`) on :func:`step_loop_runs` (ticks with no landmark
     in view, noise other than the lesson's), is consistent: tick for tick on :data:`EXACT_RUNS`
-    runs, or by NEES and NIS over ``n_runs``."""
+    runs, or by NEES and NIS over ``n_runs``. A step that is exact on every run of a draw in which
+    no bearing innovation crossed ±180° (about 1 seed in 100) is run again on the runs of seed + 1
+    (up to :data:`MAX_REDRAWS` times): an unwrapped bearing must have had the chance to show."""
     seed = VISIBLE_SEED if seed is None else seed
     batch = step_runs(seed, n_runs, **scenario_kw)
     title = f"your {name} in the localizer loop: {{}} loops, seed {seed}"
@@ -785,6 +790,11 @@ def check_ekf_step_consistency(
     )
     if found is not None and not found[0]:
         some = subset(batch, range(n))
+        if n == batch.x0.shape[0] and not _covered(batch, some, found[2]) and _redraw < MAX_REDRAWS:
+            return check_ekf_step_consistency(
+                candidate, seed=seed + 1, n_runs=n_runs, name=name, show=show, _redraw=_redraw + 1,
+                **scenario_kw,
+            )  # fmt: skip
         a = _exact_pass(some, xs, Ps, found[2], show, title.format(n))
         blind = int(np.sum(~some.visible.any(-1)))
         print(

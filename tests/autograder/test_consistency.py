@@ -754,3 +754,13 @@ def test_an_unwrapped_bearing_that_crosses_only_after_the_first_runs_is_caught(s
     ref = ekf_ref.run_localizer(first)
     assert not np.any(np.abs(C.replay(first, ref.x, ref.P).y_raw[..., 1]) > np.pi)
     fails(check_ekf_step_consistency, V.step("no_wrap"), "not wrapped", seed=seed, show=False)
+
+
+@pytest.mark.parametrize("seed", [27, 37])
+def test_a_draw_with_no_bearing_across_180_degrees_is_drawn_again(seed, capsys):
+    # At these seeds no bearing innovation of any step-loop run crosses ±180°: an unwrapped step is the
+    # reference EKF on all 30 runs. The check then runs the step on the runs of seed + 1, where it shows;
+    # a right step passes there, tick for tick.
+    fails(check_ekf_step_consistency, V.step("no_wrap"), "not wrapped", seed=seed, show=False)
+    check_ekf_step_consistency(V.step(), seed=seed, show=False)
+    assert f"(seed {seed + 1}," in capsys.readouterr().out
