@@ -24,17 +24,16 @@ NAMED_SEEDS = range(200, 220)
 #: Catch rates of main's checks (before issue 11) over SEEDS, measured by ``bench/catch_rates.py
 #: --code <git archive main>`` (POWER.md, section 3), for the variants these checks do not catch at
 #: every seed; every other variant is held to 1.0 here, which is at least main's rate, whatever it was.
-MAIN_RATES = {
-    "kf": {"Q_x2": None, "Q_half": None},
-    "step": {"no_wrap": None},
-    "localizer": {"no_wrap": None},
-}
+MAIN_RATES = {"kf": {"Q_x2": 0.585, "Q_half": 0.935}}
 
-#: The Q or R wrong by 2× either way, for every check, and the variants whose stage-1 pass could
-#: lose power (their mistake may not show on the first runs): over all of SEEDS.
-AT_200 = [
-    (check, bug) for check in ("kf", "step", "localizer") for bug in ("Q_x2", "Q_half", "R_x2", "R_half")
-] + [("step", "no_wrap"), ("localizer", "no_wrap")]
+#: Over all of SEEDS: chapter 1's Q or R wrong by 2× either way (a statistical verdict, the same
+#: test as before issue 11), and the chapter-6 variants whose stage-1 pass could lose power (their
+#: mistake may not show on the first runs). Chapter 6's Q or R off by 2× is named at stage 1 for
+#: certain, at every seed: it is among the named mistakes below.
+AT_200 = [("kf", bug) for bug in ("Q_x2", "Q_half", "R_x2", "R_half")] + [
+    ("step", "no_wrap"),
+    ("localizer", "no_wrap"),
+]
 
 
 def _rate(check, bug, seeds):
@@ -54,7 +53,7 @@ def test_a_right_filter_fails_at_no_seed(check):
 @pytest.mark.slow
 @pytest.mark.parametrize(("check", "bug"), AT_200)
 def test_q_or_r_off_by_two_and_the_unwrapped_bearing_are_caught_as_often_as_before(check, bug, capsys):
-    before = MAIN_RATES[check].get(bug)
+    before = MAIN_RATES.get(check, {}).get(bug)
     assert _rate(check, bug, SEEDS) >= (1.0 if before is None else before)
 
 
