@@ -98,9 +98,14 @@ def test_the_likely_cause_of_a_consistency_failure_reaches_the_report(consistenc
     assert len(selfcheck._wrap(consistency_message, 94, "")) > 8
     report = _report(consistency_message)
     assert cause in _flat(report)
-    # and nothing of it was folded: every line of the message is in the report
+    # the diagnosis (the first paragraph) is shown whole; the numbers after it are shown or folded
+    # behind --verbose, and --verbose shows every line
+    diagnosis, numbers = consistency_message.split("\n\n", 1)
+    assert cause in diagnosis and _flat(diagnosis) in _flat(report)
+    assert "NEES" in numbers and ("NEES" in report or "--verbose" in report)
+    verbose = _flat(_report(consistency_message, verbose=True))
     for line in consistency_message.splitlines():
-        assert _flat(line) in _flat(report), line
+        assert _flat(line) in verbose, line
 
 
 def test_the_first_paragraph_is_shown_whole_however_long():
