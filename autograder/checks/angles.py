@@ -5,6 +5,12 @@ sightings ``[r0, φ0, r1, φ1, …]`` with every bearing wrapped and every range
 Both are probed on both sides of ±π (a wrap written for one side only fails the mirror image), at
 exactly half a turn, with angles of many turns and with integer input; a wrong answer is named by the
 interval its results land in ([0, 2π), [−π, π), degrees) or by the slip that reproduces it.
+
+Exactly half a turn is the one place where the two differ in what they accept. ``wrap_angle`` is
+chapter 8's exercise *about* the convention (−π, π], so it must send −π to +π. A residual is an
+angle that is used, not a name for one: +π and −π are the same surprise and feed the same update,
+and the usual wrap idioms (``arctan2(sin, cos)``, ``(a + π) % 2π − π``, ``math.remainder``) return
+−π there, so ``wrapped_residual`` accepts either sign at exactly ±π.
 """
 
 from __future__ import annotations
@@ -17,10 +23,11 @@ import numpy as np
 import ekf_ref
 from ekf_ref.filters import range_bearing_residual
 
-from .common import VISIBLE_SEED, CheckFailed, as_result, call, fmt, nis_text
+from .common import VISIBLE_SEED, CheckFailed, as_result, call, failure, fmt, nis_text
 from .common import grading_seed as grading_seed  # hidden cells call _fresh.grading_seed()
 from .harness import per_row, rerun_trap
-from .mistakes import Mistake, diagnose, hint_text
+from .mistakes import Mistake, diagnose
+from .reference_use import RULES
 
 # --- wrap_angle (chapter 8) ---------------------------------------------------------------------------
 
@@ -108,12 +115,13 @@ def _two(got: float, want: float) -> tuple[str, str]:
 def _wrap_call(candidate, a, name):
     """Call ``candidate(a)``; explain the usual array error of an ``if``-based version."""
     try:
-        return call(candidate, a, name=name)
+        return call(candidate, a, name=name, forbid=RULES["check_wrap_angle"])
     except CheckFailed as exc:
         if "truth value of an array" in str(exc):
-            raise CheckFailed(
-                f"{exc}\nA plain `if a > π:` only works on one number: use numpy operations (np.mod, np.where) "
-                "so that the same code wraps whole arrays."
+            raise failure(
+                f"{name} fails on an array: a plain `if a > π:` only works on one number: use numpy "
+                "operations (np.mod, np.where) so that the same code wraps whole arrays",
+                str(exc),
             ) from None
         raise
 
@@ -159,10 +167,10 @@ def check_wrap_angle(candidate: Callable, *, seed: int | None = None, name: str 
             )
     if failures:
         diag = _wrap_diagnosis(np.array(all_a), np.array(all_out), np.array(all_wrong))
-        raise CheckFailed(
-            f"{name} is wrong in {len(failures)} case(s) (seed {seed}):\n"
-            + "\n".join(failures[:6])
-            + (f"\nLikely cause: {diag}" if diag else "")
+        raise failure(
+            f"{name} is wrong in {len(failures)} case(s)" + (f". Likely cause: {diag}" if diag else ""),
+            f"The wrong cases (seed {seed}):",
+            *failures[:6],
         )
     print(
         f"✓ {name} sends π, −π and 3π to π, −358° to +2°, and wraps arrays and large angles into (−π, π] "
@@ -173,6 +181,27 @@ def check_wrap_angle(candidate: Callable, *, seed: int | None = None, name: str 
 # --- the wrapped residual of trap 3 (chapter 9) -------------------------------------------------------
 
 RESID_ATOL = 1e-9
+
+
+def residual_errors(got, want) -> np.ndarray:
+    """How far each entry of a stacked residual is from the reference's, every bearing compared as
+    an angle: exactly half a turn may come back as +π or −π (the same surprise, the same update)."""
+    got, want = np.asarray(got, dtype=float), np.asarray(want, dtype=float)
+    err = np.abs(got - want)
+    half_turn = (np.abs(np.abs(want[1::2]) - np.pi) <= RESID_ATOL) & (
+        np.abs(np.abs(got[1::2]) - np.pi) <= RESID_ATOL
+    )
+    err[1::2] = np.where(half_turn, 0.0, err[1::2])
+    return err
+
+
+def residual_right(got, want) -> bool:
+    """:func:`residual_errors` all within RESID_ATOL (and the same shape)."""
+    if np.shape(got) != np.shape(want):
+        return False
+    return bool(np.all(residual_errors(got, want) <= RESID_ATOL))
+
+
 # a landmark at +90° and at −90°: their bearing differences are exactly ±π
 _UP, _DOWN = np.array([5.0, np.pi / 2]), np.array([5.0, -np.pi / 2])
 
@@ -201,7 +230,7 @@ def _residual_cases(rng):
             np.array([12.0, 0.3]),
             np.array([4.0, 0.2]),
         ),
-        # exactly half a turn, both ways: (−π, π] keeps +π and sends −π there
+        # exactly half a turn, both ways: +π or −π, either is right (a wrap must not add a turn)
         ("a surprise of exactly half a turn (+90° measured, −90° predicted)", _UP, _DOWN),
         ("a surprise of exactly minus half a turn (−90° measured, +90° predicted)", _DOWN, _UP),
     ]
@@ -240,7 +269,7 @@ def _mirror_sides(candidate, z, zp, name) -> set:
     mz[1::2], mzp[1::2] = -mz[1::2], -mzp[1::2]
     try:
         got = np.asarray(call(candidate, mz.copy(), mzp.copy(), name=name), dtype=float)
-        right = got.shape == mz.shape and np.allclose(got, range_bearing_residual(mz, mzp), atol=RESID_ATOL)
+        right = residual_right(got, range_bearing_residual(mz, mzp))
     except Exception:  # noqa: BLE001 - only a hint: any failure means "not handled"
         right = False
     return _sides(mz, mzp) if right else set()
@@ -273,13 +302,6 @@ def _with_bearings(c: Residual, bearings) -> np.ndarray:
     return y
 
 
-def _closed_at_minus_pi(c: Residual) -> np.ndarray:
-    """Wrapped into [−π, π) instead of (−π, π]."""
-    closed = range_bearing_residual(c.z, c.z_pred)
-    closed[1::2] = np.where(closed[1::2] == np.pi, -np.pi, closed[1::2])
-    return closed
-
-
 def _lower_only(c: Residual) -> np.ndarray:
     b = c.bearings
     return _with_bearings(c, np.where(b < -np.pi, b + 2 * np.pi, b))
@@ -305,12 +327,8 @@ def _first_bearing_only(c: Residual) -> np.ndarray:
     return first
 
 
-#: Ways to get the stacked residual wrong ("[0, 2π)" last: "not wrapped" gives −π too).
+#: Ways to get the stacked residual wrong.
 RESIDUAL_MISTAKES = [
-    Mistake(
-        "half a turn came back as −π, but (−π, π] is open there: send −π to +π (ekf_ref.wrap_angle does)",
-        _closed_at_minus_pi,
-    ),
     Mistake(
         LOWER_ONLY,
         _lower_only,
@@ -363,25 +381,27 @@ def check_residual_values(candidate: Callable, *, seed: int, name: str = "wrappe
     wrapped_before: set = set()
     for what, z, zp in _residual_cases(rng):
         z_in, zp_in = z.copy(), zp.copy()
-        got = as_result(call(candidate, z_in, zp_in, name=name), z.shape, f"{name} on {what}", "vector")
+        out = call(candidate, z_in, zp_in, name=name, forbid=RULES["check_wrapped_residual"])
+        got = as_result(out, z.shape, f"{name} on {what}", "vector")
         if not (np.array_equal(z_in, z) and np.array_equal(zp_in, zp)):
             raise CheckFailed(
                 f"{name} changed its inputs in place on {what}: compute y = z − z_pred into a new array"
             )
         want = range_bearing_residual(z, zp)
-        if not np.allclose(got, want, atol=RESID_ATOL):
-            i = int(np.argmax(np.abs(got - want)))
-            raise CheckFailed(
-                f"{name} on {what}: z = {np.round(z, 4).tolist()}, z_pred = {np.round(zp, 4).tolist()}: entry {i} is "
-                f"{fmt(got[i])}, expected {fmt(want[i])}"
-                + hint_text(
-                    diagnose(
-                        got,
-                        want,
-                        Residual(z, zp, frozenset(wrapped_before | _mirror_sides(candidate, z, zp, name))),
-                        RESIDUAL_MISTAKES,
-                        close=_residual_close,
-                    )
-                )
+        if not residual_right(got, want):
+            i = int(np.argmax(residual_errors(got, want)))
+            hint = diagnose(
+                got,
+                want,
+                Residual(z, zp, frozenset(wrapped_before | _mirror_sides(candidate, z, zp, name))),
+                RESIDUAL_MISTAKES,
+                close=_residual_close,
+                right=residual_right,
+            )
+            raise failure(
+                f"{name} is wrong on {what}: "
+                + (hint or "y = z − z_pred with every bearing (every odd entry) wrapped into (−π, π]"),
+                f"z = {np.round(z, 4).tolist()}, z_pred = {np.round(zp, 4).tolist()}: entry {i} is {fmt(got[i])}, "
+                f"expected {fmt(want[i])}",
             )
         wrapped_before |= _sides(z, zp)

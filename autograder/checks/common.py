@@ -24,6 +24,7 @@ from typing import NamedTuple
 import numpy as np
 
 from .. import guard as _guard
+from . import reference_use as _reference_use
 
 #: Environment variable that fixes the hidden-input seed, so a disputed grade can be re-run exactly.
 SEED_ENV = "EKF_GRADING_SEED"
@@ -32,7 +33,27 @@ VISIBLE_SEED = 20261214
 
 
 class CheckFailed(AssertionError):
-    """A learner's answer is wrong; the message says how."""
+    """A learner's answer is wrong; the message says how (in the shape :func:`failure` builds)."""
+
+
+def failure(diagnosis: str, *details: str) -> CheckFailed:
+    """A :class:`CheckFailed` in the course's message shape: first the ``diagnosis``, a paragraph
+    that says what is wrong and its likely cause (or the candidates, most likely first) in
+    sentences that stand alone; then, after a blank line, the ``details``: the numbers, the inputs,
+    a table (empty ones are left out). A display may fold the details away, never the diagnosis."""
+    body = "\n".join(d for d in details if d)
+    return CheckFailed(sentence(diagnosis) + (f"\n\n{body}" if body else ""))
+
+
+def sentence(text: str) -> str:
+    """``text`` ending as a sentence does: with a full stop unless it ends with ? or ! already."""
+    text = text.strip()
+    return text if text.endswith(("?", "!")) else text.rstrip(".") + "."
+
+
+def diagnosis_of(message: str) -> str:
+    """The diagnosis of a message in that shape: everything before the first blank line."""
+    return message.split("\n\n", 1)[0]
 
 
 def grading_seed() -> int:
@@ -70,18 +91,24 @@ def quiet():
             _QUIET_DEPTH[0] -= 1
 
 
-def call(fn, *args, name: str | None = None, verify: bool = True):
+def call(
+    fn, *args, name: str | None = None, verify: bool = True, forbid: _reference_use.Rule | None = None
+):
     """Call a learner's function; turn anything it raises into a readable :class:`CheckFailed`.
 
     ``verify``: check for tampering right after the call (:func:`refuse_tampering`). Only
-    :class:`LearnerCalls` passes False, for the calls of a loop it verifies itself."""
+    :class:`LearnerCalls` passes False, for the calls of a loop it verifies itself.
+    ``forbid``: the exercise's :class:`~.reference_use.Rule`; the answer is refused if the function
+    calls one of the reference functions it names (see :mod:`.reference_use`).
+    """
     name = name or getattr(fn, "__name__", "your function")
     if not callable(fn):
         raise CheckFailed(
             f"{name} is not a function (got {type(fn).__name__}); did you rename or overwrite it?"
         )
+    watch = contextlib.nullcontext() if forbid is None else _reference_use.Watch(forbid, args)
     try:
-        with quiet():
+        with quiet(), watch:
             result = fn(*args)
     except NotImplementedError:
         raise not_implemented(name) from None
@@ -97,6 +124,8 @@ def call(fn, *args, name: str | None = None, verify: bool = True):
         raise CheckFailed(f"{name}{_args_text(args)} raised {type(exc).__name__}: {_text(exc)}") from None
     if verify:
         refuse_tampering(name)
+    if forbid is not None and _reference_use.problem(name, watch):
+        raise CheckFailed(_reference_use.problem(name, watch))
     return result
 
 
@@ -184,12 +213,14 @@ class LearnerCalls:
         return False
 
 
-def call_on_copies(fn, args: dict, *, name: str | None = None) -> tuple[object, list[str]]:
+def call_on_copies(
+    fn, args: dict, *, name: str | None = None, forbid: _reference_use.Rule | None = None
+) -> tuple[object, list[str]]:
     """:func:`call` with ``args`` (name: value, in the order of the parameters), every numpy array
     among them replaced by a copy in its own dtype. Returns the result and the names of the arrays
     the function changed in place, in parameter order: the caller's inputs are not its to change."""
     copies = {k: np.array(v) if isinstance(v, np.ndarray) else v for k, v in args.items()}
-    out = call(fn, *copies.values(), name=name)
+    out = call(fn, *copies.values(), name=name, forbid=forbid)
     changed = [k for k, v in args.items() if isinstance(v, np.ndarray) and not np.array_equal(copies[k], v)]
     return out, changed
 
@@ -269,9 +300,10 @@ def as_result(value, shape: tuple, name: str, what: str = "array") -> np.ndarray
                 raw = np.asarray(value)
                 if np.iscomplexobj(raw):
                     if np.any(raw.imag != 0):
-                        raise CheckFailed(
-                            f"{name} returned complex numbers ({np.array2string(raw, precision=3)}): "
-                            f"a real {what} is expected — a square root or log of a negative number?"
+                        raise failure(
+                            f"{name} returned complex numbers: a real {what} is expected — a square root "
+                            "or log of a negative number?",
+                            np.array2string(raw, precision=3),
                         )
                     raw = raw.real
                 arr = np.asarray(raw, dtype=float)
@@ -295,9 +327,7 @@ def as_result(value, shape: tuple, name: str, what: str = "array") -> np.ndarray
         raise CheckFailed(f"{name} returned shape {arr.shape}, expected {shape}{hint}")
     if not np.isfinite(arr).all():
         kind = "NaN" if np.any(np.isnan(arr)) else "inf"
-        raise CheckFailed(
-            f"{name} returned {kind} in {np.array2string(arr, precision=3)}: a division by zero?"
-        )
+        raise failure(f"{name} returned {kind}: a division by zero?", np.array2string(arr, precision=3))
     return arr
 
 
@@ -351,6 +381,11 @@ def unpack_state(out, n: int, name: str):
     if not isinstance(out, (tuple, list)) or len(out) < 2:
         what = "None: did you forget `return x, P`?" if out is None else f"{type(out).__name__}"
         raise CheckFailed(f"{name} must return the pair (x, P), got {what}")
+    if len(out) != 2:  # the exercise asks for the pair: a third item is not part of the answer
+        raise CheckFailed(
+            f"{name} must return the pair (x, P), got a {type(out).__name__} of {len(out)} items: return "
+            "exactly `x, P` (the exercise asks for the pair, and the code that uses it unpacks two)"
+        )
     x_out, P_out = out[0], out[1]
     # (np.shape of an ndarray is its .shape: no learner code can run, so no quiet() is needed)
     shape_x = x_out.shape if type(x_out) is np.ndarray else shape_of(x_out)
@@ -367,36 +402,39 @@ def unpack_state(out, n: int, name: str):
     return x_arr, P_arr
 
 
-def call_unchanged(candidate, name, args, arg_names):
+def call_unchanged(candidate, name, args, arg_names, forbid: _reference_use.Rule | None = None):
     """Call a learner's filter step (kf_predict, kf_update) on copies of ``args`` and complain if it
     wrote into one of them; a shape error gets what the linear filter's shapes are."""
     try:  # copies in the caller's dtype: an integer case stays integer
         out, changed = call_on_copies(
-            candidate, dict(zip(arg_names, map(np.asarray, args), strict=True)), name=name
+            candidate, dict(zip(arg_names, map(np.asarray, args), strict=True)), name=name, forbid=forbid
         )
     except CheckFailed as exc:
         msg = str(exc)
         shapes = [tuple(map(int, m.split(","))) for m in re.findall(r"\((\d+,\d+)\)", msg.replace(" ", ""))]
         squares = [sh for sh in shapes if sh[0] == sh[1]]
+        hint = ""
         if "broadcast" in msg and len(squares) >= 2 and squares[0] != squares[1]:
-            msg += (
-                f" — a {squares[0][0]} × {squares[0][0]} and a {squares[1][0]} × {squares[1][0]} matrix meet: "
+            hint = (
+                f"a {squares[0][0]} × {squares[0][0]} and a {squares[1][0]} × {squares[1][0]} matrix meet: "
                 "an identity or zeros of a fixed size (np.eye(2))? Size it from the inputs, np.eye(len(x))"
             )
         elif "broadcast" in msg:
-            msg += (
-                " — `*` and `/` work entry by entry and need matching shapes: products of matrices are `@`, "
+            hint = (
+                "`*` and `/` work entry by entry and need matching shapes: products of matrices are `@`, "
                 "and dividing by a matrix S means multiplying by its inverse (np.linalg.inv or "
                 "np.linalg.solve)"
             )
         elif any(s in msg for s in ("matmul", "shapes", "aligned", "dimension")):
-            msg += (
-                " — a product with mismatched shapes: with n states and m measurements, P is n × n, H "
+            hint = (
+                "a product with mismatched shapes: with n states and m measurements, P is n × n, H "
                 "is m × n, "
                 "S = H P Hᵀ + R is m × m and K = P Hᵀ S⁻¹ is n × m (S⁻¹ multiplies from the right; "
                 "np.linalg.solve(S, H @ P) is Kᵀ, so add .T)"
             )
-        raise CheckFailed(msg) from None
+        if hint:
+            raise failure(f"{name} raised an error — {hint}.", msg) from None
+        raise
     if changed:
         arg_name = changed[0]
         raise CheckFailed(

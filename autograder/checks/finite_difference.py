@@ -19,10 +19,11 @@ import numpy as np
 
 import ekf_ref
 
-from .common import VISIBLE_SEED, CheckFailed, as_result, call, fmt, fmt_array, shape_of
+from .common import VISIBLE_SEED, CheckFailed, as_result, call, failure, fmt, fmt_array, shape_of
 from .common import grading_seed as grading_seed  # hidden cells call _fresh.grading_seed()
-from .mistakes import Mistake, diagnose, hint_text, within
+from .mistakes import Mistake, diagnose, within
 from .models import LESSON_LANDMARK, LESSON_POSE, TABLE_Y
+from .reference_use import RULES
 
 # --- slope_column (chapter 0) -------------------------------------------------------------------------
 
@@ -97,7 +98,7 @@ SLOPE_MISTAKES = [
 
 def _check_slope_case(candidate, name, xs, y, label):
     n = xs.shape[0]
-    out = call(candidate, xs.copy(), y, name=name)
+    out = call(candidate, xs.copy(), y, name=name, forbid=RULES["check_slope_column"])
     if out is not None and not isinstance(out, (str, bytes, dict, set)):
         shape = shape_of(out)
         if shape == (n,):
@@ -117,9 +118,10 @@ def _check_slope_case(candidate, name, xs, y, label):
     expected = reference_slope_column(xs, y)
     if not _slope_close(got, expected):
         hint = diagnose(got, expected, SlopeCase(xs, y), SLOPE_MISTAKES, close=_slope_close)
-        raise CheckFailed(
-            f"{name}(xs = {fmt_array(xs)}, y = {y:.4g}) on {label} returned {fmt_array(got)}, expected "
-            f"{fmt_array(expected)}{hint_text(hint)}"
+        raise failure(
+            f"{name} is wrong on {label}: "
+            + (hint or "each value is (r(xs[i+1]) − r(xs[i])) / (xs[i+1] − xs[i]), with r = √(x² + y²)"),
+            f"{name}(xs = {fmt_array(xs)}, y = {y:.4g}) returned {fmt_array(got)}, expected {fmt_array(expected)}",
         )
 
 
@@ -178,20 +180,24 @@ def check_forward_jacobian(
     def rng_h(x):
         return ekf_ref.range_bearing_h(x, lm)
 
-    J = as_result(call(candidate, rng_h, LESSON_POSE.copy(), 1e-3, name=name), (2, 3), name, "matrix")
+    rule = RULES["check_forward_jacobian"]
+    J = as_result(
+        call(candidate, rng_h, LESSON_POSE.copy(), 1e-3, name=name, forbid=rule), (2, 3), name, "matrix"
+    )
     expected = LESSON_FORWARD_DIFFERENCE
     if abs(J[0, 0] - expected) > 1e-6:
-        hint = diagnose(J[0, 0], expected, None, LESSON_DIFFERENCE_MISTAKES, close=within(1e-7))
-        raise CheckFailed(
-            f"{name}: ∂r/∂x at the lesson's pose with ε = 0.001 is {J[0, 0]:.6f}, expected {expected:.6f} "
-            f"= (r(2.001) − r(2)) / 0.001{hint_text(hint)}"
+        hint = diagnose(J[0, 0], expected, None, LESSON_DIFFERENCE_MISTAKES, close=within(1e-10))
+        raise failure(
+            f"{name} at the lesson's pose with ε = 0.001: "
+            + (hint or _lesson_difference_measured(float(J[0, 0]))),
+            f"∂r/∂x is {J[0, 0]:.6f}, expected {expected:.6f} = (r(2.001) − r(2)) / 0.001",
         )
     rng = np.random.default_rng(seed)
     for trial in range(8):
         fun, jac = _test_functions(rng)
         x = rng.uniform(-1, 1, 3)
         eps = float(10 ** rng.uniform(-6, -3))
-        got = as_result(call(candidate, fun, x.copy(), eps, name=name), (2, 3), name, "matrix")
+        got = as_result(call(candidate, fun, x.copy(), eps, name=name, forbid=rule), (2, 3), name, "matrix")
         bad = np.abs(got - jac(x)) > FD_TOL_PER_EPS * eps + 1e-6
         if bad.any():
             i, j = np.argwhere(bad)[0]
@@ -203,46 +209,50 @@ def check_forward_jacobian(
                 close=_forward_close,
                 right=lambda g, w, eps=eps: bool(np.all(np.abs(g - w) <= FD_TOL_PER_EPS * eps + 1e-6)),
             )
-            raise CheckFailed(
-                f"{name}: on a test function at x = {np.round(x, 3).tolist()} with ε = {eps:.1e}, entry [{i}, {j}] is "
-                f"{fmt(got[i, j])}, the true slope is {fmt(jac(x)[i, j])}{hint_text(hint)} "
-                f"(seed {seed}, trial {trial})"
+            raise failure(
+                f"{name} is wrong on a random test function: "
+                + (
+                    hint or f"entry [{i}, {j}] is off the true slope by more than a forward difference can be"
+                ),
+                f"At x = {np.round(x, 3).tolist()} with ε = {eps:.1e}, entry [{i}, {j}] is {fmt(got[i, j])}, the "
+                f"true slope is {fmt(jac(x)[i, j])} (seed {seed}, trial {trial})",
             )
     # Another shape, R² → R³: J is m × n for any fun, not the lesson's 2 × 3.
     x = rng.uniform(-1, 1, 2)
     fixed_size = (
-        " — for a function from R² to R³ J is 3 × 2 (m outputs × n inputs): size J from f(x) and x, "
-        "and loop over x.size, not a fixed (2, 3)"
+        f"{name} on a function from R² to R³: J is 3 × 2 there (m outputs × n inputs): size J from f(x) "
+        "and x, and loop over x.size, not a fixed (2, 3)"
     )
     try:
-        out = call(candidate, _wide_fun, x.copy(), 1e-4, name=name)
+        out = call(candidate, _wide_fun, x.copy(), 1e-4, name=name, forbid=rule)
     except CheckFailed as exc:
-        raise CheckFailed(f"{exc}{fixed_size}") from None
+        raise failure(fixed_size, str(exc)) from None
     if shape_of(out) != (3, 2):
-        raise CheckFailed(
-            f"{name}: for a function from R² to R³ at x = {np.round(x, 3).tolist()} it returned shape "
-            f"{shape_of(out)}, expected (3, 2){fixed_size}"
+        raise failure(
+            fixed_size,
+            f"At x = {np.round(x, 3).tolist()} it returned shape {shape_of(out)}, expected (3, 2)",
         )
     got = as_result(out, (3, 2), name, "matrix")
     bad = np.abs(got - _wide_jac(x)) > FD_TOL_PER_EPS * 1e-4 + 1e-6
     if bad.any():
         i, j = np.argwhere(bad)[0]
-        raise CheckFailed(
-            f"{name}: on a function from R² to R³ at x = {np.round(x, 3).tolist()} with ε = 1e-4, entry "
-            f"[{i}, {j}] is {fmt(got[i, j])}, the true slope is {fmt(_wide_jac(x)[i, j])}"
+        raise failure(
+            f"{name} is wrong on a function from R² to R³ (a shape unlike the lesson's 2 × 3)",
+            f"At x = {np.round(x, 3).tolist()} with ε = 1e-4, entry [{i}, {j}] is {fmt(got[i, j])}, the true "
+            f"slope is {fmt(_wide_jac(x)[i, j])}",
         )
     # A pose given as integers: a copy nudged in place stays an integer array and truncates x + ε.
     fun, jac = _test_functions(rng)
     x_int = np.array([1, -1, 0])
-    got = as_result(call(candidate, fun, x_int.copy(), 1e-4, name=name), (2, 3), name, "matrix")
+    got = as_result(call(candidate, fun, x_int.copy(), 1e-4, name=name, forbid=rule), (2, 3), name, "matrix")
     bad = np.abs(got - jac(x_int.astype(float))) > FD_TOL_PER_EPS * 1e-4 + 1e-6
     if bad.any():
         i, j = np.argwhere(bad)[0]
-        raise CheckFailed(
-            f"{name}: at the integer x = [1, -1, 0] (dtype {x_int.dtype}) with ε = 1e-4, entry [{i}, {j}] is "
-            f"{fmt(got[i, j])}, the true slope is {fmt(jac(x_int.astype(float))[i, j])} — a copy of an integer "
-            "x nudged in place stays an integer, so x + ε is truncated: convert first with "
-            "x = np.asarray(x, dtype=float)"
+        raise failure(
+            f"{name} is wrong at the integer x = [1, -1, 0]: a copy of an integer x nudged in place stays an "
+            "integer, so x + ε is truncated: convert first with x = np.asarray(x, dtype=float)",
+            f"With x of dtype {x_int.dtype} and ε = 1e-4, entry [{i}, {j}] is {fmt(got[i, j])}, the true slope "
+            f"is {fmt(jac(x_int.astype(float))[i, j])}",
         )
     print(
         f"✓ {name} reproduces the lesson's −0.600 and matches 8 random functions, one from R² to R³ and an "
@@ -309,15 +319,61 @@ def _forward_close(a, b) -> bool:
 
 #: The lesson's hand computation of ∂r/∂x: (r(2.001) − r(2)) / 0.001 = (4.999400 − 5) / 0.001.
 LESSON_FORWARD_DIFFERENCE = (np.hypot(5 - 2.001, 4) - 5.0) / 1e-3
-#: What the two usual slips give there (compared to 1e-7, the first to 5e-5: 2ε is off by a factor).
+
+
+def _r(x: float) -> float:
+    """The lesson's range along x: from (x, 1) to the landmark (5, 5)."""
+    return float(np.hypot(5 - x, 4))
+
+
+#: The slope it approximates, d r / d x at x = 2: −(5 − 2) / 5.
+LESSON_TRUE_SLOPE = -0.6
+#: Steps a function that ignores its eps argument might have hard-coded.
+HARD_CODED_STEPS = (1e-2, 1e-4, 1e-5, 1e-6, 1e-7, 1e-8)
+#: What the usual slips give there. Compared to 1e-10 (a difference quotient computed in another
+#: order agrees to ~1e-13), the first to 5e-5 (2ε is off by a factor): the central difference at
+#: ε = 0.001 is only 8e-9 from the true slope, and a forward difference with a step of 1e-6 is
+#: 6e-8 from it, so a looser match would call that one "central" too.
 LESSON_DIFFERENCE_MISTAKES = [
     Mistake("did you divide by 2ε?", lambda _: LESSON_FORWARD_DIFFERENCE / 2, close=within(0.5e-4)),
     Mistake(
         "that is a central difference (r(x + ε) − r(x − ε)) / 2ε; this exercise asks for the forward one, "
         "(r(x + ε) − r(x)) / ε, the lesson's hand computation",
-        lambda _: (np.hypot(5 - 2.001, 4) - np.hypot(5 - 1.999, 4)) / 2e-3,
+        lambda _: (_r(2.001) - _r(1.999)) / 2e-3,
+    ),
+    *(
+        Mistake(
+            f"that is a {kind} difference with ε = {step:g}, not with the ε = 0.001 given: the eps argument "
+            "is ignored (a hard-coded step?)",
+            (lambda _, step=step: (_r(2 + step) - _r(2)) / step)
+            if kind == "forward"
+            else (lambda _, step=step: (_r(2 + step) - _r(2 - step)) / (2 * step)),
+        )
+        for step in HARD_CODED_STEPS
+        for kind in ("forward", "central")
+    ),
+    Mistake(
+        "that is the exact slope −0.6 (the analytic derivative?); this exercise asks for the forward "
+        "difference (r(x + ε) − r(x)) / ε with the ε given",
+        lambda _: LESSON_TRUE_SLOPE,
+        close=within(1e-12),
     ),
 ]
+
+
+def _lesson_difference_measured(got: float) -> str:
+    """What to say of a lesson value that no slip reproduces: what was measured, and the candidates."""
+    off_forward, off_true = got - LESSON_FORWARD_DIFFERENCE, got - LESSON_TRUE_SLOPE
+    if abs(off_true) < abs(off_forward) / 10:
+        return (
+            f"measured: your ∂r/∂x is {abs(off_true):.1e} from the true slope −0.6 but "
+            f"{abs(off_forward):.1e} from the forward difference with ε = 0.001. Most likely the eps "
+            "argument is ignored (a smaller, hard-coded step), or the slope is not a forward difference at all"
+        )
+    return (
+        f"measured: your ∂r/∂x is {abs(off_forward):.1e} from the forward difference with ε = 0.001 and "
+        f"{abs(off_true):.1e} from the true slope −0.6; column j is (f(x + ε e_j) − f(x)) / ε"
+    )
 
 
 # --- fd_jacobian (chapter 8) --------------------------------------------------------------------------
@@ -391,14 +447,19 @@ def _fd_order_text(candidate, name, case: _TestFunction, x) -> str:
     """How the learner's error shrinks from ORDER_EPS[0] to ORDER_EPS[1] on ``case``."""
     errs = []
     for eps in ORDER_EPS:
-        J = as_result(call(candidate, case.fun, x.copy(), eps, name=name), case.jac(x).shape, name, "matrix")
+        J = as_result(
+            call(candidate, case.fun, x.copy(), eps, name=name, forbid=RULES["check_fd_jacobian"]),
+            case.jac(x).shape,
+            name,
+            "matrix",
+        )
         errs.append(float(np.max(np.abs(J - case.jac(x)))))
     if errs[1] == 0:
         return ""
     ratio = errs[0] / errs[1]
     order = np.log10(ratio) if ratio > 0 else 0.0
     return (
-        f" Measured: your error is {errs[0]:.1e} at ε = {ORDER_EPS[0]:g} and {errs[1]:.1e} at ε = {ORDER_EPS[1]:g}, "
+        f"Measured: your error is {errs[0]:.1e} at ε = {ORDER_EPS[0]:g} and {errs[1]:.1e} at ε = {ORDER_EPS[1]:g}, "
         f"{ratio:.0f}× smaller for a 10× smaller step (error ∝ ε^{order:.1f}); a central difference's error "
         "falls ~100× (∝ ε²), a one-sided one's only ~10× (∝ ε)."
     )
@@ -460,7 +521,9 @@ def _fd_case(candidate, name, case: _TestFunction, x, eps, where):
     eps_used = FD_DEFAULT_EPS if eps is None else eps
     xf = x.astype(float)
     m, n = np.asarray(case.fun(xf)).size, xf.size
-    got = as_result(call(candidate, *args, name=name), (m, n), name, "matrix")
+    got = as_result(
+        call(candidate, *args, name=name, forbid=RULES["check_fd_jacobian"]), (m, n), name, "matrix"
+    )
     if not np.array_equal(x, x_before):
         raise CheckFailed(f"{name} changed its input x on {where}: nudge a copy of x, never x itself")
     ref = _fd(case.fun, xf, eps_used, "central")
@@ -471,25 +534,35 @@ def _fd_case(candidate, name, case: _TestFunction, x, eps, where):
     bad = np.argwhere(np.abs(got - ref) > FD_ABS_TOL + FD_ROUND_TOL * (1 + scale) / eps_used)
     i, j = bad[0]
     eps_text = "the default ε" if eps is None else f"ε = {eps:g}"
-    msg = (
-        f"{name} on {where}, at x = {np.round(xf, 3).tolist()} with {eps_text}: entry [{i}, {j}] is "
-        f"{got[i, j]:+.8f}, the central difference (f(x + εe_j) − f(x − εe_j)) / 2ε is {ref[i, j]:+.8f} "
-        f"(true slope {true[i, j]:+.8f})"
+    numbers = (
+        f"At x = {np.round(xf, 3).tolist()} with {eps_text}: entry [{i}, {j}] is {got[i, j]:+.8f}, the central "
+        f"difference (f(x + εe_j) − f(x − εe_j)) / 2ε is {ref[i, j]:+.8f} (true slope {true[i, j]:+.8f})"
     )
     close = lambda a, b: _fd_close(a, b, eps_used, scale)  # noqa: E731
     mistakes = [*FD_KIND_MISTAKES, _ignored_eps(scale), FD_TRANSPOSED]
     hint = diagnose(got, ref, Quotient(case.fun, xf, eps_used, eps is not None), mistakes, close=close)
     if hint:
-        msg += f" — {hint}"
-        if hint in (FD_FORWARD, FD_BACKWARD):
-            msg += _fd_order_text(candidate, name, case, xf)
-        raise CheckFailed(msg)
+        order = _fd_order_text(candidate, name, case, xf) if hint in (FD_FORWARD, FD_BACKWARD) else ""
+        raise failure(f"{name} on {where}: {hint}", numbers, order)
     if not np.issubdtype(x.dtype, np.floating):
-        raise CheckFailed(
-            msg + f" — x was an integer array here ({x.dtype}): a copy of it nudged in place stays an "
-            "integer, so x + ε is truncated. Convert first with x = np.asarray(x, dtype=float)."
+        raise failure(
+            f"{name} on {where}: x was an integer array here ({x.dtype}): a copy of it nudged in place stays "
+            "an integer, so x + ε is truncated. Convert first with x = np.asarray(x, dtype=float)",
+            numbers,
         )
-    raise CheckFailed(msg)
+    off_true, off_central = float(np.max(np.abs(got - true))), float(np.max(np.abs(got - ref)))
+    if eps is not None and off_true < 0.1 * float(np.max(np.abs(ref - true))):
+        measured = (
+            f"measured: your result is {off_true:.1e} from the exact slope but {off_central:.1e} from the "
+            f"central difference with ε = {eps:g}. Most likely the eps argument is ignored (a smaller, "
+            "hard-coded step), or the result is not a difference quotient at all"
+        )
+    else:
+        measured = (
+            f"it is not the central difference with {eps_text} (measured: {off_central:.1e} off it, "
+            f"{off_true:.1e} off the exact slope): column j is (f(x + εe_j) − f(x − εe_j)) / 2ε"
+        )
+    raise failure(f"{name} on {where}: {measured}", numbers)
 
 
 def check_fd_jacobian(candidate: Callable, *, seed: int | None = None, name: str = "fd_jacobian") -> None:
@@ -503,7 +576,10 @@ def check_fd_jacobian(candidate: Callable, *, seed: int | None = None, name: str
     )
     x_lesson = np.array([2.0, 1.0, 0.3])
     _fd_case(candidate, name, lesson, x_lesson, None, lesson.text)
-    J = np.asarray(call(candidate, lesson.fun, x_lesson.copy(), name=name), dtype=float)
+    J = np.asarray(
+        call(candidate, lesson.fun, x_lesson.copy(), name=name, forbid=RULES["check_fd_jacobian"]),
+        dtype=float,
+    )
     if not np.allclose(J, lesson.jac(x_lesson), atol=1e-8):
         raise CheckFailed(
             f"{name} on {lesson.text} does not reproduce the analytic H (−0.600, −0.800, 0 / ...)"

@@ -26,6 +26,7 @@ from .common import (
     call,
     call_on_copies,
     dtype_of,
+    failure,
     fmt,
     nis_text,
 )
@@ -33,6 +34,7 @@ from .common import grading_seed as grading_seed  # hidden cells call _fresh.gra
 from .harness import per_pose, rerun_trap
 from .mistakes import Mistake, diagnose
 from .models import LESSON_LANDMARK, LESSON_POSE
+from .reference_use import RULES
 
 #: An entry passes if |yours - fd| <= ATOL + RTOL * |fd|. The central difference with ε = 1e-5 is
 #: accurate to ~1e-9 on these smooth models, so 1e-4 leaves a wide margin for correct answers
@@ -49,8 +51,48 @@ def _close(a, b):
     return np.abs(a - b) <= ATOL + RTOL * np.abs(b)
 
 
-def _ratio_diagnosis(yours: np.ndarray, fd: np.ndarray) -> str:
-    """Explain one entry's error from its values at every checked point (1-D arrays)."""
+#: A candidate factor must vary by at least this fraction of its size over the points where it is
+#: tried, or a constant factor would pass for it.
+FACTOR_SPREAD = 0.05
+
+
+class Factor(NamedTuple):
+    """A quantity a Jacobian entry may lack or carry too much of: its name as the lesson writes it
+    (``v``, ``r²``, ``cos θ``) and its value at a point's arguments."""
+
+    name: str
+    value: Callable[[tuple], float]
+
+
+def input_factors(names: Sequence[Sequence[str]]) -> list[Factor]:
+    """Every component of every argument as a factor: ``names[k][i]`` names ``args[k][i]``."""
+    return [
+        Factor(label, lambda args, k=k, i=i: float(np.asarray(args[k], dtype=float)[i]))
+        for k, labels in enumerate(names)
+        for i, label in enumerate(labels)
+    ]
+
+
+def _factor_fit(ratio: np.ndarray, values: dict[str, np.ndarray]) -> str:
+    """The factor that the ratio yours / fd follows across the points, if one does: the ratio equals
+    1/g (g is missing) or g (one g too many) at every point, up to a sign. ``values``: each
+    factor's values at the same points."""
+    for fname, g in values.items():
+        if np.any(np.abs(g) <= ZERO) or np.ptp(g) < FACTOR_SPREAD * np.max(np.abs(g)):
+            continue  # cannot be divided by, or too close to constant to be told from one
+        for power, text in ((-1, f"missing a factor {fname}"), (1, f"a factor {fname} too many")):
+            scaled = ratio / g**power
+            c = float(np.median(scaled))
+            if abs(abs(c) - 1) < 1e-3 and np.all(np.abs(scaled - c) <= 1e-3):
+                how = "×" if power == -1 else "÷"
+                sign = " and the sign flipped" if c < 0 else ""
+                return f"{text}{sign} (yours {how} {fname} is the finite difference at every point)"
+    return ""
+
+
+def _ratio_diagnosis(yours: np.ndarray, fd: np.ndarray, factors: dict[str, np.ndarray] | None = None) -> str:
+    """Explain one entry's error from its values at every checked point (1-D arrays); ``factors``:
+    candidate factors' values at the same points (see :func:`_factor_fit`)."""
     nonzero = np.abs(fd) > ZERO
     if not nonzero.any():
         return "should be 0 everywhere"
@@ -72,6 +114,11 @@ def _ratio_diagnosis(yours: np.ndarray, fd: np.ndarray) -> str:
             if abs(abs(r) - factor) < 1e-3 * factor:
                 return text
         return f"off by a constant factor {r:.3g} — a dropped or extra chain-rule term?"
+    fit = (
+        _factor_fit(ratio, {k: v[nonzero] for k, v in (factors or {}).items()}) if nonzero.sum() >= 3 else ""
+    )
+    if fit:
+        return fit
     if np.all(ratio < 0):
         return "wrong sign, and the size is off too"
     return ""
@@ -107,6 +154,8 @@ def check_jacobian(
     notes: Sequence[Mistake] = (),
     seed: int | None = None,
     arg_names: Sequence[str] = ("x", "u"),
+    factors: Sequence[Factor] = (),
+    forbid=None,
 ) -> None:
     """Compare ``candidate(*args)`` with the finite-difference Jacobian of ``model`` w.r.t. ``args[0]``.
 
@@ -117,12 +166,16 @@ def check_jacobian(
     which entries are wrong, the note why). A transposed square Jacobian is always named. Raises
     :class:`CheckFailed` listing every wrong entry. ``arg_names``: the candidate's parameters, to
     name one it changes in place (the finite difference would then be taken at a point the learner
-    moved, and a wrong Jacobian could pass).
+    moved, and a wrong Jacobian could pass). ``factors``: quantities an entry may lack (or carry
+    too much of) from point to point, tried after the constant ratios (the state's components
+    always are). ``forbid``: the exercise's reference-use rule (:mod:`.reference_use`).
     """
     m, n = len(out_names), len(in_names)
     yours, fds = [], []
     for args in points:
-        out, changed = call_on_copies(candidate, dict(zip(arg_names, args, strict=True)), name=name)
+        out, changed = call_on_copies(
+            candidate, dict(zip(arg_names, args, strict=True)), name=name, forbid=forbid
+        )
         if changed:
             raise CheckFailed(
                 f"{name} changed its argument {changed[0]} in place (at {describe(args)}): a Jacobian "
@@ -152,23 +205,38 @@ def check_jacobian(
     if why:
         raise CheckFailed(f"{name} {why}")
 
-    lines = []
+    all_factors = [*input_factors([in_names]), *factors]
+    values = {f.name: np.array([f.value(args) for args in points], dtype=float) for f in all_factors}
+    lines, by_diagnosis = [], {}
     for i in range(m):
         for j in range(n):
             if ok[:, i, j].all():
                 continue
             k = int(np.argmin(ok[:, i, j]))
-            diag = _ratio_diagnosis(yours[:, i, j], fds[:, i, j])
+            diag = _ratio_diagnosis(yours[:, i, j], fds[:, i, j], values)
+            entry = f"∂{out_names[i]}/∂{in_names[j]}"
+            by_diagnosis.setdefault(diag, []).append(entry)
             lines.append(
-                f"  ∂{out_names[i]}/∂{in_names[j]}: yours {fmt(yours[k, i, j])}, finite difference "
+                f"  {entry}: yours {fmt(yours[k, i, j])}, finite difference "
                 f"{fmt(fds[k, i, j])} at {describe(points[k])}" + (f" — {diag}" if diag else "")
             )
     note = diagnose(yours, fds, cases, notes, close=_all_close, across=True)
-    raise CheckFailed(
-        f"{name} is wrong in {len(lines)} of {m * n} entries ({where}):\n"
-        + "\n".join(lines)
-        + (f"\n{note}" if note else "")
+    summary = note or "; ".join(
+        f"{_and(entries)}: {diag}"
+        if diag
+        else f"{_and(entries)} {'is' if len(entries) == 1 else 'are'} wrong"
+        for diag, entries in by_diagnosis.items()
     )
+    raise failure(
+        f"{name} is wrong in {len(lines)} of {m * n} entries: {summary}",
+        f"Entry by entry ({where}):",
+        *lines,
+    )
+
+
+def _and(items: Sequence[str]) -> str:
+    """``a``, ``a and b``, ``a, b and c``."""
+    return items[0] if len(items) == 1 else ", ".join(items[:-1]) + " and " + items[-1]
 
 
 # --- the course's two Jacobians (chapters 4 and 5) ----------------------------------------------------
@@ -216,15 +284,39 @@ def check_range_bearing_H(
         notes=RANGE_BEARING_H_NOTES,
         seed=seed,
         arg_names=("x", "landmark"),
+        factors=RANGE_BEARING_FACTORS,
+        forbid=RULES["check_range_bearing_H"],
     )
 
+
+def _offsets(args) -> tuple[float, float]:
+    x, lm = (np.asarray(a, dtype=float) for a in args)
+    return lm[0] - x[0], lm[1] - x[1]
+
+
+#: What an entry of H may lack from point to point: the range and its square, the offsets, then the
+#: landmark's coordinates (the pose's are tried always).
+RANGE_BEARING_FACTORS = [
+    Factor("r", lambda a: float(np.hypot(*_offsets(a)))),
+    Factor("r²", lambda a: float(np.hypot(*_offsets(a)) ** 2)),
+    Factor("dx", lambda a: _offsets(a)[0]),
+    Factor("dy", lambda a: _offsets(a)[1]),
+    *input_factors([(), ("xL", "yL")]),
+]
+#: What an entry of F may lack from point to point: the speed, the turn, the heading's cos and sin.
+UNICYCLE_FACTORS = [
+    Factor("v", lambda a: float(a[1][0])),
+    Factor("ω", lambda a: float(a[1][1])),
+    Factor("cos θ", lambda a: float(np.cos(a[0][2]))),
+    Factor("sin θ", lambda a: float(np.sin(a[0][2]))),
+]
 
 #: The four position entries with their sign flipped, the heading column as it is.
 _OFFSETS_FLIPPED = np.array([[-1.0, -1.0, 1.0], [-1.0, -1.0, 1.0]])
 #: What the entry list of a wrong range_bearing_H cannot say by itself.
 RANGE_BEARING_H_NOTES = [
     Mistake(
-        "All four position entries are flipped: dx and dy are landmark minus robot (xL − x, yL − y).",
+        "all four position entries are flipped: dx and dy are landmark minus robot (xL − x, yL − y)",
         lambda p: ekf_ref.range_bearing_H(*p.args) * _OFFSETS_FLIPPED,
     ),
 ]
@@ -266,6 +358,8 @@ def check_unicycle_F(candidate: Callable, *, seed: int | None = None, name: str 
             )
         ],
         seed=seed,
+        factors=UNICYCLE_FACTORS,
+        forbid=RULES["check_unicycle_F"],
     )
 
 
@@ -308,12 +402,12 @@ def check_unobservable_direction(
         n = as_result(out, (3,), f"{name} at {where}", "vector")
         norm = float(np.linalg.norm(n))
         if norm < 1e-12:
-            raise CheckFailed(
-                f"{name} at {where} returned the zero vector: H·0 = 0 says nothing; return a unit vector"
+            raise failure(
+                f"{name} returned the zero vector: H·0 = 0 says nothing; return a unit vector", f"At {where}"
             )
         if abs(norm - 1) > UNIT_TOL:
-            raise CheckFailed(
-                f"{name} at {where} has length {norm:.4g}: divide it by its norm (a unit vector)"
+            raise failure(
+                f"{name} has length {norm:.4g}: divide it by its norm (a unit vector)", f"At {where}"
             )
         H = ekf_ref.range_bearing_H(x, lm)
         Hn = H @ n
@@ -325,11 +419,13 @@ def check_unobservable_direction(
                 [],
                 dtype=dtype_of(out),
                 single=lambda g, w: np.max(np.abs(g - w)) < 1e-5,
-                precision=f"{name} at {where}: n = {np.round(n, 4).tolist()} is the right direction only to "
-                f"single precision (it came back as {{dtype}}, H n = [{Hn[0]:.1e}, {Hn[1]:.1e}]): compute in float64",
+                precision=f"{name}: n is the right direction only to single precision (it came back as "
+                "{dtype}): compute in float64",
             )
             if single:
-                raise CheckFailed(single)
+                raise failure(
+                    single, f"At {where}: n = {np.round(n, 4).tolist()}, H n = [{Hn[0]:.1e}, {Hn[1]:.1e}]"
+                )
             dx, dy = lm - x[:2]
             rot = np.array([dy, -dx, 1.0]) / np.sqrt(dx * dx + dy * dy + 1)
             hint = ""
@@ -347,9 +443,9 @@ def check_unobservable_direction(
                     hint = " — the range is unchanged but the bearing is not: check the heading component"
             elif abs(Hn[1]) <= NULL_TOL:
                 hint = " — the bearing is unchanged but the range is not: the position part must be perpendicular to the line to the landmark"
-            raise CheckFailed(
-                f"{name} at {where}: n = {np.round(n, 4).tolist()}, but H n = [{fmt(Hn[0])}, {fmt(Hn[1])}]: moving along "
-                f"n changes what the sensor sees{hint}"
+            raise failure(
+                f"{name}: moving along n changes what the sensor sees{hint}",
+                f"At {where}: n = {np.round(n, 4).tolist()}, but H n = [{fmt(Hn[0])}, {fmt(Hn[1])}]",
             )
     print(
         f"✓ {name}: H n = 0 with |n| = 1 at the lesson's pose and {len(points) - 1} random ones (seed {seed})"

@@ -16,7 +16,7 @@ import numpy as np
 
 import ekf_ref
 
-from .common import VISIBLE_SEED, CheckFailed, not_implemented, quiet, refuse_tampering
+from .common import VISIBLE_SEED, CheckFailed, failure, not_implemented, quiet, refuse_tampering
 from .common import grading_seed as grading_seed  # hidden cells call _fresh.grading_seed()
 
 
@@ -192,10 +192,11 @@ def check_jacobian_test(candidate: Callable, *, seed: int | None = None, name: s
                 "(assert ...), and success by returning quietly. pytest ignores return values."
             )
         if res != "pass":
-            raise CheckFailed(
-                f"{name} fails on a correct Jacobian, {case.what}: it raised {type(res).__name__}: {res}\n"
-                "A central difference agrees with the true slope to ~1e-9; is your tolerance tighter than "
-                "that, or is your fd_jacobian (exercise 2) still wrong?"
+            raise failure(
+                f"{name} fails on a correct Jacobian, {case.what}. A central difference agrees with the "
+                "true slope to ~1e-9; is your tolerance tighter than that, or is your fd_jacobian (exercise "
+                "2) still wrong?",
+                f"It raised {type(res).__name__}: {res}",
             )
         for what, wrong in case.wrong:
             res = _run_learner_test(candidate, name, wrong, case.h, case.x)

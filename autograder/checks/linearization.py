@@ -19,9 +19,10 @@ from typing import NamedTuple
 import numpy as np
 from scipy.optimize import brentq
 
-from .common import VISIBLE_SEED, CheckFailed, as_result, call
+from .common import VISIBLE_SEED, CheckFailed, as_result, call, failure
 from .common import grading_seed as grading_seed  # hidden cells call _fresh.grading_seed()
-from .mistakes import Mistake, diagnose, hint_text
+from .mistakes import Mistake, diagnose
+from .reference_use import RULES
 
 LESSON_X0 = 3.0
 LESSON_Y = 3.0
@@ -168,7 +169,8 @@ def _same(got: float, alt: float) -> bool:
 def check_tangent(candidate: Callable, *, seed: int | None = None, name: str = "tangent") -> None:
     """A learner's ``tangent(x0, y=3.0) -> (value, slope)``: the lesson's anchor, then random ones."""
     seed = VISIBLE_SEED if seed is None else seed
-    default = _pair(call(candidate, LESSON_X0, name=name), f"{name}(3.0)")
+    rule = RULES["check_tangent"]
+    default = _pair(call(candidate, LESSON_X0, name=name, forbid=rule), f"{name}(3.0)")
     rng = np.random.default_rng(seed)
     cases = [("the lesson's anchor", LESSON_X0, LESSON_Y), ("the point beside the beacon", 0.0, LESSON_Y)]
     cases.append(("an anchor left of the beacon", -4.0, LESSON_Y))
@@ -176,22 +178,31 @@ def check_tangent(candidate: Callable, *, seed: int | None = None, name: str = "
         y = float(rng.choice([-1.0, 1.0]) * rng.uniform(1.0, 6.0))
         cases.append((f"a random anchor (seed {seed})", float(rng.uniform(-10, 10)), y))
     for label, x0, y in cases:
-        value, slope = _pair(call(candidate, x0, y, name=name), name)
+        value, slope = _pair(call(candidate, x0, y, name=name, forbid=rule), name)
         r0, s0 = reference_tangent(x0, y)
-        where = f"{name}({x0:.4f}, y = {y:.4f}) on {label}"
+        where = f"{name}({x0:.4f}, y = {y:.4f})"
         if abs(value - s0) < 1e-9 and abs(slope - r0) < 1e-9 and abs(r0 - s0) > 1e-6:
-            raise CheckFailed(f"{where} returned ({value:.4f}, {slope:.4f}): swapped — return (value, slope)")
+            raise failure(
+                f"{name} on {label}: value and slope are swapped — return (value, slope).",
+                f"{where} returned ({value:.4f}, {slope:.4f})",
+            )
         if abs(value - r0) > TANGENT_ATOL * max(1.0, r0):
             hint = diagnose(value, r0, Anchor(x0, y), VALUE_MISTAKES, close=_same) or "r(x0) = √(x0² + y²)"
-            raise CheckFailed(f"{where}: value {value:.6f}, expected {r0:.6f} — {hint}")
+            raise failure(
+                f"{name} on {label}: the value is wrong — {hint}.",
+                f"{where}: value {value:.6f}, expected {r0:.6f}",
+            )
         if abs(slope - s0) > TANGENT_ATOL:
-            hint = diagnose(slope, s0, Anchor(x0, y), SLOPE_MISTAKES, close=_same) or ""
+            hint = diagnose(slope, s0, Anchor(x0, y), SLOPE_MISTAKES, close=_same)
             if not hint and abs(slope - s0) < 1e-3:
                 hint = (
-                    "close but not exact: a finite difference? the chain rule gives the slope exactly, "
-                    "x0 / r(x0)"
+                    f"close but not exact (off by {abs(slope - s0):.1e}): a finite difference? (or a rounded "
+                    "number) The chain rule gives the slope exactly, x0 / r(x0)"
                 )
-            raise CheckFailed(f"{where}: slope {slope:.6f}, expected {s0:.6f}" + hint_text(hint))
+            raise failure(
+                f"{name} on {label}: the slope is wrong — {hint or 'the slope of r(x) = √(x² + y²) is x / r'}.",
+                f"{where}: slope {slope:.6f}, expected {s0:.6f}",
+            )
     if max(abs(a - b) for a, b in zip(default, reference_tangent(LESSON_X0), strict=True)) > TANGENT_ATOL:
         raise CheckFailed(
             f"{name}(3.0) returned ({default[0]:.4f}, {default[1]:.4f}), but {name}(3.0, 3.0) is right: "
@@ -280,7 +291,8 @@ def check_max_step_within(
     the point beside the beacon, one left of it, then random anchors, tolerances and heights."""
     seed = VISIBLE_SEED if seed is None else seed
     lesson = reference_max_step(LESSON_X0)
-    got = _number(call(candidate, LESSON_X0, name=name), f"{name}(3.0)")
+    rule = RULES["check_max_step_within"]
+    got = _number(call(candidate, LESSON_X0, name=name, forbid=rule), f"{name}(3.0)")
     defaults_ok = abs(got - lesson) <= STEP_ATOL
     rng = np.random.default_rng(seed)
     cases = [
@@ -294,7 +306,7 @@ def check_max_step_within(
     seen, wrong = [], None
     for label, x0, tol, y in cases:
         try:
-            got = _number(call(candidate, x0, tol, y, name=name), name)
+            got = _number(call(candidate, x0, tol, y, name=name, forbid=rule), name)
         except CheckFailed:
             if wrong is None:
                 raise
@@ -343,7 +355,7 @@ def check_max_step_within(
                 f"at your d the gap between curve and tangent is {gap(x0, got, y):.4f} m; it should equal "
                 f"tol = {tol:.4f} m"
             )
-    raise CheckFailed(
-        f"{name}(x0 = {x0:.4f}, tol = {tol:.4f}, y = {y:.4f}) on {label} returned {got:.4f}, expected "
-        f"{expected:.4f} — {hint}"
+    raise failure(
+        f"{name} is wrong on {label}: {hint}.",
+        f"{name}(x0 = {x0:.4f}, tol = {tol:.4f}, y = {y:.4f}) returned {got:.4f}, expected {expected:.4f}",
     )

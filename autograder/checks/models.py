@@ -20,9 +20,10 @@ import numpy as np
 
 import ekf_ref
 
-from .common import VISIBLE_SEED, CheckFailed, as_result, call_on_copies, fmt_array, shape_of
+from .common import VISIBLE_SEED, CheckFailed, as_result, call_on_copies, failure, fmt_array, shape_of
 from .common import grading_seed as grading_seed  # hidden cells call _fresh.grading_seed()
-from .mistakes import Mistake, diagnose, hint_text
+from .mistakes import Mistake, diagnose
+from .reference_use import RULES
 
 #: Positions and ranges must agree to this (metres); angles to ANGLE_TOL (radians) after wrapping
 #: the difference. Right formulas agree to ~1e-15; every diagnosed variant is off by > 1e-3.
@@ -55,10 +56,10 @@ def _pose_text(x) -> str:
     return "[" + ", ".join(f"{v:.4f}" for v in np.asarray(x, dtype=float)) + "]"
 
 
-def _call_keeping(candidate, name, args, arg_names):
+def _call_keeping(candidate, name, args, arg_names, forbid):
     """Call on copies; a function that writes into its inputs would corrupt the filter's state."""
     floats = {k: np.asarray(a, dtype=float) for k, a in zip(arg_names, args, strict=True)}
-    out, changed = call_on_copies(candidate, floats, name=name)
+    out, changed = call_on_copies(candidate, floats, name=name, forbid=forbid)
     if changed:
         arg_name = changed[0]
         raise CheckFailed(
@@ -138,9 +139,9 @@ def _matches(got, alt) -> bool:
     return bool(np.all(np.isfinite(alt))) and _close(got, alt)
 
 
-def _range_hint(seen) -> str:
+def _range_hint(seen) -> str | None:
     """The wrong formula that explains every answer seen, if one does: ``seen`` is (x, y, got) triples."""
-    hint = diagnose(
+    return diagnose(
         [g for _, _, g in seen],
         [ekf_ref.range_to(x, y) for x, y, _ in seen],
         [Offset(np.asarray(x, dtype=float), np.asarray(y, dtype=float)) for x, y, _ in seen],
@@ -149,13 +150,12 @@ def _range_hint(seen) -> str:
         right=_close,
         across=True,
     )
-    return hint_text(hint)
 
 
 def _range_answer(candidate, name, x, y, label):
     shape = np.shape(ekf_ref.range_to(x, y))
     try:
-        out, changed = call_on_copies(candidate, {"x": x, "y": y}, name=name)
+        out, changed = call_on_copies(candidate, {"x": x, "y": y}, name=name, forbid=RULES["check_range_to"])
         if changed:
             raise CheckFailed(
                 f"{name} changed its input {changed[0]} in place on {label} (e.g. `{changed[0]} **= 2`): the "
@@ -165,9 +165,10 @@ def _range_answer(candidate, name, x, y, label):
         if "in place" in str(exc):
             raise
         if shape != ():
-            raise CheckFailed(
-                f"{exc} — it has to work on whole numpy arrays too ({label}): use np.sqrt or np.hypot "
-                "(math.sqrt and math.hypot take single numbers only) and no `if` or `for` on the inputs"
+            raise failure(
+                f"{name} has to work on whole numpy arrays too ({label}): use np.sqrt or np.hypot "
+                "(math.sqrt and math.hypot take single numbers only) and no `if` or `for` on the inputs.",
+                str(exc),
             ) from None
         raise
     return as_result(out, shape, name, "number" if shape == () else "array")
@@ -202,9 +203,11 @@ def check_range_to(candidate: Callable, *, seed: int | None = None, name: str = 
             wrong = (x, y, got, label)
     if wrong is not None:
         x, y, got, label = wrong
-        raise CheckFailed(
-            f"{name}({fmt_array(x)}, {fmt_array(y)}) on {label} returned {fmt_array(got)}, expected "
-            f"{fmt_array(ekf_ref.range_to(x, y))}{_range_hint(seen)}"
+        hint = _range_hint(seen) or "the distance to the beacon at the origin is √(x² + y²) (np.hypot(x, y))"
+        raise failure(
+            f"{name} is wrong on {label}: {hint}.",
+            f"{name}({fmt_array(x)}, {fmt_array(y)}) returned {fmt_array(got)}, expected "
+            f"{fmt_array(ekf_ref.range_to(x, y))}",
         )
     print(
         f"✓ {name} gives the table's 3.00, 3.16, 3.61, 4.24, 10.44 and works on numbers and arrays "
@@ -295,7 +298,9 @@ def check_unicycle_f(candidate: Callable, *, seed: int | None = None, name: str 
     seen, wrong = [], None
     for label, (x, u) in cases:
         try:
-            got = _result(_call_keeping(candidate, name, (x, u), ("x", "u")), 3, name)
+            got = _result(
+                _call_keeping(candidate, name, (x, u), ("x", "u"), RULES["check_unicycle_f"]), 3, name
+            )
         except CheckFailed:
             if wrong is None:
                 raise
@@ -306,11 +311,10 @@ def check_unicycle_f(candidate: Callable, *, seed: int | None = None, name: str 
         if wrong is None and not ok:
             wrong = (label, x, u, got, expected)
         if wrong is None and not _in_range(got[2]):
-            raise CheckFailed(
-                f"{name}(x = {_pose_text(x)}, u = {_pose_text(u)}) on {label}: the heading "
-                f"{got[2]:.4f} is right "
-                "but not wrapped into (−π, π] — wrap θ + ω (ekf_ref.wrap_angle, or "
-                "np.arctan2(np.sin(a), np.cos(a)))"
+            raise failure(
+                f"{name} on {label}: the heading is right but not wrapped into (−π, π] — wrap θ + ω "
+                "(ekf_ref.wrap_angle, or np.arctan2(np.sin(a), np.cos(a))).",
+                f"{name}(x = {_pose_text(x)}, u = {_pose_text(u)}) returned the heading {got[2]:.4f}",
             )
     if wrong is None:
         print(
@@ -341,9 +345,10 @@ def check_unicycle_f(candidate: Callable, *, seed: int | None = None, name: str 
         if not _same_angle(got[2], expected[2]):
             bad.append("θ'")
         hint = f"wrong in {', '.join(bad)}: x' = x + v cos θ, y' = y + v sin θ, θ' = wrap(θ + ω)"
-    raise CheckFailed(
-        f"{name}(x = {_pose_text(x)}, u = {_pose_text(u)}) on {label} returned {_pose_text(got)}, "
-        f"expected {_pose_text(expected)} — {hint}"
+    raise failure(
+        f"{name} is wrong on {label}: {hint}.",
+        f"{name}(x = {_pose_text(x)}, u = {_pose_text(u)}) returned {_pose_text(got)}, "
+        f"expected {_pose_text(expected)}",
     )
 
 
@@ -485,7 +490,11 @@ def check_range_bearing_h(
     seen, wrong = [], None
     for label, (x, lm) in cases:
         try:
-            got = _result(_call_keeping(candidate, name, (x, lm), ("x", "landmark")), 2, name)
+            got = _result(
+                _call_keeping(candidate, name, (x, lm), ("x", "landmark"), RULES["check_range_bearing_h"]),
+                2,
+                name,
+            )
         except CheckFailed:
             if wrong is None:
                 raise
@@ -496,10 +505,10 @@ def check_range_bearing_h(
         if wrong is None and not ok:
             wrong = (label, x, lm, got, expected)
         if wrong is None and not _in_range(got[1]):
-            raise CheckFailed(
-                f"{name}(x = {_pose_text(x)}, landmark = {_pose_text(lm)}) on {label}: the bearing "
-                f"{got[1]:.4f} is "
-                "the right direction but outside (−π, π] — wrap atan2(dy, dx) − θ (ekf_ref.wrap_angle)"
+            raise failure(
+                f"{name} on {label}: the bearing is the right direction but outside (−π, π] — wrap "
+                "atan2(dy, dx) − θ (ekf_ref.wrap_angle).",
+                f"{name}(x = {_pose_text(x)}, landmark = {_pose_text(lm)}) returned the bearing {got[1]:.4f}",
             )
     if wrong is None:
         print(
@@ -512,9 +521,10 @@ def check_range_bearing_h(
     if all(
         abs(g[1] - r[0]) <= ATOL and _same_angle(g[0], r[1]) for (_, g), r in zip(seen, refs, strict=True)
     ):
-        raise CheckFailed(
-            f"{name}(x = {_pose_text(x)}, landmark = {_pose_text(lm)}) on {label} returned {_pose_text(got)}, "
-            f"expected {_pose_text(expected)} — the range and the bearing are swapped: return [r, φ]"
+        raise failure(
+            f"{name} on {label}: the range and the bearing are swapped: return [r, φ].",
+            f"{name}(x = {_pose_text(x)}, landmark = {_pose_text(lm)}) returned {_pose_text(got)}, "
+            f"expected {_pose_text(expected)}",
         )
     hints = []
     sightings = [Sighting(*a) for a, _ in seen]
@@ -540,7 +550,8 @@ def check_range_bearing_h(
             across=True,
         )
         hints.append(hint or "the bearing is wrap(atan2(dy, dx) − θ) with dx = xL − x, dy = yL − y")
-    raise CheckFailed(
-        f"{name}(x = {_pose_text(x)}, landmark = {_pose_text(lm)}) on {label} returned {_pose_text(got)}, "
-        f"expected {_pose_text(expected)} — {'; '.join(hints)}"
+    raise failure(
+        f"{name} is wrong on {label}: {'; '.join(hints)}.",
+        f"{name}(x = {_pose_text(x)}, landmark = {_pose_text(lm)}) returned {_pose_text(got)}, "
+        f"expected {_pose_text(expected)}",
     )

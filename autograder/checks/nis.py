@@ -16,9 +16,10 @@ import ekf_ref
 from ekf_ref import nis as ref_nis
 from ekf_ref.consistency import chi2_ppf
 
-from .common import VISIBLE_SEED, CheckFailed, as_result, call, dtype_of, random_spd
+from .common import VISIBLE_SEED, CheckFailed, as_result, call, dtype_of, failure, random_spd
 from .common import grading_seed as grading_seed  # hidden cells call _fresh.grading_seed()
-from .mistakes import Mistake, diagnose, hint_text
+from .mistakes import Mistake, diagnose
+from .reference_use import RULES
 
 # --- nis ----------------------------------------------------------------------------------------------
 
@@ -87,9 +88,9 @@ def _nis_close(rtol: float, atol: float):
     return lambda a, b: np.shape(a) == np.shape(b) and bool(np.allclose(a, b, rtol=rtol, atol=atol))
 
 
-def _nis_hints(y, S, got, shape, dtype) -> str:
+def _nis_hints(y, S, got, shape, dtype) -> str | None:
     """Name the slip ``got`` matches (``dtype``: of what the learner returned)."""
-    hint = diagnose(
+    return diagnose(
         got,
         ref_nis(y, S),
         Innovation(y, S),
@@ -98,16 +99,15 @@ def _nis_hints(y, S, got, shape, dtype) -> str:
         right=_nis_close(NIS_RTOL, NIS_ATOL),
         dtype=dtype,
     )
-    return hint_text(hint)
 
 
 def _call(fn, args, name: str, what: str):
     """``common.call``, but quoting a short description of the inputs instead of the arrays."""
     try:
-        return call(fn, *args, name=name)
+        return call(fn, *args, name=name, forbid=RULES["check_nis"])
     except CheckFailed as exc:
         text = str(exc)
-        if " raised " not in text or "not implemented yet" in text:
+        if " raised " not in text or "not implemented yet" in text or "tampering" in text:
             raise
         raise CheckFailed(f"{name} on {what} raised {text.split(' raised ', 1)[1]}") from None
 
@@ -122,10 +122,11 @@ def check_nis(candidate: Callable, *, seed: int | None = None, name: str = "nis"
         try:
             out = _call(candidate, (y_in, S_in), name, what)
         except CheckFailed as exc:
-            if shape and len(shape) >= 1:
-                raise CheckFailed(
-                    f"{exc}\nFor stacks, np.linalg.solve(S, y[..., None])[..., 0] and "
-                    "np.einsum('...i,...i->...', y, that) work at any number of leading axes."
+            if shape and len(shape) >= 1 and " raised " in str(exc):
+                raise failure(
+                    f"{name} fails on a stack ({what}): it must work for any number of leading axes. "
+                    "np.linalg.solve(S, y[..., None])[..., 0] and np.einsum('...i,...i->...', y, that) do",
+                    str(exc),
                 ) from None
             raise
         changed = [k for k, a, b in (("y", y_in, y), ("S", S_in, S)) if not np.array_equal(a, b)]
@@ -138,10 +139,11 @@ def check_nis(candidate: Callable, *, seed: int | None = None, name: str = "nis"
         want = ref_nis(y, S)
         if not np.allclose(got, want, rtol=NIS_RTOL, atol=NIS_ATOL):
             k = np.unravel_index(np.argmax(np.abs(got - want)), shape) if shape else ()
-            raise CheckFailed(
-                f"{name} on {what}: {'entry ' + str(tuple(int(i) for i in k)) + ' is ' if shape else ''}"
-                f"{float(np.asarray(got)[k]):.6g}, expected yᵀ S⁻¹ y = {float(np.asarray(want)[k]):.6g}"
-                + _nis_hints(y, S, got, shape, dtype_of(out))
+            hint = _nis_hints(y, S, got, shape, dtype_of(out)) or "the NIS is yᵀ S⁻¹ y"
+            raise failure(
+                f"{name} is wrong on {what}: {hint}",
+                f"{'entry ' + str(tuple(int(i) for i in k)) + ' is ' if shape else 'it is '}"
+                f"{float(np.asarray(got)[k]):.6g}, expected yᵀ S⁻¹ y = {float(np.asarray(want)[k]):.6g}",
             )
     print(f"✓ {name} gives 0.323 for the lesson's innovation and matches yᵀ S⁻¹ y on stacks (seed {seed})")
 
@@ -211,7 +213,7 @@ def check_chi2_bounds(candidate: Callable, *, seed: int | None = None, name: str
         )
     for dof, n, conf in cases:
         args = (dof, n) if conf is None else (dof, n, conf)
-        out = call(candidate, *args, name=name)
+        out = call(candidate, *args, name=name, forbid=RULES["check_chi2_bounds"])
         try:
             items = list(out) if isinstance(out, (tuple, list, np.ndarray)) else None
         except Exception:  # noqa: BLE001 - a sequence that cannot be iterated is no pair either
@@ -223,17 +225,17 @@ def check_chi2_bounds(candidate: Callable, *, seed: int | None = None, name: str
         lo, hi = (float(as_result(v, (), f"{name}{args} (item {i})", "number")) for i, v in enumerate(items))
         want = ekf_ref.chi2_bounds(dof, n, 0.95 if conf is None else conf)
         if not np.allclose([lo, hi], want, rtol=BOUNDS_RTOL):
-            raise CheckFailed(
-                f"{name}{args} = ({lo:.4f}, {hi:.4f}), expected ({want[0]:.4f}, {want[1]:.4f})"
-                + hint_text(
-                    diagnose(
-                        [lo, hi],
-                        want,
-                        Band(dof, n, 0.95 if conf is None else conf),
-                        BOUNDS_MISTAKES,
-                        close=_bounds_close,
-                    )
-                )
+            hint = diagnose(
+                [lo, hi],
+                want,
+                Band(dof, n, 0.95 if conf is None else conf),
+                BOUNDS_MISTAKES,
+                close=_bounds_close,
+            )
+            raise failure(
+                f"{name}{args} is wrong: "
+                + (hint or "the band is (χ²(α/2, n·dof), χ²(1 − α/2, n·dof)) / n with α = 1 − confidence"),
+                f"{name}{args} = ({lo:.4f}, {hi:.4f}), expected ({want[0]:.4f}, {want[1]:.4f})",
             )
     print(
         f"✓ {name} matches scipy: one NIS of a range-bearing sighting lies in "

@@ -25,6 +25,7 @@ from .common import (
     as_result,
     call_on_copies,
     call_unchanged,
+    failure,
     fmt_matrix,
     fmt_vector,
     is_symmetric,
@@ -36,6 +37,7 @@ from .common import (
 )
 from .common import grading_seed as grading_seed  # hidden cells call _fresh.grading_seed()
 from .mistakes import Mistake, diagnose
+from .reference_use import RULES
 
 #: The reference is deterministic and exact up to rounding; a correct answer differs from it by
 #: ~1e-15, any real mistake by 1e-3 or more.
@@ -173,7 +175,9 @@ def kf_verdict(name: str, label: str, case, got, ref, mean_mistakes, covariance_
         wrong, got, want = "P", P_new, ref.P
         hint = diagnose(got, want, case, covariance_mistakes, close=kf_close)
         hint = hint or (texts[1] if not is_symmetric(got) else texts[2])
-    raise CheckFailed(f"{name} on {label}: {wrong} = {rounded(got)}, expected {rounded(want)} — {hint}")
+    raise failure(
+        f"{name} is wrong on {label}: {hint}", f"{wrong} = {rounded(got)}, expected {rounded(want)}"
+    )
 
 
 def check_kf_predict(candidate: Callable, *, seed: int | None = None, name: str = "kf_predict") -> None:
@@ -187,7 +191,7 @@ def check_kf_predict(candidate: Callable, *, seed: int | None = None, name: str 
     ints = (np.array([0, 1]), np.array([[2, 1], [1, 1]]), np.array([[1, 1], [0, 1]]), Q0)
     cases.append(("integer inputs (x, P and F given as int arrays)", ints))
     for label, (x, P, F, Q) in cases:
-        out = call_unchanged(candidate, name, (x, P, F, Q), ("x", "P", "F", "Q"))
+        out = call_unchanged(candidate, name, (x, P, F, Q), ("x", "P", "F", "Q"), RULES["check_kf_predict"])
         x_new, P_new = unpack_state(out, x.shape[0], name)
         ref = ekf_ref.kf_predict(x, P, F, Q)
         kf_verdict(
@@ -384,6 +388,11 @@ def reference_predict(c: Case):
 def _unpack_pair(out, name: str, what: str):
     if isinstance(out, np.ndarray) or not isinstance(out, (tuple, list)) or len(out) < 2:
         raise CheckFailed(f"{name} must return a pair {what}, got {type(out).__name__} {out!r:.80}")
+    if len(out) != 2:  # the exercise asks for the pair
+        raise CheckFailed(
+            f"{name} must return a pair {what}, got a {type(out).__name__} of {len(out)} items: return exactly "
+            "the two (the code that uses it unpacks two)"
+        )
     return out[0], out[1]
 
 
@@ -409,7 +418,7 @@ def check_ekf_predict(candidate: Callable, *, seed: int | None = None, name: str
         n = c.x.shape[0]
         args = {"x": c.x, "P": c.P, "u": c.u, "Q": c.Q, "f": c.model.f, "F_jac": c.model.F_jac}
         try:
-            out, changed = call_on_copies(candidate, args, name=name)
+            out, changed = call_on_copies(candidate, args, name=name, forbid=RULES["check_ekf_predict"])
             x_out, P_out = _unpack_pair(out, name, "(x_pred, P_pred)")
             if shape_of(x_out) == (n, n) and shape_of(P_out) == (n,):
                 raise CheckFailed(
@@ -440,8 +449,11 @@ def check_ekf_predict(candidate: Callable, *, seed: int | None = None, name: str
             [g[0] for g in got], [r[0] for r in refs], cases, MEAN_MISTAKES, close=_close, across=True
         )
         problems.append(
-            f"x_pred on {cases[k].label}: yours {fmt_vector(got[k][0])}, expected f(x, u) = {fmt_vector(refs[k][0])}"
-            + (f" — {why}" if why else "")
+            (
+                f"x_pred is wrong on {cases[k].label}" + (f": {why}" if why else ": x_pred = f(x, u)"),
+                f"x_pred on {cases[k].label}: yours {fmt_vector(got[k][0])}, expected f(x, u) = "
+                f"{fmt_vector(refs[k][0])}",
+            )
         )
     bad_P = [k for k, ((_, gP), (_, rP)) in enumerate(zip(got, refs, strict=True)) if not _close(gP, rP)]
     if bad_P:
@@ -453,13 +465,17 @@ def check_ekf_predict(candidate: Callable, *, seed: int | None = None, name: str
         if why is None and not is_symmetric(gP):
             why = "your P_pred is not symmetric: a covariance must equal its transpose (F P Fᵀ + Q is)"
         problems.append(
-            f"P_pred on {cases[k].label}: yours {fmt_matrix(gP)}, expected F P Fᵀ + Q = {fmt_matrix(refs[k][1])}"
-            + (f" — {why}" if why else "")
+            (
+                f"P_pred is wrong on {cases[k].label}" + (f": {why}" if why else ": P_pred = F P Fᵀ + Q"),
+                f"P_pred on {cases[k].label}: yours {fmt_matrix(gP)}, expected F P Fᵀ + Q = "
+                f"{fmt_matrix(refs[k][1])}",
+            )
         )
     if problems:
-        raise CheckFailed(
-            f"{name} is wrong ({len(cases)} cases checked, seed {seed}):\n"
-            + "\n".join(f"  {p}" for p in problems)
+        raise failure(
+            f"{name}: " + "; ".join(p[0] for p in problems),
+            f"{len(cases)} cases checked (seed {seed}):",
+            *(f"  {p[1]}" for p in problems),
         )
     if deferred is not None:
         raise deferred

@@ -19,6 +19,7 @@ import numpy as np
 
 from .common import (
     CheckFailed,
+    failure,
     grading_seed,  # noqa: F401 - hidden test cells call _fresh.grading_seed()
 )
 from .mistakes import Mistake, diagnose
@@ -200,8 +201,17 @@ def check_use_case_quiz(answers, *, name: str = "answers") -> None:
         wrong.append(q5)
     wrong.sort()
     if wrong:
-        raise CheckFailed(f"{name}: {len(ids) - len(wrong)} of {len(ids)} right.\n" + "\n".join(wrong))
+        raise _wrong_answers(name, len(ids), wrong)
     print(f"✓ {name}: all {len(ids)} use-case questions right")
+
+
+def _wrong_answers(name: str, n: int, wrong: list[str]) -> CheckFailed:
+    """The quiz's verdict: how many are right and, for up to two wrong ones, which section to
+    reread (more go after the blank line)."""
+    summary = f"{name}: {n - len(wrong)} of {n} right"
+    if len(wrong) <= 2:
+        return failure(summary + "; " + "; ".join(w.strip() for w in wrong))
+    return failure(summary + ": the section each wrong answer is about is named below", *wrong)
 
 
 def check_marketing_quiz(answers, *, name: str = "marketing") -> None:
@@ -210,5 +220,5 @@ def check_marketing_quiz(answers, *, name: str = "marketing") -> None:
     given = _gate(answers, name, ids)
     wrong = _grade_letters(given, MARKETING_QUESTIONS, name)
     if wrong:
-        raise CheckFailed(f"{name}: {len(ids) - len(wrong)} of {len(ids)} right.\n" + "\n".join(wrong))
+        raise _wrong_answers(name, len(ids), wrong)
     print(f"✓ {name}: all {len(ids)} products reverse-engineered correctly")

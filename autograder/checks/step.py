@@ -5,7 +5,8 @@ Random ticks (a third with the landmark behind the robot *after* its move, so th
 crosses ±π), a landmark read across ±π from either side, a tick without a sighting (``z = None``),
 and a made-up motion and measurement model (a step that calls the unicycle itself fails there). A
 wrong step is replayed under each classic mistake of the predict and the update, and the one that
-reproduces every case is named.
+reproduces every case is named: first the step's own (the predict, h and H at the wrong state, the
+wrap), then the whole update catalogue of :mod:`.update_mistakes` applied to the predicted state.
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ from .common import (
     as_result,
     call,
     call_on_copies,
+    failure,
     fmt_matrix,
     fmt_vector,
     is_symmetric,
@@ -34,6 +36,8 @@ from .harness import H_of, h_of
 from .jacobian import random_measurement_points
 from .mistakes import Mistake, diagnose
 from .predict import ATOL, LESSON_P, LESSON_Q, LESSON_U, RTOL, smooth_model
+from .reference_use import RULES
+from .update_mistakes import EKF_UPDATE_COVARIANCE_MISTAKES, EKF_UPDATE_MEAN_MISTAKES, Linearized
 
 
 def _close(a, b) -> bool:
@@ -114,12 +118,24 @@ def step_cases(seed: int, n: int = 10) -> list[StepCase]:
     return out
 
 
+#: How a bearing innovation can be wrapped: right, not at all, into [0, 2π), on one side of ±π only.
+_WRAPS = {
+    True: ekf_ref.wrap_angle,
+    False: lambda b: b,
+    "mod": lambda b: np.mod(b, 2 * np.pi),
+    "lower": lambda b: b + 2 * np.pi if b < -np.pi else b,
+    "upper": lambda b: b - 2 * np.pi if b > np.pi else b,
+}
+
+
 def _step_variant(
     c: StepCase,
     *,
     F_at_pred=False,
     q=1.0,
     lin_at_prior=False,
+    h_at_prior=False,
+    H_at_prior=False,
     wrap=True,
     predict=True,
     flip=1.0,
@@ -135,11 +151,11 @@ def _step_variant(
         x_pred, P_pred = c.x, c.P
     if c.z is None:
         return x_pred, P_pred, None, None
-    at = c.x if lin_at_prior else x_pred
-    y = flip * (c.z - ekf_ref.range_bearing_h(at, c.landmark))
-    if wrap:
-        y[1] = ekf_ref.wrap_angle(y[1])
-    H = ekf_ref.range_bearing_H(at, c.landmark)
+    h_at = c.x if lin_at_prior or h_at_prior else x_pred
+    H_at = c.x if lin_at_prior or H_at_prior else x_pred
+    y = flip * (c.z - ekf_ref.range_bearing_h(h_at, c.landmark))
+    y[1] = _WRAPS[wrap](y[1])
+    H = ekf_ref.range_bearing_H(H_at, c.landmark)
     S = H @ P_pred @ H.T + c.R
     K = np.linalg.solve(S, H @ P_pred).T
     A = np.eye(3) - K @ H
@@ -155,8 +171,31 @@ def _step_mistake(hint: str, **kw) -> Mistake:
 STEP_MISTAKES = [
     _step_mistake("the bearing innovation is not wrapped into (−π, π]: y[1] = wrap_angle(y[1])", wrap=False),
     _step_mistake(
+        "the bearing innovation is wrapped with np.mod into [0, 2π): a small negative surprise becomes "
+        "almost 2π; wrap into (−π, π] (ekf_ref.wrap_angle)",
+        wrap="mod",
+    ),
+    _step_mistake(
+        "the bearing innovation is wrapped below −π only: one above +π must lose 2π as well (angle-wrap bug)",
+        wrap="lower",
+    ),
+    _step_mistake(
+        "the bearing innovation is wrapped above +π only: one below −π must gain 2π as well (angle-wrap bug)",
+        wrap="upper",
+    ),
+    _step_mistake(
         "h and H are evaluated at the state before the move: the update linearizes at the *predicted* state x⁻",
         lin_at_prior=True,
+    ),
+    _step_mistake(
+        "H is evaluated at the state before the move (h at the prediction): both belong at the *predicted* "
+        "state x⁻, H = H_jac(x⁻)",
+        H_at_prior=True,
+    ),
+    _step_mistake(
+        "h is evaluated at the state before the move (H at the prediction): both belong at the *predicted* "
+        "state x⁻, y = z − h(x⁻)",
+        h_at_prior=True,
     ),
     _step_mistake(
         "the predict is skipped: update the prediction f(x, u), F P Fᵀ + Q, not x and P", predict=False
@@ -174,6 +213,44 @@ STEP_MISTAKES = [
         correct_prior=True,
     ),
 ]
+
+
+def _predicted(c: StepCase) -> Linearized:
+    """The update half of a step, as the update's catalogue sees it: the right prediction, then z."""
+    pred = ekf_ref.ekf_predict(c.x, c.P, c.u, c.Q, ekf_ref.unicycle_f, ekf_ref.unicycle_F)
+    return Linearized(pred.x, pred.P, c.z, c.R, h_of(c.landmark), H_of(c.landmark))
+
+
+def _after_the_predict(mistake: Mistake) -> Mistake:
+    """An update mistake made inside a step with the right predict (not applicable without a sighting)."""
+
+    def applies(c: StepCase) -> bool:
+        return c.z is not None and (mistake.applies is None or bool(mistake.applies(_predicted(c))))
+
+    return Mistake(mistake.hint, lambda c: mistake.compute(_predicted(c)), applies, mistake.close)
+
+
+#: The update's whole catalogue, made inside the step: for the mean, then for the covariance.
+STEP_UPDATE_MEAN_MISTAKES = [_after_the_predict(m) for m in EKF_UPDATE_MEAN_MISTAKES]
+STEP_UPDATE_COVARIANCE_MISTAKES = [_after_the_predict(m) for m in EKF_UPDATE_COVARIANCE_MISTAKES]
+
+
+def _why(got, refs, cases, with_innovation) -> str | None:
+    """The mistake that reproduces every answer: one of the step's own, comparing all it returns,
+    else one of the update's, comparing x_new (or, with x_new right everywhere, P_new)."""
+    matches = lambda g, want: _matches(g, want, with_innovation)  # noqa: E731
+    why = diagnose(got, refs, cases, STEP_MISTAKES, close=matches, across=True)
+    if why is None and not all(_pose_close(g[0], r[0]) for g, r in zip(got, refs, strict=True)):
+        why = diagnose(
+            [g[0] for g in got], [r[0] for r in refs], cases, STEP_UPDATE_MEAN_MISTAKES, close=_pose_close,
+            across=True,
+        )  # fmt: skip
+    elif why is None:
+        why = diagnose(
+            [g[1] for g in got], [r[1] for r in refs], cases, STEP_UPDATE_COVARIANCE_MISTAKES, close=_close,
+            across=True,
+        )  # fmt: skip
+    return why
 
 
 def _matches(got, want, with_innovation: bool) -> bool:
@@ -196,7 +273,10 @@ def check_ekf_step(
     for c in cases:
         h, H_jac = h_of(c.landmark), H_of(c.landmark)
         args = {"x": c.x, "P": c.P, "u": c.u, "z": c.z, "Q": c.Q, "R": c.R}
-        out, changed = call_on_copies(candidate, {**args, "f": f, "h": h, "F_jac": F_jac, "H_jac": H_jac}, name=name)  # fmt: skip
+        out, changed = call_on_copies(
+            candidate, {**args, "f": f, "h": h, "F_jac": F_jac, "H_jac": H_jac}, name=name,
+            forbid=RULES["check_ekf_step"],
+        )  # fmt: skip
         early = [k for k in ("z", "u", "Q", "R") if k in changed]  # x and P are reported below
         if early:
             raise CheckFailed(
@@ -205,11 +285,14 @@ def check_ekf_step(
                 "Compute y = z − h(x⁻) as a new array (and S = H P Hᵀ + R without `+=` on R)"
             )
         need = 4 if with_innovation else 2
-        if isinstance(out, np.ndarray) or not isinstance(out, (tuple, list)) or len(out) < need:
+        if isinstance(out, np.ndarray) or not isinstance(out, (tuple, list)) or len(out) != need:
             what = "(x_new, P_new, y, S)" if with_innovation else "(x_new, P_new)"
-            raise CheckFailed(
-                f"{name} must return {what}, got {type(out).__name__} {out!r:.80} (on {c.label})"
+            got_text = (
+                f"a {type(out).__name__} of {len(out)} items"
+                if isinstance(out, (tuple, list))
+                else f"{type(out).__name__} {out!r:.80}"
             )
+            raise CheckFailed(f"{name} must return {what}, got {got_text} (on {c.label})")
         x_new = as_result(out[0], (3,), f"{name} (x_new) on {c.label}", "vector")
         P_new = as_result(out[1], (3, 3), f"{name} (P_new) on {c.label}", "matrix")
         y = S = None
@@ -232,11 +315,10 @@ def check_ekf_step(
     if bad:
         k = bad[0]
         c, g, r = cases[k], got[k], refs[k]
-        matches = lambda g, want: _matches(g, want, with_innovation)  # noqa: E731
-        why = diagnose(got, refs, cases, STEP_MISTAKES, close=matches, across=True)
+        why = _why(got, refs, cases, with_innovation)
         if why is None and c.z is None:
             why = "with z = None there is nothing to update: return the prediction f(x, u), F P Fᵀ + Q"
-        lines = [f"{name} is wrong on {c.label} (seed {seed}):"]
+        lines = [f"On {c.label} (seed {seed}):"]
         for i, label in enumerate(("x_new", "P_new", "y", "S")):
             if i >= 2 and (not with_innovation or r[i] is None):
                 continue
@@ -244,17 +326,15 @@ def check_ekf_step(
                 show = fmt_vector if i in (0, 2) else fmt_matrix
                 lines.append(f"  {label}: yours {show(g[i])}, expected {show(r[i])}")
         if why:
-            lines.append(f"  likely cause: {why}")
+            cause = f"likely cause: {why}"
         elif not _close(g[1], g[1].T):
-            lines.append(
-                "  likely cause: P_new is not symmetric — use the Joseph form (I−KH) P (I−KH)ᵀ + K R Kᵀ"
-            )
+            cause = "likely cause: P_new is not symmetric — use the Joseph form (I−KH) P (I−KH)ᵀ + K R Kᵀ"
         else:
-            lines.append(
-                "  compare each line with y = z − h(x⁻) (bearing wrapped), S = H P⁻ Hᵀ + R, K = P⁻ Hᵀ S⁻¹, "
-                "x = x⁻ + K y, P = (I−KH) P⁻ (I−KH)ᵀ + K R Kᵀ, with h, H at x⁻"
+            cause = (
+                "none of the usual slips reproduces it: compare each line with y = z − h(x⁻) (bearing wrapped), "
+                "S = H P⁻ Hᵀ + R, K = P⁻ Hᵀ S⁻¹, x = x⁻ + K y, P = (I−KH) P⁻ (I−KH)ᵀ + K R Kᵀ, with h, H at x⁻"
             )
-        raise CheckFailed("\n".join(lines))
+        raise failure(f"{name} is wrong on {c.label} — {cause}", *lines)
     for (_, P_new, _, _), c in zip(got, cases, strict=True):
         if not is_symmetric(P_new):
             raise CheckFailed(
@@ -289,26 +369,29 @@ def _check_step_uses_its_models(candidate, name, seed) -> None:
     P, Q, R = random_spd(rng, 3, [0.2, 0.2, 0.1]), np.diag([0.01, 0.01, 0.005]), np.diag([0.02, 0.03])
     z = h(model.f(x, u)) + rng.normal(size=2) * [0.1, 0.1]
     label = "a made-up model that is not the unicycle (the f, F_jac, h, H_jac it is given)"
-    out = call(candidate, x.copy(), P.copy(), u.copy(), z.copy(), Q.copy(), R.copy(), model.f, h, model.F_jac, H_jac, name=name)  # fmt: skip
+    out = call(
+        candidate, x.copy(), P.copy(), u.copy(), z.copy(), Q.copy(), R.copy(), model.f, h, model.F_jac, H_jac,
+        name=name, forbid=RULES["check_ekf_step"],
+    )  # fmt: skip
     if isinstance(out, np.ndarray) or not isinstance(out, (tuple, list)) or len(out) < 2:
         raise CheckFailed(f"{name} must return (x_new, P_new, ...), got {type(out).__name__} (on {label})")
     g = (as_result(out[0], (3,), f"{name} (x_new) on {label}", "vector"), as_result(out[1], (3, 3), f"{name} (P_new) on {label}", "matrix"))  # fmt: skip
     ref = ekf_ref.ekf_step(x, P, u, z, Q, R, model.f, h, model.F_jac, H_jac)
     if _close(g[0], ref.x) and _close(g[1], ref.P):
         return
-    lines = [f"{name} is wrong on {label} (seed {seed}):"]
+    lines = [f"On {label} (seed {seed}):"]
     lines.append(f"  x_new: yours {fmt_vector(g[0])}, expected {fmt_vector(ref.x)}")
     lines.append(f"  P_new: yours {fmt_matrix(g[1])}, expected {fmt_matrix(ref.P)}")
     uni = ekf_ref.ekf_predict(x, P, u, Q, ekf_ref.unicycle_f, ekf_ref.unicycle_F)
     ignores = ekf_ref.ekf_update(uni.x, uni.P, z, R, h, H_jac)
     if _close(g[0], ignores.x) and _close(g[1], ignores.P):
-        lines.append(
-            "  likely cause: the step calls the unicycle itself instead of the f and F_jac it is given "
+        cause = (
+            "likely cause: the step calls the unicycle itself instead of the f and F_jac it is given "
             "(use f(x, u) and F_jac(x, u), the arguments)"
         )
     else:
-        lines.append(
-            "  likely cause: the step does not use the model functions it is given (f, F_jac, h, H_jac) "
+        cause = (
+            "likely cause: the step does not use the model functions it is given (f, F_jac, h, H_jac) "
             "as the arguments say, or hard-codes something of the unicycle or the range-bearing sensor"
         )
-    raise CheckFailed("\n".join(lines))
+    raise failure(f"{name} is wrong on {label} — {cause}", *lines)

@@ -12,7 +12,7 @@ import ekf_ref
 from ekf_ref import estimation_error
 from ekf_ref.scenario import DEFAULT_Q_STD
 
-from .common import CheckFailed, NisSummary, as_result, nis_summary
+from .common import CheckFailed, NisSummary, as_result, failure, nis_summary
 from .harness import run_filter, trap_scenario
 
 # --- Q tuning by NIS (chapter 8) ----------------------------------------------------------------------
@@ -75,14 +75,16 @@ def check_q_scale(q_scale, *, name: str = "q_scale") -> None:
         f"({QTUNE_RUNS} runs), and the 95 % band for that many is {band} around the expected {NIS_DOF}"
     )
     if out.verdict == "over-confident":
-        raise CheckFailed(
-            f"{name}: {said}. The innovations are larger than the filter expects: it is over-confident, "
-            f"its Q is smaller than the real process noise. Increase {name}."
+        raise failure(
+            f"{name} = {s:g}: the innovations are larger than the filter expects: it is over-confident, "
+            f"its Q is smaller than the real process noise. Increase {name}.",
+            f"Measured: {said}.",
         )
     if out.verdict == "under-confident":
-        raise CheckFailed(
-            f"{name}: {said}. The innovations are smaller than the filter expects: it is under-confident. "
-            f"A little extra Q is humility, this much throws information away. Decrease {name}."
+        raise failure(
+            f"{name} = {s:g}: the innovations are smaller than the filter expects: it is under-confident. "
+            f"A little extra Q is humility, this much throws information away. Decrease {name}.",
+            f"Measured: {said}.",
         )
     print(f"✓ {name}: {said}: consistent")
 
@@ -136,11 +138,11 @@ def check_honest_P0(P0, *, name: str = "P0_honest") -> None:
         run_k, comp = worst
         label = ("x", "y", "θ")[comp]
         unit = lambda v: f"{np.degrees(v):.0f}°" if comp == 2 else f"{v:.2f} m"  # noqa: E731
-        raise CheckFailed(
-            f"{name}: run {run_k} starts {unit(abs(e0[worst]))} off in {label}, which your P0 calls "
-            f"{z_scores[worst]:.1f} σ (σ_{label} = {unit(std[comp])}). The installer allows "
-            f"{INSTALL_POS_BOUND:g} m and {np.degrees(INSTALL_HEADING_BOUND):.0f}°: a start error should be "
-            f"within {INIT_SIGMAS:g} σ. Make σ_{label} larger (and remember the diagonal holds σ²)."
+        raise failure(
+            f"{name} is too sure of {label}: a start error should be within {INIT_SIGMAS:g} σ, and one run "
+            f"starts {z_scores[worst]:.1f} σ off. Make σ_{label} larger (and remember the diagonal holds σ²).",
+            f"Run {run_k} starts {unit(abs(e0[worst]))} off in {label}, and your σ_{label} is {unit(std[comp])}; "
+            f"the installer allows {INSTALL_POS_BOUND:g} m and {np.degrees(INSTALL_HEADING_BOUND):.0f}°.",
         )
     if std[2] > HEADING_STD_MAX:
         degrees = " — a σ in degrees? P0 holds radians squared" if std[2] > 2 * np.pi else ""
@@ -160,15 +162,16 @@ def check_honest_P0(P0, *, name: str = "P0_honest") -> None:
             if too_big
             else "The first updates are far more surprised than the filter expects."
         )
-        raise CheckFailed(
-            f"{name}: over the first {EARLY_STEPS} steps the NIS averages {early.average:.3g} ({early.count} sightings), "
-            f"far above the expected 2 (limit {EARLY_NIS_LIMIT:g}). {why}"
+        raise failure(
+            f"{name}: over the first {EARLY_STEPS} steps the NIS is far above the expected 2. {why}",
+            f"It averages {early.average:.3g} over {early.count} sightings (limit {EARLY_NIS_LIMIT:g}).",
         )
     pos_err = np.linalg.norm(run.error[:, CONVERGED_STEP:, :2], axis=-1)
     if not np.all(np.isfinite(pos_err)) or pos_err.mean() > CONVERGED_ERROR:
-        raise CheckFailed(
-            f"{name}: the filter does not settle: after step {CONVERGED_STEP} the position error averages "
-            f"{pos_err.mean():.2f} m (limit {CONVERGED_ERROR} m)"
+        raise failure(
+            f"{name}: the filter does not settle with this P0",
+            f"After step {CONVERGED_STEP} the position error averages {pos_err.mean():.2f} m "
+            f"(limit {CONVERGED_ERROR} m).",
         )
     print(
         f"✓ {name}: every start within {INIT_SIGMAS:g} σ (worst {z_scores[worst]:.1f} σ), first {EARLY_STEPS} steps' "

@@ -26,6 +26,7 @@ from .common import (
     call_on_copies,
     call_unchanged,
     dtype_of,
+    failure,
     fmt,
     is_symmetric,
     poses_close,
@@ -35,9 +36,10 @@ from .common import (
 )
 from .common import grading_seed as grading_seed  # hidden cells call _fresh.grading_seed()
 from .jacobian import random_measurement_points
-from .mistakes import diagnose, hint_text, within
+from .mistakes import diagnose
 from .models import LESSON_LANDMARK, LESSON_POSE
 from .predict import CART_DT, CART_P, CART_Q_DENSITY, CART_X, kf_verdict
+from .reference_use import RULES
 from .update_mistakes import (
     EKF_UPDATE_COVARIANCE_MISTAKES,
     EKF_UPDATE_MEAN_MISTAKES,
@@ -95,7 +97,9 @@ def check_kf_update(candidate: Callable, *, seed: int | None = None, name: str =
         what = "a position-and-velocity sensor" if kind == "square" else "a position sensor"
         cases.append((f"random case {k}, {what} (seed {seed})", random_update_case(rng, kind)))
     for label, (x, P, z, H, R) in cases:
-        out = call_unchanged(candidate, name, (x, P, z, H, R), ("x", "P", "z", "H", "R"))
+        out = call_unchanged(
+            candidate, name, (x, P, z, H, R), ("x", "P", "z", "H", "R"), RULES["check_kf_update"]
+        )
         x_new, P_new = unpack_state(out, x.shape[0], name)
         ref = ekf_ref.kf_update(x, P, z, H, R)
         kf_verdict(
@@ -119,23 +123,7 @@ def _scalar_reference(x, P, z, z_pred, H, R):
     return x + K * y, (1 - K * H) * P, K
 
 
-def _handles_mirror(candidate, args, name) -> bool:
-    """Whether the learner gets the mirror image of this ±π case right (z and z_pred negated): a
-    wrap written for one side of ±π only."""
-    x, P, z, zp, H, R = args
-    mirror = (x, P, -z, -zp, H, R)
-    try:
-        out = call(candidate, *mirror, name=name)
-        return abs(float(out[0]) - _scalar_reference(*mirror)[0]) <= 1e-6 * max(1, abs(x))
-    except Exception:  # noqa: BLE001 - only a hint: any failure means "no"
-        return False
-
-
-def check_scalar_update(
-    candidate: Callable, *, seed: int | None = None, name: str = "scalar_ekf_update"
-) -> None:
-    """A learner's ``scalar_ekf_update(x, P, z, z_pred, H, R) -> (x_new, P_new, K)`` for a bearing."""
-    seed = VISIBLE_SEED if seed is None else seed
+def _scalar_cases(seed: int) -> list[tuple[str, tuple]]:
     lesson_pred = float(np.arctan2(4, 3) - 0.3)
     cases = [
         ("the lesson's update", (0.3, 0.04, 0.50, lesson_pred, -1.0, 0.01)),
@@ -159,9 +147,38 @@ def check_scalar_update(
                 ),
             )
         )
-    wrapped_ok = False  # an innovation outside (−π, π] was already handled right
+    return cases
+
+
+def _scalar_close(a, b) -> bool:
+    return near(float(np.ravel(a)[0]), float(np.ravel(b)[0]))
+
+
+def _scalar_exact(a, b) -> bool:
+    return abs(float(np.ravel(a)[0]) - float(np.ravel(b)[0])) < 1e-9
+
+
+#: What to say of a wrong part of the scalar update that no mistake explains.
+SCALAR_TEXTS = {
+    "x_new": "x_new = x + K y with y = wrap(z − z_pred)",
+    "P_new": "P_new = (1 − K·H)·P",
+    "K": "K = P·H / S with S = H·P·H + R",
+}
+
+
+def check_scalar_update(
+    candidate: Callable, *, seed: int | None = None, name: str = "scalar_ekf_update"
+) -> None:
+    """A learner's ``scalar_ekf_update(x, P, z, z_pred, H, R) -> (x_new, P_new, K)`` for a bearing.
+
+    Every case is run first; the first wrong part (K before x_new before P_new: a wrong K makes the
+    others wrong too) is then explained by the mistake that reproduces it at every case.
+    """
+    seed = VISIBLE_SEED if seed is None else seed
+    cases = _scalar_cases(seed)
+    answers = []
     for label, args in cases:
-        out = call(candidate, *args, name=name)
+        out = call(candidate, *args, name=name, forbid=RULES["check_scalar_update"])
         if isinstance(out, np.ndarray) and out.shape == (3,):
             out = list(out)  # three numbers, in an array: as good as a tuple
         if not isinstance(out, (tuple, list)) or len(out) != 3:
@@ -176,32 +193,31 @@ def check_scalar_update(
             raise CheckFailed(
                 f"{name} on {label}: it returned (x_new, K, P_new); return them in the order (x_new, P_new, K)"
             )
-        # K first: with K wrong, x_new and P_new are wrong too, and only K's hint says why
-        for i in (2, 0, 1):
-            what, g, w = ("x_new", "P_new", "K")[i], got[i], want[i]
-            if not near(g, w):
-                case = ScalarUpdate(*args)
-                if what == "x_new":
-                    hint = diagnose(g, w, case, SCALAR_MEAN_MISTAKES, close=near)
-                    if hint is None and abs(case.z - case.z_pred) > np.pi:
-                        x, P, z, zp, H, R = args
-                        unwrapped = x + case.K * (z - zp)
-                        one_side = (
-                            wrapped_ok or abs(g - unwrapped) >= 1e-6 or _handles_mirror(candidate, args, name)
-                        )
-                        hint = (
-                            f"the innovation z − z_pred = {z - zp:+.3f} lies outside (−π, π] and must be "
-                            "wrapped: subtract 2π above π, add 2π below −π (angle-wrap bug"
-                            + ("; yours handles one side only?)" if one_side else ")")
-                        )
-                else:
-                    mistakes = SCALAR_COVARIANCE_MISTAKES if what == "P_new" else SCALAR_GAIN_MISTAKES
-                    hint = diagnose(g, w, case, mistakes, close=within(1e-9), right=near)
-                raise CheckFailed(
-                    f"{name}{tuple(round(float(a), 4) for a in args)} on {label}: {what} is {fmt(g)}, "
-                    f"expected {fmt(w)}{hint_text(hint)}"
-                )
-        wrapped_ok = wrapped_ok or abs(args[2] - args[3]) > np.pi
+        answers.append((got, want))
+    # K first: with K wrong, x_new and P_new are wrong too, and only K's hint says why
+    for i, what, mistakes in (
+        (2, "K", SCALAR_GAIN_MISTAKES),
+        (0, "x_new", SCALAR_MEAN_MISTAKES),
+        (1, "P_new", SCALAR_COVARIANCE_MISTAKES),
+    ):
+        bad = [k for k, (g, w) in enumerate(answers) if not near(g[i], w[i])]
+        if not bad:
+            continue
+        k = bad[0]
+        (label, args), (g, w) = cases[k], answers[k]
+        hint = diagnose(
+            [np.array([a[0][i]]) for a in answers],
+            [np.array([a[1][i]]) for a in answers],
+            [ScalarUpdate.of(*a) for _, a in cases],
+            mistakes,
+            close=_scalar_close if what == "x_new" else _scalar_exact,
+            right=_scalar_close,
+            across=True,
+        )
+        raise failure(
+            f"{name}: {what} is wrong on {label} — {hint or SCALAR_TEXTS[what]}",
+            f"{name}{tuple(round(float(a), 4) for a in args)}: {what} is {fmt(g[i])}, expected {fmt(w[i])}",
+        )
     print(
         f"✓ {name} reproduces K = −0.8, correction +0.102, P = 0.008 and {len(cases) - 1} more cases (seed {seed})"
     )
@@ -210,14 +226,15 @@ def check_scalar_update(
 # --- ekf_update (chapter 5) ---------------------------------------------------------------------------
 
 
+def _pose_6(a, b) -> bool:
+    return poses_close(a, b, atol=1e-6)
+
+
 def _allclose_6(a, b) -> bool:
     return bool(np.allclose(a, b, atol=1e-6))
 
 
-def check_ekf_update(candidate: Callable, *, seed: int | None = None, name: str = "ekf_update") -> None:
-    """A learner's ``ekf_update(x, P, z, R, h, H_jac) -> (x_new, P_new)`` for range-bearing sightings."""
-    seed = VISIBLE_SEED if seed is None else seed
-    rng = np.random.default_rng(seed)
+def _ekf_update_points(rng):
     # The lesson's pose, then a landmark straight behind the robot read just across ±π from either
     # side (so a wrap written for one side only fails one of them), then random cases.
     behind = [np.array([-5.0, 0.1]), np.array([-5.0, -0.1])]
@@ -226,14 +243,28 @@ def check_ekf_update(candidate: Callable, *, seed: int | None = None, name: str 
         + [(np.zeros(3), lm) for lm in behind]
         + random_measurement_points(rng, 12)
     )
+    return points, len(behind)
+
+
+def check_ekf_update(candidate: Callable, *, seed: int | None = None, name: str = "ekf_update") -> None:
+    """A learner's ``ekf_update(x, P, z, R, h, H_jac) -> (x_new, P_new)`` for range-bearing sightings.
+
+    Every case is run first; a wrong mean (then a wrong covariance) is explained by the mistake of
+    the update's catalogue that reproduces the answers at every case (a wrap on one side of ±π only
+    is right at one of the two sightings across ±π and wrong at the other).
+    """
+    seed = VISIBLE_SEED if seed is None else seed
+    rng = np.random.default_rng(seed)
+    points, n_behind = _ekf_update_points(rng)
     R = np.diag([0.15**2, 0.03**2])
+    cases, answers, wheres = [], [], []
     for k, (x, lm) in enumerate(points):
         A = rng.normal(size=(3, 3)) * [0.3, 0.3, 0.1]
         P = A @ A.T + np.diag([0.01, 0.01, 0.001])
         if k == 0:
             P = np.diag([0.2**2, 0.2**2, 0.04])
             z = np.array([5.0, 0.5])
-        elif k <= len(behind):  # predicted φ = ±(π − 0.02), read 0.05 further round: across ±π
+        elif k <= n_behind:  # predicted φ = ±(π − 0.02), read 0.05 further round: across ±π
             z = ekf_ref.range_bearing_h(x, lm) + np.array([0.1, 0.05 if lm[1] > 0 else -0.05])
             z[1] = ekf_ref.wrap_angle(z[1])
         else:
@@ -247,7 +278,7 @@ def check_ekf_update(candidate: Callable, *, seed: int | None = None, name: str 
             return ekf_ref.range_bearing_H(s, lm)
 
         args = {"x": x, "P": P, "z": z, "R": R, "h": h, "H_jac": H_jac}
-        out, changed = call_on_copies(candidate, args, name=name)
+        out, changed = call_on_copies(candidate, args, name=name, forbid=RULES["check_ekf_update"])
         if changed:
             arg = changed[0]
             raise CheckFailed(
@@ -257,44 +288,64 @@ def check_ekf_update(candidate: Callable, *, seed: int | None = None, name: str 
             )
         if not isinstance(out, (tuple, list)) or len(out) < 2:
             raise CheckFailed(f"{name} must return (x_new, P_new), got {type(out).__name__}")
+        if len(out) != 2:  # the exercise asks for the pair
+            raise CheckFailed(
+                f"{name} must return (x_new, P_new), got a {type(out).__name__} of {len(out)} items: return "
+                "exactly the two"
+            )
         x_new = as_result(out[0], (3,), f"{name} (x_new)", "vector")
         P_new = as_result(out[1], (3, 3), f"{name} (P_new)", "matrix")
-        ref = ekf_ref.ekf_update(x, P, z, R, h, H_jac)
-        where = (
+        cases.append(Linearized(x, P, z, R, h, H_jac))
+        answers.append((x_new, P_new, ekf_ref.ekf_update(x, P, z, R, h, H_jac)))
+        wheres.append(
             "the lesson's pose"
             if k == 0
             else f"a landmark behind the robot, read across ±π (case {k})"
-            if k <= len(behind)
+            if k <= n_behind
             else f"random case {k} (seed {seed})"
         )
-        case = Linearized(x, P, z, R, h, H_jac)
-        if not poses_close(x_new, ref.x, atol=1e-6):
-            hint = diagnose(
-                x_new,
-                ref.x,
-                case,
-                EKF_UPDATE_MEAN_MISTAKES,
-                close=_allclose_6,
-                right=lambda g, w: poses_close(g, w, atol=1e-6),
-            )
-            raise CheckFailed(
-                f"{name} at {where}: x_new = {np.round(x_new, 4).tolist()}, expected {np.round(ref.x, 4).tolist()}"
-                f"{hint_text(hint)}"
-            )
+    bad_x = [k for k, (g, _, ref) in enumerate(answers) if not _pose_6(g, ref.x)]
+    if bad_x:
+        k = bad_x[0]
+        hint = diagnose(
+            [a[0] for a in answers],
+            [a[2].x for a in answers],
+            cases,
+            EKF_UPDATE_MEAN_MISTAKES,
+            close=_pose_6,
+            right=_pose_6,
+            across=True,
+        )
+        raise failure(
+            f"{name}: x_new is wrong at {wheres[k]} — "
+            + (hint or "x_new = x + K y, with y = z − h(x) (bearing wrapped), S = H P Hᵀ + R, K = P Hᵀ S⁻¹"),
+            f"x_new = {np.round(answers[k][0], 4).tolist()}, expected {np.round(answers[k][2].x, 4).tolist()}",
+        )
+    for (_, P_new, _), where in zip(answers, wheres, strict=True):
         if not np.allclose(P_new, P_new.T, atol=1e-9):
             raise CheckFailed(
                 f"{name} at {where}: P_new is not symmetric (use the Joseph form, or symmetrize)"
             )
-        if not np.allclose(P_new, ref.P, atol=1e-6):
-            raise CheckFailed(
-                f"{name} at {where}: P_new differs from the expected posterior by up to "
-                f"{np.max(np.abs(P_new - ref.P)):.3g} — "
-                + (
-                    diagnose(P_new, ref.P, case, EKF_UPDATE_COVARIANCE_MISTAKES, close=_allclose_6)
-                    or "x_new is right, so S and K are: check the covariance update, P⁺ = (I − K H) P (or the "
-                    "Joseph form)"
-                )
-            )
+    bad_P = [k for k, (_, g, ref) in enumerate(answers) if not np.allclose(g, ref.P, atol=1e-6)]
+    if bad_P:
+        k = bad_P[0]
+        hint = diagnose(
+            [a[1] for a in answers],
+            [a[2].P for a in answers],
+            cases,
+            EKF_UPDATE_COVARIANCE_MISTAKES,
+            close=_allclose_6,
+            across=True,
+        )
+        raise failure(
+            f"{name}: P_new differs from the expected posterior at {wheres[k]} — "
+            + (
+                hint
+                or "x_new is right, so S and K are: check the covariance update, P⁺ = (I − K H) P (or the "
+                "Joseph form)"
+            ),
+            f"P_new is off by up to {np.max(np.abs(answers[k][1] - answers[k][2].P)):.3g}",
+        )
     print(
         f"✓ {name} matches the reference update at {len(points)} cases, incl. bearings near ±π (seed {seed})"
     )
@@ -311,7 +362,7 @@ def _same_shape_close(atol: float, rtol: float):
     return lambda a, b: np.shape(a) == np.shape(b) and bool(np.allclose(a, b, atol=atol, rtol=rtol))
 
 
-def _gain_hints(P, H, R, K, dtype=_FLOAT64) -> str:
+def _gain_hints(P, H, R, K, dtype=_FLOAT64) -> str | None:
     """Name the usual slip if ``K`` matches it (``dtype``: of what the learner returned)."""
     case = UpdateCase(None, P, None, H, R)
     hint = diagnose(
@@ -324,7 +375,7 @@ def _gain_hints(P, H, R, K, dtype=_FLOAT64) -> str:
         dtype=dtype,
         precision="K is right only to single precision (it came back as {dtype}): compute in float64",
     )
-    return hint_text(hint)
+    return hint
 
 
 def check_kalman_gain(candidate: Callable, *, seed: int | None = None, name: str = "kalman_gain") -> None:
@@ -352,13 +403,23 @@ def check_kalman_gain(candidate: Callable, *, seed: int | None = None, name: str
     for what, P, H, R in cases:
         n, m = P.shape[0], H.shape[0]
         try:
-            out, changed = call_on_copies(candidate, {"P": P, "H": H, "R": R}, name=name)
+            out, changed = call_on_copies(
+                candidate, {"P": P, "H": H, "R": R}, name=name, forbid=RULES["check_kalman_gain"]
+            )
         except CheckFailed as exc:
+            if any(word in str(exc) for word in ("matmul", "aligned")):
+                raise failure(
+                    f"{name} raised an error on {what} — a product with mismatched shapes: with n states and "
+                    "m measurements, P is n × n, H is m × n, S = H P Hᵀ + R is m × m and K = P Hᵀ S⁻¹ is "
+                    "n × m (S⁻¹ multiplies from the right)",
+                    str(exc),
+                ) from None
             if "broadcast" not in str(exc):
                 raise
-            raise CheckFailed(
-                f"{exc} (on {what}) — `/ S` divides entry by entry, which only works when S is 1 × 1; "
-                "K = P Hᵀ S⁻¹ needs the matrix inverse: np.linalg.solve(S, H @ P).T"
+            raise failure(
+                f"{name} raised an error on {what} — `/ S` divides entry by entry, which only works when S is "
+                "1 × 1; K = P Hᵀ S⁻¹ needs the matrix inverse: np.linalg.solve(S, H @ P).T",
+                str(exc),
             ) from None
         if changed:
             how = {
@@ -385,7 +446,6 @@ def check_kalman_gain(candidate: Callable, *, seed: int | None = None, name: str
             got, want = fmt(K[i, j]), fmt(ref[i, j])
             if got == want:  # equal to the digits shown: show enough to tell them apart
                 got, want = f"{K[i, j]:+.9f}", f"{ref[i, j]:+.9f}"
-            raise CheckFailed(
-                f"{name} on {what}: K[{i}, {j}] = {got}, expected {want}{_gain_hints(P, H, R, K, dtype)}"
-            )
+            hint = _gain_hints(P, H, R, K, dtype) or "K = P Hᵀ S⁻¹ with S = H P Hᵀ + R"
+            raise failure(f"{name} is wrong on {what}: {hint}", f"K[{i}, {j}] = {got}, expected {want}")
     print(f"✓ {name} reproduces K = −0.8 of the bearing update and {len(cases) - 1} more gains (seed {seed})")

@@ -2,9 +2,14 @@
 
 A case holds what an update is given (:class:`UpdateCase` for the linear one, :class:`Linearized`
 for the EKF's, :class:`ScalarUpdate` for one bearing) and derives what the right update computes
-from it (y, S, K); each catalogue is a list of :class:`.mistakes.Mistake` over one kind of case, so
-every check of an update-like function can use all of them: :mod:`.update` does (chapters 1, 5
-and 10), and :meth:`.mistakes.Mistake.then` carries a wrong gain on to the mean it gives.
+from it (y, S, K). The three share the names ``x, P, z, H, R, y, S, K, eye`` (a scalar update's are
+1 × 1 arrays), so the catalogue of the gain, of the mean and of the covariance serves every check
+of an update-like function: chapter 1's ``kf_update``, chapter 5's scalar and EKF updates, chapter
+6's ``ekf_step`` (:mod:`.step`, on the predicted state) and chapter 10's ``kalman_gain`` all get all
+of it (issue 13: the same mistake gets the same diagnosis wherever it can be made), and
+:meth:`.mistakes.Mistake.then` carries a wrong gain on to the mean it gives. Where a chapter's
+wording is its own (chapter 10's "S is multiplied, not inverted"), its list comes first and the
+others' mistakes follow it.
 """
 
 from __future__ import annotations
@@ -54,6 +59,10 @@ def _square(c: UpdateCase) -> bool:
     return c.H.shape[0] == c.H.shape[1]
 
 
+def _entrywise_inverse(c) -> np.ndarray:
+    return c.P @ c.H.T / np.diag(c.S)
+
+
 #: Ways to get the gain K = P Hᵀ S⁻¹ wrong, as chapter 1 names them.
 KF_GAIN_MISTAKES = [
     Mistake("K = P Hᵀ S: S must be inverted, K = P Hᵀ S⁻¹", lambda c: c.P @ c.H.T @ c.S),
@@ -75,16 +84,27 @@ KF_GAIN_MISTAKES = [
         lambda c: c.P @ c.H.T / c.S,
         _square,
     ),
+    Mistake("S was inverted entry by entry (1/S) instead of as a matrix", _entrywise_inverse),
 ]
+
+
+def innovation_mistakes(innovation: str) -> list[Mistake]:
+    """The mean's mistakes once the gain is right, for an innovation written ``innovation``
+    (``"z − H x̂⁻"`` in the linear update, ``"z − h(x̂⁻)"`` in the EKF's)."""
+    return [
+        Mistake(f"the correction has the wrong sign: x̂ = x̂⁻ + K ({innovation})", lambda c: c.x - c.K @ c.y),
+        Mistake(
+            f"the innovation is {innovation}, measurement minus predicted measurement, not z alone",
+            lambda c: c.x + c.K @ c.z,
+        ),
+        Mistake("x came back unchanged: the update moves the estimate by K y", lambda c: c.x),
+    ]
+
+
 #: Ways to get the posterior mean x̂ = x̂⁻ + K (z − H x̂⁻) wrong: every wrong gain, then the rest.
-KF_UPDATE_MEAN_MISTAKES = [m.then(lambda c, K: c.x + K @ c.y) for m in KF_GAIN_MISTAKES] + [
-    Mistake("the correction has the wrong sign: x̂ = x̂⁻ + K (z − H x̂⁻)", lambda c: c.x - c.K @ c.y),
-    Mistake(
-        "the innovation is z − H x̂⁻, measurement minus predicted measurement, not z alone",
-        lambda c: c.x + c.K @ c.z,
-    ),
-    Mistake("x came back unchanged: the update moves the estimate by K y", lambda c: c.x),
-]
+KF_UPDATE_MEAN_MISTAKES = [
+    m.then(lambda c, K: c.x + K @ c.y) for m in KF_GAIN_MISTAKES
+] + innovation_mistakes("z − H x̂⁻")
 #: Ways to get the posterior covariance P = (I − K H) P⁻ wrong.
 KF_UPDATE_COVARIANCE_MISTAKES = [
     Mistake(
@@ -104,18 +124,19 @@ KF_UPDATE_COVARIANCE_MISTAKES = [
     ),
 ]
 
-#: Ways to get the gain K = P Hᵀ S⁻¹ wrong, over an UpdateCase (P, H, R), as chapter 10 names them.
+#: Ways to get the gain K = P Hᵀ S⁻¹ wrong, over an UpdateCase (P, H, R): chapter 10's words for the
+#: four it names first, then the rest of chapter 1's (a gain without P, S⁻¹ P Hᵀ, P Hᵀ / S).
 GAIN_MISTAKES = [
     Mistake("R is missing from S = H P Hᵀ + R", lambda c: c.P @ c.H.T @ np.linalg.inv(c.H @ c.P @ c.H.T)),
     Mistake("S is multiplied, not inverted: K = P Hᵀ S⁻¹", lambda c: c.P @ c.H.T @ c.S),
-    Mistake(
-        "S was inverted entry by entry (1/S) instead of as a matrix", lambda c: c.P @ c.H.T / np.diag(c.S)
-    ),
+    Mistake("S was inverted entry by entry (1/S) instead of as a matrix", _entrywise_inverse),
     Mistake(
         "S⁻¹ is on the wrong side: K = P Hᵀ S⁻¹",
         lambda c: np.linalg.inv(c.S) @ c.H @ c.P,
         lambda c: c.H.shape[0] == c.H.shape[1],
     ),
+    *KF_GAIN_MISTAKES[2:3],
+    *KF_GAIN_MISTAKES[4:6],
 ]
 
 
@@ -127,45 +148,101 @@ def near(got: float, want: float) -> bool:
 
 
 class ScalarUpdate(NamedTuple):
-    """A scalar update's inputs, and the gain K = P H / S of the right update."""
+    """A scalar update's inputs as 1 × 1 arrays (``of`` builds one from the six numbers), so the
+    linear update's catalogue applies to it; the innovation y is the *wrapped* bearing difference."""
 
-    x: float
-    P: float
-    z: float
-    z_pred: float
-    H: float
-    R: float
+    x: np.ndarray
+    P: np.ndarray
+    z: np.ndarray
+    z_pred: np.ndarray
+    H: np.ndarray
+    R: np.ndarray
+
+    @classmethod
+    def of(cls, x, P, z, z_pred, H, R) -> ScalarUpdate:
+        v, m = (lambda a: np.array([float(a)])), (lambda a: np.array([[float(a)]]))
+        return cls(v(x), m(P), v(z), v(z_pred), m(H), m(R))
 
     @property
-    def S(self) -> float:
-        return self.H * self.P * self.H + self.R
+    def y_raw(self) -> np.ndarray:
+        return self.z - self.z_pred
 
     @property
-    def K(self) -> float:
-        return self.P * self.H / self.S
+    def y(self) -> np.ndarray:
+        return np.atleast_1d(ekf_ref.wrap_angle(self.y_raw))
+
+    @property
+    def S(self) -> np.ndarray:
+        return self.H @ self.P @ self.H.T + self.R
+
+    @property
+    def K(self) -> np.ndarray:
+        return self.P @ self.H.T @ np.linalg.inv(self.S)
+
+    @property
+    def eye(self) -> np.ndarray:
+        return np.eye(1)
 
 
-#: Ways to get x_new wrong (compared with near).
+def _crosses(c) -> bool:
+    """Whether a case's angle innovation leaves (−π, π] before it is wrapped."""
+    return bool(np.any(np.abs(c.y_raw[_angles(c)]) > np.pi))
+
+
+def _angles(c) -> slice:
+    """The angular entries of an innovation: the scalar update's one, the bearings of [r, φ, ...]."""
+    return slice(None) if isinstance(c, ScalarUpdate) else slice(1, None, 2)
+
+
+def _wrapped_as(c, rule) -> np.ndarray:
+    """The innovation with its angles wrapped by ``rule`` (the others as they are)."""
+    y = np.array(c.y_raw, dtype=float)
+    y[_angles(c)] = rule(y[_angles(c)])
+    return y
+
+
+def _lower_only(y):
+    return np.where(y < -np.pi, y + 2 * np.pi, y)
+
+
+def _upper_only(y):
+    return np.where(y > np.pi, y - 2 * np.pi, y)
+
+
+def wrap_mistakes(unwrapped: str, mod: str, one_side: str) -> list[Mistake]:
+    """The wraps of an angle innovation gone wrong, as the mean they give (``x + K y`` with that y):
+    none at all, into [0, 2π) with np.mod, and on one side of ±π only (each side; the hint names
+    it ``one_side``). Over any case with ``x, K, y_raw`` (UpdateCase has no angle: none applies)."""
+    return [
+        Mistake(unwrapped, lambda c: c.x + c.K @ c.y_raw, _crosses),
+        Mistake(mod, lambda c: c.x + c.K @ _wrapped_as(c, lambda a: np.mod(a, 2 * np.pi))),
+        Mistake(one_side, lambda c: c.x + c.K @ _wrapped_as(c, _lower_only), _crosses),
+        Mistake(one_side, lambda c: c.x + c.K @ _wrapped_as(c, _upper_only), _crosses),
+    ]
+
+
+#: Ways to get x_new wrong (compared with near): the wraps, then every wrong gain, then the rest.
 SCALAR_MEAN_MISTAKES = [
-    Mistake(
+    *wrap_mistakes(
+        "the innovation z − z_pred lies outside (−π, π] at a bearing across ±π and must be wrapped: "
+        "subtract 2π above π, add 2π below −π (angle-wrap bug)",
         "np.mod wraps the innovation into [0, 2π): a small negative surprise becomes almost 2π; wrap into "
         "(−π, π] (ekf_ref.wrap_angle)",
-        lambda c: c.x + c.K * np.mod(c.z - c.z_pred, 2 * np.pi),
-        lambda c: not near(c.x + c.K * np.mod(c.z - c.z_pred, 2 * np.pi), c.x + c.K * (c.z - c.z_pred)),
+        "the innovation z − z_pred must be wrapped at both ends: subtract 2π above π, add 2π below −π "
+        "(angle-wrap bug; yours handles one side only?)",
     ),
     Mistake(
         "the innovation has the wrong sign: y = z − z_pred, measurement minus prediction",
-        lambda c: c.x - c.K * ekf_ref.wrap_angle(c.z - c.z_pred),
+        lambda c: c.x - c.K @ c.y,
     ),
+    *(m.then(lambda c, K: c.x + K @ c.y) for m in KF_GAIN_MISTAKES),
+    *innovation_mistakes("z − z_pred")[1:],
 ]
-#: Ways to get P_new or K wrong (compared to 1e-9).
-SCALAR_COVARIANCE_MISTAKES = [
-    Mistake("P_new = (1 − K·H)·P: check the sign", lambda c: (1 + c.P * c.H / c.S * c.H) * c.P),
-]
+#: Ways to get K wrong (compared to 1e-9): the scalar's own words first, then every wrong gain.
 SCALAR_GAIN_MISTAKES = [
     Mistake("K = P·H / S: the Jacobian entry H belongs in the numerator", lambda c: c.P / c.S),
+    *KF_GAIN_MISTAKES,
 ]
-
 
 # --- the EKF update of a range-bearing sighting (chapter 5) -------------------------------------------
 
@@ -187,6 +264,11 @@ class Linearized(NamedTuple):
         return self.H_jac(self.x)
 
     @property
+    def y_raw(self) -> np.ndarray:
+        """The innovation before any wrap, z − h(x)."""
+        return self.z - self.h(self.x)
+
+    @property
     def y(self) -> np.ndarray:
         return ekf_ref.ekf_update(*self).y
 
@@ -203,28 +285,32 @@ class Linearized(NamedTuple):
         return np.eye(self.P.shape[0])
 
 
-def _mod_residual(zz, zp):
-    y = np.subtract(zz, zp)
-    y[1] = np.mod(y[1], 2 * np.pi)
-    return y
+def _mod_text(c) -> str:
+    """np.mod's hint, quoting the innovation it made at the first case where it moved one (``c``: one
+    case, or the sequence of them an ``across`` diagnosis passes)."""
+    cases = list(c) if isinstance(c, (list, tuple)) and not hasattr(c, "_fields") else [c]
+    moved = [k for k in cases if not np.allclose(np.mod(k.y_raw[1::2], 2 * np.pi), k.y[1::2])] or cases
+    first = moved[0]
+    return (
+        f"the bearing innovation came out as {float(np.mod(first.y_raw[1], 2 * np.pi)):+.3f} rad: "
+        "np.mod wraps into [0, 2π), so a small negative surprise becomes almost 2π; wrap into (−π, π] "
+        "(ekf_ref.wrap_angle)"
+    )
 
 
-#: Ways to get the EKF update's mean wrong (compared to 1e-6).
+#: Ways to get the EKF update's mean wrong (compared to 1e-6): the wraps, every wrong gain, the rest.
 EKF_UPDATE_MEAN_MISTAKES = [
-    Mistake(
+    *wrap_mistakes(
         "the bearing innovation must be wrapped into (−π, π] (angle-wrap bug)",
-        lambda c: ekf_ref.ekf_update(*c, residual=ekf_ref.subtract_residual).x,
+        _mod_text,
+        "the bearing innovation must be wrapped at both ends of ±π: yours handles one side only "
+        "(angle-wrap bug): subtract 2π above π, add 2π below −π",
     ),
-    Mistake(
-        lambda c: (
-            f"the bearing innovation came out as {float(np.mod(c.z[1] - c.h(c.x)[1], 2 * np.pi)):+.3f} rad: "
-            "np.mod wraps into [0, 2π), so a small negative surprise becomes almost 2π; wrap into (−π, π] "
-            "(ekf_ref.wrap_angle)"
-        ),
-        lambda c: ekf_ref.ekf_update(*c, residual=_mod_residual).x,
-    ),
+    *(m.then(lambda c, K: c.x + K @ c.y) for m in KF_GAIN_MISTAKES),
+    *innovation_mistakes("z − h(x̂⁻)"),
 ]
-#: Ways to get the covariance update wrong once the mean (so S and K) is right.
+#: Ways to get the covariance update wrong once the mean (so S and K) is right: chapter 5's words,
+#: then the rest of chapter 1's.
 EKF_UPDATE_COVARIANCE_MISTAKES = [
     Mistake("the sign in (I − K H) is flipped: P⁺ = (I − K H) P", lambda c: (c.eye + c.K @ c.H) @ c.P),
     Mistake(
@@ -235,4 +321,11 @@ EKF_UPDATE_COVARIANCE_MISTAKES = [
         "P⁺ = (I − K H) P multiplies P; P − K H subtracts a gain from a covariance", lambda c: c.P - c.K @ c.H
     ),
     Mistake("P_new is the prior P: the update must shrink it", lambda c: c.P),
+    KF_UPDATE_COVARIANCE_MISTAKES[2],
+    KF_UPDATE_COVARIANCE_MISTAKES[5],
+]
+#: Ways to get the scalar update's P_new wrong (compared to 1e-9): its own words, then the rest.
+SCALAR_COVARIANCE_MISTAKES = [
+    Mistake("P_new = (1 − K·H)·P: check the sign", lambda c: (c.eye + c.K @ c.H) @ c.P),
+    *EKF_UPDATE_COVARIANCE_MISTAKES[1:],
 ]

@@ -1,6 +1,8 @@
 """The angle checks (autograder.checks.angles): wrap_angle and the wrapped residual pass right answers
 at many seeds, on both sides of ±π, and name each wrong interval or one-sided wrap."""
 
+import math
+
 import numpy as np
 import pytest
 from check_helpers import fails
@@ -33,7 +35,7 @@ def wrap_floor(a):
 
 
 @pytest.mark.parametrize("seed", SEEDS)
-@pytest.mark.parametrize("answer", [wrap_mod, wrap_floor, ekf_ref.wrap_angle])
+@pytest.mark.parametrize("answer", [wrap_mod, wrap_floor])
 def test_wrap_angle_passes_right_answers(answer, seed, capsys):
     check_wrap_angle(answer, seed=seed)
     assert "✓ wrap_angle" in capsys.readouterr().out
@@ -105,7 +107,7 @@ def test_wrap_angle_reports_an_unimplemented_function():
     ("answer", "fragment"),
     [
         (lambda a: a, "came back unchanged"),
-        (lambda a: np.asarray(ekf_ref.wrap_angle(a)).astype(np.float32), "single precision (float32)"),
+        (lambda a: np.asarray(wrap_mod(a)).astype(np.float32), "single precision (float32)"),
         (lambda a: 180 - np.mod(180 - np.asarray(a, dtype=float), 360), "as for degrees"),
     ],
 )
@@ -114,7 +116,7 @@ def test_wrap_angle_names_more_slips(answer, fragment):
 
 
 def test_wrap_angle_quotes_enough_digits_to_show_a_difference():
-    msg = fails(check_wrap_angle, lambda a: np.asarray(ekf_ref.wrap_angle(a)).astype(np.float32))
+    msg = fails(check_wrap_angle, lambda a: np.asarray(wrap_mod(a)).astype(np.float32))
     assert "+3.141592741, expected +3.141592654" in msg
 
 
@@ -213,14 +215,68 @@ def _single_landmark_only(z, zp):
     return y
 
 
+def _remainder(z, zp):  # math.remainder(a, 2π), one bearing at a time: −π for half a turn too
+    y = np.asarray(z, float) - np.asarray(zp, float)
+    y[1::2] = [math.remainder(b, 2 * math.pi) for b in y[1::2]]
+    return y
+
+
 @pytest.mark.parametrize("seed", range(5))
-@pytest.mark.parametrize(
-    ("answer", "fragment"),
-    [
-        (_half_open, "half a turn came back as −π"),
-        (_atan2, "half a turn came back as −π"),
-        (_single_landmark_only, "this stack's bearings were not wrapped at all, though single ones were"),
-    ],
-)
-def test_wrapped_residual_wants_the_interval_open_at_minus_pi_and_every_stack(answer, fragment, seed):
-    fails(check_residual_values, answer, fragment, seed=seed)
+def test_wrapped_residual_wants_every_stack_wrapped(seed):
+    fails(
+        check_residual_values,
+        _single_landmark_only,
+        "this stack's bearings were not wrapped at all, though single ones were",
+        seed=seed,
+    )
+
+
+# --- issue 13: a residual is an angle that is used, and ±π are the same surprise --------------------------
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+@pytest.mark.parametrize("answer", [_half_open, _atan2, _remainder])
+def test_wrapped_residual_accepts_either_sign_at_exactly_half_a_turn(answer, seed):
+    check_residual_values(answer, seed=seed)
+
+
+@pytest.mark.parametrize("answer", [_half_open, _atan2, _remainder])
+def test_wrapped_residual_gives_full_marks_to_the_common_wrap_idioms(answer, capsys):
+    check_wrapped_residual(answer, seed=3)
+    assert "✓ wrapped_residual" in capsys.readouterr().out
+
+
+def test_wrapped_residual_still_wants_half_a_turn_not_one_and_a_half():
+    # the leniency is for the sign of exactly ±π, not for a turn too many
+    def plus_a_turn_at_pi(z, zp):
+        y = resid_right(z, zp)
+        y[1::2] = np.where(np.isclose(np.abs(y[1::2]), np.pi), 3 * np.pi, y[1::2])
+        return y
+
+    fails(check_residual_values, plus_a_turn_at_pi, "exactly half a turn", seed=0)
+
+
+def test_wrap_angle_keeps_the_convention_it_teaches():
+    # chapter 8's exercise is about (−π, π] itself: there −π for π stays wrong, with its message
+    fails(check_wrap_angle, _wrap_idiom_half_open, "wrap_angle(π) = -3.142, expected +3.142", "[−π, π)")
+
+
+def _wrap_idiom_half_open(a):
+    return (np.asarray(a, dtype=float) + np.pi) % (2 * np.pi) - np.pi
+
+
+def test_wrap_angle_that_is_the_reference_is_refused():
+    fails(check_wrap_angle, ekf_ref.wrap_angle, "is ekf_ref.wrap_angle itself", "write the wrap yourself")
+
+
+def test_wrap_angle_that_calls_the_reference_is_refused():
+    fails(check_wrap_angle, lambda a: ekf_ref.wrap_angle(a), "calls ekf_ref.wrap_angle", "no points")
+
+
+def test_wrapped_residual_that_calls_the_reference_residual_is_refused():
+    fails(
+        check_wrapped_residual,
+        lambda z, zp: ekf_ref.range_bearing_residual(z, zp),
+        "calls ekf_ref.range_bearing_residual",
+        "You may use ekf_ref.wrap_angle",
+    )

@@ -353,10 +353,8 @@ def test_hostile_objects_and_exceptions_become_messages(answer, fragment):
 
 
 def test_range_and_bearing_swapped_are_named():
-    import ekf_ref
-
     fails(
         check_range_bearing_h,
-        lambda x, lm: ekf_ref.range_bearing_h(x, lm)[::-1].copy(),
+        lambda x, lm: rb_plain(x, lm)[::-1].copy(),
         "the range and the bearing are swapped: return [r, φ]",
     )

@@ -68,7 +68,7 @@ def bounds_right(dof, n, confidence=0.95):
 
 
 def bounds_list(dof, n, confidence=0.95):
-    return list(ekf_ref.chi2_bounds(dof, n, confidence))
+    return list(bounds_right(dof, n, confidence))
 
 
 @pytest.mark.parametrize("seed", SEEDS)
@@ -76,6 +76,11 @@ def bounds_list(dof, n, confidence=0.95):
 def test_chi2_bounds_passes_right_answers(answer, seed, capsys):
     check_chi2_bounds(answer, seed=seed)
     assert "[0.051, 7.38]" in capsys.readouterr().out
+
+
+def test_chi2_bounds_that_returns_the_reference_band_is_refused():
+    fails(check_chi2_bounds, lambda dof, n, confidence=0.95: list(ekf_ref.chi2_bounds(dof, n, confidence)),
+          "calls ekf_ref.chi2_bounds", "You may use scipy.stats.chi2")  # fmt: skip
 
 
 def _alpha(c):

@@ -186,9 +186,13 @@ def test_predict_check_passes_the_reference(seed, capsys):
 
 
 @pytest.mark.parametrize("seed", SEEDS[:10])
-def test_predict_check_passes_ekf_ref_itself_and_list_outputs(seed):
-    check_ekf_predict(lambda *a: tuple(ekf_ref.ekf_predict(*a)), seed=seed)
+def test_predict_check_passes_list_outputs(seed):
     check_ekf_predict(predict_list_output, seed=seed)
+
+
+def test_predict_check_refuses_a_predict_that_calls_ekf_ref():
+    # it gives the right numbers, but the exercise asks for the predict itself (issue 13)
+    fails(check_ekf_predict, lambda *a: tuple(ekf_ref.ekf_predict(*a)), "calls ekf_ref.ekf_predict")
 
 
 def predict_global_unicycle_F(x, P, u, Q, f, F_jac):

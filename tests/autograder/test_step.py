@@ -61,9 +61,14 @@ def test_step_check_passes_the_reference(seed, capsys):
 
 
 @pytest.mark.parametrize("seed", SEEDS[:10])
-def test_step_check_passes_ekf_ref_and_the_textbook_covariance_form(seed):
-    check_ekf_step(lambda *a: tuple(ekf_ref.ekf_step(*a))[:4], seed=seed)
+def test_step_check_passes_the_textbook_covariance_form(seed):
     check_ekf_step(_step_with(), seed=seed)  # (I − KH) P⁻ with an explicit inverse: equal to rounding
+
+
+def test_step_check_refuses_a_step_that_calls_ekf_ref():
+    # right numbers, but the exercise is the step itself (issue 13)
+    with pytest.raises(CheckFailed, match="calls ekf_ref.ekf_step"):
+        check_ekf_step(lambda *a: tuple(ekf_ref.ekf_step(*a))[:4])
 
 
 @pytest.mark.parametrize(
@@ -159,12 +164,8 @@ def test_step_check_catches_an_innovation_written_into_z(seed):
 
 @pytest.mark.parametrize("seed", range(0, 32, 3))
 def test_a_step_that_never_wraps_the_bearing_fails_at_every_seed(seed):
-    def no_wrap(x, P, u, z, Q, R, f, h, F_jac, H_jac):
-        r = ekf_ref.ekf_step(x, P, u, z, Q, R, f, h, F_jac, H_jac, residual=ekf_ref.subtract_residual)
-        return r.x, r.P, r.y, r.S
-
     with pytest.raises(CheckFailed, match="the bearing innovation is not wrapped"):
-        check_ekf_step(no_wrap, seed=seed)
+        check_ekf_step(_step_with(no_wrap=True), seed=seed)
 
 
 def test_a_step_may_wrap_the_posterior_heading(capsys):
