@@ -177,11 +177,11 @@ def check_jacobian(
             candidate, dict(zip(arg_names, args, strict=True)), name=name, forbid=forbid
         )
         if changed:
-            raise CheckFailed(
-                f"{name} changed its argument {changed[0]} in place (at {describe(args)}): a Jacobian "
-                f"only reads the point it is evaluated at, and the caller still needs its {changed[0]}. "
-                f"Compute into new variables (`th = x[2] + ...`, `d = landmark - x[:2]`) instead of "
-                f"assigning into {changed[0]}"
+            raise failure(
+                f"{name} changed its argument {changed[0]} in place: a Jacobian only reads the point it is "
+                f"evaluated at, and the caller still needs its {changed[0]}. Compute into new variables "
+                f"(`th = x[2] + ...`, `d = landmark - x[:2]`) instead of assigning into {changed[0]}",
+                f"At {describe(args)}.",
             )
         J = as_result(out, (m, n), name, "matrix")
         yours.append(J)
@@ -399,7 +399,7 @@ def check_unobservable_direction(
     for x, lm in points:
         where = f"pose {np.round(x, 3).tolist()}, landmark {np.round(lm, 3).tolist()}"
         out = call(candidate, x.copy(), lm.copy(), name=name)
-        n = as_result(out, (3,), f"{name} at {where}", "vector")
+        n = as_result(out, (3,), name, "vector")
         norm = float(np.linalg.norm(n))
         if norm < 1e-12:
             raise failure(

@@ -186,31 +186,37 @@ def check_jacobian_test(candidate: Callable, *, seed: int | None = None, name: s
     n_wrong = 0
     for case in cases:
         res = _run_learner_test(candidate, name, case.right, case.h, case.x)
+        kind, _, where = case.what.partition(" at ")
+        at = f"At {where}." if where else ""
         if res == "false":
-            raise CheckFailed(
-                f"{name} returned False for the correct {case.what}: a test reports failure by raising "
-                "(assert ...), and success by returning quietly. pytest ignores return values."
+            raise failure(
+                f"{name} returned False for a correct {kind}: a test reports failure by raising "
+                "(assert ...), and success by returning quietly. pytest ignores return values.",
+                at,
             )
         if res != "pass":
             raise failure(
-                f"{name} fails on a correct Jacobian, {case.what}. A central difference agrees with the "
+                f"{name} fails on a correct Jacobian ({kind}). A central difference agrees with the "
                 "true slope to ~1e-9; is your tolerance tighter than that, or is your fd_jacobian (exercise "
                 "2) still wrong?",
+                at,
                 f"It raised {type(res).__name__}: {res}",
             )
         for what, wrong in case.wrong:
             res = _run_learner_test(candidate, name, wrong, case.h, case.x)
             n_wrong += 1
             if res == "false":
-                raise CheckFailed(
-                    f"{name} returned False for {case.what} with {what}, instead of raising: a test must fail "
-                    "loudly (assert), or nobody will notice. pytest ignores a returned False."
+                raise failure(
+                    f"{name} returned False for {kind} with {what}, instead of raising: a test must fail "
+                    "loudly (assert), or nobody will notice. pytest ignores a returned False.",
+                    at,
                 )
             if res == "pass":
-                raise CheckFailed(
-                    f"{name} passed a wrong Jacobian: {case.what} with {what}. A test that cannot fail is a "
+                raise failure(
+                    f"{name} passed a wrong Jacobian: {kind} with {what}. A test that cannot fail is a "
                     "defect: compare every entry with a finite difference, with a tolerance that a real mistake "
-                    "cannot hide in (1e-6 or so), and check the shape first."
+                    "cannot hide in (1e-6 or so), and check the shape first.",
+                    at,
                 )
     print(
         f"✓ {name} passes {len(cases)} correct Jacobians and fails all {n_wrong} wrong ones "

@@ -204,9 +204,9 @@ def check_tangent(candidate: Callable, *, seed: int | None = None, name: str = "
                 f"{where}: slope {slope:.6f}, expected {s0:.6f}",
             )
     if max(abs(a - b) for a, b in zip(default, reference_tangent(LESSON_X0), strict=True)) > TANGENT_ATOL:
-        raise CheckFailed(
-            f"{name}(3.0) returned ({default[0]:.4f}, {default[1]:.4f}), but {name}(3.0, 3.0) is right: "
-            "the default must be y = 3.0"
+        raise failure(
+            f"{name}(3.0) differs from {name}(3.0, 3.0), which is right: the default must be y = 3.0",
+            f"{name}(3.0) returned ({default[0]:.4f}, {default[1]:.4f})",
         )
     print(
         f"✓ {name}(3.0) = (4.243, 0.707), and {len(cases) - 1} more anchors match r(x0) and x0 / r(x0) "

@@ -140,8 +140,10 @@ def check_nis(candidate: Callable, *, seed: int | None = None, name: str = "nis"
         if not np.allclose(got, want, rtol=NIS_RTOL, atol=NIS_ATOL):
             k = np.unravel_index(np.argmax(np.abs(got - want)), shape) if shape else ()
             hint = _nis_hints(y, S, got, shape, dtype_of(out)) or "the NIS is yᵀ S⁻¹ y"
+            label, given = (what.split(" y = ", 1) + [""])[:2]  # the case's name; its numbers go below
             raise failure(
-                f"{name} is wrong on {what}: {hint}",
+                f"{name} is wrong on {label}: {hint}",
+                f"On {label}{' with y = ' + given if given else ''}: "
                 f"{'entry ' + str(tuple(int(i) for i in k)) + ' is ' if shape else 'it is '}"
                 f"{float(np.asarray(got)[k]):.6g}, expected yᵀ S⁻¹ y = {float(np.asarray(want)[k]):.6g}",
             )

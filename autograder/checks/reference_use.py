@@ -50,89 +50,141 @@ class Rule(NamedTuple):
 
     ``task``: what the learner writes, as the message names it ("the Jacobian H"). ``forbidden``:
     dotted names ``package.module.qualname`` (a public alias such as ``ekf_ref.kf_update`` works
-    too). ``allowed``: what the statement allows, quoted in the message ("" when nothing is).
+    too). ``allowed``: what the statement allows, in markdown (code in backticks), quoted in the
+    message without them. ``shown``: the reference functions the notebook's statement names as
+    off limits (default: the public ``ekf_ref`` names among ``forbidden``; the private ones the
+    public ones call, and the checker's own twins, are caught without being named).
     """
 
     task: str
     forbidden: tuple[str, ...]
     allowed: str = ""
+    shown: tuple[str, ...] = ()
+
+    def named(self) -> tuple[str, ...]:
+        """The functions the statement names as off limits."""
+        return self.shown or tuple(
+            f for f in self.forbidden if f.startswith("ekf_ref.") and f.count(".") == 1
+        )
 
 
 _UPDATE = "ekf_ref.filters._update"  # every update of ekf_ref (kf, ekf, step, batched) runs it
 _GAIN = "ekf_ref.filters._gain"  # ... and every gain
 _PREDICT = "ekf_ref.filters._predict_cov"  # every predict (kf, ekf, step, batched) runs it
 
+_NUMPY = "numpy"
+_WRAP = "`ekf_ref.wrap_angle`"
+
 #: The rule of each check that calls a learner's function, by the check's name. An exercise whose
 #: answer is data (a dict, a number, a matrix) has none: it may compute its answer any way it likes.
+#: The notebook states each rule in the exercise's statement, in the words of :func:`statement`.
 RULES: dict[str, Rule] = {
     # chapter 0
-    "check_range_to": Rule("the distance", ("ekf_ref.range_to",), "numpy"),
+    "check_range_to": Rule("the distance", ("ekf_ref.range_to",), _NUMPY),
     "check_slope_column": Rule(
         "the change per metre",
         ("autograder.checks.finite_difference.reference_slope_column",),
-        "your range_to, ekf_ref.range_to and numpy",
+        "your `range_to`, `ekf_ref.range_to` and numpy",
     ),
     # chapter 1
-    "check_kf_predict": Rule("the predict step", (_PREDICT, "ekf_ref.filters._ekf_predict"), "numpy"),
-    "check_kf_update": Rule("the update step", (_UPDATE, _GAIN), "numpy"),
+    "check_kf_predict": Rule(
+        "the predict step",
+        (_PREDICT, "ekf_ref.filters._ekf_predict"),
+        _NUMPY,
+        ("ekf_ref.kf_predict", "ekf_ref.ekf_predict"),
+    ),
+    "check_kf_update": Rule(
+        "the update step", (_UPDATE, _GAIN), _NUMPY, ("ekf_ref.kf_update", "ekf_ref.ekf_update")
+    ),
     # chapter 2
     "check_unicycle_f": Rule(
-        "the motion model", ("ekf_ref.unicycle_f", "autograder.checks.models._unicycle"), "ekf_ref.wrap_angle"
+        "the motion model", ("ekf_ref.unicycle_f", "autograder.checks.models._unicycle"), f"{_WRAP} and numpy"
     ),
     "check_range_bearing_h": Rule(
         "the measurement model",
         ("ekf_ref.range_bearing_h", "autograder.checks.models._bearing"),
-        "ekf_ref.wrap_angle",
+        f"{_WRAP} and numpy",
+        ("ekf_ref.range_bearing_h", "ekf_ref.range_bearing_h_multi"),
     ),
     # chapter 3
-    "check_tangent": Rule("the tangent", ("autograder.checks.linearization.reference_tangent",), "numpy"),
+    "check_tangent": Rule("the tangent", ("autograder.checks.linearization.reference_tangent",), _NUMPY),
     "check_max_step_within": Rule(
         "the search for the reach",
         ("autograder.checks.linearization.reference_max_step",),
-        "numpy and scipy.optimize (brentq)",
+        "numpy and `scipy.optimize` (`brentq`)",
     ),
     # chapter 4
-    "check_unicycle_F": Rule("the Jacobian F", ("ekf_ref.unicycle_F", "ekf_ref.fd_jacobian"), "numpy"),
+    "check_unicycle_F": Rule("the Jacobian F", ("ekf_ref.unicycle_F", "ekf_ref.fd_jacobian"), _NUMPY),
     "check_ekf_predict": Rule(
-        "the predict step", (_PREDICT, "ekf_ref.filters._ekf_predict"), "the f and F_jac you are given"
+        "the predict step",
+        (_PREDICT, "ekf_ref.filters._ekf_predict"),
+        "numpy and the `f` and `F_jac` you are given",
+        ("ekf_ref.ekf_predict", "ekf_ref.kf_predict", "ekf_ref.ekf_step"),
     ),
     # chapter 5 (and chapter 9's repaired H, which is checked as chapter 5's)
     "check_range_bearing_H": Rule(
         "the Jacobian H",
         ("ekf_ref.range_bearing_H", "ekf_ref.range_bearing_H_multi", "ekf_ref.fd_jacobian"),
-        "ekf_ref.range_bearing_h and numpy",
+        "`ekf_ref.range_bearing_h` and numpy",
     ),
     "check_forward_jacobian": Rule(
-        "the forward difference", ("ekf_ref.fd_jacobian", "autograder.checks.finite_difference._fd"), "numpy"
+        "the forward difference", ("ekf_ref.fd_jacobian", "autograder.checks.finite_difference._fd"), _NUMPY
     ),
     "check_scalar_update": Rule(
         "the scalar update",
         (_UPDATE, _GAIN, "autograder.checks.update._scalar_reference"),
-        "ekf_ref.wrap_angle",
+        f"{_WRAP} and numpy",
+        ("ekf_ref.ekf_update", "ekf_ref.kf_update"),
     ),
     "check_ekf_update": Rule(
-        "the EKF update", (_UPDATE, _GAIN), "ekf_ref.wrap_angle and the h and H_jac you are given"
+        "the EKF update",
+        (_UPDATE, _GAIN),
+        f"{_WRAP}, numpy and the `h` and `H_jac` you are given",
+        ("ekf_ref.ekf_update", "ekf_ref.kf_update", "ekf_ref.ekf_step"),
     ),
     # chapter 6
     "check_ekf_step": Rule(
         "the whole step (predict, then update)",
         (_PREDICT, _UPDATE, _GAIN, "ekf_ref.filters._ekf_predict"),
-        "ekf_ref.wrap_angle and the f, h, F_jac and H_jac you are given",
+        f"{_WRAP}, numpy and the `f`, `h`, `F_jac` and `H_jac` you are given",
+        ("ekf_ref.ekf_step", "ekf_ref.ekf_predict", "ekf_ref.ekf_update"),
+    ),
+    # chapter 6's localizer: declared here, applied where the stats checks call the learner's
+    # run_localizer (harness.run_learner_localizer)
+    "check_localizer_consistency": Rule(
+        "the localizer loop",
+        ("ekf_ref.run_localizer",),
+        "`ekf_ref.ekf_predict`, `ekf_ref.ekf_update` and the models `ekf_ref.unicycle_f`, `ekf_ref.unicycle_F`, "
+        "`ekf_ref.range_bearing_h`, `ekf_ref.range_bearing_H`",
     ),
     # chapter 8
-    "check_wrap_angle": Rule("the wrap", ("ekf_ref.wrap_angle",), "numpy"),
+    "check_wrap_angle": Rule("the wrap", ("ekf_ref.wrap_angle",), _NUMPY),
     "check_fd_jacobian": Rule(
-        "the central difference", ("ekf_ref.fd_jacobian", "autograder.checks.finite_difference._fd"), "numpy"
+        "the central difference", ("ekf_ref.fd_jacobian", "autograder.checks.finite_difference._fd"), _NUMPY
     ),
     # chapter 9
-    "check_nis": Rule("the NIS", ("ekf_ref.consistency._quadratic_form",), "numpy"),
-    "check_chi2_bounds": Rule("the band", ("ekf_ref.chi2_bounds",), "scipy.stats.chi2"),
+    "check_nis": Rule(
+        "the NIS", ("ekf_ref.consistency._quadratic_form",), _NUMPY, ("ekf_ref.nis", "ekf_ref.nees")
+    ),
+    "check_chi2_bounds": Rule("the band", ("ekf_ref.chi2_bounds",), "`scipy.stats.chi2`"),
     "check_wrapped_residual": Rule(
-        "the wrapped residual", ("ekf_ref.range_bearing_residual",), "ekf_ref.wrap_angle"
+        "the wrapped residual", ("ekf_ref.range_bearing_residual",), f"{_WRAP} and numpy"
     ),
     # chapter 10
-    "check_kalman_gain": Rule("the gain", (_GAIN,), "numpy"),
+    "check_kalman_gain": Rule("the gain", (_GAIN,), _NUMPY, ("ekf_ref.kf_update", "ekf_ref.ekf_update")),
 }
+
+
+def statement(rule: Rule) -> str:
+    """The sentence an exercise's statement says its rule with (markdown)."""
+    text = f"*Reference functions:* you may use {rule.allowed}"
+    named = rule.named()
+    if named:
+        listed = (
+            ", ".join(f"`{n}`" for n in named[:-1]) + (" or " if len(named) > 1 else "") + f"`{named[-1]}`"
+        )
+        text += f"; an answer that calls {listed} gets no points for this exercise"
+    return text + "."
 
 
 # --- resolving a rule's targets ------------------------------------------------------------------------
@@ -266,8 +318,12 @@ def refusal(name: str, rule: Rule, hit: Hit) -> str:
     target = _display(hit.target)
     used = f"{name} is {hit.via} itself" if hit.is_candidate else f"{name} calls {hit.via}"
     if hit.via != target:
-        used += f", which runs {target}"
-    allowed = f" You may use {rule.allowed}." if rule.allowed else ""
+        used += (
+            f", which computes {rule.task} for you"
+            if target.rsplit(".", 1)[-1].startswith("_")
+            else f", which runs {target}"
+        )
+    allowed = f" You may use {rule.allowed.replace('`', '')}." if rule.allowed else ""
     return (
         f"{used}: this exercise asks you to write {rule.task} yourself, and an answer that calls the "
         f"reference gets no points.{allowed}"

@@ -154,6 +154,16 @@ def _scalar_close(a, b) -> bool:
     return near(float(np.ravel(a)[0]), float(np.ravel(b)[0]))
 
 
+def near_angle(got: float, want: float) -> bool:
+    """``near``, comparing as angles: the state of this update is a heading, and a learner may wrap
+    x_new into (−π, π] or leave it as x + K y (the same heading)."""
+    return abs(ekf_ref.wrap_angle(got - want)) <= 1e-6 * max(1, abs(want))
+
+
+def _scalar_heading_close(a, b) -> bool:
+    return near_angle(float(np.ravel(a)[0]), float(np.ravel(b)[0]))
+
+
 def _scalar_exact(a, b) -> bool:
     return abs(float(np.ravel(a)[0]) - float(np.ravel(b)[0])) < 1e-9
 
@@ -200,7 +210,8 @@ def check_scalar_update(
         (0, "x_new", SCALAR_MEAN_MISTAKES),
         (1, "P_new", SCALAR_COVARIANCE_MISTAKES),
     ):
-        bad = [k for k, (g, w) in enumerate(answers) if not near(g[i], w[i])]
+        same = near_angle if what == "x_new" else near
+        bad = [k for k, (g, w) in enumerate(answers) if not same(g[i], w[i])]
         if not bad:
             continue
         k = bad[0]
@@ -210,8 +221,8 @@ def check_scalar_update(
             [np.array([a[1][i]]) for a in answers],
             [ScalarUpdate.of(*a) for _, a in cases],
             mistakes,
-            close=_scalar_close if what == "x_new" else _scalar_exact,
-            right=_scalar_close,
+            close=_scalar_heading_close if what == "x_new" else _scalar_exact,
+            right=_scalar_heading_close if what == "x_new" else _scalar_close,
             across=True,
         )
         raise failure(
@@ -321,14 +332,10 @@ def check_ekf_update(candidate: Callable, *, seed: int | None = None, name: str 
             + (hint or "x_new = x + K y, with y = z − h(x) (bearing wrapped), S = H P Hᵀ + R, K = P Hᵀ S⁻¹"),
             f"x_new = {np.round(answers[k][0], 4).tolist()}, expected {np.round(answers[k][2].x, 4).tolist()}",
         )
-    for (_, P_new, _), where in zip(answers, wheres, strict=True):
-        if not np.allclose(P_new, P_new.T, atol=1e-9):
-            raise CheckFailed(
-                f"{name} at {where}: P_new is not symmetric (use the Joseph form, or symmetrize)"
-            )
+    asymmetric = [k for k, (_, g, _) in enumerate(answers) if not np.allclose(g, g.T, atol=1e-9)]
     bad_P = [k for k, (_, g, ref) in enumerate(answers) if not np.allclose(g, ref.P, atol=1e-6)]
+    hint = None
     if bad_P:
-        k = bad_P[0]
         hint = diagnose(
             [a[1] for a in answers],
             [a[2].P for a in answers],
@@ -337,6 +344,12 @@ def check_ekf_update(candidate: Callable, *, seed: int | None = None, name: str 
             close=_allclose_6,
             across=True,
         )
+    if asymmetric and not hint:
+        raise CheckFailed(
+            f"{name} at {wheres[asymmetric[0]]}: P_new is not symmetric (use the Joseph form, or symmetrize)"
+        )
+    if bad_P:
+        k = bad_P[0]
         raise failure(
             f"{name}: P_new differs from the expected posterior at {wheres[k]} — "
             + (

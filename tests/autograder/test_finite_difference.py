@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 import pytest
-from check_helpers import fails
+from check_helpers import diagnosed, fails
 
 from autograder.checks.finite_difference import (
     check_fd_jacobian,
@@ -303,3 +303,58 @@ def test_fd_jacobian_refuses_to_modify_x():
         return J
 
     fails(check_fd_jacobian, in_place, "changed its input x")
+
+
+# --- issue 13: a hard-coded step is not called a central difference ---------------------------------------
+
+
+def _fj_fixed_step(step, kind="forward"):
+    """A difference that ignores its eps argument and uses ``step`` instead."""
+
+    def fj(fun, x, eps=1e-3):
+        x = np.asarray(x, dtype=float)
+        f0 = np.asarray(fun(x))
+        cols = []
+        for e in np.eye(x.size) * step:
+            if kind == "forward":
+                cols.append((np.asarray(fun(x + e)) - f0) / step)
+            else:
+                cols.append((np.asarray(fun(x + e)) - np.asarray(fun(x - e))) / (2 * step))
+        return np.column_stack(cols)
+
+    return fj
+
+
+@pytest.mark.parametrize("step", [1e-6, 1e-7, 1e-8])
+def test_forward_jacobian_with_a_hard_coded_step_is_not_called_central(step):
+    msg = diagnosed(
+        check_forward_jacobian,
+        _fj_fixed_step(step),
+        f"a forward difference with ε = {step:g}",
+        "eps argument is ignored",
+    )
+    assert "central" not in msg
+
+
+def test_forward_jacobian_with_an_unlisted_step_says_what_was_measured():
+    msg = diagnosed(
+        check_forward_jacobian, _fj_fixed_step(3e-7), "measured", "from the true slope", "eps argument"
+    )
+    assert "central" not in msg
+
+
+def test_forward_jacobian_names_a_central_difference_only_at_the_step_given():
+    diagnosed(check_forward_jacobian, fj_central, "that is a central difference")  # at its own eps: ε given
+    msg = diagnosed(
+        check_forward_jacobian, _fj_fixed_step(1e-5, "central"), "central difference with ε = 1e-05"
+    )
+    assert "that is a central difference (" not in msg
+
+
+def test_fd_jacobian_that_ignores_eps_says_so_first():
+    diagnosed(check_fd_jacobian, lambda f, x, eps=1e-5: fd_central(f, x), "ignored the eps argument")
+
+
+def test_fd_jacobian_forward_difference_measures_its_order_after_the_diagnosis():
+    msg = diagnosed(check_fd_jacobian, fd_forward, "you used a forward difference")
+    assert "10× smaller for a 10× smaller step" in msg.split("\n\n", 1)[1]

@@ -3,7 +3,7 @@
 
 import numpy as np
 import pytest
-from check_helpers import fails
+from check_helpers import diagnosed, fails
 
 from autograder.checks.common import CheckFailed
 from autograder.checks.jacobian import (
@@ -176,3 +176,64 @@ def test_unobservable_direction_names_single_precision():
         "only to single precision",
         "float32",
     )
+
+
+# --- issue 13: a factor that changes from point to point is named, and the summary comes first -----------
+
+
+def _F_without_v(x, u):
+    return np.array([[1, 0, -np.sin(x[2])], [0, 1, np.cos(x[2])], [0, 0, 1.0]])
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 7])
+def test_unicycle_F_without_v_is_named_first(seed):
+    diagnosed(check_unicycle_F, _F_without_v, "∂x'/∂θ and ∂y'/∂θ: missing a factor v", seed=seed)
+
+
+def _H_edited(edit):
+    def H(x, landmark):
+        dx, dy = landmark[0] - x[0], landmark[1] - x[1]
+        r = np.hypot(dx, dy)
+        return edit(np.array([[-dx / r, -dy / r, 0.0], [dy / r**2, -dx / r**2, -1.0]]), r)
+
+    return H
+
+
+@pytest.mark.parametrize(
+    ("edit", "fragment"),
+    [
+        (lambda J, r: J * [[1, 1, 1], [r, r, 1]], "∂φ/∂x and ∂φ/∂y: a factor r too many"),  # dy/r for dy/r²
+        (lambda J, r: J / [[r, r, 1], [1, 1, 1]], "∂r/∂x and ∂r/∂y: missing a factor r"),  # dx/r² for dx/r
+    ],
+)
+def test_range_bearing_H_names_a_power_of_r_too_many_or_too_few(edit, fragment):
+    diagnosed(check_range_bearing_H, _H_edited(edit), fragment)
+
+
+def test_range_bearing_H_offsets_flipped_summary_comes_first():
+    def reversed_offsets(x, landmark):
+        dx, dy = x[0] - landmark[0], x[1] - landmark[1]
+        r2 = dx * dx + dy * dy
+        return np.array([[-dx / np.sqrt(r2), -dy / np.sqrt(r2), 0.0], [dy / r2, -dx / r2, -1.0]])
+
+    msg = diagnosed(check_range_bearing_H, reversed_offsets, "all four position entries are flipped")
+    assert "∂r/∂x: yours" in msg.split("\n\n", 1)[1]  # the entry list follows, behind the blank line
+
+
+def test_a_constant_factor_is_still_named_as_one():
+    def halved(x, landmark):
+        H = H_single(x, landmark)
+        H[0, :2] /= 2
+        return H
+
+    diagnosed(check_range_bearing_H, halved, "constant factor 0.5")
+
+
+def test_an_entry_that_matches_no_factor_gets_no_factor_named():
+    def garbled(x, landmark):
+        H = H_single(x, landmark)
+        H[1, 0] += 0.3 * np.sin(3 * x[0])
+        return H
+
+    msg = diagnosed(check_range_bearing_H, garbled, "∂φ/∂x is wrong")
+    assert "factor" not in msg

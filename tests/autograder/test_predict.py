@@ -3,7 +3,7 @@ written without ekf_ref and name each classic slip of the mean and the covarianc
 
 import numpy as np
 import pytest
-from check_helpers import fails
+from check_helpers import diagnosed, fails
 
 import ekf_ref
 from autograder.checks.common import CheckFailed
@@ -276,3 +276,24 @@ def test_predict_check_names_outputs_in_the_wrong_order():
         CheckFailed, match=r"returned \(P_pred, x_pred\): return them in the order \(x_pred, P_pred\)"
     ):
         check_ekf_predict(lambda *a: predict_ok(*a)[::-1])
+
+
+# --- issue 13: the pair is a pair, the diagnosis comes first ----------------------------------------------
+
+
+def test_kf_predict_returning_a_triple_is_refused():
+    # the exercise says "returns the pair (x_pred, P_pred)": a third item is not part of the answer
+    fails(check_kf_predict, lambda x, P, F, Q: (*predict_plain(x, P, F, Q), F), "got a tuple of 3 items")
+
+
+def test_ekf_predict_returning_a_triple_is_refused():
+    fails(check_ekf_predict, lambda *a: (*predict_ok(*a), None), "got a tuple of 3 items")
+
+
+def test_kf_predict_puts_its_diagnosis_before_the_numbers():
+    msg = diagnosed(check_kf_predict, lambda x, P, F, Q: (F @ x, F @ P @ F.T), "Q is missing")
+    assert "expected" in msg.split("\n\n", 1)[1]
+
+
+def test_ekf_predict_puts_its_diagnosis_before_the_numbers():
+    diagnosed(check_ekf_predict, predict_F_at_predicted, "F is evaluated at the predicted state")

@@ -3,6 +3,7 @@ sighting and a model that is not the unicycle, and names each classic slip of th
 
 import numpy as np
 import pytest
+from check_helpers import diagnosed
 
 import ekf_ref
 from autograder.checks.common import CheckFailed
@@ -178,3 +179,65 @@ def test_a_step_may_wrap_the_posterior_heading(capsys):
     for seed in (7, 13):  # seeds where a posterior heading crosses ±π
         check_ekf_step(wraps_heading, seed=seed)
     assert capsys.readouterr().out.count("✓") == 2
+
+
+# --- issue 13: the whole update catalogue, the wraps and the states h and H are evaluated at --------------
+
+
+def _step_slip(h_at_prior=False, H_at_prior=False, wrap="both", gain=None, innovation=None, P_rule=None):
+    def step(x, P, u, z, Q, R, f, h, F_jac, H_jac):
+        F = F_jac(x, u)
+        x_pred, P_pred = f(x, u), F @ P @ F.T + Q
+        if z is None:
+            return x_pred, P_pred, None, None
+        y = z - h(x if h_at_prior else x_pred)
+        if wrap == "both":
+            y[1] = ekf_ref.wrap_angle(y[1])
+        elif wrap == "mod":
+            y[1] = np.mod(y[1], 2 * np.pi)
+        elif wrap == "atan2":
+            y[1] = np.arctan2(np.sin(y[1]), np.cos(y[1]))
+        elif wrap == "upper" and y[1] > np.pi:
+            y[1] -= 2 * np.pi
+        elif wrap == "lower" and y[1] < -np.pi:
+            y[1] += 2 * np.pi
+        H = H_jac(x if H_at_prior else x_pred)
+        S = H @ P_pred @ H.T + R
+        K = gain(P_pred, H, S, R) if gain else np.linalg.solve(S, H @ P_pred).T
+        dx = K @ (innovation(y, z) if innovation else y)
+        A = np.eye(3) - K @ H
+        P_new = P_rule(P_pred, K, H, R) if P_rule else A @ P_pred @ A.T + K @ R @ K.T
+        return x_pred + dx, P_new, y, S
+
+    return step
+
+
+@pytest.mark.parametrize(
+    ("bug", "fragment"),
+    [
+        (_step_slip(H_at_prior=True), "H is evaluated at the state before the move (h at the prediction)"),
+        (_step_slip(h_at_prior=True), "h is evaluated at the state before the move (H at the prediction)"),
+        (_step_slip(wrap="mod"), "np.mod into [0, 2π)"),
+        (_step_slip(wrap="upper"), "wrapped above +π only"),
+        (_step_slip(wrap="lower"), "wrapped below −π only"),
+        (_step_slip(gain=lambda P, H, S, R: P @ H.T @ S), "K = P Hᵀ S: S must be inverted"),
+        (_step_slip(gain=lambda P, H, S, R: P @ H.T @ np.linalg.inv(H @ P @ H.T)), "R is missing from S"),
+        (_step_slip(innovation=lambda y, z: z), "not z alone"),
+        (_step_slip(P_rule=lambda P, K, H, R: P - K @ H), "P − K H subtracts a gain"),
+        (_step_slip(P_rule=lambda P, K, H, R: (np.eye(3) + K @ H) @ P), "the sign in (I − K H) is flipped"),
+    ],
+)
+@pytest.mark.parametrize("seed", [0, 3, 777])
+def test_step_check_names_the_whole_update_catalogue_first(bug, fragment, seed):
+    diagnosed(check_ekf_step, bug, fragment, seed=seed)
+
+
+def test_step_check_wants_exactly_four_things_back():
+    with pytest.raises(CheckFailed, match="got a tuple of 5 items"):
+        check_ekf_step(lambda *a: (*step_ok(*a), None))
+
+
+@pytest.mark.parametrize("seed", SEEDS[:10])
+def test_step_check_passes_a_wrap_by_arctan2(seed, capsys):
+    check_ekf_step(_step_slip(wrap="atan2"), seed=seed)
+    assert "✓" in capsys.readouterr().out

@@ -4,7 +4,7 @@ covariance."""
 
 import numpy as np
 import pytest
-from check_helpers import fails
+from check_helpers import diagnosed, fails
 
 import ekf_ref
 from autograder.checks.update import check_ekf_update, check_kalman_gain, check_kf_update, check_scalar_update
@@ -428,3 +428,119 @@ def test_kalman_gain_names_p_changed_in_place_with_advice_about_p():
 
     msg = fails(check_kalman_gain, updates_P_too, "changed its argument P in place", "P -= ...")
     assert "S = R" not in msg
+
+
+# --- issue 13: the whole catalogue in every update, the diagnosis first, the pair strict -----------------
+
+
+def _ekf_update_with(gain=None, innovation=None, P_rule=None):
+    """A chapter 5 update with one classic slip (the same ones chapter 1's check names)."""
+
+    def update(x, P, z, R, h, H_jac):
+        H = H_jac(x)
+        y = z - h(x)
+        y[1] = ekf_ref.wrap_angle(y[1])
+        y = innovation(y, z) if innovation else y
+        S = H @ P @ H.T + R
+        K = gain(P, H, S, R) if gain else np.linalg.solve(S, H @ P).T
+        A = np.eye(3) - K @ H
+        return x + K @ y, (P_rule(P, K, H, R) if P_rule else A @ P @ A.T + K @ R @ K.T)
+
+    return update
+
+
+@pytest.mark.parametrize(
+    ("bug", "fragment"),
+    [
+        (_ekf_update_with(gain=lambda P, H, S, R: P @ H.T @ S), "K = P Hᵀ S: S must be inverted"),
+        (
+            _ekf_update_with(gain=lambda P, H, S, R: P @ H.T @ np.linalg.inv(H @ P @ H.T)),
+            "R is missing from S",
+        ),
+        (_ekf_update_with(gain=lambda P, H, S, R: H.T @ np.linalg.inv(S)), "the gain has no P"),
+        (_ekf_update_with(gain=lambda P, H, S, R: P @ H.T / np.diag(S)), "inverted entry by entry"),
+        (
+            _ekf_update_with(innovation=lambda y, z: -y),
+            "the correction has the wrong sign: x̂ = x̂⁻ + K (z − h(x̂⁻))",
+        ),
+        (_ekf_update_with(innovation=lambda y, z: z), "not z alone"),
+        (_ekf_update_with(P_rule=lambda P, K, H, R: P @ (np.eye(3) - K @ H)), "the order matters"),
+    ],
+)
+@pytest.mark.parametrize("seed", [0, 4])
+def test_ekf_update_names_chapter_1s_mistakes_first_in_its_message(bug, fragment, seed):
+    diagnosed(check_ekf_update, bug, fragment, seed=seed)
+
+
+@pytest.mark.parametrize("answer", [update_wrap_upper_only, update_wrap_lower_only])
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_ekf_update_says_a_wrap_handles_one_side_only(answer, seed):
+    diagnosed(check_ekf_update, answer, "one side only", "angle-wrap bug", seed=seed)
+
+
+def test_ekf_update_must_return_the_pair_and_nothing_more():
+    fails(check_ekf_update, lambda *a: (*update_right(*a), None), "got a tuple of 3 items")
+
+
+def test_kf_update_must_return_the_pair_and_nothing_more():
+    fails(check_kf_update, lambda *a: (*update_joseph(*a), None), "got a tuple of 3 items")
+
+
+def test_kf_update_names_a_gain_inverted_entry_by_entry():
+    _fails(
+        check_kf_update, _update_with_gain(lambda P, H, S, R: P @ H.T / np.diag(S)), "inverted entry by entry"
+    )
+
+
+@pytest.mark.parametrize(
+    ("answer", "fragment"),
+    [
+        (lambda *a: _scalar(*a, K_of=lambda P, H, S: P * H * S), "K = P Hᵀ S: S must be inverted"),
+        (lambda *a: _scalar(*a, K_of=lambda P, H, S: P * H / (H * P * H)), "R is missing from S"),
+        (lambda *a: _scalar(*a, K_of=lambda P, H, S: H / S), "the gain has no P"),
+        (lambda *a: _scalar(*a, y_of=lambda z, zp: z), "not z alone"),
+    ],
+)
+def test_scalar_update_names_the_whole_catalogue(answer, fragment):
+    diagnosed(check_scalar_update, answer, fragment)
+
+
+@pytest.mark.parametrize(
+    ("P_of", "fragment"),
+    [
+        (lambda P, K, H, R: (1 - K * H) ** 2 * P, "missing its + K R Kᵀ term"),
+        (lambda P, K, H, R: P - K * H, "P − K H subtracts a gain"),
+        (lambda P, K, H, R: P, "P_new is the prior P"),
+    ],
+)
+def test_scalar_update_names_a_covariance_slip(P_of, fragment):
+    def answer(x, P, z, z_pred, H, R):
+        x_new, _, K = _scalar(x, P, z, z_pred, H, R)
+        return x_new, P_of(P, K, H, R), K
+
+    diagnosed(check_scalar_update, answer, "P_new is wrong", fragment)
+
+
+@pytest.mark.parametrize("seed", EKF_SEEDS)
+def test_scalar_update_may_wrap_its_posterior_heading(seed, capsys):
+    # the state of this update is a heading: x + K y and its wrap into (−π, π] are the same angle
+    check_scalar_update(
+        lambda *a: (lambda r: (ekf_ref.wrap_angle(r[0]), r[1], r[2]))(scalar_right(*a)), seed=seed
+    )
+    assert "✓" in capsys.readouterr().out
+
+
+def test_scalar_update_puts_the_wrap_diagnosis_first():
+    diagnosed(check_scalar_update, scalar_no_wrap, "must be wrapped", "angle-wrap bug)")
+
+
+@pytest.mark.parametrize(
+    ("answer", "fragment"),
+    [
+        (lambda P, H, R: H.T @ np.linalg.inv(H @ P @ H.T + R), "the gain has no P"),
+        (lambda P, H, R: P @ H.T / np.diag(H @ P @ H.T + R), "inverted entry by entry"),
+        (lambda P, H, R: np.linalg.inv(H @ P @ H.T + R) @ P @ H.T, "a product with mismatched shapes"),
+    ],
+)
+def test_kalman_gain_gets_chapter_1s_gain_mistakes_too(answer, fragment):
+    diagnosed(check_kalman_gain, answer, fragment)
