@@ -275,29 +275,41 @@ class Watch:
         }
         self._boundary = None
         self._saved = None
+        self._profile = None
 
     def __enter__(self) -> Watch:
         self._boundary = sys._getframe(1)  # the frame that calls the candidate (common.call)
         self._saved = sys.getprofile()
+        self._profile = self._profile_function()
         sys.setprofile(self._profile)
         return self
 
     def __exit__(self, *exc) -> bool:
-        if sys.getprofile() != self._profile:
+        if sys.getprofile() is not self._profile:
             self.switched_off = True
         sys.setprofile(self._saved)
-        self._boundary = self._saved = None
+        self._boundary = self._saved = self._profile = None
         return False
 
-    def _profile(self, frame, event, arg):  # runs at every call: keep it lean
-        if event == "call" and self.hit is None:
-            names = self._targets.get(frame.f_code.co_filename)
-            if names is not None and frame.f_code.co_qualname in names:
-                self._judge(frame, names[frame.f_code.co_qualname])
+    def _profile_function(self):
+        """The function sys.setprofile calls at every call, return and C call while the learner's code
+        runs: a closure over local names, as lean as Python allows (see bench/bench_reference_use.py)."""
+        files = self._targets.get
+        judge = self._judge
+
+        def profile(frame, event, arg):
+            if event == "call":
+                names = files(frame.f_code.co_filename)
+                if names is not None and frame.f_code.co_qualname in names:
+                    judge(frame, names[frame.f_code.co_qualname])
+
+        return profile
 
     def _judge(self, frame, target: str) -> None:
         """Walk up from a forbidden function's frame: the learner's if a frame of the learner's code
         (or the caller of the candidate) comes before one of the check's callbacks."""
+        if self.hit is not None:
+            return  # the first one is the one reported
         via = frame
         f = frame
         while f is not None:
