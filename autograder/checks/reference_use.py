@@ -25,8 +25,11 @@ the reference, e.g. an ``H_jac`` built on ``ekf_ref.range_bearing_H``), or when 
 the reference function.
 
 Cost. The profile function runs at every Python call and return (and every C call) while the
-learner's function runs: ``bench/reference_use.py`` measures it against the same calls unwatched.
-The Monte Carlo checks call learner code thousands of times; they may watch some calls only.
+learner's function runs, and any profile function puts the interpreter in its slower tracing mode:
+a watched call of a learner's ``ekf_step`` costs about 1.5× an unwatched one, a few milliseconds
+per check (``bench/bench_reference_use.py``; the numbers are in bench/README.md). Every call of the
+per-exercise checks is watched. The Monte Carlo checks call learner code thousands of times; they
+may watch some calls only (a function that calls the reference does so on every call).
 
 Not covered (see autograder/SECURITY.md): a learner who copies the reference's source text into a
 cell (another file name), who calls it from another thread, or who switches the profile function
@@ -329,12 +332,8 @@ def refusal(name: str, rule: Rule, hit: Hit) -> str:
     diagnosis is the whole message)."""
     target = _display(hit.target)
     used = f"{name} is {hit.via} itself" if hit.is_candidate else f"{name} calls {hit.via}"
-    if hit.via != target:
-        used += (
-            f", which computes {rule.task} for you"
-            if target.rsplit(".", 1)[-1].startswith("_")
-            else f", which runs {target}"
-        )
+    if hit.via != target and not target.rsplit(".", 1)[-1].startswith("_"):  # a private helper: no news
+        used += f", which runs {target}"
     allowed = f" You may use {rule.allowed.replace('`', '')}." if rule.allowed else ""
     return (
         f"{used}: this exercise asks you to write {rule.task} yourself, and an answer that calls the "
