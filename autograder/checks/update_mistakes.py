@@ -59,32 +59,35 @@ def _square(c: UpdateCase) -> bool:
     return c.H.shape[0] == c.H.shape[1]
 
 
-def _entrywise_inverse(c) -> np.ndarray:
-    return c.P @ c.H.T / np.diag(c.S)
-
-
+#: Three wrong gains chapter 10's list shares with chapter 1's (chapter 10 words the others itself).
+GAIN_WITHOUT_P = Mistake("the gain has no P: K = P Hᵀ S⁻¹", lambda c: c.H.T @ np.linalg.inv(c.S))
+GAIN_S_INV_P_HT = Mistake(
+    "this gain is S⁻¹ P Hᵀ: S⁻¹ goes on the right, K = P Hᵀ S⁻¹",
+    lambda c: np.linalg.inv(c.S) @ c.P @ c.H.T,
+    _square,
+)
+GAIN_DIVIDED_BY_S = Mistake(
+    "P Hᵀ / S divides entry by entry; a matrix is inverted with np.linalg.solve or inv",
+    lambda c: c.P @ c.H.T / c.S,
+    _square,
+)
+GAIN_ENTRYWISE_INVERSE = Mistake(
+    "S was inverted entry by entry (1/S) instead of as a matrix", lambda c: c.P @ c.H.T / np.diag(c.S)
+)
 #: Ways to get the gain K = P Hᵀ S⁻¹ wrong, as chapter 1 names them.
 KF_GAIN_MISTAKES = [
     Mistake("K = P Hᵀ S: S must be inverted, K = P Hᵀ S⁻¹", lambda c: c.P @ c.H.T @ c.S),
     Mistake("R is missing from S: S = H P Hᵀ + R", lambda c: c.P @ c.H.T @ np.linalg.inv(c.H @ c.P @ c.H.T)),
-    Mistake("the gain has no P: K = P Hᵀ S⁻¹", lambda c: c.H.T @ np.linalg.inv(c.S)),
+    GAIN_WITHOUT_P,
     Mistake(
         "this gain is S⁻¹ H P, which is Kᵀ: S⁻¹ goes on the right, K = P Hᵀ S⁻¹ "
         "(with np.linalg.solve(S, H @ P), don't forget the final .T)",
         lambda c: np.linalg.inv(c.S) @ c.H @ c.P,
         _square,
     ),
-    Mistake(
-        "this gain is S⁻¹ P Hᵀ: S⁻¹ goes on the right, K = P Hᵀ S⁻¹",
-        lambda c: np.linalg.inv(c.S) @ c.P @ c.H.T,
-        _square,
-    ),
-    Mistake(
-        "P Hᵀ / S divides entry by entry; a matrix is inverted with np.linalg.solve or inv",
-        lambda c: c.P @ c.H.T / c.S,
-        _square,
-    ),
-    Mistake("S was inverted entry by entry (1/S) instead of as a matrix", _entrywise_inverse),
+    GAIN_S_INV_P_HT,
+    GAIN_DIVIDED_BY_S,
+    GAIN_ENTRYWISE_INVERSE,
 ]
 
 
@@ -105,6 +108,14 @@ def innovation_mistakes(innovation: str) -> list[Mistake]:
 KF_UPDATE_MEAN_MISTAKES = [
     m.then(lambda c, K: c.x + K @ c.y) for m in KF_GAIN_MISTAKES
 ] + innovation_mistakes("z − H x̂⁻")
+#: Two covariance slips chapter 5's list shares with chapter 1's (chapter 5 words the others itself).
+COVARIANCE_ORDER = Mistake(
+    "this is P (I − K H): the order matters, P = (I − K H) P⁻", lambda c: c.P @ (c.eye - c.K @ c.H)
+)
+COVARIANCE_TWICE = Mistake(
+    "this is twice the answer: symmetrizing is (P + Pᵀ) / 2, with the halving",
+    lambda c: 2 * (c.eye - c.K @ c.H) @ c.P,
+)
 #: Ways to get the posterior covariance P = (I − K H) P⁻ wrong.
 KF_UPDATE_COVARIANCE_MISTAKES = [
     Mistake(
@@ -112,16 +123,13 @@ KF_UPDATE_COVARIANCE_MISTAKES = [
         lambda c: (c.eye + c.K @ c.H) @ c.P,
     ),
     Mistake("P came back unchanged: a measurement shrinks the uncertainty, P = (I − K H) P⁻", lambda c: c.P),
-    Mistake("this is P (I − K H): the order matters, P = (I − K H) P⁻", lambda c: c.P @ (c.eye - c.K @ c.H)),
+    COVARIANCE_ORDER,
     Mistake(
         "this is (I − K H) P (I − K H)ᵀ without the + K R Kᵀ of the Joseph form",
         lambda c: (c.eye - c.K @ c.H) @ c.P @ (c.eye - c.K @ c.H).T,
     ),
     Mistake("this is P − K H: the covariance is (I − K H) P⁻, P − K H P⁻", lambda c: c.P - c.K @ c.H),
-    Mistake(
-        "this is twice the answer: symmetrizing is (P + Pᵀ) / 2, with the halving",
-        lambda c: 2 * (c.eye - c.K @ c.H) @ c.P,
-    ),
+    COVARIANCE_TWICE,
 ]
 
 #: Ways to get the gain K = P Hᵀ S⁻¹ wrong, over an UpdateCase (P, H, R): chapter 10's words for the
@@ -129,14 +137,15 @@ KF_UPDATE_COVARIANCE_MISTAKES = [
 GAIN_MISTAKES = [
     Mistake("R is missing from S = H P Hᵀ + R", lambda c: c.P @ c.H.T @ np.linalg.inv(c.H @ c.P @ c.H.T)),
     Mistake("S is multiplied, not inverted: K = P Hᵀ S⁻¹", lambda c: c.P @ c.H.T @ c.S),
-    Mistake("S was inverted entry by entry (1/S) instead of as a matrix", _entrywise_inverse),
+    GAIN_ENTRYWISE_INVERSE,
     Mistake(
         "S⁻¹ is on the wrong side: K = P Hᵀ S⁻¹",
         lambda c: np.linalg.inv(c.S) @ c.H @ c.P,
         lambda c: c.H.shape[0] == c.H.shape[1],
     ),
-    *KF_GAIN_MISTAKES[2:3],
-    *KF_GAIN_MISTAKES[4:6],
+    GAIN_WITHOUT_P,
+    GAIN_S_INV_P_HT,
+    GAIN_DIVIDED_BY_S,
 ]
 
 
@@ -321,10 +330,11 @@ EKF_UPDATE_COVARIANCE_MISTAKES = [
         "P⁺ = (I − K H) P multiplies P; P − K H subtracts a gain from a covariance", lambda c: c.P - c.K @ c.H
     ),
     Mistake("P_new is the prior P: the update must shrink it", lambda c: c.P),
-    KF_UPDATE_COVARIANCE_MISTAKES[2],
-    KF_UPDATE_COVARIANCE_MISTAKES[5],
+    COVARIANCE_ORDER,
+    COVARIANCE_TWICE,
 ]
-#: Ways to get the scalar update's P_new wrong (compared to 1e-9): its own words, then the rest.
+#: Ways to get the scalar update's P_new wrong (compared to 1e-9): its own words for the flipped sign
+#: (the first of chapter 5's list), then the rest of that list.
 SCALAR_COVARIANCE_MISTAKES = [
     Mistake("P_new = (1 − K·H)·P: check the sign", lambda c: (c.eye + c.K @ c.H) @ c.P),
     *EKF_UPDATE_COVARIANCE_MISTAKES[1:],
