@@ -91,9 +91,7 @@ def quiet():
             _QUIET_DEPTH[0] -= 1
 
 
-def call(
-    fn, *args, name: str | None = None, verify: bool = True, forbid: _reference_use.Rule | None = None
-):
+def call(fn, *args, name: str | None = None, verify: bool = True, forbid: _reference_use.Rule | None = None):
     """Call a learner's function; turn anything it raises into a readable :class:`CheckFailed`.
 
     ``verify``: check for tampering right after the call (:func:`refuse_tampering`). Only
@@ -108,8 +106,24 @@ def call(
         )
     watch = contextlib.nullcontext() if forbid is None else _reference_use.Watch(forbid, args)
     try:
+        result = _run(fn, args, name, watch)
+    except CheckFailed:
+        # an answer that called the reference and then failed is told about the call first
+        if forbid is not None and _reference_use.problem(name, watch):
+            raise CheckFailed(_reference_use.problem(name, watch)) from None
+        raise
+    if verify:
+        refuse_tampering(name)
+    if forbid is not None and _reference_use.problem(name, watch):
+        raise CheckFailed(_reference_use.problem(name, watch))
+    return result
+
+
+def _run(fn, args, name, watch):
+    """``fn(*args)`` under ``watch``, with what it raises turned into a :class:`CheckFailed`."""
+    try:
         with quiet(), watch:
-            result = fn(*args)
+            return fn(*args)
     except NotImplementedError:
         raise not_implemented(name) from None
     except CheckFailed:
@@ -122,11 +136,6 @@ def call(
         raise  # the grader's timeout interrupts with KeyboardInterrupt: never swallow it
     except BaseException as exc:  # noqa: BLE001 - any learner error becomes feedback
         raise CheckFailed(f"{name}{_args_text(args)} raised {type(exc).__name__}: {_text(exc)}") from None
-    if verify:
-        refuse_tampering(name)
-    if forbid is not None and _reference_use.problem(name, watch):
-        raise CheckFailed(_reference_use.problem(name, watch))
-    return result
 
 
 def not_implemented(name: str) -> CheckFailed:
@@ -197,8 +206,8 @@ class LearnerCalls:
         self._quiet.__enter__()
         return self
 
-    def __call__(self, fn, *args, name: str | None = None):
-        result = call(fn, *args, name=name or self.name, verify=False)
+    def __call__(self, fn, *args, name: str | None = None, forbid: _reference_use.Rule | None = None):
+        result = call(fn, *args, name=name or self.name, verify=False, forbid=forbid)
         if self._wait == 0:
             refuse_tampering(name or self.name)
             self._wait = self._gap()

@@ -39,6 +39,7 @@ from .common import (
     rounded,
     unpack_state,
 )
+from .reference_use import RULES
 
 # --- the linear KF on simulated targets (chapter 1) ---------------------------------------------------
 
@@ -242,10 +243,12 @@ def run_learner_localizer(
     runs = range(N) if runs is None else runs
     xs, Ps, nis, given = [], [], [], []
     with LearnerCalls(name) as calls:
-        for i in runs:
+        for k, i in enumerate(runs):
             scenario = single_run(batch, i, hide_truth=True)
             given.append((i, scenario))
-            out = calls(fn, scenario)
+            # the first run is watched for a call to ekf_ref.run_localizer (its exercise's rule): an
+            # answer that calls it does so on every run, and watching all of them costs 1.5x the loop
+            out = calls(fn, scenario, forbid=RULES["check_localizer_consistency"] if k == 0 else None)
             if isinstance(out, np.ndarray) or not isinstance(out, (tuple, list)) or len(out) < 3:
                 raise CheckFailed(
                     f"{name} must return three arrays (estimates, covariances, nis), got {type(out).__name__}"

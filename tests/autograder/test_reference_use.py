@@ -21,6 +21,7 @@ from autograder import guard
 from autograder.checks import reference_use
 from autograder.checks.angles import check_wrapped_residual
 from autograder.checks.common import CheckFailed, call
+from autograder.checks.consistency import check_localizer_consistency
 from autograder.checks.finite_difference import (
     check_fd_jacobian,
     check_forward_jacobian,
@@ -43,8 +44,6 @@ from autograder.checks.update import check_ekf_update, check_kalman_gain, check_
 from ekf_ref import kf_update as reference_kf_update  # an alias, as a learner might import it
 
 REPO = Path(__file__).resolve().parents[2]
-#: Rules declared here and applied by checks outside this module's tests (the stats checks').
-APPLIED_ELSEWHERE = {"check_localizer_consistency"}
 
 
 # --- one answer per rule that calls what its exercise asks for ------------------------------------------
@@ -83,6 +82,11 @@ def _step_with_reference_predict(x, P, u, z, Q, R, f, h, F_jac, H_jac):
     K = np.linalg.solve(S, H @ pred.P).T
     A = np.eye(3) - K @ H
     return pred.x + K @ y, A @ pred.P @ A.T + K @ R @ K.T, y, S
+
+
+def _localizer_by_reference(scenario):
+    run = ekf_ref.run_localizer(scenario)  # the reference loop, the exercise itself
+    return run.x[0], run.P[0], run.nis[0]
 
 
 def _gain_from_kf_update(P, H, R):
@@ -140,6 +144,12 @@ REFERENCE_USE = [
     ("check_scalar_update", check_scalar_update, _scalar_with_kf_update, "calls ekf_ref.kf_update"),
     ("check_ekf_update", check_ekf_update, _update_with_reference, "calls ekf_ref.ekf_update"),
     ("check_ekf_step", check_ekf_step, _step_with_reference_predict, "calls ekf_ref.ekf_predict"),
+    (
+        "check_localizer_consistency",
+        functools.partial(check_localizer_consistency, show=False),
+        _localizer_by_reference,
+        "calls ekf_ref.run_localizer",
+    ),
     ("check_wrap_angle", None, None, None),  # tests/autograder/test_angles.py
     (
         "check_fd_jacobian",
@@ -165,7 +175,7 @@ def test_an_answer_that_calls_the_reference_gets_no_points(rule, check, answer, 
 
 
 def test_every_rule_has_a_test_that_it_is_applied():
-    assert {c[0] for c in REFERENCE_USE} | APPLIED_ELSEWHERE == set(RULES)
+    assert {c[0] for c in REFERENCE_USE} == set(RULES)
 
 
 def test_chapter_9s_repaired_H_keeps_chapter_5s_rule():
@@ -335,3 +345,12 @@ def test_each_exercise_states_its_rule_in_its_statement(chapter, check, text):
 
 def test_every_rule_is_stated_in_a_notebook():
     assert {check for _, check, _ in _stated_rules()} == set(RULES)
+
+
+def test_an_answer_that_calls_the_reference_and_then_fails_is_told_about_the_call():
+    def update_then_crash(x, P, z, H, R):
+        up = ekf_ref.kf_update(x, P, z, H, R)
+        return up.x, up.P @ np.ones((7, 7))  # a shape error after the call
+
+    msg = fails(check_kf_update, update_then_crash, "calls ekf_ref.kf_update", "no points")
+    assert "raised" not in msg
