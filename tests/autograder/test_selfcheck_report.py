@@ -41,8 +41,12 @@ def _failure(fn, *args, **kwargs) -> str:
 
 
 def _offsets_reversed_H(x, landmark):
-    # dx, dy written robot minus landmark: all four position entries flipped (chapter 5's classic)
-    return ekf_ref.range_bearing_H(x, landmark) * np.array([[-1.0, -1.0, 1.0], [-1.0, -1.0, 1.0]])
+    # dx, dy written robot minus landmark: all four position entries flipped (chapter 5's classic),
+    # in the learner's own code (an answer built on ekf_ref.range_bearing_H is refused as such)
+    dx, dy = x[0] - landmark[0], x[1] - landmark[1]
+    q = dx**2 + dy**2
+    r = np.sqrt(q)
+    return np.array([[-dx / r, -dy / r, 0.0], [dy / q, -dx / q, -1.0]])
 
 
 def _step_R10(x, P, u, z, Q, R, f, h, F_jac, H_jac):
@@ -86,7 +90,7 @@ def _report(message: str, **kwargs) -> str:
 
 
 def test_the_jacobian_summary_reaches_the_report(jacobian_message):
-    summary = "All four position entries are flipped: dx and dy are landmark minus robot"
+    summary = "all four position entries are flipped: dx and dy are landmark minus robot"
     assert summary in jacobian_message  # the check says it ...
     assert len(selfcheck._wrap(jacobian_message, 94, "")) > 8  # ... below where 8 lines cut it
     assert summary in _flat(_report(jacobian_message))
@@ -313,7 +317,7 @@ def test_the_validate_handler_shows_a_check_failure_wrapped_and_other_assertions
     etype, value, stb = shell.shown[0]
     assert etype is CheckFailed and value == jacobian_message  # the error itself unchanged
     assert stb[0].startswith("\x1b[0;31mCheckFailed\x1b[0m: range_bearing_H is wrong")
-    assert "All four position entries are flipped" in _flat(" ".join(stb))
+    assert "all four position entries are flipped" in _flat(" ".join(stb))
     nbgrader_validate._handler(shell, AssertionError, AssertionError("my own assert"), None)
     assert shell.shown[1][2] == ["Traceback (most recent call last):", "AssertionError: my own assert"]
 
@@ -385,7 +389,7 @@ def test_ekf_course_check_streams_the_first_row_before_a_slow_cell_ends(tmp_path
     assert not any("\r" in line for _, line in stamped)  # a pipe: plain lines
 
 
-FLIPPED = "All four position entries are flipped: dx and dy are landmark minus robot"
+FLIPPED = "all four position entries are flipped: dx and dy are landmark minus robot"
 
 
 def _validate(path, cwd, *args):
