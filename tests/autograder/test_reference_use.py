@@ -242,6 +242,7 @@ def restore_modules():
         del sys.modules[k]
     sys.modules.update(saved)
     guard.install_guard()
+    guard._registry().protected = []  # the fresh modules are gone: later calls must not compare them
 
 
 def test_the_reference_held_from_before_fresh_checks_is_seen(restore_modules):

@@ -190,6 +190,7 @@ def guarded():
         del sys.modules[k]
     sys.modules.update(saved_modules)
     guard.install_guard()
+    guard._registry().protected = []  # the fresh modules are gone: later calls must not compare them
 
 
 def test_clean_numpy_is_not_tampering(guarded):
