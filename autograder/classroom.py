@@ -65,6 +65,7 @@ cannot (the in-kernel checks can still be defeated by a targeted cell).
 
 from __future__ import annotations
 
+import base64
 import csv
 import dataclasses
 import hashlib
@@ -339,42 +340,122 @@ def _template(root: Path, assignments: list[str], log=_print) -> Path:
 # --- one job -------------------------------------------------------------------------------------------
 
 
-def _job_main(spec: dict) -> None:
-    """Run in a child process: autograde and feed back one submission in its own course directory."""
-    os.setsid()
-    root = Path(spec["root"])
-    log = open(root / "job.log", "w", buffering=1)  # noqa: SIM115 - lives as long as the process
-    os.dup2(log.fileno(), 1)
-    os.dup2(log.fileno(), 2)
-    os.environ[SEED_ENV] = str(spec["seed"])
+def grade_job(job: dict, course: dict, root: Path) -> dict:
+    """Grade one submission: data in, data out. The one job function, run in a process of its own by
+    the local pool (:func:`_run_jobs`) and on a Dask worker (:mod:`autograder.cluster`) alike.
+
+    ``job``: the submission (``notebook`` bytes, ``timestamp`` bytes or None, ``student``,
+    ``assignment``, ``seed``, ``timeout``, ``sandbox``, ``limits``); ``course``: the chapter as the
+    submitting side has it (``gradebook``: the template gradebook's bytes, ``source``: the chapter's
+    source files, relative path → bytes). ``root``: an empty folder, made into the job's own small
+    course directory. Returns nbgrader's verdict, the job gradebook's rows, the exercises read from the
+    autograded notebook and ``files``: the ``autograded/`` and ``feedback/`` files (course-relative path
+    → bytes). It writes nothing outside ``root``, so running it twice is harmless (idempotent)."""
+    _materialize(job, course, root)
+    os.environ[SEED_ENV] = str(job["seed"])
     os.environ["MPLBACKEND"] = "agg"
     warnings.filterwarnings("ignore")
     _ensure_path()
-    limits = sandboxing.Limits(**spec["limits"]) if spec.get("limits") else None
-    api = _api(root, spec["timeout"], sandbox=spec.get("sandbox", True), limits=limits)
+    limits = sandboxing.Limits(**job["limits"]) if job.get("limits") else None
+    api = _api(root, job["timeout"], sandbox=job.get("sandbox", True), limits=limits)
+    student, assignment = job["student"], job["assignment"]
     result = {"autograde": None, "feedback": None}
     try:
-        r = api.autograde(spec["assignment"], spec["student"], force=True, create=True)
+        r = api.autograde(assignment, student, force=True, create=True)
         result["autograde"] = {
             "success": r["success"],
             "error": r.get("error"),
             "log": (r.get("log") or "")[-4000:],
         }
         if r["success"]:
-            f = api.generate_feedback(spec["assignment"], spec["student"], force=True)
+            f = api.generate_feedback(assignment, student, force=True)
             result["feedback"] = {"success": f["success"], "log": (f.get("log") or "")[-2000:]}
             # What the merge needs, read here (in parallel) rather than in the parent.
-            result["grades"] = _read_grades(root / "gradebook.db", spec["assignment"], spec["student"])
-            graded = (
-                root / "autograded" / spec["student"] / spec["assignment"] / f"{spec['assignment']}.ipynb"
-            )
+            result["grades"] = _read_grades(root / "gradebook.db", assignment, student)
+            graded = root / "autograded" / student / assignment / f"{assignment}.ipynb"
             if graded.exists():
                 result["exercises"], result["problems"] = _read_autograded(graded)
+            result["files"] = {
+                str(path.relative_to(root)): path.read_bytes()
+                for folder in ("autograded", "feedback")
+                for path in sorted((root / folder / student / assignment).rglob("*"))
+                if path.is_file()
+            }
     except BaseException as exc:  # noqa: BLE001 - anything ends up in the report
         result["crash"] = f"{type(exc).__name__}: {exc}"
-    (root / "result.json").write_text(json.dumps(result))
+    return result
+
+
+def _materialize(job: dict, course: dict, root: Path) -> None:
+    """The job's course directory: its submission, the chapter's source and a template gradebook."""
+    student, assignment = job["student"], job["assignment"]
+    folder = root / "submitted" / student / assignment
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / f"{assignment}.ipynb").write_bytes(job["notebook"])
+    if job.get("timestamp") is not None:
+        (folder / "timestamp.txt").write_bytes(job["timestamp"])
+    for rel, data in course["source"].items():
+        target = root / "source" / assignment / rel
+        target.parent.mkdir(parents=True, exist_ok=True)
+        target.write_bytes(data)
+    (root / "gradebook.db").write_bytes(course["gradebook"])
+
+
+def _course_data(out: Path, template: Path, assignment: str) -> dict:
+    """What every job of ``assignment`` needs besides its submission (sent once to a cluster)."""
+    source = out / "source" / assignment
+    return {
+        "assignment": assignment,
+        "gradebook": (template / "gradebook.db").read_bytes(),
+        "source": {
+            str(p.relative_to(source)): p.read_bytes() for p in sorted(source.rglob("*")) if p.is_file()
+        },
+    }
+
+
+def _job_main(spec: dict) -> None:
+    """Run in a child process: :func:`grade_job` in ``spec["root"]``, its result in result.json there."""
+    os.setsid()
+    _die_with_parent()
+    root = Path(spec["root"])
+    root.mkdir(parents=True, exist_ok=True)
+    log = open(root / "job.log", "w", buffering=1)  # noqa: SIM115 - lives as long as the process
+    os.dup2(log.fileno(), 1)
+    os.dup2(log.fileno(), 2)
+    job = {k: v for k, v in spec.items() if k not in ("root", "course")}
+    result = grade_job(job, spec["course"], root)
+    _write_result(root / "result.json", result)
     log.flush()
     os._exit(0)
+
+
+def _die_with_parent() -> None:
+    """Linux: this job dies when the process that started it dies (a killed Dask worker leaves no
+    grading behind; the kernel's bwrap already dies with its parent)."""
+    if not sys.platform.startswith("linux"):
+        return
+    try:
+        import ctypes
+
+        ctypes.CDLL(None).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+    except Exception:  # noqa: BLE001 - best effort
+        pass
+
+
+def _write_result(path: Path, result: dict) -> None:
+    files = result.pop("files", None)
+    if files is not None:
+        result["files_b64"] = {k: base64.b64encode(v).decode("ascii") for k, v in files.items()}
+    path.write_text(json.dumps(result))
+
+
+def _read_result(path: Path, exitcode) -> dict:
+    if not path.exists():
+        return {"crash": f"the grading process exited with {exitcode}"}
+    result = json.loads(path.read_text())
+    if "files_b64" in result:
+        result["files"] = {k: base64.b64decode(v) for k, v in result.pop("files_b64").items()}
+    return result
 
 
 def _kill_tree(pid: int) -> None:
@@ -409,7 +490,7 @@ def _seed(batch: int, student: str, assignment: str) -> int:
 
 
 def _run_jobs(jobs: list[dict], parallel: int, prepare=None, finished=None) -> dict[str, dict]:
-    """Run the job specs, ``parallel`` at a time, each under its wall-clock limit.
+    """Run the job specs, ``parallel`` at a time, each under its wall-clock limit (the local pool).
 
     ``prepare(spec)`` runs just before a job starts and ``finished(n, total, spec, outcome)`` as
     soon as it ends, both in this process while the other jobs run.
@@ -431,27 +512,38 @@ def _run_jobs(jobs: list[dict], parallel: int, prepare=None, finished=None) -> d
             running[proc.sentinel] = (proc, spec, time.monotonic())
         wait(list(running), timeout=0.5)
         for sentinel, (proc, spec, start) in list(running.items()):
-            elapsed = time.monotonic() - start
-            if proc.is_alive() and elapsed <= spec["limit"]:
+            if proc.is_alive() and time.monotonic() - start <= spec["limit"]:
                 continue
-            if proc.is_alive():
-                _kill_tree(proc.pid)
-                proc.join(5)
-                outcome = {"stopped": f"grading took longer than {spec['limit']:.0f} s and was stopped"}
-            else:
-                proc.join()
-                path = Path(spec["root"]) / "result.json"
-                outcome = (
-                    json.loads(path.read_text())
-                    if path.exists()
-                    else {"crash": f"the grading process exited with {proc.exitcode}"}
-                )
-            outcome["seconds"] = elapsed
-            done[spec["key"]] = outcome
+            done[spec["key"]] = _outcome(proc, spec, start)
             del running[sentinel]
             if finished is not None:
-                finished(len(done), total, spec, outcome)
+                finished(len(done), total, spec, done[spec["key"]])
     return done
+
+
+def _wait(proc, spec: dict) -> dict:
+    """Wait for one started job process under its wall-clock limit, and its outcome (what a Dask
+    worker does; the local pool waits for many at once)."""
+    from multiprocessing.connection import wait
+
+    start = time.monotonic()
+    while proc.is_alive() and time.monotonic() - start <= spec["limit"]:
+        wait([proc.sentinel], timeout=0.5)
+    return _outcome(proc, spec, start)
+
+
+def _outcome(proc, spec: dict, start: float) -> dict:
+    """A job's outcome once its process has ended or is over its limit (then it is killed)."""
+    elapsed = time.monotonic() - start
+    if proc.is_alive():
+        _kill_tree(proc.pid)
+        proc.join(5)
+        outcome = {"stopped": f"grading took longer than {spec['limit']:.0f} s and was stopped"}
+    else:
+        proc.join()
+        outcome = _read_result(Path(spec["root"]) / "result.json", proc.exitcode)
+    outcome["seconds"] = elapsed
+    return outcome
 
 
 # --- merge ----------------------------------------------------------------------------------------------
@@ -525,27 +617,31 @@ def _describe(sub: Submission, exercises: list[dict], problems: list[str]) -> st
     return " | ".join(parts)
 
 
-def _repair(path: Path, sub: Submission, releases: dict) -> None:
-    """Put deleted solution cells back, blank, in the job's copy (submitted/ keeps the original)."""
+def _repaired(sub: Submission, releases: dict) -> bytes:
+    """The notebook the job grades: the submitted file, with deleted solution cells put back blank
+    (submitted/ keeps the original)."""
     import nbformat
 
     from .notebooks import restore_missing_solutions
 
+    data = sub.path.read_bytes()
     release = releases.get(sub.assignment)
     if release is None:
-        return
+        return data
     solutions = {
         c.metadata["nbgrader"]["grade_id"]
         for c in release.cells
         if c.metadata.get("nbgrader", {}).get("solution")
     }
     if solutions <= sub.ids:
-        return
-    nb = nbformat.read(path, as_version=4)
+        return data
+    nb = nbformat.reads(data.decode("utf-8"), as_version=4)
     notes = restore_missing_solutions(nb, release)
-    if notes:
-        nbformat.write(nb, path)
-        sub.reason = "; ".join(notes + ([sub.reason] if sub.reason else []))
+    if not notes:
+        return data
+    sub.reason = "; ".join(notes + ([sub.reason] if sub.reason else []))
+    text = nbformat.writes(nb)
+    return (text if text.endswith("\n") else text + "\n").encode("utf-8")
 
 
 def _nbgrader_error(result: dict) -> str:
@@ -579,9 +675,14 @@ def _disagreement(rows: dict, exercises: list[dict]) -> str:
     return "; ".join(wrong)
 
 
-def _finish(sub: Submission, outcome: dict, job_root: Path, out: Path, gb) -> None:
+def _finish(sub: Submission, outcome: dict, out: Path, gb) -> None:
+    """Record one job's outcome: the submission's status and reason, its rows in the main gradebook,
+    its autograded/ and feedback/ files (from the outcome's data) in the course directory."""
     a, s = sub.assignment, sub.student
     sub.seconds = outcome.get("seconds", 0.0)
+    if outcome.get("job_log") is not None:  # a job that ran elsewhere: keep its log as a local one is
+        (out / ".work" / sub.key).mkdir(parents=True, exist_ok=True)
+        (out / ".work" / sub.key / "job.log").write_text(outcome["job_log"], encoding="utf-8")
     if "stopped" in outcome:
         sub.status, sub.reason = "stopped", outcome["stopped"]
         return
@@ -609,12 +710,13 @@ def _finish(sub: Submission, outcome: dict, job_root: Path, out: Path, gb) -> No
         f" | {sub.reason}" if sub.reason else ""
     )
     for folder in ("autograded", "feedback"):
-        src = job_root / folder / s / a
-        if src.exists():
-            dest = out / folder / s / a
-            if dest.exists():
-                shutil.rmtree(dest)
-            shutil.copytree(src, dest)
+        shutil.rmtree(out / folder / s / a, ignore_errors=True)
+    own = [out / folder / s / a for folder in ("autograded", "feedback")]
+    for rel, data in sorted((outcome.get("files") or {}).items()):
+        target = (out / rel).resolve()
+        if any(target.is_relative_to(folder) for folder in own):  # the job's own folders only
+            target.parent.mkdir(parents=True, exist_ok=True)
+            target.write_bytes(data)
     if not (outcome.get("feedback") or {}).get("success"):
         sub.reason += " | (no feedback HTML: generate_feedback failed)"
 
@@ -633,9 +735,13 @@ def grade(
     log=_print,
     sandbox: bool = True,
     limits: sandboxing.Limits | None = None,
+    scheduler: str | None = None,
+    connect_timeout: float = 10.0,
 ) -> list[Submission]:
     """Grade every notebook under ``submissions`` into the course directory ``out`` (module docstring).
 
+    ``scheduler`` (``tcp://HOST:8786``): grade on that Dask cluster (:mod:`autograder.cluster`) instead
+    of ``jobs`` local processes; the course directory, gradebook and CSV are written here all the same.
     Raises :class:`GradeError` when the batch cannot start; once it has started it never aborts."""
     start = time.perf_counter()
     _ensure_path()
@@ -643,18 +749,35 @@ def grade(
     warnings.filterwarnings("ignore", message=".*not in session.*")
     limits = limits or sandboxing.Limits()
     submissions, out = _directories(submissions, out, force)
-    _isolation(sandbox, limits, [submissions, out, _cache_dir()], log)
-    seed = secrets.randbelow(2**31) if seed is None else int(seed)
-    subs, releases_ = _collect_batch(submissions, root, log)
-    todo = [s for s in subs if s.status == "pending"]
-    assignments = sorted({s.assignment for s in subs if s.assignment})
-    log(
-        f"grading {len(todo)} submissions of {len({s.student for s in subs})} students "
-        f"({', '.join(assignments) or 'no chapter'}) with {jobs} job{'s' * (jobs != 1)}; seed {seed}"
-    )
-    template = _course_directory(out, root, assignments, log)
-    specs = _job_specs(todo, out, seed, timeout, sandbox, limits)
-    maxima = _run_batch(out, subs, specs, template, releases_, jobs, log)
+    cluster = None
+    if scheduler:
+        from . import cluster as dask_cluster  # dask is imported only here, and only with --scheduler
+
+        cluster = dask_cluster.connect(scheduler, timeout=connect_timeout, log=log)
+    try:
+        if cluster is None:
+            _isolation(sandbox, limits, [submissions, out, _cache_dir()], log)
+        seed = secrets.randbelow(2**31) if seed is None else int(seed)
+        subs, releases_ = _collect_batch(submissions, root, log)
+        todo = [s for s in subs if s.status == "pending"]
+        assignments = sorted({s.assignment for s in subs if s.assignment})
+        if cluster is not None:
+            cluster.check(sorted({s.assignment for s in todo}), root, sandbox, limits)
+        where = cluster.describe() if cluster else f"{jobs} job{'s' * (jobs != 1)}"
+        log(
+            f"grading {len(todo)} submissions of {len({s.student for s in subs})} students "
+            f"({', '.join(assignments) or 'no chapter'}) with {where}; seed {seed}"
+        )
+        template = _course_directory(out, root, assignments, log)
+        specs = _job_specs(todo, out, seed, timeout, sandbox, limits)
+        if cluster is not None:
+            run = cluster.run_jobs
+        else:
+            run = lambda specs, prepare, finished: _run_jobs(specs, jobs, prepare, finished)  # noqa: E731
+        maxima = _run_batch(out, subs, specs, template, releases_, run, log)
+    finally:
+        if cluster is not None:
+            cluster.close()
     _export(out, subs, maxima, sandbox)
     _tidy(out, todo)
     log("")
@@ -742,8 +865,8 @@ def _course_directory(out: Path, root: Path, assignments: list[str], log) -> Pat
 
 
 def _job_specs(todo: list[Submission], out: Path, seed: int, timeout: int, sandbox: bool, limits) -> list:
-    """One job per submission: its folder, seed, time limit and sandbox limits (plain data: it is
-    handed to a forked process)."""
+    """One job per submission: its seed, time limit and sandbox limits (plain data; :func:`_prepare_job`
+    adds the notebook just before it runs)."""
     specs = []
     for sub in todo:
         sub.seed = _seed(seed, sub.student, sub.assignment)
@@ -763,27 +886,37 @@ def _job_specs(todo: list[Submission], out: Path, seed: int, timeout: int, sandb
     return specs
 
 
-def _run_batch(out: Path, subs: list[Submission], specs: list, template, releases_: dict, jobs: int, log):
-    """Run the jobs, merging each into the main gradebook as it ends; the chapters' maximum scores."""
+def _run_batch(out: Path, subs: list[Submission], specs: list, template, releases_: dict, run, log):
+    """Run the jobs with ``run(specs, prepare, finished)`` (the local pool or a Dask cluster), merging
+    each into the main gradebook as it ends, exactly once per submission; the chapters' maximum scores."""
     from nbgrader.api import Gradebook
 
     by_key = {sub.key: sub for sub in subs if sub.status == "pending"}
+    courses = {}
 
     def prepare(spec):
-        _prepare_job(by_key[spec["key"]], out, template, releases_)
+        sub = by_key[spec["key"]]
+        if sub.assignment not in courses:
+            courses[sub.assignment] = _course_data(out, template, sub.assignment)
+        _prepare_job(sub, spec, out, releases_)
+        spec["course"] = courses[sub.assignment]
 
     with Gradebook(f"sqlite:///{out / 'gradebook.db'}", COURSE_ID) as gb:
         for student in sorted({sub.student for sub in subs} - {"(none)"}):
             gb.update_or_create_student(student)
         show = _progress(log)
+        recorded = set()
 
         def finished(n, total, spec, outcome):
+            if spec["key"] in recorded:  # a job run twice (a retried cluster task) counts once
+                return
+            recorded.add(spec["key"])
             sub = by_key[spec["key"]]
-            _finish(sub, outcome, Path(spec["root"]), out, gb)
-            show(n, total, sub)
+            _finish(sub, outcome, out, gb)
+            show(n, total, sub, outcome.get("worker"))
 
         if specs:
-            _run_jobs(specs, jobs, prepare=prepare, finished=finished)
+            run(specs, prepare=prepare, finished=finished)
         maxima = {a.name: a.max_score for a in gb.assignments}
         _verify_main(subs, gb)
         _fill_scores(subs, gb, maxima)
@@ -801,32 +934,30 @@ def _tidy(out: Path, todo: list[Submission]) -> None:
 
 
 def _progress(log):
-    def show(n, total, sub):
+    def show(n, total, sub, worker=None):
         score = f"{sub.exercises_score():g}/{sub.exercises_max():g}" if sub.status == "graded" else ""
+        where = f"  (worker {worker})" if worker else ""
         log(
             f"  [{n:>{len(str(total))}}/{total}] {sub.student:<24} {sub.assignment:<24} {sub.status:<8} "
-            f"{score:>7} {sub.seconds:5.1f} s"
+            f"{score:>7} {sub.seconds:5.1f} s{where}"
         )
 
     return show
 
 
-def _prepare_job(sub: Submission, out: Path, template: Path, releases: dict) -> None:
-    """The submission in nbgrader's submitted/ layout, and a small course directory for its job."""
+def _prepare_job(sub: Submission, spec: dict, out: Path, releases: dict) -> None:
+    """The submission in nbgrader's submitted/ layout in the course directory, and in the job's spec
+    as data: the notebook it grades (repaired) and its timestamp."""
     dest = out / "submitted" / sub.student / sub.assignment
     dest.mkdir(parents=True, exist_ok=True)
     shutil.copy(sub.path, dest / f"{sub.assignment}.ipynb")
     stamp = sub.path.parent / "timestamp.txt"
+    spec["timestamp"] = None
     if stamp.exists():
         shutil.copy(stamp, dest / "timestamp.txt")
-    job = out / ".work" / sub.key
-    shutil.rmtree(job, ignore_errors=True)
-    (job / "submitted" / sub.student).mkdir(parents=True)
-    shutil.copytree(dest, job / "submitted" / sub.student / sub.assignment)
-    _repair(job / "submitted" / sub.student / sub.assignment / f"{sub.assignment}.ipynb", sub, releases)
-    (job / "source").mkdir()
-    os.symlink(out / "source" / sub.assignment, job / "source" / sub.assignment)
-    shutil.copy(template / "gradebook.db", job / "gradebook.db")
+        spec["timestamp"] = stamp.read_bytes()
+    spec["notebook"] = _repaired(sub, releases)
+    shutil.rmtree(spec["root"], ignore_errors=True)
 
 
 def _main_rows(gb, assignment: str, student: str) -> dict:

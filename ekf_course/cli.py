@@ -155,6 +155,8 @@ def cmd_grade(args) -> int:
             force=args.force,
             sandbox=not args.no_sandbox,
             limits=limits,
+            scheduler=args.scheduler,
+            connect_timeout=args.connect_timeout,
         )
     except classroom.GradeError as exc:
         _print(str(exc))
@@ -269,6 +271,19 @@ def main(argv=None) -> int:
     p.add_argument("--timeout", type=int, default=60, help="seconds per cell (default 60)")
     p.add_argument("--seed", type=int, help="batch seed of the hidden inputs (default: random, printed)")
     p.add_argument("--force", action="store_true", help="replace the gradebook already in --out")
+    p.add_argument(
+        "--scheduler",
+        metavar="tcp://HOST:8786",
+        help="grade on this Dask cluster instead of local jobs (needs the cluster extra: "
+        "pip install -e '.[cluster]'); the gradebook and CSVs are still written here",
+    )
+    p.add_argument(
+        "--connect-timeout",
+        type=float,
+        default=10.0,
+        metavar="SECONDS",
+        help="how long to wait for the scheduler and its first worker (default 10)",
+    )
     box = p.add_argument_group(
         "sandbox", "each submission's kernel runs in a bubblewrap sandbox with these limits"
     )

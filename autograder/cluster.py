@@ -1,0 +1,333 @@
+"""Grading on a Dask cluster: ``ekf-course grade SUBMISSIONS --scheduler tcp://HOST:8786``.
+
+A class is one independent job per submission, so it can go to a Dask ``distributed`` cluster that
+a university already runs (dask-jobqueue starts one on Slurm or PBS, dask-kubernetes next to
+JupyterHub). This module is imported only when ``--scheduler`` is given, and it is the only one that
+imports dask: the course never needs it otherwise (``pip install -e '.[cluster]'`` adds it).
+
+What goes where, and why:
+
+- **One job function.** A worker runs :func:`autograder.classroom.grade_job` — the function the local
+  pool runs — in a process of its own under the same wall-clock limit, with the same executor, the same
+  sandbox default (every kernel in bubblewrap, so each worker needs bubblewrap) and the same seed.
+  The job is data in, data out: the submitting side sends the notebook's bytes, the seed and the
+  limits, and once per chapter (scattered, not re-sent with every job) the template gradebook and the
+  chapter's source files; the worker returns nbgrader's verdict, the job gradebook's rows, the
+  exercises and the ``autograded/`` and ``feedback/`` files. Nothing is read from or written to a
+  shared filesystem.
+- **The one gradebook is written here**, on the submitting side, as each result arrives, and so are
+  ``grades.csv`` and ``report.csv``: the same code as for local jobs, so the CSVs are byte-identical to
+  a local ``--jobs 1`` run with the same ``--seed`` (tested).
+- **A lost worker loses nothing.** Dask reschedules the tasks of a worker that dies on the others (up
+  to ``distributed.scheduler.allowed-failures`` times, then the submission is recorded as failed, with
+  that reason). A job writes only into its own fresh temporary folder and returns data, so running it
+  twice is harmless; results are recorded once per submission (the first that arrives). The job's
+  process dies with the worker (``PR_SET_PDEATHSIG``), and its kernel with it.
+- **Before any job is sent**, every worker is asked (:data:`_PROBE_SOURCE`, sent by value, so that
+  it runs even where the course is not installed) for its course version, its nbgrader and Python
+  versions, a fingerprint of ``ekf_ref``, ``autograder``, ``ekf_course`` and each chapter's source
+  (:func:`fingerprint`), and, unless ``--no-sandbox``, whether it can make a sandbox. A worker without
+  the course, with different code, or without a sandbox stops the batch with a one-line error naming
+  it. A worker that joins later is checked by each job it runs: a job on a mismatching worker fails
+  that submission with the reason, it does not grade it with other code.
+- **Processes on a worker.** A Dask worker process is daemonic by default
+  (``distributed.worker.daemon``), and Python refuses to start a ``multiprocessing`` child from a daemonic
+  process. The job process is started through a ``forkserver`` that has the grading code imported once
+  (a spawned interpreter would import nbgrader again for every job: about 2 s of CPU), with the
+  daemon check lifted for that one call (:func:`_start`); the job process is itself daemonic, so a
+  worker that shuts down stops it.
+- **Parallelism** is the cluster's: a worker runs as many jobs at once as it has threads. Start
+  workers with ``--nthreads 1`` per core you give to grading (each job is a process with a kernel).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import multiprocessing
+import secrets
+import shutil
+import sys
+import tempfile
+import threading
+from pathlib import Path
+
+from . import classroom
+from .classroom import UNPROTECTED, GradeError
+
+CLUSTER_EXTRA = "install the cluster extra: pip install -e '.[cluster]'"
+PACKAGES = ("ekf_ref", "autograder", "ekf_course")
+#: Modules the worker's forkserver imports once, so a job process starts without importing them.
+PRELOAD = [
+    "autograder.classroom",
+    "autograder.executor",
+    "autograder.pipeline",
+    "nbgrader.apps",
+    "nbgrader.api",
+]
+
+# Sent to every worker by value (a function of a module nobody can import is pickled whole), so that it
+# answers even on a worker where ``import autograder`` fails.
+_PROBE_SOURCE = """
+def probe(assignments, sandbox, limits):
+    try:
+        from autograder import cluster
+    except Exception as exc:
+        return {"missing": f"{type(exc).__name__}: {exc}"}
+    return cluster.worker_facts(assignments, sandbox, limits)
+"""
+
+
+def _probe_function():
+    namespace = {"__name__": "ekf_course_worker_probe"}
+    exec(compile(_PROBE_SOURCE, "<ekf-course worker probe>", "exec"), namespace)  # noqa: S102
+    return namespace["probe"]
+
+
+# --- what a worker runs ----------------------------------------------------------------------------------
+
+
+def _digest(folder: Path, pattern: str) -> str:
+    h = hashlib.sha256()
+    for path in sorted(folder.rglob(pattern)):
+        if path.is_file() and "__pycache__" not in path.parts and ".ipynb_checkpoints" not in path.parts:
+            h.update(str(path.relative_to(folder)).encode())
+            h.update(b"\0")
+            h.update(path.read_bytes())
+            h.update(b"\0")
+    return h.hexdigest()[:16]
+
+
+def fingerprint(assignments, root: Path | None = None) -> dict[str, str]:
+    """A digest of each course package's Python files as this process imports them, and of each
+    chapter's source folder (``solutions/<chapter>``; ``"missing"`` where there is none)."""
+    import importlib
+
+    parts = {}
+    for name in PACKAGES:
+        parts[name] = _digest(Path(importlib.import_module(name).__file__).parent, "*.py")
+    root = (
+        Path(root) if root is not None else Path(importlib.import_module("autograder").__file__).parent.parent
+    )
+    for assignment in assignments:
+        folder = root / "solutions" / assignment
+        parts[f"solutions/{assignment}"] = _digest(folder, "*") if folder.is_dir() else "missing"
+    return parts
+
+
+def _versions() -> dict[str, str]:
+    from importlib.metadata import PackageNotFoundError, version
+
+    import nbgrader
+
+    try:
+        course = version("ekf-course")
+    except PackageNotFoundError:
+        course = "not installed"
+    return {
+        "ekf-course": course,
+        "nbgrader": nbgrader.__version__,
+        "python": ".".join(map(str, sys.version_info[:2])),
+    }
+
+
+def worker_facts(assignments, sandbox: bool, limits: dict | None) -> dict:
+    """What the submitting side compares before it sends a job (run on each worker)."""
+    from . import sandbox as sandboxing
+
+    facts = {"versions": _versions(), "fingerprint": fingerprint(assignments), "sandbox": None}
+    if sandbox:
+        facts["sandbox"] = sandboxing.unavailable(sandboxing.Limits(**limits) if limits else None)
+    return facts
+
+
+_START_LOCK = threading.Lock()
+_CHECKED: dict = {}
+
+
+def _start(spec: dict):
+    """The job's process, from a forkserver that has the grading code imported; daemonic workers allowed."""
+    ctx = multiprocessing.get_context("forkserver")
+    ctx.set_forkserver_preload(PRELOAD)
+    proc = ctx.Process(target=classroom._job_main, args=(spec,), daemon=True)
+    with _START_LOCK:
+        config = multiprocessing.current_process()._config
+        was = config.get("daemon")
+        config["daemon"] = False  # multiprocessing's check for daemonic parents; see the module docstring
+        try:
+            proc.start()
+        finally:
+            if was is None:
+                config.pop("daemon", None)
+            else:
+                config["daemon"] = was
+    return proc
+
+
+def grade_task(job: dict, course: dict, expected: dict) -> dict:
+    """A Dask task: :func:`autograder.classroom.grade_job` of one submission, in its own process in a
+    fresh temporary folder (removed after), under the job's wall-clock limit; its outcome as data,
+    with the worker's address. ``expected`` is the submitting side's :func:`fingerprint`."""
+    from distributed import get_worker
+
+    address = get_worker().address
+    assignment = job["assignment"]
+    with _START_LOCK:
+        if assignment not in _CHECKED:
+            _CHECKED[assignment] = fingerprint([assignment])
+        mine = _CHECKED[assignment]
+    differs = _differences(mine, expected)
+    if differs:
+        return {
+            "crash": f"worker {address} runs a different course ({differs})",
+            "worker": address,
+            "seconds": 0.0,
+        }
+    root = Path(tempfile.mkdtemp(prefix=f"ekf-grade-{job['key'][:60]}-"))
+    try:
+        spec = {**job, "root": str(root / "job"), "course": course}
+        proc = _start(spec)
+        outcome = classroom._wait(proc, spec)
+        log = root / "job" / "job.log"
+        if "files" not in outcome and log.exists():  # not graded: the log helps, as a local job's does
+            outcome["job_log"] = log.read_text(encoding="utf-8", errors="replace")[-20000:]
+    finally:
+        shutil.rmtree(root, ignore_errors=True)
+    outcome["worker"] = address
+    return outcome
+
+
+# --- the submitting side -----------------------------------------------------------------------------------
+
+
+def _differences(theirs: dict, ours: dict) -> str:
+    return ", ".join(
+        f"{name}: {theirs.get(name, 'missing')} there, {value} here"
+        for name, value in sorted(ours.items())
+        if theirs.get(name) != value
+    )
+
+
+def connect(address: str, timeout: float = 10.0, log=print) -> Cluster:
+    """A client of the scheduler at ``address``; a :class:`GradeError` (one line) when dask is not
+    installed, the scheduler does not answer within ``timeout`` seconds, or it has no worker."""
+    try:
+        import distributed
+    except ImportError:
+        raise GradeError(
+            f"--scheduler needs dask.distributed, which is not installed: {CLUSTER_EXTRA}"
+        ) from None
+    import logging
+
+    logging.getLogger("distributed").setLevel(logging.CRITICAL)  # its own retries would print tracebacks
+    try:
+        client = distributed.Client(address, timeout=timeout, set_as_default=False)
+    except (OSError, TimeoutError, ValueError) as exc:
+        why = " ".join(str(exc).split())[:200] or type(exc).__name__
+        raise GradeError(
+            f"cannot reach the Dask scheduler at {address} within {timeout:g} s ({why}): "
+            "is it running, and is the address (tcp://HOST:PORT) right?"
+        ) from None
+    try:
+        client.wait_for_workers(1, timeout=timeout)
+    except (TimeoutError, OSError):
+        client.close()
+        raise GradeError(f"the Dask scheduler at {address} has no worker (waited {timeout:g} s)") from None
+    return Cluster(client, address, log)
+
+
+class Cluster:
+    """A connected scheduler: check its workers, run a batch's jobs on them."""
+
+    def __init__(self, client, address: str, log=print):
+        self.client, self.address, self.log = client, address, log
+        self.expected: dict = {}
+
+    def workers(self) -> dict:
+        """The scheduler's workers (all of them: newer versions list only five unless asked)."""
+        import inspect
+
+        if "n_workers" in inspect.signature(self.client.scheduler_info).parameters:
+            return self.client.scheduler_info(n_workers=-1)["workers"]
+        return self.client.scheduler_info()["workers"]
+
+    def describe(self) -> str:
+        workers = self.workers()
+        threads = sum(w.get("nthreads", 1) for w in workers.values())
+        return f"the Dask cluster at {self.address} ({len(workers)} workers, {threads} threads)"
+
+    def check(self, assignments, root: Path, sandbox: bool, limits) -> None:
+        """Every worker has this course (same versions and fingerprint) and, unless told otherwise, a
+        sandbox; else a :class:`GradeError` naming the first worker that does not."""
+        import dataclasses
+
+        self.expected = fingerprint(assignments, root)
+        ours = _versions()
+        answers = self.client.run(
+            _probe_function(), list(assignments), sandbox, dataclasses.asdict(limits), on_error="return"
+        )
+        for address, facts in sorted(answers.items()):
+            if isinstance(facts, BaseException):
+                raise GradeError(
+                    f"worker {address} could not be checked ({type(facts).__name__}: {facts}); "
+                    "is the course installed there?"
+                )
+            if "missing" in facts:
+                raise GradeError(
+                    f"worker {address} lacks the course package ({facts['missing']}): install it there "
+                    "as here (pip install -e '.[cluster]' in a clone of the same commit)"
+                )
+            differs = _differences(facts["versions"], ours) or _differences(
+                facts["fingerprint"], self.expected
+            )
+            if differs:
+                raise GradeError(
+                    f"worker {address} runs a different course than this machine ({differs}): "
+                    "install the same commit on every worker"
+                )
+            if sandbox and facts["sandbox"]:
+                raise GradeError(f"worker {address} cannot sandbox the kernels: {facts['sandbox']}")
+        if sandbox:
+            self.log(f"each kernel runs in a sandbox on its worker: {limits.describe()}")
+        else:
+            self.log(f"WARNING: {UNPROTECTED}. Use it only for notebooks you trust.")
+
+    def run_jobs(self, specs: list[dict], prepare, finished) -> None:
+        """Send every job, then record each outcome as it arrives (``finished``, in this thread).
+        A task lost too often with its workers is recorded as failed; the batch goes on."""
+        from distributed import as_completed
+
+        batch = secrets.token_hex(4)
+        shared: dict = {}
+        futures = {}
+        for spec in specs:
+            prepare(spec)
+            course = spec["course"]
+            if course["assignment"] not in shared:
+                (shared[course["assignment"]],) = self.client.scatter([course], hash=False)
+            job = {k: v for k, v in spec.items() if k not in ("root", "course")}
+            future = self.client.submit(
+                grade_task,
+                job,
+                shared[course["assignment"]],
+                self.expected,
+                key=f"ekf-grade-{batch}-{spec['key']}",
+                pure=False,
+            )
+            futures[future] = spec
+        done = 0
+        for future in as_completed(list(futures), loop=self.client.loop):
+            spec = futures.pop(future)
+            if future.status == "finished":
+                outcome = future.result()
+            else:
+                exc = future.exception()
+                outcome = {"crash": f"the cluster gave up on this job ({type(exc).__name__}: {exc})"}
+            future.release()
+            done += 1
+            finished(done, len(specs), spec, outcome)
+
+    def close(self) -> None:
+        self.client.close()
+
+
+__all__ = ["CLUSTER_EXTRA", "Cluster", "connect", "fingerprint", "grade_task", "worker_facts"]
