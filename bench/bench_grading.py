@@ -1,6 +1,6 @@
 """Grading cost, as ratios from one run (not part of the test suite).
 
-    python bench/bench_grading.py [--n 40] [--chapter ch05_ekf_update] [--parts one,jobs,sandbox,notebook]
+    python bench/bench_grading.py [--n 40] [--chapter ch05_ekf_update] [--parts one,jobs,sandbox,notebook,cluster]
 
 1. one submission: ``ekf-course grade`` of a folder with one correct notebook (autograde, feedback,
    export; nbgrader's template gradebook already cached) against a bare
@@ -13,7 +13,13 @@
    load hits both alike) — target ≤ 1.1×; also the grades, which must be identical;
 4. one notebook: the chapter's correct notebook executed by the grader's executor with the
    sandboxed kernel and with the plain one, alternating, the median of 8 each (what the sandbox adds
-   per submission, without the batch's noise).
+   per submission, without the batch's noise);
+5. a Dask cluster (needs the cluster extra): the N submissions with ``--jobs 1`` here, then with
+   ``--scheduler`` on a ``distributed.LocalCluster`` of one worker process, then of two (one thread each,
+   on loopback; a fresh cluster for each, so each pays its workers' start-up, as a batch on a new
+   cluster would) — the throughput ratio of two workers to one, target ≥ 1.7× on 2 cores; also what a
+   one-worker cluster costs against a local job, and whether the three ``grades.csv`` are identical.
+   Not in the default parts.
 
 The throughput timings are one wall-clock run each; the machine should be otherwise idle.
 """
@@ -107,6 +113,8 @@ def main(argv=None) -> int:
     if "notebook" in parts:
         os.environ["PATH"] = _env()["PATH"]
         _notebook(work, ch)
+    if "cluster" in parts:
+        _cluster(work, many, args.n)
     shutil.rmtree(work, ignore_errors=True)
     return 0
 
@@ -158,6 +166,28 @@ def _sandbox_cost(work: Path, many: Path, n: int) -> None:
     print(f"grades.csv identical with and without the sandbox: {grades['sandbox'] == grades['none']}")
     if grades["sandbox"] != grades["none"]:
         _show_differences(work / "s0-sandbox" / "report.csv", work / "s1-none" / "report.csv")
+
+
+def _cluster(work: Path, many: Path, n: int) -> None:
+    from distributed import LocalCluster
+
+    local = _grade(many, work / "c-local", 1)
+    times = {}
+    for workers in (1, 2):
+        with LocalCluster(
+            n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None
+        ) as cluster:
+            times[workers] = _grade(many, work / f"c{workers}", 1, "--scheduler", cluster.scheduler_address)
+    csvs = [(work / name / "grades.csv").read_bytes() for name in ("c-local", "c1", "c2")]
+    print(f"{n} submissions, --jobs 1 (local)          {local:7.1f} s   ({local / n:.2f} s per submission)")
+    print(
+        f"{n} submissions, Dask, 1 worker            {times[1]:7.1f} s   ratio to local {times[1] / local:.2f}"
+    )
+    print(
+        f"{n} submissions, Dask, 2 workers           {times[2]:7.1f} s   "
+        f"throughput ratio {times[1] / times[2]:.2f}  (target ≥ 1.7)"
+    )
+    print(f"grades.csv identical for local, 1 worker, 2 workers: {csvs[0] == csvs[1] == csvs[2]}")
 
 
 def _show_differences(a: Path, b: Path) -> None:
