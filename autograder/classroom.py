@@ -748,12 +748,14 @@ def grade(
     warnings.filterwarnings("ignore", module="sqlalchemy")
     warnings.filterwarnings("ignore", message=".*not in session.*")
     limits = limits or sandboxing.Limits()
-    submissions, out = _directories(submissions, out, force)
+    submissions, out = _directories(submissions, out, force, clear=False)
     cluster = None
     if scheduler:
         from . import cluster as dask_cluster  # dask is imported only here, and only with --scheduler
 
         cluster = dask_cluster.connect(scheduler, timeout=connect_timeout, log=log)
+        if jobs != 1:
+            log(f"note: --jobs {jobs} is for local grading; on the cluster each worker thread grades one")
     try:
         if cluster is None:
             _isolation(sandbox, limits, [submissions, out, _cache_dir()], log)
@@ -763,6 +765,7 @@ def grade(
         assignments = sorted({s.assignment for s in subs if s.assignment})
         if cluster is not None:
             cluster.check(sorted({s.assignment for s in todo}), root, sandbox, limits)
+        _directories(submissions, out, force)  # --force empties --out only once the batch can start
         where = cluster.describe() if cluster else f"{jobs} job{'s' * (jobs != 1)}"
         log(
             f"grading {len(todo)} submissions of {len({s.student for s in subs})} students "
@@ -792,8 +795,8 @@ def grade(
     return subs
 
 
-def _directories(submissions, out, force: bool) -> tuple[Path, Path]:
-    """The input folder (it must exist) and the course directory (emptied with ``force``)."""
+def _directories(submissions, out, force: bool, clear: bool = True) -> tuple[Path, Path]:
+    """The input folder (it must exist) and the course directory (emptied with ``force`` if ``clear``)."""
     submissions, out = Path(submissions).resolve(), Path(out).resolve()
     if not submissions.is_dir():
         raise GradeError(f"{submissions}: no such folder")
@@ -804,6 +807,8 @@ def _directories(submissions, out, force: bool) -> tuple[Path, Path]:
             raise GradeError(
                 f"{out} already holds a gradebook: choose another --out, or pass --force to replace it"
             )
+        if not clear:
+            return submissions, out
         for name in ("gradebook.db", "submitted", "autograded", "feedback", ".work", "source", "release"):
             target = out / name
             shutil.rmtree(target, ignore_errors=True) if target.is_dir() else target.unlink(missing_ok=True)

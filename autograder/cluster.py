@@ -44,6 +44,7 @@ from __future__ import annotations
 
 import hashlib
 import multiprocessing
+import os
 import secrets
 import shutil
 import sys
@@ -56,14 +57,8 @@ from .classroom import UNPROTECTED, GradeError
 
 CLUSTER_EXTRA = "install the cluster extra: pip install -e '.[cluster]'"
 PACKAGES = ("ekf_ref", "autograder", "ekf_course")
-#: Modules the worker's forkserver imports once, so a job process starts without importing them.
-PRELOAD = [
-    "autograder.classroom",
-    "autograder.executor",
-    "autograder.pipeline",
-    "nbgrader.apps",
-    "nbgrader.api",
-]
+#: What the worker's forkserver imports once (the grading code, the trial sandbox), so a job starts warm.
+PRELOAD = ["autograder.cluster_preload"]
 
 # Sent to every worker by value (a function of a module nobody can import is pickled whole), so that it
 # answers even on a worker where ``import autograder`` fails.
@@ -146,10 +141,16 @@ _CHECKED: dict = {}
 
 def _start(spec: dict):
     """The job's process, from a forkserver that has the grading code imported; daemonic workers allowed."""
+    import json
+
+    from .cluster_preload import LIMITS_ENV
+
     ctx = multiprocessing.get_context("forkserver")
     ctx.set_forkserver_preload(PRELOAD)
     proc = ctx.Process(target=classroom._job_main, args=(spec,), daemon=True)
     with _START_LOCK:
+        if spec.get("sandbox", True) and LIMITS_ENV not in os.environ:  # read when the forkserver starts
+            os.environ[LIMITS_ENV] = json.dumps(spec.get("limits") or {})
         config = multiprocessing.current_process()._config
         was = config.get("daemon")
         config["daemon"] = False  # multiprocessing's check for daemonic parents; see the module docstring
@@ -218,29 +219,34 @@ def connect(address: str, timeout: float = 10.0, log=print) -> Cluster:
         ) from None
     import logging
 
-    logging.getLogger("distributed").setLevel(logging.CRITICAL)  # its own retries would print tracebacks
+    quiet = logging.getLogger("distributed")
+    level = quiet.level
+    quiet.setLevel(logging.CRITICAL)  # its connection retries would print tracebacks; restored by close()
     try:
         client = distributed.Client(address, timeout=timeout, set_as_default=False)
     except (OSError, TimeoutError, ValueError) as exc:
+        quiet.setLevel(level)
         why = " ".join(str(exc).split())[:200] or type(exc).__name__
         raise GradeError(
             f"cannot reach the Dask scheduler at {address} within {timeout:g} s ({why}): "
             "is it running, and is the address (tcp://HOST:PORT) right?"
         ) from None
+    cluster = Cluster(client, address, log, restore=(quiet, level))
     try:
         client.wait_for_workers(1, timeout=timeout)
     except (TimeoutError, OSError):
-        client.close()
+        cluster.close()
         raise GradeError(f"the Dask scheduler at {address} has no worker (waited {timeout:g} s)") from None
-    return Cluster(client, address, log)
+    return cluster
 
 
 class Cluster:
     """A connected scheduler: check its workers, run a batch's jobs on them."""
 
-    def __init__(self, client, address: str, log=print):
+    def __init__(self, client, address: str, log=print, restore=None):
         self.client, self.address, self.log = client, address, log
         self.expected: dict = {}
+        self._restore = restore
 
     def workers(self) -> dict:
         """The scheduler's workers (all of them: newer versions list only five unless asked)."""
@@ -317,17 +323,20 @@ class Cluster:
         done = 0
         for future in as_completed(list(futures), loop=self.client.loop):
             spec = futures.pop(future)
-            if future.status == "finished":
+            try:
                 outcome = future.result()
-            else:
-                exc = future.exception()
-                outcome = {"crash": f"the cluster gave up on this job ({type(exc).__name__}: {exc})"}
+            except BaseException as exc:  # noqa: BLE001 - lost too often (KilledWorker), cancelled...
+                why = " ".join(str(exc).split())[:300]
+                outcome = {"crash": f"the cluster gave up on this job ({type(exc).__name__}: {why})"}
             future.release()
             done += 1
             finished(done, len(specs), spec, outcome)
 
     def close(self) -> None:
         self.client.close()
+        if self._restore is not None:
+            logger, level = self._restore
+            logger.setLevel(level)
 
 
 __all__ = ["CLUSTER_EXTRA", "Cluster", "connect", "fingerprint", "grade_task", "worker_facts"]
