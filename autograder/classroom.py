@@ -33,6 +33,11 @@ How it works, and why:
    is), then ``generate_feedback`` (hidden tests cleared, HTML sanitized). One repair is made first,
    in the job's copy only: a deleted *solution* cell is put back blank, because nbgrader cannot
    re-add a test cell whose solution cell is gone (it would fail the notebook).
+   The job itself is one function, data in and data out (:func:`grade_job`: the notebook's bytes,
+   the seed, the limits and the chapter's template gradebook and source in; nbgrader's verdict, the
+   rows, the exercises and the ``autograded/`` and ``feedback/`` files out), so that with
+   ``--scheduler tcp://HOST:8786`` the same function runs on the workers of a Dask cluster
+   (:mod:`autograder.cluster`) while everything below still happens here.
    **The kernel runs in a sandbox** (:mod:`autograder.sandbox`): nbgrader, the job's gradebook and its
    output stay in the job process; only the kernel, where learner code runs, is inside, and it sees
    none of them, nor any other submission, nor this course directory. Without a sandbox the batch
