@@ -164,6 +164,18 @@ def _start(spec: dict):
     return proc
 
 
+def _mismatch(assignment: str, expected: dict) -> str:
+    """How this process's course differs from ``expected`` for one chapter (empty when it does not);
+    the fingerprint is computed once per chapter and process."""
+    with _START_LOCK:
+        if assignment not in _CHECKED:
+            _CHECKED[assignment] = fingerprint([assignment])
+        mine = _CHECKED[assignment]
+    return _differences(
+        mine, {k: v for k, v in expected.items() if k in PACKAGES or k == f"solutions/{assignment}"}
+    )
+
+
 def grade_task(job: dict, course: dict, expected: dict) -> dict:
     """A Dask task: :func:`autograder.classroom.grade_job` of one submission, in its own process in a
     fresh temporary folder (removed after), under the job's wall-clock limit; its outcome as data,
@@ -171,12 +183,7 @@ def grade_task(job: dict, course: dict, expected: dict) -> dict:
     from distributed import get_worker
 
     address = get_worker().address
-    assignment = job["assignment"]
-    with _START_LOCK:
-        if assignment not in _CHECKED:
-            _CHECKED[assignment] = fingerprint([assignment])
-        mine = _CHECKED[assignment]
-    differs = _differences(mine, expected)
+    differs = _mismatch(job["assignment"], expected)
     if differs:
         return {
             "crash": f"worker {address} runs a different course ({differs})",

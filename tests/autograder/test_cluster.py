@@ -103,6 +103,17 @@ def test_an_unreachable_scheduler_is_one_line_after_the_timeout(tmp_path, submis
     assert not (tmp_path / "g" / "gradebook.db").exists()
 
 
+def test_a_job_checks_its_own_chapter_of_a_many_chapter_batch(monkeypatch):
+    from autograder import cluster
+
+    monkeypatch.setattr(cluster, "_CHECKED", {})
+    expected = cluster.fingerprint([CH, "ch05_ekf_update"], REPO)
+    assert cluster._mismatch(CH, expected) == ""
+    stale = {**expected, f"solutions/{CH}": "0" * 16}
+    assert cluster._mismatch(CH, stale).startswith(f"solutions/{CH}: {expected[f'solutions/{CH}']} there")
+    assert cluster._mismatch("ch05_ekf_update", stale) == ""  # not that job's chapter
+
+
 # --- a LocalCluster ------------------------------------------------------------------------------------------
 
 
