@@ -196,7 +196,7 @@ def test_a_job_whose_gradebook_disagrees_is_failed_and_not_merged(tmp_path):
         "exercises": [{"grade_id": "ex1", "points": 0.0, "max_points": 4.0, "message": "wrong"}],
         "problems": [],
     }
-    classroom._finish(sub, outcome, tmp_path, tmp_path, NoMerge())
+    classroom._finish(sub, outcome, tmp_path, NoMerge())
     assert sub.status == "failed"
     assert "disagrees with the notebook's own test outputs (ex1: gradebook 4, notebook 0)" in sub.reason
 
