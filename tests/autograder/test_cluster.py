@@ -31,6 +31,8 @@ CASES = ("correct", "deleted-exercise", "nan")
 SEED = 11
 
 distributed = pytest.importorskip("distributed", reason="the cluster extra is not installed")
+#: The tests compared with the local run share one xdist worker (--dist loadgroup), which grades it once.
+WITH_LOCAL = pytest.mark.xdist_group("cluster-vs-local")
 
 
 @pytest.fixture(scope="module")
@@ -118,6 +120,7 @@ def test_a_job_checks_its_own_chapter_of_a_many_chapter_batch(monkeypatch):
 
 
 @pytest.mark.slow
+@WITH_LOCAL
 def test_a_local_cluster_gives_exactly_the_csvs_of_one_local_job(submissions, local, tmp_path):
     lines: list[str] = []
     with distributed.LocalCluster(
@@ -234,6 +237,7 @@ def _kill_mid_job(address: str, procs: dict, killed: list, after: float = 2.0) -
 
 
 @pytest.mark.slow
+@WITH_LOCAL
 def test_a_worker_killed_mid_batch_loses_nothing(submissions, local, tmp_path, processes):
     address = processes.scheduler()
     procs = {name: processes.worker(name) for name in ("w1", "w2")}
