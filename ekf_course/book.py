@@ -28,6 +28,7 @@ import re
 import shutil
 import subprocess
 import sys
+import threading
 import time
 from html.parser import HTMLParser
 from pathlib import Path
@@ -70,10 +71,20 @@ STAMP = "ekf-build.json"
 #: ``rfc3987_syntax`` (IRI formats) when it is installed, and that builds a grammar at import (2-3 s
 #: here, paid by every process that imports nbformat). Validation of notebooks never checks IRIs.
 SLOW_OPTIONAL_MODULES = ("rfc3987_syntax",)
-#: ``jupyter-book`` run by this interpreter, without :data:`SLOW_OPTIONAL_MODULES`.
+#: Sphinx processes that read (and so execute) the chapters at once. Jupyter Book 1's command line
+#: has no ``-j``; its ``build_sphinx`` takes ``jobs``. Sphinx reads in parallel only when more than
+#: five pages changed (a first build, a change to ``ekf_ref``), in chunks of pages; the book's
+#: extension declares the two Jupyter Book extensions that do not say so parallel-safe
+#: (``book/_ext/ekf_book.py``). ``EKF_BUILD_JOBS=1`` reads one page at a time (``bench/bench_build.py``
+#: compares the two).
+BUILD_JOBS = max(1, int(os.environ.get("EKF_BUILD_JOBS", "0")) or min(os.cpu_count() or 1, 4))
+#: ``jupyter-book`` run by this interpreter, without :data:`SLOW_OPTIONAL_MODULES`, reading with
+#: :data:`BUILD_JOBS` processes.
 JUPYTER_BOOK = (
-    "import sys\n"
+    "import functools, sys\n"
     f"for name in {SLOW_OPTIONAL_MODULES!r}: sys.modules.setdefault(name, None)\n"
+    "import jupyter_book.sphinx\n"
+    f"jupyter_book.sphinx.build_sphinx = functools.partial(jupyter_book.sphinx.build_sphinx, jobs={BUILD_JOBS})\n"
     "sys.argv[0] = 'jupyter-book'\n"
     "from jupyter_book.cli.main import main\n"
     "main()"
@@ -268,10 +279,17 @@ class Progress:
     WRITING = re.compile(r"^writing output\.\.\. \[")
 
     def __init__(self, log, clock=time.perf_counter):
-        self.log, self.clock, self.start = log, clock, clock()
+        self.clock, self.start = clock, clock()
+        self.last_line = self.start
+        self._log = log
         self.cached: list[str] = []
         self.executed: list[tuple[str, float]] = []
         self.writing = False
+        self.lock = threading.Lock()
+
+    def log(self, text: str) -> None:
+        self.last_line = self.clock()
+        self._log(text)
 
     def _at(self) -> str:
         return f"[{self.clock() - self.start:4.0f} s]"
@@ -299,8 +317,23 @@ class Progress:
             self.writing = True
             self.log(f"    {self._at()} writing the HTML pages")
 
+    def tick(self, quiet_for: float = 15.0) -> None:
+        """Called every few seconds while the build runs: when Sphinx reads chapters in parallel,
+        their log arrives only when a chunk of them is done, so a silent stretch gets a line."""
+        now = self.clock()
+        if not self.writing and now - self.last_line >= quiet_for:
+            self.log(
+                f"    {self._at()} still executing and reading the chapters ({BUILD_JOBS} at a time) ..."
+            )
+
     def close(self) -> None:
         self._flush_cached()
+
+
+def _beat(progress: Progress, done: threading.Event, every: float = 5.0) -> None:
+    while not done.wait(every):
+        with progress.lock:
+            progress.tick()
 
 
 def build(root: Path = REPO, log=print) -> Path:
@@ -333,9 +366,17 @@ def build(root: Path = REPO, log=print) -> Path:
     with subprocess.Popen(
         cmd, cwd=root, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, bufsize=1
     ) as proc:
-        for line in proc.stdout:
-            lines.append(line)
-            progress.feed(line)
+        done = threading.Event()
+        heartbeat = threading.Thread(target=_beat, args=(progress, done), daemon=True)
+        heartbeat.start()
+        try:
+            for line in proc.stdout:
+                lines.append(line)
+                with progress.lock:
+                    progress.feed(line)
+        finally:
+            done.set()
+            heartbeat.join()
     progress.close()
     elapsed = time.perf_counter() - start
     if proc.returncode != 0:

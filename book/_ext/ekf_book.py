@@ -310,12 +310,28 @@ def index_without_math(feed):
     return feed_without_math
 
 
+#: Extensions Jupyter Book loads that do not declare whether Sphinx may read pages in parallel
+#: (Sphinx then warns, which fails the build, and reads serially). Both are: multitoc-numbering only
+#: replaces ``TocTreeCollector.assign_section_numbers``, which Sphinx calls in the main process after
+#: merging the pages read; jupyterbook-latex only acts when the builder is LaTeX.
+PARALLEL_SAFE_UNDECLARED = ("sphinx_multitoc_numbering", "sphinx_jupyterbook_latex")
+
+
+def declare_parallel_safe(app: Sphinx, config) -> None:
+    for name in PARALLEL_SAFE_UNDECLARED:
+        extension = app.extensions.get(name)
+        if extension is not None:
+            extension.parallel_read_safe = True
+            extension.parallel_write_safe = True
+
+
 def setup(app: Sphinx):
     from myst_nb.sphinx_ import HideCodeCellNode
     from sphinx.search import IndexBuilder
 
     disable_thebe(app)
     app.connect("config-inited", check_vendor)
+    app.connect("config-inited", declare_parallel_safe)
     app.connect("doctree-read", clean_raw_html)
     # Before Sphinx's image collector (priority 500), which records each image's file.
     app.connect("doctree-read", describe_figures, priority=400)

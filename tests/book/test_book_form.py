@@ -533,6 +533,26 @@ def test_build_progress_is_a_line_per_executed_notebook_with_its_time():
     assert progress.executed == [("ch01_recap", 3.25)]
 
 
+def test_a_silent_stretch_of_the_build_gets_a_still_running_line_and_the_html_stage_none():
+    lines, now = [], [0.0]
+    progress = book.Progress(lines.append, clock=lambda: now[0])
+    now[0] = 10.0
+    progress.tick()
+    assert lines == [], "ten seconds of silence is not yet worth a line"
+    now[0] = 16.0
+    progress.tick()
+    assert len(lines) == 1 and "still executing and reading the chapters" in lines[0] and "16 s" in lines[0]
+    now[0] = 20.0
+    progress.tick()
+    assert len(lines) == 1, "the silence is counted from the last line printed"
+    progress.feed("ch00.ipynb: Executed notebook in 3.00 seconds [mystnb]")
+    now[0] = 40.0
+    progress.feed("writing output... [ 50%] chapters/ch00")
+    now[0] = 80.0
+    progress.tick()
+    assert not any("still" in line for line in lines[2:]), "writing the pages is announced once, not ticked"
+
+
 def test_setup_says_why_before_it_installs_chromium_and_no_browser_skips_it(monkeypatch):
     calls = []
     monkeypatch.setattr(vendor, "chromium_path", lambda: None)
