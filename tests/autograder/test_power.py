@@ -43,6 +43,7 @@ def _rate(check, bug, seeds):
 
 
 @pytest.mark.slow
+@pytest.mark.power
 @pytest.mark.parametrize("check", ["kf", "step", "localizer"])
 def test_a_right_filter_fails_at_no_seed(check):
     right = [b for b in CHECKS[check][0] if b is None or b in V.LOCALIZER_ALTERNATIVES]
@@ -51,6 +52,7 @@ def test_a_right_filter_fails_at_no_seed(check):
 
 
 @pytest.mark.slow
+@pytest.mark.power
 @pytest.mark.parametrize(("check", "bug"), AT_200)
 def test_q_or_r_off_by_two_and_the_unwrapped_bearing_are_caught_as_often_as_before(check, bug, capsys):
     before = MAIN_RATES.get(check, {}).get(bug)
@@ -58,6 +60,7 @@ def test_q_or_r_off_by_two_and_the_unwrapped_bearing_are_caught_as_often_as_befo
 
 
 @pytest.mark.slow
+@pytest.mark.power
 @pytest.mark.parametrize(
     ("check", "bug"),
     [
