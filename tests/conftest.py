@@ -6,7 +6,7 @@ the packages of those names.
 ``--power`` runs the tests marked ``power``: the power analysis of the Monte Carlo checks
 (``autograder/checks/POWER.md``), each check against a right filter and every named mistake at
 hundreds of seeds. They measure how the checks were designed, not whether the course works, and
-take far longer than the whole suite, so they run when a statistical check or its thresholds change
+take 13 minutes on 2 cores (57 tests), so they run when a statistical check or its thresholds change
 (CONTRIBUTING.md, "Statistical checks"), not in every CI run; without the option each is skipped
 with that reason."""
 
