@@ -7,7 +7,7 @@ the packages of those names.
 (``autograder/checks/POWER.md``), each check against a right filter and every named mistake at
 hundreds of seeds. They measure how the checks were designed, not whether the course works, and
 take 13 minutes on 2 cores (57 tests), so they run when a statistical check or its thresholds change
-(CONTRIBUTING.md, "Statistical checks"), not in every CI run; without the option each is skipped
+(CONTRIBUTING.md, "Checks"), not in every CI run; without the option each is skipped
 with that reason."""
 
 from __future__ import annotations
