@@ -3,6 +3,7 @@ correct filter always passes, each classic bug is caught and named."""
 
 import re
 
+import learner_variants as V
 import numpy as np
 import pytest
 from check_helpers import fails
@@ -193,92 +194,7 @@ def test_the_single_landmark_loop_is_falsely_confident_and_two_landmarks_fix_it(
     assert run_filter(two).nees[:, 60:].mean() < 4
 
 
-# --- learner-style localizers: plain numpy, one run at a time --------------------------------------
-
-
-def _h(s, lm):
-    dx, dy = lm[0] - s[0], lm[1] - s[1]
-    return np.array([np.hypot(dx, dy), ekf_ref.wrap_angle(np.arctan2(dy, dx) - s[2])])
-
-
-def _H(s, lm):
-    dx, dy = lm[0] - s[0], lm[1] - s[1]
-    r2 = dx * dx + dy * dy
-    r = np.sqrt(r2)
-    return np.array([[-dx / r, -dy / r, 0.0], [dy / r2, -dx / r2, -1.0]])
-
-
-def make_localizer(bug=None):
-    """``run_localizer(scenario)`` written the way a learner would, with one optional bug."""
-
-    def run_localizer(scn):
-        T, L = len(scn.controls), len(scn.landmarks)
-        x, P = np.array(scn.x0, dtype=float), np.array(scn.P0, dtype=float)
-        Q = 0 * scn.Q if bug == "no_Q" else scn.Q
-        R = 10 * scn.R if bug == "R10" else scn.R
-        xs, Ps, nis = [x], [P], np.full((T, L), np.nan)
-        for k in range(T):
-            u = scn.controls[k]
-            F = np.array([[1, 0, -u[0] * np.sin(x[2])], [0, 1, u[0] * np.cos(x[2])], [0, 0, 1.0]])
-            x = np.array(
-                [x[0] + u[0] * np.cos(x[2]), x[1] + u[0] * np.sin(x[2]), ekf_ref.wrap_angle(x[2] + u[1])]
-            )
-            P = F @ P @ F.T + Q
-            if bug == "stores_prior":  # the append sits between the predict and the updates
-                xs.append(x)
-                Ps.append(P)
-            order = np.flatnonzero(scn.visible[k])
-            if bug == "reversed_order":
-                order = order[::-1]
-            if bug == "joint_update" and len(order):
-                # every sighting of the tick in one stacked update: as valid as one after another
-                lms = scn.landmarks[order]
-                y = np.concatenate([scn.z[k, j] - _h(x, lm) for j, lm in zip(order, lms)])
-                y[1::2] = ekf_ref.wrap_angle(y[1::2])
-                H = np.vstack([_H(x, lm) for lm in lms])
-                Rs = np.kron(np.eye(len(order)), R)
-                S = H @ P @ H.T + Rs
-                K = np.linalg.solve(S, H @ P).T
-                x = x + K @ y
-                A = np.eye(3) - K @ H
-                P = A @ P @ A.T + K @ Rs @ K.T
-                for i, j in enumerate(order):  # each sighting's own NIS, from the prior
-                    Sj = S[2 * i : 2 * i + 2, 2 * i : 2 * i + 2]
-                    nis[k, j] = y[2 * i : 2 * i + 2] @ np.linalg.solve(Sj, y[2 * i : 2 * i + 2])
-                order = []
-            prior = (x, P)
-            for j in [] if bug == "no_update" else order:
-                if bug == "last_only":  # the x, P line sits after the loop: each update starts from the prior
-                    x, P = prior
-                lm = scn.landmarks[(j + 1) % L if bug == "wrong_landmark" else j]
-                y = scn.z[k, j] - _h(x, lm)
-                if bug != "no_wrap":
-                    y[1] = ekf_ref.wrap_angle(y[1])
-                H = _H(x, lm)
-                if bug == "H_sign":
-                    H[1, :2] *= -1
-                S = H @ P @ H.T + R
-                K = np.linalg.solve(S, H @ P).T
-                x = x + K @ y
-                A = np.eye(3) - K @ H
-                P = A @ P @ A.T + K @ R @ K.T
-                P = 0.5 * (P + P.T)
-                if bug == "nis_after_update":
-                    y = scn.z[k, j] - _h(x, lm)
-                    y[1] = ekf_ref.wrap_angle(y[1])
-                nis[k, j] = y @ y if bug == "nis_without_S" else y @ np.linalg.solve(S, y)
-                if bug == "first_only":
-                    break
-            if bug != "stores_prior":
-                xs.append(x)
-                Ps.append(P)
-        if bug == "no_nis":
-            nis[:] = np.nan
-        if bug == "nis_zeros":
-            nis = np.nan_to_num(nis)
-        return np.array(xs), np.array(Ps), nis
-
-    return run_localizer
+# --- learner-style localizers: tests/_helpers/learner_variants.py; the chapter's solution ------------------
 
 
 def notebook_solution(scenario):
@@ -327,12 +243,12 @@ def test_the_reference_ekf_is_judged_consistent_at_many_seeds():
 @pytest.mark.slow
 @pytest.mark.parametrize("seed", list(range(200)))
 def test_a_correct_localizer_passes_the_full_check(seed):
-    check_localizer_consistency(make_localizer(), seed=seed, show=False)
+    check_localizer_consistency(V.localizer(), seed=seed, show=False)
 
 
 @pytest.mark.parametrize("seed", [VISIBLE_SEED, 0, 1, 2, 3, 4])
 def test_a_correct_localizer_passes(seed, capsys):
-    assert check_localizer_consistency(make_localizer(), seed=seed, show=False) is None
+    assert check_localizer_consistency(V.localizer(), seed=seed, show=False) is None
     assert "✓ run_localizer reproduces the reference EKF tick for tick over 3 simulated loops" in (
         capsys.readouterr().out
     )
@@ -345,21 +261,21 @@ def test_the_chapter_solution_passes(seed):
 
 def test_a_different_but_valid_update_order_passes():
     """Consistency is what is graded, not step-for-step equality with the reference."""
-    check_localizer_consistency(make_localizer("reversed_order"), seed=5, show=False)
+    check_localizer_consistency(V.localizer("reversed_order"), seed=5, show=False)
 
 
 @pytest.mark.parametrize("seed", [VISIBLE_SEED, 0, 1, 2])
 def test_one_stacked_update_of_all_sightings_passes(seed):
-    check_localizer_consistency(make_localizer("joint_update"), seed=seed, show=False)
+    check_localizer_consistency(V.localizer("joint_update"), seed=seed, show=False)
 
 
 @pytest.mark.parametrize("seed", [VISIBLE_SEED, 0, 1, 2])
 def test_a_filter_that_stores_its_predictions_fails_though_consistent(seed):
     batch = harness.simulate_runs(seed)
-    xs, Ps, _ = harness.run_learner_localizer(make_localizer("stores_prior"), batch)
+    xs, Ps, _ = harness.run_learner_localizer(V.localizer("stores_prior"), batch)
     assert C.assess(batch, xs, Ps).verdict == "consistent"  # what let this bug through before
     with pytest.raises(CheckFailed) as err:
-        check_localizer_consistency(make_localizer("stores_prior"), seed=seed, show=False)
+        check_localizer_consistency(V.localizer("stores_prior"), seed=seed, show=False)
     assert "its prediction, not its posterior" in str(err.value), str(err.value)
 
 
@@ -373,10 +289,10 @@ def test_a_filter_that_stores_its_predictions_fails_though_consistent(seed):
 @pytest.mark.parametrize("seed", [VISIBLE_SEED, 0, 1, 2])
 def test_a_filter_that_drops_sightings_fails_though_consistent(bug, fragment, seed):
     batch = harness.simulate_runs(seed)
-    xs, Ps, _ = harness.run_learner_localizer(make_localizer(bug), batch)
+    xs, Ps, _ = harness.run_learner_localizer(V.localizer(bug), batch)
     assert C.assess(batch, xs, Ps).verdict == "consistent"  # what let this bug through before
     with pytest.raises(CheckFailed) as err:
-        check_localizer_consistency(make_localizer(bug), seed=seed, show=False)
+        check_localizer_consistency(V.localizer(bug), seed=seed, show=False)
     msg = str(err.value)
     assert fragment in msg and "wastes sightings" in msg and "first difference: run" in msg, msg
 
@@ -388,7 +304,7 @@ BUGS = [
     ("no_wrap", ["bearing innovation is not wrapped"]),
     ("H_sign", ["has diverged", "bearing row of H has the wrong sign"]),
     ("no_Q", ["is over-confident", "Q is left out"]),
-    ("R10", ["is under-confident", "R is 10 times too large"]),
+    ("R_x10", ["is under-confident", "R is 10 times too large"]),
     ("no_update", ["has diverged", "the update was skipped"]),
     ("wrong_landmark", ["has diverged", "next landmark"]),
 ]
@@ -398,7 +314,7 @@ BUGS = [
 @pytest.mark.parametrize("seed", [VISIBLE_SEED, 0, 1, 2])
 def test_each_bug_fails_with_its_diagnosis(bug, fragments, seed):
     with pytest.raises(CheckFailed) as err:
-        check_localizer_consistency(make_localizer(bug), seed=seed, show=False)
+        check_localizer_consistency(V.localizer(bug), seed=seed, show=False)
     msg = str(err.value)
     for fragment in fragments:
         assert fragment in msg, msg
@@ -409,12 +325,12 @@ def test_each_bug_fails_with_its_diagnosis(bug, fragments, seed):
 
 def test_an_unwrapped_bearing_is_over_confident_or_diverged():
     with pytest.raises(CheckFailed, match="(is over-confident|has diverged)"):
-        check_localizer_consistency(make_localizer("no_wrap"), seed=3, show=False)
+        check_localizer_consistency(V.localizer("no_wrap"), seed=3, show=False)
 
 
 def test_the_failure_points_at_the_first_step_that_departs():
     with pytest.raises(CheckFailed) as err:
-        check_localizer_consistency(make_localizer("no_Q"), show=False)
+        check_localizer_consistency(V.localizer("no_Q"), show=False)
     assert "first difference: run 0, step 1" in str(err.value)
 
 
@@ -423,21 +339,21 @@ def test_the_failure_points_at_the_first_step_that_departs():
 
 def test_missing_nis_is_reported():
     with pytest.raises(CheckFailed, match="is missing \\(NaN\\), like 100% of all sightings"):
-        check_localizer_consistency(make_localizer("no_nis"), show=False)
+        check_localizer_consistency(V.localizer("no_nis"), show=False)
 
 
 def test_nis_after_the_update_is_reported():
     with pytest.raises(CheckFailed, match="computed after the update"):
-        check_localizer_consistency(make_localizer("nis_after_update"), show=False)
+        check_localizer_consistency(V.localizer("nis_after_update"), show=False)
 
 
 def test_nis_where_nothing_was_seen_must_stay_nan():
     with pytest.raises(CheckFailed, match="leave NaN where there is no sighting"):
-        check_localizer_consistency(make_localizer("nis_zeros"), show=False)
+        check_localizer_consistency(V.localizer("nis_zeros"), show=False)
 
 
 def test_wrong_return_values_are_explained():
-    good = make_localizer()
+    good = V.localizer()
     with pytest.raises(CheckFailed, match="three arrays"):
         check_localizer_consistency(lambda s: good(s)[:2], show=False)
     check_localizer_consistency(lambda s: (*good(s), "extra"), show=False)  # more than three is fine
@@ -450,7 +366,7 @@ def test_wrong_return_values_are_explained():
 
 
 def test_nan_estimates_are_diverged():
-    good = make_localizer()
+    good = V.localizer()
 
     def blows_up(s):
         x, P, nis = good(s)
@@ -463,7 +379,7 @@ def test_nan_estimates_are_diverged():
 
 
 def test_a_non_symmetric_covariance_is_rejected():
-    good = make_localizer()
+    good = V.localizer()
 
     def lopsided(s):
         x, P, nis = good(s)
@@ -478,11 +394,11 @@ def test_the_learner_cannot_change_the_simulated_truth():
     def vandal(s):
         s.z[:] = s.z  # writes go to its own copy only
         s.landmarks[:] = 0.0
-        return make_localizer()(s)
+        return V.localizer()(s)
 
     with pytest.raises(CheckFailed):
         check_localizer_consistency(vandal, show=False)
-    check_localizer_consistency(make_localizer(), show=False)  # the next run is unaffected
+    check_localizer_consistency(V.localizer(), show=False)  # the next run is unaffected
 
 
 def test_the_learner_cannot_peek_at_the_truth():
@@ -494,7 +410,7 @@ def test_the_learner_cannot_peek_at_the_truth():
 
 
 def test_show_outside_ipython_prints_only_the_verdict(capsys):
-    check_localizer_consistency(make_localizer(), show=True)
+    check_localizer_consistency(V.localizer(), show=True)
     captured = capsys.readouterr()
     assert captured.out.startswith("✓") and captured.err == ""
 
@@ -565,7 +481,7 @@ def test_a_step_that_cannot_take_z_none_is_told_so():
 
 
 def test_a_localizer_that_starts_elsewhere_is_named():
-    good = make_localizer()
+    good = V.localizer()
 
     def humble_start(s):
         x, P, nis = good(s)
@@ -588,12 +504,10 @@ def test_an_error_inside_the_localizer_is_quoted_without_the_whole_scenario():
 
 def test_nis_without_its_S_inverse_is_named():
     with pytest.raises(CheckFailed, match=r"it is yᵀ y, the squared length of the innovation without S⁻¹"):
-        check_localizer_consistency(make_localizer("nis_without_S"), show=False)
+        check_localizer_consistency(V.localizer("nis_without_S"), show=False)
 
 
 # --- stage 1: tick for tick, on the runs where mistakes show (issue 11) ----------------------------------
-
-import learner_variants as V  # noqa: E402
 
 
 def _counting(fn):
@@ -608,7 +522,7 @@ def _counting(fn):
 
 @pytest.mark.parametrize("seed", [VISIBLE_SEED, 0, 5])
 def test_a_right_localizer_is_run_on_the_first_runs_only(seed):
-    counted, calls = _counting(make_localizer())
+    counted, calls = _counting(V.localizer())
     check_localizer_consistency(counted, seed=seed, show=False)
     assert C.EXACT_RUNS <= len(calls) <= C.EXACT_RUNS + C.MORE_RUNS
 
@@ -625,7 +539,7 @@ def test_the_first_runs_show_a_bearing_across_180_degrees():
 @pytest.mark.parametrize("seed", range(6))
 def test_an_unwrapped_bearing_is_named_at_every_seed(seed):
     with pytest.raises(CheckFailed, match="bearing innovation is not wrapped"):
-        check_localizer_consistency(make_localizer("no_wrap"), seed=seed, show=False)
+        check_localizer_consistency(V.localizer("no_wrap"), seed=seed, show=False)
 
 
 @pytest.mark.parametrize("bug", V.LOCALIZER_ALTERNATIVES)
