@@ -6,7 +6,7 @@ A first build, or one after ``ekf_ref`` changed, executes every chapter; that is
 README's first command and of CI. Each round copies the repository's tracked files (``git ls-files``)
 and its vendored assets into a fresh temporary folder and runs ``ekf-course build`` there twice from
 an empty ``book/_build``: once with ``EKF_BUILD_JOBS=1`` and once with the default
-(:data:`ekf_course.book.BUILD_JOBS` processes), alternating which goes first so that a drift in the
+(:func:`ekf_course.book.build_jobs` processes), alternating which goes first so that a drift in the
 machine's load hits both alike. Printed: each run's wall time of the ``jupyter-book build`` step and
 of the whole command, the medians and their ratio. The kernels import the copy's packages
 (``PYTHONPATH``), so the copy is what is measured.
@@ -64,11 +64,11 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeat", type=int, default=2, help="rounds (each builds twice)")
     args = parser.parse_args()
+    os.environ.pop("EKF_BUILD_JOBS", None)
+    jobs = book.build_jobs()
     if book.vendor.missing():
         sys.exit(f"the book's offline assets are missing: {book.vendor.SETUP_HINT}")
-    print(
-        f"{os.cpu_count()} cores; default {book.BUILD_JOBS} reading processes; load {os.getloadavg()[0]:.1f}"
-    )
+    print(f"{os.cpu_count()} cores; default {jobs} reading processes; load {os.getloadavg()[0]:.1f}")
     runs: dict[str, list[tuple[float, float]]] = {"1": [], "default": []}
     with tempfile.TemporaryDirectory(prefix="bench-build-") as tmp:
         root = copy_repo(Path(tmp))
@@ -77,14 +77,14 @@ def main() -> None:
             for which in order:
                 step, total = one_build(root, "1" if which == "1" else None)
                 runs[which].append((step, total))
-                label = "one at a time" if which == "1" else f"{book.BUILD_JOBS} at a time"
+                label = "one at a time" if which == "1" else f"{jobs} at a time"
                 print(f"  round {i + 1}, {label:<14}: jupyter-book {step:6.1f} s, whole build {total:6.1f} s")
     med = {
         k: (statistics.median(s for s, _ in v), statistics.median(t for _, t in v)) for k, v in runs.items()
     }
     print(
         f"median: one at a time {med['1'][0]:.1f} s (whole {med['1'][1]:.1f} s), "
-        f"{book.BUILD_JOBS} at a time {med['default'][0]:.1f} s (whole {med['default'][1]:.1f} s); "
+        f"{jobs} at a time {med['default'][0]:.1f} s (whole {med['default'][1]:.1f} s); "
         f"parallel / serial = {med['default'][0] / med['1'][0]:.2f} (whole {med['default'][1] / med['1'][1]:.2f}); "
         f"load {os.getloadavg()[0]:.1f}"
     )

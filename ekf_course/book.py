@@ -71,24 +71,36 @@ STAMP = "ekf-build.json"
 #: ``rfc3987_syntax`` (IRI formats) when it is installed, and that builds a grammar at import (2-3 s
 #: here, paid by every process that imports nbformat). Validation of notebooks never checks IRIs.
 SLOW_OPTIONAL_MODULES = ("rfc3987_syntax",)
-#: Sphinx processes that read (and so execute) the chapters at once. Jupyter Book 1's command line
-#: has no ``-j``; its ``build_sphinx`` takes ``jobs``. Sphinx reads in parallel only when more than
-#: five pages changed (a first build, a change to ``ekf_ref``), in chunks of pages; the book's
-#: extension declares the two Jupyter Book extensions that do not say so parallel-safe
-#: (``book/_ext/ekf_book.py``). ``EKF_BUILD_JOBS=1`` reads one page at a time (``bench/bench_build.py``
-#: compares the two).
-BUILD_JOBS = max(1, int(os.environ.get("EKF_BUILD_JOBS", "0")) or min(os.cpu_count() or 1, 4))
-#: ``jupyter-book`` run by this interpreter, without :data:`SLOW_OPTIONAL_MODULES`, reading with
-#: :data:`BUILD_JOBS` processes.
-JUPYTER_BOOK = (
-    "import functools, sys\n"
-    f"for name in {SLOW_OPTIONAL_MODULES!r}: sys.modules.setdefault(name, None)\n"
-    "import jupyter_book.sphinx\n"
-    f"jupyter_book.sphinx.build_sphinx = functools.partial(jupyter_book.sphinx.build_sphinx, jobs={BUILD_JOBS})\n"
-    "sys.argv[0] = 'jupyter-book'\n"
-    "from jupyter_book.cli.main import main\n"
-    "main()"
-)
+
+
+def build_jobs() -> int:
+    """Sphinx processes that read (and so execute) the chapters at once: ``EKF_BUILD_JOBS`` if set
+    (1 reads one page at a time; ``bench/bench_build.py`` compares the two), else one per core, up to 4.
+
+    Jupyter Book 1's command line has no ``-j``; its ``build_sphinx`` takes ``jobs``. Sphinx reads in
+    parallel only when more than five pages changed (a first build, a change to ``ekf_ref``), in
+    chunks of pages; the book's extension declares the two Jupyter Book extensions that do not say
+    so parallel-safe (``book/_ext/ekf_book.py``)."""
+    raw = os.environ.get("EKF_BUILD_JOBS", "").strip()
+    if not raw:
+        return max(1, min(os.cpu_count() or 1, 4))
+    if not raw.isdigit() or int(raw) < 1:
+        raise BuildError(f"EKF_BUILD_JOBS must be a whole number of processes, 1 or more, not {raw!r}")
+    return int(raw)
+
+
+def jupyter_book_script(jobs: int) -> str:
+    """``jupyter-book`` run by this interpreter, without :data:`SLOW_OPTIONAL_MODULES`, reading with
+    ``jobs`` processes."""
+    return (
+        "import functools, sys\n"
+        f"for name in {SLOW_OPTIONAL_MODULES!r}: sys.modules.setdefault(name, None)\n"
+        "import jupyter_book.sphinx\n"
+        f"jupyter_book.sphinx.build_sphinx = functools.partial(jupyter_book.sphinx.build_sphinx, jobs={jobs})\n"
+        "sys.argv[0] = 'jupyter-book'\n"
+        "from jupyter_book.cli.main import main\n"
+        "main()"
+    )
 
 
 def skip_slow_optional_imports() -> None:
@@ -278,13 +290,14 @@ class Progress:
     CACHED = re.compile(r"^(\S+?\.ipynb): Using cached notebook")
     WRITING = re.compile(r"^writing output\.\.\. \[")
 
-    def __init__(self, log, clock=time.perf_counter):
+    def __init__(self, log, clock=time.perf_counter, jobs: int = 1):
         self.clock, self.start = clock, clock()
         self.last_line = self.start
         self._log = log
         self.cached: list[str] = []
         self.executed: list[tuple[str, float]] = []
         self.writing = False
+        self.jobs = jobs
         self.lock = threading.Lock()
 
     def log(self, text: str) -> None:
@@ -322,9 +335,7 @@ class Progress:
         their log arrives only when a chunk of them is done, so a silent stretch gets a line."""
         now = self.clock()
         if not self.writing and now - self.last_line >= quiet_for:
-            self.log(
-                f"    {self._at()} still executing and reading the chapters ({BUILD_JOBS} at a time) ..."
-            )
+            self.log(f"    {self._at()} still executing and reading the chapters ({self.jobs} at a time) ...")
 
     def close(self) -> None:
         self._flush_cached()
@@ -352,7 +363,17 @@ def build(root: Path = REPO, log=print) -> Path:
         "IPYTHONDIR": str(write_kernel_profile(root)),
         "PYTHONUNBUFFERED": "1",  # the log arrives line by line, not when the build ends
     }
-    cmd = [sys.executable, "-c", JUPYTER_BOOK, "build", str(root / "book"), "-W", "-n", "--keep-going"]
+    jobs = build_jobs()
+    cmd = [
+        sys.executable,
+        "-c",
+        jupyter_book_script(jobs),
+        "build",
+        str(root / "book"),
+        "-W",
+        "-n",
+        "--keep-going",
+    ]
     extension = extension_fingerprint(root)
     if _last_stamp(root).get("extension") != extension:
         cmd.append("--all")
@@ -361,7 +382,7 @@ def build(root: Path = REPO, log=print) -> Path:
             "(outputs from the cache)"
         )
     start = time.perf_counter()
-    progress = Progress(log)
+    progress = Progress(log, jobs=jobs)
     lines = []
     with subprocess.Popen(
         cmd, cwd=root, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, bufsize=1

@@ -535,13 +535,14 @@ def test_build_progress_is_a_line_per_executed_notebook_with_its_time():
 
 def test_a_silent_stretch_of_the_build_gets_a_still_running_line_and_the_html_stage_none():
     lines, now = [], [0.0]
-    progress = book.Progress(lines.append, clock=lambda: now[0])
+    progress = book.Progress(lines.append, clock=lambda: now[0], jobs=2)
     now[0] = 10.0
     progress.tick()
     assert lines == [], "ten seconds of silence is not yet worth a line"
     now[0] = 16.0
     progress.tick()
-    assert len(lines) == 1 and "still executing and reading the chapters" in lines[0] and "16 s" in lines[0]
+    assert len(lines) == 1 and "still executing and reading the chapters (2 at a time)" in lines[0]
+    assert "16 s" in lines[0]
     now[0] = 20.0
     progress.tick()
     assert len(lines) == 1, "the silence is counted from the last line printed"
@@ -551,6 +552,21 @@ def test_a_silent_stretch_of_the_build_gets_a_still_running_line_and_the_html_st
     now[0] = 80.0
     progress.tick()
     assert not any("still" in line for line in lines[2:]), "writing the pages is announced once, not ticked"
+
+
+def test_build_jobs_is_one_per_core_up_to_four_or_the_variable_and_a_bad_value_is_named(monkeypatch):
+    monkeypatch.delenv("EKF_BUILD_JOBS", raising=False)
+    monkeypatch.setattr(book.os, "cpu_count", lambda: 16)
+    assert book.build_jobs() == 4
+    monkeypatch.setattr(book.os, "cpu_count", lambda: None)
+    assert book.build_jobs() == 1
+    monkeypatch.setenv("EKF_BUILD_JOBS", "3")
+    assert book.build_jobs() == 3
+    for bad in ("0", "two", "-1", "1.5"):
+        monkeypatch.setenv("EKF_BUILD_JOBS", bad)
+        with pytest.raises(book.BuildError, match=f"EKF_BUILD_JOBS must be a whole number.*{bad!r}"):
+            book.build_jobs()
+    assert "jobs=3)" in book.jupyter_book_script(3)
 
 
 def test_setup_says_why_before_it_installs_chromium_and_no_browser_skips_it(monkeypatch):
