@@ -14,7 +14,7 @@ from urllib.parse import urljoin
 
 import nbformat
 import pytest
-from book_pages import DESKTOP, Visit, assert_clean, close, load_images, open_page
+from book_pages import DESKTOP, OVERFLOW_AUDIT, Visit, assert_clean, close, load_images, open_page
 
 from ekf_course.release import REPO, chapters
 
@@ -305,5 +305,34 @@ def test_search_works_with_snippets_from_a_file(chromium, browser, built_book):
         pages_text = {h.split("#")[0]: _prose_of(built_book, h.split("#")[0]) for h, _ in snippets}
         _assert_page_text(snippets, pages_text)
         _assert_clean(visit)
+    finally:
+        _close(visit)
+
+
+def test_a_code_line_that_stops_fitting_when_the_column_narrows_is_marked(browser, book_url):
+    # The column narrows without a resize of the window when a vertical scroll bar appears (the
+    # page grows as its images load). Once, under load, that left a 695 px code line in a 684 px
+    # box unmarked; ekf-book.js now marks again whenever the column's size changes.
+    visit = _open(browser, urljoin(book_url, "chapters/ch01_kf_recap.html"))
+    try:
+        page = visit.page
+        assert page.evaluate(OVERFLOW_AUDIT) == []
+        widest = page.evaluate(
+            """() => Math.max(...[...document.querySelectorAll('main div.cell pre')]
+                .map(el => el.scrollWidth - el.clientWidth))"""
+        )
+        page.evaluate(
+            """() => { const m = document.querySelector('main');
+                       m.style.maxWidth = (m.clientWidth - 120) + 'px'; }"""
+        )
+        page.wait_for_timeout(300)  # a frame or two for the observer; no window resize happened
+        narrowed = page.evaluate(
+            """() => [...document.querySelectorAll('main div.cell pre')]
+                .filter(el => el.scrollWidth > el.clientWidth + 1).length"""
+        )
+        assert narrowed > 0, (
+            f"nothing overflows after narrowing (widest margin {widest} px): the test tests nothing"
+        )
+        assert page.evaluate(OVERFLOW_AUDIT) == []
     finally:
         _close(visit)

@@ -72,13 +72,16 @@
   }
 
   function afterMath() {
-    // MathJax typesets after the page has loaded; a box is only as wide as its typeset math.
+    // MathJax typesets after the page has loaded, and a box is only as wide as its typeset math
+    // and its fonts (MathJax's own are fetched as it typesets): mark once both are done.
     const mj = window.MathJax;
     const typeset = mj && mj.startup && mj.startup.promise ? mj.startup.promise : Promise.resolve();
-    typeset.then(() => {
-      mark();
-      document.documentElement.dataset.ekfScrollers = "ready";
-    });
+    typeset
+      .then(() => (document.fonts ? document.fonts.ready : null))
+      .then(() => {
+        mark();
+        document.documentElement.dataset.ekfScrollers = "ready";
+      });
   }
 
   function start() {
@@ -91,6 +94,13 @@
       clearTimeout(pending);
       pending = setTimeout(mark, 150);
     });
+    // The text column also narrows without a resize of the window: when the page grows past the
+    // window's height as its images load, a vertical scroll bar takes its width. A code line that
+    // fitted then scrolls; mark again whenever the column's size changes.
+    if (window.ResizeObserver) {
+      const column = document.querySelector("main") || document.body;
+      new ResizeObserver(() => mark()).observe(column);
+    }
   }
 
   if (document.readyState === "loading") document.addEventListener("DOMContentLoaded", start);
