@@ -335,7 +335,9 @@ class Progress:
         their log arrives only when a chunk of them is done, so a silent stretch gets a line."""
         now = self.clock()
         if not self.writing and now - self.last_line >= quiet_for:
-            self.log(f"    {self._at()} still executing and reading the chapters ({self.jobs} at a time) ...")
+            self.log(
+                f"    {self._at()} still executing and reading the chapters (up to {self.jobs} at a time) ..."
+            )
 
     def close(self) -> None:
         self._flush_cached()

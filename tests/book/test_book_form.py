@@ -541,7 +541,7 @@ def test_a_silent_stretch_of_the_build_gets_a_still_running_line_and_the_html_st
     assert lines == [], "ten seconds of silence is not yet worth a line"
     now[0] = 16.0
     progress.tick()
-    assert len(lines) == 1 and "still executing and reading the chapters (2 at a time)" in lines[0]
+    assert len(lines) == 1 and "still executing and reading the chapters (up to 2 at a time)" in lines[0]
     assert "16 s" in lines[0]
     now[0] = 20.0
     progress.tick()
