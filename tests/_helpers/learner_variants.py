@@ -62,6 +62,22 @@ def kf_pair(bug: str | None = None):
     return kf_predict, kf_update
 
 
+def update_inv(x, P, z, H, R):
+    """A right ``kf_update`` written another way: the gain through ``inv`` and the short form of P."""
+    S = H @ P @ H.T + R
+    K = P @ H.T @ np.linalg.inv(S)
+    return x + K @ (z - H @ x), (np.eye(len(x)) - K @ H) @ P
+
+
+def update_joseph(x, P, z, H, R):
+    """A right ``kf_update`` in Joseph form, symmetrized."""
+    S = H @ P @ H.T + R
+    K = np.linalg.solve(S, H @ P).T
+    A = np.eye(len(x)) - K @ H
+    P_new = A @ P @ A.T + K @ R @ K.T
+    return x + K @ (z - H @ x), 0.5 * (P_new + P_new.T)
+
+
 # --- chapter 6: ekf_step in the localizer loop -----------------------------------------------------------
 
 STEP_BUGS = (

@@ -7,6 +7,7 @@ import learner_variants as V
 import numpy as np
 import pytest
 from check_helpers import fails
+from learner_variants import update_inv, update_joseph
 
 import ekf_ref
 from autograder.checks import consistency as C
@@ -33,20 +34,6 @@ from ekf_ref import chi2_bounds
 
 def predict_plain(x, P, F, Q):
     return F @ x, F @ P @ F.T + Q
-
-
-def update_inv(x, P, z, H, R):
-    S = H @ P @ H.T + R
-    K = P @ H.T @ np.linalg.inv(S)
-    return x + K @ (z - H @ x), (np.eye(len(x)) - K @ H) @ P
-
-
-def update_joseph(x, P, z, H, R):
-    S = H @ P @ H.T + R
-    K = np.linalg.solve(S, H @ P).T
-    A = np.eye(len(x)) - K @ H
-    P_new = A @ P @ A.T + K @ R @ K.T
-    return x + K @ (z - H @ x), 0.5 * (P_new + P_new.T)
 
 
 def _fails(check, fn, *fragments, seed=0):

@@ -17,12 +17,12 @@ import threading
 import time
 from pathlib import Path
 
+import learner_variants
 import nbformat
 import numpy as np
 import pytest
 from nbgrader.utils import determine_grade as nbgrader_determine_grade
 
-import ekf_ref
 from autograder import nbgrader_validate, notebooks, selfcheck
 from autograder.checks.common import CheckFailed
 from autograder.checks.consistency import check_ekf_step_consistency
@@ -49,19 +49,8 @@ def _offsets_reversed_H(x, landmark):
     return np.array([[-dx / r, -dy / r, 0.0], [dy / q, -dx / q, -1.0]])
 
 
-def _step_R10(x, P, u, z, Q, R, f, h, F_jac, H_jac):
-    # chapter 6's ekf_step with R ten times too large in the update
-    F = F_jac(x, u)
-    x_pred, P_pred = f(x, u), F @ P @ F.T + Q
-    if z is None:
-        return x_pred, P_pred, None, None
-    y = z - h(x_pred)
-    y[1] = ekf_ref.wrap_angle(y[1])
-    H = H_jac(x_pred)
-    S = H @ P_pred @ H.T + 10 * R
-    K = np.linalg.solve(S, H @ P_pred).T
-    A = np.eye(3) - K @ H
-    return x_pred + K @ y, A @ P_pred @ A.T + K @ (10 * R) @ K.T, y, S
+#: chapter 6's ekf_step with R ten times too large in the update
+_step_R10 = learner_variants.step("R_x10")
 
 
 @pytest.fixture(scope="module")

@@ -1,6 +1,7 @@
 """The whole-step check (autograder.checks.step): ekf_step passes right steps, including one without a
 sighting and a model that is not the unicycle, and names each classic slip of the predict and update."""
 
+import learner_variants
 import numpy as np
 import pytest
 from check_helpers import diagnosed
@@ -15,19 +16,8 @@ SEEDS = range(60)
 # --- ekf_step (chapter 6's first exercise) ------------------------------------------------------
 
 
-def step_ok(x, P, u, z, Q, R, f, h, F_jac, H_jac):
-    F = F_jac(x, u)
-    x_pred, P_pred = f(x, u), F @ P @ F.T + Q
-    if z is None:
-        return x_pred, P_pred, None, None
-    y = z - h(x_pred)
-    y[1] = ekf_ref.wrap_angle(y[1])
-    H = H_jac(x_pred)
-    S = H @ P_pred @ H.T + R
-    K = np.linalg.solve(S, H @ P_pred).T
-    A = np.eye(len(x)) - K @ H
-    P_new = A @ P_pred @ A.T + K @ R @ K.T
-    return x_pred + K @ y, 0.5 * (P_new + P_new.T), y, S
+#: A right ekf_step, written as a learner would (tests/_helpers/learner_variants.py).
+step_ok = learner_variants.step()
 
 
 def _step_with(**bugs):

@@ -5,6 +5,7 @@ covariance."""
 import numpy as np
 import pytest
 from check_helpers import diagnosed, fails
+from learner_variants import update_inv, update_joseph
 
 import ekf_ref
 from autograder.checks.update import check_ekf_update, check_kalman_gain, check_kf_update, check_scalar_update
@@ -13,20 +14,6 @@ SEEDS = range(60)
 
 
 # --- textbook answers, written without ekf_ref ----------------------------------------------------------
-
-
-def update_inv(x, P, z, H, R):
-    S = H @ P @ H.T + R
-    K = P @ H.T @ np.linalg.inv(S)
-    return x + K @ (z - H @ x), (np.eye(len(x)) - K @ H) @ P
-
-
-def update_joseph(x, P, z, H, R):
-    S = H @ P @ H.T + R
-    K = np.linalg.solve(S, H @ P).T
-    A = np.eye(len(x)) - K @ H
-    P_new = A @ P @ A.T + K @ R @ K.T
-    return x + K @ (z - H @ x), 0.5 * (P_new + P_new.T)
 
 
 def update_lists(x, P, z, H, R):
