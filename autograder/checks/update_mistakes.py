@@ -26,6 +26,16 @@ from .mistakes import Mistake
 # --- the linear update (chapter 1) and its gain (chapter 10) ------------------------------------------
 
 
+def _innovation_covariance(case) -> np.ndarray:
+    """S = H P Hᵀ + R of an update case (a linear one or the scalar one)."""
+    return case.H @ case.P @ case.H.T + case.R
+
+
+def _gain(case) -> np.ndarray:
+    """K = P Hᵀ S⁻¹ of an update case."""
+    return case.P @ case.H.T @ np.linalg.inv(case.S)
+
+
 class UpdateCase(NamedTuple):
     """The inputs of a linear update, x (n,), P (n, n), z (m,), H (m, n), R (m, m), and what the
     right update derives from them: the innovation y, its covariance S and the gain K. (A gain alone
@@ -41,13 +51,8 @@ class UpdateCase(NamedTuple):
     def y(self) -> np.ndarray:
         return self.z - self.H @ self.x
 
-    @property
-    def S(self) -> np.ndarray:
-        return self.H @ self.P @ self.H.T + self.R
-
-    @property
-    def K(self) -> np.ndarray:
-        return self.P @ self.H.T @ np.linalg.inv(self.S)
+    S = property(_innovation_covariance)
+    K = property(_gain)
 
     @property
     def eye(self) -> np.ndarray:
@@ -180,13 +185,8 @@ class ScalarUpdate(NamedTuple):
     def y(self) -> np.ndarray:
         return np.atleast_1d(ekf_ref.wrap_angle(self.y_raw))
 
-    @property
-    def S(self) -> np.ndarray:
-        return self.H @ self.P @ self.H.T + self.R
-
-    @property
-    def K(self) -> np.ndarray:
-        return self.P @ self.H.T @ np.linalg.inv(self.S)
+    S = property(_innovation_covariance)
+    K = property(_gain)
 
     @property
     def eye(self) -> np.ndarray:
