@@ -75,6 +75,7 @@ from .common import grading_seed as grading_seed  # hidden cells call _fresh.gra
 from .harness import (
     N_RUNS,
     filter_nis,
+    refuse_reference_localizer,
     run_learner_localizer,
     run_learner_step,
     run_P0,
@@ -706,12 +707,12 @@ def step_runs(seed: int, n_runs: int = N_RUNS, **scenario_kw) -> ekf_ref.Scenari
     return subset(batch, first_runs(batch))
 
 
-def _exact_pass(some, xs, Ps, tick, show, title) -> Assessment:
-    """The statistics of estimates that are the reference EKF's (shown, not judged)."""
-    a = assess(some, xs, Ps, tick=tick, reference=xs)
-    if show:
-        show_figure(a, title)
-    return a
+def _exact_pass(some, xs, Ps, tick) -> Assessment:
+    """The statistics of estimates that are the reference EKF's, for the line that says so (quoted,
+    not judged). No figure: the plots are drawn where the statistics decide (:func:`_judge`) or a
+    mistake is shown (:func:`_stage_one`); of a filter that *is* the reference EKF they would show
+    the reference's noise on a few loops, and drawing them is most of the test cell's wait."""
+    return assess(some, xs, Ps, tick=tick, reference=xs)
 
 
 def check_localizer_consistency(
@@ -725,10 +726,12 @@ def check_localizer_consistency(
 ) -> None:
     """A learner's ``run_localizer(scenario) -> (estimates (T+1, 3), covariances (T+1, 3, 3), nis (T, L))``
     is consistent over ``n_runs`` seeded loops: tick for tick on :data:`EXACT_RUNS` of them, or by
-    NEES and NIS over all (see the module's docstring); displays the NIS and NEES plots."""
+    NEES and NIS over all (see the module's docstring); displays the NIS and NEES plots when the
+    statistics decide (not when the localizer is the reference EKF tick for tick)."""
     seed = VISIBLE_SEED if seed is None else seed
     batch = localizer_runs(seed, n_runs, **scenario_kw)
     title = f"your {name}: {{}} loops, seed {seed}"
+    refuse_reference_localizer(candidate, batch, name)
 
     def learn(runs, wrote):
         return run_learner_localizer(candidate, batch, name, runs=runs, wrote=wrote)
@@ -741,7 +744,7 @@ def check_localizer_consistency(
         some = subset(batch, range(n))
         _check_start(some, xs, Ps, name, wrote)
         _check_reported_nis(some, xs, Ps, nis, name, tick)
-        a = _exact_pass(some, xs, Ps, tick, show, title.format(n))
+        a = _exact_pass(some, xs, Ps, tick)
         how = f" ({what})" if what else ""
         print(
             f"✓ {name} reproduces the reference EKF{how} tick for tick over {n} simulated loops "
@@ -795,7 +798,7 @@ def check_ekf_step_consistency(
                 candidate, seed=seed + 1, n_runs=n_runs, name=name, show=show, _redraw=_redraw + 1,
                 **scenario_kw,
             )  # fmt: skip
-        a = _exact_pass(some, xs, Ps, found[2], show, title.format(n))
+        a = _exact_pass(some, xs, Ps, found[2])
         blind = int(np.sum(~some.visible.any(-1)))
         print(
             f"✓ {name}, looped over {n} simulated loops (seed {seed}, {blind} ticks without a "

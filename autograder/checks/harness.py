@@ -39,7 +39,7 @@ from .common import (
     rounded,
     unpack_state,
 )
-from .reference_use import RULES
+from .reference_use import RULES, Watch, problem
 
 # --- the linear KF on simulated targets (chapter 1) ---------------------------------------------------
 
@@ -243,12 +243,10 @@ def run_learner_localizer(
     runs = range(N) if runs is None else runs
     xs, Ps, nis, given = [], [], [], []
     with LearnerCalls(name) as calls:
-        for k, i in enumerate(runs):
+        for i in runs:
             scenario = single_run(batch, i, hide_truth=True)
             given.append((i, scenario))
-            # the first run is watched for a call to ekf_ref.run_localizer (its exercise's rule): an
-            # answer that calls it does so on every run, and watching all of them costs 1.5x the loop
-            out = calls(fn, scenario, forbid=RULES["check_localizer_consistency"] if k == 0 else None)
+            out = calls(fn, scenario)  # (not watched for the reference: see refuse_reference_localizer)
             if isinstance(out, np.ndarray) or not isinstance(out, (tuple, list)) or len(out) < 3:
                 raise CheckFailed(
                     f"{name} must return three arrays (estimates, covariances, nis), got {type(out).__name__}"
@@ -261,6 +259,49 @@ def run_learner_localizer(
             original = single_run(batch, i, hide_truth=True)
             wrote += [(i, f) for f in _GIVEN if not _same(getattr(scenario, f), getattr(original, f))]
     return np.array(xs), np.array(Ps), np.array(nis)
+
+
+#: Ticks of the short run :func:`refuse_reference_localizer` watches the learner's localizer on.
+WATCH_TICKS = 10
+
+
+def first_ticks(scenario: ekf_ref.Scenario, ticks: int) -> ekf_ref.Scenario:
+    """One run's scenario cut to its first ``ticks`` ticks (a scenario of its own: the same start,
+    landmarks and noise, ``ticks`` controls and sightings)."""
+    return scenario._replace(
+        truth=scenario.truth[: ticks + 1].copy(),
+        controls=scenario.controls[:ticks].copy(),
+        z=scenario.z[:ticks].copy(),
+        visible=scenario.visible[:ticks].copy(),
+        process_noise=scenario.process_noise[:ticks].copy(),
+        sensor_noise=scenario.sensor_noise[:ticks].copy(),
+    )
+
+
+def refuse_reference_localizer(fn: Callable, batch: ekf_ref.Scenario, name: str = "run_localizer") -> None:
+    """Refuse a localizer that calls ``ekf_ref.run_localizer`` (its exercise's rule,
+    ``RULES["check_localizer_consistency"]``): ``fn`` runs once, under the watch of
+    :mod:`.reference_use`, on the first :data:`WATCH_TICKS` ticks of the first run, and raises
+    :class:`CheckFailed` with the refusal if the reference loop ran.
+
+    Only the watch's verdict counts. What this call returns, and an error it raises, are left to the
+    runs the check judges, which are not watched: under ``sys.setprofile`` a call costs about three
+    unwatched ones, and an answer that hands its scenario to the reference loop does so whatever the
+    scenario's length. (Not seen, as SECURITY.md says: an answer written to call the reference only
+    on long runs.)"""
+    short = first_ticks(single_run(batch, 0, hide_truth=True), WATCH_TICKS)
+    watch = Watch(RULES["check_localizer_consistency"], (short,))
+    try:
+        with quiet(), watch:
+            fn(short)
+    except (KeyboardInterrupt, GeneratorExit):
+        raise  # the grader's timeout: never swallowed
+    except BaseException:  # noqa: BLE001, S110 - the judged runs report the learner's errors
+        pass
+    refused = problem(name, watch)
+    if refused:
+        raise CheckFailed(refused)
+    refuse_tampering(name)
 
 
 def _same(a, b) -> bool:

@@ -29,11 +29,14 @@ learner's function runs, and any profile function puts the interpreter in its sl
 a watched call of a learner's ``ekf_step`` costs about 1.5× an unwatched one, a few milliseconds
 per check (``bench/bench_reference_use.py``; the numbers are in bench/README.md). Every call of the
 per-exercise checks is watched. The Monte Carlo checks call learner code thousands of times; they
-may watch some calls only (a function that calls the reference does so on every call).
+may watch some calls only (a function that calls the reference does so on every call): chapter 6's
+localizer check watches one call, on a run cut to a few ticks
+(:func:`.harness.refuse_reference_localizer`), and none of the runs it judges.
 
 Not covered (see autograder/SECURITY.md): a learner who copies the reference's source text into a
 cell (another file name), who calls it from another thread, or who switches the profile function
-off and back on around the call (switching it off alone is reported).
+off and back on around the call (switching it off alone is reported), and a localizer written to
+call the reference loop only on runs longer than the watched one.
 """
 
 from __future__ import annotations
@@ -152,8 +155,8 @@ RULES: dict[str, Rule] = {
         f"{_WRAP}, numpy and the `f`, `h`, `F_jac` and `H_jac` you are given",
         ("ekf_ref.ekf_step", "ekf_ref.ekf_predict", "ekf_ref.ekf_update"),
     ),
-    # chapter 6's localizer: declared here, applied where the stats checks call the learner's
-    # run_localizer (harness.run_learner_localizer)
+    # chapter 6's localizer: declared here, applied by harness.refuse_reference_localizer (one
+    # watched call on a short run before the consistency check's judged runs)
     "check_localizer_consistency": Rule(
         "the localizer loop",
         ("ekf_ref.run_localizer",),

@@ -509,9 +509,56 @@ def _counting(fn):
 
 @pytest.mark.parametrize("seed", [VISIBLE_SEED, 0, 5])
 def test_a_right_localizer_is_run_on_the_first_runs_only(seed):
-    counted, calls = _counting(V.localizer())
+    ticks = []
+    counted, calls = _counting(lambda s: (ticks.append(s.controls.shape[0]), V.localizer()(s))[1])
     check_localizer_consistency(counted, seed=seed, show=False)
-    assert C.EXACT_RUNS <= len(calls) <= C.EXACT_RUNS + C.MORE_RUNS
+    T = C.localizer_runs(seed).controls.shape[0]
+    # one short call under the reference watch, then the judged runs, whole
+    assert ticks[0] == harness.WATCH_TICKS and ticks[1:] == [T] * (len(calls) - 1)
+    assert C.EXACT_RUNS <= len(calls) - 1 <= C.EXACT_RUNS + C.MORE_RUNS
+
+
+def _figures(monkeypatch):
+    drawn = []
+    monkeypatch.setattr(C, "show_figure", lambda a, title: drawn.append(title))
+    return drawn
+
+
+def test_a_localizer_that_is_the_reference_tick_for_tick_draws_no_figure(monkeypatch, capsys):
+    drawn = _figures(monkeypatch)
+    check_localizer_consistency(V.localizer(), show=True)
+    check_ekf_step_consistency(V.step(), show=True)
+    assert drawn == []
+    assert capsys.readouterr().out.count("tick for tick") == 2
+
+
+def test_the_figure_is_drawn_where_the_statistics_decide(monkeypatch):
+    drawn = _figures(monkeypatch)
+
+    def larger_q(scenario):  # consistent, but not the reference tick for tick nor a named mistake
+        return V.localizer()(scenario._replace(Q=1.2 * scenario.Q))
+
+    check_localizer_consistency(larger_q, show=True)
+    assert len(drawn) == 1 and "30 loops" in drawn[0]
+    with pytest.raises(CheckFailed, match="over-confident"):
+        check_localizer_consistency(V.localizer("Q_div10"), show=True)
+    assert len(drawn) == 2
+
+
+def test_the_reference_watch_leaves_an_error_of_its_short_run_to_the_judged_runs():
+    def long_runs_only(scenario):
+        if scenario.controls.shape[0] < 2 * harness.WATCH_TICKS:
+            raise ValueError("this localizer needs a long run")
+        return V.localizer()(scenario)
+
+    check_localizer_consistency(long_runs_only, show=False)  # the judged runs are long: it passes
+
+    def peeks_at_the_reference(scenario):
+        ekf_ref.run_localizer(scenario)  # the reference loop runs, though its result is not returned
+        return V.localizer()(scenario)
+
+    with pytest.raises(CheckFailed, match="calls ekf_ref.run_localizer"):
+        check_localizer_consistency(peeks_at_the_reference, show=False)
 
 
 def test_the_first_runs_show_a_bearing_across_180_degrees():
