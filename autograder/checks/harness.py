@@ -111,18 +111,17 @@ def filter_nis(predict: Callable, update: Callable, tracks: Tracks, *, names=("k
         for i in range(runs):
             x, P = tracks.x0.copy(), tracks.P0.copy()
             for k in range(steps):
-                where = f" (run {i}, step {k})"
-                x, P = unpack_state(
-                    calls(predict, x, P, F.copy(), Q.copy(), name=names[0]), n, names[0] + where
-                )
+                x, P = _state(calls(predict, x, P, F.copy(), Q.copy(), name=names[0]), n, names[0], i, k)
                 x_pred[i, k], P_pred[i, k] = x, P
                 z = tracks.z[i, k]
                 try:
                     out = calls(update, x, P, z.copy(), H.copy(), R.copy(), name=names[1])
                 except CheckFailed:
-                    _refuse_singular_S(P, H, R, names[0] + where)  # the earlier cause, if it is one
+                    _refuse_singular_S(
+                        P, H, R, f"{names[0]} (run {i}, step {k})"
+                    )  # the earlier cause, if it is one
                     raise
-                x, P = unpack_state(out, n, names[1] + where)
+                x, P = _state(out, n, names[1], i, k)
     y = tracks.z - x_pred @ H.T
     S = H @ P_pred @ H.T + R
     try:
@@ -131,6 +130,22 @@ def filter_nis(predict: Callable, update: Callable, tracks: Tracks, *, names=("k
         i, k = next((i, k) for i, k in np.ndindex(runs, steps) if _singular(S[i, k]))
         _refuse_singular_S(P_pred[i, k], H, R, f"{names[0]} (run {i}, step {k})")
         raise
+
+
+def _state(out, n: int, name: str, run: int, step: int):
+    """:func:`unpack_state` of what a learner's predict or update returned at ``step`` of ``run``.
+    The common case, a pair of finite float arrays of the right shapes, is taken as it is, without
+    building the messages that only a slip needs (4,000 times per check)."""
+    if type(out) in (tuple, list) and len(out) == 2:
+        x, P = out
+        if (
+            type(x) is np.ndarray and type(P) is np.ndarray
+            and x.dtype == np.float64 and P.dtype == np.float64
+            and x.shape == (n,) and P.shape == (n, n)
+            and np.isfinite(x).all() and np.isfinite(P).all()
+        ):  # fmt: skip
+            return x, P
+    return unpack_state(out, n, f"{name} (run {run}, step {step})")
 
 
 def _singular(S) -> bool:
