@@ -10,14 +10,28 @@ machine). With ``--repeat N`` each notebook runs N times and each cell keeps its
 takes most of a shared machine's noise out. ``--baseline DIR`` runs another checkout's notebooks
 with its own packages, chapter by chapter interleaved with this one, and prints both summaries (the
 before and after of one run). Nothing is asserted: this is a benchmark, not a test.
+
+Figures are drawn as in Jupyter: the kernels use IPython's inline backend, whatever
+``MPLBACKEND`` says here (under ``agg`` a displayed figure is its repr only, and a check's figure,
+the largest part of chapter 6's wait, would not be measured; grading sets ``agg`` on purpose).
+
+Compiled modules. The kernels import ``ekf_ref`` and ``autograder`` from compiled bytecode, as on
+a learner's machine, where Python writes it at the first import (``--bytecode cached``, the
+default: compiled once into a temporary ``PYTHONPYCACHEPREFIX`` before the first run).
+``--bytecode none`` keeps this process's environment; on the project's machine that has
+``PYTHONDONTWRITEBYTECODE=1`` and no bytecode, so every import compiles from source, and so does
+the re-import of the checks in every hidden test block (``fresh_checks``, about 0.03 s), which
+inflates the median cell.
 """
 
 from __future__ import annotations
 
 import argparse
+import compileall
 import os
 import statistics
 import sys
+import tempfile
 import time
 from datetime import datetime
 from pathlib import Path
@@ -82,6 +96,19 @@ def _summary(label: str, best: dict[tuple[str, str], float], repeat: int, top: i
     )
 
 
+def _compile(roots) -> None:
+    """Bytecode for each checkout's packages in a temporary cache the kernels read (and write, for
+    anything else they import), whatever ``PYTHONDONTWRITEBYTECODE`` says."""
+    prefix = tempfile.mkdtemp(prefix="ekf-bench-pycache-")
+    os.environ["PYTHONPYCACHEPREFIX"] = prefix
+    os.environ.pop("PYTHONDONTWRITEBYTECODE", None)
+    sys.pycache_prefix = prefix  # (compileall writes where this process would)
+    for root in roots:
+        for package in ("ekf_ref", "autograder"):
+            compileall.compile_dir(root / package, quiet=1)
+    print(f"bytecode: compiled into {prefix}", flush=True)
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("chapters", nargs="*", help="chapter folders (default: every chapter)")
@@ -92,12 +119,23 @@ def main(argv=None) -> int:
         default=None,
         help="another checkout (e.g. `git archive main | tar -x -C DIR`), run interleaved with this one",
     )
+    parser.add_argument(
+        "--bytecode",
+        choices=("cached", "none"),
+        default="cached",
+        help="cached: the kernels import compiled modules, as on a learner's machine (default); "
+        "none: this environment as it is",
+    )
     args = parser.parse_args(argv)
-    os.environ.setdefault("MPLBACKEND", "agg")
+    # The kernels draw figures as in Jupyter (the inline backend renders each displayed figure to a
+    # PNG): under MPLBACKEND=agg a displayed figure is only its repr, and its wait would be missed.
+    os.environ.pop("MPLBACKEND", None)
     os.environ.setdefault("EKF_DEMO_MODE", "static")
     roots = {"this checkout": REPO}
     if args.baseline:
         roots["baseline"] = Path(args.baseline).resolve()
+    if args.bytecode == "cached":
+        _compile(roots.values())
     chapters = sorted(p.name for p in (REPO / "solutions").iterdir() if p.is_dir())
     if args.chapters:
         chapters = [c for c in chapters if c in args.chapters]

@@ -84,9 +84,10 @@ def test_reference_filter_passes_the_check(seed, capsys):
 
 
 @pytest.mark.slow
+@pytest.mark.power  # (the same sweep as test_power's right-filter test: not twice in every CI run)
 @pytest.mark.parametrize("seed", range(30, 200))
 def test_reference_filter_passes_the_check_at_170_more_seeds(seed, capsys):
-    # ~0.5 s each: the check calls learner code 4000 times; the band itself is tested at 1000 seeds above.
+    # ~0.1 s each: the check calls learner code 4000 times; the band itself is tested at 1000 seeds above.
     check_kf_consistency(predict_plain, update_inv, seed=seed)
     assert "is consistent" in capsys.readouterr().out
 
@@ -228,6 +229,7 @@ def test_the_reference_ekf_is_judged_consistent_at_many_seeds():
 
 
 @pytest.mark.slow
+@pytest.mark.power  # (test_power's right-filter test runs the check at these seeds with every right variant)
 @pytest.mark.parametrize("seed", list(range(200)))
 def test_a_correct_localizer_passes_the_full_check(seed):
     check_localizer_consistency(V.localizer(), seed=seed, show=False)
