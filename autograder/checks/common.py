@@ -104,7 +104,7 @@ def call(fn, *args, name: str | None = None, verify: bool = True, forbid: _refer
         raise CheckFailed(
             f"{name} is not a function (got {type(fn).__name__}); did you rename or overwrite it?"
         )
-    watch = contextlib.nullcontext() if forbid is None else _reference_use.Watch(forbid, args)
+    watch = None if forbid is None else _reference_use.Watch(forbid, args)
     try:
         result = _run(fn, args, name, watch)
     except CheckFailed:
@@ -120,9 +120,12 @@ def call(fn, *args, name: str | None = None, verify: bool = True, forbid: _refer
 
 
 def _run(fn, args, name, watch):
-    """``fn(*args)`` under ``watch``, with what it raises turned into a :class:`CheckFailed`."""
+    """``fn(*args)`` under ``watch`` (None: no watch), with what it raises turned into a
+    :class:`CheckFailed`."""
     try:
-        with quiet(), watch:
+        if watch is None and _QUIET_DEPTH[0] > 0:  # in a loop that is quiet already (LearnerCalls)
+            return fn(*args)
+        with quiet(), watch or contextlib.nullcontext():
             return fn(*args)
     except NotImplementedError:
         raise not_implemented(name) from None
