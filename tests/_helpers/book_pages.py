@@ -6,6 +6,7 @@ and recorded, so "nothing is fetched from the network" is checked by what the pa
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from urllib.parse import unquote, urlsplit
@@ -15,6 +16,10 @@ PHONE = {"width": 390, "height": 844}
 DESKTOP = {"width": 1280, "height": 900}
 #: Figure text smaller than this on screen (CSS px) is not legible (issue 12: "at least ~9 px").
 LEGIBLE_PX = 9.0
+#: TeX that would be visible if MathJax did not typeset it.
+RAW_TEX = re.compile(r"\$\$|\\\(|\\\[|\\begin\{|\\frac|\\mathbf|\\hat\{")
+#: How long the images a page shows may take to load.
+IMAGES_TIMEOUT_MS = 15_000
 
 
 @dataclass
@@ -27,7 +32,13 @@ class Visit:
     failed: list = field(default_factory=list)
     off_host: list = field(default_factory=list)
     bad_status: list = field(default_factory=list)
+    #: Set by the caller: the page's file name without ``.html``, the screen it is shown on
+    #: (``"phone"``, ``"desktop"``) and its path in the book.
     name: str = ""
+    screen: str = ""
+    path: str = ""
+    #: The shown images that had not loaded when :func:`load_images` gave up waiting.
+    unloaded: list = field(default_factory=list)
 
 
 def open_page(browser, url: str, viewport=DESKTOP) -> Visit:
@@ -73,16 +84,25 @@ def assert_clean(visit: Visit) -> None:
     assert not visit.console_errors, f"console errors: {visit.console_errors}"
 
 
-def load_images(page) -> None:
-    """Load every image the page shows now (lazy ones too), and wait for them."""
+def load_images(page) -> list[str]:
+    """Load every image the page shows now (lazy ones too), and wait for them.
+
+    Returns the start of the address of each shown image that had not loaded within
+    ``IMAGES_TIMEOUT_MS`` (empty when all did), for a test to report them by name."""
+    from playwright.sync_api import TimeoutError as PlaywrightTimeout
+
     page.evaluate(
         "() => document.querySelectorAll('img[loading=\"lazy\"]').forEach(i => { i.loading = 'eager'; })"
     )
-    page.wait_for_function(
+    not_loaded = (
         "() => [...document.querySelectorAll('img')].filter(i => i.checkVisibility())"
-        ".every(i => i.complete && i.naturalWidth > 0)",
-        timeout=15_000,
+        ".filter(i => !(i.complete && i.naturalWidth > 0)).map(i => i.src.slice(0, 60))"
     )
+    try:
+        page.wait_for_function(f"() => ({not_loaded})().length === 0", timeout=IMAGES_TIMEOUT_MS)
+    except PlaywrightTimeout:
+        pass  # reported by the caller, with the images' names
+    return page.evaluate(not_loaded)
 
 
 #: Boxes wider than the window or than their own content box, that a reader is not told about.

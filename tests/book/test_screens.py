@@ -1,9 +1,26 @@
-"""Every page of the built book on a phone (390 px) and a desktop (1280 px), in headless Chromium.
+"""Every page of the built book in headless Chromium, on a phone (390 px) and a desktop (1280 px),
+served from 127.0.0.1 with every other host refused and recorded (``book_pages.open_page``).
 
-On each screen: nothing wider than the window unless it says that it scrolls; figure text at least
-``LEGIBLE_PX`` on screen; an accessibility audit (axe-core) with no serious or critical violation;
-alt text on every figure; demos that work from the keyboard. A full-page screenshot of every page
-at both widths goes to ``test-artifacts/screenshots/`` (``<page>-phone.png``, ``<page>-desktop.png``).
+Each page is loaded once per screen, by the ``shown`` fixture: a new browser context, the page with
+MathJax done, every image it shows loaded, one full-page screenshot. That one visit serves every
+test of the page at that width, in the order they are written here: what only reads the page
+first, then axe-core, then what clicks and types, and last the console and the requests, so that
+those cover the clicks too. The screenshots, one per page per width, are
+``test-artifacts/screenshots/<page>-phone.png`` and ``<page>-desktop.png``: look at them when a
+page changes.
+
+On every page at both widths: nothing fetched from the network (checked by what the page tried),
+every image it shows loaded, nothing wider than the window unless it says that it scrolls, figure
+text at least ``LEGIBLE_PX`` on screen, alt text on every figure, an accessibility audit (axe-core)
+with no serious or critical violation, demos that work from the keyboard, and no console error,
+failed request or HTTP error. At the desktop width, each chapter also: equations typeset by MathJax
+and within the text column, figures in its outputs, animations that scrub, solutions that open and
+close, the download link serving the lesson notebook, an icon declared; and the intro's table of
+contents lists every chapter. Search, and the tests that change a page, open pages of their own:
+``test_browser.py``.
+
+A test that runs on some visits only names them with ``on(...)``: pytest keys a module-scoped
+parameter by its value, so the test shares the visit the other tests of that page use.
 
 How figure text is measured: the book's kernels record in each figure's PNG the height of its
 smallest text in image pixels (``ekf:min-text-px``, font size in pt × dpi / 72, see
@@ -14,7 +31,10 @@ width`` CSS pixels. A demo's animation carries the same number for its first fra
 
 from __future__ import annotations
 
+import functools
+import json
 import os
+import re
 from pathlib import Path
 from urllib.parse import urljoin
 
@@ -26,6 +46,8 @@ from book_pages import (
     LEGIBLE_PX,
     OVERFLOW_AUDIT,
     PHONE,
+    RAW_TEX,
+    assert_clean,
     close,
     image_file,
     load_images,
@@ -35,22 +57,55 @@ from book_pages import (
 from ekf_course import figures, vendor
 from ekf_course.release import REPO, chapters
 
-# One xdist worker per file (--dist loadgroup): each page is opened once.
-pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("screens")]
+pytestmark = pytest.mark.slow
 
 CHAPTERS = chapters()
-PAGES = [f"chapters/{name}.html" for name in CHAPTERS] + ["intro.html", "search.html", "genindex.html"]
+CHAPTER_PAGES = [f"chapters/{name}.html" for name in CHAPTERS]
+OTHER_PAGES = ["intro.html", "search.html", "genindex.html"]
 SCREENS = {"phone": PHONE, "desktop": DESKTOP}
 #: axe-core impacts that fail a page (minor and moderate ones are reported by axe, not failed here).
 FAILING_IMPACTS = ("serious", "critical")
+#: The chapters of the first of two xdist groups (``--dist loadgroup``); the other chapters and
+#: pages are the second. The tests of one visit must run on one worker; with one group the pages
+#: would be one serial chunk of about 220 s of test time, split they take about as long each and two
+#: workers share them.
+FIRST_GROUP = frozenset(CHAPTERS[:6])
 
 
-def _has_demo(path: str) -> bool:
-    name = Path(path).stem
-    if name not in CHAPTERS:
-        return False
-    nb = nbformat.read(REPO / "solutions" / name / f"{name}.ipynb", as_version=4)
-    return any("demos." in c.source and "_demo(" in c.source for c in nb.cells if c.cell_type == "code")
+def _notebook(name: str):
+    return nbformat.read(REPO / "solutions" / name / f"{name}.ipynb", as_version=4)
+
+
+def _solution_cells(name: str) -> list:
+    return [c for c in _notebook(name).cells if c.metadata.get("nbgrader", {}).get("solution")]
+
+
+@functools.cache
+def _demo_calls(name: str) -> frozenset[str]:
+    """The demos (``ekf_ref.demos.*_demo()``) the chapter's code displays."""
+    code = "\n".join(c.source for c in _notebook(name).cells if c.cell_type == "code")
+    return frozenset(re.findall(r"\bdemos\.(\w+_demo)\(", code))
+
+
+def _visit(screen: str, path: str):
+    """One (screen, page) parameter of ``shown``, in its xdist group."""
+    group = "pages-1" if Path(path).stem in FIRST_GROUP else "pages-2"
+    return pytest.param(
+        (screen, path), id=f"{screen}-{Path(path).stem}", marks=pytest.mark.xdist_group(group)
+    )
+
+
+EVERY_VISIT = [_visit(screen, path) for screen in SCREENS for path in CHAPTER_PAGES + OTHER_PAGES]
+DESKTOP_CHAPTERS = [_visit("desktop", path) for path in CHAPTER_PAGES]
+#: The pages with a demo (an animation with its player), at both widths.
+DEMO_VISITS = [
+    _visit(screen, f"chapters/{name}.html") for screen in SCREENS for name in CHAPTERS if _demo_calls(name)
+]
+
+
+def on(visits):
+    """The test runs on these visits of ``shown`` only (the same pages, not new ones)."""
+    return pytest.mark.parametrize("shown", visits, indirect=True, scope="module")
 
 
 @pytest.fixture(scope="module")
@@ -61,19 +116,91 @@ def axe_source() -> str:
     return path.read_text(encoding="utf-8")
 
 
-@pytest.fixture(
-    scope="module",
-    params=[(screen, path) for screen in SCREENS for path in PAGES],
-    ids=lambda p: f"{p[0]}-{Path(p[1]).stem}",
-)
-def shown(request, browser, book_url, built_book, screenshots):
+@pytest.fixture(scope="module", params=EVERY_VISIT)
+def shown(request, browser, book_url, screenshots):
+    """The page at the screen's size, its images loaded, its screenshot saved; closed after the
+    last test of that page and screen."""
     screen, path = request.param
     visit = open_page(browser, urljoin(book_url, path), SCREENS[screen])
-    load_images(visit.page)
-    visit.name, visit.screen, visit.path, visit.html = Path(path).stem, screen, path, built_book
+    visit.name, visit.screen, visit.path = Path(path).stem, screen, path
+    visit.unloaded = load_images(visit.page)
     visit.page.screenshot(path=str(screenshots / f"{visit.name}-{screen}.png"), full_page=True)
     yield visit
     close(visit)
+
+
+def _visible_prose(page) -> str:
+    """Text of the article outside code, scripts and typeset math."""
+    return page.evaluate(
+        """() => {
+        const skip = 'pre, code, script, style, mjx-container, .highlight';
+        const walker = document.createTreeWalker(document.querySelector('article') || document.body,
+                                                 NodeFilter.SHOW_TEXT);
+        const parts = [];
+        while (walker.nextNode()) {
+            const el = walker.currentNode.parentElement;
+            if (el && !el.closest(skip)) parts.push(walker.currentNode.textContent);
+        }
+        return parts.join(' ');
+    }"""
+    )
+
+
+# --- what the page loaded -------------------------------------------------------------------------------
+
+
+def test_page_fetches_nothing_from_the_network(shown):
+    assert not shown.off_host, f"{shown.name} at {shown.screen} width tried to fetch: {shown.off_host}"
+
+
+def test_the_images_a_page_shows_load(shown):
+    assert not shown.unloaded, (
+        f"{shown.name} at {shown.screen} width: images that did not load: {shown.unloaded}"
+    )
+
+
+# --- the chapters at the desktop width: math, figures; the intro's contents -----------------------------
+
+
+@on(DESKTOP_CHAPTERS)
+def test_chapter_equations_are_typeset(shown):
+    page = shown.page
+    total = page.locator(".math").count()
+    typeset = page.locator(".math mjx-container").count()
+    assert total > 0, "no equations on the page"
+    assert typeset == total, f"{total - typeset} of {total} equations were not typeset by MathJax"
+    assert page.locator("mjx-merror").count() == 0, "MathJax reported a TeX error"
+    raw = RAW_TEX.findall(_visible_prose(page))
+    assert not raw, f"raw TeX visible in the prose: {raw[:5]}"
+
+
+@on(DESKTOP_CHAPTERS)
+def test_chapter_display_equations_fit_the_text_column(shown):
+    # At 1280 px the text column is about 690 px wide; a wider equation is cut off behind a
+    # scroll bar. Long notes go in the prose, long lines are split into rows.
+    too_wide = shown.page.evaluate(
+        """() => [...document.querySelectorAll('mjx-container[display="true"]')]
+            .filter(el => el.scrollWidth > el.clientWidth + 2)
+            .map(el => `${el.scrollWidth} px in ${el.clientWidth} px: ${el.textContent.slice(0, 50)}`)"""
+    )
+    assert not too_wide, f"{shown.name}: display equations wider than the page: {too_wide}"
+
+
+@on(DESKTOP_CHAPTERS)
+def test_chapter_figures_are_present(shown):
+    # The images loaded (lazy ones too, test_the_images_a_page_shows_load); the phone layout of a
+    # two-panel demo is hidden here.
+    images = shown.page.locator(".cell_output img")
+    assert images.count() > 0, "no figure in the chapter's outputs"
+
+
+@on([_visit("desktop", "intro.html")])
+def test_intro_lists_every_chapter(shown):
+    toc = shown.page.locator("nav.bd-links a.reference.internal")
+    assert toc.count() >= len(CHAPTERS), "the left-hand table of contents misses chapters"
+
+
+# --- every page on both screens: layout, figure text, accessibility -------------------------------------
 
 
 def test_nothing_overflows_the_window_unannounced(shown):
@@ -100,12 +227,12 @@ def _figures(shown) -> list[dict]:
     return shown.page.evaluate(FIGURES)
 
 
-def test_figure_text_is_legible(shown):
+def test_figure_text_is_legible(shown, built_book):
     small = []
     for fig in _figures(shown):
         if fig["animation"]:
             continue
-        path = image_file(shown.page.url, fig["src"], shown.html).resolve()
+        path = image_file(shown.page.url, fig["src"], built_book).resolve()
         facts = figures.read_text_chunks(path.read_bytes())
         assert figures.MIN_TEXT_KEY in facts, (
             f"{fig['src']}: no text size recorded (not a book-kernel figure?)"
@@ -116,11 +243,10 @@ def test_figure_text_is_legible(shown):
     assert not small, f"{shown.name} at {shown.screen} width: figure text under {LEGIBLE_PX} px: {small}"
 
 
+@on(DEMO_VISITS)
 def test_demo_frame_text_is_legible(shown):
     """The frame a screen shows (a two-panel demo's phone form on a phone, its book form on a
     desktop: ekf_ref/demos/base.py) has no text under LEGIBLE_PX once scaled to the column."""
-    if not _has_demo(shown.path):
-        pytest.skip("no demo on this page")
     frames = [f for f in _figures(shown) if f["animation"]]
     assert frames, "a demo chapter without an animation"
     for frame in frames:
@@ -146,6 +272,67 @@ def test_no_serious_or_critical_accessibility_violations(shown, axe_source):
         if v["impact"] in FAILING_IMPACTS
     ]
     assert not failing, f"{shown.name} at {shown.screen} width: {failing}"
+
+
+# --- what clicks and types ------------------------------------------------------------------------------
+
+
+@on(DESKTOP_CHAPTERS)
+def test_chapter_animations_scrub_over_their_range(shown):
+    page = shown.page
+    expected = _demo_calls(shown.name)
+    # The animations this window shows: a two-panel demo's phone form is hidden on a desktop (it
+    # is driven at phone width by test_demos_work_from_the_keyboard).
+    animations = page.locator("div.animation:visible")
+    assert animations.count() >= len(expected), (
+        f"demos {sorted(expected)} but {animations.count()} animations"
+    )
+    for i in range(animations.count()):
+        anim = animations.nth(i)
+        slider, frame = anim.locator("input.anim-slider"), anim.locator("img").first
+        assert page.evaluate("s => Number(s.max)", slider.element_handle()) > 0, f"animation {i}: one frame"
+        anim.scroll_into_view_if_needed()
+        slider.focus()
+        page.keyboard.press("Home")
+        first = frame.get_attribute("src")
+        page.keyboard.press("End")
+        last = frame.get_attribute("src")
+        page.keyboard.press("ArrowLeft")
+        before_last = frame.get_attribute("src")
+        assert len({first, last, before_last}) == 3, (
+            f"animation {i}: scrubbing the slider does not change the frame"
+        )
+        assert page.evaluate("img => img.naturalWidth", frame.element_handle()) > 0
+        icons = anim.locator(".anim-buttons button svg")
+        assert icons.count() == anim.locator(".anim-buttons button").count(), (
+            f"animation {i}: buttons without icons"
+        )
+
+
+@on(DESKTOP_CHAPTERS)
+def test_chapter_solutions_open_and_close(shown):
+    page = shown.page
+    toggles = page.locator("details.above-input", has=page.locator("summary", has_text="Show solution"))
+    n_code = sum(1 for c in _solution_cells(shown.name) if c.cell_type == "code")
+    assert toggles.count() == n_code, f"{n_code} solution cells but {toggles.count()} solution toggles"
+    for i in range(toggles.count()):
+        toggle = toggles.nth(i)
+        code = toggle.locator(".cell_input")
+        assert not code.is_visible(), f"solution {i} is visible before a click"
+        assert not toggle.locator(".cell_output").first.is_visible(), (
+            f"solution {i} shows its output unfolded"
+        )
+        toggle.locator("summary").click()
+        assert code.is_visible(), f"solution {i} did not open"
+        assert toggle.locator("summary").inner_text().strip() == "Hide solution"
+        toggle.locator("summary").click()
+        assert not code.is_visible(), f"solution {i} did not close"
+    dropdowns = page.locator(".admonition.dropdown.solution")
+    for i in range(dropdowns.count()):
+        body = dropdowns.nth(i).locator(".admonition-title ~ *").first
+        assert not body.is_visible()
+        dropdowns.nth(i).locator(".admonition-title").click()
+        assert body.is_visible(), f"written answer {i} did not open"
 
 
 #: Pages whose demo has a phone form besides its book form (two panels: ekf_ref/demos/base.py).
@@ -221,13 +408,12 @@ def _drive_player(page, anim, name: str) -> None:
     )
 
 
+@on(DEMO_VISITS)
 def test_demos_work_from_the_keyboard(shown):
     """On each screen, the animation it shows: Tab reaches its slider, every button and the
     repetition mode, in order; arrows move the slider and the mode, Enter and Space press the
     buttons; the control with the focus shows it; the form the screen hides (a two-panel demo's
     phone form on a desktop, its book form on a phone) takes no focus."""
-    if not _has_demo(shown.path):
-        pytest.skip("no demo on this page")
     page = shown.page
     visible = page.locator("div.animation:visible")
     assert visible.count() >= 1, "no visible animation"
@@ -241,3 +427,37 @@ def test_demos_work_from_the_keyboard(shown):
         assert len(unfocusable) == len(PLAYER_BUTTONS) + 4, "no hidden second form on a two-panel page"
     for i in range(visible.count()):
         _drive_player(page, visible.nth(i), f"{shown.name} at {shown.screen} width, animation {i}")
+
+
+@on(DESKTOP_CHAPTERS)
+def test_chapter_download_link_serves_the_lesson_notebook(shown):
+    page = shown.page
+    link = page.locator("a.reference.download[href$='.ipynb']")
+    assert link.count() == 1, "expected one download link to the lesson notebook"
+    assert f"ekf-course check {shown.name}.ipynb" in page.locator("article").inner_text()
+    url = urljoin(shown.url, link.get_attribute("href"))
+    response = page.context.request.get(url)
+    assert response.status == 200
+    body = response.body()
+    assert body == (REPO / "lessons" / shown.name / f"{shown.name}.ipynb").read_bytes()
+    nb = nbformat.reads(body.decode("utf-8"), as_version=4)
+    nbformat.validate(nb)
+    text = json.dumps(nb)
+    assert "NotImplementedError" in text, "the download is not the release (no exercise raises)"
+    for marker in ("BEGIN SOLUTION", "BEGIN HIDDEN TESTS"):
+        assert marker not in text
+
+
+@on(DESKTOP_CHAPTERS)
+def test_chapter_declares_its_icon(shown):
+    """Without one, Chromium fetches /favicon.ico after the page loads and logs the 404."""
+    icon = shown.page.locator("link[rel~='icon']")
+    assert icon.count() == 1
+    assert shown.page.context.request.get(urljoin(shown.url, icon.get_attribute("href"))).status == 200
+
+
+# --- last: what the page logged and requested, the clicks above included --------------------------------
+
+
+def test_page_has_no_console_errors_or_failed_requests(shown):
+    assert_clean(shown)
