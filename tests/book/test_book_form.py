@@ -600,7 +600,7 @@ def test_the_browser_tests_skip_with_the_reason_when_chromium_is_missing():
             "addopts=--import-mode=importlib",
             "-rs",
             "-q",
-            str(REPO / "tests" / "book" / "test_browser.py::test_search_finds_a_chapter_offline"),
+            str(REPO / "tests" / "book" / "test_browser.py::test_search_finds_a_chapter_offline[Jacobian]"),
         ],
         cwd=REPO,
         env=env,

@@ -18,6 +18,9 @@ from book_pages import DESKTOP, OVERFLOW_AUDIT, RAW_TEX, Visit, assert_clean, cl
 # Together on one worker (--dist loadgroup): the module's browser starts once.
 pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("browser")]
 
+#: The words searched for; each query's results page is opened once.
+QUERIES = ("Jacobian", "innovation")
+
 
 def _open(browser, url: str) -> Visit:
     return open_page(browser, url, DESKTOP)
@@ -77,28 +80,29 @@ def _prose_of(built_book, href: str) -> str:
     return " ".join(_words(re.sub(r"<[^>]+>", " ", article)))
 
 
-def test_search_finds_a_chapter_offline(browser, book_url):
-    visit = _open(browser, urljoin(book_url, "search.html?q=Jacobian"))
-    try:
-        results = visit.page.locator("#search-results ul.search li a")
-        results.first.wait_for(timeout=10_000)
-        hrefs = [results.nth(i).get_attribute("href") for i in range(results.count())]
-        assert any("chapters/" in h for h in hrefs), hrefs
-        assert_clean(visit)
-    finally:
-        close(visit)
+@pytest.fixture(scope="module", params=QUERIES)
+def searched(request, browser, book_url):
+    """The served search page for a query, its results and snippets in."""
+    visit = _open(browser, urljoin(book_url, f"search.html?q={request.param}"))
+    visit.name = request.param
+    visit.snippets = _snippets(visit)
+    yield visit
+    close(visit)
 
 
-@pytest.mark.parametrize("query", ["Jacobian", "innovation"])
-def test_search_snippets_are_page_text_without_math_source(browser, book_url, built_book, query):
-    visit = _open(browser, urljoin(book_url, f"search.html?q={query}"))
-    try:
-        snippets = _snippets(visit)
-        pages_text = {h.split("#")[0]: _prose_of(built_book, h.split("#")[0]) for h, _ in snippets}
-        _assert_page_text(snippets, pages_text)
-        assert_clean(visit)
-    finally:
-        close(visit)
+def test_search_finds_a_chapter_offline(searched):
+    hrefs = [href for href, _ in searched.snippets]
+    assert any("chapters/" in h for h in hrefs), hrefs
+
+
+def test_search_snippets_are_page_text_without_math_source(searched, built_book):
+    snippets = searched.snippets
+    pages_text = {h.split("#")[0]: _prose_of(built_book, h.split("#")[0]) for h, _ in snippets}
+    _assert_page_text(snippets, pages_text)
+
+
+def test_search_page_has_no_console_errors_or_failed_requests(searched):
+    assert_clean(searched)
 
 
 def test_search_works_with_snippets_from_a_file(chromium, browser, built_book):
