@@ -66,9 +66,9 @@ SCREENS = {"phone": PHONE, "desktop": DESKTOP}
 #: axe-core impacts that fail a page (minor and moderate ones are reported by axe, not failed here).
 FAILING_IMPACTS = ("serious", "critical")
 #: The chapters of the first of two xdist groups (``--dist loadgroup``); the other chapters and
-#: pages are the second. The tests of one visit must run on one worker; with one group the pages
-#: would be one serial chunk of about 220 s of test time, split they take about as long each and two
-#: workers share them.
+#: pages are the second. The tests of one visit must run on one worker, but one group for all would
+#: be one serial chunk of 120-150 s (``-n 0``, summed test time, a loaded 2-core machine); the two
+#: take about as long each (61-74 s and 64-86 s in the same runs), so two workers share the pages.
 FIRST_GROUP = frozenset(CHAPTERS[:6])
 
 
