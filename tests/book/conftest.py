@@ -8,6 +8,7 @@ import http.server
 import subprocess
 import sys
 import threading
+import uuid
 from pathlib import Path
 
 import pytest
@@ -83,21 +84,24 @@ def browser(chromium):
 
 
 @pytest.fixture(scope="session")
-def screenshots(testrun_uid) -> Path:
+def screenshots(request) -> Path:
     """``test-artifacts/screenshots/``, without the book's screenshots of an earlier run.
 
     Emptied once per run, not once per session: each xdist worker has a session of its own, and a
     worker whose first browser test comes later must not delete what the other one saved (nor
     trip over a file the other is deleting, which failed every test of a run's pages). The run's
-    id (pytest-xdist's, the same in every worker) is kept in ``.run``, under a lock."""
+    id (pytest-xdist's, the same in every worker; a new one without xdist) is kept in ``.run``,
+    under a lock."""
+    workerinput = getattr(request.config, "workerinput", None)
+    run = workerinput["testrunuid"] if workerinput else uuid.uuid4().hex
     folder = ARTIFACTS / "screenshots"
     folder.mkdir(parents=True, exist_ok=True)
     stamp = folder / ".run"
     with open(folder / ".lock", "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
-        if not stamp.is_file() or stamp.read_text() != testrun_uid:
+        if not stamp.is_file() or stamp.read_text() != run:
             for old in folder.iterdir():
                 if old.is_file() and not old.name.startswith(("jupyterlab_", ".")):
                     old.unlink()
-            stamp.write_text(testrun_uid)
+            stamp.write_text(run)
     return folder
