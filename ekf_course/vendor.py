@@ -182,7 +182,7 @@ def chromium_path() -> str | None:
 
 #: Why setup installs a browser, said before it does.
 CHROMIUM_WHY = (
-    "the browser tests (tests/book/test_browser.py) open every page of the built book in headless "
+    "the browser tests (tests/book/test_screens.py, test_browser.py) open every page of the built book in headless "
     "Chromium; nothing else needs it"
 )
 #: The reason the browser tests give when they skip.
