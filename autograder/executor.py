@@ -12,8 +12,9 @@ nbconvert's execute preprocessor (nbgrader is not imported), and listens to each
   replaced is put back (:func:`autograder.guard.restore_shell`), and what was undone is reported;
 - a *passing* test cell's stderr is kept as stdout, so a learner's warning or debug print cannot
   cost the points (nbgrader scores any stderr as 0);
-- a cell that times out is interrupted; if the kernel then does not answer, it is stopped, and
-  every later test cell scores 0 with "not run" — an unexecuted test cell never gets full marks;
+- a cell that times out is interrupted; if the kernel then does not answer within
+  ``probe_seconds`` of the interrupt, it is stopped, and every later test cell scores 0 with
+  "not run" — an unexecuted test cell never gets full marks;
 - a kernel that dies (``os._exit``, a segfault, memory, the sandbox's CPU limit) ends the run the same
   way instead of losing the submission, and tests that ran before keep their points;
 - a cell that hits a sandbox limit (memory, processes, file size, scratch space, CPU time) is reported
@@ -37,17 +38,24 @@ import time
 from queue import Empty
 
 import nbformat
+from jupyter_client.asynchronous import AsyncKernelClient
 from nbclient.exceptions import CellTimeoutError, DeadKernelError
 from nbconvert.preprocessors import ExecutePreprocessor
 from nbformat.notebooknode import NotebookNode
-from traitlets import Any, Bool, Dict, HasTraits, Integer, TraitError, Unicode
+from traitlets import Any, Bool, Dict, Enum, HasTraits, Integer, TraitError, Unicode
 
 from .notebooks import UNDER_CHECKER_ENV, _first_line, is_grade
 
 #: Characters of output kept per cell; the rest is replaced by a note.
 MAX_OUTPUT_CHARS = 200_000
-#: Seconds a kernel has to answer after a timed-out cell was interrupted before it is stopped.
+#: Seconds a kernel has, counted from the interrupt of a timed-out cell, to answer before it is
+#: stopped. nbclient first waits up to its ``iopub_timeout`` (4 s) for the cell's last output; the
+#: probe that follows gets what is left of these seconds, at least :data:`PROBE_MIN_SECONDS`. (The
+#: probe used to get its 5 s after that wait: a kernel ignoring the interrupt cost 9 s more than its
+#: timeout.) A kernel that honours the interrupt answers in well under a second.
 PROBE_SECONDS = 5
+#: The shortest probe: one round trip to a kernel that is answering.
+PROBE_MIN_SECONDS = 1
 METADATA_KEY = "ekf_grading"
 _GUARD_EXPR = "__import__('autograder.guard', fromlist=['install_guard']).install_guard()"
 _RESTORE_EXPR = "__import__('autograder.guard', fromlist=['restore_shell']).restore_shell()"
@@ -66,6 +74,49 @@ class Listener:
 
     def cell_done(self, index: int, cell) -> None:
         """Code cell ``index`` is finished (run, timed out, not run): its outputs are final."""
+
+
+class PromptClient(AsyncKernelClient):
+    """jupyter_client's asynchronous kernel client, ready as soon as the kernel is.
+
+    jupyter_client's ``wait_for_ready`` ends by reading iopub until it has been silent for 0.2 s,
+    to drop the start-up messages; every kernel start paid those 0.2 s (a third of a sandboxed
+    kernel's start, ``bench/README.md``). Here the messages already there are dropped and no more
+    are waited for: nbclient and the guard read only the replies to their own requests (by
+    ``msg_id``), so a late status message of the start-up is ignored as it always was. The
+    handshake itself is jupyter_client's: a ``kernel_info_reply`` on shell and a message on iopub
+    (the subscription is connected)."""
+
+    async def _async_wait_for_ready(self, timeout: float | None = None) -> None:
+        from jupyter_core.utils import ensure_async
+
+        deadline = time.monotonic() + (float("inf") if timeout is None else timeout)
+        while True:
+            self.kernel_info()
+            try:
+                msg = await ensure_async(self.shell_channel.get_msg(timeout=1))
+            except Empty:
+                pass
+            else:
+                if msg["msg_type"] == "kernel_info_reply":
+                    try:
+                        await ensure_async(self.iopub_channel.get_msg(timeout=0.2))
+                    except Empty:
+                        pass  # iopub not connected yet: ask again
+                    else:
+                        self._handle_kernel_info_reply(msg)
+                        break
+            if not await self._async_is_alive():
+                raise RuntimeError("Kernel died before replying to kernel_info")
+            if time.monotonic() > deadline:
+                raise RuntimeError(f"Kernel didn't respond in {timeout:.0f} seconds")
+        while True:  # drop what the start-up left on iopub, without waiting for more
+            try:
+                await ensure_async(self.iopub_channel.get_msg(timeout=0))
+            except Empty:
+                break
+
+    wait_for_ready = _async_wait_for_ready
 
 
 class _Guard(HasTraits):
@@ -106,6 +157,7 @@ class _Guard(HasTraits):
         self._chars = 0
         self._cut = False
         self._done: set[int] = set()
+        self._interrupted: float | None = None
         #: Seconds spent, by part: ``kernel`` (start and ready), ``guard`` (the first cell's wait),
         #: ``restore`` (before each test cell), ``cells`` and ``tests`` (running them, guard and
         #: restore included), ``shutdown``, ``total`` (the whole preprocess).
@@ -149,10 +201,15 @@ class _Guard(HasTraits):
 
     async def async_start_new_kernel_client(self):
         started = time.perf_counter()
+        self.km.client_class = f"{__name__}.PromptClient"
         try:
             return await super().async_start_new_kernel_client()
         finally:
             self.timings["kernel"] += time.perf_counter() - started
+
+    async def _async_handle_timeout(self, timeout, cell=None):
+        self._interrupted = time.monotonic()  # the probe's seconds count from here
+        return await super()._async_handle_timeout(timeout, cell)
 
     async def _async_cleanup_kernel(self):
         started = time.perf_counter()
@@ -247,7 +304,7 @@ class _Guard(HasTraits):
             self._event(
                 index, "timeout", f"cell {index + 1} timed out after {self.timeout} s and was interrupted"
             )
-            if not self._responds():
+            if not self._responds(self._probe_left()):
                 self._stop(
                     index,
                     f"cell {index + 1} timed out after {self.timeout} s and the kernel ignored the interrupt",
@@ -386,12 +443,18 @@ class _Guard(HasTraits):
                 return msg
         return None
 
-    def _responds(self) -> bool:
+    def _probe_left(self) -> float:
+        """Seconds the kernel still has to answer after the last interrupt (:data:`PROBE_SECONDS`)."""
+        spent = time.monotonic() - self._interrupted if self._interrupted is not None else 0.0
+        return max(float(PROBE_MIN_SECONDS), self.probe_seconds - spent)
+
+    def _responds(self, seconds: float | None = None) -> bool:
         from jupyter_core.utils import ensure_async, run_sync
 
         async def go():
             msg_id = await ensure_async(self.kc.kernel_info())
-            return await self._wait_shell(msg_id, self.probe_seconds) is not None
+            wait = self.probe_seconds if seconds is None else seconds
+            return await self._wait_shell(msg_id, wait) is not None
 
         try:
             return run_sync(go)()
@@ -462,7 +525,15 @@ def _guarded_execute():
 
     class GuardedExecute(_Guard, Execute):
         """nbgrader's Execute preprocessor, hardened against what a submission can do (module
-        docstring)."""
+        docstring).
+
+        After the last cell the kernel is killed (``shutdown_kernel = "immediate"``), not asked to
+        shut down: every cell's outputs are in by then (nbclient waits for each cell's idle
+        message), and a graceful shutdown gave the learner's code (``atexit``, a SIGTERM handler)
+        up to 5 s more to run (jupyter_client's ``shutdown_wait_time``) while it cost each
+        submission 0.4-1.0 s of waiting (``bench/README.md``)."""
+
+        shutdown_kernel = Enum(["graceful", "immediate"], default_value="immediate").tag(config=True)
 
     GuardedExecute.__module__ = __name__
     GuardedExecute.__qualname__ = "GuardedExecute"

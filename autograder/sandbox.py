@@ -120,6 +120,8 @@ PACKAGES = ("autograder", "ekf_ref", "ekf_course")
 CPU_GRACE = 5
 #: Seconds to wait for bwrap to report its sandbox.
 START_SECONDS = 30
+#: Seconds between checks that a killed sandbox is gone.
+KILL_POLL_SECONDS = 0.01
 #: Bytes of the sandbox's stderr kept to explain a failure.
 STDERR_KEEP = 8000
 
@@ -698,6 +700,12 @@ class SandboxedKernelManager(AsyncKernelManager):
         self.provisioner.connection_info = self.get_connection_info()
         self._connection_file_written = False
         self.write_connection_file()
+
+    async def _async_wait(self, pollinterval: float = 0.1) -> None:
+        # jupyter_client polls a killed kernel's process every 0.1 s until it is gone; one SIGKILL
+        # to bwrap takes the whole sandbox down within milliseconds, so poll more often (each kill
+        # waited 0.1 s more than it had to).
+        await super()._async_wait(pollinterval=min(pollinterval, KILL_POLL_SECONDS))
 
     def cleanup_ipc_files(self):
         """The sockets live in the sandbox's tmpfs and vanish with it."""

@@ -644,3 +644,134 @@ def test_setup_says_why_before_it_installs_bubblewrap(monkeypatch):
     install = next(logs for cmd, logs in calls if cmd[:2] == ["apt-get", "install"])
     assert any("bubblewrap is missing" in line and "system-wide with apt-get" in line for line in install)
     assert ["apt-get", "install", "-y", "--no-install-recommends", "bubblewrap"] in [cmd for cmd, _ in calls]
+
+
+# --- what a job waits for ---------------------------------------------------------------------------------
+
+
+@pytest.mark.slow
+def test_a_kernel_ignoring_the_interrupt_is_stopped_probe_seconds_after_it(tmp_path):
+    # The kernel has PROBE_SECONDS from the interrupt to answer, nbclient's wait for the cell's last
+    # output included; it used to get them after that wait (4 s more for every such hang).
+    from autograder import executor
+
+    hang = "import signal\nsignal.signal(signal.SIGINT, signal.SIG_IGN)\nwhile True:\n    pass"
+    test = nbformat.v4.new_code_cell("assert True")
+    test.metadata["nbgrader"] = {"grade": True, "grade_id": "t", "points": 1, "solution": False}
+    nb = nbformat.v4.new_notebook(cells=[nbformat.v4.new_code_cell(hang), test])
+    run = executor.GuardedExecute(
+        timeout=2, interrupt_on_timeout=True, raise_on_iopub_timeout=False, sandbox=True
+    )
+    seen = {}
+    handle, kill = run._async_handle_timeout, run._kill
+
+    async def interrupted(*args, **kwargs):
+        seen["interrupt"] = time.monotonic()
+        return await handle(*args, **kwargs)
+
+    def killed():
+        seen["kill"] = time.monotonic()
+        kill()
+
+    run._async_handle_timeout, run._kill = interrupted, killed
+    out, _ = run.preprocess(nb, {"metadata": {"path": str(tmp_path)}})
+    waited = seen["kill"] - seen["interrupt"]
+    assert executor.PROBE_SECONDS - 0.2 <= waited < executor.PROBE_SECONDS + 1.5, waited
+    assert out.metadata[executor.METADATA_KEY]["stopped"] == (
+        "cell 1 timed out after 2 s and the kernel ignored the interrupt"
+    )
+    assert out.cells[1].outputs[0]["ename"] == "NotRun"
+
+
+@pytest.mark.slow
+def test_a_graded_kernel_is_killed_after_its_last_cell_and_its_atexit_code_never_runs(tmp_path):
+    # Unsandboxed, so that the kernel could write the marker if it ran: a graceful shutdown gave
+    # learner code up to 5 s more after the last cell, and cost every job 0.4-1 s of waiting.
+    from autograder.executor import GuardedExecute
+
+    marker = tmp_path / "atexit-ran"
+    code = f"import atexit\natexit.register(lambda: open({str(marker)!r}, 'w').write('ran'))"
+    nb = nbformat.v4.new_notebook(cells=[nbformat.v4.new_code_cell(code), nbformat.v4.new_code_cell("1 + 1")])
+    run = GuardedExecute(timeout=30, sandbox=False)
+    out, _ = run.preprocess(nb, {"metadata": {"path": str(tmp_path)}})
+    assert out.cells[1].outputs[0]["data"]["text/plain"] == "2"  # every cell ran to its end
+    time.sleep(1.0)  # a kernel still shutting down would write it now
+    assert not marker.exists()
+    assert run.shutdown_kernel == "immediate"
+
+
+class _Channel:
+    """A kernel channel holding some messages; records how long each read was allowed to wait."""
+
+    def __init__(self, messages):
+        self.messages, self.waits = list(messages), []
+
+    async def get_msg(self, timeout=None):
+        from queue import Empty
+
+        self.waits.append(timeout)
+        if self.messages:
+            return self.messages.pop(0)
+        raise Empty
+
+
+def test_a_kernel_client_is_ready_once_the_kernel_answered_without_waiting_for_silence(monkeypatch):
+    # jupyter_client waits for 0.2 s of silence on iopub after the handshake: a third of a kernel's start.
+    import asyncio
+
+    from autograder.executor import PromptClient
+
+    reply = {"msg_type": "kernel_info_reply", "content": {"protocol_version": "5.3"}, "parent_header": {}}
+    status = [{"msg_type": "status", "content": {"execution_state": s}} for s in ("starting", "busy", "idle")]
+    shell, iopub = _Channel([reply]), _Channel([{"msg_type": "iopub_welcome", "content": {}}, *status])
+    monkeypatch.setattr(PromptClient, "shell_channel", property(lambda self: shell))
+    monkeypatch.setattr(PromptClient, "iopub_channel", property(lambda self: iopub))
+    monkeypatch.setattr(PromptClient, "kernel_info", lambda self: "id")
+    client = PromptClient()
+    asyncio.run(client.wait_for_ready(timeout=10))
+    assert iopub.messages == []  # the start-up's messages are dropped, as jupyter_client does
+    assert iopub.waits[0] == 0.2  # the handshake: is iopub connected?
+    assert max(iopub.waits[1:]) == 0  # then no wait for more
+
+
+def test_a_kernel_client_asks_again_until_iopub_is_connected(monkeypatch):
+    import asyncio
+
+    from autograder.executor import PromptClient
+
+    reply = {"msg_type": "kernel_info_reply", "content": {"protocol_version": "5.3"}, "parent_header": {}}
+    shell, iopub = _Channel([reply, reply]), _Channel([])
+    asked = []
+
+    async def later(timeout=None):  # iopub connects after the first handshake
+        iopub.get_msg = _Channel.get_msg.__get__(iopub)
+        iopub.messages.append({"msg_type": "iopub_welcome", "content": {}})
+        raise __import__("queue").Empty
+
+    iopub.get_msg = later
+    monkeypatch.setattr(PromptClient, "shell_channel", property(lambda self: shell))
+    monkeypatch.setattr(PromptClient, "iopub_channel", property(lambda self: iopub))
+    monkeypatch.setattr(PromptClient, "kernel_info", lambda self: asked.append(1))
+
+    async def alive(self):
+        return True
+
+    monkeypatch.setattr(PromptClient, "_async_is_alive", alive)
+    asyncio.run(PromptClient().wait_for_ready(timeout=10))
+    assert len(asked) == 2 and shell.messages == []
+
+
+def test_a_killed_sandbox_is_polled_for_every_hundredth_of_a_second(monkeypatch):
+    # jupyter_client polls a killed kernel every 0.1 s; bwrap takes the sandbox down in milliseconds.
+    import asyncio
+
+    from jupyter_client.manager import AsyncKernelManager
+
+    seen = []
+
+    async def wait(self, pollinterval=0.1):
+        seen.append(pollinterval)
+
+    monkeypatch.setattr(AsyncKernelManager, "_async_wait", wait)
+    asyncio.run(sandbox.SandboxedKernelManager()._async_wait())
+    assert seen == [sandbox.KILL_POLL_SECONDS] and sandbox.KILL_POLL_SECONDS <= 0.01
