@@ -345,6 +345,11 @@ class _Guard(HasTraits):
         return parent(**kwargs) if callable(parent) else None
 
     def output(self, outs, msg, display_id, cell_index):
+        if self._cut and not self.output_hook_stack[msg["parent_header"].get("msg_id")]:
+            # Past the cut every output of the cell is dropped: drop it before nbclient builds and
+            # validates an output node for it (for a cell printing 100 MB, most of the grader's
+            # CPU while the cell runs). An output widget's capture (a hook) goes on as before.
+            return None
         out = super().output(outs, msg, display_id, cell_index)
         if out is None:
             return out

@@ -775,3 +775,32 @@ def test_a_killed_sandbox_is_polled_for_every_hundredth_of_a_second(monkeypatch)
     monkeypatch.setattr(AsyncKernelManager, "_async_wait", wait)
     asyncio.run(sandbox.SandboxedKernelManager()._async_wait())
     assert seen == [sandbox.KILL_POLL_SECONDS] and sandbox.KILL_POLL_SECONDS <= 0.01
+
+
+def test_outputs_past_the_cut_are_dropped_before_nbclient_builds_them(monkeypatch):
+    # A cell printing 100 MB sends some 40 messages of 2.5 MB: nbclient validated an output node for
+    # each (1.5 s of the grader's CPU) that the cut then threw away.
+    import nbclient.client
+
+    from autograder.executor import GuardedExecute
+
+    run = GuardedExecute(max_output_chars=10)
+    run._events, run._chars, run._cut, run.clear_before_next_output = [], 0, False, False
+    outs = []
+    msg = {
+        "msg_type": "stream",
+        "header": {"msg_type": "stream"},
+        "parent_header": {"msg_id": "cell"},
+        "content": {"name": "stdout", "text": "x" * 8},
+    }
+    assert run.output(outs, msg, None, 0) is not None  # 8 of 10 characters: kept
+    assert run.output(outs, msg, None, 0) is None  # 16: cut to 10, and the note
+    assert [o["text"] for o in outs] == ["x" * 8, "xx", "\n[output cut by the grader after 10 characters]\n"]
+
+    def built(msg):
+        raise AssertionError("an output past the cut was built")
+
+    monkeypatch.setattr(nbclient.client, "output_from_msg", built)
+    for _ in range(3):
+        assert run.output(outs, msg, None, 0) is None
+    assert len(outs) == 3 and [e["kind"] for e in run._events] == ["output"]
