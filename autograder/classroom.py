@@ -26,7 +26,9 @@ How it works, and why:
 2. **One job per submission, in parallel.** nbgrader's autograde is serial (nbgrader issue #174) and
    its gradebook is SQLite, so each submission gets its own small course directory
    (``.work/<student>--<chapter>/``, with a copy of the template gradebook) and a process forked
-   from this one (nothing is imported again). There the real ``nbgrader autograde`` runs — its
+   from this one (nothing is imported again; before the first fork this process grades the chapter's
+   untouched release once without a kernel, :func:`_warm_up`, so that what nbgrader and the
+   feedback exporter load on first use is loaded once). There the real ``nbgrader autograde`` runs — its
    sanitizing (locked test cells restored from the gradebook, deleted ones re-added), its
    execution and ``SaveAutoGrades`` — with :class:`autograder.executor.GuardedExecute` in place
    of ``Execute`` (configured by :mod:`autograder.pipeline`, as the repository's ``nbgrader_config.py``
@@ -389,6 +391,52 @@ def grade_job(job: dict, course: dict, root: Path) -> dict:
     except BaseException as exc:  # noqa: BLE001 - anything ends up in the report
         result["crash"] = f"{type(exc).__name__}: {exc}"
     return result
+
+
+#: The student of :func:`_warm_up`'s throwaway run (never in a batch's course directory).
+WARM_UP_STUDENT = "warm-up"
+
+
+def _warm_up(course: dict, template: Path) -> None:
+    """Do once, in this process, what every job does on first use, so that the jobs forked from it
+    start with it done: nbgrader's autograde (its sanitizing preprocessors, ``SaveAutoGrades``, the
+    gradebook's queries) and ``generate_feedback`` (the HTML exporter, its templates, code
+    highlighting, markdown and the sanitizer), then reading the results back — about 0.2 s of CPU per
+    job (``bench/README.md``).
+
+    It grades the chapter's untouched release (``template``'s, not a submission: no job's notebook is
+    ever opened here) in a throwaway course folder, with the executor taken out of the pipeline: no
+    kernel is started and no code of the notebook runs. Nothing of it reaches the batch: not its
+    files (the folder is removed), not the environment (:func:`grade_job` sets the seed in its own
+    process only; here nothing is set), not the main gradebook. A warm-up that fails costs nothing
+    but its speed-up: the jobs do the same work themselves, as before."""
+    assignment = course["assignment"]
+    work = Path(tempfile.mkdtemp(prefix="ekf-warm-up-"))
+    try:
+        from nbgrader.apps import NbGraderAPI
+
+        from .executor import GuardedExecute
+
+        release = template / "release" / assignment / f"{assignment}.ipynb"
+        job = {"student": WARM_UP_STUDENT, "assignment": assignment, "notebook": release.read_bytes()}
+        _materialize(job, course, work)
+        cfg = _config(work, 60)
+        cfg.Autograde.autograde_preprocessors = [
+            p for p in cfg.Autograde.autograde_preprocessors if p is not GuardedExecute
+        ]
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            api = NbGraderAPI(config=cfg)
+            if api.autograde(assignment, WARM_UP_STUDENT, force=True, create=True)["success"]:
+                api.generate_feedback(assignment, WARM_UP_STUDENT, force=True)
+                _read_grades(work / "gradebook.db", assignment, WARM_UP_STUDENT)
+                graded = work / "autograded" / WARM_UP_STUDENT / assignment / f"{assignment}.ipynb"
+                if graded.exists():
+                    _read_autograded(graded)
+    except Exception:  # noqa: BLE001, S110 - only a speed-up: the jobs do this work anyway
+        pass
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
 
 
 def _materialize(job: dict, course: dict, root: Path) -> None:
@@ -782,7 +830,7 @@ def grade(
             run = cluster.run_jobs
         else:
             run = lambda specs, prepare, finished: _run_jobs(specs, jobs, prepare, finished)  # noqa: E731
-        maxima = _run_batch(out, subs, specs, template, releases_, run, log)
+        maxima = _run_batch(out, subs, specs, template, releases_, run, log, warm=cluster is None)
     finally:
         if cluster is not None:
             cluster.close()
@@ -896,9 +944,12 @@ def _job_specs(todo: list[Submission], out: Path, seed: int, timeout: int, sandb
     return specs
 
 
-def _run_batch(out: Path, subs: list[Submission], specs: list, template, releases_: dict, run, log):
+def _run_batch(
+    out: Path, subs: list[Submission], specs: list, template, releases_: dict, run, log, warm: bool = False
+):
     """Run the jobs with ``run(specs, prepare, finished)`` (the local pool or a Dask cluster), merging
-    each into the main gradebook as it ends, exactly once per submission; the chapters' maximum scores."""
+    each into the main gradebook as it ends, exactly once per submission; the chapters' maximum scores.
+    ``warm``: jobs are forked from this process, so :func:`_warm_up` first."""
     from nbgrader.api import Gradebook
 
     by_key = {sub.key: sub for sub in subs if sub.status == "pending"}
@@ -908,6 +959,8 @@ def _run_batch(out: Path, subs: list[Submission], specs: list, template, release
         sub = by_key[spec["key"]]
         if sub.assignment not in courses:
             courses[sub.assignment] = _course_data(out, template, sub.assignment)
+            if warm and len(courses) == 1:
+                _warm_up(courses[sub.assignment], template)
         _prepare_job(sub, spec, out, releases_)
         spec["course"] = courses[sub.assignment]
 

@@ -7,7 +7,8 @@ instructor who runs ``nbgrader autograde`` / ``generate_feedback`` directly gets
   kernel in a bubblewrap sandbox (:mod:`autograder.sandbox`) unless ``sandbox=False`` (for plain nbgrader:
   the environment variable ``EKF_NO_SANDBOX=1``, which logs a warning for every notebook);
 - a deleted test cell put back from the source (``OverwriteCells.add_missing_cells``);
-- feedback with hidden tests cleared and HTML sanitized;
+- feedback with hidden tests cleared and HTML sanitized, its templates compiled once per process
+  (:class:`FeedbackExporter`);
 - :class:`RestoreHiddenTests` before ``OverwriteCells``, so that nbgrader's "checksum has changed"
   warning fires only for a test cell a student actually edited;
 - ``nbgrader validate`` that survives a kernel ignoring the interrupt, with a timeout message that
@@ -26,6 +27,8 @@ from __future__ import annotations
 
 import os
 
+from jinja2 import BytecodeCache
+from nbconvert.exporters import HTMLExporter
 from nbgrader.preprocessors import NbGraderPreprocessor
 
 from .sandbox import NO_SANDBOX_ENV
@@ -67,6 +70,39 @@ class RestoreHiddenTests(NbGraderPreprocessor):
         return cell, resources
 
 
+class _TemplateCode(BytecodeCache):
+    """Jinja's compiled templates, kept in this process (and in every job forked from it)."""
+
+    def __init__(self):
+        self.code: dict[str, bytes] = {}
+
+    def load_bytecode(self, bucket):
+        if bucket.key in self.code:
+            bucket.bytecode_from_string(self.code[bucket.key])
+
+    def dump_bytecode(self, bucket):
+        self.code[bucket.key] = bucket.bytecode_to_string()
+
+
+class FeedbackExporter(HTMLExporter):
+    """nbconvert's HTML exporter (with nbgrader's ``feedback`` template, as configured), whose Jinja
+    templates are compiled once per process instead of once per notebook.
+
+    nbgrader makes a new exporter, hence a new Jinja environment, for each ``generate_feedback``, and
+    compiling the nine templates of the feedback page took 0.1-0.2 s of every submission's job
+    (``bench/README.md``). The compiled code is kept by template name and checked against the
+    template's source (Jinja's bytecode cache), and every environment of this class is made the same
+    way, so the page is the one a fresh environment renders. Classroom grading fills it before it
+    forks the jobs (:func:`autograder.classroom._warm_up`)."""
+
+    _code = _TemplateCode()
+
+    def _create_environment(self):
+        environment = super()._create_environment()
+        environment.bytecode_cache = self._code
+        return environment
+
+
 def configure(cfg, *, sandbox: bool = True, limits=None, timeout: int | None = None):
     """Set the course's autograde and feedback pipeline on the traitlets config ``cfg``."""
     from nbconvert.preprocessors import CSSHTMLHeaderPreprocessor
@@ -96,6 +132,7 @@ def configure(cfg, *, sandbox: bool = True, limits=None, timeout: int | None = N
         cfg.SandboxedKernelManager.scratch = str(limits.scratch)
     _configure_validate(cfg)
     cfg.GenerateFeedback.preprocessors = [GetGrades, ClearHiddenTests, CSSHTMLHeaderPreprocessor]
+    cfg.GenerateFeedback.exporter_class = FeedbackExporter
     cfg.HTMLExporter.sanitize_html = True  # a cell's <script> output must not run in the reader's browser
     return cfg
 

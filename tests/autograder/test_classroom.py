@@ -258,3 +258,56 @@ def test_an_existing_gradebook_is_not_overwritten(batch):
     with pytest.raises(classroom.GradeError, match="already holds a gradebook"):
         classroom.grade(subs, out=out, jobs=1, seed=7, log=lambda m: None)
     assert (out / "gradebook.db").read_bytes() == before
+
+
+@pytest.mark.slow
+@ONE_WORKER
+def test_the_feedback_page_is_the_one_a_fresh_exporter_renders(batch, tmp_path):
+    # The batch renders feedback with autograder.pipeline.FeedbackExporter, whose templates are
+    # compiled once per process (and before the jobs fork); nbconvert's own exporter, fresh, must
+    # give the same bytes.
+    import shutil
+
+    from nbconvert.exporters import HTMLExporter
+    from nbgrader.apps import NbGraderAPI
+
+    _, runs = batch
+    copy = tmp_path / "grading"
+    shutil.copytree(runs[2][0], copy)
+    cfg = classroom._config(copy, 30)
+    cfg.GenerateFeedback.exporter_class = HTMLExporter
+    for student in ("correct", "flip-dphi-dx", "kernel-crash"):
+        page = Path("feedback") / student / CH5 / f"{CH5}.html"
+        assert NbGraderAPI(config=cfg).generate_feedback(CH5, student, force=True)["success"]
+        assert (copy / page).read_bytes() == (runs[2][0] / page).read_bytes(), student
+
+
+@pytest.mark.slow
+def test_the_warm_up_runs_no_code_sets_nothing_and_leaves_nothing(tmp_path, monkeypatch):
+    import shutil
+    import tempfile
+
+    from autograder import executor, pipeline
+
+    template = classroom._template(REPO, [CH5], log=lambda m: None)
+    shutil.copytree(REPO / "solutions" / CH5, tmp_path / "course" / "source" / CH5)
+    course = classroom._course_data(tmp_path / "course", template, CH5)
+    scratch = tmp_path / "tmp"
+    scratch.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(scratch))
+    ran = []
+    monkeypatch.setattr(executor._Guard, "preprocess", lambda *args, **kwargs: ran.append(args))
+    monkeypatch.setattr(pipeline.FeedbackExporter, "_code", pipeline._TemplateCode())
+    environment = dict(os.environ)
+    classroom._warm_up(course, template)
+    assert ran == []  # no kernel, no cell of the notebook
+    assert dict(os.environ) == environment  # no seed left for the batch's jobs
+    assert list(scratch.iterdir()) == []
+    assert pipeline.FeedbackExporter._code.code  # the feedback page's templates, compiled for the jobs
+
+
+@pytest.mark.slow
+def test_a_failing_warm_up_is_only_a_lost_speed_up(tmp_path, monkeypatch):
+    template = classroom._template(REPO, [CH5], log=lambda m: None)
+    course = {"assignment": CH5, "gradebook": b"not a database", "source": {}}
+    classroom._warm_up(course, template)  # nbgrader fails on the gradebook: nothing raised
