@@ -1,6 +1,8 @@
 """Grading cost, as ratios from one run (not part of the test suite).
 
     python bench/bench_grading.py [--n 40] [--chapter ch05_ekf_update] [--parts one,jobs,sandbox,notebook,cluster]
+    python bench/bench_grading.py --parts corpus,jobs --baseline DIR [--repeat 2] [--timeout 15]
+    python bench/bench_grading.py --parts cells
 
 1. one submission: ``ekf-course grade`` of a folder with one correct notebook (autograde, feedback,
    export; nbgrader's template gradebook already cached) against a bare
@@ -20,6 +22,23 @@
    cluster would) — the throughput ratio of two workers to one, target ≥ 1.7× on 2 cores; also what a
    one-worker cluster costs against a local job, and whether the three ``grades.csv`` are identical.
    Not in the default parts.
+
+6. the fixture corpus (``--parts corpus``): the 61 cases of ``autograder/fixtures`` that
+   ``tests/autograder/test_fixtures.py`` grades, with ``--jobs 2``, ``--timeout`` (default 15, the
+   test's) and seed 2026, as that test does: the wall time, submissions per second, and the slowest
+   submissions (the hang cases);
+7. the slowest cell (``--parts cells``): every chapter's solution notebook (hidden tests included,
+   as grading runs the correct submission) executed by the grader's sandboxed executor, each code
+   cell's wall time (the guard's restore before a test cell included), once on the quiet machine
+   (one notebook at a time) and once busy (two at a time, as ``--jobs 2``, while as many CPU-bound
+   processes as the machine has cores spin beside them): what the corpus' per-cell ``TIMEOUT``
+   is set from. Not in the default parts.
+
+``--baseline DIR`` (another checkout, e.g. ``git archive main | tar -x -C DIR``) runs that
+checkout's grading beside this one's in ``jobs`` and ``corpus``, alternating (this, baseline, then
+baseline, this with ``--repeat 2``), with the same interpreter and that checkout's packages first
+on ``PYTHONPATH``; it prints both, their ratio, and whether ``grades.csv``, ``report.csv`` and every
+feedback file are byte-identical between the two.
 
 The throughput timings are one wall-clock run each; the machine should be otherwise idle.
 """
@@ -56,23 +75,27 @@ MIX = (
 )
 
 
-def _env() -> dict:
-    return {**os.environ, "PATH": str(BIN) + os.pathsep + os.environ.get("PATH", "")}
+def _env(root: Path = REPO) -> dict:
+    env = {**os.environ, "PATH": str(BIN) + os.pathsep + os.environ.get("PATH", "")}
+    if root != REPO:  # that checkout's packages before this one's (an editable install's finder)
+        env["PYTHONPATH"] = str(root) + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+    return env
 
 
-def _timed(cmd, cwd) -> float:
+def _timed(cmd, cwd, root: Path = REPO) -> float:
     start = time.perf_counter()
-    proc = subprocess.run(cmd, cwd=cwd, env=_env(), capture_output=True, text=True)
+    proc = subprocess.run(cmd, cwd=cwd, env=_env(root), capture_output=True, text=True)
     took = time.perf_counter() - start
     if proc.returncode != 0:
         raise SystemExit(f"{' '.join(map(str, cmd))} failed:\n{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}")
     return took
 
 
-def _grade(subs: Path, out: Path, jobs: int, *extra) -> float:
+def _grade(subs: Path, out: Path, jobs: int, *extra, root: Path = REPO) -> float:
     return _timed(
         [BIN / "ekf-course", "grade", subs, "--out", out, "--jobs", str(jobs), "--seed", "1", *extra],
         out.parent,
+        root,
     )
 
 
@@ -81,10 +104,20 @@ def main(argv=None) -> int:
     parser.add_argument("--n", type=int, default=40, help="submissions for the throughput run (default 40)")
     parser.add_argument("--chapter", default="ch05_ekf_update")
     parser.add_argument(
-        "--parts", default="one,jobs,sandbox,notebook", help="which parts to run (default: all)"
+        "--parts",
+        default="one,jobs,sandbox,notebook",
+        help="which parts to run (default: one,jobs,sandbox,notebook; also corpus, cells, cluster)",
     )
+    parser.add_argument("--baseline", default=None, help="another checkout, run beside this one")
+    parser.add_argument("--repeat", type=int, default=1, help="rounds of the baseline comparison")
+    parser.add_argument("--timeout", type=int, default=15, help="seconds per cell for --parts corpus")
     args = parser.parse_args(argv)
     parts = set(args.parts.split(","))
+    roots = {"this checkout": REPO}
+    if args.baseline:
+        roots["baseline"] = Path(args.baseline).resolve()
+        if not (roots["baseline"] / "autograder" / "classroom.py").is_file():
+            raise SystemExit(f"--baseline {roots['baseline']}: not a checkout of the course (no autograder/)")
 
     work = Path(tempfile.mkdtemp(prefix="ekf-bench-"))
     ch = fx.load_chapter(args.chapter)
@@ -103,10 +136,17 @@ def main(argv=None) -> int:
         (folder / f"{args.chapter}.ipynb").write_text(fx._text(cases[name].build(ch, REPO)), encoding="utf-8")
 
     print(f"chapter {args.chapter}; {os.cpu_count()} cores; work in {work}", flush=True)
-    _grade(work / "one", work / "warm", 1)  # fills nbgrader's template cache, as any earlier run would
+    for k, root in enumerate(roots.values()):  # fills nbgrader's template cache, as any earlier run would
+        _grade(work / "one", work / f"warm{k}", 1, root=root)
+    if "cells" in parts:
+        _cells()
+    if "corpus" in parts:
+        _corpus(work, roots, args.timeout, args.repeat)
     if "one" in parts:
         _one(work, notebook, one)
-    if "jobs" in parts:
+    if "jobs" in parts and len(roots) > 1:
+        _throughput_side_by_side(work, many, args.n, roots, args.repeat)
+    elif "jobs" in parts:
         _throughput(work, many, args.n)
     if "sandbox" in parts:
         _sandbox_cost(work, many, args.n)
@@ -149,6 +189,174 @@ def _throughput(work: Path, many: Path, n: int) -> None:
     print(f"{n} submissions, --jobs 1        {t1:7.1f} s   ({t1 / n:.2f} s per submission)")
     print(f"{n} submissions, --jobs 2        {t2:7.1f} s   throughput ratio {t1 / t2:.2f}  (target ≥ 1.7)")
     print(f"grades.csv identical for --jobs 1 and 2: {same}")
+
+
+def _rounds(roots: dict, repeat: int) -> list[tuple[str, Path]]:
+    """This checkout and the baseline alternating: A B, then B A, ... (a drift in load hits both)."""
+    order = list(roots.items())
+    return [pair for k in range(max(1, repeat)) for pair in (order if k % 2 == 0 else order[::-1])]
+
+
+def _tree(folder: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+def _same_outcome(a: Path, b: Path) -> str:
+    """Whether two course directories hold byte-identical CSVs and feedback, in words."""
+    words = []
+    for name in ("grades.csv", "report.csv"):
+        words.append(
+            f"{name} {'identical' if (a / name).read_bytes() == (b / name).read_bytes() else 'DIFFER'}"
+        )
+    fa, fb = _tree(a / "feedback"), _tree(b / "feedback")
+    differ = sorted(k for k in set(fa) | set(fb) if fa.get(k) != fb.get(k))
+    words.append(
+        f"{len(fa)} feedback files identical"
+        if not differ
+        else f"feedback DIFFERS in {len(differ)} of {len(set(fa) | set(fb))} files: {', '.join(differ[:5])}"
+    )
+    if (a / "report.csv").read_bytes() != (b / "report.csv").read_bytes():
+        _show_differences(a / "report.csv", b / "report.csv")
+    return "; ".join(words)
+
+
+def _throughput_side_by_side(work: Path, many: Path, n: int, roots: dict, repeat: int) -> None:
+    times: dict = {}
+    for label, root in _rounds(roots, repeat):
+        for jobs in (1, 2):
+            out = work / f"t-{label.split()[0]}-{jobs}-{len(times.get((label, jobs), []))}"
+            times.setdefault((label, jobs), []).append(_grade(many, out, jobs, root=root))
+            print(f"  {label:<14} --jobs {jobs}  {times[(label, jobs)][-1]:7.1f} s", flush=True)
+    print(f"{n} submissions (the corpus mix), median of {max(1, repeat)} run(s):")
+    for jobs in (1, 2):
+        new, old = (statistics.median(times[(label, jobs)]) for label in roots)
+        print(
+            f"  --jobs {jobs}: this checkout {new:6.1f} s ({n / new:.3f} submissions/s), "
+            f"baseline {old:6.1f} s ({n / old:.3f}/s): ratio new/old {new / old:.2f}"
+        )
+    labels = [label.split()[0] for label in roots]
+    print(
+        f"  outcome, this checkout against the baseline (--jobs 2): "
+        f"{_same_outcome(work / f't-{labels[0]}-2-0', work / f't-{labels[1]}-2-0')}"
+    )
+
+
+#: What ``--parts corpus`` runs in a fresh interpreter, in the checkout whose corpus it grades: the
+#: test's corpus fixture (tests/autograder/test_fixtures.py), and the seconds it took.
+CORPUS_SCRIPT = """
+import json, sys, time
+from pathlib import Path
+from autograder import classroom
+from autograder.fixtures import make_fixtures as fx
+subs, out, timeout = Path(sys.argv[1]), Path(sys.argv[2]), int(sys.argv[3])
+subs.mkdir(parents=True)
+fx.generate(subs, generic=fx.DEFAULT_GENERIC)
+start = time.perf_counter()
+done = classroom.grade(subs, out=out, jobs=2, timeout=timeout, seed=2026, log=lambda m: None)
+took = time.perf_counter() - start
+print(json.dumps({"seconds": took, "n": len(done), "jobs": {s.student: s.seconds for s in done}}))
+"""
+
+
+def _corpus(work: Path, roots: dict, timeout: int, repeat: int) -> None:
+    runs: dict = {label: [] for label in roots}
+    first: dict = {}
+    for label, root in _rounds(roots, repeat):
+        tag = f"corpus-{label.split()[0]}-{len(runs[label])}"
+        proc = subprocess.run(
+            [sys.executable, "-c", CORPUS_SCRIPT, work / tag / "subs", work / tag / "grading", str(timeout)],
+            cwd=root,
+            env=_env(root),
+            capture_output=True,
+            text=True,
+        )
+        if proc.returncode != 0:
+            raise SystemExit(f"the corpus of {root} failed:\n{proc.stderr[-3000:]}")
+        result = json.loads(proc.stdout.strip().splitlines()[-1])
+        runs[label].append(result)
+        first.setdefault(label, work / tag / "grading")
+        slow = sorted(result["jobs"].items(), key=lambda kv: -kv[1])[:3]
+        print(
+            f"  corpus, {label:<14} {result['seconds']:6.1f} s for {result['n']} submissions "
+            f"({result['n'] / result['seconds']:.3f}/s); slowest: "
+            + ", ".join(f"{k} {v:.1f} s" for k, v in slow),
+            flush=True,
+        )
+    print(f"the fixture corpus, --jobs 2, --timeout {timeout}, median of {max(1, repeat)} run(s):")
+    medians = {label: statistics.median(r["seconds"] for r in rs) for label, rs in runs.items()}
+    for label, seconds in medians.items():
+        jobs = statistics.median(statistics.median(r["jobs"].values()) for r in runs[label])
+        print(f"  {label:<14} {seconds:6.1f} s; median submission {jobs:.2f} s")
+    if len(roots) > 1:
+        new, old = medians.values()
+        print(f"  ratio this checkout / baseline: {new / old:.2f}")
+        print(f"  outcome: {_same_outcome(*first.values())}")
+
+
+def _cell_times(chapter: str, seed: int = 2026) -> list[tuple[int, float, str]]:
+    """One execution of ``chapter``'s solution notebook by the sandboxed grading executor: each code
+    cell's index, wall seconds and first line."""
+    import copy
+
+    import nbformat
+
+    from autograder.executor import GuardedExecute, Listener
+
+    class Clock(Listener):
+        def __init__(self):
+            self.start, self.times = {}, []
+
+        def cell_started(self, index, cell):
+            self.start[index] = time.perf_counter()
+
+        def cell_done(self, index, cell):
+            if index in self.start:
+                line = next((x for x in cell.source.splitlines() if x.strip()), "")
+                self.times.append((index, time.perf_counter() - self.start[index], line[:50]))
+
+    os.environ["EKF_GRADING_SEED"] = str(seed)
+    path = REPO / "solutions" / chapter / f"{chapter}.ipynb"
+    nb = nbformat.read(path, as_version=4)
+    run = GuardedExecute(timeout=600, interrupt_on_timeout=True, raise_on_iopub_timeout=False, sandbox=True)
+    run.kernel_name = "python3"
+    run.listener = clock = Clock()
+    run.preprocess(copy.deepcopy(nb), {"metadata": {"path": str(path.parent)}})
+    return clock.times
+
+
+def _spin() -> None:
+    while True:
+        pass
+
+
+def _cells() -> None:
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    os.environ["PATH"] = _env()["PATH"]
+    os.environ.setdefault("MPLBACKEND", "agg")
+    chapters = sorted(p.name for p in (REPO / "solutions").iterdir() if (p / f"{p.name}.ipynb").is_file())
+    slowest = {}
+    for busy in (False, True):
+        burners = [multiprocessing.Process(target=_spin, daemon=True) for _ in range(os.cpu_count() or 1)]
+        for p in burners if busy else []:
+            p.start()
+        try:
+            with ProcessPoolExecutor(max_workers=2 if busy else 1) as pool:
+                results = dict(zip(chapters, pool.map(_cell_times, chapters)))
+        finally:
+            for p in burners if busy else []:
+                p.kill()
+        what = f"busy (2 notebooks at once, {len(burners)} CPU-bound processes beside)" if busy else "quiet"
+        print(f"slowest cell of each chapter's solution notebook, {what}:")
+        for chapter, times in results.items():
+            index, seconds, line = max(times, key=lambda t: t[1])
+            print(f"  {chapter:<24} {seconds:6.2f} s  cell {index + 1}: {line}")
+            slowest[(busy, chapter)] = seconds
+        top = max(v for (b, _), v in slowest.items() if b == busy)
+        print(f"  slowest of all, {what.split(' (')[0]}: {top:.2f} s", flush=True)
+    busiest = max(v for (b, _), v in slowest.items() if b)
+    print(f"a per-cell timeout of 3 × the slowest busy cell: {3 * busiest:.1f} s")
 
 
 def _sandbox_cost(work: Path, many: Path, n: int) -> None:
