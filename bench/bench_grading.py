@@ -48,6 +48,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import shutil
 import statistics
 import subprocess
@@ -201,19 +202,45 @@ def _tree(folder: Path) -> dict[str, bytes]:
     return {str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
 
 
+#: Where one stream output of a feedback page ends and the next of the same stream begins.
+_SPLIT_STREAM = re.compile(
+    r'(output_stream output_(\w+) output_text">\n<pre>(?:(?!</pre>).)*?)</pre>\n</div>\n</div>\n'
+    r'<div class="output_area">\n<div class="prompt"></div>\n'
+    r'<div class="output_subarea output_stream output_\2 output_text">\n<pre>',
+    re.S,
+)
+
+
+#: A cell's id on a feedback page: random for a cell the grader put back (a deleted one).
+_CELL_ID = re.compile(r'id="cell-id=[0-9a-f-]+"')
+
+
+def _joined(page: bytes) -> bytes:
+    """A feedback page with consecutive outputs of one stream joined and cell ids blanked, where two
+    runs of the same code with the same seed differ (main against main: 30 of the corpus' 58 pages,
+    all of them in the first, 3 in the second). nbclient keeps each stream message as an output of
+    its own, and how a kernel's prints fall into messages depends on timing; a cell put back in
+    place of a deleted one gets a random id."""
+    text, n = page.decode("utf-8"), 1
+    while n:
+        text, n = _SPLIT_STREAM.subn(r"\1", text)
+    return _CELL_ID.sub('id="cell-id="', text).encode("utf-8")
+
+
 def _same_outcome(a: Path, b: Path) -> str:
     """Whether two course directories hold byte-identical CSVs and feedback, in words."""
     words = []
     for name in ("grades.csv", "report.csv"):
-        words.append(
-            f"{name} {'identical' if (a / name).read_bytes() == (b / name).read_bytes() else 'DIFFER'}"
-        )
+        same = (a / name).read_bytes() == (b / name).read_bytes()
+        words.append(f"{name} {'identical' if same else 'DIFFER'}")
     fa, fb = _tree(a / "feedback"), _tree(b / "feedback")
-    differ = sorted(k for k in set(fa) | set(fb) if fa.get(k) != fb.get(k))
+    raw = sorted(k for k in set(fa) | set(fb) if fa.get(k) != fb.get(k))
+    differ = [k for k in raw if k not in fa or k not in fb or _joined(fa[k]) != _joined(fb[k])]
     words.append(
-        f"{len(fa)} feedback files identical"
+        f"{len(fa)} feedback pages identical ({len(fa) - len(raw)} byte for byte, the others once "
+        "split stream outputs are joined and cell ids blanked)"
         if not differ
-        else f"feedback DIFFERS in {len(differ)} of {len(set(fa) | set(fb))} files: {', '.join(differ[:5])}"
+        else f"feedback DIFFERS in {len(differ)} of {len(set(fa) | set(fb))} pages: {', '.join(differ[:5])}"
     )
     if (a / "report.csv").read_bytes() != (b / "report.csv").read_bytes():
         _show_differences(a / "report.csv", b / "report.csv")
