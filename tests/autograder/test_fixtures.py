@@ -25,9 +25,15 @@ from autograder.fixtures import make_fixtures as fx
 REPO = Path(__file__).resolve().parents[2]
 GENERIC = None if os.environ.get("EKF_FIXTURES", "").strip().lower() == "all" else fx.DEFAULT_GENERIC
 EXPECTED = fx.expectations(generic=GENERIC)
-#: Seconds per cell while grading the corpus: the hang cases cost this much each. The slowest cell
-#: of any correct notebook took 7 s on 2 loaded cores.
-TIMEOUT = 15
+#: Seconds per cell while grading the corpus: the two hang cases cost this much each (and the one
+#: ignoring the interrupt autograder.executor.PROBE_SECONDS more). Set from measurement
+#: (`python bench/bench_grading.py --parts cells`, bench/README.md, 2026-12-17, 2 cores shared
+#: with other work): the slowest cell of any chapter's correct notebook, hidden tests included
+#: (in ten chapters of eleven the first import cell), took 0.97 and 1.97 s one notebook at a time
+#: and 1.89 and 3.52 s busy (two notebooks at once beside two CPU-bound processes, load 6-8), at
+#: most 4.0 s in a third, busier run. 12 s is 3x that worst busy cell. The corpus' heaviest cell
+#: that must finish, ch05-print-100mb's 100 MB print, took at most 4.9 s in that run (2.4x).
+TIMEOUT = 12
 #: Hidden seeds: 200 for chapter 5, the reference chapter. The other chapters' checks are swept over
 #: seeds by their own tests (tests/autograder/test_<concept>.py); ``EKF_SEEDS=N`` runs their test
 #: cells here too, at N seeds. With EKF_SEEDS=200 every chapter passed all 200 (698 s on 2 cores,
