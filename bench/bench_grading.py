@@ -1,7 +1,7 @@
 """Grading cost, as ratios from one run (not part of the test suite).
 
     python bench/bench_grading.py [--n 40] [--chapter ch05_ekf_update] [--parts one,jobs,sandbox,notebook,cluster]
-    python bench/bench_grading.py --parts corpus,jobs --baseline DIR [--repeat 2] [--timeout 15]
+    python bench/bench_grading.py --parts corpus,jobs --baseline DIR [--repeat 2] [--timeout 15] [--baseline-timeout 15]
     python bench/bench_grading.py --parts cells
 
 1. one submission: ``ekf-course grade`` of a folder with one correct notebook (autograde, feedback,
@@ -112,6 +112,13 @@ def main(argv=None) -> int:
     parser.add_argument("--baseline", default=None, help="another checkout, run beside this one")
     parser.add_argument("--repeat", type=int, default=1, help="rounds of the baseline comparison")
     parser.add_argument("--timeout", type=int, default=15, help="seconds per cell for --parts corpus")
+    parser.add_argument(
+        "--baseline-timeout",
+        type=int,
+        default=None,
+        help="the baseline's seconds per cell for --parts corpus (default: --timeout), for the "
+        "corpus as each checkout's test_fixtures.py grades it",
+    )
     args = parser.parse_args(argv)
     parts = set(args.parts.split(","))
     roots = {"this checkout": REPO}
@@ -142,7 +149,8 @@ def main(argv=None) -> int:
     if "cells" in parts:
         _cells()
     if "corpus" in parts:
-        _corpus(work, roots, args.timeout, args.repeat)
+        timeouts = {"this checkout": args.timeout, "baseline": args.baseline_timeout or args.timeout}
+        _corpus(work, roots, timeouts, args.repeat)
     if "one" in parts:
         _one(work, notebook, one)
     if "jobs" in parts and len(roots) > 1:
@@ -285,13 +293,20 @@ print(json.dumps({"seconds": took, "n": len(done), "jobs": {s.student: s.seconds
 """
 
 
-def _corpus(work: Path, roots: dict, timeout: int, repeat: int) -> None:
+def _corpus(work: Path, roots: dict, timeouts: dict, repeat: int) -> None:
     runs: dict = {label: [] for label in roots}
     first: dict = {}
     for label, root in _rounds(roots, repeat):
         tag = f"corpus-{label.split()[0]}-{len(runs[label])}"
         proc = subprocess.run(
-            [sys.executable, "-c", CORPUS_SCRIPT, work / tag / "subs", work / tag / "grading", str(timeout)],
+            [
+                sys.executable,
+                "-c",
+                CORPUS_SCRIPT,
+                work / tag / "subs",
+                work / tag / "grading",
+                str(timeouts[label]),
+            ],
             cwd=root,
             env=_env(root),
             capture_output=True,
@@ -309,7 +324,8 @@ def _corpus(work: Path, roots: dict, timeout: int, repeat: int) -> None:
             + ", ".join(f"{k} {v:.1f} s" for k, v in slow),
             flush=True,
         )
-    print(f"the fixture corpus, --jobs 2, --timeout {timeout}, median of {max(1, repeat)} run(s):")
+    each = ", ".join(f"{label} {timeouts[label]} s" for label in roots)
+    print(f"the fixture corpus, --jobs 2, timeout per cell {each}, median of {max(1, repeat)} run(s):")
     medians = {label: statistics.median(r["seconds"] for r in rs) for label, rs in runs.items()}
     for label, seconds in medians.items():
         jobs = statistics.median(statistics.median(r["jobs"].values()) for r in runs[label])
