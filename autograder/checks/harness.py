@@ -117,9 +117,8 @@ def filter_nis(predict: Callable, update: Callable, tracks: Tracks, *, names=("k
                 try:
                     out = calls(update, x, P, z.copy(), H.copy(), R.copy(), name=names[1])
                 except CheckFailed:
-                    _refuse_singular_S(
-                        P, H, R, f"{names[0]} (run {i}, step {k})"
-                    )  # the earlier cause, if it is one
+                    # the earlier cause, if it is one: a predict whose P makes S singular
+                    _refuse_singular_S(P, H, R, f"{names[0]} (run {i}, step {k})")
                     raise
                 x, P = _state(out, n, names[1], i, k)
     y = tracks.z - x_pred @ H.T
