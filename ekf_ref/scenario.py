@@ -105,13 +105,15 @@ def simulate(
     init_err = rng.standard_normal((N, 3)) * p0_std
 
     truth = np.zeros((N, n_steps + 1, 3))
-    z = np.zeros((N, n_steps, L, 2))
     for k in range(n_steps):
         nxt = unicycle_f(truth[:, k], controls[k]) + w[:, k]
         nxt[:, 2] = wrap_angle(nxt[:, 2])
         truth[:, k + 1] = nxt
-        for j in range(L):
-            z[:, k, j] = range_bearing_h(nxt, lms[j]) + v[:, k, j]
+    # what the sensor reads along the path: each landmark seen from every pose after a move at once
+    poses = truth[:, 1:].reshape(-1, 3)
+    z = np.zeros((N, n_steps, L, 2))
+    for j in range(L):
+        z[:, :, j] = range_bearing_h(poses, lms[j]).reshape(N, n_steps, 2) + v[:, :, j]
     z[..., 1] = wrap_angle(z[..., 1])
     dist = np.linalg.norm(truth[:, 1:, None, :2] - lms[None, None], axis=-1)
     visible = dist <= sensor_range
