@@ -157,8 +157,12 @@ def refuse_tampering(name: str) -> None:
         )
 
 
-#: The chance that :class:`LearnerCalls` verifies the grading machinery after any one call.
-SAMPLED_VERIFY = 1 / 16
+#: The chance that :class:`LearnerCalls` verifies the grading machinery after any one call. The
+#: verdict's guarantee rests on the check after the last call (see the class); the sampled ones only
+#: name the call early. One costs about 60 µs: at 1/16 they were a quarter of chapter 1's check
+#: (4,000 calls, 20 ms of 80); at 1/64 a replacement lasting 200 calls is still named where it
+#: happened in 96 % of the loops (1 − (63/64)²⁰⁰).
+SAMPLED_VERIFY = 1 / 64
 
 
 class LearnerCalls:
