@@ -10,13 +10,15 @@ filter fails, with the measured rates: ``POWER.md`` next to this file.
 A filter can run without crashing and still lie: report a small ellipse around a wrong estimate.
 Chapter 6's checks answer in two stages, and stop as soon as the answer is certain.
 
-**1. Tick for tick** (:data:`EXACT_RUNS` runs). The learner's function runs on a few of the
-:data:`N_RUNS` simulated runs, chosen (from the reference EKF's run, before any learner call) to
-contain the ticks where mistakes show: a bearing innovation across ±180°, and, for the step, ticks
-with no landmark in view. From each of the learner's estimates the reference EKF does one tick; if
-that reproduces every next estimate (to :data:`.probes.MATCH_RTOL`), the learner's filter *is* the
-reference EKF on these runs, or one of the right :data:`.probes.ALTERNATIVES`, and as consistent as
-it: no statistic is needed and none can fail it. If instead a classic mistake's tick reproduces
+**1. Tick for tick** (:data:`EXACT_RUNS` runs; a right answer from :data:`QUICK_RUNS`). The
+learner's function runs on a few of the :data:`N_RUNS` simulated runs, chosen (from the readings,
+before any learner call) to contain the ticks where mistakes show: a bearing innovation across
+±180°, and, for the step, ticks with no landmark in view. From each of the learner's estimates the
+reference EKF does one tick; if that reproduces every next estimate (to :data:`.probes.MATCH_RTOL`),
+the learner's filter *is* the reference EKF on these runs, or one of the right
+:data:`.probes.ALTERNATIVES`, and as consistent as it: no statistic is needed and none can fail it.
+That is looked at first on the first run alone, and passed there when that run has shown both
+kinds of tick (three seeds in four for the localizer); otherwise on more runs. If instead a classic mistake's tick reproduces
 them (:data:`.probes.MISTAKES`: Q or R scaled, Q left out, an unwrapped bearing, a sign in H, the
 wrong landmark, sightings dropped, the estimate before the move returned on a blind tick, ...), the
 answer is certain too, and it names the mistake. The same holds for estimates that contain NaN or
@@ -446,6 +448,12 @@ def _message(
 
 #: Runs the learner's function gets in stage 1 (tick for tick); the other runs only if it needs stage 2.
 EXACT_RUNS = 3
+#: Runs a right answer can be passed on: the first run alone, when the answer is the reference EKF
+#: tick for tick there and that run has shown what :func:`_covered` asks for (else one more run at a
+#: time, up to :data:`EXACT_RUNS`). Any other answer goes on to :data:`EXACT_RUNS` runs and the rest
+#: of stage 1 as if these first looks had not been taken, so what a wrong answer is told does not
+#: change (POWER.md measures what the first looks pass).
+QUICK_RUNS = 1
 #: Runs stage 1 may add, one at a time, until its runs have shown a bearing across ±180° (and, for
 #: the step, a tick without a sighting) in the learner's own ticks (a mistake there shows only there);
 #: if they have not by then, it takes all the other runs at once, so that a mistake that shows in any
@@ -491,8 +499,13 @@ def _stage_one_runs(batch, learn, name, seed, show, title, *, alternatives, loca
     wrote: list = []
     outs = None
     n = 0
+    one_more = False  # an exact answer whose runs so far have not shown all: one more run each look
     while True:
-        if n < EXACT_RUNS + MORE_RUNS:
+        if n == 0:
+            new = list(range(min(N, QUICK_RUNS)))
+        elif one_more and n < EXACT_RUNS:
+            new = [n]
+        elif n < EXACT_RUNS + MORE_RUNS:
             new = list(range(n, min(N, max(EXACT_RUNS, n + 1))))
         else:
             new = list(range(n, N))
@@ -500,6 +513,12 @@ def _stage_one_runs(batch, learn, name, seed, show, title, *, alternatives, loca
         outs = more if outs is None else [np.concatenate([a, b]) for a, b in zip(outs, more, strict=True)]
         n += len(new)
         some = subset(batch, range(n))
+        if n < min(N, EXACT_RUNS):  # the first look: pass a right answer now, or take the other runs
+            exact = _exact(some, outs[0], outs[1], name, alternatives, wrote, range(n))
+            if exact is not None and _covered(batch, some, exact[2]):
+                return exact, n, outs, wrote
+            one_more = exact is not None
+            continue
         nis = outs[2] if localizer else None
         found = _stage_one(
             some, outs[0], outs[1], name, seed, show, title.format(n), alternatives, wrote, range(n), nis
@@ -555,13 +574,10 @@ def _stage_one(batch, xs, Ps, name, seed, show, title, with_alternatives, wrote=
     tick for tick (``what``: "" or the alternative), ``(cause, "", None)`` if a classic mistake's
     tick reproduces them but these few runs' statistics cannot give its verdict, or None (stage 2
     decides). Raises for an aliased estimate, NaN, and a named mistake whose statistics show."""
-    _check_aliasing(batch, xs, Ps, name, wrote, runs)
+    exact = _exact(batch, xs, Ps, name, with_alternatives, wrote, runs)
+    if exact is not None:
+        return exact
     finite = np.all(np.isfinite(xs)) and np.all(np.isfinite(Ps))
-    if finite:
-        _gate_covariances(Ps, name)
-        exact = exact_ticks(batch, xs, Ps)
-        if exact is not None and (with_alternatives or not exact[0]):
-            return ("", *exact)
     cause = likely_cause(batch, xs, Ps) if finite else None
     if finite and cause is None:
         return None
@@ -574,6 +590,21 @@ def _stage_one(batch, xs, Ps, name, seed, show, title, with_alternatives, wrote=
     where = first_departure(batch, xs, Ps) if finite else None
     own = _own_nis(batch, nis) if finite else None
     raise CheckFailed(_message(a, name, seed, cause, where, where_nan, own, _spikes(batch, xs, Ps)))
+
+
+def _exact(batch, xs, Ps, name, with_alternatives, wrote=(), runs=()):
+    """``("", what, tick)`` if the estimates are the reference EKF's tick for tick (``what``: "" or
+    the right alternative, which only ``with_alternatives`` accepts), else None. Raises first for
+    what is certain on any runs: estimates that are one array updated in place, covariances that
+    are not symmetric positive definite."""
+    _check_aliasing(batch, xs, Ps, name, wrote, runs)
+    if not (np.all(np.isfinite(xs)) and np.all(np.isfinite(Ps))):
+        return None
+    _gate_covariances(Ps, name)
+    exact = exact_ticks(batch, xs, Ps)
+    if exact is not None and (with_alternatives or not exact[0]):
+        return ("", *exact)
+    return None
 
 
 def _named_but_consistent(a: Assessment, batch, xs, Ps, name, seed, cause) -> CheckFailed:
@@ -715,6 +746,20 @@ def _exact_pass(some, xs, Ps, tick) -> Assessment:
     return assess(some, xs, Ps, tick=tick, reference=xs)
 
 
+def _loops(n: int) -> str:
+    return f"{n} simulated loop{'s' if n != 1 else ''}"
+
+
+def _exact_numbers(a: Assessment) -> str:
+    """The statistics an exact answer is quoted (not judged) with. Means over the ticks: on one or
+    a few loops the median of a tick's NEES sits well below its expected 3 (χ²(3)'s median is 2.37),
+    and a learner would read that as a flaw."""
+    return (
+        f"NEES ≈ {np.nanmean(a.nees_avg):.2f} (expected 3), NIS ≈ {np.nanmean(a.nis_avg):.2f} "
+        f"(expected 2), RMS error {a.rms:.3f} m"
+    )
+
+
 def check_localizer_consistency(
     candidate: Callable,
     *,
@@ -747,9 +792,8 @@ def check_localizer_consistency(
         a = _exact_pass(some, xs, Ps, tick)
         how = f" ({what})" if what else ""
         print(
-            f"✓ {name} reproduces the reference EKF{how} tick for tick over {n} simulated loops "
-            f"(seed {seed}), so it is as consistent: NEES ≈ {np.median(a.nees_avg):.2f} (expected 3), "
-            f"NIS ≈ {np.median(a.nis_avg):.2f} (expected 2), RMS error {a.rms:.3f} m"
+            f"✓ {name} reproduces the reference EKF{how} tick for tick over {_loops(n)} "
+            f"(seed {seed}), so it is as consistent: {_exact_numbers(a)}"
         )
         return
     xs, Ps, nis = _joined((xs, Ps, nis), learn(range(n, batch.x0.shape[0]), wrote))
@@ -801,10 +845,8 @@ def check_ekf_step_consistency(
         a = _exact_pass(some, xs, Ps, found[2])
         blind = int(np.sum(~some.visible.any(-1)))
         print(
-            f"✓ {name}, looped over {n} simulated loops (seed {seed}, {blind} ticks without a "
-            f"landmark in view), reproduces the reference EKF tick for tick, so it is as consistent: NEES ≈ "
-            f"{np.median(a.nees_avg):.2f} (expected 3), NIS ≈ {np.median(a.nis_avg):.2f} (expected 2), "
-            f"RMS error {a.rms:.3f} m"
+            f"✓ {name}, looped over {_loops(n)} (seed {seed}, {blind} ticks without a landmark in "
+            f"view), reproduces the reference EKF tick for tick, so it is as consistent: {_exact_numbers(a)}"
         )
         return
     xs, Ps = _joined((xs, Ps), learn(range(n, batch.x0.shape[0]), None))

@@ -238,9 +238,20 @@ def test_a_correct_localizer_passes_the_full_check(seed):
 @pytest.mark.parametrize("seed", [VISIBLE_SEED, 0, 1, 2, 3, 4])
 def test_a_correct_localizer_passes(seed, capsys):
     assert check_localizer_consistency(V.localizer(), seed=seed, show=False) is None
-    assert "✓ run_localizer reproduces the reference EKF tick for tick over 3 simulated loops" in (
-        capsys.readouterr().out
+    out = capsys.readouterr().out
+    found = re.search(
+        r"✓ run_localizer reproduces the reference EKF tick for tick over (\d+) simulated loops?", out
     )
+    assert found and 1 <= int(found.group(1)) <= C.EXACT_RUNS + C.MORE_RUNS, out
+    # the NEES quoted is the mean over the ticks of the reference's on those loops (a median would sit
+    # low: 2.37 for χ²(3)), here computed from ekf_ref's own run and the truth
+    n = int(found.group(1))
+    batch = harness.subset(C.localizer_runs(seed), range(n))
+    ref = ekf_ref.run_localizer(batch)
+    e = ref.x[:, 1:] - batch.truth[:, 1:]
+    e[..., 2] = ekf_ref.wrap_angle(e[..., 2])
+    nees = np.einsum("rti,rti->rt", e, np.linalg.solve(ref.P[:, 1:], e[..., None])[..., 0])
+    assert f"NEES ≈ {nees.mean(axis=0).mean():.2f} (expected 3)" in out, out
 
 
 @pytest.mark.parametrize("seed", [VISIBLE_SEED, 11])
@@ -429,10 +440,8 @@ def step_ok(x, P, u, z, Q, R, f, h, F_jac, H_jac, bug=None):
 def test_a_correct_step_passes(seed, capsys):
     check_ekf_step_consistency(step_ok, seed=seed, show=False)
     out = capsys.readouterr().out
-    assert (
-        "✓ ekf_step, looped over 3 simulated loops" in out
-        and "reproduces the reference EKF tick for tick" in out
-    )
+    assert re.search(r"✓ ekf_step, looped over \d+ simulated loops? \(seed", out), out
+    assert "reproduces the reference EKF tick for tick" in out
 
 
 def test_ekf_ref_step_passes():
@@ -517,7 +526,34 @@ def test_a_right_localizer_is_run_on_the_first_runs_only(seed):
     T = C.localizer_runs(seed).controls.shape[0]
     # one short call under the reference watch, then the judged runs, whole
     assert ticks[0] == harness.WATCH_TICKS and ticks[1:] == [T] * (len(calls) - 1)
-    assert C.EXACT_RUNS <= len(calls) - 1 <= C.EXACT_RUNS + C.MORE_RUNS
+    assert C.QUICK_RUNS <= len(calls) - 1 <= C.EXACT_RUNS + C.MORE_RUNS
+
+
+def _crosses_in_first_run(batch) -> bool:
+    """Whether a bearing innovation crosses ±180° in the first run of ``batch``, seen the learner's
+    way: an unwrapped localizer differs from the right one there (no check code involved)."""
+    run = harness.single_run(batch, 0, hide_truth=True)
+    return not np.allclose(V.localizer("no_wrap")(run)[0], V.localizer()(run)[0])
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_a_right_localizer_is_passed_on_one_run_when_that_run_shows_a_bearing_across_180(seed, capsys):
+    batch = C.localizer_runs(seed)
+    assert not (~batch.visible.any(-1)).any()  # (the lesson's loop has no blind tick to wait for)
+    counted, calls = _counting(V.localizer())
+    check_localizer_consistency(counted, seed=seed, show=False)
+    judged = len(calls) - 1  # (the first call is the short watched one)
+    assert (judged == 1) == _crosses_in_first_run(batch), judged
+    assert f"over {judged} simulated loop{'s' if judged > 1 else ''} " in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("bug", ["Q_x2", "nis_half", "wrong_landmark"])
+def test_a_wrong_localizer_is_judged_on_at_least_the_exact_runs(bug):
+    # The first look passes right answers only: what a wrong one is told comes from EXACT_RUNS runs or more.
+    counted, calls = _counting(V.localizer(bug))
+    with pytest.raises(CheckFailed):
+        check_localizer_consistency(counted, seed=0, show=False)
+    assert len(calls) - 1 >= C.EXACT_RUNS
 
 
 def _figures(monkeypatch):
