@@ -127,18 +127,21 @@ def _run(fn, args, name, watch):
             return fn(*args)
         with quiet(), watch or contextlib.nullcontext():
             return fn(*args)
-    except NotImplementedError:
-        raise not_implemented(name) from None
-    except CheckFailed:
-        raise
-    except SystemExit as exc:
-        raise CheckFailed(
-            f"{name}{_args_text(args)} called sys.exit({exc.code if exc.code is not None else ''})"
-        ) from None
-    except (KeyboardInterrupt, GeneratorExit):
+    except (CheckFailed, KeyboardInterrupt, GeneratorExit):
         raise  # the grader's timeout interrupts with KeyboardInterrupt: never swallow it
     except BaseException as exc:  # noqa: BLE001 - any learner error becomes feedback
-        raise CheckFailed(f"{name}{_args_text(args)} raised {type(exc).__name__}: {_text(exc)}") from None
+        raise _feedback(exc, name, args) from None
+
+
+def _feedback(exc: BaseException, name: str, args) -> CheckFailed:
+    """What a learner's function raised, as the feedback that says so."""
+    if isinstance(exc, NotImplementedError):
+        return not_implemented(name)
+    if isinstance(exc, SystemExit):
+        return CheckFailed(
+            f"{name}{_args_text(args)} called sys.exit({exc.code if exc.code is not None else ''})"
+        )
+    return CheckFailed(f"{name}{_args_text(args)} raised {type(exc).__name__}: {_text(exc)}")
 
 
 def not_implemented(name: str) -> CheckFailed:
@@ -214,7 +217,15 @@ class LearnerCalls:
         return self
 
     def __call__(self, fn, *args, name: str | None = None, forbid: _reference_use.Rule | None = None):
-        result = call(fn, *args, name=name or self.name, verify=False, forbid=forbid)
+        if forbid is None and _QUIET_DEPTH[0] > 0 and callable(fn):  # call(..., verify=False), inlined
+            try:
+                result = fn(*args)
+            except (CheckFailed, KeyboardInterrupt, GeneratorExit):
+                raise
+            except BaseException as exc:  # noqa: BLE001 - any learner error becomes feedback
+                raise _feedback(exc, name or self.name, args) from None
+        else:
+            result = call(fn, *args, name=name or self.name, verify=False, forbid=forbid)
         if self._wait == 0:
             refuse_tampering(name or self.name)
             self._wait = self._gap()

@@ -100,27 +100,38 @@ def filter_nis(predict: Callable, update: Callable, tracks: Tracks, *, names=("k
     (runs, T), computed from the filter's own prediction: ``y = z - H x⁻``, ``S = H P⁻ Hᵀ + R``.
 
     The learner's functions are called in one :class:`LearnerCalls` loop that only stores each
-    prediction; the NIS of all of them is computed after the loop, in one batch.
+    prediction and estimate; whether they are finite is checked once per run, and the NIS of all of
+    them is computed after the loop, in one batch.
     """
     F, Q, H, R = tracks.F, tracks.Q, tracks.H, tracks.R
     runs, steps, _ = tracks.z.shape
     n = tracks.x0.shape[0]
-    x_pred = np.zeros((runs, steps, n))
-    P_pred = np.zeros((runs, steps, n, n))
+    # (i, k, 0): the prediction of step k of run i; (i, k, 1): the estimate after its update
+    xs = np.zeros((runs, steps, 2, n))
+    Ps = np.zeros((runs, steps, 2, n, n))
     with LearnerCalls(names[0]) as calls:
         for i in range(runs):
             x, P = tracks.x0.copy(), tracks.P0.copy()
-            for k in range(steps):
-                x, P = _state(calls(predict, x, P, F.copy(), Q.copy(), name=names[0]), n, names[0], i, k)
-                x_pred[i, k], P_pred[i, k] = x, P
-                z = tracks.z[i, k]
-                try:
-                    out = calls(update, x, P, z.copy(), H.copy(), R.copy(), name=names[1])
-                except CheckFailed:
-                    # the earlier cause, if it is one: a predict whose P makes S singular
-                    _refuse_singular_S(P, H, R, f"{names[0]} (run {i}, step {k})")
-                    raise
-                x, P = _state(out, n, names[1], i, k)
+            k = 0
+            try:
+                for k in range(steps):
+                    x, P = _state(calls(predict, x, P, F.copy(), Q.copy(), name=names[0]), n, names[0], i, k)
+                    xs[i, k, 0], Ps[i, k, 0] = x, P
+                    z = tracks.z[i, k]
+                    try:
+                        out = calls(update, x, P, z.copy(), H.copy(), R.copy(), name=names[1])
+                    except CheckFailed:
+                        _refuse_nonfinite(xs[i, : k + 1], Ps[i, : k + 1], names, i)
+                        # the earlier cause, if it is one: a predict whose P makes S singular
+                        _refuse_singular_S(P, H, R, f"{names[0]} (run {i}, step {k})")
+                        raise
+                    x, P = _state(out, n, names[1], i, k)
+                    xs[i, k, 1], Ps[i, k, 1] = x, P
+            except CheckFailed:
+                _refuse_nonfinite(xs[i, :k], Ps[i, :k], names, i)  # a NaN stored before is the cause
+                raise
+            _refuse_nonfinite(xs[i], Ps[i], names, i)
+    x_pred, P_pred = xs[:, :, 0], Ps[:, :, 0]
     y = tracks.z - x_pred @ H.T
     S = H @ P_pred @ H.T + R
     try:
@@ -133,18 +144,28 @@ def filter_nis(predict: Callable, update: Callable, tracks: Tracks, *, names=("k
 
 def _state(out, n: int, name: str, run: int, step: int):
     """:func:`unpack_state` of what a learner's predict or update returned at ``step`` of ``run``.
-    The common case, a pair of finite float arrays of the right shapes, is taken as it is, without
-    building the messages that only a slip needs (4,000 times per check)."""
+    The common case, a pair of float arrays of the right shapes, is taken as it is, without building
+    the messages that only a slip needs (4,000 times per check); whether it is finite is asked once
+    per run, by :func:`_refuse_nonfinite`."""
     if type(out) in (tuple, list) and len(out) == 2:
         x, P = out
         if (
             type(x) is np.ndarray and type(P) is np.ndarray
             and x.dtype == np.float64 and P.dtype == np.float64
             and x.shape == (n,) and P.shape == (n, n)
-            and np.isfinite(x).all() and np.isfinite(P).all()
         ):  # fmt: skip
             return x, P
     return unpack_state(out, n, f"{name} (run {run}, step {step})")
+
+
+def _refuse_nonfinite(xs, Ps, names, run: int) -> None:
+    """The first (in the order of the calls) of a run's stored states, ``xs`` (k, 2, n) and ``Ps``
+    (k, 2, n, n), that is not finite: raise what :func:`unpack_state` says of it, naming the call."""
+    finite = np.isfinite(xs).all(-1) & np.isfinite(Ps).all((-2, -1))  # (k, 2)
+    if finite.all():
+        return
+    k, which = np.argwhere(~finite)[0]  # (row-major: step by step, the prediction before the update)
+    unpack_state((xs[k, which], Ps[k, which]), xs.shape[-1], f"{names[which]} (run {run}, step {k})")
 
 
 def _singular(S) -> bool:

@@ -160,6 +160,29 @@ def test_consistency_reports_a_crash_with_run_and_step():
     _fails(lambda p, seed: check_kf_consistency(p, update_joseph, seed=seed), flaky, "run 0, step 4", "NaN")
 
 
+def test_a_nan_is_named_where_it_appeared_though_a_later_call_raises_on_it():
+    # Finiteness is checked once per run: a NaN an update returned is still the one named, not the
+    # error the next call raises on it.
+    calls = {"n": 0}
+
+    def nan_then_ok(x, P, z, H, R):
+        calls["n"] += 1
+        x, P = update_joseph(x, P, z, H, R)
+        return (np.full_like(x, np.nan), P) if calls["n"] == 3 else (x, P)
+
+    def strict_predict(x, P, F, Q):
+        if not np.all(np.isfinite(x)):
+            raise ValueError("x is not finite")
+        return predict_plain(x, P, F, Q)
+
+    msg = _fails(
+        lambda u, seed: check_kf_consistency(strict_predict, u, seed=seed),
+        nan_then_ok,
+        "kf_update (run 0, step 2)",
+    )
+    assert "nan" in msg.lower() and "ValueError" not in msg, msg
+
+
 # --- chapter 9's trap scenarios -----------------------------------------------------------------------
 
 
