@@ -18,10 +18,10 @@ reference EKF does one tick; if that reproduces every next estimate (to :data:`.
 the learner's filter *is* the reference EKF on these runs, or one of the right
 :data:`.probes.ALTERNATIVES`, and as consistent as it: no statistic is needed and none can fail it.
 That is looked at first on the first run alone, and passed there when that run has shown both
-kinds of tick (three seeds in four for the localizer); otherwise on more runs. If instead a classic mistake's tick reproduces
-them (:data:`.probes.MISTAKES`: Q or R scaled, Q left out, an unwrapped bearing, a sign in H, the
-wrong landmark, sightings dropped, the estimate before the move returned on a blind tick, ...), the
-answer is certain too, and it names the mistake. The same holds for estimates that contain NaN or
+kinds of tick (three seeds in four for the localizer); otherwise on more runs. If instead a
+classic mistake's tick reproduces them (:data:`.probes.MISTAKES`: Q or R scaled, Q left out, an
+unwrapped bearing, a sign in H, the wrong landmark, sightings dropped, the estimate before the move
+returned on a blind tick, ...), the answer is certain too, and it names the mistake. The same holds for estimates that contain NaN or
 that are one array updated in place.
 
 **2. The statistics** (all :data:`N_RUNS` runs; a filter that is neither). The check looks at
