@@ -563,6 +563,8 @@ def _crosses_in_first_run(batch) -> bool:
 def test_a_right_localizer_is_passed_on_one_run_when_that_run_shows_a_bearing_across_180(seed, capsys):
     batch = C.localizer_runs(seed)
     assert not (~batch.visible.any(-1)).any()  # (the lesson's loop has no blind tick to wait for)
+    # and has bearing readings near ±180° (without any, no crossing would be waited for either)
+    assert np.any(batch.visible & (np.abs(batch.z[..., 1]) > np.pi - C.NEAR_PI))
     counted, calls = _counting(V.localizer())
     check_localizer_consistency(counted, seed=seed, show=False)
     judged = len(calls) - 1  # (the first call is the short watched one)
