@@ -106,7 +106,7 @@ def call(fn, *args, name: str | None = None, verify: bool = True, forbid: _refer
         )
     watch = None if forbid is None else _reference_use.Watch(forbid, args)
     try:
-        result = _run(fn, args, name, watch)
+        result = run_guarded(fn, args, name, watch)
     except CheckFailed:
         # an answer that called the reference and then failed is told about the call first
         if forbid is not None and _reference_use.problem(name, watch):
@@ -119,9 +119,10 @@ def call(fn, *args, name: str | None = None, verify: bool = True, forbid: _refer
     return result
 
 
-def _run(fn, args, name, watch):
-    """``fn(*args)`` under ``watch`` (None: no watch), with what it raises turned into a
-    :class:`CheckFailed`."""
+def run_guarded(fn, args, name: str, watch):
+    """``fn(*args)``, quiet, under ``watch`` (a :class:`~.reference_use.Watch`, or None), with what it
+    raises turned into a :class:`CheckFailed` naming ``name``; the grader's KeyboardInterrupt (its
+    timeout) and GeneratorExit go through. :func:`call` without its checks around the call."""
     try:
         if watch is None and _QUIET_DEPTH[0] > 0:  # in a loop that is quiet already (LearnerCalls)
             return fn(*args)
@@ -217,13 +218,8 @@ class LearnerCalls:
         return self
 
     def __call__(self, fn, *args, name: str | None = None, forbid: _reference_use.Rule | None = None):
-        if forbid is None and _QUIET_DEPTH[0] > 0 and callable(fn):  # call(..., verify=False), inlined
-            try:
-                result = fn(*args)
-            except (CheckFailed, KeyboardInterrupt, GeneratorExit):
-                raise
-            except BaseException as exc:  # noqa: BLE001 - any learner error becomes feedback
-                raise _feedback(exc, name or self.name, args) from None
+        if forbid is None and callable(fn):  # what call(..., verify=False) does then, without its frame
+            result = run_guarded(fn, args, name or self.name, None)
         else:
             result = call(fn, *args, name=name or self.name, verify=False, forbid=forbid)
         if self._wait == 0:

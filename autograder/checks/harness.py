@@ -37,6 +37,7 @@ from .common import (
     quiet,
     refuse_tampering,
     rounded,
+    run_guarded,
     unpack_state,
 )
 from .reference_use import RULES, Watch, problem
@@ -327,12 +328,9 @@ def refuse_reference_localizer(fn: Callable, batch: ekf_ref.Scenario, name: str 
     short = first_ticks(single_run(batch, 0, hide_truth=True), WATCH_TICKS)
     watch = Watch(RULES["check_localizer_consistency"], (short,))
     try:
-        with quiet(), watch:
-            fn(short)
-    except (KeyboardInterrupt, GeneratorExit):
-        raise  # the grader's timeout: never swallowed
-    except BaseException:  # noqa: BLE001, S110 - the judged runs report the learner's errors
-        pass
+        run_guarded(fn, (short,), name, watch)  # (the grader's timeout, KeyboardInterrupt, goes through)
+    except CheckFailed:
+        pass  # the judged runs report the learner's errors
     refused = problem(name, watch)
     if refused:
         raise CheckFailed(refused)
