@@ -122,14 +122,14 @@ def filter_nis(predict: Callable, update: Callable, tracks: Tracks, *, names=("k
                     try:
                         out = calls(update, x, P, z.copy(), H.copy(), R.copy(), name=names[1])
                     except CheckFailed:
-                        _refuse_nonfinite(xs[i, : k + 1], Ps[i, : k + 1], names, i)
                         # the earlier cause, if it is one: a predict whose P makes S singular
                         _refuse_singular_S(P, H, R, f"{names[0]} (run {i}, step {k})")
                         raise
                     x, P = _state(out, n, names[1], i, k)
                     xs[i, k, 1], Ps[i, k, 1] = x, P
             except CheckFailed:
-                _refuse_nonfinite(xs[i, :k], Ps[i, :k], names, i)  # a NaN stored before is the cause
+                # earlier still: a NaN stored before (this step's rows not yet written are zeros)
+                _refuse_nonfinite(xs[i, : k + 1], Ps[i, : k + 1], names, i)
                 raise
             _refuse_nonfinite(xs[i], Ps[i], names, i)
     x_pred, P_pred = xs[:, :, 0], Ps[:, :, 0]

@@ -183,6 +183,24 @@ def test_a_nan_is_named_where_it_appeared_though_a_later_call_raises_on_it():
     assert "nan" in msg.lower() and "ValueError" not in msg, msg
 
 
+def test_a_predict_whose_p_makes_s_singular_is_named_not_the_update_that_fails_on_it():
+    def singular_predict(x, P, F, Q):  # H P⁻ Hᵀ = −R: S = 0, and the update's solve fails
+        return F @ x, -np.diag([1.0, 1.0, 0.0, 0.0])
+
+    def strict_update(x, P, z, H, R):
+        S = H @ P @ H.T + R
+        assert np.linalg.matrix_rank(S) == 2, "S is singular"
+        return update_joseph(x, P, z, H, R)
+
+    assert np.allclose(simulate_tracks(0).R, np.eye(2))  # (the -1 entries above are -R)
+    msg = _fails(
+        lambda p, seed: check_kf_consistency(p, strict_update, seed=seed),
+        singular_predict,
+        "kf_predict (run 0, step 0): S = H P⁻ Hᵀ + R is singular",
+    )
+    assert "AssertionError" not in msg, msg
+
+
 # --- chapter 9's trap scenarios -----------------------------------------------------------------------
 
 
