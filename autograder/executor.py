@@ -45,6 +45,7 @@ from nbformat.notebooknode import NotebookNode
 from traitlets import Any, Bool, Dict, Enum, HasTraits, Integer, TraitError, Unicode
 
 from .notebooks import UNDER_CHECKER_ENV, _first_line, is_grade
+from .run.judge import SEED_ENV, hidden_seed
 
 #: Characters of output kept per cell; the rest is replaced by a note.
 MAX_OUTPUT_CHARS = 200_000
@@ -57,8 +58,6 @@ PROBE_SECONDS = 5
 #: The shortest probe: one round trip to a kernel that is answering.
 PROBE_MIN_SECONDS = 1
 METADATA_KEY = "ekf_grading"
-_GUARD_EXPR = "__import__('autograder.guard', fromlist=['install_guard']).install_guard()"
-_RESTORE_EXPR = "__import__('autograder.guard', fromlist=['restore_shell']).restore_shell()"
 
 
 def _error_output(ename: str, evalue: str) -> NotebookNode:
@@ -132,6 +131,11 @@ class _Guard(HasTraits):
     sandbox = Bool(
         False, help="start each kernel in a bubblewrap sandbox (autograder.sandbox); refuse if none"
     ).tag(config=True)
+    judge = Bool(
+        False,
+        help="decide every test cell in this process (autograder.run.judge) instead of running it in "
+        "the kernel",
+    ).tag(config=True)
     #: A :class:`Listener` told when each code cell starts and ends (the self-check's streaming).
     listener = Any(None, allow_none=True)
 
@@ -152,18 +156,17 @@ class _Guard(HasTraits):
     def preprocess(self, nb, resources=None, km=None):
         self._events: list[dict] = []
         self._stopped: str | None = None
-        self._guarded = False
+        self._sources = _recorded_sources(resources)
+        self._seed = hidden_seed(os.environ.get(SEED_ENV)) if self.judge else None
         self._reply = None
         self._chars = 0
         self._cut = False
         self._done: set[int] = set()
         self._interrupted: float | None = None
-        #: Seconds spent, by part: ``kernel`` (start and ready), ``guard`` (the first cell's wait),
-        #: ``restore`` (before each test cell), ``cells`` and ``tests`` (running them, guard and
-        #: restore included), ``shutdown``, ``total`` (the whole preprocess).
-        self.timings = dict.fromkeys(
-            ("kernel", "guard", "restore", "cells", "tests", "shutdown", "total"), 0.0
-        )
+        #: Seconds spent, by part: ``kernel`` (start and ready), ``cells`` and ``tests`` (running
+        #: them; judging them), ``calls`` (of the judge's time, waiting for the kernel's answers),
+        #: ``shutdown``, ``total`` (the whole preprocess).
+        self.timings = dict.fromkeys(("kernel", "cells", "tests", "calls", "shutdown", "total"), 0.0)
         started = time.perf_counter()
         from .sandbox import SandboxUnavailable
 
@@ -189,6 +192,7 @@ class _Guard(HasTraits):
 
     async def async_start_new_kernel(self, **kwargs):
         env = dict(kwargs.pop("env", None) or os.environ)
+        env.pop(SEED_ENV, None)  # the grading seed stays in the grading process
         env.update(
             {UNDER_CHECKER_ENV: "1", "MPLBACKEND": "agg", "PYTHONWARNINGS": "ignore::DeprecationWarning"}
         )
@@ -253,25 +257,10 @@ class _Guard(HasTraits):
             if is_grade(cell):
                 cell.outputs = [_error_output("NotRun", f"this test was not run: {self._stopped}")]
             return cell, resources
-        if not self._guarded:
-            self._guarded = True
-            started = time.perf_counter()
-            self._silent(_GUARD_EXPR)
-            self.timings["guard"] = time.perf_counter() - started
         grade = is_grade(cell)
-        if grade:
-            started = time.perf_counter()
-            restored = self._silent(_RESTORE_EXPR)
-            self.timings["restore"] += time.perf_counter() - started
-            if restored is None and self._responds():
-                # The kernel answers, but not the grader's check: how cells run was replaced.
-                why = "the kernel did not run the grader's check before it (was how cells run replaced?)"
-                cell.outputs = [_error_output("NotRun", f"this test was not run: {why}")]
-                self._event(index, "restored", f"cell {index + 1}: {why}")
-                self._done.add(index)
-                return cell, resources
-            if restored and restored != "[]":
-                self._event(index, "restored", f"undid a replacement before the test: {restored}")
+        if grade and self.judge:
+            self._done.add(index)
+            return self._judge(cell, index), resources
         self._reply = None
         self._chars, self._cut = 0, False
         self._done.add(index)
@@ -333,6 +322,49 @@ class _Guard(HasTraits):
                 f"cell {index + 1} (not a test) raised {content.get('ename')}" + (f": {why}" if why else ""),
             )
         return cell, resources
+
+    def _judge(self, cell, index: int):
+        """The test cell's outputs, decided by the judge (:mod:`autograder.run.judge`): the kernel only
+        answers the calls of the learner's functions that the checks make."""
+        from .run.judge import KernelGone, KernelLearner, NotJudgeable, judge_cell, judged_calls
+
+        gid = cell.metadata.get("nbgrader", {}).get("grade_id")
+        source = self._sources.get(gid, cell.source) if self._sources is not None else cell.source
+        if self._sources is not None and gid not in self._sources:
+            cell.outputs = [
+                _error_output("JudgeError", "this test cell is not one of the assignment's: it scores 0")
+            ]
+            self._event(index, "judge", f"cell {index + 1}: a test cell the gradebook does not know ({gid})")
+            return cell
+        try:
+            calls = judged_calls(source)
+        except NotJudgeable as exc:
+            cell.outputs = [_error_output("JudgeError", f"the grader cannot judge this test cell: {exc}")]
+            self._event(index, "judge", f"cell {index + 1}: {exc}")
+            return cell
+        learner = KernelLearner(self.kc, self.km, time.monotonic() + self.timeout, self.probe_seconds)
+        try:
+            verdict = judge_cell(calls, learner, self._seed)
+        except KernelGone as exc:
+            if exc.dead:
+                limit = getattr(self.km, "exit_reason", lambda: None)()
+                why = f"it {limit}" if limit else "(os._exit, a crash, or out of memory)"
+                self._stop(index, f"the kernel died while cell {index + 1} was judged {why}")
+                cell.outputs = [
+                    _error_output("DeadKernelError", f"the kernel died while this test ran {why}")
+                ]
+            else:
+                self._stop(
+                    index,
+                    f"cell {index + 1} timed out after {self.timeout} s and the kernel ignored the interrupt",
+                )
+                self._kill()
+                cell.outputs = [_error_output("CellTimeoutError", f"timed out after {self.timeout} s")]
+            return cell
+        finally:
+            self.timings["calls"] += learner.seconds
+        cell.outputs = verdict.outputs
+        return cell
 
     def on_cell_executed(self, **kwargs):
         self._reply = kwargs.get("execute_reply")
@@ -552,6 +584,22 @@ def __getattr__(name):
         cls = globals()["GuardedExecute"] = _guarded_execute()
         return cls
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def _recorded_sources(resources) -> dict | None:
+    """The sources of the assignment's test cells as the gradebook recorded them (hidden tests
+    included), by grade id; None when the notebook is not run by nbgrader's autograde."""
+    info = (resources or {}).get("nbgrader") or {}
+    if not info.get("db_url") or not info.get("notebook") or not info.get("assignment"):
+        return None
+    from nbgrader.api import Gradebook, MissingEntry
+
+    with Gradebook(info["db_url"]) as gb:
+        try:
+            notebook = gb.find_notebook(info["notebook"], info["assignment"])
+        except MissingEntry:
+            return {}
+        return {c.name: c.source for c in notebook.source_cells if c.cell_type == "code"}
 
 
 def _size(out) -> int:

@@ -1,14 +1,17 @@
-"""Checks called from the notebooks' test cells. Each raises CheckFailed with a learner-facing
-message, or prints one line of what it verified.
+"""The checks the notebooks' test cells call, each a declaration over the engine of :mod:`.kit`.
 
 One module per kind of function a learner writes (see CONTRIBUTING.md, "Checks"): a notebook imports
-each check from its module, ``from autograder.checks.update import check_ekf_update``, and its hidden
-cells re-import that module with ``fresh_checks("autograder.checks.update")``.
+each check from its module, ``from autograder.checks.update import check_ekf_update``, and calls it
+on the learner's function. A check prints one ✓ line, or raises :class:`CheckFailed` with what is
+wrong and why. The same check runs in the learner's kernel (the visible test) and, during grading,
+in the judge outside it (:mod:`autograder.run.judge`), which calls the learner's functions in the
+kernel and decides there.
 """
 
-from .common import SEED_ENV, VISIBLE_SEED, CheckFailed, grading_seed
+from ..errors import CheckFailed
+from .kit import CHECKS, VISIBLE_SEED
 
-__all__ = ["SEED_ENV", "VISIBLE_SEED", "CheckFailed", "grading_seed"]
+__all__ = ["CHECKS", "VISIBLE_SEED", "CheckFailed"]
 
 # How a failed check reads under nbgrader's own Validate (autograder/nbgrader_validate.py): a no-op
 # unless nbgrader is validating.

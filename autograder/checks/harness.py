@@ -26,21 +26,11 @@ from ekf_ref.filters import range_bearing_residual
 from ekf_ref.models import range_bearing_H, range_bearing_h, unicycle_F, unicycle_f
 from ekf_ref.scenario import DEFAULT_SPEED, DEFAULT_STEPS
 
-from .common import (
-    CheckFailed,
-    LearnerCalls,
-    NisSummary,
-    as_result,
-    nis_summary,
-    nis_text,
-    not_implemented,
-    quiet,
-    refuse_tampering,
-    rounded,
-    run_guarded,
-    unpack_state,
-)
-from .reference_use import RULES, Watch, problem
+from ..kernel.programs import program
+from ..wire import Callback
+from .common import CheckFailed, NisSummary, as_result, nis_summary, nis_text, quiet, rounded, unpack_state
+from .common import type_name
+from .kit import Fn, Part, refused, returned
 
 # --- the linear KF on simulated targets (chapter 1) ---------------------------------------------------
 
@@ -96,50 +86,58 @@ def simulate_tracks(
     return Tracks(truth, z, F, Q, H, R, x0, P0)
 
 
-def filter_nis(predict: Callable, update: Callable, tracks: Tracks, *, names=("kf_predict", "kf_update")):
-    """Run ``predict`` and ``update`` over every simulated run; return the NIS of every innovation
-    (runs, T), computed from the filter's own prediction: ``y = z - H x⁻``, ``S = H P⁻ Hᵀ + R``.
-
-    The learner's functions are called in one :class:`LearnerCalls` loop that only stores each
-    prediction and estimate; whether they are finite is checked once per run, and the NIS of all of
-    them is computed after the loop, in one batch.
-    """
-    F, Q, H, R = tracks.F, tracks.Q, tracks.H, tracks.R
-    runs, steps, _ = tracks.z.shape
-    n = tracks.x0.shape[0]
-    # (i, k, 0): the prediction of step k of run i; (i, k, 1): the estimate after its update
+@program
+def kf_filter(data: dict, predict, update):
+    """Chapter 1's loop: ``predict`` then ``update`` at every step of every run of ``data`` (x0, P0,
+    F, Q, H, R and the readings z (runs, T, m): no truth). Returns the predictions and estimates,
+    xs (runs, T, 2, n) and Ps (runs, T, 2, n, n): ``[i, k, 0]`` the prediction of step k of run i,
+    ``[i, k, 1]`` the estimate after its update. Stops (CheckFailed) at the first call that raises
+    or returns something that is not a state; whether the states are finite is asked once per run."""
+    F, Q, H, R, zs = (np.asarray(data[k], dtype=float) for k in ("F", "Q", "H", "R", "z"))
+    x0, P0 = np.asarray(data["x0"], dtype=float), np.asarray(data["P0"], dtype=float)
+    runs, steps, _ = zs.shape
+    n = x0.shape[0]
     xs = np.zeros((runs, steps, 2, n))
     Ps = np.zeros((runs, steps, 2, n, n))
-    with LearnerCalls(names[0]) as calls:
-        for i in range(runs):
-            x, P = tracks.x0.copy(), tracks.P0.copy()
-            k = 0
-            try:
-                for k in range(steps):
-                    x, P = _state(calls(predict, x, P, F.copy(), Q.copy(), name=names[0]), n, names[0], i, k)
-                    xs[i, k, 0], Ps[i, k, 0] = x, P
-                    z = tracks.z[i, k]
-                    try:
-                        out = calls(update, x, P, z.copy(), H.copy(), R.copy(), name=names[1])
-                    except CheckFailed:
-                        # the earlier cause, if it is one: a predict whose P makes S singular
-                        _refuse_singular_S(P, H, R, f"{names[0]} (run {i}, step {k})")
-                        raise
-                    x, P = _state(out, n, names[1], i, k)
-                    xs[i, k, 1], Ps[i, k, 1] = x, P
-            except CheckFailed:
-                # earlier still: a NaN stored before (this step's rows not yet written are zeros)
-                _refuse_nonfinite(xs[i, : k + 1], Ps[i, : k + 1], names, i)
-                raise
-            _refuse_nonfinite(xs[i], Ps[i], names, i)
+    for i in range(runs):
+        x, P = x0.copy(), P0.copy()
+        k = 0
+        try:
+            for k in range(steps):
+                x, P = _state(returned(predict, predict(x, P, F, Q)), n, predict.name, i, k)
+                xs[i, k, 0], Ps[i, k, 0] = x, P
+                try:
+                    out = returned(update, update(x, P, zs[i, k], H, R))
+                except CheckFailed:
+                    # the earlier cause, if it is one: a predict whose P makes S singular
+                    _refuse_singular_S(P, H, R, f"{predict.name} (run {i}, step {k})")
+                    raise
+                x, P = _state(out, n, update.name, i, k)
+                xs[i, k, 1], Ps[i, k, 1] = x, P
+        except CheckFailed:
+            # earlier still: a NaN stored before (this step's rows not yet written are zeros)
+            _refuse_nonfinite(xs[i, : k + 1], Ps[i, : k + 1], (predict.name, update.name), i)
+            raise
+        _refuse_nonfinite(xs[i], Ps[i], (predict.name, update.name), i)
+    return xs, Ps
+
+
+def filter_nis(predict: Fn, update: Fn, tracks: Tracks):
+    """Run the learner's ``predict`` and ``update`` over every simulated run (one request); return
+    the NIS of every innovation (runs, T), computed here from the filter's own prediction:
+    ``y = z - H x⁻``, ``S = H P⁻ Hᵀ + R``."""
+    F, Q, H, R = tracks.F, tracks.Q, tracks.H, tracks.R
+    data = {"x0": tracks.x0, "P0": tracks.P0, "F": F, "Q": Q, "H": H, "R": R, "z": tracks.z}
+    xs, Ps = predict.learner.run("kf_filter", data, {"predict": predict.part(), "update": update.part()})
     x_pred, P_pred = xs[:, :, 0], Ps[:, :, 0]
     y = tracks.z - x_pred @ H.T
     S = H @ P_pred @ H.T + R
     try:
         return ekf_ref.nis(y, S)
     except ValueError:
+        runs, steps = y.shape[:2]
         i, k = next((i, k) for i, k in np.ndindex(runs, steps) if _singular(S[i, k]))
-        _refuse_singular_S(P_pred[i, k], H, R, f"{names[0]} (run {i}, step {k})")
+        _refuse_singular_S(P_pred[i, k], H, R, f"{predict.name} (run {i}, step {k})")
         raise
 
 
@@ -266,35 +264,41 @@ def run_P0(batch: ekf_ref.Scenario, i: int) -> np.ndarray:
 _GIVEN = ("controls", "z", "visible", "landmarks", "x0", "P0", "Q", "R")
 
 
-def run_learner_localizer(
-    fn: Callable, batch: ekf_ref.Scenario, name: str = "run_localizer", runs=None, wrote: list | None = None
-):
-    """Call ``fn(scenario)`` on every run (or on the runs listed in ``runs``, in that order);
-    returns estimates (n, T+1, 3), covariances (n, T+1, 3, 3) and the reported NIS (n, T, L) of
-    those runs. ``wrote``: a list that gets ``(run, field)`` for every field of its scenario that
-    ``fn`` changed in place (its own copy: nothing reaches the check, but an estimate that *is*
-    ``scenario.x0``, updated in place, explains a run of identical rows)."""
-    N, T1 = batch.truth.shape[:2]
-    L = batch.landmarks.shape[0]
-    runs = range(N) if runs is None else runs
-    xs, Ps, nis, given = [], [], [], []
-    with LearnerCalls(name) as calls:
-        for i in runs:
-            scenario = single_run(batch, i, hide_truth=True)
-            given.append((i, scenario))
-            out = calls(fn, scenario)  # (not watched for the reference: see refuse_reference_localizer)
-            if isinstance(out, np.ndarray) or not isinstance(out, (tuple, list)) or len(out) < 3:
-                raise CheckFailed(
-                    f"{name} must return three arrays (estimates, covariances, nis), got {type(out).__name__}"
-                )
-            xs.append(_gate_path(out[0], (T1, 3), "estimates", name, i))
-            Ps.append(_gate_path(out[1], (T1, 3, 3), "covariances", name, i))
-            nis.append(_gate_path(out[2], (T1 - 1, L), "nis", name, i))
+@program
+def localizer_runs(scenarios, localizer):
+    """Chapter 6's localizer on each scenario (one run each, its truth hidden): the estimates
+    (n, T+1, 3), covariances (n, T+1, 3, 3) and reported NIS (n, T, L) of those runs, and the
+    (run, field) of every scenario field it changed in place."""
+    xs, Ps, nis, wrote = [], [], [], []
+    for i, scenario in enumerate(scenarios):
+        T1 = scenario.controls.shape[0] + 1
+        L = scenario.landmarks.shape[0]
+        out = localizer(scenario)
+        value = returned(localizer, out, (scenario,))
+        if isinstance(value, np.ndarray) or not isinstance(value, (tuple, list)) or len(value) < 3:
+            raise CheckFailed(
+                f"{localizer.name} must return three arrays (estimates, covariances, nis), got {type_name(value)}"
+            )
+        xs.append(_gate_path(value[0], (T1, 3), "estimates", localizer.name, i))
+        Ps.append(_gate_path(value[1], (T1, 3, 3), "covariances", localizer.name, i))
+        nis.append(_gate_path(value[2], (T1 - 1, L), "nis", localizer.name, i))
+        wrote += [(i, f.split(".", 1)[1]) for f in out.changed if f.startswith("scenario.")]
+    return np.array(xs), np.array(Ps), np.array(nis), wrote
+
+
+def run_learner_localizer(fn: Fn, batch: ekf_ref.Scenario, runs=None, wrote: list | None = None):
+    """Call the learner's localizer on every run of ``batch`` (or the runs listed in ``runs``, in
+    that order), each with its truth and noise draws hidden (NaN); returns estimates, covariances
+    and the reported NIS of those runs. ``wrote`` gets ``(run, field)`` for every field of its
+    scenario the localizer changed in place (its own copy: nothing reaches the check, but an
+    estimate that *is* ``scenario.x0``, updated in place, explains a run of identical rows)."""
+    runs = list(range(batch.x0.shape[0]) if runs is None else runs)
+    scenarios = [single_run(batch, i, hide_truth=True) for i in runs]
+    part = Part(fn.name, ("scenario",), fn.rule, watch=0)
+    xs, Ps, nis, changed = fn.learner.run("localizer_runs", scenarios, {"localizer": part})
     if wrote is not None:
-        for i, scenario in given:
-            original = single_run(batch, i, hide_truth=True)
-            wrote += [(i, f) for f in _GIVEN if not _same(getattr(scenario, f), getattr(original, f))]
-    return np.array(xs), np.array(Ps), np.array(nis)
+        wrote += [(runs[k], field) for k, field in changed]
+    return xs, Ps, nis
 
 
 #: Ticks of the short run :func:`refuse_reference_localizer` watches the learner's localizer on.
@@ -314,27 +318,17 @@ def first_ticks(scenario: ekf_ref.Scenario, ticks: int) -> ekf_ref.Scenario:
     )
 
 
-def refuse_reference_localizer(fn: Callable, batch: ekf_ref.Scenario, name: str = "run_localizer") -> None:
-    """Refuse a localizer that calls ``ekf_ref.run_localizer`` (its exercise's rule,
-    ``RULES["check_localizer_consistency"]``): ``fn`` runs once, under the watch of
-    :mod:`.reference_use`, on the first :data:`WATCH_TICKS` ticks of the first run, and raises
-    :class:`CheckFailed` with the refusal if the reference loop ran.
-
-    Only the watch's verdict counts. What this call returns, and an error it raises, are left to the
-    runs the check judges, which are not watched: under ``sys.setprofile`` a call costs about three
-    unwatched ones, and an answer that hands its scenario to the reference loop does so whatever the
-    scenario's length. (Not seen, as SECURITY.md says: an answer written to call the reference only
-    on long runs.)"""
+def refuse_reference_localizer(fn: Fn, batch: ekf_ref.Scenario) -> None:
+    """Refuse a localizer that calls a reference function its rule forbids: it runs once, watched, on
+    the first :data:`WATCH_TICKS` ticks of the first run (a watched call costs about three
+    unwatched ones; an answer that hands its scenario to the reference does so whatever its length),
+    and only the watch's verdict counts here: what it returns, or raises, is left to the judged runs.
+    (Not seen, as SECURITY.md says: an answer written to call the reference only on long runs.)"""
     short = first_ticks(single_run(batch, 0, hide_truth=True), WATCH_TICKS)
-    watch = Watch(RULES["check_localizer_consistency"], (short,))
-    try:
-        run_guarded(fn, (short,), name, watch)  # (the grader's timeout, KeyboardInterrupt, goes through)
-    except CheckFailed:
-        pass  # the judged runs report the learner's errors
-    refused = problem(name, watch)
-    if refused:
-        raise CheckFailed(refused)
-    refuse_tampering(name)
+    (out,) = fn.each([(short,)])
+    refusal = refused(fn.name, out, fn.rule)
+    if refusal is not None:
+        raise refusal
 
 
 def _same(a, b) -> bool:
@@ -346,12 +340,12 @@ def _same(a, b) -> bool:
         return False
 
 
-def h_of(lm):
-    return lambda s: ekf_ref.range_bearing_h(s, lm)
+def h_of(lm) -> Callback:
+    return Callback("range_bearing_h", landmark=np.asarray(lm, dtype=float))
 
 
-def H_of(lm):
-    return lambda s: ekf_ref.range_bearing_H(s, lm)
+def H_of(lm) -> Callback:
+    return Callback("range_bearing_H", landmark=np.asarray(lm, dtype=float))
 
 
 #: The scenario of the step-in-the-loop check: the chapter-6 loop with a shorter sensor range, so
@@ -364,6 +358,9 @@ STEP_LOOP_SCENARIO = {
     "q_std": tuple(1.25 * np.asarray(ekf_ref.scenario.DEFAULT_Q_STD)),
     "r_std": tuple(2.0 * np.asarray(ekf_ref.scenario.DEFAULT_R_STD)),
 }
+#: Calls of the step that are watched for a forbidden reference function (the first ones of the
+#: first run): a step that calls the reference does so on every call.
+STEP_WATCHED_CALLS = 3
 
 
 def step_loop_runs(seed: int, n_runs: int = N_RUNS, **scenario_kw) -> ekf_ref.Scenario:
@@ -371,68 +368,85 @@ def step_loop_runs(seed: int, n_runs: int = N_RUNS, **scenario_kw) -> ekf_ref.Sc
     return simulate_runs(seed, n_runs, **{**STEP_LOOP_SCENARIO, **scenario_kw})
 
 
-def run_learner_step(step: Callable, batch: ekf_ref.Scenario, name: str = "ekf_step", runs=None):
-    """Build the localizer loop around a learner's ``ekf_step(x, P, u, z, Q, R, f, h, F_jac, H_jac)``.
+@program
+def step_loop(data: dict, step):
+    """The localizer loop around a learner's ``ekf_step(x, P, u, z, Q, R, f, h, F_jac, H_jac)``, on
+    the runs of ``data`` (the readings, which landmarks are visible, controls, x0, P0, Q, R, the
+    landmarks and the model callbacks: no truth).
 
     Each tick: one step with the odometry and the first visible landmark (``z=None`` if there is
     none); every further sighting of the tick is a step that does not move (``u = (0, 0)``,
     ``Q = 0``: the predict half is then the identity), so the result equals one predict followed by
-    one update per visible landmark, in landmark order. Returns estimates and covariances of every
-    run (or of the runs listed in ``runs``, in that order).
-    """
-    N, T1 = batch.truth.shape[:2]
-    T = T1 - 1
-    runs = list(range(N) if runs is None else runs)
-    f, F_jac = ekf_ref.unicycle_f, ekf_ref.unicycle_F
-    hs = [h_of(lm) for lm in batch.landmarks]
-    Hs = [H_of(lm) for lm in batch.landmarks]
+    one update per visible landmark, in landmark order. A run whose estimate stops being finite
+    stays NaN from there. Returns estimates (runs, T+1, 3) and covariances (runs, T+1, 3, 3)."""
+    z, visible, controls = data["z"], data["visible"], data["controls"]
+    Q, R, x0, P0 = data["Q"], data["R"], data["x0"], data["P0"]
+    f, F_jac, hs, Hs = data["f"], data["F_jac"], data["h"], data["H_jac"]
+    N, T = visible.shape[:2]
     still, no_q = np.zeros(2), np.zeros((3, 3))
-    xs = np.full((len(runs), T1, 3), np.nan)
-    Ps = np.full((len(runs), T1, 3, 3), np.nan)
-
-    def one_step(i, k, u, Q, z, j, x, P):
-        h, H_jac = (hs[j], Hs[j]) if j is not None else (None, None)
-        args = (x.copy(), P.copy(), np.array(u), None if z is None else z.copy(), np.array(Q), batch.R.copy())
-        try:
-            out = step(*args, f, h, F_jac, H_jac)
-        except (NotImplementedError, CheckFailed):
-            raise
-        except Exception as exc:  # noqa: BLE001 - any learner error becomes feedback
-            what = (
-                "no landmark is in view, so it was called with z=None and should return the prediction alone"
-                if z is None
-                else f"with the sighting of landmark {j}"
-            )
-            raise CheckFailed(
-                f"{name} raised {type(exc).__name__}: {exc}\n(at step {k + 1} of run {i}: {what})"
-            ) from None
-        if isinstance(out, np.ndarray) or not isinstance(out, (tuple, list)) or len(out) < 2:
-            raise CheckFailed(f"{name} must return (x_new, P_new, ...), got {type(out).__name__}")
-        return _gate_path(out[0], (3,), "x_new", name, i), _gate_path(out[1], (3, 3), "P_new", name, i)
-
-    def one_run(row, i):
-        x, P = np.array(batch.x0[i], dtype=float), np.array(batch.P0, dtype=float)
-        xs[row, 0], Ps[row, 0] = x, P
+    xs = np.full((N, T + 1, 3), np.nan)
+    Ps = np.full((N, T + 1, 3, 3), np.nan)
+    for i in range(N):
+        x, P = np.array(x0[i], dtype=float), np.array(P0, dtype=float)
+        xs[i, 0], Ps[i, 0] = x, P
         for k in range(T):
-            seen = np.flatnonzero(batch.visible[i, k])
-            calls = [(batch.controls[k], batch.Q, None, None)] if seen.size == 0 else []
+            seen = np.flatnonzero(visible[i, k])
+            calls = [(controls[k], Q, None, None)] if seen.size == 0 else []
             for n, j in enumerate(seen):
-                u, Q = (batch.controls[k], batch.Q) if n == 0 else (still, no_q)
-                calls.append((u, Q, batch.z[i, k, j], j))
-            for u, Q, z, j in calls:
-                x, P = one_step(i, k, u, Q, z, j, x, P)
+                calls.append(((controls[k], Q) if n == 0 else (still, no_q)) + (z[i, k, j], j))
+            for u, Qk, zk, j in calls:
+                h, H = (hs[j], Hs[j]) if j is not None else (None, None)
+                args = (x, P, u, zk, Qk, R, f, h, F_jac, H)
+                x, P = _step_state(step, step(*args), args, i, k, j)
                 if not (np.all(np.isfinite(x)) and np.all(np.isfinite(P))):
                     break
-            xs[row, k + 1], Ps[row, k + 1] = x, P
+            xs[i, k + 1], Ps[i, k + 1] = x, P
             if not (np.all(np.isfinite(x)) and np.all(np.isfinite(P))):
-                return  # diverged: the rest of the run stays NaN
-
-    # One guarded call per run (readable errors), checked for tampering at the end and at random
-    # runs; the step itself is called bare inside it: its outputs are only stored and fed back.
-    with LearnerCalls(name) as guarded:
-        for row, i in enumerate(runs):
-            guarded(one_run, row, i, name=name)
+                break  # diverged: the rest of the run stays NaN
     return xs, Ps
+
+
+def _step_state(step, out, args, i: int, k: int, j):
+    """The (x_new, P_new) of one call of the step in the loop, or CheckFailed saying where."""
+    if out.raised is not None and out.raised.kind == "error" and refused(step.name, out, step.rule) is None:
+        what = (
+            "no landmark is in view, so it was called with z=None and should return the prediction alone"
+            if args[3] is None
+            else f"with the sighting of landmark {j}"
+        )
+        raise CheckFailed(
+            f"{step.name} raised {out.raised.type_name}: {out.raised.message}\n(at step {k + 1} of run {i}: {what})"
+        )
+    value = returned(step, out, args)
+    if isinstance(value, np.ndarray) or not isinstance(value, (tuple, list)) or len(value) < 2:
+        raise CheckFailed(f"{step.name} must return (x_new, P_new, ...), got {type_name(value)}")
+    return _gate_path(value[0], (3,), "x_new", step.name, i), _gate_path(
+        value[1], (3, 3), "P_new", step.name, i
+    )
+
+
+def run_learner_step(fn: Fn, batch: ekf_ref.Scenario, runs=None):
+    """Build the localizer loop around a learner's ``ekf_step`` (:func:`step_loop`) on every run of
+    ``batch`` (or the runs listed in ``runs``, in that order); returns estimates and covariances."""
+    runs = list(range(batch.x0.shape[0]) if runs is None else runs)
+    data = {
+        "z": batch.z[runs],
+        "visible": batch.visible[runs],
+        "controls": batch.controls,
+        "x0": batch.x0[runs],
+        "P0": batch.P0,
+        "Q": batch.Q,
+        "R": batch.R,
+        "f": Callback("unicycle_f"),
+        "F_jac": Callback("unicycle_F"),
+        "h": [h_of(lm) for lm in batch.landmarks],
+        "H_jac": [H_of(lm) for lm in batch.landmarks],
+    }
+    part = Part(fn.name, STEP_PARAMS, fn.rule, watch=STEP_WATCHED_CALLS if runs and runs[0] == 0 else 0)
+    return fn.learner.run("step_loop", data, {"step": part})
+
+
+STEP_PARAMS = ("x", "P", "u", "z", "Q", "R", "f", "h", "F_jac", "H_jac")
 
 
 # --- the localizer with a learner's part in it (chapter 9) --------------------------------------------
@@ -509,26 +523,13 @@ def _safe_nees(e, P):
         return np.full(e.shape[:-1], np.inf)
 
 
-def _raw_call(fn, args, name: str):
-    """Call learner code inside a filter rerun: errors become CheckFailed, but the (costly) tampering
-    check runs once after the whole rerun (:func:`rerun`) instead of after each of its many calls."""
-    try:
-        return fn(*args)
-    except NotImplementedError:
-        raise not_implemented(name) from None
-    except CheckFailed:
-        raise
-    except Exception as exc:  # noqa: BLE001 - any learner error becomes feedback
-        raise CheckFailed(
-            f"{name} raised {type(exc).__name__}: {exc} (while the filter was rerun with it)"
-        ) from None
-
-
-def per_pose(fn: Callable, name: str, out_shape: tuple) -> Callable:
-    """Lift a learner's single-pose ``fn(x, *rest)`` to stacks of poses (N, 3), gating each output."""
+def per_pose(part, out_shape: tuple) -> Callable:
+    """Lift a learner's single-pose ``fn(x, *rest)`` (a part of a program) to stacks of poses
+    (N, 3), gating each output."""
 
     def one(x, rest):
-        return as_result(_raw_call(fn, (x.copy(), *rest), name), out_shape, name)
+        args = (x.copy(), *rest)
+        return as_result(_rerun_value(part, args), out_shape, part.name)
 
     def lifted(x, *rest):
         x = np.asarray(x, dtype=float)
@@ -539,11 +540,11 @@ def per_pose(fn: Callable, name: str, out_shape: tuple) -> Callable:
     return lifted
 
 
-def per_row(fn: Callable, name: str) -> Callable:
-    """Lift a learner's ``residual(z, z_pred)`` on (m,) vectors to stacks (N, m)."""
+def per_row(part) -> Callable:
+    """Lift a learner's ``residual(z, z_pred)`` on (m,) vectors (a part of a program) to stacks (N, m)."""
 
     def one(a, b):
-        return as_result(_raw_call(fn, (a.copy(), b.copy()), name), a.shape, name, "vector")
+        return as_result(_rerun_value(part, (a.copy(), b.copy())), a.shape, part.name, "vector")
 
     def lifted(z, z_pred):
         z, z_pred = np.asarray(z, dtype=float), np.asarray(z_pred, dtype=float)
@@ -554,11 +555,34 @@ def per_row(fn: Callable, name: str) -> Callable:
     return lifted
 
 
-def rerun(name: str, scenario: ekf_ref.Scenario, **parts) -> Run:
-    """:func:`run_filter` with learner parts, then one tampering check for all the calls it made."""
-    run = run_filter(scenario, **parts)
-    refuse_tampering(name)
-    return run
+def _rerun_value(part, args):
+    out = part(*args)
+    if out.raised is not None and out.raised.kind == "error" and refused(part.name, out, part.rule) is None:
+        raise CheckFailed(
+            f"{part.name} raised {out.raised.type_name}: {out.raised.message} (while the filter was rerun with it)"
+        )
+    return returned(part, out, args)
+
+
+@program
+def filter_with(scenario: ekf_ref.Scenario, H_jac=None, residual=None):
+    """The reference localizer (:func:`run_filter`) with a learner's ``H_jac(x, landmark)`` or
+    ``residual(z, z_pred)`` in it, over every run of ``scenario``."""
+    parts = {}
+    if H_jac is not None:
+        parts["H_jac"] = per_pose(H_jac, (2, 3))
+    if residual is not None:
+        parts["residual"] = per_row(residual)
+    return run_filter(scenario, **parts)
+
+
+def hidden(scenario: ekf_ref.Scenario) -> ekf_ref.Scenario:
+    """``scenario`` as a learner's kernel gets it: the truth and the noise draws NaN."""
+    return scenario._replace(
+        truth=np.full(scenario.truth.shape, np.nan),
+        process_noise=np.full(scenario.process_noise.shape, np.nan),
+        sensor_noise=np.full(scenario.sensor_noise.shape, np.nan),
+    )
 
 
 #: Chapter 9's scenarios: TRAP_RUNS Monte Carlo runs of the chapter 6 loop at TRAP_SEED.
@@ -574,12 +598,15 @@ OBS_P0_STD = (2.0, 2.0, 0.5)
 FIX_RUNS = 10
 
 
-def rerun_trap(name: str, trap: int, **parts) -> NisSummary:
-    """Trap ``trap``'s filter (:data:`FIX_RUNS` runs) rerun with a learner's part in it: the summary of
-    its NIS, or CheckFailed if that is not consistent."""
-    s = nis_summary(rerun(name, trap_scenario(runs=FIX_RUNS), **parts).nis)
+def rerun_trap(fn: Fn, trap: int, part: str) -> NisSummary:
+    """Trap ``trap``'s filter (:data:`FIX_RUNS` runs) rerun with the learner's ``fn`` as its ``part``
+    ("H_jac" or "residual"): the summary of its NIS, or CheckFailed if that is not consistent. The
+    kernel runs the filter without the truth; the judge reruns it from what ``fn`` returned."""
+    scenario = trap_scenario(runs=FIX_RUNS)
+    run = fn.learner.run("filter_with", hidden(scenario), {part: fn.part()}, judge_data=scenario)
+    s = nis_summary(run.nis)
     if s.verdict != "consistent":
-        raise CheckFailed(f"{name}: the trap {trap} filter rerun with it is {s.verdict}: {nis_text(s)}")
+        raise CheckFailed(f"{fn.name}: the trap {trap} filter rerun with it is {s.verdict}: {nis_text(s)}")
     return s
 
 

@@ -10,8 +10,6 @@ evaluated at the wrong state, or the whole matrix transposed.
 
 from __future__ import annotations
 
-import contextlib
-import io
 from collections.abc import Callable, Sequence
 from typing import NamedTuple
 
@@ -19,19 +17,10 @@ import numpy as np
 
 import ekf_ref
 
-from .common import (
-    VISIBLE_SEED,
-    CheckFailed,
-    as_result,
-    call,
-    call_on_copies,
-    dtype_of,
-    failure,
-    fmt,
-    nis_text,
-)
-from .common import grading_seed as grading_seed  # hidden cells call _fresh.grading_seed()
-from .harness import per_pose, rerun_trap
+from ..errors import CheckFailed, failure
+from .common import as_result, dtype_of, fmt, lowest_dtype, nis_text
+from .harness import rerun_trap
+from .kit import Fn, check, in_place
 from .mistakes import Mistake, diagnose
 from .models import LESSON_LANDMARK, LESSON_POSE
 from .reference_use import RULES
@@ -47,8 +36,13 @@ ZERO = 1e-6
 N_RANDOM = 25
 
 
-def _close(a, b):
-    return np.abs(a - b) <= ATOL + RTOL * np.abs(b)
+#: A Jacobian that came back in single precision is compared at this much more (float32 keeps
+#: about 7 digits; the finite difference's own error is ~1e-9).
+SINGLE_ATOL = 2e-4
+
+
+def _close(a, b, single: bool = False):
+    return np.abs(a - b) <= (SINGLE_ATOL if single else ATOL) + RTOL * np.abs(b)
 
 
 #: A candidate factor must vary by at least this fraction of its size over the points where it is
@@ -141,59 +135,62 @@ def _all_close(a, b) -> bool:
     return bool(np.all(_close(a, b)))
 
 
-def check_jacobian(
-    candidate: Callable,
+def jacobian_verdict(
+    fn: Fn,
     model: Callable,
     points: Sequence[tuple],
     *,
-    name: str,
     in_names: Sequence[str],
     out_names: Sequence[str],
     describe: Callable[[tuple], str],
     mistakes: Sequence[Mistake] = (),
     notes: Sequence[Mistake] = (),
     seed: int | None = None,
-    arg_names: Sequence[str] = ("x", "u"),
     factors: Sequence[Factor] = (),
-    forbid=None,
-) -> None:
-    """Compare ``candidate(*args)`` with the finite-difference Jacobian of ``model`` w.r.t. ``args[0]``.
+) -> str:
+    """Compare the learner's Jacobian at ``points`` with the finite-difference Jacobian of ``model``
+    with respect to ``args[0]``; the ✓ line, or CheckFailed listing every wrong entry.
 
     points: argument tuples, the first one being the lesson's worked example. ``mistakes`` and
     ``notes``: Mistakes over a :class:`JacobianPoint`, giving the Jacobian each would return there; a
-    mistake that reproduces the candidate at every point is named instead of the wrong entries
+    mistake that reproduces the learner's at every point is named instead of the wrong entries
     (``f"{name} {hint}"``: "is evaluated at the predicted state"), a note after them (the list says
-    which entries are wrong, the note why). A transposed square Jacobian is always named. Raises
-    :class:`CheckFailed` listing every wrong entry. ``arg_names``: the candidate's parameters, to
-    name one it changes in place (the finite difference would then be taken at a point the learner
-    moved, and a wrong Jacobian could pass). ``factors``: quantities an entry may lack (or carry
-    too much of) from point to point, tried after the constant ratios (the state's components
-    always are). ``forbid``: the exercise's reference-use rule (:mod:`.reference_use`).
+    which entries are wrong, the note why). A transposed square Jacobian is always named. An
+    argument changed in place is refused (the finite difference would then be taken at a point the
+    learner moved, and a wrong Jacobian could pass). ``factors``: quantities an entry may lack (or
+    carry too much of) from point to point, tried after the constant ratios (the state's components
+    always are).
     """
     m, n = len(out_names), len(in_names)
-    yours, fds = [], []
-    for args in points:
-        out, changed = call_on_copies(
-            candidate, dict(zip(arg_names, args, strict=True)), name=name, forbid=forbid
-        )
-        if changed:
+    name = fn.name
+    yours, fds, dtypes = [], [], []
+    for args, out in zip(points, fn.each(points), strict=True):
+        value = fn.returned(out, args)
+        if out.changed:
+            arg = out.changed[0]
             raise failure(
-                f"{name} changed its argument {changed[0]} in place: a Jacobian only reads the point it is "
-                f"evaluated at, and the caller still needs its {changed[0]}. Compute into new variables "
-                f"(`th = x[2] + ...`, `d = landmark - x[:2]`) instead of assigning into {changed[0]}",
+                str(
+                    in_place(
+                        name,
+                        arg,
+                        "",
+                        "a Jacobian only reads the point it is evaluated at: compute into "
+                        "new variables (`th = x[2] + ...`, `d = landmark - x[:2]`)",
+                    )
+                ),
                 f"At {describe(args)}.",
             )
-        J = as_result(out, (m, n), name, "matrix")
-        yours.append(J)
+        yours.append(as_result(value, (m, n), name, "matrix"))
+        dtypes.append(lowest_dtype(value))
         fds.append(fd_at(model, args))
     yours, fds = np.array(yours), np.array(fds)
-    ok = _close(yours, fds)
+    single = any(d != np.dtype(float) for d in dtypes)
+    ok = _close(yours, fds, single)
     where = f"checked at {len(points)} points" + (
         f", random ones from seed {seed}" if seed is not None else ""
     )
     if ok.all():
-        print(f"✓ {name} matches finite differences in all {m * n} entries ({where})")
-        return
+        return f"✓ {name} matches finite differences in all {m * n} entries ({where})"
 
     cases = [JacobianPoint(args, fd) for args, fd in zip(points, fds, strict=True)]
     transposed = Mistake(
@@ -228,9 +225,7 @@ def check_jacobian(
         for diag, entries in by_diagnosis.items()
     )
     raise failure(
-        f"{name} is wrong in {len(lines)} of {m * n} entries: {summary}",
-        f"Entry by entry ({where}):",
-        *lines,
+        f"{name} is wrong in {len(lines)} of {m * n} entries: {summary}", f"Entry by entry ({where}):", *lines
     )
 
 
@@ -262,30 +257,23 @@ def random_measurement_points(rng: np.random.Generator, n: int = N_RANDOM) -> li
     return out
 
 
-def check_range_bearing_H(
-    candidate: Callable, *, seed: int | None = None, name: str = "range_bearing_H"
-) -> None:
-    """Check a learner's ``range_bearing_H(x, landmark)`` at the lesson's pose and random poses."""
-    seed = VISIBLE_SEED if seed is None else seed
-    points = [(LESSON_POSE.copy(), LESSON_LANDMARK.copy())]
-    points += random_measurement_points(np.random.default_rng(seed))
-
-    def describe(args):
-        return f"{_pose_text(args[0])}, landmark [{args[1][0]:.2f}, {args[1][1]:.2f}]"
-
-    check_jacobian(
-        candidate,
+@check("check_range_bearing_H", ("range_bearing_H",))
+def check_range_bearing_H(learner, seed: int, names=("range_bearing_H",)) -> str:
+    """A learner's ``range_bearing_H(x, landmark)`` at the lesson's pose and random poses."""
+    points = [(LESSON_POSE.copy(), LESSON_LANDMARK.copy())] + random_measurement_points(
+        np.random.default_rng(seed)
+    )
+    fn = Fn(learner, names[0], ("x", "landmark"), RULES["check_range_bearing_H"])
+    return jacobian_verdict(
+        fn,
         ekf_ref.range_bearing_h,
         points,
-        name=name,
         in_names=("x", "y", "θ"),
         out_names=("r", "φ"),
-        describe=describe,
+        describe=lambda a: f"{_pose_text(a[0])}, landmark [{a[1][0]:.2f}, {a[1][1]:.2f}]",
         notes=RANGE_BEARING_H_NOTES,
         seed=seed,
-        arg_names=("x", "landmark"),
         factors=RANGE_BEARING_FACTORS,
-        forbid=RULES["check_range_bearing_H"],
     )
 
 
@@ -333,48 +321,46 @@ def random_motion_points(rng: np.random.Generator, n: int = N_RANDOM) -> list[tu
     return out
 
 
-def check_unicycle_F(candidate: Callable, *, seed: int | None = None, name: str = "unicycle_F") -> None:
-    """Check a learner's ``unicycle_F(x, u)`` at the lesson's pose (2, 1, 30°), v = 1, and random ones."""
-    seed = VISIBLE_SEED if seed is None else seed
+def _after_turn(args):
+    x, u = args
+    return (np.array([x[0], x[1], x[2] + u[1]]), u)
+
+
+@check("check_unicycle_F", ("unicycle_F",))
+def check_unicycle_F(learner, seed: int, names=("unicycle_F",)) -> str:
+    """A learner's ``unicycle_F(x, u)`` at the lesson's pose (2, 1, 30°), v = 1, and random ones."""
     points = [(np.array([2.0, 1.0, np.deg2rad(30.0)]), np.array([1.0, 0.0]))]
     points += random_motion_points(np.random.default_rng(seed))
-
-    def after_turn(args):
-        x, u = args
-        return (np.array([x[0], x[1], x[2] + u[1]]), u)
-
-    check_jacobian(
-        candidate,
+    return jacobian_verdict(
+        Fn(learner, names[0], ("x", "u"), RULES["check_unicycle_F"]),
         ekf_ref.unicycle_f,
         points,
-        name=name,
         in_names=("x", "y", "θ"),
         out_names=("x'", "y'", "θ'"),
         describe=lambda a: f"{_pose_text(a[0])}, u [{a[1][0]:.2f}, {a[1][1]:.2f}]",
         mistakes=[
             Mistake(
                 "is evaluated at the heading after the turn (θ + ω) instead of the current heading θ",
-                lambda p: fd_at(ekf_ref.unicycle_f, after_turn(p.args)),
+                lambda p: fd_at(ekf_ref.unicycle_f, _after_turn(p.args)),
             )
         ],
         seed=seed,
         factors=UNICYCLE_FACTORS,
-        forbid=RULES["check_unicycle_F"],
     )
 
 
 # --- the repaired Jacobian of trap 1 (chapter 9) ------------------------------------------------------
 
 
-def check_fixed_H_jac(candidate: Callable, *, seed: int | None = None, name: str = "fixed_H_jac") -> None:
-    """The repaired range-bearing Jacobian: entry by entry against finite differences, then the
-    trap 1 filter rerun with it must be consistent."""
-    seed = VISIBLE_SEED if seed is None else seed
-    with contextlib.redirect_stdout(io.StringIO()):
-        check_range_bearing_H(candidate, seed=seed, name=name)
-    s = rerun_trap(name, 1, H_jac=per_pose(candidate, name, (2, 3)))
-    print(
-        f"✓ {name} matches finite differences in all 6 entries at 26 poses (seed {seed}), and the trap 1 "
+@check("check_fixed_H_jac", ("fixed_H_jac",))
+def check_fixed_H_jac(learner, seed: int, names=("fixed_H_jac",)) -> str:
+    """The repaired range-bearing Jacobian: entry by entry against finite differences, then the trap 1
+    filter rerun with it must be consistent."""
+    check_range_bearing_H.run(learner, seed, names)
+    fn = Fn(learner, names[0], ("x", "landmark"), RULES["check_range_bearing_H"], watch=0)
+    s = rerun_trap(fn, 1, "H_jac")
+    return (
+        f"✓ {fn.name} matches finite differences in all 6 entries at 26 poses (seed {seed}), and the trap 1 "
         f"filter rerun with it is consistent: {nis_text(s)}"
     )
 
@@ -385,68 +371,60 @@ NULL_TOL = 1e-8
 UNIT_TOL = 1e-6
 
 
-def check_unobservable_direction(
-    candidate: Callable, *, seed: int | None = None, name: str = "unobservable_direction"
-) -> None:
-    """A learner's ``unobservable_direction(x, landmark)``: a unit (3,) vector n with H(x) n = 0."""
-    seed = VISIBLE_SEED if seed is None else seed
+def _unobservable_points(seed: int) -> list[tuple]:
     rng = np.random.default_rng(seed)
     points = [(np.array([2.0, 1.0, 0.3]), np.array([5.0, 5.0]))]
     for _ in range(12):
         x = np.array([*rng.uniform(-10, 10, 2), rng.uniform(-np.pi, np.pi)])
         ang = rng.uniform(-np.pi, np.pi)
         points.append((x, x[:2] + rng.uniform(1, 15) * np.array([np.cos(ang), np.sin(ang)])))
-    for x, lm in points:
-        where = f"pose {np.round(x, 3).tolist()}, landmark {np.round(lm, 3).tolist()}"
-        out = call(candidate, x.copy(), lm.copy(), name=name)
-        n = as_result(out, (3,), name, "vector")
-        norm = float(np.linalg.norm(n))
-        if norm < 1e-12:
-            raise failure(
-                f"{name} returned the zero vector: H·0 = 0 says nothing; return a unit vector", f"At {where}"
+    return points
+
+
+@check("check_unobservable_direction", ("unobservable_direction",))
+def check_unobservable_direction(learner, seed: int, names=("unobservable_direction",)) -> str:
+    """A learner's ``unobservable_direction(x, landmark)``: a unit (3,) vector n with H(x) n = 0."""
+    fn = Fn(learner, names[0], ("x", "landmark"))
+    points = _unobservable_points(seed)
+    for (x, lm), out in zip(points, fn.each(points), strict=True):
+        value = fn.returned(out, (x, lm))
+        _null_direction(fn.name, x, lm, as_result(value, (3,), fn.name, "vector"), dtype_of(value))
+    return f"✓ {fn.name}: H n = 0 with |n| = 1 at the lesson's pose and {len(points) - 1} random ones (seed {seed})"
+
+
+def _null_direction(name: str, x, lm, n, dtype) -> None:
+    """Raise unless ``n`` is a unit vector H(x) cannot see (to the precision it came in)."""
+    where = f"pose {np.round(x, 3).tolist()}, landmark {np.round(lm, 3).tolist()}"
+    single = dtype != np.dtype(float)
+    norm = float(np.linalg.norm(n))
+    if norm < 1e-12:
+        raise failure(
+            f"{name} returned the zero vector: H·0 = 0 says nothing; return a unit vector", f"At {where}"
+        )
+    if abs(norm - 1) > (1e-5 if single else UNIT_TOL):
+        raise failure(f"{name} has length {norm:.4g}: divide it by its norm (a unit vector)", f"At {where}")
+    Hn = ekf_ref.range_bearing_H(x, lm) @ n
+    if np.max(np.abs(Hn)) <= (1e-5 if single else NULL_TOL):
+        return
+    dx, dy = lm - x[:2]
+    rot = np.array([dy, -dx, 1.0]) / np.sqrt(dx * dx + dy * dy + 1)
+    hint = ""
+    if abs(Hn[0]) <= NULL_TOL:
+        if abs(n[2]) < 1e-9:
+            hint = (
+                " — the range is unchanged, but the bearing moves: circling the landmark by an angle α "
+                "also turns the robot by α, so the heading component is not 0"
             )
-        if abs(norm - 1) > UNIT_TOL:
-            raise failure(
-                f"{name} has length {norm:.4g}: divide it by its norm (a unit vector)", f"At {where}"
-            )
-        H = ekf_ref.range_bearing_H(x, lm)
-        Hn = H @ n
-        if np.max(np.abs(Hn)) > NULL_TOL:
-            single = diagnose(
-                Hn,
-                np.zeros(2),
-                None,
-                [],
-                dtype=dtype_of(out),
-                single=lambda g, w: np.max(np.abs(g - w)) < 1e-5,
-                precision=f"{name}: n is the right direction only to single precision (it came back as "
-                "{dtype}): compute in float64",
-            )
-            if single:
-                raise failure(
-                    single, f"At {where}: n = {np.round(n, 4).tolist()}, H n = [{Hn[0]:.1e}, {Hn[1]:.1e}]"
-                )
-            dx, dy = lm - x[:2]
-            rot = np.array([dy, -dx, 1.0]) / np.sqrt(dx * dx + dy * dy + 1)
-            hint = ""
-            if abs(Hn[0]) <= NULL_TOL:
-                if abs(n[2]) < 1e-9:
-                    hint = (
-                        " — the range is unchanged, but the bearing moves: circling the landmark by an angle α "
-                        "also turns the robot by α, so the heading component is not 0"
-                    )
-                elif (
-                    np.allclose(np.abs(n[:2]), np.abs(rot[:2]), atol=1e-6) and abs(abs(n[2]) - rot[2]) < 1e-6
-                ):
-                    hint = " — the heading turns the wrong way: circling counter-clockwise turns the robot counter-clockwise"
-                else:
-                    hint = " — the range is unchanged but the bearing is not: check the heading component"
-            elif abs(Hn[1]) <= NULL_TOL:
-                hint = " — the bearing is unchanged but the range is not: the position part must be perpendicular to the line to the landmark"
-            raise failure(
-                f"{name}: moving along n changes what the sensor sees{hint}",
-                f"At {where}: n = {np.round(n, 4).tolist()}, but H n = [{fmt(Hn[0])}, {fmt(Hn[1])}]",
-            )
-    print(
-        f"✓ {name}: H n = 0 with |n| = 1 at the lesson's pose and {len(points) - 1} random ones (seed {seed})"
+        elif np.allclose(np.abs(n[:2]), np.abs(rot[:2]), atol=1e-6) and abs(abs(n[2]) - rot[2]) < 1e-6:
+            hint = " — the heading turns the wrong way: circling counter-clockwise turns the robot counter-clockwise"
+        else:
+            hint = " — the range is unchanged but the bearing is not: check the heading component"
+    elif abs(Hn[1]) <= NULL_TOL:
+        hint = (
+            " — the bearing is unchanged but the range is not: the position part must be perpendicular to "
+            "the line to the landmark"
+        )
+    raise failure(
+        f"{name}: moving along n changes what the sensor sees{hint}",
+        f"At {where}: n = {np.round(n, 4).tolist()}, but H n = [{fmt(Hn[0])}, {fmt(Hn[1])}]",
     )

@@ -40,7 +40,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from .common import quiet
+from ..kernel.calls import quiet
 
 #: The precision hint of rule 4 (``{dtype}``: what the answer came back as).
 PRECISION_HINT = "right only to single precision (it came back as {dtype}): compute in float64"

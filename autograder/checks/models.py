@@ -20,9 +20,11 @@ import numpy as np
 
 import ekf_ref
 
-from .common import VISIBLE_SEED, CheckFailed, as_result, call_on_copies, failure, fmt_array, shape_of
-from .common import grading_seed as grading_seed  # hidden cells call _fresh.grading_seed()
-from .mistakes import Mistake, diagnose
+from ..errors import CheckFailed, failure
+from ..wire import Foreign
+from .common import as_result, fmt_array, lowest_dtype, shape_of
+from .kit import Answer, Case, Compare, Condition, FunctionCheck, Tol, check
+from .mistakes import Mistake
 from .reference_use import RULES
 
 #: Positions and ranges must agree to this (metres); angles to ANGLE_TOL (radians) after wrapping
@@ -54,19 +56,6 @@ def _same_angle(a, b) -> bool:
 
 def _pose_text(x) -> str:
     return "[" + ", ".join(f"{v:.4f}" for v in np.asarray(x, dtype=float)) + "]"
-
-
-def _call_keeping(candidate, name, args, arg_names, forbid):
-    """Call on copies; a function that writes into its inputs would corrupt the filter's state."""
-    floats = {k: np.asarray(a, dtype=float) for k, a in zip(arg_names, args, strict=True)}
-    out, changed = call_on_copies(candidate, floats, name=name, forbid=forbid)
-    if changed:
-        arg_name = changed[0]
-        raise CheckFailed(
-            f"{name} changed its argument {arg_name} in place (e.g. `{arg_name}[0] += ...`): build a new "
-            "array and return it — the filter still needs the old one"
-        )
-    return out
 
 
 def _result(out, n, name):
@@ -135,48 +124,8 @@ RANGE_TO_MISTAKES = [
 ]
 
 
-def _matches(got, alt) -> bool:
-    return bool(np.all(np.isfinite(alt))) and _close(got, alt)
-
-
-def _range_hint(seen) -> str | None:
-    """The wrong formula that explains every answer seen, if one does: ``seen`` is (x, y, got) triples."""
-    return diagnose(
-        [g for _, _, g in seen],
-        [ekf_ref.range_to(x, y) for x, y, _ in seen],
-        [Offset(np.asarray(x, dtype=float), np.asarray(y, dtype=float)) for x, y, _ in seen],
-        RANGE_TO_MISTAKES,
-        close=_matches,
-        right=_close,
-        across=True,
-    )
-
-
-def _range_answer(candidate, name, x, y, label):
-    shape = np.shape(ekf_ref.range_to(x, y))
-    try:
-        out, changed = call_on_copies(candidate, {"x": x, "y": y}, name=name, forbid=RULES["check_range_to"])
-        if changed:
-            raise CheckFailed(
-                f"{name} changed its input {changed[0]} in place on {label} (e.g. `{changed[0]} **= 2`): the "
-                "caller's array is not yours to change. Compute into a new one, e.g. np.sqrt(x**2 + y**2)"
-            )
-    except CheckFailed as exc:
-        if "in place" in str(exc):
-            raise
-        if shape != ():
-            raise failure(
-                f"{name} has to work on whole numpy arrays too ({label}): use np.sqrt or np.hypot "
-                "(math.sqrt and math.hypot take single numbers only) and no `if` or `for` on the inputs.",
-                str(exc),
-            ) from None
-        raise
-    return as_result(out, shape, name, "number" if shape == () else "array")
-
-
-def check_range_to(candidate: Callable, *, seed: int | None = None, name: str = "range_to") -> None:
-    """A learner's ``range_to(x, y)``: the lesson's table, random numbers, then numpy arrays."""
-    seed = VISIBLE_SEED if seed is None else seed
+def range_to_cases(seed: int) -> list[Case]:
+    """The lesson's table, random numbers, then numpy arrays (a row, two arrays, a meshgrid)."""
     rng = np.random.default_rng(seed)
     cases = [(x, TABLE_Y, "a row of the lesson's table") for x in TABLE_XS]
     for _ in range(10):
@@ -189,30 +138,56 @@ def check_range_to(candidate: Callable, *, seed: int | None = None, name: str = 
         (xs, rng.uniform(-20, 20, 7), "arrays of x and y"),
         (gx, gy, "a 4 × 5 grid from np.meshgrid"),
     ]
-    wrong = None
-    seen = []
-    for x, y, label in cases:
-        try:
-            got = _range_answer(candidate, name, x, y, label)
-        except CheckFailed:
-            if wrong is None:
-                raise
-            break  # a wrong answer came first: report it, diagnosed from the answers so far
-        seen.append((x, y, got))
-        if wrong is None and not _close(got, ekf_ref.range_to(x, y)):
-            wrong = (x, y, got, label)
-    if wrong is not None:
-        x, y, got, label = wrong
-        hint = _range_hint(seen) or "the distance to the beacon at the origin is √(x² + y²) (np.hypot(x, y))"
-        raise failure(
-            f"{name} is wrong on {label}: {hint}.",
-            f"{name}({fmt_array(x)}, {fmt_array(y)}) returned {fmt_array(got)}, expected "
-            f"{fmt_array(ekf_ref.range_to(x, y))}",
-        )
-    print(
-        f"✓ {name} gives the table's 3.00, 3.16, 3.61, 4.24, 10.44 and works on numbers and arrays "
-        f"(seed {seed})"
+    return [
+        Case(label, (x, y), Offset(np.asarray(x, dtype=float), np.asarray(y, dtype=float)))
+        for x, y, label in cases
+    ]
+
+
+def _distance(value, case: Case, name: str) -> Answer:
+    shape = np.shape(ekf_ref.range_to(*case.args))
+    return Answer((as_result(value, shape, name, "number" if shape == () else "array"),), lowest_dtype(value))
+
+
+def _range_error(name: str, msg: str, case: Case) -> CheckFailed | None:
+    if np.shape(ekf_ref.range_to(*case.args)) == ():
+        return None
+    return failure(
+        f"{name} has to work on whole numpy arrays too ({case.label}): use np.sqrt or np.hypot "
+        "(math.sqrt and math.hypot take single numbers only) and no `if` or `for` on the inputs.",
+        msg,
     )
+
+
+def _finite_and(close):
+    return lambda got, alt: bool(np.all(np.isfinite(alt))) and close(got, alt)
+
+
+RANGE_TOL = Tol(ATOL, RTOL)
+
+RANGE_TO = FunctionCheck(
+    function="range_to",
+    params=("x", "y"),
+    cases=range_to_cases,
+    reference=lambda c: (ekf_ref.range_to(c.x, c.y),),
+    output=_distance,
+    compare=(
+        Compare(
+            0,
+            "",
+            RANGE_TOL,
+            RANGE_TO_MISTAKES,
+            "the distance to the beacon at the origin is √(x² + y²) (np.hypot(x, y))",
+            _finite_and(RANGE_TOL.close),
+            lambda got, want, name: f"{name} returned {fmt_array(got)}, expected {fmt_array(want)}",
+        ),
+    ),
+    rule=RULES["check_range_to"],
+    on_error=_range_error,
+    in_place={"x": "compute into a new one, e.g. np.sqrt(x**2 + y**2)", "y": "compute into a new one"},
+    success="{name} gives the table's 3.00, 3.16, 3.61, 4.24, 10.44 and works on numbers and arrays (seed {seed})",
+)
+check_range_to = check("check_range_to")(RANGE_TO)
 
 
 # --- the unicycle (chapter 2) -------------------------------------------------------------------------
@@ -275,9 +250,8 @@ def random_motion_cases(rng: np.random.Generator, n: int = 12) -> list[tuple[np.
     return out
 
 
-def check_unicycle_f(candidate: Callable, *, seed: int | None = None, name: str = "unicycle_f") -> None:
-    """A learner's ``unicycle_f(x, u)``: the lesson's drive at 30°, then random poses and controls."""
-    seed = VISIBLE_SEED if seed is None else seed
+def unicycle_cases(seed: int) -> list[Case]:
+    """The lesson's drive at 30° (and with a turn), a turn across ±π from either side, random moves."""
     cases = [
         ("the lesson's drive (2, 1, 30°), v = 1", LESSON_MOTION),
         ("the lesson's drive with a 20° turn", LESSON_TURN),
@@ -295,61 +269,64 @@ def check_unicycle_f(candidate: Callable, *, seed: int | None = None, name: str 
         (f"random case {k} (seed {seed})", c)
         for k, c in enumerate(random_motion_cases(np.random.default_rng(seed)))
     ]
-    seen, wrong = [], None
-    for label, (x, u) in cases:
-        try:
-            got = _result(
-                _call_keeping(candidate, name, (x, u), ("x", "u"), RULES["check_unicycle_f"]), 3, name
-            )
-        except CheckFailed:
-            if wrong is None:
-                raise
-            break
-        seen.append(((x, u), got))
-        expected = ekf_ref.unicycle_f(x, u)
-        ok = np.all(np.abs(got[:2] - expected[:2]) <= ATOL) and _same_angle(got[2], expected[2])
-        if wrong is None and not ok:
-            wrong = (label, x, u, got, expected)
-        if wrong is None and not _in_range(got[2]):
-            raise failure(
-                f"{name} on {label}: the heading is right but not wrapped into (−π, π] — wrap θ + ω "
-                "(ekf_ref.wrap_angle, or np.arctan2(np.sin(a), np.cos(a))).",
-                f"{name}(x = {_pose_text(x)}, u = {_pose_text(u)}) returned the heading {got[2]:.4f}",
-            )
-    if wrong is None:
-        print(
-            f"✓ {name} drives (2, 1, 30°) to (2.866, 1.500) and matches {len(cases) - 1} more moves "
-            f"(seed {seed})"
-        )
-        return
-    label, x, u, got, expected = wrong
+    return [Case(label, args, Motion(*args)) for label, args in cases]
 
-    def matches(g, alt):
-        return bool(np.all(np.abs(g[:2] - alt[:2]) <= 1e-6) and np.abs(g[2] - alt[2]) <= 1e-6)
 
-    def right(g, want):
-        return bool(np.all(np.abs(g[:2] - want[:2]) <= ATOL)) and _same_angle(g[2], want[2])
+def vector_answer(n: int):
+    """The gate of a function that returns one (n,) vector."""
+    return lambda value, case, name: Answer((_result(value, n, name),), lowest_dtype(value))
 
-    hint = diagnose(
-        [g for _, g in seen],
-        [ekf_ref.unicycle_f(*args) for args, _ in seen],
-        [Motion(*args) for args, _ in seen],
-        UNICYCLE_MISTAKES,
-        close=matches,
-        right=right,
-        across=True,
-    )
-    if not hint:
-        parts = [("x'", 0), ("y'", 1)]
-        bad = [p for p, i in parts if abs(got[i] - expected[i]) > ATOL]
-        if not _same_angle(got[2], expected[2]):
-            bad.append("θ'")
-        hint = f"wrong in {', '.join(bad)}: x' = x + v cos θ, y' = y + v sin θ, θ' = wrap(θ + ω)"
-    raise failure(
-        f"{name} is wrong on {label}: {hint}.",
-        f"{name}(x = {_pose_text(x)}, u = {_pose_text(u)}) returned {_pose_text(got)}, "
-        f"expected {_pose_text(expected)}",
-    )
+
+def wrapped(index: int, text: str) -> Condition:
+    """Entry ``index`` (an angle) of a right answer lies in (−π, π], to the precision it came in;
+    else the message ``"{name} on {label}: " + text``."""
+
+    def holds(answer: Answer, case: Case) -> bool:
+        slack = WRAP_SLACK if answer.dtype == np.dtype(float) else 1e-6
+        a = float(answer.parts[0][index])
+        return -np.pi - slack < a <= np.pi + slack
+
+    return Condition(holds, lambda name, label: f"{name} on {label}: {text}")
+
+
+def _unicycle_otherwise(got, want) -> str:
+    bad = [p for p, i in (("x'", 0), ("y'", 1)) if abs(got[i] - want[i]) > ATOL]
+    if not _same_angle(got[2], want[2]):
+        bad.append("θ'")
+    return f"wrong in {', '.join(bad)}: x' = x + v cos θ, y' = y + v sin θ, θ' = wrap(θ + ω)"
+
+
+def _motion_matches(g, alt) -> bool:
+    return bool(np.all(np.abs(g[:2] - alt[:2]) <= 1e-6) and np.abs(g[2] - alt[2]) <= 1e-6)
+
+
+def _pose_detail(got, want, name) -> str:
+    return f"{name} returned {_pose_text(got)}, expected {_pose_text(want)}"
+
+
+POSE_TOL = Tol(ATOL, 0.0, angles=(2,))
+
+UNICYCLE_F = FunctionCheck(
+    function="unicycle_f",
+    params=("x", "u"),
+    cases=unicycle_cases,
+    reference=lambda c: (ekf_ref.unicycle_f(c.x, c.u),),
+    output=vector_answer(3),
+    compare=(
+        Compare(0, "", POSE_TOL, UNICYCLE_MISTAKES, _unicycle_otherwise, _motion_matches, _pose_detail),
+    ),
+    conditions=(
+        wrapped(
+            2,
+            "the heading is right but not wrapped into (−π, π] — wrap θ + ω (ekf_ref.wrap_angle, or "
+            "np.arctan2(np.sin(a), np.cos(a)))",
+        ),
+    ),
+    rule=RULES["check_unicycle_f"],
+    in_place={"x": "build a new array and return it — the filter still needs the old one"},
+    success="{name} drives (2, 1, 30°) to (2.866, 1.500) and matches {more} more moves (seed {seed})",
+)
+check_unicycle_f = check("check_unicycle_f")(UNICYCLE_F)
 
 
 # --- range and bearing (chapter 2) --------------------------------------------------------------------
@@ -464,94 +441,77 @@ def quadrant_cases(rng: np.random.Generator) -> list[tuple[np.ndarray, np.ndarra
     return out
 
 
-def check_range_bearing_h(
-    candidate: Callable, *, seed: int | None = None, name: str = "range_bearing_h"
-) -> None:
-    """A learner's ``range_bearing_h(x, landmark)``: the lesson's sighting, landmarks in all four
-    quadrants, one straight behind the robot, and random ones."""
-    seed = VISIBLE_SEED if seed is None else seed
+def sighting_cases(seed: int) -> list[Case]:
+    """The lesson's sighting, the robot facing ±170° with the landmark at ∓170° (the bearing leaves
+    (−π, π] on either side), landmarks in all four quadrants, one straight behind, four at random."""
     cases = [("the lesson's sighting", (LESSON_POSE, LESSON_LANDMARK))]
-    # A robot facing 170° with the landmark at -170°: 20° to its left, not -340°.
-    facing = np.array([0.0, 0.0, np.deg2rad(170.0)])
-    behind_left = 4.0 * np.array([np.cos(np.deg2rad(-170.0)), np.sin(np.deg2rad(-170.0))])
-    cases.append(("the robot facing 170° with the landmark at −170°", (facing, behind_left)))
-    # and its mirror image (the bearing leaves (−π, π] on the other side)
-    facing_m = np.array([0.0, 0.0, np.deg2rad(-170.0)])
-    behind_right = 4.0 * np.array([np.cos(np.deg2rad(170.0)), np.sin(np.deg2rad(170.0))])
-    cases.append(("the robot facing −170° with the landmark at 170°", (facing_m, behind_right)))
-    rng = np.random.default_rng(seed)
+    for deg in (170.0, -170.0):
+        facing = np.array([0.0, 0.0, np.deg2rad(deg)])
+        lm = 4.0 * np.array([np.cos(np.deg2rad(-deg)), np.sin(np.deg2rad(-deg))])
+        cases.append(
+            (f"the robot facing {deg:g}° with the landmark at {-deg:g}°".replace("-", "−"), (facing, lm))
+        )
     labels = [
         "a landmark with dx > 0, dy > 0",
         "a landmark with dx < 0, dy > 0",
         "a landmark with dx < 0, dy < 0",
     ]
     labels += ["a landmark with dx > 0, dy < 0", "a landmark behind the robot"] + ["a random landmark"] * 4
+    rng = np.random.default_rng(seed)
     cases += [(f"{label} (seed {seed})", c) for label, c in zip(labels, quadrant_cases(rng), strict=True)]
-    seen, wrong = [], None
-    for label, (x, lm) in cases:
-        try:
-            got = _result(
-                _call_keeping(candidate, name, (x, lm), ("x", "landmark"), RULES["check_range_bearing_h"]),
-                2,
-                name,
-            )
-        except CheckFailed:
-            if wrong is None:
-                raise
-            break
-        seen.append(((x, lm), got))
-        expected = ekf_ref.range_bearing_h(x, lm)
-        ok = abs(got[0] - expected[0]) <= ATOL and _same_angle(got[1], expected[1])
-        if wrong is None and not ok:
-            wrong = (label, x, lm, got, expected)
-        if wrong is None and not _in_range(got[1]):
-            raise failure(
-                f"{name} on {label}: the bearing is the right direction but outside (−π, π] — wrap "
-                "atan2(dy, dx) − θ (ekf_ref.wrap_angle).",
-                f"{name}(x = {_pose_text(x)}, landmark = {_pose_text(lm)}) returned the bearing {got[1]:.4f}",
-            )
-    if wrong is None:
-        print(
-            f"✓ {name} gives r = 5.000, φ = 0.627 at the lesson's pose and matches landmarks in all four "
-            f"quadrants and behind the robot (seed {seed})"
-        )
-        return
-    label, x, lm, got, expected = wrong
-    refs = [ekf_ref.range_bearing_h(*a) for a, _ in seen]
-    if all(
-        abs(g[1] - r[0]) <= ATOL and _same_angle(g[0], r[1]) for (_, g), r in zip(seen, refs, strict=True)
-    ):
-        raise failure(
-            f"{name} on {label}: the range and the bearing are swapped: return [r, φ].",
-            f"{name}(x = {_pose_text(x)}, landmark = {_pose_text(lm)}) returned {_pose_text(got)}, "
-            f"expected {_pose_text(expected)}",
-        )
-    hints = []
-    sightings = [Sighting(*a) for a, _ in seen]
-    if not all(abs(g[0] - r[0]) <= ATOL for (_, g), r in zip(seen, refs, strict=True)):
-        hint = diagnose(
-            [g[0] for _, g in seen],
-            [r[0] for r in refs],
-            sightings,
-            RANGE_MISTAKES,
-            close=lambda g, alt: abs(g - alt) <= 1e-6,
-            right=lambda g, want: abs(g - want) <= ATOL,
-            across=True,
-        )
-        hints.append(hint or "the range is √(dx² + dy²)")
-    if not all(_same_angle(g[1], r[1]) for (_, g), r in zip(seen, refs, strict=True)):
-        hint = diagnose(
-            [g[1] for _, g in seen],
-            [r[1] for r in refs],
-            sightings,
-            BEARING_MISTAKES,
-            close=lambda g, alt: bool(np.isfinite(alt) and abs(g - alt) <= 1e-6),
-            right=_same_angle,
-            across=True,
-        )
-        hints.append(hint or "the bearing is wrap(atan2(dy, dx) − θ) with dx = xL − x, dy = yL − y")
-    raise failure(
-        f"{name} is wrong on {label}: {'; '.join(hints)}.",
-        f"{name}(x = {_pose_text(x)}, landmark = {_pose_text(lm)}) returned {_pose_text(got)}, "
-        f"expected {_pose_text(expected)}",
+    return [Case(label, args, Sighting(*args)) for label, args in cases]
+
+
+def _sighting(value, case: Case, name: str) -> Answer:
+    got = _result(value, 2, name)
+    return Answer((got, got[0], got[1]), lowest_dtype(value))
+
+
+#: r and φ the wrong way round, the only mistake of the whole vector.
+SWAPPED = [
+    Mistake(
+        "the range and the bearing are swapped: return [r, φ]",
+        lambda s: ekf_ref.range_bearing_h(s.x, s.landmark)[::-1],
     )
+]
+BEARING_TOL = Tol(ATOL, 0.0, angles=(0,))
+
+RANGE_BEARING_H = FunctionCheck(
+    function="range_bearing_h",
+    params=("x", "landmark"),
+    cases=sighting_cases,
+    reference=lambda s: (lambda r: (r, r[0], r[1]))(ekf_ref.range_bearing_h(s.x, s.landmark)),
+    output=_sighting,
+    compare=(
+        Compare(
+            0, "", Tol(ATOL, 0.0, angles=(1,)), SWAPPED, None, Tol(ATOL, 0.0, angles=(0,)).close, _pose_detail
+        ),
+        Compare(
+            1,
+            "range",
+            RANGE_TOL,
+            RANGE_MISTAKES,
+            "the range is √(dx² + dy²)",
+            lambda g, alt: abs(g - alt) <= 1e-6,
+        ),
+        Compare(
+            2,
+            "bearing",
+            BEARING_TOL,
+            BEARING_MISTAKES,
+            "the bearing is wrap(atan2(dy, dx) − θ) with dx = xL − x, dy = yL − y",
+            lambda g, alt: bool(np.isfinite(alt) and abs(g - alt) <= 1e-6),
+        ),
+    ),
+    conditions=(
+        wrapped(
+            1,
+            "the bearing is the right direction but outside (−π, π] — wrap atan2(dy, dx) − θ (ekf_ref.wrap_angle)",
+        ),
+    ),
+    report="all",
+    rule=RULES["check_range_bearing_h"],
+    success="{name} gives r = 5.000, φ = 0.627 at the lesson's pose and matches landmarks in all four "
+    "quadrants and behind the robot (seed {seed})",
+)
+check_range_bearing_h = check("check_range_bearing_h")(RANGE_BEARING_H)

@@ -19,24 +19,22 @@ import numpy as np
 
 import ekf_ref
 
+from ..kernel.callbacks import build
+from ..wire import Callback
 from .common import (
-    VISIBLE_SEED,
     CheckFailed,
     as_result,
-    call_on_copies,
-    call_unchanged,
-    failure,
-    fmt_matrix,
-    fmt_vector,
+    filter_shape_hint,
     is_symmetric,
+    lowest_dtype,
     poses_close,
     random_spd,
-    rounded,
     shape_of,
+    type_name,
     unpack_state,
 )
-from .common import grading_seed as grading_seed  # hidden cells call _fresh.grading_seed()
-from .mistakes import Mistake, diagnose
+from .kit import Answer, Case, Compare, Condition, FunctionCheck, Tol, check
+from .mistakes import Mistake
 from .reference_use import RULES
 
 #: The reference is deterministic and exact up to rounding; a correct answer differs from it by
@@ -161,28 +159,26 @@ KF_PREDICT_TEXTS = (
 )
 
 
-def kf_verdict(name: str, label: str, case, got, ref, mean_mistakes, covariance_mistakes, texts) -> None:
-    """Raise if a linear filter step's ``got`` = (x, P) is not the reference's ``ref``: the wrong part
-    (x first), yours and the expected, and the mistake that explains it; ``texts``: what to say
-    without one, (for x, for an asymmetric P, for P)."""
-    x_new, P_new = got
-    if kf_close(x_new, ref.x) and kf_close(P_new, ref.P):
-        return
-    if not kf_close(x_new, ref.x):
-        wrong, got, want = "x", x_new, ref.x
-        hint = diagnose(got, want, case, mean_mistakes, close=kf_close) or texts[0]
-    else:
-        wrong, got, want = "P", P_new, ref.P
-        hint = diagnose(got, want, case, covariance_mistakes, close=kf_close)
-        hint = hint or (texts[1] if not is_symmetric(got) else texts[2])
-    raise failure(
-        f"{name} is wrong on {label}: {hint}", f"{wrong} = {rounded(got)}, expected {rounded(want)}"
+KF_TOL = Tol(KF_ATOL, KF_RTOL)
+
+
+def _symmetric_P(index: int, what: str = "P") -> Condition:
+    """A right answer's covariance (part ``index``) is symmetric: the next step relies on it."""
+    return Condition(
+        lambda a, c: is_symmetric(a.parts[index]),
+        lambda name, label: f"{name} on {label}: {what} is not symmetric",
     )
 
 
-def check_kf_predict(candidate: Callable, *, seed: int | None = None, name: str = "kf_predict") -> None:
-    """A learner's ``kf_predict(x, P, F, Q) -> (x, P)``: the lesson's cart, then random CV models."""
-    seed = VISIBLE_SEED if seed is None else seed
+def state_answer(value, case: Case, name: str) -> Answer:
+    """The gate of a linear filter step: the pair (x, P) of the case's size."""
+    n = np.asarray(case.args[0]).shape[0]
+    x, P = unpack_state(value, n, name)
+    return Answer((x, P), lowest_dtype(value))
+
+
+def kf_predict_cases(seed: int) -> list[Case]:
+    """The lesson's cart, 12 random constant-velocity models, and integer inputs."""
     rng = np.random.default_rng(seed)
     F0, Q0 = ekf_ref.cv_F(CART_DT), ekf_ref.cv_Q(CART_DT, CART_Q_DENSITY)
     cases = [("the lesson's cart", (CART_X, CART_P, F0, Q0))]
@@ -190,81 +186,101 @@ def check_kf_predict(candidate: Callable, *, seed: int | None = None, name: str 
     # x, P and F typed as whole numbers, as a learner might: the result must not be truncated
     ints = (np.array([0, 1]), np.array([[2, 1], [1, 1]]), np.array([[1, 1], [0, 1]]), Q0)
     cases.append(("integer inputs (x, P and F given as int arrays)", ints))
-    for label, (x, P, F, Q) in cases:
-        out = call_unchanged(candidate, name, (x, P, F, Q), ("x", "P", "F", "Q"), RULES["check_kf_predict"])
-        x_new, P_new = unpack_state(out, x.shape[0], name)
-        ref = ekf_ref.kf_predict(x, P, F, Q)
-        kf_verdict(
-            name, label, PredictCase(x, P, F, Q), (x_new, P_new), ref, KF_PREDICT_MEAN_MISTAKES,
-            KF_PREDICT_COVARIANCE_MISTAKES, KF_PREDICT_TEXTS,
-        )  # fmt: skip
-        if not is_symmetric(P_new):
-            raise CheckFailed(f"{name} on {label}: P is not symmetric")
-    print(
-        f"✓ {name} matches x⁻ = F x, P⁻ = F P Fᵀ + Q on the lesson's cart, 12 random models and integer inputs (seed {seed})"
-    )
+    return [Case(label, args, PredictCase(*args)) for label, args in cases]
+
+
+KF_PREDICT = FunctionCheck(
+    function="kf_predict",
+    params=("x", "P", "F", "Q"),
+    cases=kf_predict_cases,
+    reference=lambda c: tuple(ekf_ref.kf_predict(c.x, c.P, c.F, c.Q)),
+    output=state_answer,
+    compare=(
+        Compare(0, "x", KF_TOL, KF_PREDICT_MEAN_MISTAKES, KF_PREDICT_TEXTS[0]),
+        Compare(
+            1,
+            "P",
+            KF_TOL,
+            KF_PREDICT_COVARIANCE_MISTAKES,
+            lambda got, _: KF_PREDICT_TEXTS[2 - (not is_symmetric(got))],
+        ),
+    ),
+    conditions=(_symmetric_P(1),),
+    rule=RULES["check_kf_predict"],
+    on_error=filter_shape_hint,
+    success="{name} matches x⁻ = F x, P⁻ = F P Fᵀ + Q on the lesson's cart, 12 random models and integer inputs (seed {seed})",
+)
+check_kf_predict = check("check_kf_predict")(KF_PREDICT)
 
 
 # --- ekf_predict (chapter 4) --------------------------------------------------------------------------
 
 
 class Model(NamedTuple):
-    """A motion model handed to the learner: f, its Jacobian, and f without heading wrap (or None)."""
+    """A motion model handed to the learner: its ``label``, ``f`` and its Jacobian ``F_jac`` as
+    :class:`~autograder.wire.Callback` descriptions (what is sent), and f without the heading's wrap
+    (or None)."""
 
     label: str
-    f: Callable
-    F_jac: Callable
+    f: Callback
+    F_jac: Callback
     f_unwrapped: Callable | None
+
+    @property
+    def functions(self) -> tuple[Callable, Callable]:
+        """f and F_jac as the judge computes with them."""
+        return build(self.f), build(self.F_jac)
 
 
 def _unicycle_unwrapped(x, u):
     return np.array([x[0] + u[0] * np.cos(x[2]), x[1] + u[0] * np.sin(x[2]), x[2] + u[1]])
 
 
-UNICYCLE = Model("the unicycle", ekf_ref.unicycle_f, ekf_ref.unicycle_F, _unicycle_unwrapped)
+UNICYCLE = Model("the unicycle", Callback("unicycle_f"), Callback("unicycle_F"), _unicycle_unwrapped)
 
 
 def smooth_model(rng: np.random.Generator) -> Model:
     """A made-up nonlinear 3-state motion model with random coefficients, and its Jacobian."""
-    a, b = rng.uniform(0.3, 0.9, 2)
-
-    def f(x, u):
-        return np.array(
-            [x[0] + a * np.sin(x[1]) * u[0], x[1] + b * x[0] * x[2] * u[0], x[2] + u[1] * np.cos(x[0])]
-        )
-
-    def F_jac(x, u):
-        return np.array(
-            [
-                [1.0, a * np.cos(x[1]) * u[0], 0.0],
-                [b * x[2] * u[0], 1.0, b * x[0] * u[0]],
-                [-u[1] * np.sin(x[0]), 0.0, 1.0],
-            ]
-        )
-
-    return Model("a generic nonlinear 3-state model", f, F_jac, None)
+    a, b = (float(v) for v in rng.uniform(0.3, 0.9, 2))
+    return Model(
+        "a generic nonlinear 3-state model",
+        Callback("smooth_f", a=a, b=b),
+        Callback("smooth_F", a=a, b=b),
+        None,
+    )
 
 
 def _linear_model() -> Model:
     """A 4-state constant-velocity model (x⁻ = F x): the EKF predict must reduce to the KF's."""
     F = ekf_ref.cv_F(0.5, 2)
-    return Model("a linear 4-state constant-velocity model", lambda x, u: F @ x, lambda x, u: F, None)
+    return Model(
+        "a linear 4-state constant-velocity model", Callback("linear_f", F=F), Callback("linear_F", F=F), None
+    )
 
 
-class Case(NamedTuple):
+class Step(NamedTuple):
+    """One predict a check tries: the state, the control, the noise and the model (with its
+    functions built, for the reference and the mistakes)."""
+
     label: str
     x: np.ndarray
     P: np.ndarray
     u: np.ndarray
     Q: np.ndarray
     model: Model
+    f: Callable
+    F_jac: Callable
 
 
-def predict_cases(seed: int, n_random: int = N_RANDOM) -> list[Case]:
+def _step(label, x, P, u, Q, model: Model) -> Step:
+    return Step(label, x, P, u, Q, model, *model.functions)
+
+
+def predict_cases(seed: int, n_random: int = N_RANDOM) -> list[Step]:
     """The lesson's case, random unicycle cases (a third turning across ±π), and two generic models."""
     rng = np.random.default_rng(seed)
     cases = [
-        Case("the lesson's pose (2, 1, 30°) with v = 1", LESSON_X, LESSON_P, LESSON_U, LESSON_Q, UNICYCLE)
+        _step("the lesson's pose (2, 1, 30°) with v = 1", LESSON_X, LESSON_P, LESSON_U, LESSON_Q, UNICYCLE)
     ]
     for k in range(n_random):
         if k % 3 == 0:
@@ -277,42 +293,19 @@ def predict_cases(seed: int, n_random: int = N_RANDOM) -> list[Case]:
             u = np.array([rng.uniform(0.2, 2.0), rng.uniform(-0.5, 0.5)])
             label = f"random case {k}"
         x = np.array([*rng.uniform(-10, 10, 2), th])
-        cases.append(
-            Case(
-                label,
-                x,
-                random_spd(rng, 3, [0.3, 0.3, 0.2]),
-                u,
-                random_spd(rng, 3, [0.05, 0.05, 0.02]),
-                UNICYCLE,
-            )
-        )
+        P, Q = random_spd(rng, 3, [0.3, 0.3, 0.2]), random_spd(rng, 3, [0.05, 0.05, 0.02])
+        cases.append(_step(label, x, P, u, Q, UNICYCLE))
     smooth = smooth_model(rng)
-    cases.append(
-        Case(
-            f"{smooth.label}",
-            rng.uniform(-1, 1, 3),
-            random_spd(rng, 3, [0.3, 0.3, 0.3]),
-            np.array([rng.uniform(0.5, 1.5), rng.uniform(-0.5, 0.5)]),
-            random_spd(rng, 3, [0.05, 0.05, 0.05]),
-            smooth,
-        )
-    )
+    x, P = rng.uniform(-1, 1, 3), random_spd(rng, 3, [0.3, 0.3, 0.3])
+    u = np.array([rng.uniform(0.5, 1.5), rng.uniform(-0.5, 0.5)])
+    cases.append(_step(smooth.label, x, P, u, random_spd(rng, 3, [0.05, 0.05, 0.05]), smooth))
     lin = _linear_model()
-    cases.append(
-        Case(
-            lin.label,
-            rng.normal(size=4),
-            random_spd(rng, 4, [0.5, 0.5, 0.3, 0.3]),
-            np.zeros(2),
-            ekf_ref.cv_Q(0.5, 0.2, 2),
-            lin,
-        )
-    )
+    x, P = rng.normal(size=4), random_spd(rng, 4, [0.5, 0.5, 0.3, 0.3])
+    cases.append(_step(lin.label, x, P, np.zeros(2), ekf_ref.cv_Q(0.5, 0.2, 2), lin))
     return cases
 
 
-def _unicycle_by_hand(c: Case, wrap: bool):
+def _unicycle_by_hand(c: Step, wrap: bool):
     """The unicycle motion re-computed from x and u, ignoring the f the learner was given."""
     if c.x.shape[0] != 3:
         return None
@@ -326,7 +319,7 @@ def _unicycle_by_hand(c: Case, wrap: bool):
 MEAN_MISTAKES = [
     Mistake(
         "the mean is moved by the Jacobian, F @ x, instead of the true model f(x, u)",
-        lambda c: c.model.F_jac(c.x, c.u) @ c.x,
+        lambda c: c.F_jac(c.x, c.u) @ c.x,
     ),
     Mistake("the mean was not moved at all: x⁻ = f(x, u)", lambda c: c.x),
     Mistake(
@@ -342,11 +335,11 @@ MEAN_MISTAKES = [
 ]
 
 
-def _F(c: Case, at=None):
-    return np.asarray(c.model.F_jac(c.x if at is None else at, c.u), dtype=float)
+def _F(c: Step, at=None):
+    return np.asarray(c.F_jac(c.x if at is None else at, c.u), dtype=float)
 
 
-def _sandwich(F, c: Case):
+def _sandwich(F, c: Step):
     return F @ c.P @ F.T + c.Q
 
 
@@ -355,7 +348,7 @@ COV_MISTAKES = [
     Mistake(
         "F is evaluated at the predicted state f(x, u) instead of the current estimate x: "
         "compute F = F_jac(x, u) before moving the mean",
-        lambda c: _sandwich(_F(c, c.model.f(c.x, c.u)), c),
+        lambda c: _sandwich(_F(c, c.f(c.x, c.u)), c),
     ),
     Mistake("Q is missing: P⁻ = F P Fᵀ + Q", lambda c: _F(c) @ c.P @ _F(c).T),
     Mistake("Q is added twice", lambda c: _F(c) @ c.P @ _F(c).T + 2 * c.Q),
@@ -379,111 +372,67 @@ COV_MISTAKES = [
 ]
 
 
-def reference_predict(c: Case):
+def reference_predict(c: Step) -> tuple:
     """The expected (x⁻, P⁻) of a case."""
-    pred = ekf_ref.ekf_predict(c.x, c.P, c.u, c.Q, c.model.f, c.model.F_jac)
+    pred = ekf_ref.ekf_predict(c.x, c.P, c.u, c.Q, c.f, c.F_jac)
     return pred.x, pred.P
 
 
-def _unpack_pair(out, name: str, what: str):
-    if isinstance(out, np.ndarray) or not isinstance(out, (tuple, list)) or len(out) < 2:
-        raise CheckFailed(f"{name} must return a pair {what}, got {type(out).__name__} {out!r:.80}")
-    if len(out) != 2:  # the exercise asks for the pair
+def pair(value, name: str, what: str):
+    """The two items of a returned pair, named ``what`` ("(x_pred, P_pred)")."""
+    if isinstance(value, np.ndarray) or not isinstance(value, (tuple, list)) or len(value) < 2:
+        raise CheckFailed(f"{name} must return a pair {what}, got {type_name(value)} {value!r:.80}")
+    if len(value) != 2:  # the exercise asks for the pair
         raise CheckFailed(
-            f"{name} must return a pair {what}, got a {type(out).__name__} of {len(out)} items: return exactly "
+            f"{name} must return a pair {what}, got a {type_name(value)} of {len(value)} items: return exactly "
             "the two (the code that uses it unpacks two)"
         )
-    return out[0], out[1]
+    return value[0], value[1]
 
 
-def _check_unchanged(name, c: Case, changed):
-    """Report x or P changed in place (``changed`` from :func:`call_on_copies`)."""
-    if "x" in changed:
-        raise CheckFailed(
-            f"{name} changed its input x in place (on {c.label}): work on a copy, or build a new array"
-        )
-    if "P" in changed:
-        raise CheckFailed(
-            f"{name} changed its input P in place (on {c.label}), e.g. with `P += Q`: "
-            "write `P_pred = F @ P @ F.T + Q` so that the caller's P is left alone"
-        )
-
-
-def check_ekf_predict(candidate: Callable, *, seed: int | None = None, name: str = "ekf_predict") -> None:
-    """A learner's ``ekf_predict(x, P, u, Q, f, F_jac) -> (x_pred, P_pred)``."""
-    seed = VISIBLE_SEED if seed is None else seed
-    cases = predict_cases(seed)
-    got, deferred = [], None
-    for c in cases:
-        n = c.x.shape[0]
-        args = {"x": c.x, "P": c.P, "u": c.u, "Q": c.Q, "f": c.model.f, "F_jac": c.model.F_jac}
-        try:
-            out, changed = call_on_copies(candidate, args, name=name, forbid=RULES["check_ekf_predict"])
-            x_out, P_out = _unpack_pair(out, name, "(x_pred, P_pred)")
-            if shape_of(x_out) == (n, n) and shape_of(P_out) == (n,):
-                raise CheckFailed(
-                    f"{name} returned (P_pred, x_pred): return them in the order (x_pred, P_pred)"
-                )
-            where = f"on {c.label}" + (
-                " (it must work for any f and any state size)" if c.model is not UNICYCLE else ""
-            )
-            x_out = as_result(x_out, (n,), f"{name} (x_pred) {where}", "vector")
-            P_out = as_result(P_out, (n, n), f"{name} (P_pred) {where}", "matrix")
-        except CheckFailed as exc:
-            if c.model is UNICYCLE:
-                raise
-            # A function that only works for the unicycle: first say what is wrong on the
-            # unicycle cases, if anything, since that diagnosis is more useful.
-            deferred = exc
-            break
-        _check_unchanged(name, c, changed)
-        got.append((x_out, P_out))
-    cases = cases[: len(got)]
-
-    problems = []
-    refs = [reference_predict(c) for c in cases]
-    bad_x = [k for k, ((gx, _), (rx, _)) in enumerate(zip(got, refs, strict=True)) if not _close(gx, rx)]
-    if bad_x:
-        k = bad_x[0]
-        why = diagnose(
-            [g[0] for g in got], [r[0] for r in refs], cases, MEAN_MISTAKES, close=_close, across=True
-        )
-        problems.append(
-            (
-                f"x_pred is wrong on {cases[k].label}" + (f": {why}" if why else ": x_pred = f(x, u)"),
-                f"x_pred on {cases[k].label}: yours {fmt_vector(got[k][0])}, expected f(x, u) = "
-                f"{fmt_vector(refs[k][0])}",
-            )
-        )
-    bad_P = [k for k, ((_, gP), (_, rP)) in enumerate(zip(got, refs, strict=True)) if not _close(gP, rP)]
-    if bad_P:
-        k = bad_P[0]
-        why = diagnose(
-            [g[1] for g in got], [r[1] for r in refs], cases, COV_MISTAKES, close=_close, across=True
-        )
-        gP = got[k][1]
-        if why is None and not is_symmetric(gP):
-            why = "your P_pred is not symmetric: a covariance must equal its transpose (F P Fᵀ + Q is)"
-        problems.append(
-            (
-                f"P_pred is wrong on {cases[k].label}" + (f": {why}" if why else ": P_pred = F P Fᵀ + Q"),
-                f"P_pred on {cases[k].label}: yours {fmt_matrix(gP)}, expected F P Fᵀ + Q = "
-                f"{fmt_matrix(refs[k][1])}",
-            )
-        )
-    if problems:
-        raise failure(
-            f"{name}: " + "; ".join(p[0] for p in problems),
-            f"{len(cases)} cases checked (seed {seed}):",
-            *(f"  {p[1]}" for p in problems),
-        )
-    if deferred is not None:
-        raise deferred
-    # A correct covariance is symmetric to rounding; insist on it, as the next step relies on it.
-    for (_, gP), c in zip(got, cases, strict=True):
-        if not is_symmetric(gP):
-            raise CheckFailed(f"{name} on {c.label}: P_pred is not symmetric")
-    print(
-        f"✓ {name} matches the reference predict on {len(cases)} cases: the lesson's (2.866, 1.5), "
-        f"turns across ±180°, a generic nonlinear model and a 4-state linear one (seed {seed})"
+def _predicted(value, case: Case, name: str) -> Answer:
+    c, n = case.data, case.data.x.shape[0]
+    x_out, P_out = pair(value, name, "(x_pred, P_pred)")
+    if shape_of(x_out) == (n, n) and shape_of(P_out) == (n,):
+        raise CheckFailed(f"{name} returned (P_pred, x_pred): return them in the order (x_pred, P_pred)")
+    where = f"on {c.label}" + (
+        " (it must work for any f and any state size)" if c.model is not UNICYCLE else ""
     )
+    x = as_result(x_out, (n,), f"{name} (x_pred) {where}", "vector")
+    P = as_result(P_out, (n, n), f"{name} (P_pred) {where}", "matrix")
+    return Answer((x, P), lowest_dtype(value))
+
+
+PREDICT_TOL = Tol(ATOL, RTOL)
+
+EKF_PREDICT = FunctionCheck(
+    function="ekf_predict",
+    params=("x", "P", "u", "Q", "f", "F_jac"),
+    cases=lambda seed: [
+        Case(c.label, (c.x, c.P, c.u, c.Q, c.model.f, c.model.F_jac), c) for c in predict_cases(seed)
+    ],
+    reference=reference_predict,
+    output=_predicted,
+    compare=(
+        Compare(0, "x_pred", PREDICT_TOL, MEAN_MISTAKES, "x_pred = f(x, u)"),
+        Compare(
+            1,
+            "P_pred",
+            PREDICT_TOL,
+            COV_MISTAKES,
+            lambda got, _: (
+                "your P_pred is not symmetric: a covariance must equal its transpose (F P Fᵀ + Q is)"
+                if not is_symmetric(got)
+                else "P_pred = F P Fᵀ + Q"
+            ),
+        ),
+    ),
+    conditions=(_symmetric_P(1, "P_pred"),),
+    rule=RULES["check_ekf_predict"],
+    in_place={
+        "P": "e.g. with `P += Q`: write `P_pred = F @ P @ F.T + Q` so that the caller's P is left alone"
+    },
+    success="{name} matches the reference predict on {n} cases: the lesson's (2.866, 1.5), turns across "
+    "±180°, a generic nonlinear model and a 4-state linear one (seed {seed})",
+)
+check_ekf_predict = check("check_ekf_predict")(EKF_PREDICT)

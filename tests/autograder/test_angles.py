@@ -86,7 +86,7 @@ def test_wrap_angle_refuses_to_modify_its_input():
         a -= 2 * np.pi * np.ceil((a - np.pi) / (2 * np.pi))
         return a
 
-    fails(check_wrap_angle, in_place, "changed its input array in place")
+    fails(check_wrap_angle, in_place, "changed its argument array in place")
 
 
 def test_wrap_angle_wants_a_number_for_a_number():
@@ -185,7 +185,7 @@ def _upper_only(z, zp):
         (_every, "ranges were wrapped too"),
         (_first, "only the first bearing"),
         (_mod, "[0, 2π)"),
-        (_in_place, "changed its inputs in place"),
+        (_in_place, "changed its arguments in place"),
         (lambda z, zp: (z - zp)[::2], "returned shape (1,), expected (2,)"),
     ],
 )

@@ -302,7 +302,7 @@ def test_fd_jacobian_refuses_to_modify_x():
             J[:, j] = (hi - np.asarray(fun(x))) / (2 * eps)
         return J
 
-    fails(check_fd_jacobian, in_place, "changed its input x")
+    fails(check_fd_jacobian, in_place, "changed its argument x")
 
 
 # --- issue 13: a hard-coded step is not called a central difference ---------------------------------------

@@ -169,13 +169,10 @@ def test_unobservable_direction_names_the_slip(answer, fragment):
 # --- found by a third adversarial pass -------------------------------------------------------------------
 
 
-def test_unobservable_direction_names_single_precision():
-    fails(
-        check_unobservable_direction,
-        lambda x, lm: n_right(x, lm).astype(np.float32),
-        "only to single precision",
-        "float32",
-    )
+def test_unobservable_direction_accepts_single_precision(capsys):
+    # the course's tolerance policy: a right answer computed in float32 is right (CONTRIBUTING.md)
+    check_unobservable_direction(lambda x, lm: n_right(x, lm).astype(np.float32))
+    assert "✓" in capsys.readouterr().out
 
 
 # --- issue 13: a factor that changes from point to point is named, and the summary comes first -----------

@@ -101,7 +101,7 @@ def test_range_to_names_an_input_changed_in_place():
             return np.sqrt(x + np.asarray(y) ** 2)
         return math.sqrt(x * x + y * y)
 
-    _fails(check_range_to, range_squares_in_place, "changed its input x in place")
+    _fails(check_range_to, range_squares_in_place, "changed its argument x in place")
 
 
 # --- right answers, written without ekf_ref -------------------------------------------------------------

@@ -212,7 +212,7 @@ def predict_global_unicycle_F(x, P, u, Q, f, F_jac):
         (predict_mean_by_F, ["x_pred", "F @ x"]),
         (predict_unicycle_by_hand_unwrapped, ["x_pred", "not wrapped", "turning across"]),
         (predict_not_symmetric, ["not symmetric"]),
-        (predict_in_place, ["changed its input P in place"]),
+        (predict_in_place, ["changed its argument P in place"]),
         (predict_not_implemented, ["not implemented yet"]),
         (predict_global_unicycle_F, ["P_pred", "ignores the F_jac you were given"]),
     ],

@@ -323,7 +323,7 @@ def test_update_names_the_covariance_slip_when_the_mean_is_right(edit, fragment)
         K = np.linalg.solve(H @ P @ H.T + R, H @ P).T
         return x_new, edit(x, P, K, H, R)
 
-    msg = fails(check_ekf_update, covariance_slip, "P_new differs", fragment)
+    msg = fails(check_ekf_update, covariance_slip, "returns a wrong P_new", fragment)
     assert "check S = H P Hᵀ + R" not in msg
 
 
@@ -505,7 +505,7 @@ def test_scalar_update_names_a_covariance_slip(P_of, fragment):
         x_new, _, K = _scalar(x, P, z, z_pred, H, R)
         return x_new, P_of(P, K, H, R), K
 
-    diagnosed(check_scalar_update, answer, "P_new is wrong", fragment)
+    diagnosed(check_scalar_update, answer, "returns a wrong P_new", fragment)
 
 
 @pytest.mark.parametrize("seed", EKF_SEEDS)

@@ -1,0 +1,599 @@
+"""The check kit: one engine that every check runs on, whoever calls the learner's functions.
+
+A check never holds a learner's function. It asks a :class:`Learner` to run a *program* (call this
+function on these arguments; run this loop) and gets back :class:`~autograder.wire.Outcome` data:
+what each call returned or raised. Two transports give it that data:
+
+- :class:`LocalLearner`: the functions of a notebook cell, called in this process (a test cell, the
+  learner's ``ekf-course check``, the tests);
+- :class:`autograder.run.judge.KernelLearner`: the functions of a kernel being graded, called there
+  while the judge, in the trusted grading process, decides.
+
+Both go through the same request, the same recorder (:mod:`autograder.kernel.calls`) and the same
+decoding (:func:`read_answers`), so a check's verdict and message are the same either way.
+
+Most checks are declarations: :class:`FunctionCheck` is a function's cases, its reference, the shape
+of its answer, the tolerance and the mistakes that explain a wrong part, and the conditions a right
+answer must also meet; :func:`check` registers one (or a body of code for the checks that run loops)
+under the name the test cells call.
+"""
+
+from __future__ import annotations
+
+import os
+import secrets
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from ..errors import CheckFailed, ProtocolError, failure
+from ..kernel import serve
+from ..kernel.callbacks import build
+from ..kernel.programs import PROGRAMS
+from ..wire import Callback, Outcome, decode_outcomes, encode
+from . import reference_use
+from .common import VISIBLE_SEED, type_name
+from .mistakes import Mistake, diagnose
+
+#: ``ekf-course check --seed N`` sets this in the learner's kernel: the visible checks use N.
+CHECK_SEED_ENV = "EKF_CHECK_SEED"
+
+# --- transports --------------------------------------------------------------------------------------------
+
+
+class Part(NamedTuple):
+    """A learner's function as a request names it: its ``name`` in the notebook, its ``params`` (to
+    name an argument it changes), its exercise's reference-use ``rule`` and how many calls are
+    watched for it (``watch``: None for all); ``value``: an answer that is data, not a function."""
+
+    name: str
+    params: tuple = ()
+    rule: reference_use.Rule | None = None
+    watch: int | None = None
+    value: bool = False
+
+    def spec(self) -> dict:
+        """What the kernel is told of it (:func:`autograder.kernel.calls.recorder_for`)."""
+        forbid = list(self.rule.forbidden) if self.rule is not None else []
+        return {
+            "name": self.name,
+            "params": list(self.params),
+            "forbid": forbid,
+            "watch": self.watch,
+            "value": self.value,
+        }
+
+
+class Answers(NamedTuple):
+    """What a learner's kernel answered: each part's outcomes, in order, and why it stopped early
+    ("interrupted": the grader's timeout; None: it did not)."""
+
+    outcomes: dict[str, list[Outcome]]
+    stopped: str | None = None
+
+
+def request(program: str, data, parts: dict[str, Part]) -> dict:
+    """The request a transport sends (see :mod:`autograder.kernel.serve`)."""
+    return {
+        "v": serve.VERSION,
+        "program": program,
+        "data": encode(data),
+        "parts": {key: part.spec() for key, part in parts.items()},
+    }
+
+
+def read_answers(response, parts: dict[str, Part]) -> Answers:
+    """The answers in a kernel's ``response``, trusting nothing of it."""
+    if not isinstance(response, dict) or response.get("v") != serve.VERSION:
+        raise ProtocolError("the kernel's answer is not an answer to the grader's request")
+    outcomes = response.get("outcomes")
+    if not isinstance(outcomes, dict) or set(outcomes) != set(parts):
+        raise ProtocolError("the kernel answered for other functions than the grader asked about")
+    stopped = response.get("stopped")
+    if stopped is not None and not isinstance(stopped, str):
+        raise ProtocolError("the kernel's answer says it stopped, but not why")
+    return Answers(
+        {key: decode_outcomes(outcomes[key]) for key in parts}, None if stopped is None else stopped[:60]
+    )
+
+
+class Learner:
+    """A learner's functions, reached through a transport (subclasses say how)."""
+
+    #: what the messages call the seed of hidden inputs (None: the seed is shown)
+    def call(self, program: str, data, parts: dict[str, Part]) -> Answers:
+        raise NotImplementedError
+
+    def run(self, program: str, data, parts: dict[str, Part], *, judge_data=None):
+        """Run ``program`` on the learner's functions and return what the judge's own copy of it
+        computes from their outcomes (see :mod:`autograder.kernel.programs`). ``judge_data``: what
+        the judge's copy runs on, when the kernel gets less of it (a scenario without its truth)."""
+        answers = self.call(program, data, parts)
+        replays = {key: Replay(answers.outcomes[key], part, answers.stopped) for key, part in parts.items()}
+        return PROGRAMS[program](_built(data if judge_data is None else judge_data), **replays)
+
+
+class LocalLearner(Learner):
+    """The functions of ``namespace`` (name -> function or value), called in this process."""
+
+    def __init__(self, namespace: dict):
+        self.namespace = namespace
+
+    def call(self, program: str, data, parts: dict[str, Part]) -> Answers:
+        response = serve.roundtrip(
+            serve.respond(serve.roundtrip(request(program, data, parts)), self.namespace)
+        )
+        return read_answers(response, parts)
+
+
+def _built(data):
+    """``data`` with every :class:`Callback` made into its function (the judge's own copy)."""
+    if isinstance(data, Callback):
+        return build(data)
+    if isinstance(data, tuple) and hasattr(data, "_fields"):
+        return type(data)(*(_built(v) for v in data))
+    if isinstance(data, (list, tuple)):
+        return type(data)(_built(v) for v in data)
+    if isinstance(data, dict):
+        return {k: _built(v) for k, v in data.items()}
+    return data
+
+
+class Replay:
+    """A part in the judge's copy of a program: the kernel's outcomes, one per call, in order."""
+
+    def __init__(self, outcomes: list[Outcome], part: Part, stopped: str | None):
+        self.outcomes, self.name, self.rule, self.stopped = outcomes, part.name, part.rule, stopped
+        self.calls = 0
+
+    def __call__(self, *args) -> Outcome:
+        if self.calls >= len(self.outcomes):
+            if self.stopped == "interrupted":
+                raise CheckFailed(
+                    f"{self.name} did not return in time: the grader's timeout stopped it during call "
+                    f"{self.calls + 1} of this check (an endless loop?)"
+                )
+            raise ProtocolError(
+                f"the kernel gave no answer for call {self.calls + 1} of {self.name}"
+                + (f" (it stopped: {self.stopped})" if self.stopped else "")
+            )
+        out = self.outcomes[self.calls]
+        self.calls += 1
+        return out
+
+
+# --- what an outcome says ------------------------------------------------------------------------------------
+
+#: Longest quote of one argument in a message: a whole scenario would bury the error itself.
+ARG_TEXT_MAX = 80
+
+
+def args_text(args) -> str:
+    """The arguments of a call, short, for a message."""
+
+    def short(a):
+        if isinstance(a, Callback):
+            text = a.kind
+        elif isinstance(a, np.ndarray):
+            text = np.array2string(a, precision=3, separator=", ", threshold=12)
+        elif hasattr(a, "_fields"):  # a named tuple (a Scenario, say): its name and fields
+            text = f"{type(a).__name__}({', '.join(a._fields)})"
+        else:
+            text = repr(a)
+        return text if len(text) <= ARG_TEXT_MAX else text[: ARG_TEXT_MAX - 1] + "…"
+
+    return "(" + ", ".join(short(a) for a in args) + ")"
+
+
+def not_implemented(name: str) -> CheckFailed:
+    """What to say when a learner's function still raises NotImplementedError."""
+    return CheckFailed(f"{name} is not implemented yet: replace `raise NotImplementedError()` with your code")
+
+
+def raised_message(name: str, out: Outcome, args=()) -> CheckFailed:
+    """What a call that raised (or could not be made) tells the learner."""
+    r = out.raised
+    if r.kind == "not_implemented":
+        return not_implemented(name)
+    if r.kind == "exit":
+        return CheckFailed(f"{name}{args_text(args)} called sys.exit({r.message})")
+    if r.kind == "undefined":
+        return CheckFailed(
+            f"{name} is not defined: run the cell that defines it (did you rename it, or is there an "
+            "error in that cell?)"
+        )
+    if r.kind == "not_callable":
+        return CheckFailed(f"{name} is not a function (got {r.type_name}); did you rename or overwrite it?")
+    return CheckFailed(f"{name}{args_text(args)} raised {r.type_name}: {r.message}")
+
+
+def refused(name: str, out: Outcome, rule: reference_use.Rule | None) -> CheckFailed | None:
+    """The refusal of an answer that called a reference function its exercise forbids (or switched
+    the watch off), or None."""
+    if rule is None:
+        return None
+    if out.hit is not None and out.hit[0] in rule.forbidden:  # (a name the rule does not know: ignored)
+        return CheckFailed(reference_use.refusal(name, rule, reference_use.Hit(*out.hit)))
+    if out.watch_off:
+        return CheckFailed(reference_use.switched_off(name))
+    return None
+
+
+def returned(part, out: Outcome, args=(), *, on_error=None):
+    """What a call of ``part`` (anything with a ``name`` and a ``rule``: a :class:`Fn`, a replayed
+    part) returned; CheckFailed if it raised or called a reference function its rule forbids.
+    ``on_error(message)``: a better CheckFailed for an error message, or None."""
+    refusal = refused(part.name, out, part.rule)
+    if out.raised is not None:
+        if refusal is not None:
+            raise refusal  # an answer that called the reference is told about that first
+        exc = raised_message(part.name, out, args)
+        better = on_error(str(exc)) if on_error is not None and out.raised.kind == "error" else None
+        raise better or exc
+    if refusal is not None:
+        raise refusal
+    return out.value
+
+
+# --- the learner's function, as a check body uses it ---------------------------------------------------------
+
+
+@dataclass
+class Fn:
+    """A learner's function for a check: ``learner``'s function called ``name``, with its parameter
+    names and its exercise's reference-use ``rule``."""
+
+    learner: Learner
+    name: str
+    params: tuple = ()
+    rule: reference_use.Rule | None = None
+    watch: int | None = None
+
+    def part(self, **kw) -> Part:
+        return Part(self.name, tuple(self.params), self.rule, self.watch, **kw)
+
+    def each(self, cases: Sequence[tuple]) -> list[Outcome]:
+        """The outcome of a call on each argument tuple (all sent at once)."""
+        return self.learner.call("each", [tuple(c) for c in cases], {"fn": self.part()}).outcomes["fn"]
+
+    def value(self):
+        """An answer that is data: its value."""
+        out = self.learner.call("value", None, {"answer": Part(self.name, value=True)}).outcomes["answer"]
+        if not out:
+            raise ProtocolError(f"the kernel gave no value for {self.name}")
+        if out[0].raised is not None:
+            raise raised_message(self.name, out[0])
+        return out[0].value
+
+    def returned(self, out: Outcome, args=(), *, on_error=None):
+        """What a call returned (:func:`returned`)."""
+        return returned(self, out, args, on_error=on_error)
+
+
+def in_place(name: str, arg: str, where: str = "", hint: str = "") -> CheckFailed:
+    """The one message for a function that wrote into an argument the caller still needs."""
+    default = (
+        f"`{arg} += ...` and `{arg}[...] = ...` write into the caller's {arg}, which is not yours to change: "
+        "compute new arrays and return them"
+    )
+    return CheckFailed(f"{name} changed its argument {arg} in place{where}: {hint or default}")
+
+
+# --- tolerances ------------------------------------------------------------------------------------------------
+
+#: Single precision: float32 keeps about 7 significant digits. An answer that comes back as float32
+#: or float16 is compared at this relative tolerance (and an absolute one of the same size times the
+#: answer's scale), not the float64 one: a right formula computed in single precision is right.
+SINGLE_RTOL = 2e-5
+_FLOAT64 = np.dtype(float)
+
+
+class Tol(NamedTuple):
+    """``|yours − expected| <= atol + rtol·|expected|``, entry by entry; the entries listed in
+    ``angles`` compared modulo a turn (a heading may be wrapped or not)."""
+
+    atol: float = 1e-9
+    rtol: float = 1e-9
+    angles: tuple = ()
+
+    def close(self, got, want, dtype=None) -> bool:
+        """Whether ``got`` is ``want`` to this tolerance (to single precision for a float32 answer)."""
+        try:
+            g, w = np.asarray(got, dtype=float), np.asarray(want, dtype=float)
+        except (TypeError, ValueError):
+            return False
+        if g.shape != w.shape:
+            return False
+        atol, rtol = self.atol, self.rtol
+        if dtype is not None and dtype != _FLOAT64 and np.dtype(dtype).kind == "f":
+            scale = float(np.max(np.abs(w))) if w.size else 1.0
+            rtol, atol = max(rtol, SINGLE_RTOL), max(atol, SINGLE_RTOL * max(scale, 1e-3))
+        d = g - w
+        if self.angles and d.ndim == 0:
+            d = np.mod(d + np.pi, 2 * np.pi) - np.pi
+        elif self.angles:
+            d = np.array(d, copy=True)
+            idx = list(self.angles)
+            d[..., idx] = np.mod(d[..., idx] + np.pi, 2 * np.pi) - np.pi
+        with np.errstate(invalid="ignore"):
+            return bool(np.all(np.abs(d) <= atol + rtol * np.abs(w)))
+
+
+def shown(got, want, digits: int = 4) -> tuple[str, str]:
+    """``got`` and ``want`` as text with enough decimals to tell them apart (at most 12)."""
+    g, w = np.asarray(got, dtype=float), np.asarray(want, dtype=float)
+    for d in range(digits, 13):
+        a, b = _text(g, d), _text(w, d)
+        if a != b:
+            return a, b
+    return _text(g, digits), _text(w, digits)
+
+
+def _text(a: np.ndarray, digits: int) -> str:
+    if a.ndim == 0:
+        return f"{float(a):.{digits}f}"
+    return "[" + ", ".join(_text(row, digits) for row in a) + "]"
+
+
+# --- a function checked at cases: the declaration and its engine ------------------------------------------------
+
+
+class Case(NamedTuple):
+    """One input a check tries: ``label`` for the messages ("the lesson's cart"), the ``args`` in the
+    function's parameter order (values or :class:`~autograder.wire.Callback`), and ``data``, what the
+    reference and the mistakes read (a named tuple with fields; default: the args)."""
+
+    label: str
+    args: tuple
+    data: Any = None
+
+    @property
+    def of(self):
+        return self.args if self.data is None else self.data
+
+
+class Answer(NamedTuple):
+    """A gated answer: its parts as arrays (or numbers), and the float dtype it came back in."""
+
+    parts: tuple
+    dtype: np.dtype = _FLOAT64
+
+
+@dataclass(frozen=True)
+class Compare:
+    """One part of an answer, compared with the reference's and explained when wrong.
+
+    ``index``: the part in :attr:`Answer.parts` and in the reference's tuple; ``label``: its name in
+    messages ("P", "K"; empty for a function with one output); ``mistakes``: what explains it, tried
+    across every case answered (:func:`~.mistakes.diagnose`); ``otherwise``: what to say when none
+    does (text, or a function of the wrong values ``(got, want)``; None: say nothing here, and let
+    the next parts name what is wrong: a part that only a mistake of the whole answer explains, such
+    as two outputs swapped)."""
+
+    index: int = 0
+    label: str = ""
+    tol: Tol = Tol()
+    mistakes: Sequence[Mistake] = ()
+    otherwise: str | Callable = ""
+    #: the mistakes' own comparison (default: this part's tolerance)
+    matches: Callable | None = None
+    #: the details line, ``detail(got, want, name) -> str`` (default: yours and expected, in full)
+    detail: Callable | None = None
+
+
+@dataclass(frozen=True)
+class Condition:
+    """Something a right answer must also be (a symmetric P, a wrapped heading): ``holds(answer, case)``,
+    else the message ``text`` (a function of the case's label)."""
+
+    holds: Callable[[Answer, Case], bool]
+    text: Callable[[str, str], str]  # (name, label) -> message
+
+
+@dataclass(frozen=True)
+class FunctionCheck:
+    """A learner's function checked at cases, as data. The engine (:meth:`run`):
+
+    1. calls the function on every case (one request);
+    2. in case order, reads each outcome: an error, a refused reference call or an argument changed
+       in place is reported at once, unless a wrong answer came before it (which is then reported,
+       explained from the answers so far); then ``output`` gates the value (type, shape,
+       finiteness) into an :class:`Answer`;
+    3. for each part in ``compare`` order (the first wrong part's cause explains the rest: K before
+       x before P), the first case where it is wrong is reported, with the mistake that reproduces
+       the answers at every case (``diagnose(..., across=True)``) or the part's ``otherwise``;
+    4. every ``condition`` must hold at every case;
+    5. returns the ✓ line, ``success`` formatted with ``name``, ``seed``, ``n`` (cases) and ``more``
+       (n − 1: the cases after the lesson's).
+    """
+
+    function: str
+    params: tuple
+    cases: Callable[[int], list[Case]]
+    reference: Callable[[Any], tuple]
+    output: Callable[[Any, Case, str], Answer]
+    compare: tuple
+    success: str
+    rule: reference_use.Rule | None = None
+    conditions: tuple = ()
+    #: per argument, a hint for the in-place message
+    in_place: dict = field(default_factory=dict)
+    #: (name, message, case) -> a better CheckFailed for an error, or None
+    on_error: Callable | None = None
+    #: "first": report the first wrong part (its cause explains the rest); "all": every wrong part's
+    #: diagnosis in one message (parts that are independent, as a range and a bearing)
+    report: str = "first"
+
+    def run(self, learner: Learner, seed: int, names: Sequence[str] = ()) -> str:
+        name = names[0] if names else self.function
+        fn = Fn(learner, name, self.params, self.rule)
+        cases = self.cases(seed)
+        outcomes = fn.each([c.args for c in cases])
+        if len(outcomes) != len(cases):
+            raise ProtocolError(f"the kernel answered {len(outcomes)} calls of {name}, not {len(cases)}")
+        seen: list[tuple[Case, Answer, tuple]] = []
+        wrong = False
+        for case, out in zip(cases, outcomes, strict=True):
+            try:
+                answer = self._gate(fn, case, out)
+            except CheckFailed:
+                if wrong:
+                    break  # a wrong answer came first: report it, explained by the answers so far
+                raise
+            ref = tuple(self.reference(case.of))
+            seen.append((case, answer, ref))
+            wrong = wrong or not all(self._right(c, answer, ref) for c in self.compare)
+        found = []
+        for c in self.compare:
+            wrong_part = self._verdict(name, c, seen)
+            if wrong_part is not None:
+                found.append(wrong_part)
+                if self.report == "first":
+                    break
+        if found:
+            label = found[0][0].label
+            what = " and ".join(f"a wrong {c.label}" if c.label else "a wrong answer" for _, c, _, _ in found)
+            hints = "; ".join(h for _, _, h, _ in found if h)
+            raise failure(
+                f"{name} returns {what} on {label}" + (f": {hints}" if hints else ""), *(d for *_, d in found)
+            )
+        for cond in self.conditions:
+            for case, answer, _ in seen:
+                if not cond.holds(answer, case):
+                    raise CheckFailed(cond.text(name, case.label))
+        return "✓ " + self.success.format(name=name, seed=seed, n=len(cases), more=len(cases) - 1)
+
+    def _gate(self, fn: Fn, case: Case, out: Outcome) -> Answer:
+        on_error = None if self.on_error is None else (lambda msg: self.on_error(fn.name, msg, case))
+        value = fn.returned(out, case.args, on_error=on_error)
+        if out.changed:
+            arg = out.changed[0]
+            raise in_place(fn.name, arg, f" (on {case.label})", self.in_place.get(arg.split(".")[0], ""))
+        return self.output(value, case, fn.name)
+
+    @staticmethod
+    def _right(c: Compare, answer: Answer, ref: tuple) -> bool:
+        return c.tol.close(answer.parts[c.index], ref[c.index], answer.dtype)
+
+    def _verdict(self, name: str, c: Compare, seen):
+        """``(case, part, hint, detail)`` of part ``c`` where it is first wrong, or None if it is
+        right everywhere (or wrong without a mistake to say so, when it has no ``otherwise``)."""
+        bad = [k for k, (_, a, r) in enumerate(seen) if not self._right(c, a, r)]
+        if not bad:
+            return None
+        case, answer, ref = seen[bad[0]]
+        got, want = answer.parts[c.index], ref[c.index]
+        matches = c.matches or (lambda g, alt: c.tol.close(g, alt))
+        hint = diagnose(
+            [a.parts[c.index] for _, a, _ in seen],
+            [r[c.index] for _, _, r in seen],
+            [k.of for k, _, _ in seen],
+            c.mistakes,
+            close=lambda g, alt: _safe(matches, g, alt),
+            right=lambda g, w: c.tol.close(g, w),
+            across=True,
+        )
+        if hint is None and c.otherwise is None:
+            return None
+        if hint is None and answer.dtype != _FLOAT64:
+            hint = (
+                f"right only to about {_digits(got, want)} digits in {answer.dtype}, not to single precision"
+            )
+        if hint is None:
+            hint = c.otherwise(got, want) if callable(c.otherwise) else c.otherwise
+        if c.detail is not None:
+            detail = c.detail(got, want, name)
+        else:
+            yours, expected = shown(got, want)
+            detail = f"{c.label or name} = {yours}, expected {expected}"
+        return case, c, hint, detail
+
+
+def _safe(compare, a, b) -> bool:
+    try:
+        return bool(compare(a, b))
+    except Exception:  # noqa: BLE001 - a ragged or odd value simply does not match
+        return False
+
+
+def _digits(got, want) -> int:
+    err = float(np.max(np.abs(np.asarray(got, float) - np.asarray(want, float))))
+    scale = float(np.max(np.abs(np.asarray(want, float)))) or 1.0
+    return max(0, int(-np.log10(max(err / scale, 1e-17))))
+
+
+# --- the checks the test cells call ------------------------------------------------------------------------------
+
+#: Every check, by the name test cells call it (``check_kf_update``): what the judge runs.
+CHECKS: dict[str, Check] = {}
+
+#: What a hidden test computed in the learner's kernel says (stock nbgrader, without the course's
+#: configuration: there is no judge).
+UNPROTECTED = (
+    "(graded inside your own kernel: nbgrader ran without this course's configuration, so no judge "
+    "checked this answer from outside; with the course's nbgrader_config.py the grade is decided by "
+    "the grading process, not by the kernel)"
+)
+
+
+def conceal(text: str, seed: int) -> str:
+    """A message about hidden inputs, without their seed (a learner who knew it could compute them)."""
+    return text.replace(f"seed {seed}", "hidden inputs").replace(str(seed), "…")
+
+
+class Check:
+    """A check as test cells call it: ``check_x(fn, ..., seed=None, name=None)``.
+
+    ``run(learner, seed, names, **options)`` returns the ✓ line or raises :class:`CheckFailed`;
+    ``functions``: the learner's functions it takes, by their names in the notebook. Called with
+    functions (or values) it checks them in this process at ``seed`` (the visible seed by default,
+    ``$EKF_CHECK_SEED`` when set; ``seed="hidden"``: fresh hidden inputs, as a hidden test cell asks
+    for when no judge runs it) and prints the ✓ line.
+    """
+
+    def __init__(self, name: str, run: Callable, functions: tuple[str, ...], doc: str = ""):
+        self.__name__ = self.__qualname__ = name
+        self.__doc__ = doc
+        self.run = run
+        self.functions = functions
+
+    def __repr__(self) -> str:
+        return f"<check {self.__name__}>"
+
+    def __call__(
+        self, *candidates, seed: int | str | None = None, name: str | None = None, **options
+    ) -> None:
+        names = list(self.functions)
+        if name is not None:
+            names[0] = name
+        if len(candidates) != len(names):
+            raise TypeError(f"{self.__name__} takes {len(names)} argument(s): {', '.join(names)}")
+        learner = LocalLearner(dict(zip(names, candidates, strict=True)))
+        if seed == "hidden":
+            hidden = secrets.randbelow(2**31)
+            try:
+                text = self.run(learner, hidden, tuple(names), **options)
+            except CheckFailed as exc:
+                raise type(exc)(conceal(str(exc), hidden) + "\n\n" + UNPROTECTED) from None
+            print(conceal(text, hidden) + " " + UNPROTECTED)
+            return
+        if seed is None:
+            seed = int(os.environ.get(CHECK_SEED_ENV, "").strip() or VISIBLE_SEED)
+        print(self.run(learner, int(seed), tuple(names), **options))
+
+
+def check(name: str, functions: tuple[str, ...] = ()):
+    """Register a check: decorates a body ``(learner, seed, names, **options) -> str``, or takes a
+    :class:`FunctionCheck` (``check("check_kf_update")(KF_UPDATE)``)."""
+
+    def register(body) -> Check:
+        if isinstance(body, FunctionCheck):
+            made = Check(name, body.run, (body.function,), f"Check {body.function}: {body.success}")
+        else:
+            made = Check(name, body, functions, body.__doc__ or "")
+        CHECKS[name] = made
+        return made
+
+    return register
