@@ -28,8 +28,17 @@ from ekf_ref.scenario import DEFAULT_SPEED, DEFAULT_STEPS
 
 from ..kernel.programs import program
 from ..wire import Callback
-from .common import CheckFailed, NisSummary, as_result, nis_summary, nis_text, quiet, rounded, unpack_state
-from .common import type_name
+from .common import (
+    CheckFailed,
+    NisSummary,
+    as_result,
+    nis_summary,
+    nis_text,
+    quiet,
+    rounded,
+    type_name,
+    unpack_state,
+)
 from .kit import Fn, Part, refused, returned
 
 # --- the linear KF on simulated targets (chapter 1) ---------------------------------------------------

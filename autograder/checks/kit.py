@@ -34,7 +34,7 @@ from ..kernel.callbacks import build
 from ..kernel.programs import PROGRAMS
 from ..wire import Callback, Outcome, decode_outcomes, encode
 from . import reference_use
-from .common import VISIBLE_SEED, type_name
+from .common import VISIBLE_SEED
 from .mistakes import Mistake, diagnose
 
 #: ``ekf-course check --seed N`` sets this in the learner's kernel: the visible checks use N.

@@ -13,7 +13,6 @@ from east instead of from the robot's heading, offsets taken robot-minus-landmar
 from __future__ import annotations
 
 import itertools
-from collections.abc import Callable
 from typing import NamedTuple
 
 import numpy as np
@@ -21,7 +20,6 @@ import numpy as np
 import ekf_ref
 
 from ..errors import CheckFailed, failure
-from ..wire import Foreign
 from .common import as_result, fmt_array, lowest_dtype, shape_of
 from .kit import Answer, Case, Compare, Condition, FunctionCheck, Tol, check
 from .mistakes import Mistake

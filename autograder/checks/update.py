@@ -12,8 +12,6 @@ R, ``S⁻¹`` on the wrong side, a flipped innovation, ``(I + K H) P``, an innov
 
 from __future__ import annotations
 
-from collections.abc import Callable
-
 import numpy as np
 
 import ekf_ref
@@ -28,11 +26,9 @@ from .common import (
     fmt,
     is_symmetric,
     lowest_dtype,
-    poses_close,
     random_spd,
     shape_of,
     type_name,
-    unpack_state,
 )
 from .jacobian import random_measurement_points
 from .kit import Answer, Case, Compare, Condition, FunctionCheck, Tol, check

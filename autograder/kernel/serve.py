@@ -21,8 +21,8 @@ import json
 
 from ..errors import CheckFailed
 from ..wire import decode, dumps, encode_outcomes, loads
-from .calls import quiet, recorder_for
 from .callbacks import build
+from .calls import quiet, recorder_for
 from .programs import PROGRAMS
 
 VERSION = 1
