@@ -18,22 +18,13 @@ import numpy as np
 
 import ekf_ref
 
-from .common import (
-    VISIBLE_SEED,
-    CheckFailed,
-    as_result,
-    call,
-    call_on_copies,
-    failure,
-    fmt_matrix,
-    fmt_vector,
-    is_symmetric,
-    poses_close,
-    random_spd,
-)
-from .common import grading_seed as grading_seed  # hidden cells call _fresh.grading_seed()
-from .harness import H_of, h_of
+from ..errors import CheckFailed, failure
+from ..kernel.callbacks import build
+from ..wire import Callback
+from .common import as_result, fmt_matrix, fmt_vector, is_symmetric, poses_close, random_spd, type_name
+from .harness import STEP_PARAMS, H_of, h_of
 from .jacobian import random_measurement_points
+from .kit import Fn, check
 from .mistakes import Mistake, diagnose
 from .predict import ATOL, LESSON_P, LESSON_Q, LESSON_U, RTOL, smooth_model
 from .reference_use import RULES
@@ -218,7 +209,7 @@ STEP_MISTAKES = [
 def _predicted(c: StepCase) -> Linearized:
     """The update half of a step, as the update's catalogue sees it: the right prediction, then z."""
     pred = ekf_ref.ekf_predict(c.x, c.P, c.u, c.Q, ekf_ref.unicycle_f, ekf_ref.unicycle_F)
-    return Linearized(pred.x, pred.P, c.z, c.R, h_of(c.landmark), H_of(c.landmark))
+    return Linearized(pred.x, pred.P, c.z, c.R, build(h_of(c.landmark)), build(H_of(c.landmark)))
 
 
 def _after_the_predict(mistake: Mistake) -> Mistake:
@@ -258,133 +249,126 @@ def _matches(got, want, with_innovation: bool) -> bool:
     return _pose_close(got[0], want[0]) and all(_close(got[i], want[i]) for i in parts)
 
 
-def check_ekf_step(
-    candidate: Callable, *, seed: int | None = None, name: str = "ekf_step", with_innovation: bool = True
-) -> None:
+#: The made-up models of the last case: a step that calls the unicycle or the range-bearing sensor
+#: itself instead of the functions it is given fails there.
+GENERIC_LABEL = "a made-up model that is not the unicycle (the f, F_jac, h, H_jac it is given)"
+
+
+def _generic_case(seed: int):
+    """(args with callbacks, args with the judge's functions) of one step with made-up models."""
+    rng = np.random.default_rng(seed + 7919)
+    model = smooth_model(rng)
+    f, F_jac = model.functions
+    x, u = np.array([0.4, -0.3, 0.2]), np.array([0.5, 0.1])
+    P, Q, R = random_spd(rng, 3, [0.2, 0.2, 0.1]), np.diag([0.01, 0.01, 0.005]), np.diag([0.02, 0.03])
+    h, H_jac = Callback("generic_h"), Callback("generic_H")
+    z = build(h)(f(x, u)) + rng.normal(size=2) * [0.1, 0.1]
+    sent = (x, P, u, z, Q, R, model.f, h, model.F_jac, H_jac)
+    return sent, (x, P, u, z, Q, R, f, build(h), F_jac, build(H_jac))
+
+
+def _step_args(c: StepCase) -> tuple:
+    return (c.x, c.P, c.u, c.z, c.Q, c.R, Callback("unicycle_f"), h_of(c.landmark), Callback("unicycle_F"), H_of(c.landmark))
+
+
+def _reference(args) -> tuple:
+    ref = ekf_ref.ekf_step(*args)
+    return ref.x, ref.P, ref.y, ref.S
+
+
+def _gate(fn: Fn, out, args, label: str, with_innovation: bool):
+    """A step's returned (x_new, P_new, y, S) at one case (y = S = None without a sighting)."""
+    value = fn.returned(out, args)
+    early = [k for k in ("z", "u", "Q", "R") if k in out.changed]  # x and P are reported below
+    if early:
+        raise CheckFailed(
+            f"{fn.name} changed its argument {early[0]} in place (on {label}), e.g. `y = z` then "
+            "`y -= ...` writes into the caller's z: in a loop that corrupts the measurements. "
+            "Compute y = z − h(x⁻) as a new array (and S = H P Hᵀ + R without `+=` on R)"
+        )
+    need = 4 if with_innovation else 2
+    if isinstance(value, np.ndarray) or not isinstance(value, (tuple, list)) or len(value) != need:
+        what = "(x_new, P_new, y, S)" if with_innovation else "(x_new, P_new)"
+        got = f"a {type_name(value)} of {len(value)} items" if isinstance(value, (tuple, list)) else f"{type_name(value)} {value!r:.80}"
+        raise CheckFailed(f"{fn.name} must return {what}, got {got} (on {label})")
+    x_new = as_result(value[0], (3,), f"{fn.name} (x_new) on {label}", "vector")
+    P_new = as_result(value[1], (3, 3), f"{fn.name} (P_new) on {label}", "matrix")
+    y = S = None
+    if with_innovation and args[3] is not None:
+        y = as_result(value[2], (2,), f"{fn.name} (y) on {label}", "vector")
+        S = as_result(value[3], (2, 2), f"{fn.name} (S) on {label}", "matrix")
+    elif with_innovation and (value[2] is not None or value[3] is not None):
+        raise CheckFailed(f"{fn.name} with z = None (no sighting) must return y = None and S = None")
+    if out.changed:
+        raise CheckFailed(f"{fn.name} changed its argument x or P in place (on {label}): build new arrays instead")
+    return x_new, P_new, y, S
+
+
+@check("check_ekf_step", ("ekf_step",))
+def check_ekf_step(learner, seed: int, names=("ekf_step",), with_innovation: bool = True) -> str:
     """A learner's ``ekf_step(x, P, u, z, Q, R, f, h, F_jac, H_jac)`` against :func:`ekf_ref.ekf_step`.
 
     It must return ``(x_new, P_new, y, S)`` (with ``with_innovation=False``, just the first two);
-    ``z=None`` means no sighting this tick and returns the prediction (and ``y = S = None``).
-    """
-    seed = VISIBLE_SEED if seed is None else seed
+    ``z=None`` means no sighting this tick and returns the prediction (and ``y = S = None``)."""
+    fn = Fn(learner, names[0], STEP_PARAMS, RULES["check_ekf_step"])
     cases = step_cases(seed)
-    f, F_jac = ekf_ref.unicycle_f, ekf_ref.unicycle_F
-    got = []
-    for c in cases:
-        h, H_jac = h_of(c.landmark), H_of(c.landmark)
-        args = {"x": c.x, "P": c.P, "u": c.u, "z": c.z, "Q": c.Q, "R": c.R}
-        out, changed = call_on_copies(
-            candidate, {**args, "f": f, "h": h, "F_jac": F_jac, "H_jac": H_jac}, name=name,
-            forbid=RULES["check_ekf_step"],
-        )  # fmt: skip
-        early = [k for k in ("z", "u", "Q", "R") if k in changed]  # x and P are reported below
-        if early:
-            raise CheckFailed(
-                f"{name} changed its argument {early[0]} in place (on {c.label}), e.g. `y = z` then "
-                "`y -= ...` writes into the caller's z: in a loop that corrupts the measurements. "
-                "Compute y = z − h(x⁻) as a new array (and S = H P Hᵀ + R without `+=` on R)"
-            )
-        need = 4 if with_innovation else 2
-        if isinstance(out, np.ndarray) or not isinstance(out, (tuple, list)) or len(out) != need:
-            what = "(x_new, P_new, y, S)" if with_innovation else "(x_new, P_new)"
-            got_text = (
-                f"a {type(out).__name__} of {len(out)} items"
-                if isinstance(out, (tuple, list))
-                else f"{type(out).__name__} {out!r:.80}"
-            )
-            raise CheckFailed(f"{name} must return {what}, got {got_text} (on {c.label})")
-        x_new = as_result(out[0], (3,), f"{name} (x_new) on {c.label}", "vector")
-        P_new = as_result(out[1], (3, 3), f"{name} (P_new) on {c.label}", "matrix")
-        y = S = None
-        if with_innovation and c.z is not None:
-            y = as_result(out[2], (2,), f"{name} (y) on {c.label}", "vector")
-            S = as_result(out[3], (2, 2), f"{name} (S) on {c.label}", "matrix")
-        elif with_innovation and (out[2] is not None or out[3] is not None):
-            raise CheckFailed(f"{name} with z = None (no sighting) must return y = None and S = None")
-        if "x" in changed or "P" in changed:
-            raise CheckFailed(
-                f"{name} changed its input x or P in place (on {c.label}): build new arrays instead"
-            )
-        got.append((x_new, P_new, y, S))
-
-    refs = []
-    for c in cases:
-        ref = ekf_ref.ekf_step(c.x, c.P, c.u, c.z, c.Q, c.R, f, h_of(c.landmark), F_jac, H_of(c.landmark))
-        refs.append((ref.x, ref.P, ref.y, ref.S))
-    bad = [k for k, (g, r) in enumerate(zip(got, refs, strict=True)) if not _matches(g, r, with_innovation)]
-    if bad:
-        k = bad[0]
-        c, g, r = cases[k], got[k], refs[k]
-        why = _why(got, refs, cases, with_innovation)
-        if why is None and c.z is None:
-            why = "with z = None there is nothing to update: return the prediction f(x, u), F P Fᵀ + Q"
-        lines = [f"On {c.label} (seed {seed}):"]
-        for i, label in enumerate(("x_new", "P_new", "y", "S")):
-            if i >= 2 and (not with_innovation or r[i] is None):
-                continue
-            if not (_pose_close if i == 0 else _close)(g[i], r[i]):
-                show = fmt_vector if i in (0, 2) else fmt_matrix
-                lines.append(f"  {label}: yours {show(g[i])}, expected {show(r[i])}")
-        if why:
-            cause = f"likely cause: {why}"
-        elif not _close(g[1], g[1].T):
-            cause = "likely cause: P_new is not symmetric — use the Joseph form (I−KH) P (I−KH)ᵀ + K R Kᵀ"
-        else:
-            cause = (
-                "none of the usual slips reproduces it: compare each line with y = z − h(x⁻) (bearing wrapped), "
-                "S = H P⁻ Hᵀ + R, K = P⁻ Hᵀ S⁻¹, x = x⁻ + K y, P = (I−KH) P⁻ (I−KH)ᵀ + K R Kᵀ, with h, H at x⁻"
-            )
-        raise failure(f"{name} is wrong on {c.label} — {cause}", *lines)
+    generic, judged = _generic_case(seed)
+    outcomes = fn.each([_step_args(c) for c in cases] + [generic])
+    got = [_gate(fn, out, _step_args(c), c.label, with_innovation) for c, out in zip(cases, outcomes, strict=False)]
+    refs = [_reference(tuple(build(a) if isinstance(a, Callback) else a for a in _step_args(c))) for c in cases]
+    _step_verdict(fn.name, cases, got, refs, seed, with_innovation)
     for (_, P_new, _, _), c in zip(got, cases, strict=True):
         if not is_symmetric(P_new):
-            raise CheckFailed(
-                f"{name} on {c.label}: P_new is not symmetric — use the Joseph form or symmetrize"
-            )
-    _check_step_uses_its_models(candidate, name, seed)
-    print(
-        f"✓ {name} matches the reference step on {len(cases) + 1} cases, incl. bearings near ±180° after "
+            raise CheckFailed(f"{fn.name} on {c.label}: P_new is not symmetric — use the Joseph form or symmetrize")
+    _uses_its_models(fn, outcomes[-1], generic, judged, seed)
+    return (
+        f"✓ {fn.name} matches the reference step on {len(cases) + 1} cases, incl. bearings near ±180° after "
         f"the move, a tick without a sighting and a model that is not the unicycle (seed {seed})"
     )
 
 
-def _generic_measurement():
-    """A made-up smooth measurement of a 3-state (no angle in it), and its Jacobian."""
-
-    def h(s):
-        return np.array([s[0] ** 2 + s[1], np.sin(s[2]) + s[0] * s[1]])
-
-    def H_jac(s):
-        return np.array([[2 * s[0], 1.0, 0.0], [s[1], s[0], np.cos(s[2])]])
-
-    return h, H_jac
-
-
-def _check_step_uses_its_models(candidate, name, seed) -> None:
-    """One step with a motion and a measurement model that are not the lesson's: a step that calls
-    unicycle_f or range_bearing_h itself instead of the functions it is given fails here."""
-    rng = np.random.default_rng(seed + 7919)
-    model = smooth_model(rng)
-    h, H_jac = _generic_measurement()
-    x, u = np.array([0.4, -0.3, 0.2]), np.array([0.5, 0.1])
-    P, Q, R = random_spd(rng, 3, [0.2, 0.2, 0.1]), np.diag([0.01, 0.01, 0.005]), np.diag([0.02, 0.03])
-    z = h(model.f(x, u)) + rng.normal(size=2) * [0.1, 0.1]
-    label = "a made-up model that is not the unicycle (the f, F_jac, h, H_jac it is given)"
-    out = call(
-        candidate, x.copy(), P.copy(), u.copy(), z.copy(), Q.copy(), R.copy(), model.f, h, model.F_jac, H_jac,
-        name=name, forbid=RULES["check_ekf_step"],
-    )  # fmt: skip
-    if isinstance(out, np.ndarray) or not isinstance(out, (tuple, list)) or len(out) < 2:
-        raise CheckFailed(f"{name} must return (x_new, P_new, ...), got {type(out).__name__} (on {label})")
-    g = (as_result(out[0], (3,), f"{name} (x_new) on {label}", "vector"), as_result(out[1], (3, 3), f"{name} (P_new) on {label}", "matrix"))  # fmt: skip
-    ref = ekf_ref.ekf_step(x, P, u, z, Q, R, model.f, h, model.F_jac, H_jac)
-    if _close(g[0], ref.x) and _close(g[1], ref.P):
+def _step_verdict(name, cases, got, refs, seed, with_innovation) -> None:
+    bad = [k for k, (g, r) in enumerate(zip(got, refs, strict=True)) if not _matches(g, r, with_innovation)]
+    if not bad:
         return
-    lines = [f"On {label} (seed {seed}):"]
-    lines.append(f"  x_new: yours {fmt_vector(g[0])}, expected {fmt_vector(ref.x)}")
-    lines.append(f"  P_new: yours {fmt_matrix(g[1])}, expected {fmt_matrix(ref.P)}")
+    c, g, r = cases[bad[0]], got[bad[0]], refs[bad[0]]
+    why = _why(got, refs, cases, with_innovation)
+    if why is None and c.z is None:
+        why = "with z = None there is nothing to update: return the prediction f(x, u), F P Fᵀ + Q"
+    lines = [f"On {c.label} (seed {seed}):"]
+    for i, label in enumerate(("x_new", "P_new", "y", "S")):
+        if i >= 2 and (not with_innovation or r[i] is None):
+            continue
+        if not (_pose_close if i == 0 else _close)(g[i], r[i]):
+            show = fmt_vector if i in (0, 2) else fmt_matrix
+            lines.append(f"  {label}: yours {show(g[i])}, expected {show(r[i])}")
+    if why:
+        cause = f"likely cause: {why}"
+    elif not _close(g[1], g[1].T):
+        cause = "likely cause: P_new is not symmetric — use the Joseph form (I−KH) P (I−KH)ᵀ + K R Kᵀ"
+    else:
+        cause = (
+            "none of the usual slips reproduces it: compare each line with y = z − h(x⁻) (bearing wrapped), "
+            "S = H P⁻ Hᵀ + R, K = P⁻ Hᵀ S⁻¹, x = x⁻ + K y, P = (I−KH) P⁻ (I−KH)ᵀ + K R Kᵀ, with h, H at x⁻"
+        )
+    raise failure(f"{name} is wrong on {c.label} — {cause}", *lines)
+
+
+def _uses_its_models(fn: Fn, out, sent, judged, seed) -> None:
+    """The made-up models' step: a step that calls unicycle_f or range_bearing_h itself instead of
+    the functions it is given fails here."""
+    value = fn.returned(out, sent)
+    if isinstance(value, np.ndarray) or not isinstance(value, (tuple, list)) or len(value) < 2:
+        raise CheckFailed(f"{fn.name} must return (x_new, P_new, ...), got {type_name(value)} (on {GENERIC_LABEL})")
+    x_new = as_result(value[0], (3,), f"{fn.name} (x_new) on {GENERIC_LABEL}", "vector")
+    P_new = as_result(value[1], (3, 3), f"{fn.name} (P_new) on {GENERIC_LABEL}", "matrix")
+    ref = ekf_ref.ekf_step(*judged)
+    if _close(x_new, ref.x) and _close(P_new, ref.P):
+        return
+    x, P, u, z, Q, R, _, h, _, H_jac = judged
     uni = ekf_ref.ekf_predict(x, P, u, Q, ekf_ref.unicycle_f, ekf_ref.unicycle_F)
     ignores = ekf_ref.ekf_update(uni.x, uni.P, z, R, h, H_jac)
-    if _close(g[0], ignores.x) and _close(g[1], ignores.P):
+    if _close(x_new, ignores.x) and _close(P_new, ignores.P):
         cause = (
             "likely cause: the step calls the unicycle itself instead of the f and F_jac it is given "
             "(use f(x, u) and F_jac(x, u), the arguments)"
@@ -394,4 +378,9 @@ def _check_step_uses_its_models(candidate, name, seed) -> None:
             "likely cause: the step does not use the model functions it is given (f, F_jac, h, H_jac) "
             "as the arguments say, or hard-codes something of the unicycle or the range-bearing sensor"
         )
-    raise failure(f"{name} is wrong on {label} — {cause}", *lines)
+    raise failure(
+        f"{fn.name} is wrong on {GENERIC_LABEL} — {cause}",
+        f"On {GENERIC_LABEL} (seed {seed}):",
+        f"  x_new: yours {fmt_vector(x_new)}, expected {fmt_vector(ref.x)}",
+        f"  P_new: yours {fmt_matrix(P_new)}, expected {fmt_matrix(ref.P)}",
+    )
