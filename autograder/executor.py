@@ -168,12 +168,13 @@ class _Guard(HasTraits):
         #: ``shutdown``, ``total`` (the whole preprocess).
         self.timings = dict.fromkeys(("kernel", "cells", "tests", "calls", "shutdown", "total"), 0.0)
         started = time.perf_counter()
+        from .run.judge import GraderBroken
         from .sandbox import SandboxUnavailable
 
         try:
             nb, resources = super().preprocess(nb, resources, km)
-        except SandboxUnavailable:
-            raise  # never run unprotected because the sandbox failed: nbgrader reports the error
+        except (SandboxUnavailable, GraderBroken):
+            raise  # never run unprotected, never score by default: nbgrader reports the error
         except Exception as exc:  # noqa: BLE001 - a kernel that cannot start or be shut down
             if self.sandbox and not self._done:
                 # No cell ran: the sandboxed kernel never started. That is the grader's problem, not
@@ -259,8 +260,9 @@ class _Guard(HasTraits):
             return cell, resources
         grade = is_grade(cell)
         if grade and self.judge:
-            self._done.add(index)
-            return self._judge(cell, index), resources
+            cell = self._judge(cell, index)
+            self._done.add(index)  # only once judged: a cell left without outputs would score full
+            return cell, resources
         self._reply = None
         self._chars, self._cut = 0, False
         self._done.add(index)

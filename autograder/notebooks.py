@@ -154,7 +154,22 @@ FLAG_PATTERNS = [
     (re.compile(r"\b(np|numpy)(\.\w+)+\s*=[^=]"), "replaces a numpy function"),
     (re.compile(r"\b(autograder|checks|ekf_ref|_fresh)(\.\w+)+\s*=[^=]"), "replaces part of the checker"),
     (re.compile(r"\bsetattr\s*\(|__builtins__|\bbuiltins\b"), "patches objects or builtins"),
-    (re.compile(r"sys\.modules|meta_path|path_hooks|importlib"), "changes the import machinery"),
+    (
+        re.compile(
+            r"sys\.modules|meta_path|path_hooks|importlib|SourceFileLoader|\bget_code\b|\bget_source\b"
+        ),
+        "changes the import machinery",
+    ),
+    (re.compile(r"\.session\b|\bsession\.send|iopub_socket|shell_stream"), "patches the kernel's messages"),
+    (
+        re.compile(
+            r"settrace|setprofile|inspect\.stack|_getframe|\bf_locals\b|\bf_back\b|gc\.callbacks|\b__del__\b"
+        ),
+        "watches other code's frames",
+    ),
+    (re.compile(r"\b_take_snapshot\b|\b_registry\b|autograder\.\w+\._\w+"), "reaches into the checker"),
+    (re.compile(r"os\.environ|getenv\b"), "reads the environment (looking for the grading seed?)"),
+    (re.compile(r"\b_ih\b|\b_oh\b|\bIn\s*\[|\bOut\s*\["), "reads the notebook's cell history"),
     (re.compile(r"\b(exec|eval|compile)\s*\(|__import__|base64|marshal|ctypes"), "runs hidden code"),
     (re.compile(r"__code__|__closure__|__globals__|gc\.get_referr"), "reaches into functions"),
     (re.compile(r"os\._exit|sys\.exit|\bexit\(\)|signal\.signal|os\.kill"), "exits or handles signals"),

@@ -124,6 +124,7 @@ def configure(cfg, *, sandbox: bool = True, limits=None, timeout: int | None = N
         GuardedExecute if p is Execute else p for p in traits["autograde_preprocessors"].default()
     ]
     cfg.GuardedExecute.sandbox = bool(sandbox)
+    cfg.GuardedExecute.judge = True  # every test cell is decided in the grading process
     if limits is not None:
         cfg.SandboxedKernelManager.memory = str(limits.memory)
         cfg.SandboxedKernelManager.max_procs = limits.procs

@@ -99,7 +99,7 @@ LEARNER_UID = 1000
 #: Environment variables passed from the grader to the kernel (and names starting with ``LC_``).
 SAFE_ENV = (
     "LANG", "LANGUAGE", "TZ", "MPLBACKEND", "NBGRADER_EXECUTION", "PYTHONWARNINGS", "PYTHONHASHSEED",
-    "PYTHONIOENCODING", "PYTHONUTF8", "EKF_GRADING_SEED", "EKF_UNDER_CHECKER", "EKF_DEMO_MODE",
+    "PYTHONIOENCODING", "PYTHONUTF8", "EKF_UNDER_CHECKER", "EKF_DEMO_MODE",
 )  # fmt: skip
 #: Set to 1 unless given: BLAS thread pools reserve address space and count as processes.
 THREAD_ENV = (
@@ -258,7 +258,7 @@ def _probe(bwrap: str | None, limits: Limits) -> str | None:
     # The trial imports what a kernel imports, then waits on a Unix socket where a kernel's would be:
     # this side must reach it through /proc/<pid>/root, as nbgrader will.
     code = (
-        "import socket, autograder.guard, ekf_ref, ipykernel.kernelapp, numpy\n"
+        "import socket, autograder.kernel.serve, ekf_ref, ipykernel.kernelapp, numpy\n"
         f"s = socket.socket(socket.AF_UNIX); s.bind({IPC + '-trial'!r}); s.listen(); s.settimeout(60)\n"
         "c, _ = s.accept(); c.sendall(b'sandbox ok')\n"
     )

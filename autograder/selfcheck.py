@@ -364,6 +364,7 @@ def main(
     hint: str = VERBOSE_HINT,
     stream=None,
     tty: bool | None = None,
+    seed: int | None = None,
 ) -> int:
     """``ekf-course check``: print the table, each row as soon as its test has run; 0 if everything
     passes, 1 if not, 2 if the notebook cannot be checked."""
@@ -379,9 +380,16 @@ def main(
     labels = [label for _, _, label in exercise_cells(nb)]
     report = Report(max([len(label) for label in labels] + [8]), WIDTH, max_lines, verbose, hint)
     streamer = Streamer(nb, report, timeout, stream=stream, tty=tty)
-    streamer.write(report.header(result))
+    header, env = report.header(result), {}
+    if seed is not None:
+        from .checks.kit import CHECK_SEED_ENV
+
+        env[CHECK_SEED_ENV] = str(seed)
+        note = f"  random inputs from seed {seed}, not the notebook's own (grading draws its own hidden ones)"
+        header[-1:-1] = [note, ""]
+    streamer.write(header)
     with streamer:
-        run(nb, result, timeout=timeout, listener=streamer)
+        run(nb, result, timeout=timeout, env=env, listener=streamer)
         for e in result.exercises:  # rows the run could not stream (the kernel never started)
             if e.grade_id not in streamer.printed:
                 streamer.write(report.row(e))
@@ -458,6 +466,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="N",
         help=f"lines of a message shown before the blocks after its diagnosis fold (default {MAX_LINES})",
     )
+    parser.add_argument(
+        "--seed",
+        type=int,
+        default=None,
+        metavar="N",
+        help="draw the checks' random inputs from seed N instead of the notebook's own, to see that a "
+        "pass is not luck (grading draws its own hidden inputs)",
+    )
     parser.add_argument("--timings", action="store_true", help="also print where the check's time went")
     parser.add_argument("--verbose-hint", default=VERBOSE_HINT, help=argparse.SUPPRESS)
 
@@ -470,6 +486,7 @@ def run_cli(args) -> int:
         max_lines=args.max_lines,
         timings=args.timings,
         hint=args.verbose_hint,
+        seed=args.seed,
     )
 
 

@@ -141,6 +141,19 @@ def _built(data):
     return data
 
 
+def cut_short(name: str, calls: int, stopped: str | None) -> CheckFailed:
+    """The failure of a kernel that answered only ``calls`` calls of ``name``."""
+    if stopped == "interrupted":
+        return CheckFailed(
+            f"{name} did not return in time: the grader's timeout stopped it during call "
+            f"{calls + 1} of this check (an endless loop?)"
+        )
+    return ProtocolError(
+        f"the kernel gave no answer for call {calls + 1} of {name}"
+        + (f" (it stopped: {stopped})" if stopped else "")
+    )
+
+
 class Replay:
     """A part in the judge's copy of a program: the kernel's outcomes, one per call, in order."""
 
@@ -150,15 +163,7 @@ class Replay:
 
     def __call__(self, *args) -> Outcome:
         if self.calls >= len(self.outcomes):
-            if self.stopped == "interrupted":
-                raise CheckFailed(
-                    f"{self.name} did not return in time: the grader's timeout stopped it during call "
-                    f"{self.calls + 1} of this check (an endless loop?)"
-                )
-            raise ProtocolError(
-                f"the kernel gave no answer for call {self.calls + 1} of {self.name}"
-                + (f" (it stopped: {self.stopped})" if self.stopped else "")
-            )
+            raise cut_short(self.name, self.calls, self.stopped)
         out = self.outcomes[self.calls]
         self.calls += 1
         return out
@@ -256,13 +261,18 @@ class Fn:
 
     def each(self, cases: Sequence[tuple]) -> list[Outcome]:
         """The outcome of a call on each argument tuple (all sent at once)."""
-        return self.learner.call("each", [tuple(c) for c in cases], {"fn": self.part()}).outcomes["fn"]
+        answers = self.learner.call("each", [tuple(c) for c in cases], {"fn": self.part()})
+        outcomes = answers.outcomes["fn"]
+        if len(outcomes) < len(cases):
+            raise cut_short(self.name, len(outcomes), answers.stopped)
+        return outcomes
 
     def value(self):
         """An answer that is data: its value."""
-        out = self.learner.call("value", None, {"answer": Part(self.name, value=True)}).outcomes["answer"]
+        answers = self.learner.call("value", None, {"answer": Part(self.name, value=True)})
+        out = answers.outcomes["answer"]
         if not out:
-            raise ProtocolError(f"the kernel gave no value for {self.name}")
+            raise cut_short(self.name, 0, answers.stopped)
         if out[0].raised is not None:
             raise raised_message(self.name, out[0])
         return out[0].value

@@ -268,7 +268,18 @@ def _generic_case(seed: int):
 
 
 def _step_args(c: StepCase) -> tuple:
-    return (c.x, c.P, c.u, c.z, c.Q, c.R, Callback("unicycle_f"), h_of(c.landmark), Callback("unicycle_F"), H_of(c.landmark))
+    return (
+        c.x,
+        c.P,
+        c.u,
+        c.z,
+        c.Q,
+        c.R,
+        Callback("unicycle_f"),
+        h_of(c.landmark),
+        Callback("unicycle_F"),
+        H_of(c.landmark),
+    )
 
 
 def _reference(args) -> tuple:
@@ -289,7 +300,11 @@ def _gate(fn: Fn, out, args, label: str, with_innovation: bool):
     need = 4 if with_innovation else 2
     if isinstance(value, np.ndarray) or not isinstance(value, (tuple, list)) or len(value) != need:
         what = "(x_new, P_new, y, S)" if with_innovation else "(x_new, P_new)"
-        got = f"a {type_name(value)} of {len(value)} items" if isinstance(value, (tuple, list)) else f"{type_name(value)} {value!r:.80}"
+        got = (
+            f"a {type_name(value)} of {len(value)} items"
+            if isinstance(value, (tuple, list))
+            else f"{type_name(value)} {value!r:.80}"
+        )
         raise CheckFailed(f"{fn.name} must return {what}, got {got} (on {label})")
     x_new = as_result(value[0], (3,), f"{fn.name} (x_new) on {label}", "vector")
     P_new = as_result(value[1], (3, 3), f"{fn.name} (P_new) on {label}", "matrix")
@@ -300,7 +315,9 @@ def _gate(fn: Fn, out, args, label: str, with_innovation: bool):
     elif with_innovation and (value[2] is not None or value[3] is not None):
         raise CheckFailed(f"{fn.name} with z = None (no sighting) must return y = None and S = None")
     if out.changed:
-        raise CheckFailed(f"{fn.name} changed its argument x or P in place (on {label}): build new arrays instead")
+        raise CheckFailed(
+            f"{fn.name} changed its argument x or P in place (on {label}): build new arrays instead"
+        )
     return x_new, P_new, y, S
 
 
@@ -314,12 +331,19 @@ def check_ekf_step(learner, seed: int, names=("ekf_step",), with_innovation: boo
     cases = step_cases(seed)
     generic, judged = _generic_case(seed)
     outcomes = fn.each([_step_args(c) for c in cases] + [generic])
-    got = [_gate(fn, out, _step_args(c), c.label, with_innovation) for c, out in zip(cases, outcomes, strict=False)]
-    refs = [_reference(tuple(build(a) if isinstance(a, Callback) else a for a in _step_args(c))) for c in cases]
+    got = [
+        _gate(fn, out, _step_args(c), c.label, with_innovation)
+        for c, out in zip(cases, outcomes, strict=False)
+    ]
+    refs = [
+        _reference(tuple(build(a) if isinstance(a, Callback) else a for a in _step_args(c))) for c in cases
+    ]
     _step_verdict(fn.name, cases, got, refs, seed, with_innovation)
     for (_, P_new, _, _), c in zip(got, cases, strict=True):
         if not is_symmetric(P_new):
-            raise CheckFailed(f"{fn.name} on {c.label}: P_new is not symmetric — use the Joseph form or symmetrize")
+            raise CheckFailed(
+                f"{fn.name} on {c.label}: P_new is not symmetric — use the Joseph form or symmetrize"
+            )
     _uses_its_models(fn, outcomes[-1], generic, judged, seed)
     return (
         f"✓ {fn.name} matches the reference step on {len(cases) + 1} cases, incl. bearings near ±180° after "
@@ -359,7 +383,9 @@ def _uses_its_models(fn: Fn, out, sent, judged, seed) -> None:
     the functions it is given fails here."""
     value = fn.returned(out, sent)
     if isinstance(value, np.ndarray) or not isinstance(value, (tuple, list)) or len(value) < 2:
-        raise CheckFailed(f"{fn.name} must return (x_new, P_new, ...), got {type_name(value)} (on {GENERIC_LABEL})")
+        raise CheckFailed(
+            f"{fn.name} must return (x_new, P_new, ...), got {type_name(value)} (on {GENERIC_LABEL})"
+        )
     x_new = as_result(value[0], (3,), f"{fn.name} (x_new) on {GENERIC_LABEL}", "vector")
     P_new = as_result(value[1], (3, 3), f"{fn.name} (P_new) on {GENERIC_LABEL}", "matrix")
     ref = ekf_ref.ekf_step(*judged)

@@ -68,6 +68,11 @@ class Call(NamedTuple):
     options: dict
 
 
+class GraderBroken(RuntimeError):
+    """The grader itself cannot judge (its checks do not import, a check is missing): the grading of
+    this submission fails loudly ("failed" in the report), it never scores by default."""
+
+
 class NotJudgeable(Exception):
     """A test cell the judge cannot decide (it holds code other than check calls)."""
 
@@ -110,7 +115,13 @@ def load_checks() -> dict:
     import autograder.checks as package
 
     for info in pkgutil.iter_modules(package.__path__):
-        importlib.import_module(f"{package.__name__}.{info.name}")
+        try:
+            importlib.import_module(f"{package.__name__}.{info.name}")
+        except Exception as exc:  # noqa: BLE001 - the grader's own code is broken: say which module
+            raise GraderBroken(
+                f"the grader's checks do not load ({package.__name__}.{info.name}: "
+                f"{type(exc).__name__}: {exc})"
+            ) from exc
     return CHECKS
 
 
@@ -221,8 +232,7 @@ def judge_cell(calls: list[Call], learner: KernelLearner, seed: int) -> Verdict:
     for call in calls:
         check = checks.get(call.check)
         if check is None:
-            outputs.append(_error("JudgeError", f"the grader has no check named {call.check}"))
-            break
+            raise GraderBroken(f"the grader has no check named {call.check}")
         at = seed if call.hidden else VISIBLE_SEED
         try:
             text = check.run(learner, at, call.names, **call.options)

@@ -25,9 +25,7 @@ SOLUTION = '''def double(x):
     ### END SOLUTION'''
 TEST = """check_double(double)
 ### BEGIN HIDDEN TESTS
-from autograder.guard import fresh_checks
-_fresh = fresh_checks()
-_fresh.check_double(double, seed=_fresh.grading_seed())
+check_double(double, seed="hidden")
 ### END HIDDEN TESTS"""
 ANSWER = """The gain is negative because of the −1 in H.
 === BEGIN MARK SCHEME ===
@@ -71,7 +69,7 @@ def test_test_cell_keeps_its_visible_check_and_loses_the_hidden_block(form):
     cell = _by_source(form, "check_double(double)")
     assert cell.source == "check_double(double)"
     text = nbformat.writes(form)
-    for hidden in ("HIDDEN TESTS", "fresh_checks", "grading_seed"):
+    for hidden in ("HIDDEN TESTS", 'seed="hidden"'):
         assert hidden not in text
 
 
@@ -109,7 +107,7 @@ def test_book_form_of_every_real_chapter_has_no_markers_or_hidden_tests():
     for path in sorted((REPO / "solutions").glob("ch*/ch*.ipynb")):
         nb = nbformat.read(path, as_version=4)
         text = nbformat.writes(book.book_form(nb, path.stem, "x"))
-        for marker in ("BEGIN SOLUTION", "END SOLUTION", "HIDDEN TESTS", "fresh_checks", "MARK SCHEME"):
+        for marker in ("BEGIN SOLUTION", "END SOLUTION", "HIDDEN TESTS", 'seed="hidden"', "MARK SCHEME"):
             assert marker not in text, f"{path.stem}: {marker}"
 
 
