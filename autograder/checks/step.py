@@ -11,7 +11,6 @@ wrap), then the whole update catalogue of :mod:`.update_mistakes` applied to the
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from typing import NamedTuple
 
 import numpy as np
