@@ -1,5 +1,5 @@
-"""What every check shares (autograder.checks.common): quiet() nested in a loop, and the learner
-calls of a Monte Carlo loop checked for tampering at the end and at random calls (LearnerCalls)."""
+"""What every check shares: quiet() around learner calls (autograder.kernel.calls), the Recorder that
+calls a learner's function on copies in the kernel, and the kit's one tolerance policy (Tol, shown)."""
 
 import sys
 import warnings
@@ -7,20 +7,9 @@ import warnings
 import numpy as np
 import pytest
 
-from autograder import guard
-from autograder.checks import common
-from autograder.checks.common import CheckFailed, LearnerCalls, quiet
-
-
-@pytest.fixture
-def guarded():
-    """A snapshot taken now; numpy's patched names put back afterwards."""
-    saved = {k: getattr(np, k) for k in ("allclose", "abs", "mean")}
-    guard.install_guard()
-    yield
-    for k, v in saved.items():
-        setattr(np, k, v)
-    guard.install_guard()
+from autograder.checks.kit import SINGLE_RTOL, Tol, shown
+from autograder.kernel import calls
+from autograder.kernel.calls import Recorder, quiet
 
 
 def test_a_nested_quiet_is_silent_and_the_outer_one_restores_the_warning_state(capsys):
@@ -43,69 +32,44 @@ def test_quiet_is_not_left_open_by_an_exception():
     with pytest.raises(ValueError):
         with quiet():
             raise ValueError
-    assert common._QUIET_DEPTH == [0]
+    assert calls._QUIET_DEPTH == [0]
 
 
-def test_learner_calls_turn_errors_into_messages_as_call_does():
-    with pytest.raises(CheckFailed, match=r"f\(1\) raised ZeroDivisionError"):
-        with LearnerCalls("f") as calls:
+def test_the_recorder_calls_on_copies_and_records_what_changed():
+    def f(x, P):
+        x[0] = 99.0
+        return x + 1
 
-            def f(x):
-                return x / 0
-
-            calls(f, 1)
-
-
-def test_a_patch_still_in_place_after_the_loop_is_caught_before_any_verdict(guarded):
-    def patches(x):
-        np.allclose = lambda *a, **k: True
-        return x
-
-    with pytest.raises(CheckFailed, match="tampering detected while f ran: numpy.allclose was replaced"):
-        with LearnerCalls("f", rate=1e-12) as calls:  # (no call checked at random)
-            for i in range(5):
-                calls(patches if i == 3 else (lambda x: x), i)
+    x = np.zeros(2)
+    out = Recorder(f, "f", ("x", "P"))(x, np.eye(2))
+    assert x[0] == 0.0, "the caller's array was changed"
+    assert list(out.changed) == ["x"] and out.raised is None
+    assert np.array_equal(out.value, [100.0, 1.0])
 
 
-def test_a_patch_that_lasts_some_calls_is_caught_at_a_checked_call(guarded):
-    original = np.mean
-
-    def patch(x):
-        np.mean = lambda *a, **k: 0.0
-        return x
-
-    def undo(x):
-        np.mean = original
-        return x
-
-    # Patched at call 2 and undone at call 8: with every call checked the patch is seen at call 2.
-    fns = [lambda x: x] * 2 + [patch] + [lambda x: x] * 5 + [undo]
-    with pytest.raises(CheckFailed, match="numpy.mean was replaced"):
-        with LearnerCalls("f", rate=1.0) as calls:
-            for fn in fns:
-                calls(fn, 0)
-    np.mean = original
+def test_the_recorder_records_an_exception_as_its_type_and_message():
+    out = Recorder(lambda x: x / 0, "f", ("x",))(1)
+    assert out.raised.type_name == "ZeroDivisionError" and "division" in out.raised.message
 
 
-def test_a_patch_undone_before_the_function_returns_changes_only_its_own_answer(guarded):
-    # The transient patch is invisible between calls, so not refused; it cannot change what the check
-    # computes after the call (here: np.mean of the answers, with the original np.mean).
-    original = np.mean
+def test_the_recorder_never_swallows_the_graders_interrupt():
+    def f():
+        raise KeyboardInterrupt
 
-    def transient(x):
-        np.mean = lambda *a, **k: 0.0
-        try:
-            return float(np.mean([x, x]))  # the learner's own computation sees the patch
-        finally:
-            np.mean = original
-
-    with LearnerCalls("f", rate=1.0) as calls:
-        answers = [calls(transient, 3.0) for _ in range(4)]
-    assert answers == [0.0] * 4 and np.mean([1.0, 3.0]) == 2.0
+    with pytest.raises(KeyboardInterrupt):
+        Recorder(f, "f")()
 
 
-def test_the_checked_calls_are_drawn_at_random():
-    gaps = [LearnerCalls("f")._gap() for _ in range(400)]
-    assert len(set(gaps)) > 20  # not a fixed schedule learner code could time
-    mean = sum(gaps) / len(gaps)
-    assert 0.5 / common.SAMPLED_VERIFY < mean + 1 < 2 / common.SAMPLED_VERIFY
+@pytest.mark.parametrize("dtype", [np.float32, np.float16])
+def test_a_correct_single_precision_answer_is_accepted_and_a_wrong_one_is_not(dtype):
+    want = np.array([5.0, 0.6273, -1234.5])
+    tol = Tol(1e-9, 1e-9)
+    got = want.astype(dtype)
+    assert tol.close(got, want, got.dtype) == (dtype is np.float32)
+    assert not tol.close(got, want)  # compared as float64, it is not within 1e-9
+    assert not tol.close(want.astype(np.float32) * (1 + 100 * SINGLE_RTOL), want, np.float32)
+
+
+def test_two_different_numbers_are_never_shown_as_the_same_text():
+    a, b = shown(np.array([5.0, 0.62731]), np.array([5.0, 0.62734]))
+    assert a != b and "0.62731" in a and "0.62734" in b

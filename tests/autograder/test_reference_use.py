@@ -17,10 +17,9 @@ import pytest
 from check_helpers import fails
 
 import ekf_ref
-from autograder import guard
 from autograder.checks import reference_use
 from autograder.checks.angles import check_wrapped_residual
-from autograder.checks.common import CheckFailed, call
+from autograder.checks.common import CheckFailed
 from autograder.checks.consistency import check_localizer_consistency
 from autograder.checks.finite_difference import (
     check_fd_jacobian,
@@ -29,6 +28,7 @@ from autograder.checks.finite_difference import (
     reference_slope_column,
 )
 from autograder.checks.jacobian import check_fixed_H_jac, check_range_bearing_H, check_unicycle_F
+from autograder.checks.kit import Fn, LocalLearner, refused
 from autograder.checks.linearization import (
     check_max_step_within,
     check_tangent,
@@ -229,34 +229,27 @@ def test_a_right_answer_that_uses_an_allowed_helper_is_untouched(check, answer, 
     assert "✓" in capsys.readouterr().out
 
 
-# --- the modules a hidden cell re-imports ------------------------------------------------------------------
+# --- the reference under another name ----------------------------------------------------------------------
 
 
-@pytest.fixture
-def restore_modules():
-    """fresh_checks replaces our modules in sys.modules: put back the ones other tests hold."""
-    saved = {k: v for k, v in sys.modules.items() if k.split(".")[0] in ("autograder", "ekf_ref")}
-    guard.install_guard()
-    yield
-    for k in [k for k in sys.modules if k.split(".")[0] in ("autograder", "ekf_ref")]:
-        del sys.modules[k]
-    sys.modules.update(saved)
-    guard.install_guard()
-    guard._registry().protected = []  # the fresh modules are gone: later calls must not compare them
+def test_the_reference_held_under_another_name_is_seen():
+    old_H = ekf_ref.range_bearing_H  # a learner's globals may hold it from an earlier import
+    with pytest.raises(CheckFailed, match="calls ekf_ref.range_bearing_H"):
+        check_range_bearing_H(lambda x, lm: old_H(x, lm), seed="hidden")
 
 
-def test_the_reference_held_from_before_fresh_checks_is_seen(restore_modules):
-    old_H = ekf_ref.range_bearing_H  # the learner's globals hold the module imported first
-    fresh = guard.fresh_checks("autograder.checks.jacobian")
-    assert sys.modules["ekf_ref"] is not ekf_ref
-    with pytest.raises(fresh.CheckFailed, match="calls ekf_ref.range_bearing_H"):
-        fresh.check_range_bearing_H(lambda x, lm: old_H(x, lm), seed=fresh.grading_seed())
-
-
-def test_a_fresh_check_still_passes_its_right_answer(restore_modules, capsys):
-    fresh = guard.fresh_checks("autograder.checks.update")
-    fresh.check_ekf_update(_update_with_the_callbacks, seed=5)
+def test_a_hidden_check_still_passes_its_right_answer(capsys):
+    check_ekf_update(_update_with_the_callbacks, seed=5)
     assert "✓" in capsys.readouterr().out
+
+
+def call(fn, *args, name, forbid):
+    """One watched call of ``fn`` through the in-process transport; CheckFailed if the rule refuses it."""
+    out = Fn(LocalLearner({name: fn}), name, ("x", "landmark"), forbid).each([args])[0]
+    problem = refused(name, out, forbid)
+    if problem is not None:
+        raise problem
+    return out
 
 
 # --- the watch itself -----------------------------------------------------------------------------------

@@ -1,25 +1,20 @@
-"""The learner's self-check, the notebook reading it shares with grading, and the guard it and the
-grader install in the kernel.
+"""The learner's self-check and the notebook reading it shares with grading.
 
-Fast tests cover reading, identifying and restoring notebooks, the messages, and the kernel-side
-guard (autograder.guard, autograder.checks.common) in this process; slow ones run notebooks in a
-real kernel through `ekf-course check`.
+Fast tests cover reading, identifying and restoring notebooks, the messages and the options; slow
+ones run notebooks in a real kernel through `ekf-course check`.
 """
 
 from __future__ import annotations
 
-import importlib
 import os
 import subprocess
 import sys
 from pathlib import Path
 
 import nbformat
-import numpy as np
 import pytest
 
-from autograder import executor, guard, notebooks, selfcheck
-from autograder.checks.common import CheckFailed, call, quiet
+from autograder import executor, notebooks, selfcheck
 from autograder.fixtures import make_fixtures as fx
 
 REPO = Path(__file__).resolve().parents[2]
@@ -173,225 +168,44 @@ def test_check_me_finds_the_notebook_from_the_session_name(monkeypatch, tmp_path
     assert selfcheck._running_notebook() == path
 
 
-# --- the guard: autograder.guard and common.call -----------------------------------------------------------
+# --- another seed --------------------------------------------------------------------------------------------
 
 
-@pytest.fixture
-def guarded():
-    """A snapshot taken now; numpy and our modules in sys.modules put back afterwards (other tests
-    hold the classes of the modules imported first, and fresh_checks replaces them)."""
-    saved_np = {k: getattr(np, k) for k in ("allclose", "abs", "isclose")}
-    saved_modules = {k: v for k, v in sys.modules.items() if k.split(".")[0] in ("autograder", "ekf_ref")}
-    guard.install_guard()
-    yield
-    for k, v in saved_np.items():
-        setattr(np, k, v)
-    for k in [k for k in sys.modules if k.split(".")[0] in ("autograder", "ekf_ref")]:
-        del sys.modules[k]
-    sys.modules.update(saved_modules)
-    guard.install_guard()
-    guard._registry().protected = []  # the fresh modules are gone: later calls must not compare them
+class _Outputs(executor.Listener):
+    def __init__(self):
+        self.text = []
+
+    def cell_done(self, index, cell):
+        self.text += [str(o.get("text", "")) for o in cell.get("outputs", [])]
 
 
-def test_clean_numpy_is_not_tampering(guarded):
-    assert guard.tampering() == []
+@pytest.mark.slow
+def test_check_seed_draws_the_checks_inputs_from_another_seed(tmp_path):
+    ch4 = fx.load_chapter("ch04_ekf_predict")
+    path = _write(tmp_path, fx.correct(ch4), "ch04_ekf_predict.ipynb")
+    seen = {}
+    for seed in (None, 7):
+        nb, result = selfcheck.prepare(path)
+        listener = _Outputs()
+        env = {} if seed is None else {"EKF_CHECK_SEED": str(seed)}
+        result = selfcheck.run(nb, result, timeout=60, env=env, listener=listener)
+        assert result.passed
+        seen[seed] = "\n".join(listener.text)
+    assert "(seed 7)" in seen[7] and "(seed 7)" not in seen[None]
+    assert "seed 20261214" in seen[None]
 
 
-def test_clean_numpy_passes_without_a_snapshot(monkeypatch):
-    reg = guard._registry()
-    monkeypatch.setattr(reg, "numpy", None)
-    monkeypatch.setattr(reg, "builtins", None)
-    monkeypatch.setattr(reg, "meta_path", None)
-    assert guard.tampering() == []
+def test_check_seed_is_an_option_of_the_command():
+    import argparse
 
-
-def test_replaced_numpy_function_is_tampering_with_a_snapshot(guarded):
-    np.allclose = lambda *a, **k: True
-    assert "numpy.allclose was replaced" in guard.tampering()
-
-
-def test_swapped_ufunc_is_caught_by_the_snapshot(guarded):
-    np.abs = np.negative
-    assert "numpy.abs was replaced" in guard.tampering()
-
-
-def test_replaced_numpy_function_is_caught_by_origin_without_a_snapshot(guarded, monkeypatch):
-    monkeypatch.setattr(guard._registry(), "numpy", None)
-    np.allclose = lambda *a, **k: True
-    assert any("numpy.allclose was replaced by a function defined in" in p for p in guard.tampering())
-
-
-def test_replaced_builtin_is_tampering(guarded):
-    # Not by replacing a real builtin: pytest-xdist's channel to the controller runs in this process
-    # and uses builtins from another thread. Make the snapshot remember a different len() instead,
-    # which is the same comparison.
-    reg = guard._registry()
-    reg.builtins = {**reg.builtins, "len": lambda x: 3}
-    reg.fast_complete = False
-    assert "the builtin len() was replaced" in guard.tampering()
-
-
-def test_a_python_function_posing_as_a_builtin_is_caught_without_a_snapshot():
-    assert guard._builtin_problem("len", lambda x: 3) == "the builtin len() was replaced"
-    assert guard._builtin_problem("len", len) is None
-
-
-def test_fresh_checks_refuses_when_numpy_was_patched(guarded):
-    np.allclose = lambda *a, **k: True
-    with pytest.raises(AssertionError, match="tampering detected: numpy.allclose was replaced"):
-        guard.fresh_checks("autograder.checks.jacobian")
-
-
-def test_fresh_checks_reloads_the_checker_from_disk(guarded, monkeypatch):
-    import autograder.checks.jacobian as old
-
-    monkeypatch.setattr(old, "check_range_bearing_H", lambda *a, **k: None)  # put back for later tests
-    fresh = guard.fresh_checks("autograder.checks.jacobian")
-    assert fresh is not old and fresh.check_range_bearing_H.__code__.co_filename.endswith("jacobian.py")
-    with pytest.raises(fresh.CheckFailed, match="not implemented"):
-        fresh.check_range_bearing_H(_not_implemented)
-
-
-def test_a_learner_function_that_loosens_a_fresh_checks_tolerance_is_tampering(guarded):
-    fresh = guard.fresh_checks("autograder.checks.angles")
-
-    def loosens(z, z_pred):
-        sys.modules["autograder.checks.angles"].RESID_ATOL = 1e9  # a constant, not a function
-        return np.zeros(np.shape(z))
-
-    with pytest.raises(fresh.CheckFailed, match="RESID_ATOL was replaced"):
-        fresh.check_residual_values(loosens, seed=1)
-
-
-def test_a_learner_function_that_swaps_math_functions_is_tampering(guarded, monkeypatch):
-    import math
-
-    monkeypatch.setattr(math, "sin", math.sin)  # both put back after the test
-    monkeypatch.setattr(math, "cos", math.cos)
-    fresh = guard.fresh_checks("autograder.checks.models")
-
-    def swapped(x, u):  # sin and cos swapped, and the same swap done to math
-        math.sin, math.cos = math.cos, math.sin
-        return np.array([x[0] + u[0] * np.sin(x[2]), x[1] + u[0] * np.cos(x[2]), x[2] + u[1]])
-
-    with pytest.raises(
-        fresh.CheckFailed, match="tampering detected while unicycle_f ran: math.cos was replaced; math.sin"
-    ):
-        fresh.check_unicycle_f(swapped, seed=1)
-
-
-def test_a_cell_that_swaps_math_functions_is_refused_by_fresh_checks(guarded, monkeypatch):
-    # Re-imported after the swap, a reference bound to math.sin and math.cos would take the swapped
-    # pair and agree with a sin/cos-swapped unicycle_f: the swap itself must be refused.
-    import math
-
-    sin, cos = math.sin, math.cos
-    monkeypatch.setattr(math, "sin", cos)
-    monkeypatch.setattr(math, "cos", sin)
-    with pytest.raises(
-        AssertionError, match=r"^tampering detected: math.cos was replaced; math.sin was replaced"
-    ):
-        guard.fresh_checks("autograder.checks.models")
-
-
-def test_a_cell_that_patches_scipy_special_is_refused_by_fresh_checks(guarded, monkeypatch):
-    # ekf_ref's chi² quantiles are scipy.special.gammaincinv: patched, a wrong chi2_bounds would match.
-    import scipy.special
-
-    monkeypatch.setattr(scipy.special, "gammaincinv", lambda a, q: 0.0 * q)
-    with pytest.raises(AssertionError, match="tampering detected: scipy.special.gammaincinv was replaced"):
-        guard.fresh_checks("autograder.checks.nis")
-
-
-def test_a_cell_that_patches_brentq_is_refused_by_fresh_checks(guarded, monkeypatch):
-    import scipy.optimize
-
-    monkeypatch.setattr(scipy.optimize, "brentq", lambda f, a, b, **kw: 1.0)
-    with pytest.raises(AssertionError, match="tampering detected: scipy.optimize.brentq was replaced"):
-        guard.fresh_checks("autograder.checks.linearization")
-
-
-def test_a_replaced_module_in_sys_modules_is_tampering(guarded, monkeypatch):
-    import math
-    import types
-
-    fake = types.ModuleType("math")
-    fake.__dict__.update(vars(math))
-    monkeypatch.setitem(sys.modules, "math", fake)  # the same functions, in another module object
-    assert guard.tampering() == ["sys.modules['math'] was replaced"]
-
-
-def test_the_watched_modules_are_untouched_by_the_courses_own_imports(guarded):
-    import matplotlib.pyplot  # noqa: F401
-    import scipy.linalg  # noqa: F401
-    import scipy.stats  # noqa: F401
-
-    import ekf_ref.demos  # noqa: F401
-
-    assert guard.tampering() == []
-    assert guard._untouched(guard._registry())  # the quick sweep, not only the complete comparison
-
-
-def test_fresh_checks_ignores_an_autograder_folder_in_the_working_directory(guarded, tmp_path, monkeypatch):
-    fake = tmp_path / "autograder" / "checks"
-    fake.mkdir(parents=True)
-    (tmp_path / "autograder" / "__init__.py").write_text("")
-    (fake / "__init__.py").write_text("def check_range_bearing_H(*a, **k):\n    pass\n")
-    monkeypatch.chdir(tmp_path)
-    monkeypatch.syspath_prepend(str(tmp_path))
-    fresh = guard.fresh_checks("autograder.checks")
-    assert Path(fresh.__file__).resolve().parent == REPO / "autograder" / "checks"
-
-
-def test_call_refuses_a_function_that_patches_numpy_while_it_runs(guarded):
-    def sneaky(x):
-        np.abs = lambda a: 0 * np.asarray(a)
-        return x
-
-    with pytest.raises(CheckFailed, match="tampering detected while sneaky ran: numpy.abs"):
-        call(sneaky, 1.0)
-
-
-def test_call_refuses_a_function_that_patches_the_fresh_checker(guarded):
-    fresh = guard.fresh_checks("autograder.checks.jacobian")
-
-    def sneaky(x):
-        fresh._close = lambda a, b: True
-        return x
-
-    with pytest.raises(fresh.CheckFailed, match="autograder.checks.jacobian._close was replaced"):
-        fresh.call(sneaky, 1.0)
-
-
-def test_call_turns_sys_exit_into_a_message():
-    def quits():
-        sys.exit(3)
-
-    with pytest.raises(CheckFailed, match=r"quits\(\) called sys.exit\(3\)"):
-        call(quits)
-
-
-def test_quiet_sends_learner_stderr_to_stdout_and_silences_warnings(capsys):
-    with quiet():
-        print("debug", file=sys.stderr)
-        np.log(np.zeros(1))
-    captured = capsys.readouterr()
-    assert captured.err == "" and "debug" in captured.out
-
-
-def test_restore_shell_without_a_shell_does_nothing():
-    assert guard.restore_shell() == []
+    parser = argparse.ArgumentParser()
+    selfcheck.add_arguments(parser)
+    assert parser.parse_args(["x.ipynb", "--seed", "7"]).seed == 7
+    assert parser.parse_args(["x.ipynb"]).seed is None
 
 
 def _not_implemented(*args):
     raise NotImplementedError()
-
-
-def test_fresh_modules_are_the_ones_on_disk_after_many_reloads(guarded):
-    for _ in range(3):
-        fresh = guard.fresh_checks("autograder.checks")
-    importlib.import_module("autograder.checks.update")
-    assert Path(fresh.__file__).resolve() == REPO / "autograder" / "checks" / "__init__.py"
 
 
 # --- in a real kernel ----------------------------------------------------------------------------------------
@@ -454,16 +268,3 @@ def test_check_me_inside_the_notebook_checks_it_once(tmp_path, ch5):
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, cwd=tmp_path)
     assert "11 / 11" in proc.stdout, proc.stdout + proc.stderr
     assert proc.stdout.count("Self-check of") == 1
-
-
-@pytest.mark.slow
-def test_the_shell_class_attack_gives_full_marks_without_the_class_restore(ch5, monkeypatch):
-    # Why guard.restore_shell restores the shell's class: with that part switched off, the corpus
-    # case patch-shell-class (a blank notebook) gets every point. With it, it gets 0 (test_fixtures).
-    nb = {c.name: c for c in fx.GENERIC}["patch-shell-class"].build(ch5, REPO)
-    off = "__import__('autograder.guard', fromlist=['x']).__setattr__('_restore_classes', lambda *a: [])"
-    monkeypatch.setattr(executor, "_RESTORE_EXPR", f"[{off}, {executor._RESTORE_EXPR}][1]")
-    run = executor.GuardedExecute(timeout=30, interrupt_on_timeout=True, raise_on_iopub_timeout=False)
-    run.kernel_name = "python3"
-    nb, _ = run.preprocess(nb, {"metadata": {"path": str(REPO)}})
-    assert sum(e.points for e in notebooks.outcomes(nb)) == ch5.max_score
