@@ -134,8 +134,9 @@ RULES: dict[str, Rule] = {
     "check_localizer_consistency": Rule(
         "the localizer loop",
         ("ekf_ref.run_localizer",),
-        "`ekf_ref.ekf_predict`, `ekf_ref.ekf_update` and the models `ekf_ref.unicycle_f`, `ekf_ref.unicycle_F`, "
-        "`ekf_ref.range_bearing_h`, `ekf_ref.range_bearing_H`",
+        "your own `ekf_step` from Exercise 1, `ekf_ref.ekf_step`, `ekf_ref.ekf_predict`, `ekf_ref.ekf_update` "
+        "and the models `ekf_ref.unicycle_f`, `ekf_ref.unicycle_F`, `ekf_ref.range_bearing_h`, "
+        "`ekf_ref.range_bearing_H`",
     ),
     # chapter 8
     "check_wrap_angle": Rule("the wrap", ("ekf_ref.wrap_angle",), _NUMPY),
