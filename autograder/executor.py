@@ -7,9 +7,14 @@ The self-check (:mod:`autograder.selfcheck`) runs :class:`SelfCheckExecute`, the
 nbconvert's execute preprocessor (nbgrader is not imported), and listens to each cell as it ends
 (:class:`Listener`) to print each exercise's line as soon as its test has run.
 
-- a test cell whose execution reply says "error" scores 0 even when no error output reached the
-  notebook (``showtraceback`` disabled); before each test cell the IPython machinery a cell may have
-  replaced is put back (:func:`autograder.guard.restore_shell`), and what was undone is reported;
+- with ``judge = True`` (grading: :func:`autograder.pipeline.configure` sets it) a test cell is not run
+  in the kernel: the judge (:mod:`autograder.run.judge`) decides it in this process from the cell's
+  source as the gradebook recorded it, asks the kernel only for what the learner's functions return,
+  and writes the cell's outputs; a failure of the grader itself fails the submission loudly
+  (:class:`~autograder.run.judge.GraderBroken`), it never leaves a test cell without outputs (which
+  nbgrader would score full);
+- without the judge (the self-check), a test cell whose execution reply says "error" scores 0 even
+  when no error output reached the notebook (``showtraceback`` disabled);
 - a *passing* test cell's stderr is kept as stdout, so a learner's warning or debug print cannot
   cost the points (nbgrader scores any stderr as 0);
 - a cell that times out is interrupted; if the kernel then does not answer within
@@ -22,8 +27,8 @@ nbconvert's execute preprocessor (nbgrader is not imported), and listens to each
 - output beyond ``max_output_chars`` per cell is cut (a cell printing 100 MB);
 - a test's error is kept as ``Name: message`` (the diagnosis), without the traceback that would
   quote the hidden test lines and the checker's internals;
-- the kernel gets ``EKF_UNDER_CHECKER=1`` (and the grader's seed), and a guard is installed before
-  the first cell (:func:`autograder.guard.install_guard`).
+- the kernel gets ``EKF_UNDER_CHECKER=1``; the grading seed (``EKF_GRADING_SEED``) is taken out of
+  its environment: it stays in this process, where the judge draws the hidden inputs.
 
 What happened is written to the notebook's metadata (``ekf_grading``) and summarised by
 :func:`run_problems` (and :func:`autograder.notebooks.outcomes` for the scores).
@@ -81,7 +86,7 @@ class PromptClient(AsyncKernelClient):
     jupyter_client's ``wait_for_ready`` ends by reading iopub until it has been silent for 0.2 s,
     to drop the start-up messages; every kernel start paid those 0.2 s (a third of a sandboxed
     kernel's start, ``bench/README.md``). Here the messages already there are dropped and no more
-    are waited for: nbclient and the guard read only the replies to their own requests (by
+    are waited for: nbclient and the judge read only the replies to their own requests (by
     ``msg_id``), so a late status message of the start-up is ignored as it always was. The
     handshake itself is jupyter_client's: a ``kernel_info_reply`` on shell and a message on iopub
     (the subscription is connected)."""

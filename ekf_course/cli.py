@@ -22,6 +22,27 @@ def _print(msg: str = "") -> None:
     print(msg, flush=True)
 
 
+#: What each command needs beyond the base (learner's) install, and the extra that brings it.
+NEEDS = {
+    "release": (("nbgrader", "grade"),),
+    "build": (("nbgrader", "book"), ("jupyter_book", "book")),
+    "grade": (("nbgrader", "grade"), ("psutil", "grade")),
+}
+
+
+def missing_extra(command: str) -> str | None:
+    """Why ``command`` cannot run in this install (a module of an extra is missing), or None."""
+    import importlib.util
+
+    for module, extra in NEEDS.get(command, ()):
+        if importlib.util.find_spec(module) is None:
+            return (
+                f"`ekf-course {command}` needs the {extra!r} extra ({module} is not installed): "
+                f"pip install 'ekf-course[{extra}]' (in a clone: pip install -e '.[{extra}]')"
+            )
+    return None
+
+
 def cmd_release(args) -> int:
     names = args.chapters or None
     if args.check:
@@ -311,6 +332,10 @@ def main(argv=None) -> int:
     p.set_defaults(func=cmd_grade)
 
     args = parser.parse_args(argv)
+    problem = missing_extra(args.command)
+    if problem:
+        _print(problem)
+        return 2
     return args.func(args)
 
 
