@@ -35,7 +35,11 @@ def missing_extra(command: str) -> str | None:
     import importlib.util
 
     for module, extra in NEEDS.get(command, ()):
-        if importlib.util.find_spec(module) is None:
+        try:
+            found = importlib.util.find_spec(module) is not None
+        except (ImportError, ValueError):
+            found = False
+        if not found:
             return (
                 f"`ekf-course {command}` needs the {extra!r} extra ({module} is not installed): "
                 f"pip install 'ekf-course[{extra}]' (in a clone: pip install -e '.[{extra}]')"
