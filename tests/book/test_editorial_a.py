@@ -305,3 +305,22 @@ def test_front_page_names_the_motion_sensors_chapter_0_uses():
     intro = (REPO / "book" / "intro.md").read_text()
     assert "IMU" in markdown("ch00_why_kf_breaks", "58913843")
     assert "IMU" in intro
+
+
+# --- chapter 4 (the previous editor's fixes, held) -------------------------------------------------------
+
+
+def test_ch04_states_the_q_its_covariance_numbers_rest_on():
+    """P⁻ = F P Fᵀ + Q is worked out with the scenario's Q, which the prose now states beside it."""
+    q_std = np.asarray(ekf_ref.scenario.DEFAULT_Q_STD)
+    text = rendered("ch04_ekf_predict")["ee4c3319"]
+    assert f"{100 * q_std[0]:.0f} cm of doubt" in text and f"{np.degrees(q_std[2]):.2f}° in heading" in text
+    p_xx = 0.1**2 + (np.sin(np.deg2rad(30)) ** 2) * np.deg2rad(5) ** 2 + q_std[0] ** 2
+    assert f"= {p_xx:.5f}$" in text
+
+
+def test_ch04_the_sampled_cloud_is_compared_with_f_p_ft_without_q():
+    """'the ellipse of F P Fᵀ + Q' against samples moved without noise: the comparison has no Q."""
+    (fig,) = [c.source for c in notebook("ch04_ekf_predict").cells if c.get("id") == "b6916b58"]
+    assert "np.zeros((3, 3))" in fig and "F P Fᵀ" in fig
+    assert "There is no $Q$ in this comparison" in markdown("ch04_ekf_predict", "6596c139")
