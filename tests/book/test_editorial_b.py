@@ -332,3 +332,285 @@ def test_the_old_unstated_bearing_noise_is_caught():
 def test_ch05_the_ellipse_result_states_the_sensor_it_rests_on(pages):
     html = pages["ch05_ekf_update"]
     assert ellipse_problems(page_text(html), page_text(html, code=False)) == []
+
+
+# --- chapter 5: the figure's colours ---------------------------------------------------------------------
+
+
+def off_palette_colours(nb) -> list[str]:
+    """Colours a chapter's code names directly instead of taking them from ``ekf_ref.plotting``:
+    matplotlib's ``tab:`` cycle and hex codes (greys such as ``"0.4"`` are fine)."""
+    found = []
+    for cell in nb.cells:
+        if cell.cell_type == "code":
+            found += re.findall(r"[\"'](tab:\w+|#[0-9A-Fa-f]{6})[\"']", cell.source)
+    return found
+
+
+def test_off_palette_colours_are_found():
+    from nbformat.v4 import new_code_cell, new_notebook
+
+    nb = new_notebook(
+        cells=[new_code_cell('cov_ellipse(ax, x, P, edgecolor="tab:orange")\nax.plot(c="0.4")')]
+    )
+    assert off_palette_colours(nb) == ["tab:orange"]
+
+
+@pytest.mark.parametrize("name", MINE)
+def test_figures_take_their_colours_from_the_palette(name):
+    """Chapter 5's §7 drew its ellipses in tab:orange (2.4:1 on white, under the 3:1 a graphic needs)
+    and tab:green, outside the palette whose colours the prose and the contrast fix rely on."""
+    assert off_palette_colours(notebook(name)) == []
+
+
+# --- chapter 6 -----------------------------------------------------------------------------------------
+
+
+def demo_layout_problems(prose: str) -> list[str]:
+    """The book's localizer demo shows its two maps side by side, and on a phone one above the other:
+    the prose must not promise left and right alone."""
+    from ekf_ref.demos.localizer import LOCALIZER_BOOK, LOCALIZER_PHONE
+
+    section = prose[prose.index("## 6. Try it") : prose.index("## 7.")]
+    problems = []
+    if not LOCALIZER_BOOK.stacked and "left" not in section:
+        problems.append("the book's maps are side by side and the prose does not say so")
+    if LOCALIZER_PHONE.stacked and not re.search(r"\b(above|below|stacked)\b", section):
+        problems.append("on a phone the maps are stacked, and the prose only says left and right")
+    return problems
+
+
+def markdown_of(nb) -> str:
+    return "\n\n".join(cell.source for cell in nb.cells if cell.cell_type == "markdown")
+
+
+def test_the_old_left_and_right_demo_sentence_is_caught():
+    old = (
+        "## 6. Try it\n\nOn the book page the demo is a recorded animation of the loop from both starts side by "
+        "side, the good one on the left and the bad one on the right.\n\n## 7. Try to break it"
+    )
+    assert demo_layout_problems(old) == [
+        "on a phone the maps are stacked, and the prose only says left and right"
+    ]
+
+
+def test_ch06_the_demo_layout_is_said_as_drawn():
+    assert demo_layout_problems(markdown_of(notebook("ch06_localizer"))) == []
+
+
+@pytest.fixture(scope="module")
+def falsify_runs():
+    """Chapter 6's four configurations of §7, 200 runs each with seed 0, from ekf_ref."""
+    import ekf_ref
+
+    q3 = 3 * np.asarray(ekf_ref.scenario.DEFAULT_Q_STD)
+    r3 = 3 * np.asarray(ekf_ref.scenario.DEFAULT_R_STD)
+    bad = ekf_ref.simulate(runs=200, seed=0, bad_init=True)
+    return {
+        "1 default": ekf_ref.run_localizer(ekf_ref.simulate(runs=200, seed=0)),
+        "2 honest 3× noise": ekf_ref.run_localizer(ekf_ref.simulate(runs=200, seed=0, q_std=q3, r_std=r3)),
+        "3 bad init, Q": ekf_ref.run_localizer(bad),
+        "4 bad init, 10 Q": ekf_ref.run_localizer(bad, Q=10 * bad.Q),
+    }
+
+
+def band_fractions(nees: np.ndarray) -> tuple[float, float]:
+    """The fractions of ticks 1… whose NEES averaged over the runs is above and below the 99.9 % band."""
+    import ekf_ref
+
+    avg = nees[:, 1:].mean(axis=0)
+    low, high = ekf_ref.chi2_bounds(3, nees.shape[0], 0.999)
+    return float(np.mean(avg > high)), float(np.mean(avg < low))
+
+
+def configurations_problems(text: str, runs) -> list[str]:
+    """§7's table: each verdict stands beside the numbers it is decided by, and they are the runs' own.
+
+    The old table put a mean NEES of 8.74 (above the honest 3) beside "under-confident"; the verdict
+    counts ticks outside the band (more than a fifth above: over-confident; below: under-confident)."""
+    rows = re.findall(r"\| (\d [^|]+?) \| ([^|]+?) \| ([^|]+?) \| (?:([^|]+?) \| )?[\d.]+ cm \|", text)
+    if len(rows) != 4:
+        return [f"the table of the four configurations is not on the page ({len(rows)} rows found)"]
+    problems = []
+    for name, *cells in rows:
+        cells = [c for c in cells if c]
+        verdict = cells[-1]
+        if len(cells) == 2:  # the old form: a mean NEES and the verdict
+            mean = float(cells[0])
+            if (verdict == "under-confident") == (mean > 3) and verdict != "consistent":
+                problems.append(f"{name}: a mean NEES of {mean} beside '{verdict}'")
+            continue
+        above, below = band_fractions(runs[name].nees)
+        for value, shown, what in ((above, cells[0], "above"), (below, cells[1], "below")):
+            if round(100 * value) != int(shown.rstrip("%")):
+                problems.append(
+                    f"{name}: {100 * value:.1f}% of the ticks are {what} the band, the page says {shown}"
+                )
+        want = "over-confident" if above > 0.2 else "under-confident" if below > 0.2 else "consistent"
+        if verdict != want:
+            problems.append(f"{name}: the fractions give '{want}', the page says '{verdict}'")
+    m = re.search(
+        r"mean NEES, ([\d.]+): its first tick alone, at a NEES of (\d+) .{0,80}?the mean is ([\d.]+)", text
+    )
+    if len(rows[0]) and all(len([c for c in r[1:] if c]) == 3 for r in rows):
+        q10 = runs["4 bad init, 10 Q"].nees
+        if not m:
+            problems.append("the page does not say why the under-confident filter's mean NEES is above 3")
+        else:
+            for value, shown, what in (
+                (q10[:, 1:].mean(), m.group(1), "the mean NEES of ticks 1…"),
+                (q10[:, 1].mean(), m.group(2), "the first tick's NEES"),
+                (q10[:, 2:].mean(), m.group(3), "the mean without the first tick"),
+            ):
+                if not agrees(value, shown):
+                    problems.append(f"{what} is {value:.3f}, the page says {shown}")
+            if not q10[:, 2:].mean() < 3 < q10[:, 1:].mean():
+                problems.append("the first tick does not decide whether the mean is over 3")
+    return problems
+
+
+@pytest.mark.slow
+def test_the_old_configurations_table_is_caught(falsify_runs):
+    old = (
+        "| configuration | mean NEES, ticks 1–120 | verdict | final median error | |---|---|---|---| "
+        "| 1 default | 3.00 | consistent | 6.8 cm | | 2 honest 3× noise | 3.32 | consistent | 21.9 cm | "
+        "| 3 bad init, Q | 121.91 | over-confident | 6.8 cm | | 4 bad init, 10 Q | 8.74 | under-confident | 9.8 cm |"
+    )
+    assert configurations_problems(old, falsify_runs) == [
+        "4 bad init, 10 Q: a mean NEES of 8.74 beside 'under-confident'"
+    ]
+
+
+@pytest.mark.slow
+def test_ch06_each_verdict_stands_beside_what_decides_it(pages, falsify_runs):
+    assert configurations_problems(page_text(pages["ch06_localizer"]), falsify_runs) == []
+
+
+# --- chapter 7 -----------------------------------------------------------------------------------------
+
+
+def _vector(code: str, name: str) -> np.ndarray:
+    m = re.search(rf"{name} = np\.array\(\[([^\]]*)\]\)", code)
+    assert m, f"no {name} = np.array([...]) in the code"
+    return np.array([float(e.replace("_", "")) for e in m.group(1).split(",")])
+
+
+def gps_problems(prose: str, code: str) -> list[str]:
+    """§1: the receiver's step is described as it is (its length, how much of it is along the line of
+    sight), and the distance the prose names is the slant range the code computes."""
+    satellite, receiver = _vector(code, "satellite"), _vector(code, "receiver")
+    rho_km = np.linalg.norm(satellite - receiver) / 1e3
+    los = (satellite - receiver) / np.linalg.norm(satellite - receiver)
+    step = re.search(r"(\d+) m (?:east|along \S*x\S*) and (\d+) m (?:north|along \S*y\S*)", prose)
+    if not step:
+        return ["the page does not say how the receiver moves"]
+    nudge = np.array([float(step.group(1)), float(step.group(2)), 0.0])
+    towards, length = nudge @ los, np.linalg.norm(nudge)
+    problems = []
+    if "sideways" in prose and abs(towards) > 0.01 * length:
+        problems.append(
+            f"the step is called sideways, but {towards:.1f} m of its {length:.1f} m is along the line of sight"
+        )
+    m = re.search(r"([\d.]+) m in all, ([\d.]+) m of it towards the satellite", prose)
+    if not m:
+        problems.append("the step's length and its part along the line of sight are not stated")
+    elif not (agrees(length, m.group(1)) and agrees(towards, m.group(2))):
+        problems.append(
+            f"the step is {length:.2f} m, {towards:.2f} m of it along the line; the page says {m.groups()}"
+        )
+    for shown in re.findall(r"(?:slant range is|sphere of radius) ([\d,]+) km", prose):
+        if abs(float(shown.replace(",", "")) - rho_km) > 0.5:
+            problems.append(f"the slant range is {rho_km:,.0f} km, the page says {shown} km")
+    return problems
+
+
+def test_the_old_sideways_gps_step_is_caught():
+    code = "satellite = np.array([0.0, 15_600e3, 21_500e3])\nreceiver = np.array([0.0, 0.0, 6_371e3])"
+    old = (
+        "Take a satellite about 21 700 km away and a position error of 10 m sideways: The slant range is "
+        "21,731 km. Moving the receiver 10 m east and 10 m north changes the true pseudorange by -7.178603 m"
+    )
+    assert gps_problems(old, code) == [
+        "the step is called sideways, but 7.2 m of its 14.1 m is along the line of sight",
+        "the step's length and its part along the line of sight are not stated",
+    ]
+
+
+@pytest.mark.slow
+def test_ch07_the_gps_step_is_the_step_the_code_takes(pages):
+    html = pages["ch07_use_cases"]
+    prose = page_text(html, code=False)
+    section = prose[prose.index("1. GPS/INS") : prose.index("The motion is a rotation")]
+    assert gps_problems(section, page_text(html)) == []
+
+
+def dead_reckoning() -> tuple[np.ndarray, np.ndarray]:
+    """The 2σ position uncertainty (twice the root of the position trace) of chapter 6's default loop,
+    tick by tick: predicting only, and with the localizer's fixes (ekf_ref, its own loop)."""
+    import ekf_ref
+
+    scn = ekf_ref.simulate()
+    x, P, trace = scn.x0, scn.P0, [np.trace(scn.P0[:2, :2])]
+    for u in scn.controls:
+        F = ekf_ref.unicycle_F(x, u)
+        x, P = ekf_ref.unicycle_f(x, u), F @ P @ F.T + scn.Q
+        trace.append(np.trace(P[:2, :2]))
+    fixed = ekf_ref.run_localizer(scn).P[0]
+    return 2 * np.sqrt(trace), 2 * np.sqrt(fixed[:, 0, 0] + fixed[:, 1, 1])
+
+
+def dead_reckoning_problems(prose: str) -> list[str]:
+    """§2: what the prose says of the two uncertainties over the loop is what they do."""
+    dr, fixed = dead_reckoning()
+    problems = []
+    if "still growing" in prose and dr[-1] < dr.max():
+        problems.append(
+            f"dead reckoning is called still growing, but it peaks at {dr.max():.2f} m at tick {dr.argmax()} "
+            f"and ends at {dr[-1]:.2f} m"
+        )
+    if "stays there" in prose:
+        problems.append(
+            f"the fixed uncertainty is said to stay at one value; it ranges over {fixed[20:].min():.2f}–{fixed[20:].max():.2f} m"
+        )
+    m = re.search(
+        r"grows from ([\d.]+) m at the start to ([\d.]+) m at tick (\d+), and it is ([\d.]+) m when the loop closes",
+        prose,
+    )
+    n = re.search(
+        r"stays between ([\d.]+) m and ([\d.]+) m from tick (\d+) on, and ends the loop at ([\d.]+) m", prose
+    )
+    if not (m and n):
+        return problems + ["the page does not give the two uncertainties over the loop"]
+    settled = int(n.group(3))
+    for value, shown, what in (
+        (dr[0], m.group(1), "the start"),
+        (dr.max(), m.group(2), "the dead-reckoning peak"),
+        (dr[-1], m.group(4), "the dead-reckoning end"),
+        (fixed[settled:].min(), n.group(1), "the fixed minimum"),
+        (fixed[settled:].max(), n.group(2), "the fixed maximum"),
+        (fixed[-1], n.group(4), "the fixed end"),
+    ):
+        if not agrees(value, shown):
+            problems.append(f"{what} is {value:.3f} m, the page says {shown}")
+    if int(m.group(3)) != dr.argmax():
+        problems.append(f"the peak is at tick {dr.argmax()}, the page says {m.group(3)}")
+    return problems
+
+
+def test_the_old_still_growing_sentence_is_caught():
+    old = (
+        "After 120 steps of dead reckoning the 2σ position uncertainty is 3.15 m and still growing; with "
+        "range-bearing fixes it is 0.20 m and stays there."
+    )
+    dr, fixed = dead_reckoning()
+    assert dead_reckoning_problems(old) == [
+        f"dead reckoning is called still growing, but it peaks at {dr.max():.2f} m at tick {dr.argmax()} "
+        f"and ends at {dr[-1]:.2f} m",
+        f"the fixed uncertainty is said to stay at one value; it ranges over {fixed[20:].min():.2f}–{fixed[20:].max():.2f} m",
+        "the page does not give the two uncertainties over the loop",
+    ]
+
+
+@pytest.mark.slow
+def test_ch07_the_loop_uncertainties_are_said_as_they_run(pages):
+    assert dead_reckoning_problems(page_text(pages["ch07_use_cases"], code=False)) == []
