@@ -227,8 +227,8 @@ def joseph_problems(prose: str, code: str) -> list[str]:
         problems.append("the solution symmetrizes P and the prose never says why")
     m = re.search(
         r"prior of ([\d.]+) m in \\\(x\\\) and \\\(y\\\) and ([\d.]+) rad of heading, and a sensor with ([\d.]+) m "
-        r"of range noise and section 5's ([\d.]+) rad of bearing noise.{0,200}?Make the gain (\d+)% too large and "
-        r".{0,40}? has an eigenvalue of (-[\d.]+),.{0,120}?smallest eigenvalue is still ([\d.]+)",
+        r"of range noise and section 5[’']s ([\d.]+) rad of bearing noise.{0,200}?Make the gain (\d+)% too large and "
+        r".{0,40}? has an eigenvalue of (-[\d.]+),.{0,120}?smallest eigenvalue is still (\d+\.\d+)",
         prose,
     )
     if not m:
@@ -423,17 +423,30 @@ def band_fractions(nees: np.ndarray) -> tuple[float, float]:
     return float(np.mean(avg > high)), float(np.mean(avg < low))
 
 
-def configurations_problems(text: str, runs) -> list[str]:
+def table_rows(html: str, header: str) -> list[list[str]]:
+    """The body rows of the page's table whose first header cell is ``header``, as cell texts."""
+    from bs4 import BeautifulSoup
+
+    for table in BeautifulSoup(html, "html.parser").find_all("table"):
+        heads = [th.get_text(" ", strip=True) for th in table.find_all("th")]
+        if heads and heads[0] == header:
+            return [
+                [td.get_text(" ", strip=True).replace("−", "-") for td in tr.find_all("td")]
+                for tr in table.find_all("tr")
+                if tr.find("td")
+            ]
+    return []
+
+
+def configurations_problems(rows: list[list[str]], text: str, runs) -> list[str]:
     """§7's table: each verdict stands beside the numbers it is decided by, and they are the runs' own.
 
     The old table put a mean NEES of 8.74 (above the honest 3) beside "under-confident"; the verdict
     counts ticks outside the band (more than a fifth above: over-confident; below: under-confident)."""
-    rows = re.findall(r"\| (\d [^|]+?) \| ([^|]+?) \| ([^|]+?) \| (?:([^|]+?) \| )?[\d.]+ cm \|", text)
     if len(rows) != 4:
         return [f"the table of the four configurations is not on the page ({len(rows)} rows found)"]
     problems = []
-    for name, *cells in rows:
-        cells = [c for c in cells if c]
+    for name, *cells, _final in rows:
         verdict = cells[-1]
         if len(cells) == 2:  # the old form: a mean NEES and the verdict
             mean = float(cells[0])
@@ -449,41 +462,44 @@ def configurations_problems(text: str, runs) -> list[str]:
         want = "over-confident" if above > 0.2 else "under-confident" if below > 0.2 else "consistent"
         if verdict != want:
             problems.append(f"{name}: the fractions give '{want}', the page says '{verdict}'")
+    if any(len(row) == 4 for row in rows):
+        return problems
+    q10 = runs["4 bad init, 10 Q"].nees
     m = re.search(
-        r"mean NEES, ([\d.]+): its first tick alone, at a NEES of (\d+) .{0,80}?the mean is ([\d.]+)", text
+        r"mean NEES, ([\d.]+): its first tick alone, at a NEES of (\d+) .{0,80}?the mean is (\d+\.\d+)", text
     )
-    if len(rows[0]) and all(len([c for c in r[1:] if c]) == 3 for r in rows):
-        q10 = runs["4 bad init, 10 Q"].nees
-        if not m:
-            problems.append("the page does not say why the under-confident filter's mean NEES is above 3")
-        else:
-            for value, shown, what in (
-                (q10[:, 1:].mean(), m.group(1), "the mean NEES of ticks 1…"),
-                (q10[:, 1].mean(), m.group(2), "the first tick's NEES"),
-                (q10[:, 2:].mean(), m.group(3), "the mean without the first tick"),
-            ):
-                if not agrees(value, shown):
-                    problems.append(f"{what} is {value:.3f}, the page says {shown}")
-            if not q10[:, 2:].mean() < 3 < q10[:, 1:].mean():
-                problems.append("the first tick does not decide whether the mean is over 3")
+    if not m:
+        return problems + ["the page does not say why the under-confident filter's mean NEES is above 3"]
+    for value, shown, what in (
+        (q10[:, 1:].mean(), m.group(1), "the mean NEES of ticks 1…"),
+        (q10[:, 1].mean(), m.group(2), "the first tick's NEES"),
+        (q10[:, 2:].mean(), m.group(3), "the mean without the first tick"),
+    ):
+        if not agrees(value, shown):
+            problems.append(f"{what} is {value:.3f}, the page says {shown}")
+    if not q10[:, 2:].mean() < 3 < q10[:, 1:].mean():
+        problems.append("the first tick does not decide whether the mean is over 3")
     return problems
 
 
 @pytest.mark.slow
 def test_the_old_configurations_table_is_caught(falsify_runs):
-    old = (
-        "| configuration | mean NEES, ticks 1–120 | verdict | final median error | |---|---|---|---| "
-        "| 1 default | 3.00 | consistent | 6.8 cm | | 2 honest 3× noise | 3.32 | consistent | 21.9 cm | "
-        "| 3 bad init, Q | 121.91 | over-confident | 6.8 cm | | 4 bad init, 10 Q | 8.74 | under-confident | 9.8 cm |"
-    )
-    assert configurations_problems(old, falsify_runs) == [
+    old = [
+        ["1 default", "3.00", "consistent", "6.8 cm"],
+        ["2 honest 3× noise", "3.32", "consistent", "21.9 cm"],
+        ["3 bad init, Q", "121.91", "over-confident", "6.8 cm"],
+        ["4 bad init, 10 Q", "8.74", "under-confident", "9.8 cm"],
+    ]
+    assert configurations_problems(old, "", falsify_runs) == [
         "4 bad init, 10 Q: a mean NEES of 8.74 beside 'under-confident'"
     ]
 
 
 @pytest.mark.slow
 def test_ch06_each_verdict_stands_beside_what_decides_it(pages, falsify_runs):
-    assert configurations_problems(page_text(pages["ch06_localizer"]), falsify_runs) == []
+    html = pages["ch06_localizer"]
+    rows = table_rows(html, "configuration")
+    assert configurations_problems(rows, page_text(html, code=False), falsify_runs) == []
 
 
 # --- chapter 7 -----------------------------------------------------------------------------------------
