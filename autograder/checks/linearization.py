@@ -13,26 +13,32 @@ is the same as stepping right from ``−x0`` (the curve is symmetric), so one si
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from typing import NamedTuple
 
 import numpy as np
 from scipy.optimize import brentq
 
-from .common import VISIBLE_SEED, CheckFailed, as_result, call, failure
-from .common import grading_seed as grading_seed  # hidden cells call _fresh.grading_seed()
+from ..errors import CheckFailed, ProtocolError, failure
+from ..wire import Foreign
+from .common import as_result, lowest_dtype
+from .kit import Fn, Tol, check, shown
 from .mistakes import Mistake, diagnose
 from .reference_use import RULES
 
 LESSON_X0 = 3.0
 LESSON_Y = 3.0
 LESSON_TOL = 0.05
-#: Values and slopes must agree to 1e-7: the chain rule is exact, and a central difference with a
-#: small step is too; a forward difference with step h is off by about h·r''/2 and is told so.
+#: Values and slopes must agree to 1e-7 (values relative to the range, once it is over 1 m): the
+#: chain rule is exact, and a central difference with a small step is too; a forward difference
+#: with step h is off by about h·r''/2 and is told so. An answer in float32 is compared to single
+#: precision (:class:`~.kit.Tol`, the course's one policy).
 TANGENT_ATOL = 1e-7
+VALUE_TOL = Tol(TANGENT_ATOL, TANGENT_ATOL)
+SLOPE_TOL = Tol(TANGENT_ATOL, 0.0)
 #: Reaches must agree to a millimetre: a bisection, brentq or the closed form is far closer; a scan
 #: in steps of 1 mm passes; every slip diagnosed below is off by centimetres or more.
 STEP_ATOL = 1e-3
+STEP_TOL = Tol(STEP_ATOL, 0.0)
 #: A reach this long stands for "never gives out" when matching a variant that never does.
 NEVER = 50.0
 #: A reach within this of the answer, but not within STEP_ATOL, is called "close: refine the search".
@@ -83,15 +89,24 @@ def _first_crossing(fun, hi: float = 200.0, n: int = 20001) -> float:
     return float(brentq(fun, d[k - 1], d[k], xtol=1e-12))
 
 
-def _number(out, name) -> float:
-    return float(as_result(out, (), name, "number"))
+def _outcomes(fn: Fn, calls: list[tuple]):
+    """The outcome of each call (one request), exactly one per call."""
+    outs = fn.each(calls)
+    if len(outs) != len(calls):
+        raise ProtocolError(f"the kernel answered {len(outs)} calls of {fn.name}, not {len(calls)}")
+    return outs
 
 
-def _pair(out, name) -> tuple[float, float]:
-    if callable(out):
+def _number(fn: Fn, out, args, name: str) -> tuple[float, np.dtype]:
+    value = fn.returned(out, args)
+    return float(as_result(value, (), name, "number")), lowest_dtype(value)
+
+
+def _pair(fn: Fn, out, args, name: str) -> tuple[np.ndarray, np.dtype]:
+    value = fn.returned(out, args)
+    if isinstance(value, Foreign) and value.type_name == "function":
         raise CheckFailed(f"{name} returned a function; return the pair (value, slope) of the tangent at x0")
-    arr = as_result(out, (2,), name, "pair (value, slope)")
-    return float(arr[0]), float(arr[1])
+    return as_result(value, (2,), name, "pair (value, slope)"), lowest_dtype(value)
 
 
 # --- the tangent ---------------------------------------------------------------------------------------
@@ -166,50 +181,71 @@ def _same(got: float, alt: float) -> bool:
     return abs(got - alt) < 1e-9
 
 
-def check_tangent(candidate: Callable, *, seed: int | None = None, name: str = "tangent") -> None:
-    """A learner's ``tangent(x0, y=3.0) -> (value, slope)``: the lesson's anchor, then random ones."""
-    seed = VISIBLE_SEED if seed is None else seed
-    rule = RULES["check_tangent"]
-    default = _pair(call(candidate, LESSON_X0, name=name, forbid=rule), f"{name}(3.0)")
+def tangent_anchors(seed: int) -> list[tuple[str, Anchor]]:
+    """The lesson's anchor, the point beside the beacon, one left of it, then random anchors."""
     rng = np.random.default_rng(seed)
-    cases = [("the lesson's anchor", LESSON_X0, LESSON_Y), ("the point beside the beacon", 0.0, LESSON_Y)]
-    cases.append(("an anchor left of the beacon", -4.0, LESSON_Y))
+    cases = [("the lesson's anchor", Anchor(LESSON_X0, LESSON_Y))]
+    cases += [
+        ("the point beside the beacon", Anchor(0.0, LESSON_Y)),
+        ("an anchor left of the beacon", Anchor(-4.0, LESSON_Y)),
+    ]
     for _ in range(10):
         y = float(rng.choice([-1.0, 1.0]) * rng.uniform(1.0, 6.0))
-        cases.append((f"a random anchor (seed {seed})", float(rng.uniform(-10, 10)), y))
-    for label, x0, y in cases:
-        value, slope = _pair(call(candidate, x0, y, name=name, forbid=rule), name)
-        r0, s0 = reference_tangent(x0, y)
-        where = f"{name}({x0:.4f}, y = {y:.4f})"
-        if abs(value - s0) < 1e-9 and abs(slope - r0) < 1e-9 and abs(r0 - s0) > 1e-6:
-            raise failure(
-                f"{name} on {label}: value and slope are swapped — return (value, slope).",
-                f"{where} returned ({value:.4f}, {slope:.4f})",
-            )
-        if abs(value - r0) > TANGENT_ATOL * max(1.0, r0):
-            hint = diagnose(value, r0, Anchor(x0, y), VALUE_MISTAKES, close=_same) or "r(x0) = √(x0² + y²)"
-            raise failure(
-                f"{name} on {label}: the value is wrong — {hint}.",
-                f"{where}: value {value:.6f}, expected {r0:.6f}",
-            )
-        if abs(slope - s0) > TANGENT_ATOL:
-            hint = diagnose(slope, s0, Anchor(x0, y), SLOPE_MISTAKES, close=_same)
-            if not hint and abs(slope - s0) < 1e-3:
-                hint = (
-                    f"close but not exact (off by {abs(slope - s0):.1e}): a finite difference? (or a rounded "
-                    "number) The chain rule gives the slope exactly, x0 / r(x0)"
-                )
-            raise failure(
-                f"{name} on {label}: the slope is wrong — {hint or 'the slope of r(x) = √(x² + y²) is x / r'}.",
-                f"{where}: slope {slope:.6f}, expected {s0:.6f}",
-            )
-    if max(abs(a - b) for a, b in zip(default, reference_tangent(LESSON_X0), strict=True)) > TANGENT_ATOL:
+        cases.append((f"a random anchor (seed {seed})", Anchor(float(rng.uniform(-10, 10)), y)))
+    return cases
+
+
+def _tangent_verdict(name: str, label: str, a: Anchor, pair: np.ndarray, dtype) -> None:
+    """Raise the diagnosis of a wrong tangent ``pair`` = (value, slope) at anchor ``a``."""
+    (value, slope), (r0, s0) = pair, reference_tangent(a.x0, a.y)
+    where = f"{name}({a.x0:.4f}, y = {a.y:.4f})"
+    if abs(value - s0) < 1e-9 and abs(slope - r0) < 1e-9 and abs(r0 - s0) > 1e-6:
         raise failure(
-            f"{name}(3.0) differs from {name}(3.0, 3.0), which is right: the default must be y = 3.0",
-            f"{name}(3.0) returned ({default[0]:.4f}, {default[1]:.4f})",
+            f"{name} on {label}: value and slope are swapped — return (value, slope).",
+            f"{where} returned ({value:.4f}, {slope:.4f})",
         )
-    print(
-        f"✓ {name}(3.0) = (4.243, 0.707), and {len(cases) - 1} more anchors match r(x0) and x0 / r(x0) "
+    if not VALUE_TOL.close(value, r0, dtype):
+        hint = diagnose(value, r0, a, VALUE_MISTAKES, close=_same) or "r(x0) = √(x0² + y²)"
+        yours, expected = shown(value, r0, 6)
+        raise failure(
+            f"{name} on {label}: the value is wrong — {hint}.", f"{where}: value {yours}, expected {expected}"
+        )
+    if not SLOPE_TOL.close(slope, s0, dtype):
+        hint = diagnose(slope, s0, a, SLOPE_MISTAKES, close=_same)
+        if not hint and abs(slope - s0) < 1e-3:
+            hint = (
+                f"close but not exact (off by {abs(slope - s0):.1e}): a finite difference? (or a rounded "
+                "number) The chain rule gives the slope exactly, x0 / r(x0)"
+            )
+        yours, expected = shown(slope, s0, 6)
+        raise failure(
+            f"{name} on {label}: the slope is wrong — {hint or 'the slope of r(x) = √(x² + y²) is x / r'}.",
+            f"{where}: slope {yours}, expected {expected}",
+        )
+
+
+@check("check_tangent", ("tangent",))
+def check_tangent(learner, seed: int, names=("tangent",)) -> str:
+    """A learner's ``tangent(x0, y=3.0) -> (value, slope)``: with its default y, then the lesson's
+    anchor and random ones with y given."""
+    fn = Fn(learner, names[0], ("x0", "y"), RULES["check_tangent"])
+    anchors = tangent_anchors(seed)
+    outs = _outcomes(fn, [(LESSON_X0,), *((a.x0, a.y) for _, a in anchors)])
+    default, default_dtype = _pair(fn, outs[0], (LESSON_X0,), f"{fn.name}(3.0)")
+    for (label, a), out in zip(anchors, outs[1:], strict=True):
+        _tangent_verdict(fn.name, label, a, *_pair(fn, out, (a.x0, a.y), fn.name))
+    if not (
+        VALUE_TOL.close(default[0], reference_tangent(LESSON_X0)[0], default_dtype)
+        and SLOPE_TOL.close(default[1], reference_tangent(LESSON_X0)[1], default_dtype)
+    ):
+        given = _pair(fn, outs[1], (LESSON_X0, LESSON_Y), fn.name)[0]
+        yours, right = shown(default, given)
+        raise failure(
+            f"{fn.name}(3.0) differs from {fn.name}(3.0, 3.0), which is right: the default must be y = 3.0",
+            f"{fn.name}(3.0) returned {yours}, {fn.name}(3.0, 3.0) returned {right}",
+        )
+    return (
+        f"✓ {fn.name}(3.0) = (4.243, 0.707), and {len(anchors) - 1} more anchors match r(x0) and x0 / r(x0) "
         f"(seed {seed})"
     )
 
@@ -284,78 +320,75 @@ def random_anchor(rng: np.random.Generator) -> tuple[float, float, float]:
     )
 
 
-def check_max_step_within(
-    candidate: Callable, *, seed: int | None = None, name: str = "max_step_within"
-) -> None:
-    """A learner's ``max_step_within(x0, tol=0.05, y=3.0)``: the lesson's anchor with the defaults,
-    the point beside the beacon, one left of it, then random anchors, tolerances and heights."""
-    seed = VISIBLE_SEED if seed is None else seed
-    lesson = reference_max_step(LESSON_X0)
-    rule = RULES["check_max_step_within"]
-    got = _number(call(candidate, LESSON_X0, name=name, forbid=rule), f"{name}(3.0)")
-    defaults_ok = abs(got - lesson) <= STEP_ATOL
+def step_cases(seed: int) -> list[tuple[str, Reach]]:
+    """The lesson's anchor, the point beside the beacon, one left of it, one far out, then random
+    anchors, tolerances and heights."""
     rng = np.random.default_rng(seed)
     cases = [
-        ("the lesson's anchor", LESSON_X0, LESSON_TOL, LESSON_Y),
-        ("the point beside the beacon", 0.0, LESSON_TOL, LESSON_Y),
-        ("an anchor left of the beacon", -3.0, LESSON_TOL, LESSON_Y),
+        ("the lesson's anchor", Reach(LESSON_X0, LESSON_TOL, LESSON_Y)),
+        ("the point beside the beacon", Reach(0.0, LESSON_TOL, LESSON_Y)),
+        ("an anchor left of the beacon", Reach(-3.0, LESSON_TOL, LESSON_Y)),
         # far out the curve is nearly straight: the tangent holds for 12 m (a search capped at 10 m fails)
-        ("an anchor far from the beacon (x0 = 20)", 20.0, LESSON_TOL, LESSON_Y),
+        ("an anchor far from the beacon (x0 = 20)", Reach(20.0, LESSON_TOL, LESSON_Y)),
     ]
-    cases += [(f"a random anchor (seed {seed})", *random_anchor(rng)) for _ in range(8)]
+    return cases + [(f"a random anchor (seed {seed})", Reach(*random_anchor(rng))) for _ in range(8)]
+
+
+def _step_hint(seen: list[tuple[Reach, float]], c: Reach, got: float) -> str:
+    """Why the reach ``got`` at ``c`` is wrong, from every reach answered so far (``seen``)."""
+    if got < 0:
+        return "a distance: d ≥ 0 (this function steps right, to x0 + d)"
+    hint = diagnose(
+        [g for _, g in seen],
+        [reference_max_step(*r) for r, _ in seen],
+        [r for r, _ in seen],
+        STEP_MISTAKES,
+        close=_agrees,
+        right=lambda g, w: abs(g - w) <= STEP_ATOL,
+        across=True,
+    )
+    if hint:
+        return hint
+    if abs(got - reference_max_step(*c)) <= STEP_CLOSE:
+        return (
+            f"close, but not within a millimetre: the gap at your d is {gap(c.x0, got, c.y):.5f} m against "
+            f"tol = {c.tol:.4f} — search finer (bisection or scipy.optimize.brentq on gap(d) − tol)"
+        )
+    return f"at your d the gap between curve and tangent is {gap(c.x0, got, c.y):.4f} m; it should equal tol = {c.tol:.4f} m"
+
+
+@check("check_max_step_within", ("max_step_within",))
+def check_max_step_within(learner, seed: int, names=("max_step_within",)) -> str:
+    """A learner's ``max_step_within(x0, tol=0.05, y=3.0)``: with its defaults, then anchors with
+    tol and y given (:func:`step_cases`)."""
+    fn = Fn(learner, names[0], ("x0", "tol", "y"), RULES["check_max_step_within"])
+    cases, lesson = step_cases(seed), reference_max_step(LESSON_X0)
+    outs = _outcomes(fn, [(LESSON_X0,), *(tuple(c) for _, c in cases)])
+    default, dtype = _number(fn, outs[0], (LESSON_X0,), f"{fn.name}(3.0)")
     seen, wrong = [], None
-    for label, x0, tol, y in cases:
+    for (label, c), out in zip(cases, outs[1:], strict=True):
         try:
-            got = _number(call(candidate, x0, tol, y, name=name, forbid=rule), name)
+            got, dtype = _number(fn, out, tuple(c), fn.name)
         except CheckFailed:
             if wrong is None:
                 raise
-            break
-        seen.append(((x0, tol, y), got))
-        expected = reference_max_step(x0, tol, y)
-        if wrong is None and abs(got - expected) > STEP_ATOL:
-            wrong = (label, x0, tol, y, got, expected)
-    if wrong is None:
-        if not defaults_ok:
-            raise CheckFailed(
-                f"{name}(3.0) gives a different answer from {name}(3.0, 0.05, 3.0): the defaults must be "
-                "tol = 0.05, y = 3.0"
-            )
-        print(
-            f"✓ {name}(3.0) = {lesson:.3f} m: the tangent at x0 = 3 stays within 5 cm for {lesson:.3f} "
-            "m to the right; "
-            f"{len(cases) - 1} more anchors match to the millimetre (seed {seed})"
+            break  # a wrong reach came first: report it, explained by the reaches so far
+        seen.append((c, got))
+        if wrong is None and not STEP_TOL.close(got, reference_max_step(*c), dtype):
+            wrong = (label, c, got)
+    if wrong is not None:
+        label, c, got = wrong
+        yours, expected = shown(got, reference_max_step(*c))
+        raise failure(
+            f"{fn.name} is wrong on {label}: {_step_hint(seen, c, got)}.",
+            f"{fn.name}(x0 = {c.x0:.4f}, tol = {c.tol:.4f}, y = {c.y:.4f}) returned {yours}, expected {expected}",
         )
-        return
-    label, x0, tol, y, got, expected = wrong
-    hint = ""
-    if got < 0:
-        hint = "a distance: d ≥ 0 (this function steps right, to x0 + d)"
-    else:
-        hint = (
-            diagnose(
-                [g for _, g in seen],
-                [reference_max_step(*args) for args, _ in seen],
-                [Reach(*args) for args, _ in seen],
-                STEP_MISTAKES,
-                close=_agrees,
-                right=lambda g, w: abs(g - w) <= STEP_ATOL,
-                across=True,
-            )
-            or ""
+    if not STEP_TOL.close(default, lesson):
+        raise CheckFailed(
+            f"{fn.name}(3.0) gives a different answer from {fn.name}(3.0, 0.05, 3.0): the defaults must be "
+            "tol = 0.05, y = 3.0"
         )
-        if not hint and abs(got - expected) <= STEP_CLOSE:
-            hint = (
-                f"close, but not within a millimetre: the gap at your d is {gap(x0, got, y):.5f} m "
-                "against tol = "
-                f"{tol:.4f} — search finer (bisection or scipy.optimize.brentq on gap(d) − tol)"
-            )
-        if not hint:
-            hint = (
-                f"at your d the gap between curve and tangent is {gap(x0, got, y):.4f} m; it should equal "
-                f"tol = {tol:.4f} m"
-            )
-    raise failure(
-        f"{name} is wrong on {label}: {hint}.",
-        f"{name}(x0 = {x0:.4f}, tol = {tol:.4f}, y = {y:.4f}) returned {got:.4f}, expected {expected:.4f}",
+    return (
+        f"✓ {fn.name}(3.0) = {lesson:.3f} m: the tangent at x0 = 3 stays within 5 cm for {lesson:.3f} m to the "
+        f"right; {len(cases) - 1} more anchors match to the millimetre (seed {seed})"
     )

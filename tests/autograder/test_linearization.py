@@ -234,3 +234,40 @@ def tangent_sin_arctan(x0, y=3.0):
 @pytest.mark.parametrize("seed", [0, 1, 2, 3])
 def test_tangent_names_a_slope_whose_sign_follows_y(seed):
     _fails(check_tangent, tangent_sin_arctan, "the sign follows y", seed=seed)
+
+
+# --- issue 20: one precision policy, and messages that are true ------------------------------------------
+
+
+def tangent_float32(x0, y=3.0):
+    r = np.float32(np.hypot(x0, y))
+    return r, np.float32(x0) / r
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_tangent_accepts_a_right_answer_in_single_precision(seed, capsys):
+    # computed in float32 throughout: the course accepts a right answer to single precision
+    check_tangent(tangent_float32, seed=seed)
+    assert "✓ tangent(3.0) = (4.243, 0.707)" in capsys.readouterr().out
+
+
+def test_tangent_with_the_right_default_is_never_told_the_default_is_wrong(capsys):
+    # issue 20: "tangent(3.0) differs from tangent(3.0, 3.0) ... the default must be y = 3.0", said of a
+    # float32 answer whose default is 3.0
+    check_tangent(lambda x0, y=3.0: np.array(tangent_chain_rule(x0, y), dtype=np.float32))
+    assert "default" not in capsys.readouterr().out
+
+
+def test_tangent_with_a_slightly_wrong_default_shows_digits_that_differ():
+    msg = _fails(
+        check_tangent, lambda x0, y=3.00001: tangent_chain_rule(x0, y), "the default must be y = 3.0"
+    )
+    detail = msg.split("\n\n", 1)[1]
+    yours, theirs = detail.split("tangent(3.0) returned ", 1)[1].split(", tangent(3.0, 3.0) returned ")
+    assert yours != theirs, msg
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_max_step_accepts_a_right_answer_in_single_precision(seed, capsys):
+    check_max_step_within(lambda x0, tol=0.05, y=3.0: np.float32(max_step_closed_form(x0, tol, y)), seed=seed)
+    assert "✓ max_step_within(3.0) = 0.997 m" in capsys.readouterr().out
