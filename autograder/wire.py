@@ -112,8 +112,9 @@ def _array(value: np.ndarray):
     dtype = value.dtype.newbyteorder("<") if value.dtype.byteorder == ">" else value.dtype
     if dtype.str not in DTYPES:
         return {"o": [f"ndarray of {value.dtype}", ""]}
+    # (ascontiguousarray makes a 0-d array 1-d: the shape is the value's own)
     data = np.ascontiguousarray(value, dtype=dtype)
-    return {"a": [dtype.str, list(data.shape), _b64(data.tobytes())]}
+    return {"a": [dtype.str, list(value.shape), _b64(data.tobytes())]}
 
 
 def encode(value, depth: int = 0, limits: Limits = LIMITS):
