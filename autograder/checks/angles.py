@@ -15,7 +15,6 @@ and the usual wrap idioms (``arctan2(sin, cos)``, ``(a + π) % 2π − π``, ``m
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from typing import NamedTuple
 
 import numpy as np
@@ -23,9 +22,10 @@ import numpy as np
 import ekf_ref
 from ekf_ref.filters import range_bearing_residual
 
-from .common import VISIBLE_SEED, CheckFailed, as_result, call, failure, fmt, nis_text
-from .common import grading_seed as grading_seed  # hidden cells call _fresh.grading_seed()
-from .harness import per_row, rerun_trap
+from ..errors import ProtocolError, failure
+from .common import as_result, fmt, lowest_dtype, nis_text
+from .harness import rerun_trap
+from .kit import SINGLE_RTOL, Check, Fn, Tol, check, in_place, shown
 from .mistakes import Mistake, diagnose
 from .reference_use import RULES
 
@@ -54,22 +54,34 @@ WRAP_SCALARS = (
 )
 
 
-def _wrap_errors(out: np.ndarray, a: np.ndarray) -> np.ndarray:
-    """Boolean mask of wrong entries of ``out = wrap(a)``."""
+def _outcomes(fn: Fn, calls: list[tuple]):
+    """The outcome of each call (one request), exactly one per call."""
+    outs = fn.each(calls)
+    if len(outs) != len(calls):
+        raise ProtocolError(f"the kernel answered {len(outs)} calls of {fn.name}, not {len(calls)}")
+    return outs
+
+
+def _wrap_errors(out: np.ndarray, a, dtype=None) -> np.ndarray:
+    """Boolean mask of wrong entries of ``out = wrap(a)`` (+π is not −π: they are a turn apart), to
+    single precision for an answer in float32 (:class:`~.kit.Tol`)."""
     a = np.asarray(a, dtype=float)
-    expected = ekf_ref.wrap_angle(a)
-    tol = WRAP_RTOL * np.maximum(1.0, np.abs(a))
-    wrong = np.abs(out - expected) > tol
-    # Near the closed end the answer must be +π: a value within tol of -π is the wrong end.
-    at_pi = np.abs(expected - np.pi) <= tol
-    wrong |= at_pi & (np.abs(out - np.pi) > tol)
-    return wrong
+    want = ekf_ref.wrap_angle(a)
+    right = [
+        Tol(WRAP_RTOL * max(1.0, abs(float(ai))), 0.0).close(g, w, dtype)
+        for ai, g, w in zip(a.ravel(), np.ravel(out), np.ravel(want), strict=True)
+    ]
+    return ~np.array(right, dtype=bool).reshape(a.shape)
 
 
-def _wrap_diagnosis(a: np.ndarray, out: np.ndarray, wrong: np.ndarray) -> str:
+def _wrap_diagnosis(a: np.ndarray, out: np.ndarray, wrong: np.ndarray, single: bool = False) -> str:
+    """The likely cause of the wrong entries; ``single``: some answer came back in float32 (its
+    values are then compared to single precision here too)."""
     a, out, wrong = np.ravel(a), np.ravel(out), np.ravel(wrong)
     expected = ekf_ref.wrap_angle(a)
     tol = WRAP_RTOL * np.maximum(1.0, np.abs(a))
+    if single:
+        tol = np.maximum(tol, SINGLE_RTOL * np.pi)
     at_pi = np.abs(expected - np.pi) <= tol
     if np.allclose(out, 180.0 - np.mod(180.0 - a, 360.0)):
         return "that wraps into (−180, 180], as for degrees: the course's angles are radians, so wrap by 2π."
@@ -112,68 +124,76 @@ def _two(got: float, want: float) -> tuple[str, str]:
     return fmt(got), fmt(want)
 
 
-def _wrap_call(candidate, a, name):
-    """Call ``candidate(a)``; explain the usual array error of an ``if``-based version."""
-    try:
-        return call(candidate, a, name=name, forbid=RULES["check_wrap_angle"])
-    except CheckFailed as exc:
-        if "truth value of an array" in str(exc):
-            raise failure(
-                f"{name} fails on an array: a plain `if a > π:` only works on one number: use numpy "
-                "operations (np.mod, np.where) so that the same code wraps whole arrays",
-                str(exc),
-            ) from None
-        raise
+def _array_error(name: str, msg: str):
+    """The usual error of an ``if``-based wrap given an array, explained (or None)."""
+    if "truth value of an array" not in msg:
+        return None
+    return failure(
+        f"{name} fails on an array: a plain `if a > π:` only works on one number: use numpy operations "
+        "(np.mod, np.where) so that the same code wraps whole arrays",
+        msg,
+    )
 
 
-def check_wrap_angle(candidate: Callable, *, seed: int | None = None, name: str = "wrap_angle") -> None:
-    """A learner's ``wrap_angle(a)``: the boundary cases, ordinary numbers, random arrays, large angles."""
-    seed = VISIBLE_SEED if seed is None else seed
+def wrap_cases(seed: int) -> list[tuple[str, object]]:
+    """The boundary cases and ordinary numbers (labelled by value), then random arrays, one holding
+    the boundaries, and large angles."""
     rng = np.random.default_rng(seed)
-    failures = []
-    all_a, all_out, all_wrong = [], [], []
-    for a, label in WRAP_BOUNDARIES + WRAP_SCALARS:
-        out = float(as_result(_wrap_call(candidate, a, name), (), f"{name}({label})", "number"))
-        wrong = bool(_wrap_errors(np.array(out), a))
-        all_a.append(float(a))
-        all_out.append(out)
-        all_wrong.append(wrong)
-        if wrong:
-            got, want = _two(out, ekf_ref.wrap_angle(a))
-            failures.append(f"  {name}({label}) = {got}, expected {want}")
-    arrays = [
+    return [(label, a) for a, label in WRAP_BOUNDARIES + WRAP_SCALARS] + [
         ("an array of 7 angles in [−20, 20]", rng.uniform(-20, 20, 7)),
         ("a (3, 4) array of angles in [−50, 50]", rng.uniform(-50, 50, (3, 4))),
         ("an array holding −π, π and 3π", np.array([-np.pi, np.pi, 3 * np.pi, 0.25, -0.25])),
         ("an array of large angles (|a| up to 1e5)", rng.uniform(-1e5, 1e5, 6)),
     ]
-    for label, a in arrays:
-        original = a.copy()
-        out = as_result(_wrap_call(candidate, a, name), a.shape, f"{name} on {label}")
-        if not np.array_equal(a, original):
-            raise CheckFailed(
-                f"{name} changed its input array in place ({label}): wrap a copy, return the result"
-            )
-        wrong = _wrap_errors(out, a)
-        all_a.extend(a.ravel())
-        all_out.extend(out.ravel())
-        all_wrong.extend(wrong.ravel())
+
+
+def _wrap_line(name: str, label: str, a, out: np.ndarray, wrong: np.ndarray) -> str:
+    """The details line of one wrong case."""
+    if np.ndim(a) == 0:
+        got, want = _two(float(out), ekf_ref.wrap_angle(a))
+        return f"  {name}({label}) = {got}, expected {want}"
+    k = tuple(int(i) for i in np.argwhere(wrong)[0])
+    got, want = _two(out[k], ekf_ref.wrap_angle(a[k]))
+    return (
+        f"  on {label}: entry {k} = {a[k]:.6g} wrapped to {got}, expected {want} "
+        f"({int(wrong.sum())} of {wrong.size} entries wrong)"
+    )
+
+
+@check("check_wrap_angle", ("wrap_angle",))
+def check_wrap_angle(learner, seed: int, names=("wrap_angle",)) -> str:
+    """A learner's ``wrap_angle(a)``: the boundary cases, ordinary numbers, random arrays, large angles."""
+    fn = Fn(learner, names[0], ("a",), RULES["check_wrap_angle"])
+    cases = wrap_cases(seed)
+    failures, all_a, all_out, all_wrong, single = [], [], [], [], False
+    for (label, a), out in zip(cases, _outcomes(fn, [(a,) for _, a in cases]), strict=True):
+        value = fn.returned(out, (a,), on_error=lambda msg: _array_error(fn.name, msg))
+        if out.changed:
+            raise in_place(fn.name, out.changed[0], f" ({label})", "wrap a copy, return the result")
+        scalar = np.ndim(a) == 0
+        got = as_result(
+            value,
+            np.shape(a),
+            f"{fn.name}({label})" if scalar else f"{fn.name} on {label}",
+            "number" if scalar else "array",
+        )
+        dtype = lowest_dtype(value)
+        single = single or dtype != np.dtype(float)
+        wrong = _wrap_errors(got, a, dtype)
+        all_a.extend(np.ravel(a))
+        all_out.extend(np.ravel(got))
+        all_wrong.extend(np.ravel(wrong))
         if wrong.any():
-            k = tuple(int(i) for i in np.argwhere(wrong)[0])
-            got, want = _two(out[k], ekf_ref.wrap_angle(a[k]))
-            failures.append(
-                f"  on {label}: entry {k} = {a[k]:.6g} wrapped to {got}, expected {want} "
-                f"({int(wrong.sum())} of {wrong.size} entries wrong)"
-            )
+            failures.append(_wrap_line(fn.name, label, a, got, wrong))
     if failures:
-        diag = _wrap_diagnosis(np.array(all_a), np.array(all_out), np.array(all_wrong))
+        diag = _wrap_diagnosis(np.array(all_a, dtype=float), np.array(all_out), np.array(all_wrong), single)
         raise failure(
-            f"{name} is wrong in {len(failures)} case(s)" + (f". Likely cause: {diag}" if diag else ""),
+            f"{fn.name} is wrong in {len(failures)} case(s)" + (f". Likely cause: {diag}" if diag else ""),
             f"The wrong cases (seed {seed}):",
             *failures[:6],
         )
-    print(
-        f"✓ {name} sends π, −π and 3π to π, −358° to +2°, and wraps arrays and large angles into (−π, π] "
+    return (
+        f"✓ {fn.name} sends π, −π and 3π to π, −358° to +2°, and wraps arrays and large angles into (−π, π] "
         f"(seed {seed})"
     )
 
@@ -181,6 +201,7 @@ def check_wrap_angle(candidate: Callable, *, seed: int | None = None, name: str 
 # --- the wrapped residual of trap 3 (chapter 9) -------------------------------------------------------
 
 RESID_ATOL = 1e-9
+RESID_TOL = Tol(RESID_ATOL, 0.0)
 
 
 def residual_errors(got, want) -> np.ndarray:
@@ -195,11 +216,13 @@ def residual_errors(got, want) -> np.ndarray:
     return err
 
 
-def residual_right(got, want) -> bool:
-    """:func:`residual_errors` all within RESID_ATOL (and the same shape)."""
+def residual_right(got, want, dtype=None) -> bool:
+    """:func:`residual_errors` all within RESID_ATOL (and the same shape), to single precision for
+    an answer in float32 (:class:`~.kit.Tol`)."""
     if np.shape(got) != np.shape(want):
         return False
-    return bool(np.all(residual_errors(got, want) <= RESID_ATOL))
+    want = np.asarray(want, dtype=float)
+    return RESID_TOL.close(want + residual_errors(got, want), want, dtype)
 
 
 # a landmark at +90° and at −90°: their bearing differences are exactly ±π
@@ -262,14 +285,20 @@ def _sides(z, zp) -> set:
     }
 
 
-def _mirror_sides(candidate, z, zp, name) -> set:
-    """The sides of ±π the learner handles on the mirror image of this case (bearings negated):
-    a residual that is right there but wrong here wraps one side only."""
+def _mirrored(z, zp) -> tuple[np.ndarray, np.ndarray]:
+    """A case with its bearings negated: a residual right there but wrong here wraps one side only."""
     mz, mzp = z.copy(), zp.copy()
     mz[1::2], mzp[1::2] = -mz[1::2], -mzp[1::2]
+    return mz, mzp
+
+
+def _mirror_sides(out, mz, mzp) -> set:
+    """The sides of ±π the learner handles on the mirror image ``(mz, mzp)`` of a case, from the
+    ``out``-come of that call."""
     try:
-        got = np.asarray(call(candidate, mz.copy(), mzp.copy(), name=name), dtype=float)
-        right = residual_right(got, range_bearing_residual(mz, mzp))
+        right = out.raised is None and residual_right(
+            np.asarray(out.value, dtype=float), range_bearing_residual(mz, mzp)
+        )
     except Exception:  # noqa: BLE001 - only a hint: any failure means "not handled"
         right = False
     return _sides(mz, mzp) if right else set()
@@ -361,47 +390,45 @@ def _residual_close(a, b) -> bool:
     return bool(np.allclose(a, b, atol=RESID_ATOL))
 
 
-def check_wrapped_residual(
-    candidate: Callable, *, seed: int | None = None, name: str = "wrapped_residual"
-) -> None:
-    """The repaired residual ``wrapped_residual(z, z_pred)`` on stacked measurements, then the trap 3
-    filter rerun with it must be consistent."""
-    seed = VISIBLE_SEED if seed is None else seed
-    check_residual_values(candidate, seed=seed, name=name)
-    s = rerun_trap(name, 3, residual=per_row(candidate, name))
-    print(
-        f"✓ {name}: −179° vs +179° gives +2°, ranges untouched, stacks of 1-3 landmarks right (seed {seed}); "
-        f"the trap 3 filter rerun with it: {nis_text(s)}"
-    )
-
-
-def check_residual_values(candidate: Callable, *, seed: int, name: str = "wrapped_residual") -> None:
-    """The value part of :func:`check_wrapped_residual`: the lesson's ±179°, ranges, random stacks."""
-    rng = np.random.default_rng(seed)
+def _residual_values(learner, seed: int, names=("wrapped_residual",)) -> str:
+    """The value part of :func:`check_wrapped_residual`: the lesson's ±179°, ranges, random stacks,
+    each case called mirrored too (in the same request) to tell a wrap of one side of ±π."""
+    fn = Fn(learner, names[0], ("z", "z_pred"), RULES["check_wrapped_residual"])
+    cases = _residual_cases(np.random.default_rng(seed))
+    mirrors = [_mirrored(z, zp) for _, z, zp in cases]
+    outs = _outcomes(fn, [(z, zp) for _, z, zp in cases] + mirrors)
     wrapped_before: set = set()
-    for what, z, zp in _residual_cases(rng):
-        z_in, zp_in = z.copy(), zp.copy()
-        out = call(candidate, z_in, zp_in, name=name, forbid=RULES["check_wrapped_residual"])
-        got = as_result(out, z.shape, f"{name} on {what}", "vector")
-        if not (np.array_equal(z_in, z) and np.array_equal(zp_in, zp)):
-            raise CheckFailed(
-                f"{name} changed its inputs in place on {what}: compute y = z − z_pred into a new array"
-            )
-        want = range_bearing_residual(z, zp)
-        if not residual_right(got, want):
+    n = len(cases)
+    for (what, z, zp), out, mirror, m_out in zip(cases, outs[:n], mirrors, outs[n:], strict=True):
+        value = fn.returned(out, (z, zp))
+        if out.changed:
+            raise in_place(fn.name, out.changed[0], f" on {what}", "compute y = z − z_pred into a new array")
+        got, want = as_result(value, z.shape, f"{fn.name} on {what}", "vector"), range_bearing_residual(z, zp)
+        if not residual_right(got, want, lowest_dtype(value)):
             i = int(np.argmax(residual_errors(got, want)))
-            hint = diagnose(
-                got,
-                want,
-                Residual(z, zp, frozenset(wrapped_before | _mirror_sides(candidate, z, zp, name))),
-                RESIDUAL_MISTAKES,
-                close=_residual_close,
-                right=residual_right,
-            )
+            case = Residual(z, zp, frozenset(wrapped_before | _mirror_sides(m_out, *mirror)))
+            hint = diagnose(got, want, case, RESIDUAL_MISTAKES, close=_residual_close, right=residual_right)
+            yours, expected = shown(got[i], want[i])
             raise failure(
-                f"{name} is wrong on {what}: "
+                f"{fn.name} is wrong on {what}: "
                 + (hint or "y = z − z_pred with every bearing (every odd entry) wrapped into (−π, π]"),
-                f"z = {np.round(z, 4).tolist()}, z_pred = {np.round(zp, 4).tolist()}: entry {i} is {fmt(got[i])}, "
-                f"expected {fmt(want[i])}",
+                f"z = {np.round(z, 4).tolist()}, z_pred = {np.round(zp, 4).tolist()}: entry {i} is {yours}, "
+                f"expected {expected}",
             )
         wrapped_before |= _sides(z, zp)
+    return f"✓ {fn.name}: −179° vs +179° gives +2°, ranges untouched, stacks of 1-3 landmarks right (seed {seed})"
+
+
+#: The value part alone (the tests call it at many seeds; no test cell does).
+check_residual_values = Check("check_residual_values", _residual_values, ("wrapped_residual",))
+
+
+@check("check_wrapped_residual", ("wrapped_residual",))
+def check_wrapped_residual(learner, seed: int, names=("wrapped_residual",)) -> str:
+    """The repaired residual ``wrapped_residual(z, z_pred)`` on stacked measurements, then the trap 3
+    filter rerun with it must be consistent."""
+    values = _residual_values(learner, seed, names)
+    s = rerun_trap(
+        Fn(learner, names[0], ("z", "z_pred"), RULES["check_wrapped_residual"], watch=0), 3, "residual"
+    )
+    return f"{values}; the trap 3 filter rerun with it: {nis_text(s)}"

@@ -86,7 +86,7 @@ def test_wrap_angle_refuses_to_modify_its_input():
         a -= 2 * np.pi * np.ceil((a - np.pi) / (2 * np.pi))
         return a
 
-    fails(check_wrap_angle, in_place, "changed its argument array in place")
+    fails(check_wrap_angle, in_place, "changed its argument a in place")
 
 
 def test_wrap_angle_wants_a_number_for_a_number():
@@ -107,7 +107,8 @@ def test_wrap_angle_reports_an_unimplemented_function():
     ("answer", "fragment"),
     [
         (lambda a: a, "came back unchanged"),
-        (lambda a: np.asarray(wrap_mod(a)).astype(np.float32), "single precision (float32)"),
+        # rounded to single precision but returned as float64: not a float32 answer, and not right
+        (lambda a: np.asarray(wrap_mod(a)).astype(np.float32).astype(float), "single precision (float32)"),
         (lambda a: 180 - np.mod(180 - np.asarray(a, dtype=float), 360), "as for degrees"),
     ],
 )
@@ -116,8 +117,29 @@ def test_wrap_angle_names_more_slips(answer, fragment):
 
 
 def test_wrap_angle_quotes_enough_digits_to_show_a_difference():
-    msg = fails(check_wrap_angle, lambda a: np.asarray(wrap_mod(a)).astype(np.float32))
+    msg = fails(check_wrap_angle, lambda a: np.asarray(wrap_mod(a)).astype(np.float32).astype(float))
     assert "+3.141592741, expected +3.141592654" in msg
+
+
+# --- issue 20: one precision policy ------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_wrap_angle_accepts_a_right_answer_in_single_precision(seed, capsys):
+    # the course's tolerance policy: a right answer that comes back as float32 is right (kit.Tol)
+    check_wrap_angle(lambda a: np.asarray(wrap_mod(a)).astype(np.float32), seed=seed)
+    assert "✓ wrap_angle" in capsys.readouterr().out
+
+
+def test_wrap_angle_in_single_precision_still_keeps_the_convention():
+    # float32 widens the tolerance, not the interval: −π for π is a turn off
+    fails(check_wrap_angle, lambda a: _wrap_idiom_half_open(a).astype(np.float32), "[−π, π)")
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_wrapped_residual_accepts_a_right_answer_in_single_precision(seed, capsys):
+    check_wrapped_residual(lambda z, zp: resid_right(z, zp).astype(np.float32), seed=seed)
+    assert "✓ wrapped_residual" in capsys.readouterr().out
 
 
 # --- fix 3: the wrapped residual ---------------------------------------------------------------------------
@@ -185,7 +207,7 @@ def _upper_only(z, zp):
         (_every, "ranges were wrapped too"),
         (_first, "only the first bearing"),
         (_mod, "[0, 2π)"),
-        (_in_place, "changed its arguments in place"),
+        (_in_place, "changed its argument z in place"),
         (lambda z, zp: (z - zp)[::2], "returned shape (1,), expected (2,)"),
     ],
 )
@@ -280,3 +302,9 @@ def test_wrapped_residual_that_calls_the_reference_residual_is_refused():
         "calls ekf_ref.range_bearing_residual",
         "You may use ekf_ref.wrap_angle",
     )
+
+
+def test_wrap_angle_may_return_a_0d_array_for_a_number(capsys):
+    # np.where on a number gives a 0-d array: it is a number, and crosses the wire as one (shape ())
+    check_wrap_angle(lambda a: np.where(wrap_mod(a) <= -np.pi, np.pi, wrap_mod(a)))
+    assert "✓ wrap_angle" in capsys.readouterr().out
