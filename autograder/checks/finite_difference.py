@@ -19,8 +19,11 @@ import numpy as np
 
 import ekf_ref
 
-from .common import VISIBLE_SEED, CheckFailed, as_result, call, failure, fmt, fmt_array, shape_of
-from .common import grading_seed as grading_seed  # hidden cells call _fresh.grading_seed()
+from ..errors import CheckFailed, ProtocolError, failure
+from ..kernel.callbacks import build
+from ..wire import Callback, Foreign
+from .common import as_result, fmt, lowest_dtype, shape_of
+from .kit import Answer, Case, Compare, Fn, FunctionCheck, Tol, check, in_place, shown
 from .mistakes import Mistake, diagnose, within
 from .models import LESSON_LANDMARK, LESSON_POSE, TABLE_Y
 from .reference_use import RULES
@@ -31,11 +34,7 @@ from .reference_use import RULES
 #: and every mistake diagnosed below is off by centimetres or more at the probed points.
 SLOPE_RTOL = 1e-9
 SLOPE_ATOL = 1e-9
-
-
-def _slope_close(a, b) -> bool:
-    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
-    return a.shape == b.shape and bool(np.all(np.abs(a - b) <= SLOPE_ATOL + SLOPE_RTOL * np.abs(b)))
+SLOPE_TOL = Tol(SLOPE_ATOL, SLOPE_RTOL)
 
 
 def reference_slope_column(xs, y) -> np.ndarray:
@@ -96,33 +95,23 @@ SLOPE_MISTAKES = [
 ]
 
 
-def _check_slope_case(candidate, name, xs, y, label):
-    n = xs.shape[0]
-    out = call(candidate, xs.copy(), y, name=name, forbid=RULES["check_slope_column"])
-    if out is not None and not isinstance(out, (str, bytes, dict, set)):
-        shape = shape_of(out)
+def _slope_answer(value, case: Case, name: str) -> Answer:
+    """The gate of a column: n − 1 numbers for n positions, the usual miscounts named."""
+    n = case.data.xs.shape[0]
+    if value is not None and not isinstance(value, (str, bytes, dict, set, Foreign)):
+        shape = shape_of(value)
         if shape == (n,):
             raise CheckFailed(
                 f"{name} returned {n} values for {n} positions, expected {n - 1}: there is one change per "
-                "pair of consecutive rows (no value for the first row — leave it out rather than "
-                "padding with "
-                "0 or NaN)"
+                "pair of consecutive rows (no value for the first row — leave it out rather than padding "
+                "with 0 or NaN)"
             )
         if shape == (n - 2,) and n > 2:
             raise CheckFailed(
-                f"{name} returned {n - 2} values for {n} positions, expected {n - 1}: an off-by-one in "
-                "the loop? "
-                f"Pairs run from (xs[0], xs[1]) to (xs[{n - 2}], xs[{n - 1}])"
+                f"{name} returned {n - 2} values for {n} positions, expected {n - 1}: an off-by-one in the "
+                f"loop? Pairs run from (xs[0], xs[1]) to (xs[{n - 2}], xs[{n - 1}])"
             )
-    got = as_result(out, (n - 1,), name, "array")
-    expected = reference_slope_column(xs, y)
-    if not _slope_close(got, expected):
-        hint = diagnose(got, expected, SlopeCase(xs, y), SLOPE_MISTAKES, close=_slope_close)
-        raise failure(
-            f"{name} is wrong on {label}: "
-            + (hint or "each value is (r(xs[i+1]) − r(xs[i])) / (xs[i+1] − xs[i]), with r = √(x² + y²)"),
-            f"{name}(xs = {fmt_array(xs)}, y = {y:.4g}) returned {fmt_array(got)}, expected {fmt_array(expected)}",
-        )
+    return Answer((as_result(value, (n - 1,), name, "array"),), lowest_dtype(value))
 
 
 def random_rows(rng: np.random.Generator) -> tuple[np.ndarray, float]:
@@ -133,18 +122,40 @@ def random_rows(rng: np.random.Generator) -> tuple[np.ndarray, float]:
     return xs, y
 
 
-def check_slope_column(candidate: Callable, *, seed: int | None = None, name: str = "slope_column") -> None:
-    """A learner's ``slope_column(xs, y)``: the lesson's rows x = 0, 1, 2, 3, then uneven random rows."""
-    seed = VISIBLE_SEED if seed is None else seed
-    _check_slope_case(candidate, name, np.array([0.0, 1.0, 2.0, 3.0]), TABLE_Y, "the lesson's table")
+def slope_cases(seed: int) -> list[Case]:
+    """The lesson's rows x = 0, 1, 2, 3, then uneven random rows."""
     rng = np.random.default_rng(seed)
-    for _ in range(10):
-        xs, y = random_rows(rng)
-        _check_slope_case(candidate, name, xs, y, f"random uneven rows (seed {seed})")
-    print(
-        f"✓ {name} gives the table's +0.162, +0.443, +0.637 per metre and 10 uneven random tables "
-        f"(seed {seed})"
-    )
+    rows = [("the lesson's table", np.array([0.0, 1.0, 2.0, 3.0]), TABLE_Y)]
+    rows += [(f"random uneven rows (seed {seed})", *random_rows(rng)) for _ in range(10)]
+    return [Case(label, (xs, y), SlopeCase(xs, y)) for label, xs, y in rows]
+
+
+def _returned(got, want, name: str) -> str:
+    yours, expected = shown(got, want)
+    return f"{name} returned {yours}, expected {expected}"
+
+
+SLOPE_COLUMN = FunctionCheck(
+    function="slope_column",
+    params=("xs", "y"),
+    cases=slope_cases,
+    reference=lambda c: (reference_slope_column(c.xs, c.y),),
+    output=_slope_answer,
+    compare=(
+        Compare(
+            0,
+            "",
+            SLOPE_TOL,
+            SLOPE_MISTAKES,
+            "each value is (r(xs[i+1]) − r(xs[i])) / (xs[i+1] − xs[i]), with r = √(x² + y²)",
+            detail=_returned,
+        ),
+    ),
+    rule=RULES["check_slope_column"],
+    in_place={"xs": "compute the column into a new array"},
+    success="{name} gives the table's +0.162, +0.443, +0.637 per metre and {more} uneven random tables (seed {seed})",
+)
+check_slope_column = check("check_slope_column")(SLOPE_COLUMN)
 
 
 # --- forward_jacobian (chapter 5) ---------------------------------------------------------------------
@@ -155,118 +166,124 @@ def check_slope_column(candidate: Callable, *, seed: int | None = None, name: st
 FD_TOL_PER_EPS = 5.0
 
 
-def _test_functions(rng: np.random.Generator):
-    """Smooth R³ → R² functions with random coefficients and their exact Jacobians."""
-    a, b, c = rng.uniform(-1.5, 1.5, (3, 3))
+def _outcomes(fn: Fn, calls: list[tuple]):
+    """The outcome of each call (one request), exactly one per call."""
+    outs = fn.each(calls)
+    if len(outs) != len(calls):
+        raise ProtocolError(f"the kernel answered {len(outs)} calls of {fn.name}, not {len(calls)}")
+    return outs
 
-    def fun(x):
-        return np.array([a @ np.sin(x) + x[0] * x[1], np.cos(b @ x) + c @ x])
+
+def _worst(got, want) -> tuple[int, int]:
+    """The entry where ``got`` is furthest from ``want``."""
+    return tuple(int(i) for i in np.unravel_index(np.argmax(np.abs(got - want)), np.shape(want)))
+
+
+def _test_function(rng: np.random.Generator) -> tuple[Callback, Callable]:
+    """A smooth R³ → R² function with random coefficients (as a callback) and its exact Jacobian."""
+    a, b, c = rng.uniform(-1.5, 1.5, (3, 3))
 
     def jac(x):
         row0 = a * np.cos(x) + np.array([x[1], x[0], 0.0])
         row1 = -np.sin(b @ x) * b + c
         return np.vstack([row0, row1])
 
-    return fun, jac
-
-
-def check_forward_jacobian(
-    candidate: Callable, *, seed: int | None = None, name: str = "forward_jacobian"
-) -> None:
-    """A learner's ``forward_jacobian(fun, x, eps)``: the lesson's r(2.001) check, then random functions."""
-    seed = VISIBLE_SEED if seed is None else seed
-    lm = LESSON_LANDMARK
-
-    def rng_h(x):
-        return ekf_ref.range_bearing_h(x, lm)
-
-    rule = RULES["check_forward_jacobian"]
-    J = as_result(
-        call(candidate, rng_h, LESSON_POSE.copy(), 1e-3, name=name, forbid=rule), (2, 3), name, "matrix"
-    )
-    expected = LESSON_FORWARD_DIFFERENCE
-    if abs(J[0, 0] - expected) > 1e-6:
-        hint = diagnose(J[0, 0], expected, None, LESSON_DIFFERENCE_MISTAKES, close=within(1e-10))
-        raise failure(
-            f"{name} at the lesson's pose with ε = 0.001: "
-            + (hint or _lesson_difference_measured(float(J[0, 0]))),
-            f"∂r/∂x is {J[0, 0]:.6f}, expected {expected:.6f} = (r(2.001) − r(2)) / 0.001",
-        )
-    rng = np.random.default_rng(seed)
-    for trial in range(8):
-        fun, jac = _test_functions(rng)
-        x = rng.uniform(-1, 1, 3)
-        eps = float(10 ** rng.uniform(-6, -3))
-        got = as_result(call(candidate, fun, x.copy(), eps, name=name, forbid=rule), (2, 3), name, "matrix")
-        bad = np.abs(got - jac(x)) > FD_TOL_PER_EPS * eps + 1e-6
-        if bad.any():
-            i, j = np.argwhere(bad)[0]
-            hint = diagnose(
-                got,
-                jac(x),
-                Difference(fun, x, eps, jac),
-                FORWARD_DIFFERENCE_MISTAKES,
-                close=_forward_close,
-                right=lambda g, w, eps=eps: bool(np.all(np.abs(g - w) <= FD_TOL_PER_EPS * eps + 1e-6)),
-            )
-            raise failure(
-                f"{name} is wrong on a random test function: "
-                + (
-                    hint or f"entry [{i}, {j}] is off the true slope by more than a forward difference can be"
-                ),
-                f"At x = {np.round(x, 3).tolist()} with ε = {eps:.1e}, entry [{i}, {j}] is {fmt(got[i, j])}, the "
-                f"true slope is {fmt(jac(x)[i, j])} (seed {seed}, trial {trial})",
-            )
-    # Another shape, R² → R³: J is m × n for any fun, not the lesson's 2 × 3.
-    x = rng.uniform(-1, 1, 2)
-    fixed_size = (
-        f"{name} on a function from R² to R³: J is 3 × 2 there (m outputs × n inputs): size J from f(x) "
-        "and x, and loop over x.size, not a fixed (2, 3)"
-    )
-    try:
-        out = call(candidate, _wide_fun, x.copy(), 1e-4, name=name, forbid=rule)
-    except CheckFailed as exc:
-        raise failure(fixed_size, str(exc)) from None
-    if shape_of(out) != (3, 2):
-        raise failure(
-            fixed_size,
-            f"At x = {np.round(x, 3).tolist()} it returned shape {shape_of(out)}, expected (3, 2)",
-        )
-    got = as_result(out, (3, 2), name, "matrix")
-    bad = np.abs(got - _wide_jac(x)) > FD_TOL_PER_EPS * 1e-4 + 1e-6
-    if bad.any():
-        i, j = np.argwhere(bad)[0]
-        raise failure(
-            f"{name} is wrong on a function from R² to R³ (a shape unlike the lesson's 2 × 3)",
-            f"At x = {np.round(x, 3).tolist()} with ε = 1e-4, entry [{i}, {j}] is {fmt(got[i, j])}, the true "
-            f"slope is {fmt(_wide_jac(x)[i, j])}",
-        )
-    # A pose given as integers: a copy nudged in place stays an integer array and truncates x + ε.
-    fun, jac = _test_functions(rng)
-    x_int = np.array([1, -1, 0])
-    got = as_result(call(candidate, fun, x_int.copy(), 1e-4, name=name, forbid=rule), (2, 3), name, "matrix")
-    bad = np.abs(got - jac(x_int.astype(float))) > FD_TOL_PER_EPS * 1e-4 + 1e-6
-    if bad.any():
-        i, j = np.argwhere(bad)[0]
-        raise failure(
-            f"{name} is wrong at the integer x = [1, -1, 0]: a copy of an integer x nudged in place stays an "
-            "integer, so x + ε is truncated: convert first with x = np.asarray(x, dtype=float)",
-            f"With x of dtype {x_int.dtype} and ε = 1e-4, entry [{i}, {j}] is {fmt(got[i, j])}, the true slope "
-            f"is {fmt(jac(x_int.astype(float))[i, j])}",
-        )
-    print(
-        f"✓ {name} reproduces the lesson's −0.600 and matches 8 random functions, one from R² to R³ and an "
-        f"integer x (seed {seed})"
-    )
-
-
-def _wide_fun(x):
-    """R² → R³, a shape unlike the lesson's."""
-    return np.array([x[0] * x[1], np.sin(x[0]), x[1] ** 2])
+    return Callback("fd_test_fun", a=a, b=b, c=c), jac
 
 
 def _wide_jac(x):
+    """The Jacobian of the callback ``fd_wide_fun``, R² → R³."""
     return np.array([[x[1], x[0]], [np.cos(x[0]), 0.0], [0.0, 2.0 * x[1]]])
+
+
+def forward_cases(seed: int) -> list[tuple[str, tuple, Callable]]:
+    """(what, (fun, x, eps), exact Jacobian) of 8 random functions, one from R² to R³ and one at an
+    integer x (a copy of it nudged in place stays an integer and truncates x + ε)."""
+    rng, cases = np.random.default_rng(seed), []
+    for trial in range(8):
+        fun, jac = _test_function(rng)
+        x = rng.uniform(-1, 1, 3)
+        cases.append((f"trial {trial}", (fun, x, float(10 ** rng.uniform(-6, -3))), jac))
+    cases.append(("R² to R³", (Callback("fd_wide_fun"), rng.uniform(-1, 1, 2), 1e-4), _wide_jac))
+    fun, jac = _test_function(rng)
+    return cases + [("an integer x", (fun, np.array([1, -1, 0]), 1e-4), jac)]
+
+
+def _forward_lesson(fn: Fn, out, args) -> None:
+    """The lesson's hand computation: ∂r/∂x at the lesson's pose with ε = 0.001."""
+    value = fn.returned(out, args)
+    J, dtype = as_result(value, (2, 3), fn.name, "matrix"), lowest_dtype(value)
+    expected = LESSON_FORWARD_DIFFERENCE
+    if not Tol(1e-6, 0.0).close(J[0, 0], expected, dtype):
+        hint = diagnose(J[0, 0], expected, None, LESSON_DIFFERENCE_MISTAKES, close=within(1e-10))
+        yours, want = shown(J[0, 0], expected, 6)
+        raise failure(
+            f"{fn.name} at the lesson's pose with ε = 0.001: "
+            + (hint or _lesson_difference_measured(float(J[0, 0]))),
+            f"∂r/∂x is {yours}, expected {want} = (r(2.001) − r(2)) / 0.001",
+        )
+
+
+def _forward_verdict(fn: Fn, out, what: str, args, jac, seed: int) -> None:
+    """One random case of :func:`forward_cases`: right to what a forward difference can be."""
+    fun, x, eps = args
+    shape, where = jac(x.astype(float)).shape, f"At x = {np.round(x, 3).tolist()} with ε = {eps:.1e}"
+    fixed_size = (
+        f"{fn.name} on a function from R² to R³: J is 3 × 2 there (m outputs × n inputs): size J from f(x) "
+        "and x, and loop over x.size, not a fixed (2, 3)"
+    )
+    try:
+        value = fn.returned(out, args)
+    except CheckFailed as exc:
+        if shape == (3, 2):
+            raise failure(fixed_size, str(exc)) from None
+        raise
+    if shape == (3, 2) and shape_of(value) != shape:
+        raise failure(fixed_size, f"{where} it returned shape {shape_of(value)}, expected (3, 2)")
+    got, want = as_result(value, shape, fn.name, "matrix"), jac(x.astype(float))
+    if Tol(FD_TOL_PER_EPS * eps + 1e-6, 0.0).close(got, want, lowest_dtype(value)):
+        return
+    i, j = _worst(got, want)
+    numbers = f"{where}, entry [{i}, {j}] is {fmt(got[i, j])}, the true slope is {fmt(want[i, j])}"
+    if shape == (3, 2):
+        raise failure(
+            f"{fn.name} is wrong on a function from R² to R³ (a shape unlike the lesson's 2 × 3)", numbers
+        )
+    if x.dtype.kind == "i":
+        raise failure(
+            f"{fn.name} is wrong at the integer x = [1, -1, 0]: a copy of an integer x nudged in place stays an "
+            "integer, so x + ε is truncated: convert first with x = np.asarray(x, dtype=float)",
+            f"With x of dtype {x.dtype}: " + numbers,
+        )
+    hint = diagnose(
+        got,
+        want,
+        Difference(build(fun), x, eps, jac),
+        FORWARD_DIFFERENCE_MISTAKES,
+        close=_forward_close,
+        right=lambda g, w: bool(np.all(np.abs(g - w) <= FD_TOL_PER_EPS * eps + 1e-6)),
+    )
+    raise failure(
+        f"{fn.name} is wrong on a random test function: "
+        + (hint or f"entry [{i}, {j}] is off the true slope by more than a forward difference can be"),
+        f"{numbers} (seed {seed}, {what})",
+    )
+
+
+@check("check_forward_jacobian", ("forward_jacobian",))
+def check_forward_jacobian(learner, seed: int, names=("forward_jacobian",)) -> str:
+    """A learner's ``forward_jacobian(fun, x, eps)``: the lesson's r(2.001) check, then random functions."""
+    fn = Fn(learner, names[0], ("fun", "x", "eps"), RULES["check_forward_jacobian"])
+    lesson = (Callback("range_bearing_h", landmark=LESSON_LANDMARK), LESSON_POSE, 1e-3)
+    cases = forward_cases(seed)
+    outs = _outcomes(fn, [lesson, *(args for _, args, _ in cases)])
+    _forward_lesson(fn, outs[0], lesson)
+    for (what, args, jac), out in zip(cases, outs[1:], strict=True):
+        _forward_verdict(fn, out, what, args, jac, seed)
+    return (
+        f"✓ {fn.name} reproduces the lesson's −0.600 and matches 8 random functions, one from R² to R³ and an "
+        f"integer x (seed {seed})"
+    )
 
 
 class Difference(NamedTuple):
@@ -337,6 +354,12 @@ HARD_CODED_STEPS = (1e-2, 1e-4, 1e-5, 1e-6, 1e-7, 1e-8)
 LESSON_DIFFERENCE_MISTAKES = [
     Mistake("did you divide by 2ε?", lambda _: LESSON_FORWARD_DIFFERENCE / 2, close=within(0.5e-4)),
     Mistake(
+        "your ∂r/∂x is ε times the slope: the change r(x + ε) − r(x) was not divided by ε (column j is "
+        "(f(x + ε e_j) − f(x)) / ε)",
+        lambda _: LESSON_FORWARD_DIFFERENCE * 1e-3,
+        close=lambda got, alt: abs(got - alt) <= 1e-3 * abs(alt),
+    ),
+    Mistake(
         "that is a central difference (r(x + ε) − r(x − ε)) / 2ε; this exercise asks for the forward one, "
         "(r(x + ε) − r(x)) / ε, the lesson's hand computation",
         lambda _: (_r(2.001) - _r(1.999)) / 2e-3,
@@ -392,6 +415,10 @@ ORDER_EPS = (1e-2, 1e-3)
 
 
 class _TestFunction(NamedTuple):
+    """A function to differentiate: as the learner's function is handed it (``cb``), as the judge
+    computes with it (``fun``, built from the same description), its exact Jacobian, a description."""
+
+    cb: Callback
     fun: Callable
     jac: Callable
     text: str
@@ -408,15 +435,12 @@ def random_smooth_function(rng: np.random.Generator, m: int, n: int) -> _TestFun
     c = rng.uniform(-1.0, 1.0, m)
     d = rng.uniform(-0.8, 0.8, n)
 
-    def fun(x):
-        x = np.asarray(x, dtype=float)
-        return A @ np.sin(x) + B @ (x * x) + c * np.exp(d @ x)
-
     def jac(x):
         x = np.asarray(x, dtype=float)
         return A * np.cos(x) + 2 * B * x + np.outer(c, d) * np.exp(d @ x)
 
-    return _TestFunction(fun, jac, f"a random smooth function R^{n} → R^{m}")
+    cb = Callback("fd_smooth_fun", A=A, B=B, c=c, d=d)
+    return _TestFunction(cb, build(cb), jac, f"a random smooth function R^{n} → R^{m}")
 
 
 def _fd(fun, x, eps, kind):
@@ -443,16 +467,12 @@ def _fd_close(a, b, eps, scale) -> bool:
     return bool(np.all(np.abs(a - b) <= FD_ABS_TOL + FD_ROUND_TOL * (1.0 + scale) / eps))
 
 
-def _fd_order_text(candidate, name, case: _TestFunction, x) -> str:
-    """How the learner's error shrinks from ORDER_EPS[0] to ORDER_EPS[1] on ``case``."""
+def _fd_order_text(fn: Fn, case: _TestFunction, x) -> str:
+    """How the learner's error shrinks from ORDER_EPS[0] to ORDER_EPS[1] on ``case`` (one more request)."""
+    calls = [(case.cb, x, eps) for eps in ORDER_EPS]
     errs = []
-    for eps in ORDER_EPS:
-        J = as_result(
-            call(candidate, case.fun, x.copy(), eps, name=name, forbid=RULES["check_fd_jacobian"]),
-            case.jac(x).shape,
-            name,
-            "matrix",
-        )
+    for args, out in zip(calls, _outcomes(fn, calls), strict=True):
+        J = as_result(fn.returned(out, args), case.jac(x).shape, fn.name, "matrix")
         errs.append(float(np.max(np.abs(J - case.jac(x)))))
     if errs[1] == 0:
         return ""
@@ -513,87 +533,95 @@ def _ignored_eps(scale: float) -> Mistake:
     )
 
 
-def _fd_case(candidate, name, case: _TestFunction, x, eps, where):
-    """Run one case; raise a diagnosed CheckFailed if it is wrong."""
-    x = np.asarray(x)
-    x_before = x.copy()
-    args = (case.fun, x) if eps is None else (case.fun, x, eps)
-    eps_used = FD_DEFAULT_EPS if eps is None else eps
-    xf = x.astype(float)
-    m, n = np.asarray(case.fun(xf)).size, xf.size
-    got = as_result(
-        call(candidate, *args, name=name, forbid=RULES["check_fd_jacobian"]), (m, n), name, "matrix"
-    )
-    if not np.array_equal(x, x_before):
-        raise CheckFailed(f"{name} changed its input x on {where}: nudge a copy of x, never x itself")
-    ref = _fd(case.fun, xf, eps_used, "central")
+def _fd_verdict(fn: Fn, out, case: _TestFunction, x, eps, where: str) -> np.ndarray:
+    """One case of :func:`check_fd_jacobian`: the central difference with the step given (the default
+    where ``eps`` is None) to rounding, or a diagnosed CheckFailed; returns the answer."""
+    args = (case.cb, x) if eps is None else (case.cb, x, eps)
+    eps_used, xf = FD_DEFAULT_EPS if eps is None else eps, x.astype(float)
+    value = fn.returned(out, args)
+    got = as_result(value, (np.asarray(case.fun(xf)).size, xf.size), fn.name, "matrix")
+    if out.changed:
+        raise in_place(fn.name, out.changed[0], f" on {where}", "nudge a copy of x, never x itself")
+    ref, true = _fd(case.fun, xf, eps_used, "central"), case.jac(xf)
     scale = float(np.max(np.abs(case.fun(xf))))
-    if _fd_close(got, ref, eps_used, scale):
-        return
-    true = case.jac(xf)
-    bad = np.argwhere(np.abs(got - ref) > FD_ABS_TOL + FD_ROUND_TOL * (1 + scale) / eps_used)
-    i, j = bad[0]
+    if Tol(FD_ABS_TOL + FD_ROUND_TOL * (1.0 + scale) / eps_used, 0.0).close(got, ref, lowest_dtype(value)):
+        return got
+    i, j = _worst(got, ref)
     eps_text = "the default ε" if eps is None else f"ε = {eps:g}"
     numbers = (
         f"At x = {np.round(xf, 3).tolist()} with {eps_text}: entry [{i}, {j}] is {got[i, j]:+.8f}, the central "
         f"difference (f(x + εe_j) − f(x − εe_j)) / 2ε is {ref[i, j]:+.8f} (true slope {true[i, j]:+.8f})"
     )
-    close = lambda a, b: _fd_close(a, b, eps_used, scale)  # noqa: E731
     mistakes = [*FD_KIND_MISTAKES, _ignored_eps(scale), FD_TRANSPOSED]
+    close = lambda a, b: _fd_close(a, b, eps_used, scale)  # noqa: E731
     hint = diagnose(got, ref, Quotient(case.fun, xf, eps_used, eps is not None), mistakes, close=close)
     if hint:
-        order = _fd_order_text(candidate, name, case, xf) if hint in (FD_FORWARD, FD_BACKWARD) else ""
-        raise failure(f"{name} on {where}: {hint}", numbers, order)
+        order = _fd_order_text(fn, case, xf) if hint in (FD_FORWARD, FD_BACKWARD) else ""
+        raise failure(f"{fn.name} on {where}: {hint}", numbers, order)
+    if lowest_dtype(value) != np.dtype(float):
+        raise failure(
+            f"{fn.name} on {where}: it came back as {lowest_dtype(value)}, and is not right even to single precision: compute in float64",
+            numbers,
+        )
     if not np.issubdtype(x.dtype, np.floating):
         raise failure(
-            f"{name} on {where}: x was an integer array here ({x.dtype}): a copy of it nudged in place stays "
+            f"{fn.name} on {where}: x was an integer array here ({x.dtype}): a copy of it nudged in place stays "
             "an integer, so x + ε is truncated. Convert first with x = np.asarray(x, dtype=float)",
             numbers,
         )
+    raise failure(f"{fn.name} on {where}: {_fd_measured(got, ref, true, eps, eps_text)}", numbers)
+
+
+def _fd_measured(got, ref, true, eps, eps_text: str) -> str:
+    """What to say of a wrong difference no slip explains: how far it is from what."""
     off_true, off_central = float(np.max(np.abs(got - true))), float(np.max(np.abs(got - ref)))
     if eps is not None and off_true < 0.1 * float(np.max(np.abs(ref - true))):
-        measured = (
+        return (
             f"measured: your result is {off_true:.1e} from the exact slope but {off_central:.1e} from the "
             f"central difference with ε = {eps:g}. Most likely the eps argument is ignored (a smaller, "
             "hard-coded step), or the result is not a difference quotient at all"
         )
-    else:
-        measured = (
-            f"it is not the central difference with {eps_text} (measured: {off_central:.1e} off it, "
-            f"{off_true:.1e} off the exact slope): column j is (f(x + εe_j) − f(x − εe_j)) / 2ε"
-        )
-    raise failure(f"{name} on {where}: {measured}", numbers)
+    return (
+        f"it is not the central difference with {eps_text} (measured: {off_central:.1e} off it, "
+        f"{off_true:.1e} off the exact slope): column j is (f(x + εe_j) − f(x − εe_j)) / 2ε"
+    )
 
 
-def check_fd_jacobian(candidate: Callable, *, seed: int | None = None, name: str = "fd_jacobian") -> None:
-    """A learner's ``fd_jacobian(fun, x, eps=1e-5)``: the lesson's H, then random functions and steps."""
-    seed = VISIBLE_SEED if seed is None else seed
+def fd_cases(seed: int) -> list[tuple[_TestFunction, np.ndarray, float | None, str]]:
+    """(function, x, ε or None for the default, where) of the lesson's h, random functions of five
+    shapes and steps, and one at an integer x."""
     lm = np.array([5.0, 5.0])
+    h = Callback("range_bearing_h", landmark=lm)
     lesson = _TestFunction(
-        lambda s: ekf_ref.range_bearing_h(s, lm),
+        h,
+        build(h),
         lambda s: ekf_ref.range_bearing_H(s, lm),
         "the lesson's range-bearing h (pose (2, 1, 0.3), landmark (5, 5))",
     )
-    x_lesson = np.array([2.0, 1.0, 0.3])
-    _fd_case(candidate, name, lesson, x_lesson, None, lesson.text)
-    J = np.asarray(
-        call(candidate, lesson.fun, x_lesson.copy(), name=name, forbid=RULES["check_fd_jacobian"]),
-        dtype=float,
-    )
-    if not np.allclose(J, lesson.jac(x_lesson), atol=1e-8):
-        raise CheckFailed(
-            f"{name} on {lesson.text} does not reproduce the analytic H (−0.600, −0.800, 0 / ...)"
-        )
+    cases = [(lesson, np.array([2.0, 1.0, 0.3]), None, lesson.text)]
     rng = np.random.default_rng(seed)
-    shapes = [(2, 3), (3, 3), (1, 4), (3, 2), (2, 2)]
-    steps = [1e-2, 1e-3, 1e-4, None, 1e-2]
-    for k, ((m, n), eps) in enumerate(zip(shapes, steps)):
+    for k, ((m, n), eps) in enumerate(
+        zip([(2, 3), (3, 3), (1, 4), (3, 2), (2, 2)], [1e-2, 1e-3, 1e-4, None, 1e-2])
+    ):
         case = random_smooth_function(rng, m, n)
-        x = rng.uniform(-1.5, 1.5, n)
-        _fd_case(candidate, name, case, x, eps, f"{case.text} (seed {seed}, trial {k})")
+        cases.append((case, rng.uniform(-1.5, 1.5, n), eps, f"{case.text} (seed {seed}, trial {k})"))
     case = random_smooth_function(rng, 2, 3)
-    _fd_case(candidate, name, case, np.array([1, -1, 0]), 1e-3, f"{case.text} with an integer x")
-    print(
-        f"✓ {name} reproduces the lesson's H and the central difference of {len(shapes) + 1} random "
+    return cases + [(case, np.array([1, -1, 0]), 1e-3, f"{case.text} with an integer x")]
+
+
+@check("check_fd_jacobian", ("fd_jacobian",))
+def check_fd_jacobian(learner, seed: int, names=("fd_jacobian",)) -> str:
+    """A learner's ``fd_jacobian(fun, x, eps=1e-5)``: the lesson's H, then random functions and steps."""
+    fn = Fn(learner, names[0], ("fun", "x", "eps"), RULES["check_fd_jacobian"])
+    cases = fd_cases(seed)
+    calls = [(c.cb, x) if eps is None else (c.cb, x, eps) for c, x, eps, _ in cases]
+    answers = [_fd_verdict(fn, out, *case) for case, out in zip(cases, _outcomes(fn, calls), strict=True)]
+    lesson, x_lesson = cases[0][0], cases[0][1]
+    if not Tol(1e-8, 1e-5).close(answers[0], lesson.jac(x_lesson)):
+        raise CheckFailed(
+            f"{fn.name} on {lesson.text} does not reproduce the analytic H (−0.600, −0.800, 0 / ...)"
+        )
+    return (
+        f"✓ {fn.name} reproduces the lesson's H and the central difference of {len(cases) - 1} random "
         f"functions at ε from 1e-2 to 1e-5 (seed {seed})"
     )

@@ -204,3 +204,39 @@ def _generic_H():
         return np.array([[2 * s[0], 1.0, 0.0], [s[1], s[0], np.cos(s[2])]])
 
     return H_jac
+
+
+# --- functions to differentiate (checks/finite_difference.py: forward_jacobian, fd_jacobian) ------------
+
+
+@kind("fd_test_fun")
+def _fd_test_fun(a, b, c):
+    """A smooth R³ → R² function with coefficient vectors a, b, c (chapter 5's random trials)."""
+    a, b, c = (np.asarray(v, dtype=float) for v in (a, b, c))
+
+    def fun(x):
+        return np.array([a @ np.sin(x) + x[0] * x[1], np.cos(b @ x) + c @ x])
+
+    return fun
+
+
+@kind("fd_wide_fun")
+def _fd_wide_fun():
+    """R² → R³, a shape unlike the lesson's 2 × 3."""
+
+    def fun(x):
+        return np.array([x[0] * x[1], np.sin(x[0]), x[1] ** 2])
+
+    return fun
+
+
+@kind("fd_smooth_fun")
+def _fd_smooth_fun(A, B, c, d):
+    """f(x) = A sin(x) + B (x ∘ x) + c exp(d·x), R^n → R^m (chapter 8's random functions)."""
+    A, B, c, d = (np.asarray(v, dtype=float) for v in (A, B, c, d))
+
+    def fun(x):
+        x = np.asarray(x, dtype=float)
+        return A @ np.sin(x) + B @ (x * x) + c * np.exp(d @ x)
+
+    return fun

@@ -358,3 +358,42 @@ def test_fd_jacobian_that_ignores_eps_says_so_first():
 def test_fd_jacobian_forward_difference_measures_its_order_after_the_diagnosis():
     msg = diagnosed(check_fd_jacobian, fd_forward, "you used a forward difference")
     assert "10× smaller for a 10× smaller step" in msg.split("\n\n", 1)[1]
+
+
+# --- issue 20: one precision policy, digits that differ, the slip named --------------------------------------
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_slope_column_accepts_a_right_answer_in_single_precision(seed, capsys):
+    check_slope_column(lambda xs, y: slope_diff(xs, y).astype(np.float32), seed=seed)
+    assert "✓ slope_column" in capsys.readouterr().out
+
+
+def test_slope_column_quotes_enough_digits_to_show_a_difference():
+    # off by 1e-6: at four decimals "returned [0.1623, ...], expected [0.1623, ...]" says nothing
+    msg = _fails(check_slope_column, lambda xs, y: slope_diff(xs, y) + 1e-6)
+    yours, expected = msg.split("slope_column returned ", 1)[1].split(", expected ")
+    assert yours != expected.strip(), msg
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_forward_jacobian_accepts_a_right_answer_in_single_precision(seed, capsys):
+    check_forward_jacobian(lambda f, x, eps=1e-3: fj_right(f, x, eps).astype(np.float32), seed=seed)
+    assert "✓ forward_jacobian" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_fd_jacobian_accepts_a_right_answer_in_single_precision(seed, capsys):
+    check_fd_jacobian(lambda f, x, eps=1e-5: fd_central(f, x, eps).astype(np.float32), seed=seed)
+    assert "✓ fd_jacobian" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("kind", ["forward", "central"])
+def test_forward_jacobian_not_divided_by_eps_is_named(kind):
+    # issue 20: was "your ∂r/∂x is 6.0e-01 from the forward difference ... and 6.0e-01 from the true slope"
+    def not_divided(fun, x, eps=1e-3):
+        J = fj_right(fun, x, eps) if kind == "forward" else fd_central(fun, x, eps)
+        return J * eps
+
+    msg = diagnosed(check_forward_jacobian, not_divided, "ε times the slope", "not divided by ε")
+    assert "6.0e-01" not in msg
