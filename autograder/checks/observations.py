@@ -23,9 +23,9 @@ from ekf_ref.consistency import CONSISTENT, chi2_ppf
 from ekf_ref.filters import range_bearing_residual
 from ekf_ref.models import range_bearing_H, range_bearing_h, unicycle_F, unicycle_f
 
-from .common import CheckFailed
-from .consistency import nees_verdict
+from ..errors import CheckFailed
 from .harness import OBS_P0_STD
+from .kit import Fn, check
 
 # --- the falsify sequence (chapter 6) -----------------------------------------------------------------
 
@@ -72,6 +72,8 @@ FALSIFY_FACTS = {
 
 @functools.lru_cache(maxsize=4)
 def _falsify_facts(seed: int, runs: int) -> dict:
+    from .consistency import nees_verdict  # (only to recompute FALSIFY_FACTS, which the check reads)
+
     q3 = np.asarray(ekf_ref.scenario.DEFAULT_Q_STD) * 3
     r3 = np.asarray(ekf_ref.scenario.DEFAULT_R_STD) * 3
     honest = ekf_ref.simulate(runs=runs, seed=seed, q_std=q3, r_std=r3)
@@ -116,8 +118,12 @@ def _verdict_key(text: str) -> str:
     return "".join(ch for ch in text.lower() if ch.isalnum())
 
 
-def check_falsify_observations(observations, *, name: str = "observations") -> None:
-    """The learner's dict of what the falsify sequence showed, against :func:`falsify_facts`."""
+@check("check_falsify_observations", ("observations",))
+def check_falsify_observations(learner, seed: int, names=("observations",)) -> str:
+    """The learner's dict of what the falsify sequence showed, against :data:`FALSIFY_FACTS` (the
+    answer is data: its value crosses, nothing is called; ``seed`` is not used)."""
+    name = names[0]
+    observations = Fn(learner, name).value()
     if not isinstance(observations, dict):
         raise CheckFailed(
             f"{name} must be a dict with the keys {sorted(_EXPLAIN)}, got {type(observations).__name__}"
@@ -159,7 +165,7 @@ def check_falsify_observations(observations, *, name: str = "observations") -> N
             f"(a step count is right within {STEPS_TOL} ticks of the runs' own; the verdicts and the "
             "yes/no answers exactly).\n\n" + "\n".join(wrong)
         )
-    print(
+    return (
         f"✓ all {len(facts)} observations match the runs: the bad init takes "
         f"{facts['steps_to_converge_bad_init']} steps to settle with the true Q and "
         f"{facts['steps_to_converge_q10']} with 10 Q; one landmark never recovers"
@@ -366,8 +372,12 @@ def _rule_out(key: str, label: str, fact) -> str:
     return f"{key}: not {label!r} — run the checklist on it again"
 
 
-def check_diagnosis(labels, *, name: str = "diagnosis") -> None:
-    """The learner's ``{"case_1": label, ...}``: one trap per case, spellings forgiven."""
+@check("check_diagnosis", ("diagnosis",))
+def check_diagnosis(learner, seed: int, names=("diagnosis",)) -> str:
+    """The learner's ``{"case_1": label, ...}``: one trap per case, spellings forgiven (data: its value
+    crosses; the facts that rule out a wrong label are computed here)."""
+    name = names[0]
+    labels = Fn(learner, name).value()
     if labels is None:
         raise CheckFailed(
             f"{name} is not implemented yet: it should be a dict like {{'case_1': 'wrap', ...}}"
@@ -406,4 +416,4 @@ def check_diagnosis(labels, *, name: str = "diagnosis") -> None:
             "files rules out the label you gave it, and each trap appears exactly once.\n\n"
             + "\n".join(lines)
         )
-    print(f"✓ {name}: all four case files diagnosed correctly")
+    return f"✓ {name}: all four case files diagnosed correctly"
