@@ -118,12 +118,8 @@ def _verdict_key(text: str) -> str:
     return "".join(ch for ch in text.lower() if ch.isalnum())
 
 
-@check("check_falsify_observations", ("observations",))
-def check_falsify_observations(learner, seed: int, names=("observations",)) -> str:
-    """The learner's dict of what the falsify sequence showed, against :data:`FALSIFY_FACTS` (the
-    answer is data: its value crosses, nothing is called; ``seed`` is not used)."""
-    name = names[0]
-    observations = Fn(learner, name).value()
+def _observations(observations, name: str) -> dict:
+    """The learner's answer if it is a dict with every key and some values filled in."""
     if not isinstance(observations, dict):
         raise CheckFailed(
             f"{name} must be a dict with the keys {sorted(_EXPLAIN)}, got {type(observations).__name__}"
@@ -131,28 +127,39 @@ def check_falsify_observations(learner, seed: int, names=("observations",)) -> s
     missing = [k for k in _EXPLAIN if k not in observations]
     if missing:
         raise CheckFailed(f"{name} is missing {missing}")
-    empty = [k for k in _EXPLAIN if observations[k] is None]
-    if len(empty) == len(_EXPLAIN):
+    if all(observations[k] is None for k in _EXPLAIN):
         raise CheckFailed(
             f"{name} is not implemented yet: fill in the values of the dict (they are all None)"
         )
+    return observations
+
+
+def _observed(got, want) -> bool:
+    """Whether one observation ``got`` says what the runs show, ``want``."""
+    if isinstance(want, bool):
+        return isinstance(got, (bool, np.bool_)) and bool(got) == want
+    if isinstance(want, str):
+        return isinstance(got, str) and _verdict_key(got) == _verdict_key(want)
+    if want is None:
+        return got is None
+    try:
+        return abs(float(got) - want) <= STEPS_TOL
+    except (TypeError, ValueError):
+        return False
+
+
+@check("check_falsify_observations", ("observations",))
+def check_falsify_observations(learner, seed: int, names=("observations",)) -> str:
+    """The learner's dict of what the falsify sequence showed, against :data:`FALSIFY_FACTS` (the
+    answer is data: its value crosses, nothing is called; ``seed`` is not used)."""
+    name = names[0]
+    observations = _observations(Fn(learner, name).value(), name)
     facts = dict(FALSIFY_FACTS)
-    wrong = []
-    for key, want in facts.items():
-        got = observations[key]
-        if isinstance(want, bool):
-            ok = isinstance(got, (bool, np.bool_)) and bool(got) == want
-        elif isinstance(want, str):
-            ok = isinstance(got, str) and _verdict_key(got) == _verdict_key(want)
-        elif want is None:
-            ok = got is None
-        else:
-            try:
-                ok = abs(float(got) - want) <= STEPS_TOL
-            except (TypeError, ValueError):
-                ok = False
-        if not ok:
-            wrong.append(f"  {key} = {got!r} does not match what the runs show ({_EXPLAIN[key]})")
+    wrong = [
+        f"  {key} = {observations[key]!r} does not match what the runs show ({_EXPLAIN[key]})"
+        for key, want in facts.items()
+        if not _observed(observations[key], want)
+    ]
     if observations.get("single_landmark_recovers") is True and not facts["single_landmark_recovers"]:
         wrong[-1] += (
             "\n    hint: with one landmark, turning the whole picture about it changes no measurement"
@@ -302,11 +309,6 @@ def _label_traps(value) -> set:
     return named
 
 
-def _normalize_label(value):
-    named = _label_traps(value)
-    return next(iter(named)) if len(named) == 1 else None
-
-
 def _jacobians_agree(s: Suspect, rng) -> bool:
     for _ in range(5):
         x = np.array([*rng.uniform(-8, 8, 2), rng.uniform(-3, 3)])
@@ -372,12 +374,8 @@ def _rule_out(key: str, label: str, fact) -> str:
     return f"{key}: not {label!r} — run the checklist on it again"
 
 
-@check("check_diagnosis", ("diagnosis",))
-def check_diagnosis(learner, seed: int, names=("diagnosis",)) -> str:
-    """The learner's ``{"case_1": label, ...}``: one trap per case, spellings forgiven (data: its value
-    crosses; the facts that rule out a wrong label are computed here)."""
-    name = names[0]
-    labels = Fn(learner, name).value()
+def _labels(labels, name: str) -> dict:
+    """The learner's labels as {case: trap}, if it is a dict that names one trap for every case."""
     if labels is None:
         raise CheckFailed(
             f"{name} is not implemented yet: it should be a dict like {{'case_1': 'wrap', ...}}"
@@ -401,12 +399,20 @@ def check_diagnosis(learner, seed: int, names=("diagnosis",)) -> str:
                 f"{name}[{k!r}] = {given[k]!r:.80} names more than one trap "
                 f"({', '.join(t for t in TRAPS if t in named)}): each case has exactly one, choose it"
             )
-        c = _normalize_label(given[k])
-        if c is None:
+        if len(named) != 1:
             raise CheckFailed(
                 f"{name}[{k!r}] = {given[k]!r:.80} is not one of the traps: use one of {list(TRAPS)}"
             )
-        canon[k] = c
+        canon[k] = next(iter(named))
+    return canon
+
+
+@check("check_diagnosis", ("diagnosis",))
+def check_diagnosis(learner, seed: int, names=("diagnosis",)) -> str:
+    """The learner's ``{"case_1": label, ...}``: one trap per case, spellings forgiven (data: its value
+    crosses; the facts that rule out a wrong label are computed here)."""
+    name = names[0]
+    canon = _labels(Fn(learner, name).value(), name)
     wrong = [k for k in sorted(_ANSWERS) if canon[k] != _ANSWERS[k]]
     if wrong:
         facts = _case_facts(case_files())
