@@ -224,28 +224,32 @@ def _forward_lesson(fn: Fn, out, args) -> None:
         )
 
 
+#: What a forward difference of a fixed 2 × 3 size is told on the function from R² to R³.
+FIXED_SIZE = (
+    "{name} on a function from R² to R³: J is 3 × 2 there (m outputs × n inputs): size J from f(x) and x, "
+    "and loop over x.size, not a fixed (2, 3)"
+)
+
+
 def _forward_verdict(fn: Fn, out, what: str, args, jac, seed: int) -> None:
     """One random case of :func:`forward_cases`: right to what a forward difference can be."""
     fun, x, eps = args
-    shape, where = jac(x.astype(float)).shape, f"At x = {np.round(x, 3).tolist()} with ε = {eps:.1e}"
-    fixed_size = (
-        f"{fn.name} on a function from R² to R³: J is 3 × 2 there (m outputs × n inputs): size J from f(x) "
-        "and x, and loop over x.size, not a fixed (2, 3)"
-    )
+    want, tol = jac(x.astype(float)), FD_TOL_PER_EPS * eps + 1e-6
+    wide, where = want.shape == (3, 2), f"At x = {np.round(x, 3).tolist()} with ε = {eps:.1e}"
     try:
         value = fn.returned(out, args)
     except CheckFailed as exc:
-        if shape == (3, 2):
-            raise failure(fixed_size, str(exc)) from None
-        raise
-    if shape == (3, 2) and shape_of(value) != shape:
-        raise failure(fixed_size, f"{where} it returned shape {shape_of(value)}, expected (3, 2)")
-    got, want = as_result(value, shape, fn.name, "matrix"), jac(x.astype(float))
-    if Tol(FD_TOL_PER_EPS * eps + 1e-6, 0.0).close(got, want, lowest_dtype(value)):
+        raise (failure(FIXED_SIZE.format(name=fn.name), str(exc)) if wide else exc) from None
+    if wide and shape_of(value) != want.shape:
+        raise failure(
+            FIXED_SIZE.format(name=fn.name), f"{where} it returned shape {shape_of(value)}, expected (3, 2)"
+        )
+    got = as_result(value, want.shape, fn.name, "matrix")
+    if Tol(tol, 0.0).close(got, want, lowest_dtype(value)):
         return
     i, j = _worst(got, want)
     numbers = f"{where}, entry [{i}, {j}] is {fmt(got[i, j])}, the true slope is {fmt(want[i, j])}"
-    if shape == (3, 2):
+    if wide:
         raise failure(
             f"{fn.name} is wrong on a function from R² to R³ (a shape unlike the lesson's 2 × 3)", numbers
         )
@@ -255,14 +259,9 @@ def _forward_verdict(fn: Fn, out, what: str, args, jac, seed: int) -> None:
             "integer, so x + ε is truncated: convert first with x = np.asarray(x, dtype=float)",
             f"With x of dtype {x.dtype}: " + numbers,
         )
-    hint = diagnose(
-        got,
-        want,
-        Difference(build(fun), x, eps, jac),
-        FORWARD_DIFFERENCE_MISTAKES,
-        close=_forward_close,
-        right=lambda g, w: bool(np.all(np.abs(g - w) <= FD_TOL_PER_EPS * eps + 1e-6)),
-    )
+    right = lambda g, w: bool(np.all(np.abs(g - w) <= tol))  # noqa: E731
+    c = Difference(build(fun), x, eps, jac)
+    hint = diagnose(got, want, c, FORWARD_DIFFERENCE_MISTAKES, close=_forward_close, right=right)
     raise failure(
         f"{fn.name} is wrong on a random test function: "
         + (hint or f"entry [{i}, {j}] is off the true slope by more than a forward difference can be"),

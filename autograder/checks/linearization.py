@@ -45,10 +45,6 @@ NEVER = 50.0
 STEP_CLOSE = 0.05
 
 
-def range_on_line(x, y=LESSON_Y):
-    return np.hypot(x, y)
-
-
 def reference_tangent(x0: float, y: float = LESSON_Y) -> tuple[float, float]:
     """``(r(x0), r'(x0))`` with ``r'(x0) = x0 / r(x0)``."""
     r0 = float(np.hypot(x0, y))
