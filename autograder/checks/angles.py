@@ -22,7 +22,7 @@ import numpy as np
 import ekf_ref
 from ekf_ref.filters import range_bearing_residual
 
-from ..errors import ProtocolError, failure
+from ..errors import failure
 from .common import as_result, fmt, lowest_dtype, nis_text
 from .harness import rerun_trap
 from .kit import SINGLE_RTOL, Check, Fn, Tol, check, in_place, shown
@@ -52,14 +52,6 @@ WRAP_SCALARS = (
     (7, "7 (an int)"),
     (-10.0, "−10"),
 )
-
-
-def _outcomes(fn: Fn, calls: list[tuple]):
-    """The outcome of each call (one request), exactly one per call."""
-    outs = fn.each(calls)
-    if len(outs) != len(calls):
-        raise ProtocolError(f"the kernel answered {len(outs)} calls of {fn.name}, not {len(calls)}")
-    return outs
 
 
 def _wrap_errors(out: np.ndarray, a, dtype=None) -> np.ndarray:
@@ -166,7 +158,7 @@ def check_wrap_angle(learner, seed: int, names=("wrap_angle",)) -> str:
     fn = Fn(learner, names[0], ("a",), RULES["check_wrap_angle"])
     cases = wrap_cases(seed)
     failures, all_a, all_out, all_wrong, single = [], [], [], [], False
-    for (label, a), out in zip(cases, _outcomes(fn, [(a,) for _, a in cases]), strict=True):
+    for (label, a), out in zip(cases, fn.each([(a,) for _, a in cases]), strict=True):
         value = fn.returned(out, (a,), on_error=lambda msg: _array_error(fn.name, msg))
         if out.changed:
             raise in_place(fn.name, out.changed[0], f" ({label})", "wrap a copy, return the result")
@@ -396,7 +388,7 @@ def _residual_values(learner, seed: int, names=("wrapped_residual",)) -> str:
     fn = Fn(learner, names[0], ("z", "z_pred"), RULES["check_wrapped_residual"])
     cases = _residual_cases(np.random.default_rng(seed))
     mirrors = [_mirrored(z, zp) for _, z, zp in cases]
-    outs = _outcomes(fn, [(z, zp) for _, z, zp in cases] + mirrors)
+    outs = fn.each([(z, zp) for _, z, zp in cases] + mirrors)
     wrapped_before: set = set()
     n = len(cases)
     for (what, z, zp), out, mirror, m_out in zip(cases, outs[:n], mirrors, outs[n:], strict=True):

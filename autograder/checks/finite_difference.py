@@ -19,7 +19,7 @@ import numpy as np
 
 import ekf_ref
 
-from ..errors import CheckFailed, ProtocolError, failure
+from ..errors import CheckFailed, failure
 from ..kernel.callbacks import build
 from ..wire import Callback, Foreign
 from .common import as_result, fmt, lowest_dtype, shape_of
@@ -166,14 +166,6 @@ check_slope_column = check("check_slope_column")(SLOPE_COLUMN)
 FD_TOL_PER_EPS = 5.0
 
 
-def _outcomes(fn: Fn, calls: list[tuple]):
-    """The outcome of each call (one request), exactly one per call."""
-    outs = fn.each(calls)
-    if len(outs) != len(calls):
-        raise ProtocolError(f"the kernel answered {len(outs)} calls of {fn.name}, not {len(calls)}")
-    return outs
-
-
 def _worst(got, want) -> tuple[int, int]:
     """The entry where ``got`` is furthest from ``want``."""
     return tuple(int(i) for i in np.unravel_index(np.argmax(np.abs(got - want)), np.shape(want)))
@@ -275,7 +267,7 @@ def check_forward_jacobian(learner, seed: int, names=("forward_jacobian",)) -> s
     fn = Fn(learner, names[0], ("fun", "x", "eps"), RULES["check_forward_jacobian"])
     lesson = (Callback("range_bearing_h", landmark=LESSON_LANDMARK), LESSON_POSE, 1e-3)
     cases = forward_cases(seed)
-    outs = _outcomes(fn, [lesson, *(args for _, args, _ in cases)])
+    outs = fn.each([lesson, *(args for _, args, _ in cases)])
     _forward_lesson(fn, outs[0], lesson)
     for (what, args, jac), out in zip(cases, outs[1:], strict=True):
         _forward_verdict(fn, out, what, args, jac, seed)
@@ -470,7 +462,7 @@ def _fd_order_text(fn: Fn, case: _TestFunction, x) -> str:
     """How the learner's error shrinks from ORDER_EPS[0] to ORDER_EPS[1] on ``case`` (one more request)."""
     calls = [(case.cb, x, eps) for eps in ORDER_EPS]
     errs = []
-    for args, out in zip(calls, _outcomes(fn, calls), strict=True):
+    for args, out in zip(calls, fn.each(calls), strict=True):
         J = as_result(fn.returned(out, args), case.jac(x).shape, fn.name, "matrix")
         errs.append(float(np.max(np.abs(J - case.jac(x)))))
     if errs[1] == 0:
@@ -614,7 +606,7 @@ def check_fd_jacobian(learner, seed: int, names=("fd_jacobian",)) -> str:
     fn = Fn(learner, names[0], ("fun", "x", "eps"), RULES["check_fd_jacobian"])
     cases = fd_cases(seed)
     calls = [(c.cb, x) if eps is None else (c.cb, x, eps) for c, x, eps, _ in cases]
-    answers = [_fd_verdict(fn, out, *case) for case, out in zip(cases, _outcomes(fn, calls), strict=True)]
+    answers = [_fd_verdict(fn, out, *case) for case, out in zip(cases, fn.each(calls), strict=True)]
     lesson, x_lesson = cases[0][0], cases[0][1]
     if not Tol(1e-8, 1e-5).close(answers[0], lesson.jac(x_lesson)):
         raise CheckFailed(

@@ -260,11 +260,13 @@ class Fn:
         return Part(self.name, tuple(self.params), self.rule, self.watch, **kw)
 
     def each(self, cases: Sequence[tuple]) -> list[Outcome]:
-        """The outcome of a call on each argument tuple (all sent at once)."""
+        """The outcome of a call on each argument tuple (all sent at once): exactly one per call."""
         answers = self.learner.call("each", [tuple(c) for c in cases], {"fn": self.part()})
         outcomes = answers.outcomes["fn"]
         if len(outcomes) < len(cases):
             raise cut_short(self.name, len(outcomes), answers.stopped)
+        if len(outcomes) > len(cases):
+            raise ProtocolError(f"the kernel answered {len(outcomes)} calls of {self.name}, not {len(cases)}")
         return outcomes
 
     def value(self):
@@ -441,8 +443,6 @@ class FunctionCheck:
         fn = Fn(learner, name, self.params, self.rule)
         cases = self.cases(seed)
         outcomes = fn.each([c.args for c in cases])
-        if len(outcomes) != len(cases):
-            raise ProtocolError(f"the kernel answered {len(outcomes)} calls of {name}, not {len(cases)}")
         seen: list[tuple[Case, Answer, tuple]] = []
         wrong = False
         for case, out in zip(cases, outcomes, strict=True):

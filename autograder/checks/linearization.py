@@ -18,7 +18,7 @@ from typing import NamedTuple
 import numpy as np
 from scipy.optimize import brentq
 
-from ..errors import CheckFailed, ProtocolError, failure
+from ..errors import CheckFailed, failure
 from ..wire import Foreign
 from .common import as_result, lowest_dtype
 from .kit import Fn, Tol, check, shown
@@ -83,14 +83,6 @@ def _first_crossing(fun, hi: float = 200.0, n: int = 20001) -> float:
     if k == 0:
         return 0.0
     return float(brentq(fun, d[k - 1], d[k], xtol=1e-12))
-
-
-def _outcomes(fn: Fn, calls: list[tuple]):
-    """The outcome of each call (one request), exactly one per call."""
-    outs = fn.each(calls)
-    if len(outs) != len(calls):
-        raise ProtocolError(f"the kernel answered {len(outs)} calls of {fn.name}, not {len(calls)}")
-    return outs
 
 
 def _number(fn: Fn, out, args, name: str) -> tuple[float, np.dtype]:
@@ -226,7 +218,7 @@ def check_tangent(learner, seed: int, names=("tangent",)) -> str:
     anchor and random ones with y given."""
     fn = Fn(learner, names[0], ("x0", "y"), RULES["check_tangent"])
     anchors = tangent_anchors(seed)
-    outs = _outcomes(fn, [(LESSON_X0,), *((a.x0, a.y) for _, a in anchors)])
+    outs = fn.each([(LESSON_X0,), *((a.x0, a.y) for _, a in anchors)])
     default, default_dtype = _pair(fn, outs[0], (LESSON_X0,), f"{fn.name}(3.0)")
     for (label, a), out in zip(anchors, outs[1:], strict=True):
         _tangent_verdict(fn.name, label, a, *_pair(fn, out, (a.x0, a.y), fn.name))
@@ -359,7 +351,7 @@ def check_max_step_within(learner, seed: int, names=("max_step_within",)) -> str
     tol and y given (:func:`step_cases`)."""
     fn = Fn(learner, names[0], ("x0", "tol", "y"), RULES["check_max_step_within"])
     cases, lesson = step_cases(seed), reference_max_step(LESSON_X0)
-    outs = _outcomes(fn, [(LESSON_X0,), *(tuple(c) for _, c in cases)])
+    outs = fn.each([(LESSON_X0,), *(tuple(c) for _, c in cases)])
     default, dtype = _number(fn, outs[0], (LESSON_X0,), f"{fn.name}(3.0)")
     seen, wrong = [], None
     for (label, c), out in zip(cases, outs[1:], strict=True):
