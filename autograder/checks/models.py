@@ -21,7 +21,7 @@ import ekf_ref
 
 from ..errors import CheckFailed, failure
 from .common import as_result, fmt_array, lowest_dtype, shape_of
-from .kit import Answer, Case, Compare, Condition, FunctionCheck, Tol, check
+from .kit import Answer, Case, Compare, Condition, FunctionCheck, Tol, check, shown
 from .mistakes import Mistake
 from .reference_use import RULES
 
@@ -50,10 +50,6 @@ def _in_range(a) -> bool:
 
 def _same_angle(a, b) -> bool:
     return bool(np.all(np.abs(_wrap(np.asarray(a) - np.asarray(b))) <= ANGLE_TOL))
-
-
-def _pose_text(x) -> str:
-    return "[" + ", ".join(f"{v:.4f}" for v in np.asarray(x, dtype=float)) + "]"
 
 
 def _result(out, n, name):
@@ -299,7 +295,8 @@ def _motion_matches(g, alt) -> bool:
 
 
 def _pose_detail(got, want, name) -> str:
-    return f"{name} returned {_pose_text(got)}, expected {_pose_text(want)}"
+    yours, expected = shown(got, want)  # as many digits as it takes to tell them apart
+    return f"{name} returned {yours}, expected {expected}"
 
 
 POSE_TOL = Tol(ATOL, 0.0, angles=(2,))
