@@ -2,10 +2,13 @@
 
 Chapter 1's linear KF is judged by the average NIS of its innovations on simulated targets
 (:func:`check_kf_consistency`); chapter 6's localizer, and its ``ekf_step`` in the loop, by NEES and
-NIS over Monte Carlo runs (:func:`check_localizer_consistency`, :func:`check_ekf_step_consistency`),
-as follows. The loops that produce the estimates are in :mod:`.harness`, the replayed tick and the
-mistakes it names in :mod:`.probes`. Why the checks catch what they catch, and how rarely a right
-filter fails, with the measured rates: ``POWER.md`` next to this file.
+NIS over Monte Carlo runs (:func:`check_localizer_consistency`, :func:`check_ekf_step_consistency`).
+The loops that run the learner's functions are programs of :mod:`.harness`: the learner's kernel
+gets only what a filter sees (controls, readings, noise settings; the truth never), and sends back
+what its functions returned. Everything below runs where the check runs (the judge, in grading):
+NEES, NIS and the verdict are computed here from those returned estimates. The replayed tick and the
+mistakes it names are in :mod:`.probes`. Why the checks catch what they catch, and how rarely a
+right filter fails, with the measured rates: ``POWER.md`` next to this file.
 
 A filter can run without crashing and still lie: report a small ellipse around a wrong estimate.
 Chapter 6's checks answer in two stages, and stop as soon as the answer is certain.
@@ -19,10 +22,11 @@ the learner's filter *is* the reference EKF on these runs, or one of the right
 :data:`.probes.ALTERNATIVES`, and as consistent as it: no statistic is needed and none can fail it.
 That is looked at first on the first run alone, and passed there when that run has shown both
 kinds of tick (three seeds in four for the localizer); otherwise on more runs. If instead a
-classic mistake's tick reproduces them (:data:`.probes.MISTAKES`: Q or R scaled, Q left out, an
-unwrapped bearing, a sign in H, the wrong landmark, sightings dropped, the estimate before the move
-returned on a blind tick, ...), the answer is certain too, and it names the mistake. The same holds for estimates that contain NaN or
-that are one array updated in place.
+classic mistake's tick reproduces them (:data:`.probes.MISTAKES`: Q or R scaled, Q left out, R
+missing from S, S not inverted, an unwrapped bearing, a sign in H, h at the old state, the wrong
+landmark, sightings dropped, the estimate before the move returned on a blind tick, ...), the answer
+is certain too, and it names the mistake. The same holds for estimates that contain NaN or that are
+one array updated in place.
 
 **2. The statistics** (all :data:`N_RUNS` runs; a filter that is neither). The check looks at
 
@@ -48,23 +52,27 @@ useless); otherwise ``consistent``. A consistent filter must then also report it
 nothing was seen, and, if its estimates equal the reference tick for tick, the same values as the
 recomputed ones (otherwise its own run average must pass the band).
 
+A statistic cannot see every wrong filter. A step whose S leaves out R (``S = H P⁻ Hᵀ``) but whose
+Joseph form keeps it reports the true covariance of its own, worse, gain: NEES and the recomputed
+NIS are consistent, and its error stays within :data:`ACCURACY_RATIO` of the reference's. It passed
+the loop before issue 20; the replayed tick with that gain now names it at stage 1.
+
 Thresholds. The band is the :data:`CONFIDENCE` = 99.9 % interval, and up to a fifth of the steps may
 fall outside it. Measured with the reference EKF over 1000 seeds of 30 runs: at most 5.8 % of the
 steps were above the NEES band (2.5 % below; NIS: 1.7 % above, 0.8 % below), so a correct filter
-has a wide margin. Stage 2 is the whole check as it was before issue 11, on the same runs, so every
-mistake that departs from the reference at stage 1 is caught at least as often as before; stage 1
-catches more (POWER.md).
+has a wide margin.
 
 The learner's function gets each run with its truth and noise draws hidden (NaN), copied so that
 nothing it writes reaches the check. When the verdict is not ``consistent``, the check looks for the
 likely cause: it replays one tick of the filter from the learner's estimates under each classic
 mistake and names the one that reproduces the learner's next estimate (:mod:`.probes`); when none
-does, it says what was measured and lists the candidates, most likely first.
+does, it says what was measured and lists the candidates, most likely first. The NIS and NEES
+plots are handed to :meth:`.kit.Learner.show`: a test cell in the learner's own notebook displays
+them, the judge draws none (a figure is no part of a grade).
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from typing import NamedTuple
 
 import numpy as np
@@ -72,10 +80,11 @@ import numpy as np
 import ekf_ref
 from ekf_ref.consistency import CONSISTENT, OVER_CONFIDENT, UNDER_CONFIDENT
 
-from .common import VISIBLE_SEED, CheckFailed, quiet
-from .common import grading_seed as grading_seed  # hidden cells call _fresh.grading_seed()
+from ..errors import CheckFailed
+from .common import quiet
 from .harness import (
     N_RUNS,
+    STEP_PARAMS,
     filter_nis,
     refuse_reference_localizer,
     run_learner_localizer,
@@ -86,6 +95,7 @@ from .harness import (
     step_loop_runs,
     subset,
 )
+from .kit import Fn, Learner, check
 from .probes import (
     STORED_PRIOR,
     Tick,
@@ -99,6 +109,7 @@ from .probes import (
     stored_priors,
     tick_matches,
 )
+from .reference_use import RULES
 
 DIVERGED = "diverged"
 
@@ -171,6 +182,16 @@ def nees_fractions(nees: np.ndarray, confidence: float = CONFIDENCE):
     return avg, band, *_fraction(avg, *band)
 
 
+def _verdict(rms: float, ref_rms: float, over: bool, under: bool) -> str:
+    if not np.isfinite(rms) or rms > max(DIVERGED_M, 10 * ref_rms):
+        return DIVERGED
+    if over:
+        return OVER_CONFIDENT
+    if under:
+        return UNDER_CONFIDENT
+    return DIVERGED if rms > ACCURACY_RATIO * ref_rms else CONSISTENT
+
+
 def assess(
     batch, xs, Ps, *, confidence: float = CONFIDENCE, tick: Tick | None = None, reference=None
 ) -> Assessment:
@@ -178,23 +199,19 @@ def assess(
     the replayed tick from them, if already computed; ``reference``: the reference EKF's estimates
     on ``batch``, if known (else it is run)."""
     N, T1 = xs.shape[:2]
-    truth = batch.truth
     ref_x = ekf_ref.run_localizer(batch).x if reference is None else reference
-    ref_pos = np.linalg.norm(ekf_ref.estimation_error(truth, ref_x)[..., :2], axis=-1)
-    ref_rms = float(np.sqrt(np.mean(ref_pos**2)))
-    ref_final = float(np.median(ref_pos[:, -1]))
-    nan_T = np.full(T1 - 1, np.nan)
-    finite = np.all(np.isfinite(xs)) and np.all(np.isfinite(Ps))
-    if not finite:
+    ref_pos = np.linalg.norm(ekf_ref.estimation_error(batch.truth, ref_x)[..., :2], axis=-1)
+    ref_rms, ref_final = float(np.sqrt(np.mean(ref_pos**2))), float(np.median(ref_pos[:, -1]))
+    if not (np.all(np.isfinite(xs)) and np.all(np.isfinite(Ps))):
+        nan_T = np.full(T1 - 1, np.nan)
         return Assessment(
             DIVERGED, N, nan_T, nan_T, (np.nan,) * 2, (np.nan,) * 2, 0, 0, 0, 0, np.inf, ref_rms, np.inf,
             ref_final, np.full((N, T1), np.nan), np.full((N, T1 - 1), np.nan),
         )  # fmt: skip
     with quiet():
-        err = ekf_ref.estimation_error(truth, xs)
+        err = ekf_ref.estimation_error(batch.truth, xs)
         pos = np.linalg.norm(err[..., :2], axis=-1)
-        rms = float(np.sqrt(np.mean(pos**2)))
-        final = float(np.median(pos[:, -1]))
+        rms, final = float(np.sqrt(np.mean(pos**2))), float(np.median(pos[:, -1]))
         nees = ekf_ref.nees(err, Ps)
         tick = replay(batch, xs, Ps) if tick is None else tick
     nis_step = step_nis(tick.nis)
@@ -204,19 +221,9 @@ def assess(
     nis_above, nis_below = _fraction(nis_avg, *nis_band)
     over = max(nees_above, nis_above) > MAX_OUTSIDE
     under = max(nees_below, nis_below) > MAX_OUTSIDE
-    if not np.isfinite(rms) or rms > max(DIVERGED_M, 10 * ref_rms):
-        verdict = DIVERGED
-    elif over:
-        verdict = OVER_CONFIDENT
-    elif under:
-        verdict = UNDER_CONFIDENT
-    elif rms > ACCURACY_RATIO * ref_rms:
-        verdict = DIVERGED
-    else:
-        verdict = CONSISTENT
     return Assessment(
-        verdict, N, nees_avg, nis_avg, nees_band, nis_band, nees_above, nees_below, nis_above, nis_below,
-        rms, ref_rms, final, ref_final, nees, nis_step,
+        _verdict(rms, ref_rms, over, under), N, nees_avg, nis_avg, nees_band, nis_band, nees_above,
+        nees_below, nis_above, nis_below, rms, ref_rms, final, ref_final, nees, nis_step,
     )  # fmt: skip
 
 
@@ -225,16 +232,13 @@ def nees_verdict(nees: np.ndarray, confidence: float = CONFIDENCE) -> str:
     :data:`MAX_OUTSIDE` of the run-averaged values are above the band, ``under-confident`` if more
     are below, otherwise ``consistent``."""
     _, _, above, below = nees_fractions(nees, confidence)
-    if above > MAX_OUTSIDE:
-        return OVER_CONFIDENT
-    if below > MAX_OUTSIDE:
-        return UNDER_CONFIDENT
-    return CONSISTENT
+    return _side(above, below)
 
 
-def _gate_covariances(Ps, name):
-    """Every learner covariance must be symmetric and positive definite, or NEES means nothing."""
-    N, T1 = Ps.shape[:2]
+def _gate_covariances(Ps, name, explain=None):
+    """Every learner covariance must be symmetric and positive definite, or NEES means nothing.
+    ``explain()``: the classic mistake that reproduces the estimates, if any (it replaces the
+    Joseph-form hint: S without R, or S inverted entry by entry, makes P singular or indefinite)."""
     finite = np.all(np.isfinite(Ps), axis=(-1, -2))
     scale = np.max(np.abs(np.where(finite[..., None, None], Ps, 0.0)), axis=(-1, -2)) + 1e-300
     asym = np.max(np.abs(Ps - np.swapaxes(Ps, -1, -2)), axis=(-1, -2)) > SYMMETRY_TOL * scale
@@ -249,47 +253,65 @@ def _gate_covariances(Ps, name):
     bad = finite & (eig[..., 0] <= 0)
     if bad.any():
         i, k = np.argwhere(bad)[0]
+        cause = explain() if explain is not None else None
+        hint = "use the Joseph form (I−KH) P (I−KH)ᵀ + K R Kᵀ"
+        if cause:
+            hint = f"likely cause: {cause} (one reference tick with that mistake, from each of your estimates, reproduces your next estimate)"
         raise CheckFailed(
             f"{name}: the covariance at step {k} of run {i} is not positive definite (smallest eigenvalue "
-            f"{eig[i, k, 0]:.3g}) — use the Joseph form (I−KH) P (I−KH)ᵀ + K R Kᵀ"
+            f"{eig[i, k, 0]:.3g}) — {hint}"
         )
 
 
 # --- figure and message -------------------------------------------------------------------------------
 
 
-def show_figure(a: Assessment, title: str) -> None:
-    """NIS and NEES over time with their bands, displayed in the cell output (nothing to stderr)."""
-    try:
-        from IPython import get_ipython
-        from IPython.display import display
-    except ImportError:  # pragma: no cover - IPython is a dependency of the course
-        return
-    if get_ipython() is None or not np.all(np.isfinite(a.nees)):
-        return
+def nis_nees_figure(a: Assessment, title: str):
+    """NIS and NEES over time with their bands (matplotlib and ekf_ref.plotting load only here)."""
     import matplotlib.pyplot as plt
 
     from ekf_ref.plotting import plot_nis
 
-    with quiet():
-        fig, axes = plt.subplots(1, 2, figsize=(10, 3.4))
-        for ax, values, dof, label in (
-            (axes[0], a.nis_step, 2, "NIS (no truth needed)"),
-            (axes[1], a.nees[:, 1:], 3, "NEES (needs the truth)"),
-        ):
-            lines = plot_nis(ax, np.clip(values, 0, 1e12), dof, a.n_runs, confidence=CONFIDENCE)
-            what = label.split(" ")[0]
-            lines["nis"].set_label(f"{what}, mean of {a.n_runs} runs")
-            lines["low"].set_label(f"{CONFIDENCE:.1%} band")
-            ax.set_ylabel(what)
-            ax.set_title(label, fontsize=10)
-            if np.nanmax(values) > 20 * dof:
-                ax.set_yscale("log")
-            ax.legend(fontsize=8, loc="best")
-        fig.suptitle(title, fontsize=11)
-        fig.tight_layout()
-        display(fig)
-        plt.close(fig)
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.4))
+    for ax, values, dof, label in (
+        (axes[0], a.nis_step, 2, "NIS (no truth needed)"),
+        (axes[1], a.nees[:, 1:], 3, "NEES (needs the truth)"),
+    ):
+        lines = plot_nis(ax, np.clip(values, 0, 1e12), dof, a.n_runs, confidence=CONFIDENCE)
+        what = label.split(" ")[0]
+        lines["nis"].set_label(f"{what}, mean of {a.n_runs} runs")
+        lines["low"].set_label(f"{CONFIDENCE:.1%} band")
+        ax.set_ylabel(what)
+        ax.set_title(label, fontsize=10)
+        if np.nanmax(values) > 20 * dof:
+            ax.set_yscale("log")
+        ax.legend(fontsize=8, loc="best")
+    fig.suptitle(title, fontsize=11)
+    fig.tight_layout()
+    return fig
+
+
+def show_figure(learner: Learner, a: Assessment, title: str) -> None:
+    """The NIS and NEES plots, for the learner to see (:meth:`.kit.Learner.show`: a test cell of the
+    learner's own notebook displays them; the judge draws nothing)."""
+    if np.all(np.isfinite(a.nees)):
+        learner.show(lambda: nis_nees_figure(a, title))
+
+
+class Judging(NamedTuple):
+    """What the verdicts of one chapter-6 check share: where the figures go (``learner``, ``show``),
+    the function's name, the seed as the messages quote it, and the figure's title (``{}``: the
+    number of loops)."""
+
+    learner: Learner
+    name: str
+    seed: int | str
+    show: bool
+    title: str
+
+    def figure(self, a: Assessment) -> None:
+        if self.show:
+            show_figure(self.learner, a, self.title.format(a.n_runs))
 
 
 #: What each verdict means, for the first line of the message.
@@ -300,6 +322,13 @@ _MEANING = {
 }
 #: Sightings whose recomputed NIS is beyond this are jumps no Gaussian explains: a 2π bearing.
 NIS_SPIKE = 1000.0
+#: Candidates for a filter whose gain or innovation is computed wrong (named for certain when the
+#: replayed tick with that mistake reproduces the estimates; listed when none does).
+_GAIN_SLIPS = [
+    "R missing from S (S = H P⁻ Hᵀ + R)",
+    "S not inverted (K = P⁻ Hᵀ S, or 1 / S entry by entry, instead of P⁻ Hᵀ S⁻¹)",
+    "h at the old x (y = z − h(x) with the estimate before the move, instead of z − h(x⁻))",
+]
 
 
 def _said(side: str) -> str:
@@ -330,8 +359,8 @@ def _candidates(a: Assessment, own: tuple | None, spikes: float) -> list[str]:
                 + (", and so can the NIS you report" if own and own[0] == OVER_CONFIDENT else "")
                 + ")"
             )
-        out += ["R too small in the update", "Q too small or missing in the predict"]
-        out += ["a wrong sign in a Jacobian", "the wrong landmark for a sighting"]
+        out += ["R too small in the update", "Q too small or missing in the predict", _GAIN_SLIPS[0]]
+        out += ["a wrong sign in a Jacobian", "the wrong landmark for a sighting", *_GAIN_SLIPS[1:]]
     elif a.verdict == UNDER_CONFIDENT:
         out = ["R too large (R × 10?)", "Q too large", "P inflated somewhere (P0, or an update that grows P)"]
     else:
@@ -339,6 +368,7 @@ def _candidates(a: Assessment, own: tuple | None, spikes: float) -> list[str]:
             "a sighting skipped, or used with another landmark",
             "a wrong sign in H (dx, dy are landmark minus robot)",
             "a bearing innovation that is not wrapped",
+            *_GAIN_SLIPS[1:],
             "an update that does not move the estimate (K y added to the wrong state)",
         ]
     return list(dict.fromkeys(out))  # (each once, in order)
@@ -359,8 +389,7 @@ def _own_nis(batch, nis) -> tuple | None:
     independent, so the average of n of them has the band of chi²(2n)/n."""
     if nis is None:
         return None
-    seen = batch.visible
-    values = nis[seen]
+    values = nis[batch.visible]
     if values.size == 0 or not np.all(np.isfinite(values)) or np.any(values < 0):
         return None
     band = ekf_ref.chi2_bounds(2, values.size, CONFIDENCE)
@@ -369,70 +398,70 @@ def _own_nis(batch, nis) -> tuple | None:
     return side, avg, values.size, band
 
 
-def _message(
-    a: Assessment,
-    name: str,
-    seed: int,
-    cause: str | None,
-    where: str | None,
-    where_nan: str | None = None,
-    own: tuple | None = None,
-    spikes: float = 0.0,
-) -> str:
-    """Diagnosis first (what is wrong, and the cause or the ranked candidates), then the numbers."""
+def _head(a: Assessment, name, seed, cause, where_nan, own, spikes) -> str:
+    """The diagnosis: what is wrong, and the cause or the ranked candidates."""
     state = "has diverged" if a.verdict == DIVERGED else f"is {a.verdict}"
     head = f"{name} {state} over {a.n_runs} simulated loops (seed {seed}): {_MEANING.get(a.verdict, '')}."
     if where_nan:
         head += f" Its estimates or covariances contain NaN or inf{where_nan}."
     if cause:
-        head += (
+        return head + (
             f" Likely cause: {cause} (one reference tick with that mistake, from each of your estimates, "
             "reproduces your next estimate)."
         )
-    else:
-        ranked = _candidates(a, own, spikes)
-        head += (
-            " No classic mistake reproduces your estimates; candidates, most likely first: "
-            + "; ".join(f"({n}) {c}" for n, c in enumerate(ranked, 1))
-            + "."
+    ranked = _candidates(a, own, spikes)
+    return head + (
+        " No classic mistake reproduces your estimates; candidates, most likely first: "
+        + "; ".join(f"({n}) {c}" for n, c in enumerate(ranked, 1))
+        + "."
+    )
+
+
+def _numbers(a: Assessment, own: tuple | None) -> list[str]:
+    """The statistics a failed verdict rests on, one line each."""
+    lo, hi = a.nees_band
+    nees_side, nis_side = _side(a.nees_above, a.nees_below), _side(a.nis_above, a.nis_below)
+    lines = [
+        f"  NEES (needs the truth): {_said(nees_side)} — median over time {np.nanmedian(a.nees_avg):.3g} "
+        f"(expected 3); the run average is above the 99.9 % band [{lo:.2f}, {hi:.2f}] at "
+        f"{a.nees_above:.0%} of the steps, below it at {a.nees_below:.0%}"
+    ]
+    if own is not None:
+        side, avg, n, (lo, hi) = own
+        if side == nees_side != CONSISTENT:
+            said = f"{side}, as NEES says"
+        elif side == CONSISTENT and nees_side != CONSISTENT:
+            said = f"within its band: {n} sightings are too few for it to see what NEES sees"
+        else:
+            said = _said(side)
+        lines.append(
+            f"  NIS you report (your own y and S, what a robot can test): {said} — its average over all "
+            f"{n} sightings is {avg:.3g} (expected 2, 99.9 % band [{lo:.2f}, {hi:.2f}])"
         )
-    lines = [head, ""]
+    lo, hi = a.nis_band
+    blind = ""
+    if nis_side == CONSISTENT and nees_side != CONSISTENT:
+        blind = (
+            "; it cannot see a Q or R that is wrong inside your own predict or update: each replayed "
+            "tick uses the true ones"
+        )
+    lines.append(
+        f"  NIS recomputed from your estimates with the true Q and R: {_said(nis_side)} — median over "
+        f"time {np.nanmedian(a.nis_avg):.3g} (expected 2); above the band [{lo:.2f}, {hi:.2f}] at "
+        f"{a.nis_above:.0%} of the steps, below at {a.nis_below:.0%}{blind}"
+    )
+    lines.append(
+        f"  position error: RMS {a.rms:.3g} m, final (median) {a.final:.3g} m; the reference EKF on the "
+        f"same runs: {a.ref_rms:.3g} m and {a.ref_final:.3g} m"
+    )
+    return lines
+
+
+def _message(a: Assessment, name, seed, cause, where, where_nan=None, own=None, spikes=0.0) -> str:
+    """Diagnosis first (what is wrong, and the cause or the ranked candidates), then the numbers."""
+    lines = [_head(a, name, seed, cause, where_nan, own, spikes), ""]
     if np.isfinite(a.rms):
-        lo, hi = a.nees_band
-        nees_side, nis_side = _side(a.nees_above, a.nees_below), _side(a.nis_above, a.nis_below)
-        lines.append(
-            f"  NEES (needs the truth): {_said(nees_side)} — median over time {np.nanmedian(a.nees_avg):.3g} "
-            f"(expected 3); the run average is above the 99.9 % band [{lo:.2f}, {hi:.2f}] at "
-            f"{a.nees_above:.0%} of the steps, below it at {a.nees_below:.0%}"
-        )
-        if own is not None:
-            side, avg, n, (lo, hi) = own
-            if side == nees_side != CONSISTENT:
-                said = f"{side}, as NEES says"
-            elif side == CONSISTENT and nees_side != CONSISTENT:
-                said = f"within its band: {n} sightings are too few for it to see what NEES sees"
-            else:
-                said = _said(side)
-            lines.append(
-                f"  NIS you report (your own y and S, what a robot can test): {said} — its average over all "
-                f"{n} sightings is {avg:.3g} (expected 2, 99.9 % band [{lo:.2f}, {hi:.2f}])"
-            )
-        lo, hi = a.nis_band
-        blind = ""
-        if nis_side == CONSISTENT and nees_side != CONSISTENT:
-            blind = (
-                "; it cannot see a Q or R that is wrong inside your own predict or update: each replayed "
-                "tick uses the true ones"
-            )
-        lines.append(
-            f"  NIS recomputed from your estimates with the true Q and R: {_said(nis_side)} — median over "
-            f"time {np.nanmedian(a.nis_avg):.3g} (expected 2); above the band [{lo:.2f}, {hi:.2f}] at "
-            f"{a.nis_above:.0%} of the steps, below at {a.nis_below:.0%}{blind}"
-        )
-        lines.append(
-            f"  position error: RMS {a.rms:.3g} m, final (median) {a.final:.3g} m; the reference EKF on the "
-            f"same runs: {a.ref_rms:.3g} m and {a.ref_final:.3g} m"
-        )
+        lines += _numbers(a, own)
     else:
         lines.append(f"  your estimates or covariances contain NaN or inf{where_nan or ''}")
         lines.append("  (the scenario given to your function has its truth and noise draws hidden as NaN)")
@@ -442,6 +471,26 @@ def _message(
     if where:
         lines.append(f"first difference: {where}")
     return "\n".join(lines)
+
+
+def _spikes(batch, xs, Ps) -> float:
+    if not (np.all(np.isfinite(xs)) and np.all(np.isfinite(Ps))):
+        return 0.0
+    with quiet():
+        return float(np.nanmax(replay(batch, xs, Ps).nis, initial=0.0))
+
+
+def _failed(j: Judging, a: Assessment, batch, xs, Ps, nis=None, cause=None) -> CheckFailed:
+    """The failure of an inconsistent verdict ``a``, with its figure, the cause (or the candidates)
+    and where the estimates first depart from one reference tick."""
+    j.figure(a)
+    finite = np.all(np.isfinite(xs)) and np.all(np.isfinite(Ps))
+    if finite and cause is None:
+        cause = likely_cause(batch, xs, Ps)
+    where = first_departure(batch, xs, Ps) if finite else None
+    where_nan = None if finite else _first_nonfinite(xs, Ps)
+    own = _own_nis(batch, nis) if finite else None
+    return CheckFailed(_message(a, j.name, j.seed, cause, where, where_nan, own, _spikes(batch, xs, Ps)))
 
 
 # --- the localizer and its ekf_step in the loop (chapter 6) -------------------------------------------
@@ -480,6 +529,19 @@ def first_runs(batch: ekf_ref.Scenario) -> list[int]:
     return order
 
 
+def localizer_runs(seed: int, n_runs: int = N_RUNS, **scenario_kw) -> ekf_ref.Scenario:
+    """The simulated runs :func:`check_localizer_consistency` uses at ``seed``, in the order of
+    :func:`first_runs` (the statistics of all of them do not depend on the order)."""
+    batch = simulate_runs(seed, n_runs, **scenario_kw)
+    return subset(batch, first_runs(batch))
+
+
+def step_runs(seed: int, n_runs: int = N_RUNS, **scenario_kw) -> ekf_ref.Scenario:
+    """The simulated runs :func:`check_ekf_step_consistency` uses at ``seed``, ordered likewise."""
+    batch = step_loop_runs(seed, n_runs, **scenario_kw)
+    return subset(batch, first_runs(batch))
+
+
 def _covered(batch: ekf_ref.Scenario, some: ekf_ref.Scenario, tick: Tick) -> bool:
     """Whether the runs ``some`` of ``batch`` showed what stage 1 needs to have seen: an innovation
     across ±180° in the replayed tick (when ``batch`` has a reading near ±180° at all), and a tick
@@ -491,38 +553,38 @@ def _covered(batch: ekf_ref.Scenario, some: ekf_ref.Scenario, tick: Tick) -> boo
     return (crossed or not near) and (blind_seen or not blind_needed)
 
 
-def _stage_one_runs(batch, learn, name, seed, show, title, *, alternatives, localizer):
+def _next_runs(n: int, N: int, one_more: bool) -> list[int]:
+    """The runs stage 1 asks for after the first ``n``."""
+    if n == 0:
+        return list(range(min(N, QUICK_RUNS)))
+    if one_more and n < EXACT_RUNS:
+        return [n]
+    if n < EXACT_RUNS + MORE_RUNS:
+        return list(range(n, min(N, max(EXACT_RUNS, n + 1))))
+    return list(range(n, N))
+
+
+def _stage_one_runs(j: Judging, batch, learn, *, alternatives: bool, localizer: bool):
     """Run ``learn(runs, wrote)`` on the first runs of ``batch`` (ordered by :func:`first_runs`) and
     answer if that is certain: returns ``(found, n, outputs, wrote)`` for the first ``n`` runs, with
     ``found`` as :func:`_stage_one` returns it (None, or a cause: stage 2 decides the verdict)."""
     N = batch.x0.shape[0]
     wrote: list = []
-    outs = None
-    n = 0
-    one_more = False  # an exact answer whose runs so far have not shown all: one more run each look
+    outs, n, one_more = None, 0, False  # one_more: an exact answer whose runs have not shown all yet
     while True:
-        if n == 0:
-            new = list(range(min(N, QUICK_RUNS)))
-        elif one_more and n < EXACT_RUNS:
-            new = [n]
-        elif n < EXACT_RUNS + MORE_RUNS:
-            new = list(range(n, min(N, max(EXACT_RUNS, n + 1))))
-        else:
-            new = list(range(n, N))
+        new = _next_runs(n, N, one_more)
         more = learn(new, wrote)
-        outs = more if outs is None else [np.concatenate([a, b]) for a, b in zip(outs, more, strict=True)]
+        outs = more if outs is None else _joined(outs, more)
         n += len(new)
         some = subset(batch, range(n))
         if n < min(N, EXACT_RUNS):  # the first look: pass a right answer now, or take the other runs
-            exact = _exact(some, outs[0], outs[1], name, alternatives, wrote, range(n))
+            exact = _exact(some, outs[0], outs[1], j.name, alternatives, wrote, range(n))
             if exact is not None and _covered(batch, some, exact[2]):
                 return exact, n, outs, wrote
             one_more = exact is not None
             continue
         nis = outs[2] if localizer else None
-        found = _stage_one(
-            some, outs[0], outs[1], name, seed, show, title.format(n), alternatives, wrote, range(n), nis
-        )
+        found = _stage_one(j, some, outs[0], outs[1], alternatives, wrote, range(n), nis)
         if found is None or found[0] or _covered(batch, some, found[2]) or n >= N:
             # (an exact filter on every run is the reference EKF there, crossing or not: passing it
             # keeps a right filter away from any statistical test)
@@ -559,8 +621,7 @@ def _check_aliasing(batch, xs, Ps, name, wrote, runs) -> None:
         if not written:
             continue
         row = list(runs).index(written[0])
-        same = np.all(values[row] == values[row][-1])
-        if same:
+        if np.all(values[row] == values[row][-1]):
             raise CheckFailed(
                 f"{name}: every row of its {what} (run {written[0]}) is the same, the last {field[0]}: the "
                 f"{field[0]} it updates is scenario.{field} itself, changed in place (`{field[0]} += ...` or "
@@ -569,12 +630,12 @@ def _check_aliasing(batch, xs, Ps, name, wrote, runs) -> None:
             )
 
 
-def _stage_one(batch, xs, Ps, name, seed, show, title, with_alternatives, wrote=(), runs=(), nis=None):
+def _stage_one(j: Judging, batch, xs, Ps, with_alternatives, wrote=(), runs=(), nis=None):
     """What the first runs make certain: ``("", what, tick)`` if the estimates are the reference's
     tick for tick (``what``: "" or the alternative), ``(cause, "", None)`` if a classic mistake's
     tick reproduces them but these few runs' statistics cannot give its verdict, or None (stage 2
     decides). Raises for an aliased estimate, NaN, and a named mistake whose statistics show."""
-    exact = _exact(batch, xs, Ps, name, with_alternatives, wrote, runs)
+    exact = _exact(batch, xs, Ps, j.name, with_alternatives, wrote, runs)
     if exact is not None:
         return exact
     finite = np.all(np.isfinite(xs)) and np.all(np.isfinite(Ps))
@@ -584,12 +645,16 @@ def _stage_one(batch, xs, Ps, name, seed, show, title, with_alternatives, wrote=
     a = assess(batch, xs, Ps)
     if a.verdict == CONSISTENT:  # a named mistake that a few runs' statistics do not show: all runs will
         return cause, "", None
-    if show:
-        show_figure(a, title)
-    where_nan = None if finite else _first_nonfinite(xs, Ps)
-    where = first_departure(batch, xs, Ps) if finite else None
-    own = _own_nis(batch, nis) if finite else None
-    raise CheckFailed(_message(a, name, seed, cause, where, where_nan, own, _spikes(batch, xs, Ps)))
+    raise _failed(j, a, batch, xs, Ps, nis, cause)
+
+
+def _cause_if_replayable(batch, xs, Ps) -> str | None:
+    """:func:`.probes.likely_cause`, or None where a covariance that is not positive definite makes
+    the reference tick from it fail (a singular S)."""
+    try:
+        return likely_cause(batch, xs, Ps)
+    except (ValueError, np.linalg.LinAlgError):
+        return None
 
 
 def _exact(batch, xs, Ps, name, with_alternatives, wrote=(), runs=()):
@@ -600,61 +665,44 @@ def _exact(batch, xs, Ps, name, with_alternatives, wrote=(), runs=()):
     _check_aliasing(batch, xs, Ps, name, wrote, runs)
     if not (np.all(np.isfinite(xs)) and np.all(np.isfinite(Ps))):
         return None
-    _gate_covariances(Ps, name)
+    _gate_covariances(Ps, name, lambda: _cause_if_replayable(batch, xs, Ps))
     exact = exact_ticks(batch, xs, Ps)
     if exact is not None and (with_alternatives or not exact[0]):
         return ("", *exact)
     return None
 
 
-def _named_but_consistent(a: Assessment, batch, xs, Ps, name, seed, cause) -> CheckFailed:
+def _named_but_consistent(j: Judging, a: Assessment, batch, xs, Ps, cause) -> CheckFailed:
     """A mistake that one replayed tick names for certain, in a filter whose statistics pass."""
     return CheckFailed(
-        f"{name} is wrong, though its NEES and NIS over {a.n_runs} simulated loops (seed {seed}) are "
+        f"{j.name} is wrong, though its NEES and NIS over {a.n_runs} simulated loops (seed {j.seed}) are "
         f"consistent: {cause} — one reference tick with that mistake, from each of your estimates, "
         "reproduces your next estimate.\n\n"
-        + _message(a, name, seed, cause, first_departure(batch, xs, Ps)).split("\n\n", 1)[1]
+        + _message(a, j.name, j.seed, cause, first_departure(batch, xs, Ps)).split("\n\n", 1)[1]
     )
 
 
-def _spikes(batch, xs, Ps) -> float:
-    if not (np.all(np.isfinite(xs)) and np.all(np.isfinite(Ps))):
-        return 0.0
-    with quiet():
-        return float(np.nanmax(replay(batch, xs, Ps).nis, initial=0.0))
-
-
-def _judge(batch, xs, Ps, name, seed, show, title, nis=None):
-    finite = np.all(np.isfinite(xs)) and np.all(np.isfinite(Ps))
-    if finite:
-        _gate_covariances(Ps, name)
+def _judge(j: Judging, batch, xs, Ps, nis=None) -> Assessment:
+    """Stage 2: the statistics over every run, then what a consistent filter can still get wrong
+    (its stored estimates, the sightings it uses)."""
+    if np.all(np.isfinite(xs)) and np.all(np.isfinite(Ps)):
+        _gate_covariances(Ps, j.name)
     a = assess(batch, xs, Ps)
-    if show:
-        show_figure(a, title)
     if a.verdict != CONSISTENT:
-        cause = where = None
-        if finite:
-            cause = likely_cause(batch, xs, Ps)
-            where = first_departure(batch, xs, Ps)
-        own = _own_nis(batch, nis) if finite else None
-        raise CheckFailed(
-            _message(
-                a, name, seed, cause, where, None if finite else _first_nonfinite(xs, Ps), own,
-                _spikes(batch, xs, Ps),
-            )
-        )  # fmt: skip
+        raise _failed(j, a, batch, xs, Ps, nis)
+    j.figure(a)
     with quiet():  # one reference replay for both tests below
         reference = replay(batch, xs, Ps)
     if stored_priors(batch, xs, Ps, tick_matches(reference, xs, Ps)):
         raise CheckFailed(
-            f"{name} is consistent but returns the wrong estimates over {a.n_runs} simulated loops (seed "
-            f"{seed}): {STORED_PRIOR}.\n\n  position error: RMS {a.rms:.3g} m; the reference EKF's "
+            f"{j.name} is consistent but returns the wrong estimates over {a.n_runs} simulated loops (seed "
+            f"{j.seed}): {STORED_PRIOR}.\n\n  position error: RMS {a.rms:.3g} m; the reference EKF's "
             f"posteriors: {a.ref_rms:.3g} m."
         )
     dropped = discarded_sightings(batch, xs, Ps, reference)
     if dropped:
         raise CheckFailed(
-            f"{name} is consistent but wastes sightings over {a.n_runs} simulated loops (seed {seed}): "
+            f"{j.name} is consistent but wastes sightings over {a.n_runs} simulated loops (seed {j.seed}): "
             f"{dropped}.\n\n  position error: RMS {a.rms:.3g} m; the reference EKF, using every sighting, "
             f"{a.ref_rms:.3g} m.\nfirst difference: {first_departure(batch, xs, Ps)}"
         )
@@ -688,22 +736,31 @@ def _check_reported_nis(batch, xs, Ps, nis, name, tick: Tick | None = None):
             if tick_matches(reference, xs, Ps).all():
                 tick = reference
     if tick is not None:
-        # Your filter is the reference one step for step, so each NIS can be compared one to one.
-        good = np.abs(nis - tick.nis) <= 1e-5 * (1 + np.abs(tick.nis))
-        bad = visible & ~good
-        if bad.any():
-            i, k, j = np.argwhere(bad)[0]
-            with quiet():
-                why = reported_nis_cause(nis[visible], sightings(batch, tick))
-            raise CheckFailed(
-                f"{name}: your estimates are right, but the NIS you report is not yᵀ S⁻¹ y (with y = z − h(x⁻) "
-                f"and S = H P⁻ Hᵀ + R of each update): {why}.\n\n"
-                f"  the first that differs: landmark {j} at step {k} (run {i}), yours {nis[i, k, j]:.4g}, "
-                f"expected {tick.nis[i, k, j]:.4g}"
-            )
-        return
-    # A different but consistent filter: its own NIS must then pass the same band.
-    avg = run_average(np.where(visible.any(-1), step_nis(nis), np.nan))
+        _reported_nis_is_the_ticks(batch, nis, name, tick)
+    else:
+        _reported_nis_in_its_band(batch, xs, nis, name)
+
+
+def _reported_nis_is_the_ticks(batch, nis, name, tick: Tick) -> None:
+    """A filter that is the reference step for step: each NIS it reports is compared one to one."""
+    visible = batch.visible
+    good = np.abs(nis - tick.nis) <= 1e-5 * (1 + np.abs(tick.nis))
+    bad = visible & ~good
+    if bad.any():
+        i, k, j = np.argwhere(bad)[0]
+        with quiet():
+            why = reported_nis_cause(nis[visible], sightings(batch, tick))
+        raise CheckFailed(
+            f"{name}: your estimates are right, but the NIS you report is not yᵀ S⁻¹ y (with y = z − h(x⁻) "
+            f"and S = H P⁻ Hᵀ + R of each update): {why}.\n\n"
+            f"  the first that differs: landmark {j} at step {k} (run {i}), yours {nis[i, k, j]:.4g}, "
+            f"expected {tick.nis[i, k, j]:.4g}"
+        )
+
+
+def _reported_nis_in_its_band(batch, xs, nis, name) -> None:
+    """A different but consistent filter: its own NIS must then pass the same band."""
+    avg = run_average(np.where(batch.visible.any(-1), step_nis(nis), np.nan))
     band = ekf_ref.chi2_bounds(2, xs.shape[0], CONFIDENCE)
     above, below = _fraction(avg, *band)
     if max(above, below) > MAX_OUTSIDE:
@@ -725,17 +782,10 @@ def _joined(one, two):
     return [np.concatenate([a, b]) for a, b in zip(one, two, strict=True)]
 
 
-def localizer_runs(seed: int, n_runs: int = N_RUNS, **scenario_kw) -> ekf_ref.Scenario:
-    """The simulated runs :func:`check_localizer_consistency` uses at ``seed``, in the order of
-    :func:`first_runs` (the statistics of all of them do not depend on the order)."""
-    batch = simulate_runs(seed, n_runs, **scenario_kw)
-    return subset(batch, first_runs(batch))
-
-
-def step_runs(seed: int, n_runs: int = N_RUNS, **scenario_kw) -> ekf_ref.Scenario:
-    """The simulated runs :func:`check_ekf_step_consistency` uses at ``seed``, ordered likewise."""
-    batch = step_loop_runs(seed, n_runs, **scenario_kw)
-    return subset(batch, first_runs(batch))
+def _rest(learn, batch, n: int, outs, wrote):
+    """``outs`` of the first ``n`` runs, joined with the learner's on the others (if any are left)."""
+    N = batch.x0.shape[0]
+    return outs if n >= N else _joined(outs, learn(range(n, N), wrote))
 
 
 def _exact_pass(some, xs, Ps, tick) -> Assessment:
@@ -760,102 +810,92 @@ def _exact_numbers(a: Assessment) -> str:
     )
 
 
+@check("check_localizer_consistency", ("run_localizer",))
 def check_localizer_consistency(
-    candidate: Callable,
-    *,
-    seed: int | None = None,
+    learner: Learner,
+    seed: int,
+    names=("run_localizer",),
     n_runs: int = N_RUNS,
-    name: str = "run_localizer",
     show: bool = True,
     **scenario_kw,
-) -> None:
+) -> str:
     """A learner's ``run_localizer(scenario) -> (estimates (T+1, 3), covariances (T+1, 3, 3), nis (T, L))``
     is consistent over ``n_runs`` seeded loops: tick for tick on :data:`EXACT_RUNS` of them, or by
-    NEES and NIS over all (see the module's docstring); displays the NIS and NEES plots when the
+    NEES and NIS over all (see the module's docstring); shows the NIS and NEES plots when the
     statistics decide (not when the localizer is the reference EKF tick for tick)."""
-    seed = VISIBLE_SEED if seed is None else seed
+    fn = Fn(learner, names[0], ("scenario",), RULES["check_localizer_consistency"])
     batch = localizer_runs(seed, n_runs, **scenario_kw)
-    title = f"your {name}: {{}} loops, seed {seed}"
-    refuse_reference_localizer(candidate, batch, name)
+    j = Judging(learner, fn.name, seed, show, f"your {fn.name}: {{}} loops, seed {seed}")
+    refuse_reference_localizer(fn, batch)
 
     def learn(runs, wrote):
-        return run_learner_localizer(candidate, batch, name, runs=runs, wrote=wrote)
+        return run_learner_localizer(fn, batch, runs=runs, wrote=wrote)
 
-    found, n, (xs, Ps, nis), wrote = _stage_one_runs(
-        batch, learn, name, seed, show, title, alternatives=True, localizer=True
-    )
+    found, n, outs, wrote = _stage_one_runs(j, batch, learn, alternatives=True, localizer=True)
     if found is not None and not found[0]:
         _, what, tick = found
         some = subset(batch, range(n))
-        _check_start(some, xs, Ps, name, wrote)
-        _check_reported_nis(some, xs, Ps, nis, name, tick)
-        a = _exact_pass(some, xs, Ps, tick)
+        _check_start(some, outs[0], outs[1], fn.name, wrote)
+        _check_reported_nis(some, *outs, fn.name, tick)
+        a = _exact_pass(some, outs[0], outs[1], tick)
         how = f" ({what})" if what else ""
-        print(
-            f"✓ {name} reproduces the reference EKF{how} tick for tick over {_loops(n)} "
+        return (
+            f"✓ {fn.name} reproduces the reference EKF{how} tick for tick over {_loops(n)} "
             f"(seed {seed}), so it is as consistent: {_exact_numbers(a)}"
         )
-        return
-    xs, Ps, nis = _joined((xs, Ps, nis), learn(range(n, batch.x0.shape[0]), wrote))
-    a = _judge(batch, xs, Ps, name, seed, show, title.format(n_runs), nis)
+    xs, Ps, nis = _rest(learn, batch, n, outs, wrote)
+    a = _judge(j, batch, xs, Ps, nis)
     if found is not None:
-        raise _named_but_consistent(a, batch, xs, Ps, name, seed, found[0])
-    _check_start(batch, xs, Ps, name, wrote)
-    _check_reported_nis(batch, xs, Ps, nis, name)
-    print(
-        f"✓ {name} is consistent over {n_runs} loops (seed {seed}): NEES ≈ {np.median(a.nees_avg):.2f} "
-        f"(expected 3), NIS ≈ {np.median(a.nis_avg):.2f} (expected 2), RMS error {a.rms:.3f} m "
+        raise _named_but_consistent(j, a, batch, xs, Ps, found[0])
+    _check_start(batch, xs, Ps, fn.name, wrote)
+    _check_reported_nis(batch, xs, Ps, nis, fn.name)
+    return (
+        f"✓ {fn.name} is consistent over {n_runs} loops (seed {seed}): NEES ≈ {np.nanmedian(a.nees_avg):.2f} "
+        f"(expected 3), NIS ≈ {np.nanmedian(a.nis_avg):.2f} (expected 2), RMS error {a.rms:.3f} m "
         f"(reference {a.ref_rms:.3f} m)"
     )
 
 
+@check("check_ekf_step_consistency", ("ekf_step",))
 def check_ekf_step_consistency(
-    candidate: Callable,
-    *,
-    seed: int | None = None,
-    n_runs: int = N_RUNS,
-    name: str = "ekf_step",
-    show: bool = True,
-    _redraw: int = 0,
-    **scenario_kw,
-) -> None:
+    learner: Learner, seed: int, names=("ekf_step",), n_runs: int = N_RUNS, show: bool = True, **scenario_kw
+) -> str:
     """A learner's ``ekf_step(x, P, u, z, Q, R, f, h, F_jac, H_jac) -> (x_new, P_new, ...)``, run in the
-    localizer loop (see :func:`run_learner_step`) on :func:`step_loop_runs` (ticks with no landmark
+    localizer loop (:func:`.harness.run_learner_step`) on :func:`step_runs` (ticks with no landmark
     in view, noise other than the lesson's), is consistent: tick for tick on :data:`EXACT_RUNS`
-    runs, or by NEES and NIS over ``n_runs``. A step that is exact on every run of a draw in which
-    no bearing innovation crossed ±180° (about 1 seed in 100) is run again on the runs of seed + 1
-    (up to :data:`MAX_REDRAWS` times): an unwrapped bearing must have had the chance to show."""
-    seed = VISIBLE_SEED if seed is None else seed
-    batch = step_runs(seed, n_runs, **scenario_kw)
-    title = f"your {name} in the localizer loop: {{}} loops, seed {seed}"
+    runs, or by NEES and NIS over ``n_runs``. The exercise's reference-use rule is chapter 6's
+    ``ekf_step``'s (a step that calls ``ekf_ref.ekf_predict`` or ``ekf_update`` gets no point). A step
+    that is exact on every run of a draw in which no bearing innovation crossed ±180° (about 1 seed in
+    100) is run again on the runs of seed + 1 (up to :data:`MAX_REDRAWS` times, "drawn again"): an
+    unwrapped bearing must have had the chance to show."""
+    fn = Fn(learner, names[0], STEP_PARAMS, RULES["check_ekf_step"])
+    for redraw in range(MAX_REDRAWS + 1):
+        said = seed if not redraw else f"{seed}, drawn again" + (f" {redraw} times" if redraw > 1 else "")
+        batch = step_runs(seed + redraw, n_runs, **scenario_kw)
+        title = f"your {fn.name} in the localizer loop: {{}} loops, seed {said}"
+        j = Judging(learner, fn.name, said, show, title)
 
-    def learn(runs, wrote):
-        return run_learner_step(candidate, batch, name, runs=runs)
+        def learn(runs, wrote, batch=batch):
+            return run_learner_step(fn, batch, runs=runs)
 
-    found, n, (xs, Ps), _ = _stage_one_runs(
-        batch, learn, name, seed, show, title, alternatives=False, localizer=False
-    )
-    if found is not None and not found[0]:
+        found, n, outs, _ = _stage_one_runs(j, batch, learn, alternatives=False, localizer=False)
+        if found is None or found[0]:
+            break
         some = subset(batch, range(n))
-        if n == batch.x0.shape[0] and not _covered(batch, some, found[2]) and _redraw < MAX_REDRAWS:
-            return check_ekf_step_consistency(
-                candidate, seed=seed + 1, n_runs=n_runs, name=name, show=show, _redraw=_redraw + 1,
-                **scenario_kw,
-            )  # fmt: skip
-        a = _exact_pass(some, xs, Ps, found[2])
-        blind = int(np.sum(~some.visible.any(-1)))
-        print(
-            f"✓ {name}, looped over {_loops(n)} (seed {seed}, {blind} ticks without a landmark in "
-            f"view), reproduces the reference EKF tick for tick, so it is as consistent: {_exact_numbers(a)}"
-        )
-        return
-    xs, Ps = _joined((xs, Ps), learn(range(n, batch.x0.shape[0]), None))
-    a = _judge(batch, xs, Ps, name, seed, show, title.format(n_runs))
+        if n < batch.x0.shape[0] or _covered(batch, some, found[2]) or redraw == MAX_REDRAWS:
+            a = _exact_pass(some, *outs, found[2])
+            blind = int(np.sum(~some.visible.any(-1)))
+            return (
+                f"✓ {fn.name}, looped over {_loops(n)} (seed {said}, {blind} ticks without a landmark in "
+                f"view), reproduces the reference EKF tick for tick, so it is as consistent: {_exact_numbers(a)}"
+            )
+    xs, Ps = _rest(learn, batch, n, outs, None)
+    a = _judge(j, batch, xs, Ps)
     if found is not None:
-        raise _named_but_consistent(a, batch, xs, Ps, name, seed, found[0])
-    print(
-        f"✓ {name}, looped over {n_runs} simulated loops (seed {seed}), is consistent: NEES ≈ "
-        f"{np.median(a.nees_avg):.2f} (expected 3), NIS ≈ {np.median(a.nis_avg):.2f} (expected 2), "
+        raise _named_but_consistent(j, a, batch, xs, Ps, found[0])
+    return (
+        f"✓ {fn.name}, looped over {n_runs} simulated loops (seed {said}), is consistent: NEES ≈ "
+        f"{np.median(a.nees_avg):.2f} (expected 3), NIS ≈ {np.nanmedian(a.nis_avg):.2f} (expected 2), "
         f"RMS error {a.rms:.3f} m"
     )
 
@@ -871,6 +911,8 @@ def check_ekf_step_consistency(
 GRADING_CONFIDENCE = 1.0 - 1e-6
 #: Steps at the start and end whose averages the feedback quotes, to show a trend.
 TREND_STEPS = 10
+#: What chapter 1's messages call the learner's kf_predict and kf_update together.
+KF_NAME = "your filter"
 
 
 def nis_verdict(values, m: int):
@@ -882,38 +924,41 @@ def nis_verdict(values, m: int):
     return avg, low, high, ekf_ref.verdict(avg, m, values.size, GRADING_CONFIDENCE)
 
 
-def check_kf_consistency(
-    predict: Callable, update: Callable, *, seed: int | None = None, name: str = "your filter"
-) -> None:
-    """Track simulated targets with the learner's ``kf_predict`` and ``kf_update`` and test the
-    average NIS against its chi² band at :data:`GRADING_CONFIDENCE`."""
-    seed = VISIBLE_SEED if seed is None else seed
+def _kf_causes(verdict: str, first: float, last: float) -> tuple[str, list[str]]:
+    """What an inconsistent chapter-1 filter's NIS means, and its usual causes, most likely first."""
+    if verdict == "over-confident":
+        causes = ["R shrunk", "P reduced too much in the update", "a mean that moves the wrong way"]
+        q = "Q left out of the predict (the NIS then grows step after step)"
+        causes.insert(0 if last > 2 * first else 1, q)  # a growing NIS: Q first
+        return "the innovations are larger than the filter's S says: its covariance is too small", causes
+    return "the innovations are smaller than the filter's S says: its covariance is too large", [
+        "an update that does not shrink P (or grows it, as (I + K H) P does)",
+        "Q or R counted twice",
+    ]
+
+
+@check("check_kf_consistency", ("kf_predict", "kf_update"))
+def check_kf_consistency(learner: Learner, seed: int, names=("kf_predict", "kf_update")) -> str:
+    """Track simulated targets with the learner's ``kf_predict`` and ``kf_update`` (in its kernel,
+    given the readings only) and test the average NIS of the innovations, computed here from the
+    predictions they returned, against its chi² band at :data:`GRADING_CONFIDENCE`."""
+    predict = Fn(learner, names[0], ("x", "P", "F", "Q"))
+    update = Fn(learner, names[1], ("x", "P", "z", "H", "R"))
     tracks = simulate_tracks(seed)
     values = filter_nis(predict, update, tracks)
     runs, steps = values.shape
     m = tracks.H.shape[0]
     avg, low, high, verdict = nis_verdict(values, m)
     summary = (
-        f"averaged over {runs} runs × {steps} steps, the NIS of {name} is {avg:.2f}; an honest filter "
+        f"averaged over {runs} runs × {steps} steps, the NIS of {KF_NAME} is {avg:.2f}; an honest filter "
         f"averages {m} (it lands between {low:.2f} and {high:.2f} in {GRADING_CONFIDENCE:.4%} of gradings)"
     )
     if verdict == "consistent":
-        print(f"✓ {name} is consistent: {summary} (seed {seed})")
-        return
+        return f"✓ {KF_NAME} is consistent: {summary} (seed {seed})"
     first, last = values[:, :TREND_STEPS].mean(), values[:, -TREND_STEPS:].mean()
     trend = f"The average over the first {TREND_STEPS} steps is {first:.2f}, over the last {TREND_STEPS} {last:.2f}."
-    if verdict == "over-confident":
-        what = "the innovations are larger than the filter's S says: its covariance is too small"
-        causes = ["R shrunk", "P reduced too much in the update", "a mean that moves the wrong way"]
-        q = "Q left out of the predict (the NIS then grows step after step)"
-        causes.insert(0 if last > 2 * first else 1, q)  # a growing NIS: Q first
-    else:
-        what = "the innovations are smaller than the filter's S says: its covariance is too large"
-        causes = [
-            "an update that does not shrink P (or grows it, as (I + K H) P does)",
-            "Q or R counted twice",
-        ]
+    what, causes = _kf_causes(verdict, first, last)
     raise CheckFailed(
-        f"{name} is {verdict}: {what}. Usual causes, most likely first: {'; '.join(causes)}.\n\n"
+        f"{KF_NAME} is {verdict}: {what}. Usual causes, most likely first: {'; '.join(causes)}.\n\n"
         f"  {summary}. {trend} (seed {seed})"
     )

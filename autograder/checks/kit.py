@@ -31,6 +31,7 @@ import numpy as np
 from ..errors import CheckFailed, ProtocolError, failure
 from ..kernel import serve
 from ..kernel.callbacks import build
+from ..kernel.calls import quiet
 from ..kernel.programs import PROGRAMS
 from ..wire import Callback, Outcome, decode_outcomes, encode
 from . import reference_use
@@ -114,6 +115,11 @@ class Learner:
         replays = {key: Replay(answers.outcomes[key], part, answers.stopped) for key, part in parts.items()}
         return PROGRAMS[program](_built(data if judge_data is None else judge_data), **replays)
 
+    def show(self, draw: Callable[[], Any]) -> None:
+        """A figure for the learner (a check's NIS and NEES plots): ``draw()`` makes it. Nothing here:
+        the judge draws no figure (it is no part of a grade, and the learner never sees the judge's
+        outputs but the verdict); :class:`LocalLearner` displays it in the learner's notebook."""
+
 
 class LocalLearner(Learner):
     """The functions of ``namespace`` (name -> function or value), called in this process."""
@@ -126,6 +132,24 @@ class LocalLearner(Learner):
             serve.respond(serve.roundtrip(request(program, data, parts)), self.namespace)
         )
         return read_answers(response, parts)
+
+    def show(self, draw: Callable[[], Any]) -> None:
+        """Draw the figure and display it in the cell's output, when this runs in IPython (a test
+        cell); elsewhere (a script, ``ekf-course check``, the tests) nothing is drawn. Nothing goes to
+        stderr (nbgrader scores a test cell that writes there as 0)."""
+        try:
+            from IPython import get_ipython
+            from IPython.display import display
+        except ImportError:  # pragma: no cover - IPython is a dependency of the course
+            return
+        if get_ipython() is None:
+            return
+        import matplotlib.pyplot as plt
+
+        with quiet():
+            fig = draw()
+            display(fig)
+            plt.close(fig)
 
 
 def _built(data):

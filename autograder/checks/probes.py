@@ -20,7 +20,9 @@ from typing import NamedTuple
 import numpy as np
 
 import ekf_ref
+from ekf_ref.filters import _gain
 
+from ..kernel.callbacks import build
 from .common import quiet
 from .harness import H_of, h_of
 from .mistakes import Mistake, diagnose
@@ -64,6 +66,8 @@ def replay(
     blind: str | None = None,
     reverse: bool = False,
     joint: bool = False,
+    h_only: bool = False,
+    gain: str | None = None,
 ) -> Tick:
     """From every learner posterior ``xs[:, k]``, do one reference tick (predict with ``u[k]``, then
     one update per visible landmark) under the given variation; all runs and steps at once.
@@ -74,7 +78,9 @@ def replay(
     sighting of each tick (the others still get their NIS computed). ``blind``: on a tick without
     a sighting, ``"keep"`` the estimate before the move, or predict with ``"no_Q"``. ``reverse``:
     the sightings in reverse landmark order. ``joint``: all sightings of a tick in one stacked
-    update (each sighting's NIS from its own block of the stacked S).
+    update (each sighting's NIS from its own block of the stacked S). ``h_only``: ``lin_at_prior``
+    applies to h alone (H at the current state). ``gain``: the gain computed wrong, one of
+    :data:`WRONG_GAINS` (the Joseph form keeps the true R).
     """
     N, T1 = xs.shape[:2]
     T, L = T1 - 1, batch.landmarks.shape[0]
@@ -125,12 +131,15 @@ def replay(
                 return ekf_ref.range_bearing_h(lin_point(s), lm)
 
             def H_jac(s, lm=lm):
-                H = ekf_ref.range_bearing_H(lin_point(s), lm)
+                H = ekf_ref.range_bearing_H(s if h_only else lin_point(s), lm)
                 return H if H_sign is None else H * H_sign
 
-            up = ekf_ref.ekf_update_batch(
-                x, P, z[:, j], R, h, H_jac, residual=residual, mask=seen, validate=False
-            )
+            if gain is None:
+                up = ekf_ref.ekf_update_batch(
+                    x, P, z[:, j], R, h, H_jac, residual=residual, mask=seen, validate=False
+                )
+            else:
+                up = _wrong_gain_update(x, P, z[:, j], R, h, H_jac, residual, seen, gain)
             nis[seen, j] = ekf_ref.nis(up.y[seen], up.S[seen])
             y_all[seen, j], S_all[seen, j] = up.y[seen], up.S[seen]
             y_raw_all[seen, j] = (z[:, j] - h(x))[seen]
@@ -147,6 +156,40 @@ def replay(
         y_raw_all.reshape(N, T, L, 2),
         S_all.reshape(N, T, L, 2, 2),
         x_post.reshape(N, T, L, 3),
+    )
+
+
+#: Gains computed the wrong way, ``K(S, HP, R)`` (the right one: ``(S⁻¹ H P)ᵀ = P Hᵀ S⁻¹``).
+WRONG_GAINS = {
+    "no_R": lambda S, HP, R: _gain(S - R, HP),  # S = H P Hᵀ: R missing
+    "S": lambda S, HP, R: _T(HP) @ S,  # S where S⁻¹ belongs
+    "1/S": lambda S, HP, R: _T(HP) @ (1.0 / S),  # S inverted entry by entry
+}
+
+
+def _T(A):
+    return np.swapaxes(A, -1, -2)
+
+
+def _wrong_gain_update(x, P, z, R, h, H_jac, residual, mask, gain: str):
+    """:func:`ekf_ref.ekf_update_batch` with the gain computed as :data:`WRONG_GAINS` ``[gain]``; the
+    innovation, S and the Joseph form (with the true R) as the reference computes them."""
+    with np.errstate(all="ignore"):
+        H = H_jac(x)
+        y = residual(z, h(x))
+        HP = H @ P
+        S = HP @ _T(H) + R
+        K = WRONG_GAINS[gain](S, HP, R)
+        A = np.eye(P.shape[-1]) - K @ H
+        P_new = A @ P @ _T(A) + K @ R @ _T(K)
+        x_new = x + (K @ y[..., None])[..., 0]
+    seen = np.asarray(mask, dtype=bool)[:, None]
+    return ekf_ref.Update(
+        np.where(seen, x_new, x),
+        np.where(seen[..., None], 0.5 * (P_new + _T(P_new)), P),
+        np.where(seen, y, 0.0),
+        S,
+        np.where(seen[..., None], K, 0.0),
     )
 
 
@@ -244,6 +287,17 @@ MISTAKES = [
     _replayed("R is 10 times too large: the filter distrusts a good sensor", r=10.0),
     _replayed("R is 10 times too small: the filter over-trusts the sensor", r=0.1),
     _replayed(
+        "R is missing from S: S = H P⁻ Hᵀ + R (without the sensor's R the gain trusts each reading as if "
+        "it were exact)",
+        gain="no_R",
+    ),
+    _replayed("R is left out of the update: S = H P⁻ Hᵀ + R, and the Joseph form's + K R Kᵀ", r=0.0),
+    _replayed("S is not inverted: K = P⁻ Hᵀ S⁻¹, np.linalg.solve(S, H @ P⁻).T, not P⁻ Hᵀ S", gain="S"),
+    _replayed(
+        "S is inverted entry by entry (1 / S): S⁻¹ is the matrix inverse, K = np.linalg.solve(S, H @ P⁻).T",
+        gain="1/S",
+    ),
+    _replayed(
         "the bearing innovation is not wrapped: near ±180° a tiny surprise becomes a jump of 2π",
         residual=ekf_ref.subtract_residual,
     ),
@@ -273,6 +327,12 @@ MISTAKES = [
         "h and H are evaluated at the state before the move for every sighting: each update linearizes "
         "at the current (predicted, then updated) state",
         lin_at_prior="all",
+    ),
+    _replayed(
+        "h is evaluated at the state before the move (H at the prediction): y = z − h(x⁻), with h at the "
+        "*predicted* state x⁻",
+        lin_at_prior="first",
+        h_only=True,
     ),
     # Q or R off by a factor: the filter is the reference with the wrong noise, which statistics
     # see only when the factor is large, a replay always.
@@ -386,7 +446,7 @@ def stored_priors(batch, xs, Ps, ref) -> bool:
         for j in range(L):
             if vis[:, j].any():
                 up = ekf_ref.ekf_update_batch(
-                    x, P, z[:, j], batch.R, h_of(batch.landmarks[j]), H_of(batch.landmarks[j]),
+                    x, P, z[:, j], batch.R, build(h_of(batch.landmarks[j])), build(H_of(batch.landmarks[j])),
                     mask=vis[:, j], validate=False,
                 )  # fmt: skip
                 x, P = up.x, up.P

@@ -2,6 +2,8 @@
 correct filter always passes, each classic bug is caught and named."""
 
 import re
+import subprocess
+import sys
 
 import learner_variants as V
 import numpy as np
@@ -20,13 +22,14 @@ from autograder.checks.consistency import (
     check_localizer_consistency,
     nis_verdict,
 )
+from autograder.checks.harness import filter_nis as _filter_nis
 from autograder.checks.harness import (
-    filter_nis,
     run_filter,
     simulate_tracks,
     single_landmark_scenario,
     trap_scenario,
 )
+from autograder.checks.kit import Fn, Learner, LocalLearner
 from ekf_ref import chi2_bounds
 
 # --- textbook answers, written without ekf_ref ----------------------------------------------------------
@@ -34,6 +37,17 @@ from ekf_ref import chi2_bounds
 
 def predict_plain(x, P, F, Q):
     return F @ x, F @ P @ F.T + Q
+
+
+def _fn(fn, name: str) -> Fn:
+    """A plain function as a check calls a learner's (in this process, through the kit's wire)."""
+    return Fn(LocalLearner({name: fn}), name)
+
+
+def filter_nis(predict, update, tracks):
+    """harness.filter_nis on two plain functions (the judge's loop, fed with what they return)."""
+    learner = LocalLearner({"kf_predict": predict, "kf_update": update})
+    return _filter_nis(Fn(learner, "kf_predict"), Fn(learner, "kf_update"), tracks)
 
 
 def _fails(check, fn, *fragments, seed=0):
@@ -313,7 +327,7 @@ def test_one_stacked_update_of_all_sightings_passes(seed):
 @pytest.mark.parametrize("seed", [VISIBLE_SEED, 0, 1, 2])
 def test_a_filter_that_stores_its_predictions_fails_though_consistent(seed):
     batch = harness.simulate_runs(seed)
-    xs, Ps, _ = harness.run_learner_localizer(V.localizer("stores_prior"), batch)
+    xs, Ps, _ = harness.run_learner_localizer(_fn(V.localizer("stores_prior"), "run_localizer"), batch)
     assert C.assess(batch, xs, Ps).verdict == "consistent"  # what let this bug through before
     with pytest.raises(CheckFailed) as err:
         check_localizer_consistency(V.localizer("stores_prior"), seed=seed, show=False)
@@ -330,7 +344,7 @@ def test_a_filter_that_stores_its_predictions_fails_though_consistent(seed):
 @pytest.mark.parametrize("seed", [VISIBLE_SEED, 0, 1, 2])
 def test_a_filter_that_drops_sightings_fails_though_consistent(bug, fragment, seed):
     batch = harness.simulate_runs(seed)
-    xs, Ps, _ = harness.run_learner_localizer(V.localizer(bug), batch)
+    xs, Ps, _ = harness.run_learner_localizer(_fn(V.localizer(bug), "run_localizer"), batch)
     assert C.assess(batch, xs, Ps).verdict == "consistent"  # what let this bug through before
     with pytest.raises(CheckFailed) as err:
         check_localizer_consistency(V.localizer(bug), seed=seed, show=False)
@@ -485,8 +499,41 @@ def test_a_correct_step_passes(seed, capsys):
     assert "reproduces the reference EKF tick for tick" in out
 
 
-def test_ekf_ref_step_passes():
-    check_ekf_step_consistency(lambda *a: ekf_ref.ekf_step(*a), seed=2, show=False)
+def _step_by_reference_predict(x, P, u, z, Q, R, f, h, F_jac, H_jac):
+    pred = ekf_ref.ekf_predict(x, P, u, Q, f, F_jac)
+    if z is None:
+        return pred.x, pred.P, None, None
+    return step_ok(*pred, np.zeros(2), z, np.zeros((3, 3)), R, f, h, F_jac, H_jac)
+
+
+def _step_by_reference_update(x, P, u, z, Q, R, f, h, F_jac, H_jac):
+    x_pred, P_pred, _, _ = step_ok(x, P, u, None, Q, R, f, h, F_jac, H_jac)
+    if z is None:
+        return x_pred, P_pred, None, None
+    up = ekf_ref.ekf_update(x_pred, P_pred, z, R, h, H_jac)
+    return up.x, up.P, up.y, up.S
+
+
+@pytest.mark.parametrize(
+    ("answer", "fragment"),
+    [
+        (lambda *a: ekf_ref.ekf_step(*a), "ekf_step calls ekf_ref.ekf_step"),
+        (_step_by_reference_predict, "ekf_step calls ekf_ref.ekf_predict"),
+        (_step_by_reference_update, "ekf_step calls ekf_ref.ekf_update"),
+    ],
+)
+def test_exercise_1_continued_gives_no_point_to_a_step_that_calls_the_reference(answer, fragment):
+    # issue 20: "Exercise 1, continued" states chapter 6's rule (an ekf_step that calls ekf_ref.ekf_predict
+    # or ekf_ref.ekf_update gets no points), and its check gave 1/1: it never watched the step.
+    msg = fails(
+        check_ekf_step_consistency,
+        answer,
+        fragment,
+        "asks you to write the whole step (predict, then update) yourself",
+        "gets no points",
+        show=False,
+    )
+    assert "\n\n" not in msg  # the whole message is the diagnosis
 
 
 @pytest.mark.parametrize(
@@ -600,8 +647,17 @@ def test_a_wrong_localizer_is_judged_on_at_least_the_exact_runs(bug):
 
 
 def _figures(monkeypatch):
+    """The figures the checks hand to the learner's notebook (LocalLearner.show), drawn: their titles."""
+    import matplotlib.pyplot as plt
+
     drawn = []
-    monkeypatch.setattr(C, "show_figure", lambda a, title: drawn.append(title))
+
+    def show(self, draw):
+        fig = draw()
+        drawn.append(fig._suptitle.get_text())
+        plt.close(fig)
+
+    monkeypatch.setattr(LocalLearner, "show", show)
     return drawn
 
 
@@ -624,6 +680,38 @@ def test_the_figure_is_drawn_where_the_statistics_decide(monkeypatch):
     with pytest.raises(CheckFailed, match="over-confident"):
         check_localizer_consistency(V.localizer("Q_div10"), show=True)
     assert len(drawn) == 2
+
+
+class _Judged(Learner):
+    """A transport like the judge's KernelLearner: calls go over the kit's wire, figures nowhere
+    (it keeps Learner.show)."""
+
+    def __init__(self, namespace):
+        self.local = LocalLearner(namespace)
+
+    def call(self, program, data, parts):
+        return self.local.call(program, data, parts)
+
+
+def test_the_judge_draws_no_figure(monkeypatch):
+    import matplotlib.pyplot as plt
+
+    def larger_q(scenario):  # judged by its statistics, which show the figure in a notebook
+        return V.localizer()(scenario._replace(Q=1.2 * scenario.Q))
+
+    monkeypatch.setattr(plt, "subplots", lambda *a, **k: pytest.fail("the judge drew a figure"))
+    text = C.check_localizer_consistency.run(_Judged({"run_localizer": larger_q}), VISIBLE_SEED, show=True)
+    assert text.startswith("✓ run_localizer is consistent over 30 loops"), text
+
+
+def test_the_module_loads_no_plotting():
+    # the judge imports every check module: matplotlib and ekf_ref.plotting load only where a figure is drawn
+    code = (
+        "import sys, autograder.checks.consistency; "
+        "print(sorted(m for m in ('matplotlib', 'ekf_ref.plotting') if m in sys.modules))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "[]", out
 
 
 def test_the_reference_watch_leaves_an_error_of_its_short_run_to_the_judged_runs():
@@ -792,4 +880,73 @@ def test_a_draw_with_no_bearing_across_180_degrees_is_drawn_again(seed, capsys):
     # a right step passes there, tick for tick.
     fails(check_ekf_step_consistency, V.step("no_wrap"), "not wrapped", seed=seed, show=False)
     check_ekf_step_consistency(V.step(), seed=seed, show=False)
-    assert f"(seed {seed + 1}," in capsys.readouterr().out
+    # (it says so without naming seed + 1: a hidden seed's neighbour would give the hidden seed away)
+    out = capsys.readouterr().out
+    assert f"(seed {seed}, drawn again," in out and f"{seed + 1}" not in out, out
+
+
+# --- issue 20: the loop part's false pass, and the slips it names --------------------------------------------
+
+
+def step_gain_slip(slip):
+    """An ekf_step with the gain or the innovation computed wrong, the rest right (the Joseph form with R)."""
+
+    def ekf_step(x, P, u, z, Q, R, f, h, F_jac, H_jac):
+        F = F_jac(x, u)
+        x_pred, P_pred = f(x, u), F @ P @ F.T + Q
+        if z is None:
+            return x_pred, P_pred, None, None
+        y = z - h(x if slip == "h_at_old_x" else x_pred)
+        y[1] = ekf_ref.wrap_angle(y[1])
+        H = H_jac(x_pred)
+        S = H @ P_pred @ H.T + (0.0 if slip in ("S_without_R", "R_left_out") else R)
+        K = P_pred @ H.T @ S if slip == "S_not_inverted" else np.linalg.solve(S, H @ P_pred).T
+        A = np.eye(3) - K @ H
+        P_new = A @ P_pred if slip == "R_left_out" else A @ P_pred @ A.T + K @ R @ K.T
+        return x_pred + K @ y, 0.5 * (P_new + P_new.T), y, S
+
+    return ekf_step
+
+
+@pytest.mark.parametrize("seed", [VISIBLE_SEED, 0, 4])
+def test_a_step_whose_S_leaves_out_R_fails_the_loop_and_the_message_names_the_missing_R(seed):
+    # Why it passed: its Joseph form keeps R, so P_new is the honest covariance of its own (worse) gain.
+    # NEES and the NIS recomputed from its estimates are consistent and its error is within 3x the
+    # reference's: every statistic passes. The replayed tick with that gain reproduces its estimates.
+    step = step_gain_slip("S_without_R")
+    batch = C.step_runs(seed)
+    xs, Ps = harness.run_learner_step(_fn(step, "ekf_step"), batch)
+    assert C.assess(batch, xs, Ps).verdict == "consistent"  # what gave it the loop's point
+    msg = fails(
+        check_ekf_step_consistency, step, "R is missing from S: S = H P⁻ Hᵀ + R", seed=seed, show=False
+    )
+    assert msg.startswith("ekf_step is wrong, though its NEES and NIS"), msg
+    assert msg.index("R is missing from S") < msg.index("\n\n"), msg
+
+
+@pytest.mark.parametrize(
+    ("slip", "fragment"),
+    [
+        ("R_left_out", "R is left out of the update"),  # (P = (I − K H) P⁻: singular, named all the same)
+        ("S_not_inverted", "S is not inverted"),
+        ("h_at_old_x", "h is evaluated at the state before the move (H at the prediction)"),
+    ],
+)
+def test_the_loop_names_a_gain_or_innovation_slip(slip, fragment):
+    msg = fails(check_ekf_step_consistency, step_gain_slip(slip), fragment, seed=0, show=False)
+    assert msg.index(fragment) < msg.index("\n\n") if "\n\n" in msg else True, msg
+
+
+def test_the_loop_candidates_include_s_not_inverted_and_h_at_the_old_x():
+    # R a third too small, no classic mistake: the ranked candidates are listed
+    msg = fails(
+        check_ekf_step_consistency,
+        lambda *a: step_ok(*a[:5], a[5] / 3, *a[6:]),
+        "No classic mistake reproduces your estimates",
+        "R missing from S",
+        "S not inverted",
+        "h at the old x",
+        seed=0,
+        show=False,
+    )
+    assert msg.index("h at the old x") < msg.index("\n\n"), msg
