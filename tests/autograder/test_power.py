@@ -14,6 +14,13 @@ import pytest
 import ekf_ref
 from autograder.checks import consistency, harness
 from autograder.checks.common import CheckFailed
+from autograder.checks.kit import Fn, LocalLearner
+
+
+def _step(fn) -> Fn:
+    """A plain ekf_step as the step check calls a learner's (in this process, over the kit's wire)."""
+    return Fn(LocalLearner({"ekf_step": fn}), "ekf_step")
+
 
 CHECKS = power.checks(consistency, harness, V)
 #: Seeds of the catch-rate tests (issue 11: at least 200).
@@ -92,8 +99,8 @@ def test_the_served_localizer_returns_what_the_one_run_localizer_does(bug):
 def test_the_served_step_returns_what_the_one_run_step_does(bug):
     batch = harness.subset(consistency.step_runs(4), range(3))
     assert (~batch.visible.any(-1)).any()  # the blind ticks are part of what is compared
-    served = harness.run_learner_step(V.served_step(batch, bug), batch)
-    one = harness.run_learner_step(V.step(bug), batch)
+    served = harness.run_learner_step(_step(V.served_step(batch, bug)), batch)
+    one = harness.run_learner_step(_step(V.step(bug)), batch)
     for a, b in zip(served, one, strict=True):
         np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-12)
 
