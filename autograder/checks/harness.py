@@ -269,10 +269,6 @@ def run_P0(batch: ekf_ref.Scenario, i: int) -> np.ndarray:
     return batch.P0[i] if np.ndim(batch.P0) == 3 else batch.P0
 
 
-#: The scenario fields a localizer is given and could write into (its copy of them).
-_GIVEN = ("controls", "z", "visible", "landmarks", "x0", "P0", "Q", "R")
-
-
 @program
 def localizer_runs(scenarios, localizer):
     """Chapter 6's localizer on each scenario (one run each, its truth hidden): the estimates
@@ -338,15 +334,6 @@ def refuse_reference_localizer(fn: Fn, batch: ekf_ref.Scenario) -> None:
     refusal = refused(fn.name, out, fn.rule)
     if refusal is not None:
         raise refusal
-
-
-def _same(a, b) -> bool:
-    """``a`` is still the array ``b`` it was given as (a learner may have rebound or resized it)."""
-    try:
-        a = np.asarray(a)
-        return a.shape == b.shape and bool(np.array_equal(a, b, equal_nan=True))
-    except Exception:  # noqa: BLE001 - a field the learner replaced by something odd
-        return False
 
 
 def h_of(lm) -> Callback:

@@ -950,3 +950,78 @@ def test_the_loop_candidates_include_s_not_inverted_and_h_at_the_old_x():
         show=False,
     )
     assert msg.index("h at the old x") < msg.index("\n\n"), msg
+
+
+# --- the same checks, judged through a real kernel (autograder.run.judge.KernelLearner) ----------------------
+
+_KERNEL_NAMESPACE = """
+import sys
+sys.path.insert(0, {helpers!r})
+import numpy as np
+import ekf_ref
+import learner_variants as V
+
+kf_predict, kf_update = V.kf_pair()
+run_localizer = V.localizer()
+ekf_step = V.step()
+unwrapped_step = V.step("no_wrap")
+
+
+def step_by_reference(*args):
+    return ekf_ref.ekf_step(*args)
+"""
+
+
+@pytest.fixture(scope="module")
+def kernel():
+    from pathlib import Path
+
+    from jupyter_client.manager import start_new_kernel
+
+    km, kc = start_new_kernel(kernel_name="python3")
+    helpers = str(Path(V.__file__).resolve().parent)
+    reply = kc.execute_interactive(_KERNEL_NAMESPACE.format(helpers=helpers), timeout=60)
+    assert reply["content"]["status"] == "ok", reply["content"]
+    yield km, kc
+    kc.stop_channels()
+    km.shutdown_kernel(now=True)
+
+
+def _verdict(check, learner, names):
+    try:
+        return check.run(learner, 12345, names)
+    except CheckFailed as exc:
+        return f"{type(exc).__name__}: {exc}"
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    ("check", "names", "local", "start"),
+    [
+        (check_kf_consistency, ("kf_predict", "kf_update"), V.kf_pair(), "✓ your filter is consistent"),
+        (check_localizer_consistency, ("run_localizer",), (V.localizer(),), "✓ run_localizer reproduces"),
+        (check_ekf_step_consistency, ("ekf_step",), (V.step(),), "✓ ekf_step, looped over"),
+        (
+            check_ekf_step_consistency,
+            ("unwrapped_step",),
+            (V.step("no_wrap"),),
+            "CheckFailed: unwrapped_step is",
+        ),
+        (
+            check_ekf_step_consistency,
+            ("step_by_reference",),
+            (lambda *a: ekf_ref.ekf_step(*a),),
+            "CheckFailed: step_by_reference calls ekf_ref.ekf_step",
+        ),
+    ],
+)
+def test_the_judge_through_a_kernel_says_what_the_test_cell_says(kernel, check, names, local, start):
+    # the kernel gets the readings and settings only (no truth); NIS, NEES and the verdict are the judge's
+    import time
+
+    from autograder.run.judge import KernelLearner
+
+    km, kc = kernel
+    judged = _verdict(check, KernelLearner(kc, km, time.monotonic() + 120, 5.0), names)
+    assert judged.startswith(start), judged
+    assert judged == _verdict(check, LocalLearner(dict(zip(names, local, strict=True))), names)
