@@ -1,6 +1,7 @@
 """Checks of chapter 7's quizzes: multiple-choice letters and one small computation.
 
-Answers are a dict ``{"q1": "b", ...}``. Letters are forgiven case, spaces and decoration
+Answers are a dict ``{"q1": "b", ...}``, data: the kernel only returns it (the program ``value``),
+and it is read here, in the judge. Letters are forgiven case, spaces and decoration
 (``"B"``, ``" b "``, ``"(b)"``, ``"b) because ..."``, ``"b - EKF"``, a full-width ``"ｂ"`` all read as
 ``b``); an answer that names a second option (``"b) or c)"``) is refused. The key stores only salted
 hashes of the right letters, so reading this file does not give them away; the computed question
@@ -17,11 +18,10 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .common import (
-    CheckFailed,
-    failure,
-    grading_seed,  # noqa: F401 - hidden test cells call _fresh.grading_seed()
-)
+from ..errors import CheckFailed, failure
+from ..wire import Foreign
+from .common import type_name
+from .kit import Fn, check
 from .mistakes import Mistake, diagnose
 
 _SALT = "ekf-lesson7-use-cases"
@@ -118,7 +118,7 @@ def _gate(answers, name: str, ids) -> dict:
     if answers is None:
         raise CheckFailed(f"{name} is not implemented yet: it should be a dict like {{'{ids[0]}': 'a', ...}}")
     if not isinstance(answers, dict):
-        raise CheckFailed(f"{name} must be a dict from question id to answer, got {type(answers).__name__}")
+        raise CheckFailed(f"{name} must be a dict from question id to answer, got {type_name(answers)}")
     given = {str(k).strip().lower(): v for k, v in answers.items()}
     unknown = sorted(set(given) - set(ids))
     if unknown:
@@ -137,12 +137,12 @@ def _grade_letters(given: dict, questions, name: str) -> list[str]:
         letter = _letter(given[q.qid])
         if letter == "":
             raise CheckFailed(
-                f"{name}[{q.qid!r}] = {given[q.qid]!r} names more than one option: "
+                f"{name}[{q.qid!r}] = {_quoted(given[q.qid])} names more than one option: "
                 "choose one and answer with its letter alone"
             )
         if letter is None or letter not in LETTERS:
             raise CheckFailed(
-                f"{name}[{q.qid!r}] = {given[q.qid]!r}: answer with one letter, one of {', '.join(LETTERS)}"
+                f"{name}[{q.qid!r}] = {_quoted(given[q.qid])}: answer with one letter, one of {', '.join(LETTERS)}"
             )
         if _digest(q.qid, letter) != q.digest:
             wrong.append(f"  {q.qid} is not right — reread {q.section}")
@@ -184,17 +184,24 @@ def _q5_feedback(value) -> str | None:
     """None if right, else what to reread and, where the slip is recognisable, what it counted."""
     v = _number(value)
     if v is None:
-        return f"  q5 = {value!r:.60} is not a number — reread {Q5_SECTION}"
+        return f"  q5 = {_quoted(value):.60} is not a number — reread {Q5_SECTION}"
     if v == Q5.n * Q5.n:
         return None
     hint = diagnose(v, Q5.n * Q5.n, Q5, Q5_MISTAKES, close=lambda a, b: a == b)
     return f"  q5 is not right — {hint}" if hint else f"  q5 is not right — reread {Q5_SECTION}"
 
 
-def check_use_case_quiz(answers, *, name: str = "answers") -> None:
+def _quoted(value) -> str:
+    """An answer as the messages quote it (an object the kernel could only describe: its text)."""
+    return repr(value.text if isinstance(value, Foreign) else value)
+
+
+@check("check_use_case_quiz", ("answers",))
+def check_use_case_quiz(learner, seed: int, names=("answers",)) -> str:
     """The use-case quiz: five letters (q1-q4, q6) and one count (q5)."""
+    name = names[0]
     ids = ("q1", "q2", "q3", "q4", "q5", "q6")
-    given = _gate(answers, name, ids)
+    given = _gate(Fn(learner, name).value(), name, ids)
     wrong = _grade_letters(given, USE_CASE_QUESTIONS, name)
     q5 = _q5_feedback(given["q5"])
     if q5:
@@ -202,7 +209,7 @@ def check_use_case_quiz(answers, *, name: str = "answers") -> None:
     wrong.sort()
     if wrong:
         raise _wrong_answers(name, len(ids), wrong)
-    print(f"✓ {name}: all {len(ids)} use-case questions right")
+    return f"✓ {name}: all {len(ids)} use-case questions right"
 
 
 def _wrong_answers(name: str, n: int, wrong: list[str]) -> CheckFailed:
@@ -214,11 +221,12 @@ def _wrong_answers(name: str, n: int, wrong: list[str]) -> CheckFailed:
     return failure(summary + ": the section each wrong answer is about is named below", *wrong)
 
 
-def check_marketing_quiz(answers, *, name: str = "marketing") -> None:
+@check("check_marketing_quiz", ("marketing",))
+def check_marketing_quiz(learner, seed: int, names=("marketing",)) -> str:
     """The reverse-engineering quiz: one letter (a KF, b EKF, c particle filter, d factor graph) per blurb."""
+    name = names[0]
     ids = tuple(q.qid for q in MARKETING_QUESTIONS)
-    given = _gate(answers, name, ids)
-    wrong = _grade_letters(given, MARKETING_QUESTIONS, name)
+    wrong = _grade_letters(_gate(Fn(learner, name).value(), name, ids), MARKETING_QUESTIONS, name)
     if wrong:
         raise _wrong_answers(name, len(ids), wrong)
-    print(f"✓ {name}: all {len(ids)} products reverse-engineered correctly")
+    return f"✓ {name}: all {len(ids)} products reverse-engineered correctly"

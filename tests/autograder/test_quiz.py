@@ -154,3 +154,18 @@ def test_an_explanation_after_the_letter_is_not_a_hedge(answer, capsys):
 def test_a_count_too_large_for_a_float_is_named_not_a_crash(q5):
     msg = fails(check_use_case_quiz, {**QUIZ, "q5": q5}, "q5")
     assert len(msg) < 400
+
+
+# --- the answers are data the kernel returns (issue 20) --------------------------------------------------
+
+
+def test_answers_that_are_no_dict_are_named_by_their_type():
+    fails(check_use_case_quiz, {"c", "b"}, "must be a dict", "got set")
+
+
+def test_an_answer_that_is_an_object_is_quoted_by_its_text():
+    class Choice:
+        def __str__(self):
+            return "my choice"
+
+    fails(check_marketing_quiz, {**MARKETING, "m2": Choice()}, "m2", "'my choice'", "answer with one letter")
