@@ -2,6 +2,10 @@
 localizer's NIS consistent on :func:`q_tuning_scenario`) and chapter 9's honest ``P0`` for the bad
 start (it must cover the start error by 3σ, keep the first innovations plausible and let the filter
 converge).
+
+Both answers are data: the kernel only returns the learner's value (the program ``value``). The
+scenarios, their truth and every filter run are the judge's own (the reference localizer with the
+learner's number or matrix), so nothing of the simulated truth enters the kernel.
 """
 
 from __future__ import annotations
@@ -12,8 +16,11 @@ import ekf_ref
 from ekf_ref import estimation_error
 from ekf_ref.scenario import DEFAULT_Q_STD
 
-from .common import CheckFailed, NisSummary, as_result, failure, nis_summary
+from ..errors import CheckFailed, failure
+from ..wire import Foreign
+from .common import NisSummary, as_result, nis_summary, type_name
 from .harness import run_filter, trap_scenario
+from .kit import Fn, check
 
 # --- Q tuning by NIS (chapter 8) ----------------------------------------------------------------------
 
@@ -49,6 +56,8 @@ def _as_positive_number(value, name: str) -> float:
         raise CheckFailed(f"{name} is {value}, a bool: it must be a number")
     if isinstance(value, (str, bytes)):
         raise CheckFailed(f"{name} is the text {value!r}: it must be a number, without quotes")
+    if isinstance(value, Foreign):  # an object the kernel could only describe
+        raise CheckFailed(f"{name} is a {value.type_name}, not a number")
     try:
         arr = np.asarray(value, dtype=float)
     except OverflowError:
@@ -56,7 +65,7 @@ def _as_positive_number(value, name: str) -> float:
             f"{name} = {value!r:.40} is too large for a float: a sensible scale is near 1"
         ) from None
     except (TypeError, ValueError):
-        raise CheckFailed(f"{name} is a {type(value).__name__}, not a number") from None
+        raise CheckFailed(f"{name} is a {type_name(value)}, not a number") from None
     if arr.size != 1:
         raise CheckFailed(f"{name} must be one number that scales the whole Q, got shape {arr.shape}")
     v = float(arr.ravel()[0])
@@ -65,9 +74,11 @@ def _as_positive_number(value, name: str) -> float:
     return v
 
 
-def check_q_scale(q_scale, *, name: str = "q_scale") -> None:
+@check("check_q_scale", ("q_scale",))
+def check_q_scale(learner, seed: int, names=("q_scale",)) -> str:
     """The learner's ``q_scale``: the localizer with ``q_scale × NOMINAL_Q`` must have a consistent NIS."""
-    s = _as_positive_number(q_scale, name)
+    name = names[0]
+    s = _as_positive_number(Fn(learner, name).value(), name)
     out = tuned_nis(s)
     band = f"[{out.low:.3f}, {out.high:.3f}]"
     said = (
@@ -86,7 +97,7 @@ def check_q_scale(q_scale, *, name: str = "q_scale") -> None:
             f"A little extra Q is humility, this much throws information away. Decrease {name}.",
             f"Measured: {said}.",
         )
-    print(f"✓ {name}: {said}: consistent")
+    return f"✓ {name}: {said}: consistent"
 
 
 # --- an honest P0 (chapter 9) -------------------------------------------------------------------------
@@ -125,11 +136,45 @@ def _as_covariance(value, name) -> np.ndarray:
     return P0
 
 
-def check_honest_P0(P0, *, name: str = "P0_honest") -> None:
+@check("check_honest_P0", ("P0_honest",))
+def check_honest_P0(learner, seed: int, names=("P0_honest",)) -> str:
     """The learner's P0 for the bad-init start: it must cover the start (3σ), keep the first
     innovations plausible and let the filter converge."""
-    P0 = _as_covariance(P0, name)
+    name = names[0]
+    P0 = _as_covariance(Fn(learner, name).value(), name)
     scn = trap_scenario(bad_init=True)
+    worst = _covers_the_start(name, P0, scn)
+    run = run_filter(scn, P0=P0)
+    early = nis_summary(run.nis[:, :EARLY_STEPS])
+    if early.average > EARLY_NIS_LIMIT:
+        std = np.sqrt(np.diag(P0))
+        too_big = std[0] > 3 * INSTALL_POS_BOUND or std[1] > 3 * INSTALL_POS_BOUND
+        why = (
+            "Your P0 is much larger than the installer's promise: the first update then linearizes h over a "
+            "region tens of metres wide, lands in the wrong place and the next ones are over-confident."
+            if too_big
+            else "The first updates are far more surprised than the filter expects."
+        )
+        raise failure(
+            f"{name}: over the first {EARLY_STEPS} steps the NIS is far above the expected 2. {why}",
+            f"It averages {early.average:.3g} over {early.count} sightings (limit {EARLY_NIS_LIMIT:g}).",
+        )
+    pos_err = np.linalg.norm(run.error[:, CONVERGED_STEP:, :2], axis=-1)
+    if not np.all(np.isfinite(pos_err)) or pos_err.mean() > CONVERGED_ERROR:
+        raise failure(
+            f"{name}: the filter does not settle with this P0",
+            f"After step {CONVERGED_STEP} the position error averages {pos_err.mean():.2f} m "
+            f"(limit {CONVERGED_ERROR} m).",
+        )
+    return (
+        f"✓ {name}: every start within {INIT_SIGMAS:g} σ (worst {worst:.1f} σ), first {EARLY_STEPS} steps' "
+        f"NIS {early.average:.2f}, position error {pos_err.mean():.2f} m after step {CONVERGED_STEP}"
+    )
+
+
+def _covers_the_start(name: str, P0: np.ndarray, scn: ekf_ref.Scenario) -> float:
+    """The largest start error in P0's standard deviations; CheckFailed if it is over the 3σ rule or
+    σ_θ claims more than half a turn."""
     e0 = estimation_error(scn.truth[:, 0], scn.x0)
     std = np.sqrt(np.diag(P0))
     z_scores = np.abs(e0) / std
@@ -152,28 +197,4 @@ def check_honest_P0(P0, *, name: str = "P0_honest") -> None:
             f"{degrees}. Cover the installer's {np.degrees(INSTALL_HEADING_BOUND):.0f}° with "
             f"{INIT_SIGMAS:g} σ, and do not overdo it."
         )
-    run = run_filter(scn, P0=P0)
-    early = nis_summary(run.nis[:, :EARLY_STEPS])
-    if early.average > EARLY_NIS_LIMIT:
-        too_big = std[0] > 3 * INSTALL_POS_BOUND or std[1] > 3 * INSTALL_POS_BOUND
-        why = (
-            "Your P0 is much larger than the installer's promise: the first update then linearizes h over a "
-            "region tens of metres wide, lands in the wrong place and the next ones are over-confident."
-            if too_big
-            else "The first updates are far more surprised than the filter expects."
-        )
-        raise failure(
-            f"{name}: over the first {EARLY_STEPS} steps the NIS is far above the expected 2. {why}",
-            f"It averages {early.average:.3g} over {early.count} sightings (limit {EARLY_NIS_LIMIT:g}).",
-        )
-    pos_err = np.linalg.norm(run.error[:, CONVERGED_STEP:, :2], axis=-1)
-    if not np.all(np.isfinite(pos_err)) or pos_err.mean() > CONVERGED_ERROR:
-        raise failure(
-            f"{name}: the filter does not settle with this P0",
-            f"After step {CONVERGED_STEP} the position error averages {pos_err.mean():.2f} m "
-            f"(limit {CONVERGED_ERROR} m).",
-        )
-    print(
-        f"✓ {name}: every start within {INIT_SIGMAS:g} σ (worst {z_scores[worst]:.1f} σ), first {EARLY_STEPS} steps' "
-        f"NIS {early.average:.2f}, position error {pos_err.mean():.2f} m after step {CONVERGED_STEP}"
-    )
+    return float(z_scores[worst])

@@ -131,3 +131,18 @@ def test_honest_P0_gates_the_matrix(value, fragment):
 )
 def test_honest_P0_rejects_a_heading_std_wider_than_half_a_turn(heading_std, fragment):
     fails(check_honest_P0, np.diag([1.5, 1.5, heading_std]) ** 2, "σ_θ", fragment)
+
+
+# --- the values come back as data (issue 20) -----------------------------------------------------------
+
+
+def test_q_scale_that_is_an_object_is_named_by_its_type():
+    class Scale:
+        def __float__(self):
+            return 4.0
+
+    fails(check_q_scale, Scale(), "q_scale is a ", "Scale, not a number")
+
+
+def test_honest_P0_that_is_an_object_is_named_by_its_type():
+    fails(check_honest_P0, object(), "P0_honest returned a object")
