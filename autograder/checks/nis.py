@@ -2,12 +2,13 @@
 leading axes, and ``chi2_bounds(dof, n, confidence=0.95)``, the two-sided band of the average of ``n``
 chi²(dof) values, compared with scipy. A wrong value is matched against ``yᵀ S y``, the square root,
 a diagonal-only S and a division by m; a wrong band against one-sided tails, the bounds of the sum,
-the wrong degrees of freedom, an ignored confidence and swapped ends.
+the wrong degrees of freedom, an ignored confidence and swapped ends. Both are declarations
+(:class:`~.kit.FunctionCheck`): the kernel returns what the learner's function gave at the cases,
+the expected values are computed here.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from typing import NamedTuple
 
 import numpy as np
@@ -16,44 +17,17 @@ import ekf_ref
 from ekf_ref import nis as ref_nis
 from ekf_ref.consistency import chi2_ppf
 
-from .common import VISIBLE_SEED, CheckFailed, as_result, call, dtype_of, failure, random_spd
-from .common import grading_seed as grading_seed  # hidden cells call _fresh.grading_seed()
-from .mistakes import Mistake, diagnose
+from ..errors import CheckFailed, failure
+from ..wire import Foreign
+from .common import as_result, lowest_dtype, random_spd, type_name
+from .kit import Answer, Case, Compare, FunctionCheck, Tol, check
+from .mistakes import Mistake
 from .reference_use import RULES
 
 # --- nis ----------------------------------------------------------------------------------------------
 
 NIS_RTOL = 1e-8
 NIS_ATOL = 1e-10
-
-
-def _nis_cases(rng):
-    """(description, y, S): the lesson's bearing update, single vectors, and stacks."""
-    cases = [
-        (
-            "the lesson's bearing innovation y = [−0.127], S = [[0.05]]",
-            np.array([-0.127]),
-            np.array([[0.05]]),
-        ),
-        (
-            "a range-bearing innovation y = [0.3, −0.05], S = diag(0.15², 0.03²) + 0.002",
-            np.array([0.3, -0.05]),
-            np.diag([0.15**2, 0.03**2]) + 0.002,
-        ),
-    ]
-    for m in (2, 3):
-        S = random_spd(rng, m, ridge=0.2)
-        cases.append(
-            (f"a random {m}-D innovation with a correlated S", rng.multivariate_normal(np.zeros(m), S), S)
-        )
-    for shape in ((50,), (4, 6)):
-        m = int(rng.integers(1, 4))
-        S = np.array([random_spd(rng, m, ridge=0.2) for _ in range(int(np.prod(shape)))]).reshape(
-            shape + (m, m)
-        )
-        y = rng.normal(size=shape + (m,)) * 1.5
-        cases.append((f"a stack of innovations y {shape + (m,)}, S {shape + (m, m)}", y, S))
-    return cases
 
 
 class Innovation(NamedTuple):
@@ -84,70 +58,94 @@ NIS_MISTAKES = [
 ]
 
 
-def _nis_close(rtol: float, atol: float):
-    return lambda a, b: np.shape(a) == np.shape(b) and bool(np.allclose(a, b, rtol=rtol, atol=atol))
+def nis_cases(seed: int) -> list[Case]:
+    """The lesson's bearing update, single vectors, and stacks."""
+    rng = np.random.default_rng(seed)
+    cases = [
+        (
+            "the lesson's bearing innovation y = [−0.127], S = [[0.05]]",
+            np.array([-0.127]),
+            np.array([[0.05]]),
+        ),
+        (
+            "a range-bearing innovation y = [0.3, −0.05], S = diag(0.15², 0.03²) + 0.002",
+            np.array([0.3, -0.05]),
+            np.diag([0.15**2, 0.03**2]) + 0.002,
+        ),
+    ]
+    for m in (2, 3):
+        S = random_spd(rng, m, ridge=0.2)
+        cases.append(
+            (f"a random {m}-D innovation with a correlated S", rng.multivariate_normal(np.zeros(m), S), S)
+        )
+    for shape in ((50,), (4, 6)):
+        m = int(rng.integers(1, 4))
+        S = np.array([random_spd(rng, m, ridge=0.2) for _ in range(int(np.prod(shape)))]).reshape(
+            shape + (m, m)
+        )
+        y = rng.normal(size=shape + (m,)) * 1.5
+        cases.append((f"a stack of innovations y {shape + (m,)}, S {shape + (m, m)}", y, S))
+    return [Case(label, (y, S), Innovation(y, S)) for label, y, S in cases]
 
 
-def _nis_hints(y, S, got, shape, dtype) -> str | None:
-    """Name the slip ``got`` matches (``dtype``: of what the learner returned)."""
-    return diagnose(
-        got,
-        ref_nis(y, S),
-        Innovation(y, S),
-        NIS_MISTAKES,
-        close=_nis_close(1e-6, 1e-9),
-        right=_nis_close(NIS_RTOL, NIS_ATOL),
-        dtype=dtype,
+def _nis_answer(value, case: Case, name: str) -> Answer:
+    shape = case.data.y.shape[:-1]
+    got = as_result(value, shape, f"{name} on {case.label}", "number" if shape == () else "array")
+    return Answer((got,), lowest_dtype(value))
+
+
+def _nis_error(name: str, msg: str, case: Case) -> CheckFailed:
+    """An error, quoting the case's description instead of its arrays; on a stack, the leading axes."""
+    raised = f"{name} on {case.label} raised {msg.split(' raised ', 1)[-1]}"
+    if case.data.y.ndim == 1:
+        return CheckFailed(raised)
+    return failure(
+        f"{name} fails on a stack ({case.label}): it must work for any number of leading axes. "
+        "np.linalg.solve(S, y[..., None])[..., 0] and np.einsum('...i,...i->...', y, that) do",
+        raised,
     )
 
 
-def _call(fn, args, name: str, what: str):
-    """``common.call``, but quoting a short description of the inputs instead of the arrays."""
-    try:
-        return call(fn, *args, name=name, forbid=RULES["check_nis"])
-    except CheckFailed as exc:
-        text = str(exc)
-        if " raised " not in text or "not implemented yet" in text or "tampering" in text:
-            raise
-        raise CheckFailed(f"{name} on {what} raised {text.split(' raised ', 1)[1]}") from None
+def _nis_detail(got, want, name: str) -> str:
+    got, want = np.asarray(got, dtype=float), np.asarray(want, dtype=float)
+    if want.ndim == 0:
+        return f"It is {float(got):.6g}, expected yᵀ S⁻¹ y = {float(want):.6g}"
+    k = np.unravel_index(np.argmax(np.abs(got - want)), want.shape)
+    return (
+        f"Entry {tuple(int(i) for i in k)} is {float(got[k]):.6g}, expected yᵀ S⁻¹ y = {float(want[k]):.6g}"
+    )
 
 
-def check_nis(candidate: Callable, *, seed: int | None = None, name: str = "nis") -> None:
-    """A learner's ``nis(y, S)``: the lesson's numbers, correlated S, and stacks with leading axes."""
-    seed = VISIBLE_SEED if seed is None else seed
-    rng = np.random.default_rng(seed)
-    for what, y, S in _nis_cases(rng):
-        shape = y.shape[:-1]
-        y_in, S_in = y.copy(), S.copy()
-        try:
-            out = _call(candidate, (y_in, S_in), name, what)
-        except CheckFailed as exc:
-            if shape and len(shape) >= 1 and " raised " in str(exc):
-                raise failure(
-                    f"{name} fails on a stack ({what}): it must work for any number of leading axes. "
-                    "np.linalg.solve(S, y[..., None])[..., 0] and np.einsum('...i,...i->...', y, that) do",
-                    str(exc),
-                ) from None
-            raise
-        changed = [k for k, a, b in (("y", y_in, y), ("S", S_in, S)) if not np.array_equal(a, b)]
-        if changed:
-            raise CheckFailed(
-                f"{name} changed its argument {' and '.join(changed)} in place on {what}: the caller's "
-                "innovation and covariance are not the function's to change — compute into new arrays"
-            )
-        got = as_result(out, shape, f"{name} on {what}", "number" if shape == () else "array")
-        want = ref_nis(y, S)
-        if not np.allclose(got, want, rtol=NIS_RTOL, atol=NIS_ATOL):
-            k = np.unravel_index(np.argmax(np.abs(got - want)), shape) if shape else ()
-            hint = _nis_hints(y, S, got, shape, dtype_of(out)) or "the NIS is yᵀ S⁻¹ y"
-            label, given = (what.split(" y = ", 1) + [""])[:2]  # the case's name; its numbers go below
-            raise failure(
-                f"{name} is wrong on {label}: {hint}",
-                f"On {label}{' with y = ' + given if given else ''}: "
-                f"{'entry ' + str(tuple(int(i) for i in k)) + ' is ' if shape else 'it is '}"
-                f"{float(np.asarray(got)[k]):.6g}, expected yᵀ S⁻¹ y = {float(np.asarray(want)[k]):.6g}",
-            )
-    print(f"✓ {name} gives 0.323 for the lesson's innovation and matches yᵀ S⁻¹ y on stacks (seed {seed})")
+def _same_shape_close(rtol: float, atol: float):
+    return lambda a, b: np.shape(a) == np.shape(b) and bool(np.allclose(a, b, rtol=rtol, atol=atol))
+
+
+NIS = FunctionCheck(
+    function="nis",
+    params=("y", "S"),
+    cases=nis_cases,
+    reference=lambda c: (ref_nis(c.y, c.S),),
+    output=_nis_answer,
+    compare=(
+        Compare(
+            0,
+            "",
+            Tol(NIS_ATOL, NIS_RTOL),
+            NIS_MISTAKES,
+            "the NIS is yᵀ S⁻¹ y",
+            _same_shape_close(1e-6, 1e-9),
+            _nis_detail,
+        ),
+    ),
+    rule=RULES["check_nis"],
+    on_error=_nis_error,
+    in_place=dict.fromkeys(
+        ("y", "S"),
+        "the caller's innovation and covariance are not the function's to change — compute into new arrays",
+    ),
+    success="{name} gives 0.323 for the lesson's innovation and matches yᵀ S⁻¹ y on stacks (seed {seed})",
+)
+check_nis = check("check_nis")(NIS)
 
 
 # --- chi2_bounds --------------------------------------------------------------------------------------
@@ -200,47 +198,59 @@ BOUNDS_MISTAKES = [
 ]
 
 
-def _bounds_close(a, b) -> bool:
-    return bool(np.allclose(a, b, rtol=BOUNDS_RTOL))
-
-
-def check_chi2_bounds(candidate: Callable, *, seed: int | None = None, name: str = "chi2_bounds") -> None:
-    """A learner's ``chi2_bounds(dof, n, confidence=0.95) -> (low, high)`` against scipy."""
-    seed = VISIBLE_SEED if seed is None else seed
+def chi2_bounds_cases(seed: int) -> list[Case]:
+    """One sighting and the average of 50 at the default 95 %, then others, some at 90 % or 99 %."""
     rng = np.random.default_rng(seed)
     cases = [(2, 1, None), (2, 50, None), (3, 1, None), (2, 20, 0.99)]
     for _ in range(6):
         cases.append(
             (int(rng.integers(1, 7)), int(rng.integers(1, 300)), float(rng.choice([0.9, 0.95, 0.99])))
         )
-    for dof, n, conf in cases:
-        args = (dof, n) if conf is None else (dof, n, conf)
-        out = call(candidate, *args, name=name, forbid=RULES["check_chi2_bounds"])
-        try:
-            items = list(out) if isinstance(out, (tuple, list, np.ndarray)) else None
-        except Exception:  # noqa: BLE001 - a sequence that cannot be iterated is no pair either
-            items = None
-        if items is None or len(items) != 2:
-            raise CheckFailed(
-                f"{name}{args} must return two numbers (low, high), got {type(out).__name__} {out!r:.60}"
-            )
-        lo, hi = (float(as_result(v, (), f"{name}{args} (item {i})", "number")) for i, v in enumerate(items))
-        want = ekf_ref.chi2_bounds(dof, n, 0.95 if conf is None else conf)
-        if not np.allclose([lo, hi], want, rtol=BOUNDS_RTOL):
-            hint = diagnose(
-                [lo, hi],
-                want,
-                Band(dof, n, 0.95 if conf is None else conf),
-                BOUNDS_MISTAKES,
-                close=_bounds_close,
-            )
-            raise failure(
-                f"{name}{args} is wrong: "
-                + (hint or "the band is (χ²(α/2, n·dof), χ²(1 − α/2, n·dof)) / n with α = 1 − confidence"),
-                f"{name}{args} = ({lo:.4f}, {hi:.4f}), expected ({want[0]:.4f}, {want[1]:.4f})",
-            )
-    print(
-        f"✓ {name} matches scipy: one NIS of a range-bearing sighting lies in "
-        f"[{ekf_ref.chi2_bounds(2)[0]:.3f}, {ekf_ref.chi2_bounds(2)[1]:.2f}], the average of 50 in "
-        f"[{ekf_ref.chi2_bounds(2, 50)[0]:.2f}, {ekf_ref.chi2_bounds(2, 50)[1]:.2f}] (and {len(cases) - 2} more, seed {seed})"
-    )
+    return [
+        Case(
+            f"dof = {dof}, n = {n}" + ("" if conf is None else f", confidence = {conf:g}"),
+            (dof, n) if conf is None else (dof, n, conf),
+            Band(dof, n, 0.95 if conf is None else conf),
+        )
+        for dof, n, conf in cases
+    ]
+
+
+def _band_answer(value, case: Case, name: str) -> Answer:
+    call = f"{name}{case.args}"
+    pair = isinstance(value, (tuple, list)) and not isinstance(value, Foreign)
+    items = list(value) if pair or isinstance(value, np.ndarray) and value.ndim == 1 else None
+    if items is None or len(items) != 2:
+        raise CheckFailed(f"{call} must return two numbers (low, high), got {type_name(value)} {value!r:.60}")
+    band = [float(as_result(v, (), f"{call} (item {i})", "number")) for i, v in enumerate(items)]
+    return Answer((np.array(band),), lowest_dtype(items))
+
+
+def _band_detail(got, want, name: str) -> str:
+    return f"{name} = ({got[0]:.4f}, {got[1]:.4f}), expected ({want[0]:.4f}, {want[1]:.4f})"
+
+
+_ONE, _FIFTY = ekf_ref.chi2_bounds(2), ekf_ref.chi2_bounds(2, 50)
+
+CHI2_BOUNDS = FunctionCheck(
+    function="chi2_bounds",
+    params=("dof", "n", "confidence"),
+    cases=chi2_bounds_cases,
+    reference=lambda b: (np.array(ekf_ref.chi2_bounds(b.dof, b.n, b.confidence)),),
+    output=_band_answer,
+    compare=(
+        Compare(
+            0,
+            "band",
+            Tol(1e-8, BOUNDS_RTOL),
+            BOUNDS_MISTAKES,
+            "the band is (χ²(α/2, n·dof), χ²(1 − α/2, n·dof)) / n with α = 1 − confidence",
+            lambda a, b: bool(np.allclose(a, b, rtol=BOUNDS_RTOL)),
+            _band_detail,
+        ),
+    ),
+    rule=RULES["check_chi2_bounds"],
+    success=f"{{name}} matches scipy: one NIS of a range-bearing sighting lies in [{_ONE[0]:.3f}, "
+    f"{_ONE[1]:.2f}], the average of 50 in [{_FIFTY[0]:.2f}, {_FIFTY[1]:.2f}] (and 8 more, seed {{seed}})",
+)
+check_chi2_bounds = check("check_chi2_bounds")(CHI2_BOUNDS)

@@ -136,8 +136,14 @@ def test_nis_names_an_argument_changed_in_place():
     fails(check_nis, overwrites, "changed its argument y in place")
 
 
-def test_nis_does_not_blame_the_diagonal_for_a_single_precision_answer():
-    msg = fails(check_nis, lambda y, S: np.float32(nis_solve(y, S)), "only to single precision")
+def test_nis_accepts_a_right_answer_in_single_precision(capsys):
+    # the one precision policy (issue 20): a right answer computed in float32 is right
+    check_nis(lambda y, S: np.float32(nis_solve(y, S)), seed=3)
+    assert "✓ nis" in capsys.readouterr().out
+
+
+def test_nis_names_an_answer_right_only_to_a_few_digits_in_single_precision():
+    msg = fails(check_nis, lambda y, S: np.float32(nis_solve(y, S) * (1 + 1e-3)), "digits in float32")
     assert "diagonal" not in msg
 
 
