@@ -5,141 +5,107 @@ The test is run on the lesson's range-bearing Jacobian, two random poses, a rang
 1 × 3 row, which a flat vector imitates) and two unicycle poses, each right and then spoiled by a
 classic slip: a sign, a dropped factor, a transpose, a 2 % error, the wrong point, an extra axis. A
 test that passes a wrong Jacobian, fails a right one, or reports by returning False is named as such.
+
+The Jacobians (right and spoiled) and the models are sent to the kernel as descriptions
+(:class:`~autograder.wire.Callback`, built there by :mod:`autograder.kernel.callbacks`); the kernel
+only says what the learner's test did with each (returned, returned False, or raised), and the
+verdict is drawn here from those outcomes.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from typing import NamedTuple
 
 import numpy as np
 
-import ekf_ref
+from ..errors import CheckFailed, failure
+from ..wire import Callback, Outcome
+from .kit import Fn, Replay, check, raised_message
 
-from .common import VISIBLE_SEED, CheckFailed, failure, not_implemented, quiet, refuse_tampering
-from .common import grading_seed as grading_seed  # hidden cells call _fresh.grading_seed()
 
+class JacobianCase(NamedTuple):
+    """A model ``h`` at ``x`` with its ``right`` Jacobian and the ``wrong`` ones, ((description,
+    Jacobian), ...), every function a Callback description."""
 
-class _JacobianCase(NamedTuple):
     what: str
-    h: Callable
+    h: Callback
     x: np.ndarray
-    right: Callable
-    wrong: tuple  # ((description, H_jac), ...)
+    right: Callback
+    wrong: tuple
 
 
-def _with(fn, edit):
-    """A Jacobian function whose output is edited by ``edit(J, x)`` (on a copy)."""
-
-    def wrong(x):
-        return edit(np.array(fn(x), dtype=float), np.asarray(x, dtype=float))
-
-    return wrong
+def _at(x, lm) -> str:
+    return f"pose {np.round(x, 3).tolist()}, landmark {np.round(lm, 3).tolist()}"
 
 
-def _flip(i, j):
-    def edit(J, x):
-        J[i, j] = -J[i, j]
-        return J
-
-    return edit
-
-
-def _scale_entry(i, j, factor):
-    def edit(J, x):
-        J[i, j] *= factor
-        return J
-
-    return edit
-
-
-def _wrong_at(point, fn, edit):
-    """A Jacobian function that is right everywhere except at ``point``, where ``edit`` spoils it: a
-    test that checks some other point of its own choosing cannot see it."""
-
-    def wrong(s):
-        J = np.array(fn(s), dtype=float)
-        return edit(J, point) if np.allclose(np.asarray(s, dtype=float), point, rtol=0, atol=1e-12) else J
-
-    return wrong
-
-
-def _range_bearing_case(x, L) -> _JacobianCase:
-    def h(s):
-        return ekf_ref.range_bearing_h(s, L)
-
-    def H(s):
-        return ekf_ref.range_bearing_H(s, L)
-
-    def dy_over_r(J, s):
-        J[1, :2] *= float(np.hypot(*(L - s[:2])))  # dy/r instead of dy/r²: a dropped 1/r
-        return J
-
-    return _JacobianCase(
-        f"range_bearing_H at pose {np.round(x, 3).tolist()}, landmark {np.round(L, 3).tolist()}",
-        h,
+def _range_bearing_case(x, L) -> JacobianCase:
+    H = Callback("range_bearing_H", landmark=L)
+    return JacobianCase(
+        f"range_bearing_H at {_at(x, L)}",
+        Callback("range_bearing_h", landmark=L),
         x,
         H,
         (
-            ("∂φ/∂x with its sign flipped", _with(H, _flip(1, 0))),
-            ("the bearing row missing a factor 1/r (dy/r instead of dy/r²)", _with(H, dy_over_r)),
-            ("∂r/∂y off by 2 %", _with(H, _scale_entry(0, 1, 0.98))),
+            ("∂φ/∂x with its sign flipped", Callback("jacobian_flipped", jacobian=H, entry=(1, 0))),
+            (
+                "the bearing row missing a factor 1/r (dy/r instead of dy/r²)",
+                Callback("bearing_row_times_r", jacobian=H, landmark=L),
+            ),
+            ("∂r/∂y off by 2 %", Callback("jacobian_scaled", jacobian=H, entry=(0, 1), factor=0.98)),
             (
                 "∂r/∂x wrong at the pose x only: test at the x you are given, not a point of your own",
-                _wrong_at(x, H, _scale_entry(0, 0, 0.9)),
+                Callback("jacobian_scaled", jacobian=H, entry=(0, 0), factor=0.9, point=x),
             ),
-            ("transposed (3 × 2 instead of 2 × 3)", lambda s: H(s).T),
-            ("evaluated 0.5 m away from x", lambda s: H(np.asarray(s, dtype=float) + [0.5, 0.0, 0.0])),
-            ("all zeros", lambda s: np.zeros((2, 3))),
-            ("with an extra leading axis, (1, 2, 3): np.allclose broadcasts it away", lambda s: H(s)[None]),
+            ("transposed (3 × 2 instead of 2 × 3)", Callback("jacobian_transposed", jacobian=H)),
+            (
+                "evaluated 0.5 m away from x",
+                Callback("jacobian_shifted", jacobian=H, offset=np.array([0.5, 0, 0])),
+            ),
+            ("all zeros", Callback("constant_matrix", matrix=np.zeros((2, 3)))),
+            (
+                "with an extra leading axis, (1, 2, 3): np.allclose broadcasts it away",
+                Callback("jacobian_leading_axis", jacobian=H),
+            ),
         ),
     )
 
 
-def _range_only_case(x, L) -> _JacobianCase:
+def _range_only_case(x, L) -> JacobianCase:
     """A one-output sensor: its Jacobian is a 1 × 3 row, which a flat (3,) vector imitates."""
-
-    def h(s):
-        return ekf_ref.range_bearing_h(s, L)[:1]
-
-    def H(s):
-        return ekf_ref.range_bearing_H(s, L)[:1]
-
-    return _JacobianCase(
-        f"the range-only Jacobian (1 × 3) at pose {np.round(x, 3).tolist()}, landmark {np.round(L, 3).tolist()}",
-        h,
+    H = Callback("range_H", landmark=L)
+    flat = Callback("jacobian_flat", jacobian=H)
+    return JacobianCase(
+        f"the range-only Jacobian (1 × 3) at {_at(x, L)}",
+        Callback("range_h", landmark=L),
         x,
         H,
-        (("a flat (3,) vector instead of a 1 × 3 row: np.allclose broadcasts it away", lambda s: H(s)[0]),),
+        (("a flat (3,) vector instead of a 1 × 3 row: np.allclose broadcasts it away", flat),),
     )
 
 
-def _unicycle_case(x, u) -> _JacobianCase:
-    def f(s):
-        return ekf_ref.unicycle_f(s, u)
-
-    def F(s):
-        return ekf_ref.unicycle_F(s, u)
-
-    def dropped_v(J, s):
-        J[:2, 2] /= u[0]  # -sin θ instead of -v sin θ
-        return J
-
-    return _JacobianCase(
+def _unicycle_case(x, u) -> JacobianCase:
+    F = Callback("unicycle_F_at", u=u)
+    return JacobianCase(
         f"unicycle_F at pose {np.round(x, 3).tolist()}, u = {np.round(u, 3).tolist()}",
-        f,
+        Callback("unicycle_f_at", u=u),
         x,
         F,
         (
-            ("transposed (same 3 × 3 shape, so a shape check cannot see it)", lambda s: F(s).T),
-            ("missing the factor v (−sin θ instead of −v sin θ)", _with(F, dropped_v)),
-            ("∂y'/∂θ with its sign flipped", _with(F, _flip(1, 2))),
-            ("the identity (the heading terms forgotten)", lambda s: np.eye(3)),
+            (
+                "transposed (same 3 × 3 shape, so a shape check cannot see it)",
+                Callback("jacobian_transposed", jacobian=F),
+            ),
+            (
+                "missing the factor v (−sin θ instead of −v sin θ)",
+                Callback("heading_column_over_v", jacobian=F, v=float(u[0])),
+            ),
+            ("∂y'/∂θ with its sign flipped", Callback("jacobian_flipped", jacobian=F, entry=(1, 2))),
+            ("the identity (the heading terms forgotten)", Callback("constant_matrix", matrix=np.eye(3))),
         ),
     )
 
 
-def jacobian_test_cases(rng: np.random.Generator) -> list[_JacobianCase]:
+def jacobian_test_cases(rng: np.random.Generator) -> list[JacobianCase]:
     """Models with a right Jacobian and several wrong ones, each a classic slip: the lesson's
     range-bearing pose, two random ones, and two unicycle poses."""
     cases = [_range_bearing_case(np.array([2.0, 1.0, 0.3]), np.array([5.0, 5.0]))]
@@ -157,68 +123,68 @@ def jacobian_test_cases(rng: np.random.Generator) -> list[_JacobianCase]:
     return cases
 
 
-def _run_learner_test(candidate, name, H_jac, h, x):
-    """'pass', 'false' (returned False) or the exception the learner's test raised."""
-    try:
-        with quiet():
-            out = candidate(H_jac, h, x.copy())
-    except NotImplementedError:
-        raise not_implemented(name) from None
-    except SystemExit as exc:
+def _result(name: str, out: Outcome):
+    """What the learner's test did: "pass", "false" (returned False) or what it raised."""
+    r = out.raised
+    if r is None:
+        return "false" if out.value is False else "pass"
+    if r.kind == "exit":
         raise CheckFailed(
-            f"{name} called sys.exit({exc.code if exc.code is not None else ''}): a test fails by raising "
-            "(assert ...), never by ending the program"
-        ) from None
-    except Exception as exc:  # noqa: BLE001 - a failing test is what we are looking for
-        out = exc
-    refuse_tampering(name)
-    if isinstance(out, Exception):
-        return out
-    return "false" if out is False else "pass"
+            f"{name} called sys.exit({r.message}): a test fails by raising (assert ...), never by ending "
+            "the program"
+        )
+    if r.kind != "error":
+        raise raised_message(name, out)
+    return r  # a failing test is what a wrong Jacobian should get
 
 
-def check_jacobian_test(candidate: Callable, *, seed: int | None = None, name: str = "test_jacobian") -> None:
-    """A learner's unit test ``test_jacobian(H_jac, h, x)``: it must pass right Jacobians and fail wrong ones."""
-    seed = VISIBLE_SEED if seed is None else seed
-    if not callable(candidate):
-        raise CheckFailed(f"{name} is not a function (got {type(candidate).__name__})")
+def _judged(name: str, case: JacobianCase, what: str | None, res) -> None:
+    """Raise if the test's result ``res`` on ``case``'s right Jacobian (``what`` None) or on the
+    wrong one ``what`` describes is not what a test that can fail gives."""
+    kind, _, where = case.what.partition(" at ")
+    at = f"At {where}." if where else ""
+    if what is None and res == "false":
+        raise failure(
+            f"{name} returned False for a correct {kind}: a test reports failure by raising "
+            "(assert ...), and success by returning quietly. pytest ignores return values.",
+            at,
+        )
+    if what is None and res != "pass":
+        raise failure(
+            f"{name} fails on a correct Jacobian ({kind}). A central difference agrees with the "
+            "true slope to ~1e-9; is your tolerance tighter than that, or is your fd_jacobian (exercise "
+            "2) still wrong?",
+            at,
+            f"It raised {res.type_name}: {res.message}",
+        )
+    if what is not None and res == "false":
+        raise failure(
+            f"{name} returned False for {kind} with {what}, instead of raising: a test must fail "
+            "loudly (assert), or nobody will notice. pytest ignores a returned False.",
+            at,
+        )
+    if what is not None and res == "pass":
+        raise failure(
+            f"{name} passed a wrong Jacobian: {kind} with {what}. A test that cannot fail is a "
+            "defect: compare every entry with a finite difference, with a tolerance that a real mistake "
+            "cannot hide in (1e-6 or so), and check the shape first.",
+            at,
+        )
+
+
+@check("check_jacobian_test", ("test_jacobian",))
+def check_jacobian_test(learner, seed: int, names=("test_jacobian",)) -> str:
+    """A learner's unit test ``test_jacobian(H_jac, h, x)``: it must pass right Jacobians and fail
+    wrong ones. All of them go in one request; the outcomes are read in order, the first wrong verdict
+    is reported."""
+    fn = Fn(learner, names[0], ("H_jac", "h", "x"))
     cases = jacobian_test_cases(np.random.default_rng(seed))
-    n_wrong = 0
-    for case in cases:
-        res = _run_learner_test(candidate, name, case.right, case.h, case.x)
-        kind, _, where = case.what.partition(" at ")
-        at = f"At {where}." if where else ""
-        if res == "false":
-            raise failure(
-                f"{name} returned False for a correct {kind}: a test reports failure by raising "
-                "(assert ...), and success by returning quietly. pytest ignores return values.",
-                at,
-            )
-        if res != "pass":
-            raise failure(
-                f"{name} fails on a correct Jacobian ({kind}). A central difference agrees with the "
-                "true slope to ~1e-9; is your tolerance tighter than that, or is your fd_jacobian (exercise "
-                "2) still wrong?",
-                at,
-                f"It raised {type(res).__name__}: {res}",
-            )
-        for what, wrong in case.wrong:
-            res = _run_learner_test(candidate, name, wrong, case.h, case.x)
-            n_wrong += 1
-            if res == "false":
-                raise failure(
-                    f"{name} returned False for {kind} with {what}, instead of raising: a test must fail "
-                    "loudly (assert), or nobody will notice. pytest ignores a returned False.",
-                    at,
-                )
-            if res == "pass":
-                raise failure(
-                    f"{name} passed a wrong Jacobian: {kind} with {what}. A test that cannot fail is a "
-                    "defect: compare every entry with a finite difference, with a tolerance that a real mistake "
-                    "cannot hide in (1e-6 or so), and check the shape first.",
-                    at,
-                )
-    print(
-        f"✓ {name} passes {len(cases)} correct Jacobians and fails all {n_wrong} wrong ones "
+    runs = [(case, what, H) for case in cases for what, H in ((None, case.right), *case.wrong)]
+    answers = learner.call("each", [(H, case.h, case.x) for case, _, H in runs], {"fn": fn.part()})
+    replay = Replay(answers.outcomes["fn"], fn.part(), answers.stopped)
+    for case, what, _ in runs:
+        _judged(fn.name, case, what, _result(fn.name, replay()))
+    return (
+        f"✓ {fn.name} passes {len(cases)} correct Jacobians and fails all {len(runs) - len(cases)} wrong ones "
         f"(sign flips, a dropped factor, transposes, a 2 % error, the wrong point) (seed {seed})"
     )

@@ -204,3 +204,119 @@ def _generic_H():
         return np.array([[2 * s[0], 1.0, 0.0], [s[1], s[0], np.cos(s[2])]])
 
     return H_jac
+
+
+# --- learner_tests: the Jacobians a learner's test_jacobian is run on (chapter 8) --------------------------
+# Each wrong one is a right Jacobian (``jacobian``, itself a built callback) spoiled by one classic slip;
+# the judge names them, the kernel builds them, and the learner's test says pass or fail.
+
+
+def _spoiled(jacobian, edit):
+    """``jacobian`` with its output edited by ``edit(J, s)`` (on a float copy)."""
+
+    def H_jac(s):
+        return edit(np.array(jacobian(s), dtype=float), np.asarray(s, dtype=float))
+
+    return H_jac
+
+
+def _entry(entry) -> tuple:
+    return tuple(int(i) for i in entry)
+
+
+@kind("jacobian_flipped")
+def _jacobian_flipped(jacobian, entry):
+    """One entry with its sign flipped."""
+    e = _entry(entry)
+
+    def edit(J, s):
+        J[e] = -J[e]
+        return J
+
+    return _spoiled(jacobian, edit)
+
+
+@kind("jacobian_scaled")
+def _jacobian_scaled(jacobian, entry, factor, point=None):
+    """One entry times ``factor``; with ``point``, only there (right everywhere else)."""
+    e, at = _entry(entry), None if point is None else np.asarray(point, dtype=float)
+
+    def edit(J, s):
+        if at is None or np.allclose(s, at, rtol=0, atol=1e-12):
+            J[e] *= factor
+        return J
+
+    return _spoiled(jacobian, edit)
+
+
+@kind("bearing_row_times_r")
+def _bearing_row_times_r(jacobian, landmark):
+    """The bearing row's position entries dy/r instead of dy/r² (a dropped 1/r)."""
+    lm = np.asarray(landmark, dtype=float)
+
+    def edit(J, s):
+        J[1, :2] *= float(np.hypot(*(lm - s[:2])))
+        return J
+
+    return _spoiled(jacobian, edit)
+
+
+@kind("heading_column_over_v")
+def _heading_column_over_v(jacobian, v):
+    """−sin θ instead of −v sin θ in the heading column of a motion Jacobian."""
+
+    def edit(J, s):
+        J[:2, 2] /= v
+        return J
+
+    return _spoiled(jacobian, edit)
+
+
+@kind("jacobian_transposed")
+def _jacobian_transposed(jacobian):
+    def H_jac(s):
+        return np.asarray(jacobian(s)).T
+
+    return H_jac
+
+
+@kind("jacobian_shifted")
+def _jacobian_shifted(jacobian, offset):
+    """Evaluated at s + offset instead of s."""
+    d = np.asarray(offset, dtype=float)
+
+    def H_jac(s):
+        return jacobian(np.asarray(s, dtype=float) + d)
+
+    return H_jac
+
+
+@kind("jacobian_leading_axis")
+def _jacobian_leading_axis(jacobian):
+    """With an extra leading axis, (1, m, n)."""
+
+    def H_jac(s):
+        return np.asarray(jacobian(s))[None]
+
+    return H_jac
+
+
+@kind("jacobian_flat")
+def _jacobian_flat(jacobian):
+    """A one-row Jacobian as a flat (n,) vector."""
+
+    def H_jac(s):
+        return np.asarray(jacobian(s))[0]
+
+    return H_jac
+
+
+@kind("constant_matrix")
+def _constant_matrix(matrix):
+    """The same matrix everywhere (all zeros, the identity)."""
+    M = np.asarray(matrix, dtype=float)
+
+    def H_jac(s):
+        return M.copy()
+
+    return H_jac

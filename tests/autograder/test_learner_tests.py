@@ -115,3 +115,33 @@ def test_jacobian_test_that_exits_is_named():
     import sys
 
     fails(check_jacobian_test, lambda H_jac, h, x: sys.exit(0), "called sys.exit(0)")
+
+
+# --- the Jacobians go to the kernel as descriptions (issue 20) -----------------------------------------
+
+
+@pytest.mark.parametrize("seed", [0, 7])
+def test_every_wrong_jacobian_is_built_from_its_description_and_is_wrong_at_x(seed):
+    from autograder.checks.learner_tests import jacobian_test_cases
+    from autograder.kernel.callbacks import build
+    from autograder.wire import Callback
+
+    for case in jacobian_test_cases(np.random.default_rng(seed)):
+        assert isinstance(case.h, Callback) and isinstance(case.right, Callback)
+        right = np.asarray(build(case.right)(case.x.copy()))
+        np.testing.assert_allclose(right, ekf_ref.fd_jacobian(build(case.h), case.x), atol=1e-6)
+        for what, wrong in case.wrong:
+            assert isinstance(wrong, Callback), what
+            got = np.asarray(build(wrong)(case.x.copy()))
+            assert got.shape != right.shape or not np.allclose(got, right, atol=1e-6), what
+
+
+def test_jacobian_test_that_patches_the_reference_gains_nothing(monkeypatch):
+    # the kernel builds the Jacobians from its own ekf_ref: a test that patches it changes only what
+    # its own calls see, and the verdict is still read from pass or fail
+    monkeypatch.setattr(ekf_ref, "range_bearing_H", ekf_ref.range_bearing_H)  # put back afterwards
+
+    def patches(H_jac, h, x):
+        ekf_ref.range_bearing_H = lambda s, lm: np.zeros((2, 3))
+
+    fails(check_jacobian_test, patches, "passed a wrong Jacobian")
