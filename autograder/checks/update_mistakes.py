@@ -79,10 +79,56 @@ GAIN_DIVIDED_BY_S = Mistake(
 GAIN_ENTRYWISE_INVERSE = Mistake(
     "S was inverted entry by entry (1/S) instead of as a matrix", lambda c: c.P @ c.H.T / np.diag(c.S)
 )
+
+
+def _gain_with_R(scale: float):
+    return lambda c: c.P @ c.H.T @ np.linalg.inv(c.H @ c.P @ c.H.T + scale * c.R)
+
+
+#: R scaled in S (issue 20: "R/10 in chapter 1's kf_update"), named by the factor.
+R_SCALED = [
+    Mistake(f"S has {text} where it needs R: S = H P Hᵀ + R, with R as the sensor gives it", _gain_with_R(k))
+    for k, text in (
+        (0.1, "R/10"),
+        (10.0, "10 R"),
+        (0.01, "R/100"),
+        (100.0, "100 R"),
+        (0.5, "R/2"),
+        (2.0, "2 R"),
+    )
+]
+
+
+def _alike_or_blown_up(got, alt) -> bool:
+    """``got`` is ``alt`` (relatively) where ``alt`` is a sensible number, and huge where ``alt`` is
+    huge: 1/S of an entry of S that is zero but for rounding (a range-bearing S with P = σ² I) is
+    rounding noise, ±1e17 in any order of computation."""
+    got, alt = np.asarray(got, dtype=float), np.asarray(alt, dtype=float)
+    if got.shape != alt.shape:
+        return False
+    huge = ~np.isfinite(alt) | (np.abs(alt) > 1e8)
+    return bool(np.all(np.abs(got[huge]) > 1e8) and np.allclose(got[~huge], alt[~huge], rtol=1e-6, atol=1e-9))
+
+
+#: Only the first entry of S used, as if S were 1 × 1 (``P @ H.T / S[0, 0]``; right when it is).
+GAIN_S_00 = Mistake(
+    "only S[0, 0] is used, as if S were 1 × 1: with m measurements S is m × m, and K = P Hᵀ S⁻¹ needs "
+    "all of it (np.linalg.inv(S) or np.linalg.solve)",
+    lambda c: c.P @ c.H.T / c.S[0, 0],
+)
+#: ``P @ H.T @ (1/S)``: every entry of S inverted on its own, then multiplied as a matrix (right for
+#: a 1 × 1 S).
+GAIN_RECIPROCAL_S = Mistake(
+    "1/S inverts S entry by entry (P Hᵀ @ (1/S)): 1/S is not the matrix inverse S⁻¹ unless S is 1 × 1; "
+    "use np.linalg.inv(S) or np.linalg.solve",
+    lambda c: c.P @ c.H.T @ (1 / c.S),
+    close=_alike_or_blown_up,
+)
 #: Ways to get the gain K = P Hᵀ S⁻¹ wrong, as chapter 1 names them.
 KF_GAIN_MISTAKES = [
     Mistake("K = P Hᵀ S: S must be inverted, K = P Hᵀ S⁻¹", lambda c: c.P @ c.H.T @ c.S),
     Mistake("R is missing from S: S = H P Hᵀ + R", lambda c: c.P @ c.H.T @ np.linalg.inv(c.H @ c.P @ c.H.T)),
+    *R_SCALED,
     GAIN_WITHOUT_P,
     Mistake(
         "this gain is S⁻¹ H P, which is Kᵀ: S⁻¹ goes on the right, K = P Hᵀ S⁻¹ "
@@ -93,6 +139,8 @@ KF_GAIN_MISTAKES = [
     GAIN_S_INV_P_HT,
     GAIN_DIVIDED_BY_S,
     GAIN_ENTRYWISE_INVERSE,
+    GAIN_S_00,
+    GAIN_RECIPROCAL_S,
 ]
 
 
@@ -138,7 +186,8 @@ KF_UPDATE_COVARIANCE_MISTAKES = [
 ]
 
 #: Ways to get the gain K = P Hᵀ S⁻¹ wrong, over an UpdateCase (P, H, R): chapter 10's words for the
-#: four it names first, then the rest of chapter 1's (a gain without P, S⁻¹ P Hᵀ, P Hᵀ / S).
+#: four it names first, then the rest of chapter 1's (a gain without P, S⁻¹ P Hᵀ, P Hᵀ / S, R scaled,
+#: S[0, 0] alone, 1/S).
 GAIN_MISTAKES = [
     Mistake("R is missing from S = H P Hᵀ + R", lambda c: c.P @ c.H.T @ np.linalg.inv(c.H @ c.P @ c.H.T)),
     Mistake("S is multiplied, not inverted: K = P Hᵀ S⁻¹", lambda c: c.P @ c.H.T @ c.S),
@@ -151,6 +200,9 @@ GAIN_MISTAKES = [
     GAIN_WITHOUT_P,
     GAIN_S_INV_P_HT,
     GAIN_DIVIDED_BY_S,
+    *R_SCALED,
+    GAIN_S_00,
+    GAIN_RECIPROCAL_S,
 ]
 
 

@@ -531,3 +531,41 @@ def test_scalar_update_puts_the_wrap_diagnosis_first():
 )
 def test_kalman_gain_gets_chapter_1s_gain_mistakes_too(answer, fragment):
     diagnosed(check_kalman_gain, answer, fragment)
+
+
+# --- issue 20: the slips of S and R named, in chapters 1, 5 and 10 --------------------------------------
+
+_GAIN_SLIPS = [
+    (lambda P, H, S, R: P @ H.T @ np.linalg.inv(H @ P @ H.T + R / 10), "S has R/10 where it needs R"),
+    (lambda P, H, S, R: P @ H.T @ np.linalg.inv(H @ P @ H.T + 10 * R), "S has 10 R where it needs R"),
+    (lambda P, H, S, R: P @ H.T / S[0, 0], "only S[0, 0] is used"),
+    (lambda P, H, S, R: P @ H.T @ (1 / S), "1/S inverts S entry by entry"),
+    # the same slip computed in another order: 1/S of a tiny entry is huge, and only relatively close
+    (lambda P, H, S, R: (P @ H.T) @ (1.0 / (H @ (P @ H.T) + R)), "1/S inverts S entry by entry"),
+]
+
+
+@pytest.mark.parametrize(("gain", "fragment"), _GAIN_SLIPS)
+@pytest.mark.parametrize("seed", [0, 5])
+def test_kf_update_names_the_slips_of_S_and_R(gain, fragment, seed):
+    diagnosed(check_kf_update, _update_with_gain(gain), fragment, seed=seed)
+
+
+@pytest.mark.parametrize(("gain", "fragment"), _GAIN_SLIPS)
+@pytest.mark.parametrize("seed", [0, 5])
+def test_ekf_update_names_the_slips_of_S_and_R(gain, fragment, seed):
+    diagnosed(check_ekf_update, _ekf_update_with(gain=gain), fragment, seed=seed)
+
+
+@pytest.mark.parametrize(("gain", "fragment"), _GAIN_SLIPS)
+@pytest.mark.parametrize("seed", [0, 5])
+def test_kalman_gain_names_the_slips_of_S_and_R(gain, fragment, seed):
+    diagnosed(check_kalman_gain, lambda P, H, R: gain(P, H, H @ P @ H.T + R, R), fragment, seed=seed)
+
+
+def test_scalar_update_names_a_scaled_R():
+    def r_over_10(x, P, z, z_pred, H, R):
+        K = P * H / (H * P * H + R / 10)
+        return x + K * ekf_ref.wrap_angle(z - z_pred), (1 - K * H) * P, K
+
+    diagnosed(check_scalar_update, r_over_10, "S has R/10 where it needs R")
