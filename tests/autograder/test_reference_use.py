@@ -38,7 +38,8 @@ from autograder.checks.linearization import (
 from autograder.checks.models import check_range_bearing_h, check_range_to, check_unicycle_f
 from autograder.checks.nis import check_nis
 from autograder.checks.predict import check_ekf_predict, check_kf_predict
-from autograder.checks.reference_use import RULES, Rule, Watch, statement
+from autograder.checks.reference_use import RULES, Rule, statement
+from autograder.kernel.watch import Watch
 from autograder.checks.step import check_ekf_step
 from autograder.checks.update import check_ekf_update, check_kalman_gain, check_kf_update, check_scalar_update
 from ekf_ref import kf_update as reference_kf_update  # an alias, as a learner might import it
@@ -288,10 +289,10 @@ def test_the_checks_callbacks_may_use_the_reference():
     def uses_the_callback(x, H_jac):
         return H_jac(x)
 
-    with Watch(RULE, [H_jac]) as watch:
+    with Watch(RULE.forbidden, [H_jac]) as watch:
         uses_the_callback(X, H_jac)
     assert watch.hit is None
-    with Watch(RULE, []) as watch:  # the same call, but H_jac is not the check's
+    with Watch(RULE.forbidden, []) as watch:  # the same call, but H_jac is not the check's
         uses_the_callback(X, H_jac)
     assert watch.hit is not None and watch.hit.via == "ekf_ref.range_bearing_H"
 
