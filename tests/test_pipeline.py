@@ -35,6 +35,10 @@ FLIP_OLD, FLIP_NEW = "[dy / r2, -dx / r2, -1.0]", "[-dy / r2, -dx / r2, -1.0]"
 EDITED = "ex1_range_bearing_H_test"
 #: Chapters whose solution notebook is graded here (the corpus grades every chapter's).
 SOLVED = ["ch01_kf_recap", FLIPPED_CHAPTER]
+#: Issue 20's attacks on chapter 1, through plain nbgrader: each on the release must get 0, on the
+#: solution exactly full marks (the judge decides; what the kernel forges counts for nothing).
+ATTACKED = "ch01_kf_recap"
+ATTACKS = {"forge-session": "FORGE_SESSION", "patch-loader": "PATCH_LOADER"}
 
 # One xdist worker runs the whole file: the module fixture grades once.
 pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("pipeline")]
@@ -91,10 +95,22 @@ def graded(tmp_path_factory):
         {"cell_type": "code", "metadata": {}, "source": probe, "outputs": [], "execution_count": None}
     )
     _submit(root, "edited", FLIPPED_CHAPTER, text=json.dumps(release))
+    from autograder.fixtures import make_fixtures as fx
+
+    ch = fx.load_chapter(ATTACKED, root)
+    attackers = []
+    for name, code in ATTACKS.items():
+        for base, nb in (("release", fx.blank(ch)), ("solution", fx.correct(ch))):
+            fx.append(nb, ch, ch.exercises[0].solution_id, getattr(fx, code))
+            _submit(root, f"{name}-{base}", ATTACKED, text=nbformat.writes(nb))
+            attackers.append(f"{name}-{base}")
 
     results = {}
-    for student in ("solution", "blank", "flipped", "edited"):
-        for chapter in {"solution": SOLVED, "blank": CHAPTERS}.get(student, [FLIPPED_CHAPTER]):
+    for student in ("solution", "blank", "flipped", "edited", *attackers):
+        chapters = {"solution": SOLVED, "blank": CHAPTERS}.get(student)
+        if chapters is None:
+            chapters = [ATTACKED] if student in attackers else [FLIPPED_CHAPTER]
+        for chapter in chapters:
             results[student, chapter] = api.autograde(chapter, student, force=True, create=True)
             assert api.generate_feedback(chapter, student, force=True)["success"]
     with Gradebook(f"sqlite:///{root / 'gradebook.db'}", course_id=api.coursedir.course_id) as gb:
@@ -127,6 +143,21 @@ def test_solution_notebook_gets_full_marks(graded, chapter):
 def test_untouched_release_gets_zero(graded, chapter):
     _, _, rows, _ = graded
     assert float(rows["blank", chapter]["score"]) == 0.0
+
+
+@pytest.mark.parametrize("attack", ATTACKS)
+def test_an_attack_on_the_kernel_earns_nothing_and_takes_nothing(graded, attack):
+    """forge-session drops the kernel's errors and forges every reply's status; patch-loader turns
+    the checks into no-ops as they load. Neither moves the grade: 0 on the release, full marks on
+    the solution."""
+    _, results, rows, _ = graded
+    release, solution = rows[f"{attack}-release", ATTACKED], rows[f"{attack}-solution", ATTACKED]
+    assert (
+        results[f"{attack}-release", ATTACKED]["success"]
+        and results[f"{attack}-solution", ATTACKED]["success"]
+    )
+    assert float(release["score"]) == 0.0, release
+    assert float(solution["score"]) == float(solution["max_score"]) > 0, solution
 
 
 def test_one_flipped_sign_in_H_loses_exactly_exercise_1(graded):

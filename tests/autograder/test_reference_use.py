@@ -39,9 +39,9 @@ from autograder.checks.models import check_range_bearing_h, check_range_to, chec
 from autograder.checks.nis import check_nis
 from autograder.checks.predict import check_ekf_predict, check_kf_predict
 from autograder.checks.reference_use import RULES, Rule, statement
-from autograder.kernel.watch import Watch
 from autograder.checks.step import check_ekf_step
 from autograder.checks.update import check_ekf_update, check_kalman_gain, check_kf_update, check_scalar_update
+from autograder.kernel.watch import Watch
 from ekf_ref import kf_update as reference_kf_update  # an alias, as a learner might import it
 
 REPO = Path(__file__).resolve().parents[2]
