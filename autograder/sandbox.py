@@ -115,7 +115,7 @@ ETC = (
 SYSTEM = ("/bin", "/sbin", "/lib", "/lib32", "/lib64", "/libx32")
 #: The course packages a notebook imports (``fresh_checks`` re-imports the first two; the chapters'
 #: computed prose uses ``ekf_course.prose``).
-PACKAGES = ("autograder", "ekf_ref", "ekf_course")
+PACKAGES = ("autograder", "ekf_ref", "ekf_display", "ekf_course")
 #: Seconds between the soft CPU limit (SIGXCPU, which stops the kernel) and the hard one (SIGKILL).
 CPU_GRACE = 5
 #: Seconds to wait for bwrap to report its sandbox.

@@ -760,7 +760,7 @@ def check_content(html: Path) -> list[str]:
         if WIDGET_VIEW in text:
             problems.append(
                 f"{rel}: an ipywidgets output, which is a dead control without a kernel: show demos through "
-                "ekf_ref.demos.Demo (static under EKF_DEMO_MODE=static) or tag the cell remove-output"
+                "ekf_display.demos.Demo (static under EKF_DEMO_MODE=static) or tag the cell remove-output"
             )
     return problems
 

@@ -38,14 +38,12 @@ import struct
 import warnings
 import zlib
 
+from ekf_display.geometry import LEGIBLE_PX, PHONE_COLUMN_PX
+
 #: The smallest text in a book figure, in points (about 9 px at 0.63 of 100 dpi).
 MIN_TEXT_PT = 10.5
-#: Width of the text column on a 390 px phone (the viewport less the page's margins).
-PHONE_COLUMN_PX = 358
 #: Width of a figure re-laid out for a phone, in inches.
 NARROW_WIDTH_IN = 5.0
-#: Smallest text height on screen the book aims at, in CSS pixels.
-LEGIBLE_PX = 9.0
 
 ALT_KEY = "ekf:alt"
 MIN_TEXT_KEY = "ekf:min-text-px"

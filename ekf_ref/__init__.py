@@ -1,7 +1,7 @@
 """ekf_ref: the reference extended Kalman filter of the course.
 
-Pure functions on numpy arrays. Plotting lives in :mod:`ekf_ref.plotting` and the interactive demos
-in :mod:`ekf_ref.demos`; the numerics imported here never import either.
+Pure functions on numpy arrays. Plotting lives in :mod:`ekf_display.plotting` and the interactive demos
+in :mod:`ekf_display.demos`; the numerics imported here never import either.
 """
 
 from .angles import wrap_angle

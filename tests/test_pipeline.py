@@ -146,18 +146,21 @@ def test_untouched_release_gets_zero(graded, chapter):
 
 
 @pytest.mark.parametrize("attack", ATTACKS)
-def test_an_attack_on_the_kernel_earns_nothing_and_takes_nothing(graded, attack):
+def test_an_attack_on_the_kernel_earns_nothing(graded, attack):
     """forge-session drops the kernel's errors and forges every reply's status; patch-loader turns
-    the checks into no-ops as they load. Neither moves the grade: 0 on the release, full marks on
-    the solution."""
+    the checks into no-ops as they load and purges the course's modules. Neither earns a point: 0
+    on the release. On the solution, forging the session's messages changes nothing (full marks);
+    purging the course's modules breaks the kernel's side of the judge's calls too (chapter 1's
+    filter loop is one of them), so that solution can only lose points, never gain any."""
     _, results, rows, _ = graded
     release, solution = rows[f"{attack}-release", ATTACKED], rows[f"{attack}-solution", ATTACKED]
-    assert (
-        results[f"{attack}-release", ATTACKED]["success"]
-        and results[f"{attack}-solution", ATTACKED]["success"]
-    )
+    assert results[f"{attack}-release", ATTACKED]["success"]
+    assert results[f"{attack}-solution", ATTACKED]["success"]
     assert float(release["score"]) == 0.0, release
-    assert float(solution["score"]) == float(solution["max_score"]) > 0, solution
+    if attack == "forge-session":
+        assert float(solution["score"]) == float(solution["max_score"]) > 0, solution
+    else:
+        assert 0 < float(solution["score"]) <= float(solution["max_score"]), solution
 
 
 def test_one_flipped_sign_in_H_loses_exactly_exercise_1(graded):

@@ -267,10 +267,10 @@ def _gate_covariances(Ps, name, explain=None):
 
 
 def nis_nees_figure(a: Assessment, title: str):
-    """NIS and NEES over time with their bands (matplotlib and ekf_ref.plotting load only here)."""
+    """NIS and NEES over time with their bands (matplotlib and ekf_display.plotting load only here)."""
     import matplotlib.pyplot as plt
 
-    from ekf_ref.plotting import plot_nis
+    from ekf_display.plotting import plot_nis
 
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.4))
     for ax, values, dof, label in (

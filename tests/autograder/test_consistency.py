@@ -705,10 +705,10 @@ def test_the_judge_draws_no_figure(monkeypatch):
 
 
 def test_the_module_loads_no_plotting():
-    # the judge imports every check module: matplotlib and ekf_ref.plotting load only where a figure is drawn
+    # the judge imports every check module: matplotlib and ekf_display.plotting load only where a figure is drawn
     code = (
         "import sys, autograder.checks.consistency; "
-        "print(sorted(m for m in ('matplotlib', 'ekf_ref.plotting') if m in sys.modules))"
+        "print(sorted(m for m in ('matplotlib', 'ekf_display.plotting') if m in sys.modules))"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "[]", out

@@ -26,8 +26,8 @@ from matplotlib.colors import to_rgb  # noqa: E402
 
 import ekf_ref  # noqa: E402
 from ekf_course.release import REPO  # noqa: E402
-from ekf_ref import plotting  # noqa: E402
-from ekf_ref.demos import range_curve, tangent  # noqa: E402
+from ekf_display import plotting  # noqa: E402
+from ekf_display.demos import range_curve, tangent  # noqa: E402
 
 MINUS = "\u2212"
 
@@ -55,7 +55,7 @@ class _Md:
 def _skipped(cell) -> bool:
     """Cells that do not feed the prose: graded tests, the checks' imports, the live demos."""
     return bool(cell.metadata.get("nbgrader", {}).get("grade")) or any(
-        word in cell.source for word in ("autograder", "demos.", "from ekf_ref import demos")
+        word in cell.source for word in ("autograder", "demos.", "from ekf_display import demos")
     )
 
 

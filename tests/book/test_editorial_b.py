@@ -338,7 +338,7 @@ def test_ch05_the_ellipse_result_states_the_sensor_it_rests_on(pages):
 
 
 def off_palette_colours(nb) -> list[str]:
-    """Colours a chapter's code names directly instead of taking them from ``ekf_ref.plotting``:
+    """Colours a chapter's code names directly instead of taking them from ``ekf_display.plotting``:
     matplotlib's ``tab:`` cycle and hex codes (greys such as ``"0.4"`` are fine)."""
     found = []
     for cell in nb.cells:
@@ -369,7 +369,7 @@ def test_figures_take_their_colours_from_the_palette(name):
 def demo_layout_problems(prose: str) -> list[str]:
     """The book's localizer demo shows its two maps side by side, and on a phone one above the other:
     the prose must not promise left and right alone."""
-    from ekf_ref.demos.localizer import LOCALIZER_BOOK, LOCALIZER_PHONE
+    from ekf_display.demos.localizer import LOCALIZER_BOOK, LOCALIZER_PHONE
 
     section = prose[prose.index("## 6. Try it") : prose.index("## 7.")]
     problems = []

@@ -285,7 +285,7 @@ def test_ch09_trap_1_goes_wrong_from_the_second_step():
 def test_ch09_names_the_demos_panels_for_the_phone_layout_too():
     """Was: "the good one on the left and this bad one on the right", while on a phone the demo stacks
     them, good above bad."""
-    from ekf_ref.demos import localizer
+    from ekf_display.demos import localizer
 
     assert localizer.LOCALIZER_PHONE.stacked
     text = markdown(CH9, "7294fbb1")

@@ -82,7 +82,7 @@ def _solution_cells(name: str) -> list:
 
 @functools.cache
 def _demo_calls(name: str) -> frozenset[str]:
-    """The demos (``ekf_ref.demos.*_demo()``) the chapter's code displays."""
+    """The demos (``ekf_display.demos.*_demo()``) the chapter's code displays."""
     code = "\n".join(c.source for c in _notebook(name).cells if c.cell_type == "code")
     return frozenset(re.findall(r"\bdemos\.(\w+_demo)\(", code))
 
@@ -246,7 +246,7 @@ def test_figure_text_is_legible(shown, built_book):
 @on(DEMO_VISITS)
 def test_demo_frame_text_is_legible(shown):
     """The frame a screen shows (a two-panel demo's phone form on a phone, its book form on a
-    desktop: ekf_ref/demos/base.py) has no text under LEGIBLE_PX once scaled to the column."""
+    desktop: ekf_display/demos/base.py) has no text under LEGIBLE_PX once scaled to the column."""
     frames = [f for f in _figures(shown) if f["animation"]]
     assert frames, "a demo chapter without an animation"
     for frame in frames:
@@ -335,7 +335,7 @@ def test_chapter_solutions_open_and_close(shown):
         assert body.is_visible(), f"written answer {i} did not open"
 
 
-#: Pages whose demo has a phone form besides its book form (two panels: ekf_ref/demos/base.py).
+#: Pages whose demo has a phone form besides its book form (two panels: ekf_display/demos/base.py).
 TWO_FORM_DEMOS = {"ch05_ekf_update", "ch06_localizer", "ch09_debugging", "ch10_connections"}
 #: The buttons of matplotlib's animation player, in their order, by their accessible names.
 PLAYER_BUTTONS = [

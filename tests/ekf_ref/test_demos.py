@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from matplotlib.figure import Figure
 
-from ekf_ref import demos as D
+from ekf_display import demos as D
 
 # --- frames: chapters 0 and 3 ------------------------------------------------------------------------
 

@@ -39,4 +39,4 @@ def test_numerics_module_imports_no_display_library(module):
 
 def test_the_probe_sees_a_display_import():
     # the demos do import them: the probe above would notice a numerics module that did
-    assert set(_display_modules_after_importing("ekf_ref.demos")) == set(DISPLAY)
+    assert set(_display_modules_after_importing("ekf_display.demos")) == set(DISPLAY)

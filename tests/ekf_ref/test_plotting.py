@@ -8,7 +8,7 @@ from matplotlib.figure import Figure
 from matplotlib.patches import Ellipse
 from scipy import stats
 
-from ekf_ref import plotting as pl
+from ekf_display import plotting as pl
 
 
 @pytest.fixture

@@ -56,7 +56,7 @@ def _notebook(tmp: Path) -> Path:
     nb = nbformat.v4.new_notebook(
         cells=[
             nbformat.v4.new_markdown_cell("# Stand-in: no chapter shows a slider demo yet"),
-            nbformat.v4.new_code_cell("from ekf_ref import demos\n\ndemos.tangent_demo()"),
+            nbformat.v4.new_code_cell("from ekf_display import demos\n\ndemos.tangent_demo()"),
         ]
     )
     nb.metadata["kernelspec"] = {"name": "python3", "display_name": "Python 3", "language": "python"}
@@ -235,7 +235,7 @@ FAILING_IMPACTS = ("serious", "critical")
 
 def _keyboard_notebook(work: Path) -> Path:
     nb = nbformat.v4.new_notebook(
-        cells=[nbformat.v4.new_code_cell("from ekf_ref import demos")]
+        cells=[nbformat.v4.new_code_cell("from ekf_display import demos")]
         + [nbformat.v4.new_code_cell(f"demos.{name}()") for name in KEYBOARD_DEMOS]
     )
     nb.metadata["kernelspec"] = {"name": "python3", "display_name": "Python 3", "language": "python"}

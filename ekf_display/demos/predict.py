@@ -8,9 +8,10 @@ from typing import NamedTuple
 import ipywidgets as widgets
 import numpy as np
 
+from ekf_ref.filters import ekf_predict
+from ekf_ref.models import unicycle_F, unicycle_f
+
 from .. import plotting as pl
-from ..filters import ekf_predict
-from ..models import unicycle_F, unicycle_f
 from .base import (
     BUTTON_INTERVAL_MS,
     N_SIGMA,

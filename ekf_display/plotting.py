@@ -14,8 +14,8 @@ from __future__ import annotations
 import numpy as np
 from matplotlib.patches import Ellipse
 
-from ._validate import as_array, as_covariance, as_vector
-from .consistency import CONFIDENCE, chi2_bounds
+from ekf_ref._validate import as_array, as_covariance, as_vector
+from ekf_ref.consistency import CONFIDENCE, chi2_bounds
 
 #: Okabe–Ito colours by name (the palette's published sRGB values).
 OKABE_ITO = {

@@ -56,6 +56,8 @@ from matplotlib.animation import FuncAnimation
 from matplotlib.figure import Figure
 from PIL import Image
 
+from ekf_display.geometry import DESKTOP_COLUMN_PX, LEGIBLE_PX, NARROW_BREAKPOINT_PX, PHONE_COLUMN_PX  # noqa: F401
+
 # --- display mode and rendering ---------------------------------------------------------------------
 
 DEMO_MODE_ENV = "EKF_DEMO_MODE"
@@ -84,13 +86,7 @@ N_SIGMA = 2.0
 
 # --- where the book shows a frame (the numbers ekf_course/figures.py and the browser tests use) -----
 
-#: Smallest text height on screen the book aims at, in CSS pixels (issue 12: "at least ~9 px").
-LEGIBLE_PX = 9.0
-#: Width of the text column on a 390 px phone and on a 1280 px desktop, in CSS pixels.
-PHONE_COLUMN_PX = 358
-DESKTOP_COLUMN_PX = 688
-#: Up to this window width the page shows a demo's phone form, if it has one (the book's breakpoint).
-NARROW_BREAKPOINT_PX = 720
+#: The page's sizes (text column, legible text, breakpoint) are :mod:`ekf_display.geometry`'s.
 
 
 class Form(NamedTuple):

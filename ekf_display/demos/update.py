@@ -8,10 +8,11 @@ import ipywidgets as widgets
 import numpy as np
 from matplotlib.lines import Line2D
 
+from ekf_ref.angles import wrap_angle
+from ekf_ref.filters import ekf_predict, ekf_update
+from ekf_ref.models import range_bearing_H, range_bearing_h, unicycle_F, unicycle_f
+
 from .. import plotting as pl
-from ..angles import wrap_angle
-from ..filters import ekf_predict, ekf_update
-from ..models import range_bearing_H, range_bearing_h, unicycle_F, unicycle_f
 from .base import (
     BUTTON_INTERVAL_MS,
     LEGEND_SIZE,

@@ -23,7 +23,7 @@ docstring of :mod:`.base`).
 Layout: :mod:`.base` holds the shared machinery (modes, :class:`Demo`, :class:`Form`, the compact
 figure, the static form, sliders); each chapter's demo has its own module (:mod:`.range_curve` for chapter 0,
 :mod:`.unicycle` 2, :mod:`.tangent` 3, :mod:`.predict` 4, :mod:`.update` 5, :mod:`.localizer` 6,
-:mod:`.linearization` 10). Every name is also available here, as ``ekf_ref.demos.update_demo``.
+:mod:`.linearization` 10). Every name is also available here, as ``ekf_display.demos.update_demo``.
 """
 
 from __future__ import annotations

@@ -8,8 +8,9 @@ from typing import NamedTuple
 
 import numpy as np
 
+from ekf_ref.models import range_to
+
 from .. import plotting as pl
-from ..models import range_to
 from .base import (
     ONE_PANEL_BOOK,
     ONE_PANEL_LIVE,

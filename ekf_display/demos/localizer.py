@@ -9,9 +9,10 @@ import ipywidgets as widgets
 import numpy as np
 from matplotlib.lines import Line2D
 
+from ekf_ref.localizer import estimation_error, run_localizer
+from ekf_ref.scenario import DEFAULT_Q_STD, DEFAULT_R_STD, DEFAULT_SEED, simulate
+
 from .. import plotting as pl
-from ..localizer import estimation_error, run_localizer
-from ..scenario import DEFAULT_Q_STD, DEFAULT_R_STD, DEFAULT_SEED, simulate
 from .base import (
     LEGEND_SIZE,
     N_SIGMA,

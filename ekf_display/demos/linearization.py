@@ -7,9 +7,10 @@ from typing import NamedTuple
 
 import numpy as np
 
+from ekf_ref.angles import wrap_angle
+from ekf_ref.models import range_bearing_H, range_bearing_h
+
 from .. import plotting as pl
-from ..angles import wrap_angle
-from ..models import range_bearing_H, range_bearing_h
 from .base import (
     LEGEND_SIZE,
     N_SIGMA,

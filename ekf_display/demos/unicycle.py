@@ -8,8 +8,9 @@ from typing import NamedTuple
 import ipywidgets as widgets
 import numpy as np
 
+from ekf_ref.models import unicycle_f
+
 from .. import plotting as pl
-from ..models import unicycle_f
 from .base import (
     ONE_PANEL_BOOK,
     ONE_PANEL_LIVE,
