@@ -242,7 +242,7 @@ def ekf_update(
     R,
     h: Callable,
     H_jac: Callable,
-    residual: Callable = range_bearing_residual,
+    residual: Callable = subtract_residual,
     *,
     validate: bool = True,
 ) -> Update:
@@ -251,8 +251,8 @@ def ekf_update(
     ``y = residual(z, h(x))``, ``S = H P Hᵀ + R``, ``K = P Hᵀ S⁻¹``, ``x⁺ = x + K y``, and the
     Joseph form ``P⁺ = (I - K H) P (I - K H)ᵀ + K R Kᵀ``, which stays symmetric and positive
     semi-definite even when K is slightly off. x: (n,); P: (n, n); z: (m,); R: (m, m).
-    The default residual wraps every odd component (the bearings of ``[r, φ, ...]``); pass
-    :func:`subtract_residual` for measurements without angles.
+    The default residual is plain subtraction ``z - h(x)``; for range-bearing sightings
+    ``[r, φ, ...]`` pass :func:`range_bearing_residual`, which wraps each bearing into (-π, π].
     """
     return _ekf_update(x, P, z, R, h, H_jac, residual, validate, batch=False)
 
@@ -268,7 +268,7 @@ def ekf_step(
     h: Callable,
     F_jac: Callable,
     H_jac: Callable,
-    residual: Callable = range_bearing_residual,
+    residual: Callable = subtract_residual,
     *,
     validate: bool = True,
 ) -> Update:
@@ -299,7 +299,7 @@ def ekf_update_batch(
     R,
     h: Callable,
     H_jac: Callable,
-    residual: Callable = range_bearing_residual,
+    residual: Callable = subtract_residual,
     mask=None,
     *,
     validate: bool = True,
@@ -337,7 +337,7 @@ def ekf_step_batch(
     h: Callable,
     F_jac: Callable,
     H_jac: Callable,
-    residual: Callable = range_bearing_residual,
+    residual: Callable = subtract_residual,
     mask=None,
     *,
     validate: bool = True,

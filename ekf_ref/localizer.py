@@ -8,7 +8,7 @@ import numpy as np
 
 from .angles import wrap_angle
 from .consistency import nees, nis
-from .filters import ekf_predict_batch, ekf_update_batch
+from .filters import ekf_predict_batch, ekf_update_batch, range_bearing_residual
 from .models import range_bearing_H, range_bearing_h, unicycle_F, unicycle_f
 from .scenario import Scenario
 
@@ -68,6 +68,7 @@ def run_localizer(scn: Scenario, Q=None, R=None, P0=None) -> Run:
                 R,
                 lambda s, lm=lm: range_bearing_h(s, lm),
                 lambda s, lm=lm: range_bearing_H(s, lm),
+                range_bearing_residual,
                 mask=seen,
                 validate=False,
             )

@@ -211,6 +211,7 @@ def _joint(batch, x, P, z, visible, R, out):
             np.kron(np.eye(seen.size), R),
             lambda s, lms=lms: ekf_ref.range_bearing_h_multi(s, lms),
             lambda s, lms=lms: ekf_ref.range_bearing_H_multi(s, lms),
+            ekf_ref.range_bearing_residual,
             validate=False,
         )
         z_pred = ekf_ref.range_bearing_h_multi(x[rows], lms)
@@ -298,7 +299,8 @@ MISTAKES = [
         gain="1/S",
     ),
     _replayed(
-        "the bearing innovation is not wrapped: near ±180° a tiny surprise becomes a jump of 2π",
+        "the bearing innovation is not wrapped: near ±180° a tiny surprise becomes a jump of 2π "
+        "(ekf_ref.ekf_update and ekf_step wrap it only when given ekf_ref.range_bearing_residual)",
         residual=ekf_ref.subtract_residual,
     ),
     _replayed("the bearing row of H has the wrong sign in its x and y entries", H_sign=_FLIP_BEARING),
@@ -447,7 +449,7 @@ def stored_priors(batch, xs, Ps, ref) -> bool:
             if vis[:, j].any():
                 up = ekf_ref.ekf_update_batch(
                     x, P, z[:, j], batch.R, build(h_of(batch.landmarks[j])), build(H_of(batch.landmarks[j])),
-                    mask=vis[:, j], validate=False,
+                    ekf_ref.range_bearing_residual, mask=vis[:, j], validate=False,
                 )  # fmt: skip
                 x, P = up.x, up.P
         u = np.broadcast_to(batch.controls, (N, T, 2)).reshape(N * T, 2)

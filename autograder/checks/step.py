@@ -282,7 +282,7 @@ def _step_args(c: StepCase) -> tuple:
 
 
 def _reference(args) -> tuple:
-    ref = ekf_ref.ekf_step(*args)
+    ref = ekf_ref.ekf_step(*args, ekf_ref.range_bearing_residual)
     return ref.x, ref.P, ref.y, ref.S
 
 
@@ -387,12 +387,12 @@ def _uses_its_models(fn: Fn, out, sent, judged, seed) -> None:
         )
     x_new = as_result(value[0], (3,), f"{fn.name} (x_new) on {GENERIC_LABEL}", "vector")
     P_new = as_result(value[1], (3, 3), f"{fn.name} (P_new) on {GENERIC_LABEL}", "matrix")
-    ref = ekf_ref.ekf_step(*judged)
+    ref = ekf_ref.ekf_step(*judged, ekf_ref.range_bearing_residual)
     if _close(x_new, ref.x) and _close(P_new, ref.P):
         return
     x, P, u, z, Q, R, _, h, _, H_jac = judged
     uni = ekf_ref.ekf_predict(x, P, u, Q, ekf_ref.unicycle_f, ekf_ref.unicycle_F)
-    ignores = ekf_ref.ekf_update(uni.x, uni.P, z, R, h, H_jac)
+    ignores = ekf_ref.ekf_update(uni.x, uni.P, z, R, h, H_jac, ekf_ref.range_bearing_residual)
     if _close(x_new, ignores.x) and _close(P_new, ignores.P):
         cause = (
             "likely cause: the step calls the unicycle itself instead of the f and F_jac it is given "

@@ -292,7 +292,7 @@ EKF_UPDATE = FunctionCheck(
     function="ekf_update",
     params=("x", "P", "z", "R", "h", "H_jac"),
     cases=ekf_update_cases,
-    reference=lambda c: tuple(ekf_ref.ekf_update(*c))[:2],
+    reference=lambda c: tuple(ekf_ref.ekf_update(*c, ekf_ref.range_bearing_residual))[:2],
     output=pair_answer(("x_new", "P_new")),
     compare=(
         Compare(

@@ -331,15 +331,15 @@ class Linearized(NamedTuple):
 
     @property
     def y(self) -> np.ndarray:
-        return ekf_ref.ekf_update(*self).y
+        return ekf_ref.ekf_update(*self, ekf_ref.range_bearing_residual).y
 
     @property
     def S(self) -> np.ndarray:
-        return ekf_ref.ekf_update(*self).S
+        return ekf_ref.ekf_update(*self, ekf_ref.range_bearing_residual).S
 
     @property
     def K(self) -> np.ndarray:
-        return ekf_ref.ekf_update(*self).K
+        return ekf_ref.ekf_update(*self, ekf_ref.range_bearing_residual).K
 
     @property
     def eye(self) -> np.ndarray:

@@ -9,7 +9,7 @@ import numpy as np
 from matplotlib.lines import Line2D
 
 from ekf_ref.angles import wrap_angle
-from ekf_ref.filters import ekf_predict, ekf_update
+from ekf_ref.filters import ekf_predict, ekf_update, range_bearing_residual
 from ekf_ref.models import range_bearing_H, range_bearing_h, unicycle_F, unicycle_f
 
 from .. import plotting as pl
@@ -135,7 +135,13 @@ def update_history(events=()) -> list[UpdateFrame]:
         z = sensor_reading(n_readings, lm)
         n_readings += 1
         up = ekf_update(
-            x, P, z, R, lambda s, lm=lm: range_bearing_h(s, lm), lambda s, lm=lm: range_bearing_H(s, lm)
+            x,
+            P,
+            z,
+            R,
+            lambda s, lm=lm: range_bearing_h(s, lm),
+            lambda s, lm=lm: range_bearing_H(s, lm),
+            range_bearing_residual,
         )
         frames.append(UpdateFrame(UPDATE, lm, x, P, up.x, up.P, range_bearing_h(x, lm), z, up.y, up.S, up.K))
         x, P = up.x, up.P

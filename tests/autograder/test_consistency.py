@@ -258,6 +258,7 @@ def notebook_solution(scenario):
                 scenario.R,
                 lambda s, lm=lm: ekf_ref.range_bearing_h(s, lm),
                 lambda s, lm=lm: ekf_ref.range_bearing_H(s, lm),
+                ekf_ref.range_bearing_residual,
             )
             nis[k, j] = up.y @ np.linalg.solve(up.S, up.y)
             x, P = up.x, up.P
@@ -510,7 +511,7 @@ def _step_by_reference_update(x, P, u, z, Q, R, f, h, F_jac, H_jac):
     x_pred, P_pred, _, _ = step_ok(x, P, u, None, Q, R, f, h, F_jac, H_jac)
     if z is None:
         return x_pred, P_pred, None, None
-    up = ekf_ref.ekf_update(x_pred, P_pred, z, R, h, H_jac)
+    up = ekf_ref.ekf_update(x_pred, P_pred, z, R, h, H_jac, ekf_ref.range_bearing_residual)
     return up.x, up.P, up.y, up.S
 
 
@@ -968,7 +969,7 @@ unwrapped_step = V.step("no_wrap")
 
 
 def step_by_reference(*args):
-    return ekf_ref.ekf_step(*args)
+    return ekf_ref.ekf_step(*args, ekf_ref.range_bearing_residual)
 """
 
 

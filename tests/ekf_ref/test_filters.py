@@ -167,13 +167,24 @@ def test_bearing_residual_wraps_every_bearing_of_a_stack():
     np.testing.assert_allclose(range_bearing_residual(z, z_pred), expected, atol=1e-12)
 
 
-def test_ekf_update_wraps_the_bearing_innovation_by_default():
+def test_ekf_update_subtracts_by_default_and_wraps_the_bearing_when_asked():
     x, lm = np.array([0.0, 0.0, 0.0]), np.array([-4.0, -4.0 * np.tan(0.0416)])  # bearing ≈ -π + 0.04
     z_pred = range_bearing_h(x, lm)
     assert z_pred[1] == pytest.approx(-3.1, abs=1e-3)
-    up = ekf_update(x, np.eye(3) * 0.01, [z_pred[0], 3.1], np.diag([0.01, 0.01]), _h(lm), _H(lm))
+    z, P, R = [z_pred[0], 3.1], np.eye(3) * 0.01, np.diag([0.01, 0.01])
+    plain = ekf_update(x, P, z, R, _h(lm), _H(lm))  # any sensor: z - h(x), nothing wrapped
+    assert plain.y[1] == pytest.approx(3.1 - z_pred[1])
+    up = ekf_update(x, P, z, R, _h(lm), _H(lm), range_bearing_residual)
     assert up.y[1] == pytest.approx(3.1 - z_pred[1] - 2 * np.pi)
     assert abs(up.y[1]) < 0.1
+
+
+def test_a_measurement_without_angles_is_never_wrapped():
+    """A position-velocity reading [p, v] with v = 4 rad-sized: the default leaves v alone (the old
+    default wrapped every odd component of any measurement)."""
+    x, P = np.array([0.0, 0.0]), np.eye(2)
+    up = ekf_update(x, P, [0.0, 4.0], np.eye(2), lambda s: s, lambda s: np.eye(2))
+    assert up.y == pytest.approx([0.0, 4.0])
 
 
 # --- step = predict + update ------------------------------------------------------------------------
