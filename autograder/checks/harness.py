@@ -6,7 +6,7 @@ the reference filter with parts swapped.
 - the chapter-6 localizer over Monte Carlo runs of the loop scenario, with the learner's whole
   localizer or its ``ekf_step`` inside (:func:`run_learner_localizer`, :func:`run_learner_step`);
 - the localizer with a learner's Jacobian or residual swapped in, on chapter 9's trap scenarios
-  (:func:`run_filter`, :func:`per_pose`, :func:`per_row`, :func:`rerun`).
+  (:func:`ekf_ref.run_localizer` with its parts replaced: :func:`per_pose`, :func:`per_row`, :func:`rerun`).
 
 The verdicts on what these loops produce are in :mod:`.consistency`; one reference tick from each of
 a learner's estimates, and the mistakes it is probed for, in :mod:`.probes`.
@@ -20,10 +20,6 @@ from typing import NamedTuple
 import numpy as np
 
 import ekf_ref
-from ekf_ref import Run, estimation_error, nees
-from ekf_ref import nis as ref_nis
-from ekf_ref.filters import range_bearing_residual
-from ekf_ref.models import range_bearing_H, range_bearing_h, unicycle_F, unicycle_f
 from ekf_ref.scenario import DEFAULT_SPEED, DEFAULT_STEPS
 
 from ..kernel.programs import program
@@ -448,77 +444,6 @@ STEP_PARAMS = ("x", "P", "u", "z", "Q", "R", "f", "h", "F_jac", "H_jac")
 # --- the localizer with a learner's part in it (chapter 9) --------------------------------------------
 
 
-def run_filter(
-    scenario: ekf_ref.Scenario,
-    F_jac: Callable = unicycle_F,
-    H_jac: Callable = range_bearing_H,
-    residual: Callable = range_bearing_residual,
-    x0=None,
-    P0=None,
-    Q=None,
-    R=None,
-) -> Run:
-    """The chapter 6 localizer with every part replaceable, vectorized over the scenario's runs.
-
-    ``F_jac(x, u)``, ``H_jac(x, landmark)`` and ``residual(z, z_pred)`` must accept stacks (N, ...)
-    as the ekf_ref models do (wrap single-pose functions with :func:`per_pose`). x0 (N, 3) or (3,),
-    P0, Q, R default to the scenario's. Returns an :class:`ekf_ref.Run`.
-    """
-    truth = scenario.truth if scenario.truth.ndim == 3 else scenario.truth[None]
-    z = scenario.z if scenario.z.ndim == 4 else scenario.z[None]
-    visible = scenario.visible if scenario.visible.ndim == 3 else scenario.visible[None]
-    N, T, L = truth.shape[0], scenario.controls.shape[0], scenario.landmarks.shape[0]
-    x = np.broadcast_to(np.asarray(scenario.x0 if x0 is None else x0, dtype=float), (N, 3)).copy()
-    P = np.broadcast_to(np.asarray(scenario.P0 if P0 is None else P0, dtype=float), (N, 3, 3)).copy()
-    Q = scenario.Q if Q is None else np.asarray(Q, dtype=float)
-    R = scenario.R if R is None else np.asarray(R, dtype=float)
-    xs, Ps = np.empty((N, T + 1, 3)), np.empty((N, T + 1, 3, 3))
-    nis_all = np.full((N, T, L), np.nan)
-    xs[:, 0], Ps[:, 0] = x, P
-    with quiet():
-        for k in range(T):
-            x, P = ekf_ref.ekf_predict_batch(x, P, scenario.controls[k], Q, unicycle_f, F_jac, validate=False)
-            for j in range(L):
-                seen = visible[:, k, j]
-                if not seen.any():
-                    continue
-                lm = scenario.landmarks[j]
-                # Update only the runs that see the landmark (fewer calls of a learner's function).
-                idx = np.flatnonzero(seen)
-                up = ekf_ref.ekf_update_batch(
-                    x[idx],
-                    P[idx],
-                    z[idx, k, j],
-                    R,
-                    lambda s, lm=lm: range_bearing_h(s, lm),
-                    lambda s, lm=lm: H_jac(s, lm),
-                    residual,
-                    validate=False,
-                )
-                nis_all[idx, k, j] = _safe_nis(up.y, up.S)
-                x, P = x.copy(), P.copy()
-                x[idx], P[idx] = up.x, up.P
-            xs[:, k + 1], Ps[:, k + 1] = x, P
-        err = estimation_error(truth, xs)
-        nees_all = _safe_nees(err, Ps)
-    return Run(xs, Ps, nis_all, nees_all, err)
-
-
-def _safe_nis(y, S):
-    """NIS that survives a filter that has blown up (inf instead of an exception)."""
-    try:
-        return ref_nis(y, S)
-    except ValueError:
-        return np.full(y.shape[:-1], np.inf)
-
-
-def _safe_nees(e, P):
-    try:
-        return nees(e, P)
-    except ValueError:
-        return np.full(e.shape[:-1], np.inf)
-
-
 def per_pose(part, out_shape: tuple) -> Callable:
     """Lift a learner's single-pose ``fn(x, *rest)`` (a part of a program) to stacks of poses
     (N, 3), gating each output."""
@@ -562,14 +487,15 @@ def _rerun_value(part, args):
 
 @program
 def filter_with(scenario: ekf_ref.Scenario, H_jac=None, residual=None):
-    """The reference localizer (:func:`run_filter`) with a learner's ``H_jac(x, landmark)`` or
+    """The reference localizer (:func:`ekf_ref.run_localizer`) with a learner's ``H_jac(x, landmark)`` or
     ``residual(z, z_pred)`` in it, over every run of ``scenario``."""
     parts = {}
     if H_jac is not None:
         parts["H_jac"] = per_pose(H_jac, (2, 3))
     if residual is not None:
         parts["residual"] = per_row(residual)
-    return run_filter(scenario, **parts)
+    with quiet():
+        return ekf_ref.run_localizer(scenario, **parts)
 
 
 def hidden(scenario: ekf_ref.Scenario) -> ekf_ref.Scenario:

@@ -232,7 +232,7 @@ CASE_LANDMARK = (2.0, 8.0)
 
 class Suspect(NamedTuple):
     """A filter under suspicion: its scenario (truth included) and its parts, ready for
-    ``run_filter(**suspect._asdict())``."""
+    ``ekf_ref.run_localizer(**suspect._asdict())``."""
 
     scenario: ekf_ref.Scenario
     F_jac: Callable

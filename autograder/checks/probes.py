@@ -93,10 +93,10 @@ def replay(
     R = r * (batch.R if R is None else R)
     x_before, P_before = x, P
     first = np.ones(N * T, dtype=bool)
-    F = ekf_ref.unicycle_F(ekf_ref.unicycle_f(x, u) if F_at_pred else x, u)
-    x = ekf_ref.unicycle_f(x, u)
-    P = F @ P @ np.swapaxes(F, -1, -2) + Q
-    P = 0.5 * (P + np.swapaxes(P, -1, -2))
+    def F_jac(s, u):  # the mistake "F at the predicted state" evaluates it after the move
+        return ekf_ref.unicycle_F(ekf_ref.unicycle_f(s, u) if F_at_pred else s, u)
+
+    x, P = ekf_ref.ekf_predict_batch(x, P, u, Q, ekf_ref.unicycle_f, F_jac, validate=False)
     none_seen = ~visible.any(-1)
     if blind == "keep":
         x = np.where(none_seen[:, None], x_before, x)

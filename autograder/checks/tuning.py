@@ -17,9 +17,10 @@ from ekf_ref import estimation_error
 from ekf_ref.scenario import DEFAULT_Q_STD
 
 from ..errors import CheckFailed, failure
+from ..kernel.calls import quiet
 from ..wire import Foreign
 from .common import NisSummary, as_result, nis_summary, type_name
-from .harness import run_filter, trap_scenario
+from .harness import trap_scenario
 from .kit import Fn, check
 
 # --- Q tuning by NIS (chapter 8) ----------------------------------------------------------------------
@@ -144,7 +145,8 @@ def check_honest_P0(learner, seed: int, names=("P0_honest",)) -> str:
     P0 = _as_covariance(Fn(learner, name).value(), name)
     scn = trap_scenario(bad_init=True)
     worst = _covers_the_start(name, P0, scn)
-    run = run_filter(scn, P0=P0)
+    with quiet():
+        run = ekf_ref.run_localizer(scn, P0=P0)
     early = nis_summary(run.nis[:, :EARLY_STEPS])
     if early.average > EARLY_NIS_LIMIT:
         std = np.sqrt(np.diag(P0))

@@ -24,13 +24,13 @@ from autograder.checks.consistency import (
 )
 from autograder.checks.harness import filter_nis as _filter_nis
 from autograder.checks.harness import (
-    run_filter,
     simulate_tracks,
     single_landmark_scenario,
     trap_scenario,
 )
 from autograder.checks.kit import Fn, Learner, LocalLearner
 from ekf_ref import chi2_bounds
+from ekf_ref import run_localizer as run_filter  # the checks' one loop
 
 # --- textbook answers, written without ekf_ref ----------------------------------------------------------
 

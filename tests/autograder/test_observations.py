@@ -11,13 +11,13 @@ import ekf_ref
 from autograder.checks import consistency as C
 from autograder.checks import observations
 from autograder.checks.common import CheckFailed, nis_summary
-from autograder.checks.harness import run_filter
 from autograder.checks.observations import (
     INIT_NEES_BOUND,
     case_files,
     check_diagnosis,
     check_falsify_observations,
 )
+from ekf_ref import run_localizer as run_filter  # the checks' one loop
 
 REPO = Path(__file__).resolve().parents[2]
 
