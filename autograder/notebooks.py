@@ -8,6 +8,7 @@ Shared by the self-check (:mod:`autograder.selfcheck`) and classroom grading
 from __future__ import annotations
 
 import ast
+import itertools
 import json
 import re
 from dataclasses import dataclass
@@ -38,20 +39,93 @@ class NotebookProblem(Exception):
     """The file cannot be checked or graded; the message says why, for the learner or instructor."""
 
 
-def read_notebook(path: Path) -> NotebookNode:
-    """Read a submission, turning every way it can be unreadable into a :class:`NotebookProblem`."""
+KiB, MiB = 1 << 10, 1 << 20
+#: Deepest nesting of JSON arrays and objects a notebook may have. A chapter's notebook, widget state
+#: included, nests under 12; Python's json parser (and nbformat's validator after it) recurse once per
+#: level, so a file nested 100,000 deep raised RecursionError out of the grader (issue 22). The depth
+#: is measured before anything parses the file (:func:`json_depth`).
+MAX_JSON_DEPTH = 100
+
+
+@dataclass(frozen=True)
+class NotebookCaps:
+    """What one submitted notebook may be, checked before it is graded (each a flag of
+    ``ekf-course grade``). A chapter's own notebook is 14-62 cells, at most 60 KB without outputs,
+    with 1-4 KB of metadata; with figures a learner's is a few MB."""
+
+    file_size: int = 20 * MiB  # bytes of the file (--max-notebook-size)
+    cells: int = 1000  # cells of every kind (--max-cells)
+    metadata: int = 2 * MiB  # characters of metadata: the notebook's and every cell's (--max-metadata)
+
+    def check_size(self, name: str, size: int) -> None:
+        if size > self.file_size:
+            raise NotebookProblem(
+                f"{name} is {_size(size)}, over the {_size(self.file_size)} limit of a notebook "
+                "(--max-notebook-size): not graded"
+            )
+
+    def check_cells(self, name: str, n: int) -> None:
+        if n > self.cells:
+            raise NotebookProblem(
+                f"{name} has {n:,} cells, over the limit of {self.cells:,} (--max-cells): not graded"
+            )
+
+    def check(self, name: str, nb) -> None:
+        self.check_cells(name, len(nb.cells))
+        meta = len(json.dumps(nb.metadata)) + sum(len(json.dumps(c.get("metadata", {}))) for c in nb.cells)
+        if meta > self.metadata:
+            raise NotebookProblem(
+                f"{name} holds {meta:,} characters of metadata, over the limit of {self.metadata:,} "
+                "(--max-metadata): not graded"
+            )
+
+
+def _size(n: int) -> str:
+    return f"{n / MiB:.1f} MiB" if n >= MiB else f"{n / KiB:.0f} KiB" if n >= KiB else f"{n} bytes"
+
+
+_JSON_STRING = re.compile(rb'"[^"\\]*(?:\\.[^"\\]*)*"', re.S)
+_NOT_BRACKETS = bytes(b for b in range(256) if b not in b"[]{}")
+_STEP = {ord("["): 1, ord("{"): 1, ord("]"): -1, ord("}"): -1}
+
+
+def json_depth(raw: bytes) -> int:
+    """The deepest nesting of arrays and objects in the JSON text ``raw``, found without parsing it:
+    strings are removed (a UTF-8 multi-byte character never holds a quote or a backslash byte), then
+    the brackets left are counted; linear time, no recursion. On text that is not JSON the count is
+    what a parser would reach before it fails."""
+    brackets = _JSON_STRING.sub(b"", raw).translate(None, _NOT_BRACKETS)
+    return max(itertools.accumulate(map(_STEP.__getitem__, brackets)), default=0)
+
+
+def read_notebook(path: Path, caps: NotebookCaps | None = None, data: bytes | None = None) -> NotebookNode:
+    """Read a submission, turning every way it can be unreadable into a :class:`NotebookProblem`:
+    too large, not UTF-8, nested deeper than :data:`MAX_JSON_DEPTH`, not JSON, not a notebook, more
+    cells or metadata than ``caps`` allow. ``data``: the file's bytes, already read (classroom grading
+    reads a student's files itself, never through a link); otherwise ``path`` is read."""
     path = Path(path)
-    if not path.exists():
-        raise NotebookProblem(f"{path}: no such file")
-    if path.is_dir():
-        raise NotebookProblem(f"{path} is a folder, not a notebook")
-    raw = path.read_bytes()
+    caps = caps or NotebookCaps()
+    if data is None:
+        if not path.exists():
+            raise NotebookProblem(f"{path}: no such file")
+        if path.is_dir():
+            raise NotebookProblem(f"{path} is a folder, not a notebook")
+        caps.check_size(path.name, path.stat().st_size)
+        data = path.read_bytes()
+    raw = data
+    caps.check_size(path.name, len(raw))
     if not raw.strip():
         raise NotebookProblem(f"{path.name} is empty (0 bytes): was it saved?")
     try:
         text = raw.decode("utf-8")
     except UnicodeDecodeError as exc:
         raise NotebookProblem(f"{path.name} is not a text file (byte {exc.start} is not UTF-8)") from None
+    depth = json_depth(raw)
+    if depth > MAX_JSON_DEPTH:
+        raise NotebookProblem(
+            f"{path.name} is nested {depth:,} levels deep, over the limit of {MAX_JSON_DEPTH} "
+            "(a notebook nests about 10): not read"
+        )
     try:
         data = json.loads(text)
     except json.JSONDecodeError as exc:
@@ -60,13 +134,17 @@ def read_notebook(path: Path) -> NotebookNode:
             f"column {exc.colno} "
             f"({exc.msg}). Was it edited in a text editor, or cut short while saving?"
         ) from None
-    if not isinstance(data, dict) or "cells" not in data:
+    except (RecursionError, MemoryError, ValueError) as exc:  # a belt to the depth check's braces
+        raise NotebookProblem(f"{path.name} cannot be read: {type(exc).__name__}") from None
+    if not isinstance(data, dict) or not isinstance(data.get("cells"), list):
         raise NotebookProblem(f"{path.name} is JSON but not a notebook (it has no cells)")
+    caps.check_cells(path.name, len(data["cells"]))  # before nbformat builds and validates each
     try:
         nb = nbformat.reads(text, as_version=4)
         nbformat.validate(nb)
     except Exception as exc:  # noqa: BLE001 - nbformat raises several kinds
         raise NotebookProblem(f"{path.name} is not a valid notebook: {_first_line(exc)}") from None
+    caps.check(path.name, nb)
     return nb
 
 
