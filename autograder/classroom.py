@@ -94,6 +94,7 @@ from . import sandbox as sandboxing
 from .notebooks import (
     CHAPTER_RE,
     FLAG_PATTERNS,
+    NotebookCaps,
     NotebookProblem,
     flags,
     grade_ids,
@@ -107,8 +108,18 @@ REPO = Path(__file__).resolve().parent.parent
 COURSE_ID = "ekf-lesson7"
 CACHE_ENV = "EKF_COURSE_CACHE"
 SEED_ENV = "EKF_GRADING_SEED"
-#: Seconds added to a job's limit (kernel start, nbgrader's own work, feedback).
-JOB_SLACK = 90
+#: Seconds of a job's wall-clock limit (``--job-timeout``): a fixed ceiling for one notebook, its
+#: kernel, nbgrader and the feedback, whatever the number of cells (it used to be the per-cell timeout
+#: times the cells: about 7 days for a notebook of 10,000 cells, issue 22). A chapter's notebook is
+#: graded in 10-20 s here.
+JOB_TIMEOUT = 300
+#: Seconds of the job's limit kept for what follows the last cell (nbgrader's saving, the feedback):
+#: the cells stop at ``job_timeout - JOB_SLACK`` (later tests score 0, "not run"), before the job is
+#: killed, so the tests that ran keep their points.
+JOB_SLACK = 60
+#: Characters of output (data and metadata) kept in a whole notebook (``--max-output``); each cell
+#: keeps at most :data:`autograder.executor.MAX_OUTPUT_CHARS` of it.
+MAX_NOTEBOOK_OUTPUT = 5_000_000
 #: Characters of each failed exercise's diagnosis kept in report.csv.
 REASON_CHARS = 1200
 STATUSES = ("graded", "rejected", "failed", "stopped", "missing")
@@ -154,6 +165,11 @@ class Submission:
     grades: dict | None = None  # the rows merged into the main gradebook (checked against exercises)
     seconds: float = 0.0
     ids: set = field(default_factory=set)  # the grade ids of its cells
+    whole: bool = False  # a rejection of the student's whole folder (a link or special file in it)
+    source: tuple | None = None  # (submissions folder, path in it, status): where collect read it
+    digest: str = ""  # sha256 of the bytes collect read (what is graded must be those)
+    stamp: bytes | None = None  # its timestamp.txt, read with it
+    feedback: str = ""  # "" (none made: not graded), "ok", or why the feedback page failed
 
     @property
     def key(self) -> str:
@@ -175,84 +191,298 @@ def _student_id(name: str, taken: set[str]) -> str:
     return sid
 
 
-def _notebooks_under(folder: Path) -> list[Path]:
-    return sorted(
-        p
-        for p in folder.rglob("*.ipynb")
-        if ".ipynb_checkpoints" not in p.parts and not p.name.startswith(".")
+# --- reading a student's folder, never through a link ----------------------------------------------------
+
+#: Folders within folders a student's folder may hold, and entries in all (a hostile folder must not
+#: stall the batch before it starts).
+MAX_FOLDER_DEPTH = 16
+MAX_FOLDER_ENTRIES = 10_000
+#: Bytes of a timestamp.txt (nbgrader's holds one date).
+MAX_TIMESTAMP_BYTES = 4096
+_DIR_FLAGS = os.O_RDONLY | os.O_DIRECTORY | os.O_NOFOLLOW | os.O_CLOEXEC
+_FILE_FLAGS = os.O_RDONLY | os.O_NOFOLLOW | os.O_NONBLOCK | os.O_CLOEXEC
+
+
+class UnsafeFolder(Exception):
+    """A student's folder holds something that is not a plain file or folder (the message says which
+    file and why); nothing of that student is read."""
+
+
+def _kind(st: os.stat_result) -> str | None:
+    """Why an entry of a student's folder is refused, by its own (not followed) status; None if fine."""
+    import stat
+
+    mode = st.st_mode
+    if stat.S_ISLNK(mode):
+        return "is a symbolic link"
+    if stat.S_ISFIFO(mode):
+        return "is a named pipe (FIFO)"
+    if stat.S_ISSOCK(mode):
+        return "is a socket"
+    if stat.S_ISCHR(mode) or stat.S_ISBLK(mode):
+        return "is a device"
+    if not (stat.S_ISREG(mode) or stat.S_ISDIR(mode)):
+        return "is not a file or a folder"
+    return None
+
+
+def _open_dir(base: Path, rel: tuple[str, ...]) -> int:
+    """A descriptor of folder ``base/rel``, each component of ``rel`` opened without following a
+    link (``base``, the submissions folder the instructor named, is trusted)."""
+    fd = os.open(base, os.O_RDONLY | os.O_DIRECTORY | os.O_CLOEXEC)
+    try:
+        for name in rel:
+            new = os.open(name, _DIR_FLAGS, dir_fd=fd)
+            os.close(fd)
+            fd = new
+    except BaseException:
+        os.close(fd)
+        raise
+    return fd
+
+
+def _scan(base: Path, folder: str) -> list[tuple[tuple[str, ...], os.stat_result]]:
+    """Every regular file under ``base/folder`` as ``(path relative to base, status)``, walked through
+    descriptors with nothing followed. Raises :class:`UnsafeFolder` for the first link, FIFO, socket,
+    device, hard link to a file outside the folder, or a folder too deep or too full."""
+    files: list[tuple[tuple[str, ...], os.stat_result]] = []
+    count = 0
+
+    def where(rel) -> str:
+        return "/".join(rel)
+
+    def walk(rel: tuple[str, ...]) -> None:
+        nonlocal count
+        if len(rel) > MAX_FOLDER_DEPTH + 1:
+            raise UnsafeFolder(f"{where(rel)} is more than {MAX_FOLDER_DEPTH} folders deep: not read")
+        try:
+            fd = _open_dir(base, rel)
+        except OSError as exc:
+            raise UnsafeFolder(f"{where(rel)} cannot be opened as a plain folder ({exc.strerror})") from None
+        try:
+            with os.scandir(fd) as it:
+                entries = sorted(it, key=lambda e: e.name)
+            for entry in entries:
+                count += 1
+                if count > MAX_FOLDER_ENTRIES:
+                    raise UnsafeFolder(f"{folder} holds more than {MAX_FOLDER_ENTRIES:,} files: not read")
+                st = entry.stat(follow_symlinks=False)
+                why = _kind(st)
+                if why:
+                    what = ""
+                    if "symbolic" in why:
+                        try:
+                            what = f" (to {os.readlink(entry.name, dir_fd=fd)})"
+                        except OSError:
+                            pass
+                    raise UnsafeFolder(
+                        f"{where(rel + (entry.name,))} {why}{what}: links and special files "
+                        "are never followed, nothing of this student was read"
+                    )
+                if entry.is_dir(follow_symlinks=False):
+                    walk(rel + (entry.name,))
+                else:
+                    files.append((rel + (entry.name,), st))
+        finally:
+            os.close(fd)
+
+    walk((folder,))
+    here: dict = {}
+    for _rel, st in files:
+        here[(st.st_dev, st.st_ino)] = here.get((st.st_dev, st.st_ino), 0) + 1
+    for rel, st in files:
+        if st.st_nlink > here[(st.st_dev, st.st_ino)]:
+            raise UnsafeFolder(
+                f"{where(rel)} is a hard link to a file outside the submission ({st.st_nlink} names, "
+                f"{here[(st.st_dev, st.st_ino)]} in this folder): not read"
+            )
+    return files
+
+
+def _read_file(base: Path, rel: tuple[str, ...], st: os.stat_result | None, limit: int) -> bytes:
+    """The bytes of regular file ``base/rel``, opened with nothing followed and checked to be the file
+    that was scanned (``st``: same device and inode), at most ``limit`` bytes (else UnsafeFolder)."""
+    import stat
+
+    fd = _open_dir(base, rel[:-1])
+    try:
+        try:
+            ffd = os.open(rel[-1], _FILE_FLAGS, dir_fd=fd)
+        except OSError as exc:
+            raise UnsafeFolder(f"{'/'.join(rel)} cannot be opened as a plain file ({exc.strerror})") from None
+    finally:
+        os.close(fd)
+    try:
+        now = os.fstat(ffd)
+        if not stat.S_ISREG(now.st_mode) or (
+            st is not None and (now.st_dev, now.st_ino) != (st.st_dev, st.st_ino)
+        ):
+            raise UnsafeFolder(f"{'/'.join(rel)} was replaced while it was being read: not read")
+        if now.st_size > limit:
+            return b"\0" * (limit + 1)  # the caller's size check names the limit
+        chunks, left = [], limit + 1
+        while left > 0 and (chunk := os.read(ffd, min(left, 1 << 20))):
+            chunks.append(chunk)
+            left -= len(chunk)
+        return b"".join(chunks)
+    finally:
+        os.close(ffd)
+
+
+def _is_notebook(rel: tuple[str, ...]) -> bool:
+    return (
+        rel[-1].endswith(".ipynb")
+        and ".ipynb_checkpoints" not in rel
+        and not any(part.startswith(".") for part in rel[1:])
     )
 
 
+def _guess(rel: tuple[str, ...], known) -> str | None:
+    stem = rel[-1][: -len(".ipynb")] if rel[-1].endswith(".ipynb") else rel[-1]
+    parent = rel[-2] if len(rel) > 2 else ""
+    guess = next((m.group(0) for m in map(CHAPTER_RE.search, (stem, parent)) if m), None)
+    return guess if guess in known else None
+
+
 def collect(
-    submissions: Path, sources: dict, releases: dict | None = None
+    submissions: Path, sources: dict, releases: dict | None = None, caps: NotebookCaps | None = None
 ) -> tuple[list[Submission], list[str]]:
     """Match every notebook under ``submissions`` to a student and a chapter; returns the
-    submissions to grade (and the rejected ones, with reasons) and warnings about the input."""
+    submissions to grade (and the rejected ones, with reasons) and warnings about the input.
+
+    Nothing is read through a link: a student folder that is a link, or that holds a symbolic link, a
+    hard link to a file outside it, a FIFO, a socket or a device anywhere, has all its submissions
+    rejected with the file and the reason, and none of its files is opened (:func:`_scan`). Each
+    notebook is read once, through descriptors, within ``caps`` (:func:`_read_file`); what is graded
+    later is checked to be those same bytes."""
+    caps = caps or NotebookCaps()
+    submissions = Path(submissions)
     warnings_ = []
     out: list[Submission] = []
     taken: set[str] = set()
     known = dict(sources)
-    folders = sorted(p for p in submissions.iterdir() if p.is_dir() and not p.name.startswith("."))
-    for loose in sorted(submissions.glob("*.ipynb")):
-        warnings_.append(
-            f"{loose.name} is not in a student folder: not graded "
-            "(put it in a folder named after the student)"
-        )
-        out.append(Submission("(none)", "", loose, None, "rejected", "not in a student folder"))
-    for folder in folders:
-        sid = _student_id(folder.name, taken)
-        if sid != folder.name:
-            warnings_.append(f"student folder {folder.name!r} is graded as student id {sid!r}")
-        files = _notebooks_under(folder)
-        if not files:
-            out.append(Submission(sid, folder.name, None, None, "missing", "the folder holds no notebook"))
-            continue
-        chosen: dict[str, Submission] = {}
-        for path in files:
-            guess = next(
-                (m.group(0) for m in map(CHAPTER_RE.search, (path.stem, path.parent.name)) if m), None
+    with os.scandir(submissions) as it:
+        top = sorted((e for e in it if not e.name.startswith(".")), key=lambda e: e.name)
+    for loose in top:
+        if loose.name.endswith(".ipynb") and not loose.is_dir(follow_symlinks=False):
+            warnings_.append(
+                f"{loose.name} is not in a student folder: not graded "
+                "(put it in a folder named after the student)"
             )
-            guess = guess if guess in known else None
-            try:
-                nb = read_notebook(path)
-            except NotebookProblem as exc:
-                out.append(Submission(sid, folder.name, path, guess, "rejected", str(exc)))
-                continue
-            actual = identify(nb, known)
-            if actual is None:
-                what = (
-                    "no nbgrader cells: was it copied into a new notebook?"
-                    if not grade_ids(nb)
-                    else ("its cells belong to no chapter of this course")
+            out.append(
+                Submission(
+                    "(none)", "", submissions / loose.name, None, "rejected", "not in a student folder"
                 )
-                out.append(Submission(sid, folder.name, path, guess, "rejected", f"{path.name}: {what}"))
-                continue
-            if guess and actual != guess:
-                out.append(
-                    Submission(
-                        sid,
-                        folder.name,
-                        path,
-                        guess,
-                        "rejected",
-                        f"{path.name} is named after {guess} but holds the exercises of {actual} "
-                        "(a different assignment)",
-                    )
+            )
+    for entry in top:
+        st = entry.stat(follow_symlinks=False)
+        why = _kind(st)
+        if not why and not entry.is_dir(follow_symlinks=False):
+            continue  # a loose file (above) or anything else that is not a folder
+        if why and entry.name.endswith(".ipynb"):
+            continue  # a loose notebook that is a link: rejected above, never opened
+        sid = _student_id(entry.name, taken)
+        if sid != entry.name:
+            warnings_.append(f"student folder {entry.name!r} is graded as student id {sid!r}")
+        if why:
+            out.append(
+                _rejected_folder(
+                    sid,
+                    entry.name,
+                    submissions / entry.name,
+                    None,
+                    f"the student folder {entry.name} {why}: not followed, not graded",
                 )
-                continue
-            sub = Submission(sid, folder.name, path, actual, flags=flags(nb, (releases or {}).get(actual)))
-            sub.ids = set(grade_ids(nb))
-            previous = chosen.get(actual)
-            if previous is None or _preferred(sub.path, previous.path, actual):
-                if previous is not None:
-                    sub.reason = f"also found {previous.path.name} (not graded)"
-                chosen[actual] = sub
-            else:
-                previous.reason = (
-                    previous.reason + "; " if previous.reason else ""
-                ) + f"also found {path.name} (not graded)"
-        out += chosen.values()
+            )
+            continue
+        out += _collect_student(submissions, entry.name, sid, known, releases, caps)
     return out, warnings_
+
+
+def _rejected_folder(sid, folder, path, assignment, reason) -> Submission:
+    sub = Submission(sid, folder, path, assignment, "rejected", reason)
+    sub.whole = True
+    return sub
+
+
+def _collect_student(base: Path, folder: str, sid: str, known: dict, releases, caps) -> list[Submission]:
+    """One student's submissions (or their rejection, :func:`collect`)."""
+    try:
+        files = _scan(base, folder)
+    except UnsafeFolder as exc:
+        return [_rejected_folder(sid, folder, base / folder, None, str(exc))]
+    notebooks = [(rel, st) for rel, st in files if _is_notebook(rel)]
+    if not notebooks:
+        return [Submission(sid, folder, None, None, "missing", "the folder holds no notebook")]
+    stamps = {rel[:-1]: (rel, st) for rel, st in files if rel[-1] == "timestamp.txt"}
+    out: list[Submission] = []
+    chosen: dict[str, Submission] = {}
+    for rel, st in notebooks:
+        path = base.joinpath(*rel)
+        guess = _guess(rel, known)
+        try:
+            data = _read_file(base, rel, st, caps.file_size)
+            nb = read_notebook(path, caps, data=data)
+            stamp = None
+            if rel[:-1] in stamps:
+                srel, sst = stamps[rel[:-1]]
+                stamp = _read_file(base, srel, sst, MAX_TIMESTAMP_BYTES)
+                if len(stamp) > MAX_TIMESTAMP_BYTES:
+                    raise NotebookProblem(
+                        f"{'/'.join(srel)} is over {MAX_TIMESTAMP_BYTES} bytes: not a timestamp"
+                    )
+        except UnsafeFolder as exc:
+            return [_rejected_folder(sid, folder, path, guess, str(exc))]
+        except NotebookProblem as exc:
+            out.append(Submission(sid, folder, path, guess, "rejected", str(exc)))
+            continue
+        actual = identify(nb, known)
+        if actual is None:
+            what = (
+                "no nbgrader cells: was it copied into a new notebook?"
+                if not grade_ids(nb)
+                else ("its cells belong to no chapter of this course")
+            )
+            out.append(Submission(sid, folder, path, guess, "rejected", f"{path.name}: {what}"))
+            continue
+        if guess and actual != guess:
+            out.append(
+                Submission(
+                    sid,
+                    folder,
+                    path,
+                    guess,
+                    "rejected",
+                    f"{path.name} is named after {guess} but holds the exercises of {actual} "
+                    "(a different assignment)",
+                )
+            )
+            continue
+        sub = Submission(sid, folder, path, actual, flags=flags(nb, (releases or {}).get(actual)))
+        sub.ids = set(grade_ids(nb))
+        sub.source = (base, rel, st)
+        sub.digest = hashlib.sha256(data).hexdigest()
+        sub.stamp = stamp
+        previous = chosen.get(actual)
+        if previous is None or _preferred(sub.path, previous.path, actual):
+            if previous is not None:
+                sub.reason = f"also found {previous.path.name} (not graded)"
+            chosen[actual] = sub
+        else:
+            previous.reason = (
+                previous.reason + "; " if previous.reason else ""
+            ) + f"also found {path.name} (not graded)"
+    return out + list(chosen.values())
+
+
+def _submitted_bytes(sub: Submission, caps: NotebookCaps | None = None) -> bytes:
+    """The notebook collect read, read again the same way; UnsafeFolder if it is not the same file
+    with the same bytes any more."""
+    base, rel, st = sub.source
+    data = _read_file(base, rel, st, (caps or NotebookCaps()).file_size)
+    if hashlib.sha256(data).hexdigest() != sub.digest:
+        raise UnsafeFolder(f"{'/'.join(rel)} changed after it was read: not graded")
+    return data
 
 
 def _preferred(a: Path, b: Path, assignment: str) -> bool:
@@ -282,7 +512,10 @@ def _releases(root: Path, names) -> dict:
     return {n: found[n] for n in names if n in found}
 
 
-def _config(root: Path, timeout: int, db: Path | None = None, sandbox: bool = True, limits=None):
+def _config(root: Path, timeout: int, db: Path | None = None, sandbox: bool = True, limits=None, caps=None):
+    """nbgrader's configuration for a course directory at ``root``; ``caps``: the job's run caps
+    (``output``: characters of output of the whole notebook, ``run_seconds``: seconds its cells may
+    take in all), given to the executor."""
     from traitlets.config import Config
 
     from .pipeline import configure
@@ -293,13 +526,18 @@ def _config(root: Path, timeout: int, db: Path | None = None, sandbox: bool = Tr
     cfg.CourseDirectory.source_directory = "source"
     cfg.CourseDirectory.release_directory = "release"
     cfg.CourseDirectory.db_url = f"sqlite:///{db or root / 'gradebook.db'}"
-    return configure(cfg, sandbox=sandbox, limits=limits, timeout=timeout)
+    cfg = configure(cfg, sandbox=sandbox, limits=limits, timeout=timeout)
+    caps = caps or {}
+    cfg.GuardedExecute.max_notebook_output_chars = int(caps.get("output") or MAX_NOTEBOOK_OUTPUT)
+    if caps.get("run_seconds"):
+        cfg.GuardedExecute.run_seconds = int(caps["run_seconds"])
+    return cfg
 
 
-def _api(root: Path, timeout: int = 60, db: Path | None = None, sandbox: bool = True, limits=None):
+def _api(root: Path, timeout: int = 60, db: Path | None = None, sandbox: bool = True, limits=None, caps=None):
     from nbgrader.apps import NbGraderAPI
 
-    return NbGraderAPI(config=_config(root, timeout, db, sandbox, limits))
+    return NbGraderAPI(config=_config(root, timeout, db, sandbox, limits, caps))
 
 
 def _cache_dir() -> Path:
@@ -358,13 +596,15 @@ def grade_job(job: dict, course: dict, root: Path) -> dict:
     course directory. Returns nbgrader's verdict, the job gradebook's rows, the exercises read from the
     autograded notebook and ``files``: the ``autograded/`` and ``feedback/`` files (course-relative path
     → bytes). It writes nothing outside ``root``, so running it twice is harmless (idempotent)."""
+    if job.get("problem"):  # the submission could not be read again as collect read it
+        return {"rejected": job["problem"]}
     _materialize(job, course, root)
     os.environ[SEED_ENV] = str(job["seed"])
     os.environ["MPLBACKEND"] = "agg"
     warnings.filterwarnings("ignore")
     _ensure_path()
     limits = sandboxing.Limits(**job["limits"]) if job.get("limits") else None
-    api = _api(root, job["timeout"], sandbox=job.get("sandbox", True), limits=limits)
+    api = _api(root, job["timeout"], sandbox=job.get("sandbox", True), limits=limits, caps=job.get("caps"))
     student, assignment = job["student"], job["assignment"]
     result = {"autograde": None, "feedback": None}
     try:
@@ -526,15 +766,6 @@ def _kill_tree(pid: int) -> None:
             pass
 
 
-def _code_cells(path: Path) -> int:
-    try:
-        return sum(
-            c.get("cell_type") == "code" for c in json.loads(path.read_text(encoding="utf-8"))["cells"]
-        )
-    except Exception:  # noqa: BLE001
-        return 50
-
-
 def _seed(batch: int, student: str, assignment: str) -> int:
     fixed = os.environ.get(SEED_ENV, "").strip()
     if fixed:
@@ -670,14 +901,13 @@ def _describe(sub: Submission, exercises: list[dict], problems: list[str]) -> st
     return " | ".join(parts)
 
 
-def _repaired(sub: Submission, releases: dict) -> bytes:
-    """The notebook the job grades: the submitted file, with deleted solution cells put back blank
-    (submitted/ keeps the original)."""
+def _repaired(sub: Submission, releases: dict, data: bytes) -> bytes:
+    """The notebook the job grades: the submitted file's bytes ``data``, with deleted solution cells
+    put back blank (submitted/ keeps the original)."""
     import nbformat
 
     from .notebooks import restore_missing_solutions
 
-    data = sub.path.read_bytes()
     release = releases.get(sub.assignment)
     if release is None:
         return data
@@ -739,6 +969,9 @@ def _finish(sub: Submission, outcome: dict, out: Path, gb) -> None:
     if "stopped" in outcome:
         sub.status, sub.reason = "stopped", outcome["stopped"]
         return
+    if "rejected" in outcome:
+        sub.status, sub.reason = "rejected", outcome["rejected"]
+        return
     if "crash" in outcome:
         sub.status, sub.reason = "failed", f"the grader crashed: {outcome['crash']}"
         return
@@ -770,8 +1003,23 @@ def _finish(sub: Submission, outcome: dict, out: Path, gb) -> None:
         if any(target.is_relative_to(folder) for folder in own):  # the job's own folders only
             target.parent.mkdir(parents=True, exist_ok=True)
             target.write_bytes(data)
-    if not (outcome.get("feedback") or {}).get("success"):
-        sub.reason += " | (no feedback HTML: generate_feedback failed)"
+    sub.feedback = _feedback_problem(outcome, s, a)
+    if sub.feedback != "ok":
+        sub.reason += f" | no feedback page: {sub.feedback}"
+
+
+def _feedback_problem(outcome: dict, student: str, assignment: str) -> str:
+    """ "ok" when the job made the submission's feedback page, else why not (nbgrader's error)."""
+    page = f"feedback/{student}/{assignment}/{assignment}.html"
+    made = (outcome.get("feedback") or {}).get("success")
+    if made and page in (outcome.get("files") or {}):
+        return "ok"
+    log = (outcome.get("feedback") or {}).get("log") or ""
+    if made:
+        return "nbgrader reported success but wrote no page"
+    return (
+        f"generate_feedback failed ({_nbgrader_error({'log': log})})" if log else "generate_feedback failed"
+    )
 
 
 # --- the command -------------------------------------------------------------------------------------------
@@ -790,6 +1038,9 @@ def grade(
     limits: sandboxing.Limits | None = None,
     scheduler: str | None = None,
     connect_timeout: float = 10.0,
+    caps: NotebookCaps | None = None,
+    job_timeout: int = JOB_TIMEOUT,
+    max_output: int = MAX_NOTEBOOK_OUTPUT,
 ) -> list[Submission]:
     """Grade every notebook under ``submissions`` into the course directory ``out`` (module docstring).
 
@@ -813,7 +1064,7 @@ def grade(
         if cluster is None:
             _isolation(sandbox, limits, [submissions, out, _cache_dir()], log)
         seed = secrets.randbelow(2**31) if seed is None else int(seed)
-        subs, releases_ = _collect_batch(submissions, root, log)
+        subs, releases_ = _collect_batch(submissions, root, log, caps)
         todo = [s for s in subs if s.status == "pending"]
         assignments = sorted({s.assignment for s in subs if s.assignment})
         if cluster is not None:
@@ -825,7 +1076,11 @@ def grade(
             f"({', '.join(assignments) or 'no chapter'}) with {where}; seed {seed}"
         )
         template = _course_directory(out, root, assignments, log)
-        specs = _job_specs(todo, out, seed, timeout, sandbox, limits)
+        if timeout >= job_timeout:
+            log(
+                f"note: --timeout {timeout} s per cell is not below --job-timeout {job_timeout} s per notebook"
+            )
+        specs = _job_specs(todo, out, seed, timeout, sandbox, limits, job_timeout, max_output)
         if cluster is not None:
             run = cluster.run_jobs
         else:
@@ -894,11 +1149,11 @@ def _isolation(sandbox: bool, limits, private: list[Path], log) -> None:
     log(f"each kernel runs in a sandbox: {limits.describe()}")
 
 
-def _collect_batch(submissions: Path, root: Path, log) -> tuple[list[Submission], dict]:
+def _collect_batch(submissions: Path, root: Path, log, caps=None) -> tuple[list[Submission], dict]:
     """Every file of the input matched to a student and a chapter (or rejected), and the releases."""
     sources = _chapters(root)
     releases_ = _releases(root, sources)
-    subs, notes = collect(submissions, sources, releases_)
+    subs, notes = collect(submissions, sources, releases_, caps)
     for note in notes:
         log(f"note: {note}")
     return subs, releases_
@@ -922,9 +1177,20 @@ def _course_directory(out: Path, root: Path, assignments: list[str], log) -> Pat
     return template
 
 
-def _job_specs(todo: list[Submission], out: Path, seed: int, timeout: int, sandbox: bool, limits) -> list:
-    """One job per submission: its seed, time limit and sandbox limits (plain data; :func:`_prepare_job`
-    adds the notebook just before it runs)."""
+def _job_specs(
+    todo: list[Submission],
+    out: Path,
+    seed: int,
+    timeout: int,
+    sandbox: bool,
+    limits,
+    job_timeout: int = JOB_TIMEOUT,
+    max_output: int = MAX_NOTEBOOK_OUTPUT,
+) -> list:
+    """One job per submission: its seed, time limit, caps and sandbox limits (plain data;
+    :func:`_prepare_job` adds the notebook just before it runs). The wall-clock limit is
+    ``job_timeout`` for every job; its cells get ``job_timeout - JOB_SLACK`` of it (at least half)."""
+    run_seconds = max(job_timeout - JOB_SLACK, job_timeout // 2)
     specs = []
     for sub in todo:
         sub.seed = _seed(seed, sub.student, sub.assignment)
@@ -936,7 +1202,8 @@ def _job_specs(todo: list[Submission], out: Path, seed: int, timeout: int, sandb
                 "assignment": sub.assignment,
                 "seed": sub.seed,
                 "timeout": timeout,
-                "limit": timeout * (_code_cells(sub.path) + 2) + JOB_SLACK,
+                "limit": job_timeout,
+                "caps": {"output": max_output, "run_seconds": run_seconds},
                 "sandbox": sandbox,
                 "limits": dataclasses.asdict(limits),
             }
@@ -1010,17 +1277,22 @@ def _progress(log):
 
 def _prepare_job(sub: Submission, spec: dict, out: Path, releases: dict) -> None:
     """The submission in nbgrader's submitted/ layout in the course directory, and in the job's spec
-    as data: the notebook it grades (repaired) and its timestamp."""
+    as data: the notebook it grades (repaired) and its timestamp — the bytes collect read, read again
+    with nothing followed and checked to be the same (else the job only reports the problem)."""
+    shutil.rmtree(spec["root"], ignore_errors=True)
+    spec["timestamp"] = None
+    try:
+        data = _submitted_bytes(sub) if sub.source is not None else sub.path.read_bytes()
+    except (UnsafeFolder, OSError) as exc:
+        spec["problem"], spec["notebook"] = str(exc), b""
+        return
     dest = out / "submitted" / sub.student / sub.assignment
     dest.mkdir(parents=True, exist_ok=True)
-    shutil.copy(sub.path, dest / f"{sub.assignment}.ipynb")
-    stamp = sub.path.parent / "timestamp.txt"
-    spec["timestamp"] = None
-    if stamp.exists():
-        shutil.copy(stamp, dest / "timestamp.txt")
-        spec["timestamp"] = stamp.read_bytes()
-    spec["notebook"] = _repaired(sub, releases)
-    shutil.rmtree(spec["root"], ignore_errors=True)
+    (dest / f"{sub.assignment}.ipynb").write_bytes(data)
+    if sub.stamp is not None:
+        (dest / "timestamp.txt").write_bytes(sub.stamp)
+        spec["timestamp"] = sub.stamp
+    spec["notebook"] = _repaired(sub, releases, data)
 
 
 def _main_rows(gb, assignment: str, student: str) -> dict:
@@ -1103,7 +1375,8 @@ def _export(out: Path, subs: list[Submission], maxima: dict, sandbox: bool = Tru
     with open(out / "grades.csv", newline="", encoding="utf-8") as fh:
         rows = list(csv.DictReader(fh))
     primary, others = _primary(subs)
-    extra = ["status", "reason", "flags", "seed", "file"]
+    extra = ["status", "reason", "flags", "seed", "file", "feedback"]
+    folder_rejected = {s.student: s for s in subs if s.whole}
     fields = list(rows[0].keys()) if rows else ["assignment", "student_id", "raw_score", "score", "max_score"]
     listed = set()
     with open(out / "report.csv", "w", newline="", encoding="utf-8") as fh:
@@ -1113,13 +1386,24 @@ def _export(out: Path, subs: list[Submission], maxima: dict, sandbox: bool = Tru
             key = (row["student_id"], row["assignment"])
             listed.add(key)
             sub = primary.get(key)
-            if sub is None:
+            whole = folder_rejected.get(row["student_id"])
+            if sub is None and whole is not None:  # the student's folder was refused as a whole
+                row.update(
+                    status="rejected",
+                    reason=mark + whole.reason,
+                    flags="",
+                    seed="",
+                    file=_rel(whole),
+                    feedback="",
+                )
+            elif sub is None:
                 row.update(
                     status="missing",
                     reason=mark + "no notebook for this chapter",
                     flags="",
                     seed="",
                     file="",
+                    feedback="",
                 )
             else:
                 row.update(
@@ -1128,6 +1412,7 @@ def _export(out: Path, subs: list[Submission], maxima: dict, sandbox: bool = Tru
                     flags=" | ".join(sub.flags),
                     seed=sub.seed or "",
                     file=_rel(sub),
+                    feedback=sub.feedback,
                 )
             writer.writerow(row)
         unlisted = [s for k, s in primary.items() if k not in listed]
@@ -1144,6 +1429,7 @@ def _export(out: Path, subs: list[Submission], maxima: dict, sandbox: bool = Tru
                 flags=" | ".join(sub.flags),
                 seed="",
                 file=_rel(sub),
+                feedback="",
             )
             writer.writerow(row)
     report = [
@@ -1159,6 +1445,7 @@ def _export(out: Path, subs: list[Submission], maxima: dict, sandbox: bool = Tru
             "max_score": s.max_score,
             "exercises": s.exercises,
             "file": _rel(s),
+            "feedback": s.feedback,
             "seconds": round(s.seconds, 2),
         }
         for s in sorted(subs, key=lambda s: (s.student, s.assignment or "", _rel(s)))
