@@ -138,6 +138,13 @@ class _Guard(HasTraits):
     ).tag(config=True)
     #: A :class:`Listener` told when each code cell starts and ends (the self-check's streaming).
     listener = Any(None, allow_none=True)
+    # --- issue 22: caps of the whole notebook (see "caps of the whole run" below) ---
+    max_notebook_output_chars = Integer(
+        0, help="characters of output (data and metadata) kept in the whole notebook; 0: no cap"
+    ).tag(config=True)
+    run_seconds = Integer(
+        0, help="seconds the notebook's cells may run in all (from the kernel's start); 0: no limit"
+    ).tag(config=True)
 
     # --- the run ------------------------------------------------------------------------------------
 
@@ -163,6 +170,7 @@ class _Guard(HasTraits):
         self._cut = False
         self._done: set[int] = set()
         self._interrupted: float | None = None
+        self._start_run_caps()  # issue 22
         #: Seconds spent, by part: ``kernel`` (start and ready), ``cells`` and ``tests`` (running
         #: them; judging them), ``calls`` (of the judge's time, waiting for the kernel's answers),
         #: ``shutdown``, ``total`` (the whole preprocess).
@@ -253,6 +261,7 @@ class _Guard(HasTraits):
                 listener.cell_done(index, cell)
 
     def _preprocess_cell(self, cell, resources, index):
+        self._check_run_time(index)  # issue 22: past run_seconds, this and every later cell is not run
         if self._stopped is not None:
             if is_grade(cell):
                 cell.outputs = [_error_output("NotRun", f"this test was not run: {self._stopped}")]
@@ -387,6 +396,8 @@ class _Guard(HasTraits):
             return out
         size = _size(out)
         self._chars += size
+        if self._over_notebook_output(outs, out, size, cell_index):  # issue 22
+            return None
         if self._chars <= self.max_output_chars:
             return out
         if outs and outs[-1] is out:
@@ -417,6 +428,95 @@ class _Guard(HasTraits):
         for out in cell.outputs:
             if out.get("output_type") == "error":
                 out["traceback"] = [f"\x1b[0;31m{out.get('ename', 'Error')}\x1b[0m: {out.get('evalue', '')}"]
+
+    # --- caps of the whole run (issue 22) --------------------------------------------------------------
+    # The per-cell output cut above counted each cell on its own and only outputs' data; a notebook of
+    # 300 cells printing 190,000 characters each, or one display with 50 MB of metadata, went through
+    # whole. Here every output's data *and* metadata counts towards one budget per notebook, and so do
+    # the two ways nbclient writes outputs without calling output(): a display updated by id (it
+    # rewrites every output with that id, in any cell) and a widget's state (saved in the notebook's
+    # metadata). Past the budget they are dropped, once noted per cell. The run's wall clock: no cell
+    # starts after run_seconds, and none runs past it (nbclient's per-cell timeout is cut to what is
+    # left), so a job ends before its hard limit kills it and the tests that ran keep their points.
+
+    def _start_run_caps(self) -> None:
+        self._run_started = time.monotonic()
+        self._notebook_chars = 0
+        self._notebook_cut_cells: set = set()
+
+    def _notebook_budget_spent(self, size: int, cell_index) -> bool:
+        """Count ``size`` characters against the notebook's budget; True (and a note, once per cell)
+        if they do not fit."""
+        cap = self.max_notebook_output_chars
+        if not cap or self._notebook_chars + size <= cap:
+            self._notebook_chars += size
+            return False
+        if cell_index not in self._notebook_cut_cells:
+            self._notebook_cut_cells.add(cell_index)
+            where = f"cell {cell_index + 1}" if isinstance(cell_index, int) else "a display update"
+            self._event(
+                cell_index,
+                "output",
+                f"{where}: output dropped, the notebook's output reached the cap of {cap:,} characters "
+                "(--max-output)",
+            )
+        return True
+
+    def _over_notebook_output(self, outs, out, size: int, cell_index: int) -> bool:
+        if not self._notebook_budget_spent(size, cell_index):
+            return False
+        if outs and outs[-1] is out:
+            outs.pop()
+        if not self._cut:
+            self._cut = True  # the cell's later outputs are dropped before nbclient builds them
+            outs.append(
+                nbformat.v4.new_output(
+                    "stream",
+                    name="stdout",
+                    text=f"\n[output dropped by the grader: the notebook's output reached "
+                    f"{self.max_notebook_output_chars:,} characters]\n",
+                )
+            )
+        return True
+
+    def _update_display_id(self, display_id, msg):
+        targets = sum(len(v) for v in self._display_id_map.get(display_id, {}).values())
+        content = msg.get("content", {})
+        size = _size({"data": content.get("data", {}), "metadata": content.get("metadata", {})})
+        if targets and self._notebook_budget_spent(size * targets, "update"):
+            return None
+        return super()._update_display_id(display_id, msg)
+
+    def handle_comm_msg(self, outs, msg, cell_index):
+        content = msg.get("content", {})
+        size = len(json.dumps(content.get("data", {}), default=str)) + sum(
+            len(b) for b in msg.get("buffers") or []
+        )
+        if self._notebook_budget_spent(size, cell_index):
+            return None
+        return super().handle_comm_msg(outs, msg, cell_index)
+
+    def _run_left(self) -> float | None:
+        if not self.run_seconds:
+            return None
+        return self.run_seconds - (time.monotonic() - self._run_started)
+
+    def _check_run_time(self, index: int) -> None:
+        left = self._run_left()
+        if self._stopped is None and left is not None and left <= 0:
+            self._stop(
+                index,
+                f"the notebook ran longer than {self.run_seconds} s in all: cell {index + 1} and "
+                "every later cell were not run (--job-timeout)",
+            )
+
+    def _get_timeout(self, cell):
+        timeout = super()._get_timeout(cell)
+        left = self._run_left()
+        if left is None:
+            return timeout
+        left = max(1, int(left + 0.999))
+        return left if timeout is None else min(timeout, left)
 
     # --- helpers ------------------------------------------------------------------------------------
 
@@ -607,7 +707,9 @@ def _size(out) -> int:
         return len(out.get("text", ""))
     if out.get("output_type") == "error":
         return len(out.get("evalue", "")) + sum(map(len, out.get("traceback", [])))
-    return sum(len(v) if isinstance(v, str) else len(json.dumps(v)) for v in out.get("data", {}).values())
+    data = sum(len(v) if isinstance(v, str) else len(json.dumps(v)) for v in out.get("data", {}).values())
+    meta = out.get("metadata") or {}
+    return data + (len(json.dumps(meta, default=str)) if meta else 0)  # issue 22: metadata counts too
 
 
 def run_problems(nb) -> list[str]:
