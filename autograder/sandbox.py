@@ -72,6 +72,7 @@ import subprocess
 import sys
 import threading
 import time
+import weakref
 from dataclasses import dataclass, field
 from functools import lru_cache
 
@@ -131,6 +132,106 @@ _UNITS = {"": 1, "k": KiB, "m": MiB, "g": GiB, "t": 1 << 40}
 
 class SandboxUnavailable(RuntimeError):
     """No sandbox can be made here; the message says why and how to proceed."""
+
+
+class ForeignSocket(RuntimeError):
+    """A path where the kernel's socket should be is not the kernel's own socket (a link, another
+    kind of file, another owner or file system): the grader does not connect to it."""
+
+
+# --- the kernel's sockets, reached only as the kernel's own -----------------------------------------------
+
+
+class KernelSockets:
+    """The sandboxed kernel's Unix sockets as this side connects to them: each opened once, with
+    ``O_PATH | O_NOFOLLOW`` from the sandbox's root down (no component of the path is followed), checked
+    to be a socket owned by the kernel's uid on the sandbox's own home tmpfs, and connected to through
+    ``/proc/self/fd/N`` — the inode this descriptor holds, whatever the path names later.
+
+    Why (issue 22): the grader used to connect by path, ``/proc/<pid>/root/home/learner/.ipc/kernel-N``.
+    The folder and the socket are the kernel's to change, and a symbolic link there is resolved against
+    the *grader's* root: a kernel that swapped its heartbeat socket for a link to a host socket made the
+    grading process, as root, connect to that host socket about 10 times a second (ZeroMQ reconnects by
+    path). Checking the path's inode and owner and then connecting by path would leave the window
+    between the check and every reconnect; a descriptor closes it, and each reconnect reaches the same
+    inode (or is refused once the kernel is gone). See autograder/SECURITY.md."""
+
+    def __init__(self, pid: int, uid: int, alive=None, wait: float = START_SECONDS):
+        self.pid, self.uid, self.alive, self.wait = pid, uid, alive, wait
+        self.fds: dict[str, int] = {}
+        self._dir: int | None = None
+        self._dev: int | None = None
+
+    def _folder(self) -> int:
+        """``/proc/<pid>/root`` (that magic link is followed: it is the sandbox's root), then each
+        folder of :data:`IPC` without following anything; the home tmpfs's device is remembered."""
+        if self._dir is not None:
+            return self._dir
+        fd = os.open(f"/proc/{self.pid}/root", os.O_PATH | os.O_DIRECTORY | os.O_CLOEXEC)
+        try:
+            for i, name in enumerate(os.path.dirname(IPC).strip("/").split("/")):
+                try:
+                    new = os.open(name, os.O_PATH | os.O_DIRECTORY | os.O_NOFOLLOW | os.O_CLOEXEC, dir_fd=fd)
+                except OSError as exc:
+                    raise ForeignSocket(
+                        f"the kernel's socket folder is not a plain folder at {name!r} ({exc.strerror})"
+                    ) from None
+                os.close(fd)
+                fd = new
+                if "/" + "/".join(os.path.dirname(IPC).strip("/").split("/")[: i + 1]) == HOME:
+                    self._dev = os.fstat(fd).st_dev
+        except BaseException:
+            os.close(fd)
+            raise
+        self._dir = fd
+        return fd
+
+    def path(self, name: str) -> str:
+        """``/proc/self/fd/N`` for the kernel's socket ``name`` (e.g. ``kernel-3``), opened and checked
+        on first use (waiting up to ``wait`` seconds for the kernel to bind it)."""
+        if name not in self.fds:
+            self.fds[name] = self._open(name)
+        return f"/proc/self/fd/{self.fds[name]}"
+
+    def _open(self, name: str) -> int:
+        import stat
+
+        deadline = time.monotonic() + self.wait
+        while True:
+            try:
+                fd = os.open(name, os.O_PATH | os.O_NOFOLLOW | os.O_CLOEXEC, dir_fd=self._folder())
+                break
+            except FileNotFoundError:
+                if time.monotonic() > deadline or (self.alive is not None and not self.alive()):
+                    raise ForeignSocket(f"the kernel never made its socket {name}") from None
+                time.sleep(0.01)
+        st = os.fstat(fd)
+        why = None
+        if stat.S_ISLNK(st.st_mode):
+            why = "it is a symbolic link"
+        elif not stat.S_ISSOCK(st.st_mode):
+            why = "it is not a socket"
+        elif st.st_uid != self.uid:
+            why = f"it belongs to uid {st.st_uid}, not the kernel's {self.uid}"
+        elif self._dev is not None and st.st_dev != self._dev:
+            why = "it is not on the sandbox's own scratch space"
+        if why:
+            os.close(fd)
+            raise ForeignSocket(f"the kernel's socket {name} is not its own ({why}): not connected")
+        return fd
+
+    def close(self) -> None:
+        for fd in list(self.fds.values()) + ([self._dir] if self._dir is not None else []):
+            try:
+                os.close(fd)
+            except OSError:
+                pass
+        self.fds, self._dir = {}, None
+
+
+def kernel_uid() -> int:
+    """The uid that owns a sandboxed kernel's files, as this side sees them."""
+    return sandbox_uid() if os.geteuid() == 0 else os.geteuid()
 
 
 # --- limits -------------------------------------------------------------------------------------------
@@ -277,16 +378,22 @@ def _probe(bwrap: str | None, limits: Limits) -> str | None:
     finally:
         launch.close()
     answer = b""
+    sockets = None
     try:
         pid = launch.child_pid()
-        path = f"/proc/{pid}/root{IPC}-trial"
+        if pid is not None:
+            sockets = KernelSockets(pid, kernel_uid(), alive=lambda: proc.poll() is None, wait=120)
         deadline = time.monotonic() + 120
-        while pid is not None and proc.poll() is None and time.monotonic() < deadline:
+        while sockets is not None and proc.poll() is None and time.monotonic() < deadline:
             try:
+                path = sockets.path(os.path.basename(IPC) + "-trial")
                 with socket.socket(socket.AF_UNIX) as client:
                     client.settimeout(10)
                     client.connect(path)
                     answer = client.recv(100)
+                break
+            except ForeignSocket as exc:
+                answer = str(exc).encode()
                 break
             except OSError:
                 time.sleep(0.05)
@@ -294,6 +401,8 @@ def _probe(bwrap: str | None, limits: Limits) -> str | None:
         if proc.poll() is None:
             proc.kill()
         _, err = proc.communicate()
+        if sockets is not None:
+            sockets.close()
     if answer == b"sandbox ok":
         return None
     err = " ".join(err.decode(errors="replace").split())[-600:]
@@ -695,7 +804,10 @@ class SandboxedKernelManager(AsyncKernelManager):
         if pid is None:
             self._stderr.join(2)
             raise SandboxUnavailable(f"the sandbox did not start: {self.sandbox_problem() or 'no report'}")
-        # The kernel binds its sockets inside; this side reaches them through the sandbox's root.
+        # The kernel binds its sockets inside; this side reaches them through the sandbox's root, each
+        # only as the kernel's own socket (KernelSockets, issue 22).
+        self._sockets = KernelSockets(pid, kernel_uid(), alive=lambda: self._sandbox_process.poll() is None)
+        weakref.finalize(self, self._sockets.close)
         self.ip = f"/proc/{pid}/root{IPC}"
         self.provisioner.connection_info = self.get_connection_info()
         self._connection_file_written = False
@@ -709,6 +821,20 @@ class SandboxedKernelManager(AsyncKernelManager):
 
     def cleanup_ipc_files(self):
         """The sockets live in the sandbox's tmpfs and vanish with it."""
+
+    def _make_url(self, channel: str) -> str:
+        """Every channel's address (this manager's control socket and, through :meth:`client`, the
+        client's) is the kernel's own socket held open (:class:`KernelSockets`), never its path."""
+        sockets = getattr(self, "_sockets", None)
+        if sockets is None or self.transport != "ipc":
+            return super()._make_url(channel)
+        port = getattr(self, f"{channel}_port")
+        return f"ipc://{sockets.path(f'{os.path.basename(IPC)}-{port}')}"
+
+    def client(self, **kwargs):
+        kc = super().client(**kwargs)
+        kc._make_url = self._make_url  # the client's channels go through the same checked sockets
+        return kc
 
     def exit_reason(self) -> str | None:
         """Why the kernel ended, if a limit ended it (its CPU time, a file too large)."""
