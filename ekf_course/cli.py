@@ -136,6 +136,7 @@ def cmd_check(args) -> int:
 
 def cmd_grade(args) -> int:
     from autograder import classroom
+    from autograder.notebooks import NotebookCaps
     from autograder.sandbox import Limits
 
     limits = Limits(
@@ -157,6 +158,11 @@ def cmd_grade(args) -> int:
             limits=limits,
             scheduler=args.scheduler,
             connect_timeout=args.connect_timeout,
+            caps=NotebookCaps(
+                file_size=args.max_notebook_size, cells=args.max_cells, metadata=args.max_metadata
+            ),
+            job_timeout=args.job_timeout,
+            max_output=args.max_output,
         )
     except classroom.GradeError as exc:
         _print(str(exc))
@@ -269,6 +275,12 @@ def main(argv=None) -> int:
     p.add_argument("--jobs", type=int, default=1, help="submissions graded in parallel (default 1)")
     p.add_argument("--out", default="grading", help="course directory to create (default ./grading)")
     p.add_argument("--timeout", type=int, default=60, help="seconds per cell (default 60)")
+    p.add_argument(
+        "--job-timeout",
+        type=_positive,
+        default=300,
+        help="seconds per notebook, all cells and its feedback: a fixed ceiling (default 300)",
+    )
     p.add_argument("--seed", type=int, help="batch seed of the hidden inputs (default: random, printed)")
     p.add_argument("--force", action="store_true", help="replace the gradebook already in --out")
     p.add_argument(
@@ -302,6 +314,28 @@ def main(argv=None) -> int:
         type=_size,
         default="256MiB",
         help="a kernel's writable space, in memory (default 256MiB)",
+    )
+    caps = p.add_argument_group(
+        "notebook caps", "a notebook over one is rejected (or, for output, cut) with the reason in report.csv"
+    )
+    caps.add_argument(
+        "--max-notebook-size",
+        type=_size,
+        default="20MiB",
+        help="size of a submitted notebook (default 20MiB)",
+    )
+    caps.add_argument("--max-cells", type=_positive, default=1000, help="cells of a notebook (default 1000)")
+    caps.add_argument(
+        "--max-metadata",
+        type=_size,
+        default="2MiB",
+        help="characters of a submitted notebook's metadata, its own and its cells' (default 2MiB)",
+    )
+    caps.add_argument(
+        "--max-output",
+        type=_size,
+        default="5000000",
+        help="characters of output (data and metadata) kept of a whole graded notebook (default 5000000)",
     )
     box.add_argument(
         "--no-sandbox",
