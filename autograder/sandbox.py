@@ -162,33 +162,49 @@ class KernelSockets:
         self._dir: int | None = None
         self._dev: int | None = None
 
-    def _folder(self) -> int:
+    def _folder(self) -> int | None:
         """``/proc/<pid>/root`` (that magic link is followed: it is the sandbox's root), then each
-        folder of :data:`IPC` without following anything; the home tmpfs's device is remembered."""
+        folder of :data:`IPC` without following anything; the home tmpfs's device is remembered.
+        None while the sandbox is still being set up: bwrap reports its child's pid before the child
+        has moved into its new root, so for a moment ``/proc/<pid>/root`` is the host's root, then a
+        root without ``/home/learner``."""
         if self._dir is not None:
             return self._dir
         fd = os.open(f"/proc/{self.pid}/root", os.O_PATH | os.O_DIRECTORY | os.O_CLOEXEC)
         try:
-            for i, name in enumerate(os.path.dirname(IPC).strip("/").split("/")):
+            root = os.fstat(fd)
+            host = os.stat("/")
+            if (root.st_dev, root.st_ino) == (host.st_dev, host.st_ino):
+                os.close(fd)
+                return None
+            parts = os.path.dirname(IPC).strip("/").split("/")
+            for i, name in enumerate(parts):
                 try:
                     new = os.open(name, os.O_PATH | os.O_DIRECTORY | os.O_NOFOLLOW | os.O_CLOEXEC, dir_fd=fd)
-                except OSError as exc:
+                except FileNotFoundError:
+                    os.close(fd)
+                    return None
+                except OSError as exc:  # ENOTDIR, ELOOP: a link or a file where a folder should be
                     raise ForeignSocket(
-                        f"the kernel's socket folder is not a plain folder at {name!r} ({exc.strerror})"
+                        f"the kernel's socket folder is not a plain folder at {name!r} ({exc.strerror}): "
+                        "not connected"
                     ) from None
                 os.close(fd)
                 fd = new
-                if "/" + "/".join(os.path.dirname(IPC).strip("/").split("/")[: i + 1]) == HOME:
+                if "/" + "/".join(parts[: i + 1]) == HOME:
                     self._dev = os.fstat(fd).st_dev
         except BaseException:
-            os.close(fd)
+            try:
+                os.close(fd)
+            except OSError:
+                pass
             raise
         self._dir = fd
         return fd
 
     def path(self, name: str) -> str:
         """``/proc/self/fd/N`` for the kernel's socket ``name`` (e.g. ``kernel-3``), opened and checked
-        on first use (waiting up to ``wait`` seconds for the kernel to bind it)."""
+        on first use (waiting up to ``wait`` seconds for the sandbox to start and the kernel to bind it)."""
         if name not in self.fds:
             self.fds[name] = self._open(name)
         return f"/proc/self/fd/{self.fds[name]}"
@@ -198,13 +214,16 @@ class KernelSockets:
 
         deadline = time.monotonic() + self.wait
         while True:
-            try:
-                fd = os.open(name, os.O_PATH | os.O_NOFOLLOW | os.O_CLOEXEC, dir_fd=self._folder())
-                break
-            except FileNotFoundError:
-                if time.monotonic() > deadline or (self.alive is not None and not self.alive()):
-                    raise ForeignSocket(f"the kernel never made its socket {name}") from None
-                time.sleep(0.01)
+            folder = self._folder()
+            if folder is not None:
+                try:
+                    fd = os.open(name, os.O_PATH | os.O_NOFOLLOW | os.O_CLOEXEC, dir_fd=folder)
+                    break
+                except FileNotFoundError:
+                    pass
+            if time.monotonic() > deadline or (self.alive is not None and not self.alive()):
+                raise ForeignSocket(f"the kernel never made its socket {name}")
+            time.sleep(0.01)
         st = os.fstat(fd)
         why = None
         if stat.S_ISLNK(st.st_mode):
@@ -400,7 +419,10 @@ def _probe(bwrap: str | None, limits: Limits) -> str | None:
     finally:
         if proc.poll() is None:
             proc.kill()
-        _, err = proc.communicate()
+        try:
+            _, err = proc.communicate(timeout=10)
+        except subprocess.TimeoutExpired:  # a sandbox still setting up outlives a killed bwrap a while
+            err = b""
         if sockets is not None:
             sockets.close()
     if answer == b"sandbox ok":
@@ -806,6 +828,8 @@ class SandboxedKernelManager(AsyncKernelManager):
             raise SandboxUnavailable(f"the sandbox did not start: {self.sandbox_problem() or 'no report'}")
         # The kernel binds its sockets inside; this side reaches them through the sandbox's root, each
         # only as the kernel's own socket (KernelSockets, issue 22).
+        if getattr(self, "_sockets", None) is not None:
+            self._sockets.close()  # a restarted kernel: the old sandbox's sockets are gone
         self._sockets = KernelSockets(pid, kernel_uid(), alive=lambda: self._sandbox_process.poll() is None)
         weakref.finalize(self, self._sockets.close)
         self.ip = f"/proc/{pid}/root{IPC}"
