@@ -455,7 +455,9 @@ class _Guard(HasTraits):
         """Count ``size`` characters against the notebook's budget; True (and a note, once per cell)
         if they do not fit."""
         cap = self.max_notebook_output_chars
-        if not cap or self._notebook_chars + size <= cap:
+        if not cap:
+            return False
+        if self._notebook_chars + size <= cap:
             self._notebook_chars += size
             return False
         if cell_index not in self._notebook_cut_cells:
