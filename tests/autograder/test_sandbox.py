@@ -138,7 +138,7 @@ def test_the_command_line_isolates_and_exposes_only_the_python_environment_and_t
     assert os.path.realpath(sys.prefix) in binds
     assert not any(b in ("/", "/home", "/root", "/tmp", os.path.expanduser("~")) for b in binds)
     env = {argv[i + 1]: argv[i + 2] for i, a in enumerate(argv) if a == "--setenv"}
-    assert env["EKF_GRADING_SEED"] == "7" and env["LC_ALL"] == "C.UTF-8"
+    assert "EKF_GRADING_SEED" not in env and env["LC_ALL"] == "C.UTF-8"  # the seed stays in the judge
     assert "GITHUB_TOKEN" not in env and "ghp_secret" not in " ".join(argv)
     assert env["HOME"] == sandbox.HOME and env["OPENBLAS_NUM_THREADS"] == "1"
     size = argv.index("--size")
