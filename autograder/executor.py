@@ -442,7 +442,7 @@ class _Guard(HasTraits):
     # whole. Here every output's data *and* metadata counts towards one budget per notebook, and so do
     # the two ways nbclient writes outputs without calling output(): a display updated by id (it
     # rewrites every output with that id, in any cell) and a widget's state (saved in the notebook's
-    # metadata). Past the budget they are dropped, once noted per cell. The run's wall clock: no cell
+    # metadata). Past the budget they are dropped, noted once per notebook. The run's wall clock: no cell
     # starts after run_seconds, and none runs past it (nbclient's per-cell timeout is cut to what is
     # left), so a job ends before its hard limit kills it and the tests that ran keep their points.
 
@@ -452,7 +452,7 @@ class _Guard(HasTraits):
         self._notebook_cut_cells: set = set()
 
     def _notebook_budget_spent(self, size: int, cell_index) -> bool:
-        """Count ``size`` characters against the notebook's budget; True (and a note, once per cell)
+        """Count ``size`` characters against the notebook's budget; True (and a note, the first time)
         if they do not fit."""
         cap = self.max_notebook_output_chars
         if not cap:
@@ -460,15 +460,15 @@ class _Guard(HasTraits):
         if self._notebook_chars + size <= cap:
             self._notebook_chars += size
             return False
-        if cell_index not in self._notebook_cut_cells:
-            self._notebook_cut_cells.add(cell_index)
+        if not self._notebook_cut_cells:  # said once: 300 flooding cells are one problem
             where = f"cell {cell_index + 1}" if isinstance(cell_index, int) else "a display update"
             self._event(
                 cell_index,
                 "output",
-                f"{where}: output dropped, the notebook's output reached the cap of {cap:,} characters "
-                "(--max-output)",
+                f"output dropped from {where} on: the notebook's output reached the cap of {cap:,} "
+                "characters (--max-output)",
             )
+        self._notebook_cut_cells.add(cell_index)
         return True
 
     def _over_notebook_output(self, outs, out, size: int, cell_index: int) -> bool:
