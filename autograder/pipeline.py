@@ -8,7 +8,8 @@ instructor who runs ``nbgrader autograde`` / ``generate_feedback`` directly gets
   the environment variable ``EKF_NO_SANDBOX=1``, which logs a warning for every notebook);
 - a deleted test cell put back from the source (``OverwriteCells.add_missing_cells``);
 - feedback with hidden tests cleared and HTML sanitized, its templates compiled once per process
-  (:class:`FeedbackExporter`);
+  (:class:`FeedbackExporter`), and an output nbconvert's ANSI filter would fail on stripped of its
+  escape sequences (:class:`PrintableAnsi`);
 - :class:`RestoreHiddenTests` before ``OverwriteCells``, so that nbgrader's "checksum has changed"
   warning fires only for a test cell a student actually edited;
 - ``nbgrader validate`` that survives a kernel ignoring the interrupt, with a timeout message that
@@ -84,6 +85,39 @@ class _TemplateCode(BytecodeCache):
         self.code[bucket.key] = bucket.bytecode_to_string()
 
 
+class PrintableAnsi(NbGraderPreprocessor):
+    """Strip the escape sequences of an output that nbconvert's ANSI filter cannot turn into HTML.
+
+    nbconvert 7's ``ansi2html`` raises ``IndexError`` on a colour code that ends where its colour
+    should follow (``\\x1b[38m``, ``\\x1b[1;48m``), and one such output failed the whole feedback page
+    (issue 22: the submission kept its grade, the student got no page). Only a text that fails is
+    changed, and only in the feedback: the autograded notebook keeps what the kernel printed."""
+
+    def preprocess(self, nb, resources):
+        for cell in nb.cells:
+            for out in cell.get("outputs", []) if cell.cell_type == "code" else []:
+                if "text" in out:
+                    out["text"] = _printable(out["text"])
+                if "traceback" in out:
+                    out["traceback"] = [_printable(line) for line in out["traceback"]]
+                data = out.get("data") or {}
+                if isinstance(data.get("text/plain"), str):
+                    data["text/plain"] = _printable(data["text/plain"])
+        return nb, resources
+
+
+def _printable(text):
+    from nbconvert.filters.ansi import ansi2html, strip_ansi
+
+    if not isinstance(text, str) or "\x1b" not in text:
+        return text
+    try:
+        ansi2html(text)
+    except Exception:  # noqa: BLE001 - whatever the filter raises, the page must be made
+        return strip_ansi(text).replace("\x1b", "")
+    return text
+
+
 class FeedbackExporter(HTMLExporter):
     """nbconvert's HTML exporter (with nbgrader's ``feedback`` template, as configured), whose Jinja
     templates are compiled once per process instead of once per notebook.
@@ -132,7 +166,12 @@ def configure(cfg, *, sandbox: bool = True, limits=None, timeout: int | None = N
         cfg.SandboxedKernelManager.cpu_time = limits.cpu_time
         cfg.SandboxedKernelManager.scratch = str(limits.scratch)
     _configure_validate(cfg)
-    cfg.GenerateFeedback.preprocessors = [GetGrades, ClearHiddenTests, CSSHTMLHeaderPreprocessor]
+    cfg.GenerateFeedback.preprocessors = [
+        GetGrades,
+        ClearHiddenTests,
+        PrintableAnsi,
+        CSSHTMLHeaderPreprocessor,
+    ]
     cfg.GenerateFeedback.exporter_class = FeedbackExporter
     cfg.HTMLExporter.sanitize_html = True  # a cell's <script> output must not run in the reader's browser
     return cfg
