@@ -301,7 +301,8 @@ def _scan(base: Path, folder: str) -> list[tuple[tuple[str, ...], os.stat_result
 
 def _read_file(base: Path, rel: tuple[str, ...], st: os.stat_result | None, limit: int) -> bytes:
     """The bytes of regular file ``base/rel``, opened with nothing followed and checked to be the file
-    that was scanned (``st``: same device and inode), at most ``limit`` bytes (else UnsafeFolder)."""
+    that was scanned (``st``: same device and inode; else UnsafeFolder), at most ``limit + 1`` bytes
+    (one more than the limit, so that the caller's size check sees a file that grew past it)."""
     import stat
 
     fd = _open_dir(base, rel[:-1])
@@ -318,8 +319,6 @@ def _read_file(base: Path, rel: tuple[str, ...], st: os.stat_result | None, limi
             st is not None and (now.st_dev, now.st_ino) != (st.st_dev, st.st_ino)
         ):
             raise UnsafeFolder(f"{'/'.join(rel)} was replaced while it was being read: not read")
-        if now.st_size > limit:
-            return b"\0" * (limit + 1)  # the caller's size check names the limit
         chunks, left = [], limit + 1
         while left > 0 and (chunk := os.read(ffd, min(left, 1 << 20))):
             chunks.append(chunk)
@@ -421,6 +420,7 @@ def _collect_student(base: Path, folder: str, sid: str, known: dict, releases, c
         path = base.joinpath(*rel)
         guess = _guess(rel, known)
         try:
+            caps.check_size(rel[-1], st.st_size)  # by its size on disk, before a byte is read
             data = _read_file(base, rel, st, caps.file_size)
             nb = read_notebook(path, caps, data=data)
             stamp = None
@@ -822,7 +822,7 @@ def _outcome(proc, spec: dict, start: float) -> dict:
     if proc.is_alive():
         _kill_tree(proc.pid)
         proc.join(5)
-        outcome = {"stopped": f"grading took longer than {spec['limit']:.0f} s and was stopped"}
+        outcome = {"stopped": f"grading took longer than {spec['limit']:.0f} s (--job-timeout) and was stopped"}
     else:
         proc.join()
         outcome = _read_result(Path(spec["root"]) / "result.json", proc.exitcode)
@@ -1378,7 +1378,7 @@ def _export(out: Path, subs: list[Submission], maxima: dict, sandbox: bool = Tru
     extra = ["status", "reason", "flags", "seed", "file", "feedback"]
     folder_rejected = {s.student: s for s in subs if s.whole}
     fields = list(rows[0].keys()) if rows else ["assignment", "student_id", "raw_score", "score", "max_score"]
-    listed = set()
+    listed, said = set(), set()  # said: folder rejections already given as a chapter's row
     with open(out / "report.csv", "w", newline="", encoding="utf-8") as fh:
         writer = csv.DictWriter(fh, fieldnames=fields + extra)
         writer.writeheader()
@@ -1388,6 +1388,7 @@ def _export(out: Path, subs: list[Submission], maxima: dict, sandbox: bool = Tru
             sub = primary.get(key)
             whole = folder_rejected.get(row["student_id"])
             if sub is None and whole is not None:  # the student's folder was refused as a whole
+                said.add(id(whole))
                 row.update(
                     status="rejected",
                     reason=mark + whole.reason,
@@ -1416,6 +1417,7 @@ def _export(out: Path, subs: list[Submission], maxima: dict, sandbox: bool = Tru
                 )
             writer.writerow(row)
         unlisted = [s for k, s in primary.items() if k not in listed]
+        others = [s for s in others if id(s) not in said]
         for sub in sorted(unlisted + others, key=lambda s: (s.student, s.assignment or "", _rel(s))):
             row = dict.fromkeys(fields, "")
             row.update(
