@@ -192,7 +192,30 @@ def cmd_grade(args) -> int:
     except classroom.GradeError as exc:
         _print(str(exc))
         return 1
+    except KeyboardInterrupt:
+        _print("ekf-course grade: interrupted; the course directory is incomplete (grade again with --force)")
+        return 130
+    except Exception as exc:  # noqa: BLE001 - a grader bug: one sentence here, the traceback in a file
+        _print(f"ekf-course grade failed: {type(exc).__name__}: {exc}. {_crash_log(args.out)}")
+        return 1
     return 0
+
+
+def _crash_log(out: str) -> str:
+    """Write the traceback being handled next to the course directory; say where (or that it could not)."""
+    import tempfile
+    import traceback
+
+    text = traceback.format_exc()
+    for folder in (Path(out), Path(tempfile.gettempdir())):
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+            path = folder / "ekf-course-grade-error.log"
+            path.write_text(text, encoding="utf-8")
+            return f"This is a bug of the grader; the details are in {path}"
+        except OSError:
+            continue
+    return "This is a bug of the grader."
 
 
 def _check_arguments(parser) -> None:
@@ -297,9 +320,9 @@ def main(argv=None) -> int:
     p.add_argument(
         "submissions", help="folder with one sub-folder per student, holding chNN_slug.ipynb files"
     )
-    p.add_argument("--jobs", type=int, default=1, help="submissions graded in parallel (default 1)")
+    p.add_argument("--jobs", type=_positive, default=1, help="submissions graded in parallel (default 1)")
     p.add_argument("--out", default="grading", help="course directory to create (default ./grading)")
-    p.add_argument("--timeout", type=int, default=60, help="seconds per cell (default 60)")
+    p.add_argument("--timeout", type=_positive, default=60, help="seconds per cell (default 60)")
     p.add_argument(
         "--job-timeout",
         type=_positive,
