@@ -822,7 +822,9 @@ def _outcome(proc, spec: dict, start: float) -> dict:
     if proc.is_alive():
         _kill_tree(proc.pid)
         proc.join(5)
-        outcome = {"stopped": f"grading took longer than {spec['limit']:.0f} s (--job-timeout) and was stopped"}
+        outcome = {
+            "stopped": f"grading took longer than {spec['limit']:.0f} s (--job-timeout) and was stopped"
+        }
     else:
         proc.join()
         outcome = _read_result(Path(spec["root"]) / "result.json", proc.exitcode)
