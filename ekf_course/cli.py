@@ -161,6 +161,7 @@ def cmd_check(args) -> int:
 
 def cmd_grade(args) -> int:
     from autograder import classroom
+    from autograder.notebooks import NotebookCaps
     from autograder.sandbox import Limits
 
     limits = Limits(
@@ -182,11 +183,39 @@ def cmd_grade(args) -> int:
             limits=limits,
             scheduler=args.scheduler,
             connect_timeout=args.connect_timeout,
+            caps=NotebookCaps(
+                file_size=args.max_notebook_size, cells=args.max_cells, metadata=args.max_metadata
+            ),
+            job_timeout=args.job_timeout,
+            max_output=args.max_output,
         )
     except classroom.GradeError as exc:
         _print(str(exc))
         return 1
+    except KeyboardInterrupt:
+        _print("ekf-course grade: interrupted; the course directory is incomplete (grade again with --force)")
+        return 130
+    except Exception as exc:  # noqa: BLE001 - a grader bug: one sentence here, the traceback in a file
+        _print(f"ekf-course grade failed: {type(exc).__name__}: {exc}. {_crash_log(args.out)}")
+        return 1
     return 0
+
+
+def _crash_log(out: str) -> str:
+    """Write the traceback being handled next to the course directory; say where (or that it could not)."""
+    import tempfile
+    import traceback
+
+    text = traceback.format_exc()
+    for folder in (Path(out), Path(tempfile.gettempdir())):
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+            path = folder / "ekf-course-grade-error.log"
+            path.write_text(text, encoding="utf-8")
+            return f"This is a bug of the grader; the details are in {path}"
+        except OSError:
+            continue
+    return "This is a bug of the grader."
 
 
 def _check_arguments(parser) -> None:
@@ -291,9 +320,15 @@ def main(argv=None) -> int:
     p.add_argument(
         "submissions", help="folder with one sub-folder per student, holding chNN_slug.ipynb files"
     )
-    p.add_argument("--jobs", type=int, default=1, help="submissions graded in parallel (default 1)")
+    p.add_argument("--jobs", type=_positive, default=1, help="submissions graded in parallel (default 1)")
     p.add_argument("--out", default="grading", help="course directory to create (default ./grading)")
-    p.add_argument("--timeout", type=int, default=60, help="seconds per cell (default 60)")
+    p.add_argument("--timeout", type=_positive, default=60, help="seconds per cell (default 60)")
+    p.add_argument(
+        "--job-timeout",
+        type=_positive,
+        default=300,
+        help="seconds per notebook, all cells and its feedback: a fixed ceiling (default 300)",
+    )
     p.add_argument("--seed", type=int, help="batch seed of the hidden inputs (default: random, printed)")
     p.add_argument("--force", action="store_true", help="replace the gradebook already in --out")
     p.add_argument(
@@ -327,6 +362,28 @@ def main(argv=None) -> int:
         type=_size,
         default="256MiB",
         help="a kernel's writable space, in memory (default 256MiB)",
+    )
+    caps = p.add_argument_group(
+        "notebook caps", "a notebook over one is rejected (or, for output, cut) with the reason in report.csv"
+    )
+    caps.add_argument(
+        "--max-notebook-size",
+        type=_size,
+        default="20MiB",
+        help="size of a submitted notebook (default 20MiB)",
+    )
+    caps.add_argument("--max-cells", type=_positive, default=1000, help="cells of a notebook (default 1000)")
+    caps.add_argument(
+        "--max-metadata",
+        type=_size,
+        default="2MiB",
+        help="characters of a submitted notebook's metadata, its own and its cells' (default 2MiB)",
+    )
+    caps.add_argument(
+        "--max-output",
+        type=_size,
+        default="5000000",
+        help="characters of output (data and metadata) kept of a whole graded notebook (default 5000000)",
     )
     box.add_argument(
         "--no-sandbox",
