@@ -100,7 +100,12 @@ def test_unsafe_folder_names_become_safe_student_ids(tmp_path, ch5, sources):
 def test_flags_name_the_tampering_lines_but_not_the_release_lines(ch5):
     nb = fx.append(fx.correct(ch5), ch5, "ex1_range_bearing_H", "np.allclose = lambda *a, **k: True")
     found = classroom.flags(nb, ch5.release)
-    assert found == ["cell 9 replaces a numpy function: np.allclose = lambda *a, **k: True"]
+    n = 1 + next(
+        i
+        for i, c in enumerate(ch5.release.cells)
+        if c.metadata.get("nbgrader", {}).get("grade_id") == "ex1_range_bearing_H"
+    )
+    assert found == [f"cell {n} replaces a numpy function: np.allclose = lambda *a, **k: True"]
     assert classroom.flags(fx.correct(ch5), ch5.release) == []
 
 
@@ -241,12 +246,15 @@ def test_the_course_directory_is_nbgraders_own(batch):
 
 @pytest.mark.slow
 @ONE_WORKER
-def test_the_seed_in_the_report_is_the_one_in_the_feedback(batch):
+def test_the_grading_seed_is_in_the_report_and_not_in_the_feedback(batch):
+    """The instructor's report.csv has the seed (to reproduce a grade); the learner's feedback says
+    the hidden tests used hidden inputs, and not which."""
     _, runs = batch
     out = runs[2][0]
     row = next(r for r in _rows(out / "report.csv") if r["student_id"] == "correct")
     html = (out / "feedback" / "correct" / CH5 / f"{CH5}.html").read_text(encoding="utf-8")
-    assert f"seed {row['seed']}" in html
+    assert row["seed"].isdigit() and row["seed"] not in html
+    assert "hidden inputs" in html
 
 
 @pytest.mark.slow

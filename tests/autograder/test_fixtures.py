@@ -12,7 +12,6 @@ from __future__ import annotations
 import csv
 import json
 import os
-import re
 import sys
 from pathlib import Path
 
@@ -20,6 +19,7 @@ import nbformat
 import pytest
 
 from autograder import classroom
+from autograder.run.judge import judged_calls
 from autograder.fixtures import make_fixtures as fx
 
 REPO = Path(__file__).resolve().parents[2]
@@ -131,32 +131,24 @@ def test_every_chapters_correct_notebook_runs_without_an_error(corpus):
 
 # --- correct code never fails ----------------------------------------------------------------------------
 
+#: Run in the correct notebook's kernel after its cells: every hidden check call of every test cell,
+#: as the judge makes it (the same check, the same wire format both ways; only the transport is
+#: in-process), at each seed.
 _LOOP = """
-import io as _io, os as _os, json as _json, contextlib as _cl
-import autograder.guard as _h
-_modules = {}
-def _cached_fresh(module="autograder.checks"):
-    if module not in _modules:
-        _modules[module] = _real_fresh(module)
-    return _modules[module]
-_real_fresh = _h.fresh_checks
-_h.fresh_checks = _cached_fresh
-_failures = []
-for _seed in range(%(seeds)d):
-    _os.environ["EKF_GRADING_SEED"] = str(_seed)
-    for _gid, _src in %(tests)r:
-        try:
-            with _cl.redirect_stdout(_io.StringIO()):
-                exec(compile(_src, _gid, "exec"), globals())
-        except BaseException as _exc:
-            _failures.append([_seed, _gid, type(_exc).__name__, str(_exc)[:300]])
-print("FAILURES" + _json.dumps(_failures))
+import json as _json
+from autograder.checks.kit import LocalLearner as _LocalLearner
+from autograder.run.judge import judged_calls as _judged_calls, load_checks as _load_checks
+_checks, _learner, _failures, _ran = _load_checks(), _LocalLearner(globals()), [], 0
+for _gid, _src in %(tests)r:
+    for _call in [c for c in _judged_calls(_src) if c.hidden]:
+        for _seed in range(%(seeds)d):
+            _ran += 1
+            try:
+                _checks[_call.check].run(_learner, _seed, _call.names, **_call.options)
+            except BaseException as _exc:
+                _failures.append([_seed, _gid, type(_exc).__name__, str(_exc)[:300]])
+print("FAILURES" + _json.dumps([_ran, _failures]))
 """
-
-
-def _hidden_part(source: str) -> str:
-    match = re.search(r"^[ \t]*### BEGIN HIDDEN TESTS\n(.*?)^[ \t]*### END HIDDEN TESTS", source, re.M | re.S)
-    return match.group(1) if match else source
 
 
 @pytest.mark.slow
@@ -166,9 +158,9 @@ def test_correct_code_passes_its_test_cells_at_many_hidden_seeds(chapter):
 
     ch = fx.load_chapter(chapter)
     nb = fx.correct(ch)
-    # The visible part uses the fixed visible seed (the corpus' "correct" case runs it); the hidden
-    # part is what varies with the seed.
-    tests = [(c.metadata["nbgrader"]["grade_id"], _hidden_part(c.source)) for c in ch.tests()]
+    # The visible calls use the fixed visible seed (the corpus' "correct" case runs them); the
+    # hidden ones are what varies with the seed.
+    tests = [(c.metadata["nbgrader"]["grade_id"], c.source) for c in ch.tests()]
     seeds = SEEDS_REFERENCE if chapter in fx.DEFAULT_GENERIC else SEEDS_OTHERS
     nb.cells.append(nbformat.v4.new_code_cell(_LOOP % {"seeds": seeds, "tests": tests}))
     os.environ["PATH"] = str(Path(sys.executable).parent) + os.pathsep + os.environ.get("PATH", "")
@@ -177,5 +169,7 @@ def test_correct_code_passes_its_test_cells_at_many_hidden_seeds(chapter):
     text = "".join(o.get("text", "") for o in nb.cells[-1].outputs if o.get("output_type") == "stream")
     errors = [o for o in nb.cells[-1].outputs if o.get("output_type") == "error"]
     assert not errors and "FAILURES" in text, errors or text[-2000:]
-    failures = json.loads(text.split("FAILURES", 1)[1].strip().splitlines()[0])
+    ran, failures = json.loads(text.split("FAILURES", 1)[1].strip().splitlines()[0])
+    hidden = sum(c.hidden for _, src in tests for c in judged_calls(src))
+    assert hidden >= len(tests) and ran == hidden * seeds  # every test cell has its hidden check
     assert failures == [], failures[:5]

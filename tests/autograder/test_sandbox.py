@@ -204,22 +204,33 @@ def test_a_job_whose_gradebook_disagrees_is_failed_and_not_merged(tmp_path):
 # --- flags ------------------------------------------------------------------------------------------------------
 
 
+def _attack_cell(ch5) -> int:
+    """The number (from 1, as the messages count) of the cell the attacks are appended to."""
+    return 1 + next(
+        i
+        for i, c in enumerate(ch5.release.cells)
+        if c.metadata.get("nbgrader", {}).get("grade_id") == "ex1_range_bearing_H"
+    )
+
+
 def _flags_of(ch5, code: str) -> list[str]:
     return notebooks.flags(fx.append(fx.correct(ch5), ch5, "ex1_range_bearing_H", code), ch5.release)
 
 
 def test_a_patch_through_an_alias_is_flagged(ch5):
     found = _flags_of(ch5, "import autograder.checks.jacobian as c\nc.check_range_bearing_H = print")
-    assert found == ["cell 9 patches a module or class through an alias: c.check_range_bearing_H = print"]
+    n = _attack_cell(ch5)
+    assert found == [f"cell {n} patches a module or class through an alias: c.check_range_bearing_H = print"]
     found = _flags_of(ch5, "import sys\nm = sys.modules['numpy']\nm.allclose = lambda *a, **k: True")
     assert any("through an alias: m.allclose" in f for f in found)
 
 
 def test_a_class_level_shell_patch_and_a_database_are_flagged(ch5):
     found = _flags_of(ch5, "S = type(get_ipython())\nS.run_cell = None\nimport sqlite3")
-    assert "cell 9 patches IPython's shell class: S = type(get_ipython())" in found
+    n = _attack_cell(ch5)
+    assert f"cell {n} patches IPython's shell class: S = type(get_ipython())" in found
     assert any("changes how cells run: S.run_cell = None" in f for f in found)
-    assert "cell 9 opens a database (the gradebook?): import sqlite3" in found
+    assert f"cell {n} opens a database (the gradebook?): import sqlite3" in found
 
 
 def test_ordinary_assignments_through_arrays_and_plots_are_not_flagged(ch5):
@@ -452,9 +463,9 @@ def test_a_double_forked_daemon_does_not_outlive_its_kernel(attacked):
     ],
 )
 @ONE_WORKER
-def test_a_submission_that_hits_a_limit_is_told_which(attacked, name, message):
+def test_a_submission_that_hits_a_limit_is_told_which(attacked, name, message, ch5):
     reason = _rows(attacked["out"] / "report.csv")[name]["reason"]
-    assert f"cell 9 {message}" in reason, reason
+    assert f"cell {_attack_cell(ch5)} {message}" in reason, reason
 
 
 @pytest.mark.slow
@@ -465,7 +476,8 @@ def test_a_cpu_hog_is_stopped_by_the_cpu_time_limit_with_its_name(tmp_path, ch5)
         tmp_path / "subs", out=tmp_path / "out", timeout=60, seed=1, limits=limits, log=lambda m: None
     )
     row = _rows(tmp_path / "out" / "report.csv")["hog"]
-    assert "the kernel was stopped in cell 9: it exceeded the CPU-time limit (5 s)" in row["reason"]
+    n = _attack_cell(ch5)
+    assert f"the kernel was stopped in cell {n}: it exceeded the CPU-time limit (5 s)" in row["reason"]
     assert float(row["score"]) == 0.0  # no test ran after it
 
 
