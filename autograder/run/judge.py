@@ -111,18 +111,33 @@ def judged_calls(source: str) -> list[Call]:
 
 
 def load_checks() -> dict:
-    """Every check of the course, by name (importing every module of :mod:`autograder.checks`)."""
+    """Every check of the course, by name (importing every module of :mod:`autograder.checks`).
+
+    A module that does not import is remembered (:data:`BROKEN`), not raised here: the chapters whose
+    checks did load still grade, and a test cell that needs a check of a broken module fails loudly
+    in :func:`judge_cell` (:class:`GraderBroken`, naming the module and its error)."""
     import autograder.checks as package
 
     for info in pkgutil.iter_modules(package.__path__):
+        name = f"{package.__name__}.{info.name}"
         try:
-            importlib.import_module(f"{package.__name__}.{info.name}")
+            importlib.import_module(name)
         except Exception as exc:  # noqa: BLE001 - the grader's own code is broken: say which module
-            raise GraderBroken(
-                f"the grader's checks do not load ({package.__name__}.{info.name}: "
-                f"{type(exc).__name__}: {exc})"
-            ) from exc
+            BROKEN[name] = f"{type(exc).__name__}: {exc}"
+        else:
+            BROKEN.pop(name, None)
     return CHECKS
+
+
+#: Check modules that did not import (module -> error), as :func:`load_checks` last found them.
+BROKEN: dict[str, str] = {}
+
+
+def _missing_check(name: str) -> GraderBroken:
+    if BROKEN:
+        why = "; ".join(f"{module}: {error}" for module, error in sorted(BROKEN.items()))
+        return GraderBroken(f"the grader has no check named {name}: the grader's checks do not load ({why})")
+    return GraderBroken(f"the grader has no check named {name}")
 
 
 def hidden_seed(value: str | None) -> int:
@@ -232,7 +247,7 @@ def judge_cell(calls: list[Call], learner: KernelLearner, seed: int) -> Verdict:
     for call in calls:
         check = checks.get(call.check)
         if check is None:
-            raise GraderBroken(f"the grader has no check named {call.check}")
+            raise _missing_check(call.check)
         at = seed if call.hidden else VISIBLE_SEED
         try:
             text = check.run(learner, at, call.names, **call.options)

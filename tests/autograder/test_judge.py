@@ -145,6 +145,17 @@ def test_a_check_the_grader_does_not_have_fails_the_grading_not_the_student():
         judge_cell([Call("check_nothing", ("f",), False, {})], LocalLearner({}), 1)
 
 
+def test_a_check_module_that_does_not_import_fails_only_the_cells_that_need_it(monkeypatch):
+    import autograder.run.judge as judge
+
+    monkeypatch.setattr(judge, "BROKEN", {"autograder.checks.broken": "ImportError: no name 'x'"})
+    monkeypatch.setattr(judge, "load_checks", lambda: {})
+    with pytest.raises(
+        GraderBroken, match=r"check_nothing: the grader's checks do not load .*broken: ImportError"
+    ):
+        judge_cell([Call("check_nothing", ("f",), False, {})], LocalLearner({}), 1)
+
+
 # --- a kernel for real, and the same check in this process --------------------------------------------
 
 
