@@ -128,9 +128,9 @@ def _print(msg: str = "") -> None:
 
 def _ensure_path() -> None:
     """nbgrader runs ``alembic`` by name: put this interpreter's bin folder on PATH."""
-    bindir = str(Path(sys.executable).parent)
-    if bindir not in os.environ.get("PATH", "").split(os.pathsep):
-        os.environ["PATH"] = bindir + os.pathsep + os.environ.get("PATH", "")
+    from .pipeline import ensure_alembic
+
+    ensure_alembic()
 
 
 # --- what was handed in ----------------------------------------------------------------------------

@@ -12,7 +12,10 @@ instructor who runs ``nbgrader autograde`` / ``generate_feedback`` directly gets
 - :class:`RestoreHiddenTests` before ``OverwriteCells``, so that nbgrader's "checksum has changed"
   warning fires only for a test cell a student actually edited;
 - ``nbgrader validate`` that survives a kernel ignoring the interrupt, with a timeout message that
-  says which cell may hang (:func:`_configure_validate`).
+  says which cell may hang (:func:`configure_validate`);
+- nbgrader's ``alembic`` found however Jupyter was started (:func:`ensure_alembic`): a new gradebook
+  runs it by name from PATH, and ``.venv/bin/jupyter lab`` does not put ``.venv/bin`` there, so
+  formgrader's first page hung on a 500 and left the gradebook without its ``alembic_version``.
 
 Why that warning fired for every test cell: ``generate_assignment`` records each locked cell's source and
 checksum in the gradebook *with* its hidden tests, then removes them (``ClearHiddenTests``) for the
@@ -26,6 +29,8 @@ done anyway; an edited cell still differs and is still reported and restored by 
 from __future__ import annotations
 
 import os
+import sys
+from pathlib import Path
 
 from jinja2 import BytecodeCache
 from nbconvert.exporters import HTMLExporter
@@ -131,14 +136,26 @@ def configure(cfg, *, sandbox: bool = True, limits=None, timeout: int | None = N
         cfg.SandboxedKernelManager.max_file_size = str(limits.file_size)
         cfg.SandboxedKernelManager.cpu_time = limits.cpu_time
         cfg.SandboxedKernelManager.scratch = str(limits.scratch)
-    _configure_validate(cfg)
+    configure_validate(cfg)
+    ensure_alembic()
     cfg.GenerateFeedback.preprocessors = [GetGrades, ClearHiddenTests, CSSHTMLHeaderPreprocessor]
     cfg.GenerateFeedback.exporter_class = FeedbackExporter
     cfg.HTMLExporter.sanitize_html = True  # a cell's <script> output must not run in the reader's browser
     return cfg
 
 
-def _configure_validate(cfg) -> None:
+def ensure_alembic() -> None:
+    """Put this interpreter's bin folder (where pip put ``alembic``) first on PATH, if it is not on it.
+
+    nbgrader runs ``alembic heads`` by name when it creates a gradebook. Called by :func:`configure`,
+    so by every ``nbgrader_config.py`` of the course: formgrader and the Assignments tab read it in
+    the Jupyter server's own process, before they open the gradebook."""
+    bindir = str(Path(sys.executable).parent)
+    if bindir not in os.environ.get("PATH", "").split(os.pathsep):
+        os.environ["PATH"] = bindir + os.pathsep + os.environ.get("PATH", "")
+
+
+def configure_validate(cfg) -> None:
     """``nbgrader validate`` with this configuration (run from the repository root).
 
     nbgrader's validator runs the notebook with its own ``Execute`` (not the guarded executor: it
