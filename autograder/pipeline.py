@@ -29,6 +29,7 @@ done anyway; an edited cell still differs and is still reported and restored by 
 from __future__ import annotations
 
 import os
+import re
 import sys
 from pathlib import Path
 
@@ -106,6 +107,37 @@ class FeedbackExporter(HTMLExporter):
         environment = super()._create_environment()
         environment.bytecode_cache = self._code
         return environment
+
+    def from_notebook_node(self, nb, resources=None, **kw):
+        output, resources = super().from_notebook_node(nb, resources, **kw)
+        return offline_feedback(output), resources
+
+
+#: The MathJax of a feedback page, from the book's npm install (``ekf-course setup``): the SVG
+#: build, which carries its fonts, so it works inlined (nbgrader releases only the HTML file).
+FEEDBACK_MATHJAX = Path(__file__).resolve().parent.parent / "book/node_modules/mathjax/es5/tex-svg.js"
+_MATHJAX_BLOCK = re.compile(r"<!-- Load mathjax -->.*?<!-- End of mathjax configuration -->", re.S)
+_MATHJAX_CONFIG = (
+    "<script>window.MathJax = {tex: {inlineMath: [['$', '$'], ['\\\\(', '\\\\)']], "
+    "displayMath: [['$$', '$$'], ['\\\\[', '\\\\]']], processEscapes: true}, "
+    "svg: {fontCache: 'global'}, options: {enableMenu: false}};</script>"
+)
+#: A diagnosis (an error or printed output) wraps to the page instead of scrolling sideways.
+_WRAP_CSS = (
+    "<style>.output_area pre, .output_subarea pre { white-space: pre-wrap; overflow-wrap: anywhere; "
+    "overflow-x: visible; }</style>"
+)
+
+
+def offline_feedback(html: str, mathjax: Path = FEEDBACK_MATHJAX) -> str:
+    """A feedback page that reads offline: nbconvert's MathJax from a CDN replaced by the course's
+    own copy, inlined (about 2 MB; without ``ekf-course setup``'s npm install the CDN stays), and
+    outputs wrapped to the page's width."""
+    if mathjax.is_file() and _MATHJAX_BLOCK.search(html):
+        script = mathjax.read_text(encoding="utf-8")
+        block = f"{_MATHJAX_CONFIG}\n<script>{script}</script>"
+        html = _MATHJAX_BLOCK.sub(lambda _: block, html, count=1)
+    return html.replace("</head>", _WRAP_CSS + "\n</head>", 1)
 
 
 def configure(cfg, *, sandbox: bool = True, limits=None, timeout: int | None = None):
