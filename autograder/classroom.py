@@ -133,6 +133,20 @@ def _ensure_path() -> None:
     ensure_alembic()
 
 
+def course_input(path, out=None, log=_print) -> tuple[Path, Path]:
+    """``ekf-course grade``'s input and ``--out``: a folder of student folders as given, or an nbgrader
+    course directory (it has ``submitted/``, filled by ``nbgrader collect``), whose ``submitted/`` is
+    graded into ``COURSE-grading`` beside it unless ``out`` says otherwise (never into the course
+    directory itself: formgrader's gradebook there is left alone)."""
+    path = Path(path).expanduser()
+    submitted = path / "submitted"
+    if submitted.is_dir() and any((path / n).exists() for n in ("gradebook.db", "source", "release")):
+        target = Path(out) if out else path.parent / f"{path.name}-grading"
+        log(f"{path} is an nbgrader course directory: grading its submitted/ into {target}")
+        return submitted, target
+    return path, Path(out or "grading")
+
+
 # --- what was handed in ----------------------------------------------------------------------------
 
 
@@ -840,7 +854,7 @@ def grade(
     log(summary(subs, maxima))
     log(
         f"\ngradebook {out / 'gradebook.db'}; nbgrader export {out / 'grades.csv'}; "
-        f"with reasons {out / 'report.csv'}"
+        f"with reasons {out / 'report.csv'}; for Canvas or Moodle {out / LMS_CSV}"
     )
     log(f"feedback in {out / 'feedback'}; done in {time.perf_counter() - start:.0f} s")
     if not sandbox:
@@ -1100,6 +1114,7 @@ def _export(out: Path, subs: list[Submission], maxima: dict, sandbox: bool = Tru
 
     with Gradebook(f"sqlite:///{out / 'gradebook.db'}", COURSE_ID) as gb:
         CsvExportPlugin(to=str(out / "grades.csv")).export(gb)
+    export_lms(out / "gradebook.db", out / LMS_CSV)
     with open(out / "grades.csv", newline="", encoding="utf-8") as fh:
         rows = list(csv.DictReader(fh))
     primary, others = _primary(subs)
@@ -1164,6 +1179,44 @@ def _export(out: Path, subs: list[Submission], maxima: dict, sandbox: bool = Tru
         for s in sorted(subs, key=lambda s: (s.student, s.assignment or "", _rel(s)))
     ]
     (out / "report.json").write_text(json.dumps(report, indent=1, ensure_ascii=False), encoding="utf-8")
+
+
+#: The LMS gradebook export: Canvas's gradebook import matches students by this column, Moodle's
+#: CSV import lets the instructor map it to the username (see README, "Grades into an LMS").
+LMS_ID = "SIS Login ID"
+LMS_CSV = "lms.csv"
+
+
+def export_lms(db: Path, path: Path, course_id: str = COURSE_ID) -> list[dict]:
+    """The gradebook as the CSV an LMS imports: the student id, one column per chapter (points, the
+    chapter's maximum in the column's name), ``Total``; one row per student of the gradebook, a
+    chapter not submitted counting 0. Returns the rows written."""
+    from nbgrader.api import Gradebook, MissingEntry
+
+    with Gradebook(f"sqlite:///{db}", course_id) as gb:
+        assignments = sorted(gb.assignments, key=lambda a: a.name)
+        names = [a.name for a in assignments]
+        maxima = {a.name: a.max_score for a in assignments}
+        heads = {a: f"{a} ({maxima[a]:g})" for a in names}
+        rows = []
+        for student in sorted(gb.students, key=lambda s: s.id):
+            row = {"Student": student.id, LMS_ID: student.id}
+            total = 0.0
+            for name in names:
+                try:
+                    score = gb.find_submission(name, student.id).score
+                except MissingEntry:
+                    score = 0.0
+                row[heads[name]] = f"{score:g}"
+                total += score
+            row[f"Total ({sum(maxima.values()):g})"] = f"{total:g}"
+            rows.append(row)
+    fields = ["Student", LMS_ID, *heads.values(), f"Total ({sum(maxima.values()):g})"]
+    with open(path, "w", newline="", encoding="utf-8") as fh:
+        writer = csv.DictWriter(fh, fieldnames=fields)
+        writer.writeheader()
+        writer.writerows(rows)
+    return rows
 
 
 def _rel(sub: Submission) -> str:

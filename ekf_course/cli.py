@@ -5,7 +5,9 @@ ekf-course build            release every chapter, execute every notebook, build
 ekf-course serve            serve the built book on http://127.0.0.1:8000/ (Ctrl-C stops)
 ekf-course release [--check] regenerate lessons/ from solutions/ (or only check it is in sync)
 ekf-course check NOTEBOOK   grade one notebook locally and print per-exercise feedback
-ekf-course grade DIR        grade a folder of submissions through nbgrader, each kernel sandboxed
+ekf-course grade DIR        grade a folder of submissions (or a course directory's submitted/) through
+                            nbgrader, each kernel sandboxed
+ekf-course hub              JupyterHub with nbgrader on loopback, real Linux accounts (as root; Ctrl-C stops)
 """
 
 from __future__ import annotations
@@ -40,13 +42,21 @@ def cmd_release(args) -> int:
 
 
 def cmd_setup(args) -> int:
-    _print("1/2 vendor the book's offline assets (MathJax, require.js, the widget manager) with npm")
+    _print("1/4 vendor the book's offline assets (MathJax, require.js, the widget manager) with npm")
     try:
         vendor.install(log=_print)
     except vendor.VendorError as exc:
         _print(str(exc))
         return 1
-    _print("2/3 the browser the browser tests drive")
+    _print("2/4 JupyterHub's proxy (configurable-http-proxy, npm) and nbgrader's Validate hook")
+    try:
+        version = vendor.install_proxy(log=_print)
+    except vendor.VendorError as exc:
+        _print(str(exc))
+        return 1
+    _print(f"    configurable-http-proxy {version} in {vendor.HUB / 'node_modules'}")
+    _print(f"    Validate shows every exercise's points: enabled in {vendor.enable_validate_hook()}")
+    _print("3/4 the browser the browser tests drive")
     found = vendor.ensure_chromium(log=_print, install=not args.no_browser)
     if found:
         _print(f"    chromium: {found}")
@@ -55,7 +65,7 @@ def cmd_setup(args) -> int:
     else:
         _print("    chromium not found: the browser tests will be skipped. Install it with")
         _print("    `sudo apt-get install chromium` (Debian/Ubuntu), or set EKF_CHROMIUM to its path.")
-    _print("3/3 bubblewrap, the sandbox `ekf-course grade` runs every submission's kernel in")
+    _print("4/4 bubblewrap, the sandbox `ekf-course grade` runs every submission's kernel in")
     found = vendor.ensure_bwrap(log=_print)
     if found:
         _print(f"    bwrap: {found}")
@@ -128,6 +138,26 @@ def cmd_serve(args) -> int:
     return 0
 
 
+def cmd_export(args) -> int:
+    from autograder import classroom
+
+    course = Path(args.course).expanduser()
+    db = course / "gradebook.db" if course.is_dir() else course
+    if not db.is_file():
+        _print(f"no nbgrader gradebook at {db}")
+        return 1
+    out = Path(args.out) if args.out else db.parent / classroom.LMS_CSV
+    rows = classroom.export_lms(db, out)
+    _print(f"{out}: {len(rows)} students (columns: student, {classroom.LMS_ID}, one per chapter, total)")
+    return 0
+
+
+def cmd_hub(args) -> int:
+    from . import hub
+
+    return hub.run(args, log=_print)
+
+
 def cmd_check(args) -> int:
     from autograder import selfcheck
 
@@ -145,11 +175,12 @@ def cmd_grade(args) -> int:
         cpu_time=args.cpu_time,
         scratch=args.scratch,
     )
+    submissions, out = classroom.course_input(args.submissions, args.out, log=_print)
     try:
         classroom.grade(
-            args.submissions,
+            submissions,
             jobs=args.jobs,
-            out=args.out,
+            out=out,
             timeout=args.timeout,
             seed=args.seed,
             force=args.force,
@@ -264,10 +295,17 @@ def main(argv=None) -> int:
         "a gradebook exported as CSV, and a students x chapters table.",
     )
     p.add_argument(
-        "submissions", help="folder with one sub-folder per student, holding chNN_slug.ipynb files"
+        "submissions",
+        help="folder with one sub-folder per student, holding chNN_slug.ipynb files; or an nbgrader "
+        "course directory, whose submitted/ (filled by `nbgrader collect`) is graded",
     )
     p.add_argument("--jobs", type=int, default=1, help="submissions graded in parallel (default 1)")
-    p.add_argument("--out", default="grading", help="course directory to create (default ./grading)")
+    p.add_argument(
+        "--out",
+        default=None,
+        help="course directory to create (default ./grading; for a course directory COURSE given as "
+        "input: COURSE-grading beside it)",
+    )
     p.add_argument("--timeout", type=int, default=60, help="seconds per cell (default 60)")
     p.add_argument("--seed", type=int, help="batch seed of the hidden inputs (default: random, printed)")
     p.add_argument("--force", action="store_true", help="replace the gradebook already in --out")
@@ -309,6 +347,51 @@ def main(argv=None) -> int:
         help="grade WITHOUT a sandbox (learner code runs as you); warned on every run and in report.csv",
     )
     p.set_defaults(func=cmd_grade)
+
+    p = sub.add_parser(
+        "export",
+        help="write a gradebook as the CSV Canvas or Moodle imports",
+        description="Read an nbgrader gradebook (a course directory's gradebook.db, formgrader's or "
+        "ekf-course grade's) and write the CSV an LMS imports: the student id, one column per "
+        "chapter, the total (README, 'Grades into an LMS').",
+    )
+    p.add_argument("course", help="an nbgrader course directory, or its gradebook.db")
+    p.add_argument("--out", help="the CSV to write (default: lms.csv beside the gradebook)")
+    p.set_defaults(func=cmd_export)
+
+    p = sub.add_parser(
+        "hub",
+        help="JupyterHub with nbgrader on 127.0.0.1 for an instructor and students (as root)",
+        description="Start JupyterHub with deploy/jupyterhub/jupyterhub_config.py on 127.0.0.1: each "
+        "user's JupyterLab runs as their own Linux account (LocalProcessSpawner, so run this as "
+        "root) with this environment's course package; nbgrader's exchange in --exchange; the "
+        "instructor gets formgrader on a course directory outside the clone (made from solutions/ "
+        "on first start), students the Assignments tab. Login: a shared password (a placeholder, "
+        "see deploy/jupyterhub/README.md). Prints what it started; Ctrl-C stops the hub and every "
+        "user's server.",
+    )
+    p.add_argument("--instructor", required=True, help="the instructor's Linux account")
+    p.add_argument("--students", required=True, help="the students' Linux accounts, comma-separated")
+    p.add_argument("--port", type=int, default=8000, help="port on 127.0.0.1 (default 8000)")
+    p.add_argument("--password", help="the shared password (default: a random one, printed)")
+    p.add_argument(
+        "--exchange",
+        default="/srv/nbgrader/exchange",
+        help="nbgrader's exchange (default /srv/nbgrader/exchange)",
+    )
+    p.add_argument("--course-dir", help="the instructor's course directory (default ~INSTRUCTOR/ekf-course)")
+    p.add_argument(
+        "--state",
+        default="~/.local/state/ekf-course-hub",
+        help="the hub's database, cookie secret and log (default ~/.local/state/ekf-course-hub)",
+    )
+    p.add_argument(
+        "--create-users", action="store_true", help="create missing Linux accounts (useradd -m) first"
+    )
+    p.add_argument(
+        "--start-timeout", type=float, default=60, help="seconds to wait for the hub to answer (default 60)"
+    )
+    p.set_defaults(func=cmd_hub)
 
     args = parser.parse_args(argv)
     return args.func(args)

@@ -19,6 +19,7 @@ import json
 import os
 import shutil
 import subprocess
+import sys
 from pathlib import Path
 
 from .release import REPO
@@ -81,25 +82,26 @@ def axe_js(book: Path = BOOK) -> Path | None:
     return path if path.is_file() else None
 
 
-def _installed_as_locked(book: Path) -> bool:
+def _installed_as_locked(book: Path, packages=None) -> bool:
     """True if ``book/node_modules`` holds the locked version of every package the assets come from."""
     lock = book / "package-lock.json"
     if not lock.is_file():
         return False
     locked = json.loads(lock.read_text()).get("packages", {})
     try:
-        packages = [*dict.fromkeys(name for name, *_ in ASSETS), *TEST_PACKAGES]
+        packages = packages or [*dict.fromkeys(name for name, *_ in ASSETS), *TEST_PACKAGES]
         installed = _installed_versions(book / "node_modules", packages)
     except (OSError, ValueError, KeyError):
         return False
     return all(locked.get(f"node_modules/{name}", {}).get("version") == v for name, v in installed.items())
 
 
-def npm_install(book: Path = BOOK, log=print) -> Path:
+def npm_install(book: Path = BOOK, log=print, packages=None) -> Path:
     """``npm ci`` in ``book/`` (exactly the locked versions; no install scripts); returns node_modules.
 
-    Skipped when node_modules already holds the locked versions, so setup can be rerun offline."""
-    if _installed_as_locked(book):
+    Skipped when node_modules already holds the locked versions of ``packages`` (default: the
+    book's), so setup can be rerun offline."""
+    if _installed_as_locked(book, packages):
         log("  npm packages already installed at the locked versions")
         return book / "node_modules"
     npm = shutil.which("npm")
@@ -153,6 +155,31 @@ def install(book: Path = BOOK, log=print) -> dict:
     tools = _installed_versions(node_modules, TEST_PACKAGES)
     log(f"  for the tests only (not served): {', '.join(f'{k} {v}' for k, v in tools.items())}")
     return info
+
+
+# --- JupyterHub's proxy (deploy/jupyterhub) -------------------------------------------------------
+
+HUB = REPO / "deploy" / "jupyterhub"
+PROXY_PACKAGE = "configurable-http-proxy"
+
+
+def install_proxy(hub: Path = HUB, log=print) -> str:
+    """``npm ci`` of configurable-http-proxy in ``deploy/jupyterhub`` (its package-lock.json pins the
+    version), as the book's assets are installed; returns the installed version."""
+    node_modules = npm_install(hub, log=log, packages=[PROXY_PACKAGE])
+    return _installed_versions(node_modules, [PROXY_PACKAGE])[PROXY_PACKAGE]
+
+
+#: Where ``ekf-course setup`` enables the course's Validate hook for this environment's Jupyter.
+SERVER_CONFIG = Path(sys.prefix) / "etc" / "jupyter" / "jupyter_server_config.d" / "ekf-course.json"
+
+
+def enable_validate_hook(path: Path = SERVER_CONFIG) -> Path:
+    """Enable :mod:`autograder.validate_hook` in this environment's Jupyter server (any way Lab starts)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    config = {"ServerApp": {"jpserver_extensions": {"autograder.validate_hook": True}}}
+    path.write_text(json.dumps(config, indent=2) + "\n")
+    return path
 
 
 # --- the browser the tests drive -------------------------------------------------------------------

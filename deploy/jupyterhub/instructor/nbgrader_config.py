@@ -1,0 +1,5 @@
+"""nbgrader for the hub's instructors (this folder is their JUPYTER_CONFIG_PATH; see ekf_course/hub.py)."""
+
+from ekf_course.hub import nbgrader_settings
+
+nbgrader_settings(get_config(), role="instructor")  # noqa: F821 - injected by nbgrader
