@@ -372,7 +372,12 @@ def main(argv=None) -> int:
     )
     p.add_argument("--instructor", required=True, help="the instructor's Linux account")
     p.add_argument("--students", required=True, help="the students' Linux accounts, comma-separated")
-    p.add_argument("--port", type=int, default=8000, help="port on 127.0.0.1 (default 8000)")
+    p.add_argument(
+        "--port",
+        type=int,
+        default=8000,
+        help="port on 127.0.0.1 (default 8000; the hub and the proxy API take the next two)",
+    )
     p.add_argument("--password", help="the shared password (default: a random one, printed)")
     p.add_argument(
         "--exchange",

@@ -68,6 +68,8 @@ class Settings:
     state_dir: Path
     ip: str = "127.0.0.1"
     port: int = 8000
+    hub_port: int = 8081  # the hub behind the proxy (loopback)
+    api_port: int = 8001  # the proxy's REST API (loopback)
     course_dir: Path | None = None  # default: ~instructor/ekf-course
 
     @classmethod
@@ -80,6 +82,8 @@ class Settings:
             state_dir=Path(env.get("EKF_HUB_STATE") or Path.home() / ".local/state/ekf-course-hub"),
             ip=env.get("EKF_HUB_IP") or "127.0.0.1",
             port=int(env.get("EKF_HUB_PORT") or 8000),
+            hub_port=int(env.get("EKF_HUB_INTERNAL_PORT") or 8081),
+            api_port=int(env.get("EKF_HUB_API_PORT") or 8001),
             course_dir=Path(env["EKF_HUB_COURSE_DIR"]) if env.get("EKF_HUB_COURSE_DIR") else None,
         )
 
@@ -93,6 +97,8 @@ class Settings:
             "EKF_HUB_STATE": str(self.state_dir),
             "EKF_HUB_IP": self.ip,
             "EKF_HUB_PORT": str(self.port),
+            "EKF_HUB_INTERNAL_PORT": str(self.hub_port),
+            "EKF_HUB_API_PORT": str(self.api_port),
         }
         if self.course_dir is not None:
             env["EKF_HUB_COURSE_DIR"] = str(self.course_dir)
@@ -255,6 +261,8 @@ def run(args, log=print) -> int:
         state_dir=Path(args.state).expanduser(),
         ip="127.0.0.1",
         port=args.port,
+        hub_port=args.port + 1,
+        api_port=args.port + 2,
         course_dir=Path(args.course_dir).expanduser() if args.course_dir else None,
     )
     try:

@@ -19,7 +19,8 @@ What it sets up (see deploy/jupyterhub/README.md):
   students get the Assignments tab and Validate, the instructor also formgrader and Create Assignment.
   The per-role Jupyter configuration is in ``deploy/jupyterhub/{instructor,student}/``.
 - **Network**: the hub listens on ``EKF_HUB_IP`` (default 127.0.0.1) port ``EKF_HUB_PORT`` (default
-  8000), through configurable-http-proxy installed with npm by ``ekf-course setup --hub``.
+  8000; the hub itself and the proxy's API on loopback, ``EKF_HUB_INTERNAL_PORT`` and
+  ``EKF_HUB_API_PORT``, ``ekf-course hub`` uses the next two ports), through configurable-http-proxy installed with npm by ``ekf-course setup --hub``.
 """
 
 import sys
@@ -38,6 +39,8 @@ state.mkdir(parents=True, exist_ok=True, mode=0o700)
 c.JupyterHub.ip = settings.ip
 c.JupyterHub.port = settings.port
 c.JupyterHub.hub_ip = "127.0.0.1"
+c.JupyterHub.hub_port = settings.hub_port
+c.ConfigurableHTTPProxy.api_url = f"http://127.0.0.1:{settings.api_port}"
 c.JupyterHub.cookie_secret_file = str(state / "jupyterhub_cookie_secret")
 c.JupyterHub.db_url = f"sqlite:///{state / 'jupyterhub.sqlite'}"
 c.JupyterHub.pid_file = str(state / "jupyterhub.pid")
