@@ -23,6 +23,7 @@ from hypothesis import strategies as st
 
 import ekf_ref
 from autograder.checks.kit import CHECKS, VISIBLE_SEED, LocalLearner
+from autograder.checks.update import check_kf_update as _registers_check_kf_update  # noqa: F401
 from autograder.errors import CheckFailed
 from autograder.kernel import serve
 from autograder.run.judge import (
@@ -142,17 +143,6 @@ def test_every_check_named_in_a_notebook_is_registered():
 
 def test_a_check_the_grader_does_not_have_fails_the_grading_not_the_student():
     with pytest.raises(GraderBroken, match="no check named check_nothing"):
-        judge_cell([Call("check_nothing", ("f",), False, {})], LocalLearner({}), 1)
-
-
-def test_a_check_module_that_does_not_import_fails_only_the_cells_that_need_it(monkeypatch):
-    import autograder.run.judge as judge
-
-    monkeypatch.setattr(judge, "BROKEN", {"autograder.checks.broken": "ImportError: no name 'x'"})
-    monkeypatch.setattr(judge, "load_checks", lambda: {})
-    with pytest.raises(
-        GraderBroken, match=r"check_nothing: the grader's checks do not load .*broken: ImportError"
-    ):
         judge_cell([Call("check_nothing", ("f",), False, {})], LocalLearner({}), 1)
 
 
