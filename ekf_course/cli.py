@@ -411,6 +411,11 @@ def main(argv=None) -> int:
     )
     p.add_argument("--course-dir", help="the instructor's course directory (default ~INSTRUCTOR/ekf-course)")
     p.add_argument(
+        "--python",
+        help="the Python of the users' servers, where the course is installed; every user must be "
+        "able to run it (default: this one)",
+    )
+    p.add_argument(
         "--state",
         default="~/.local/state/ekf-course-hub",
         help="the hub's database, cookie secret and log (default ~/.local/state/ekf-course-hub)",

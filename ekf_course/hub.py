@@ -71,6 +71,9 @@ class Settings:
     hub_port: int = 8081  # the hub behind the proxy (loopback)
     api_port: int = 8001  # the proxy's REST API (loopback)
     course_dir: Path | None = None  # default: ~instructor/ekf-course
+    #: The Python of the users' servers (the single-user environment, where the course package is
+    #: installed); default: this one. Every user must be able to run it (:meth:`check_users_can_run`).
+    python: Path = Path(sys.executable)
 
     @classmethod
     def from_environment(cls, env=os.environ) -> Settings:
@@ -85,6 +88,7 @@ class Settings:
             hub_port=int(env.get("EKF_HUB_INTERNAL_PORT") or 8081),
             api_port=int(env.get("EKF_HUB_API_PORT") or 8001),
             course_dir=Path(env["EKF_HUB_COURSE_DIR"]) if env.get("EKF_HUB_COURSE_DIR") else None,
+            python=Path(env.get("EKF_HUB_PYTHON") or sys.executable),
         )
 
     def environment(self) -> dict[str, str]:
@@ -99,6 +103,7 @@ class Settings:
             "EKF_HUB_PORT": str(self.port),
             "EKF_HUB_INTERNAL_PORT": str(self.hub_port),
             "EKF_HUB_API_PORT": str(self.api_port),
+            "EKF_HUB_PYTHON": str(self.python),
         }
         if self.course_dir is not None:
             env["EKF_HUB_COURSE_DIR"] = str(self.course_dir)
@@ -140,6 +145,45 @@ class Settings:
         if self.course().resolve().is_relative_to(REPO):
             raise HubError(f"the course directory {self.course()} must be outside the clone {REPO}")
         proxy_command()
+        self.check_users_can_run()
+
+    def check_users_can_run(self) -> None:
+        """Every user can start this environment's Python and import the course package, as the
+        spawner will run it (as them, with this process's PYTHONPATH): else :class:`HubError`.
+
+        A venv made by root often cannot: its interpreter may be a link into ``/root`` (pyenv), and
+        the hub would then answer each login with a 500 ("Permission denied ... jupyterhub-singleuser")."""
+        env = {k: v for k, v in os.environ.items() if k in ("PYTHONPATH", "LANG", "LC_ALL")}
+        env["PATH"] = self.path()
+        runuser = shutil.which("runuser")
+        if runuser is None:
+            raise HubError(
+                "runuser (util-linux) is not installed: the hub checks each user's environment with it"
+            )
+        for name in self.users:
+            try:
+                done = subprocess.run(
+                    [runuser, "-u", name, "--", str(self.python), "-c", "import ekf_course, autograder"],
+                    env=env,
+                    cwd="/",
+                    capture_output=True,
+                    text=True,
+                    timeout=60,
+                )
+            except (OSError, subprocess.TimeoutExpired) as exc:
+                raise HubError(f"cannot run {self.python} as {name}: {exc}") from exc
+            if done.returncode != 0:
+                said = (done.stderr.strip().splitlines() or ["(no message)"])[-1]
+                raise HubError(
+                    f"{name} cannot run the course's Python {self.python} (it is {self.python.resolve()}): "
+                    f"{said}. Every user's server runs it: install the course in an environment all users "
+                    "can read (python3 -m venv /opt/ekf-course; /opt/ekf-course/bin/pip install "
+                    "'ekf-course[hub]'), and pass its Python with --python"
+                )
+
+    def path(self) -> str:
+        """The users' PATH: the environment's bin folder first (nbgrader runs ``alembic`` by name)."""
+        return os.pathsep.join([str(self.python.parent), "/usr/local/bin", "/usr/bin", "/bin"])
 
     # --- run by JupyterHub before a user's server starts (as root) --------------------------------
 
@@ -148,7 +192,7 @@ class Settings:
         role = "instructor" if name == self.instructor else "student"
         make_exchange(self.exchange)
         env = {
-            "PATH": os.pathsep.join([str(Path(sys.executable).parent), "/usr/local/bin", "/usr/bin", "/bin"]),
+            "PATH": self.path(),
             "JUPYTER_CONFIG_PATH": str(DEPLOY / role),
             "EKF_HUB_ROLE": role,
             "EKF_HUB_EXCHANGE": str(self.exchange),
@@ -264,6 +308,7 @@ def run(args, log=print) -> int:
         hub_port=args.port + 1,
         api_port=args.port + 2,
         course_dir=Path(args.course_dir).expanduser() if args.course_dir else None,
+        python=Path(args.python) if args.python else Path(sys.executable),
     )
     try:
         if args.create_users:
@@ -288,6 +333,7 @@ def run(args, log=print) -> int:
         log(f"  instructor: {settings.instructor} (Formgrader: {url}user/{settings.instructor}/formgrader)")
         log(f"  students: {', '.join(settings.students)} (Nbgrader > Assignment List in JupyterLab)")
         log(f"  course directory: {settings.course()}; exchange: {settings.exchange}")
+        log(f"  the users' Python: {settings.python}")
         log(f"  state and log: {settings.state_dir}")
         log(f"stop it with Ctrl-C here, or: kill -INT {proc.pid}")
         try:

@@ -8,8 +8,10 @@ Start it with ``ekf-course hub`` (which sets the variables below and says what i
 What it sets up (see deploy/jupyterhub/README.md):
 
 - **Accounts**: every user is a Linux account that exists already; ``LocalProcessSpawner`` starts each
-  one's JupyterLab as that user, in their home folder, with this clone's Python environment (the course
-  package ``ekf_ref``/``autograder``/``ekf_course`` is installed there, so fetched notebooks import it).
+  one's JupyterLab as that user, in their home folder, with the course's Python environment
+  (``EKF_HUB_PYTHON``, default the hub's own; the course package ``ekf_ref``/``autograder``/``ekf_course``
+  is installed there, so fetched notebooks import it). Every user must be able to run it: the hub
+  checks that before it starts.
 - **Authenticator**: a *placeholder*, JupyterHub's shared password (``EKF_HUB_PASSWORD``, 8 characters
   or more): anyone with it can log in as any of the listed users. Replace it before a class uses the
   hub (OAuth, or LTI from the LMS: see the README).
@@ -22,9 +24,6 @@ What it sets up (see deploy/jupyterhub/README.md):
   8000; the hub itself and the proxy's API on loopback, ``EKF_HUB_INTERNAL_PORT`` and
   ``EKF_HUB_API_PORT``, ``ekf-course hub`` uses the next two ports), through configurable-http-proxy installed with npm by ``ekf-course setup --hub``.
 """
-
-import sys
-from pathlib import Path
 
 from ekf_course import hub
 
@@ -57,7 +56,7 @@ c.Authenticator.admin_users = set()  # the instructor needs formgrader, not the 
 
 # --- each user's JupyterLab: a real Linux account, this clone's environment ----------------------------
 c.JupyterHub.spawner_class = "localprocess"
-c.Spawner.cmd = [str(Path(sys.executable).parent / "jupyterhub-singleuser")]
+c.Spawner.cmd = [str(settings.python), "-m", "jupyterhub.singleuser"]
 c.Spawner.default_url = "/lab"
 c.Spawner.notebook_dir = "~"
 c.Spawner.start_timeout = 120
