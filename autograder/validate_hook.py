@@ -22,11 +22,13 @@ from __future__ import annotations
 
 import html
 
-#: Hides nbgrader's "The following cell failed:" over the points entry (the dialog sets each
-#: entry's error as HTML, and a ``<style>`` there applies to the dialog).
+#: Hides nbgrader's "The following cell failed:" over the points entry, and wraps every diagnosis
+#: to the dialog's width instead of one line that scrolls sideways (the dialog sets each entry's
+#: error as HTML, and a ``<style>`` there applies to the dialog).
 _STYLE = (
     "<style>#validation-message > div:first-child, #validation-message > div:nth-child(2) "
     "{ display: none; } .ekf-points td, .ekf-points th { padding: 0 0.8em 0 0; text-align: left; }"
+    " #validation-message pre { white-space: pre-wrap; overflow-wrap: anywhere; }"
     "</style>"
 )
 TITLE = "Points per exercise"
