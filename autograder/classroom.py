@@ -1182,7 +1182,8 @@ def _export(out: Path, subs: list[Submission], maxima: dict, sandbox: bool = Tru
 
 
 #: The LMS gradebook export: Canvas's gradebook import matches students by this column, Moodle's
-#: CSV import lets the instructor map it to the username (see README, "Grades into an LMS").
+#: CSV import lets the instructor map it to the username (deploy/jupyterhub/README.md, "Grades into
+#: an LMS").
 LMS_ID = "SIS Login ID"
 LMS_CSV = "lms.csv"
 

@@ -378,7 +378,7 @@ def main(argv=None) -> int:
         help="write a gradebook as the CSV Canvas or Moodle imports",
         description="Read an nbgrader gradebook (a course directory's gradebook.db, formgrader's or "
         "ekf-course grade's) and write the CSV an LMS imports: the student id, one column per "
-        "chapter, the total (README, 'Grades into an LMS').",
+        "chapter, the total (deploy/jupyterhub/README.md, 'Grades into an LMS').",
     )
     p.add_argument("course", help="an nbgrader course directory, or its gradebook.db")
     p.add_argument("--out", help="the CSV to write (default: lms.csv beside the gradebook)")
