@@ -103,9 +103,9 @@ class Steps:
         self._last = self.start
         self.n = 0
 
-    def shot(self, page, name: str) -> None:
+    def shot(self, page, name: str, full_page: bool = True) -> None:
         self.n += 1
-        page.screenshot(path=str(self.folder / f"{self.n:02d}-{name}.png"), full_page=True)
+        page.screenshot(path=str(self.folder / f"{self.n:02d}-{name}.png"), full_page=full_page)
 
     def done(self, name: str) -> None:
         now = time.perf_counter()
@@ -273,17 +273,20 @@ def hub(classroom):
 # --- the browser ---------------------------------------------------------------------------------------
 
 
-def _login(browser, hub, user: str):
-    """Log ``user`` in with the shared password and wait for their JupyterLab (fail with the hub's
-    message and log if their server does not start)."""
-    url = hub["url"]
+def _log_in(browser, hub, user: str):
+    """Log ``user`` in with the shared password (their server starts now; :func:`_lab` waits for it)."""
     ctx = browser.new_context(viewport={"width": 1400, "height": 1000})
     page = ctx.new_page()
     page.set_default_timeout(60_000)
-    page.goto(url + "hub/login")
+    page.goto(hub["url"] + "hub/login")
     page.fill("#username_input", user)
     page.fill("#password_input", PASSWORD)
     page.click("#login_submit")
+    return ctx, page
+
+
+def _lab(hub, page, user: str):
+    """Wait for ``user``'s JupyterLab; fail with the hub's page and log if their server does not start."""
     deadline = time.monotonic() + 150
     lab = re.compile(rf"/user/{user}/lab")
     while not lab.search(page.url):
@@ -298,7 +301,7 @@ def _login(browser, hub, user: str):
             )
         page.wait_for_timeout(500)
     page.wait_for_selector(".jp-LabShell", timeout=120_000)
-    return ctx, page
+    return page
 
 
 def _close_modal(page) -> str:
@@ -354,8 +357,13 @@ def test_release_fetch_validate_submit_grade_feedback(hub):
     with sync_playwright() as p:
         browser = p.chromium.launch(executable_path=chromium, args=list(vendor.CHROMIUM_ARGS))
         try:
+            # everyone logs in at once: the three servers start side by side
+            ictx, ipage = _log_in(browser, hub, inst)
+            actx, apage = _log_in(browser, hub, a)
+            bctx, bpage = _log_in(browser, hub, b)
+
             # 1. the instructor generates and releases the chapter from formgrader
-            ictx, ipage = _login(browser, hub, inst)
+            _lab(hub, ipage, inst)
             ipage.goto(url + f"user/{inst}/formgrader")
             row = _formgrader_row(ipage, chapter)
             row.wait_for(timeout=60_000)
@@ -369,7 +377,7 @@ def test_release_fetch_validate_submit_grade_feedback(hub):
             steps.done("1 release")
 
             # 2. student A: fetch, answer two exercises, Validate, submit
-            actx, apage = _login(browser, hub, a)
+            _lab(hub, apage, a)
             listing = _assignment_list(apage)
             _item(listing, "released", chapter).locator("button:has-text('Fetch')").click()
             _item(listing, "fetched", chapter).wait_for()
@@ -390,6 +398,13 @@ def test_release_fetch_validate_submit_grade_feedback(hub):
             text = message.inner_text()
             steps.shot(apage, "a-validate")
             assert re.search(DIAGNOSIS, text), text
+            wide = apage.evaluate(
+                "[...document.querySelectorAll('#validation-message pre')]"
+                ".filter(e => e.scrollWidth > e.clientWidth + 1).length"
+            )
+            assert wide == 0, f"{wide} diagnoses in the Validate dialog scroll sideways"
+            message.get_by_text(re.compile("angle-wrap bug")).first.scroll_into_view_if_needed()
+            steps.shot(apage, "a-validate-diagnosis", full_page=False)
             assert f"Points per exercise: {got} / {top}" in text, text
             assert re.search(rf"{PASSING}\s+{got} / {got}\s+passed", text), text
             dialog.locator("button.jp-mod-accept").click()
@@ -399,7 +414,7 @@ def test_release_fetch_validate_submit_grade_feedback(hub):
             steps.shot(apage, "a-submitted")
             steps.done("2 student A")
 
-            bctx, bpage = _login(browser, hub, b)
+            _lab(hub, bpage, b)
             listing = _assignment_list(bpage)
             _item(listing, "released", chapter).locator("button:has-text('Fetch')").click()
             _item(listing, "fetched", chapter).locator("button:has-text('Submit')").click()
@@ -459,7 +474,9 @@ def test_release_fetch_validate_submit_grade_feedback(hub):
             # 4. student A fetches the feedback and reads it
             listing = _assignment_list(apage)
             _item(listing, "submitted", chapter).locator("button:has-text('Fetch Feedback')").click()
-            listing.locator("text=(view feedback)").wait_for(timeout=60_000)
+            listing.locator("text=(view feedback)").click()
+            # nbgrader's link only moves the file browser to the feedback folder
+            apage.locator(".jp-DirListing-item", has_text=f"{chapter}.html").wait_for(timeout=60_000)
             steps.shot(apage, "a-feedback-fetched")
             found = sorted((base / "home" / a / chapter / "feedback").glob(f"*/{chapter}.html"))
             assert found, "no feedback file in the student's folder"
@@ -469,7 +486,17 @@ def test_release_fetch_validate_submit_grade_feedback(hub):
             fpage.wait_for_function("document.querySelectorAll('mjx-container').length > 0", timeout=30_000)
             body = fpage.inner_text("body")
             assert f"{chapter} (Score: {got:.1f} / {top:.1f})" in body, body[:2000]
-            assert f"(Score: {got:.1f} / {got:.1f})" in body, body[:2000]
+            scores = re.findall(r"\(Score: (\d+\.\d) / (\d+\.\d)\)", body)
+            assert scores == [
+                ("4.0", "11.0"),
+                ("4.0", "4.0"),
+                ("0.0", "2.0"),
+                ("0.0", "2.0"),
+                ("0.0", "3.0"),
+            ], (
+                scores,
+                body[:2000],
+            )
             assert re.search(DIAGNOSIS, body), body[:4000]
             overflowing = fpage.evaluate(
                 "[...document.querySelectorAll('.output_area pre')]"
@@ -480,9 +507,9 @@ def test_release_fetch_validate_submit_grade_feedback(hub):
                 "[...document.querySelectorAll('.text_cell_render')].some(e => /\\$[^$]+\\$/.test(e.innerText))"
             )
             assert not raw_math, "math left raw on the feedback page"
-            diag = fpage.locator(".output_error").first
-            diag.scroll_into_view_if_needed()
             steps.shot(fpage, "a-feedback-page")
+            fpage.get_by_text(re.compile("angle-wrap bug")).first.scroll_into_view_if_needed()
+            steps.shot(fpage, "a-feedback-diagnosis", full_page=False)
             steps.done("4 feedback read")
         finally:
             browser.close()
