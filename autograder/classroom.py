@@ -1194,6 +1194,7 @@ def export_lms(db: Path, path: Path, course_id: str = COURSE_ID) -> list[dict]:
     chapter not submitted counting 0. Returns the rows written."""
     from nbgrader.api import Gradebook, MissingEntry
 
+    _ensure_path()  # a gradebook without its alembic_version table runs alembic when opened
     with Gradebook(f"sqlite:///{db}", course_id) as gb:
         assignments = sorted(gb.assignments, key=lambda a: a.name)
         names = [a.name for a in assignments]
