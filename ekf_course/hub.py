@@ -41,7 +41,7 @@ DEFAULT_COURSE = "ekf-course"
 #: The exchange's mode, as nbgrader documents it (``mkdir``, then ``chmod ugo+rw``).
 EXCHANGE_MODE = 0o777
 PROXY = DEPLOY / "node_modules" / ".bin" / "configurable-http-proxy"
-PROXY_HINT = "run `ekf-course setup --hub` first (it installs configurable-http-proxy with npm)"
+PROXY_HINT = "run `ekf-course setup` first (it installs configurable-http-proxy with npm)"
 
 
 class HubError(RuntimeError):
@@ -49,7 +49,7 @@ class HubError(RuntimeError):
 
 
 def proxy_command() -> Path:
-    """configurable-http-proxy as ``ekf-course setup --hub`` installed it (npm, like the book's assets)."""
+    """configurable-http-proxy as ``ekf-course setup`` installed it (npm, like the book's assets)."""
     if not PROXY.is_file():
         raise HubError(f"configurable-http-proxy is not installed ({PROXY}): {PROXY_HINT}")
     return PROXY

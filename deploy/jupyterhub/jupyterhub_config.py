@@ -21,8 +21,9 @@ What it sets up (see deploy/jupyterhub/README.md):
   students get the Assignments tab and Validate, the instructor also formgrader and Create Assignment.
   The per-role Jupyter configuration is in ``deploy/jupyterhub/{instructor,student}/``.
 - **Network**: the hub listens on ``EKF_HUB_IP`` (default 127.0.0.1) port ``EKF_HUB_PORT`` (default
-  8000; the hub itself and the proxy's API on loopback, ``EKF_HUB_INTERNAL_PORT`` and
-  ``EKF_HUB_API_PORT``, ``ekf-course hub`` uses the next two ports), through configurable-http-proxy installed with npm by ``ekf-course setup --hub``.
+  8000) through configurable-http-proxy (installed with npm by ``ekf-course setup``); the hub itself
+  and the proxy's API stay on loopback, ``EKF_HUB_INTERNAL_PORT`` and ``EKF_HUB_API_PORT``
+  (``ekf-course hub`` takes the next two ports).
 """
 
 from ekf_course import hub
