@@ -66,8 +66,8 @@ CH05_UPDATE_NO_WRAP = '''def ekf_update(x, P, z, R, h, H_jac):
 CHAPTER = "ch05_ekf_update"
 #: What student A types (function name -> the cell's new code).
 ANSWERS = {"range_bearing_H": CH05_H, "ekf_update": CH05_UPDATE_NO_WRAP}
-#: The diagnosis of the missing wrap, as the student reads it.
-DIAGNOSIS = r"must be wrapped into \(−π, π\] \(angle-wrap bug\)"
+#: The diagnosis of the missing wrap, as the student reads it (the grader may break its lines).
+DIAGNOSIS = r"must\s+be\s+wrapped\s+into\s+\(−π,\s+π\]\s+\(angle-wrap\s+bug\)"
 PASSING = "ex1_range_bearing_H"
 #: Student A's points and the chapter's maximum.
 GOT, TOP = 4, 11
@@ -403,7 +403,7 @@ def test_release_fetch_validate_submit_grade_feedback(hub):
                 ".filter(e => e.scrollWidth > e.clientWidth + 1).length"
             )
             assert wide == 0, f"{wide} diagnoses in the Validate dialog scroll sideways"
-            message.get_by_text(re.compile("angle-wrap bug")).first.scroll_into_view_if_needed()
+            message.get_by_text(re.compile(r"angle-wrap\s+bug")).first.scroll_into_view_if_needed()
             steps.shot(apage, "a-validate-diagnosis", full_page=False)
             assert f"Points per exercise: {got} / {top}" in text, text
             assert re.search(rf"{PASSING}\s+{got} / {got}\s+passed", text), text
@@ -508,7 +508,7 @@ def test_release_fetch_validate_submit_grade_feedback(hub):
             )
             assert not raw_math, "math left raw on the feedback page"
             steps.shot(fpage, "a-feedback-page")
-            fpage.get_by_text(re.compile("angle-wrap bug")).first.scroll_into_view_if_needed()
+            fpage.get_by_text(re.compile(r"angle-wrap\s+bug")).first.scroll_into_view_if_needed()
             steps.shot(fpage, "a-feedback-diagnosis", full_page=False)
             steps.done("4 feedback read")
         finally:
