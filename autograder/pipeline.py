@@ -13,7 +13,10 @@ instructor who runs ``nbgrader autograde`` / ``generate_feedback`` directly gets
 - :class:`RestoreHiddenTests` before ``OverwriteCells``, so that nbgrader's "checksum has changed"
   warning fires only for a test cell a student actually edited;
 - ``nbgrader validate`` that survives a kernel ignoring the interrupt, with a timeout message that
-  says which cell may hang (:func:`_configure_validate`).
+  says which cell may hang (:func:`configure_validate`);
+- nbgrader's ``alembic`` found however Jupyter was started (:func:`ensure_alembic`): a new gradebook
+  runs it by name from PATH, and ``.venv/bin/jupyter lab`` does not put ``.venv/bin`` there, so
+  formgrader's first page hung on a 500 and left the gradebook without its ``alembic_version``.
 
 Why that warning fired for every test cell: ``generate_assignment`` records each locked cell's source and
 checksum in the gradebook *with* its hidden tests, then removes them (``ClearHiddenTests``) for the
@@ -27,6 +30,9 @@ done anyway; an edited cell still differs and is still reported and restored by 
 from __future__ import annotations
 
 import os
+import re
+import sys
+from pathlib import Path
 
 from jinja2 import BytecodeCache
 from nbconvert.exporters import HTMLExporter
@@ -136,6 +142,37 @@ class FeedbackExporter(HTMLExporter):
         environment.bytecode_cache = self._code
         return environment
 
+    def from_notebook_node(self, nb, resources=None, **kw):
+        output, resources = super().from_notebook_node(nb, resources, **kw)
+        return offline_feedback(output), resources
+
+
+#: The MathJax of a feedback page, from the book's npm install (``ekf-course setup``): the SVG
+#: build, which carries its fonts, so it works inlined (nbgrader releases only the HTML file).
+FEEDBACK_MATHJAX = Path(__file__).resolve().parent.parent / "book/node_modules/mathjax/es5/tex-svg.js"
+_MATHJAX_BLOCK = re.compile(r"<!-- Load mathjax -->.*?<!-- End of mathjax configuration -->", re.S)
+_MATHJAX_CONFIG = (
+    "<script>window.MathJax = {tex: {inlineMath: [['$', '$'], ['\\\\(', '\\\\)']], "
+    "displayMath: [['$$', '$$'], ['\\\\[', '\\\\]']], processEscapes: true}, "
+    "svg: {fontCache: 'global'}, options: {enableMenu: false}};</script>"
+)
+#: A diagnosis (an error or printed output) wraps to the page instead of scrolling sideways.
+_WRAP_CSS = (
+    "<style>.output_area pre, .output_subarea pre { white-space: pre-wrap; overflow-wrap: anywhere; "
+    "overflow-x: visible; }</style>"
+)
+
+
+def offline_feedback(html: str, mathjax: Path = FEEDBACK_MATHJAX) -> str:
+    """A feedback page that reads offline: nbconvert's MathJax from a CDN replaced by the course's
+    own copy, inlined (about 2 MB; without ``ekf-course setup``'s npm install the CDN stays), and
+    outputs wrapped to the page's width."""
+    if mathjax.is_file() and _MATHJAX_BLOCK.search(html):
+        script = mathjax.read_text(encoding="utf-8")
+        block = f"{_MATHJAX_CONFIG}\n<script>{script}</script>"
+        html = _MATHJAX_BLOCK.sub(lambda _: block, html, count=1)
+    return html.replace("</head>", _WRAP_CSS + "\n</head>", 1)
+
 
 def configure(cfg, *, sandbox: bool = True, limits=None, timeout: int | None = None):
     """Set the course's autograde and feedback pipeline on the traitlets config ``cfg``."""
@@ -165,7 +202,8 @@ def configure(cfg, *, sandbox: bool = True, limits=None, timeout: int | None = N
         cfg.SandboxedKernelManager.max_file_size = str(limits.file_size)
         cfg.SandboxedKernelManager.cpu_time = limits.cpu_time
         cfg.SandboxedKernelManager.scratch = str(limits.scratch)
-    _configure_validate(cfg)
+    configure_validate(cfg)
+    ensure_alembic()
     cfg.GenerateFeedback.preprocessors = [
         GetGrades,
         ClearHiddenTests,
@@ -177,7 +215,18 @@ def configure(cfg, *, sandbox: bool = True, limits=None, timeout: int | None = N
     return cfg
 
 
-def _configure_validate(cfg) -> None:
+def ensure_alembic() -> None:
+    """Put this interpreter's bin folder (where pip put ``alembic``) first on PATH, if it is not on it.
+
+    nbgrader runs ``alembic heads`` by name when it creates a gradebook. Called by :func:`configure`,
+    so by every ``nbgrader_config.py`` of the course: formgrader and the Assignments tab read it in
+    the Jupyter server's own process, before they open the gradebook."""
+    bindir = str(Path(sys.executable).parent)
+    if bindir not in os.environ.get("PATH", "").split(os.pathsep):
+        os.environ["PATH"] = bindir + os.pathsep + os.environ.get("PATH", "")
+
+
+def configure_validate(cfg) -> None:
     """``nbgrader validate`` with this configuration (run from the repository root).
 
     nbgrader's validator runs the notebook with its own ``Execute`` (not the guarded executor: it

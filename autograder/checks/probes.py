@@ -93,6 +93,7 @@ def replay(
     R = r * (batch.R if R is None else R)
     x_before, P_before = x, P
     first = np.ones(N * T, dtype=bool)
+
     def F_jac(s, u):  # the mistake "F at the predicted state" evaluates it after the move
         return ekf_ref.unicycle_F(ekf_ref.unicycle_f(s, u) if F_at_pred else s, u)
 

@@ -19,8 +19,8 @@ import nbformat
 import pytest
 
 from autograder import classroom
-from autograder.run.judge import judged_calls
 from autograder.fixtures import make_fixtures as fx
+from autograder.run.judge import judged_calls
 
 REPO = Path(__file__).resolve().parents[2]
 GENERIC = None if os.environ.get("EKF_FIXTURES", "").strip().lower() == "all" else fx.DEFAULT_GENERIC
