@@ -202,6 +202,9 @@ def cmd_grade(args) -> int:
         scratch=args.scratch,
     )
     out = args.out or "grading"  # where a crash log goes if the course directory is not known yet
+    course = course_root(args.course)
+    if course is None:
+        return 2
     try:
         submissions, out = classroom.course_input(args.submissions, args.out, log=_print)
         classroom.grade(
@@ -220,6 +223,7 @@ def cmd_grade(args) -> int:
             ),
             job_timeout=args.job_timeout,
             max_output=args.max_output,
+            root=course,
         )
     except classroom.GradeError as exc:
         _print(str(exc))
@@ -231,6 +235,25 @@ def cmd_grade(args) -> int:
         _print(f"ekf-course grade failed: {type(exc).__name__}: {exc}. {_crash_log(out)}")
         return 1
     return 0
+
+
+def course_root(given: str | None) -> Path | None:
+    """The course's clone (it holds ``solutions/``): ``given``, or the one this package was installed
+    from in editable mode; None, after saying what to pass, when there is none (a regular install)."""
+    from autograder import classroom
+
+    root = Path(given).expanduser().resolve() if given else classroom.REPO
+    if (root / "solutions").is_dir():
+        return root
+    if given:
+        _print(f"ekf-course grade: {root} is not the course's clone: it has no solutions/ folder")
+    else:
+        _print(
+            "ekf-course grade: this install has no course notebooks (solutions/): it is a regular "
+            "install, not the clone. Pass the clone with --course PATH (git clone the course, then "
+            "--course that folder), or install the clone in editable mode (pip install -e .)."
+        )
+    return None
 
 
 def _crash_log(out: str) -> str:
@@ -428,6 +451,12 @@ def main(argv=None) -> int:
         "--no-sandbox",
         action="store_true",
         help="grade WITHOUT a sandbox (learner code runs as you); warned on every run and in report.csv",
+    )
+    p.add_argument(
+        "--course",
+        metavar="CLONE",
+        help="the course's clone, whose solutions/ the grades are computed from (default: the clone this "
+        "package was installed from in editable mode)",
     )
     p.set_defaults(func=cmd_grade)
 

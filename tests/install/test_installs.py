@@ -90,3 +90,60 @@ def test_grading_without_its_extra_says_which_to_install(tmp_path):
     proc = _run("from ekf_course.cli import main\nraise SystemExit(main(['grade', 'subs']))\n", tmp_path)
     assert proc.returncode == 2
     assert "needs the 'grade' extra" in proc.stdout and "pip install 'ekf-course[grade]'" in proc.stdout
+
+
+# --- grading from a regular (non-editable) install ---------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def regular_install(tmp_path_factory):
+    """The project installed as a wheel (not editable) into a folder of its own, first on the path:
+    the layout of ``pip install .``, where the package has no clone around it."""
+    target = tmp_path_factory.mktemp("site")
+    subprocess.run(
+        [sys.executable, "-m", "pip", "install", "-q", "--no-deps", "--no-build-isolation", "--target",
+         str(target), str(REPO)],
+        check=True, capture_output=True, text=True,
+    )  # fmt: skip
+    return target
+
+
+def _grade(site: Path, cwd: Path, *args) -> subprocess.CompletedProcess:
+    env = {**os.environ, "PYTHONPATH": str(site)}
+    return subprocess.run(
+        [sys.executable, "-m", "ekf_course.cli", "grade", *args],
+        cwd=cwd, env=env, capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+
+
+def test_grading_from_a_regular_install_asks_for_the_clone(regular_install, tmp_path):
+    (tmp_path / "subs").mkdir()
+    out = _grade(regular_install, tmp_path, str(tmp_path / "subs"))
+    assert out.returncode == 2, out.stdout + out.stderr
+    assert "regular install" in out.stdout and "--course PATH" in out.stdout
+    assert "Traceback" not in out.stdout + out.stderr
+    wrong = _grade(regular_install, tmp_path, str(tmp_path / "subs"), "--course", str(tmp_path))
+    assert wrong.returncode == 2 and "has no solutions/ folder" in wrong.stdout
+
+
+@pytest.mark.slow
+def test_a_regular_install_grades_with_the_clone_given(regular_install, tmp_path):
+    """--course names the clone: a blank chapter-1 release is graded (0 of its points), from the
+    installed package, not the clone's."""
+    release = REPO / "lessons" / "ch01_kf_recap" / "ch01_kf_recap.ipynb"
+    (tmp_path / "subs" / "ann").mkdir(parents=True)
+    (tmp_path / "subs" / "ann" / release.name).write_bytes(release.read_bytes())
+    out = _grade(
+        regular_install, tmp_path, str(tmp_path / "subs"), "--course", str(REPO), "--out", str(tmp_path / "g")
+    )
+    assert out.returncode == 0, out.stdout + out.stderr
+    import csv
+
+    with open(tmp_path / "g" / "report.csv", newline="", encoding="utf-8") as fh:
+        (row,) = list(csv.DictReader(fh))
+    assert row["student_id"] == "ann" and float(row["score"]) == 0.0 and float(row["max_score"]) > 0
+
+
+def test_a_regular_install_ships_no_test_corpus(regular_install):
+    assert (regular_install / "autograder" / "checks").is_dir()
+    assert not (regular_install / "autograder" / "fixtures").exists()
