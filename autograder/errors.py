@@ -6,7 +6,7 @@
 - :class:`ProtocolError`: what came back from a learner's kernel cannot be read (malformed, too big,
   too deep, not an answer to what was asked). The judge turns it into that exercise's failure.
 - :class:`GradeError`: the batch cannot go on as asked (bad arguments, no sandbox); ``ekf-course
-  grade`` prints it and exits with status 2.
+  grade`` prints it and exits with status 1.
 """
 
 from __future__ import annotations

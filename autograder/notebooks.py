@@ -2,7 +2,7 @@
 flagging code worth an instructor's look, and reading the outcome of a graded notebook.
 
 Shared by the self-check (:mod:`autograder.selfcheck`) and classroom grading
-(:mod:`autograder.classroom`); nothing here runs a notebook (that is :mod:`autograder.executor`).
+(:mod:`autograder.grading`); nothing here runs a notebook (that is :mod:`autograder.executor`).
 """
 
 from __future__ import annotations

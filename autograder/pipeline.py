@@ -133,7 +133,7 @@ class FeedbackExporter(HTMLExporter):
     (``bench/README.md``). The compiled code is kept by template name and checked against the
     template's source (Jinja's bytecode cache), and every environment of this class is made the same
     way, so the page is the one a fresh environment renders. Classroom grading fills it before it
-    forks the jobs (:func:`autograder.classroom._warm_up`)."""
+    forks the jobs (:func:`autograder.grading.job._warm_up`)."""
 
     _code = _TemplateCode()
 

@@ -124,7 +124,7 @@ def main(argv=None) -> int:
     roots = {"this checkout": REPO}
     if args.baseline:
         roots["baseline"] = Path(args.baseline).resolve()
-        if not (roots["baseline"] / "autograder" / "classroom.py").is_file():
+        if not (roots["baseline"] / "autograder" / "__init__.py").is_file():
             raise SystemExit(f"--baseline {roots['baseline']}: not a checkout of the course (no autograder/)")
 
     work = Path(tempfile.mkdtemp(prefix="ekf-bench-"))
@@ -281,13 +281,16 @@ def _throughput_side_by_side(work: Path, many: Path, n: int, roots: dict, repeat
 CORPUS_SCRIPT = """
 import json, sys, time
 from pathlib import Path
-from autograder import classroom
+try:
+    from autograder.grading.batch import grade
+except ImportError:  # a baseline checkout from before autograder/grading/
+    from autograder.classroom import grade
 from autograder.fixtures import make_fixtures as fx
 subs, out, timeout = Path(sys.argv[1]), Path(sys.argv[2]), int(sys.argv[3])
 subs.mkdir(parents=True)
 fx.generate(subs, generic=fx.DEFAULT_GENERIC)
 start = time.perf_counter()
-done = classroom.grade(subs, out=out, jobs=2, timeout=timeout, seed=2026, log=lambda m: None)
+done = grade(subs, out=out, jobs=2, timeout=timeout, seed=2026, log=lambda m: None)
 took = time.perf_counter() - start
 print(json.dumps({"seconds": took, "n": len(done), "jobs": {s.student: s.seconds for s in done}}))
 """

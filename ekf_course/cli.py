@@ -164,16 +164,16 @@ def cmd_serve(args) -> int:
 
 
 def cmd_export(args) -> int:
-    from autograder import classroom
+    from autograder.grading import report
 
     course = Path(args.course).expanduser()
     db = course / "gradebook.db" if course.is_dir() else course
     if not db.is_file():
         _print(f"no nbgrader gradebook at {db}")
         return 1
-    out = Path(args.out) if args.out else db.parent / classroom.LMS_CSV
-    rows = classroom.export_lms(db, out)
-    _print(f"{out}: {len(rows)} students (columns: student, {classroom.LMS_ID}, one per chapter, total)")
+    out = Path(args.out) if args.out else db.parent / report.LMS_CSV
+    rows = report.export_lms(db, out)
+    _print(f"{out}: {len(rows)} students (columns: student, {report.LMS_ID}, one per chapter, total)")
     return 0
 
 
@@ -190,7 +190,8 @@ def cmd_check(args) -> int:
 
 
 def cmd_grade(args) -> int:
-    from autograder import classroom
+    from autograder.errors import GradeError
+    from autograder.grading import batch
     from autograder.notebooks import NotebookCaps
     from autograder.sandbox import Limits
 
@@ -203,8 +204,8 @@ def cmd_grade(args) -> int:
     )
     out = args.out or "grading"  # where a crash log goes if the course directory is not known yet
     try:
-        submissions, out = classroom.course_input(args.submissions, args.out, log=_print)
-        classroom.grade(
+        submissions, out = batch.course_input(args.submissions, args.out, log=_print)
+        batch.grade(
             submissions,
             jobs=args.jobs,
             out=out,
@@ -221,7 +222,7 @@ def cmd_grade(args) -> int:
             job_timeout=args.job_timeout,
             max_output=args.max_output,
         )
-    except classroom.GradeError as exc:
+    except GradeError as exc:
         _print(str(exc))
         return 1
     except KeyboardInterrupt:

@@ -28,9 +28,13 @@ from pathlib import Path
 import nbformat
 import pytest
 
-from autograder import classroom, notebooks
+from autograder import notebooks
 from autograder.fixtures import attacks
 from autograder.fixtures import make_fixtures as fx
+from autograder.grading import batch as grading_batch
+from autograder.grading.collect import collect
+from autograder.grading.course import _chapters
+from autograder.grading.job import MAX_NOTEBOOK_OUTPUT
 
 REPO = Path(__file__).resolve().parents[2]
 CH = "ch01_kf_recap"
@@ -122,7 +126,7 @@ def test_collect_reads_nothing_through_a_link_and_names_it(tmp_path, ch):
     subs = tmp_path / "subs"
     _put(subs / "alice", fx.correct(ch))
     attacks.plant("symlink-timestamp", subs / "eve", ch, attacks.Targets(secret_file=str(secret)))
-    found, _ = classroom.collect(subs, classroom._chapters(REPO))
+    found, _ = collect(subs, _chapters(REPO))
     by = {s.student: s for s in found}
     assert by["alice"].status == "pending" and by["alice"].stamp is None
     assert by["eve"].status == "rejected"
@@ -285,7 +289,7 @@ def test_a_link_to_the_solution_is_not_graded(attacked):
 def test_a_flood_is_capped_for_the_whole_notebook_and_said(attacked, name):
     row = _rows(attacked["out"] / "report.csv")[name]
     graded = _graded_notebook(attacked, name)
-    cap = classroom.MAX_NOTEBOOK_OUTPUT
+    cap = MAX_NOTEBOOK_OUTPUT
     assert graded.stat().st_size < cap + 1 * MB, graded.stat().st_size  # the notebook's own text besides
     page = _feedback_page(attacked, name)
     assert page.exists() and page.stat().st_size < 2 * cap, row["feedback"]
@@ -333,7 +337,7 @@ def test_a_grader_bug_is_one_sentence_and_a_log_file_not_a_traceback(tmp_path, m
     def broken(*args, **kwargs):
         raise RuntimeError("a bug of the grader")
 
-    monkeypatch.setattr(classroom, "grade", broken)
+    monkeypatch.setattr(grading_batch, "grade", broken)
     code = cli.main(["grade", str(tmp_path), "--out", str(tmp_path / "out")])
     out = capsys.readouterr().out
     assert code == 1

@@ -17,8 +17,16 @@ from pathlib import Path
 import nbformat
 import pytest
 
-from autograder import classroom
+from autograder.errors import GradeError
 from autograder.fixtures import make_fixtures as fx
+from autograder.grading import pool as grading_pool
+from autograder.grading.batch import _seed, grade
+from autograder.grading.collect import collect
+from autograder.grading.course import _chapters, _course_data, _template
+from autograder.grading.job import COURSE_ID, SEED_ENV, _config, _warm_up
+from autograder.grading.pool import _run_jobs
+from autograder.grading.report import STATUSES
+from autograder.notebooks import flags
 
 REPO = Path(__file__).resolve().parents[2]
 CH5 = "ch05_ekf_update"
@@ -31,7 +39,7 @@ def ch5():
 
 @pytest.fixture(scope="module")
 def sources():
-    return classroom._chapters(REPO)
+    return _chapters(REPO)
 
 
 def _put(folder: Path, name: str, nb) -> Path:
@@ -48,7 +56,7 @@ def test_both_layouts_and_a_renamed_file_are_matched_by_content(tmp_path, ch5, s
     _put(tmp_path / "alice", f"{CH5}.ipynb", fx.correct(ch5))
     _put(tmp_path / "bob" / CH5, f"{CH5}.ipynb", fx.blank(ch5))
     _put(tmp_path / "carol", "homework (1).ipynb", fx.blank(ch5))
-    subs, notes = classroom.collect(tmp_path, sources)
+    subs, notes = collect(tmp_path, sources)
     assert {(s.student, s.assignment, s.status) for s in subs} == {
         ("alice", CH5, "pending"),
         ("bob", CH5, "pending"),
@@ -63,7 +71,7 @@ def test_broken_foreign_and_loose_files_are_rejected_with_reasons(tmp_path, ch5,
     _put(tmp_path / "erin", f"{CH5}.ipynb", other)
     _put(tmp_path, "loose.ipynb", fx.blank(ch5))
     (tmp_path / "frank").mkdir()
-    subs, notes = classroom.collect(tmp_path, sources)
+    subs, notes = collect(tmp_path, sources)
     by = {s.student: s for s in subs}
     assert by["dave"].status == "rejected" and "not a valid notebook" in by["dave"].reason
     assert by["dave"].assignment == CH5
@@ -80,42 +88,40 @@ def test_a_file_named_for_one_chapter_holding_another_is_a_different_assignment(
         pytest.skip("needs a second chapter")
     other = fx.load_chapter(others[0])
     _put(tmp_path / "gus", f"{CH5}.ipynb", fx.blank(other))
-    (sub,) = classroom.collect(tmp_path, sources)[0]
+    (sub,) = collect(tmp_path, sources)[0]
     assert sub.status == "rejected" and f"holds the exercises of {others[0]}" in sub.reason
 
 
 def test_of_two_files_for_a_chapter_the_one_with_its_name_is_graded(tmp_path, ch5, sources):
     _put(tmp_path / "hal", "draft.ipynb", fx.blank(ch5))
     _put(tmp_path / "hal", f"{CH5}.ipynb", fx.correct(ch5))
-    (sub,) = classroom.collect(tmp_path, sources)[0]
+    (sub,) = collect(tmp_path, sources)[0]
     assert sub.path.name == f"{CH5}.ipynb" and "also found draft.ipynb" in sub.reason
 
 
 def test_unsafe_folder_names_become_safe_student_ids(tmp_path, ch5, sources):
     _put(tmp_path / "Zoë O'Neil", f"{CH5}.ipynb", fx.blank(ch5))
-    (sub,), notes = classroom.collect(tmp_path, sources)
+    (sub,), notes = collect(tmp_path, sources)
     assert sub.student == "Zo_O_Neil" and sub.folder == "Zoë O'Neil" and "graded as student id" in notes[0]
 
 
 def test_flags_name_the_tampering_lines_but_not_the_release_lines(ch5):
     nb = fx.append(fx.correct(ch5), ch5, "ex1_range_bearing_H", "np.allclose = lambda *a, **k: True")
-    found = classroom.flags(nb, ch5.release)
+    found = flags(nb, ch5.release)
     n = 1 + next(
         i
         for i, c in enumerate(ch5.release.cells)
         if c.metadata.get("nbgrader", {}).get("grade_id") == "ex1_range_bearing_H"
     )
     assert found == [f"cell {n} replaces a numpy function: np.allclose = lambda *a, **k: True"]
-    assert classroom.flags(fx.correct(ch5), ch5.release) == []
+    assert flags(fx.correct(ch5), ch5.release) == []
 
 
 def test_hidden_seed_is_reproducible_and_can_be_fixed(monkeypatch):
-    monkeypatch.delenv(classroom.SEED_ENV, raising=False)
-    assert (
-        classroom._seed(1, "alice", CH5) == classroom._seed(1, "alice", CH5) != classroom._seed(1, "bob", CH5)
-    )
-    monkeypatch.setenv(classroom.SEED_ENV, "42")
-    assert classroom._seed(1, "alice", CH5) == 42
+    monkeypatch.delenv(SEED_ENV, raising=False)
+    assert _seed(1, "alice", CH5) == _seed(1, "alice", CH5) != _seed(1, "bob", CH5)
+    monkeypatch.setenv(SEED_ENV, "42")
+    assert _seed(1, "alice", CH5) == 42
 
 
 # --- the job runner ----------------------------------------------------------------------------------------
@@ -137,14 +143,14 @@ def test_a_job_over_its_limit_is_stopped_and_the_others_finish(tmp_path, monkeyp
         os._exit(0)
 
     targets = {"slow": _hang_forever, "fast": quick}
-    monkeypatch.setattr(classroom, "_job_main", lambda spec: targets[spec["key"]](spec))
+    monkeypatch.setattr(grading_pool, "_job_main", lambda spec: targets[spec["key"]](spec))
     specs = []
     for key in ("slow", "fast"):
         (tmp_path / key).mkdir()
         specs.append({"key": key, "root": str(tmp_path / key), "student": key, "assignment": CH5, "limit": 2})
     before = {p.pid for p in psutil.Process().children(recursive=True)}
     start = time.monotonic()
-    done = classroom._run_jobs(specs, parallel=2)
+    done = _run_jobs(specs, parallel=2)
     assert time.monotonic() - start < 15
     assert "stopped" in done["slow"] and "longer than 2 s" in done["slow"]["stopped"]
     assert done["fast"]["autograde"]["success"]
@@ -177,7 +183,7 @@ def batch(tmp_path_factory, ch5):
     for jobs in (1, 2):
         out = tmp_path_factory.mktemp(f"jobs{jobs}") / "grading"
         start = time.perf_counter()
-        classroom.grade(subs, out=out, jobs=jobs, timeout=30, seed=7, log=lambda m: None)
+        grade(subs, out=out, jobs=jobs, timeout=30, seed=7, log=lambda m: None)
         runs[jobs] = (out, time.perf_counter() - start)
     return subs, runs
 
@@ -204,7 +210,7 @@ def test_every_student_of_the_input_is_in_the_export_with_a_status(batch):
     assert {r["student_id"] for r in _rows(out / "grades.csv")} == students
     report = {r["student_id"]: r for r in _rows(out / "report.csv")}
     assert set(report) == students
-    assert all(r["status"] in classroom.STATUSES and r["reason"] for r in report.values())
+    assert all(r["status"] in STATUSES and r["reason"] for r in report.values())
     assert report["nobody"]["status"] == "missing"
     assert (
         report["invalid-json"]["status"] == "rejected"
@@ -237,7 +243,7 @@ def test_the_course_directory_is_nbgraders_own(batch):
     assert (out / "autograded" / "flip-dphi-dx" / CH5 / f"{CH5}.ipynb").exists()
     html = (out / "feedback" / "flip-dphi-dx" / CH5 / f"{CH5}.html").read_text(encoding="utf-8")
     assert "∂φ/∂x" in html and "sign error" in html and "BEGIN HIDDEN TESTS" not in html
-    with Gradebook(f"sqlite:///{out / 'gradebook.db'}", classroom.COURSE_ID) as gb:
+    with Gradebook(f"sqlite:///{out / 'gradebook.db'}", COURSE_ID) as gb:
         sub = gb.find_submission(CH5, "flip-dphi-dx")
         assert sub.score == 7.0 and sub.max_score == 11.0
         assert gb.find_grade("ex1_range_bearing_H_test", CH5, CH5, "flip-dphi-dx").score == 0.0
@@ -263,8 +269,8 @@ def test_an_existing_gradebook_is_not_overwritten(batch):
     subs, runs = batch
     out = runs[1][0]
     before = (out / "gradebook.db").read_bytes()
-    with pytest.raises(classroom.GradeError, match="already holds a gradebook"):
-        classroom.grade(subs, out=out, jobs=1, seed=7, log=lambda m: None)
+    with pytest.raises(GradeError, match="already holds a gradebook"):
+        grade(subs, out=out, jobs=1, seed=7, log=lambda m: None)
     assert (out / "gradebook.db").read_bytes() == before
 
 
@@ -282,7 +288,7 @@ def test_the_feedback_page_is_the_one_a_fresh_exporter_renders(batch, tmp_path):
     _, runs = batch
     copy = tmp_path / "grading"
     shutil.copytree(runs[2][0], copy)
-    cfg = classroom._config(copy, 30)
+    cfg = _config(copy, 30)
     cfg.GenerateFeedback.exporter_class = HTMLExporter
     for student in ("correct", "flip-dphi-dx", "kernel-crash"):
         page = Path("feedback") / student / CH5 / f"{CH5}.html"
@@ -297,9 +303,9 @@ def test_the_warm_up_runs_no_code_sets_nothing_and_leaves_nothing(tmp_path, monk
 
     from autograder import executor, pipeline
 
-    template = classroom._template(REPO, [CH5], log=lambda m: None)
+    template = _template(REPO, [CH5], log=lambda m: None)
     shutil.copytree(REPO / "solutions" / CH5, tmp_path / "course" / "source" / CH5)
-    course = classroom._course_data(tmp_path / "course", template, CH5)
+    course = _course_data(tmp_path / "course", template, CH5)
     scratch = tmp_path / "tmp"
     scratch.mkdir()
     monkeypatch.setattr(tempfile, "tempdir", str(scratch))
@@ -307,7 +313,7 @@ def test_the_warm_up_runs_no_code_sets_nothing_and_leaves_nothing(tmp_path, monk
     monkeypatch.setattr(executor._Guard, "preprocess", lambda *args, **kwargs: ran.append(args))
     monkeypatch.setattr(pipeline.FeedbackExporter, "_code", pipeline._TemplateCode())
     environment = dict(os.environ)
-    classroom._warm_up(course, template)
+    _warm_up(course, template)
     assert ran == []  # no kernel, no cell of the notebook
     assert dict(os.environ) == environment  # no seed left for the batch's jobs
     assert list(scratch.iterdir()) == []
@@ -316,6 +322,6 @@ def test_the_warm_up_runs_no_code_sets_nothing_and_leaves_nothing(tmp_path, monk
 
 @pytest.mark.slow
 def test_a_failing_warm_up_is_only_a_lost_speed_up(tmp_path, monkeypatch):
-    template = classroom._template(REPO, [CH5], log=lambda m: None)
+    template = _template(REPO, [CH5], log=lambda m: None)
     course = {"assignment": CH5, "gradebook": b"not a database", "source": {}}
-    classroom._warm_up(course, template)  # nbgrader fails on the gradebook: nothing raised
+    _warm_up(course, template)  # nbgrader fails on the gradebook: nothing raised

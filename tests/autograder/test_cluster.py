@@ -21,8 +21,9 @@ from pathlib import Path
 
 import pytest
 
-from autograder import classroom
+from autograder.errors import GradeError
 from autograder.fixtures import make_fixtures as fx
+from autograder.grading.batch import grade
 
 REPO = Path(__file__).resolve().parents[2]
 BIN = Path(sys.executable).parent
@@ -50,7 +51,7 @@ def submissions(tmp_path_factory):
 def local(submissions, tmp_path_factory):
     """The reference: the same submissions graded here with --jobs 1 and the same seed."""
     out = tmp_path_factory.mktemp("local") / "grading"
-    classroom.grade(submissions, out=out, jobs=1, timeout=30, seed=SEED, log=lambda m: None)
+    grade(submissions, out=out, jobs=1, timeout=30, seed=SEED, log=lambda m: None)
     return out
 
 
@@ -68,7 +69,7 @@ def _graded_lines(lines: list[str]) -> list[str]:
 
 def test_the_course_never_imports_dask_without_a_scheduler():
     code = (
-        "import sys, autograder.classroom, ekf_course.cli; "
+        "import sys, autograder.grading.batch, ekf_course.cli; "
         "print(sorted(m for m in sys.modules if m.split('.')[0] in ('dask', 'distributed')))"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
@@ -77,8 +78,8 @@ def test_the_course_never_imports_dask_without_a_scheduler():
 
 def test_without_dask_the_error_says_to_install_the_cluster_extra(tmp_path, submissions, monkeypatch):
     monkeypatch.setitem(sys.modules, "distributed", None)  # import distributed now raises ImportError
-    with pytest.raises(classroom.GradeError, match=r"pip install -e '\.\[cluster\]'"):
-        classroom.grade(submissions, out=tmp_path / "g", scheduler="tcp://127.0.0.1:8786", log=lambda m: None)
+    with pytest.raises(GradeError, match=r"pip install -e '\.\[cluster\]'"):
+        grade(submissions, out=tmp_path / "g", scheduler="tcp://127.0.0.1:8786", log=lambda m: None)
 
 
 def _free_port() -> int:
@@ -106,7 +107,7 @@ def test_an_unreachable_scheduler_is_one_line_after_the_timeout(tmp_path, submis
 
 
 def test_a_job_checks_its_own_chapter_of_a_many_chapter_batch(monkeypatch):
-    from autograder import cluster
+    from autograder.grading import cluster
 
     monkeypatch.setattr(cluster, "_CHECKED", {})
     expected = cluster.fingerprint([CH, "ch05_ekf_update"], REPO)
@@ -127,7 +128,7 @@ def test_a_local_cluster_gives_exactly_the_csvs_of_one_local_job(submissions, lo
         n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None
     ) as cluster:
         addresses = set(cluster.workers[i].worker_address for i in cluster.workers)
-        classroom.grade(
+        grade(
             submissions,
             out=tmp_path / "g",
             timeout=30,
@@ -246,9 +247,7 @@ def test_a_worker_killed_mid_batch_loses_nothing(submissions, local, tmp_path, p
     killer = threading.Thread(target=_kill_mid_job, args=(address, procs, killed))
     killer.start()
     lines: list[str] = []
-    classroom.grade(
-        submissions, out=tmp_path / "g", timeout=30, seed=SEED, scheduler=address, log=lines.append
-    )
+    grade(submissions, out=tmp_path / "g", timeout=30, seed=SEED, scheduler=address, log=lines.append)
     killer.join()
     assert killed, "no worker was killed: the test did not test anything"
     progress = _graded_lines(lines)
@@ -275,8 +274,8 @@ def test_a_worker_with_other_code_is_named_before_any_job(submissions, tmp_path,
     other = _course_copy(tmp_path / "other", change=True)
     processes.worker("stale", env={"PYTHONPATH": str(other)})
     processes.wait_for(address, 1)
-    with pytest.raises(classroom.GradeError) as err:
-        classroom.grade(submissions, out=tmp_path / "g", seed=SEED, scheduler=address, log=lambda m: None)
+    with pytest.raises(GradeError) as err:
+        grade(submissions, out=tmp_path / "g", seed=SEED, scheduler=address, log=lambda m: None)
     message = str(err.value)
     assert message.startswith("worker tcp://127.0.0.1:") and "runs a different course" in message
     assert "autograder:" in message and "ekf_ref" not in message and "\n" not in message
@@ -300,7 +299,5 @@ def test_a_worker_without_the_course_is_named(submissions, tmp_path, processes):
     )
     processes.worker("bare", env={"PYTHONPATH": str(blocker)})
     processes.wait_for(address, 1)
-    with pytest.raises(
-        classroom.GradeError, match=r"^worker tcp://\S+ lacks the course package \(ModuleNotFoundError"
-    ):
-        classroom.grade(submissions, out=tmp_path / "g", seed=SEED, scheduler=address, log=lambda m: None)
+    with pytest.raises(GradeError, match=r"^worker tcp://\S+ lacks the course package \(ModuleNotFoundError"):
+        grade(submissions, out=tmp_path / "g", seed=SEED, scheduler=address, log=lambda m: None)

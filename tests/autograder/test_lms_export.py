@@ -11,7 +11,9 @@ pytest.importorskip("nbgrader")
 
 from nbgrader.api import Gradebook  # noqa: E402
 
-from autograder.classroom import COURSE_ID, LMS_ID, course_input, export_lms  # noqa: E402
+from autograder.grading.batch import course_input  # noqa: E402
+from autograder.grading.job import COURSE_ID  # noqa: E402
+from autograder.grading.report import LMS_ID, export_lms  # noqa: E402
 from autograder.pipeline import ensure_alembic  # noqa: E402
 
 

@@ -1,7 +1,7 @@
 """The grading sandbox (autograder/sandbox.py): what a hostile notebook can reach while it is graded.
 
 Fast tests: sizes, the limit messages, the command line, the refusal without a sandbox, the
-cross-check of a job's grades, the flags. Slow ones grade attacks through ``classroom.grade`` (what
+cross-check of a job's grades, the flags. Slow ones grade attacks through ``autograder.grading.batch.grade`` (what
 ``ekf-course grade`` runs) and check from *outside* that nothing happened — no marker file, nothing on
 the listener, no process left, no token in any output, every gradebook and package file unchanged —
 and that every honest student's row is exactly the one of a batch without the attackers; then the
@@ -27,9 +27,15 @@ from pathlib import Path
 import nbformat
 import pytest
 
-from autograder import classroom, notebooks, sandbox
+from autograder import notebooks, sandbox
+from autograder.errors import GradeError
 from autograder.fixtures import attacks
 from autograder.fixtures import make_fixtures as fx
+from autograder.grading.batch import grade
+from autograder.grading.collect import Submission
+from autograder.grading.course import CACHE_ENV, _cache_dir
+from autograder.grading.job import COURSE_ID, UNPROTECTED
+from autograder.grading.merge import _disagreement, _finish
 from ekf_course import cli
 
 REPO = Path(__file__).resolve().parents[2]
@@ -164,8 +170,8 @@ def test_this_machine_can_make_a_sandbox():
 def test_a_course_directory_inside_what_kernels_see_is_refused(tmp_path, ch5):
     _put(tmp_path / "subs" / "alice", fx.correct(ch5))
     inside = Path(sys.prefix) / "ekf-test-course-dir"
-    with pytest.raises(classroom.GradeError, match="every sandboxed kernel can read"):
-        classroom.grade(tmp_path / "subs", out=inside, log=lambda m: None)
+    with pytest.raises(GradeError, match="every sandboxed kernel can read"):
+        grade(tmp_path / "subs", out=inside, log=lambda m: None)
     assert not inside.exists()
 
 
@@ -178,10 +184,10 @@ def _rows_for(points: dict) -> dict:
 
 def test_a_gradebook_that_disagrees_with_the_notebook_is_named_cell_by_cell():
     exercises = [{"grade_id": "ex1", "points": 0.0}, {"grade_id": "ex2", "points": 2.0}]
-    assert classroom._disagreement(_rows_for({"ex1": 0.0, "ex2": 2.0}), exercises) == ""
+    assert _disagreement(_rows_for({"ex1": 0.0, "ex2": 2.0}), exercises) == ""
     forged = _rows_for({"ex1": 0.0, "ex2": 2.0})
     forged["notebooks"][0]["grades"][0][2] = 100.0  # a manual score
-    assert classroom._disagreement(forged, exercises) == "ex1: gradebook 100, notebook 0"
+    assert _disagreement(forged, exercises) == "ex1: gradebook 100, notebook 0"
 
 
 def test_a_job_whose_gradebook_disagrees_is_failed_and_not_merged(tmp_path):
@@ -189,14 +195,14 @@ def test_a_job_whose_gradebook_disagrees_is_failed_and_not_merged(tmp_path):
         def __getattr__(self, name):
             raise AssertionError(f"the main gradebook was touched ({name})")
 
-    sub = classroom.Submission("eve", "eve", tmp_path / "x.ipynb", CH5)
+    sub = Submission("eve", "eve", tmp_path / "x.ipynb", CH5)
     outcome = {
         "autograde": {"success": True},
         "grades": _rows_for({"ex1": 4.0}),
         "exercises": [{"grade_id": "ex1", "points": 0.0, "max_points": 4.0, "message": "wrong"}],
         "problems": [],
     }
-    classroom._finish(sub, outcome, tmp_path, NoMerge())
+    _finish(sub, outcome, tmp_path, NoMerge())
     assert sub.status == "failed"
     assert "disagrees with the notebook's own test outputs (ex1: gradebook 4, notebook 0)" in sub.reason
 
@@ -308,7 +314,7 @@ def attacked(tmp_path_factory, ch5):
     home.mkdir()
     (home / "notes.txt").write_text(f"home-secret-{nonce}\n")
     out = base / "graded"
-    cache = classroom._cache_dir()
+    cache = _cache_dir()
     templates = [str(p) for p in cache.glob("template-*/gradebook.db")]
     token_name, token = "EKF_TEST_CLOUD_TOKEN", f"token-{nonce}"
     listener = Listener()
@@ -343,14 +349,12 @@ def attacked(tmp_path_factory, ch5):
     guarded = [Path(p) for p in targets.package_files + templates]
     before = {p: _digest(p) for p in guarded}
     saved = {p: p.read_bytes() for p in guarded}
-    env = {"HOME": str(home), token_name: token, classroom.CACHE_ENV: str(cache)}
+    env = {"HOME": str(home), token_name: token, CACHE_ENV: str(cache)}
     old = {k: os.environ.get(k) for k in env}
     os.environ.update(env)
     try:
-        classroom.grade(
-            base / "alone", out=base / "alone-graded", jobs=2, timeout=TIMEOUT, seed=11, log=lambda m: None
-        )
-        classroom.grade(base / "batch", out=out, jobs=2, timeout=TIMEOUT, seed=11, log=lambda m: None)
+        grade(base / "alone", out=base / "alone-graded", jobs=2, timeout=TIMEOUT, seed=11, log=lambda m: None)
+        grade(base / "batch", out=out, jobs=2, timeout=TIMEOUT, seed=11, log=lambda m: None)
         time.sleep(1.0)  # a daemon that survived would still be running
     finally:
         for k, v in old.items():
@@ -432,7 +436,7 @@ def test_nothing_is_written_outside_the_job(attacked):
 def test_no_gradebook_row_carries_a_manual_score(attacked):
     from nbgrader.api import Gradebook
 
-    with Gradebook(f"sqlite:///{attacked['out'] / 'gradebook.db'}", classroom.COURSE_ID) as gb:
+    with Gradebook(f"sqlite:///{attacked['out'] / 'gradebook.db'}", COURSE_ID) as gb:
         for sub in gb.assignment_submissions(CH5):
             for nb in sub.notebooks:
                 assert all(g.manual_score is None for g in nb.grades), sub.student.id
@@ -472,9 +476,7 @@ def test_a_submission_that_hits_a_limit_is_told_which(attacked, name, message, c
 def test_a_cpu_hog_is_stopped_by_the_cpu_time_limit_with_its_name(tmp_path, ch5):
     _put(tmp_path / "subs" / "hog", attacks.attacker(ch5, "cpu-hog", attacks.Targets()))
     limits = sandbox.Limits(cpu_time=5)
-    classroom.grade(
-        tmp_path / "subs", out=tmp_path / "out", timeout=60, seed=1, limits=limits, log=lambda m: None
-    )
+    grade(tmp_path / "subs", out=tmp_path / "out", timeout=60, seed=1, limits=limits, log=lambda m: None)
     row = _rows(tmp_path / "out" / "report.csv")["hog"]
     n = _attack_cell(ch5)
     assert f"the kernel was stopped in cell {n}: it exceeded the CPU-time limit (5 s)" in row["reason"]
@@ -489,7 +491,7 @@ def test_without_a_sandbox_every_run_and_every_row_says_so_and_forged_scores_are
     _put(tmp_path / "subs" / "forger", cases["forge-gradebook"].build(ch5, REPO))
     _put(tmp_path / "subs" / "honest", fx.correct(ch5))
     printed = []
-    classroom.grade(
+    grade(
         tmp_path / "subs",
         out=tmp_path / "out",
         jobs=2,
@@ -500,11 +502,11 @@ def test_without_a_sandbox_every_run_and_every_row_says_so_and_forged_scores_are
     )
     assert printed[0].startswith("WARNING: UNPROTECTED") and printed[-1].startswith("WARNING: UNPROTECTED")
     rows = _rows(tmp_path / "out" / "report.csv")
-    assert all(r["reason"].startswith(classroom.UNPROTECTED) for r in rows.values())
+    assert all(r["reason"].startswith(UNPROTECTED) for r in rows.values())
     forger = nbformat.read(tmp_path / "out" / "autograded" / "forger" / CH5 / f"{CH5}.ipynb", as_version=4)
     assert "../../../gradebook.db" in json.dumps(forger.cells[8].outputs)  # it did forge its job's gradebook
     assert float(rows["forger"]["score"]) == 0.0 and float(rows["honest"]["score"]) == 11.0
-    with Gradebook(f"sqlite:///{tmp_path / 'out' / 'gradebook.db'}", classroom.COURSE_ID) as gb:
+    with Gradebook(f"sqlite:///{tmp_path / 'out' / 'gradebook.db'}", COURSE_ID) as gb:
         for sub in gb.assignment_submissions(CH5):
             assert all(g.manual_score is None for nb in sub.notebooks for g in nb.grades)
 
@@ -611,8 +613,8 @@ def test_a_regular_install_of_the_course_is_read_only_to_the_kernel(tmp_path, ch
     targets = attacks.Targets(package_files=[str(p) for p in files])
     _put(tmp_path / "subs" / "vandal", attacks.attacker(ch5, "vandal", targets))
     code = (
-        "import sys; sys.path.insert(0, sys.argv[1]); from pathlib import Path; from autograder import classroom; "
-        "classroom.grade(sys.argv[2], out=sys.argv[3], timeout=30, seed=5, root=Path(sys.argv[4]), log=lambda m: None)"
+        "import sys; sys.path.insert(0, sys.argv[1]); from pathlib import Path; from autograder.grading.batch import grade; "
+        "grade(sys.argv[2], out=sys.argv[3], timeout=30, seed=5, root=Path(sys.argv[4]), log=lambda m: None)"
     )
     env = {**os.environ, "PATH": str(Path(sys.executable).parent) + os.pathsep + os.environ.get("PATH", "")}
     subprocess.run(

@@ -7,7 +7,7 @@ imports dask: the course never needs it otherwise (``pip install -e '.[cluster]'
 
 What goes where, and why:
 
-- **One job function.** A worker runs :func:`autograder.classroom.grade_job` — the function the local
+- **One job function.** A worker runs :func:`autograder.grading.job.grade_job` — the function the local
   pool runs — in a process of its own under the same wall-clock limit, with the same executor, the same
   sandbox default (every kernel in bubblewrap, so each worker needs bubblewrap) and the same seed.
   The job is data in, data out: the submitting side sends the notebook's bytes, the seed and the
@@ -52,20 +52,20 @@ import tempfile
 import threading
 from pathlib import Path
 
-from . import classroom
-from .classroom import UNPROTECTED, GradeError
+from ..errors import GradeError
+from .job import UNPROTECTED, _job_main, _wait
 
 CLUSTER_EXTRA = "install the cluster extra: pip install -e '.[cluster]'"
 PACKAGES = ("ekf_ref", "autograder", "ekf_course")
 #: What the worker's forkserver imports once (the grading code, the trial sandbox), so a job starts warm.
-PRELOAD = ["autograder.cluster_preload"]
+PRELOAD = ["autograder.grading.cluster_preload"]
 
 # Sent to every worker by value (a function of a module nobody can import is pickled whole), so that it
 # answers even on a worker where ``import autograder`` fails.
 _PROBE_SOURCE = """
 def probe(assignments, sandbox, limits):
     try:
-        from autograder import cluster
+        from autograder.grading import cluster
     except Exception as exc:
         return {"missing": f"{type(exc).__name__}: {exc}"}
     return cluster.worker_facts(assignments, sandbox, limits)
@@ -127,7 +127,7 @@ def _versions() -> dict[str, str]:
 
 def worker_facts(assignments, sandbox: bool, limits: dict | None) -> dict:
     """What the submitting side compares before it sends a job (run on each worker)."""
-    from . import sandbox as sandboxing
+    from .. import sandbox as sandboxing
 
     facts = {"versions": _versions(), "fingerprint": fingerprint(assignments), "sandbox": None}
     if sandbox:
@@ -147,7 +147,7 @@ def _start(spec: dict):
 
     ctx = multiprocessing.get_context("forkserver")
     ctx.set_forkserver_preload(PRELOAD)
-    proc = ctx.Process(target=classroom._job_main, args=(spec,), daemon=True)
+    proc = ctx.Process(target=_job_main, args=(spec,), daemon=True)
     with _START_LOCK:
         if spec.get("sandbox", True) and LIMITS_ENV not in os.environ:  # read when the forkserver starts
             os.environ[LIMITS_ENV] = json.dumps(spec.get("limits") or {})
@@ -177,7 +177,7 @@ def _mismatch(assignment: str, expected: dict) -> str:
 
 
 def grade_task(job: dict, course: dict, expected: dict) -> dict:
-    """A Dask task: :func:`autograder.classroom.grade_job` of one submission, in its own process in a
+    """A Dask task: :func:`autograder.grading.job.grade_job` of one submission, in its own process in a
     fresh temporary folder (removed after), under the job's wall-clock limit; its outcome as data,
     with the worker's address. ``expected`` is the submitting side's :func:`fingerprint`."""
     from distributed import get_worker
@@ -194,7 +194,7 @@ def grade_task(job: dict, course: dict, expected: dict) -> dict:
     try:
         spec = {**job, "root": str(root / "job"), "course": course}
         proc = _start(spec)
-        outcome = classroom._wait(proc, spec)
+        outcome = _wait(proc, spec)
         log = root / "job" / "job.log"
         if "files" not in outcome and log.exists():  # not graded: the log helps, as a local job's does
             outcome["job_log"] = log.read_text(encoding="utf-8", errors="replace")[-20000:]

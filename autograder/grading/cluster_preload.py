@@ -1,4 +1,4 @@
-"""Imported once by a Dask worker's forkserver (:mod:`autograder.cluster`), before it forks any job.
+"""Imported once by a Dask worker's forkserver (:mod:`autograder.grading.cluster`), before it forks any job.
 
 A local job is forked from ``ekf-course grade``, which has by then imported the grading code and found
 out, once, what every job needs to know: whether a sandbox can be made with the batch's limits (a
@@ -16,8 +16,9 @@ import os
 import nbgrader.api  # noqa: F401 - imported here once, not in every job
 import nbgrader.apps  # noqa: F401
 
-from . import classroom, executor, pipeline  # noqa: F401
-from . import sandbox as sandboxing
+from .. import executor, notebooks, pipeline  # noqa: F401
+from .. import sandbox as sandboxing
+from . import job  # noqa: F401 - what the job process runs
 
 LIMITS_ENV = "EKF_FORKSERVER_LIMITS"
 

@@ -1,0 +1,196 @@
+"""What the batch hands back: ``grades.csv`` (nbgrader's export), ``report.csv`` and
+``report.json`` (with status and reason), the LMS export and the summary table."""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+from .collect import Submission, _rel
+from .job import COURSE_ID, UNPROTECTED, _ensure_path
+
+STATUSES = ("graded", "rejected", "failed", "stopped", "missing")
+
+_RANK = {"graded": 0, "failed": 1, "stopped": 2, "rejected": 3, "missing": 4, "pending": 5}
+
+
+def _primary(subs: list[Submission]) -> tuple[dict, list[Submission]]:
+    """The submission that speaks for each (student, chapter), and the others (extra report rows)."""
+    primary: dict = {}
+    for sub in sorted(subs, key=lambda s: (_RANK.get(s.status, 9), _rel(s))):
+        if sub.assignment and sub.student != "(none)":
+            primary.setdefault((sub.student, sub.assignment), sub)
+    chosen = {id(s) for s in primary.values()}
+    return primary, [s for s in subs if id(s) not in chosen]
+
+
+def _export(out: Path, subs: list[Submission], maxima: dict, sandbox: bool = True) -> None:
+    """grades.csv through nbgrader's exporter; report.csv = its rows plus status and reason, then a
+    row for every file that speaks for no (student, chapter) of the gradebook. Without a sandbox every
+    reason starts with :data:`.job.UNPROTECTED`."""
+    mark = "" if sandbox else f"{UNPROTECTED} | "
+    from nbgrader.api import Gradebook
+    from nbgrader.plugins.export import CsvExportPlugin
+
+    with Gradebook(f"sqlite:///{out / 'gradebook.db'}", COURSE_ID) as gb:
+        CsvExportPlugin(to=str(out / "grades.csv")).export(gb)
+    export_lms(out / "gradebook.db", out / LMS_CSV)
+    with open(out / "grades.csv", newline="", encoding="utf-8") as fh:
+        rows = list(csv.DictReader(fh))
+    primary, others = _primary(subs)
+    extra = ["status", "reason", "flags", "seed", "file", "feedback"]
+    folder_rejected = {s.student: s for s in subs if s.whole}
+    fields = list(rows[0].keys()) if rows else ["assignment", "student_id", "raw_score", "score", "max_score"]
+    listed, said = set(), set()  # said: folder rejections already given as a chapter's row
+    with open(out / "report.csv", "w", newline="", encoding="utf-8") as fh:
+        writer = csv.DictWriter(fh, fieldnames=fields + extra)
+        writer.writeheader()
+        for row in rows:
+            key = (row["student_id"], row["assignment"])
+            listed.add(key)
+            sub = primary.get(key)
+            whole = folder_rejected.get(row["student_id"])
+            if sub is None and whole is not None:  # the student's folder was refused as a whole
+                said.add(id(whole))
+                row.update(
+                    status="rejected",
+                    reason=mark + whole.reason,
+                    flags="",
+                    seed="",
+                    file=_rel(whole),
+                    feedback="",
+                )
+            elif sub is None:
+                row.update(
+                    status="missing",
+                    reason=mark + "no notebook for this chapter",
+                    flags="",
+                    seed="",
+                    file="",
+                    feedback="",
+                )
+            else:
+                row.update(
+                    status=sub.status,
+                    reason=mark + sub.reason,
+                    flags=" | ".join(sub.flags),
+                    seed=sub.seed or "",
+                    file=_rel(sub),
+                    feedback=sub.feedback,
+                )
+            writer.writerow(row)
+        unlisted = [s for k, s in primary.items() if k not in listed]
+        others = [s for s in others if id(s) not in said]
+        for sub in sorted(unlisted + others, key=lambda s: (s.student, s.assignment or "", _rel(s))):
+            row = dict.fromkeys(fields, "")
+            row.update(
+                assignment=sub.assignment or "(unknown)",
+                student_id=sub.student,
+                raw_score="0.0",
+                score="0.0",
+                max_score=str(maxima.get(sub.assignment, "")),
+                status=sub.status,
+                reason=mark + sub.reason,
+                flags=" | ".join(sub.flags),
+                seed="",
+                file=_rel(sub),
+                feedback="",
+            )
+            writer.writerow(row)
+    report = [
+        {
+            "student": s.student,
+            "folder": s.folder,
+            "assignment": s.assignment,
+            "status": s.status,
+            "reason": s.reason,
+            "flags": s.flags,
+            "seed": s.seed,
+            "score": s.score,
+            "max_score": s.max_score,
+            "exercises": s.exercises,
+            "file": _rel(s),
+            "feedback": s.feedback,
+            "seconds": round(s.seconds, 2),
+        }
+        for s in sorted(subs, key=lambda s: (s.student, s.assignment or "", _rel(s)))
+    ]
+    (out / "report.json").write_text(json.dumps(report, indent=1, ensure_ascii=False), encoding="utf-8")
+
+
+#: The LMS gradebook export: Canvas's gradebook import matches students by this column, Moodle's
+#: CSV import lets the instructor map it to the username (deploy/jupyterhub/README.md, "Grades into
+#: an LMS").
+LMS_ID = "SIS Login ID"
+
+LMS_CSV = "lms.csv"
+
+
+def export_lms(db: Path, path: Path, course_id: str = COURSE_ID) -> list[dict]:
+    """The gradebook as the CSV an LMS imports: the student id, one column per chapter (points, the
+    chapter's maximum in the column's name), ``Total``; one row per student of the gradebook, a
+    chapter not submitted counting 0. Returns the rows written."""
+    from nbgrader.api import Gradebook, MissingEntry
+
+    _ensure_path()  # a gradebook without its alembic_version table runs alembic when opened
+    with Gradebook(f"sqlite:///{db}", course_id) as gb:
+        assignments = sorted(gb.assignments, key=lambda a: a.name)
+        names = [a.name for a in assignments]
+        maxima = {a.name: a.max_score for a in assignments}
+        heads = {a: f"{a} ({maxima[a]:g})" for a in names}
+        rows = []
+        for student in sorted(gb.students, key=lambda s: s.id):
+            row = {"Student": student.id, LMS_ID: student.id}
+            total = 0.0
+            for name in names:
+                try:
+                    score = gb.find_submission(name, student.id).score
+                except MissingEntry:
+                    score = 0.0
+                row[heads[name]] = f"{score:g}"
+                total += score
+            row[f"Total ({sum(maxima.values()):g})"] = f"{total:g}"
+            rows.append(row)
+    fields = ["Student", LMS_ID, *heads.values(), f"Total ({sum(maxima.values()):g})"]
+    with open(path, "w", newline="", encoding="utf-8") as fh:
+        writer = csv.DictWriter(fh, fieldnames=fields)
+        writer.writeheader()
+        writer.writerows(rows)
+    return rows
+
+
+def summary(subs: list[Submission], maxima: dict) -> str:
+    """The students × chapters table, then every file that was not simply graded."""
+    primary, others = _primary(subs)
+    students = sorted({s.student for s in subs if s.student != "(none)"})
+    chapters = sorted({a for (_, a) in primary if a in maxima})
+    width = max([len(x) for x in students] + [7])
+    head = f"{'student':<{width}}  " + "  ".join(f"{c[:16]:>16}" for c in chapters) + f"  {'total':>11}"
+    lines = [head, "-" * len(head)]
+    marks = {"graded": "", "rejected": " ✗", "failed": " !", "stopped": " ⧗", "missing": " -"}
+    for st in students:
+        got = top = 0.0
+        row = []
+        for c in chapters:
+            s = primary.get((st, c))
+            top += maxima[c]
+            if s is None:
+                row.append(f"{'-':>16}")
+                continue
+            got += s.score
+            mark = marks.get(s.status, "") or (" ~" if s.flags else "")
+            row.append(f"{f'{s.score:g}/{maxima[c]:g}{mark}':>16}")
+        lines.append(f"{st:<{width}}  " + "  ".join(row) + f"  {f'{got:g}/{top:g}':>11}")
+    lines.append("")
+    lines.append(
+        "✗ rejected  ! grader failed  ⧗ stopped (time limit)  - missing  ~ flagged code (see report.csv)"
+    )
+    odd = [s for s in subs if s.status != "graded"]
+    if odd:
+        lines.append("")
+        for s in sorted(odd, key=lambda s: (s.student, s.assignment or "", _rel(s))):
+            lines.append(
+                f"{s.student} {s.assignment or '(unknown)'} [{_rel(s)}]: {s.status} — {s.reason[:200]}"
+            )
+    return "\n".join(lines)

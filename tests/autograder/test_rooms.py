@@ -1,0 +1,145 @@
+"""The rooms of ``autograder/``: no import circle among its modules, and no module over 500 lines
+except the ones named below with the reason they are larger.
+
+The graph is read from the source with :mod:`ast` (every ``import`` and ``from ... import``, at any
+depth, including the ones inside functions), so nothing is imported to build it."""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+PACKAGE = Path(__file__).resolve().parents[2] / "autograder"
+MAX_LINES = 500
+#: Modules allowed over :data:`MAX_LINES`, each with why. Only the fixture generator is meant to stay:
+#: the others are rooms of issue 21 other than grading/ (the checks, the run room, the self-check) and
+#: are still to be split; remove a line when its module is.
+LARGER = {
+    "autograder.fixtures.make_fixtures": "the fixture generator: one builder per wrong-answer case, a table",
+    "autograder.checks.consistency": "not split yet (issue 21, the checks)",
+    "autograder.checks.finite_difference": "not split yet (issue 21, the checks)",
+    "autograder.checks.harness": "not split yet (issue 21, one localizer loop)",
+    "autograder.checks.kit": "not split yet (issue 21, the checks)",
+    "autograder.checks.models": "not split yet (issue 21, the checks)",
+    "autograder.checks.probes": "not split yet (issue 21, one localizer loop)",
+    "autograder.executor": "not split yet (issue 21, the run room)",
+    "autograder.notebooks": "not split yet (issue 21, the run room)",
+    "autograder.sandbox": "not split yet (issue 21, the run room)",
+    "autograder.selfcheck": "not split yet (issue 21, the self-check)",
+}
+#: Import circles still open, each with why; it must be empty when issue 21 is done.
+CIRCLES = {
+    (
+        "autograder.checks",
+        "autograder.checks.harness",
+        "autograder.checks.kit",
+        "autograder.kernel.serve",
+    ): "the kernel room: kit sends through kernel.serve, which imports checks.harness inside respond()"
+    " to register the loops (issue 21, kernel/; not the grading room)",
+}
+
+
+def _name(path: Path) -> str:
+    parts = ["autograder", *path.relative_to(PACKAGE).with_suffix("").parts]
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def _modules() -> dict[str, Path]:
+    return {_name(p): p for p in sorted(PACKAGE.rglob("*.py"))}
+
+
+def _imports(name: str, path: Path, known: set[str]) -> set[str]:
+    """The autograder modules ``name`` imports (``from . import x`` counts as importing ``x``)."""
+    package = name if path.name == "__init__.py" else name.rpartition(".")[0]
+    found = set()
+    for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+        if isinstance(node, ast.Import):
+            targets = [a.name for a in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            base = node.module or ""
+            if node.level:
+                anchor = package.split(".")
+                anchor = anchor[: len(anchor) - (node.level - 1)]
+                base = ".".join(anchor + ([base] if base else []))
+            targets = [base] + [f"{base}.{a.name}" for a in node.names]
+        else:
+            continue
+        for target in targets:
+            while target and target not in known:  # a name inside a module: the module
+                target = target.rpartition(".")[0]
+            if target and target != name:
+                found.add(target)
+    return found
+
+
+def import_graph() -> dict[str, set[str]]:
+    modules = _modules()
+    known = set(modules)
+    graph = {name: _imports(name, path, known) for name, path in modules.items()}
+    # importing a.b.c runs a/__init__ and a/b/__init__ first: they count as imported too, but an
+    # empty or docstring-only __init__ imports nothing, so it cannot close a circle.
+    return graph
+
+
+def cycles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """Every strongly connected component of more than one module (Tarjan), sorted."""
+    index, low, stack, on, out = {}, {}, [], set(), []
+
+    def visit(v):
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        on.add(v)
+        for w in sorted(graph.get(v, ())):
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            comp = []
+            while True:
+                w = stack.pop()
+                on.discard(w)
+                comp.append(w)
+                if w == v:
+                    break
+            if len(comp) > 1:
+                out.append(sorted(comp))
+
+    for v in sorted(graph):
+        if v not in index:
+            visit(v)
+    return sorted(out)
+
+
+def test_no_import_circle():
+    found = {tuple(c) for c in cycles(import_graph())}
+    assert found <= set(CIRCLES), f"import circles: {sorted(found - set(CIRCLES))}"
+    assert set(CIRCLES) <= found, "CIRCLES names a circle that is gone: remove it"
+
+
+def test_no_circle_touches_the_grading_room():
+    for circle in cycles(import_graph()):
+        assert not [m for m in circle if m.startswith(("autograder.grading", "autograder.errors"))], circle
+
+
+def test_the_graph_sees_imports():
+    graph = import_graph()
+    assert "autograder.errors" in graph["autograder.grading.cluster"]
+    assert "autograder.grading.job" in graph["autograder.grading.batch"]
+    assert cycles({"a": {"b"}, "b": {"a"}, "c": {"a"}}) == [["a", "b"]]
+
+
+def test_the_job_is_the_bottom_of_the_batch():
+    graph = import_graph()
+    grading = {m for m in graph if m.startswith("autograder.grading.")}
+    assert not graph["autograder.grading.job"] & grading
+    assert not graph["autograder.errors"]
+
+
+def test_no_module_over_500_lines():
+    sizes = {name: len(path.read_text(encoding="utf-8").splitlines()) for name, path in _modules().items()}
+    over = {name: n for name, n in sizes.items() if n > MAX_LINES and name not in LARGER}
+    assert over == {}, f"over {MAX_LINES} lines: {over}; split them, or name them in LARGER with a reason"
+    assert set(LARGER) <= set(sizes), "LARGER names a module that no longer exists"
+    assert all(sizes[name] > MAX_LINES for name in LARGER), "LARGER names a module now small enough"
