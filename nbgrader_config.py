@@ -1,7 +1,7 @@
 """nbgrader configuration of the course. Run nbgrader from the repository root (it reads this file
 from the current directory only); `ekf-course release` and `ekf-course grade` do that for you.
 
-Autograde and feedback get the course's protections (autograder/pipeline.py): the guarded executor,
+Autograde and feedback get the course's protections (autograder/run/pipeline.py): the guarded executor,
 each kernel in a bubblewrap sandbox (set EKF_NO_SANDBOX=1 to grade without one: a warning is logged
 for every notebook), deleted test cells put back, hidden tests cleared from the feedback, sanitized
 HTML. Grade into a course directory outside this clone (see README, Instructor): the course root
@@ -9,7 +9,7 @@ here is the repository only for `generate_assignment` (solutions/ -> lessons/)."
 
 import os
 
-from autograder.pipeline import configure, sandbox_wanted
+from autograder.run.pipeline import configure, sandbox_wanted
 
 c = get_config()  # noqa: F821 - injected by nbgrader
 

@@ -4,7 +4,7 @@ It runs a notebook in a fresh kernel, with a timeout per cell, and prints one ro
 points earned / possible, pass or fail, and the checker's diagnosis. The learner's file is never
 written: the notebook is read, its locked test cells are restored from the course's release
 (``lessons/``) when that is found, and the copy in memory is executed with
-:class:`autograder.executor.SelfCheckExecute` (no sandbox: this is the learner's own machine, and the
+:class:`autograder.run.executor.SelfCheckExecute` (no sandbox: this is the learner's own machine, and the
 self-check is a learning aid, not a security boundary). Exit status 0 when every exercise passes, 1
 when one fails, 2 when the notebook could not be checked at all (missing file, not a notebook,
 another chapter's notebook).
@@ -44,7 +44,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .notebooks import (
+from .run.notebooks import (
     CHAPTER_RE,
     REPO,
     UNDER_CHECKER_ENV,
@@ -71,7 +71,7 @@ class Result:
     exercises: list[Exercise] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
     problems: list[str] = field(default_factory=list)
-    #: Seconds by part (``prepare``, and :attr:`autograder.executor.SelfCheckExecute.timings`).
+    #: Seconds by part (``prepare``, and :attr:`autograder.run.executor.SelfCheckExecute.timings`).
     timings: dict = field(default_factory=dict)
 
     @property
@@ -122,7 +122,7 @@ def prepare(path, root: Path = REPO) -> tuple:
 
 def run(nb, result: Result, timeout: int = 60, env: dict | None = None, listener=None) -> Result:
     """Execute ``nb`` (from :func:`prepare`) in a fresh kernel; fill in the exercises and problems."""
-    from .executor import SelfCheckExecute, run_problems  # nbconvert: only when a notebook runs
+    from .run.executor import SelfCheckExecute, run_problems  # nbconvert: only when a notebook runs
 
     executor = SelfCheckExecute(timeout=timeout)
     executor.kernel_env = dict(env or {})
@@ -258,7 +258,7 @@ class Streamer:
     next row; anywhere else (a pipe, a file, ``check_me``'s notebook output) it is a plain line
     every :data:`PROGRESS_AFTER` seconds, which a log keeps readable. Both name the cell and how
     long it may still run before the timeout interrupts it. (An
-    :class:`autograder.executor.Listener`.)"""
+    :class:`autograder.run.executor.Listener`.)"""
 
     def __init__(
         self,

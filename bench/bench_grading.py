@@ -346,7 +346,7 @@ def _cell_times(chapter: str, seed: int = 2026) -> list[tuple[int, float, str]]:
 
     import nbformat
 
-    from autograder.executor import GuardedExecute, Listener
+    from autograder.run.executor import GuardedExecute, Listener
 
     class Clock(Listener):
         def __init__(self):
@@ -460,7 +460,7 @@ def _show_differences(a: Path, b: Path) -> None:
 def _notebook(work: Path, ch, repeat: int = 8) -> None:
     import copy
 
-    from autograder.executor import GuardedExecute
+    from autograder.run.executor import GuardedExecute
 
     folder = work / "notebook"
     folder.mkdir()

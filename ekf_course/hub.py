@@ -233,7 +233,7 @@ def make_course(course: Path, owner: str) -> bool:
 def nbgrader_settings(c, role: str) -> None:
     """nbgrader on this hub: one course, the shared exchange; the instructor's course directory with
     the course's grading pipeline (sandbox, restored test cells, cleared hidden tests)."""
-    from autograder.pipeline import configure, configure_validate, ensure_alembic, sandbox_wanted
+    from autograder.run.pipeline import configure, configure_validate, ensure_alembic, sandbox_wanted
 
     ensure_alembic()
     c.CourseDirectory.course_id = COURSE_ID

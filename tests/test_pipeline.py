@@ -6,7 +6,7 @@ notebook itself (full marks); chapter 5 with one flipped sign in H (loses exactl
 points, and the feedback names the entry), and chapter 5 with one test cell edited. Every other
 chapter's solution is graded once in CI, not twice: the corpus (tests/autograder/test_fixtures.py)
 grades each chapter's correct notebook through `ekf-course grade`, which runs the same nbgrader
-steps with the same `autograder.pipeline.configure` as this file's stock path. This is the path an
+steps with the same `autograder.run.pipeline.configure` as this file's stock path. This is the path an
 instructor takes with plain `nbgrader`; `ekf-course grade` (tests/autograder/test_classroom.py) wraps
 the same steps. The repository's config carries the course's protections: each kernel sandboxed,
 the guarded executor, hidden tests cleared from the feedback, and nbgrader's "checksum has changed"

@@ -30,8 +30,8 @@ How it works, and why:
    untouched release once without a kernel, :func:`.job._warm_up`, so that what nbgrader and the
    feedback exporter load on first use is loaded once). There the real ``nbgrader autograde`` runs — its
    sanitizing (locked test cells restored from the gradebook, deleted ones re-added), its
-   execution and ``SaveAutoGrades`` — with :class:`autograder.executor.GuardedExecute` in place
-   of ``Execute`` (configured by :mod:`autograder.pipeline`, as the repository's ``nbgrader_config.py``
+   execution and ``SaveAutoGrades`` — with :class:`autograder.run.executor.GuardedExecute` in place
+   of ``Execute`` (configured by :mod:`autograder.run.pipeline`, as the repository's ``nbgrader_config.py``
    is), then ``generate_feedback`` (hidden tests cleared, HTML sanitized). One repair is made first,
    in the job's copy only: a deleted *solution* cell is put back blank, because nbgrader cannot
    re-add a test cell whose solution cell is gone (it would fail the notebook).
@@ -40,7 +40,7 @@ How it works, and why:
    rows, the exercises and the ``autograded/`` and ``feedback/`` files out), so that with
    ``--scheduler tcp://HOST:8786`` the same function runs on the workers of a Dask cluster
    (:mod:`autograder.grading.cluster`) while everything below still happens here.
-   **The kernel runs in a sandbox** (:mod:`autograder.sandbox`): nbgrader, the job's gradebook and its
+   **The kernel runs in a sandbox** (:mod:`autograder.run.sandbox`): nbgrader, the job's gradebook and its
    output stay in the job process; only the kernel, where learner code runs, is inside, and it sees
    none of them, nor any other submission, nor this course directory. Without a sandbox the batch
    refuses to start, unless ``sandbox=False`` (``--no-sandbox``), which is printed on every run and
@@ -81,9 +81,9 @@ import time
 import warnings
 from pathlib import Path
 
-from .. import sandbox as sandboxing
 from ..errors import GradeError
-from ..notebooks import NotebookCaps
+from ..run import sandbox as sandboxing
+from ..run.notebooks import NotebookCaps
 from .collect import Submission, UnsafeFolder, _submitted_bytes, collect
 from .course import REPO, _cache_dir, _chapters, _course_data, _course_directory, _print, _releases
 from .job import COURSE_ID, MAX_NOTEBOOK_OUTPUT, SEED_ENV, UNPROTECTED, _ensure_path, _warm_up
@@ -132,7 +132,7 @@ def _repaired(sub: Submission, releases: dict, data: bytes) -> bytes:
     put back blank (submitted/ keeps the original)."""
     import nbformat
 
-    from ..notebooks import restore_missing_solutions
+    from ..run.notebooks import restore_missing_solutions
 
     release = releases.get(sub.assignment)
     if release is None:

@@ -127,7 +127,7 @@ def _versions() -> dict[str, str]:
 
 def worker_facts(assignments, sandbox: bool, limits: dict | None) -> dict:
     """What the submitting side compares before it sends a job (run on each worker)."""
-    from .. import sandbox as sandboxing
+    from ..run import sandbox as sandboxing
 
     facts = {"versions": _versions(), "fingerprint": fingerprint(assignments), "sandbox": None}
     if sandbox:

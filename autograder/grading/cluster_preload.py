@@ -16,8 +16,8 @@ import os
 import nbgrader.api  # noqa: F401 - imported here once, not in every job
 import nbgrader.apps  # noqa: F401
 
-from .. import executor, notebooks, pipeline  # noqa: F401
-from .. import sandbox as sandboxing
+from ..run import executor, notebooks, pipeline  # noqa: F401
+from ..run import sandbox as sandboxing
 from . import job  # noqa: F401 - what the job process runs
 
 LIMITS_ENV = "EKF_FORKSERVER_LIMITS"

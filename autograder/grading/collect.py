@@ -9,7 +9,15 @@ import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from ..notebooks import CHAPTER_RE, NotebookCaps, NotebookProblem, flags, grade_ids, identify, read_notebook
+from ..run.notebooks import (
+    CHAPTER_RE,
+    NotebookCaps,
+    NotebookProblem,
+    flags,
+    grade_ids,
+    identify,
+    read_notebook,
+)
 
 _SAFE_ID = re.compile(r"[^A-Za-z0-9_.-]+")
 

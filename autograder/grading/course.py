@@ -9,7 +9,7 @@ import shutil
 import tempfile
 from pathlib import Path
 
-from ..notebooks import CHAPTER_RE
+from ..run.notebooks import CHAPTER_RE
 from .job import COURSE_ID, _api
 
 REPO = Path(__file__).resolve().parents[2]
@@ -33,7 +33,7 @@ def _chapters(root: Path) -> dict:
 
 
 def _releases(root: Path, names) -> dict:
-    from ..notebooks import releases
+    from ..run.notebooks import releases
 
     found = releases(root)
     return {n: found[n] for n in names if n in found}

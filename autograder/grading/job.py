@@ -19,14 +19,14 @@ import time
 import warnings
 from pathlib import Path
 
-from .. import sandbox as sandboxing
+from ..run import sandbox as sandboxing
 
 COURSE_ID = "ekf-lesson7"
 
 SEED_ENV = "EKF_GRADING_SEED"
 
 #: Characters of output (data and metadata) kept in a whole notebook (``--max-output``); each cell
-#: keeps at most :data:`autograder.executor.MAX_OUTPUT_CHARS` of it.
+#: keeps at most :data:`autograder.run.executor.MAX_OUTPUT_CHARS` of it.
 MAX_NOTEBOOK_OUTPUT = 5_000_000
 
 #: Put in front of every report.csv reason of a batch graded with ``--no-sandbox``.
@@ -35,7 +35,7 @@ UNPROTECTED = "UNPROTECTED (graded with --no-sandbox: learner code ran as the gr
 
 def _ensure_path() -> None:
     """nbgrader runs ``alembic`` by name: put this interpreter's bin folder on PATH."""
-    from ..pipeline import ensure_alembic
+    from ..run.pipeline import ensure_alembic
 
     ensure_alembic()
 
@@ -46,7 +46,7 @@ def _config(root: Path, timeout: int, db: Path | None = None, sandbox: bool = Tr
     take in all), given to the executor."""
     from traitlets.config import Config
 
-    from ..pipeline import configure
+    from ..run.pipeline import configure
 
     cfg = Config()
     cfg.CourseDirectory.root = str(root)
@@ -138,7 +138,7 @@ def _warm_up(course: dict, template: Path) -> None:
     try:
         from nbgrader.apps import NbGraderAPI
 
-        from ..executor import GuardedExecute
+        from ..run.executor import GuardedExecute
 
         release = template / "release" / assignment / f"{assignment}.ipynb"
         job = {"student": WARM_UP_STUDENT, "assignment": assignment, "notebook": release.read_bytes()}
@@ -293,8 +293,8 @@ def _read_grades(job_db: Path, assignment: str, student: str) -> dict | None:
 def _read_autograded(path: Path) -> tuple[list[dict], list[str]]:
     import nbformat
 
-    from ..executor import run_problems
-    from ..notebooks import outcomes
+    from ..run.executor import run_problems
+    from ..run.notebooks import outcomes
 
     nb = nbformat.v4.reads(path.read_text(encoding="utf-8"))  # nbgrader wrote it: no validation needed
     exercises = [

@@ -3,7 +3,7 @@ learner's kernel (and outside its sandbox).
 
 A test cell of the course holds calls of checks: the visible one, and the hidden one that grading
 adds (``check_kf_update(kf_update, seed="hidden")``, the *marker*). When the course's executor
-(:class:`autograder.executor.GuardedExecute`) reaches a test cell, it does not run it in the kernel.
+(:class:`autograder.run.executor.GuardedExecute`) reaches a test cell, it does not run it in the kernel.
 The judge reads the calls from the cell as the gradebook recorded it (:func:`judged_calls`), runs
 each check here, the visible ones at the visible seed and the marker at the grading seed (which
 never enters the kernel), and writes the cell's outputs itself: the ✓ lines, or the failure.

@@ -26,7 +26,7 @@ from autograder.grading.course import _chapters, _course_data, _template
 from autograder.grading.job import COURSE_ID, SEED_ENV, _config, _warm_up
 from autograder.grading.pool import _run_jobs
 from autograder.grading.report import STATUSES
-from autograder.notebooks import flags
+from autograder.run.notebooks import flags
 
 REPO = Path(__file__).resolve().parents[2]
 CH5 = "ch05_ekf_update"
@@ -277,7 +277,7 @@ def test_an_existing_gradebook_is_not_overwritten(batch):
 @pytest.mark.slow
 @ONE_WORKER
 def test_the_feedback_page_is_the_one_a_fresh_exporter_renders(batch, tmp_path):
-    # The batch renders feedback with autograder.pipeline.FeedbackExporter, whose templates are
+    # The batch renders feedback with autograder.run.pipeline.FeedbackExporter, whose templates are
     # compiled once per process (and before the jobs fork); nbconvert's own exporter, fresh, must
     # give the same bytes.
     import shutil
@@ -301,7 +301,7 @@ def test_the_warm_up_runs_no_code_sets_nothing_and_leaves_nothing(tmp_path, monk
     import shutil
     import tempfile
 
-    from autograder import executor, pipeline
+    from autograder.run import executor, pipeline
 
     template = _template(REPO, [CH5], log=lambda m: None)
     shutil.copytree(REPO / "solutions" / CH5, tmp_path / "course" / "source" / CH5)

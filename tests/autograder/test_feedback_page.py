@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from autograder.pipeline import offline_feedback
+from autograder.run.pipeline import offline_feedback
 
 PAGE = """<html><head>
 <!-- Load mathjax -->

@@ -14,7 +14,7 @@ from nbgrader.api import Gradebook  # noqa: E402
 from autograder.grading.batch import course_input  # noqa: E402
 from autograder.grading.job import COURSE_ID  # noqa: E402
 from autograder.grading.report import LMS_ID, export_lms  # noqa: E402
-from autograder.pipeline import ensure_alembic  # noqa: E402
+from autograder.run.pipeline import ensure_alembic  # noqa: E402
 
 
 def _gradebook(path):

@@ -22,9 +22,9 @@ LARGER = {
     "autograder.checks.kit": "not split yet (issue 21, the checks)",
     "autograder.checks.models": "not split yet (issue 21, the checks)",
     "autograder.checks.probes": "not split yet (issue 21, one localizer loop)",
-    "autograder.executor": "not split yet (issue 21, the run room)",
-    "autograder.notebooks": "not split yet (issue 21, the run room)",
-    "autograder.sandbox": "not split yet (issue 21, the run room)",
+    "autograder.run.executor": "not split yet (issue 21, the run room)",
+    "autograder.run.notebooks": "not split yet (issue 21, the run room)",
+    "autograder.run.sandbox": "not split yet (issue 21, the run room)",
     "autograder.selfcheck": "not split yet (issue 21, the self-check)",
 }
 #: Import circles still open, each with why; it must be empty when issue 21 is done.

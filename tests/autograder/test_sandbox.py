@@ -1,4 +1,4 @@
-"""The grading sandbox (autograder/sandbox.py): what a hostile notebook can reach while it is graded.
+"""The grading sandbox (autograder/run/sandbox.py): what a hostile notebook can reach while it is graded.
 
 Fast tests: sizes, the limit messages, the command line, the refusal without a sandbox, the
 cross-check of a job's grades, the flags. Slow ones grade attacks through ``autograder.grading.batch.grade`` (what
@@ -27,7 +27,6 @@ from pathlib import Path
 import nbformat
 import pytest
 
-from autograder import notebooks, sandbox
 from autograder.errors import GradeError
 from autograder.fixtures import attacks
 from autograder.fixtures import make_fixtures as fx
@@ -36,6 +35,7 @@ from autograder.grading.collect import Submission
 from autograder.grading.course import CACHE_ENV, _cache_dir
 from autograder.grading.job import COURSE_ID, UNPROTECTED
 from autograder.grading.merge import _disagreement, _finish
+from autograder.run import notebooks, sandbox
 from ekf_course import cli
 
 REPO = Path(__file__).resolve().parents[2]
@@ -634,7 +634,7 @@ def test_a_regular_install_of_the_course_is_read_only_to_the_kernel(tmp_path, ch
 
 
 def test_the_executor_never_falls_back_to_an_unsandboxed_kernel(tmp_path, monkeypatch):
-    from autograder.executor import GuardedExecute
+    from autograder.run.executor import GuardedExecute
 
     monkeypatch.setenv(sandbox.BWRAP_ENV, str(tmp_path / "no-such-bwrap"))
     nb = nbformat.v4.new_notebook(cells=[nbformat.v4.new_code_cell("open('ran', 'w')")])
@@ -667,7 +667,7 @@ def test_setup_says_why_before_it_installs_bubblewrap(monkeypatch):
 def test_a_kernel_ignoring_the_interrupt_is_stopped_probe_seconds_after_it(tmp_path):
     # The kernel has PROBE_SECONDS from the interrupt to answer, nbclient's wait for the cell's last
     # output included; it used to get them after that wait (4 s more for every such hang).
-    from autograder import executor
+    from autograder.run import executor
 
     hang = "import signal\nsignal.signal(signal.SIGINT, signal.SIG_IGN)\nwhile True:\n    pass"
     test = nbformat.v4.new_code_cell("assert True")
@@ -701,7 +701,7 @@ def test_a_kernel_ignoring_the_interrupt_is_stopped_probe_seconds_after_it(tmp_p
 def test_a_graded_kernel_is_killed_after_its_last_cell_and_its_atexit_code_never_runs(tmp_path):
     # Unsandboxed, so that the kernel could write the marker if it ran: a graceful shutdown gave
     # learner code up to 5 s more after the last cell, and cost every job 0.4-1 s of waiting.
-    from autograder.executor import GuardedExecute
+    from autograder.run.executor import GuardedExecute
 
     marker = tmp_path / "atexit-ran"
     code = f"import atexit\natexit.register(lambda: open({str(marker)!r}, 'w').write('ran'))"
@@ -733,7 +733,7 @@ def test_a_kernel_client_is_ready_once_the_kernel_answered_without_waiting_for_s
     # jupyter_client waits for 0.2 s of silence on iopub after the handshake: a third of a kernel's start.
     import asyncio
 
-    from autograder.executor import PromptClient
+    from autograder.run.executor import PromptClient
 
     reply = {"msg_type": "kernel_info_reply", "content": {"protocol_version": "5.3"}, "parent_header": {}}
     status = [{"msg_type": "status", "content": {"execution_state": s}} for s in ("starting", "busy", "idle")]
@@ -751,7 +751,7 @@ def test_a_kernel_client_is_ready_once_the_kernel_answered_without_waiting_for_s
 def test_a_kernel_client_asks_again_until_iopub_is_connected(monkeypatch):
     import asyncio
 
-    from autograder.executor import PromptClient
+    from autograder.run.executor import PromptClient
 
     reply = {"msg_type": "kernel_info_reply", "content": {"protocol_version": "5.3"}, "parent_header": {}}
     shell, iopub = _Channel([reply, reply]), _Channel([])
@@ -796,7 +796,7 @@ def test_outputs_past_the_cut_are_dropped_before_nbclient_builds_them(monkeypatc
     # each (1.5 s of the grader's CPU) that the cut then threw away.
     import nbclient.client
 
-    from autograder.executor import GuardedExecute
+    from autograder.run.executor import GuardedExecute
 
     run = GuardedExecute(max_output_chars=10)
     run._events, run._chars, run._cut, run.clear_before_next_output = [], 0, False, False

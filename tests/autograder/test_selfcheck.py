@@ -14,8 +14,9 @@ from pathlib import Path
 import nbformat
 import pytest
 
-from autograder import executor, notebooks, selfcheck
+from autograder import selfcheck
 from autograder.fixtures import make_fixtures as fx
+from autograder.run import executor, notebooks
 
 REPO = Path(__file__).resolve().parents[2]
 CH5 = "ch05_ekf_update"

@@ -23,11 +23,12 @@ import numpy as np
 import pytest
 from nbgrader.utils import determine_grade as nbgrader_determine_grade
 
-from autograder import nbgrader_validate, notebooks, selfcheck
+from autograder import nbgrader_validate, selfcheck
 from autograder.checks.common import CheckFailed
 from autograder.checks.consistency import check_ekf_step_consistency
 from autograder.checks.jacobian import check_range_bearing_H
 from autograder.fixtures import make_fixtures as fx
+from autograder.run import notebooks
 
 REPO = Path(__file__).resolve().parents[2]
 CH5 = "ch05_ekf_update"
@@ -321,7 +322,7 @@ def test_the_handler_is_installed_only_while_nbgrader_validates(monkeypatch):
 def test_the_course_config_keeps_validate_going_and_names_the_hanging_cell():
     from traitlets.config import Config
 
-    from autograder.pipeline import configure
+    from autograder.run.pipeline import configure
 
     cfg = configure(Config(), sandbox=False, timeout=60)
     assert cfg.Execute.raise_on_iopub_timeout is False

@@ -1,13 +1,13 @@
 """The executor: nbgrader's ``Execute`` preprocessor made safe for hostile notebooks.
 
 :class:`GuardedExecute` runs a notebook's cells in a fresh kernel. Classroom grading and the
-repository's ``nbgrader_config.py`` configure nbgrader's autograde with it (:mod:`autograder.pipeline`),
-with ``sandbox = True``: then the kernel is started by :class:`autograder.sandbox.SandboxedKernelManager`.
+repository's ``nbgrader_config.py`` configure nbgrader's autograde with it (:mod:`autograder.run.pipeline`),
+with ``sandbox = True``: then the kernel is started by :class:`autograder.run.sandbox.SandboxedKernelManager`.
 The self-check (:mod:`autograder.selfcheck`) runs :class:`SelfCheckExecute`, the same hardening on
 nbconvert's execute preprocessor (nbgrader is not imported), and listens to each cell as it ends
 (:class:`Listener`) to print each exercise's line as soon as its test has run.
 
-- with ``judge = True`` (grading: :func:`autograder.pipeline.configure` sets it) a test cell is not run
+- with ``judge = True`` (grading: :func:`autograder.run.pipeline.configure` sets it) a test cell is not run
   in the kernel: the judge (:mod:`autograder.run.judge`) decides it in this process from the cell's
   source as the gradebook recorded it, asks the kernel only for what the learner's functions return,
   and writes the cell's outputs; a failure of the grader itself fails the submission loudly
@@ -31,7 +31,7 @@ nbconvert's execute preprocessor (nbgrader is not imported), and listens to each
   its environment: it stays in this process, where the judge draws the hidden inputs.
 
 What happened is written to the notebook's metadata (``ekf_grading``) and summarised by
-:func:`run_problems` (and :func:`autograder.notebooks.outcomes` for the scores).
+:func:`run_problems` (and :func:`autograder.run.notebooks.outcomes` for the scores).
 """
 
 from __future__ import annotations
@@ -49,8 +49,8 @@ from nbconvert.preprocessors import ExecutePreprocessor
 from nbformat.notebooknode import NotebookNode
 from traitlets import Any, Bool, Dict, Enum, HasTraits, Integer, TraitError, Unicode
 
+from .judge import SEED_ENV, hidden_seed
 from .notebooks import UNDER_CHECKER_ENV, _first_line, is_grade
-from .run.judge import SEED_ENV, hidden_seed
 
 #: Characters of output kept per cell; the rest is replaced by a note.
 MAX_OUTPUT_CHARS = 200_000
@@ -134,7 +134,7 @@ class _Guard(HasTraits):
     )
     kernel_env = Dict({}, help="extra environment variables of the kernel").tag(config=True)
     sandbox = Bool(
-        False, help="start each kernel in a bubblewrap sandbox (autograder.sandbox); refuse if none"
+        False, help="start each kernel in a bubblewrap sandbox (autograder.run.sandbox); refuse if none"
     ).tag(config=True)
     judge = Bool(
         False,
@@ -181,7 +181,7 @@ class _Guard(HasTraits):
         #: ``shutdown``, ``total`` (the whole preprocess).
         self.timings = dict.fromkeys(("kernel", "cells", "tests", "calls", "shutdown", "total"), 0.0)
         started = time.perf_counter()
-        from .run.judge import GraderBroken
+        from .judge import GraderBroken
         from .sandbox import SandboxUnavailable
 
         try:
@@ -342,7 +342,7 @@ class _Guard(HasTraits):
     def _judge(self, cell, index: int):
         """The test cell's outputs, decided by the judge (:mod:`autograder.run.judge`): the kernel only
         answers the calls of the learner's functions that the checks make."""
-        from .run.judge import KernelGone, KernelLearner, NotJudgeable, judge_cell, judged_calls
+        from .judge import KernelGone, KernelLearner, NotJudgeable, judge_cell, judged_calls
 
         gid = cell.metadata.get("nbgrader", {}).get("grade_id")
         source = self._sources.get(gid, cell.source) if self._sources is not None else cell.source

@@ -2,7 +2,7 @@
 flagging code worth an instructor's look, and reading the outcome of a graded notebook.
 
 Shared by the self-check (:mod:`autograder.selfcheck`) and classroom grading
-(:mod:`autograder.grading`); nothing here runs a notebook (that is :mod:`autograder.executor`).
+(:mod:`autograder.grading`); nothing here runs a notebook (that is :mod:`autograder.run.executor`).
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ from pathlib import Path
 import nbformat
 from nbformat.notebooknode import NotebookNode
 
-REPO = Path(__file__).resolve().parent.parent
+REPO = Path(__file__).resolve().parents[2]
 CHAPTER_RE = re.compile(r"ch\d\d_[a-z0-9_]+")
 #: Set in the kernel by the grader and the self-check, so ``check_me`` never recurses.
 UNDER_CHECKER_ENV = "EKF_UNDER_CHECKER"

@@ -3,8 +3,8 @@
 The repository's ``nbgrader_config.py`` calls :func:`configure`, and so does classroom grading, so an
 instructor who runs ``nbgrader autograde`` / ``generate_feedback`` directly gets the same protections:
 
-- the guarded executor (:class:`autograder.executor.GuardedExecute`) instead of ``Execute``, with each
-  kernel in a bubblewrap sandbox (:mod:`autograder.sandbox`) unless ``sandbox=False`` (for plain nbgrader:
+- the guarded executor (:class:`autograder.run.executor.GuardedExecute`) instead of ``Execute``, with each
+  kernel in a bubblewrap sandbox (:mod:`autograder.run.sandbox`) unless ``sandbox=False`` (for plain nbgrader:
   the environment variable ``EKF_NO_SANDBOX=1``, which logs a warning for every notebook);
 - a deleted test cell put back from the source (``OverwriteCells.add_missing_cells``);
 - feedback with hidden tests cleared and HTML sanitized, its templates compiled once per process
@@ -149,7 +149,7 @@ class FeedbackExporter(HTMLExporter):
 
 #: The MathJax of a feedback page, from the book's npm install (``ekf-course setup``): the SVG
 #: build, which carries its fonts, so it works inlined (nbgrader releases only the HTML file).
-FEEDBACK_MATHJAX = Path(__file__).resolve().parent.parent / "book/node_modules/mathjax/es5/tex-svg.js"
+FEEDBACK_MATHJAX = Path(__file__).resolve().parents[2] / "book/node_modules/mathjax/es5/tex-svg.js"
 _MATHJAX_BLOCK = re.compile(r"<!-- Load mathjax -->.*?<!-- End of mathjax configuration -->", re.S)
 _MATHJAX_CONFIG = (
     "<script>window.MathJax = {tex: {inlineMath: [['$', '$'], ['\\\\(', '\\\\)']], "
@@ -240,7 +240,7 @@ def configure_validate(cfg) -> None:
     left at nbgrader's 90: a failed check's message is wrapped to fit it in the kernel
     (:mod:`autograder.nbgrader_validate`), which also reaches students whose nbgrader does not
     read this file."""
-    from .nbgrader_validate import wrap_message
+    from ..nbgrader_validate import wrap_message
 
     text = (
         "CellTimeoutError: no answer from the kernel before the timeout. This cell, or an earlier "
