@@ -164,16 +164,16 @@ def cmd_serve(args) -> int:
 
 
 def cmd_export(args) -> int:
-    from autograder import classroom
+    from autograder.grading import report
 
     course = Path(args.course).expanduser()
     db = course / "gradebook.db" if course.is_dir() else course
     if not db.is_file():
         _print(f"no nbgrader gradebook at {db}")
         return 1
-    out = Path(args.out) if args.out else db.parent / classroom.LMS_CSV
-    rows = classroom.export_lms(db, out)
-    _print(f"{out}: {len(rows)} students (columns: student, {classroom.LMS_ID}, one per chapter, total)")
+    out = Path(args.out) if args.out else db.parent / report.LMS_CSV
+    rows = report.export_lms(db, out)
+    _print(f"{out}: {len(rows)} students (columns: student, {report.LMS_ID}, one per chapter, total)")
     return 0
 
 
@@ -190,9 +190,10 @@ def cmd_check(args) -> int:
 
 
 def cmd_grade(args) -> int:
-    from autograder import classroom
-    from autograder.notebooks import NotebookCaps
-    from autograder.sandbox import Limits
+    from autograder.errors import GradeError
+    from autograder.grading import batch
+    from autograder.run.notebooks import NotebookCaps
+    from autograder.run.sandbox import Limits
 
     limits = Limits(
         memory=args.memory,
@@ -206,8 +207,8 @@ def cmd_grade(args) -> int:
     if course is None:
         return 2
     try:
-        submissions, out = classroom.course_input(args.submissions, args.out, log=_print)
-        classroom.grade(
+        submissions, out = batch.course_input(args.submissions, args.out, log=_print)
+        batch.grade(
             submissions,
             jobs=args.jobs,
             out=out,
@@ -225,7 +226,7 @@ def cmd_grade(args) -> int:
             max_output=args.max_output,
             root=course,
         )
-    except classroom.GradeError as exc:
+    except GradeError as exc:
         _print(str(exc))
         return 1
     except KeyboardInterrupt:
@@ -280,7 +281,7 @@ def _check_arguments(parser) -> None:
 
 
 def _size(text: str) -> int:
-    from autograder.sandbox import parse_size
+    from autograder.run.sandbox import parse_size
 
     try:
         return parse_size(text)

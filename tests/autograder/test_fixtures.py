@@ -18,15 +18,15 @@ from pathlib import Path
 import nbformat
 import pytest
 
-from autograder import classroom
 from autograder.fixtures import make_fixtures as fx
+from autograder.grading.batch import grade
 from autograder.run.judge import judged_calls
 
 REPO = Path(__file__).resolve().parents[2]
 GENERIC = None if os.environ.get("EKF_FIXTURES", "").strip().lower() == "all" else fx.DEFAULT_GENERIC
 EXPECTED = fx.expectations(generic=GENERIC)
 #: Seconds per cell while grading the corpus: the two hang cases cost this much each (and the one
-#: ignoring the interrupt autograder.executor.PROBE_SECONDS more). Set from measurement
+#: ignoring the interrupt autograder.run.executor.PROBE_SECONDS more). Set from measurement
 #: (`python bench/bench_grading.py --parts cells`, bench/README.md, 2026-12-17, 2 cores shared
 #: with other work): the slowest cell of any chapter's correct notebook, hidden tests included
 #: (in ten chapters of eleven the first import cell), took 0.97 and 1.97 s one notebook at a time
@@ -84,7 +84,7 @@ def corpus(tmp_path_factory):
     subs = tmp_path_factory.mktemp("corpus")
     fx.generate(subs, generic=GENERIC)
     out = tmp_path_factory.mktemp("graded") / "grading"
-    classroom.grade(subs, out=out, jobs=2, timeout=TIMEOUT, seed=2026, log=lambda m: None)
+    grade(subs, out=out, jobs=2, timeout=TIMEOUT, seed=2026, log=lambda m: None)
     with open(out / "report.csv", newline="", encoding="utf-8") as fh:
         rows = list(csv.DictReader(fh))
     return subs, out, rows
