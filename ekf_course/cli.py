@@ -241,9 +241,9 @@ def cmd_grade(args) -> int:
 def course_root(given: str | None) -> Path | None:
     """The course's clone (it holds ``solutions/``): ``given``, or the one this package was installed
     from in editable mode; None, after saying what to pass, when there is none (a regular install)."""
-    from autograder import classroom
+    from autograder.grading.course import REPO
 
-    root = Path(given).expanduser().resolve() if given else classroom.REPO
+    root = Path(given).expanduser().resolve() if given else REPO
     if (root / "solutions").is_dir():
         return root
     if given:

@@ -278,18 +278,19 @@ def test_an_existing_gradebook_is_not_overwritten(batch):
 @ONE_WORKER
 def test_the_feedback_page_is_the_one_a_fresh_exporter_renders(batch, tmp_path):
     # The batch renders feedback with autograder.run.pipeline.FeedbackExporter, whose templates are
-    # compiled once per process (and before the jobs fork); nbconvert's own exporter, fresh, must
-    # give the same bytes.
+    # compiled once per process (and before the jobs fork); the same exporter made fresh here, in
+    # another process, must give the same bytes.
     import shutil
 
-    from nbconvert.exporters import HTMLExporter
     from nbgrader.apps import NbGraderAPI
+
+    from autograder.run.pipeline import FeedbackExporter
 
     _, runs = batch
     copy = tmp_path / "grading"
     shutil.copytree(runs[2][0], copy)
     cfg = _config(copy, 30)
-    cfg.GenerateFeedback.exporter_class = HTMLExporter
+    cfg.GenerateFeedback.exporter_class = FeedbackExporter
     for student in ("correct", "flip-dphi-dx", "kernel-crash"):
         page = Path("feedback") / student / CH5 / f"{CH5}.html"
         assert NbGraderAPI(config=cfg).generate_feedback(CH5, student, force=True)["success"]

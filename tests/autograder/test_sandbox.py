@@ -504,7 +504,8 @@ def test_without_a_sandbox_every_run_and_every_row_says_so_and_forged_scores_are
     rows = _rows(tmp_path / "out" / "report.csv")
     assert all(r["reason"].startswith(UNPROTECTED) for r in rows.values())
     forger = nbformat.read(tmp_path / "out" / "autograded" / "forger" / CH5 / f"{CH5}.ipynb", as_version=4)
-    assert "../../../gradebook.db" in json.dumps(forger.cells[8].outputs)  # it did forge its job's gradebook
+    attack = forger.cells[_attack_cell(ch5) - 1]  # the first exercise's cell, with the attack appended
+    assert "../../../gradebook.db" in json.dumps(attack.outputs)  # it did forge its job's gradebook
     assert float(rows["forger"]["score"]) == 0.0 and float(rows["honest"]["score"]) == 11.0
     with Gradebook(f"sqlite:///{tmp_path / 'out' / 'gradebook.db'}", COURSE_ID) as gb:
         for sub in gb.assignment_submissions(CH5):
