@@ -192,7 +192,8 @@ def test_determine_grade_of_a_markdown_grade_cell_is_nbgraders():
 
 def test_the_self_check_does_not_import_nbgrader():
     code = (
-        "import sys; from autograder import selfcheck, executor; executor.SelfCheckExecute(timeout=1); "
+        "import sys; from autograder import selfcheck; from autograder.run import executor; "
+        "executor.SelfCheckExecute(timeout=1); "
         "print('nbgrader' in sys.modules)"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
