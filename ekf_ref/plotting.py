@@ -1,12 +1,23 @@
 """Plot helpers for the lesson's figures.
 
 Each helper draws on an ``ax`` it is given and returns the artist(s) it made; none calls
-``plt.show()``. The colours are the lesson's code: the true function or path blue (a robot's true
-pose faint grey), a linearization orange, the filter's estimate green, an error vermillion.
+``plt.show()``. The colours are the lesson's code, one per role, each with the one name the prose
+uses for it (:data:`PALETTE`): the true function or path blue (a robot's true pose grey), a
+linearization orange, the filter's estimate green, an error red, a deliberately bad line purple.
 
-The colours are Okabe and Ito's palette ("Color Universal Design", 2002), chosen to stay distinct
-for the common forms of colour blindness; and every role also has its own line style, so that two
-lines never differ by colour alone (:data:`LINE_STYLES`, :func:`line_style`).
+The palette (book/README.md, "Palette and contrast", says how it was chosen):
+
+- every colour has a contrast of at least 3:1 against the white background of every figure
+  (WCAG 2.1's minimum for graphics, :func:`contrast`), so a thin line or a small marker stays
+  visible; Okabe and Ito's orange (#E69F00, 2.25:1), sky blue (2.31:1) and yellow (1.32:1) do not;
+- every pair of role colours stays apart (CIE ΔE*ab of at least 15) for normal vision and as seen
+  with each of the three dichromacies (``tests/ekf_ref/test_plotting.py``);
+- every role also has its own line style, so that two lines never differ by colour alone
+  (:data:`LINE_STYLES`, :func:`line_style`).
+
+:func:`drawn_colors` lists the colours a drawn figure uses, with their names and contrast: the
+book records it in each figure (``ekf_course/figures.py``) and its tests check it against the
+prose.
 """
 
 from __future__ import annotations
@@ -17,42 +28,44 @@ from matplotlib.patches import Ellipse
 from ._validate import as_array, as_covariance, as_vector
 from .consistency import CONFIDENCE, chi2_bounds
 
-#: Okabe–Ito colours by name (the palette's published sRGB values).
-OKABE_ITO = {
-    "orange": "#E69F00",
-    "sky blue": "#56B4E9",
-    "bluish green": "#009E73",
-    "yellow": "#F0E442",
+#: The lesson's colours by the name the prose gives them (sRGB), each at least 3:1 against white.
+PALETTE = {
     "blue": "#0072B2",
-    "vermillion": "#D55E00",
-    "reddish purple": "#CC79A7",
+    "orange": "#BE650D",
+    "green": "#1B9E60",
+    "red": "#B83538",
+    "purple": "#951D8B",
+    "grey": "#858585",
+    "dark grey": "#4D4D4D",
     "black": "#000000",
 }
+#: The smallest contrast against the background a graphic colour may have (WCAG 2.1, 1.4.11).
+MIN_GRAPHIC_CONTRAST = 3.0
 
 #: The true function (a range curve, a true unicycle path, a Monte Carlo cloud).
-CURVE_COLOR = OKABE_ITO["blue"]
+CURVE_COLOR = PALETTE["blue"]
 #: A linearization: tangent lines, frozen linear predictions, the EKF's linearized Gaussian.
-TANGENT_COLOR = OKABE_ITO["orange"]
+TANGENT_COLOR = PALETTE["orange"]
 #: The filter's estimate and its covariance ellipses.
-ESTIMATE_COLOR = OKABE_ITO["bluish green"]
-#: The robot's true path, drawn faint so the estimate reads on top of it.
-TRUTH_COLOR = "0.55"
+ESTIMATE_COLOR = PALETTE["green"]
+#: The robot's true path: grey and wide, under the estimate, which reads on top of it.
+TRUTH_COLOR = PALETTE["grey"]
 #: Errors: gaps between a curve and its approximation, innovations, acceptance bounds.
-ERROR_COLOR = OKABE_ITO["vermillion"]
+ERROR_COLOR = PALETTE["red"]
 #: A deliberately bad approximation (the far-anchored line of chapter 0).
-BAD_LINE_COLOR = OKABE_ITO["reddish purple"]
-LANDMARK_COLOR = "black"
+BAD_LINE_COLOR = PALETTE["purple"]
+LANDMARK_COLOR = PALETTE["black"]
 LANDMARK_MARKER = "*"
 LANDMARK_SIZE = 140
 #: Expected value lines (the dof of a chi² statistic).
-REFERENCE_COLOR = "0.3"
+REFERENCE_COLOR = PALETTE["dark grey"]
 
 #: The line style of each role, so that lines differ by more than their colour.
 CURVE_STYLE = "-"
 TANGENT_STYLE = "--"
 ESTIMATE_STYLE = "-"
 TRUTH_STYLE = "-"  # and TRUTH_WIDTH: wider than every other line
-ERROR_STYLE = "-."  # dash-dot: orange and vermillion are close for some eyes, their dashes are not
+ERROR_STYLE = "-."  # dash-dot: orange and red are close for some eyes, their dashes are not
 BAD_LINE_STYLE = (0, (5, 1.5, 1, 1.5, 1, 1.5))  # dash-dot-dot
 REFERENCE_STYLE = ":"
 LINE_STYLES = {
@@ -75,11 +88,12 @@ def line_style(role: str) -> dict:
     return {"color": color, "linestyle": style}
 
 
-TRUTH_ALPHA = 0.8
+#: Opaque: a translucent grey would fall under 3:1 against white.
+TRUTH_ALPHA = 1.0
 TRUTH_WIDTH = 2.5
 ESTIMATE_WIDTH = 1.8
 ELLIPSE_WIDTH = 1.2
-ELLIPSE_ALPHA = 0.7
+ELLIPSE_ALPHA = 1.0
 DEFAULT_N_SIGMA = 2.0
 
 
@@ -254,11 +268,14 @@ __all__ = [
     "ESTIMATE_COLOR",
     "LANDMARK_COLOR",
     "LINE_STYLES",
-    "OKABE_ITO",
+    "MIN_GRAPHIC_CONTRAST",
+    "PALETTE",
     "TANGENT_COLOR",
     "TRUTH_COLOR",
     "line_style",
+    "contrast",
     "cov_ellipse",
+    "drawn_colors",
     "ellipse_axes",
     "plot_nis",
     "plot_trajectory",
