@@ -4,8 +4,9 @@
 :func:`install` (see ``book.KERNEL_STARTUP``). From then on every figure a cell displays:
 
 - has no text smaller than :data:`MIN_TEXT_PT` (smaller text, such as ``legend(fontsize=8)``, is
-  raised to it): in the book a figure is shown scaled to the text column, and a two-panel figure
-  11 inches wide is shown at about 0.63 of its size at 1280 px, where 8 pt text would be 7 px;
+  raised to it), and no text under :data:`LEGIBLE_PX` (11 CSS px) when it is scaled to the
+  desktop's text column: a two-panel figure 11 inches wide is shown at about 0.63 of its size at
+  1280 px, so its smallest text is raised to about 12.7 pt;
 - is a PNG that carries three facts in ``iTXt`` chunks, which the book's Sphinx extension
   (``book/_ext/ekf_book.py``) and the browser tests read:
 
@@ -16,15 +17,20 @@
       the height of its smallest text in image pixels (font size in pt × dpi / 72). On screen
       that text is ``min-text-px × displayed width / natural width`` pixels tall: how the tests
       decide that figure text is legible, without reading the pixels;
+  ``ekf:colors``
+      JSON, the colours its lines, markers and edges are drawn in, by the name the prose gives
+      them, with their contrast against the axes' background (``ekf_ref.plotting.drawn_colors``):
+      the browser tests hold them to 3:1 and the prose's colour words to them;
   ``ekf:narrow``
       when the figure would be illegible in a phone's text column (:data:`PHONE_COLUMN_PX`), the
       same figure laid out for a phone, as a base64 PNG: the panels of a one-row grid stacked in
-      a column, :data:`NARROW_WIDTH_IN` wide. The extension shows it instead below 720 px, with a
+      a column, :data:`NARROW_WIDTH_IN` wide (narrower, or with larger text, until its text is
+      :data:`LEGIBLE_PX` in the column of a 360 px phone). The extension shows it instead below 720 px, with a
       note that the left panel is now on top when it stacked panels (``ekf:stacked`` in its PNG).
 
 A matplotlib JavaScript animation (the demos' book form) gets the same text alternative, of its
-last frame, as the ``alt`` of its frame, and that frame's smallest text as
-``data-ekf-min-text-px``; its text sizes are left as the demo drew them.
+first frame, as the ``alt`` of its frame, that frame's smallest text as ``data-ekf-min-text-px``
+and its colours as ``data-ekf-colors``; its text sizes are left as the demo drew them.
 
 Everything happens in IPython's PNG formatter for figures and in ``Animation.to_jshtml``, so
 nothing is printed and a figure that cannot be re-laid out is still shown as it was drawn.
@@ -38,16 +44,23 @@ import struct
 import warnings
 import zlib
 
-#: The smallest text in a book figure, in points (about 9 px at 0.63 of 100 dpi).
+#: The smallest text in a book figure, in points, before it is raised further to stay legible where
+#: the figure is shown scaled down (:data:`LEGIBLE_PX` in :data:`DESKTOP_COLUMN_PX`).
 MIN_TEXT_PT = 10.5
-#: Width of the text column on a 390 px phone (the viewport less the page's margins).
-PHONE_COLUMN_PX = 358
+#: Width of the text column on the narrowest phone the book is made for, a 360 px window (the
+#: window less the page's margins; 358 px on a 390 px phone).
+PHONE_COLUMN_PX = 328
+#: Width of the text column where a figure's wide form is shown at its smallest: a 1280 px desktop
+#: (688 px) and a window just above the 720 px breakpoint (about 690 px).
+DESKTOP_COLUMN_PX = 688
 #: Width of a figure re-laid out for a phone, in inches.
 NARROW_WIDTH_IN = 5.0
-#: Smallest text height on screen the book aims at, in CSS pixels.
-LEGIBLE_PX = 9.0
+#: Smallest text height on screen the book aims at, in CSS pixels (issue 23: 11 px at 360 px wide).
+LEGIBLE_PX = 11.0
 
 ALT_KEY = "ekf:alt"
+#: JSON: the colours the figure's graphics use, with their contrast (``ekf_ref.plotting.drawn_colors``).
+COLORS_KEY = "ekf:colors"
 MIN_TEXT_KEY = "ekf:min-text-px"
 NARROW_KEY = "ekf:narrow"
 #: In the phone layout's PNG: how many panels of one row it stacked (absent when none were).
@@ -324,8 +337,7 @@ def _relayout_for_phone(fig):
 
 def needs_phone_layout(natural_width_px: float, min_text_px: float) -> bool:
     """True if a figure this wide, shown across a phone's column, would have text under :data:`LEGIBLE_PX`."""
-    scale = min(1.0, PHONE_COLUMN_PX / natural_width_px)
-    return min_text_px * scale < LEGIBLE_PX
+    return shown_px(min_text_px, natural_width_px, PHONE_COLUMN_PX) < LEGIBLE_PX
 
 
 # --- animations ---------------------------------------------------------------------------------------
@@ -348,7 +360,14 @@ def describe_animation(html: str, anim) -> str:
     except Exception:  # a frame sequence that cannot restart: describe the last frame drawn
         which = "Last frame"
     alt = f"Animation (the slider and buttons below step through its frames). {which}: {alt_text(fig)}"
-    facts = f' alt="{_attr(alt)}" data-ekf-min-text-px="{smallest_text_px(fig):.2f}"'
+    import json
+
+    from ekf_ref.plotting import drawn_colors
+
+    colors = _attr(json.dumps(drawn_colors(fig), ensure_ascii=False))
+    facts = (
+        f' alt="{_attr(alt)}" data-ekf-min-text-px="{smallest_text_px(fig):.2f}" data-ekf-colors="{colors}"'
+    )
     return _ANIM_IMG.sub(lambda m: f'<img id="{m.group(1)}"{facts}>', html, count=1)
 
 
@@ -359,9 +378,14 @@ def _attr(text: str) -> str:
 # --- the formatter ------------------------------------------------------------------------------------
 
 
-def _narrow_png(fig, print_figure, tries: int = 3, **kwargs) -> bytes:
-    """The phone layout's PNG; made narrower (up to ``tries`` times) while what sticks out of the
-    axes (a legend beside them, long tick labels) keeps it too wide to be legible on a phone."""
+#: The narrowest a phone layout is made (inches): narrower, its text is raised instead.
+NARROWEST_IN = 3.2
+
+
+def _narrow_png(fig, print_figure, tries: int = 4, **kwargs) -> bytes:
+    """The phone layout's PNG; made narrower (down to :data:`NARROWEST_IN`), then its text larger,
+    while what sticks out of the axes (a legend beside them, long tick labels) keeps its text under
+    :data:`LEGIBLE_PX` in the phone's column."""
     raise_small_text(fig)  # a legend redrawn in columns has the size it was created with
     stacked = _row_grid(fig) is None and len(fig.axes) > 1 and all(ax.get_subplotspec() for ax in fig.axes)
     facts = {STACKED_KEY: str(len(fig.axes))} if stacked else {}
@@ -369,19 +393,54 @@ def _narrow_png(fig, print_figure, tries: int = 3, **kwargs) -> bytes:
         png = print_figure(fig, fmt="png", base64=False, **kwargs)
         min_px = smallest_text_px(fig)
         natural = struct.unpack(">I", png[16:20])[0]
-        target = PHONE_COLUMN_PX * min_px / LEGIBLE_PX * 0.98
-        if natural <= target:
+        on_screen = shown_px(min_px, natural, PHONE_COLUMN_PX)
+        if on_screen >= LEGIBLE_PX:
             break
         width, height = fig.get_size_inches()
-        _lay_out(fig, max(2.5, width - (natural - target) / fig.dpi), height)
-    return add_text_chunks(png, {MIN_TEXT_KEY: f"{min_px:.2f}", **facts})
+        target = PHONE_COLUMN_PX * min_px / LEGIBLE_PX * 0.98
+        narrower = width - (natural - target) / fig.dpi
+        if narrower >= NARROWEST_IN:
+            _lay_out(fig, narrower, height)
+        else:
+            raise_small_text(fig, min_px * 72.0 / fig.dpi * LEGIBLE_PX / on_screen * 1.02)
+            _lay_out(fig, max(NARROWEST_IN, width), height)
+    return add_text_chunks(png, {MIN_TEXT_KEY: f"{smallest_text_px(fig):.2f}", **facts})
+
+
+def shown_px(min_text_px: float, natural_px: float, column_px: float) -> float:
+    """Height on screen of text ``min_text_px`` tall in an image ``natural_px`` wide, shown in a
+    column ``column_px`` wide (an image is scaled down to its column, never up)."""
+    return min_text_px * min(1.0, column_px / natural_px)
+
+
+def _legible_png(fig, print_figure, column_px: float, tries: int = 3, **kwargs) -> bytes:
+    """``fig`` as PNG, its small text raised until it is :data:`LEGIBLE_PX` on screen when the
+    image is scaled to ``column_px`` (raising text widens a tight bounding box: a few tries)."""
+    raise_small_text(fig)
+    for _ in range(tries):
+        png = print_figure(fig, fmt="png", base64=False, **kwargs)
+        natural = struct.unpack(">I", png[16:20])[0]
+        min_px = smallest_text_px(fig)
+        on_screen = shown_px(min_px, natural, column_px)
+        if on_screen >= LEGIBLE_PX:
+            break
+        wanted_pt = min_px * 72.0 / fig.dpi * LEGIBLE_PX / on_screen * 1.02
+        raise_small_text(fig, wanted_pt)
+    return png
 
 
 def render_png(fig, print_figure, **kwargs) -> bytes:
     """``fig`` as the book's PNG: small text raised, its facts and (if needed) its phone layout inside."""
-    raise_small_text(fig)
-    png = print_figure(fig, fmt="png", base64=False, **kwargs)
-    facts = {ALT_KEY: alt_text(fig), MIN_TEXT_KEY: f"{smallest_text_px(fig):.2f}"}
+    import json
+
+    from ekf_ref.plotting import drawn_colors
+
+    png = _legible_png(fig, print_figure, DESKTOP_COLUMN_PX, **kwargs)
+    facts = {
+        ALT_KEY: alt_text(fig),
+        MIN_TEXT_KEY: f"{smallest_text_px(fig):.2f}",
+        COLORS_KEY: json.dumps(drawn_colors(fig), ensure_ascii=False),
+    }
     natural_width = struct.unpack(">I", png[16:20])[0]
     if needs_phone_layout(natural_width, float(facts[MIN_TEXT_KEY])):
         try:
@@ -390,7 +449,9 @@ def render_png(fig, print_figure, **kwargs) -> bytes:
             restore = None
         if restore is not None:
             try:
-                narrow = _narrow_png(fig, print_figure, **kwargs)
+                narrow = add_text_chunks(
+                    _narrow_png(fig, print_figure, **kwargs), {COLORS_KEY: facts[COLORS_KEY]}
+                )
                 facts[NARROW_KEY] = base64.b64encode(narrow).decode("ascii")
             finally:
                 restore()

@@ -11,7 +11,7 @@ The palette (book/README.md, "Palette and contrast", says how it was chosen):
   (WCAG 2.1's minimum for graphics, :func:`contrast`), so a thin line or a small marker stays
   visible; Okabe and Ito's orange (#E69F00, 2.25:1), sky blue (2.31:1) and yellow (1.32:1) do not;
 - every pair of role colours stays apart (CIE ΔE*ab of at least 15) for normal vision and as seen
-  with each of the three dichromacies (``tests/ekf_ref/test_plotting.py``);
+  with each of the three dichromacies (``tests/book/test_figures.py``);
 - every role also has its own line style, so that two lines never differ by colour alone
   (:data:`LINE_STYLES`, :func:`line_style`).
 
@@ -86,6 +86,113 @@ def line_style(role: str) -> dict:
     except KeyError:
         raise ValueError(f"role: expected one of {sorted(LINE_STYLES)}, got {role!r}") from None
     return {"color": color, "linestyle": style}
+
+
+#: A translucent fill (a band, a shaded region) or a cloud of at least this many translucent points
+#: is shading, not a graphic that must stand out by itself: its edge or its density does.
+CLOUD_POINTS = 100
+
+
+def _luminance(rgb) -> float:
+    """WCAG 2.1's relative luminance of an sRGB colour (components in [0, 1])."""
+    c = np.asarray(rgb, dtype=float)[:3]
+    c = np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
+    return float(c @ [0.2126, 0.7152, 0.0722])
+
+
+def contrast(color, background="white") -> float:
+    """WCAG 2.1's contrast ratio of two colours (1 to 21); a translucent ``color`` is composited
+    over ``background`` first, as it is drawn."""
+    from matplotlib.colors import to_rgb, to_rgba
+
+    back = np.array(to_rgb(background))
+    r, g, b, a = to_rgba(color)
+    front = a * np.array([r, g, b]) + (1 - a) * back
+    hi, lo = sorted((_luminance(front), _luminance(back)), reverse=True)
+    return (hi + 0.05) / (lo + 0.05)
+
+
+def color_name(color) -> str:
+    """The prose's name of a colour of :data:`PALETTE`, else its hex code (``#rrggbb``)."""
+    from matplotlib.colors import to_hex
+
+    code = to_hex(color).upper()
+    return next((name for name, value in PALETTE.items() if value.upper() == code), code)
+
+
+def _artist_colors(artist):
+    """(kind, rgba) of each colour an artist draws; kind is ``line``, ``marker``, ``edge`` or ``fill``."""
+    from matplotlib.collections import Collection, PathCollection
+    from matplotlib.colors import to_rgba, to_rgba_array
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
+
+    alpha = artist.get_alpha()
+    alpha = 1.0 if alpha is None else alpha
+
+    def faded(c):
+        r, g, b, a = to_rgba(c)
+        return (r, g, b, a * alpha)
+
+    if isinstance(artist, Line2D):
+        if artist.get_linestyle() not in ("None", "none", "", " ") and artist.get_linewidth() > 0:
+            yield "line", faded(artist.get_color())
+        if artist.get_marker() not in (None, "None", "none", "", " "):
+            for c in (artist.get_markeredgecolor(), artist.get_markerfacecolor()):
+                if to_rgba(c)[3] > 0:
+                    yield "marker", faded(c)
+    elif isinstance(artist, Patch):
+        if artist.get_linewidth() > 0 and artist.get_edgecolor()[3] > 0:
+            yield "edge", artist.get_edgecolor()
+        if artist.get_fill() and artist.get_facecolor()[3] > 0:
+            yield "fill", artist.get_facecolor()
+    elif isinstance(artist, Collection):
+        scatter = isinstance(artist, PathCollection)
+        shading = scatter and len(artist.get_offsets()) >= CLOUD_POINTS
+        if np.max(artist.get_linewidths(), initial=0) > 0:
+            for c in to_rgba_array(artist.get_edgecolors()):
+                if c[3] > 0:
+                    yield ("fill" if shading and c[3] < 1 else "marker" if scatter else "edge"), tuple(c)
+        for c in to_rgba_array(artist.get_facecolors()):
+            if c[3] > 0:
+                yield ("marker" if scatter and not (shading and c[3] < 1) else "fill"), tuple(c)
+
+
+def drawn_colors(fig) -> list[dict]:
+    """The colours a drawn figure uses for its graphics, each once: ``name`` (:func:`color_name`),
+    ``kind`` (``line``, ``marker``, ``edge``; ``fill`` for shading, see :data:`CLOUD_POINTS`),
+    ``contrast`` against its axes' background as drawn (translucency included) and ``label``.
+
+    Text, axes frames, ticks and grid lines are not listed (text has its own, stricter rule).
+    A translucent fill is listed as ``fill`` (an area, not a line or a mark that must stand out).
+    """
+    from matplotlib.colors import to_hex, to_rgba
+
+    found = {}
+    for ax in fig.axes:
+        if not ax.get_visible():
+            continue
+        back = ax.get_facecolor()
+        if to_rgba(back)[3] == 0:
+            back = fig.get_facecolor()
+        # A legend's handles repeat the colours drawn (and a proxy's are drawn elsewhere too).
+        for artist in [*ax.lines, *ax.patches, *ax.collections]:
+            if not artist.get_visible() or artist is ax.patch:
+                continue
+            for kind, rgba in _artist_colors(artist):
+                key = (to_hex(rgba[:3]).upper(), round(rgba[3], 3), kind)
+                if key in found:
+                    continue
+                label = artist.get_label() if not str(artist.get_label()).startswith("_") else ""
+                found[key] = {
+                    "name": color_name(rgba[:3]),
+                    "hex": key[0],
+                    "alpha": key[1],
+                    "kind": kind,
+                    "contrast": round(contrast(rgba, back), 2),
+                    "label": label,
+                }
+    return list(found.values())
 
 
 #: Opaque: a translucent grey would fall under 3:1 against white.
@@ -272,11 +379,13 @@ __all__ = [
     "PALETTE",
     "TANGENT_COLOR",
     "TRUTH_COLOR",
-    "line_style",
+    "CLOUD_POINTS",
+    "color_name",
     "contrast",
     "cov_ellipse",
     "drawn_colors",
     "ellipse_axes",
+    "line_style",
     "plot_nis",
     "plot_trajectory",
     "run_average",

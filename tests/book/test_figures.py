@@ -142,3 +142,109 @@ def test_an_animation_gets_alt_text_of_its_first_frame_and_its_text_size():
     assert 'alt="Animation (the slider and buttons below step through its frames). First frame: ' in html
     assert "“step 0”" in html and 'data-ekf-min-text-px="' in html
     plt.close(fig)
+
+
+# --- colours (ekf_ref.plotting's palette; issue 23) ---------------------------------------------------
+
+import itertools  # noqa: E402
+import json  # noqa: E402
+
+from ekf_ref import plotting  # noqa: E402
+
+#: Machado, Oliveira and Fernandes (2009), the full-severity simulation of each dichromacy (linear RGB).
+DICHROMACY = {
+    "protanopia": [
+        [0.152286, 1.052583, -0.204868],
+        [0.114503, 0.786281, 0.099216],
+        [-0.003882, -0.048116, 1.051998],
+    ],
+    "deuteranopia": [
+        [0.367322, 0.860646, -0.227968],
+        [0.280085, 0.672501, 0.047413],
+        [-0.011820, 0.042940, 0.968881],
+    ],
+    "tritanopia": [
+        [1.255528, -0.076749, -0.178779],
+        [-0.078411, 0.930809, 0.147602],
+        [0.004733, 0.691367, 0.303900],
+    ],
+}
+ROLE_COLORS = ("blue", "orange", "green", "red", "purple", "grey")
+#: CIE ΔE*ab under which two role colours count as one for some reader.
+MIN_DELTA_E = 15.0
+
+
+def _lab(hex_color: str, simulate=None):
+    rgb = np.array([int(hex_color[i : i + 2], 16) / 255 for i in (1, 3, 5)])
+    lin = np.where(rgb <= 0.04045, rgb / 12.92, ((rgb + 0.055) / 1.055) ** 2.4)
+    if simulate is not None:
+        lin = np.clip(np.array(DICHROMACY[simulate]) @ lin, 0, 1)
+    xyz = np.array([[0.4124, 0.3576, 0.1805], [0.2126, 0.7152, 0.0722], [0.0193, 0.1192, 0.9505]]) @ lin
+    xyz = xyz / np.array([0.95047, 1.0, 1.08883])
+    f = np.where(xyz > 0.008856, np.cbrt(xyz), 7.787 * xyz + 16 / 116)
+    return np.array([116 * f[1] - 16, 500 * (f[0] - f[1]), 200 * (f[1] - f[2])])
+
+
+def test_contrast_is_wcag_s_ratio():
+    assert plotting.contrast("black") == pytest.approx(21.0)
+    assert plotting.contrast("#767676") == pytest.approx(4.54, abs=0.01)  # WCAG's grey of 4.5:1
+    assert plotting.contrast("#E69F00") == pytest.approx(2.25, abs=0.01)  # Okabe-Ito orange: too light
+    # Translucent is drawn over the background: half-transparent black on white is mid grey.
+    assert plotting.contrast((0, 0, 0, 0.5)) == pytest.approx(plotting.contrast("#bcbcbc"), abs=0.05)
+
+
+def test_every_palette_colour_has_3_to_1_against_white():
+    low = {n: round(plotting.contrast(c), 2) for n, c in plotting.PALETTE.items() if plotting.contrast(c) < 3}
+    assert not low, low
+    for role in ("curve", "tangent", "estimate", "truth", "error", "bad_line", "reference"):
+        assert plotting.contrast(plotting.line_style(role)["color"]) >= plotting.MIN_GRAPHIC_CONTRAST, role
+
+
+@pytest.mark.parametrize("vision", [None, *DICHROMACY])
+def test_role_colours_stay_apart_for_each_dichromacy(vision):
+    close = []
+    for a, b in itertools.combinations(ROLE_COLORS, 2):
+        d = float(np.linalg.norm(_lab(plotting.PALETTE[a], vision) - _lab(plotting.PALETTE[b], vision)))
+        if d < MIN_DELTA_E:
+            close.append(f"{a}/{b}: ΔE {d:.1f}")
+    assert not close, f"{vision or 'normal vision'}: {close}"
+
+
+def test_the_palette_names_are_the_prose_s_colour_words():
+    # The names are the words a chapter uses ("the orange tangent"): the hue must be that word.
+    hues = {name: _lab(value) for name, value in plotting.PALETTE.items()}
+    hue = {n: float(np.degrees(np.arctan2(lab[2], lab[1]))) % 360 for n, lab in hues.items()}
+    assert 40 <= hue["orange"] <= 75 and (hue["red"] < 40 or hue["red"] > 345)
+    assert 120 <= hue["green"] <= 180 and 230 <= hue["blue"] <= 300 and 300 <= hue["purple"] <= 345
+    assert plotting.color_name(plotting.TANGENT_COLOR) == "orange"
+    assert plotting.color_name("#123456") == "#123456"
+
+
+def test_drawn_colours_name_each_graphic_and_its_contrast():
+    fig, ax = plt.subplots()
+    ax.plot([0, 1], **plotting.line_style("tangent"), label="tangent")
+    ax.plot([0, 1], color=plotting.ESTIMATE_COLOR, alpha=0.3, label="faded")
+    ax.fill_between([0, 1], 0, 1, color=plotting.CURVE_COLOR, alpha=0.15)  # shading, not a line
+    ax.scatter(np.zeros(200), np.zeros(200), s=2, color=plotting.CURVE_COLOR, alpha=0.25)  # a cloud
+    colors = {(c["name"], c["kind"]): c for c in plotting.drawn_colors(fig)}
+    assert colors[("orange", "line")]["contrast"] == pytest.approx(4.15, abs=0.02)
+    assert colors[("green", "line")]["contrast"] < 3.0  # faded: caught
+    assert {kind for (name, kind) in colors if name == "blue"} == {"fill"}
+
+
+def test_a_book_figure_records_its_colours():
+    fig, ax = plt.subplots()
+    ax.plot([0, 1], color=plotting.ERROR_COLOR, label="error")
+    facts = figures.read_text_chunks(_png(fig))
+    recorded = json.loads(facts[figures.COLORS_KEY])
+    assert [(c["name"], c["kind"]) for c in recorded] == [("red", "line")]
+    assert recorded[0]["contrast"] >= plotting.MIN_GRAPHIC_CONTRAST
+
+
+def test_a_wide_figure_s_text_is_11_px_in_the_desktop_column():
+    """A two-panel figure 10 in wide is shown at 688/1000 of its size at 1280 px: its smallest text
+    is raised (to about 12.5 pt) so that it is LEGIBLE_PX there."""
+    fig, _ = _two_panels(legend_size=8)
+    png = _png(fig)
+    min_px = float(figures.read_text_chunks(png)[figures.MIN_TEXT_KEY])
+    assert figures.shown_px(min_px, _width(png), figures.DESKTOP_COLUMN_PX) >= figures.LEGIBLE_PX == 11.0
