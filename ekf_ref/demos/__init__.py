@@ -44,6 +44,7 @@ from .base import (  # noqa: F401
     NARROW_BREAKPOINT_PX,
     ONE_PANEL_BOOK,
     ONE_PANEL_LIVE,
+    ONE_PANEL_PHONE,
     PHONE_COLUMN_PX,
     PNG_COLORS,
     SLIDER_INTERVAL_MS,

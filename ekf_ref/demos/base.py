@@ -44,6 +44,7 @@ from __future__ import annotations
 import base64
 import html
 import io
+import json
 import os
 from collections.abc import Callable, Sequence
 from typing import NamedTuple
@@ -84,11 +85,19 @@ N_SIGMA = 2.0
 
 # --- where the book shows a frame (the numbers ekf_course/figures.py and the browser tests use) -----
 
-#: Smallest text height on screen the book aims at, in CSS pixels (issue 12: "at least ~9 px").
-LEGIBLE_PX = 9.0
-#: Width of the text column on a 390 px phone and on a 1280 px desktop, in CSS pixels.
-PHONE_COLUMN_PX = 358
+#: Smallest text height on screen the book aims at, in CSS pixels (issue 23: 11 px at 360 px wide).
+LEGIBLE_PX = 11.0
+#: Width of the text column on a 360 px phone (the narrowest the book is made for; 358 px on a
+#: 390 px phone) and on a 1280 px desktop, in CSS pixels.
+PHONE_COLUMN_PX = 328
 DESKTOP_COLUMN_PX = 688
+#: The smallest phone screen the book is made for (CSS px): a two-panel demo's phone form, its
+#: slider and its buttons fit in it at once, under the page's top bar (:data:`PHONE_TOP_BAR_PX`).
+PHONE_SCREEN_PX = (360, 740)
+#: Height of the book's top bar on a phone, and of a player's controls under its frame (slider,
+#: buttons, repetition mode), measured in Chromium at 360 px.
+PHONE_TOP_BAR_PX = 48
+PLAYER_CONTROLS_PX = 150
 #: Up to this window width the page shows a demo's phone form, if it has one (the book's breakpoint).
 NARROW_BREAKPOINT_PX = 720
 
@@ -99,7 +108,8 @@ class Form(NamedTuple):
     figsize: inches; title, legend, text: font sizes (pt) of the panel titles, the legends and a
     panel of numbers; ticks: of the tick and axis labels (None: matplotlib's default, 10 pt);
     stacked: two panels one above the other instead of side by side; margins: overrides of the
-    demo's figure margins (``subplots_adjust`` keywords).
+    demo's figure margins (``subplots_adjust`` keywords); wrap: titles and axis labels too long for
+    the figure's width are wrapped over more lines (a phone form: the same words, narrower).
     """
 
     figsize: tuple[float, float]
@@ -109,6 +119,7 @@ class Form(NamedTuple):
     ticks: float | None = None
     stacked: bool = False
     margins: dict | None = None
+    wrap: bool = False
 
     @property
     def smallest_pt(self) -> float:
@@ -127,6 +138,34 @@ ONE_PANEL_BOOK = Form(
     ticks=11.5,
     margins={"left": 0.12, "right": 0.97, "bottom": 0.14, "top": 0.85},
 )
+#: A one-panel demo's phone form: 4 in = 360 px, scaled to 328 px in a 360 px phone's column, with
+#: no text under 10 pt (12.5 px, 11.4 px on screen); long titles and labels wrapped.
+ONE_PANEL_PHONE = Form(
+    (4.0, 4.6),
+    title=10.0,
+    legend=10.0,
+    text=10.0,
+    ticks=10.0,
+    wrap=True,
+    margins={"left": 0.16, "right": 0.96, "bottom": 0.17, "top": 0.8},
+)
+
+
+def _wrap_texts(fig: Figure, form: Form) -> None:
+    """Wrap each title and axis label of ``fig`` that is too long for the figure's width."""
+    import textwrap
+
+    for ax in fig.axes:
+        for text in (ax.title, ax.xaxis.label, ax.yaxis.label):
+            words = text.get_text()
+            if not words or "$" in words:
+                continue
+            span = form.figsize[1] if text is ax.yaxis.label else form.figsize[0]
+            # An average character is about 0.6 of the font size wide; a title sits over its axes,
+            # right of the tick labels: 0.8 of the figure's width.
+            chars = max(12, int(0.8 * span * 72 / (0.6 * text.get_fontsize())))
+            if any(len(line) > chars for line in words.split("\n")):
+                text.set_text(textwrap.fill(" ".join(words.split()), chars))
 
 
 def shown_text_px(min_text_px: float, natural_px: float, column_px: float) -> float:
@@ -253,6 +292,8 @@ class Demo:
         spec = self.forms[form]
         fig = _CompactFigure(figsize=spec.figsize, dpi=dpi)
         self._render(fig, spec, **params)
+        if spec.wrap:
+            _wrap_texts(fig, spec)
         return fig
 
     def png(self, dpi: float = LIVE_DPI, form: str = "live", **params) -> bytes:
@@ -263,6 +304,11 @@ class Demo:
         """What a drawn frame shows, in its own words: the demo's title and the panels' titles."""
         titles = [" ".join(ax.get_title().split()) for ax in fig.axes if ax.get_title().strip()]
         return f"Figure of the demo “{self.title}”: " + "; ".join(titles) if titles else self.title
+
+    def frame_text(self, fig: Figure) -> str:
+        """What one drawn frame says, for a screen reader: its panels' titles, one line each."""
+        titles = [" ".join(ax.get_title().split()) for ax in fig.axes if ax.get_title().strip()]
+        return "; ".join(titles) or self.title
 
     def live(self) -> widgets.Widget:
         """The interactive form: control rows above an ``Output`` holding the current figure.
@@ -296,9 +342,13 @@ class Demo:
         frames = _thin(self.frames, max_frames)
         spec = self.forms[form]
         fig = _CompactFigure(figsize=spec.figsize, dpi=STATIC_DPI)
+        said = {}
 
         def update(i):
             self._render(fig, spec, **frames[i])
+            if spec.wrap:
+                _wrap_texts(fig, spec)
+            said[i] = self.frame_text(fig)
             return []
 
         with mpl.rc_context({**_RENDER_RC, "savefig.dpi": STATIC_DPI}):
@@ -307,7 +357,11 @@ class Demo:
             )
             player = anim.to_jshtml(embed_frames=True, default_mode="once")
         fig.clear()
-        return player
+        # What each frame shows, in its own words: the book's player says it as the slider moves.
+        texts = json.dumps([said.get(i, "") for i in range(len(frames))], ensure_ascii=False)
+        return player.replace(
+            '<div class="animation">', f'<div class="animation" data-ekf-frames="{html.escape(texts)}">', 1
+        )
 
     def static(self, max_frames: int = MAX_FRAMES) -> HTML:
         """The kernel-free form: the book form's animation and, if the demo has one, the phone
@@ -354,6 +408,20 @@ def _stacked_axes(fig: Figure, height_ratios=(1.0, 1.0), hspace=0.3, margins=Non
     axes = fig.subplots(2, 1, gridspec_kw={"height_ratios": height_ratios})
     fig.subplots_adjust(**{**MARGINS, **(margins or {})}, hspace=hspace)
     return axes
+
+
+def _title(ax, text: str, form: Form) -> None:
+    """A panel's title; in a stacked (phone) form, rewrapped to the figure's width (the same words:
+    a phone form shows what the book form does)."""
+    if form.stacked:
+        import textwrap
+
+        # An average character of the default font is about 0.6 of its size wide; a title is
+        # centred over its axes, which leave a margin at the left for the tick labels.
+        chars = int(0.8 * form.figsize[0] * 72 / (0.6 * form.title))
+        if any(len(line) > chars for line in text.split("\n")):
+            text = textwrap.fill(" ".join(text.split()), chars)
+    ax.set_title(text, fontsize=form.title)
 
 
 def _axis_fonts(ax, form: Form) -> None:

@@ -20,6 +20,7 @@ from .base import (
     _finite,
     _slider_controls,
     _stacked_axes,
+    _title,
     _two_axes,
     _values,
 )
@@ -40,18 +41,19 @@ LIN_SEED = 10
 LIN_LIVE = Form(WIDE_FIGSIZE, legend=LEGEND_SIZE - 1)
 LIN_BOOK = Form(
     (8.0, 4.2),
-    title=9.0,
-    legend=8.5,
-    ticks=8.5,
+    title=9.5,
+    legend=9.5,
+    ticks=9.5,
     margins={"left": 0.08, "right": 0.98, "bottom": 0.12, "top": 0.87},
 )
 LIN_PHONE = Form(
-    (4.0, 7.8),
-    title=8.0,
-    legend=7.5,
-    ticks=7.5,
+    (4.0, 6.3),
+    title=10.0,
+    legend=10.0,
+    ticks=10.0,
     stacked=True,
-    margins={"left": 0.17, "right": 0.96, "bottom": 0.07, "top": 0.94},
+    wrap=True,
+    margins={"left": 0.19, "right": 0.96, "bottom": 0.08, "top": 0.93},
 )
 
 
@@ -176,10 +178,11 @@ def draw_linearization_error(ax, prior_std: float = 0.5, state_ax=None, form: Fo
     ax.set_xlabel("range r [m]")
     ax.set_ylabel("bearing φ [deg]")
     spreads = f"range {_percent(fr.range_spread)}, bearing {_percent(fr.bearing_spread)}"
-    ax.set_title(
+    _title(
+        ax,
         f"Prior std {fr.prior_std:.1f} m: EKF range mean off by {abs(fr.range_bias):.2f} m;\n"
         f"EKF spread vs Monte Carlo: {spreads}",
-        fontsize=form.title,
+        form,
     )
     ax.legend(loc="upper right", fontsize=form.legend)
     ax.grid(alpha=0.3)
@@ -210,7 +213,7 @@ def draw_linearization_error(ax, prior_std: float = 0.5, state_ax=None, form: Fo
 
 def _render_linearization(fig, form=LIN_LIVE, prior_std=0.5):
     if form.stacked:
-        state_ax, ax = _stacked_axes(fig, height_ratios=(1.0, 1.0), hspace=0.42, margins=form.margins)
+        state_ax, ax = _stacked_axes(fig, height_ratios=(1.0, 1.0), hspace=0.62, margins=form.margins)
     else:
         state_ax, ax = _two_axes(fig, width_ratios=(1.0, 1.25), wspace=0.3, margins=form.margins)
     draw_linearization_error(ax, prior_std=prior_std, state_ax=state_ax, form=form)

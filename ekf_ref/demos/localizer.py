@@ -71,18 +71,19 @@ LOCALIZER_MAP_PAD = 1.5
 LOCALIZER_LIVE = Form((6.0, 5.0), legend=LEGEND_SIZE - 1)
 LOCALIZER_BOOK = Form(
     (8.0, 4.6),
-    title=9.0,
-    legend=8.5,
-    ticks=8.5,
+    title=9.5,
+    legend=9.5,
+    ticks=9.5,
     margins={"left": 0.07, "right": 0.99, "bottom": 0.16, "top": 0.89},
 )
 LOCALIZER_PHONE = Form(
-    (4.0, 8.4),
-    title=8.0,
-    legend=7.5,
-    ticks=7.5,
+    (4.0, 6.3),
+    title=10.0,
+    legend=10.0,
+    ticks=10.0,
     stacked=True,
-    margins={"left": 0.15, "right": 0.97, "bottom": 0.1, "top": 0.95},
+    wrap=True,
+    margins={"left": 0.15, "right": 0.97, "bottom": 0.2, "top": 0.915},
 )
 
 
@@ -145,7 +146,7 @@ def draw_localizer(
     if k > 0:
         for j in np.flatnonzero(scn.visible[k - 1]):
             lm = scn.landmarks[j]
-            ax.plot([x[k, 0], lm[0]], [x[k, 1], lm[1]], color=pl.CURVE_COLOR, lw=0.8, alpha=0.7)
+            ax.plot([x[k, 0], lm[0]], [x[k, 1], lm[1]], color=pl.CURVE_COLOR, lw=0.8)
     _robot(ax, scn.truth[k], pl.TRUTH_COLOR, 1.2)
     _robot(ax, x[k], pl.ESTIMATE_COLOR, 1.2)
     e = estimation_error(scn.truth[k], x[k])
@@ -183,7 +184,7 @@ def _render_localizer(fig, form=LOCALIZER_LIVE, step=None, q_scale=1.0, r_scale=
     if len(inits) == 1:
         axes = [_one_axes(fig, form)]
     elif form.stacked:
-        axes = _stacked_axes(fig, hspace=0.2, margins=form.margins)
+        axes = _stacked_axes(fig, hspace=0.34, margins=form.margins)
     else:
         axes = _two_axes(fig, wspace=0.08, margins=form.margins)
     for ax, bad in zip(axes, inits, strict=True):
@@ -202,7 +203,7 @@ def _render_localizer(fig, form=LOCALIZER_LIVE, step=None, q_scale=1.0, r_scale=
     fig.legend(
         handles=handles,
         loc="lower center",
-        ncols=3 if form.stacked else len(handles),
+        ncols=2 if form.stacked else len(handles),
         fontsize=form.legend,
         frameon=False,
         borderaxespad=0.3,

@@ -16,6 +16,7 @@ from .base import (
     N_SIGMA,
     ONE_PANEL_BOOK,
     ONE_PANEL_LIVE,
+    ONE_PANEL_PHONE,
     Demo,
     Form,
     _axis_fonts,
@@ -93,12 +94,13 @@ def draw_predict(ax, n_steps: int = 0, form: Form = ONE_PANEL_LIVE):
         fr.x[:, 0], fr.x[:, 1], color=pl.ESTIMATE_COLOR, lw=1.5, marker=".", label="predicted mean f(x, u)"
     )
     for x, P in zip(fr.x[:-1], fr.P[:-1], strict=True):
-        pl.cov_ellipse(ax, x, P, N_SIGMA, alpha=0.3, lw=0.8)
+        # Thin and dotted, not faded: a faded line would fall under 3:1 against white.
+        pl.cov_ellipse(ax, x, P, N_SIGMA, ls=":", lw=0.9)
     pl.cov_ellipse(ax, fr.x[-1], fr.P[-1], N_SIGMA, lw=2.2, label="2σ ellipse of P now")
     _robot(ax, fr.x[-1], pl.ESTIMATE_COLOR, 1.0)
     width, height, angle = pl.ellipse_axes(fr.P[-1][:2, :2], N_SIGMA)
     heading = np.degrees(fr.x[-1][2])
-    ax.plot([], [], color=pl.ESTIMATE_COLOR, alpha=0.3, lw=0.8, label="earlier ellipses")
+    ax.plot([], [], color=pl.ESTIMATE_COLOR, ls=":", lw=0.9, label="earlier ellipses")
     _fill_equal(ax, *_predict_limits())
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
@@ -154,5 +156,6 @@ def predict_demo() -> Demo:
         [{"n_steps": k} for k in range(PREDICT_MAX_STEPS + 1)],
         _predict_controls,
         book=ONE_PANEL_BOOK,
+        phone=ONE_PANEL_PHONE,
         interval=BUTTON_INTERVAL_MS,
     )

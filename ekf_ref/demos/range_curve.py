@@ -13,6 +13,7 @@ from ..models import range_to
 from .base import (
     ONE_PANEL_BOOK,
     ONE_PANEL_LIVE,
+    ONE_PANEL_PHONE,
     Demo,
     Form,
     _axis_fonts,
@@ -147,4 +148,5 @@ def range_curve_demo() -> Demo:
         [{"x_you": v} for v in _values(*POSITION_SLIDER)],
         lambda show: _slider_controls(show, "x_you", "your x [m]", POSITION_SLIDER, 3.0),
         book=ONE_PANEL_BOOK,
+        phone=ONE_PANEL_PHONE,
     )

@@ -7,7 +7,17 @@ from typing import NamedTuple
 import numpy as np
 
 from .. import plotting as pl
-from .base import ONE_PANEL_BOOK, ONE_PANEL_LIVE, Demo, Form, _finite, _one_axes, _slider_controls, _values
+from .base import (
+    ONE_PANEL_BOOK,
+    ONE_PANEL_LIVE,
+    ONE_PANEL_PHONE,
+    Demo,
+    Form,
+    _finite,
+    _one_axes,
+    _slider_controls,
+    _values,
+)
 from .range_curve import (
     CURVE_POINTS,
     ERROR_BAR_X,
@@ -101,4 +111,5 @@ def tangent_demo() -> Demo:
         [{"anchor": v} for v in _values(*POSITION_SLIDER)],
         lambda show: _slider_controls(show, "anchor", "anchor x0 [m]", POSITION_SLIDER, 3.0),
         book=ONE_PANEL_BOOK,
+        phone=ONE_PANEL_PHONE,
     )

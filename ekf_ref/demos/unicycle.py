@@ -13,6 +13,7 @@ from ..models import unicycle_f
 from .base import (
     ONE_PANEL_BOOK,
     ONE_PANEL_LIVE,
+    ONE_PANEL_PHONE,
     Demo,
     Form,
     _axis_fonts,
@@ -111,7 +112,6 @@ def draw_unicycle(ax, turn_rate: float = UNICYCLE_TURN, step: int | None = None,
         np.stack([t[:, 1], lin[:, 1]]),
         color=pl.ERROR_COLOR,
         lw=0.7,
-        alpha=0.6,
     )
     ax.plot(
         [t[-1, 0], lin[-1, 0]],
@@ -167,4 +167,5 @@ def unicycle_demo() -> Demo:
         [{"turn_rate": v} for v in _values(*TURN_RATE_SLIDER)],
         _unicycle_controls,
         book=ONE_PANEL_BOOK,
+        phone=ONE_PANEL_PHONE,
     )

@@ -49,16 +49,19 @@ START, PREDICT, UPDATE, SKIPPED = "start", "predict", "update", "skipped"
 #: The forms (see :mod:`.base`): the map beside its numbers and legend, live and in the book; on a
 #: phone the numbers and the legend under the map.
 UPDATE_LIVE = Form(UPDATE_FIGSIZE, legend=LEGEND_SIZE - 1)
-UPDATE_BOOK = Form((8.0, 4.5), title=10.5, legend=8.5, text=9.0, ticks=9.0, margins={"bottom": 0.11})
+UPDATE_BOOK = Form((8.0, 4.5), title=10.5, legend=9.5, text=9.5, ticks=9.5, margins={"bottom": 0.11})
 UPDATE_PHONE = Form(
-    (4.0, 6.6),
-    title=8.5,
-    legend=7.5,
-    text=7.5,
-    ticks=7.5,
+    (4.0, 6.4),
+    title=10.0,
+    legend=10.0,
+    text=10.0,
+    ticks=10.0,
     stacked=True,
-    margins={"left": 0.14, "right": 0.97, "bottom": 0.01, "top": 0.94},
+    wrap=True,
+    margins={"left": 0.14, "right": 0.97, "bottom": 0.01, "top": 0.925},
 )
+#: The legend's names in the phone form.
+SHORT_LABELS = {"expected ẑ = h(x̂⁻)": "expected ẑ", "measured z, drawn from x̂⁻": "measured z"}
 ACTION_LABELS = {START: "Start", PREDICT: "Predict", UPDATE: "Sense + Update", SKIPPED: "Sense (too close)"}
 
 
@@ -199,7 +202,7 @@ def _update_legend_handles():
     return [
         Line2D([], [], color=truth, marker="o", ls="none", label="true pose"),
         Line2D([], [], color=est, marker="o", ls="none", label="estimate x̂"),
-        Line2D([], [], color=est, ls="--", alpha=0.6, label="2σ before"),
+        Line2D([], [], color=est, ls="--", label="2σ before"),
         Line2D([], [], color=est, lw=2.2, label="2σ after"),
         Line2D(
             [], [], color=pl.LANDMARK_COLOR, marker=pl.LANDMARK_MARKER, ms=11, ls="none", label="landmark"
@@ -221,7 +224,7 @@ def draw_update(ax, events=(), landmark=UPDATE_LANDMARK, text_ax=None, form: For
     n_updates = sum(h.action == UPDATE for h in history)
     lm = np.asarray(landmark, dtype=float)
     _robot(ax, UPDATE_TRUTH, pl.TRUTH_COLOR, 0.8)
-    pl.cov_ellipse(ax, fr.x_prior, fr.P_prior, N_SIGMA, ls="--", alpha=0.6, lw=1.2)
+    pl.cov_ellipse(ax, fr.x_prior, fr.P_prior, N_SIGMA, ls="--", lw=1.2)
     pl.cov_ellipse(ax, fr.x, fr.P, N_SIGMA, lw=2.2)
     _robot(ax, fr.x, pl.ESTIMATE_COLOR, 0.8)
     ax.scatter(*lm, marker=pl.LANDMARK_MARKER, s=pl.LANDMARK_SIZE, color=pl.LANDMARK_COLOR, zorder=6)
@@ -252,12 +255,17 @@ def draw_update(ax, events=(), landmark=UPDATE_LANDMARK, text_ax=None, form: For
     text_ax.text(
         0.0, 1.0, _update_text(fr, n_updates), va="top", ha="left", family="monospace", fontsize=form.text
     )
+    if form.stacked:
+        # Two columns of a phone's width hold the short names only (the numbers above say what
+        # ẑ and z are).
+        for handle in handles:
+            handle.set_label(SHORT_LABELS.get(handle.get_label(), handle.get_label()))
     text_ax.legend(handles=handles, loc="lower left", fontsize=form.legend, ncol=2, borderaxespad=0.0)
 
 
 def _render_update(fig, form=UPDATE_LIVE, events=(), landmark=UPDATE_LANDMARK):
     if form.stacked:
-        ax, text_ax = _stacked_axes(fig, height_ratios=(1.0, 0.62), hspace=0.2, margins=form.margins)
+        ax, text_ax = _stacked_axes(fig, height_ratios=(0.9, 1.0), hspace=0.2, margins=form.margins)
     else:
         margins = {"left": 0.07, "right": 0.99, **(form.margins or {})}
         ax, text_ax = _two_axes(fig, width_ratios=(1.0, 1.05), wspace=0.08, margins=margins)

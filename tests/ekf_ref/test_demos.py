@@ -258,7 +258,8 @@ def test_static_keeps_every_slider_value_up_to_the_frame_cap(quiet):
     assert [f["anchor"] for f in demo.frames] == pytest.approx(np.arange(0.0, 10.01, 0.5))
     assert all(len(make().frames) <= D.MAX_FRAMES for make in D.DEMOS.values())
     html = demo.static().data
-    assert html.count("data:image/png;base64") == len(demo.frames)
+    # The book form's frames and the phone form's.
+    assert html.count("data:image/png;base64") == len(demo.frames) * len(set(demo.forms) - {"live"})
     assert len(html) < 400_000
 
 
@@ -349,8 +350,8 @@ def test_display_picks_live_widgets_or_the_static_animation(monkeypatch):
 # --- the book's forms: legible on a phone and a desktop (issue 12) ----------------------------------
 
 #: Where the book shows a frame, measured in Chromium (tests/book/test_screens.py): the text column
-#: is 358 px wide on a 390 px phone and 688 px on a 1280 px desktop; text under 9 px is not legible.
-PHONE_COLUMN, DESKTOP_COLUMN, LEGIBLE = 358, 688, 9.0
+#: is 328 px wide on a 360 px phone and 688 px on a 1280 px desktop; text under 11 px is not legible.
+PHONE_COLUMN, DESKTOP_COLUMN, LEGIBLE = 328, 688, 11.0
 TWO_PANEL_DEMOS = [D.update_demo, D.localizer_demo, D.linearization_error_demo]
 
 
@@ -423,9 +424,10 @@ def test_two_panel_demos_are_side_by_side_in_the_book_and_stacked_on_a_phone(mak
     assert left.x1 < right.x0 and left.y0 < right.y1 and right.y0 < left.y1  # one row
     top, bottom = (ax.get_position() for ax in _panels(demo.figure(dpi=D.STATIC_DPI, form="phone", **params)))
     assert bottom.y1 < top.y0 and top.x0 < bottom.x1 and bottom.x0 < top.x1  # one column
-    # The phone form is a phone's width: no wider than its column by more than a few pixels.
+    # The phone form is a phone's width: no wider than the smallest phone's screen (it is scaled to
+    # the column; its text is measured scaled, above).
     png = demo.png(dpi=D.STATIC_DPI, form="phone", **params)
-    assert int.from_bytes(png[16:20], "big") <= PHONE_COLUMN * 1.02
+    assert int.from_bytes(png[16:20], "big") <= D.base.PHONE_SCREEN_PX[0]
 
 
 @pytest.mark.parametrize("make", TWO_PANEL_DEMOS, ids=lambda f: f.__name__)
@@ -433,8 +435,11 @@ def test_two_panel_frames_show_the_same_panels_in_both_forms(make, quiet):
     """Stacking moves the panels, not what they say: the same titles in the same order."""
     demo = make()
     for params in (demo.frames[0], demo.frames[-1]):
-        titles = {
-            form: [ax.get_title() for ax in _panels(demo.figure(dpi=D.STATIC_DPI, form=form, **params))]
+        titles = {  # the same words (a phone form may wrap them over more lines)
+            form: [
+                " ".join(ax.get_title().split())
+                for ax in _panels(demo.figure(dpi=D.STATIC_DPI, form=form, **params))
+            ]
             for form in ("live", "book", "phone")
         }
         assert titles["book"] == titles["phone"] and titles["book"][0]
@@ -485,6 +490,33 @@ def test_a_cut_off_title_is_seen():
     assert _sticks_out(fig) == ["panel 0 ('a title much too long for a fi')"]
 
 
+@pytest.mark.parametrize("make", TWO_PANEL_DEMOS, ids=lambda f: f.__name__)
+def test_a_two_panel_phone_frame_fits_a_360_by_740_screen_with_its_controls(make, quiet):
+    """Issue 23: on a 360 x 740 phone the frame, its slider and its buttons are seen at once, under
+    the page's top bar (before: chapters 6, 9 and 10 were 775 to 887 px tall)."""
+    demo = make()
+    width, height = D.base.PHONE_SCREEN_PX
+    for params in (demo.frames[0], demo.frames[-1]):
+        fig, natural = _drawn(demo, "phone", params)
+        shown = fig.bbox.height * min(1.0, PHONE_COLUMN / natural)
+        total = D.base.PHONE_TOP_BAR_PX + shown + D.base.PLAYER_CONTROLS_PX
+        assert total <= height, f"{total:.0f} px on a {width} x {height} screen"
+
+
+@pytest.mark.parametrize("make", list(D.DEMOS.values()), ids=lambda f: f.__name__)
+def test_every_graphic_colour_of_a_book_frame_has_3_to_1_contrast(make, quiet):
+    """Lines, markers and edges at least 3:1 against the white axes (WCAG 2.1, 1.4.11): no faded
+    line (a green at alpha 0.3 was 1.41:1), and no colour of the palette under it."""
+    from ekf_ref import plotting as pl
+
+    demo = make()
+    for form in set(demo.forms) - {"live"}:
+        for params in (demo.frames[0], demo.frames[-1]):
+            fig = demo.figure(dpi=D.STATIC_DPI, form=form, **params)
+            low = [c for c in pl.drawn_colors(fig) if c["kind"] != "fill" and c["contrast"] < 3.0]
+            assert not low, f"{form} form: {low}"
+
+
 def test_a_two_panel_demo_brings_both_forms_and_picks_one_by_the_window_width(quiet):
     html = D.update_demo().static(max_frames=2).data
     wide, _, narrow = html.partition('<div class="ekf-narrow">')
@@ -494,9 +526,9 @@ def test_a_two_panel_demo_brings_both_forms_and_picks_one_by_the_window_width(qu
     assert ".ekf-demo > .ekf-wide { display: none; }" in html.split("@media")[1]
     # The prose says "on the left": the phone form says where the left panel went.
     assert "the left one on top" in narrow
-    # A one-panel demo is one animation, scaled to a phone's column.
+    # A one-panel demo's phone form is the same panel, narrower: nothing is said to be stacked.
     one = D.tangent_demo().static(max_frames=2).data
-    assert "ekf-narrow" not in one.replace(".ekf-narrow", "") and one.count("data:image/png;base64") == 2
+    assert one.count("data:image/png;base64") == 4 and "the left one on top" not in one
     assert ".ekf-demo .animation img { max-width: 100%; height: auto; }" in one
 
 
