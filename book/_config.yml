@@ -61,4 +61,17 @@ sphinx:
     # pydata-sphinx-theme reads the default colour mode from the template context; without it a
     # first visit logs "Got invalid theme mode" as a console error.
     html_context:
-      default_mode: light
+      # Dark mode follows the system setting until the reader picks one (the theme remembers it).
+      default_mode: auto
+      # The header's Launch menu (book/_ext/ekf_book.py, glossary.md "Running a chapter"): the
+      # learner's own JupyterLab, and a JupyterHub when both of the next two are set (nbgitpuller).
+      ekf_jupyterlab_url: "http://localhost:8888"
+      ekf_jupyterhub_url: ""
+      ekf_repository_url: ""
+    # MathJax's menu puts every formula in the tab order (45 of the 64 Tab stops before chapter 0's
+    # demo); a formula is not a control. Its menu still opens with a right click.
+    mathjax3_config:
+      options:
+        menuOptions:
+          settings:
+            inTabOrder: false

@@ -198,6 +198,8 @@ def write_toc(root: Path, names: list[str]) -> Path:
         if members:
             lines += [f'  - caption: "{caption}"', "    chapters:"]
             lines += [f"      - file: chapters/{n}" for n in members]
+    if (root / "book" / "glossary.md").is_file():
+        lines += ['  - caption: "Reference"', "    chapters:", "      - file: glossary"]
     _write_if_changed(root / "book" / "_toc.yml", ("\n".join(lines) + "\n").encode())
     return root / "book" / "_toc.yml"
 

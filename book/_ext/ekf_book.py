@@ -173,6 +173,176 @@ def depart_hide_cell(self, node) -> None:
     self.body.append("</details>\n")
 
 
+# --- what a learner expects of a course book: the lesson in the header, launch links, the glossary ----
+
+#: Chapter pages are ``chapters/<name>``; their lesson notebook is ``chapters/downloads/<name>.ipynb``.
+CHAPTER_PREFIX = "chapters/"
+#: Where a learner's own JupyterLab listens by default (``jupyter lab`` in the course folder).
+DEFAULT_JUPYTERLAB_URL = "http://localhost:8888"
+
+
+def _context_option(app: Sphinx, key: str, default: str = "") -> str:
+    return str((app.config.html_context or {}).get(key, default) or "").rstrip("/")
+
+
+def launch_links(app: Sphinx, pagename: str, pathto) -> list[dict]:
+    """The header's buttons of a chapter page: the lesson notebook, and a Launch menu."""
+    name = pagename[len(CHAPTER_PREFIX) :]
+    lesson = f"lessons/{name}/{name}.ipynb"
+    download = {
+        "type": "link",
+        "url": pathto(f"{CHAPTER_PREFIX}downloads/{name}.ipynb", 1),
+        "tooltip": "Download the lesson notebook (.ipynb)",
+        "icon": "fas fa-download",
+        "label": "ekf-download-lesson",
+    }
+    lab = _context_option(app, "ekf_jupyterlab_url", DEFAULT_JUPYTERLAB_URL)
+    menu = [
+        {
+            "type": "link",
+            "url": f"{lab}/lab/tree/{lesson}",
+            "text": "JupyterLab on this computer",
+            "tooltip": "Open the lesson in your JupyterLab, started with `jupyter lab` in the course folder",
+            "icon": "fas fa-laptop-code",
+            "label": "ekf-launch-jupyterlab",
+        }
+    ]
+    hub, repo = _context_option(app, "ekf_jupyterhub_url"), _context_option(app, "ekf_repository_url")
+    if hub and repo:
+        from urllib.parse import quote
+
+        folder = repo.rsplit("/", 1)[-1].removesuffix(".git")
+        menu.append(
+            {
+                "type": "link",
+                "url": f"{hub}/hub/user-redirect/git-pull?repo={quote(repo, safe='')}"
+                f"&urlpath={quote(f'lab/tree/{folder}/{lesson}', safe='')}",
+                "text": "Your JupyterHub",
+                "tooltip": "Copy the course to your JupyterHub (nbgitpuller) and open the lesson",
+                "icon": "fas fa-server",
+                "label": "ekf-launch-jupyterhub",
+            }
+        )
+    menu += [
+        {**download, "text": "Download the lesson notebook", "label": "ekf-launch-download"},
+        {
+            "type": "link",
+            "url": pathto("glossary") + "#running-a-chapter",
+            "text": "Why no Binder or Colab?",
+            "tooltip": "Where a chapter can run, and why Binder and Colab are not offered",
+            "icon": "fas fa-circle-question",
+            "label": "ekf-launch-why",
+        },
+    ]
+    group = {
+        "type": "group",
+        "tooltip": "Launch the lesson notebook",
+        "icon": "fas fa-rocket",
+        "buttons": menu,
+        "label": "ekf-launch-buttons",
+    }
+    return [download, group]
+
+
+def add_lesson_buttons(app: Sphinx, pagename, templatename, context, doctree) -> None:
+    if not pagename.startswith(CHAPTER_PREFIX) or "header_buttons" not in context:
+        return
+    context["header_buttons"][:0] = launch_links(app, pagename, context["pathto"])
+
+
+#: The glossary's entries: label, what a reader hears, the TeX forms that are the symbol itself (a
+#: formula that is only the symbol, possibly bold, hatted, primed or with a sub- or superscript),
+#: or the word (NIS, NEES) in the prose. ``x`` and ``y`` alone are also coordinates: only their
+#: bold (vector) forms are the state and the innovation.
+GLOSSARY = {
+    "sym-x": ("x, the state", r"\hat{\mathbf x}|\mathbf x|\mathbf{x}|\hat{\mathbf{x}}", None),
+    "sym-p": ("P, the state covariance", "P|\\mathbf P|\\mathbf{P}", None),
+    "sym-f": ("F, the motion model's Jacobian", "F|\\mathbf F|\\mathbf{F}", None),
+    "sym-h": ("H, the measurement model's Jacobian", "H|\\mathbf H|\\mathbf{H}", None),
+    "sym-q": ("Q, the process noise covariance", "Q|\\mathbf Q|\\mathbf{Q}", None),
+    "sym-r": ("R, the measurement noise covariance", "R|\\mathbf R|\\mathbf{R}", None),
+    "sym-s": ("S, the innovation covariance", "S|\\mathbf S|\\mathbf{S}", None),
+    "sym-k": ("K, the Kalman gain", "K|\\mathbf K|\\mathbf{K}", None),
+    "sym-y": ("y, the innovation", "\\mathbf y|\\mathbf{y}", None),
+    "sym-nis": ("NIS, the normalized innovation squared", None, "NIS"),
+    "sym-nees": ("NEES, the normalized estimation error squared", None, "NEES"),
+}
+GLOSSARY_PAGE = "glossary"
+#: A decoration after the symbol that keeps it the symbol: ^-, ^+, _k, _0, _{k+1}, a prime.
+_DECORATION = r"(?:\s*(?:\^\s*[-+]|\^\{[-+]\}|_\s*\w|_\{[^{}]*\}|'))*"
+
+
+def _symbol_patterns():
+    out = {}
+    for label, (_, forms, word) in GLOSSARY.items():
+        if forms:
+            alternatives = "|".join(re.escape(f) for f in forms.split("|"))
+            out[label] = ("math", re.compile(rf"^\s*(?:{alternatives}){_DECORATION}\s*$"))
+        else:
+            out[label] = ("word", re.compile(rf"\b{word}\b"))
+    return out
+
+
+SYMBOL_PATTERNS = _symbol_patterns()
+#: Where a first use is not linked: titles, code, links, captions, raw HTML, the folded solutions.
+_NO_LINK = (nodes.title, nodes.literal, nodes.literal_block, nodes.reference, nodes.raw, nodes.caption)
+
+
+def _linkable(node) -> bool:
+    parent = node.parent
+    while parent is not None:
+        if isinstance(parent, _NO_LINK):
+            return False
+        if isinstance(parent, nodes.container) and parent.get("nb_element") in (
+            "cell_code",
+            "cell_code_output",
+        ):
+            return False
+        parent = parent.parent
+    return True
+
+
+def link_glossary(app: Sphinx, doctree: nodes.document, docname: str) -> None:
+    """Link the first use of each symbol of the glossary on a chapter page to its entry."""
+    if not docname.startswith(CHAPTER_PREFIX) or GLOSSARY_PAGE not in app.env.found_docs:
+        return
+    page = app.builder.get_relative_uri(docname, GLOSSARY_PAGE)
+    todo = dict(SYMBOL_PATTERNS)
+    for node in list(doctree.findall(lambda n: isinstance(n, (nodes.math, nodes.Text)))):
+        if not todo:
+            break
+        if not _linkable(node):
+            continue
+        for label, (kind, pattern) in list(todo.items()):
+            title = f"Glossary: {GLOSSARY[label][0]}"
+            if kind == "math" and isinstance(node, nodes.math) and pattern.match(node.astext()):
+                link = nodes.reference(
+                    "", "", refuri=f"{page}#{label}", reftitle=title, classes=["ekf-glossary"]
+                )
+                node.replace_self(link)
+                link += node
+                del todo[label]
+                break
+            if kind == "word" and isinstance(node, nodes.Text) and not isinstance(node.parent, nodes.math):
+                found = pattern.search(str(node))
+                if not found:
+                    continue
+                text = str(node)
+                link = nodes.reference(
+                    "", found.group(0), refuri=f"{page}#{label}", reftitle=title, classes=["ekf-glossary"]
+                )
+                pieces = [nodes.Text(text[: found.start()]), link, nodes.Text(text[found.end() :])]
+                parent = node.parent
+                at = _position(parent, node)
+                parent.children[at : at + 1] = []
+                for offset, piece in enumerate(
+                    p for p in pieces if not (isinstance(p, nodes.Text) and not p)
+                ):
+                    parent.insert(at + offset, piece)
+                del todo[label]
+                break
+
+
 # --- search --------------------------------------------------------------------------------------------
 
 _GREEK = {
@@ -339,6 +509,9 @@ def setup(app: Sphinx):
     app.connect("env-purge-doc", purge_search_text)
     app.connect("env-merge-info", merge_search_text)
     app.connect("html-page-context", search_page_scripts)
+    # After sphinx-book-theme's own header buttons (priority 501), before the page is written.
+    app.connect("html-page-context", add_lesson_buttons, priority=502)
+    app.connect("doctree-resolved", link_glossary)
     app.connect("build-finished", write_search_text)
     app.add_js_file("ekf-book.js", loading_method="defer")
     app.add_node(HideCodeCellNode, override=True, html=(visit_hide_cell, depart_hide_cell))

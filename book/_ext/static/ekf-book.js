@@ -5,6 +5,9 @@
  * style (custom.css) draws shadows at the edges that hide more content and a visible scroll bar,
  * makes it reachable with the keyboard (Tab, then the arrow keys) and names it for screen
  * readers. It runs after MathJax has typeset the page and again when the window is resized.
+ *
+ * A demo's player also gets a live description of its frame (for screen readers) and the page a
+ * "Skip to the demo" link after the theme's skip link.
  */
 (function () {
   "use strict";
@@ -26,6 +29,66 @@
       img.parentNode.insertBefore(box, img);
       box.appendChild(img);
     });
+  }
+
+  function describePlayers() {
+    // A screen reader hears what a demo's frame shows as the slider or a button moves it: each
+    // frame's description (data-ekf-frames, written by ekf_ref.demos) becomes the frame's alt
+    // text and the text of a polite live region under the controls.
+    document.querySelectorAll(".cell_output .animation").forEach((anim) => {
+      const img = anim.querySelector('img[id^="_anim_img"]');
+      const slider = anim.querySelector("input.anim-slider");
+      if (!img || !slider || anim.querySelector(".ekf-frame-status")) return;
+      let frames = [];
+      try {
+        frames = JSON.parse(anim.dataset.ekfFrames || "[]");
+      } catch (e) {
+        frames = [];
+      }
+      const first = img.getAttribute("alt") || "";
+      const status = document.createElement("p");
+      status.className = "ekf-frame-status";
+      status.setAttribute("role", "status");
+      status.setAttribute("aria-live", "polite");
+      anim.appendChild(status);
+      let shown = -1;
+      const say = () => {
+        const i = Number(slider.value);
+        if (i === shown) return;
+        shown = i;
+        const n = Number(slider.max) + 1;
+        const what = frames[i] || (i === 0 ? first : "");
+        status.textContent = `Frame ${i + 1} of ${n}${what ? ": " + what : ""}`;
+        if (frames[i]) img.setAttribute("alt", `Animation frame ${i + 1} of ${n}: ${frames[i]}`);
+      };
+      // The player sets the frame's src for the slider, the buttons and playing alike.
+      new MutationObserver(say).observe(img, { attributes: true, attributeFilter: ["src"] });
+      slider.addEventListener("input", say);
+      say();
+    });
+  }
+
+  function skipToDemo() {
+    // A second skip link after the theme's "Skip to main content": Tab, Tab, Enter puts the
+    // keyboard on the first demo's slider, past the navigation and the prose.
+    const main = document.getElementById("pst-skip-link");
+    if (!main || !document.querySelector(".cell_output .animation input.anim-slider")) return;
+    if (document.querySelector("a.ekf-skip-demo")) return;
+    const link = document.createElement("a");
+    link.className = "skip-link d-print-none ekf-skip-demo";
+    link.href = "#";
+    link.textContent = "Skip to the demo";
+    link.addEventListener("click", (event) => {
+      // The demo this screen shows (a two-panel demo's other form is hidden).
+      const slider = [...document.querySelectorAll(".cell_output .animation input.anim-slider")].find(
+        (s) => s.checkVisibility()
+      );
+      if (!slider) return;
+      event.preventDefault();
+      slider.closest(".animation").scrollIntoView({ block: "center" });
+      slider.focus({ preventScroll: true });
+    });
+    main.after(link);
   }
 
   function hint(box, scrolls) {
@@ -86,6 +149,8 @@
 
   function start() {
     wrapFrames();
+    describePlayers();
+    skipToDemo();
     mark();
     if (document.readyState === "complete") afterMath();
     else window.addEventListener("load", afterMath);
