@@ -13,9 +13,13 @@ from urllib.parse import unquote, urlsplit
 
 LOOPBACK = {"127.0.0.1", "localhost"}
 PHONE = {"width": 390, "height": 844}
+#: The smallest phone the book is made for, and a tablet (above the 720 px breakpoint, below the
+#: 960 px one where the sidebar appears).
+SMALL_PHONE = {"width": 360, "height": 740}
+TABLET = {"width": 820, "height": 1180}
 DESKTOP = {"width": 1280, "height": 900}
-#: Figure text smaller than this on screen (CSS px) is not legible (issue 12: "at least ~9 px").
-LEGIBLE_PX = 9.0
+#: Figure text smaller than this on screen (CSS px) is not legible (issue 23: 11 px at 360 px wide).
+LEGIBLE_PX = 11.0
 #: TeX that would be visible if MathJax did not typeset it.
 RAW_TEX = re.compile(r"\$\$|\\\(|\\\[|\\begin\{|\\frac|\\mathbf|\\hat\{")
 #: How long the images a page shows may take to load.
@@ -41,9 +45,11 @@ class Visit:
     unloaded: list = field(default_factory=list)
 
 
-def open_page(browser, url: str, viewport=DESKTOP) -> Visit:
-    """``url`` loaded, MathJax done, and the book's scroll marks set (``ekf-book.js``)."""
-    context = browser.new_context(viewport=viewport)
+def open_page(browser, url: str, viewport=DESKTOP, **context_options) -> Visit:
+    """``url`` loaded, MathJax done, and the book's scroll marks set (``ekf-book.js``).
+
+    ``context_options`` go to Playwright's ``new_context`` (``color_scheme="dark"``, ``has_touch``)."""
+    context = browser.new_context(viewport=viewport, **context_options)
     page = context.new_page()
     visit = Visit(page, url)
 
@@ -147,7 +153,8 @@ FIGURES = """() => [...document.querySelectorAll('.cell_output img')]
     .filter(i => i.checkVisibility() && i.clientWidth > 0)
     .map(i => ({src: i.getAttribute('src'), natural: i.naturalWidth, shown: i.getBoundingClientRect().width,
                 alt: i.getAttribute('alt') || '', animation: !!i.closest('.animation'),
-                minTextPx: i.dataset.ekfMinTextPx ? Number(i.dataset.ekfMinTextPx) : null}))"""
+                minTextPx: i.dataset.ekfMinTextPx ? Number(i.dataset.ekfMinTextPx) : null,
+                colors: i.dataset.ekfColors ? JSON.parse(i.dataset.ekfColors) : null}))"""
 
 
 def image_file(page_url: str, src: str, html: Path) -> Path:

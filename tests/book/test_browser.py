@@ -147,3 +147,171 @@ def test_a_code_line_that_stops_fitting_when_the_column_narrows_is_marked(browse
         assert page.evaluate(OVERFLOW_AUDIT) == []
     finally:
         close(visit)
+
+
+# --- issue 23: search, dark mode, touch, compression, the glossary; at 360, 390, 820 and 1280 px -------
+
+import gzip  # noqa: E402
+import threading  # noqa: E402
+
+from book_pages import PHONE, SMALL_PHONE, TABLET  # noqa: E402
+
+from ekf_course import serve  # noqa: E402
+
+WIDTHS = {"small": SMALL_PHONE, "phone": PHONE, "tablet": TABLET, "desktop": DESKTOP}
+#: Up from this window width the search box is in the page itself, not behind a button.
+SEARCH_BOX_FROM_PX = 960
+
+
+@pytest.mark.parametrize("screen", WIDTHS)
+def test_search_is_visible_without_scrolling(browser, book_url, screen):
+    """At 960 px and wider a search box is in view at the top of the page (before: only Ctrl+K found
+    it); narrower, the header's search button is."""
+    visit = open_page(browser, urljoin(book_url, "chapters/ch04_ekf_predict.html"), WIDTHS[screen])
+    try:
+        page, width = visit.page, WIDTHS[screen]["width"]
+        shown = page.evaluate(
+            """() => [...document.querySelectorAll('.search-button-field, .search-button__button, form.bd-search input')]
+                .filter(el => el.checkVisibility())
+                .map(el => { const r = el.getBoundingClientRect();
+                             return {tag: el.tagName, cls: el.className, top: r.top, bottom: r.bottom,
+                                     left: r.left, right: r.right, w: r.width}; })
+                .filter(r => r.w > 0 && r.top >= 0 && r.bottom <= window.innerHeight
+                             && r.left >= 0 && r.right <= window.innerWidth)"""
+        )
+        assert shown, f"no search control in view at {width} px"
+        if width >= SEARCH_BOX_FROM_PX:
+            assert any(
+                r["tag"] == "INPUT" or "search-button-field" in r["cls"] and r["w"] >= 150 for r in shown
+            ), shown
+    finally:
+        close(visit)
+
+
+@pytest.mark.parametrize("screen", WIDTHS)
+def test_a_search_result_opens_its_section_with_the_word_highlighted(browser, book_url, screen):
+    """A result found in the text links to the section the word is in, and the page it opens marks
+    the word there (before: the top of the page, nothing marked)."""
+    visit = open_page(browser, urljoin(book_url, "search.html?q=innovation"), WIDTHS[screen])
+    try:
+        snippets = _snippets(visit)
+        chapter_links = [h for h, _ in snippets if h.startswith("chapters/")]
+        assert chapter_links and all("#" in h and "highlight=innovation" in h for h in chapter_links), (
+            snippets
+        )
+        target = chapter_links[0]
+        page = visit.page
+        page.goto(urljoin(book_url, target), wait_until="load")
+        page.wait_for_function(
+            "() => document.querySelectorAll('span.highlighted').length > 0", timeout=10_000
+        )
+        section = target.split("#")[1]
+        found = page.evaluate(
+            """id => { const s = document.getElementById(id);
+                       const marks = [...s.querySelectorAll('span.highlighted')].map(m => m.textContent.toLowerCase());
+                       const r = s.getBoundingClientRect();
+                       return {marks, top: r.top, text: s.textContent.toLowerCase().includes('innovation')}; }""",
+            section,
+        )
+        assert found["text"] and any("innovation" in m for m in found["marks"]), found
+        assert -5 <= found["top"] <= WIDTHS[screen]["height"], f"the section is not in view: {found['top']}"
+        assert_clean(visit)
+    finally:
+        close(visit)
+
+
+@pytest.mark.parametrize("screen", WIDTHS)
+def test_dark_mode_follows_the_system_and_keeps_the_figures_contrast(browser, book_url, screen):
+    visit = open_page(
+        browser, urljoin(book_url, "chapters/ch00_why_kf_breaks.html"), WIDTHS[screen], color_scheme="dark"
+    )
+    try:
+        page = visit.page
+        assert page.evaluate("() => document.documentElement.dataset.theme") == "dark"
+        filters = page.evaluate(
+            "() => [...document.querySelectorAll('.cell_output img')].filter(i => i.checkVisibility())"
+            ".map(i => getComputedStyle(i).filter)"
+        )
+        assert filters and set(filters) == {"none"}, f"figures dimmed in dark mode: {set(filters)}"
+        assert_clean(visit)
+    finally:
+        close(visit)
+    light = open_page(browser, urljoin(book_url, "intro.html"), WIDTHS[screen], color_scheme="light")
+    try:
+        assert light.page.evaluate("() => document.documentElement.dataset.theme") == "light"
+    finally:
+        close(light)
+
+
+@pytest.mark.parametrize("screen", WIDTHS)
+def test_copy_buttons_show_on_a_touch_screen(browser, book_url, screen):
+    visit = open_page(
+        browser,
+        urljoin(book_url, "chapters/ch01_kf_recap.html"),
+        WIDTHS[screen],
+        has_touch=True,
+        is_mobile=True,
+    )
+    try:
+        page = visit.page
+        assert page.evaluate("() => matchMedia('(hover: none)').matches"), "the touch context hovers"
+        opacity = page.evaluate(
+            "() => [...document.querySelectorAll('button.copybtn')].slice(0, 5).map(b => Number(getComputedStyle(b).opacity))"
+        )
+        assert opacity and min(opacity) >= 0.9, f"copy buttons hidden on touch: {opacity}"
+    finally:
+        close(visit)
+
+
+@pytest.fixture(scope="module")
+def served_by_the_cli(built_book):
+    """The book served by ``ekf-course serve``'s own server (not the tests' plain one)."""
+    server = serve.make_server(built_book, 0)
+    thread = threading.Thread(target=server.serve_forever, daemon=True)
+    thread.start()
+    yield serve.url_of(server)
+    server.shutdown()
+    server.server_close()
+
+
+@pytest.mark.parametrize("screen", WIDTHS)
+def test_ekf_course_serve_compresses_the_pages(browser, served_by_the_cli, built_book, screen):
+    """ch09's page is 4.7 MB of HTML: served, it travels gzip-compressed, and the page still works."""
+    visit = open_page(browser, urljoin(served_by_the_cli, "chapters/ch09_debugging.html"), WIDTHS[screen])
+    try:
+        page = visit.page
+        response = page.context.request.get(
+            urljoin(served_by_the_cli, "chapters/ch09_debugging.html"), headers={"Accept-Encoding": "gzip"}
+        )
+        assert response.headers.get("content-encoding") == "gzip"
+        encodings = page.evaluate(
+            "() => performance.getEntriesByType('navigation').map(e => [e.encodedBodySize, e.decodedBodySize])"
+        )
+        ((sent, size),) = encodings
+        raw = (built_book / "chapters" / "ch09_debugging.html").stat().st_size
+        assert size == raw and sent < 0.8 * raw, f"sent {sent} of {raw} bytes"
+        assert page.locator("div.animation:visible").count() >= 1
+        assert_clean(visit)
+    finally:
+        close(visit)
+
+
+def test_serve_sends_plain_bytes_to_a_client_without_gzip(served_by_the_cli, built_book):
+    import urllib.request
+
+    url = urljoin(served_by_the_cli, "chapters/ch09_debugging.html")
+    raw = (built_book / "chapters" / "ch09_debugging.html").read_bytes()
+    with urllib.request.urlopen(urllib.request.Request(url, headers={"Accept-Encoding": "identity"})) as r:
+        assert r.headers.get("Content-Encoding") is None and r.read() == raw
+    with urllib.request.urlopen(urllib.request.Request(url, headers={"Accept-Encoding": "gzip"})) as r:
+        assert r.headers["Content-Encoding"] == "gzip" and gzip.decompress(r.read()) == raw
+
+
+def test_every_glossary_symbol_is_linked_from_a_chapter(built_book):
+    linked = set()
+    for page in (built_book / "chapters").glob("*.html"):
+        linked |= set(
+            re.findall(r'href="[^"]*glossary\.html#(sym-[a-z]+)"', page.read_text(encoding="utf-8"))
+        )
+    wanted = {f"sym-{s}" for s in ("x", "p", "f", "h", "q", "r", "s", "k", "y", "nis", "nees")}
+    assert linked == wanted, f"never linked: {sorted(wanted - linked)}"

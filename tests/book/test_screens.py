@@ -47,6 +47,8 @@ from book_pages import (
     OVERFLOW_AUDIT,
     PHONE,
     RAW_TEX,
+    SMALL_PHONE,
+    TABLET,
     assert_clean,
     close,
     image_file,
@@ -62,7 +64,8 @@ pytestmark = pytest.mark.slow
 CHAPTERS = chapters()
 CHAPTER_PAGES = [f"chapters/{name}.html" for name in CHAPTERS]
 OTHER_PAGES = ["intro.html", "search.html", "genindex.html"]
-SCREENS = {"phone": PHONE, "desktop": DESKTOP}
+#: The four widths of issue 23: 360, 390, 820 and 1280 px.
+SCREENS = {"small": SMALL_PHONE, "phone": PHONE, "tablet": TABLET, "desktop": DESKTOP}
 #: axe-core impacts that fail a page (minor and moderate ones are reported by axe, not failed here).
 FAILING_IMPACTS = ("serious", "critical")
 #: The chapters of the first of two xdist groups (``--dist loadgroup``); the other chapters and
@@ -454,6 +457,210 @@ def test_chapter_declares_its_icon(shown):
     icon = shown.page.locator("link[rel~='icon']")
     assert icon.count() == 1
     assert shown.page.context.request.get(urljoin(shown.url, icon.get_attribute("href"))).status == 200
+
+
+# --- issue 23: colours, sizes, targets and keys at 360, 390, 820 and 1280 px ---------------------------
+
+#: The words a chapter may use for a drawn colour, by the palette's name (ekf_ref.plotting.PALETTE).
+COLOUR_WORDS = {
+    "blue": "blue",
+    "orange": "orange",
+    "green": "green",
+    "red": "red",
+    "purple": "purple",
+    "grey": "grey",
+    "gray": "grey",
+    "black": "black",
+}
+
+
+def _figure_colours(shown, built_book) -> list[dict]:
+    """The recorded colours of every figure and demo frame the page shows at this width."""
+    out = []
+    for fig in _figures(shown):
+        if fig["animation"]:
+            assert fig["colors"] is not None, f"{fig['src'][:40]}: the frame records no colours"
+            out += [{**c, "figure": "demo frame"} for c in fig["colors"]]
+            continue
+        path = image_file(shown.page.url, fig["src"], built_book).resolve()
+        facts = figures.read_text_chunks(path.read_bytes())
+        assert figures.COLORS_KEY in facts, f"{fig['src']}: no colours recorded (not a book-kernel figure?)"
+        out += [{**c, "figure": os.path.basename(fig["src"])} for c in json.loads(facts[figures.COLORS_KEY])]
+    return out
+
+
+def test_graphic_colours_have_3_to_1_contrast(shown, built_book):
+    """Every line, marker and edge of a figure or a demo frame the page shows is at least 3:1
+    against its background (WCAG 2.1, 1.4.11); translucent shading is not a graphic on its own."""
+    low = [
+        f"{c['figure']}: {c['name']} {c['kind']} {c['label']!r} {c['contrast']}:1"
+        for c in _figure_colours(shown, built_book)
+        if c["kind"] != "fill" and c["contrast"] < 3.0
+    ]
+    assert not low, f"{shown.name} at {shown.screen} width: {sorted(set(low))[:8]}"
+
+
+@on(DESKTOP_CHAPTERS)
+def test_the_prose_s_colour_words_are_colours_drawn_on_the_page(shown, built_book):
+    """ "The orange tangent", "the red bar": every colour the prose names is one a figure or a demo
+    frame of the page draws (the palette's names are the prose's words)."""
+    drawn = {c["name"] for c in _figure_colours(shown, built_book)}
+    for frame in shown.page.evaluate(
+        "() => [...document.querySelectorAll('.animation img[data-ekf-colors]')].map(i => i.dataset.ekfColors)"
+    ):
+        drawn |= {c["name"] for c in json.loads(frame)}  # both forms of a demo
+    words = set(re.findall(r"\b(" + "|".join(COLOUR_WORDS) + r")\b", _visible_prose(shown.page).lower()))
+    named = {COLOUR_WORDS[w] for w in words}
+    assert named <= drawn, f"{shown.name}: the prose names {sorted(named - drawn)}, drawn: {sorted(drawn)}"
+
+
+def test_formulas_are_not_tab_stops(shown):
+    """MathJax put every formula in the tab order (45 of the 64 Tabs before chapter 0's demo); a
+    formula that scrolls sideways is the only one that may take the focus (to scroll it)."""
+    stops = shown.page.evaluate(
+        """() => [...document.querySelectorAll('mjx-container, span.math, div.math')]
+            .filter(el => el.tabIndex >= 0 && el.getAttribute('tabindex') !== null
+                          && !el.classList.contains('ekf-scrolls'))
+            .map(el => el.textContent.slice(0, 30))"""
+    )
+    assert not stops, (
+        f"{shown.name} at {shown.screen} width: {len(stops)} formulas are tab stops: {stops[:5]}"
+    )
+
+
+def _visible_player(page):
+    return page.locator("div.animation:visible").first
+
+
+@on(DEMO_VISITS)
+def test_player_targets_are_at_least_24_px(shown):
+    """WCAG 2.2, 2.5.8: the slider's handle, the repetition radios and the buttons are 24 x 24 CSS
+    px or more (before: a 16 px handle and 13 px radios)."""
+    sizes = _visible_player(shown.page).evaluate(
+        """anim => {
+            const box = el => { const r = el.getBoundingClientRect(); return [r.width, r.height]; };
+            const slider = anim.querySelector('input.anim-slider');
+            const thumb = getComputedStyle(slider, '::-webkit-slider-thumb');
+            return {thumb: [parseFloat(thumb.width), parseFloat(thumb.height)], slider: box(slider),
+                    radios: [...anim.querySelectorAll('input[type=radio]')].map(box),
+                    buttons: [...anim.querySelectorAll('.anim-buttons button')].map(box)};
+        }"""
+    )
+    small = [
+        f"{what} {w:.0f}x{h:.0f}"
+        for what, boxes in (
+            ("handle", [sizes["thumb"]]),
+            ("radio", sizes["radios"]),
+            ("button", sizes["buttons"]),
+        )
+        for w, h in boxes
+        if w < 24 or h < 24
+    ]
+    assert sizes["slider"][1] >= 24, f"the slider is {sizes['slider'][1]:.0f} px tall"
+    assert not small, f"{shown.name} at {shown.screen} width: {small}"
+
+
+@on([v for v in DEMO_VISITS if v.values[0][0] in ("small", "phone")])
+def test_a_demo_frame_fits_the_phone_with_its_slider_and_buttons(shown):
+    """On a phone (360 x 740, 390 x 844), the frame a demo shows, its slider and its buttons are
+    seen at once, under the page's top bar (before: 775 to 887 px for chapters 6, 9 and 10)."""
+    page = shown.page
+    height = page.viewport_size["height"]
+    for i in range(page.locator("div.animation:visible").count()):
+        anim = page.locator("div.animation:visible").nth(i)
+        span = anim.evaluate(
+            """anim => {
+                const bar = document.querySelector('.bd-header');
+                const top = bar && getComputedStyle(bar).position === 'sticky' ? bar.getBoundingClientRect().height : 0;
+                const frame = anim.querySelector('img').getBoundingClientRect();
+                const buttons = anim.querySelector('.anim-buttons').getBoundingClientRect();
+                return {bar: top, frame: frame.height, span: buttons.bottom - frame.top};
+            }"""
+        )
+        needed = span["bar"] + span["span"]
+        assert needed <= height, (
+            f"{shown.name} at {shown.screen} width, animation {i}: frame {span['frame']:.0f} px, with the "
+            f"slider and buttons {span['span']:.0f} px under a {span['bar']:.0f} px bar: {needed:.0f} > {height} px"
+        )
+
+
+#: Key presses from the top of a page to a demo's slider, at most.
+DEMO_KEYS = 3
+
+
+@on(DEMO_VISITS)
+def test_a_demo_is_a_few_keys_from_the_top_of_the_page(shown):
+    """Tab, Tab ("Skip to the demo"), Enter: the keyboard is on the demo's slider (before: 64 Tabs
+    on chapter 0, 45 of them formulas)."""
+    page = shown.page
+    page.evaluate("() => { window.scrollTo(0, 0); document.activeElement && document.activeElement.blur(); }")
+    page.locator("body").focus()
+    keys = []
+    for _ in range(DEMO_KEYS):
+        page.keyboard.press("Tab")
+        keys.append("Tab")
+        now = page.evaluate("() => document.activeElement.textContent.trim()")
+        if now == "Skip to the demo":
+            page.keyboard.press("Enter")
+            keys.append("Enter")
+            break
+    on_slider = page.evaluate(
+        "() => document.activeElement.matches('input.anim-slider') && document.activeElement.checkVisibility()"
+    )
+    assert on_slider and len(keys) <= DEMO_KEYS, (
+        f"{shown.name} at {shown.screen} width: {keys} did not reach it"
+    )
+
+
+@on(DEMO_VISITS)
+def test_a_screen_reader_hears_what_the_frame_shows_as_the_slider_moves(shown):
+    page = shown.page
+    anim = _visible_player(page)
+    status, frame, slider = (
+        anim.locator(".ekf-frame-status"),
+        anim.locator("img").first,
+        anim.locator("input.anim-slider"),
+    )
+    assert status.get_attribute("aria-live") == "polite" and status.get_attribute("role") == "status"
+    slider.focus()
+    page.keyboard.press("Home")
+    first_text, first_alt = status.inner_text(), frame.get_attribute("alt")
+    page.keyboard.press("ArrowRight")
+    page.wait_for_timeout(50)
+    n = int(slider.get_attribute("max")) + 1
+    assert status.inner_text().startswith(f"Frame 2 of {n}"), status.inner_text()
+    assert first_text.startswith(f"Frame 1 of {n}")
+    assert frame.get_attribute("alt") != first_alt and f"frame 2 of {n}" in frame.get_attribute("alt")
+    page.keyboard.press("Home")
+
+
+@on([v for v in EVERY_VISIT if v.values[0][1].startswith("chapters/")])
+def test_the_lesson_notebook_is_in_the_page_header(shown):
+    page = shown.page
+    link = page.locator(".article-header-buttons a.btn-ekf-download-lesson")
+    assert link.count() == 1 and link.is_visible(), (
+        f"{shown.name} at {shown.screen} width: no header download"
+    )
+    assert link.get_attribute("href").endswith(f"downloads/{shown.name}.ipynb")
+    assert page.context.request.get(urljoin(shown.url, link.get_attribute("href"))).status == 200
+    menu = page.locator(".dropdown-ekf-launch-buttons")
+    assert menu.count() == 1 and menu.locator("button").is_visible()
+    lab = menu.locator("a.btn-ekf-launch-jupyterlab")
+    assert lab.get_attribute("href").endswith(f"/lab/tree/lessons/{shown.name}/{shown.name}.ipynb")
+    why = menu.locator("a.btn-ekf-launch-why").get_attribute("href")
+    assert why.endswith("glossary.html#running-a-chapter")
+
+
+@on(DESKTOP_CHAPTERS)
+def test_glossary_links_point_at_entries(shown, built_book):
+    hrefs = shown.page.evaluate(
+        "() => [...document.querySelectorAll('article a.ekf-glossary')].map(a => a.getAttribute('href'))"
+    )
+    glossary = (built_book / "glossary.html").read_text(encoding="utf-8")
+    labels = [h.split("#")[1] for h in hrefs]
+    assert len(labels) == len(set(labels)), f"{shown.name}: a symbol linked twice: {labels}"
+    for label in labels:
+        assert f'id="{label}"' in glossary, label
 
 
 # --- last: what the page logged and requested, the clicks above included --------------------------------
