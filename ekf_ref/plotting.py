@@ -148,7 +148,8 @@ def _artist_colors(artist):
             yield "fill", artist.get_facecolor()
     elif isinstance(artist, Collection):
         scatter = isinstance(artist, PathCollection)
-        shading = scatter and len(artist.get_offsets()) >= CLOUD_POINTS
+        # A cloud of translucent points, or a translucent area (fill_between) with its edge.
+        shading = len(artist.get_offsets()) >= CLOUD_POINTS if scatter else True
         if np.max(artist.get_linewidths(), initial=0) > 0:
             for c in to_rgba_array(artist.get_edgecolors()):
                 if c[3] > 0:
@@ -164,7 +165,9 @@ def drawn_colors(fig) -> list[dict]:
     ``contrast`` against its axes' background as drawn (translucency included) and ``label``.
 
     Text, axes frames, ticks and grid lines are not listed (text has its own, stricter rule).
-    A translucent fill is listed as ``fill`` (an area, not a line or a mark that must stand out).
+    A translucent area (``fill_between``) with its edge, and a cloud of at least
+    :data:`CLOUD_POINTS` translucent points, are listed as ``fill``: shading, not a line or a mark
+    that must stand out by itself.
     """
     from matplotlib.colors import to_hex, to_rgba
 

@@ -155,15 +155,23 @@ def _wrap_texts(fig: Figure, form: Form) -> None:
     """Wrap each title and axis label of ``fig`` that is too long for the figure's width."""
     import textwrap
 
+    width, height = form.figsize
     for ax in fig.axes:
+        box = ax.get_position()
         for text in (ax.title, ax.xaxis.label, ax.yaxis.label):
             words = text.get_text()
             if not words or "$" in words:
                 continue
-            span = form.figsize[1] if text is ax.yaxis.label else form.figsize[0]
-            # An average character is about 0.6 of the font size wide; a title sits over its axes,
-            # right of the tick labels: 0.8 of the figure's width.
-            chars = max(12, int(0.8 * span * 72 / (0.6 * text.get_fontsize())))
+            # An average character is about 0.6 of the font size wide. A panel alone in its row
+            # (a phone form) may use 0.8 of the figure's width, a panel beside another a little
+            # more than its own.
+            if text is ax.yaxis.label:
+                span = 1.1 * box.height * height
+            elif form.stacked or len(fig.axes) == 1:
+                span = 0.8 * width
+            else:
+                span = 1.1 * box.width * width
+            chars = max(12, int(span * 72 / (0.6 * text.get_fontsize())))
             if any(len(line) > chars for line in words.split("\n")):
                 text.set_text(textwrap.fill(" ".join(words.split()), chars))
 

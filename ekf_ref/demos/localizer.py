@@ -70,11 +70,12 @@ LOCALIZER_MAP_PAD = 1.5
 #: both starts, side by side, or on a phone one above the other, with one legend under the maps.
 LOCALIZER_LIVE = Form((6.0, 5.0), legend=LEGEND_SIZE - 1)
 LOCALIZER_BOOK = Form(
-    (8.0, 4.6),
+    (8.0, 4.8),
     title=9.5,
     legend=9.5,
     ticks=9.5,
-    margins={"left": 0.07, "right": 0.99, "bottom": 0.16, "top": 0.89},
+    wrap=True,
+    margins={"left": 0.07, "right": 0.99, "bottom": 0.15, "top": 0.85},
 )
 LOCALIZER_PHONE = Form(
     (4.0, 6.3),

@@ -190,7 +190,7 @@ def test_contrast_is_wcag_s_ratio():
     assert plotting.contrast("#767676") == pytest.approx(4.54, abs=0.01)  # WCAG's grey of 4.5:1
     assert plotting.contrast("#E69F00") == pytest.approx(2.25, abs=0.01)  # Okabe-Ito orange: too light
     # Translucent is drawn over the background: half-transparent black on white is mid grey.
-    assert plotting.contrast((0, 0, 0, 0.5)) == pytest.approx(plotting.contrast("#bcbcbc"), abs=0.05)
+    assert plotting.contrast((0, 0, 0, 0.5)) == pytest.approx(plotting.contrast("#808080"), abs=0.05)
 
 
 def test_every_palette_colour_has_3_to_1_against_white():

@@ -260,7 +260,8 @@ def test_static_keeps_every_slider_value_up_to_the_frame_cap(quiet):
     html = demo.static().data
     # The book form's frames and the phone form's.
     assert html.count("data:image/png;base64") == len(demo.frames) * len(set(demo.forms) - {"live"})
-    assert len(html) < 400_000
+    # 21 frames of the book form (about 380 kB before the phone form) and 21 smaller ones.
+    assert len(html) < 650_000
 
 
 def test_live_slider_redraws_the_figure(quiet):
