@@ -185,13 +185,22 @@ def _context_option(app: Sphinx, key: str, default: str = "") -> str:
     return str((app.config.html_context or {}).get(key, default) or "").rstrip("/")
 
 
+def _download_uri(app: Sphinx, source: str, pathto) -> str | None:
+    """Where Sphinx put a file the page's ``{download}`` role names (``_downloads/<hash>/<name>``)."""
+    entry = app.env.dlfiles.get(source)
+    return None if entry is None else pathto(f"_downloads/{entry[1]}", 1)
+
+
 def launch_links(app: Sphinx, pagename: str, pathto) -> list[dict]:
     """The header's buttons of a chapter page: the lesson notebook, and a Launch menu."""
     name = pagename[len(CHAPTER_PREFIX) :]
     lesson = f"lessons/{name}/{name}.ipynb"
+    url = _download_uri(app, f"{CHAPTER_PREFIX}downloads/{name}.ipynb", pathto)
+    if url is None:  # the page's note links the lesson; without it there is nothing to offer
+        return []
     download = {
         "type": "link",
-        "url": pathto(f"{CHAPTER_PREFIX}downloads/{name}.ipynb", 1),
+        "url": url,
         "tooltip": "Download the lesson notebook (.ipynb)",
         "icon": "fas fa-download",
         "label": "ekf-download-lesson",

@@ -514,18 +514,30 @@ def test_the_prose_s_colour_words_are_colours_drawn_on_the_page(shown, built_boo
     assert named <= drawn, f"{shown.name}: the prose names {sorted(named - drawn)}, drawn: {sorted(drawn)}"
 
 
+#: Tab presses a test walks from the top of a page (chapter 0 had 71 stops before its demo).
+TAB_WALK = 120
+
+
 def test_formulas_are_not_tab_stops(shown):
-    """MathJax put every formula in the tab order (45 of the 64 Tabs before chapter 0's demo); a
-    formula that scrolls sideways is the only one that may take the focus (to scroll it)."""
-    stops = shown.page.evaluate(
-        """() => [...document.querySelectorAll('mjx-container, span.math, div.math')]
-            .filter(el => el.tabIndex >= 0 && el.getAttribute('tabindex') !== null
-                          && !el.classList.contains('ekf-scrolls'))
-            .map(el => el.textContent.slice(0, 30))"""
-    )
-    assert not stops, (
-        f"{shown.name} at {shown.screen} width: {len(stops)} formulas are tab stops: {stops[:5]}"
-    )
+    """Tab from the top of the page never stops on a formula, unless it scrolls sideways (then it
+    is a region that says so). Before: MathJax's menu and Chromium's focusable scrollers put 33 of
+    chapter 0's inline formulas in the tab order."""
+    page = shown.page
+    page.evaluate("() => { window.scrollTo(0, 0); document.activeElement && document.activeElement.blur(); }")
+    page.locator("body").focus()
+    stops = []
+    for _ in range(TAB_WALK):
+        page.keyboard.press("Tab")
+        stop = page.evaluate(
+            """() => { const el = document.activeElement;
+                const math = el.closest('mjx-container, span.math, div.math');
+                return math && !math.classList.contains('ekf-scrolls') && !el.closest('.ekf-scrolls')
+                    ? (math.textContent || '').slice(0, 30) : null; }"""
+        )
+        if stop is not None:
+            stops.append(stop)
+    page.evaluate("() => document.activeElement && document.activeElement.blur()")
+    assert not stops, f"{shown.name} at {shown.screen} width: {len(stops)} formulas are tab stops: {stops[:5]}"
 
 
 def _visible_player(page):
@@ -641,8 +653,10 @@ def test_the_lesson_notebook_is_in_the_page_header(shown):
     assert link.count() == 1 and link.is_visible(), (
         f"{shown.name} at {shown.screen} width: no header download"
     )
-    assert link.get_attribute("href").endswith(f"downloads/{shown.name}.ipynb")
-    assert page.context.request.get(urljoin(shown.url, link.get_attribute("href"))).status == 200
+    # The same file as the note's link under the title: the lesson (release) notebook.
+    assert link.get_attribute("href") == page.locator("a.reference.download[href$='.ipynb']").get_attribute("href")
+    body = page.context.request.get(urljoin(shown.url, link.get_attribute("href"))).body()
+    assert body == (REPO / "lessons" / shown.name / f"{shown.name}.ipynb").read_bytes()
     menu = page.locator(".dropdown-ekf-launch-buttons")
     assert menu.count() == 1 and menu.locator("button").is_visible()
     lab = menu.locator("a.btn-ekf-launch-jupyterlab")

@@ -112,12 +112,15 @@
       document.querySelectorAll(selector).forEach((el) => {
         const scrolls = el.scrollWidth > el.clientWidth + 1;
         el.classList.toggle("ekf-scrolls", scrolls);
-        if (scrolls && !el.hasAttribute("tabindex")) {
+        // Chromium puts every scroll container with hidden overflow in the tab order, scrolling or
+        // not: an inline formula (overflow-x: auto, overflow-y: hidden) was a Tab stop each, 33 of
+        // the 71 before chapter 0's demo. Only a box that scrolls sideways is one.
+        if (scrolls && el.getAttribute("tabindex") !== "0" && (!el.hasAttribute("tabindex") || el.dataset.ekfFocusable)) {
           el.setAttribute("tabindex", "0");
           el.dataset.ekfFocusable = "1";
-        } else if (!scrolls && el.dataset.ekfFocusable) {
-          el.removeAttribute("tabindex");
-          delete el.dataset.ekfFocusable;
+        } else if (!scrolls && (el.dataset.ekfFocusable || !el.hasAttribute("tabindex"))) {
+          el.setAttribute("tabindex", "-1");
+          el.dataset.ekfFocusable = "0";
         }
         if (el.classList.contains("ekf-frame-scroll")) hint(el, scrolls);
         if (scrolls && !el.hasAttribute("aria-label") && !el.hasAttribute("role")) {
