@@ -31,6 +31,7 @@ import numpy as np
 from ..errors import CheckFailed, ProtocolError, failure
 from ..kernel import serve
 from ..kernel.callbacks import build
+from ..kernel.calls import quiet
 from ..kernel.programs import PROGRAMS
 from ..wire import Callback, Outcome, decode_outcomes, encode
 from . import reference_use
@@ -114,6 +115,11 @@ class Learner:
         replays = {key: Replay(answers.outcomes[key], part, answers.stopped) for key, part in parts.items()}
         return PROGRAMS[program](_built(data if judge_data is None else judge_data), **replays)
 
+    def show(self, draw: Callable[[], Any]) -> None:
+        """A figure for the learner (a check's NIS and NEES plots): ``draw()`` makes it. Nothing here:
+        the judge draws no figure (it is no part of a grade, and the learner never sees the judge's
+        outputs but the verdict); :class:`LocalLearner` displays it in the learner's notebook."""
+
 
 class LocalLearner(Learner):
     """The functions of ``namespace`` (name -> function or value), called in this process."""
@@ -126,6 +132,24 @@ class LocalLearner(Learner):
             serve.respond(serve.roundtrip(request(program, data, parts)), self.namespace)
         )
         return read_answers(response, parts)
+
+    def show(self, draw: Callable[[], Any]) -> None:
+        """Draw the figure and display it in the cell's output, when this runs in IPython (a test
+        cell); elsewhere (a script, ``ekf-course check``, the tests) nothing is drawn. Nothing goes to
+        stderr (nbgrader scores a test cell that writes there as 0)."""
+        try:
+            from IPython import get_ipython
+            from IPython.display import display
+        except ImportError:  # pragma: no cover - IPython is a dependency of the course
+            return
+        if get_ipython() is None:
+            return
+        import matplotlib.pyplot as plt
+
+        with quiet():
+            fig = draw()
+            display(fig)
+            plt.close(fig)
 
 
 def _built(data):
@@ -141,6 +165,19 @@ def _built(data):
     return data
 
 
+def cut_short(name: str, calls: int, stopped: str | None) -> CheckFailed:
+    """The failure of a kernel that answered only ``calls`` calls of ``name``."""
+    if stopped == "interrupted":
+        return CheckFailed(
+            f"{name} did not return in time: the grader's timeout stopped it during call "
+            f"{calls + 1} of this check (an endless loop?)"
+        )
+    return ProtocolError(
+        f"the kernel gave no answer for call {calls + 1} of {name}"
+        + (f" (it stopped: {stopped})" if stopped else "")
+    )
+
+
 class Replay:
     """A part in the judge's copy of a program: the kernel's outcomes, one per call, in order."""
 
@@ -150,15 +187,7 @@ class Replay:
 
     def __call__(self, *args) -> Outcome:
         if self.calls >= len(self.outcomes):
-            if self.stopped == "interrupted":
-                raise CheckFailed(
-                    f"{self.name} did not return in time: the grader's timeout stopped it during call "
-                    f"{self.calls + 1} of this check (an endless loop?)"
-                )
-            raise ProtocolError(
-                f"the kernel gave no answer for call {self.calls + 1} of {self.name}"
-                + (f" (it stopped: {self.stopped})" if self.stopped else "")
-            )
+            raise cut_short(self.name, self.calls, self.stopped)
         out = self.outcomes[self.calls]
         self.calls += 1
         return out
@@ -255,14 +284,21 @@ class Fn:
         return Part(self.name, tuple(self.params), self.rule, self.watch, **kw)
 
     def each(self, cases: Sequence[tuple]) -> list[Outcome]:
-        """The outcome of a call on each argument tuple (all sent at once)."""
-        return self.learner.call("each", [tuple(c) for c in cases], {"fn": self.part()}).outcomes["fn"]
+        """The outcome of a call on each argument tuple (all sent at once): exactly one per call."""
+        answers = self.learner.call("each", [tuple(c) for c in cases], {"fn": self.part()})
+        outcomes = answers.outcomes["fn"]
+        if len(outcomes) < len(cases):
+            raise cut_short(self.name, len(outcomes), answers.stopped)
+        if len(outcomes) > len(cases):
+            raise ProtocolError(f"the kernel answered {len(outcomes)} calls of {self.name}, not {len(cases)}")
+        return outcomes
 
     def value(self):
         """An answer that is data: its value."""
-        out = self.learner.call("value", None, {"answer": Part(self.name, value=True)}).outcomes["answer"]
+        answers = self.learner.call("value", None, {"answer": Part(self.name, value=True)})
+        out = answers.outcomes["answer"]
         if not out:
-            raise ProtocolError(f"the kernel gave no value for {self.name}")
+            raise cut_short(self.name, 0, answers.stopped)
         if out[0].raised is not None:
             raise raised_message(self.name, out[0])
         return out[0].value
@@ -431,8 +467,6 @@ class FunctionCheck:
         fn = Fn(learner, name, self.params, self.rule)
         cases = self.cases(seed)
         outcomes = fn.each([c.args for c in cases])
-        if len(outcomes) != len(cases):
-            raise ProtocolError(f"the kernel answered {len(outcomes)} calls of {name}, not {len(cases)}")
         seen: list[tuple[Case, Answer, tuple]] = []
         wrong = False
         for case, out in zip(cases, outcomes, strict=True):
