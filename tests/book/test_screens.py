@@ -514,6 +514,21 @@ def test_the_prose_s_colour_words_are_colours_drawn_on_the_page(shown, built_boo
     assert named <= drawn, f"{shown.name}: the prose names {sorted(named - drawn)}, drawn: {sorted(drawn)}"
 
 
+def _keyboard_at_the_top(page) -> None:
+    """The keyboard where it is for a reader who has just opened the page: the next Tab goes to
+    the first Tab stop. Blurring is not enough: Chromium's next Tab starts from the element that
+    last had the focus (a demo's control, after the keyboard tests of the same visit), and
+    ``body`` takes no focus unless it has a tabindex for a moment."""
+    page.evaluate(
+        """() => { window.scrollTo(0, 0);
+            const body = document.body;
+            body.setAttribute('tabindex', '-1');
+            body.focus({preventScroll: true});
+            body.removeAttribute('tabindex'); }"""
+    )
+    assert page.evaluate("() => document.activeElement === document.body")
+
+
 #: Tab presses a test walks from the top of a page (chapter 0 had 71 stops before its demo).
 TAB_WALK = 120
 
@@ -523,8 +538,7 @@ def test_formulas_are_not_tab_stops(shown):
     is a region that says so). Before: MathJax's menu and Chromium's focusable scrollers put 33 of
     chapter 0's inline formulas in the tab order."""
     page = shown.page
-    page.evaluate("() => { window.scrollTo(0, 0); document.activeElement && document.activeElement.blur(); }")
-    page.locator("body").focus()
+    _keyboard_at_the_top(page)
     stops = []
     for _ in range(TAB_WALK):
         page.keyboard.press("Tab")
@@ -537,7 +551,9 @@ def test_formulas_are_not_tab_stops(shown):
         if stop is not None:
             stops.append(stop)
     page.evaluate("() => document.activeElement && document.activeElement.blur()")
-    assert not stops, f"{shown.name} at {shown.screen} width: {len(stops)} formulas are tab stops: {stops[:5]}"
+    assert not stops, (
+        f"{shown.name} at {shown.screen} width: {len(stops)} formulas are tab stops: {stops[:5]}"
+    )
 
 
 def _visible_player(page):
@@ -605,8 +621,7 @@ def test_a_demo_is_a_few_keys_from_the_top_of_the_page(shown):
     """Tab, Tab ("Skip to the demo"), Enter: the keyboard is on the demo's slider (before: 64 Tabs
     on chapter 0, 45 of them formulas)."""
     page = shown.page
-    page.evaluate("() => { window.scrollTo(0, 0); document.activeElement && document.activeElement.blur(); }")
-    page.locator("body").focus()
+    _keyboard_at_the_top(page)
     keys = []
     for _ in range(DEMO_KEYS):
         page.keyboard.press("Tab")
@@ -654,7 +669,8 @@ def test_the_lesson_notebook_is_in_the_page_header(shown):
         f"{shown.name} at {shown.screen} width: no header download"
     )
     # The same file as the note's link under the title: the lesson (release) notebook.
-    assert link.get_attribute("href") == page.locator("a.reference.download[href$='.ipynb']").get_attribute("href")
+    note = page.locator("a.reference.download[href$='.ipynb']")
+    assert link.get_attribute("href") == note.get_attribute("href")
     body = page.context.request.get(urljoin(shown.url, link.get_attribute("href"))).body()
     assert body == (REPO / "lessons" / shown.name / f"{shown.name}.ipynb").read_bytes()
     menu = page.locator(".dropdown-ekf-launch-buttons")
