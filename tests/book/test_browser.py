@@ -47,6 +47,11 @@ def _snippets(visit) -> list[tuple[str, str]]:
     )
 
 
+def _file_of(href: str) -> str:
+    """The page a result links, without its ``?highlight=`` query and its ``#section``."""
+    return re.split(r"[?#]", href, maxsplit=1)[0]
+
+
 def _words(text: str) -> list[str]:
     return re.findall(r"[a-z]{3,}", text.lower())
 
@@ -60,7 +65,7 @@ def _assert_page_text(snippets, pages_text: dict[str, str]) -> None:
         assert not any(word in text for word in NAVIGATION), (
             f"{href}: the snippet is navigation: {text[:120]!r}"
         )
-        page = pages_text.get(href.split("#")[0])
+        page = pages_text.get(_file_of(href))
         if page is None:
             continue
         # Page text: a run of six words of the snippet (math stripped on both sides) is on the page.
@@ -97,7 +102,7 @@ def test_search_finds_a_chapter_offline(searched):
 
 def test_search_snippets_are_page_text_without_math_source(searched, built_book):
     snippets = searched.snippets
-    pages_text = {h.split("#")[0]: _prose_of(built_book, h.split("#")[0]) for h, _ in snippets}
+    pages_text = {_file_of(h): _prose_of(built_book, _file_of(h)) for h, _ in snippets}
     _assert_page_text(snippets, pages_text)
 
 
@@ -113,7 +118,7 @@ def test_search_works_with_snippets_from_a_file(chromium, browser, built_book):
     try:
         snippets = _snippets(visit)
         assert any(href.startswith("chapters/") for href, _ in snippets), snippets
-        pages_text = {h.split("#")[0]: _prose_of(built_book, h.split("#")[0]) for h, _ in snippets}
+        pages_text = {_file_of(h): _prose_of(built_book, _file_of(h)) for h, _ in snippets}
         _assert_page_text(snippets, pages_text)
         assert_clean(visit)
     finally:

@@ -7,7 +7,8 @@
  * readers. It runs after MathJax has typeset the page and again when the window is resized.
  *
  * A demo's player also gets a live description of its frame (for screen readers) and the page a
- * "Skip to the demo" link after the theme's skip link.
+ * "Skip to the demo" link after the theme's skip link; the words a search result was opened for
+ * are marked.
  */
 (function () {
   "use strict";
@@ -91,6 +92,15 @@
     main.after(link);
   }
 
+  function highlightSearchedWords() {
+    // A search result opens its page with ?highlight=<words> (ekf-search.js). Sphinx's
+    // sphinx_highlight.js marks them only where its search code is absent, and the theme loads
+    // that code on every page (for its search box): call it here, off the search page itself.
+    if (typeof SphinxHighlight === "undefined" || document.getElementById("search-results")) return;
+    if (!new URLSearchParams(window.location.search).get("highlight")) return;
+    SphinxHighlight.highlightSearchWords();
+  }
+
   function hint(box, scrolls) {
     // An image hides the edge shadows painted behind it: a frame that scrolls says so in words.
     const next = box.nextElementSibling;
@@ -151,6 +161,7 @@
   }
 
   function start() {
+    highlightSearchedWords();
     wrapFrames();
     describePlayers();
     skipToDemo();
