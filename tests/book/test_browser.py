@@ -9,11 +9,29 @@ screen in ``test_screens.py``, which also saves the screenshots.
 
 from __future__ import annotations
 
+import gzip
 import re
+import threading
 from urllib.parse import urljoin
 
 import pytest
-from book_pages import DESKTOP, OVERFLOW_AUDIT, RAW_TEX, Visit, assert_clean, close, open_page
+from book_pages import (
+    DESKTOP,
+    LEGIBLE_PX,
+    OVERFLOW_AUDIT,
+    PHONE,
+    RAW_TEX,
+    SMALL_PHONE,
+    TABLET,
+    Visit,
+    assert_clean,
+    close,
+    image_file,
+    load_images,
+    open_page,
+)
+
+from ekf_course import figures, serve, vendor
 
 # Together on one worker (--dist loadgroup): the module's browser starts once.
 pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("browser")]
@@ -156,12 +174,6 @@ def test_a_code_line_that_stops_fitting_when_the_column_narrows_is_marked(browse
 
 # --- issue 23: search, dark mode, touch, compression, the glossary; at 360, 390, 820 and 1280 px -------
 
-import gzip  # noqa: E402
-import threading  # noqa: E402
-
-from book_pages import PHONE, SMALL_PHONE, TABLET  # noqa: E402
-
-from ekf_course import serve  # noqa: E402
 
 WIDTHS = {"small": SMALL_PHONE, "phone": PHONE, "tablet": TABLET, "desktop": DESKTOP}
 #: Up from this window width the search box is in the page itself, not behind a button.
@@ -225,19 +237,47 @@ def test_a_search_result_opens_its_section_with_the_word_highlighted(browser, bo
         close(visit)
 
 
+#: The figures of a page as drawn: their filter, and the width their picture gets inside any padding.
+DRAWN_FIGURES = """() => [...document.querySelectorAll('.cell_output img')].filter(i => i.checkVisibility())
+    .map(i => { const s = getComputedStyle(i);
+        const inset = ['paddingLeft', 'paddingRight', 'borderLeftWidth', 'borderRightWidth']
+            .reduce((sum, k) => sum + parseFloat(s[k]), 0);
+        return {src: i.getAttribute('src'), filter: s.filter, natural: i.naturalWidth,
+                picture: i.getBoundingClientRect().width - inset,
+                minTextPx: i.dataset.ekfMinTextPx ? Number(i.dataset.ekfMinTextPx) : null}; })"""
+
+
 @pytest.mark.parametrize("screen", WIDTHS)
-def test_dark_mode_follows_the_system_and_keeps_the_figures_contrast(browser, book_url, screen):
+def test_dark_mode_follows_the_system_and_keeps_the_figures_contrast(browser, book_url, built_book, screen):
+    """Dark mode leaves the figures undimmed (their colours are chosen against white) and as large
+    as in light mode: the theme's dark-mode padding around an image took 16 px of a phone's 328 px
+    column from the picture, and its text under 11 px."""
     visit = open_page(
         browser, urljoin(book_url, "chapters/ch00_why_kf_breaks.html"), WIDTHS[screen], color_scheme="dark"
     )
     try:
         page = visit.page
         assert page.evaluate("() => document.documentElement.dataset.theme") == "dark"
-        filters = page.evaluate(
-            "() => [...document.querySelectorAll('.cell_output img')].filter(i => i.checkVisibility())"
-            ".map(i => getComputedStyle(i).filter)"
-        )
-        assert filters and set(filters) == {"none"}, f"figures dimmed in dark mode: {set(filters)}"
+        assert not load_images(page)
+        drawn = page.evaluate(DRAWN_FIGURES)
+        filters = {fig["filter"] for fig in drawn}
+        assert drawn and filters == {"none"}, f"figures dimmed in dark mode: {filters}"
+        small = []
+        for fig in drawn:
+            text = fig["minTextPx"]
+            if text is None:
+                png = image_file(page.url, fig["src"], built_book).resolve().read_bytes()
+                text = float(figures.read_text_chunks(png)[figures.MIN_TEXT_KEY])
+            if text * fig["picture"] / fig["natural"] < LEGIBLE_PX:
+                small.append(f"{fig['src'][-30:]}: {text * fig['picture'] / fig['natural']:.1f} px")
+        assert not small, f"figure text under {LEGIBLE_PX} px in dark mode: {small}"
+        # The page's own text on its dark background (a demo's player included), as axe-core sees it.
+        page.add_script_tag(path=str(vendor.axe_js()))
+        result = page.evaluate("() => axe.run(document, {runOnly: ['color-contrast']})")
+        low = [
+            f"{n['target']}: {n['any'][0]['message'][:90]}" for v in result["violations"] for n in v["nodes"]
+        ]
+        assert not low, f"text under its contrast in dark mode: {low[:5]}"
         assert_clean(visit)
     finally:
         close(visit)
