@@ -212,7 +212,12 @@ def test_ch09_the_jacobian_summary_allows_a_wrong_jacobian_that_stays_close():
     the truth with an NIS of 2.33."""
     said(CH9, "a028fc9e")
     ns = executed(CH9).ns
-    [jac] = [k for k, v in ns["cases"].items() if v.H_jac is not ekf_ref.range_bearing_H]
+    # The case with a wrong Jacobian, of either model (case_files' is F, transposed).
+    [jac] = [
+        k
+        for k, v in ns["cases"].items()
+        if v.F_jac is not ekf_ref.unicycle_F or v.H_jac is not ekf_ref.range_bearing_H
+    ]
     t = ns["traces"][jac]
     assert np.linalg.norm(t.error[:, -1, :2], axis=-1).mean() < 0.5 and np.nanmean(t.nis) < 3
     assert mean_error(ns["trap1"])[-1] > 1.0  # trap 1 did drift
