@@ -560,16 +560,47 @@ def _visible_player(page):
     return page.locator("div.animation:visible").first
 
 
+#: How far (summed over R, G and B) a screenshot's pixel may be from the handle's colour.
+HANDLE_COLOUR_TOLERANCE = 60
+
+
+def _painted_handle(page, slider) -> tuple[int, int]:
+    """Width and height in CSS px of what the slider paints in its handle's colour, with the handle
+    at the start: the handle as seen. (``getComputedStyle(slider, '::-webkit-slider-thumb')``
+    answers the slider's own box in Chromium, 328 px wide on a phone: it cannot fail.)"""
+    import io
+
+    from PIL import Image
+
+    slider.scroll_into_view_if_needed()
+    slider.focus()
+    page.keyboard.press("Home")
+    page.evaluate("() => document.activeElement.blur()")  # no focus ring in the picture
+    colour = slider.evaluate("s => getComputedStyle(s).getPropertyValue('--pst-color-primary').trim()")
+    target = tuple(int(colour.lstrip("#")[i : i + 2], 16) for i in (0, 2, 4))
+    picture = Image.open(io.BytesIO(slider.screenshot(scale="css"))).convert("RGB")
+    painted = [
+        (x, y)
+        for y in range(picture.height)
+        for x in range(picture.width)
+        if sum(abs(a - b) for a, b in zip(picture.getpixel((x, y)), target)) <= HANDLE_COLOUR_TOLERANCE
+    ]
+    if not painted:
+        return 0, 0
+    xs, ys = [x for x, _ in painted], [y for _, y in painted]
+    return max(xs) - min(xs) + 1, max(ys) - min(ys) + 1
+
+
 @on(DEMO_VISITS)
 def test_player_targets_are_at_least_24_px(shown):
     """WCAG 2.2, 2.5.8: the slider's handle, the repetition radios and the buttons are 24 x 24 CSS
-    px or more (before: a 16 px handle and 13 px radios)."""
-    sizes = _visible_player(shown.page).evaluate(
+    px or more (before: a 16 px handle, drawn 14 px across, and 13 px radios)."""
+    anim = _visible_player(shown.page)
+    handle = _painted_handle(shown.page, anim.locator("input.anim-slider"))
+    sizes = anim.evaluate(
         """anim => {
             const box = el => { const r = el.getBoundingClientRect(); return [r.width, r.height]; };
-            const slider = anim.querySelector('input.anim-slider');
-            const thumb = getComputedStyle(slider, '::-webkit-slider-thumb');
-            return {thumb: [parseFloat(thumb.width), parseFloat(thumb.height)], slider: box(slider),
+            return {slider: box(anim.querySelector('input.anim-slider')),
                     radios: [...anim.querySelectorAll('input[type=radio]')].map(box),
                     buttons: [...anim.querySelectorAll('.anim-buttons button')].map(box)};
         }"""
@@ -577,7 +608,7 @@ def test_player_targets_are_at_least_24_px(shown):
     small = [
         f"{what} {w:.0f}x{h:.0f}"
         for what, boxes in (
-            ("handle", [sizes["thumb"]]),
+            ("handle", [handle]),
             ("radio", sizes["radios"]),
             ("button", sizes["buttons"]),
         )
