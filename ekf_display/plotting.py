@@ -1,12 +1,23 @@
 """Plot helpers for the lesson's figures.
 
 Each helper draws on an ``ax`` it is given and returns the artist(s) it made; none calls
-``plt.show()``. The colours are the lesson's code: the true function or path blue (a robot's true
-pose faint grey), a linearization orange, the filter's estimate green, an error vermillion.
+``plt.show()``. The colours are the lesson's code, one per role, each with the one name the prose
+uses for it (:data:`PALETTE`): the true function or path blue (a robot's true pose grey), a
+linearization orange, the filter's estimate green, an error red, a deliberately bad line purple.
 
-The colours are Okabe and Ito's palette ("Color Universal Design", 2002), chosen to stay distinct
-for the common forms of colour blindness; and every role also has its own line style, so that two
-lines never differ by colour alone (:data:`LINE_STYLES`, :func:`line_style`).
+The palette (book/README.md, "Palette and contrast", says how it was chosen):
+
+- every colour has a contrast of at least 3:1 against the white background of every figure
+  (WCAG 2.1's minimum for graphics, :func:`contrast`), so a thin line or a small marker stays
+  visible; Okabe and Ito's orange (#E69F00, 2.25:1), sky blue (2.31:1) and yellow (1.32:1) do not;
+- every pair of role colours stays apart (CIE ΔE*ab of at least 15) for normal vision and as seen
+  with each of the three dichromacies (``tests/book/test_figures.py``);
+- every role also has its own line style, so that two lines never differ by colour alone
+  (:data:`LINE_STYLES`, :func:`line_style`).
+
+:func:`drawn_colors` lists the colours a drawn figure uses, with their names and contrast: the
+book records it in each figure (``ekf_course/figures.py``) and its tests check it against the
+prose.
 """
 
 from __future__ import annotations
@@ -17,42 +28,44 @@ from matplotlib.patches import Ellipse
 from ekf_ref._validate import as_array, as_covariance, as_vector
 from ekf_ref.consistency import CONFIDENCE, chi2_bounds
 
-#: Okabe–Ito colours by name (the palette's published sRGB values).
-OKABE_ITO = {
-    "orange": "#E69F00",
-    "sky blue": "#56B4E9",
-    "bluish green": "#009E73",
-    "yellow": "#F0E442",
+#: The lesson's colours by the name the prose gives them (sRGB), each at least 3:1 against white.
+PALETTE = {
     "blue": "#0072B2",
-    "vermillion": "#D55E00",
-    "reddish purple": "#CC79A7",
+    "orange": "#BE650D",
+    "green": "#1B9E60",
+    "red": "#B83538",
+    "purple": "#951D8B",
+    "grey": "#858585",
+    "dark grey": "#4D4D4D",
     "black": "#000000",
 }
+#: The smallest contrast against the background a graphic colour may have (WCAG 2.1, 1.4.11).
+MIN_GRAPHIC_CONTRAST = 3.0
 
 #: The true function (a range curve, a true unicycle path, a Monte Carlo cloud).
-CURVE_COLOR = OKABE_ITO["blue"]
+CURVE_COLOR = PALETTE["blue"]
 #: A linearization: tangent lines, frozen linear predictions, the EKF's linearized Gaussian.
-TANGENT_COLOR = OKABE_ITO["orange"]
+TANGENT_COLOR = PALETTE["orange"]
 #: The filter's estimate and its covariance ellipses.
-ESTIMATE_COLOR = OKABE_ITO["bluish green"]
-#: The robot's true path, drawn faint so the estimate reads on top of it.
-TRUTH_COLOR = "0.55"
+ESTIMATE_COLOR = PALETTE["green"]
+#: The robot's true path: grey and wide, under the estimate, which reads on top of it.
+TRUTH_COLOR = PALETTE["grey"]
 #: Errors: gaps between a curve and its approximation, innovations, acceptance bounds.
-ERROR_COLOR = OKABE_ITO["vermillion"]
+ERROR_COLOR = PALETTE["red"]
 #: A deliberately bad approximation (the far-anchored line of chapter 0).
-BAD_LINE_COLOR = OKABE_ITO["reddish purple"]
-LANDMARK_COLOR = "black"
+BAD_LINE_COLOR = PALETTE["purple"]
+LANDMARK_COLOR = PALETTE["black"]
 LANDMARK_MARKER = "*"
 LANDMARK_SIZE = 140
 #: Expected value lines (the dof of a chi² statistic).
-REFERENCE_COLOR = "0.3"
+REFERENCE_COLOR = PALETTE["dark grey"]
 
 #: The line style of each role, so that lines differ by more than their colour.
 CURVE_STYLE = "-"
 TANGENT_STYLE = "--"
 ESTIMATE_STYLE = "-"
 TRUTH_STYLE = "-"  # and TRUTH_WIDTH: wider than every other line
-ERROR_STYLE = "-."  # dash-dot: orange and vermillion are close for some eyes, their dashes are not
+ERROR_STYLE = "-."  # dash-dot: orange and red are close for some eyes, their dashes are not
 BAD_LINE_STYLE = (0, (5, 1.5, 1, 1.5, 1, 1.5))  # dash-dot-dot
 REFERENCE_STYLE = ":"
 LINE_STYLES = {
@@ -75,11 +88,122 @@ def line_style(role: str) -> dict:
     return {"color": color, "linestyle": style}
 
 
-TRUTH_ALPHA = 0.8
+#: A translucent fill (a band, a shaded region) or a cloud of at least this many translucent points
+#: is shading, not a graphic that must stand out by itself: its edge or its density does.
+CLOUD_POINTS = 100
+
+
+def _luminance(rgb) -> float:
+    """WCAG 2.1's relative luminance of an sRGB colour (components in [0, 1])."""
+    c = np.asarray(rgb, dtype=float)[:3]
+    c = np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
+    return float(c @ [0.2126, 0.7152, 0.0722])
+
+
+def contrast(color, background="white") -> float:
+    """WCAG 2.1's contrast ratio of two colours (1 to 21); a translucent ``color`` is composited
+    over ``background`` first, as it is drawn."""
+    from matplotlib.colors import to_rgb, to_rgba
+
+    back = np.array(to_rgb(background))
+    r, g, b, a = to_rgba(color)
+    front = a * np.array([r, g, b]) + (1 - a) * back
+    hi, lo = sorted((_luminance(front), _luminance(back)), reverse=True)
+    return (hi + 0.05) / (lo + 0.05)
+
+
+def color_name(color) -> str:
+    """The prose's name of a colour of :data:`PALETTE`, else its hex code (``#rrggbb``)."""
+    from matplotlib.colors import to_hex
+
+    code = to_hex(color).upper()
+    return next((name for name, value in PALETTE.items() if value.upper() == code), code)
+
+
+def _artist_colors(artist):
+    """(kind, rgba) of each colour an artist draws; kind is ``line``, ``marker``, ``edge`` or ``fill``."""
+    from matplotlib.collections import Collection, PathCollection
+    from matplotlib.colors import to_rgba, to_rgba_array
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
+
+    alpha = artist.get_alpha()
+    alpha = 1.0 if alpha is None else alpha
+
+    def faded(c):
+        r, g, b, a = to_rgba(c)
+        return (r, g, b, a * alpha)
+
+    if isinstance(artist, Line2D):
+        if artist.get_linestyle() not in ("None", "none", "", " ") and artist.get_linewidth() > 0:
+            yield "line", faded(artist.get_color())
+        if artist.get_marker() not in (None, "None", "none", "", " "):
+            for c in (artist.get_markeredgecolor(), artist.get_markerfacecolor()):
+                if to_rgba(c)[3] > 0:
+                    yield "marker", faded(c)
+    elif isinstance(artist, Patch):
+        if artist.get_linewidth() > 0 and artist.get_edgecolor()[3] > 0:
+            yield "edge", artist.get_edgecolor()
+        if artist.get_fill() and artist.get_facecolor()[3] > 0:
+            yield "fill", artist.get_facecolor()
+    elif isinstance(artist, Collection):
+        scatter = isinstance(artist, PathCollection)
+        # A cloud of translucent points, or a translucent area (fill_between) with its edge.
+        shading = len(artist.get_offsets()) >= CLOUD_POINTS if scatter else True
+        if np.max(artist.get_linewidths(), initial=0) > 0:
+            for c in to_rgba_array(artist.get_edgecolors()):
+                if c[3] > 0:
+                    yield ("fill" if shading and c[3] < 1 else "marker" if scatter else "edge"), tuple(c)
+        for c in to_rgba_array(artist.get_facecolors()):
+            if c[3] > 0:
+                yield ("marker" if scatter and not (shading and c[3] < 1) else "fill"), tuple(c)
+
+
+def drawn_colors(fig) -> list[dict]:
+    """The colours a drawn figure uses for its graphics, each once: ``name`` (:func:`color_name`),
+    ``kind`` (``line``, ``marker``, ``edge``; ``fill`` for shading, see :data:`CLOUD_POINTS`),
+    ``contrast`` against its axes' background as drawn (translucency included) and ``label``.
+
+    Text, axes frames, ticks and grid lines are not listed (text has its own, stricter rule).
+    A translucent area (``fill_between``) with its edge, and a cloud of at least
+    :data:`CLOUD_POINTS` translucent points, are listed as ``fill``: shading, not a line or a mark
+    that must stand out by itself.
+    """
+    from matplotlib.colors import to_hex, to_rgba
+
+    found = {}
+    for ax in fig.axes:
+        if not ax.get_visible():
+            continue
+        back = ax.get_facecolor()
+        if to_rgba(back)[3] == 0:
+            back = fig.get_facecolor()
+        # A legend's handles repeat the colours drawn (and a proxy's are drawn elsewhere too).
+        for artist in [*ax.lines, *ax.patches, *ax.collections]:
+            if not artist.get_visible() or artist is ax.patch:
+                continue
+            for kind, rgba in _artist_colors(artist):
+                key = (to_hex(rgba[:3]).upper(), round(rgba[3], 3), kind)
+                if key in found:
+                    continue
+                label = artist.get_label() if not str(artist.get_label()).startswith("_") else ""
+                found[key] = {
+                    "name": color_name(rgba[:3]),
+                    "hex": key[0],
+                    "alpha": key[1],
+                    "kind": kind,
+                    "contrast": round(contrast(rgba, back), 2),
+                    "label": label,
+                }
+    return list(found.values())
+
+
+#: Opaque: a translucent grey would fall under 3:1 against white.
+TRUTH_ALPHA = 1.0
 TRUTH_WIDTH = 2.5
 ESTIMATE_WIDTH = 1.8
 ELLIPSE_WIDTH = 1.2
-ELLIPSE_ALPHA = 0.7
+ELLIPSE_ALPHA = 1.0
 DEFAULT_N_SIGMA = 2.0
 
 
@@ -254,12 +378,17 @@ __all__ = [
     "ESTIMATE_COLOR",
     "LANDMARK_COLOR",
     "LINE_STYLES",
-    "OKABE_ITO",
+    "MIN_GRAPHIC_CONTRAST",
+    "PALETTE",
     "TANGENT_COLOR",
     "TRUTH_COLOR",
-    "line_style",
+    "CLOUD_POINTS",
+    "color_name",
+    "contrast",
     "cov_ellipse",
+    "drawn_colors",
     "ellipse_axes",
+    "line_style",
     "plot_nis",
     "plot_trajectory",
     "run_average",

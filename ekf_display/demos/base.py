@@ -44,6 +44,7 @@ from __future__ import annotations
 import base64
 import html
 import io
+import json
 import os
 from collections.abc import Callable, Sequence
 from typing import NamedTuple
@@ -56,7 +57,15 @@ from matplotlib.animation import FuncAnimation
 from matplotlib.figure import Figure
 from PIL import Image
 
-from ekf_display.geometry import DESKTOP_COLUMN_PX, LEGIBLE_PX, NARROW_BREAKPOINT_PX, PHONE_COLUMN_PX  # noqa: F401
+from ekf_display.geometry import (  # noqa: F401 - the page geometry, named once
+    DESKTOP_COLUMN_PX,
+    LEGIBLE_PX,
+    NARROW_BREAKPOINT_PX,
+    PHONE_COLUMN_PX,
+    PHONE_SCREEN_PX,
+    PHONE_TOP_BAR_PX,
+    PLAYER_CONTROLS_PX,
+)
 
 # --- display mode and rendering ---------------------------------------------------------------------
 
@@ -95,7 +104,8 @@ class Form(NamedTuple):
     figsize: inches; title, legend, text: font sizes (pt) of the panel titles, the legends and a
     panel of numbers; ticks: of the tick and axis labels (None: matplotlib's default, 10 pt);
     stacked: two panels one above the other instead of side by side; margins: overrides of the
-    demo's figure margins (``subplots_adjust`` keywords).
+    demo's figure margins (``subplots_adjust`` keywords); wrap: titles and axis labels too long for
+    the figure's width are wrapped over more lines (a phone form: the same words, narrower).
     """
 
     figsize: tuple[float, float]
@@ -105,6 +115,7 @@ class Form(NamedTuple):
     ticks: float | None = None
     stacked: bool = False
     margins: dict | None = None
+    wrap: bool = False
 
     @property
     def smallest_pt(self) -> float:
@@ -123,6 +134,42 @@ ONE_PANEL_BOOK = Form(
     ticks=11.5,
     margins={"left": 0.12, "right": 0.97, "bottom": 0.14, "top": 0.85},
 )
+#: A one-panel demo's phone form: 4 in = 360 px, scaled to 328 px in a 360 px phone's column, with
+#: no text under 10 pt (12.5 px, 11.4 px on screen); long titles and labels wrapped.
+ONE_PANEL_PHONE = Form(
+    (4.0, 4.6),
+    title=10.0,
+    legend=10.0,
+    text=10.0,
+    ticks=10.0,
+    wrap=True,
+    margins={"left": 0.16, "right": 0.96, "bottom": 0.17, "top": 0.8},
+)
+
+
+def _wrap_texts(fig: Figure, form: Form) -> None:
+    """Wrap each title and axis label of ``fig`` that is too long for the figure's width."""
+    import textwrap
+
+    width, height = form.figsize
+    for ax in fig.axes:
+        box = ax.get_position()
+        for text in (ax.title, ax.xaxis.label, ax.yaxis.label):
+            words = text.get_text()
+            if not words or "$" in words:
+                continue
+            # An average character is about 0.6 of the font size wide. A panel alone in its row
+            # (a phone form) may use 0.8 of the figure's width, a panel beside another a little
+            # more than its own.
+            if text is ax.yaxis.label:
+                span = 1.1 * box.height * height
+            elif form.stacked or len(fig.axes) == 1:
+                span = 0.8 * width
+            else:
+                span = 1.1 * box.width * width
+            chars = max(12, int(span * 72 / (0.6 * text.get_fontsize())))
+            if any(len(line) > chars for line in words.split("\n")):
+                text.set_text(textwrap.fill(" ".join(words.split()), chars))
 
 
 def shown_text_px(min_text_px: float, natural_px: float, column_px: float) -> float:
@@ -249,6 +296,8 @@ class Demo:
         spec = self.forms[form]
         fig = _CompactFigure(figsize=spec.figsize, dpi=dpi)
         self._render(fig, spec, **params)
+        if spec.wrap:
+            _wrap_texts(fig, spec)
         return fig
 
     def png(self, dpi: float = LIVE_DPI, form: str = "live", **params) -> bytes:
@@ -259,6 +308,11 @@ class Demo:
         """What a drawn frame shows, in its own words: the demo's title and the panels' titles."""
         titles = [" ".join(ax.get_title().split()) for ax in fig.axes if ax.get_title().strip()]
         return f"Figure of the demo “{self.title}”: " + "; ".join(titles) if titles else self.title
+
+    def frame_text(self, fig: Figure) -> str:
+        """What one drawn frame says, for a screen reader: its panels' titles, one line each."""
+        titles = [" ".join(ax.get_title().split()) for ax in fig.axes if ax.get_title().strip()]
+        return "; ".join(titles) or self.title
 
     def live(self) -> widgets.Widget:
         """The interactive form: control rows above an ``Output`` holding the current figure.
@@ -292,9 +346,13 @@ class Demo:
         frames = _thin(self.frames, max_frames)
         spec = self.forms[form]
         fig = _CompactFigure(figsize=spec.figsize, dpi=STATIC_DPI)
+        said = {}
 
         def update(i):
             self._render(fig, spec, **frames[i])
+            if spec.wrap:
+                _wrap_texts(fig, spec)
+            said[i] = self.frame_text(fig)
             return []
 
         with mpl.rc_context({**_RENDER_RC, "savefig.dpi": STATIC_DPI}):
@@ -303,7 +361,11 @@ class Demo:
             )
             player = anim.to_jshtml(embed_frames=True, default_mode="once")
         fig.clear()
-        return player
+        # What each frame shows, in its own words: the book's player says it as the slider moves.
+        texts = json.dumps([said.get(i, "") for i in range(len(frames))], ensure_ascii=False)
+        return player.replace(
+            '<div class="animation">', f'<div class="animation" data-ekf-frames="{html.escape(texts)}">', 1
+        )
 
     def static(self, max_frames: int = MAX_FRAMES) -> HTML:
         """The kernel-free form: the book form's animation and, if the demo has one, the phone
@@ -350,6 +412,20 @@ def _stacked_axes(fig: Figure, height_ratios=(1.0, 1.0), hspace=0.3, margins=Non
     axes = fig.subplots(2, 1, gridspec_kw={"height_ratios": height_ratios})
     fig.subplots_adjust(**{**MARGINS, **(margins or {})}, hspace=hspace)
     return axes
+
+
+def _title(ax, text: str, form: Form) -> None:
+    """A panel's title; in a stacked (phone) form, rewrapped to the figure's width (the same words:
+    a phone form shows what the book form does)."""
+    if form.stacked:
+        import textwrap
+
+        # An average character of the default font is about 0.6 of its size wide; a title is
+        # centred over its axes, which leave a margin at the left for the tick labels.
+        chars = int(0.8 * form.figsize[0] * 72 / (0.6 * form.title))
+        if any(len(line) > chars for line in text.split("\n")):
+            text = textwrap.fill(" ".join(text.split()), chars)
+    ax.set_title(text, fontsize=form.title)
 
 
 def _axis_fonts(ax, form: Form) -> None:

@@ -14,6 +14,7 @@ from .. import plotting as pl
 from .base import (
     ONE_PANEL_BOOK,
     ONE_PANEL_LIVE,
+    ONE_PANEL_PHONE,
     Demo,
     Form,
     _axis_fonts,
@@ -148,4 +149,5 @@ def range_curve_demo() -> Demo:
         [{"x_you": v} for v in _values(*POSITION_SLIDER)],
         lambda show: _slider_controls(show, "x_you", "your x [m]", POSITION_SLIDER, 3.0),
         book=ONE_PANEL_BOOK,
+        phone=ONE_PANEL_PHONE,
     )
