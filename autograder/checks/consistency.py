@@ -3,72 +3,40 @@
 Chapter 1's linear KF is judged by the average NIS of its innovations on simulated targets
 (:func:`check_kf_consistency`); chapter 6's localizer, and its ``ekf_step`` in the loop, by NEES and
 NIS over Monte Carlo runs (:func:`check_localizer_consistency`, :func:`check_ekf_step_consistency`).
-The loops that run the learner's functions are programs of :mod:`.harness`: the learner's kernel
-gets only what a filter sees (controls, readings, noise settings; the truth never), and sends back
-what its functions returned. Everything below runs where the check runs (the judge, in grading):
-NEES, NIS and the verdict are computed here from those returned estimates. The replayed tick and the
-mistakes it names are in :mod:`.probes`. Why the checks catch what they catch, and how rarely a
-right filter fails, with the measured rates: ``POWER.md`` next to this file.
+The loops that call the learner's functions are programs of :mod:`.harness`: the learner's kernel
+gets what a filter sees (controls, readings, noise settings; never the truth, which is NaN there)
+and sends back what its functions returned. Everything here runs where the check runs (the judge,
+in grading): NEES, NIS and the verdict come from those returned estimates. The replayed tick and the
+mistakes it names: :mod:`.probes`. Why the checks catch what they catch, and how rarely a right filter
+fails, measured: ``POWER.md`` next to this file.
 
-A filter can run without crashing and still lie: report a small ellipse around a wrong estimate.
 Chapter 6's checks answer in two stages, and stop as soon as the answer is certain.
 
-**1. Tick for tick** (:data:`EXACT_RUNS` runs; a right answer from :data:`QUICK_RUNS`). The
-learner's function runs on a few of the :data:`N_RUNS` simulated runs, chosen (from the readings,
-before any learner call) to contain the ticks where mistakes show: a bearing innovation across
-±180°, and, for the step, ticks with no landmark in view. From each of the learner's estimates the
-reference EKF does one tick; if that reproduces every next estimate (to :data:`.probes.MATCH_RTOL`),
-the learner's filter *is* the reference EKF on these runs, or one of the right
-:data:`.probes.ALTERNATIVES`, and as consistent as it: no statistic is needed and none can fail it.
-That is looked at first on the first run alone, and passed there when that run has shown both
-kinds of tick (three seeds in four for the localizer); otherwise on more runs. If instead a
-classic mistake's tick reproduces them (:data:`.probes.MISTAKES`: Q or R scaled, Q left out, R
-missing from S, S not inverted, an unwrapped bearing, a sign in H, h at the old state, the wrong
-landmark, sightings dropped, the estimate before the move returned on a blind tick, ...), the answer
-is certain too, and it names the mistake. The same holds for estimates that contain NaN or that are
-one array updated in place.
+**1. Tick for tick** (:data:`EXACT_RUNS` runs; a right answer from :data:`QUICK_RUNS`), on the runs
+where mistakes show (a bearing innovation across ±180°, ticks with no landmark in view; chosen from
+the readings, :func:`first_runs`). From each learner estimate the reference EKF does one tick: if
+that reproduces every next estimate, the filter *is* the reference EKF there (or one of the right
+:data:`.probes.ALTERNATIVES`) and passes. If a classic mistake's tick reproduces them
+(:data:`.probes.MISTAKES`: Q or R scaled or left out, R missing from S, S not inverted, an unwrapped
+bearing, a sign in H, h at the old state, the wrong landmark, ...), the check names it, even when the
+statistics pass: a step whose S leaves out R but whose Joseph form keeps it reports the true
+covariance of its own, worse, gain, so NEES and NIS are consistent and its error within
+:data:`ACCURACY_RATIO` of the reference's (it got the loop's point before issue 20).
 
-**2. The statistics** (all :data:`N_RUNS` runs; a filter that is neither). The check looks at
+**2. The statistics** (all :data:`N_RUNS` runs; a filter that is neither): the run-averaged NEES
+``eᵀ P⁻¹ e`` (the judge knows the truth) in the :data:`CONFIDENCE` band of χ²(3N)/N, the NIS of every
+sighting *recomputed* from the learner's estimates by one reference tick in that of χ²(2N)/N, at all
+but :data:`MAX_OUTSIDE` of the steps, and the position error against the reference EKF on the same
+noise. Verdict, in this order: ``diverged`` (a NaN, or an RMS error above :data:`DIVERGED_M` and ten
+times the reference's), ``over-confident``, ``under-confident``, ``diverged`` again (consistent but
+more than :data:`ACCURACY_RATIO` times the reference's error), else ``consistent``; a consistent
+localizer must then also report its own NIS right. A failure names the mistake whose replayed tick
+reproduces the estimates, or lists the candidates, most likely first. Measured with the reference EKF
+over 1000 seeds of 30 runs: at most 5.8 % of the steps were above the NEES band (2.5 % below; NIS:
+1.7 % above, 0.8 % below), far from the fifth allowed.
 
-* **NEES** ``eᵀ P⁻¹ e`` of the learner's estimates (the simulator knows the truth). Averaged over the
-  runs at each time step it should lie in the two-sided band :func:`ekf_ref.chi2_bounds` (3, N).
-* **NIS** ``yᵀ S⁻¹ y`` of every sighting, *recomputed* here from the learner's own estimates: from
-  the learner's posterior at step k the reference EKF does one tick (predict with the true Q, then
-  update with each visible landmark), which gives the innovation each sighting should have had. The
-  NIS the learner reports is not trusted; it is compared with these afterwards. Per step, the mean
-  over a run's sightings, averaged over the runs, should lie in chi2_bounds(2, N) (a conservative
-  band when a step has two sightings). Because the replayed tick uses the true Q and R, this NIS
-  sees a covariance that is wrong *after* an update, but not a Q or an R that is wrong inside the
-  learner's own predict or update: NEES sees those, and so does the NIS the learner reports (its
-  own y and S), which the message quotes beside them.
-* **position error** against the reference EKF run on the very same noise.
-
-Verdict, in this order: ``diverged`` (a NaN, or an RMS position error above :data:`DIVERGED_M`
-and ten times the reference's); ``over-confident`` (more than :data:`MAX_OUTSIDE` of the steps
-above the NEES or the NIS band); ``under-confident`` (more than that below); ``diverged`` again when
-the statistics are fine but the error is more than :data:`ACCURACY_RATIO` times the reference's (a
-filter whose covariance grows with its error, e.g. one that never updates, is "consistent" and
-useless); otherwise ``consistent``. A consistent filter must then also report its NIS: NaN where
-nothing was seen, and, if its estimates equal the reference tick for tick, the same values as the
-recomputed ones (otherwise its own run average must pass the band).
-
-A statistic cannot see every wrong filter. A step whose S leaves out R (``S = H P⁻ Hᵀ``) but whose
-Joseph form keeps it reports the true covariance of its own, worse, gain: NEES and the recomputed
-NIS are consistent, and its error stays within :data:`ACCURACY_RATIO` of the reference's. It passed
-the loop before issue 20; the replayed tick with that gain now names it at stage 1.
-
-Thresholds. The band is the :data:`CONFIDENCE` = 99.9 % interval, and up to a fifth of the steps may
-fall outside it. Measured with the reference EKF over 1000 seeds of 30 runs: at most 5.8 % of the
-steps were above the NEES band (2.5 % below; NIS: 1.7 % above, 0.8 % below), so a correct filter
-has a wide margin.
-
-The learner's function gets each run with its truth and noise draws hidden (NaN), copied so that
-nothing it writes reaches the check. When the verdict is not ``consistent``, the check looks for the
-likely cause: it replays one tick of the filter from the learner's estimates under each classic
-mistake and names the one that reproduces the learner's next estimate (:mod:`.probes`); when none
-does, it says what was measured and lists the candidates, most likely first. The NIS and NEES
-plots are handed to :meth:`.kit.Learner.show`: a test cell in the learner's own notebook displays
-them, the judge draws none (a figure is no part of a grade).
+The NIS and NEES plots go to :meth:`.kit.Learner.show`: a test cell in the learner's own notebook
+displays them; the judge draws none (a figure is no part of a grade).
 """
 
 from __future__ import annotations
@@ -820,9 +788,8 @@ def check_localizer_consistency(
     **scenario_kw,
 ) -> str:
     """A learner's ``run_localizer(scenario) -> (estimates (T+1, 3), covariances (T+1, 3, 3), nis (T, L))``
-    is consistent over ``n_runs`` seeded loops: tick for tick on :data:`EXACT_RUNS` of them, or by
-    NEES and NIS over all (see the module's docstring); shows the NIS and NEES plots when the
-    statistics decide (not when the localizer is the reference EKF tick for tick)."""
+    is consistent over ``n_runs`` seeded loops: tick for tick on the first, or by NEES and NIS over
+    all (the module's docstring); the plots are shown when the statistics decide."""
     fn = Fn(learner, names[0], ("scenario",), RULES["check_localizer_consistency"])
     batch = localizer_runs(seed, n_runs, **scenario_kw)
     j = Judging(learner, fn.name, seed, show, f"your {fn.name}: {{}} loops, seed {seed}")
@@ -860,14 +827,10 @@ def check_localizer_consistency(
 def check_ekf_step_consistency(
     learner: Learner, seed: int, names=("ekf_step",), n_runs: int = N_RUNS, show: bool = True, **scenario_kw
 ) -> str:
-    """A learner's ``ekf_step(x, P, u, z, Q, R, f, h, F_jac, H_jac) -> (x_new, P_new, ...)``, run in the
-    localizer loop (:func:`.harness.run_learner_step`) on :func:`step_runs` (ticks with no landmark
-    in view, noise other than the lesson's), is consistent: tick for tick on :data:`EXACT_RUNS`
-    runs, or by NEES and NIS over ``n_runs``. The exercise's reference-use rule is chapter 6's
-    ``ekf_step``'s (a step that calls ``ekf_ref.ekf_predict`` or ``ekf_update`` gets no point). A step
-    that is exact on every run of a draw in which no bearing innovation crossed ±180° (about 1 seed in
-    100) is run again on the runs of seed + 1 (up to :data:`MAX_REDRAWS` times, "drawn again"): an
-    unwrapped bearing must have had the chance to show."""
+    """A learner's ``ekf_step(x, P, u, z, Q, R, f, h, F_jac, H_jac)``, in the localizer loop
+    (:func:`.harness.run_learner_step`) on :func:`step_runs`, is consistent, as the localizer; under
+    ``ekf_step``'s reference-use rule. A step exact on a draw where no bearing innovation crossed
+    ±180° (1 seed in 100) runs on seed + 1's ("drawn again", at most :data:`MAX_REDRAWS` times)."""
     fn = Fn(learner, names[0], STEP_PARAMS, RULES["check_ekf_step"])
     for redraw in range(MAX_REDRAWS + 1):
         said = seed if not redraw else f"{seed}, drawn again" + (f" {redraw} times" if redraw > 1 else "")
