@@ -27,6 +27,7 @@ from pathlib import Path
 
 import nbformat
 import pytest
+from grading_files import put_notebook, report_rows
 
 from autograder.fixtures import attacks
 from autograder.fixtures import make_fixtures as fx
@@ -52,15 +53,10 @@ def ch():
 
 
 def _put(folder: Path, nb) -> Path:
-    folder.mkdir(parents=True, exist_ok=True)
-    path = folder / f"{CH}.ipynb"
-    path.write_text(nbformat.writes(nb), encoding="utf-8")
-    return path
+    return put_notebook(folder, CH, nb)
 
 
-def _rows(path: Path) -> dict:
-    with open(path, newline="", encoding="utf-8") as fh:
-        return {r["student_id"]: r for r in csv.DictReader(fh)}
+_rows = report_rows
 
 
 def ekf_course(*args: str, timeout: float = 1200) -> subprocess.CompletedProcess:

@@ -11,7 +11,6 @@ install of the course, ``--no-sandbox``, and the CPU-time limit.
 
 from __future__ import annotations
 
-import csv
 import hashlib
 import json
 import os
@@ -26,6 +25,7 @@ from pathlib import Path
 
 import nbformat
 import pytest
+from grading_files import put_notebook, report_rows
 
 from autograder.errors import GradeError
 from autograder.fixtures import attacks
@@ -51,15 +51,10 @@ def ch5():
 
 
 def _put(folder: Path, nb) -> Path:
-    folder.mkdir(parents=True, exist_ok=True)
-    path = folder / f"{CH5}.ipynb"
-    path.write_text(nbformat.writes(nb), encoding="utf-8")
-    return path
+    return put_notebook(folder, CH5, nb)
 
 
-def _rows(path: Path) -> dict:
-    with open(path, newline="", encoding="utf-8") as fh:
-        return {r["student_id"]: r for r in csv.DictReader(fh)}
+_rows = report_rows
 
 
 def _digest(path: Path) -> str:
