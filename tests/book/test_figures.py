@@ -149,40 +149,13 @@ def test_an_animation_gets_alt_text_of_its_first_frame_and_its_text_size():
 import itertools  # noqa: E402
 import json  # noqa: E402
 
+from colour_vision import CVD, seen_lab  # noqa: E402
+
 from ekf_display import plotting  # noqa: E402
 
-#: Machado, Oliveira and Fernandes (2009), the full-severity simulation of each dichromacy (linear RGB).
-DICHROMACY = {
-    "protanopia": [
-        [0.152286, 1.052583, -0.204868],
-        [0.114503, 0.786281, 0.099216],
-        [-0.003882, -0.048116, 1.051998],
-    ],
-    "deuteranopia": [
-        [0.367322, 0.860646, -0.227968],
-        [0.280085, 0.672501, 0.047413],
-        [-0.011820, 0.042940, 0.968881],
-    ],
-    "tritanopia": [
-        [1.255528, -0.076749, -0.178779],
-        [-0.078411, 0.930809, 0.147602],
-        [0.004733, 0.691367, 0.303900],
-    ],
-}
 ROLE_COLORS = ("blue", "orange", "green", "red", "purple", "grey")
 #: CIE ΔE*ab under which two role colours count as one for some reader.
 MIN_DELTA_E = 15.0
-
-
-def _lab(hex_color: str, simulate=None):
-    rgb = np.array([int(hex_color[i : i + 2], 16) / 255 for i in (1, 3, 5)])
-    lin = np.where(rgb <= 0.04045, rgb / 12.92, ((rgb + 0.055) / 1.055) ** 2.4)
-    if simulate is not None:
-        lin = np.clip(np.array(DICHROMACY[simulate]) @ lin, 0, 1)
-    xyz = np.array([[0.4124, 0.3576, 0.1805], [0.2126, 0.7152, 0.0722], [0.0193, 0.1192, 0.9505]]) @ lin
-    xyz = xyz / np.array([0.95047, 1.0, 1.08883])
-    f = np.where(xyz > 0.008856, np.cbrt(xyz), 7.787 * xyz + 16 / 116)
-    return np.array([116 * f[1] - 16, 500 * (f[0] - f[1]), 200 * (f[1] - f[2])])
 
 
 def test_contrast_is_wcag_s_ratio():
@@ -200,11 +173,13 @@ def test_every_palette_colour_has_3_to_1_against_white():
         assert plotting.contrast(plotting.line_style(role)["color"]) >= plotting.MIN_GRAPHIC_CONTRAST, role
 
 
-@pytest.mark.parametrize("vision", [None, *DICHROMACY])
+@pytest.mark.parametrize("vision", [None, *CVD])
 def test_role_colours_stay_apart_for_each_dichromacy(vision):
     close = []
     for a, b in itertools.combinations(ROLE_COLORS, 2):
-        d = float(np.linalg.norm(_lab(plotting.PALETTE[a], vision) - _lab(plotting.PALETTE[b], vision)))
+        d = float(
+            np.linalg.norm(seen_lab(plotting.PALETTE[a], vision) - seen_lab(plotting.PALETTE[b], vision))
+        )
         if d < MIN_DELTA_E:
             close.append(f"{a}/{b}: ΔE {d:.1f}")
     assert not close, f"{vision or 'normal vision'}: {close}"
@@ -212,7 +187,7 @@ def test_role_colours_stay_apart_for_each_dichromacy(vision):
 
 def test_the_palette_names_are_the_prose_s_colour_words():
     # The names are the words a chapter uses ("the orange tangent"): the hue must be that word.
-    hues = {name: _lab(value) for name, value in plotting.PALETTE.items()}
+    hues = {name: seen_lab(value) for name, value in plotting.PALETTE.items()}
     hue = {n: float(np.degrees(np.arctan2(lab[2], lab[1]))) % 360 for n, lab in hues.items()}
     assert 40 <= hue["orange"] <= 75 and (hue["red"] < 40 or hue["red"] > 345)
     assert 120 <= hue["green"] <= 180 and 230 <= hue["blue"] <= 300 and 300 <= hue["purple"] <= 345

@@ -4,6 +4,7 @@ import warnings
 
 import numpy as np
 import pytest
+from colour_vision import CVD, seen_lab
 from matplotlib.figure import Figure
 from matplotlib.patches import Ellipse
 from scipy import stats
@@ -205,48 +206,8 @@ def test_nis_band_label_shows_the_confidence_unrounded(ax, confidence, label):
 
 # --- colour-blind-safe palette and line styles --------------------------------------------------------
 
-#: Machado, Oliveira & Fernandes (2009), "A physiologically-based model for simulation of color vision
-#: deficiency", IEEE TVCG 15(6): the severity-1.0 matrices, applied to linear sRGB.
-CVD = {
-    "protanopia": [
-        [0.152286, 1.052583, -0.204868],
-        [0.114503, 0.786281, 0.099216],
-        [-0.003882, -0.048116, 1.051998],
-    ],
-    "deuteranopia": [
-        [0.367322, 0.860646, -0.227968],
-        [0.280085, 0.672501, 0.047413],
-        [-0.011820, 0.042940, 0.968881],
-    ],
-    "tritanopia": [
-        [1.255528, -0.076749, -0.178779],
-        [-0.078411, 0.930809, 0.147602],
-        [0.004733, 0.691367, 0.303900],
-    ],
-}
+
 ROLE_COLORS = ("CURVE_COLOR", "TANGENT_COLOR", "ESTIMATE_COLOR", "ERROR_COLOR", "BAD_LINE_COLOR")
-
-
-def _linear(rgb):
-    rgb = np.asarray(rgb, dtype=float)
-    return np.where(rgb <= 0.04045, rgb / 12.92, ((rgb + 0.055) / 1.055) ** 2.4)
-
-
-def _lab(linear_rgb):
-    """CIE L*a*b* (D65) of linear sRGB."""
-    m = np.array([[0.4124, 0.3576, 0.1805], [0.2126, 0.7152, 0.0722], [0.0193, 0.1192, 0.9505]])
-    xyz = m @ np.clip(linear_rgb, 0, 1) / np.array([0.95047, 1.0, 1.08883])
-    f = np.where(xyz > (6 / 29) ** 3, np.cbrt(xyz), xyz / (3 * (6 / 29) ** 2) + 4 / 29)
-    return np.array([116 * f[1] - 16, 500 * (f[0] - f[1]), 200 * (f[1] - f[2])])
-
-
-def _seen(color, deficiency=None):
-    from matplotlib.colors import to_rgb
-
-    lin = _linear(to_rgb(color))
-    if deficiency:
-        lin = np.asarray(CVD[deficiency]) @ lin
-    return _lab(lin)
 
 
 @pytest.mark.parametrize("deficiency", [None, *CVD])
@@ -254,7 +215,7 @@ def test_role_colours_stay_apart_for_colour_blind_eyes(deficiency):
     """Every pair of role colours differs by ΔE*ab ≥ 15 (plainly visible side by side) as seen with
     each of the three dichromacies; the tab10 colours they replaced come down to 4.6 (orange and
     green, protanopia) and 7.3 (green and red, deuteranopia)."""
-    colours = {name: _seen(getattr(pl, name), deficiency) for name in ROLE_COLORS}
+    colours = {name: seen_lab(getattr(pl, name), deficiency) for name in ROLE_COLORS}
     close = [
         (a, b, round(float(np.linalg.norm(colours[a] - colours[b])), 1))
         for i, a in enumerate(ROLE_COLORS)
@@ -266,8 +227,8 @@ def test_role_colours_stay_apart_for_colour_blind_eyes(deficiency):
 
 def test_the_old_tab10_colours_fail_the_colour_test():
     """The test above can fail: the tab10 estimate/tangent and estimate/error pairs are too close."""
-    assert np.linalg.norm(_seen("tab:orange", "protanopia") - _seen("tab:green", "protanopia")) < 15
-    assert np.linalg.norm(_seen("tab:green", "deuteranopia") - _seen("tab:red", "deuteranopia")) < 15
+    assert np.linalg.norm(seen_lab("tab:orange", "protanopia") - seen_lab("tab:green", "protanopia")) < 15
+    assert np.linalg.norm(seen_lab("tab:green", "deuteranopia") - seen_lab("tab:red", "deuteranopia")) < 15
 
 
 def test_every_role_has_its_own_line_style_and_colour():
