@@ -5,14 +5,8 @@ distance ``v`` along the current heading, then turn by ``ω``. Every model also 
 poses with a leading run axis, ``(N, 3)``, which the batched filters use: one vectorized body
 serves one pose and a stack alike.
 
-Until issue 10 each model had a second body for one pose, on Python floats with :mod:`math`: about
-1.5 µs a call against 9-14 µs for numpy's. ``bench/bench_models.py`` times, in one run, the graded
-cells that call the one-pose models most (chapter 6, solution code, visible seed, best of 5; three
-runs on two shared, loaded cores): ``check_ekf_step_consistency`` took 0.75-1.20 s with these bodies
-and 0.52-0.64 s with the float ones in front, ``check_localizer_consistency`` 1.01-1.29 s and
-0.81-0.97 s, ``check_ekf_step`` 6-7 ms and 5 ms. A few tenths of a second on a cell of about a
-second (in a notebook that runs for some 16 s) is not a wait a learner notices, so the second body
-went: one formula per model, the one the lesson writes.
+Each model has one body, the formula the lesson writes; ``bench/bench_models.py`` times what a
+learner waits for on the cells that call the one-pose models most.
 """
 
 from __future__ import annotations
