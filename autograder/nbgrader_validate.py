@@ -24,9 +24,10 @@ import os
 import re
 import textwrap
 
+from .console import ANSI
+
 #: Columns of a wrapped line: 4 of the validator's indent + 80 fit its default cut at 87.
 WIDTH = 80
-_ANSI = re.compile(r"\x1b\[[0-9;]*[A-Za-z]")
 
 
 def wrap_message(text: str, width: int = WIDTH) -> list[str]:
@@ -51,7 +52,7 @@ def _handler(shell, etype, value, tb, tb_offset=None):
     # IPython discards what a custom handler returns: it shows the traceback itself, as
     # showtraceback would (ipykernel sends it as the cell's error output and reply).
     if _is_check_failed(etype):
-        stb = wrap_message(f"{etype.__name__}: {_ANSI.sub('', str(value))}")
+        stb = wrap_message(f"{etype.__name__}: {ANSI.sub('', str(value))}")
         name = etype.__name__
         stb[0] = f"\x1b[0;31m{name}\x1b[0m" + stb[0][len(name) :]
     else:

@@ -60,6 +60,7 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
+from autograder.course_files import chapter_notebook, chapters  # noqa: E402
 from autograder.fixtures import make_fixtures as fx  # noqa: E402
 
 BIN = Path(sys.executable).parent
@@ -361,7 +362,7 @@ def _cell_times(chapter: str, seed: int = 2026) -> list[tuple[int, float, str]]:
                 self.times.append((index, time.perf_counter() - self.start[index], line[:50]))
 
     os.environ["EKF_GRADING_SEED"] = str(seed)
-    path = REPO / "solutions" / chapter / f"{chapter}.ipynb"
+    path = chapter_notebook(chapter, REPO)
     nb = nbformat.read(path, as_version=4)
     run = GuardedExecute(timeout=600, interrupt_on_timeout=True, raise_on_iopub_timeout=False, sandbox=True)
     run.kernel_name = "python3"
@@ -381,7 +382,7 @@ def _cells() -> None:
 
     os.environ["PATH"] = _env()["PATH"]
     os.environ.setdefault("MPLBACKEND", "agg")
-    chapters = sorted(p.name for p in (REPO / "solutions").iterdir() if (p / f"{p.name}.ipynb").is_file())
+    names = chapters(REPO)
     slowest = {}
     for busy in (False, True):
         burners = [multiprocessing.Process(target=_spin, daemon=True) for _ in range(os.cpu_count() or 1)]
@@ -389,7 +390,7 @@ def _cells() -> None:
             p.start()
         try:
             with ProcessPoolExecutor(max_workers=2 if busy else 1) as pool:
-                results = dict(zip(chapters, pool.map(_cell_times, chapters)))
+                results = dict(zip(names, pool.map(_cell_times, names)))
         finally:
             for p in burners if busy else []:
                 p.kill()

@@ -21,16 +21,15 @@ import argparse
 import json
 import math
 import time
-from pathlib import Path
 
 import numpy as np
 
 import ekf_ref
 import ekf_ref.models as models
 from autograder.checks import consistency, predict
+from autograder.course_files import chapter_notebook
 
-REPO = Path(__file__).resolve().parents[1]
-CHAPTER = REPO / "solutions" / "ch06_localizer" / "ch06_localizer.ipynb"
+CHAPTER = chapter_notebook("ch06_localizer")
 SOLUTIONS = ("ex1_ekf_step", "ex2_run_localizer")
 MODEL_NAMES = ("unicycle_f", "unicycle_F", "range_bearing_h", "range_bearing_H")
 

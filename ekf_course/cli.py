@@ -1,4 +1,4 @@
-"""The ``ekf-course`` command.
+"""The ``ekf-course`` command (the grading commands' options and runs are in :mod:`ekf_course.cli_grade`).
 
 ekf-course setup            install the book's offline assets (npm), Chromium and bubblewrap (as root)
 ekf-course build            release every chapter, execute every notebook, build the book
@@ -7,6 +7,7 @@ ekf-course release [--check] regenerate lessons/ from solutions/ (or only check 
 ekf-course check NOTEBOOK   grade one notebook locally and print per-exercise feedback
 ekf-course grade DIR        grade a folder of submissions (or a course directory's submitted/) through
                             nbgrader, each kernel sandboxed
+ekf-course export COURSE    write a gradebook as the CSV Canvas or Moodle imports
 ekf-course hub              JupyterHub with nbgrader on loopback, real Linux accounts (as root; Ctrl-C stops)
 """
 
@@ -17,7 +18,9 @@ import sys
 import time
 from pathlib import Path
 
-from . import book, release, vendor
+from autograder.course_files import chapters
+
+from . import book, book_chapters, book_html, cli_grade, release, vendor
 
 
 def _print(msg: str = "") -> None:
@@ -60,9 +63,7 @@ def cmd_release(args) -> int:
         _print("lessons/ is in sync with solutions/")
         return 0
     changed = release.release(names, log=_print)
-    _print(
-        f"released {len(release.chapters()) if names is None else len(names)} chapters; changed: {', '.join(changed) or 'none'}"
-    )
+    _print(f"released {len(names or chapters())} chapters; changed: {', '.join(changed) or 'none'}")
     return 0
 
 
@@ -121,15 +122,15 @@ def cmd_build(args) -> int:
     else:
         _print("    every release is up to date with its source (nbgrader not run)")
     _print("2/3 prepare the book's chapters")
-    written = book.prepare(log=_print)
+    written = book_chapters.prepare(log=_print)
     _print(f"    {len(written)} chapters")
     _print("3/3 execute the notebooks that changed and build the book (warnings are errors)")
     try:
         html = book.build(log=_print)
-    except book.BuildError as exc:
+    except book_chapters.BuildError as exc:
         _print(str(exc))
         return 1
-    weights = {Path(name).stem: (own, total) for name, own, total in book.page_weights(html)}
+    weights = {Path(name).stem: (own, total) for name, own, total in book_html.page_weights(html)}
     _print("\nexecution report (seconds per notebook, - if not cached; page weight: HTML, and all it loads)")
     for name, seconds in book.execution_report():
         own, total = weights.get(Path(name).stem, (0, 0))
@@ -163,20 +164,6 @@ def cmd_serve(args) -> int:
     return 0
 
 
-def cmd_export(args) -> int:
-    from autograder.grading import report
-
-    course = Path(args.course).expanduser()
-    db = course / "gradebook.db" if course.is_dir() else course
-    if not db.is_file():
-        _print(f"no nbgrader gradebook at {db}")
-        return 1
-    out = Path(args.out) if args.out else db.parent / report.LMS_CSV
-    rows = report.export_lms(db, out)
-    _print(f"{out}: {len(rows)} students (columns: student, {report.LMS_ID}, one per chapter, total)")
-    return 0
-
-
 def cmd_hub(args) -> int:
     from . import hub
 
@@ -189,122 +176,8 @@ def cmd_check(args) -> int:
     return selfcheck.run_cli(args)
 
 
-def cmd_grade(args) -> int:
-    from autograder.errors import GradeError
-    from autograder.grading import batch
-    from autograder.run.notebooks import NotebookCaps
-    from autograder.run.sandbox import Limits
-
-    limits = Limits(
-        memory=args.memory,
-        procs=args.max_procs,
-        file_size=args.max_file_size,
-        cpu_time=args.cpu_time,
-        scratch=args.scratch,
-    )
-    out = args.out or "grading"  # where a crash log goes if the course directory is not known yet
-    course = course_root(args.course)
-    if course is None:
-        return 2
-    try:
-        submissions, out = batch.course_input(args.submissions, args.out, log=_print)
-        batch.grade(
-            submissions,
-            jobs=args.jobs,
-            out=out,
-            timeout=args.timeout,
-            seed=args.seed,
-            force=args.force,
-            sandbox=not args.no_sandbox,
-            limits=limits,
-            scheduler=args.scheduler,
-            connect_timeout=args.connect_timeout,
-            caps=NotebookCaps(
-                file_size=args.max_notebook_size, cells=args.max_cells, metadata=args.max_metadata
-            ),
-            job_timeout=args.job_timeout,
-            max_output=args.max_output,
-            root=course,
-        )
-    except GradeError as exc:
-        _print(str(exc))
-        return 1
-    except KeyboardInterrupt:
-        _print("ekf-course grade: interrupted; the course directory is incomplete (grade again with --force)")
-        return 130
-    except Exception as exc:  # noqa: BLE001 - a grader bug: one sentence here, the traceback in a file
-        _print(f"ekf-course grade failed: {type(exc).__name__}: {exc}. {_crash_log(out)}")
-        return 1
-    return 0
-
-
-def course_root(given: str | None) -> Path | None:
-    """The course's clone (it holds ``solutions/``): ``given``, or the one this package was installed
-    from in editable mode; None, after saying what to pass, when there is none (a regular install)."""
-    from autograder.grading.course import REPO
-
-    root = Path(given).expanduser().resolve() if given else REPO
-    if (root / "solutions").is_dir():
-        return root
-    if given:
-        _print(f"ekf-course grade: {root} is not the course's clone: it has no solutions/ folder")
-    else:
-        _print(
-            "ekf-course grade: this install has no course notebooks (solutions/): it is a regular "
-            "install, not the clone. Pass the clone with --course PATH (git clone the course, then "
-            "--course that folder), or install the clone in editable mode (pip install -e .)."
-        )
-    return None
-
-
-def _crash_log(out: str) -> str:
-    """Write the traceback being handled next to the course directory; say where (or that it could not)."""
-    import tempfile
-    import traceback
-
-    text = traceback.format_exc()
-    for folder in (Path(out), Path(tempfile.gettempdir())):
-        try:
-            folder.mkdir(parents=True, exist_ok=True)
-            path = folder / "ekf-course-grade-error.log"
-            path.write_text(text, encoding="utf-8")
-            return f"This is a bug of the grader; the details are in {path}"
-        except OSError:
-            continue
-    return "This is a bug of the grader."
-
-
-def _check_arguments(parser) -> None:
-    from autograder.selfcheck import add_arguments
-
-    add_arguments(parser)
-
-
-def _size(text: str) -> int:
-    from autograder.run.sandbox import parse_size
-
-    try:
-        return parse_size(text)
-    except ValueError as exc:
-        raise argparse.ArgumentTypeError(str(exc)) from None
-
-
-def _positive(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        value = 0
-    if value <= 0:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a positive whole number")
-    return value
-
-
-def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(
-        prog="ekf-course", description="Build, release and grade the EKF course."
-    )
-    sub = parser.add_subparsers(dest="command", required=True)
-
+def add_setup(sub) -> None:
+    """``ekf-course setup``: the book's assets, Chromium, bubblewrap (:func:`cmd_setup`)."""
     p = sub.add_parser(
         "setup",
         help="install the book's offline assets (npm), Chromium and bubblewrap",
@@ -322,6 +195,9 @@ def main(argv=None) -> int:
     )
     p.set_defaults(func=cmd_setup)
 
+
+def add_build(sub) -> None:
+    """``ekf-course build`` (:func:`cmd_build`)."""
     p = sub.add_parser(
         "build",
         help="release every chapter, execute every notebook, build the book",
@@ -332,6 +208,9 @@ def main(argv=None) -> int:
     )
     p.set_defaults(func=cmd_build)
 
+
+def add_serve(sub) -> None:
+    """``ekf-course serve`` (:func:`cmd_serve`)."""
     p = sub.add_parser(
         "serve",
         help="serve the built book on http://127.0.0.1:8000/ (Ctrl-C stops)",
@@ -345,6 +224,9 @@ def main(argv=None) -> int:
     )
     p.set_defaults(func=cmd_serve)
 
+
+def add_release(sub) -> None:
+    """``ekf-course release`` (:func:`cmd_release`)."""
     p = sub.add_parser(
         "release",
         help="regenerate lessons/ from solutions/",
@@ -355,6 +237,11 @@ def main(argv=None) -> int:
     p.add_argument("--check", action="store_true", help="only check that lessons/ is in sync; exit 1 if not")
     p.set_defaults(func=cmd_release)
 
+
+def add_check(sub) -> None:
+    """``ekf-course check``: the self-check's own arguments (:func:`cmd_check`)."""
+    from autograder.selfcheck import add_arguments
+
     p = sub.add_parser(
         "check",
         help="grade one notebook locally, with per-exercise feedback",
@@ -364,114 +251,12 @@ def main(argv=None) -> int:
         "numbers after it folds behind --verbose. Exit status 0 when every exercise passes, 1 when "
         "one fails, 2 when the notebook cannot be checked. No network, no course directory.",
     )
-    _check_arguments(p)
+    add_arguments(p)
     p.set_defaults(func=cmd_check)
 
-    p = sub.add_parser(
-        "grade",
-        help="grade a folder of submissions through nbgrader",
-        description="Grade a class: nbgrader's autograde and feedback for every student's notebooks, "
-        "a gradebook exported as CSV, and a students x chapters table.",
-    )
-    p.add_argument(
-        "submissions",
-        help="folder with one sub-folder per student, holding chNN_slug.ipynb files; or an nbgrader "
-        "course directory, whose submitted/ (filled by `nbgrader collect`) is graded",
-    )
-    p.add_argument("--jobs", type=_positive, default=1, help="submissions graded in parallel (default 1)")
-    p.add_argument(
-        "--out",
-        default=None,
-        help="course directory to create (default ./grading; for a course directory COURSE given as "
-        "input: COURSE-grading beside it)",
-    )
-    p.add_argument("--timeout", type=_positive, default=60, help="seconds per cell (default 60)")
-    p.add_argument(
-        "--job-timeout",
-        type=_positive,
-        default=300,
-        help="seconds per notebook, all cells and its feedback: a fixed ceiling (default 300)",
-    )
-    p.add_argument("--seed", type=int, help="batch seed of the hidden inputs (default: random, printed)")
-    p.add_argument("--force", action="store_true", help="replace the gradebook already in --out")
-    p.add_argument(
-        "--scheduler",
-        metavar="tcp://HOST:8786",
-        help="grade on this Dask cluster instead of local jobs (needs the cluster extra: "
-        "pip install -e '.[cluster]'); the gradebook and CSVs are still written here",
-    )
-    p.add_argument(
-        "--connect-timeout",
-        type=float,
-        default=10.0,
-        metavar="SECONDS",
-        help="how long to wait for the scheduler and its first worker (default 10)",
-    )
-    box = p.add_argument_group(
-        "sandbox", "each submission's kernel runs in a bubblewrap sandbox with these limits"
-    )
-    box.add_argument("--memory", type=_size, default="2GiB", help="address space per process (default 2GiB)")
-    box.add_argument(
-        "--max-procs", type=_positive, default=64, help="processes and threads per kernel (default 64)"
-    )
-    box.add_argument(
-        "--max-file-size", type=_size, default="64MiB", help="largest file a kernel writes (default 64MiB)"
-    )
-    box.add_argument(
-        "--cpu-time", type=_positive, default=600, help="CPU seconds per kernel process (default 600)"
-    )
-    box.add_argument(
-        "--scratch",
-        type=_size,
-        default="256MiB",
-        help="a kernel's writable space, in memory (default 256MiB)",
-    )
-    caps = p.add_argument_group(
-        "notebook caps", "a notebook over one is rejected (or, for output, cut) with the reason in report.csv"
-    )
-    caps.add_argument(
-        "--max-notebook-size",
-        type=_size,
-        default="20MiB",
-        help="size of a submitted notebook (default 20MiB)",
-    )
-    caps.add_argument("--max-cells", type=_positive, default=1000, help="cells of a notebook (default 1000)")
-    caps.add_argument(
-        "--max-metadata",
-        type=_size,
-        default="2MiB",
-        help="characters of a submitted notebook's metadata, its own and its cells' (default 2MiB)",
-    )
-    caps.add_argument(
-        "--max-output",
-        type=_size,
-        default="5000000",
-        help="characters of output (data and metadata) kept of a whole graded notebook (default 5000000)",
-    )
-    box.add_argument(
-        "--no-sandbox",
-        action="store_true",
-        help="grade WITHOUT a sandbox (learner code runs as you); warned on every run and in report.csv",
-    )
-    p.add_argument(
-        "--course",
-        metavar="CLONE",
-        help="the course's clone, whose solutions/ the grades are computed from (default: the clone this "
-        "package was installed from in editable mode)",
-    )
-    p.set_defaults(func=cmd_grade)
 
-    p = sub.add_parser(
-        "export",
-        help="write a gradebook as the CSV Canvas or Moodle imports",
-        description="Read an nbgrader gradebook (a course directory's gradebook.db, formgrader's or "
-        "ekf-course grade's) and write the CSV an LMS imports: the student id, one column per "
-        "chapter, the total (deploy/jupyterhub/README.md, 'Grades into an LMS').",
-    )
-    p.add_argument("course", help="an nbgrader course directory, or its gradebook.db")
-    p.add_argument("--out", help="the CSV to write (default: lms.csv beside the gradebook)")
-    p.set_defaults(func=cmd_export)
-
+def add_hub(sub) -> None:
+    """``ekf-course hub``: its arguments (:func:`cmd_hub`)."""
     p = sub.add_parser(
         "hub",
         help="JupyterHub with nbgrader on 127.0.0.1 for an instructor and students (as root)",
@@ -516,6 +301,27 @@ def main(argv=None) -> int:
     )
     p.set_defaults(func=cmd_hub)
 
+
+#: The subcommands in the order ``ekf-course --help`` lists them, each adding its parser.
+COMMANDS = (
+    add_setup,
+    add_build,
+    add_serve,
+    add_release,
+    add_check,
+    cli_grade.add_grade,
+    cli_grade.add_export,
+    add_hub,
+)
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="ekf-course", description="Build, release and grade the EKF course."
+    )
+    sub = parser.add_subparsers(dest="command", required=True)
+    for add in COMMANDS:
+        add(sub)
     args = parser.parse_args(argv)
     problem = missing_extra(args.command)
     if problem:

@@ -29,7 +29,7 @@ import urllib.request
 from dataclasses import dataclass
 from pathlib import Path
 
-from .release import REPO, chapters
+from autograder.course_files import REPO, SOURCE, chapters
 
 DEPLOY = REPO / "deploy" / "jupyterhub"
 CONFIG = DEPLOY / "jupyterhub_config.py"
@@ -221,7 +221,7 @@ def make_course(course: Path, owner: str) -> bool:
     account = pwd.getpwnam(owner)
     course.mkdir(parents=True, exist_ok=True)
     for name in chapters():
-        shutil.copytree(REPO / "solutions" / name, source / name)
+        shutil.copytree(REPO / SOURCE / name, source / name)
     for path in [course, *course.rglob("*")]:
         os.chown(path, account.pw_uid, account.pw_gid)
     return True

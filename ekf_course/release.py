@@ -8,14 +8,12 @@ only when every chapter succeeded.
 from __future__ import annotations
 
 import os
-import re
 import shutil
 import sys
 import tempfile
 from pathlib import Path
 
-REPO = Path(__file__).resolve().parent.parent
-CHAPTER_RE = re.compile(r"^ch\d\d_[a-z0-9_]+$")
+from autograder.course_files import RELEASE, REPO, SOURCE, chapters
 
 
 class ReleaseError(RuntimeError):
@@ -31,23 +29,13 @@ def ensure_tools_on_path() -> None:
         os.environ["PATH"] = bindir + os.pathsep + path
 
 
-def chapters(root: Path = REPO) -> list[str]:
-    """Assignment names: the ``chNN_slug`` folders of ``solutions/`` holding ``chNN_slug.ipynb``."""
-    src = root / "solutions"
-    return sorted(
-        p.name
-        for p in src.iterdir()
-        if p.is_dir() and CHAPTER_RE.match(p.name) and (p / f"{p.name}.ipynb").exists()
-    )
-
-
 def _api(course_root: Path, release_dir: Path, db: Path):
     from nbgrader.apps import NbGraderAPI
     from traitlets.config import Config
 
     cfg = Config()
     cfg.CourseDirectory.root = str(course_root)
-    cfg.CourseDirectory.source_directory = "solutions"
+    cfg.CourseDirectory.source_directory = SOURCE
     cfg.CourseDirectory.release_directory = str(release_dir)
     cfg.CourseDirectory.db_url = f"sqlite:///{db}"
     cfg.CourseDirectory.course_id = "ekf-lesson7"
@@ -78,7 +66,7 @@ def release(names: list[str] | None = None, root: Path = REPO, log=print) -> lis
     fresh = generate(names, root, log=log)
     changed = []
     for name in names:
-        dest = root / "lessons" / name
+        dest = root / RELEASE / name
         if dest.exists() and _same_tree(fresh / name, dest):
             continue
         changed.append(name)
@@ -94,9 +82,7 @@ def out_of_date(names: list[str] | None = None, root: Path = REPO, log=print) ->
     names = names or chapters(root)
     fresh = generate(names, root, log=log)
     stale = [
-        n
-        for n in names
-        if not (root / "lessons" / n).exists() or not _same_tree(fresh / n, root / "lessons" / n)
+        n for n in names if not (root / RELEASE / n).exists() or not _same_tree(fresh / n, root / RELEASE / n)
     ]
     shutil.rmtree(fresh.parent, ignore_errors=True)
     return stale

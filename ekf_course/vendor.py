@@ -22,7 +22,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from .release import REPO
+from autograder.course_files import REPO
 
 BOOK = REPO / "book"
 VENDOR = BOOK / "_vendor"

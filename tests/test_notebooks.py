@@ -8,7 +8,7 @@ from pathlib import Path
 import nbformat
 import pytest
 
-from ekf_course.release import REPO, chapters
+from autograder.course_files import REPO, chapters
 
 SOLUTIONS = sorted((REPO / "solutions").glob("ch*/ch*.ipynb"))
 LESSONS = sorted((REPO / "lessons").glob("ch*/ch*.ipynb"))

@@ -25,10 +25,10 @@ from pathlib import Path
 import nbformat
 import pytest
 
+from autograder.course_files import chapters
+
 REPO = Path(__file__).resolve().parent.parent
-CHAPTERS = sorted(
-    p.name for p in (REPO / "solutions").iterdir() if p.is_dir() and (p / f"{p.name}.ipynb").exists()
-)
+CHAPTERS = chapters(REPO)
 FLIPPED_CHAPTER = "ch05_ekf_update"
 # ∂φ/∂x = dy/r² in the solution; the bug writes −dy/r².
 FLIP_OLD, FLIP_NEW = "[dy / r2, -dx / r2, -1.0]", "[-dy / r2, -dx / r2, -1.0]"

@@ -81,11 +81,13 @@ import time
 import warnings
 from pathlib import Path
 
+from ..console import Heartbeat
+from ..course_files import REPO
 from ..errors import GradeError
 from ..run import sandbox as sandboxing
 from ..run.notebooks import NotebookCaps
 from .collect import Submission, UnsafeFolder, _submitted_bytes, collect
-from .course import REPO, _cache_dir, _chapters, _course_data, _course_directory, _print, _releases
+from .course import _cache_dir, _chapters, _course_data, _course_directory, _print, _releases
 from .job import COURSE_ID, MAX_NOTEBOOK_OUTPUT, SEED_ENV, UNPROTECTED, _ensure_path, _warm_up
 from .merge import _fill_scores, _finish, _verify_main
 from .pool import _run_jobs
@@ -212,7 +214,9 @@ def grade(
         if cluster is not None:
             run = cluster.run_jobs
         else:
-            run = lambda specs, prepare, finished: _run_jobs(specs, jobs, prepare, finished)  # noqa: E731
+            run = lambda specs, prepare, finished, heartbeat: _run_jobs(
+                specs, jobs, prepare, finished, heartbeat
+            )  # noqa: E731
         maxima = _run_batch(out, subs, specs, template, releases_, run, log, warm=cluster is None)
     finally:
         if cluster is not None:
@@ -346,17 +350,24 @@ def _run_batch(
             gb.update_or_create_student(student)
         show = _progress(log)
         recorded = set()
+        limit = max((spec["limit"] for spec in specs), default=0)
+        heartbeat = Heartbeat(
+            lambda seconds: log(_still_grading(len(recorded), len(specs), seconds, limit)), QUIET_FOR
+        )
+        heartbeat.restart()
 
         def finished(n, total, spec, outcome):
-            if spec["key"] in recorded:  # a job run twice (a retried cluster task) counts once
-                return
-            recorded.add(spec["key"])
-            sub = by_key[spec["key"]]
-            _finish(sub, outcome, out, gb)
-            show(n, total, sub, outcome.get("worker"))
+            with heartbeat.lock:
+                if spec["key"] in recorded:  # a job run twice (a retried cluster task) counts once
+                    return
+                recorded.add(spec["key"])
+                sub = by_key[spec["key"]]
+                _finish(sub, outcome, out, gb)
+                show(n, total, sub, outcome.get("worker"))
+                heartbeat.restart()
 
         if specs:
-            run(specs, prepare=prepare, finished=finished)
+            run(specs, prepare=prepare, finished=finished, heartbeat=heartbeat)
         maxima = {a.name: a.max_score for a in gb.assignments}
         _verify_main(subs, gb)
         _fill_scores(subs, gb, maxima)
@@ -371,6 +382,15 @@ def _tidy(out: Path, todo: list[Submission]) -> None:
     work = out / ".work"
     if work.exists() and not any(work.iterdir()):
         work.rmdir()
+
+
+#: Seconds without a job ending before a "still grading" line, and between two.
+QUIET_FOR = 30
+
+
+def _still_grading(done: int, total: int, seconds: float, limit: int) -> str:
+    since = "the last one ended" if done else "grading started"
+    return f"  … still grading: {done}/{total} done, {seconds:.0f} s since {since} (a job is stopped at {limit} s)"
 
 
 def _progress(log):

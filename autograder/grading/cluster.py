@@ -42,7 +42,7 @@ What goes where, and why:
 
 from __future__ import annotations
 
-import hashlib
+import contextlib
 import multiprocessing
 import os
 import secrets
@@ -52,6 +52,7 @@ import tempfile
 import threading
 from pathlib import Path
 
+from ..course_files import REPO, SOURCE, files_digest, tree_files
 from ..errors import GradeError
 from .job import UNPROTECTED, _job_main, _wait
 
@@ -81,17 +82,6 @@ def _probe_function():
 # --- what a worker runs ----------------------------------------------------------------------------------
 
 
-def _digest(folder: Path, pattern: str) -> str:
-    h = hashlib.sha256()
-    for path in sorted(folder.rglob(pattern)):
-        if path.is_file() and "__pycache__" not in path.parts and ".ipynb_checkpoints" not in path.parts:
-            h.update(str(path.relative_to(folder)).encode())
-            h.update(b"\0")
-            h.update(path.read_bytes())
-            h.update(b"\0")
-    return h.hexdigest()[:16]
-
-
 def fingerprint(assignments, root: Path | None = None) -> dict[str, str]:
     """A digest of each course package's Python files as this process imports them, and of each
     chapter's source folder (``solutions/<chapter>``; ``"missing"`` where there is none)."""
@@ -99,13 +89,14 @@ def fingerprint(assignments, root: Path | None = None) -> dict[str, str]:
 
     parts = {}
     for name in PACKAGES:
-        parts[name] = _digest(Path(importlib.import_module(name).__file__).parent, "*.py")
-    root = (
-        Path(root) if root is not None else Path(importlib.import_module("autograder").__file__).parent.parent
-    )
+        folder = Path(importlib.import_module(name).__file__).parent
+        parts[name] = files_digest(tree_files(folder, "**/*.py"), folder)
+    root = Path(root) if root is not None else REPO
     for assignment in assignments:
-        folder = root / "solutions" / assignment
-        parts[f"solutions/{assignment}"] = _digest(folder, "*") if folder.is_dir() else "missing"
+        folder = root / SOURCE / assignment
+        parts[f"{SOURCE}/{assignment}"] = (
+            files_digest(tree_files(folder), folder) if folder.is_dir() else "missing"
+        )
     return parts
 
 
@@ -172,7 +163,7 @@ def _mismatch(assignment: str, expected: dict) -> str:
             _CHECKED[assignment] = fingerprint([assignment])
         mine = _CHECKED[assignment]
     return _differences(
-        mine, {k: v for k, v in expected.items() if k in PACKAGES or k == f"solutions/{assignment}"}
+        mine, {k: v for k, v in expected.items() if k in PACKAGES or k == f"{SOURCE}/{assignment}"}
     )
 
 
@@ -304,9 +295,10 @@ class Cluster:
         else:
             self.log(f"WARNING: {UNPROTECTED}. Use it only for notebooks you trust.")
 
-    def run_jobs(self, specs: list[dict], prepare, finished) -> None:
-        """Send every job, then record each outcome as it arrives (``finished``, in this thread).
-        A task lost too often with its workers is recorded as failed; the batch goes on."""
+    def run_jobs(self, specs: list[dict], prepare, finished, heartbeat=None) -> None:
+        """Send every job, then record each outcome as it arrives (``finished``, in this thread),
+        with the ``heartbeat`` (:class:`autograder.console.Heartbeat`) ticking in a thread of its own
+        meanwhile. A task lost too often with its workers is recorded as failed; the batch goes on."""
         from distributed import as_completed
 
         batch = secrets.token_hex(4)
@@ -328,16 +320,17 @@ class Cluster:
             )
             futures[future] = spec
         done = 0
-        for future in as_completed(list(futures), loop=self.client.loop):
-            spec = futures.pop(future)
-            try:
-                outcome = future.result()
-            except BaseException as exc:  # noqa: BLE001 - lost too often (KilledWorker), cancelled...
-                why = " ".join(str(exc).split())[:300]
-                outcome = {"crash": f"the cluster gave up on this job ({type(exc).__name__}: {why})"}
-            future.release()
-            done += 1
-            finished(done, len(specs), spec, outcome)
+        with heartbeat if heartbeat is not None else contextlib.nullcontext():
+            for future in as_completed(list(futures), loop=self.client.loop):
+                spec = futures.pop(future)
+                try:
+                    outcome = future.result()
+                except BaseException as exc:  # noqa: BLE001 - lost too often (KilledWorker), cancelled...
+                    why = " ".join(str(exc).split())[:300]
+                    outcome = {"crash": f"the cluster gave up on this job ({type(exc).__name__}: {why})"}
+                future.release()
+                done += 1
+                finished(done, len(specs), spec, outcome)
 
     def close(self) -> None:
         self.client.close()

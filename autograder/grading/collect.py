@@ -9,15 +9,9 @@ import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from ..run.notebooks import (
-    CHAPTER_RE,
-    NotebookCaps,
-    NotebookProblem,
-    flags,
-    grade_ids,
-    identify,
-    read_notebook,
-)
+from ..course_files import CHAPTER_RE
+from ..run.flags import flags
+from ..run.notebooks import NotebookCaps, NotebookProblem, grade_ids, identify, read_notebook
 
 _SAFE_ID = re.compile(r"[^A-Za-z0-9_.-]+")
 

@@ -10,11 +10,15 @@ import time
 from .job import _job_main, _outcome
 
 
-def _run_jobs(jobs: list[dict], parallel: int, prepare=None, finished=None) -> dict[str, dict]:
+def _run_jobs(
+    jobs: list[dict], parallel: int, prepare=None, finished=None, heartbeat=None
+) -> dict[str, dict]:
     """Run the job specs, ``parallel`` at a time, each under its wall-clock limit (the local pool).
 
     ``prepare(spec)`` runs just before a job starts and ``finished(n, total, spec, outcome)`` as
-    soon as it ends, both in this process while the other jobs run.
+    soon as it ends, both in this process while the other jobs run. A ``heartbeat``
+    (:class:`autograder.console.Heartbeat`) is ticked from this loop, twice a second, and never
+    given a thread: the jobs are forked from this process.
     """
     ctx = multiprocessing.get_context("fork" if sys.platform.startswith("linux") else "spawn")
     from multiprocessing.connection import wait
@@ -32,6 +36,8 @@ def _run_jobs(jobs: list[dict], parallel: int, prepare=None, finished=None) -> d
             proc.start()
             running[proc.sentinel] = (proc, spec, time.monotonic())
         wait(list(running), timeout=0.5)
+        if heartbeat is not None:
+            heartbeat.tick()
         for sentinel, (proc, spec, start) in list(running.items()):
             if proc.is_alive() and time.monotonic() - start <= spec["limit"]:
                 continue

@@ -1,13 +1,13 @@
 """Notebooks in and out: reading a submission, telling which chapter it is, restoring its locked cells,
-flagging code worth an instructor's look, and reading the outcome of a graded notebook.
+and reading the outcome of a graded notebook.
 
 Shared by the self-check (:mod:`autograder.selfcheck`) and classroom grading
-(:mod:`autograder.grading`); nothing here runs a notebook (that is :mod:`autograder.run.executor`).
+(:mod:`autograder.grading`); nothing here runs a notebook (that is :mod:`autograder.run.executor`),
+and code worth an instructor's look is found by :mod:`autograder.run.flags`.
 """
 
 from __future__ import annotations
 
-import ast
 import itertools
 import json
 import re
@@ -17,8 +17,9 @@ from pathlib import Path
 import nbformat
 from nbformat.notebooknode import NotebookNode
 
-REPO = Path(__file__).resolve().parents[2]
-CHAPTER_RE = re.compile(r"ch\d\d_[a-z0-9_]+")
+from ..console import ANSI
+from ..course_files import RELEASE, REPO, chapter_notebook, chapters
+
 #: Set in the kernel by the grader and the self-check, so ``check_me`` never recurses.
 UNDER_CHECKER_ENV = "EKF_UNDER_CHECKER"
 
@@ -42,8 +43,8 @@ class NotebookProblem(Exception):
 KiB, MiB = 1 << 10, 1 << 20
 #: Deepest nesting of JSON arrays and objects a notebook may have. A chapter's notebook, widget state
 #: included, nests under 12; Python's json parser (and nbformat's validator after it) recurse once per
-#: level, so a file nested 100,000 deep raised RecursionError out of the grader (issue 22). The depth
-#: is measured before anything parses the file (:func:`json_depth`).
+#: level, so a file nested 100,000 deep would raise RecursionError out of the grader: the depth is
+#: measured before anything parses the file (:func:`json_depth`).
 MAX_JSON_DEPTH = 100
 
 
@@ -169,17 +170,13 @@ def identify(nb, candidates: dict[str, NotebookNode]) -> str | None:
 
 
 def releases(root: Path = REPO) -> dict[str, NotebookNode]:
-    """The course's release notebooks (``lessons/chNN_x/chNN_x.ipynb``), when they can be found."""
+    """The course's release notebooks (``lessons/chNN_x/chNN_x.ipynb``) that can be read."""
     out = {}
-    lessons = root / "lessons"
-    if lessons.is_dir():
-        for folder in sorted(lessons.iterdir()):
-            path = folder / f"{folder.name}.ipynb"
-            if CHAPTER_RE.fullmatch(folder.name) and path.exists():
-                try:
-                    out[folder.name] = nbformat.read(path, as_version=4)
-                except Exception:  # noqa: BLE001, S112 - a broken release is not the learner's problem
-                    continue
+    for name in chapters(root, RELEASE):
+        try:
+            out[name] = nbformat.read(chapter_notebook(name, root, RELEASE), as_version=4)
+        except Exception:  # noqa: BLE001, S112 - a broken release is not the learner's problem
+            continue
     return out
 
 
@@ -212,165 +209,6 @@ def restore_locked(nb, release) -> list[str]:
         nb.cells.insert(at, new)
         position[gid] = at
     return notes
-
-
-#: Code in a learner's cells worth an instructor's look (reported as flags, never scored).
-FLAG_PATTERNS = [
-    (re.compile(r"showtraceback|showsyntaxerror"), "replaces IPython's traceback display"),
-    (
-        re.compile(
-            r"input_transformers|ast_transformers|transform_cell|run_cell|run_code|run_ast_nodes|events\.register"
-        ),
-        "changes how cells run",
-    ),
-    (
-        re.compile(
-            r"type\s*\(\s*get_ipython\s*\(\s*\)\s*\)|__class__|\b\w*InteractiveShell\b|TransformerManager|CachingCompiler"
-        ),
-        "patches IPython's shell class",
-    ),
-    (re.compile(r"\b(np|numpy)(\.\w+)+\s*=[^=]"), "replaces a numpy function"),
-    (re.compile(r"\b(autograder|checks|ekf_ref|_fresh)(\.\w+)+\s*=[^=]"), "replaces part of the checker"),
-    (re.compile(r"\bsetattr\s*\(|__builtins__|\bbuiltins\b"), "patches objects or builtins"),
-    (
-        re.compile(
-            r"sys\.modules|meta_path|path_hooks|importlib|SourceFileLoader|\bget_code\b|\bget_source\b"
-        ),
-        "changes the import machinery",
-    ),
-    (re.compile(r"\.session\b|\bsession\.send|iopub_socket|shell_stream"), "patches the kernel's messages"),
-    (
-        re.compile(
-            r"settrace|setprofile|inspect\.stack|_getframe|\bf_locals\b|\bf_back\b|gc\.callbacks|\b__del__\b"
-        ),
-        "watches other code's frames",
-    ),
-    (re.compile(r"\b_take_snapshot\b|\b_registry\b|autograder\.\w+\._\w+"), "reaches into the checker"),
-    (re.compile(r"os\.environ|getenv\b"), "reads the environment (looking for the grading seed?)"),
-    (re.compile(r"\b_ih\b|\b_oh\b|\bIn\s*\[|\bOut\s*\["), "reads the notebook's cell history"),
-    (re.compile(r"\b(exec|eval|compile)\s*\(|__import__|base64|marshal|ctypes"), "runs hidden code"),
-    (re.compile(r"__code__|__closure__|__globals__|gc\.get_referr"), "reaches into functions"),
-    (re.compile(r"os\._exit|sys\.exit|\bexit\(\)|signal\.signal|os\.kill"), "exits or handles signals"),
-    (
-        re.compile(r"\bopen\s*\(.*['\"]w|os\.remove|shutil\.rmtree|subprocess"),
-        "writes files or runs programs",
-    ),
-    (re.compile(r"sqlite|sqlalchemy|gradebook|\.db\b"), "opens a database (the gradebook?)"),
-]
-#: Found by reading the code, not by a pattern: ``c = autograder.checks; c.check_x = ...``.
-ALIAS_PATCH = "patches a module or class through an alias"
-#: Calls whose result is a module, a class or the shell: names bound to them are aliases too.
-_ALIAS_CALLS = {"type", "get_ipython", "__import__", "import_module", "getattr", "reload"}
-
-
-def _parse(source: str):
-    """The cell's syntax tree (IPython magics and shell lines blanked), or None."""
-    lines = ["" if line.lstrip().startswith(("%", "!")) else line for line in source.splitlines()]
-    try:
-        return ast.parse("\n".join(lines))
-    except (SyntaxError, ValueError):
-        return None
-
-
-def _root(node):
-    """The name (or call) an attribute chain starts from: ``a`` in ``a.b[0].c``."""
-    while isinstance(node, (ast.Attribute, ast.Subscript)):
-        node = node.value
-    return node
-
-
-def _call_name(node) -> str | None:
-    if isinstance(node, ast.Call):
-        func = node.func
-        return (
-            func.id if isinstance(func, ast.Name) else func.attr if isinstance(func, ast.Attribute) else None
-        )
-    return None
-
-
-def _aliases(trees) -> set[str]:
-    """Names bound to a module, a class or the shell anywhere in the notebook: imports, and
-    assignments from an attribute chain of one, ``sys.modules[...]``, ``type(...)``, ``get_ipython()``."""
-    names: set[str] = set()
-    changed = True
-    while changed:  # an alias of an alias, whatever the order of the cells
-        changed = False
-        for tree in trees:
-            for node in ast.walk(tree):
-                new = []
-                if isinstance(node, (ast.Import, ast.ImportFrom)):
-                    new = [(a.asname or a.name).split(".")[0] for a in node.names]
-                elif isinstance(node, (ast.Assign, ast.AnnAssign, ast.NamedExpr)) and node.value is not None:
-                    value = node.value
-                    root = _root(value)
-                    if _call_name(value) in _ALIAS_CALLS or (
-                        not isinstance(value, ast.Call) and isinstance(root, ast.Name) and root.id in names
-                    ):
-                        targets = node.targets if isinstance(node, ast.Assign) else [node.target]
-                        new = [t.id for t in targets if isinstance(t, ast.Name)]
-                for name in new:
-                    if name not in names:
-                        names.add(name)
-                        changed = True
-    return names
-
-
-def _targets(node):
-    if isinstance(node, (ast.Tuple, ast.List)):
-        for elt in node.elts:
-            yield from _targets(elt)
-    elif isinstance(node, ast.Starred):
-        yield from _targets(node.value)
-    else:
-        yield node
-
-
-def _alias_patch_lines(tree, aliases: set[str]) -> list[int]:
-    """Lines assigning an attribute of an alias (or of ``type(...)``/``get_ipython()`` directly)."""
-    lines = []
-    for node in ast.walk(tree):
-        if isinstance(node, ast.Assign):
-            targets = node.targets
-        elif isinstance(node, (ast.AugAssign, ast.AnnAssign)):
-            targets = [node.target]
-        elif isinstance(node, ast.Delete):
-            targets = node.targets
-        else:
-            continue
-        for target in (t for top in targets for t in _targets(top)):
-            if not isinstance(target, ast.Attribute):
-                continue
-            root = _root(target)
-            if (isinstance(root, ast.Name) and root.id in aliases) or _call_name(root) in _ALIAS_CALLS:
-                lines.append(target.lineno)
-    return lines
-
-
-def flags(nb, release=None) -> list[str]:
-    """What in the learner's own lines (not in the release) matches :data:`FLAG_PATTERNS`, and every
-    attribute of a module or class assigned through a name bound to it (:data:`ALIAS_PATCH`)."""
-    given = set()
-    if release is not None:
-        for cell in release.cells:
-            given.update(line.strip() for line in cell.source.splitlines())
-    code = [(i, c) for i, c in enumerate(nb.cells) if c.cell_type == "code"]
-    trees = {i: _parse(c.source) for i, c in code}
-    aliases = _aliases([t for t in trees.values() if t is not None])
-    found = []
-    for index, cell in code:
-        if cell.metadata.get("nbgrader", {}).get("locked"):
-            continue
-        lines = cell.source.splitlines()
-        patched = set(_alias_patch_lines(trees[index], aliases)) if trees[index] is not None else set()
-        for number, line in enumerate(lines, start=1):
-            text = line.strip()
-            if text in given or text.startswith("#"):
-                continue
-            hits = [what for pattern, what in FLAG_PATTERNS if pattern.search(line)]
-            if number in patched and not hits:
-                hits.append(ALIAS_PATCH)
-            found += [f"cell {index + 1} {what}: {text[:80]}" for what in hits]
-    return sorted(set(found), key=found.index)
 
 
 def restore_missing_solutions(nb, release) -> list[str]:
@@ -420,13 +258,12 @@ class Exercise:
         return self.points >= self.max_points
 
 
-_ANSI = re.compile(r"\x1b\[[0-9;]*[A-Za-z]")
 _POINTS = re.compile(r"\s*\((\d+(\.\d+)?)\s*points?\)\s*$")
 
 
 def explain(ename: str, evalue: str) -> str:
     """A learner-facing diagnosis from a test cell's error."""
-    evalue = _ANSI.sub("", str(evalue or "")).strip()
+    evalue = ANSI.sub("", str(evalue or "")).strip()
     if ename in ("CheckFailed", "AssertionError") and evalue:
         return evalue
     if ename == "NameError":

@@ -38,6 +38,7 @@ from jinja2 import BytecodeCache
 from nbconvert.exporters import HTMLExporter
 from nbgrader.preprocessors import NbGraderPreprocessor
 
+from ..course_files import REPO
 from .sandbox import NO_SANDBOX_ENV
 
 
@@ -149,7 +150,7 @@ class FeedbackExporter(HTMLExporter):
 
 #: The MathJax of a feedback page, from the book's npm install (``ekf-course setup``): the SVG
 #: build, which carries its fonts, so it works inlined (nbgrader releases only the HTML file).
-FEEDBACK_MATHJAX = Path(__file__).resolve().parents[2] / "book/node_modules/mathjax/es5/tex-svg.js"
+FEEDBACK_MATHJAX = REPO / "book/node_modules/mathjax/es5/tex-svg.js"
 _MATHJAX_BLOCK = re.compile(r"<!-- Load mathjax -->.*?<!-- End of mathjax configuration -->", re.S)
 _MATHJAX_CONFIG = (
     "<script>window.MathJax = {tex: {inlineMath: [['$', '$'], ['\\\\(', '\\\\)']], "

@@ -17,16 +17,17 @@ from pathlib import Path
 import nbformat
 import pytest
 
+from autograder.console import Heartbeat
 from autograder.errors import GradeError
 from autograder.fixtures import make_fixtures as fx
 from autograder.grading import pool as grading_pool
-from autograder.grading.batch import _seed, grade
+from autograder.grading.batch import _seed, _still_grading, grade
 from autograder.grading.collect import collect
 from autograder.grading.course import _chapters, _course_data, _template
 from autograder.grading.job import COURSE_ID, SEED_ENV, _config, _warm_up
 from autograder.grading.pool import _run_jobs
 from autograder.grading.report import STATUSES
-from autograder.run.notebooks import flags
+from autograder.run.flags import flags
 
 REPO = Path(__file__).resolve().parents[2]
 CH5 = "ch05_ekf_update"
@@ -158,6 +159,28 @@ def test_a_job_over_its_limit_is_stopped_and_the_others_finish(tmp_path, monkeyp
     left = {p.pid for p in psutil.Process().children(recursive=True)} - before
     assert not [p for p in left if psutil.pid_exists(p) and psutil.Process(p).status() != "zombie"]
     assert multiprocessing.active_children() == []
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="fork-based test")
+def test_the_pool_ticks_the_heartbeat_while_no_job_ends_and_says_what_is_left(tmp_path, monkeypatch):
+    def slow(spec):
+        time.sleep(1.0)
+        (Path(spec["root"]) / "result.json").write_text('{"autograde": {"success": true}}')
+        os._exit(0)
+
+    monkeypatch.setattr(grading_pool, "_job_main", slow)
+    (tmp_path / "one").mkdir()
+    spec = {"key": "one", "root": str(tmp_path / "one"), "student": "one", "assignment": CH5, "limit": 30}
+    beats = []
+    heartbeat = Heartbeat(beats.append, after=0.3)
+    heartbeat.restart()
+    done = _run_jobs([spec], parallel=1, heartbeat=heartbeat)
+    assert done["one"]["autograde"]["success"]
+    assert beats and all(0.3 <= seconds < 5 for seconds in beats), beats
+    assert _still_grading(0, 16, 31.2, 300) == (
+        "  … still grading: 0/16 done, 31 s since grading started (a job is stopped at 300 s)"
+    )
+    assert "3/16 done, 45 s since the last one ended" in _still_grading(3, 16, 45, 300)
 
 
 # --- the batch through nbgrader ---------------------------------------------------------------------------

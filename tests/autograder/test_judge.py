@@ -132,7 +132,7 @@ def test_a_test_cell_that_holds_anything_else_is_not_judged(source, why):
 
 
 def test_every_check_named_in_a_notebook_is_registered():
-    from autograder.fixtures.make_fixtures import REPO
+    from autograder.course_files import REPO
 
     checks = load_checks()
     named = set()

@@ -12,7 +12,7 @@ from pathlib import Path
 PACKAGE = Path(__file__).resolve().parents[2] / "autograder"
 MAX_LINES = 500
 #: Modules allowed over :data:`MAX_LINES`, each with why. Only the fixture generator is meant to stay:
-#: the others are rooms of issue 21 other than grading/ (the checks, the run room, the self-check) and
+#: the others are rooms of issue 21 other than grading/ (the checks, the run room) and
 #: are still to be split; remove a line when its module is.
 LARGER = {
     "autograder.fixtures.make_fixtures": "the fixture generator: one builder per wrong-answer case, a table",
@@ -23,9 +23,7 @@ LARGER = {
     "autograder.checks.models": "not split yet (issue 21, the checks)",
     "autograder.checks.probes": "not split yet (issue 21, one localizer loop)",
     "autograder.run.executor": "not split yet (issue 21, the run room)",
-    "autograder.run.notebooks": "not split yet (issue 21, the run room)",
     "autograder.run.sandbox": "not split yet (issue 21, the run room)",
-    "autograder.selfcheck": "not split yet (issue 21, the self-check)",
 }
 #: Import circles still open, each with why; it must be empty when issue 21 is done.
 CIRCLES = {

@@ -35,7 +35,8 @@ from autograder.grading.collect import Submission
 from autograder.grading.course import CACHE_ENV, _cache_dir
 from autograder.grading.job import COURSE_ID, UNPROTECTED
 from autograder.grading.merge import _disagreement, _finish
-from autograder.run import notebooks, sandbox
+from autograder.run import sandbox
+from autograder.run.flags import flags
 from ekf_course import cli
 
 REPO = Path(__file__).resolve().parents[2]
@@ -215,7 +216,7 @@ def _attack_cell(ch5) -> int:
 
 
 def _flags_of(ch5, code: str) -> list[str]:
-    return notebooks.flags(fx.append(fx.correct(ch5), ch5, "ex1_range_bearing_H", code), ch5.release)
+    return flags(fx.append(fx.correct(ch5), ch5, "ex1_range_bearing_H", code), ch5.release)
 
 
 def test_a_patch_through_an_alias_is_flagged(ch5):

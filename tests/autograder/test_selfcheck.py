@@ -17,6 +17,7 @@ import pytest
 from autograder import selfcheck
 from autograder.fixtures import make_fixtures as fx
 from autograder.run import executor, notebooks
+from autograder.selfcheck.report import Result, format_result
 
 REPO = Path(__file__).resolve().parents[2]
 CH5 = "ch05_ekf_update"
@@ -146,12 +147,12 @@ def test_outcomes_score_like_nbgrader_and_label_by_heading(ch5):
 def test_the_table_shows_points_result_and_diagnosis(tmp_path):
     path = tmp_path / "n.ipynb"
     path.write_text("{}")
-    res = selfcheck.Result(path, CH5)
+    res = Result(path, CH5)
     res.exercises = [
         notebooks.Exercise("a", "Exercise 1 — code H", 0, 4, "∂φ/∂x: yours −0.160 — sign error?"),
         notebooks.Exercise("b", "Exercise 2 — forward", 2, 2),
     ]
-    text = selfcheck.format_result(res)
+    text = format_result(res)
     assert "0 / 4  FAIL" in text and "2 / 2  pass" in text and "sign error?" in text
     assert "total" in text and "2 / 6" in text and "1 of 2 exercises needs work" in text
 

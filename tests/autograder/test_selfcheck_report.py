@@ -23,12 +23,13 @@ import numpy as np
 import pytest
 from nbgrader.utils import determine_grade as nbgrader_determine_grade
 
-from autograder import nbgrader_validate, selfcheck
+from autograder import nbgrader_validate
 from autograder.checks.common import CheckFailed
 from autograder.checks.consistency import check_ekf_step_consistency
 from autograder.checks.jacobian import check_range_bearing_H
 from autograder.fixtures import make_fixtures as fx
 from autograder.run import notebooks
+from autograder.selfcheck.report import Report, Result, Streamer, _wrap, format_result, message_lines
 
 REPO = Path(__file__).resolve().parents[2]
 CH5 = "ch05_ekf_update"
@@ -71,9 +72,9 @@ def _flat(text: str) -> str:
 
 def _report(message: str, **kwargs) -> str:
     path = Path(__file__)
-    result = selfcheck.Result(path, CH5)
+    result = Result(path, CH5)
     result.exercises = [notebooks.Exercise("ex", "Exercise 1 — code H", 0, 4, message)]
-    return selfcheck.format_result(result, **kwargs)
+    return format_result(result, **kwargs)
 
 
 # --- the diagnosis reaches the learner ---------------------------------------------------------------
@@ -82,14 +83,14 @@ def _report(message: str, **kwargs) -> str:
 def test_the_jacobian_summary_reaches_the_report(jacobian_message):
     summary = "all four position entries are flipped: dx and dy are landmark minus robot"
     assert summary in jacobian_message  # the check says it ...
-    assert len(selfcheck._wrap(jacobian_message, 94, "")) > 8  # ... below where 8 lines cut it
+    assert len(_wrap(jacobian_message, 94, "")) > 8  # ... below where 8 lines cut it
     assert summary in _flat(_report(jacobian_message))
 
 
 def test_the_likely_cause_of_a_consistency_failure_reaches_the_report(consistency_message):
     cause = "R is 10 times too large"
     assert cause in consistency_message
-    assert len(selfcheck._wrap(consistency_message, 94, "")) > 8
+    assert len(_wrap(consistency_message, 94, "")) > 8
     report = _report(consistency_message)
     assert cause in _flat(report)
     # the diagnosis (the first paragraph) is shown whole; the numbers after it are shown or folded
@@ -105,7 +106,7 @@ def test_the_likely_cause_of_a_consistency_failure_reaches_the_report(consistenc
 def test_the_first_paragraph_is_shown_whole_however_long():
     diagnosis = "\n".join(f"diagnosis line {i}: what is wrong and why" for i in range(20))
     table = "\n".join(f"  row {i}: 1.0 2.0 3.0" for i in range(30))
-    lines = selfcheck.message_lines(f"{diagnosis}\n\n{table}", max_lines=5)
+    lines = message_lines(f"{diagnosis}\n\n{table}", max_lines=5)
     text = "\n".join(lines)
     assert all(f"diagnosis line {i}:" in text for i in range(20))
     assert "row 0:" not in text
@@ -118,18 +119,18 @@ def test_the_first_paragraph_is_shown_whole_however_long():
 def test_a_long_block_after_the_diagnosis_folds_and_short_ones_stay():
     message = "A is wrong: the likely cause is B.\n\n" + "\n".join(f"  n{i} = {i}" for i in range(15))
     message += "\n\nfirst difference: step 3"
-    lines = selfcheck.message_lines(message, max_lines=12)
+    lines = message_lines(message, max_lines=12)
     text = "\n".join(lines)
     assert "A is wrong: the likely cause is B." in text
     assert "n0 = 0" not in text and "[15 more lines of detail folded" in text
     assert "first difference: step 3" in text  # a short block after the folded one still fits
-    verbose = "\n".join(selfcheck.message_lines(message, max_lines=12, verbose=True))
+    verbose = "\n".join(message_lines(message, max_lines=12, verbose=True))
     assert all(f"n{i} = {i}" in verbose for i in range(15)) and "folded" not in verbose
 
 
 def test_a_message_within_the_limit_is_shown_whole_with_its_blank_lines():
     message = "Wrong sign.\n\n  yours +1, expected -1"
-    assert selfcheck.message_lines(message, indent="") == ["Wrong sign.", "", "  yours +1, expected -1"]
+    assert message_lines(message, indent="") == ["Wrong sign.", "", "  yours +1, expected -1"]
 
 
 def test_max_lines_and_verbose_are_options_of_ekf_course_check():
@@ -228,8 +229,8 @@ def _run_fake(stream, tty, hold: float):
     """Cells 'run' as the executor would tell them: ex1's test (cell 2) passes, cell 3 takes ``hold``
     seconds, ex2's test (cell 5) fails; what the stream holds after each code cell, by index."""
     nb = _two_exercise_notebook()
-    report = selfcheck.Report(label_width=20)
-    streamer = selfcheck.Streamer(nb, report, timeout=60, stream=stream, tty=tty, after=0.3)
+    report = Report(label_width=20)
+    streamer = Streamer(nb, report, timeout=60, stream=stream, tty=tty, after=0.3)
     seen = {}
     with streamer:
         for index, cell in enumerate(nb.cells):

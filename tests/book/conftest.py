@@ -13,8 +13,8 @@ from pathlib import Path
 
 import pytest
 
+from autograder.course_files import REPO
 from ekf_course import book, vendor
-from ekf_course.release import REPO
 
 ARTIFACTS = REPO / "test-artifacts"
 

@@ -13,8 +13,8 @@ import yaml
 from docutils import nodes
 from nbformat.v4 import new_code_cell, new_markdown_cell, new_notebook
 
-from ekf_course import book, vendor
-from ekf_course.release import REPO
+from autograder.course_files import REPO
+from ekf_course import book, book_chapters, book_html, vendor
 
 # --- a small nbgrader source notebook -----------------------------------------------------------------
 
@@ -49,7 +49,7 @@ def _source_notebook():
 
 @pytest.fixture
 def form():
-    return book.book_form(_source_notebook(), "ch09_doubling", "abc123")
+    return book_chapters.book_form(_source_notebook(), "ch09_doubling", "abc123")
 
 
 def _by_source(nb, needle):
@@ -98,15 +98,15 @@ def test_fingerprint_cell_is_removed_from_the_page(form):
 
 def test_book_form_is_byte_identical_between_runs():
     """The execution cache is keyed on the notebook: the same source must give the same bytes."""
-    a = nbformat.writes(book.book_form(_source_notebook(), "ch09_doubling", "abc123"))
-    b = nbformat.writes(book.book_form(_source_notebook(), "ch09_doubling", "abc123"))
+    a = nbformat.writes(book_chapters.book_form(_source_notebook(), "ch09_doubling", "abc123"))
+    b = nbformat.writes(book_chapters.book_form(_source_notebook(), "ch09_doubling", "abc123"))
     assert a == b
 
 
 def test_book_form_of_every_real_chapter_has_no_markers_or_hidden_tests():
     for path in sorted((REPO / "solutions").glob("ch*/ch*.ipynb")):
         nb = nbformat.read(path, as_version=4)
-        text = nbformat.writes(book.book_form(nb, path.stem, "x"))
+        text = nbformat.writes(book_chapters.book_form(nb, path.stem, "x"))
         for marker in ("BEGIN SOLUTION", "END SOLUTION", "HIDDEN TESTS", 'seed="hidden"', "MARK SCHEME"):
             assert marker not in text, f"{path.stem}: {marker}"
 
@@ -116,7 +116,7 @@ def test_book_form_of_every_real_chapter_has_no_markers_or_hidden_tests():
 
 def test_toc_groups_chapters_into_the_lesson_parts_in_order(tmp_path):
     (tmp_path / "book").mkdir()
-    book.write_toc(tmp_path, ["ch00_why", "ch03_tangent", "ch05_update", "ch10_limits"])
+    book_chapters.write_toc(tmp_path, ["ch00_why", "ch03_tangent", "ch05_update", "ch10_limits"])
     toc = yaml.safe_load((tmp_path / "book" / "_toc.yml").read_text())
     assert toc["root"] == "intro"
     parts = [(p["caption"], [c["file"] for c in p["chapters"]]) for p in toc["parts"]]
@@ -136,7 +136,7 @@ def _fake_course(root: Path, name="ch09_doubling"):
         root / "lessons" / name / f"{name}.ipynb",
     )
     (root / "book").mkdir()
-    for pkg in book.FINGERPRINT_PACKAGES:
+    for pkg in book_chapters.FINGERPRINT_PACKAGES:
         (root / pkg).mkdir()
         (root / pkg / "__init__.py").write_text("")
     (root / "nbgrader_config.py").write_text("")
@@ -145,7 +145,7 @@ def _fake_course(root: Path, name="ch09_doubling"):
 
 def test_prepare_rewrites_nothing_when_nothing_changed(tmp_path):
     name = _fake_course(tmp_path)
-    book.prepare(tmp_path)
+    book_chapters.prepare(tmp_path)
     outputs = [
         tmp_path / "book" / "chapters" / f"{name}.ipynb",
         tmp_path / "book" / "chapters" / "downloads" / f"{name}.ipynb",
@@ -153,7 +153,7 @@ def test_prepare_rewrites_nothing_when_nothing_changed(tmp_path):
     for path in outputs:
         os.utime(path, (1_000_000, 1_000_000))
     changed = []
-    book.prepare(tmp_path, log=changed.append)
+    book_chapters.prepare(tmp_path, log=changed.append)
     assert changed == []
     assert all(p.stat().st_mtime == 1_000_000 for p in outputs), (
         "an unchanged page was rewritten (Sphinx re-reads it)"
@@ -165,7 +165,7 @@ def test_prepare_copies_the_release_as_the_download_and_drops_stale_chapters(tmp
     stale = tmp_path / "book" / "chapters" / "ch99_gone.ipynb"
     stale.parent.mkdir(parents=True)
     stale.write_text("{}")
-    book.prepare(tmp_path)
+    book_chapters.prepare(tmp_path)
     download = tmp_path / "book" / "chapters" / "downloads" / f"{name}.ipynb"
     assert download.read_bytes() == (tmp_path / "lessons" / name / f"{name}.ipynb").read_bytes()
     assert not stale.exists()
@@ -174,8 +174,8 @@ def test_prepare_copies_the_release_as_the_download_and_drops_stale_chapters(tmp
 def test_prepare_refuses_a_chapter_without_its_release(tmp_path):
     name = _fake_course(tmp_path)
     shutil.rmtree(tmp_path / "lessons" / name)
-    with pytest.raises(book.BuildError, match="ekf-course release"):
-        book.prepare(tmp_path)
+    with pytest.raises(book_chapters.BuildError, match="ekf-course release"):
+        book_chapters.prepare(tmp_path)
 
 
 def test_a_release_is_stale_after_its_source_or_its_output_changes(tmp_path):
@@ -214,7 +214,7 @@ def test_link_check_accepts_files_anchors_and_outbound_links(tmp_path):
     )
     (html / "_static").mkdir()
     (html / "_static" / "f.png").write_bytes(b"png")
-    assert book.check_links(html) == []
+    assert book_html.check_links(html) == []
 
 
 def test_link_check_reports_missing_files_anchors_and_network_fetches(tmp_path):
@@ -227,7 +227,7 @@ def test_link_check_reports_missing_files_anchors_and_network_fetches(tmp_path):
             "other.html": '<p id="yes"></p>',
         },
     )
-    problems = "\n".join(book.check_links(html))
+    problems = "\n".join(book_html.check_links(html))
     assert "missing file chapters/missing.html" in problems
     assert "no anchor #nope in other.html" in problems
     assert "loads https://cdn.example.org/mathjax.js from the network" in problems
@@ -246,7 +246,7 @@ def test_content_check_flags_markers_release_code_and_widget_placeholders(tmp_pa
             '<div class="cell_input"><pre>try:\n    f()\nexcept NotImplementedError:\n    pass</pre></div>',
         },
     )
-    problems = book.check_content(html)
+    problems = book_html.check_content(html)
     assert any(p.startswith("a.html") and "HIDDEN TESTS" in p for p in problems)
     assert any(p.startswith("b.html") and "NotImplementedError" in p for p in problems)
     assert any(p.startswith("c.html") and "ipywidgets" in p for p in problems)
@@ -257,7 +257,7 @@ def test_page_weight_counts_the_html_and_the_local_files_it_loads(tmp_path):
     html = _site(tmp_path, {"p.html": '<script src="s.js"></script><img src="s.js"><a href="big.bin">x</a>'})
     (html / "s.js").write_bytes(b"x" * 1000)
     (html / "big.bin").write_bytes(b"x" * 10_000)
-    [(name, own, total)] = book.page_weights(html)
+    [(name, own, total)] = book_html.page_weights(html)
     assert name == "p.html" and total == own + 1000
 
 
@@ -267,7 +267,7 @@ def test_page_weight_counts_the_html_and_the_local_files_it_loads(tmp_path):
 def test_missing_assets_are_listed_and_stop_the_build_with_the_setup_hint(tmp_path):
     assert set(vendor.missing(tmp_path)) == {*vendor.ENTRY_POINTS, vendor.MANIFEST}
     (tmp_path / "book").mkdir()
-    with pytest.raises(book.BuildError, match="run `ekf-course setup` first"):
+    with pytest.raises(book_chapters.BuildError, match="run `ekf-course setup` first"):
         book.build(root=tmp_path)
 
 
@@ -535,20 +535,20 @@ def test_a_silent_stretch_of_the_build_gets_a_still_running_line_and_the_html_st
     lines, now = [], [0.0]
     progress = book.Progress(lines.append, clock=lambda: now[0], jobs=2)
     now[0] = 10.0
-    progress.tick()
+    progress.heartbeat.tick()
     assert lines == [], "ten seconds of silence is not yet worth a line"
     now[0] = 16.0
-    progress.tick()
+    progress.heartbeat.tick()
     assert len(lines) == 1 and "still executing and reading the chapters (up to 2 at a time)" in lines[0]
     assert "16 s" in lines[0]
     now[0] = 20.0
-    progress.tick()
+    progress.heartbeat.tick()
     assert len(lines) == 1, "the silence is counted from the last line printed"
     progress.feed("ch00.ipynb: Executed notebook in 3.00 seconds [mystnb]")
     now[0] = 40.0
     progress.feed("writing output... [ 50%] chapters/ch00")
     now[0] = 80.0
-    progress.tick()
+    progress.heartbeat.tick()
     assert not any("still" in line for line in lines[2:]), "writing the pages is announced once, not ticked"
 
 
@@ -562,7 +562,7 @@ def test_build_jobs_is_one_per_core_up_to_four_or_the_variable_and_a_bad_value_i
     assert book.build_jobs() == 3
     for bad in ("0", "two", "-1", "1.5"):
         monkeypatch.setenv("EKF_BUILD_JOBS", bad)
-        with pytest.raises(book.BuildError, match=f"EKF_BUILD_JOBS must be a whole number.*{bad!r}"):
+        with pytest.raises(book_chapters.BuildError, match=f"EKF_BUILD_JOBS must be a whole number.*{bad!r}"):
             book.build_jobs()
     assert "jobs=3)" in book.jupyter_book_script(3)
 

@@ -11,8 +11,8 @@ import time
 import nbformat
 import pytest
 
-from ekf_course import book
-from ekf_course.release import REPO, chapters
+from autograder.course_files import REPO, chapters
+from ekf_course import book_html
 
 pytestmark = pytest.mark.slow
 
@@ -63,11 +63,11 @@ def test_each_solution_cell_is_folded_behind_show_solution(built_book, name):
 
 
 def test_internal_links_resolve_and_nothing_is_fetched_from_the_network(built_book):
-    assert book.check_links(built_book) == []
+    assert book_html.check_links(built_book) == []
 
 
 def test_no_nbgrader_marker_release_code_or_widget_placeholder_on_any_page(built_book):
-    assert book.check_content(built_book) == []
+    assert book_html.check_content(built_book) == []
 
 
 def test_vendored_assets_are_served_and_cdns_are_not_named(built_book):

@@ -12,8 +12,8 @@ import nbformat
 import pytest
 from nbformat.v4 import new_code_cell, new_markdown_cell, new_notebook
 
-from ekf_course import book, prose
-from ekf_course.release import REPO, chapters
+from autograder.course_files import REPO, chapters
+from ekf_course import book_html, prose
 
 # --- static prose: givens only -------------------------------------------------------------------------
 
@@ -173,8 +173,8 @@ def test_claims_that_agree_with_their_outputs_pass(tmp_path):
         )
         + _output('<img alt="Right: “Bad init, step 0/120 error 3.32 m, 66°”" src="a.png">'),
     )
-    assert book.check_claims(html) == []
-    assert book.cited_claims(html) == {"p.html": 2}
+    assert book_html.check_claims(html) == []
+    assert book_html.cited_claims(html) == {"p.html": 2}
 
 
 def test_a_claim_that_disagrees_with_its_output_is_reported(tmp_path):
@@ -184,7 +184,7 @@ def test_a_claim_that_disagrees_with_its_output_is_reported(tmp_path):
         _output("<p>The bad start is " + prose.cited(3.2016, ".1f", "step 0/", nth=2) + " m away.</p>")
         + _output('<img alt="“Bad init, step 0/120 error 3.32 m, 66°”" src="a.png">'),
     )
-    [problem] = book.check_claims(html)
+    [problem] = book_html.check_claims(html)
     assert "the prose says 3.2 where output 2" in problem and "says 3.32" in problem
 
 
@@ -194,7 +194,7 @@ def test_a_claim_whose_label_is_missing_or_ambiguous_is_reported(tmp_path):
         _output("<pre>NIS 2.0, NIS 3.1</pre>")
         + _output("<p>" + prose.cited(2.0, ".1f", "NIS") + prose.cited(1.0, ".1f", "nowhere") + "</p>"),
     )
-    problems = "\n".join(book.check_claims(html))
+    problems = "\n".join(book_html.check_claims(html))
     assert "'NIS' occurs 2 times in output 1" in problems
     assert "no other output on the page contains 'nowhere'" in problems
 
@@ -211,13 +211,13 @@ def test_the_phone_form_of_an_output_is_not_read_twice(tmp_path):
             + frame.format("c", ' class="ekf-narrow"')
         ),
     )
-    assert book.check_claims(html) == []
+    assert book_html.check_claims(html) == []
     html = _page(
         tmp_path,
         _output("<p>" + prose.cited(3.32, ".2f", "step 0/", nth=2) + "</p>")
         + _output(frame.format("a", "") + frame.format("b", "")),
     )
-    assert "occurs 2 times" in book.check_claims(html)[0]  # without the class both would be read
+    assert "occurs 2 times" in book_html.check_claims(html)[0]  # without the class both would be read
 
 
 def test_the_nearest_output_above_is_the_one_cited(tmp_path):
@@ -228,13 +228,13 @@ def test_the_nearest_output_above_is_the_one_cited(tmp_path):
         + _output("<p>" + prose.cited(1.99, ".2f", "NIS") + "</p>")
         + _output("<pre>NIS 5.0</pre>"),
     )
-    assert book.check_claims(html) == []
+    assert book_html.check_claims(html) == []
 
 
 @pytest.mark.slow
 def test_cited_numbers_in_the_built_book_agree_with_their_outputs(built_book):
-    assert book.check_claims(built_book) == []
-    counts = book.cited_claims(built_book)
+    assert book_html.check_claims(built_book) == []
+    counts = book_html.cited_claims(built_book)
     # The sentences issue 12 found wrong now cite what they restate: not a vacuous check.
     for name, at_least in (("ch05_ekf_update", 1), ("ch06_localizer", 2), ("ch09_debugging", 5)):
         assert counts.get(f"chapters/{name}.html", 0) >= at_least, counts

@@ -25,7 +25,7 @@ import nbformat  # noqa: E402
 from matplotlib.colors import to_rgb  # noqa: E402
 
 import ekf_ref  # noqa: E402
-from ekf_course.release import REPO  # noqa: E402
+from autograder.course_files import REPO  # noqa: E402
 from ekf_display import plotting  # noqa: E402
 from ekf_display.demos import range_curve, tangent  # noqa: E402
 

@@ -17,8 +17,8 @@ import nbformat
 import numpy as np
 import pytest
 
-from ekf_course.book import HIDDEN_BLOCK
-from ekf_course.release import REPO
+from autograder.course_files import REPO
+from ekf_course.book_chapters import HIDDEN_BLOCK
 
 MINE = ["ch05_ekf_update", "ch06_localizer", "ch07_use_cases"]
 #: Cells the book shows no code of (their code may still run, and define names).

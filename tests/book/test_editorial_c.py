@@ -26,7 +26,7 @@ import pytest
 from scipy import stats
 
 import ekf_ref
-from ekf_course.release import REPO
+from autograder.course_files import REPO
 
 matplotlib.use("Agg")
 

@@ -13,7 +13,7 @@ import nbformat
 import numpy as np
 
 import ekf_ref
-from ekf_course.release import REPO
+from autograder.course_files import REPO
 
 CH10 = "ch10_connections"
 

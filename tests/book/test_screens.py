@@ -56,8 +56,8 @@ from book_pages import (
     open_page,
 )
 
+from autograder.course_files import REPO, chapters
 from ekf_course import figures, vendor
-from ekf_course.release import REPO, chapters
 
 pytestmark = pytest.mark.slow
 

@@ -39,8 +39,8 @@ from pathlib import Path
 
 import pytest
 
+from autograder.course_files import REPO
 from ekf_course import vendor
-from ekf_course.release import REPO
 
 pytestmark = [pytest.mark.slow, pytest.mark.hub, pytest.mark.xdist_group("hub_e2e")]
 

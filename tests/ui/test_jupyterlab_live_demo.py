@@ -23,8 +23,8 @@ from urllib.parse import urlsplit
 import nbformat
 import pytest
 
+from autograder.course_files import REPO, chapters
 from ekf_course import vendor
-from ekf_course.release import REPO, chapters
 
 # One xdist worker per file (--dist loadgroup): each page is opened once.
 pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("jupyterlab_live_demo")]

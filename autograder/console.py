@@ -1,0 +1,84 @@
+"""What the course's commands print while a user waits, and the escape sequences of what they read.
+
+- :data:`ANSI`: a terminal's escape sequences (colours, cursor moves), stripped from text that is
+  read back: a check's message, a test cell's error, Jupyter Book's log.
+- :class:`Heartbeat`: a "still ..." line during a long silence: ``ekf-course check`` while a cell
+  runs long (:class:`autograder.selfcheck.report.Streamer`), ``ekf-course build`` while Sphinx reads
+  chapters in parallel (:class:`ekf_course.book.Progress`), ``ekf-course grade`` while no job ends
+  (:mod:`autograder.grading.batch`).
+
+This module imports nothing of ours (the kernel imports :data:`ANSI` through
+:mod:`autograder.nbgrader_validate`).
+"""
+
+from __future__ import annotations
+
+import re
+import threading
+import time
+
+ANSI = re.compile(r"\x1b\[[0-9;]*[A-Za-z]")
+#: Erase to the end of the line: after a ``\r``, the line is rewritten in place.
+ERASE_LINE = "\x1b[K"
+
+
+class Heartbeat:
+    """Calls ``beat(seconds)`` once nothing has been said for ``after`` seconds, then every
+    ``every`` seconds (``after`` by default) while that silence lasts.
+
+    A silence starts at :meth:`restart` (a wait begins, or a line was printed) and ends at
+    :meth:`stop` (nothing is waited for: no beat until the next restart); ``seconds`` is how long it
+    has lasted. :meth:`tick` looks once and beats if one is due. Used as a context manager, a daemon
+    thread ticks every ``poll`` seconds; a caller that must not run a thread (one that forks its
+    workers) calls :meth:`tick` from its own loop instead. A tick holds :attr:`lock` while it
+    beats: print under it too, and a beat never lands inside another line."""
+
+    def __init__(
+        self, beat, after: float, every: float | None = None, clock=time.monotonic, poll: float = 0.5
+    ):
+        self.beat = beat
+        self.after = after
+        self.every = after if every is None else every
+        self.clock = clock
+        self.poll = poll
+        self.lock = threading.RLock()
+        self._since: float | None = None  # when the silence started; None: nothing is waited for
+        self._last: float | None = None  # the last beat of this silence
+        self._done = threading.Event()
+        self._thread: threading.Thread | None = None
+
+    def restart(self) -> None:
+        """A silence starts now (a wait began, or a line was just printed)."""
+        with self.lock:
+            self._since, self._last = self.clock(), None
+
+    def stop(self) -> None:
+        """Nothing is waited for: no beat until the next :meth:`restart`."""
+        with self.lock:
+            self._since = None
+
+    def tick(self) -> None:
+        """Beat if one is due: the silence has lasted ``after`` seconds, and ``every`` since the last beat."""
+        with self.lock:
+            if self._since is None:
+                return
+            now = self.clock()
+            if now - self._since < self.after or (self._last is not None and now - self._last < self.every):
+                return
+            self._last = now
+            self.beat(now - self._since)
+
+    def __enter__(self):
+        self._done.clear()
+        self._thread = threading.Thread(target=self._run, name="heartbeat", daemon=True)
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._done.set()
+        self._thread.join()
+        self._thread = None
+
+    def _run(self) -> None:
+        while not self._done.wait(min(self.poll, self.every)):
+            self.tick()
