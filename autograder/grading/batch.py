@@ -16,7 +16,8 @@ instructor can continue in formgrader. Next to it:
 - ``report.csv``: the same rows with ``status`` (graded / rejected / failed / stopped / missing),
   ``reason``, ``flags`` (code worth a look: replacing numpy, the checker or IPython), the hidden
   inputs' ``seed`` and the file that was graded;
-- a summary table (students × chapters) on stdout, with progress while it works.
+- a summary table (students × chapters) on stdout, after a line per job as it ends (and a "still
+  grading" line when none has ended for :data:`QUIET_FOR` seconds).
 
 How it works, and why:
 
@@ -45,8 +46,8 @@ How it works, and why:
    none of them, nor any other submission, nor this course directory. Without a sandbox the batch
    refuses to start, unless ``sandbox=False`` (``--no-sandbox``), which is printed on every run and
    written into every row of ``report.csv``.
-3. **Every job ends.** Each job has a wall-clock limit (cells × timeout, plus slack); a job over
-   it is killed with its kernel, and the student recorded as "stopped". A job whose nbgrader run
+3. **Every job ends.** Each job has a wall-clock limit (``--job-timeout``, :data:`JOB_TIMEOUT` by
+   default, whatever the number of cells); a job over it is killed with its kernel, and the student recorded as "stopped". A job whose nbgrader run
    fails is recorded as "failed" with nbgrader's last error. The batch never aborts.
 4. **Merge.** As each job ends, this process checks the job's grades against the notebook's own
    test-cell outputs (a mismatch fails the submission with a reason: it is never exported), then
@@ -73,6 +74,7 @@ cannot (the in-kernel checks can still be defeated by a targeted cell).
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 import os
 import secrets
@@ -97,9 +99,9 @@ __all__ = ["GradeError", "Submission", "collect", "course_input", "grade", "summ
 
 
 #: Seconds of a job's wall-clock limit (``--job-timeout``): a fixed ceiling for one notebook, its
-#: kernel, nbgrader and the feedback, whatever the number of cells (it used to be the per-cell timeout
-#: times the cells: about 7 days for a notebook of 10,000 cells, issue 22). A chapter's notebook is
-#: graded in 10-20 s here.
+#: kernel, nbgrader and the feedback, whatever the number of cells (the per-cell timeout times the
+#: cells would give a notebook of 10,000 cells about 7 days). A chapter's notebook is graded in
+#: 10-20 s here.
 JOB_TIMEOUT = 300
 
 #: Seconds of the job's limit kept for what follows the last cell (nbgrader's saving, the feedback):
@@ -214,9 +216,7 @@ def grade(
         if cluster is not None:
             run = cluster.run_jobs
         else:
-            run = lambda specs, prepare, finished, heartbeat: _run_jobs(
-                specs, jobs, prepare, finished, heartbeat
-            )  # noqa: E731
+            run = functools.partial(_run_jobs, parallel=jobs)
         maxima = _run_batch(out, subs, specs, template, releases_, run, log, warm=cluster is None)
     finally:
         if cluster is not None:
@@ -328,9 +328,11 @@ def _job_specs(
 def _run_batch(
     out: Path, subs: list[Submission], specs: list, template, releases_: dict, run, log, warm: bool = False
 ):
-    """Run the jobs with ``run(specs, prepare, finished)`` (the local pool or a Dask cluster), merging
-    each into the main gradebook as it ends, exactly once per submission; the chapters' maximum scores.
-    ``warm``: jobs are forked from this process, so :func:`.job._warm_up` first."""
+    """Run the jobs with ``run(specs, prepare, finished, heartbeat)`` (the local pool or a Dask
+    cluster), merging each into the main gradebook as it ends, exactly once per submission, with a
+    line per job and a "still grading" line after :data:`QUIET_FOR` seconds without one; the
+    chapters' maximum scores. ``warm``: jobs are forked from this process, so :func:`.job._warm_up`
+    first."""
     from nbgrader.api import Gradebook
 
     by_key = {sub.key: sub for sub in subs if sub.status == "pending"}

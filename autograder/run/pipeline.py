@@ -96,8 +96,8 @@ class PrintableAnsi(NbGraderPreprocessor):
     """Strip the escape sequences of an output that nbconvert's ANSI filter cannot turn into HTML.
 
     nbconvert 7's ``ansi2html`` raises ``IndexError`` on a colour code that ends where its colour
-    should follow (``\\x1b[38m``, ``\\x1b[1;48m``), and one such output failed the whole feedback page
-    (issue 22: the submission kept its grade, the student got no page). Only a text that fails is
+    should follow (``\\x1b[38m``, ``\\x1b[1;48m``), and one such output would fail the whole feedback
+    page (the submission keeps its grade, the student gets no page). Only a text that fails is
     changed, and only in the feedback: the autograded notebook keeps what the kernel printed."""
 
     def preprocess(self, nb, resources):
