@@ -44,7 +44,7 @@ def wrap_message(text: str, width: int = WIDTH) -> list[str]:
 
 
 def _is_check_failed(etype) -> bool:
-    # Any copy of the class: fresh_checks re-imports autograder.checks.common, so there can be two.
+    # By name and package, not identity: a module imported twice (a kernel that reloads it) makes two classes.
     return any(c.__name__ == "CheckFailed" and c.__module__.startswith("autograder.") for c in etype.__mro__)
 
 
