@@ -38,6 +38,7 @@ from jinja2 import BytecodeCache
 from nbconvert.exporters import HTMLExporter
 from nbgrader.preprocessors import NbGraderPreprocessor
 
+from ..course_files import REPO
 from .sandbox import NO_SANDBOX_ENV
 
 
@@ -95,8 +96,8 @@ class PrintableAnsi(NbGraderPreprocessor):
     """Strip the escape sequences of an output that nbconvert's ANSI filter cannot turn into HTML.
 
     nbconvert 7's ``ansi2html`` raises ``IndexError`` on a colour code that ends where its colour
-    should follow (``\\x1b[38m``, ``\\x1b[1;48m``), and one such output failed the whole feedback page
-    (issue 22: the submission kept its grade, the student got no page). Only a text that fails is
+    should follow (``\\x1b[38m``, ``\\x1b[1;48m``), and one such output would fail the whole feedback
+    page (the submission keeps its grade, the student gets no page). Only a text that fails is
     changed, and only in the feedback: the autograded notebook keeps what the kernel printed."""
 
     def preprocess(self, nb, resources):
@@ -149,7 +150,7 @@ class FeedbackExporter(HTMLExporter):
 
 #: The MathJax of a feedback page, from the book's npm install (``ekf-course setup``): the SVG
 #: build, which carries its fonts, so it works inlined (nbgrader releases only the HTML file).
-FEEDBACK_MATHJAX = Path(__file__).resolve().parents[2] / "book/node_modules/mathjax/es5/tex-svg.js"
+FEEDBACK_MATHJAX = REPO / "book/node_modules/mathjax/es5/tex-svg.js"
 _MATHJAX_BLOCK = re.compile(r"<!-- Load mathjax -->.*?<!-- End of mathjax configuration -->", re.S)
 _MATHJAX_CONFIG = (
     "<script>window.MathJax = {tex: {inlineMath: [['$', '$'], ['\\\\(', '\\\\)']], "
