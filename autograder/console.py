@@ -22,6 +22,11 @@ ANSI = re.compile(r"\x1b\[[0-9;]*[A-Za-z]")
 ERASE_LINE = "\x1b[K"
 
 
+def say(msg: str = "") -> None:
+    """Print one line of a command's output at once (flushed: a log or a pipe sees it as it happens)."""
+    print(msg, flush=True)
+
+
 class Heartbeat:
     """Calls ``beat(seconds)`` once nothing has been said for ``after`` seconds, then every
     ``every`` seconds (``after`` by default) while that silence lasts.

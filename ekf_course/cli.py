@@ -18,14 +18,10 @@ import sys
 import time
 from pathlib import Path
 
+from autograder.console import say
 from autograder.course_files import chapters
 
 from . import book, book_chapters, book_html, cli_grade, release, vendor
-
-
-def _print(msg: str = "") -> None:
-    print(msg, flush=True)
-
 
 #: What each command needs beyond the base (learner's) install, and the extra that brings it.
 NEEDS = {
@@ -55,50 +51,50 @@ def missing_extra(command: str) -> str | None:
 def cmd_release(args) -> int:
     names = args.chapters or None
     if args.check:
-        stale = release.out_of_date(names, log=_print)
+        stale = release.out_of_date(names, log=say)
         if stale:
-            _print(f"lessons/ is out of date with solutions/ for: {', '.join(stale)}")
-            _print("Run `ekf-course release` and commit the result.")
+            say(f"lessons/ is out of date with solutions/ for: {', '.join(stale)}")
+            say("Run `ekf-course release` and commit the result.")
             return 1
-        _print("lessons/ is in sync with solutions/")
+        say("lessons/ is in sync with solutions/")
         return 0
-    changed = release.release(names, log=_print)
-    _print(f"released {len(names or chapters())} chapters; changed: {', '.join(changed) or 'none'}")
+    changed = release.release(names, log=say)
+    say(f"released {len(names or chapters())} chapters; changed: {', '.join(changed) or 'none'}")
     return 0
 
 
 def cmd_setup(args) -> int:
-    _print("1/4 vendor the book's offline assets (MathJax, require.js, the widget manager) with npm")
+    say("1/4 vendor the book's offline assets (MathJax, require.js, the widget manager) with npm")
     try:
-        vendor.install(log=_print)
+        vendor.install(log=say)
     except vendor.VendorError as exc:
-        _print(str(exc))
+        say(str(exc))
         return 1
-    _print("2/4 JupyterHub's proxy (configurable-http-proxy, npm) and nbgrader's Validate hook")
+    say("2/4 JupyterHub's proxy (configurable-http-proxy, npm) and nbgrader's Validate hook")
     try:
-        version = vendor.install_proxy(log=_print)
+        version = vendor.install_proxy(log=say)
     except vendor.VendorError as exc:
-        _print(str(exc))
+        say(str(exc))
         return 1
-    _print(f"    configurable-http-proxy {version} in {vendor.HUB / 'node_modules'}")
-    _print(f"    Validate shows every exercise's points: enabled in {vendor.enable_validate_hook()}")
-    _print("3/4 the browser the browser tests drive")
-    found = vendor.ensure_chromium(log=_print, install=not args.no_browser)
+    say(f"    configurable-http-proxy {version} in {vendor.HUB / 'node_modules'}")
+    say(f"    Validate shows every exercise's points: enabled in {vendor.enable_validate_hook()}")
+    say("3/4 the browser the browser tests drive")
+    found = vendor.ensure_chromium(log=say, install=not args.no_browser)
     if found:
-        _print(f"    chromium: {found}")
+        say(f"    chromium: {found}")
     elif args.no_browser:
-        _print("    skipped (--no-browser): the browser tests will be skipped until Chromium is installed.")
+        say("    skipped (--no-browser): the browser tests will be skipped until Chromium is installed.")
     else:
-        _print("    chromium not found: the browser tests will be skipped. Install it with")
-        _print("    `sudo apt-get install chromium` (Debian/Ubuntu), or set EKF_CHROMIUM to its path.")
-    _print("4/4 bubblewrap, the sandbox `ekf-course grade` runs every submission's kernel in")
-    found = vendor.ensure_bwrap(log=_print)
+        say("    chromium not found: the browser tests will be skipped. Install it with")
+        say("    `sudo apt-get install chromium` (Debian/Ubuntu), or set EKF_CHROMIUM to its path.")
+    say("4/4 bubblewrap, the sandbox `ekf-course grade` runs every submission's kernel in")
+    found = vendor.ensure_bwrap(log=say)
     if found:
-        _print(f"    bwrap: {found}")
+        say(f"    bwrap: {found}")
     else:
-        _print("    bwrap not found: `ekf-course grade` will refuse to grade. Install it with")
-        _print("    `sudo apt-get install bubblewrap` (Debian/Ubuntu; other Linux: the bubblewrap package),")
-        _print("    or grade in the container of autograder/SECURITY.md (macOS, Windows).")
+        say("    bwrap not found: `ekf-course grade` will refuse to grade. Install it with")
+        say("    `sudo apt-get install bubblewrap` (Debian/Ubuntu; other Linux: the bubblewrap package),")
+        say("    or grade in the container of autograder/SECURITY.md (macOS, Windows).")
     return 0
 
 
@@ -107,37 +103,37 @@ def cmd_build(args) -> int:
     book.skip_slow_optional_imports()
     missing = vendor.missing()
     if missing:
-        _print(f"the book's offline assets are missing ({', '.join(missing)}): {vendor.SETUP_HINT}")
+        say(f"the book's offline assets are missing ({', '.join(missing)}): {vendor.SETUP_HINT}")
         return 1
-    _print("1/3 release: lessons/ from solutions/")
+    say("1/3 release: lessons/ from solutions/")
     stale = book.stale_releases()
     if stale:
         try:
-            changed = release.release(stale, log=_print)
+            changed = release.release(stale, log=say)
         except release.ReleaseError as exc:
-            _print(str(exc))
+            say(str(exc))
             return 1
         book.record_releases(names=stale)
-        _print(f"    changed: {', '.join(changed) or 'none'}")
+        say(f"    changed: {', '.join(changed) or 'none'}")
     else:
-        _print("    every release is up to date with its source (nbgrader not run)")
-    _print("2/3 prepare the book's chapters")
-    written = book_chapters.prepare(log=_print)
-    _print(f"    {len(written)} chapters")
-    _print("3/3 execute the notebooks that changed and build the book (warnings are errors)")
+        say("    every release is up to date with its source (nbgrader not run)")
+    say("2/3 prepare the book's chapters")
+    written = book_chapters.prepare(log=say)
+    say(f"    {len(written)} chapters")
+    say("3/3 execute the notebooks that changed and build the book (warnings are errors)")
     try:
-        html = book.build(log=_print)
+        html = book.build(log=say)
     except book_chapters.BuildError as exc:
-        _print(str(exc))
+        say(str(exc))
         return 1
     weights = {Path(name).stem: (own, total) for name, own, total in book_html.page_weights(html)}
-    _print("\nexecution report (seconds per notebook, - if not cached; page weight: HTML, and all it loads)")
+    say("\nexecution report (seconds per notebook, - if not cached; page weight: HTML, and all it loads)")
     for name, seconds in book.execution_report():
         own, total = weights.get(Path(name).stem, (0, 0))
         took = "     -" if seconds is None else f"{seconds:6.1f}"
-        _print(f"  {name:40s} {took} s   {own / 1e6:5.2f} MB  {total / 1e6:5.2f} MB")
-    _print(f"\nbook: {html / 'index.html'}")
-    _print(f"done in {time.perf_counter() - start:.0f} s")
+        say(f"  {name:40s} {took} s   {own / 1e6:5.2f} MB  {total / 1e6:5.2f} MB")
+    say(f"\nbook: {html / 'index.html'}")
+    say(f"done in {time.perf_counter() - start:.0f} s")
     return 0
 
 
@@ -146,19 +142,19 @@ def cmd_serve(args) -> int:
 
     html = book.html_dir()
     if not (html / "index.html").is_file():
-        _print(f"there is no built book in {html}: run `ekf-course build` first")
+        say(f"there is no built book in {html}: run `ekf-course build` first")
         return 1
     try:
         server = serve.make_server(html, args.port)
     except OSError as exc:
-        _print(f"cannot listen on 127.0.0.1:{args.port} ({exc.strerror}): try another --port, or --port 0")
+        say(f"cannot listen on 127.0.0.1:{args.port} ({exc.strerror}): try another --port, or --port 0")
         return 1
-    _print(f"serving {html}")
-    _print(f"open {serve.url_of(server)}  (this computer only; Ctrl-C stops)")
+    say(f"serving {html}")
+    say(f"open {serve.url_of(server)}  (this computer only; Ctrl-C stops)")
     try:
         server.serve_forever()
     except KeyboardInterrupt:
-        _print("stopped")
+        say("stopped")
     finally:
         server.server_close()
     return 0
@@ -167,7 +163,7 @@ def cmd_serve(args) -> int:
 def cmd_hub(args) -> int:
     from . import hub
 
-    return hub.run(args, log=_print)
+    return hub.run(args, log=say)
 
 
 def cmd_check(args) -> int:
@@ -325,7 +321,7 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     problem = missing_extra(args.command)
     if problem:
-        _print(problem)
+        say(problem)
         return 2
     return args.func(args)
 

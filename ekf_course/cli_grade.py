@@ -7,9 +7,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-
-def _print(msg: str = "") -> None:
-    print(msg, flush=True)
+from autograder.console import say
 
 
 def cmd_grade(args) -> int:
@@ -30,10 +28,10 @@ def cmd_grade(args) -> int:
     try:
         course = course_root(args.course)
     except GradeError as exc:
-        _print(f"ekf-course grade: {exc}")
+        say(f"ekf-course grade: {exc}")
         return 2
     try:
-        submissions, out = batch.course_input(args.submissions, args.out, log=_print)
+        submissions, out = batch.course_input(args.submissions, args.out, log=say)
         batch.grade(
             submissions,
             jobs=args.jobs,
@@ -53,13 +51,13 @@ def cmd_grade(args) -> int:
             root=course,
         )
     except GradeError as exc:
-        _print(str(exc))
+        say(str(exc))
         return 1
     except KeyboardInterrupt:
-        _print("ekf-course grade: interrupted; the course directory is incomplete (grade again with --force)")
+        say("ekf-course grade: interrupted; the course directory is incomplete (grade again with --force)")
         return 130
     except Exception as exc:  # noqa: BLE001 - a grader bug: one sentence here, the traceback in a file
-        _print(f"ekf-course grade failed: {type(exc).__name__}: {exc}. {_crash_log(out)}")
+        say(f"ekf-course grade failed: {type(exc).__name__}: {exc}. {_crash_log(out)}")
         return 1
     return 0
 
@@ -87,11 +85,11 @@ def cmd_export(args) -> int:
     course = Path(args.course).expanduser()
     db = course / "gradebook.db" if course.is_dir() else course
     if not db.is_file():
-        _print(f"no nbgrader gradebook at {db}")
+        say(f"no nbgrader gradebook at {db}")
         return 1
     out = Path(args.out) if args.out else db.parent / report.LMS_CSV
     rows = report.export_lms(db, out)
-    _print(f"{out}: {len(rows)} students (columns: student, {report.LMS_ID}, one per chapter, total)")
+    say(f"{out}: {len(rows)} students (columns: student, {report.LMS_ID}, one per chapter, total)")
     return 0
 
 

@@ -83,13 +83,13 @@ import time
 import warnings
 from pathlib import Path
 
-from ..console import Heartbeat
+from ..console import Heartbeat, say
 from ..course_files import REPO
 from ..errors import GradeError
 from ..run import sandbox as sandboxing
 from ..run.notebooks import NotebookCaps
 from .collect import Submission, UnsafeFolder, _submitted_bytes, collect
-from .course import _cache_dir, _chapters, _course_data, _course_directory, _print, _releases
+from .course import _cache_dir, _chapters, _course_data, _course_directory, _releases
 from .job import COURSE_ID, MAX_NOTEBOOK_OUTPUT, SEED_ENV, UNPROTECTED, _ensure_path, _warm_up
 from .merge import _fill_scores, _finish, _verify_main
 from .pool import _run_jobs
@@ -110,7 +110,7 @@ JOB_TIMEOUT = 300
 JOB_SLACK = 60
 
 
-def course_input(path, out=None, log=_print) -> tuple[Path, Path]:
+def course_input(path, out=None, log=say) -> tuple[Path, Path]:
     """``ekf-course grade``'s input and ``--out``: a folder of student folders as given, or an nbgrader
     course directory (it has ``submitted/``, filled by ``nbgrader collect``), whose ``submitted/`` is
     graded into ``COURSE-grading`` beside it unless ``out`` says otherwise (never into the course
@@ -165,7 +165,7 @@ def grade(
     seed: int | None = None,
     force: bool = False,
     root: Path = REPO,
-    log=_print,
+    log=say,
     sandbox: bool = True,
     limits: sandboxing.Limits | None = None,
     scheduler: str | None = None,
