@@ -192,8 +192,8 @@ def cmd_check(args) -> int:
 def cmd_grade(args) -> int:
     from autograder.errors import GradeError
     from autograder.grading import batch
+    from autograder.run.limits import Limits
     from autograder.run.notebooks import NotebookCaps
-    from autograder.run.sandbox import Limits
 
     limits = Limits(
         memory=args.memory,
@@ -281,7 +281,7 @@ def _check_arguments(parser) -> None:
 
 
 def _size(text: str) -> int:
-    from autograder.run.sandbox import parse_size
+    from autograder.run.limits import parse_size
 
     try:
         return parse_size(text)

@@ -83,6 +83,8 @@ from pathlib import Path
 
 from ..errors import GradeError
 from ..run import sandbox as sandboxing
+from ..run.bwrap import readonly_paths
+from ..run.limits import Limits
 from ..run.notebooks import NotebookCaps
 from .collect import Submission, UnsafeFolder, _submitted_bytes, collect
 from .course import REPO, _cache_dir, _chapters, _course_data, _course_directory, _print, _releases
@@ -163,7 +165,7 @@ def grade(
     root: Path = REPO,
     log=_print,
     sandbox: bool = True,
-    limits: sandboxing.Limits | None = None,
+    limits: Limits | None = None,
     scheduler: str | None = None,
     connect_timeout: float = 10.0,
     caps: NotebookCaps | None = None,
@@ -179,7 +181,7 @@ def grade(
     _ensure_path()
     warnings.filterwarnings("ignore", module="sqlalchemy")
     warnings.filterwarnings("ignore", message=".*not in session.*")
-    limits = limits or sandboxing.Limits()
+    limits = limits or Limits()
     submissions, out = _directories(submissions, out, force, clear=False)
     cluster = None
     if scheduler:
@@ -264,7 +266,7 @@ def _isolation(sandbox: bool, limits, private: list[Path], log) -> None:
     why = sandboxing.unavailable(limits)
     if why:
         raise GradeError(f"cannot grade: {why}")
-    visible = [Path(p) for p in sandboxing.readonly_paths()]
+    visible = [Path(p) for p in readonly_paths()]
     for folder in private:
         folder = folder.resolve()
         for shown in visible:

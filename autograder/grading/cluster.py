@@ -128,10 +128,11 @@ def _versions() -> dict[str, str]:
 def worker_facts(assignments, sandbox: bool, limits: dict | None) -> dict:
     """What the submitting side compares before it sends a job (run on each worker)."""
     from ..run import sandbox as sandboxing
+    from ..run.limits import Limits
 
     facts = {"versions": _versions(), "fingerprint": fingerprint(assignments), "sandbox": None}
     if sandbox:
-        facts["sandbox"] = sandboxing.unavailable(sandboxing.Limits(**limits) if limits else None)
+        facts["sandbox"] = sandboxing.unavailable(Limits(**limits) if limits else None)
     return facts
 
 

@@ -16,11 +16,12 @@ import os
 import nbgrader.api  # noqa: F401 - imported here once, not in every job
 import nbgrader.apps  # noqa: F401
 
-from ..run import executor, notebooks, pipeline  # noqa: F401
+from ..run import executor, notebooks, pipeline, sandboxed_kernel  # noqa: F401
 from ..run import sandbox as sandboxing
+from ..run.limits import Limits
 from . import job  # noqa: F401 - what the job process runs
 
 LIMITS_ENV = "EKF_FORKSERVER_LIMITS"
 
 if os.environ.get(LIMITS_ENV):
-    sandboxing.unavailable(sandboxing.Limits(**json.loads(os.environ[LIMITS_ENV])))
+    sandboxing.unavailable(Limits(**json.loads(os.environ[LIMITS_ENV])))

@@ -19,7 +19,7 @@ import time
 import warnings
 from pathlib import Path
 
-from ..run import sandbox as sandboxing
+from ..run.limits import Limits
 
 COURSE_ID = "ekf-lesson7"
 
@@ -86,7 +86,7 @@ def grade_job(job: dict, course: dict, root: Path) -> dict:
     os.environ["MPLBACKEND"] = "agg"
     warnings.filterwarnings("ignore")
     _ensure_path()
-    limits = sandboxing.Limits(**job["limits"]) if job.get("limits") else None
+    limits = Limits(**job["limits"]) if job.get("limits") else None
     api = _api(root, job["timeout"], sandbox=job.get("sandbox", True), limits=limits, caps=job.get("caps"))
     student, assignment = job["student"], job["assignment"]
     result = {"autograde": None, "feedback": None}

@@ -2,7 +2,7 @@
 
 :class:`GuardedExecute` runs a notebook's cells in a fresh kernel. Classroom grading and the
 repository's ``nbgrader_config.py`` configure nbgrader's autograde with it (:mod:`autograder.run.pipeline`),
-with ``sandbox = True``: then the kernel is started by :class:`autograder.run.sandbox.SandboxedKernelManager`.
+with ``sandbox = True``: then the kernel is started by :class:`autograder.run.sandboxed_kernel.SandboxedKernelManager`.
 The self-check (:mod:`autograder.selfcheck`) runs :class:`SelfCheckExecute`, the same hardening on
 nbconvert's execute preprocessor (nbgrader is not imported), and listens to each cell as it ends
 (:class:`Listener`) to print each exercise's line as soon as its test has run.
@@ -155,7 +155,7 @@ class _Guard(HasTraits):
 
     def create_kernel_manager(self):
         if self.sandbox:
-            from .sandbox import SandboxedKernelManager
+            from .sandboxed_kernel import SandboxedKernelManager
 
             self.kernel_manager_class = SandboxedKernelManager
         elif os.environ.get("NBGRADER_EXECUTION") == "autograde":  # grading, not the self-check
@@ -534,7 +534,7 @@ class _Guard(HasTraits):
         limits = getattr(self.km, "limits", None)
         if limits is None:
             return None
-        from .sandbox import limit_hit
+        from .limits import limit_hit
 
         errors = [(o.get("ename"), o.get("evalue")) for o in cell.outputs if o.get("output_type") == "error"]
         if content.get("status") == "error":

@@ -24,7 +24,6 @@ LARGER = {
     "autograder.checks.probes": "not split yet (issue 21, one localizer loop)",
     "autograder.run.executor": "not split yet (issue 21, the run room)",
     "autograder.run.notebooks": "not split yet (issue 21, the run room)",
-    "autograder.run.sandbox": "not split yet (issue 21, the run room)",
     "autograder.selfcheck": "not split yet (issue 21, the self-check)",
 }
 #: Import circles still open, each with why; it must be empty when issue 21 is done.

@@ -1,4 +1,5 @@
-"""The grading sandbox (autograder/run/sandbox.py): what a hostile notebook can reach while it is graded.
+"""The grading sandbox (autograder/run/sandbox.py and the parts it names): what a hostile notebook can
+reach while it is graded.
 
 Fast tests: sizes, the limit messages, the command line, the refusal without a sandbox, the
 cross-check of a job's grades, the flags. Slow ones grade attacks through ``autograder.grading.batch.grade`` (what
@@ -36,6 +37,10 @@ from autograder.grading.course import CACHE_ENV, _cache_dir
 from autograder.grading.job import COURSE_ID, UNPROTECTED
 from autograder.grading.merge import _disagreement, _finish
 from autograder.run import notebooks, sandbox
+from autograder.run.bwrap import Sandbox
+from autograder.run.inside import HOME, LEARNER_UID
+from autograder.run.limits import Limits, exit_kind, limit_hit, parse_size
+from autograder.run.sandboxed_kernel import KILL_POLL_SECONDS, SandboxedKernelManager
 from ekf_course import cli
 
 REPO = Path(__file__).resolve().parents[2]
@@ -75,19 +80,17 @@ def _digest(path: Path) -> str:
     ],
 )
 def test_sizes_are_read_in_binary_units(text, size):
-    assert sandbox.parse_size(text) == size
+    assert parse_size(text) == size
 
 
 @pytest.mark.parametrize("text", ["2 gigs", "", "-1G", "0"])
 def test_a_size_that_is_not_one_is_refused_by_name(text):
     with pytest.raises(ValueError, match=r"--memory: .* (is not a size|must be more than 0)"):
-        sandbox.parse_size(text, "--memory")
+        parse_size(text, "--memory")
 
 
 def test_the_limit_messages_say_which_limit_and_its_value():
-    limits = sandbox.Limits(
-        memory=2 * 2**30, procs=64, file_size=64 * 2**20, cpu_time=600, scratch=256 * 2**20
-    )
+    limits = Limits(memory=2 * 2**30, procs=64, file_size=64 * 2**20, cpu_time=600, scratch=256 * 2**20)
     assert limits.message("memory") == "exceeded the 2 GiB memory limit"
     assert limits.message("procs") == "exceeded the limit of 64 processes and threads"
     assert limits.message("file_size") == "exceeded the 64 MiB file-size limit"
@@ -110,19 +113,19 @@ def test_the_limit_messages_say_which_limit_and_its_value():
     ],
 )
 def test_an_error_is_traced_to_the_limit_it_hit(ename, evalue, kind):
-    assert sandbox.limit_hit(ename, evalue) == kind
+    assert limit_hit(ename, evalue) == kind
 
 
 def test_a_kernel_stopped_by_sigxcpu_is_traced_to_the_cpu_limit():
-    assert sandbox.exit_kind(128 + 24) == sandbox.exit_kind(-24) == "cpu_time"
-    assert sandbox.exit_kind(137) is None and sandbox.exit_kind(0) is None and sandbox.exit_kind(None) is None
+    assert exit_kind(128 + 24) == exit_kind(-24) == "cpu_time"
+    assert exit_kind(137) is None and exit_kind(0) is None and exit_kind(None) is None
 
 
 # --- the command line -----------------------------------------------------------------------------------
 
 
 def test_the_command_line_isolates_and_exposes_only_the_python_environment_and_the_packages(tmp_path):
-    launch = sandbox.Sandbox("/usr/bin/bwrap", sandbox.Limits()).launch(
+    launch = Sandbox("/usr/bin/bwrap", Limits()).launch(
         ["python", "-m", "ipykernel_launcher"],
         env={"EKF_GRADING_SEED": "7", "GITHUB_TOKEN": "ghp_secret", "LC_ALL": "C.UTF-8", "HOME": "/root"},
         cwd=str(tmp_path),
@@ -141,9 +144,9 @@ def test_the_command_line_isolates_and_exposes_only_the_python_environment_and_t
     env = {argv[i + 1]: argv[i + 2] for i, a in enumerate(argv) if a == "--setenv"}
     assert "EKF_GRADING_SEED" not in env and env["LC_ALL"] == "C.UTF-8"  # the seed stays in the judge
     assert "GITHUB_TOKEN" not in env and "ghp_secret" not in " ".join(argv)
-    assert env["HOME"] == sandbox.HOME and env["OPENBLAS_NUM_THREADS"] == "1"
+    assert env["HOME"] == HOME and env["OPENBLAS_NUM_THREADS"] == "1"
     size = argv.index("--size")
-    assert argv[size + 1] == str(256 * 2**20) and argv[size + 2 : size + 4] == ["--tmpfs", sandbox.HOME]
+    assert argv[size + 1] == str(256 * 2**20) and argv[size + 2 : size + 4] == ["--tmpfs", HOME]
 
 
 def test_without_bwrap_grading_refuses_and_says_how_to_proceed(tmp_path, monkeypatch, capsys, ch5):
@@ -408,7 +411,7 @@ def test_no_secret_reaches_any_output_file(attacked):
     assert found == []
     seen = _inside(attacked, "snoop")
     assert seen["read"] == [] and seen["env"] == [] and seen["proc_environ"] == []
-    assert seen["notebooks_seen"] == [f"{sandbox.HOME}/{CH5}/{CH5}.ipynb"]  # its own copy only
+    assert seen["notebooks_seen"] == [f"{HOME}/{CH5}/{CH5}.ipynb"]  # its own copy only
 
 
 @pytest.mark.slow
@@ -470,7 +473,7 @@ def test_a_submission_that_hits_a_limit_is_told_which(attacked, name, message, c
 @pytest.mark.slow
 def test_a_cpu_hog_is_stopped_by_the_cpu_time_limit_with_its_name(tmp_path, ch5):
     _put(tmp_path / "subs" / "hog", attacks.attacker(ch5, "cpu-hog", attacks.Targets()))
-    limits = sandbox.Limits(cpu_time=5)
+    limits = Limits(cpu_time=5)
     grade(tmp_path / "subs", out=tmp_path / "out", timeout=60, seed=1, limits=limits, log=lambda m: None)
     row = _rows(tmp_path / "out" / "report.csv")["hog"]
     n = _attack_cell(ch5)
@@ -558,9 +561,7 @@ def test_the_unprivileged_sandbox_holds_its_limits_and_its_socket_is_reachable_f
         pytest.skip("needs a system Python that an unprivileged user can run")
     listener = Listener()
     listener.start()
-    box = sandbox.Sandbox(
-        sandbox.bwrap_path(), sandbox.Limits(procs=16), python=python, readonly=[], privileged=False
-    )
+    box = Sandbox(sandbox.bwrap_path(), Limits(procs=16), python=python, readonly=[], privileged=False)
     launch = box.launch(
         [python, "-c", _UNPRIVILEGED.replace("PORT", str(listener.port))], env={"EKF_TEST_CLOUD_TOKEN": "x"}
     )
@@ -577,14 +578,14 @@ def test_the_unprivileged_sandbox_holds_its_limits_and_its_socket_is_reachable_f
         assert pid is not None, proc.stderr.read()
         seen = json.loads(proc.stdout.readline())
         # The same unprivileged user reaches the socket through /proc/<pid>/root, as nbgrader does.
-        client = f"import socket; s = socket.socket(socket.AF_UNIX); s.connect('/proc/{pid}/root{sandbox.HOME}/.ipc/probe'); s.send(b'hello')"
+        client = f"import socket; s = socket.socket(socket.AF_UNIX); s.connect('/proc/{pid}/root{HOME}/.ipc/probe'); s.send(b'hello')"
         subprocess.run(_as_nobody() + [python, "-c", client], check=True, timeout=30)
         assert proc.stdout.readline().strip() == "hello"
     finally:
         proc.kill()
         proc.wait()
         listener.stop = True
-    assert seen["uid"] == sandbox.LEARNER_UID
+    assert seen["uid"] == LEARNER_UID
     assert 10 <= seen["fork_failed_after"] < 16  # RLIMIT_NPROC holds, counting only the sandbox
     assert seen["tcp"] != "connected" and listener.seen == []
     assert seen["token"] is None and seen["usr"] == 30  # EROFS
@@ -783,8 +784,8 @@ def test_a_killed_sandbox_is_polled_for_every_hundredth_of_a_second(monkeypatch)
         seen.append(pollinterval)
 
     monkeypatch.setattr(AsyncKernelManager, "_async_wait", wait)
-    asyncio.run(sandbox.SandboxedKernelManager()._async_wait())
-    assert seen == [sandbox.KILL_POLL_SECONDS] and sandbox.KILL_POLL_SECONDS <= 0.01
+    asyncio.run(SandboxedKernelManager()._async_wait())
+    assert seen == [KILL_POLL_SECONDS] and KILL_POLL_SECONDS <= 0.01
 
 
 def test_outputs_past_the_cut_are_dropped_before_nbclient_builds_them(monkeypatch):
