@@ -31,42 +31,30 @@ nbconvert's execute preprocessor (nbgrader is not imported), and listens to each
   its environment: it stays in this process, where the judge draws the hidden inputs.
 
 What happened is written to the notebook's metadata (``ekf_grading``) and summarised by
-:func:`run_problems` (and :func:`autograder.run.notebooks.outcomes` for the scores).
+:func:`run_problems` (and :func:`autograder.run.notebooks.outcomes` for the scores). The parts, one
+module each: the test cells (:mod:`autograder.run.graded_cells`), the probe of a timed-out kernel
+(:mod:`autograder.run.kernel_probe`), the output and wall-clock caps (:mod:`autograder.run.run_caps`)
+and the kernel client (:mod:`autograder.run.prompt_client`).
 """
 
 from __future__ import annotations
 
-import json
 import os
 import subprocess
 import time
-from queue import Empty
 
 import nbformat
-from jupyter_client.asynchronous import AsyncKernelClient
 from nbclient.exceptions import CellTimeoutError, DeadKernelError
 from nbconvert.preprocessors import ExecutePreprocessor
-from nbformat.notebooknode import NotebookNode
-from traitlets import Any, Bool, Dict, Enum, HasTraits, Integer, TraitError, Unicode
+from traitlets import Any, Bool, Dict, Enum, TraitError, Unicode
 
-from .judge import SEED_ENV, hidden_seed
+from .graded_cells import GradedCells, error_output
+from .judge import SEED_ENV
+from .kernel_probe import KernelProbe
 from .notebooks import UNDER_CHECKER_ENV, _first_line, is_grade
+from .run_caps import RunCaps
 
-#: Characters of output kept per cell; the rest is replaced by a note.
-MAX_OUTPUT_CHARS = 200_000
-#: Seconds a kernel has, counted from the interrupt of a timed-out cell, to answer before it is
-#: stopped. nbclient first waits up to its ``iopub_timeout`` (4 s) for the cell's last output; the
-#: probe that follows gets what is left of these seconds, at least :data:`PROBE_MIN_SECONDS`. (The
-#: probe used to get its 5 s after that wait: a kernel ignoring the interrupt cost 9 s more than its
-#: timeout.) A kernel that honours the interrupt answers in well under a second.
-PROBE_SECONDS = 5
-#: The shortest probe: one round trip to a kernel that is answering.
-PROBE_MIN_SECONDS = 1
 METADATA_KEY = "ekf_grading"
-
-
-def _error_output(ename: str, evalue: str) -> NotebookNode:
-    return nbformat.v4.new_output("error", ename=ename, evalue=evalue, traceback=[f"{ename}: {evalue}"])
 
 
 class Listener:
@@ -80,58 +68,11 @@ class Listener:
         """Code cell ``index`` is finished (run, timed out, not run): its outputs are final."""
 
 
-class PromptClient(AsyncKernelClient):
-    """jupyter_client's asynchronous kernel client, ready as soon as the kernel is.
-
-    jupyter_client's ``wait_for_ready`` ends by reading iopub until it has been silent for 0.2 s,
-    to drop the start-up messages; every kernel start paid those 0.2 s (a third of a sandboxed
-    kernel's start, ``bench/README.md``). Here the messages already there are dropped and no more
-    are waited for: nbclient and the judge read only the replies to their own requests (by
-    ``msg_id``), so a late status message of the start-up is ignored as it always was. The
-    handshake itself is jupyter_client's: a ``kernel_info_reply`` on shell and a message on iopub
-    (the subscription is connected)."""
-
-    async def _async_wait_for_ready(self, timeout: float | None = None) -> None:
-        from jupyter_core.utils import ensure_async
-
-        deadline = time.monotonic() + (float("inf") if timeout is None else timeout)
-        while True:
-            self.kernel_info()
-            try:
-                msg = await ensure_async(self.shell_channel.get_msg(timeout=1))
-            except Empty:
-                pass
-            else:
-                if msg["msg_type"] == "kernel_info_reply":
-                    try:
-                        await ensure_async(self.iopub_channel.get_msg(timeout=0.2))
-                    except Empty:
-                        pass  # iopub not connected yet: ask again
-                    else:
-                        self._handle_kernel_info_reply(msg)
-                        break
-            if not await self._async_is_alive():
-                raise RuntimeError("Kernel died before replying to kernel_info")
-            if time.monotonic() > deadline:
-                raise RuntimeError(f"Kernel didn't respond in {timeout:.0f} seconds")
-        while True:  # drop what the start-up left on iopub, without waiting for more
-            try:
-                await ensure_async(self.iopub_channel.get_msg(timeout=0))
-            except Empty:
-                break
-
-    wait_for_ready = _async_wait_for_ready
-
-
-class _Guard(HasTraits):
+class _Guard(RunCaps, KernelProbe, GradedCells):
     """The hardening of the module docstring, on top of an execute preprocessor: nbgrader's
     ``Execute`` for grading (:data:`GuardedExecute`), nbconvert's for the self-check
     (:class:`SelfCheckExecute`)."""
 
-    max_output_chars = Integer(MAX_OUTPUT_CHARS, help="characters of output kept per cell").tag(config=True)
-    probe_seconds = Integer(PROBE_SECONDS, help="seconds for a kernel to answer after an interrupt").tag(
-        config=True
-    )
     kernel_env = Dict({}, help="extra environment variables of the kernel").tag(config=True)
     sandbox = Bool(
         False, help="start each kernel in a bubblewrap sandbox (autograder.run.sandbox); refuse if none"
@@ -143,13 +84,6 @@ class _Guard(HasTraits):
     ).tag(config=True)
     #: A :class:`Listener` told when each code cell starts and ends (the self-check's streaming).
     listener = Any(None, allow_none=True)
-    # --- issue 22: caps of the whole notebook (see "caps of the whole run" below) ---
-    max_notebook_output_chars = Integer(
-        0, help="characters of output (data and metadata) kept in the whole notebook; 0: no cap"
-    ).tag(config=True)
-    run_seconds = Integer(
-        0, help="seconds the notebook's cells may run in all (from the kernel's start); 0: no limit"
-    ).tag(config=True)
 
     # --- the run ------------------------------------------------------------------------------------
 
@@ -168,14 +102,13 @@ class _Guard(HasTraits):
     def preprocess(self, nb, resources=None, km=None):
         self._events: list[dict] = []
         self._stopped: str | None = None
-        self._sources = _recorded_sources(resources)
-        self._seed = hidden_seed(os.environ.get(SEED_ENV)) if self.judge else None
+        self._start_judging(resources)
         self._reply = None
         self._chars = 0
         self._cut = False
         self._done: set[int] = set()
         self._interrupted: float | None = None
-        self._start_run_caps()  # issue 22
+        self._start_run_caps()
         #: Seconds spent, by part: ``kernel`` (start and ready), ``cells`` and ``tests`` (running
         #: them; judging them), ``calls`` (of the judge's time, waiting for the kernel's answers),
         #: ``shutdown``, ``total`` (the whole preprocess).
@@ -219,15 +152,11 @@ class _Guard(HasTraits):
 
     async def async_start_new_kernel_client(self):
         started = time.perf_counter()
-        self.km.client_class = f"{__name__}.PromptClient"
+        self.km.client_class = "autograder.run.prompt_client.PromptClient"
         try:
             return await super().async_start_new_kernel_client()
         finally:
             self.timings["kernel"] += time.perf_counter() - started
-
-    async def _async_handle_timeout(self, timeout, cell=None):
-        self._interrupted = time.monotonic()  # the probe's seconds count from here
-        return await super()._async_handle_timeout(timeout, cell)
 
     async def _async_cleanup_kernel(self):
         started = time.perf_counter()
@@ -267,10 +196,10 @@ class _Guard(HasTraits):
                 listener.cell_done(index, cell)
 
     def _preprocess_cell(self, cell, resources, index):
-        self._check_run_time(index)  # issue 22: past run_seconds, this and every later cell is not run
+        self._check_run_time(index)  # past run_seconds, this and every later cell is not run
         if self._stopped is not None:
             if is_grade(cell):
-                cell.outputs = [_error_output("NotRun", f"this test was not run: {self._stopped}")]
+                cell.outputs = [error_output("NotRun", f"this test was not run: {self._stopped}")]
             return cell, resources
         grade = is_grade(cell)
         if grade and self.judge:
@@ -283,104 +212,47 @@ class _Guard(HasTraits):
         try:
             cell, resources = super().preprocess_cell(cell, resources, index)
         except DeadKernelError:
-            limit = getattr(self.km, "exit_reason", lambda: None)()
-            if limit:
-                self._stop(index, f"the kernel was stopped in cell {index + 1}: it {limit}")
-                text = f"the kernel was stopped while running this cell: it {limit}"
-            else:
-                why = "(os._exit, a crash, or out of memory)"
-                self._stop(index, f"the kernel died while running cell {index + 1} {why}")
-                text = f"the kernel died while running this cell {why}"
-            cell.outputs.append(_error_output("DeadKernelError", text))
+            self._kernel_died(cell, index)
             return cell, resources
         except CellTimeoutError as exc:
             self._reply = {"content": {"status": "error", "ename": "CellTimeoutError", "evalue": str(exc)}}
-            cell.outputs.append(_error_output("CellTimeoutError", f"timed out after {self.timeout} s"))
+            cell.outputs.append(error_output("CellTimeoutError", f"timed out after {self.timeout} s"))
         content = (self._reply or {}).get("content", {})
-        status = content.get("status")
         if content.get("ename") == "CellTimeoutError":
-            for out in cell.outputs:
-                if (
-                    out.get("output_type") == "error"
-                    and out.get("ename") == "CellTimeoutError"
-                    and not out.get("evalue")
-                ):
-                    out["evalue"] = f"timed out after {self.timeout} s"
-            self._event(
-                index, "timeout", f"cell {index + 1} timed out after {self.timeout} s and was interrupted"
-            )
-            if not self._responds(self._probe_left()):
-                self._stop(
-                    index,
-                    f"cell {index + 1} timed out after {self.timeout} s and the kernel ignored the interrupt",
-                )
-                self._kill()
-        if grade and status == "ok":
-            for out in cell.outputs:
-                if out.get("output_type") == "stream" and out.get("name") == "stderr":
-                    out["name"] = "stdout"
-                    self._event(index, "stderr", "stderr of a passing test kept as stdout")
-        if grade and status is None and not any(o.get("output_type") == "error" for o in cell.outputs):
-            # No reply at all: an unexecuted test must not get nbgrader's "no output, full marks".
-            cell.outputs.append(_error_output("NotRun", "this test produced no execution reply"))
-        elif grade and status == "error" and not any(o.get("output_type") == "error" for o in cell.outputs):
-            cell.outputs.append(_error_output(content.get("ename", "Error"), content.get("evalue", "")))
+            self._after_timeout(cell, index)
         if grade:
-            self._shorten_tracebacks(cell)
+            self._settle_graded(cell, index, content)
+        self._note_outcome(cell, index, content, grade)
+        return cell, resources
+
+    def _kernel_died(self, cell, index: int) -> None:
+        """The kernel died while cell ``index`` ran: the run stops here, saying why if a limit ended it."""
+        limit = getattr(self.km, "exit_reason", lambda: None)()
+        if limit:
+            self._stop(index, f"the kernel was stopped in cell {index + 1}: it {limit}")
+            text = f"the kernel was stopped while running this cell: it {limit}"
+        else:
+            why = "(os._exit, a crash, or out of memory)"
+            self._stop(index, f"the kernel died while running cell {index + 1} {why}")
+            text = f"the kernel died while running this cell {why}"
+        cell.outputs.append(error_output("DeadKernelError", text))
+
+    def _note_outcome(self, cell, index: int, content: dict, grade: bool) -> None:
+        """A sandbox limit the cell hit, or the error of a cell that is not a test, as an event."""
         limit = self._limit_hit(cell, content)
         if limit:
             self._event(index, "limit", f"cell {index + 1} stopped: it {limit}")
-        elif not grade and status == "error" and content.get("ename") not in (None, "CellTimeoutError"):
+        elif (
+            not grade
+            and content.get("status") == "error"
+            and content.get("ename") not in (None, "CellTimeoutError")
+        ):
             why = _first_line(content.get("evalue"))
             self._event(
                 index,
                 "error",
                 f"cell {index + 1} (not a test) raised {content.get('ename')}" + (f": {why}" if why else ""),
             )
-        return cell, resources
-
-    def _judge(self, cell, index: int):
-        """The test cell's outputs, decided by the judge (:mod:`autograder.run.judge`): the kernel only
-        answers the calls of the learner's functions that the checks make."""
-        from .judge import KernelGone, KernelLearner, NotJudgeable, judge_cell, judged_calls
-
-        gid = cell.metadata.get("nbgrader", {}).get("grade_id")
-        source = self._sources.get(gid, cell.source) if self._sources is not None else cell.source
-        if self._sources is not None and gid not in self._sources:
-            cell.outputs = [
-                _error_output("JudgeError", "this test cell is not one of the assignment's: it scores 0")
-            ]
-            self._event(index, "judge", f"cell {index + 1}: a test cell the gradebook does not know ({gid})")
-            return cell
-        try:
-            calls = judged_calls(source)
-        except NotJudgeable as exc:
-            cell.outputs = [_error_output("JudgeError", f"the grader cannot judge this test cell: {exc}")]
-            self._event(index, "judge", f"cell {index + 1}: {exc}")
-            return cell
-        learner = KernelLearner(self.kc, self.km, time.monotonic() + self.timeout, self.probe_seconds)
-        try:
-            verdict = judge_cell(calls, learner, self._seed)
-        except KernelGone as exc:
-            if exc.dead:
-                limit = getattr(self.km, "exit_reason", lambda: None)()
-                why = f"it {limit}" if limit else "(os._exit, a crash, or out of memory)"
-                self._stop(index, f"the kernel died while cell {index + 1} was judged {why}")
-                cell.outputs = [
-                    _error_output("DeadKernelError", f"the kernel died while this test ran {why}")
-                ]
-            else:
-                self._stop(
-                    index,
-                    f"cell {index + 1} timed out after {self.timeout} s and the kernel ignored the interrupt",
-                )
-                self._kill()
-                cell.outputs = [_error_output("CellTimeoutError", f"timed out after {self.timeout} s")]
-            return cell
-        finally:
-            self.timings["calls"] += learner.seconds
-        cell.outputs = verdict.outputs
-        return cell
 
     def on_cell_executed(self, **kwargs):
         self._reply = kwargs.get("execute_reply")
@@ -391,141 +263,6 @@ class _Guard(HasTraits):
         except TraitError:
             parent = None
         return parent(**kwargs) if callable(parent) else None
-
-    def output(self, outs, msg, display_id, cell_index):
-        if self._cut and not self.output_hook_stack[msg["parent_header"].get("msg_id")]:
-            # Past the cut every output of the cell is dropped: drop it before nbclient builds and
-            # validates an output node for it (for a cell printing 100 MB, most of the grader's
-            # CPU while the cell runs). An output widget's capture (a hook) goes on as before.
-            return None
-        out = super().output(outs, msg, display_id, cell_index)
-        if out is None:
-            return out
-        size = _size(out)
-        self._chars += size
-        if self._over_notebook_output(outs, out, size, cell_index):  # issue 22
-            return None
-        if self._chars <= self.max_output_chars:
-            return out
-        if outs and outs[-1] is out:
-            outs.pop()
-        if not self._cut:
-            self._cut = True
-            keep = max(0, self.max_output_chars - (self._chars - size))
-            if out.get("output_type") == "stream":
-                out["text"] = out["text"][:keep]
-                outs.append(out)
-            note = nbformat.v4.new_output(
-                "stream",
-                name="stdout",
-                text=f"\n[output cut by the grader after {self.max_output_chars:,} characters]\n",
-            )
-            outs.append(note)
-            self._event(
-                cell_index,
-                "output",
-                f"cell {cell_index + 1}: output cut after {self.max_output_chars:,} characters",
-            )
-        return None
-
-    @staticmethod
-    def _shorten_tracebacks(cell):
-        """A test's error shows as ``Name: message`` only: the diagnosis is in the message, and the
-        full traceback would quote the hidden test lines and the checker's internals."""
-        for out in cell.outputs:
-            if out.get("output_type") == "error":
-                out["traceback"] = [f"\x1b[0;31m{out.get('ename', 'Error')}\x1b[0m: {out.get('evalue', '')}"]
-
-    # --- caps of the whole run (issue 22) --------------------------------------------------------------
-    # The per-cell output cut above counted each cell on its own and only outputs' data; a notebook of
-    # 300 cells printing 190,000 characters each, or one display with 50 MB of metadata, went through
-    # whole. Here every output's data *and* metadata counts towards one budget per notebook, and so do
-    # the two ways nbclient writes outputs without calling output(): a display updated by id (it
-    # rewrites every output with that id, in any cell) and a widget's state (saved in the notebook's
-    # metadata). Past the budget they are dropped, noted once per notebook. The run's wall clock: no cell
-    # starts after run_seconds, and none runs past it (nbclient's per-cell timeout is cut to what is
-    # left), so a job ends before its hard limit kills it and the tests that ran keep their points.
-
-    def _start_run_caps(self) -> None:
-        self._run_started = time.monotonic()
-        self._notebook_chars = 0
-        self._notebook_cut_cells: set = set()
-
-    def _notebook_budget_spent(self, size: int, cell_index) -> bool:
-        """Count ``size`` characters against the notebook's budget; True (and a note, the first time)
-        if they do not fit."""
-        cap = self.max_notebook_output_chars
-        if not cap:
-            return False
-        if self._notebook_chars + size <= cap:
-            self._notebook_chars += size
-            return False
-        if not self._notebook_cut_cells:  # said once: 300 flooding cells are one problem
-            where = f"cell {cell_index + 1}" if isinstance(cell_index, int) else "a display update"
-            self._event(
-                cell_index,
-                "output",
-                f"output dropped from {where} on: the notebook's output reached the cap of {cap:,} "
-                "characters (--max-output)",
-            )
-        self._notebook_cut_cells.add(cell_index)
-        return True
-
-    def _over_notebook_output(self, outs, out, size: int, cell_index: int) -> bool:
-        if not self._notebook_budget_spent(size, cell_index):
-            return False
-        if outs and outs[-1] is out:
-            outs.pop()
-        if not self._cut:
-            self._cut = True  # the cell's later outputs are dropped before nbclient builds them
-            outs.append(
-                nbformat.v4.new_output(
-                    "stream",
-                    name="stdout",
-                    text=f"\n[output dropped by the grader: the notebook's output reached "
-                    f"{self.max_notebook_output_chars:,} characters]\n",
-                )
-            )
-        return True
-
-    def _update_display_id(self, display_id, msg):
-        targets = sum(len(v) for v in self._display_id_map.get(display_id, {}).values())
-        content = msg.get("content", {})
-        size = _size({"data": content.get("data", {}), "metadata": content.get("metadata", {})})
-        if targets and self._notebook_budget_spent(size * targets, "update"):
-            return None
-        return super()._update_display_id(display_id, msg)
-
-    def handle_comm_msg(self, outs, msg, cell_index):
-        content = msg.get("content", {})
-        size = len(json.dumps(content.get("data", {}), default=str)) + sum(
-            len(b) for b in msg.get("buffers") or []
-        )
-        if self._notebook_budget_spent(size, cell_index):
-            return None
-        return super().handle_comm_msg(outs, msg, cell_index)
-
-    def _run_left(self) -> float | None:
-        if not self.run_seconds:
-            return None
-        return self.run_seconds - (time.monotonic() - self._run_started)
-
-    def _check_run_time(self, index: int) -> None:
-        left = self._run_left()
-        if self._stopped is None and left is not None and left <= 0:
-            self._stop(
-                index,
-                f"the notebook ran longer than {self.run_seconds} s in all: cell {index + 1} and "
-                "every later cell were not run (--job-timeout)",
-            )
-
-    def _get_timeout(self, cell):
-        timeout = super()._get_timeout(cell)
-        left = self._run_left()
-        if left is None:
-            return timeout
-        left = max(1, int(left + 0.999))
-        return left if timeout is None else min(timeout, left)
 
     # --- helpers ------------------------------------------------------------------------------------
 
@@ -551,72 +288,6 @@ class _Guard(HasTraits):
     def _stop(self, index, reason):
         self._stopped = reason
         self._event(index, "stopped", reason)
-
-    def _mark_unexecuted(self, nb):
-        for index, cell in enumerate(nb.cells):
-            if is_grade(cell) and index not in self._done:
-                cell.outputs = [_error_output("NotRun", f"this test was not run: {self._stopped}")]
-
-    def _silent(self, expression: str):
-        """Evaluate ``expression`` in the kernel without touching the notebook; its repr, or None."""
-        from jupyter_core.utils import ensure_async, run_sync
-
-        async def go():
-            msg_id = await ensure_async(
-                self.kc.execute("", silent=True, store_history=False, user_expressions={"r": expression})
-            )
-            reply = await self._wait_shell(msg_id, self.probe_seconds)
-            if reply is None:
-                return None
-            result = reply["content"].get("user_expressions", {}).get("r", {})
-            return result.get("data", {}).get("text/plain") if result.get("status") == "ok" else None
-
-        try:
-            return run_sync(go)()
-        except Exception:  # noqa: BLE001 - a broken kernel is reported by the next cell
-            return None
-
-    async def _wait_shell(self, msg_id, seconds):
-        from jupyter_core.utils import ensure_async
-
-        deadline = time.monotonic() + seconds
-        while (left := deadline - time.monotonic()) > 0:
-            try:
-                msg = await ensure_async(self.kc.shell_channel.get_msg(timeout=left))
-            except Empty:
-                return None
-            if msg["parent_header"].get("msg_id") == msg_id:
-                return msg
-        return None
-
-    def _probe_left(self) -> float:
-        """Seconds the kernel still has to answer after the last interrupt (:data:`PROBE_SECONDS`)."""
-        spent = time.monotonic() - self._interrupted if self._interrupted is not None else 0.0
-        return max(float(PROBE_MIN_SECONDS), self.probe_seconds - spent)
-
-    def _responds(self, seconds: float | None = None) -> bool:
-        from jupyter_core.utils import ensure_async, run_sync
-
-        async def go():
-            msg_id = await ensure_async(self.kc.kernel_info())
-            wait = self.probe_seconds if seconds is None else seconds
-            return await self._wait_shell(msg_id, wait) is not None
-
-        try:
-            return run_sync(go)()
-        except Exception:  # noqa: BLE001
-            return False
-
-    def _kill(self):
-        from jupyter_core.utils import ensure_async, run_sync
-
-        async def go():
-            await ensure_async(self.km.shutdown_kernel(now=True))
-
-        try:
-            run_sync(go)()
-        except Exception:  # noqa: BLE001 - already dead
-            pass
 
 
 class SelfCheckExecute(_Guard, ExecutePreprocessor):
@@ -693,32 +364,6 @@ def __getattr__(name):
         cls = globals()["GuardedExecute"] = _guarded_execute()
         return cls
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-
-
-def _recorded_sources(resources) -> dict | None:
-    """The sources of the assignment's test cells as the gradebook recorded them (hidden tests
-    included), by grade id; None when the notebook is not run by nbgrader's autograde."""
-    info = (resources or {}).get("nbgrader") or {}
-    if not info.get("db_url") or not info.get("notebook") or not info.get("assignment"):
-        return None
-    from nbgrader.api import Gradebook, MissingEntry
-
-    with Gradebook(info["db_url"]) as gb:
-        try:
-            notebook = gb.find_notebook(info["notebook"], info["assignment"])
-        except MissingEntry:
-            return {}
-        return {c.name: c.source for c in notebook.source_cells if c.cell_type == "code"}
-
-
-def _size(out) -> int:
-    if out.get("output_type") == "stream":
-        return len(out.get("text", ""))
-    if out.get("output_type") == "error":
-        return len(out.get("evalue", "")) + sum(map(len, out.get("traceback", [])))
-    data = sum(len(v) if isinstance(v, str) else len(json.dumps(v)) for v in out.get("data", {}).values())
-    meta = out.get("metadata") or {}
-    return data + (len(json.dumps(meta, default=str)) if meta else 0)  # issue 22: metadata counts too
 
 
 def run_problems(nb) -> list[str]:

@@ -26,7 +26,7 @@ REPO = Path(__file__).resolve().parents[2]
 GENERIC = None if os.environ.get("EKF_FIXTURES", "").strip().lower() == "all" else fx.DEFAULT_GENERIC
 EXPECTED = fx.expectations(generic=GENERIC)
 #: Seconds per cell while grading the corpus: the two hang cases cost this much each (and the one
-#: ignoring the interrupt autograder.run.executor.PROBE_SECONDS more). Set from measurement
+#: ignoring the interrupt autograder.run.kernel_probe.PROBE_SECONDS more). Set from measurement
 #: (`python bench/bench_grading.py --parts cells`, bench/README.md, 2026-12-17, 2 cores shared
 #: with other work): the slowest cell of any chapter's correct notebook, hidden tests included
 #: (in ten chapters of eleven the first import cell), took 0.97 and 1.97 s one notebook at a time

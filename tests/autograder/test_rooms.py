@@ -22,7 +22,6 @@ LARGER = {
     "autograder.checks.kit": "not split yet (issue 21, the checks)",
     "autograder.checks.models": "not split yet (issue 21, the checks)",
     "autograder.checks.probes": "not split yet (issue 21, one localizer loop)",
-    "autograder.run.executor": "not split yet (issue 21, the run room)",
     "autograder.run.notebooks": "not split yet (issue 21, the run room)",
     "autograder.selfcheck": "not split yet (issue 21, the self-check)",
 }

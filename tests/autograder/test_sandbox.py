@@ -664,7 +664,7 @@ def test_setup_says_why_before_it_installs_bubblewrap(monkeypatch):
 def test_a_kernel_ignoring_the_interrupt_is_stopped_probe_seconds_after_it(tmp_path):
     # The kernel has PROBE_SECONDS from the interrupt to answer, nbclient's wait for the cell's last
     # output included; it used to get them after that wait (4 s more for every such hang).
-    from autograder.run import executor
+    from autograder.run import executor, kernel_probe
 
     hang = "import signal\nsignal.signal(signal.SIGINT, signal.SIG_IGN)\nwhile True:\n    pass"
     test = nbformat.v4.new_code_cell("assert True")
@@ -687,7 +687,7 @@ def test_a_kernel_ignoring_the_interrupt_is_stopped_probe_seconds_after_it(tmp_p
     run._async_handle_timeout, run._kill = interrupted, killed
     out, _ = run.preprocess(nb, {"metadata": {"path": str(tmp_path)}})
     waited = seen["kill"] - seen["interrupt"]
-    assert executor.PROBE_SECONDS - 0.2 <= waited < executor.PROBE_SECONDS + 1.5, waited
+    assert kernel_probe.PROBE_SECONDS - 0.2 <= waited < kernel_probe.PROBE_SECONDS + 1.5, waited
     assert out.metadata[executor.METADATA_KEY]["stopped"] == (
         "cell 1 timed out after 2 s and the kernel ignored the interrupt"
     )
@@ -730,7 +730,7 @@ def test_a_kernel_client_is_ready_once_the_kernel_answered_without_waiting_for_s
     # jupyter_client waits for 0.2 s of silence on iopub after the handshake: a third of a kernel's start.
     import asyncio
 
-    from autograder.run.executor import PromptClient
+    from autograder.run.prompt_client import PromptClient
 
     reply = {"msg_type": "kernel_info_reply", "content": {"protocol_version": "5.3"}, "parent_header": {}}
     status = [{"msg_type": "status", "content": {"execution_state": s}} for s in ("starting", "busy", "idle")]
@@ -748,7 +748,7 @@ def test_a_kernel_client_is_ready_once_the_kernel_answered_without_waiting_for_s
 def test_a_kernel_client_asks_again_until_iopub_is_connected(monkeypatch):
     import asyncio
 
-    from autograder.run.executor import PromptClient
+    from autograder.run.prompt_client import PromptClient
 
     reply = {"msg_type": "kernel_info_reply", "content": {"protocol_version": "5.3"}, "parent_header": {}}
     shell, iopub = _Channel([reply, reply]), _Channel([])

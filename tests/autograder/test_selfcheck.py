@@ -17,6 +17,7 @@ import pytest
 from autograder import selfcheck
 from autograder.fixtures import make_fixtures as fx
 from autograder.run import executor, notebooks
+from autograder.run.graded_cells import error_output
 
 REPO = Path(__file__).resolve().parents[2]
 CH5 = "ch05_ekf_update"
@@ -131,7 +132,7 @@ def test_outcomes_score_like_nbgrader_and_label_by_heading(ch5):
     nb = fx.blank(ch5)
     for cell in nb.cells:
         if notebooks.is_grade(cell):
-            cell.outputs = [executor._error_output("CheckFailed", "wrong")]
+            cell.outputs = [error_output("CheckFailed", "wrong")]
     cell = ch5.cell(nb, "ex2_forward_jacobian_test")
     cell.outputs = [nbformat.v4.new_output("stream", name="stdout", text="✓ fine\n")]
     result = {e.grade_id: e for e in notebooks.outcomes(nb)}
