@@ -1,6 +1,6 @@
 """The book page's geometry, named once.
 
-The demos draw their frames for these sizes (:mod:`ekf_display.demos.base`), the book's figure hook
+The demos draw their frames for these sizes (:mod:`ekf_display.demos.forms`), the book's figure hook
 re-lays out a figure for a phone with them (:mod:`ekf_course.figures`), the book's stylesheet switches
 to the phone layout at :data:`NARROW_BREAKPOINT_PX` (``book/_static/custom.css``, checked against this
 module by ``tests/book/test_geometry.py``), and the browser tests measure what a reader sees against

@@ -18,12 +18,13 @@ pyplot, so none leaks and the notebook's inline backend never shows one a second
 
 Each :class:`Demo` draws its frames in the :class:`Form` of where they are shown: live in Jupyter,
 in the book, and for a two-panel demo also on a phone, panels stacked (why, and the sizes: the
-docstring of :mod:`.base`).
+docstring of :mod:`.forms`).
 
-Layout: :mod:`.base` holds the shared machinery (modes, :class:`Demo`, :class:`Form`, the compact
-figure, the static form, sliders); each chapter's demo has its own module (:mod:`.range_curve` for chapter 0,
-:mod:`.unicycle` 2, :mod:`.tangent` 3, :mod:`.predict` 4, :mod:`.update` 5, :mod:`.localizer` 6,
-:mod:`.linearization` 10). Every name is also available here, as ``ekf_display.demos.update_demo``.
+Layout: the shared machinery is :mod:`.base` (the modes, :class:`Demo`), :mod:`.forms` (:class:`Form`
+and the sizes), :mod:`.render` (the compact figure, the frames of the static form), :mod:`.drawing`
+(axes, titles, the robot) and :mod:`.controls` (sliders, the Run row); each chapter's demo has its
+own module (:mod:`.range_curve` for chapter 0, :mod:`.unicycle` 2, :mod:`.tangent` 3, :mod:`.predict`
+4, :mod:`.update` 5, :mod:`.localizer` 6, :mod:`.linearization` 10). Every name is also available here, as ``ekf_display.demos.update_demo``.
 """
 
 from __future__ import annotations
@@ -31,32 +32,28 @@ from __future__ import annotations
 from .base import (  # noqa: F401
     BUTTON_INTERVAL_MS,
     DEMO_MODE_ENV,
+    LIVE,
+    SLIDER_INTERVAL_MS,
+    STATIC,
+    Demo,
+    demo_mode,
+)
+from .drawing import MARGINS, N_SIGMA  # noqa: F401
+from .forms import (  # noqa: F401
     DESKTOP_COLUMN_PX,
-    EMBED_LIMIT_MB,
     FIGSIZE,
     LEGEND_SIZE,
     LEGIBLE_PX,
-    LIVE,
-    LIVE_DPI,
-    MARGINS,
-    MAX_FRAMES,
-    N_SIGMA,
     NARROW_BREAKPOINT_PX,
     ONE_PANEL_BOOK,
     ONE_PANEL_LIVE,
     ONE_PANEL_PHONE,
     PHONE_COLUMN_PX,
-    PNG_COLORS,
-    SLIDER_INTERVAL_MS,
-    STATIC,
-    STATIC_DPI,
     TEXT_SIZE,
     TITLE_SIZE,
     UPDATE_FIGSIZE,
     WIDE_FIGSIZE,
-    Demo,
     Form,
-    demo_mode,
     shown_text_px,
 )
 from .linearization import (  # noqa: F401
@@ -119,6 +116,7 @@ from .range_curve import (  # noqa: F401
     range_tangent,
     true_range,
 )
+from .render import EMBED_LIMIT_MB, LIVE_DPI, MAX_FRAMES, PNG_COLORS, STATIC_DPI  # noqa: F401
 from .tangent import (  # noqa: F401
     TangentFrame,
     draw_tangent,

@@ -11,20 +11,10 @@ from ekf_ref.angles import wrap_angle
 from ekf_ref.models import range_bearing_H, range_bearing_h
 
 from .. import plotting as pl
-from .base import (
-    LEGEND_SIZE,
-    N_SIGMA,
-    WIDE_FIGSIZE,
-    Demo,
-    Form,
-    _axis_fonts,
-    _finite,
-    _slider_controls,
-    _stacked_axes,
-    _title,
-    _two_axes,
-    _values,
-)
+from .base import Demo
+from .controls import _finite, _slider_controls, _values
+from .drawing import N_SIGMA, _axis_fonts, _stacked_axes, _title, _two_axes
+from .forms import LEGEND_SIZE, WIDE_FIGSIZE, Form
 
 # --- chapter 10: linearization error grows with uncertainty -------------------------------------------
 

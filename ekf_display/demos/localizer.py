@@ -13,22 +13,10 @@ from ekf_ref.localizer import estimation_error, run_localizer
 from ekf_ref.scenario import DEFAULT_Q_STD, DEFAULT_R_STD, DEFAULT_SEED, simulate
 
 from .. import plotting as pl
-from .base import (
-    LEGEND_SIZE,
-    N_SIGMA,
-    SLIDER_INTERVAL_MS,
-    Demo,
-    Form,
-    _axis_fonts,
-    _finite,
-    _limits,
-    _one_axes,
-    _robot,
-    _run_row,
-    _slider,
-    _stacked_axes,
-    _two_axes,
-)
+from .base import SLIDER_INTERVAL_MS, Demo
+from .controls import _finite, _run_row, _slider
+from .drawing import N_SIGMA, _axis_fonts, _limits, _one_axes, _robot, _stacked_axes, _two_axes
+from .forms import LEGEND_SIZE, Form
 
 # --- chapter 6: the full localizer --------------------------------------------------------------------
 

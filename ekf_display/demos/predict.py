@@ -12,21 +12,9 @@ from ekf_ref.filters import ekf_predict
 from ekf_ref.models import unicycle_F, unicycle_f
 
 from .. import plotting as pl
-from .base import (
-    BUTTON_INTERVAL_MS,
-    N_SIGMA,
-    ONE_PANEL_BOOK,
-    ONE_PANEL_LIVE,
-    ONE_PANEL_PHONE,
-    Demo,
-    Form,
-    _axis_fonts,
-    _ellipse_extent,
-    _fill_equal,
-    _limits,
-    _one_axes,
-    _robot,
-)
+from .base import BUTTON_INTERVAL_MS, Demo
+from .drawing import N_SIGMA, _axis_fonts, _ellipse_extent, _fill_equal, _limits, _one_axes, _robot
+from .forms import ONE_PANEL_BOOK, ONE_PANEL_LIVE, ONE_PANEL_PHONE, Form
 
 # --- chapter 4: the EKF predict step ------------------------------------------------------------------
 

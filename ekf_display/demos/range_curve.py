@@ -11,18 +11,10 @@ import numpy as np
 from ekf_ref.models import range_to
 
 from .. import plotting as pl
-from .base import (
-    ONE_PANEL_BOOK,
-    ONE_PANEL_LIVE,
-    ONE_PANEL_PHONE,
-    Demo,
-    Form,
-    _axis_fonts,
-    _finite,
-    _one_axes,
-    _slider_controls,
-    _values,
-)
+from .base import Demo
+from .controls import _finite, _slider_controls, _values
+from .drawing import _axis_fonts, _one_axes
+from .forms import ONE_PANEL_BOOK, ONE_PANEL_LIVE, ONE_PANEL_PHONE, Form
 
 # --- chapters 0 and 3: the range curve and its tangent ----------------------------------------------
 

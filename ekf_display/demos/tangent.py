@@ -7,17 +7,10 @@ from typing import NamedTuple
 import numpy as np
 
 from .. import plotting as pl
-from .base import (
-    ONE_PANEL_BOOK,
-    ONE_PANEL_LIVE,
-    ONE_PANEL_PHONE,
-    Demo,
-    Form,
-    _finite,
-    _one_axes,
-    _slider_controls,
-    _values,
-)
+from .base import Demo
+from .controls import _finite, _slider_controls, _values
+from .drawing import _one_axes
+from .forms import ONE_PANEL_BOOK, ONE_PANEL_LIVE, ONE_PANEL_PHONE, Form
 from .range_curve import (
     CURVE_POINTS,
     ERROR_BAR_X,

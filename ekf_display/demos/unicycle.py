@@ -11,22 +11,10 @@ import numpy as np
 from ekf_ref.models import unicycle_f
 
 from .. import plotting as pl
-from .base import (
-    ONE_PANEL_BOOK,
-    ONE_PANEL_LIVE,
-    ONE_PANEL_PHONE,
-    Demo,
-    Form,
-    _axis_fonts,
-    _fill_equal,
-    _finite,
-    _limits,
-    _one_axes,
-    _robot,
-    _run_row,
-    _slider,
-    _values,
-)
+from .base import Demo
+from .controls import _finite, _run_row, _slider, _values
+from .drawing import _axis_fonts, _fill_equal, _limits, _one_axes, _robot
+from .forms import ONE_PANEL_BOOK, ONE_PANEL_LIVE, ONE_PANEL_PHONE, Form
 
 # --- chapter 2: the unicycle vs a frozen linear model -------------------------------------------------
 

@@ -13,19 +13,10 @@ from ekf_ref.filters import ekf_predict, ekf_update, range_bearing_residual
 from ekf_ref.models import range_bearing_H, range_bearing_h, unicycle_F, unicycle_f
 
 from .. import plotting as pl
-from .base import (
-    BUTTON_INTERVAL_MS,
-    LEGEND_SIZE,
-    N_SIGMA,
-    UPDATE_FIGSIZE,
-    Demo,
-    Form,
-    _axis_fonts,
-    _robot,
-    _slider,
-    _stacked_axes,
-    _two_axes,
-)
+from .base import BUTTON_INTERVAL_MS, Demo
+from .controls import _slider
+from .drawing import N_SIGMA, _axis_fonts, _robot, _stacked_axes, _two_axes
+from .forms import LEGEND_SIZE, UPDATE_FIGSIZE, Form
 
 # --- chapter 5: the EKF update step -------------------------------------------------------------------
 

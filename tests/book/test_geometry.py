@@ -23,8 +23,8 @@ def test_every_media_query_is_a_named_breakpoint():
 
 def test_the_demos_and_the_figure_hook_read_the_same_numbers():
     from ekf_course import figures
-    from ekf_display.demos import base
+    from ekf_display.demos import forms
 
     for name in ("LEGIBLE_PX", "PHONE_COLUMN_PX"):
-        assert getattr(figures, name) is getattr(geometry, name) is getattr(base, name)
-    assert base.NARROW_BREAKPOINT_PX == geometry.NARROW_BREAKPOINT_PX
+        assert getattr(figures, name) is getattr(geometry, name) is getattr(forms, name)
+    assert forms.NARROW_BREAKPOINT_PX == geometry.NARROW_BREAKPOINT_PX

@@ -249,7 +249,7 @@ def test_figure_text_is_legible(shown, built_book):
 @on(DEMO_VISITS)
 def test_demo_frame_text_is_legible(shown):
     """The frame a screen shows (a two-panel demo's phone form on a phone, its book form on a
-    desktop: ekf_display/demos/base.py) has no text under LEGIBLE_PX once scaled to the column."""
+    desktop: ekf_display/demos/forms.py) has no text under LEGIBLE_PX once scaled to the column."""
     frames = [f for f in _figures(shown) if f["animation"]]
     assert frames, "a demo chapter without an animation"
     for frame in frames:
@@ -338,7 +338,7 @@ def test_chapter_solutions_open_and_close(shown):
         assert body.is_visible(), f"written answer {i} did not open"
 
 
-#: Pages whose demo has a phone form besides its book form (two panels: ekf_display/demos/base.py).
+#: Pages whose demo has a phone form besides its book form (two panels: ekf_display/demos/forms.py).
 TWO_FORM_DEMOS = {"ch05_ekf_update", "ch06_localizer", "ch09_debugging", "ch10_connections"}
 #: The buttons of matplotlib's animation player, in their order, by their accessible names.
 PLAYER_BUTTONS = [

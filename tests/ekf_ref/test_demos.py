@@ -428,7 +428,7 @@ def test_two_panel_demos_are_side_by_side_in_the_book_and_stacked_on_a_phone(mak
     # The phone form is a phone's width: no wider than the smallest phone's screen (it is scaled to
     # the column; its text is measured scaled, above).
     png = demo.png(dpi=D.STATIC_DPI, form="phone", **params)
-    assert int.from_bytes(png[16:20], "big") <= D.base.PHONE_SCREEN_PX[0]
+    assert int.from_bytes(png[16:20], "big") <= D.forms.PHONE_SCREEN_PX[0]
 
 
 @pytest.mark.parametrize("make", TWO_PANEL_DEMOS, ids=lambda f: f.__name__)
@@ -473,10 +473,10 @@ def _sticks_out(fig) -> list[str]:
 @pytest.mark.parametrize("make", list(D.DEMOS.values()), ids=lambda f: f.__name__)
 def test_nothing_of_a_book_frame_is_cut_off(make, quiet):
     demo = make()
-    frames = D.base._thin(demo.frames, D.MAX_FRAMES)
+    frames = D.render._thin(demo.frames, D.MAX_FRAMES)
     # Evenly spaced frames and the first two: the localizer's longest titles (NIS in the thousands)
     # come at its first steps.
-    picks = frames[:2] + D.base._thin(frames, 4)
+    picks = frames[:2] + D.render._thin(frames, 4)
     for form in ("book", "phone"):
         if form not in demo.forms:
             continue
@@ -496,11 +496,11 @@ def test_a_two_panel_phone_frame_fits_a_360_by_740_screen_with_its_controls(make
     """Issue 23: on a 360 x 740 phone the frame, its slider and its buttons are seen at once, under
     the page's top bar (before: chapters 6, 9 and 10 were 775 to 887 px tall)."""
     demo = make()
-    width, height = D.base.PHONE_SCREEN_PX
+    width, height = D.forms.PHONE_SCREEN_PX
     for params in (demo.frames[0], demo.frames[-1]):
         fig, natural = _drawn(demo, "phone", params)
         shown = fig.bbox.height * min(1.0, PHONE_COLUMN / natural)
-        total = D.base.PHONE_TOP_BAR_PX + shown + D.base.PLAYER_CONTROLS_PX
+        total = D.forms.PHONE_TOP_BAR_PX + shown + D.forms.PLAYER_CONTROLS_PX
         assert total <= height, f"{total:.0f} px on a {width} x {height} screen"
 
 
@@ -536,7 +536,7 @@ def test_a_two_panel_demo_brings_both_forms_and_picks_one_by_the_window_width(qu
 def test_the_book_uses_the_columns_and_threshold_the_browser_tests_measure():
     from ekf_course import figures
 
-    assert (D.base.PHONE_COLUMN_PX, D.base.DESKTOP_COLUMN_PX, D.base.LEGIBLE_PX) == (
+    assert (D.forms.PHONE_COLUMN_PX, D.forms.DESKTOP_COLUMN_PX, D.forms.LEGIBLE_PX) == (
         PHONE_COLUMN,
         DESKTOP_COLUMN,
         LEGIBLE,
