@@ -34,7 +34,7 @@ parse:
     - deflist
 
 sphinx:
-  # book/_ext/ekf_book.py serves book/_vendor/ (made by `ekf-course setup`) as an extra static
+  # book/_ext/ekf_book/offline.py serves book/_vendor/ (made by `ekf-course setup`) as an extra static
   # path, switches sphinx-thebe off and strips the CDN stylesheet of matplotlib's animations.
   local_extensions:
     ekf_book: _ext
@@ -63,7 +63,7 @@ sphinx:
     html_context:
       # Dark mode follows the system setting until the reader picks one (the theme remembers it).
       default_mode: auto
-      # The header's Launch menu (book/_ext/ekf_book.py, glossary.md "Running a chapter"): the
+      # The header's Launch menu (book/_ext/ekf_book/launch.py, glossary.md "Running a chapter"): the
       # learner's own JupyterLab, and a JupyterHub when both of the next two are set (nbgitpuller).
       ekf_jupyterlab_url: "http://localhost:8888"
       ekf_jupyterhub_url: ""

@@ -80,7 +80,7 @@ def build_jobs() -> int:
     Jupyter Book 1's command line has no ``-j``; its ``build_sphinx`` takes ``jobs``. Sphinx reads in
     parallel only when more than five pages changed (a first build, a change to ``ekf_ref``), in
     chunks of pages; the book's extension declares the two Jupyter Book extensions that do not say
-    so parallel-safe (``book/_ext/ekf_book.py``)."""
+    so parallel-safe (``book/_ext/ekf_book/__init__.py``)."""
     raw = os.environ.get("EKF_BUILD_JOBS", "").strip()
     if not raw:
         return max(1, min(os.cpu_count() or 1, 4))

@@ -8,7 +8,7 @@
   desktop's text column: a two-panel figure 11 inches wide is shown at about 0.63 of its size at
   1280 px, so its smallest text is raised to about 12.7 pt;
 - is a PNG that carries three facts in ``iTXt`` chunks, which the book's Sphinx extension
-  (``book/_ext/ekf_book.py``) and the browser tests read:
+  (``book/_ext/ekf_book/images.py``) and the browser tests read:
 
   ``ekf:alt``
       a text alternative in the figure's own words: its title, and for each panel its title,

@@ -4,7 +4,7 @@ By default a Jupyter Book page loads MathJax, require.js and the ipywidgets HTML
 ``ekf-course setup`` installs them instead with npm (``book/package.json`` and
 ``book/package-lock.json`` pin the versions; ``book/node_modules/`` is the install), and copies the
 few files a page needs into ``book/_vendor/`` (gitignored). The book's Sphinx extension
-(``book/_ext/ekf_book.py``) serves that folder as an extra static path and refuses to build
+(``book/_ext/ekf_book/offline.py``) serves that folder as an extra static path and refuses to build
 without it.
 
 The same npm install brings ``axe-core``, the accessibility audit the browser tests run on every

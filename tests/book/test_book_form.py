@@ -332,10 +332,12 @@ def test_the_sphinx_extension_strips_matplotlibs_cdn_stylesheet():
         import ekf_book
     finally:
         sys.path.pop(0)
-    assert "font-awesome" in JS_INCLUDE, "matplotlib's template changed: revisit ekf_book.CDN_STYLESHEET"
+    assert "font-awesome" in JS_INCLUDE, (
+        "matplotlib's template changed: revisit ekf_book.offline.CDN_STYLESHEET"
+    )
     doc = nodes.document(None, None)
     doc += nodes.raw("", JS_INCLUDE, format="html")
-    ekf_book.strip_cdn_stylesheets(None, doc)
+    ekf_book.offline.clean_raw_html(None, doc)
     text = doc.astext()
     assert "https://" not in text and "function Animation" in text
 
@@ -376,10 +378,10 @@ def _extension():
 
 def test_tex_becomes_the_few_characters_a_reader_would_say():
     ext = _extension()
-    assert ext.tex_to_text(r"\hat{\mathbf x}^-") == "x^-"
-    assert ext.tex_to_text(r"\partial\varphi/\partial\theta = -1") == "∂φ/∂θ = -1"
-    assert ext.tex_to_text(r"\frac{d_x}{r}") == "d_x/r"
-    assert ext.tex_to_text(r"2 \times 3") == "2 × 3"
+    assert ext.search.tex_to_text(r"\hat{\mathbf x}^-") == "x^-"
+    assert ext.search.tex_to_text(r"\partial\varphi/\partial\theta = -1") == "∂φ/∂θ = -1"
+    assert ext.search.tex_to_text(r"\frac{d_x}{r}") == "d_x/r"
+    assert ext.search.tex_to_text(r"2 \times 3") == "2 × 3"
 
 
 def _page_doctree():
@@ -413,7 +415,7 @@ def _page_doctree():
 
 def test_search_text_is_prose_and_outputs_without_math_source_or_code():
     ext = _extension()
-    html = ext._page_html(_page_doctree(), ["text/html", "text/markdown", "text/plain"])
+    html = ext.search._page_html(_page_doctree(), ["text/html", "text/markdown", "text/plain"])
     assert html.startswith('<section id="sec-1">Deriving H ')
     assert "the gain K is negative here." in " ".join(html.split())
     assert "NIS 1.99" in html
@@ -432,7 +434,7 @@ def test_math_is_left_out_of_the_index_and_the_page_is_restored_in_order():
 
     doc = _page_doctree()
     before = doc.pformat()
-    ext.index_without_math(feed)(None, "p", "p.html", "t", doc)
+    ext.search.index_without_math(feed)(None, "p", "p.html", "t", doc)
     assert "mathbf" not in seen["text"] and "aligned" not in seen["text"]
     assert "Deriving H" in seen["text"], "math in a title is indexed as its letters"
     assert doc.pformat() == before, "the page must be written with its math where it was"
@@ -466,7 +468,7 @@ def test_a_figure_png_gives_its_image_alt_text_and_a_phone_twin(tmp_path):
         class env:
             docname = "chapters/ch01"
 
-    ext.describe_figures(App, doc)
+    ext.images.describe_figures(App, doc)
     wide, narrow = list(doc.findall(nodes.image))
     [note] = [p for p in doc.findall(nodes.paragraph) if "ekf-narrow-note" in p["classes"]]
     assert note.astext().startswith("On a narrow screen the 2 panels of this figure are stacked")
@@ -485,7 +487,7 @@ def test_the_solution_toggle_has_no_label_hiding_its_text():
         body = []
 
     node = {"classes": ["tag_hide-cell"], "prompt_show": "Show solution", "prompt_hide": "Hide solution"}
-    ext.visit_hide_cell(Writer, node)
+    ext.accessibility.visit_hide_cell(Writer, node)
     html = "".join(Writer.body)
     assert "<summary>" in html and "aria-label" not in html
     assert '<p class="collapsed admonition-title">Show solution</p>' in html
@@ -498,7 +500,7 @@ def test_the_animation_slider_gets_a_name():
     doc = nodes.document(None, None)
     html = DISPLAY_TEMPLATE.replace("{{", "{").replace("}}", "}").replace("{id}", "abc123")
     doc += nodes.raw("", html, format="html")
-    ext.clean_raw_html(None, doc)
+    ext.offline.clean_raw_html(None, doc)
     assert 'type="range" aria-label="Frame of the animation"' in doc.astext()
 
 

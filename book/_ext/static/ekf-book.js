@@ -1,4 +1,4 @@
-/* Every page (added by book/_ext/ekf_book.py): content wider than its column says that it scrolls.
+/* Every page (added by book/_ext/ekf_book/__init__.py): content wider than its column says that it scrolls.
  *
  * On a phone a display equation, a table, a code cell or a demo's frame can be wider than the
  * text column. Such a box scrolls sideways; this script gives it the class "ekf-scrolls", whose

@@ -1,4 +1,4 @@
-/* The search page's snippets (added to search.html only, by book/_ext/ekf_book.py).
+/* The search page's snippets (added to search.html only, by book/_ext/ekf_book/search.py).
  *
  * Sphinx's search downloads each result's page and cuts its snippet out of the page's main
  * element: that text holds the TeX source of the math (MathJax typesets it later) and the theme's
