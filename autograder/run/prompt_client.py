@@ -13,10 +13,10 @@ class PromptClient(AsyncKernelClient):
     """jupyter_client's asynchronous kernel client, ready as soon as the kernel is.
 
     jupyter_client's ``wait_for_ready`` ends by reading iopub until it has been silent for 0.2 s,
-    to drop the start-up messages; every kernel start paid those 0.2 s (a third of a sandboxed
-    kernel's start, ``bench/README.md``). Here the messages already there are dropped and no more
-    are waited for: nbclient and the judge read only the replies to their own requests (by
-    ``msg_id``), so a late status message of the start-up is ignored as it always was. The
+    to drop the start-up messages: 0.2 s of every kernel start (a third of a sandboxed kernel's
+    start, ``bench/README.md``). Here the messages already there are dropped and no more are waited
+    for: nbclient and the judge read only the replies to their own requests (by ``msg_id``), so a
+    late status message of the start-up is ignored. The
     handshake itself is jupyter_client's: a ``kernel_info_reply`` on shell and a message on iopub
     (the subscription is connected)."""
 

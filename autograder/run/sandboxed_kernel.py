@@ -126,7 +126,7 @@ class SandboxedKernelManager(AsyncKernelManager):
             self._stderr.join(2)
             raise SandboxUnavailable(f"the sandbox did not start: {self.sandbox_problem() or 'no report'}")
         # The kernel binds its sockets inside; this side reaches them through the sandbox's root, each
-        # only as the kernel's own socket (KernelSockets, issue 22).
+        # only as the kernel's own socket (KernelSockets).
         if getattr(self, "_sockets", None) is not None:
             self._sockets.close()  # a restarted kernel: the old sandbox's sockets are gone
         self._sockets = KernelSockets(pid, kernel_uid(), alive=lambda: self._sandbox_process.poll() is None)
@@ -138,8 +138,8 @@ class SandboxedKernelManager(AsyncKernelManager):
 
     async def _async_wait(self, pollinterval: float = 0.1) -> None:
         # jupyter_client polls a killed kernel's process every 0.1 s until it is gone; one SIGKILL
-        # to bwrap takes the whole sandbox down within milliseconds, so poll more often (each kill
-        # waited 0.1 s more than it had to).
+        # to bwrap takes the whole sandbox down within milliseconds, so poll more often (else each
+        # kill would wait up to 0.1 s more than it has to).
         await super()._async_wait(pollinterval=min(pollinterval, KILL_POLL_SECONDS))
 
     def cleanup_ipc_files(self):
