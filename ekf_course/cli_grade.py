@@ -14,8 +14,8 @@ def cmd_grade(args) -> int:
     from autograder.course_files import course_root
     from autograder.errors import GradeError
     from autograder.grading import batch
+    from autograder.run.limits import Limits
     from autograder.run.notebooks import NotebookCaps
-    from autograder.run.sandbox import Limits
 
     limits = Limits(
         memory=args.memory,
@@ -94,7 +94,7 @@ def cmd_export(args) -> int:
 
 
 def _size(text: str) -> int:
-    from autograder.run.sandbox import parse_size
+    from autograder.run.limits import parse_size
 
     try:
         return parse_size(text)

@@ -19,14 +19,14 @@ import time
 import warnings
 from pathlib import Path
 
-from ..run import sandbox as sandboxing
+from ..run.limits import Limits
 
 COURSE_ID = "ekf-lesson7"
 
 SEED_ENV = "EKF_GRADING_SEED"
 
 #: Characters of output (data and metadata) kept in a whole notebook (``--max-output``); each cell
-#: keeps at most :data:`autograder.run.executor.MAX_OUTPUT_CHARS` of it.
+#: keeps at most :data:`autograder.run.run_caps.MAX_OUTPUT_CHARS` of it.
 MAX_NOTEBOOK_OUTPUT = 5_000_000
 
 #: Put in front of every report.csv reason of a batch graded with ``--no-sandbox``.
@@ -86,7 +86,7 @@ def grade_job(job: dict, course: dict, root: Path) -> dict:
     os.environ["MPLBACKEND"] = "agg"
     warnings.filterwarnings("ignore")
     _ensure_path()
-    limits = sandboxing.Limits(**job["limits"]) if job.get("limits") else None
+    limits = Limits(**job["limits"]) if job.get("limits") else None
     api = _api(root, job["timeout"], sandbox=job.get("sandbox", True), limits=limits, caps=job.get("caps"))
     student, assignment = job["student"], job["assignment"]
     result = {"autograde": None, "feedback": None}

@@ -22,8 +22,6 @@ LARGER = {
     "autograder.checks.kit": "not split yet (issue 21, the checks)",
     "autograder.checks.models": "not split yet (issue 21, the checks)",
     "autograder.checks.probes": "not split yet (issue 21, one localizer loop)",
-    "autograder.run.executor": "not split yet (issue 21, the run room)",
-    "autograder.run.sandbox": "not split yet (issue 21, the run room)",
 }
 #: Import circles still open, each with why; it must be empty when issue 21 is done.
 CIRCLES = {
