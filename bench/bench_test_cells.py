@@ -19,9 +19,8 @@ Compiled modules. The kernels import ``ekf_ref`` and ``autograder`` from compile
 a learner's machine, where Python writes it at the first import (``--bytecode cached``, the
 default: compiled once into a temporary ``PYTHONPYCACHEPREFIX`` before the first run).
 ``--bytecode none`` keeps this process's environment; on the project's machine that has
-``PYTHONDONTWRITEBYTECODE=1`` and no bytecode, so every import compiles from source, and so does
-the re-import of the checks in every hidden test block (``fresh_checks``, about 0.03 s), which
-inflates the median cell.
+``PYTHONDONTWRITEBYTECODE=1`` and no bytecode, so every import compiles from source (the first
+cell's, and any a check makes lazily inside a test cell, which then inflates that cell).
 """
 
 from __future__ import annotations

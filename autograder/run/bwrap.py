@@ -5,8 +5,8 @@ bwrap reads its data from.
   of ``/etc`` (the loader cache, time zone, fonts) and a generated ``/etc/passwd``; the Python
   environment (``sys.prefix`` and the base interpreter's prefix); the folders the course packages were
   imported from (for an editable install the repository's ``autograder/``, ``ekf_ref/``,
-  ``ekf_display/`` and ``ekf_course/`` only, never ``solutions/``), which is where ``fresh_checks``
-  re-imports from. Writable: the two scratch tmpfs of :mod:`autograder.run.inside`. Fresh ``/proc``
+  ``ekf_display/`` and ``ekf_course/`` only, never ``solutions/``), which is where the notebook's
+  imports come from. Writable: the two scratch tmpfs of :mod:`autograder.run.inside`. Fresh ``/proc``
   and ``/dev``. Nothing else: no gradebook, no other submission, no course folder, no grader home.
 - **Namespaces**: new PID, network, IPC, UTS and mount namespaces; ``--die-with-parent`` and the PID
   namespace mean nothing started in the kernel outlives it (a double-forked daemon dies with it).

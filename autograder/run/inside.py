@@ -43,7 +43,7 @@ THREAD_ENV = (
     "OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS", "NUMEXPR_NUM_THREADS",
     "VECLIB_MAXIMUM_THREADS",
 )  # fmt: skip
-#: The course packages a notebook imports (``fresh_checks`` re-imports the first two; the chapters'
+#: The course packages a notebook imports (the checks and the reference, the demos; the chapters'
 #: computed prose uses ``ekf_course.prose``).
 PACKAGES = ("autograder", "ekf_ref", "ekf_display", "ekf_course")
 
