@@ -27,9 +27,8 @@ def _primary(subs: list[Submission]) -> tuple[dict, list[Submission]]:
 
 def _export(out: Path, subs: list[Submission], maxima: dict, sandbox: bool = True) -> None:
     """grades.csv through nbgrader's exporter; report.csv = its rows plus status and reason, then a
-    row for every file that speaks for no (student, chapter) of the gradebook. Without a sandbox every
-    reason starts with :data:`.job.UNPROTECTED`."""
-    mark = "" if sandbox else f"{UNPROTECTED} | "
+    row for every file that speaks for no (student, chapter) of the gradebook; report.json, every
+    submission in full. Without a sandbox every reason starts with :data:`.job.UNPROTECTED`."""
     from nbgrader.api import Gradebook
     from nbgrader.plugins.export import CsvExportPlugin
 
@@ -38,85 +37,72 @@ def _export(out: Path, subs: list[Submission], maxima: dict, sandbox: bool = Tru
     export_lms(out / "gradebook.db", out / LMS_CSV)
     with open(out / "grades.csv", newline="", encoding="utf-8") as fh:
         rows = list(csv.DictReader(fh))
-    primary, others = _primary(subs)
-    extra = ["status", "reason", "flags", "seed", "file", "feedback"]
-    folder_rejected = {s.student: s for s in subs if s.whole}
     fields = list(rows[0].keys()) if rows else ["assignment", "student_id", "raw_score", "score", "max_score"]
-    listed, said = set(), set()  # said: folder rejections already given as a chapter's row
     with open(out / "report.csv", "w", newline="", encoding="utf-8") as fh:
-        writer = csv.DictWriter(fh, fieldnames=fields + extra)
+        writer = csv.DictWriter(fh, fieldnames=fields + REPORT_COLUMNS)
         writer.writeheader()
-        for row in rows:
-            key = (row["student_id"], row["assignment"])
-            listed.add(key)
-            sub = primary.get(key)
-            whole = folder_rejected.get(row["student_id"])
-            if sub is None and whole is not None:  # the student's folder was refused as a whole
-                said.add(id(whole))
-                row.update(
-                    status="rejected",
-                    reason=mark + whole.reason,
-                    flags="",
-                    seed="",
-                    file=_rel(whole),
-                    feedback="",
-                )
-            elif sub is None:
-                row.update(
-                    status="missing",
-                    reason=mark + "no notebook for this chapter",
-                    flags="",
-                    seed="",
-                    file="",
-                    feedback="",
-                )
-            else:
-                row.update(
-                    status=sub.status,
-                    reason=mark + sub.reason,
-                    flags=" | ".join(sub.flags),
-                    seed=sub.seed or "",
-                    file=_rel(sub),
-                    feedback=sub.feedback,
-                )
-            writer.writerow(row)
-        unlisted = [s for k, s in primary.items() if k not in listed]
-        others = [s for s in others if id(s) not in said]
-        for sub in sorted(unlisted + others, key=lambda s: (s.student, s.assignment or "", _rel(s))):
-            row = dict.fromkeys(fields, "")
-            row.update(
-                assignment=sub.assignment or "(unknown)",
-                student_id=sub.student,
-                raw_score="0.0",
-                score="0.0",
-                max_score=str(maxima.get(sub.assignment, "")),
-                status=sub.status,
-                reason=mark + sub.reason,
-                flags=" | ".join(sub.flags),
-                seed="",
-                file=_rel(sub),
-                feedback="",
-            )
-            writer.writerow(row)
-    report = [
-        {
-            "student": s.student,
-            "folder": s.folder,
-            "assignment": s.assignment,
-            "status": s.status,
-            "reason": s.reason,
-            "flags": s.flags,
-            "seed": s.seed,
-            "score": s.score,
-            "max_score": s.max_score,
-            "exercises": s.exercises,
-            "file": _rel(s),
-            "feedback": s.feedback,
-            "seconds": round(s.seconds, 2),
-        }
-        for s in sorted(subs, key=lambda s: (s.student, s.assignment or "", _rel(s)))
-    ]
+        writer.writerows(_report_rows(rows, fields, subs, maxima, "" if sandbox else f"{UNPROTECTED} | "))
+    report = [_report_entry(s) for s in sorted(subs, key=_order)]
     (out / "report.json").write_text(json.dumps(report, indent=1, ensure_ascii=False), encoding="utf-8")
+
+
+#: The columns report.csv adds to nbgrader's grades.csv.
+REPORT_COLUMNS = ["status", "reason", "flags", "seed", "file", "feedback"]
+
+
+def _order(sub: Submission) -> tuple:
+    return (sub.student, sub.assignment or "", _rel(sub))
+
+
+def _columns(status: str, reason: str, flags="", seed="", file="", feedback="") -> dict:
+    return dict(status=status, reason=reason, flags=flags, seed=seed, file=file, feedback=feedback)
+
+
+def _report_rows(rows: list[dict], fields: list[str], subs: list[Submission], maxima: dict, mark: str):
+    """grades.csv's rows, each with what became of its submission (``mark`` before every reason),
+    then a zero row for each submission the gradebook has no row for."""
+    primary, others = _primary(subs)
+    folder_rejected = {s.student: s for s in subs if s.whole}
+    listed, said = set(), set()  # said: folder rejections already given as a chapter's row
+    for row in rows:
+        key = (row["student_id"], row["assignment"])
+        listed.add(key)
+        sub, whole = primary.get(key), folder_rejected.get(row["student_id"])
+        if sub is None and whole is not None:  # the student's folder was refused as a whole
+            said.add(id(whole))
+            row.update(_columns("rejected", mark + whole.reason, file=_rel(whole)))
+        elif sub is None:
+            row.update(_columns("missing", mark + "no notebook for this chapter"))
+        else:
+            flags, seed = " | ".join(sub.flags), sub.seed or ""
+            row.update(_columns(sub.status, mark + sub.reason, flags, seed, _rel(sub), sub.feedback))
+        yield row
+    unlisted = [s for k, s in primary.items() if k not in listed]
+    for sub in sorted(unlisted + [s for s in others if id(s) not in said], key=_order):
+        row = dict.fromkeys(fields, "")
+        row.update(assignment=sub.assignment or "(unknown)", student_id=sub.student, raw_score="0.0")
+        row.update(score="0.0", max_score=str(maxima.get(sub.assignment, "")))
+        row.update(_columns(sub.status, mark + sub.reason, " | ".join(sub.flags), file=_rel(sub)))
+        yield row
+
+
+def _report_entry(s: Submission) -> dict:
+    """One submission as report.json gives it."""
+    return {
+        "student": s.student,
+        "folder": s.folder,
+        "assignment": s.assignment,
+        "status": s.status,
+        "reason": s.reason,
+        "flags": s.flags,
+        "seed": s.seed,
+        "score": s.score,
+        "max_score": s.max_score,
+        "exercises": s.exercises,
+        "file": _rel(s),
+        "feedback": s.feedback,
+        "seconds": round(s.seconds, 2),
+    }
 
 
 #: The LMS gradebook export: Canvas's gradebook import matches students by this column, Moodle's
