@@ -67,8 +67,9 @@ How it works, and why:
    rest of the batch), or with ``EKF_GRADING_SEED=<its seed>`` set — when that variable is set,
    every submission of the batch uses it.
 
-Read autograder/SECURITY.md before grading a real class: what the sandbox guarantees, and what it
-cannot (the in-kernel checks can still be defeated by a targeted cell).
+Read autograder/SECURITY.md before grading a real class: what the sandbox and the judge guarantee
+(a test cell's verdict is decided in the job's process, from the values the learner's functions
+return), and what they cannot (a copied answer).
 """
 
 from __future__ import annotations
