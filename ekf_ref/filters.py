@@ -136,7 +136,7 @@ def _noise(name, C, n, runs=None):
     return C
 
 
-def _returned(name, value, shape, validate=True):
+def _returned(name, value, shape, *, validate=True):
     """What a model function returned, as a float array of ``shape``; the message names the function."""
     if not validate:
         return np.asarray(value, dtype=float)
@@ -196,7 +196,7 @@ def kf_update(x, P, z, H, R) -> Update:
 # --- extended Kalman filter ---------------------------------------------------------------------
 
 
-def _ekf_predict(x, P, u, Q, f, F_jac, validate, batch) -> Prediction:
+def _ekf_predict(x, P, u, Q, f, F_jac, *, validate: bool, batch: bool) -> Prediction:
     """:func:`ekf_predict` of one system, or with ``batch`` of a stack of runs."""
     if validate:
         x, P = _prior(x, P, batch)
@@ -204,12 +204,12 @@ def _ekf_predict(x, P, u, Q, f, F_jac, validate, batch) -> Prediction:
     else:
         x, P, Q = _trusted(x, P, Q)
     runs, n = x.shape[:-1], x.shape[-1]
-    F = _returned("F_jac", F_jac(x, u), runs + (n, n), validate)
-    x_pred = _returned("f", f(x, u), runs + (n,), validate)
+    F = _returned("F_jac", F_jac(x, u), runs + (n, n), validate=validate)
+    x_pred = _returned("f", f(x, u), runs + (n,), validate=validate)
     return Prediction(x_pred, _predict_cov(F, P, Q))
 
 
-def _ekf_update(x, P, z, R, h, H_jac, residual, validate, batch) -> Update:
+def _ekf_update(x, P, z, R, h, H_jac, residual, *, validate: bool, batch: bool) -> Update:
     """:func:`ekf_update` of one system, or with ``batch`` of a stack of runs."""
     if validate:
         x, P = _prior(x, P, batch)
@@ -220,9 +220,9 @@ def _ekf_update(x, P, z, R, h, H_jac, residual, validate, batch) -> Update:
     else:
         x, P, z, R = _trusted(x, P, z, R)
     runs, m, n = x.shape[:-1], z.shape[-1], x.shape[-1]
-    z_pred = _returned("h", h(x), runs + (m,), validate)
-    H = _returned("H_jac", H_jac(x), runs + (m, n), validate)
-    y = _returned("residual", residual(z, z_pred), runs + (m,), validate)
+    z_pred = _returned("h", h(x), runs + (m,), validate=validate)
+    H = _returned("H_jac", H_jac(x), runs + (m, n), validate=validate)
+    y = _returned("residual", residual(z, z_pred), runs + (m,), validate=validate)
     return _update(x, P, y, H, R)
 
 
@@ -232,7 +232,7 @@ def ekf_predict(x, P, u, Q, f: Callable, F_jac: Callable, *, validate: bool = Tr
     ``x⁻ = f(x, u)``, ``P⁻ = F P Fᵀ + Q`` with ``F = F_jac(x, u)`` evaluated at the current estimate.
     x: (n,); P, Q: (n, n); u: whatever ``f`` takes.
     """
-    return _ekf_predict(x, P, u, Q, f, F_jac, validate, batch=False)
+    return _ekf_predict(x, P, u, Q, f, F_jac, validate=validate, batch=False)
 
 
 def ekf_update(
@@ -254,7 +254,7 @@ def ekf_update(
     The default residual is plain subtraction ``z - h(x)``; for range-bearing sightings
     ``[r, φ, ...]`` pass :func:`range_bearing_residual`, which wraps each bearing into (-π, π].
     """
-    return _ekf_update(x, P, z, R, h, H_jac, residual, validate, batch=False)
+    return _ekf_update(x, P, z, R, h, H_jac, residual, validate=validate, batch=False)
 
 
 def ekf_step(
@@ -289,7 +289,7 @@ def ekf_step(
 
 def ekf_predict_batch(x, P, u, Q, f: Callable, F_jac: Callable, *, validate: bool = True) -> Prediction:
     """:func:`ekf_predict` for N runs at once. x: (N, n); P: (N, n, n); u: (k,) or (N, k); Q: (n, n) or (N, n, n)."""
-    return _ekf_predict(x, P, u, Q, f, F_jac, validate, batch=True)
+    return _ekf_predict(x, P, u, Q, f, F_jac, validate=validate, batch=True)
 
 
 def ekf_update_batch(
@@ -309,7 +309,7 @@ def ekf_update_batch(
     ``mask`` (N,) bool: runs where it is False have no measurement and keep their prior (their
     ``y`` and ``K`` are zero). Those runs' ``z`` may hold anything finite.
     """
-    post = _ekf_update(x, P, z, R, h, H_jac, residual, validate, batch=True)
+    post = _ekf_update(x, P, z, R, h, H_jac, residual, validate=validate, batch=True)
     if mask is None:
         return post
     N = post.x.shape[0]
