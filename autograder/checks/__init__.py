@@ -9,7 +9,8 @@ kernel and decides there.
 """
 
 from ..errors import CheckFailed
-from .kit import CHECKS, VISIBLE_SEED
+from .common import VISIBLE_SEED
+from .kit import CHECKS
 
 __all__ = ["CHECKS", "VISIBLE_SEED", "CheckFailed"]
 

@@ -23,11 +23,13 @@ import ekf_ref
 from ekf_ref.filters import range_bearing_residual
 
 from ..errors import failure
-from .common import as_result, fmt, lowest_dtype, nis_text
+from ..kernel.gate import as_result
+from .common import fmt, lowest_dtype, nis_text
 from .harness import rerun_trap
-from .kit import SINGLE_RTOL, Check, Fn, Tol, check, in_place, shown
+from .kit import SINGLE_RTOL, Check, Tol, check, shown
 from .mistakes import Mistake, diagnose
 from .reference_use import RULES
+from .transport import Fn
 
 # --- wrap_angle (chapter 8) ---------------------------------------------------------------------------
 
@@ -159,9 +161,13 @@ def check_wrap_angle(learner, seed: int, names=("wrap_angle",)) -> str:
     cases = wrap_cases(seed)
     failures, all_a, all_out, all_wrong, single = [], [], [], [], False
     for (label, a), out in zip(cases, fn.each([(a,) for _, a in cases]), strict=True):
-        value = fn.returned(out, (a,), on_error=lambda msg: _array_error(fn.name, msg))
-        if out.changed:
-            raise in_place(fn.name, out.changed[0], f" ({label})", "wrap a copy, return the result")
+        value = fn.answer(
+            out,
+            (a,),
+            f" ({label})",
+            "wrap a copy, return the result",
+            on_error=lambda m: _array_error(fn.name, m),
+        )
         scalar = np.ndim(a) == 0
         got = as_result(
             value,
@@ -392,9 +398,7 @@ def _residual_values(learner, seed: int, names=("wrapped_residual",)) -> str:
     wrapped_before: set = set()
     n = len(cases)
     for (what, z, zp), out, mirror, m_out in zip(cases, outs[:n], mirrors, outs[n:], strict=True):
-        value = fn.returned(out, (z, zp))
-        if out.changed:
-            raise in_place(fn.name, out.changed[0], f" on {what}", "compute y = z − z_pred into a new array")
+        value = fn.answer(out, (z, zp), f" on {what}", "compute y = z − z_pred into a new array")
         got, want = as_result(value, z.shape, f"{fn.name} on {what}", "vector"), range_bearing_residual(z, zp)
         if not residual_right(got, want, lowest_dtype(value)):
             i = int(np.argmax(residual_errors(got, want)))

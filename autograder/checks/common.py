@@ -1,11 +1,7 @@
-"""What the checks share: the gates an answer passes (type, shape, finiteness), formatting for
-messages, random inputs, and the NIS summary.
-
-A gate either returns the answer as float arrays or raises :class:`CheckFailed` with what a learner
-needs: "returned None: did you forget `return`?", "returned shape (3, 1), expected (3,)", "returned
-NaN: a division by zero?". What an answer is may be anything the learner's code returned, as it
-came back from the kernel: :class:`~autograder.wire.Foreign` stands for an object that only its type
-name describes.
+"""What the checks share: seeds, random inputs, formatting for messages, the dtype an answer came
+back in, the message of a linear filter step's shape error, and the NIS summary. The gate an answer
+passes (type, shape, finiteness) is :mod:`autograder.kernel.gate`: the kernel's loop programs read
+their answers through it too.
 """
 
 from __future__ import annotations
@@ -17,32 +13,12 @@ import numpy as np
 
 from ..errors import CheckFailed, diagnosis_of, failure, sentence
 from ..kernel.calls import quiet
-from ..wire import Foreign
 
 #: Seed of the visible random checks: the same for every learner, so the notebook is reproducible.
 VISIBLE_SEED = 20261214
 
 
-def type_name(value) -> str:
-    """The type of what a learner returned, as the messages name it."""
-    return value.type_name if isinstance(value, Foreign) else type(value).__name__
-
-
-__all__ = [
-    "VISIBLE_SEED", "CheckFailed", "diagnosis_of", "failure", "sentence", "quiet", "type_name",
-]  # fmt: skip
-
-
-def shape_of(value) -> tuple | None:
-    """``np.shape`` of what a learner returned, for hints only: None for None, and for an object
-    whose conversion raises (anything at all: it is the learner's object)."""
-    if value is None:
-        return None
-    try:
-        with quiet():
-            return np.shape(value)
-    except Exception:  # noqa: BLE001
-        return None
+__all__ = ["VISIBLE_SEED", "CheckFailed", "diagnosis_of", "failure", "sentence", "quiet"]
 
 
 def poses_close(a, b, atol: float, rtol: float = 0.0) -> bool:
@@ -72,57 +48,6 @@ def lowest_dtype(value) -> np.dtype:
     dtypes = [dtype_of(v) for v in items]
     floats = [d for d in dtypes if d.kind == "f"]
     return min(floats, key=lambda d: d.itemsize) if floats else np.dtype(float)
-
-
-def as_result(value, shape: tuple, name: str, what: str = "array") -> np.ndarray:
-    """Check a returned value's type, shape and finiteness; return it as a float array."""
-    if value is None:
-        raise CheckFailed(
-            f"{name} returned None, expected an {what} of shape {shape}: did you forget `return`?"
-        )
-    if isinstance(value, Foreign) and value.text.startswith("cannot be read as numbers"):
-        raise CheckFailed(
-            f"{name} returned a {value.type_name} that {value.text}: return a numpy {what} of shape {shape}"
-        )
-    if isinstance(value, (str, bytes, dict, set, Foreign)):
-        raise CheckFailed(f"{name} returned a {type_name(value)}, expected a numpy {what} of shape {shape}")
-    if type(value) is np.ndarray and value.dtype == np.float64:
-        arr = value  # what np.asarray would return, and no code of the learner's can run
-    else:
-        try:
-            with quiet():  # a list of numpy scalars, an object array: conversion can warn
-                raw = np.asarray(value)
-                if np.iscomplexobj(raw):
-                    if np.any(raw.imag != 0):
-                        raise failure(
-                            f"{name} returned complex numbers: a real {what} is expected — a square root "
-                            "or log of a negative number?",
-                            np.array2string(raw, precision=3),
-                        )
-                    raw = raw.real
-                arr = np.asarray(raw, dtype=float)
-        except CheckFailed:
-            raise
-        except (TypeError, ValueError):
-            raise CheckFailed(
-                f"{name} returned {type_name(value)}, which is not a numeric {what} of shape {shape}"
-            ) from None
-        except Exception as exc:  # noqa: BLE001 - a learner's object whose conversion raises
-            raise CheckFailed(
-                f"{name} returned a {type_name(value)} that cannot be read as numbers "
-                f"({type(exc).__name__}): return a numpy {what} of shape {shape}"
-            ) from None
-    if arr.shape != shape:
-        hint = ""
-        if arr.shape == shape[::-1] and len(shape) == 2:
-            hint = " — transposed? rows are outputs, columns are inputs"
-        elif arr.size == int(np.prod(shape)):
-            hint = f" — same number of entries: reshape to {shape}"
-        raise CheckFailed(f"{name} returned shape {arr.shape}, expected {shape}{hint}")
-    if not np.isfinite(arr).all():
-        kind = "NaN" if np.any(np.isnan(arr)) else "inf"
-        raise failure(f"{name} returned {kind}: a division by zero?", np.array2string(arr, precision=3))
-    return arr
 
 
 def fmt(v: float) -> str:
@@ -168,32 +93,6 @@ def random_spd(rng: np.random.Generator, n: int, scale=1.0, ridge: float = 0.1) 
     scales = np.broadcast_to(np.asarray(scale, dtype=float), (n,))
     A = rng.normal(size=(n, n)) * scales
     return A @ A.T + np.diag(scales**2) * ridge
-
-
-def unpack_state(out, n: int, name: str):
-    """A returned (x, P) pair as a (n,) vector and a (n, n) matrix, with the usual shape slips named."""
-    if not isinstance(out, (tuple, list)) or len(out) < 2:
-        what = "None: did you forget `return x, P`?" if out is None else f"{type_name(out)}"
-        raise CheckFailed(f"{name} must return the pair (x, P), got {what}")
-    if len(out) != 2:  # the exercise asks for the pair: a third item is not part of the answer
-        raise CheckFailed(
-            f"{name} must return the pair (x, P), got a {type(out).__name__} of {len(out)} items: return "
-            "exactly `x, P` (the exercise asks for the pair, and the code that uses it unpacks two)"
-        )
-    x_out, P_out = out[0], out[1]
-    # (np.shape of an ndarray is its .shape: no learner code can run, so no quiet() is needed)
-    shape_x = x_out.shape if type(x_out) is np.ndarray else shape_of(x_out)
-    shape_P = P_out.shape if type(P_out) is np.ndarray else shape_of(P_out)
-    if shape_x == (n, n) and shape_P == (n,):
-        raise CheckFailed(f"{name} returned (P, x): return them in the order (x, P)")
-    if shape_x in ((n, 1), (1, n)):
-        raise CheckFailed(
-            f"{name} returned x with shape {shape_x}, expected ({n},): vectors are 1-D in this course "
-            "(F @ x with x of shape (n,) stays 1-D; a column crept in — use .ravel() or avoid reshape(-1, 1))"
-        )
-    x_arr = as_result(x_out, (n,), f"{name} (x)", "vector")
-    P_arr = as_result(P_out, (n, n), f"{name} (P)", "matrix")
-    return x_arr, P_arr
 
 
 def filter_shape_hint(name: str, msg: str, case=None) -> CheckFailed | None:

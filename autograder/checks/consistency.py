@@ -63,7 +63,7 @@ from .harness import (
     step_loop_runs,
     subset,
 )
-from .kit import Fn, Learner, check
+from .kit import check
 from .probes import (
     STORED_PRIOR,
     Tick,
@@ -78,6 +78,7 @@ from .probes import (
     tick_matches,
 )
 from .reference_use import RULES
+from .transport import Fn, Learner
 
 DIVERGED = "diverged"
 

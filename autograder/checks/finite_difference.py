@@ -21,12 +21,14 @@ import ekf_ref
 
 from ..errors import CheckFailed, failure
 from ..kernel.callbacks import build
+from ..kernel.gate import as_result, shape_of
 from ..wire import Callback, Foreign
-from .common import as_result, fmt, lowest_dtype, shape_of
-from .kit import Answer, Case, Compare, Fn, FunctionCheck, Tol, check, in_place, shown
+from .common import fmt, lowest_dtype
+from .kit import Answer, Case, Compare, FunctionCheck, Tol, check, shown
 from .mistakes import Mistake, diagnose, within
 from .models import LESSON_LANDMARK, LESSON_POSE, TABLE_Y
 from .reference_use import RULES
+from .transport import Fn
 
 # --- slope_column (chapter 0) -------------------------------------------------------------------------
 
@@ -529,10 +531,8 @@ def _fd_verdict(fn: Fn, out, case: _TestFunction, x, eps, where: str) -> np.ndar
     where ``eps`` is None) to rounding, or a diagnosed CheckFailed; returns the answer."""
     args = (case.cb, x) if eps is None else (case.cb, x, eps)
     eps_used, xf = FD_DEFAULT_EPS if eps is None else eps, x.astype(float)
-    value = fn.returned(out, args)
+    value = fn.answer(out, args, f" on {where}", "nudge a copy of x, never x itself")
     got = as_result(value, (np.asarray(case.fun(xf)).size, xf.size), fn.name, "matrix")
-    if out.changed:
-        raise in_place(fn.name, out.changed[0], f" on {where}", "nudge a copy of x, never x itself")
     ref, true = _fd(case.fun, xf, eps_used, "central"), case.jac(xf)
     scale = float(np.max(np.abs(case.fun(xf))))
     if Tol(FD_ABS_TOL + FD_ROUND_TOL * (1.0 + scale) / eps_used, 0.0).close(got, ref, lowest_dtype(value)):

@@ -1,20 +1,22 @@
-"""Running filters for the statistical checks: simulated runs, a learner's function in the loop, and
-the reference filter with parts swapped.
+"""Running filters for the statistical checks, on the judge's side: the simulated runs, and the
+requests that run a learner's function in a loop in its kernel (the loops themselves are programs
+of :mod:`autograder.kernel.programs`; the judge replays them from what the learner's functions
+returned).
 
 - the linear KF on simulated constant-velocity targets, with the learner's ``kf_predict`` and
   ``kf_update`` (chapter 1): :func:`simulate_tracks`, :func:`filter_nis`;
 - the chapter-6 localizer over Monte Carlo runs of the loop scenario, with the learner's whole
   localizer or its ``ekf_step`` inside (:func:`run_learner_localizer`, :func:`run_learner_step`);
-- the localizer with a learner's Jacobian or residual swapped in, on chapter 9's trap scenarios
-  (:func:`ekf_ref.run_localizer` with its parts replaced: :func:`per_pose`, :func:`per_row`, :func:`rerun`).
+- the reference localizer with a learner's Jacobian or residual in it, on chapter 9's trap
+  scenarios (:func:`rerun_trap`).
 
-The verdicts on what these loops produce are in :mod:`.consistency`; one reference tick from each of
-a learner's estimates, and the mistakes it is probed for, in :mod:`.probes`.
+The kernel gets what a filter sees (controls, readings, noise settings): a scenario's truth and
+noise draws are NaN there (:func:`single_run`, :func:`hidden`). The verdicts on what these loops
+produce are in :mod:`.consistency`.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from typing import NamedTuple
 
 import numpy as np
@@ -22,20 +24,11 @@ import numpy as np
 import ekf_ref
 from ekf_ref.scenario import DEFAULT_SPEED, DEFAULT_STEPS
 
-from ..kernel.programs import program
+from ..errors import CheckFailed
+from ..kernel.programs import refuse_singular_S
 from ..wire import Callback
-from .common import (
-    CheckFailed,
-    NisSummary,
-    as_result,
-    nis_summary,
-    nis_text,
-    quiet,
-    rounded,
-    type_name,
-    unpack_state,
-)
-from .kit import Fn, Part, refused, returned
+from .common import NisSummary, nis_summary, nis_text
+from .transport import Fn, Part, refused
 
 # --- the linear KF on simulated targets (chapter 1) ---------------------------------------------------
 
@@ -91,42 +84,6 @@ def simulate_tracks(
     return Tracks(truth, z, F, Q, H, R, x0, P0)
 
 
-@program
-def kf_filter(data: dict, predict, update):
-    """Chapter 1's loop: ``predict`` then ``update`` at every step of every run of ``data`` (x0, P0,
-    F, Q, H, R and the readings z (runs, T, m): no truth). Returns the predictions and estimates,
-    xs (runs, T, 2, n) and Ps (runs, T, 2, n, n): ``[i, k, 0]`` the prediction of step k of run i,
-    ``[i, k, 1]`` the estimate after its update. Stops (CheckFailed) at the first call that raises
-    or returns something that is not a state; whether the states are finite is asked once per run."""
-    F, Q, H, R, zs = (np.asarray(data[k], dtype=float) for k in ("F", "Q", "H", "R", "z"))
-    x0, P0 = np.asarray(data["x0"], dtype=float), np.asarray(data["P0"], dtype=float)
-    runs, steps, _ = zs.shape
-    n = x0.shape[0]
-    xs = np.zeros((runs, steps, 2, n))
-    Ps = np.zeros((runs, steps, 2, n, n))
-    for i in range(runs):
-        x, P = x0.copy(), P0.copy()
-        k = 0
-        try:
-            for k in range(steps):
-                x, P = _state(returned(predict, predict(x, P, F, Q)), n, predict.name, i, k)
-                xs[i, k, 0], Ps[i, k, 0] = x, P
-                try:
-                    out = returned(update, update(x, P, zs[i, k], H, R))
-                except CheckFailed:
-                    # the earlier cause, if it is one: a predict whose P makes S singular
-                    _refuse_singular_S(P, H, R, f"{predict.name} (run {i}, step {k})")
-                    raise
-                x, P = _state(out, n, update.name, i, k)
-                xs[i, k, 1], Ps[i, k, 1] = x, P
-        except CheckFailed:
-            # earlier still: a NaN stored before (this step's rows not yet written are zeros)
-            _refuse_nonfinite(xs[i, : k + 1], Ps[i, : k + 1], (predict.name, update.name), i)
-            raise
-        _refuse_nonfinite(xs[i], Ps[i], (predict.name, update.name), i)
-    return xs, Ps
-
-
 def filter_nis(predict: Fn, update: Fn, tracks: Tracks):
     """Run the learner's ``predict`` and ``update`` over every simulated run (one request); return
     the NIS of every innovation (runs, T), computed here from the filter's own prediction:
@@ -139,51 +96,10 @@ def filter_nis(predict: Fn, update: Fn, tracks: Tracks):
     S = H @ P_pred @ H.T + R
     try:
         return ekf_ref.nis(y, S)
-    except ValueError:
-        runs, steps = y.shape[:2]
-        i, k = next((i, k) for i, k in np.ndindex(runs, steps) if _singular(S[i, k]))
-        _refuse_singular_S(P_pred[i, k], H, R, f"{predict.name} (run {i}, step {k})")
+    except ValueError:  # a singular S: the first prediction that made one is named
+        for i, k in np.ndindex(*y.shape[:2]):
+            refuse_singular_S(P_pred[i, k], H, R, f"{predict.name} (run {i}, step {k})")
         raise
-
-
-def _state(out, n: int, name: str, run: int, step: int):
-    """:func:`unpack_state` of what a learner's predict or update returned at ``step`` of ``run``.
-    The common case, a pair of float arrays of the right shapes, is taken as it is, without building
-    the messages that only a slip needs (4,000 times per check); whether it is finite is asked once
-    per run, by :func:`_refuse_nonfinite`."""
-    if type(out) in (tuple, list) and len(out) == 2:
-        x, P = out
-        if (
-            type(x) is np.ndarray and type(P) is np.ndarray
-            and x.dtype == np.float64 and P.dtype == np.float64
-            and x.shape == (n,) and P.shape == (n, n)
-        ):  # fmt: skip
-            return x, P
-    return unpack_state(out, n, f"{name} (run {run}, step {step})")
-
-
-def _refuse_nonfinite(xs, Ps, names, run: int) -> None:
-    """The first (in the order of the calls) of a run's stored states, ``xs`` (k, 2, n) and ``Ps``
-    (k, 2, n, n), that is not finite: raise what :func:`unpack_state` says of it, naming the call."""
-    finite = np.isfinite(xs).all(-1) & np.isfinite(Ps).all((-2, -1))  # (k, 2)
-    if finite.all():
-        return
-    k, which = np.argwhere(~finite)[0]  # (row-major: step by step, the prediction before the update)
-    unpack_state((xs[k, which], Ps[k, which]), xs.shape[-1], f"{names[which]} (run {run}, step {k})")
-
-
-def _singular(S) -> bool:
-    try:
-        np.linalg.solve(S, np.ones(S.shape[0]))
-    except np.linalg.LinAlgError:
-        return True
-    return False
-
-
-def _refuse_singular_S(P, H, R, where: str) -> None:
-    """The prediction ``P`` (of ``where``) makes S = H P Hᵀ + R singular: say so."""
-    if _singular(H @ P @ H.T + R):
-        raise CheckFailed(f"{where}: S = H P⁻ Hᵀ + R is singular, P⁻ = {rounded(P, 3)}")
 
 
 # --- the localizer over Monte Carlo runs (chapter 6) --------------------------------------------------
@@ -239,52 +155,8 @@ def single_run(batch: ekf_ref.Scenario, i: int, *, hide_truth: bool = False) -> 
     )
 
 
-def _gate_path(value, shape, what, name, run):
-    """A learner's (T+1, ...) output: numbers of the right shape. Non-finite values are allowed here
-    (they make the verdict "diverged")."""
-    if isinstance(value, np.ndarray) and value.dtype == np.float64 and value.shape == shape:
-        return value  # what np.asarray would return: the common case, without a quiet() block per step
-    if value is None:
-        raise CheckFailed(f"{name} returned None for its {what}: did you forget to return it?")
-    try:
-        with quiet():
-            arr = np.asarray(value, dtype=float)
-    except (TypeError, ValueError):
-        raise CheckFailed(
-            f"{name}: its {what} is not an array of numbers of shape {shape} (run {run})"
-        ) from None
-    if arr.shape != shape:
-        hint = ""
-        if arr.shape[:1] == (shape[0] - 1,):
-            hint = " — one row short: include the initial estimate x0 (and P0) as row 0"
-        raise CheckFailed(f"{name}: its {what} has shape {arr.shape}, expected {shape} (run {run}){hint}")
-    return arr
-
-
 def run_P0(batch: ekf_ref.Scenario, i: int) -> np.ndarray:
     return batch.P0[i] if np.ndim(batch.P0) == 3 else batch.P0
-
-
-@program
-def localizer_runs(scenarios, localizer):
-    """Chapter 6's localizer on each scenario (one run each, its truth hidden): the estimates
-    (n, T+1, 3), covariances (n, T+1, 3, 3) and reported NIS (n, T, L) of those runs, and the
-    (run, field) of every scenario field it changed in place."""
-    xs, Ps, nis, wrote = [], [], [], []
-    for i, scenario in enumerate(scenarios):
-        T1 = scenario.controls.shape[0] + 1
-        L = scenario.landmarks.shape[0]
-        out = localizer(scenario)
-        value = returned(localizer, out, (scenario,))
-        if isinstance(value, np.ndarray) or not isinstance(value, (tuple, list)) or len(value) < 3:
-            raise CheckFailed(
-                f"{localizer.name} must return three arrays (estimates, covariances, nis), got {type_name(value)}"
-            )
-        xs.append(_gate_path(value[0], (T1, 3), "estimates", localizer.name, i))
-        Ps.append(_gate_path(value[1], (T1, 3, 3), "covariances", localizer.name, i))
-        nis.append(_gate_path(value[2], (T1 - 1, L), "nis", localizer.name, i))
-        wrote += [(i, f.split(".", 1)[1]) for f in out.changed if f.startswith("scenario.")]
-    return np.array(xs), np.array(Ps), np.array(nis), wrote
 
 
 def run_learner_localizer(fn: Fn, batch: ekf_ref.Scenario, runs=None, wrote: list | None = None):
@@ -360,63 +232,6 @@ def step_loop_runs(seed: int, n_runs: int = N_RUNS, **scenario_kw) -> ekf_ref.Sc
     return simulate_runs(seed, n_runs, **{**STEP_LOOP_SCENARIO, **scenario_kw})
 
 
-@program
-def step_loop(data: dict, step):
-    """The localizer loop around a learner's ``ekf_step(x, P, u, z, Q, R, f, h, F_jac, H_jac)``, on
-    the runs of ``data`` (the readings, which landmarks are visible, controls, x0, P0, Q, R, the
-    landmarks and the model callbacks: no truth).
-
-    Each tick: one step with the odometry and the first visible landmark (``z=None`` if there is
-    none); every further sighting of the tick is a step that does not move (``u = (0, 0)``,
-    ``Q = 0``: the predict half is then the identity), so the result equals one predict followed by
-    one update per visible landmark, in landmark order. A run whose estimate stops being finite
-    stays NaN from there. Returns estimates (runs, T+1, 3) and covariances (runs, T+1, 3, 3)."""
-    z, visible, controls = data["z"], data["visible"], data["controls"]
-    Q, R, x0, P0 = data["Q"], data["R"], data["x0"], data["P0"]
-    f, F_jac, hs, Hs = data["f"], data["F_jac"], data["h"], data["H_jac"]
-    N, T = visible.shape[:2]
-    still, no_q = np.zeros(2), np.zeros((3, 3))
-    xs = np.full((N, T + 1, 3), np.nan)
-    Ps = np.full((N, T + 1, 3, 3), np.nan)
-    for i in range(N):
-        x, P = np.array(x0[i], dtype=float), np.array(P0, dtype=float)
-        xs[i, 0], Ps[i, 0] = x, P
-        for k in range(T):
-            seen = np.flatnonzero(visible[i, k])
-            calls = [(controls[k], Q, None, None)] if seen.size == 0 else []
-            for n, j in enumerate(seen):
-                calls.append(((controls[k], Q) if n == 0 else (still, no_q)) + (z[i, k, j], j))
-            for u, Qk, zk, j in calls:
-                h, H = (hs[j], Hs[j]) if j is not None else (None, None)
-                args = (x, P, u, zk, Qk, R, f, h, F_jac, H)
-                x, P = _step_state(step, step(*args), args, i, k, j)
-                if not (np.all(np.isfinite(x)) and np.all(np.isfinite(P))):
-                    break
-            xs[i, k + 1], Ps[i, k + 1] = x, P
-            if not (np.all(np.isfinite(x)) and np.all(np.isfinite(P))):
-                break  # diverged: the rest of the run stays NaN
-    return xs, Ps
-
-
-def _step_state(step, out, args, i: int, k: int, j):
-    """The (x_new, P_new) of one call of the step in the loop, or CheckFailed saying where."""
-    if out.raised is not None and out.raised.kind == "error" and refused(step.name, out, step.rule) is None:
-        what = (
-            "no landmark is in view, so it was called with z=None and should return the prediction alone"
-            if args[3] is None
-            else f"with the sighting of landmark {j}"
-        )
-        raise CheckFailed(
-            f"{step.name} raised {out.raised.type_name}: {out.raised.message}\n(at step {k + 1} of run {i}: {what})"
-        )
-    value = returned(step, out, args)
-    if isinstance(value, np.ndarray) or not isinstance(value, (tuple, list)) or len(value) < 2:
-        raise CheckFailed(f"{step.name} must return (x_new, P_new, ...), got {type_name(value)}")
-    return _gate_path(value[0], (3,), "x_new", step.name, i), _gate_path(
-        value[1], (3, 3), "P_new", step.name, i
-    )
-
-
 def run_learner_step(fn: Fn, batch: ekf_ref.Scenario, runs=None):
     """Build the localizer loop around a learner's ``ekf_step`` (:func:`step_loop`) on every run of
     ``batch`` (or the runs listed in ``runs``, in that order); returns estimates and covariances."""
@@ -442,60 +257,6 @@ STEP_PARAMS = ("x", "P", "u", "z", "Q", "R", "f", "h", "F_jac", "H_jac")
 
 
 # --- the localizer with a learner's part in it (chapter 9) --------------------------------------------
-
-
-def per_pose(part, out_shape: tuple) -> Callable:
-    """Lift a learner's single-pose ``fn(x, *rest)`` (a part of a program) to stacks of poses
-    (N, 3), gating each output."""
-
-    def one(x, rest):
-        args = (x.copy(), *rest)
-        return as_result(_rerun_value(part, args), out_shape, part.name)
-
-    def lifted(x, *rest):
-        x = np.asarray(x, dtype=float)
-        if x.ndim == 1:
-            return one(x, rest)
-        return np.stack([one(xi, rest) for xi in x])
-
-    return lifted
-
-
-def per_row(part) -> Callable:
-    """Lift a learner's ``residual(z, z_pred)`` on (m,) vectors (a part of a program) to stacks (N, m)."""
-
-    def one(a, b):
-        return as_result(_rerun_value(part, (a.copy(), b.copy())), a.shape, part.name, "vector")
-
-    def lifted(z, z_pred):
-        z, z_pred = np.asarray(z, dtype=float), np.asarray(z_pred, dtype=float)
-        if z.ndim == 1:
-            return one(z, z_pred)
-        return np.stack([one(a, b) for a, b in zip(z, z_pred, strict=True)])
-
-    return lifted
-
-
-def _rerun_value(part, args):
-    out = part(*args)
-    if out.raised is not None and out.raised.kind == "error" and refused(part.name, out, part.rule) is None:
-        raise CheckFailed(
-            f"{part.name} raised {out.raised.type_name}: {out.raised.message} (while the filter was rerun with it)"
-        )
-    return returned(part, out, args)
-
-
-@program
-def filter_with(scenario: ekf_ref.Scenario, H_jac=None, residual=None):
-    """The reference localizer (:func:`ekf_ref.run_localizer`) with a learner's ``H_jac(x, landmark)`` or
-    ``residual(z, z_pred)`` in it, over every run of ``scenario``."""
-    parts = {}
-    if H_jac is not None:
-        parts["H_jac"] = per_pose(H_jac, (2, 3))
-    if residual is not None:
-        parts["residual"] = per_row(residual)
-    with quiet():
-        return ekf_ref.run_localizer(scenario, **parts)
 
 
 def hidden(scenario: ekf_ref.Scenario) -> ekf_ref.Scenario:

@@ -18,12 +18,14 @@ import numpy as np
 import ekf_ref
 
 from ..errors import CheckFailed, failure
-from .common import as_result, dtype_of, fmt, lowest_dtype, nis_text
+from ..kernel.gate import as_result
+from .common import dtype_of, fmt, lowest_dtype, nis_text
 from .harness import rerun_trap
-from .kit import Fn, check, in_place
+from .kit import check
 from .mistakes import Mistake, diagnose
 from .models import LESSON_LANDMARK, LESSON_POSE
 from .reference_use import RULES
+from .transport import Fn, in_place
 
 #: An entry passes if |yours - fd| <= ATOL + RTOL * |fd|. The central difference with ε = 1e-5 is
 #: accurate to ~1e-9 on these smooth models, so 1e-4 leaves a wide margin for correct answers

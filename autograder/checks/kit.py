@@ -1,21 +1,11 @@
-"""The check kit: one engine that every check runs on, whoever calls the learner's functions.
+"""The check kit: the one engine every check runs on, whoever calls the learner's functions (the
+transports: :mod:`.transport`).
 
-A check never holds a learner's function. It asks a :class:`Learner` to run a *program* (call this
-function on these arguments; run this loop) and gets back :class:`~autograder.wire.Outcome` data:
-what each call returned or raised. Two transports give it that data:
-
-- :class:`LocalLearner`: the functions of a notebook cell, called in this process (a test cell, the
-  learner's ``ekf-course check``, the tests);
-- :class:`autograder.run.judge.KernelLearner`: the functions of a kernel being graded, called there
-  while the judge, in the trusted grading process, decides.
-
-Both go through the same request, the same recorder (:mod:`autograder.kernel.calls`) and the same
-decoding (:func:`read_answers`), so a check's verdict and message are the same either way.
-
-Most checks are declarations: :class:`FunctionCheck` is a function's cases, its reference, the shape
+Most checks are declarations: :class:`FunctionCheck` is a function's cases, its reference, the gate
 of its answer, the tolerance and the mistakes that explain a wrong part, and the conditions a right
 answer must also meet; :func:`check` registers one (or a body of code for the checks that run loops)
-under the name the test cells call.
+under the name the test cells call. The tolerance policy (:class:`Tol`, :data:`SINGLE_RTOL`) and
+the way a wrong number is shown (:func:`shown`) are the same for every check.
 """
 
 from __future__ import annotations
@@ -28,294 +18,15 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from ..errors import CheckFailed, ProtocolError, failure
-from ..kernel import serve
-from ..kernel.callbacks import build
-from ..kernel.calls import quiet
-from ..kernel.programs import PROGRAMS
-from ..wire import Callback, Outcome, decode_outcomes, encode
-from . import reference_use
+from ..errors import CheckFailed, failure
+from ..wire import Outcome
 from .common import VISIBLE_SEED
 from .mistakes import Mistake, diagnose
+from .reference_use import Rule
+from .transport import Fn, Learner, LocalLearner
 
 #: ``ekf-course check --seed N`` sets this in the learner's kernel: the visible checks use N.
 CHECK_SEED_ENV = "EKF_CHECK_SEED"
-
-# --- transports --------------------------------------------------------------------------------------------
-
-
-class Part(NamedTuple):
-    """A learner's function as a request names it: its ``name`` in the notebook, its ``params`` (to
-    name an argument it changes), its exercise's reference-use ``rule`` and how many calls are
-    watched for it (``watch``: None for all); ``value``: an answer that is data, not a function."""
-
-    name: str
-    params: tuple = ()
-    rule: reference_use.Rule | None = None
-    watch: int | None = None
-    value: bool = False
-
-    def spec(self) -> dict:
-        """What the kernel is told of it (:func:`autograder.kernel.calls.recorder_for`)."""
-        forbid = list(self.rule.forbidden) if self.rule is not None else []
-        return {
-            "name": self.name,
-            "params": list(self.params),
-            "forbid": forbid,
-            "watch": self.watch,
-            "value": self.value,
-        }
-
-
-class Answers(NamedTuple):
-    """What a learner's kernel answered: each part's outcomes, in order, and why it stopped early
-    ("interrupted": the grader's timeout; None: it did not)."""
-
-    outcomes: dict[str, list[Outcome]]
-    stopped: str | None = None
-
-
-def request(program: str, data, parts: dict[str, Part]) -> dict:
-    """The request a transport sends (see :mod:`autograder.kernel.serve`)."""
-    return {
-        "v": serve.VERSION,
-        "program": program,
-        "data": encode(data),
-        "parts": {key: part.spec() for key, part in parts.items()},
-    }
-
-
-def read_answers(response, parts: dict[str, Part]) -> Answers:
-    """The answers in a kernel's ``response``, trusting nothing of it."""
-    if not isinstance(response, dict) or response.get("v") != serve.VERSION:
-        raise ProtocolError("the kernel's answer is not an answer to the grader's request")
-    outcomes = response.get("outcomes")
-    if not isinstance(outcomes, dict) or set(outcomes) != set(parts):
-        raise ProtocolError("the kernel answered for other functions than the grader asked about")
-    stopped = response.get("stopped")
-    if stopped is not None and not isinstance(stopped, str):
-        raise ProtocolError("the kernel's answer says it stopped, but not why")
-    return Answers(
-        {key: decode_outcomes(outcomes[key]) for key in parts}, None if stopped is None else stopped[:60]
-    )
-
-
-class Learner:
-    """A learner's functions, reached through a transport (subclasses say how)."""
-
-    #: what the messages call the seed of hidden inputs (None: the seed is shown)
-    def call(self, program: str, data, parts: dict[str, Part]) -> Answers:
-        raise NotImplementedError
-
-    def run(self, program: str, data, parts: dict[str, Part], *, judge_data=None):
-        """Run ``program`` on the learner's functions and return what the judge's own copy of it
-        computes from their outcomes (see :mod:`autograder.kernel.programs`). ``judge_data``: what
-        the judge's copy runs on, when the kernel gets less of it (a scenario without its truth)."""
-        answers = self.call(program, data, parts)
-        replays = {key: Replay(answers.outcomes[key], part, answers.stopped) for key, part in parts.items()}
-        return PROGRAMS[program](_built(data if judge_data is None else judge_data), **replays)
-
-    def show(self, draw: Callable[[], Any]) -> None:
-        """A figure for the learner (a check's NIS and NEES plots): ``draw()`` makes it. Nothing here:
-        the judge draws no figure (it is no part of a grade, and the learner never sees the judge's
-        outputs but the verdict); :class:`LocalLearner` displays it in the learner's notebook."""
-
-
-class LocalLearner(Learner):
-    """The functions of ``namespace`` (name -> function or value), called in this process."""
-
-    def __init__(self, namespace: dict):
-        self.namespace = namespace
-
-    def call(self, program: str, data, parts: dict[str, Part]) -> Answers:
-        response = serve.roundtrip(
-            serve.respond(serve.roundtrip(request(program, data, parts)), self.namespace)
-        )
-        return read_answers(response, parts)
-
-    def show(self, draw: Callable[[], Any]) -> None:
-        """Draw the figure and display it in the cell's output, when this runs in IPython (a test
-        cell); elsewhere (a script, ``ekf-course check``, the tests) nothing is drawn. Nothing goes to
-        stderr (nbgrader scores a test cell that writes there as 0)."""
-        try:
-            from IPython import get_ipython
-            from IPython.display import display
-        except ImportError:  # pragma: no cover - IPython is a dependency of the course
-            return
-        if get_ipython() is None:
-            return
-        import matplotlib.pyplot as plt
-
-        with quiet():
-            fig = draw()
-            display(fig)
-            plt.close(fig)
-
-
-def _built(data):
-    """``data`` with every :class:`Callback` made into its function (the judge's own copy)."""
-    if isinstance(data, Callback):
-        return build(data)
-    if isinstance(data, tuple) and hasattr(data, "_fields"):
-        return type(data)(*(_built(v) for v in data))
-    if isinstance(data, (list, tuple)):
-        return type(data)(_built(v) for v in data)
-    if isinstance(data, dict):
-        return {k: _built(v) for k, v in data.items()}
-    return data
-
-
-def cut_short(name: str, calls: int, stopped: str | None) -> CheckFailed:
-    """The failure of a kernel that answered only ``calls`` calls of ``name``."""
-    if stopped == "interrupted":
-        return CheckFailed(
-            f"{name} did not return in time: the grader's timeout stopped it during call "
-            f"{calls + 1} of this check (an endless loop?)"
-        )
-    return ProtocolError(
-        f"the kernel gave no answer for call {calls + 1} of {name}"
-        + (f" (it stopped: {stopped})" if stopped else "")
-    )
-
-
-class Replay:
-    """A part in the judge's copy of a program: the kernel's outcomes, one per call, in order."""
-
-    def __init__(self, outcomes: list[Outcome], part: Part, stopped: str | None):
-        self.outcomes, self.name, self.rule, self.stopped = outcomes, part.name, part.rule, stopped
-        self.calls = 0
-
-    def __call__(self, *args) -> Outcome:
-        if self.calls >= len(self.outcomes):
-            raise cut_short(self.name, self.calls, self.stopped)
-        out = self.outcomes[self.calls]
-        self.calls += 1
-        return out
-
-
-# --- what an outcome says ------------------------------------------------------------------------------------
-
-#: Longest quote of one argument in a message: a whole scenario would bury the error itself.
-ARG_TEXT_MAX = 80
-
-
-def args_text(args) -> str:
-    """The arguments of a call, short, for a message."""
-
-    def short(a):
-        if isinstance(a, Callback):
-            text = a.kind
-        elif isinstance(a, np.ndarray):
-            text = np.array2string(a, precision=3, separator=", ", threshold=12)
-        elif hasattr(a, "_fields"):  # a named tuple (a Scenario, say): its name and fields
-            text = f"{type(a).__name__}({', '.join(a._fields)})"
-        else:
-            text = repr(a)
-        return text if len(text) <= ARG_TEXT_MAX else text[: ARG_TEXT_MAX - 1] + "…"
-
-    return "(" + ", ".join(short(a) for a in args) + ")"
-
-
-def not_implemented(name: str) -> CheckFailed:
-    """What to say when a learner's function still raises NotImplementedError."""
-    return CheckFailed(f"{name} is not implemented yet: replace `raise NotImplementedError()` with your code")
-
-
-def raised_message(name: str, out: Outcome, args=()) -> CheckFailed:
-    """What a call that raised (or could not be made) tells the learner."""
-    r = out.raised
-    if r.kind == "not_implemented":
-        return not_implemented(name)
-    if r.kind == "exit":
-        return CheckFailed(f"{name}{args_text(args)} called sys.exit({r.message})")
-    if r.kind == "undefined":
-        return CheckFailed(
-            f"{name} is not defined: run the cell that defines it (did you rename it, or is there an "
-            "error in that cell?)"
-        )
-    if r.kind == "not_callable":
-        return CheckFailed(f"{name} is not a function (got {r.type_name}); did you rename or overwrite it?")
-    return CheckFailed(f"{name}{args_text(args)} raised {r.type_name}: {r.message}")
-
-
-def refused(name: str, out: Outcome, rule: reference_use.Rule | None) -> CheckFailed | None:
-    """The refusal of an answer that called a reference function its exercise forbids (or switched
-    the watch off), or None."""
-    if rule is None:
-        return None
-    if out.hit is not None and out.hit[0] in rule.forbidden:  # (a name the rule does not know: ignored)
-        return CheckFailed(reference_use.refusal(name, rule, reference_use.Hit(*out.hit)))
-    if out.watch_off:
-        return CheckFailed(reference_use.switched_off(name))
-    return None
-
-
-def returned(part, out: Outcome, args=(), *, on_error=None):
-    """What a call of ``part`` (anything with a ``name`` and a ``rule``: a :class:`Fn`, a replayed
-    part) returned; CheckFailed if it raised or called a reference function its rule forbids.
-    ``on_error(message)``: a better CheckFailed for an error message, or None."""
-    refusal = refused(part.name, out, part.rule)
-    if out.raised is not None:
-        if refusal is not None:
-            raise refusal  # an answer that called the reference is told about that first
-        exc = raised_message(part.name, out, args)
-        better = on_error(str(exc)) if on_error is not None and out.raised.kind == "error" else None
-        raise better or exc
-    if refusal is not None:
-        raise refusal
-    return out.value
-
-
-# --- the learner's function, as a check body uses it ---------------------------------------------------------
-
-
-@dataclass
-class Fn:
-    """A learner's function for a check: ``learner``'s function called ``name``, with its parameter
-    names and its exercise's reference-use ``rule``."""
-
-    learner: Learner
-    name: str
-    params: tuple = ()
-    rule: reference_use.Rule | None = None
-    watch: int | None = None
-
-    def part(self, **kw) -> Part:
-        return Part(self.name, tuple(self.params), self.rule, self.watch, **kw)
-
-    def each(self, cases: Sequence[tuple]) -> list[Outcome]:
-        """The outcome of a call on each argument tuple (all sent at once): exactly one per call."""
-        answers = self.learner.call("each", [tuple(c) for c in cases], {"fn": self.part()})
-        outcomes = answers.outcomes["fn"]
-        if len(outcomes) < len(cases):
-            raise cut_short(self.name, len(outcomes), answers.stopped)
-        if len(outcomes) > len(cases):
-            raise ProtocolError(f"the kernel answered {len(outcomes)} calls of {self.name}, not {len(cases)}")
-        return outcomes
-
-    def value(self):
-        """An answer that is data: its value."""
-        answers = self.learner.call("value", None, {"answer": Part(self.name, value=True)})
-        out = answers.outcomes["answer"]
-        if not out:
-            raise cut_short(self.name, 0, answers.stopped)
-        if out[0].raised is not None:
-            raise raised_message(self.name, out[0])
-        return out[0].value
-
-    def returned(self, out: Outcome, args=(), *, on_error=None):
-        """What a call returned (:func:`returned`)."""
-        return returned(self, out, args, on_error=on_error)
-
-
-def in_place(name: str, arg: str, where: str = "", hint: str = "") -> CheckFailed:
-    """The one message for a function that wrote into an argument the caller still needs."""
-    default = (
-        f"`{arg} += ...` and `{arg}[...] = ...` write into the caller's {arg}, which is not yours to change: "
-        "compute new arrays and return them"
-    )
-    return CheckFailed(f"{name} changed its argument {arg} in place{where}: {hint or default}")
-
 
 # --- tolerances ------------------------------------------------------------------------------------------------
 
@@ -452,7 +163,7 @@ class FunctionCheck:
     output: Callable[[Any, Case, str], Answer]
     compare: tuple
     success: str
-    rule: reference_use.Rule | None = None
+    rule: Rule | None = None
     conditions: tuple = ()
     #: per argument, a hint for the in-place message
     in_place: dict = field(default_factory=dict)
@@ -501,10 +212,7 @@ class FunctionCheck:
 
     def _gate(self, fn: Fn, case: Case, out: Outcome) -> Answer:
         on_error = None if self.on_error is None else (lambda msg: self.on_error(fn.name, msg, case))
-        value = fn.returned(out, case.args, on_error=on_error)
-        if out.changed:
-            arg = out.changed[0]
-            raise in_place(fn.name, arg, f" (on {case.label})", self.in_place.get(arg.split(".")[0], ""))
+        value = fn.answer(out, case.args, f" (on {case.label})", self.in_place, on_error=on_error)
         return self.output(value, case, fn.name)
 
     @staticmethod

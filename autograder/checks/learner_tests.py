@@ -19,8 +19,10 @@ from typing import NamedTuple
 import numpy as np
 
 from ..errors import CheckFailed, failure
+from ..kernel.gate import raised_message
 from ..wire import Callback, Outcome
-from .kit import Fn, Replay, check, raised_message
+from .kit import check
+from .transport import Fn, Replay
 
 
 class JacobianCase(NamedTuple):

@@ -19,11 +19,13 @@ import numpy as np
 from scipy.optimize import brentq
 
 from ..errors import CheckFailed, failure
+from ..kernel.gate import as_result
 from ..wire import Foreign
-from .common import as_result, lowest_dtype
-from .kit import Fn, Tol, check, shown
+from .common import lowest_dtype
+from .kit import Tol, check, shown
 from .mistakes import Mistake, diagnose
 from .reference_use import RULES
+from .transport import Fn
 
 LESSON_X0 = 3.0
 LESSON_Y = 3.0

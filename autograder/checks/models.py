@@ -20,7 +20,8 @@ import numpy as np
 import ekf_ref
 
 from ..errors import CheckFailed, failure
-from .common import as_result, fmt_array, lowest_dtype, shape_of
+from ..kernel.gate import as_result
+from .common import fmt_array, lowest_dtype
 from .kit import Answer, Case, Compare, Condition, FunctionCheck, Tol, check, shown
 from .mistakes import Mistake
 from .reference_use import RULES
@@ -43,22 +44,8 @@ def _wrap(a):
     return ekf_ref.wrap_angle(np.asarray(a, dtype=float))
 
 
-def _in_range(a) -> bool:
-    a = np.asarray(a, dtype=float)
-    return bool(np.all((a > -np.pi - WRAP_SLACK) & (a <= np.pi + WRAP_SLACK)))
-
-
 def _same_angle(a, b) -> bool:
     return bool(np.all(np.abs(_wrap(np.asarray(a) - np.asarray(b))) <= ANGLE_TOL))
-
-
-def _result(out, n, name):
-    shape = shape_of(out)
-    if shape in ((n, 1), (1, n)):
-        raise CheckFailed(
-            f"{name} returned shape {shape}, expected ({n},): vectors are 1-D here (use np.array([a, b, c]))"
-        )
-    return as_result(out, (n,), name, "vector")
 
 
 # --- the range to a beacon (chapter 0) ----------------------------------------------------------------
@@ -69,11 +56,6 @@ TABLE_XS = (0.0, 1.0, 2.0, 3.0, 10.0)
 #: Distances are compared to 1e-9 relative: any formula that is right is right to rounding error,
 #: and every mistake diagnosed below is off by centimetres or more at the probed points.
 RTOL = 1e-9
-
-
-def _close(a, b) -> bool:
-    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
-    return a.shape == b.shape and bool(np.all(np.abs(a - b) <= ATOL + RTOL * np.abs(b)))
 
 
 class Offset(NamedTuple):
@@ -268,7 +250,7 @@ def unicycle_cases(seed: int) -> list[Case]:
 
 def vector_answer(n: int):
     """The gate of a function that returns one (n,) vector."""
-    return lambda value, case, name: Answer((_result(value, n, name),), lowest_dtype(value))
+    return lambda value, case, name: Answer((as_result(value, (n,), name, "vector"),), lowest_dtype(value))
 
 
 def wrapped(index: int, text: str) -> Condition:
@@ -458,7 +440,7 @@ def sighting_cases(seed: int) -> list[Case]:
 
 
 def _sighting(value, case: Case, name: str) -> Answer:
-    got = _result(value, 2, name)
+    got = as_result(value, (2,), name, "vector")
     return Answer((got, got[0], got[1]), lowest_dtype(value))
 
 

@@ -18,8 +18,8 @@ from ekf_ref import nis as ref_nis
 from ekf_ref.consistency import chi2_ppf
 
 from ..errors import CheckFailed, failure
-from ..wire import Foreign
-from .common import as_result, lowest_dtype, random_spd, type_name
+from ..kernel.gate import as_items, as_result
+from .common import lowest_dtype, random_spd
 from .kit import Answer, Case, Compare, FunctionCheck, Tol, check
 from .mistakes import Mistake
 from .reference_use import RULES
@@ -217,12 +217,9 @@ def chi2_bounds_cases(seed: int) -> list[Case]:
 
 
 def _band_answer(value, case: Case, name: str) -> Answer:
-    call = f"{name}{case.args}"
-    pair = isinstance(value, (tuple, list)) and not isinstance(value, Foreign)
-    items = list(value) if pair or isinstance(value, np.ndarray) and value.ndim == 1 else None
-    if items is None or len(items) != 2:
-        raise CheckFailed(f"{call} must return two numbers (low, high), got {type_name(value)} {value!r:.60}")
-    band = [float(as_result(v, (), f"{call} (item {i})", "number")) for i, v in enumerate(items)]
+    call, names = f"{name}{case.args}", ("low", "high")
+    items = as_items(value, names, call, items="two numbers", arrays=True)
+    band = [float(as_result(v, (), f"{call} ({end})", "number")) for end, v in zip(names, items, strict=True)]
     return Answer((np.array(band),), lowest_dtype(items))
 
 

@@ -25,7 +25,8 @@ from ekf_ref.models import range_bearing_H, range_bearing_h, unicycle_F, unicycl
 
 from ..errors import CheckFailed
 from .harness import OBS_P0_STD
-from .kit import Fn, check
+from .kit import check
+from .transport import Fn
 
 # --- the falsify sequence (chapter 6) -----------------------------------------------------------------
 

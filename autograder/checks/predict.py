@@ -20,19 +20,9 @@ import numpy as np
 import ekf_ref
 
 from ..kernel.callbacks import build
+from ..kernel.gate import unpack_state
 from ..wire import Callback
-from .common import (
-    CheckFailed,
-    as_result,
-    filter_shape_hint,
-    is_symmetric,
-    lowest_dtype,
-    poses_close,
-    random_spd,
-    shape_of,
-    type_name,
-    unpack_state,
-)
+from .common import filter_shape_hint, is_symmetric, lowest_dtype, random_spd
 from .kit import Answer, Case, Compare, Condition, FunctionCheck, Tol, check
 from .mistakes import Mistake
 from .reference_use import RULES
@@ -52,25 +42,12 @@ LESSON_P = np.diag([0.1**2, 0.1**2, np.deg2rad(5.0) ** 2])
 LESSON_Q = np.diag([0.03**2, 0.03**2, 0.01**2])
 
 
-def _close(a, b) -> bool:
-    return bool(np.all(np.abs(np.asarray(a) - np.asarray(b)) <= ATOL + RTOL * np.abs(np.asarray(b))))
-
-
-def _pose_close(a, b) -> bool:
-    return poses_close(a, b, ATOL, RTOL)
-
-
 # --- kf_predict (chapter 1) ---------------------------------------------------------------------------
 
 #: Entries pass if |yours - expected| <= KF_ATOL + KF_RTOL·|expected|. Right formulas agree to ~1e-15;
 #: every slip diagnosed here is off by more than 1e-3 at the random inputs used.
 KF_ATOL = 1e-8
 KF_RTOL = 1e-7
-
-
-def kf_close(a, b) -> bool:
-    """The linear KF checks' comparison (kf_predict, kf_update)."""
-    return bool(np.all(np.abs(a - b) <= KF_ATOL + KF_RTOL * np.abs(b)))
 
 
 # The lesson's cart on a rail: position and velocity, one step of 1 s, measured position only.
@@ -378,28 +355,12 @@ def reference_predict(c: Step) -> tuple:
     return pred.x, pred.P
 
 
-def pair(value, name: str, what: str):
-    """The two items of a returned pair, named ``what`` ("(x_pred, P_pred)")."""
-    if isinstance(value, np.ndarray) or not isinstance(value, (tuple, list)) or len(value) < 2:
-        raise CheckFailed(f"{name} must return a pair {what}, got {type_name(value)} {value!r:.80}")
-    if len(value) != 2:  # the exercise asks for the pair
-        raise CheckFailed(
-            f"{name} must return a pair {what}, got a {type_name(value)} of {len(value)} items: return exactly "
-            "the two (the code that uses it unpacks two)"
-        )
-    return value[0], value[1]
-
-
 def _predicted(value, case: Case, name: str) -> Answer:
     c, n = case.data, case.data.x.shape[0]
-    x_out, P_out = pair(value, name, "(x_pred, P_pred)")
-    if shape_of(x_out) == (n, n) and shape_of(P_out) == (n,):
-        raise CheckFailed(f"{name} returned (P_pred, x_pred): return them in the order (x_pred, P_pred)")
-    where = f"on {c.label}" + (
+    where = f" on {c.label}" + (
         " (it must work for any f and any state size)" if c.model is not UNICYCLE else ""
     )
-    x = as_result(x_out, (n,), f"{name} (x_pred) {where}", "vector")
-    P = as_result(P_out, (n, n), f"{name} (P_pred) {where}", "matrix")
+    x, P = unpack_state(value, n, name, ("x_pred", "P_pred"), where)
     return Answer((x, P), lowest_dtype(value))
 
 

@@ -19,10 +19,11 @@ from typing import NamedTuple
 import numpy as np
 
 from ..errors import CheckFailed, failure
+from ..kernel.gate import type_name
 from ..wire import Foreign
-from .common import type_name
-from .kit import Fn, check
+from .kit import check
 from .mistakes import Mistake, diagnose
+from .transport import Fn
 
 _SALT = "ekf-lesson7-use-cases"
 LETTERS = ("a", "b", "c", "d")

@@ -19,23 +19,21 @@ import ekf_ref
 
 from ..errors import CheckFailed, failure
 from ..kernel.callbacks import build
+from ..kernel.gate import as_items, as_result, as_state
 from ..wire import Callback
-from .common import as_result, fmt_matrix, fmt_vector, is_symmetric, poses_close, random_spd, type_name
+from .common import fmt_matrix, fmt_vector, is_symmetric, random_spd
 from .harness import STEP_PARAMS, H_of, h_of
 from .jacobian import random_measurement_points
-from .kit import Fn, check
+from .kit import Tol, check
 from .mistakes import Mistake, diagnose
 from .predict import ATOL, LESSON_P, LESSON_Q, LESSON_U, RTOL, smooth_model
 from .reference_use import RULES
+from .transport import Fn
 from .update_mistakes import EKF_UPDATE_COVARIANCE_MISTAKES, EKF_UPDATE_MEAN_MISTAKES, Linearized
 
-
-def _close(a, b) -> bool:
-    return bool(np.all(np.abs(np.asarray(a) - np.asarray(b)) <= ATOL + RTOL * np.abs(np.asarray(b))))
-
-
-def _pose_close(a, b) -> bool:
-    return poses_close(a, b, ATOL, RTOL)
+#: The step's parts are compared at the predict's tolerance; a pose with its heading modulo a turn.
+STEP_TOL = Tol(ATOL, RTOL)
+POSE_TOL = Tol(ATOL, RTOL, angles=(2,))
 
 
 class StepCase(NamedTuple):
@@ -230,14 +228,14 @@ def _why(got, refs, cases, with_innovation) -> str | None:
     else one of the update's, comparing x_new (or, with x_new right everywhere, P_new)."""
     matches = lambda g, want: _matches(g, want, with_innovation)  # noqa: E731
     why = diagnose(got, refs, cases, STEP_MISTAKES, close=matches, across=True)
-    if why is None and not all(_pose_close(g[0], r[0]) for g, r in zip(got, refs, strict=True)):
+    if why is None and not all(POSE_TOL.close(g[0], r[0]) for g, r in zip(got, refs, strict=True)):
         why = diagnose(
-            [g[0] for g in got], [r[0] for r in refs], cases, STEP_UPDATE_MEAN_MISTAKES, close=_pose_close,
+            [g[0] for g in got], [r[0] for r in refs], cases, STEP_UPDATE_MEAN_MISTAKES, close=POSE_TOL.close,
             across=True,
         )  # fmt: skip
     elif why is None:
         why = diagnose(
-            [g[1] for g in got], [r[1] for r in refs], cases, STEP_UPDATE_COVARIANCE_MISTAKES, close=_close,
+            [g[1] for g in got], [r[1] for r in refs], cases, STEP_UPDATE_COVARIANCE_MISTAKES, close=STEP_TOL.close,
             across=True,
         )  # fmt: skip
     return why
@@ -245,7 +243,7 @@ def _why(got, refs, cases, with_innovation) -> str | None:
 
 def _matches(got, want, with_innovation: bool) -> bool:
     parts = [1] + ([2, 3] if with_innovation and want[2] is not None else [])
-    return _pose_close(got[0], want[0]) and all(_close(got[i], want[i]) for i in parts)
+    return POSE_TOL.close(got[0], want[0]) and all(STEP_TOL.close(got[i], want[i]) for i in parts)
 
 
 #: The made-up models of the last case: a step that calls the unicycle or the range-bearing sensor
@@ -296,22 +294,14 @@ def _gate(fn: Fn, out, args, label: str, with_innovation: bool):
             "`y -= ...` writes into the caller's z: in a loop that corrupts the measurements. "
             "Compute y = z − h(x⁻) as a new array (and S = H P Hᵀ + R without `+=` on R)"
         )
-    need = 4 if with_innovation else 2
-    if isinstance(value, np.ndarray) or not isinstance(value, (tuple, list)) or len(value) != need:
-        what = "(x_new, P_new, y, S)" if with_innovation else "(x_new, P_new)"
-        got = (
-            f"a {type_name(value)} of {len(value)} items"
-            if isinstance(value, (tuple, list))
-            else f"{type_name(value)} {value!r:.80}"
-        )
-        raise CheckFailed(f"{fn.name} must return {what}, got {got} (on {label})")
-    x_new = as_result(value[0], (3,), f"{fn.name} (x_new) on {label}", "vector")
-    P_new = as_result(value[1], (3, 3), f"{fn.name} (P_new) on {label}", "matrix")
+    names = ("x_new", "P_new", "y", "S") if with_innovation else ("x_new", "P_new")
+    x_new, P_new, *rest = as_items(value, names, fn.name, where=f" (on {label})")
+    x_new, P_new = as_state(x_new, P_new, 3, fn.name, names[:2], f" on {label}")
     y = S = None
     if with_innovation and args[3] is not None:
-        y = as_result(value[2], (2,), f"{fn.name} (y) on {label}", "vector")
-        S = as_result(value[3], (2, 2), f"{fn.name} (S) on {label}", "matrix")
-    elif with_innovation and (value[2] is not None or value[3] is not None):
+        y = as_result(rest[0], (2,), f"{fn.name} (y) on {label}", "vector")
+        S = as_result(rest[1], (2, 2), f"{fn.name} (S) on {label}", "matrix")
+    elif with_innovation and (rest[0] is not None or rest[1] is not None):
         raise CheckFailed(f"{fn.name} with z = None (no sighting) must return y = None and S = None")
     if out.changed:
         raise CheckFailed(
@@ -362,12 +352,12 @@ def _step_verdict(name, cases, got, refs, seed, with_innovation) -> None:
     for i, label in enumerate(("x_new", "P_new", "y", "S")):
         if i >= 2 and (not with_innovation or r[i] is None):
             continue
-        if not (_pose_close if i == 0 else _close)(g[i], r[i]):
+        if not (POSE_TOL if i == 0 else STEP_TOL).close(g[i], r[i]):
             show = fmt_vector if i in (0, 2) else fmt_matrix
             lines.append(f"  {label}: yours {show(g[i])}, expected {show(r[i])}")
     if why:
         cause = f"likely cause: {why}"
-    elif not _close(g[1], g[1].T):
+    elif not STEP_TOL.close(g[1], g[1].T):
         cause = "likely cause: P_new is not symmetric — use the Joseph form (I−KH) P (I−KH)ᵀ + K R Kᵀ"
     else:
         cause = (
@@ -380,20 +370,16 @@ def _step_verdict(name, cases, got, refs, seed, with_innovation) -> None:
 def _uses_its_models(fn: Fn, out, sent, judged, seed) -> None:
     """The made-up models' step: a step that calls unicycle_f or range_bearing_h itself instead of
     the functions it is given fails here."""
-    value = fn.returned(out, sent)
-    if isinstance(value, np.ndarray) or not isinstance(value, (tuple, list)) or len(value) < 2:
-        raise CheckFailed(
-            f"{fn.name} must return (x_new, P_new, ...), got {type_name(value)} (on {GENERIC_LABEL})"
-        )
-    x_new = as_result(value[0], (3,), f"{fn.name} (x_new) on {GENERIC_LABEL}", "vector")
-    P_new = as_result(value[1], (3, 3), f"{fn.name} (P_new) on {GENERIC_LABEL}", "matrix")
+    names = ("x_new", "P_new")
+    x_new, P_new = as_items(fn.returned(out, sent), names, fn.name, more=True, where=f" (on {GENERIC_LABEL})")
+    x_new, P_new = as_state(x_new, P_new, 3, fn.name, names, f" on {GENERIC_LABEL}")
     ref = ekf_ref.ekf_step(*judged, ekf_ref.range_bearing_residual)
-    if _close(x_new, ref.x) and _close(P_new, ref.P):
+    if STEP_TOL.close(x_new, ref.x) and STEP_TOL.close(P_new, ref.P):
         return
     x, P, u, z, Q, R, _, h, _, H_jac = judged
     uni = ekf_ref.ekf_predict(x, P, u, Q, ekf_ref.unicycle_f, ekf_ref.unicycle_F)
     ignores = ekf_ref.ekf_update(uni.x, uni.P, z, R, h, H_jac, ekf_ref.range_bearing_residual)
-    if _close(x_new, ignores.x) and _close(P_new, ignores.P):
+    if STEP_TOL.close(x_new, ignores.x) and STEP_TOL.close(P_new, ignores.P):
         cause = (
             "likely cause: the step calls the unicycle itself instead of the f and F_jac it is given "
             "(use f(x, u) and F_jac(x, u), the arguments)"

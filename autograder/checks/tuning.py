@@ -18,10 +18,12 @@ from ekf_ref.scenario import DEFAULT_Q_STD
 
 from ..errors import CheckFailed, failure
 from ..kernel.calls import quiet
+from ..kernel.gate import as_result, type_name
 from ..wire import Foreign
-from .common import NisSummary, as_result, nis_summary, type_name
+from .common import NisSummary, nis_summary
 from .harness import trap_scenario
-from .kit import Fn, check
+from .kit import check
+from .transport import Fn
 
 # --- Q tuning by NIS (chapter 8) ----------------------------------------------------------------------
 

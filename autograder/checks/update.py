@@ -16,20 +16,11 @@ import numpy as np
 
 import ekf_ref
 
-from ..errors import failure
+from ..errors import CheckFailed, failure
 from ..kernel.callbacks import build
+from ..kernel.gate import as_items, as_result, shape_of, unpack_state
 from ..wire import Callback
-from .common import (
-    CheckFailed,
-    as_result,
-    filter_shape_hint,
-    fmt,
-    is_symmetric,
-    lowest_dtype,
-    random_spd,
-    shape_of,
-    type_name,
-)
+from .common import filter_shape_hint, fmt, is_symmetric, lowest_dtype, random_spd
 from .jacobian import random_measurement_points
 from .kit import Answer, Case, Compare, Condition, FunctionCheck, Tol, check
 from .models import LESSON_LANDMARK, LESSON_POSE
@@ -162,23 +153,18 @@ def _scalar_cases(seed: int) -> list[Case]:
 
 
 def _scalar_answer(value, case: Case, name: str) -> Answer:
-    if isinstance(value, np.ndarray) and value.shape == (3,):
-        value = list(value)  # three numbers, in an array: as good as a tuple
-    if not isinstance(value, (tuple, list)) or len(value) != 3:
-        raise CheckFailed(
-            f"{name} must return three numbers (x_new, P_new, K), got {type_name(value)} {value!r:.80}"
-        )
-    got = [float(as_result(v, (), f"{name} (item {i} of the result)", "number")) for i, v in enumerate(value)]
+    names = ("x_new", "P_new", "K")  # (three numbers in an array are as good as a tuple)
+    items = as_items(value, names, name, items="three numbers", arrays=True)
+    got = [
+        float(as_result(v, (), f"{name} ({part})", "number")) for part, v in zip(names, items, strict=True)
+    ]
     want = _scalar_reference(*case.args)
-    if _near(got[1], want[2]) and _near(got[2], want[1]) and not _near(got[1], want[1]):
+    near = SCALAR_TOL.close
+    if near(got[1], want[2]) and near(got[2], want[1]) and not near(got[1], want[1]):
         raise CheckFailed(
             f"{name} on {case.label}: it returned (x_new, K, P_new); return them in the order (x_new, P_new, K)"
         )
     return Answer((np.array([got[0]]), np.array([[got[1]]]), np.array([[got[2]]])), lowest_dtype(value))
-
-
-def _near(got: float, want: float) -> bool:
-    return abs(got - want) <= 1e-6 * max(1, abs(want))
 
 
 #: Parts of the scalar update: near to 1e-6 (the mistakes to 1e-9); the heading compared as an angle
@@ -271,16 +257,7 @@ def pair_answer(names: tuple[str, str], n: int = 3):
     """The gate of a function that returns the pair ``names`` of an n-state: a vector, a matrix."""
 
     def gate(value, case: Case, name: str) -> Answer:
-        if not isinstance(value, (tuple, list)) or len(value) < 2:
-            raise CheckFailed(f"{name} must return ({names[0]}, {names[1]}), got {type_name(value)}")
-        if len(value) != 2:  # the exercise asks for the pair
-            raise CheckFailed(
-                f"{name} must return ({names[0]}, {names[1]}), got a {type_name(value)} of {len(value)} items: "
-                "return exactly the two"
-            )
-        x = as_result(value[0], (n,), f"{name} ({names[0]})", "vector")
-        P = as_result(value[1], (n, n), f"{name} ({names[1]})", "matrix")
-        return Answer((x, P), lowest_dtype(value))
+        return Answer(unpack_state(value, n, name, names), lowest_dtype(value))
 
     return gate
 

@@ -105,7 +105,6 @@ class Recorder:
         self.forbid = tuple(forbid)
         self.watch_left = watch
         self.value = value
-        self.rule = None  # (the kernel only records; the judge's replay says what a refusal means)
         self.outcomes: list[Outcome] = []
 
     def __call__(self, *args) -> Outcome:

@@ -40,8 +40,6 @@ class _Discard(io.TextIOBase):
 
 def respond(request: dict, namespace: dict) -> dict:
     """The answer to a decoded request, calling the functions of ``namespace`` (a notebook's globals)."""
-    from ..checks import harness  # noqa: F401 - registers the loops the checks run (not at import: a cycle)
-
     data = decode(request["data"], build=build)
     parts = {key: recorder_for(namespace, spec) for key, spec in request["parts"].items()}
     stopped = None

@@ -33,7 +33,9 @@ from typing import NamedTuple
 
 import nbformat
 
-from ..checks.kit import CHECKS, VISIBLE_SEED, Answers, Learner, conceal, read_answers, request
+from ..checks.common import VISIBLE_SEED
+from ..checks.kit import CHECKS, conceal
+from ..checks.transport import Answers, Learner, read_answers, request
 from ..errors import CheckFailed, ProtocolError
 from ..wire import LIMITS, dumps, loads
 

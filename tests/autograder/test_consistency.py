@@ -28,7 +28,7 @@ from autograder.checks.harness import (
     single_landmark_scenario,
     trap_scenario,
 )
-from autograder.checks.kit import Fn, Learner, LocalLearner
+from autograder.checks.transport import Fn, Learner, LocalLearner
 from ekf_ref import chi2_bounds
 from ekf_ref import run_localizer as run_filter  # the checks' one loop
 

@@ -136,7 +136,7 @@ def test_every_chapters_correct_notebook_runs_without_an_error(corpus):
 #: in-process), at each seed.
 _LOOP = """
 import json as _json
-from autograder.checks.kit import LocalLearner as _LocalLearner
+from autograder.checks.transport import LocalLearner as _LocalLearner
 from autograder.run.judge import judged_calls as _judged_calls, load_checks as _load_checks
 _checks, _learner, _failures, _ran = _load_checks(), _LocalLearner(globals()), [], 0
 for _gid, _src in %(tests)r:

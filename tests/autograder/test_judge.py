@@ -22,7 +22,9 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import ekf_ref
-from autograder.checks.kit import CHECKS, VISIBLE_SEED, LocalLearner
+from autograder.checks.common import VISIBLE_SEED
+from autograder.checks.kit import CHECKS
+from autograder.checks.transport import LocalLearner
 from autograder.checks.update import check_kf_update as _registers_check_kf_update  # noqa: F401
 from autograder.errors import CheckFailed
 from autograder.kernel import serve

@@ -14,7 +14,7 @@ import pytest
 import ekf_ref
 from autograder.checks import consistency, harness
 from autograder.checks.common import CheckFailed
-from autograder.checks.kit import Fn, LocalLearner
+from autograder.checks.transport import Fn, LocalLearner
 
 
 def _step(fn) -> Fn:

@@ -249,7 +249,7 @@ def test_predict_check_catches_a_hard_coded_unicycle_on_the_generic_model():
 
 
 def test_predict_check_rejects_wrong_shapes_and_types():
-    with pytest.raises(CheckFailed, match="must return a pair"):
+    with pytest.raises(CheckFailed, match="must return the pair"):
         check_ekf_predict(lambda x, P, u, Q, f, F_jac: f(x, u))
     with pytest.raises(CheckFailed, match="returned None"):
         check_ekf_predict(lambda x, P, u, Q, f, F_jac: (None, P))

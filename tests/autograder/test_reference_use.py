@@ -28,7 +28,6 @@ from autograder.checks.finite_difference import (
     reference_slope_column,
 )
 from autograder.checks.jacobian import check_fixed_H_jac, check_range_bearing_H, check_unicycle_F
-from autograder.checks.kit import Fn, LocalLearner, refused
 from autograder.checks.linearization import (
     check_max_step_within,
     check_tangent,
@@ -40,6 +39,7 @@ from autograder.checks.nis import check_nis
 from autograder.checks.predict import check_ekf_predict, check_kf_predict
 from autograder.checks.reference_use import RULES, Rule, statement
 from autograder.checks.step import check_ekf_step
+from autograder.checks.transport import Fn, LocalLearner, refused
 from autograder.checks.update import check_ekf_update, check_kalman_gain, check_kf_update, check_scalar_update
 from autograder.kernel.watch import Watch
 from ekf_ref import kf_update as reference_kf_update  # an alias, as a learner might import it

@@ -18,9 +18,6 @@ LARGER = {
     "autograder.fixtures.make_fixtures": "the fixture generator: one builder per wrong-answer case, a table",
     "autograder.checks.consistency": "not split yet (issue 21, the checks)",
     "autograder.checks.finite_difference": "not split yet (issue 21, the checks)",
-    "autograder.checks.harness": "not split yet (issue 21, one localizer loop)",
-    "autograder.checks.kit": "not split yet (issue 21, the checks)",
-    "autograder.checks.models": "not split yet (issue 21, the checks)",
     "autograder.checks.probes": "not split yet (issue 21, one localizer loop)",
     "autograder.run.executor": "not split yet (issue 21, the run room)",
     "autograder.run.notebooks": "not split yet (issue 21, the run room)",
@@ -28,15 +25,7 @@ LARGER = {
     "autograder.selfcheck": "not split yet (issue 21, the self-check)",
 }
 #: Import circles still open, each with why; it must be empty when issue 21 is done.
-CIRCLES = {
-    (
-        "autograder.checks",
-        "autograder.checks.harness",
-        "autograder.checks.kit",
-        "autograder.kernel.serve",
-    ): "the kernel room: kit sends through kernel.serve, which imports checks.harness inside respond()"
-    " to register the loops (issue 21, kernel/; not the grading room)",
-}
+CIRCLES: dict[tuple, str] = {}
 
 
 def _name(path: Path) -> str:
@@ -135,6 +124,22 @@ def test_the_job_is_the_bottom_of_the_batch():
     grading = {m for m in graph if m.startswith("autograder.grading.")}
     assert not graph["autograder.grading.job"] & grading
     assert not graph["autograder.errors"]
+
+
+def test_the_kernel_imports_nothing_of_the_judge():
+    """What runs in a learner's kernel (autograder.kernel) reaches no check, no judge and no batch
+    module, however indirectly: a cell that breaks those modules in its kernel cannot break the
+    kernel's side of the judge's calls."""
+    graph = import_graph()
+    reached, todo = set(), [m for m in graph if m.startswith("autograder.kernel")]
+    while todo:
+        m = todo.pop()
+        if m not in reached:
+            reached.add(m)
+            todo += graph[m]
+    judged = ("autograder.checks", "autograder.run", "autograder.grading")
+    assert not sorted(m for m in reached if m.startswith(judged))
+    assert {"autograder.kernel.programs", "autograder.kernel.gate", "autograder.wire"} <= reached
 
 
 def test_no_module_over_500_lines():
