@@ -87,6 +87,25 @@ def is_symmetric(P, tol: float = SYMMETRY_TOL) -> bool:
     return bool(np.max(np.abs(P - P.T)) <= tol * max(1.0, float(np.max(np.abs(P)))))
 
 
+def first_not_spd(Ps, tol: float = SYMMETRY_TOL):
+    """The first of the finite covariances in ``Ps`` (one (n, n) matrix or a stack (..., n, n)) that
+    is not symmetric (to ``tol`` of its largest entry), else the first that is not positive definite:
+    ``(index, "symmetric" or "positive definite", its smallest eigenvalue)``; None if all are both."""
+    Ps = np.asarray(Ps, dtype=float)
+    finite = np.all(np.isfinite(Ps), axis=(-1, -2))
+    scale = np.max(np.abs(np.where(finite[..., None, None], Ps, 0.0)), axis=(-1, -2)) + 1e-300
+    asymmetric = finite & (np.max(np.abs(Ps - np.swapaxes(Ps, -1, -2)), axis=(-1, -2)) > tol * scale)
+    if asymmetric.any():
+        return tuple(np.argwhere(asymmetric)[0]), "symmetric", np.nan
+    with quiet():
+        eig = np.linalg.eigvalsh(np.where(finite[..., None, None], Ps, np.eye(Ps.shape[-1])))
+    indefinite = finite & (eig[..., 0] <= 0)
+    if indefinite.any():
+        k = tuple(np.argwhere(indefinite)[0])
+        return k, "positive definite", float(eig[k][0])
+    return None
+
+
 def random_spd(rng: np.random.Generator, n: int, scale=1.0, ridge: float = 0.1) -> np.ndarray:
     """A random well-conditioned symmetric positive definite (n, n) matrix ``A Aᵀ + ridge·diag(s²)``,
     the columns of ``A ~ N(0, 1)`` scaled by ``scale`` (one number, or n of them)."""

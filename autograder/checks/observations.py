@@ -73,7 +73,7 @@ FALSIFY_FACTS = {
 
 @functools.lru_cache(maxsize=4)
 def _falsify_facts(seed: int, runs: int) -> dict:
-    from .consistency import nees_verdict  # (only to recompute FALSIFY_FACTS, which the check reads)
+    from .assessment import nees_verdict  # (only to recompute FALSIFY_FACTS, which the check reads)
 
     q3 = np.asarray(ekf_ref.scenario.DEFAULT_Q_STD) * 3
     r3 = np.asarray(ekf_ref.scenario.DEFAULT_R_STD) * 3

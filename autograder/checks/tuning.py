@@ -20,7 +20,7 @@ from ..errors import CheckFailed, failure
 from ..kernel.calls import quiet
 from ..kernel.gate import as_result, type_name
 from ..wire import Foreign
-from .common import NisSummary, nis_summary
+from .common import NisSummary, first_not_spd, nis_summary
 from .harness import trap_scenario
 from .kit import check
 from .transport import Fn
@@ -128,12 +128,12 @@ def _as_covariance(value, name) -> np.ndarray:
             f"{name} is not implemented yet: assign it a 3 × 3 covariance matrix (it is still None)"
         )
     P0 = as_result(value, (3, 3), name, "matrix")
-    if not np.allclose(P0, P0.T, atol=1e-12, rtol=1e-9):
+    fault = first_not_spd(P0)
+    if fault is not None and fault[1] == "symmetric":
         raise CheckFailed(f"{name} is not symmetric: a covariance equals its transpose")
-    eig = np.linalg.eigvalsh(P0)
-    if eig.min() <= 0:
+    if fault is not None:
         raise CheckFailed(
-            f"{name} has an eigenvalue {eig.min():.3g} ≤ 0: it claims no (or negative) uncertainty in some "
+            f"{name} has an eigenvalue {fault[2]:.3g} ≤ 0: it claims no (or negative) uncertainty in some "
             "direction. Use variances (σ², not σ) on the diagonal, all > 0"
         )
     return P0

@@ -1,5 +1,5 @@
-"""The statistical checks of whole filters (autograder.checks.consistency, with harness and probes): a
-correct filter always passes, each classic bug is caught and named."""
+"""The statistical checks of whole filters (autograder.checks.consistency, with harness, replay, probes
+and assessment): a correct filter always passes, each classic bug is caught and named."""
 
 import re
 import subprocess
@@ -12,8 +12,8 @@ from check_helpers import fails
 from learner_variants import update_inv, update_joseph
 
 import ekf_ref
+from autograder.checks import assessment, harness
 from autograder.checks import consistency as C
-from autograder.checks import harness
 from autograder.checks.common import VISIBLE_SEED, CheckFailed, nis_summary
 from autograder.checks.consistency import (
     GRADING_CONFIDENCE,
@@ -28,6 +28,7 @@ from autograder.checks.harness import (
     single_landmark_scenario,
     trap_scenario,
 )
+from autograder.checks.replay import replay
 from autograder.checks.transport import Fn, Learner, LocalLearner
 from ekf_ref import chi2_bounds
 from ekf_ref import run_localizer as run_filter  # the checks' one loop
@@ -277,11 +278,11 @@ def test_the_reference_ekf_is_judged_consistent_at_many_seeds():
     for seed in range(1000, 1060):
         batch = harness.simulate_runs(seed)
         run = ekf_ref.run_localizer(batch)
-        a = C.assess(batch, run.x, run.P)
+        a = assessment.assess(batch, run.x, run.P)
         assert a.verdict == "consistent", (seed, a.nees_above, a.nees_below, a.nis_above, a.nis_below)
         worst = max(worst, a.nees_above, a.nees_below, a.nis_above, a.nis_below)
     # The margin is wide: no seed comes near the allowed fraction of steps outside the band.
-    assert worst < C.MAX_OUTSIDE / 2
+    assert worst < assessment.MAX_OUTSIDE / 2
 
 
 @pytest.mark.slow
@@ -329,7 +330,7 @@ def test_one_stacked_update_of_all_sightings_passes(seed):
 def test_a_filter_that_stores_its_predictions_fails_though_consistent(seed):
     batch = harness.simulate_runs(seed)
     xs, Ps, _ = harness.run_learner_localizer(_fn(V.localizer("stores_prior"), "run_localizer"), batch)
-    assert C.assess(batch, xs, Ps).verdict == "consistent"  # what let this bug through before
+    assert assessment.assess(batch, xs, Ps).verdict == "consistent"  # what let this bug through before
     with pytest.raises(CheckFailed) as err:
         check_localizer_consistency(V.localizer("stores_prior"), seed=seed, show=False)
     assert "its prediction, not its posterior" in str(err.value), str(err.value)
@@ -346,7 +347,7 @@ def test_a_filter_that_stores_its_predictions_fails_though_consistent(seed):
 def test_a_filter_that_drops_sightings_fails_though_consistent(bug, fragment, seed):
     batch = harness.simulate_runs(seed)
     xs, Ps, _ = harness.run_learner_localizer(_fn(V.localizer(bug), "run_localizer"), batch)
-    assert C.assess(batch, xs, Ps).verdict == "consistent"  # what let this bug through before
+    assert assessment.assess(batch, xs, Ps).verdict == "consistent"  # what let this bug through before
     with pytest.raises(CheckFailed) as err:
         check_localizer_consistency(V.localizer(bug), seed=seed, show=False)
     msg = str(err.value)
@@ -736,7 +737,7 @@ def test_the_first_runs_show_a_bearing_across_180_degrees():
     for seed in range(20):
         batch = C.localizer_runs(seed)
         ref = ekf_ref.run_localizer(harness.subset(batch, range(C.EXACT_RUNS + C.MORE_RUNS)))
-        tick = C.replay(harness.subset(batch, range(C.EXACT_RUNS + C.MORE_RUNS)), ref.x, ref.P)
+        tick = replay(harness.subset(batch, range(C.EXACT_RUNS + C.MORE_RUNS)), ref.x, ref.P)
         assert np.any(np.abs(tick.y_raw[..., 1]) > np.pi), seed
 
 
@@ -870,7 +871,7 @@ def test_an_unwrapped_bearing_that_crosses_only_after_the_first_runs_is_caught(s
     batch = C.step_runs(seed)
     first = harness.subset(batch, range(C.EXACT_RUNS + C.MORE_RUNS))
     ref = ekf_ref.run_localizer(first)
-    assert not np.any(np.abs(C.replay(first, ref.x, ref.P).y_raw[..., 1]) > np.pi)
+    assert not np.any(np.abs(replay(first, ref.x, ref.P).y_raw[..., 1]) > np.pi)
     fails(check_ekf_step_consistency, V.step("no_wrap"), "not wrapped", seed=seed, show=False)
 
 
@@ -917,7 +918,7 @@ def test_a_step_whose_S_leaves_out_R_fails_the_loop_and_the_message_names_the_mi
     step = step_gain_slip("S_without_R")
     batch = C.step_runs(seed)
     xs, Ps = harness.run_learner_step(_fn(step, "ekf_step"), batch)
-    assert C.assess(batch, xs, Ps).verdict == "consistent"  # what gave it the loop's point
+    assert assessment.assess(batch, xs, Ps).verdict == "consistent"  # what gave it the loop's point
     msg = fails(
         check_ekf_step_consistency, step, "R is missing from S: S = H P⁻ Hᵀ + R", seed=seed, show=False
     )

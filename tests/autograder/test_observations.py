@@ -8,8 +8,7 @@ import pytest
 from check_helpers import fails
 
 import ekf_ref
-from autograder.checks import consistency as C
-from autograder.checks import observations
+from autograder.checks import assessment, observations
 from autograder.checks.common import CheckFailed, nis_summary
 from autograder.checks.observations import (
     INIT_NEES_BOUND,
@@ -245,9 +244,9 @@ def test_observations_must_be_a_complete_dict():
 def test_nees_verdict_and_convergence_helpers():
     rng = np.random.default_rng(1)
     honest = rng.chisquare(3, size=(200, 100))
-    assert C.nees_verdict(honest) == "consistent"
-    assert C.nees_verdict(honest * 3) == "over-confident"
-    assert C.nees_verdict(honest / 3) == "under-confident"
+    assert assessment.nees_verdict(honest) == "consistent"
+    assert assessment.nees_verdict(honest * 3) == "over-confident"
+    assert assessment.nees_verdict(honest / 3) == "under-confident"
     scn = ekf_ref.simulate(runs=50, seed=1)
     assert observations.steps_to_converge(ekf_ref.run_localizer(scn)) <= 1  # the start is within ~0.25 m
     lost = ekf_ref.simulate(

@@ -16,9 +16,7 @@ MAX_LINES = 500
 #: are still to be split; remove a line when its module is.
 LARGER = {
     "autograder.fixtures.make_fixtures": "the fixture generator: one builder per wrong-answer case, a table",
-    "autograder.checks.consistency": "not split yet (issue 21, the checks)",
     "autograder.checks.finite_difference": "not split yet (issue 21, the checks)",
-    "autograder.checks.probes": "not split yet (issue 21, one localizer loop)",
     "autograder.run.executor": "not split yet (issue 21, the run room)",
     "autograder.run.notebooks": "not split yet (issue 21, the run room)",
     "autograder.run.sandbox": "not split yet (issue 21, the run room)",
