@@ -24,7 +24,7 @@ from ekf_ref.filters import range_bearing_residual
 
 from ..errors import failure
 from ..kernel.gate import as_result
-from .common import fmt, lowest_dtype, nis_text
+from .common import lowest_dtype, nis_text
 from .harness import rerun_trap
 from .kit import SINGLE_RTOL, Check, Tol, check, shown
 from .mistakes import Mistake, diagnose
@@ -111,13 +111,6 @@ def _wrap_diagnosis(a: np.ndarray, out: np.ndarray, wrong: np.ndarray, single: b
     return ""
 
 
-def _two(got: float, want: float) -> tuple[str, str]:
-    """Two numbers as the feedback quotes them, with enough digits to tell them apart."""
-    if fmt(got) == fmt(want):
-        return f"{got:+.9f}", f"{want:+.9f}"
-    return fmt(got), fmt(want)
-
-
 def _array_error(name: str, msg: str):
     """The usual error of an ``if``-based wrap given an array, explained (or None)."""
     if "truth value of an array" not in msg:
@@ -144,10 +137,10 @@ def wrap_cases(seed: int) -> list[tuple[str, object]]:
 def _wrap_line(name: str, label: str, a, out: np.ndarray, wrong: np.ndarray) -> str:
     """The details line of one wrong case."""
     if np.ndim(a) == 0:
-        got, want = _two(float(out), ekf_ref.wrap_angle(a))
+        got, want = shown(float(out), ekf_ref.wrap_angle(a), 3, signed=True)
         return f"  {name}({label}) = {got}, expected {want}"
     k = tuple(int(i) for i in np.argwhere(wrong)[0])
-    got, want = _two(out[k], ekf_ref.wrap_angle(a[k]))
+    got, want = shown(out[k], ekf_ref.wrap_angle(a[k]), 3, signed=True)
     return (
         f"  on {label}: entry {k} = {a[k]:.6g} wrapped to {got}, expected {want} "
         f"({int(wrong.sum())} of {wrong.size} entries wrong)"

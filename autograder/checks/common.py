@@ -72,6 +72,12 @@ def fmt_matrix(M) -> str:
     return "[" + "; ".join(" ".join(f"{v:+.4f}" for v in r) for r in rows) + "]"
 
 
+def worst_entry(got, want) -> tuple:
+    """The index of the entry where ``got`` is furthest from ``want`` (arrays of one shape)."""
+    err = np.abs(np.asarray(got, dtype=float) - np.asarray(want, dtype=float))
+    return tuple(int(i) for i in np.unravel_index(np.argmax(err), err.shape))
+
+
 def rounded(a, digits=4):
     """An array as a nested list of rounded numbers, for a message."""
     return np.round(np.asarray(a, dtype=float), digits).tolist()

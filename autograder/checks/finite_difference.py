@@ -23,9 +23,30 @@ from ..errors import CheckFailed, failure
 from ..kernel.callbacks import build
 from ..kernel.gate import as_result, shape_of
 from ..wire import Callback, Foreign
-from .common import fmt, lowest_dtype
+from .common import fmt, lowest_dtype, worst_entry
+from .difference_mistakes import (
+    FD_ABS_TOL,
+    FD_BACKWARD,
+    FD_DEFAULT_EPS,
+    FD_FORWARD,
+    FD_KIND_MISTAKES,
+    FD_ROUND_TOL,
+    FD_TRANSPOSED,
+    FORWARD_DIFFERENCE_MISTAKES,
+    LESSON_DIFFERENCE_MISTAKES,
+    LESSON_FORWARD_DIFFERENCE,
+    SLOPE_MISTAKES,
+    Difference,
+    Quotient,
+    SlopeCase,
+    central_measured,
+    difference_quotient,
+    ignored_eps,
+    lesson_measured,
+    within_rounding,
+)
 from .kit import Answer, Case, Compare, FunctionCheck, Tol, check, shown
-from .mistakes import Mistake, diagnose, within
+from .mistakes import diagnose, within
 from .models import LESSON_LANDMARK, LESSON_POSE, TABLE_Y
 from .reference_use import RULES
 from .transport import Fn
@@ -43,58 +64,6 @@ def reference_slope_column(xs, y) -> np.ndarray:
     """``(r(xs[i+1]) - r(xs[i])) / (xs[i+1] - xs[i])`` for consecutive positions: (n - 1,)."""
     xs = np.asarray(xs, dtype=float)
     return np.diff(ekf_ref.range_to(xs, y)) / np.diff(xs)
-
-
-class SlopeCase(NamedTuple):
-    """Positions xs (n,) along the line at height y, and the ranges r (n,) and steps (n - 1,) there."""
-
-    xs: np.ndarray
-    y: float
-
-    @property
-    def r(self) -> np.ndarray:
-        return ekf_ref.range_to(self.xs, self.y)
-
-    @property
-    def steps(self) -> np.ndarray:
-        return np.diff(self.xs)
-
-
-#: Wrong columns: changes not divided by their steps, the local slope instead, ...
-SLOPE_MISTAKES = [
-    Mistake(
-        "these are the changes in range, not divided by the steps xs[i+1] − xs[i]: the column is per "
-        "metre of x, and these steps are not all 1 m",
-        lambda c: np.diff(c.r),
-    ),
-    Mistake(
-        "the sign is flipped: each value is the later row minus the earlier one, r(xs[i+1]) − r(xs[i])",
-        lambda c: -(np.diff(c.r) / c.steps),
-    ),
-    Mistake(
-        "these are the changes of x² + y², the squared distance: is your range missing its square root?",
-        lambda c: np.diff(c.xs**2 + c.y**2) / c.steps,
-    ),
-    Mistake(
-        "each step is divided by the first step only: the steps between rows differ, divide each change by "
-        "its own step",
-        lambda c: np.diff(c.r) / c.steps[0],
-    ),
-    Mistake(
-        "these are the local slopes x / r at the later rows; the column asks for the change between "
-        "consecutive rows (the local slope is chapter 3's subject)",
-        lambda c: c.xs[1:] / c.r[1:],
-    ),
-    Mistake(
-        "these are the local slopes x / r at the earlier rows; the column asks for the change between "
-        "consecutive rows (the local slope is chapter 3's subject)",
-        lambda c: c.xs[:-1] / c.r[:-1],
-    ),
-    Mistake(
-        "these are the right values rounded: return them unrounded",
-        lambda c: np.round(np.diff(c.r) / c.steps, 2),
-    ),
-]
 
 
 def _slope_answer(value, case: Case, name: str) -> Answer:
@@ -168,11 +137,6 @@ check_slope_column = check("check_slope_column")(SLOPE_COLUMN)
 FD_TOL_PER_EPS = 5.0
 
 
-def _worst(got, want) -> tuple[int, int]:
-    """The entry where ``got`` is furthest from ``want``."""
-    return tuple(int(i) for i in np.unravel_index(np.argmax(np.abs(got - want)), np.shape(want)))
-
-
 def _test_function(rng: np.random.Generator) -> tuple[Callback, Callable]:
     """A smooth R³ → R² function with random coefficients (as a callback) and its exact Jacobian."""
     a, b, c = rng.uniform(-1.5, 1.5, (3, 3))
@@ -212,8 +176,7 @@ def _forward_lesson(fn: Fn, out, args) -> None:
         hint = diagnose(J[0, 0], expected, None, LESSON_DIFFERENCE_MISTAKES, close=within(1e-10))
         yours, want = shown(J[0, 0], expected, 6)
         raise failure(
-            f"{fn.name} at the lesson's pose with ε = 0.001: "
-            + (hint or _lesson_difference_measured(float(J[0, 0]))),
+            f"{fn.name} at the lesson's pose with ε = 0.001: " + (hint or lesson_measured(float(J[0, 0]))),
             f"∂r/∂x is {yours}, expected {want} = (r(2.001) − r(2)) / 0.001",
         )
 
@@ -241,7 +204,7 @@ def _forward_verdict(fn: Fn, out, what: str, args, jac, seed: int) -> None:
     got = as_result(value, want.shape, fn.name, "matrix")
     if Tol(tol, 0.0).close(got, want, lowest_dtype(value)):
         return
-    i, j = _worst(got, want)
+    i, j = worst_entry(got, want)
     numbers = f"{where}, entry [{i}, {j}] is {fmt(got[i, j])}, the true slope is {fmt(want[i, j])}"
     if wide:
         raise failure(
@@ -255,7 +218,7 @@ def _forward_verdict(fn: Fn, out, what: str, args, jac, seed: int) -> None:
         )
     right = lambda g, w: bool(np.all(np.abs(g - w) <= tol))  # noqa: E731
     c = Difference(build(fun), x, eps, jac)
-    hint = diagnose(got, want, c, FORWARD_DIFFERENCE_MISTAKES, close=_forward_close, right=right)
+    hint = diagnose(got, want, c, FORWARD_DIFFERENCE_MISTAKES, close=Tol(1e-9, 1e-6).close, right=right)
     raise failure(
         f"{fn.name} is wrong on a random test function: "
         + (hint or f"entry [{i}, {j}] is off the true slope by more than a forward difference can be"),
@@ -279,129 +242,8 @@ def check_forward_jacobian(learner, seed: int, names=("forward_jacobian",)) -> s
     )
 
 
-class Difference(NamedTuple):
-    """A finite difference asked of the learner: ``fun`` at ``x`` with step ``eps`` (and ``jac``, the
-    exact Jacobian of fun)."""
-
-    fun: Callable
-    x: np.ndarray
-    eps: float
-    jac: Callable
-
-    def nudged(self, j: int) -> np.ndarray:
-        """x + ε(e₀ + … + e_j): where column j lands when earlier nudges are never undone."""
-        x = self.x
-        return x + self.eps * np.r_[np.ones(j + 1), np.zeros(x.size - j - 1)]
-
-
-def _kept_nudges_vs_start(c: Difference) -> np.ndarray:
-    f0 = np.asarray(c.fun(c.x))
-    return np.column_stack([(np.asarray(c.fun(c.nudged(j))) - f0) / c.eps for j in range(c.x.size)])
-
-
-def _kept_nudges_vs_previous(c: Difference) -> np.ndarray:
-    steps = [c.x, *(c.nudged(j) for j in range(c.x.size))]
-    return np.column_stack(
-        [(np.asarray(c.fun(b)) - np.asarray(c.fun(a))) / c.eps for a, b in zip(steps, steps[1:])]
-    )
-
-
-_KEPT_NUDGES = (
-    "each column must nudge one coordinate of the original x: yours keeps the earlier nudges "
-    "(undo the nudge, or nudge a fresh copy of x, before the next column)"
-)
-#: A difference loop that never undoes its nudges (column j then differences at x + ε(e₀ + … + e_j),
-#: against f(x) or against the previous column's point), or columns in the wrong order.
-FORWARD_DIFFERENCE_MISTAKES = [
-    Mistake(
-        "rows must be outputs and columns inputs",
-        lambda c: c.jac(c.x)[:, ::-1],
-        close=lambda a, b: bool(np.allclose(a, b, atol=1e-2)),
-    ),
-    Mistake(_KEPT_NUDGES, _kept_nudges_vs_start),
-    Mistake(_KEPT_NUDGES, _kept_nudges_vs_previous),
-]
-
-
-def _forward_close(a, b) -> bool:
-    return bool(np.allclose(a, b, rtol=1e-6, atol=1e-9))
-
-
-#: The lesson's hand computation of ∂r/∂x: (r(2.001) − r(2)) / 0.001 = (4.999400 − 5) / 0.001.
-LESSON_FORWARD_DIFFERENCE = (np.hypot(5 - 2.001, 4) - 5.0) / 1e-3
-
-
-def _r(x: float) -> float:
-    """The lesson's range along x: from (x, 1) to the landmark (5, 5)."""
-    return float(np.hypot(5 - x, 4))
-
-
-#: The slope it approximates, d r / d x at x = 2: −(5 − 2) / 5.
-LESSON_TRUE_SLOPE = -0.6
-#: Steps a function that ignores its eps argument might have hard-coded.
-HARD_CODED_STEPS = (1e-2, 1e-4, 1e-5, 1e-6, 1e-7, 1e-8)
-#: What the usual slips give there. Compared to 1e-10 (a difference quotient computed in another
-#: order agrees to ~1e-13), the first to 5e-5 (2ε is off by a factor): the central difference at
-#: ε = 0.001 is only 8e-9 from the true slope, and a forward difference with a step of 1e-6 is
-#: 6e-8 from it, so a looser match would call that one "central" too.
-LESSON_DIFFERENCE_MISTAKES = [
-    Mistake("did you divide by 2ε?", lambda _: LESSON_FORWARD_DIFFERENCE / 2, close=within(0.5e-4)),
-    Mistake(
-        "your ∂r/∂x is ε times the slope: the change r(x + ε) − r(x) was not divided by ε (column j is "
-        "(f(x + ε e_j) − f(x)) / ε)",
-        lambda _: LESSON_FORWARD_DIFFERENCE * 1e-3,
-        close=lambda got, alt: abs(got - alt) <= 1e-3 * abs(alt),
-    ),
-    Mistake(
-        "that is a central difference (r(x + ε) − r(x − ε)) / 2ε; this exercise asks for the forward one, "
-        "(r(x + ε) − r(x)) / ε, the lesson's hand computation",
-        lambda _: (_r(2.001) - _r(1.999)) / 2e-3,
-    ),
-    *(
-        Mistake(
-            f"that is a {kind} difference with ε = {step:g}, not with the ε = 0.001 given: the eps argument "
-            "is ignored (a hard-coded step?)",
-            (lambda _, step=step: (_r(2 + step) - _r(2)) / step)
-            if kind == "forward"
-            else (lambda _, step=step: (_r(2 + step) - _r(2 - step)) / (2 * step)),
-        )
-        for step in HARD_CODED_STEPS
-        for kind in ("forward", "central")
-    ),
-    Mistake(
-        "that is the exact slope −0.6 (the analytic derivative?); this exercise asks for the forward "
-        "difference (r(x + ε) − r(x)) / ε with the ε given",
-        lambda _: LESSON_TRUE_SLOPE,
-        close=within(1e-12),
-    ),
-]
-
-
-def _lesson_difference_measured(got: float) -> str:
-    """What to say of a lesson value that no slip reproduces: what was measured, and the candidates."""
-    off_forward, off_true = got - LESSON_FORWARD_DIFFERENCE, got - LESSON_TRUE_SLOPE
-    if abs(off_true) < abs(off_forward) / 10:
-        return (
-            f"measured: your ∂r/∂x is {abs(off_true):.1e} from the true slope −0.6 but "
-            f"{abs(off_forward):.1e} from the forward difference with ε = 0.001. Most likely the eps "
-            "argument is ignored (a smaller, hard-coded step), or the slope is not a forward difference at all"
-        )
-    return (
-        f"measured: your ∂r/∂x is {abs(off_forward):.1e} from the forward difference with ε = 0.001 and "
-        f"{abs(off_true):.1e} from the true slope −0.6; column j is (f(x + ε e_j) − f(x)) / ε"
-    )
-
-
 # --- fd_jacobian (chapter 8) --------------------------------------------------------------------------
 
-#: The default step the exercise asks for.
-FD_DEFAULT_EPS = 1e-5
-#: A central difference with step ε computed by any ordering of the same arithmetic agrees with the
-#: reference to rounding, ~1e-16·|f|/ε; FD_ROUND_TOL·(1 + |f|)/ε bounds that with a wide margin,
-#: while the slips diagnosed below (one-sided, wrong divisor, wrong ε) are off by ≥ 1e-6 even at
-#: ε = 1e-5, and by ≥ 1e-3 at ε = 1e-2.
-FD_ROUND_TOL = 1e-12
-FD_ABS_TOL = 1e-9
 #: The two steps used to measure the error order: a central difference's error shrinks by ~100
 #: between them, a one-sided one's by ~10.
 ORDER_EPS = (1e-2, 1e-3)
@@ -436,30 +278,6 @@ def random_smooth_function(rng: np.random.Generator, m: int, n: int) -> _TestFun
     return _TestFunction(cb, build(cb), jac, f"a random smooth function R^{n} → R^{m}")
 
 
-def _fd(fun, x, eps, kind):
-    """Reference differences of several kinds, for diagnosis (x is float)."""
-    f0 = np.asarray(fun(x), dtype=float)
-    J = np.empty((f0.size, x.size))
-    for j in range(x.size):
-        e = np.zeros(x.size)
-        e[j] = eps
-        if kind == "central":
-            J[:, j] = (fun(x + e) - fun(x - e)) / (2 * eps)
-        elif kind == "forward":
-            J[:, j] = (fun(x + e) - f0) / eps
-        elif kind == "backward":
-            J[:, j] = (f0 - fun(x - e)) / eps
-        elif kind == "central_over_eps":
-            J[:, j] = (fun(x + e) - fun(x - e)) / eps
-        elif kind == "forward_over_2eps":
-            J[:, j] = (fun(x + e) - f0) / (2 * eps)
-    return J
-
-
-def _fd_close(a, b, eps, scale) -> bool:
-    return bool(np.all(np.abs(a - b) <= FD_ABS_TOL + FD_ROUND_TOL * (1.0 + scale) / eps))
-
-
 def _fd_order_text(fn: Fn, case: _TestFunction, x) -> str:
     """How the learner's error shrinks from ORDER_EPS[0] to ORDER_EPS[1] on ``case`` (one more request)."""
     calls = [(case.cb, x, eps) for eps in ORDER_EPS]
@@ -478,54 +296,6 @@ def _fd_order_text(fn: Fn, case: _TestFunction, x) -> str:
     )
 
 
-class Quotient(NamedTuple):
-    """A difference quotient asked of the learner: ``fun`` at the float ``x`` with step ``eps`` (the
-    default where none was ``given``)."""
-
-    fun: Callable
-    x: np.ndarray
-    eps: float
-    given: bool
-
-
-def _kind(kind: str) -> Callable:
-    return lambda c: _fd(c.fun, c.x, c.eps, kind)
-
-
-FD_FORWARD = "you used a forward difference (f(x + εe_j) − f(x)) / ε, which is only first-order accurate."
-FD_BACKWARD = "you used a backward difference (f(x) − f(x − εe_j)) / ε, which is only first-order accurate."
-#: Other difference quotients than the central one, at the step given.
-FD_KIND_MISTAKES = [
-    Mistake(FD_FORWARD, _kind("forward")),
-    Mistake(FD_BACKWARD, _kind("backward")),
-    Mistake(
-        "you divided the central difference by ε instead of 2ε (the two points are 2ε apart).",
-        _kind("central_over_eps"),
-    ),
-    Mistake(
-        "you divided a one-sided difference by 2ε: the two points are only ε apart.",
-        _kind("forward_over_2eps"),
-    ),
-]
-FD_TRANSPOSED = Mistake(
-    "transposed: column j is the nudge of input j, row i is output i.",
-    lambda c: _fd(c.fun, c.x, c.eps, "central").T,
-    lambda c: np.asarray(c.fun(c.x)).size == c.x.size,
-)
-
-
-def _ignored_eps(scale: float) -> Mistake:
-    """A central difference at the default step where another was given (compared to the rounding of
-    a difference at that default step, for a function of size ``scale``)."""
-    return Mistake(
-        "you ignored the eps argument: your result is a difference with some other step (a hard-coded ε?), "
-        "not with the ε you were given.",
-        lambda c: _fd(c.fun, c.x, FD_DEFAULT_EPS, "central"),
-        lambda c: c.given,
-        close=lambda a, b: _fd_close(a, b, FD_DEFAULT_EPS, scale),
-    )
-
-
 def _fd_verdict(fn: Fn, out, case: _TestFunction, x, eps, where: str) -> np.ndarray:
     """One case of :func:`check_fd_jacobian`: the central difference with the step given (the default
     where ``eps`` is None) to rounding, or a diagnosed CheckFailed; returns the answer."""
@@ -533,18 +303,18 @@ def _fd_verdict(fn: Fn, out, case: _TestFunction, x, eps, where: str) -> np.ndar
     eps_used, xf = FD_DEFAULT_EPS if eps is None else eps, x.astype(float)
     value = fn.answer(out, args, f" on {where}", "nudge a copy of x, never x itself")
     got = as_result(value, (np.asarray(case.fun(xf)).size, xf.size), fn.name, "matrix")
-    ref, true = _fd(case.fun, xf, eps_used, "central"), case.jac(xf)
+    ref, true = difference_quotient(case.fun, xf, eps_used, "central"), case.jac(xf)
     scale = float(np.max(np.abs(case.fun(xf))))
     if Tol(FD_ABS_TOL + FD_ROUND_TOL * (1.0 + scale) / eps_used, 0.0).close(got, ref, lowest_dtype(value)):
         return got
-    i, j = _worst(got, ref)
+    i, j = worst_entry(got, ref)
     eps_text = "the default ε" if eps is None else f"ε = {eps:g}"
     numbers = (
         f"At x = {np.round(xf, 3).tolist()} with {eps_text}: entry [{i}, {j}] is {got[i, j]:+.8f}, the central "
         f"difference (f(x + εe_j) − f(x − εe_j)) / 2ε is {ref[i, j]:+.8f} (true slope {true[i, j]:+.8f})"
     )
-    mistakes = [*FD_KIND_MISTAKES, _ignored_eps(scale), FD_TRANSPOSED]
-    close = lambda a, b: _fd_close(a, b, eps_used, scale)  # noqa: E731
+    mistakes = [*FD_KIND_MISTAKES, ignored_eps(scale), FD_TRANSPOSED]
+    close = lambda a, b: within_rounding(a, b, eps_used, scale)  # noqa: E731
     hint = diagnose(got, ref, Quotient(case.fun, xf, eps_used, eps is not None), mistakes, close=close)
     if hint:
         order = _fd_order_text(fn, case, xf) if hint in (FD_FORWARD, FD_BACKWARD) else ""
@@ -560,22 +330,7 @@ def _fd_verdict(fn: Fn, out, case: _TestFunction, x, eps, where: str) -> np.ndar
             "an integer, so x + ε is truncated. Convert first with x = np.asarray(x, dtype=float)",
             numbers,
         )
-    raise failure(f"{fn.name} on {where}: {_fd_measured(got, ref, true, eps, eps_text)}", numbers)
-
-
-def _fd_measured(got, ref, true, eps, eps_text: str) -> str:
-    """What to say of a wrong difference no slip explains: how far it is from what."""
-    off_true, off_central = float(np.max(np.abs(got - true))), float(np.max(np.abs(got - ref)))
-    if eps is not None and off_true < 0.1 * float(np.max(np.abs(ref - true))):
-        return (
-            f"measured: your result is {off_true:.1e} from the exact slope but {off_central:.1e} from the "
-            f"central difference with ε = {eps:g}. Most likely the eps argument is ignored (a smaller, "
-            "hard-coded step), or the result is not a difference quotient at all"
-        )
-    return (
-        f"it is not the central difference with {eps_text} (measured: {off_central:.1e} off it, "
-        f"{off_true:.1e} off the exact slope): column j is (f(x + εe_j) − f(x − εe_j)) / 2ε"
-    )
+    raise failure(f"{fn.name} on {where}: {central_measured(got, ref, true, eps, eps_text)}", numbers)
 
 
 def fd_cases(seed: int) -> list[tuple[_TestFunction, np.ndarray, float | None, str]]:

@@ -68,20 +68,21 @@ class Tol(NamedTuple):
             return bool(np.all(np.abs(d) <= atol + rtol * np.abs(w)))
 
 
-def shown(got, want, digits: int = 4) -> tuple[str, str]:
-    """``got`` and ``want`` as text with enough decimals to tell them apart (at most 12)."""
+def shown(got, want, digits: int = 4, *, signed: bool = False) -> tuple[str, str]:
+    """``got`` and ``want`` as text with enough decimals to tell them apart (at least ``digits``, at
+    most 12; ``signed``: with a + before a positive number, the way entries are quoted)."""
     g, w = np.asarray(got, dtype=float), np.asarray(want, dtype=float)
     for d in range(digits, 13):
-        a, b = _text(g, d), _text(w, d)
+        a, b = _text(g, d, signed), _text(w, d, signed)
         if a != b:
             return a, b
-    return _text(g, digits), _text(w, digits)
+    return _text(g, digits, signed), _text(w, digits, signed)
 
 
-def _text(a: np.ndarray, digits: int) -> str:
+def _text(a: np.ndarray, digits: int, signed: bool) -> str:
     if a.ndim == 0:
-        return f"{float(a):.{digits}f}"
-    return "[" + ", ".join(_text(row, digits) for row in a) + "]"
+        return f"{float(a):{'+' if signed else ''}.{digits}f}"
+    return "[" + ", ".join(_text(row, digits, signed) for row in a) + "]"
 
 
 # --- a function checked at cases: the declaration and its engine ------------------------------------------------

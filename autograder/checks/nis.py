@@ -19,7 +19,7 @@ from ekf_ref.consistency import chi2_ppf
 
 from ..errors import CheckFailed, failure
 from ..kernel.gate import as_items, as_result
-from .common import lowest_dtype, random_spd
+from .common import lowest_dtype, random_spd, worst_entry
 from .kit import Answer, Case, Compare, FunctionCheck, Tol, check
 from .mistakes import Mistake
 from .reference_use import RULES
@@ -110,10 +110,8 @@ def _nis_detail(got, want, name: str) -> str:
     got, want = np.asarray(got, dtype=float), np.asarray(want, dtype=float)
     if want.ndim == 0:
         return f"It is {float(got):.6g}, expected yᵀ S⁻¹ y = {float(want):.6g}"
-    k = np.unravel_index(np.argmax(np.abs(got - want)), want.shape)
-    return (
-        f"Entry {tuple(int(i) for i in k)} is {float(got[k]):.6g}, expected yᵀ S⁻¹ y = {float(want[k]):.6g}"
-    )
+    k = worst_entry(got, want)
+    return f"Entry {k} is {float(got[k]):.6g}, expected yᵀ S⁻¹ y = {float(want[k]):.6g}"
 
 
 def _same_shape_close(rtol: float, atol: float):

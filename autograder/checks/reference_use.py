@@ -108,7 +108,9 @@ RULES: dict[str, Rule] = {
         "`ekf_ref.range_bearing_h` and numpy",
     ),
     "check_forward_jacobian": Rule(
-        "the forward difference", ("ekf_ref.fd_jacobian", "autograder.checks.finite_difference._fd"), _NUMPY
+        "the forward difference",
+        ("ekf_ref.fd_jacobian", "autograder.checks.difference_mistakes.difference_quotient"),
+        _NUMPY,
     ),
     "check_scalar_update": Rule(
         "the scalar update",
@@ -141,7 +143,9 @@ RULES: dict[str, Rule] = {
     # chapter 8
     "check_wrap_angle": Rule("the wrap", ("ekf_ref.wrap_angle",), _NUMPY),
     "check_fd_jacobian": Rule(
-        "the central difference", ("ekf_ref.fd_jacobian", "autograder.checks.finite_difference._fd"), _NUMPY
+        "the central difference",
+        ("ekf_ref.fd_jacobian", "autograder.checks.difference_mistakes.difference_quotient"),
+        _NUMPY,
     ),
     # chapter 9
     "check_nis": Rule(

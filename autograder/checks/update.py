@@ -20,9 +20,9 @@ from ..errors import CheckFailed, failure
 from ..kernel.callbacks import build
 from ..kernel.gate import as_items, as_result, shape_of, unpack_state
 from ..wire import Callback
-from .common import filter_shape_hint, fmt, is_symmetric, lowest_dtype, random_spd
+from .common import filter_shape_hint, fmt, is_symmetric, lowest_dtype, random_spd, worst_entry
 from .jacobian import random_measurement_points
-from .kit import Answer, Case, Compare, Condition, FunctionCheck, Tol, check
+from .kit import Answer, Case, Compare, Condition, FunctionCheck, Tol, check, shown
 from .models import LESSON_LANDMARK, LESSON_POSE
 from .predict import CART_DT, CART_P, CART_Q_DENSITY, CART_X, KF_TOL, state_answer
 from .reference_use import RULES
@@ -355,10 +355,8 @@ def _gain_error(name: str, msg: str, case: Case) -> CheckFailed | None:
 
 
 def _worst_entry(got, want, name: str) -> str:
-    i, j = np.unravel_index(np.argmax(np.abs(got - want)), got.shape)
-    a, b = fmt(got[i, j]), fmt(want[i, j])
-    if a == b:  # equal to the digits shown: show enough to tell them apart
-        a, b = f"{got[i, j]:+.9f}", f"{want[i, j]:+.9f}"
+    i, j = worst_entry(got, want)
+    a, b = shown(got[i, j], want[i, j], 3, signed=True)
     return f"K[{i}, {j}] = {a}, expected {b}"
 
 

@@ -118,7 +118,7 @@ def test_wrap_angle_names_more_slips(answer, fragment):
 
 def test_wrap_angle_quotes_enough_digits_to_show_a_difference():
     msg = fails(check_wrap_angle, lambda a: np.asarray(wrap_mod(a)).astype(np.float32).astype(float))
-    assert "+3.141592741, expected +3.141592654" in msg
+    assert "+3.14159274, expected +3.14159265" in msg  # the fewest digits that differ (kit.shown)
 
 
 # --- issue 20: one precision policy ------------------------------------------------------------------------

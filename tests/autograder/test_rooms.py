@@ -16,7 +16,6 @@ MAX_LINES = 500
 #: are still to be split; remove a line when its module is.
 LARGER = {
     "autograder.fixtures.make_fixtures": "the fixture generator: one builder per wrong-answer case, a table",
-    "autograder.checks.finite_difference": "not split yet (issue 21, the checks)",
     "autograder.run.executor": "not split yet (issue 21, the run room)",
     "autograder.run.notebooks": "not split yet (issue 21, the run room)",
     "autograder.run.sandbox": "not split yet (issue 21, the run room)",
