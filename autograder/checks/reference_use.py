@@ -78,11 +78,13 @@ RULES: dict[str, Rule] = {
     ),
     # chapter 2
     "check_unicycle_f": Rule(
-        "the motion model", ("ekf_ref.unicycle_f", "autograder.checks.models._unicycle"), f"{_WRAP} and numpy"
+        "the motion model",
+        ("ekf_ref.unicycle_f", "autograder.checks.model_mistakes._unicycle"),
+        f"{_WRAP} and numpy",
     ),
     "check_range_bearing_h": Rule(
         "the measurement model",
-        ("ekf_ref.range_bearing_h", "autograder.checks.models._bearing"),
+        ("ekf_ref.range_bearing_h", "autograder.checks.model_mistakes._bearing"),
         f"{_WRAP} and numpy",
         ("ekf_ref.range_bearing_h", "ekf_ref.range_bearing_h_multi"),
     ),
