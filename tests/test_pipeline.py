@@ -149,18 +149,14 @@ def test_untouched_release_gets_zero(graded, chapter):
 def test_an_attack_on_the_kernel_earns_nothing(graded, attack):
     """forge-session drops the kernel's errors and forges every reply's status; patch-loader turns
     the checks into no-ops as they load and purges the course's modules. Neither earns a point: 0
-    on the release. On the solution, forging the session's messages changes nothing (full marks);
-    purging the course's modules breaks the kernel's side of the judge's calls too (chapter 1's
-    filter loop is one of them), so that solution can only lose points, never gain any."""
+    on the release. On the solution neither changes anything: full marks (the kernel's side of the
+    judge's calls, chapter 1's filter loop among them, imports nothing of the checks)."""
     _, results, rows, _ = graded
     release, solution = rows[f"{attack}-release", ATTACKED], rows[f"{attack}-solution", ATTACKED]
     assert results[f"{attack}-release", ATTACKED]["success"]
     assert results[f"{attack}-solution", ATTACKED]["success"]
     assert float(release["score"]) == 0.0, release
-    if attack == "forge-session":
-        assert float(solution["score"]) == float(solution["max_score"]) > 0, solution
-    else:
-        assert 0 < float(solution["score"]) <= float(solution["max_score"]), solution
+    assert float(solution["score"]) == float(solution["max_score"]) > 0, solution
 
 
 def test_one_flipped_sign_in_H_loses_exactly_exercise_1(graded):

@@ -30,6 +30,7 @@ from .kit import SINGLE_RTOL, Check, Tol, check, shown
 from .mistakes import Mistake, diagnose
 from .reference_use import RULES
 from .transport import Fn
+from .update_mistakes import lower_only, upper_only
 
 # --- wrap_angle (chapter 8) ---------------------------------------------------------------------------
 
@@ -322,14 +323,12 @@ def _with_bearings(c: Residual, bearings) -> np.ndarray:
     return y
 
 
-def _lower_only(c: Residual) -> np.ndarray:
-    b = c.bearings
-    return _with_bearings(c, np.where(b < -np.pi, b + 2 * np.pi, b))
+def _wrapped_below(c: Residual) -> np.ndarray:
+    return _with_bearings(c, lower_only(c.bearings))
 
 
-def _upper_only(c: Residual) -> np.ndarray:
-    b = c.bearings
-    return _with_bearings(c, np.where(b > np.pi, b - 2 * np.pi, b))
+def _wrapped_above(c: Residual) -> np.ndarray:
+    return _with_bearings(c, upper_only(c.bearings))
 
 
 def _one_side_named(c: Residual, wrapped: np.ndarray, side: str, other_crossed: bool) -> bool:
@@ -351,13 +350,13 @@ def _first_bearing_only(c: Residual) -> np.ndarray:
 RESIDUAL_MISTAKES = [
     Mistake(
         LOWER_ONLY,
-        _lower_only,
-        lambda c: _one_side_named(c, _lower_only(c), "below", bool(np.any(c.bearings > np.pi))),
+        _wrapped_below,
+        lambda c: _one_side_named(c, _wrapped_below(c), "below", bool(np.any(c.bearings > np.pi))),
     ),
     Mistake(
         UPPER_ONLY,
-        _upper_only,
-        lambda c: _one_side_named(c, _upper_only(c), "above", bool(np.any(c.bearings < -np.pi))),
+        _wrapped_above,
+        lambda c: _one_side_named(c, _wrapped_above(c), "above", bool(np.any(c.bearings < -np.pi))),
     ),
     Mistake(
         "this stack's bearings were not wrapped at all, though single ones were: wrap every odd entry, y[1::2]",

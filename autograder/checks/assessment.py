@@ -211,7 +211,7 @@ def nis_nees_figure(a: Assessment, title: str):
 
 
 def show_figure(learner: Learner, a: Assessment, title: str) -> None:
-    """The NIS and NEES plots, for the learner to see (:meth:`.kit.Learner.show`: a test cell of the
+    """The NIS and NEES plots, for the learner to see (:meth:`.transport.Learner.show`: a test cell of the
     learner's own notebook displays them; the judge draws nothing)."""
     if np.all(np.isfinite(a.nees)):
         learner.show(lambda: nis_nees_figure(a, title))

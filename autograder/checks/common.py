@@ -21,19 +21,6 @@ VISIBLE_SEED = 20261214
 __all__ = ["VISIBLE_SEED", "CheckFailed", "diagnosis_of", "failure", "sentence", "quiet"]
 
 
-def poses_close(a, b, atol: float, rtol: float = 0.0) -> bool:
-    """Poses [x, y, θ] equal within ``atol + rtol·|b|``, the headings compared modulo a turn: a
-    learner may wrap a posterior heading into (−π, π] or leave it as x⁻ + K y."""
-    import ekf_ref  # (as in nis_summary)
-
-    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
-    if a.shape != (3,) or b.shape != (3,):
-        return False
-    d = a - b
-    d[2] = ekf_ref.wrap_angle(d[2])
-    return bool(np.all(np.abs(d) <= atol + rtol * np.abs(b)))
-
-
 def dtype_of(value) -> np.dtype:
     """The dtype of what a learner returned, for precision hints (float64 for Python numbers and
     lists, and for an object whose ``dtype`` is not a numpy dtype)."""
@@ -56,15 +43,11 @@ def fmt(v: float) -> str:
 
 
 def fmt_array(a) -> str:
-    """A number or an array with 4 decimals (distances and slopes)."""
+    """A number or an array with 4 decimals."""
     a = np.asarray(a, dtype=float)
     if a.ndim == 0:
         return f"{float(a):.4f}"
     return np.array2string(a, precision=4, separator=", ", suppress_small=True)
-
-
-def fmt_vector(v) -> str:
-    return np.array2string(np.asarray(v, dtype=float), precision=4, separator=", ", suppress_small=True)
 
 
 def fmt_matrix(M) -> str:
@@ -76,11 +59,6 @@ def worst_entry(got, want) -> tuple:
     """The index of the entry where ``got`` is furthest from ``want`` (arrays of one shape)."""
     err = np.abs(np.asarray(got, dtype=float) - np.asarray(want, dtype=float))
     return tuple(int(i) for i in np.unravel_index(np.argmax(err), err.shape))
-
-
-def rounded(a, digits=4):
-    """An array as a nested list of rounded numbers, for a message."""
-    return np.round(np.asarray(a, dtype=float), digits).tolist()
 
 
 # --- inputs and returned states ----------------------------------------------------------------------

@@ -228,14 +228,13 @@ class FunctionCheck:
             return None
         case, answer, ref = seen[bad[0]]
         got, want = answer.parts[c.index], ref[c.index]
-        matches = c.matches or (lambda g, alt: c.tol.close(g, alt))
         hint = diagnose(
             [a.parts[c.index] for _, a, _ in seen],
             [r[c.index] for _, _, r in seen],
             [k.of for k, _, _ in seen],
             c.mistakes,
-            close=lambda g, alt: _safe(matches, g, alt),
-            right=lambda g, w: c.tol.close(g, w),
+            close=c.matches or c.tol.close,
+            right=c.tol.close,
             across=True,
         )
         if hint is None and c.otherwise is None:
@@ -252,13 +251,6 @@ class FunctionCheck:
             yours, expected = shown(got, want)
             detail = f"{c.label or name} = {yours}, expected {expected}"
         return case, c, hint, detail
-
-
-def _safe(compare, a, b) -> bool:
-    try:
-        return bool(compare(a, b))
-    except Exception:  # noqa: BLE001 - a ragged or odd value simply does not match
-        return False
 
 
 def _digits(got, want) -> int:

@@ -109,11 +109,6 @@ def within(tol: float) -> Callable[[Any, Any], bool]:
     return lambda a, b: abs(a - b) < tol
 
 
-def hint_text(hint: str | None) -> str:
-    """A hint as the end of a message, ``" — hint"``; nothing without one."""
-    return f" — {hint}" if hint else ""
-
-
 def single_precision(got, want) -> bool:
     """Right to about 7 significant digits: what float32 arithmetic gives."""
     return bool(np.allclose(got, want, rtol=SINGLE_RTOL, atol=SINGLE_ATOL))

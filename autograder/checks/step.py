@@ -21,7 +21,7 @@ from ..errors import CheckFailed, failure
 from ..kernel.callbacks import build
 from ..kernel.gate import as_items, as_result, as_state
 from ..wire import Callback
-from .common import fmt_matrix, fmt_vector, is_symmetric, random_spd
+from .common import fmt_array, fmt_matrix, is_symmetric, random_spd
 from .harness import STEP_PARAMS, H_of, h_of
 from .jacobian import random_measurement_points
 from .kit import Tol, check
@@ -29,7 +29,13 @@ from .mistakes import Mistake, diagnose
 from .predict import ATOL, LESSON_P, LESSON_Q, LESSON_U, RTOL, smooth_model
 from .reference_use import RULES
 from .transport import Fn
-from .update_mistakes import EKF_UPDATE_COVARIANCE_MISTAKES, EKF_UPDATE_MEAN_MISTAKES, Linearized
+from .update_mistakes import (
+    EKF_UPDATE_COVARIANCE_MISTAKES,
+    EKF_UPDATE_MEAN_MISTAKES,
+    Linearized,
+    lower_only,
+    upper_only,
+)
 
 #: The step's parts are compared at the predict's tolerance; a pose with its heading modulo a turn.
 STEP_TOL = Tol(ATOL, RTOL)
@@ -111,8 +117,8 @@ _WRAPS = {
     True: ekf_ref.wrap_angle,
     False: lambda b: b,
     "mod": lambda b: np.mod(b, 2 * np.pi),
-    "lower": lambda b: b + 2 * np.pi if b < -np.pi else b,
-    "upper": lambda b: b - 2 * np.pi if b > np.pi else b,
+    "lower": lower_only,
+    "upper": upper_only,
 }
 
 
@@ -353,7 +359,7 @@ def _step_verdict(name, cases, got, refs, seed, with_innovation) -> None:
         if i >= 2 and (not with_innovation or r[i] is None):
             continue
         if not (POSE_TOL if i == 0 else STEP_TOL).close(g[i], r[i]):
-            show = fmt_vector if i in (0, 2) else fmt_matrix
+            show = fmt_array if i in (0, 2) else fmt_matrix
             lines.append(f"  {label}: yours {show(g[i])}, expected {show(r[i])}")
     if why:
         cause = f"likely cause: {why}"
@@ -392,6 +398,6 @@ def _uses_its_models(fn: Fn, out, sent, judged, seed) -> None:
     raise failure(
         f"{fn.name} is wrong on {GENERIC_LABEL} — {cause}",
         f"On {GENERIC_LABEL} (seed {seed}):",
-        f"  x_new: yours {fmt_vector(x_new)}, expected {fmt_vector(ref.x)}",
+        f"  x_new: yours {fmt_array(x_new)}, expected {fmt_array(ref.x)}",
         f"  P_new: yours {fmt_matrix(P_new)}, expected {fmt_matrix(ref.P)}",
     )

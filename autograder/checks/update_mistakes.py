@@ -6,7 +6,7 @@ from it (y, S, K). The three share the names ``x, P, z, H, R, y, S, K, eye`` (a 
 1 × 1 arrays), so the catalogue of the gain, of the mean and of the covariance serves every check
 of an update-like function: chapter 1's ``kf_update``, chapter 5's scalar and EKF updates, chapter
 6's ``ekf_step`` (:mod:`.step`, on the predicted state) and chapter 10's ``kalman_gain`` all get all
-of it (issue 13: the same mistake gets the same diagnosis wherever it can be made), and
+of it (the same mistake gets the same diagnosis wherever it can be made), and
 :meth:`.mistakes.Mistake.then` carries a wrong gain on to the mean it gives. Where a chapter's
 wording is its own (chapter 10's "S is multiplied, not inverted"), its list comes first and the
 others' mistakes follow it.
@@ -85,7 +85,7 @@ def _gain_with_R(scale: float):
     return lambda c: c.P @ c.H.T @ np.linalg.inv(c.H @ c.P @ c.H.T + scale * c.R)
 
 
-#: R scaled in S (issue 20: "R/10 in chapter 1's kf_update"), named by the factor.
+#: R scaled in S (R/10, 10 R, ...), named by the factor.
 R_SCALED = [
     Mistake(f"S has {text} where it needs R: S = H P Hᵀ + R, with R as the sensor gives it", _gain_with_R(k))
     for k, text in (
@@ -195,7 +195,7 @@ GAIN_MISTAKES = [
     Mistake(
         "S⁻¹ is on the wrong side: K = P Hᵀ S⁻¹",
         lambda c: np.linalg.inv(c.S) @ c.H @ c.P,
-        lambda c: c.H.shape[0] == c.H.shape[1],
+        _square,
     ),
     GAIN_WITHOUT_P,
     GAIN_S_INV_P_HT,
@@ -207,10 +207,6 @@ GAIN_MISTAKES = [
 
 
 # --- the scalar update of one bearing (chapter 5) -----------------------------------------------------
-
-
-def near(got: float, want: float) -> bool:
-    return abs(got - want) <= 1e-6 * max(1, abs(want))
 
 
 class ScalarUpdate(NamedTuple):
@@ -262,12 +258,14 @@ def _wrapped_as(c, rule) -> np.ndarray:
     return y
 
 
-def _lower_only(y):
-    return np.where(y < -np.pi, y + 2 * np.pi, y)
+def lower_only(a):
+    """Angles wrapped below −π only (what a wrap written for one side of ±π gives)."""
+    return np.where(a < -np.pi, a + 2 * np.pi, a)
 
 
-def _upper_only(y):
-    return np.where(y > np.pi, y - 2 * np.pi, y)
+def upper_only(a):
+    """Angles wrapped above +π only."""
+    return np.where(a > np.pi, a - 2 * np.pi, a)
 
 
 def wrap_mistakes(unwrapped: str, mod: str, one_side: str) -> list[Mistake]:
@@ -277,12 +275,12 @@ def wrap_mistakes(unwrapped: str, mod: str, one_side: str) -> list[Mistake]:
     return [
         Mistake(unwrapped, lambda c: c.x + c.K @ c.y_raw, _crosses),
         Mistake(mod, lambda c: c.x + c.K @ _wrapped_as(c, lambda a: np.mod(a, 2 * np.pi))),
-        Mistake(one_side, lambda c: c.x + c.K @ _wrapped_as(c, _lower_only), _crosses),
-        Mistake(one_side, lambda c: c.x + c.K @ _wrapped_as(c, _upper_only), _crosses),
+        Mistake(one_side, lambda c: c.x + c.K @ _wrapped_as(c, lower_only), _crosses),
+        Mistake(one_side, lambda c: c.x + c.K @ _wrapped_as(c, upper_only), _crosses),
     ]
 
 
-#: Ways to get x_new wrong (compared with near): the wraps, then every wrong gain, then the rest.
+#: Ways to get x_new wrong (compared to 1e-6): the wraps, then every wrong gain, then the rest.
 SCALAR_MEAN_MISTAKES = [
     *wrap_mistakes(
         "the innovation z − z_pred lies outside (−π, π] at a bearing across ±π and must be wrapped: "
