@@ -196,15 +196,16 @@ def as_items(
     if arrays and isinstance(value, np.ndarray) and value.ndim == 1:
         value = list(value)
     n = len(names)
-    listed = f"({', '.join(names)}{', ...' if more else ''})"
-    asked = f"{items or ('the pair' if n == 2 and not more else '')} {listed}".strip()
-    if not isinstance(value, (tuple, list)) or isinstance(value, Foreign) or len(value) < n:
-        raise CheckFailed(f"{name} must return {asked}, got {_got(value, names)}{where}")
-    if not more and len(value) != n:
-        raise CheckFailed(
-            f"{name} must return {asked}, got {_got(value, names)}{where}: return exactly "
-            f"`{', '.join(names)}` (the code that uses it unpacks {_COUNT.get(n, n)})"
+    short = not isinstance(value, (tuple, list)) or isinstance(value, Foreign) or len(value) < n
+    if short or (not more and len(value) != n):
+        listed = f"({', '.join(names)}{', ...' if more else ''})"
+        asked = f"{items or ('the pair' if n == 2 and not more else '')} {listed}".strip()
+        fix = (
+            ""
+            if short
+            else f": return exactly `{', '.join(names)}` (the code that uses it unpacks {_COUNT.get(n, n)})"
         )
+        raise CheckFailed(f"{name} must return {asked}, got {_got(value, names)}{where}{fix}")
     return tuple(value[:n])
 
 
