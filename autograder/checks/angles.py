@@ -23,11 +23,14 @@ import ekf_ref
 from ekf_ref.filters import range_bearing_residual
 
 from ..errors import failure
-from .common import as_result, fmt, lowest_dtype, nis_text
+from ..kernel.gate import as_result
+from .common import lowest_dtype, nis_text
 from .harness import rerun_trap
-from .kit import SINGLE_RTOL, Check, Fn, Tol, check, in_place, shown
+from .kit import SINGLE_RTOL, Check, Tol, check, shown
 from .mistakes import Mistake, diagnose
 from .reference_use import RULES
+from .transport import Fn
+from .update_mistakes import lower_only, upper_only
 
 # --- wrap_angle (chapter 8) ---------------------------------------------------------------------------
 
@@ -109,13 +112,6 @@ def _wrap_diagnosis(a: np.ndarray, out: np.ndarray, wrong: np.ndarray, single: b
     return ""
 
 
-def _two(got: float, want: float) -> tuple[str, str]:
-    """Two numbers as the feedback quotes them, with enough digits to tell them apart."""
-    if fmt(got) == fmt(want):
-        return f"{got:+.9f}", f"{want:+.9f}"
-    return fmt(got), fmt(want)
-
-
 def _array_error(name: str, msg: str):
     """The usual error of an ``if``-based wrap given an array, explained (or None)."""
     if "truth value of an array" not in msg:
@@ -142,10 +138,10 @@ def wrap_cases(seed: int) -> list[tuple[str, object]]:
 def _wrap_line(name: str, label: str, a, out: np.ndarray, wrong: np.ndarray) -> str:
     """The details line of one wrong case."""
     if np.ndim(a) == 0:
-        got, want = _two(float(out), ekf_ref.wrap_angle(a))
+        got, want = shown(float(out), ekf_ref.wrap_angle(a), 3, signed=True)
         return f"  {name}({label}) = {got}, expected {want}"
     k = tuple(int(i) for i in np.argwhere(wrong)[0])
-    got, want = _two(out[k], ekf_ref.wrap_angle(a[k]))
+    got, want = shown(out[k], ekf_ref.wrap_angle(a[k]), 3, signed=True)
     return (
         f"  on {label}: entry {k} = {a[k]:.6g} wrapped to {got}, expected {want} "
         f"({int(wrong.sum())} of {wrong.size} entries wrong)"
@@ -159,9 +155,13 @@ def check_wrap_angle(learner, seed: int, names=("wrap_angle",)) -> str:
     cases = wrap_cases(seed)
     failures, all_a, all_out, all_wrong, single = [], [], [], [], False
     for (label, a), out in zip(cases, fn.each([(a,) for _, a in cases]), strict=True):
-        value = fn.returned(out, (a,), on_error=lambda msg: _array_error(fn.name, msg))
-        if out.changed:
-            raise in_place(fn.name, out.changed[0], f" ({label})", "wrap a copy, return the result")
+        value = fn.answer(
+            out,
+            (a,),
+            f" ({label})",
+            "wrap a copy, return the result",
+            on_error=lambda m: _array_error(fn.name, m),
+        )
         scalar = np.ndim(a) == 0
         got = as_result(
             value,
@@ -323,14 +323,12 @@ def _with_bearings(c: Residual, bearings) -> np.ndarray:
     return y
 
 
-def _lower_only(c: Residual) -> np.ndarray:
-    b = c.bearings
-    return _with_bearings(c, np.where(b < -np.pi, b + 2 * np.pi, b))
+def _wrapped_below(c: Residual) -> np.ndarray:
+    return _with_bearings(c, lower_only(c.bearings))
 
 
-def _upper_only(c: Residual) -> np.ndarray:
-    b = c.bearings
-    return _with_bearings(c, np.where(b > np.pi, b - 2 * np.pi, b))
+def _wrapped_above(c: Residual) -> np.ndarray:
+    return _with_bearings(c, upper_only(c.bearings))
 
 
 def _one_side_named(c: Residual, wrapped: np.ndarray, side: str, other_crossed: bool) -> bool:
@@ -352,13 +350,13 @@ def _first_bearing_only(c: Residual) -> np.ndarray:
 RESIDUAL_MISTAKES = [
     Mistake(
         LOWER_ONLY,
-        _lower_only,
-        lambda c: _one_side_named(c, _lower_only(c), "below", bool(np.any(c.bearings > np.pi))),
+        _wrapped_below,
+        lambda c: _one_side_named(c, _wrapped_below(c), "below", bool(np.any(c.bearings > np.pi))),
     ),
     Mistake(
         UPPER_ONLY,
-        _upper_only,
-        lambda c: _one_side_named(c, _upper_only(c), "above", bool(np.any(c.bearings < -np.pi))),
+        _wrapped_above,
+        lambda c: _one_side_named(c, _wrapped_above(c), "above", bool(np.any(c.bearings < -np.pi))),
     ),
     Mistake(
         "this stack's bearings were not wrapped at all, though single ones were: wrap every odd entry, y[1::2]",
@@ -392,9 +390,7 @@ def _residual_values(learner, seed: int, names=("wrapped_residual",)) -> str:
     wrapped_before: set = set()
     n = len(cases)
     for (what, z, zp), out, mirror, m_out in zip(cases, outs[:n], mirrors, outs[n:], strict=True):
-        value = fn.returned(out, (z, zp))
-        if out.changed:
-            raise in_place(fn.name, out.changed[0], f" on {what}", "compute y = z − z_pred into a new array")
+        value = fn.answer(out, (z, zp), f" on {what}", "compute y = z − z_pred into a new array")
         got, want = as_result(value, z.shape, f"{fn.name} on {what}", "vector"), range_bearing_residual(z, zp)
         if not residual_right(got, want, lowest_dtype(value)):
             i = int(np.argmax(residual_errors(got, want)))

@@ -18,8 +18,8 @@ from ekf_ref import nis as ref_nis
 from ekf_ref.consistency import chi2_ppf
 
 from ..errors import CheckFailed, failure
-from ..wire import Foreign
-from .common import as_result, lowest_dtype, random_spd, type_name
+from ..kernel.gate import as_items, as_result
+from .common import lowest_dtype, random_spd, worst_entry
 from .kit import Answer, Case, Compare, FunctionCheck, Tol, check
 from .mistakes import Mistake
 from .reference_use import RULES
@@ -110,10 +110,8 @@ def _nis_detail(got, want, name: str) -> str:
     got, want = np.asarray(got, dtype=float), np.asarray(want, dtype=float)
     if want.ndim == 0:
         return f"It is {float(got):.6g}, expected yᵀ S⁻¹ y = {float(want):.6g}"
-    k = np.unravel_index(np.argmax(np.abs(got - want)), want.shape)
-    return (
-        f"Entry {tuple(int(i) for i in k)} is {float(got[k]):.6g}, expected yᵀ S⁻¹ y = {float(want[k]):.6g}"
-    )
+    k = worst_entry(got, want)
+    return f"Entry {k} is {float(got[k]):.6g}, expected yᵀ S⁻¹ y = {float(want[k]):.6g}"
 
 
 def _same_shape_close(rtol: float, atol: float):
@@ -217,12 +215,9 @@ def chi2_bounds_cases(seed: int) -> list[Case]:
 
 
 def _band_answer(value, case: Case, name: str) -> Answer:
-    call = f"{name}{case.args}"
-    pair = isinstance(value, (tuple, list)) and not isinstance(value, Foreign)
-    items = list(value) if pair or isinstance(value, np.ndarray) and value.ndim == 1 else None
-    if items is None or len(items) != 2:
-        raise CheckFailed(f"{call} must return two numbers (low, high), got {type_name(value)} {value!r:.60}")
-    band = [float(as_result(v, (), f"{call} (item {i})", "number")) for i, v in enumerate(items)]
+    call, names = f"{name}{case.args}", ("low", "high")
+    items = as_items(value, names, call, items="two numbers", arrays=True)
+    band = [float(as_result(v, (), f"{call} ({end})", "number")) for end, v in zip(names, items, strict=True)]
     return Answer((np.array(band),), lowest_dtype(items))
 
 

@@ -25,7 +25,8 @@ from ekf_ref.models import range_bearing_H, range_bearing_h, unicycle_F, unicycl
 
 from ..errors import CheckFailed
 from .harness import OBS_P0_STD
-from .kit import Fn, check
+from .kit import check
+from .transport import Fn
 
 # --- the falsify sequence (chapter 6) -----------------------------------------------------------------
 
@@ -72,7 +73,7 @@ FALSIFY_FACTS = {
 
 @functools.lru_cache(maxsize=4)
 def _falsify_facts(seed: int, runs: int) -> dict:
-    from .consistency import nees_verdict  # (only to recompute FALSIFY_FACTS, which the check reads)
+    from .assessment import nees_verdict  # (only to recompute FALSIFY_FACTS, which the check reads)
 
     q3 = np.asarray(ekf_ref.scenario.DEFAULT_Q_STD) * 3
     r3 = np.asarray(ekf_ref.scenario.DEFAULT_R_STD) * 3

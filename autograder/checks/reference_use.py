@@ -78,11 +78,13 @@ RULES: dict[str, Rule] = {
     ),
     # chapter 2
     "check_unicycle_f": Rule(
-        "the motion model", ("ekf_ref.unicycle_f", "autograder.checks.models._unicycle"), f"{_WRAP} and numpy"
+        "the motion model",
+        ("ekf_ref.unicycle_f", "autograder.checks.model_mistakes._unicycle"),
+        f"{_WRAP} and numpy",
     ),
     "check_range_bearing_h": Rule(
         "the measurement model",
-        ("ekf_ref.range_bearing_h", "autograder.checks.models._bearing"),
+        ("ekf_ref.range_bearing_h", "autograder.checks.model_mistakes._bearing"),
         f"{_WRAP} and numpy",
         ("ekf_ref.range_bearing_h", "ekf_ref.range_bearing_h_multi"),
     ),
@@ -108,7 +110,9 @@ RULES: dict[str, Rule] = {
         "`ekf_ref.range_bearing_h` and numpy",
     ),
     "check_forward_jacobian": Rule(
-        "the forward difference", ("ekf_ref.fd_jacobian", "autograder.checks.finite_difference._fd"), _NUMPY
+        "the forward difference",
+        ("ekf_ref.fd_jacobian", "autograder.checks.difference_mistakes.difference_quotient"),
+        _NUMPY,
     ),
     "check_scalar_update": Rule(
         "the scalar update",
@@ -141,7 +145,9 @@ RULES: dict[str, Rule] = {
     # chapter 8
     "check_wrap_angle": Rule("the wrap", ("ekf_ref.wrap_angle",), _NUMPY),
     "check_fd_jacobian": Rule(
-        "the central difference", ("ekf_ref.fd_jacobian", "autograder.checks.finite_difference._fd"), _NUMPY
+        "the central difference",
+        ("ekf_ref.fd_jacobian", "autograder.checks.difference_mistakes.difference_quotient"),
+        _NUMPY,
     ),
     # chapter 9
     "check_nis": Rule(

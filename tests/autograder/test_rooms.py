@@ -9,30 +9,16 @@ from __future__ import annotations
 import ast
 from pathlib import Path
 
+import pytest
+
 PACKAGE = Path(__file__).resolve().parents[2] / "autograder"
 MAX_LINES = 500
-#: Modules allowed over :data:`MAX_LINES`, each with why. Only the fixture generator is meant to stay:
-#: the others are rooms of issue 21 other than grading/ (the checks, the run room) and
-#: are still to be split; remove a line when its module is.
+#: Modules allowed over :data:`MAX_LINES`, each with why.
 LARGER = {
     "autograder.fixtures.make_fixtures": "the fixture generator: one builder per wrong-answer case, a table",
-    "autograder.checks.consistency": "not split yet (issue 21, the checks)",
-    "autograder.checks.finite_difference": "not split yet (issue 21, the checks)",
-    "autograder.checks.harness": "not split yet (issue 21, one localizer loop)",
-    "autograder.checks.kit": "not split yet (issue 21, the checks)",
-    "autograder.checks.models": "not split yet (issue 21, the checks)",
-    "autograder.checks.probes": "not split yet (issue 21, one localizer loop)",
 }
-#: Import circles still open, each with why; it must be empty when issue 21 is done.
-CIRCLES = {
-    (
-        "autograder.checks",
-        "autograder.checks.harness",
-        "autograder.checks.kit",
-        "autograder.kernel.serve",
-    ): "the kernel room: kit sends through kernel.serve, which imports checks.harness inside respond()"
-    " to register the loops (issue 21, kernel/; not the grading room)",
-}
+#: Import circles allowed, each with why: none.
+CIRCLES: dict[tuple, str] = {}
 
 
 def _name(path: Path) -> str:
@@ -133,9 +119,43 @@ def test_the_job_is_the_bottom_of_the_batch():
     assert not graph["autograder.errors"]
 
 
+def test_the_kernel_imports_nothing_of_the_judge():
+    """What runs in a learner's kernel (autograder.kernel) reaches no check, no judge and no batch
+    module, however indirectly: a cell that breaks those modules in its kernel cannot break the
+    kernel's side of the judge's calls."""
+    graph = import_graph()
+    reached, todo = set(), [m for m in graph if m.startswith("autograder.kernel")]
+    while todo:
+        m = todo.pop()
+        if m not in reached:
+            reached.add(m)
+            todo += graph[m]
+    judged = ("autograder.checks", "autograder.run", "autograder.grading")
+    assert not sorted(m for m in reached if m.startswith(judged))
+    assert {"autograder.kernel.programs", "autograder.kernel.gate", "autograder.wire"} <= reached
+
+
 def test_no_module_over_500_lines():
     sizes = {name: len(path.read_text(encoding="utf-8").splitlines()) for name, path in _modules().items()}
     over = {name: n for name, n in sizes.items() if n > MAX_LINES and name not in LARGER}
     assert over == {}, f"over {MAX_LINES} lines: {over}; split them, or name them in LARGER with a reason"
     assert set(LARGER) <= set(sizes), "LARGER names a module that no longer exists"
     assert all(sizes[name] > MAX_LINES for name in LARGER), "LARGER names a module now small enough"
+
+
+#: The course's other packages, held to the same size: the reference, the display code, the
+#: commands and the book's Sphinx extension.
+OTHER_PACKAGES = ("ekf_ref", "ekf_display", "ekf_course", "book/_ext")
+
+
+@pytest.mark.parametrize("package", OTHER_PACKAGES)
+def test_no_module_of_the_other_packages_over_500_lines(package):
+    root = PACKAGE.parent / package
+    sizes = {
+        str(p.relative_to(PACKAGE.parent)): len(p.read_text(encoding="utf-8").splitlines())
+        for p in sorted(root.rglob("*.py"))
+        if "_build" not in p.parts
+    }
+    assert sizes, f"no module found under {root}"
+    over = {name: n for name, n in sizes.items() if n > MAX_LINES}
+    assert over == {}, f"over {MAX_LINES} lines: {over}; split them by job"
