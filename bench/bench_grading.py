@@ -282,16 +282,22 @@ def _throughput_side_by_side(work: Path, many: Path, n: int, roots: dict, repeat
 CORPUS_SCRIPT = """
 import json, sys, time
 from pathlib import Path
-try:
-    from autograder.grading.batch import grade
-except ImportError:  # a baseline checkout from before autograder/grading/
-    from autograder.classroom import grade
-from autograder.fixtures import make_fixtures as fx
 subs, out, timeout = Path(sys.argv[1]), Path(sys.argv[2]), int(sys.argv[3])
+quiet = lambda m: None
+try:
+    from autograder.grading.batch import JobSettings, LocalPool, grade
+    run = lambda: grade(subs, out, runner=LocalPool(2), settings=JobSettings(timeout=timeout), seed=2026, log=quiet)
+except ImportError:  # a baseline checkout from before the batch took a runner
+    try:
+        from autograder.grading.batch import grade
+    except ImportError:  # ... or from before autograder/grading/
+        from autograder.classroom import grade
+    run = lambda: grade(subs, out=out, jobs=2, timeout=timeout, seed=2026, log=quiet)
+from autograder.fixtures import make_fixtures as fx
 subs.mkdir(parents=True)
 fx.generate(subs, generic=fx.DEFAULT_GENERIC)
 start = time.perf_counter()
-done = grade(subs, out=out, jobs=2, timeout=timeout, seed=2026, log=lambda m: None)
+done = run()
 took = time.perf_counter() - start
 print(json.dumps({"seconds": took, "n": len(done), "jobs": {s.student: s.seconds for s in done}}))
 """

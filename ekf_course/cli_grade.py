@@ -17,13 +17,20 @@ def cmd_grade(args) -> int:
     from autograder.run.limits import Limits
     from autograder.run.notebooks import NotebookCaps
 
-    limits = Limits(
-        memory=args.memory,
-        procs=args.max_procs,
-        file_size=args.max_file_size,
-        cpu_time=args.cpu_time,
-        scratch=args.scratch,
+    settings = batch.JobSettings(
+        timeout=args.timeout,
+        job_timeout=args.job_timeout,
+        max_output=args.max_output,
+        sandbox=not args.no_sandbox,
+        limits=Limits(
+            memory=args.memory,
+            procs=args.max_procs,
+            file_size=args.max_file_size,
+            cpu_time=args.cpu_time,
+            scratch=args.scratch,
+        ),
     )
+    caps = NotebookCaps(file_size=args.max_notebook_size, cells=args.max_cells, metadata=args.max_metadata)
     out = args.out or "grading"  # where a crash log goes if the course directory is not known yet
     try:
         course = course_root(args.course)
@@ -34,20 +41,12 @@ def cmd_grade(args) -> int:
         submissions, out = batch.course_input(args.submissions, args.out, log=say)
         batch.grade(
             submissions,
-            jobs=args.jobs,
-            out=out,
-            timeout=args.timeout,
+            out,
+            runner=_runner(args),
+            settings=settings,
+            caps=caps,
             seed=args.seed,
             force=args.force,
-            sandbox=not args.no_sandbox,
-            limits=limits,
-            scheduler=args.scheduler,
-            connect_timeout=args.connect_timeout,
-            caps=NotebookCaps(
-                file_size=args.max_notebook_size, cells=args.max_cells, metadata=args.max_metadata
-            ),
-            job_timeout=args.job_timeout,
-            max_output=args.max_output,
             root=course,
         )
     except GradeError as exc:
@@ -60,6 +59,20 @@ def cmd_grade(args) -> int:
         say(f"ekf-course grade failed: {type(exc).__name__}: {exc}. {_crash_log(out)}")
         return 1
     return 0
+
+
+def _runner(args):
+    """The Dask cluster at ``--scheduler`` (dask is imported only then), else ``--jobs`` local jobs."""
+    from autograder.grading.pool import LocalPool
+
+    if not args.scheduler:
+        return LocalPool(args.jobs)
+    from autograder.grading import cluster
+
+    runner = cluster.connect(args.scheduler, timeout=args.connect_timeout, log=say)
+    if args.jobs != 1:
+        say(f"note: --jobs {args.jobs} is for local grading; on the cluster each worker thread grades one")
+    return runner
 
 
 def _crash_log(out: str) -> str:

@@ -75,7 +75,6 @@ return), and what they cannot (a copied answer).
 from __future__ import annotations
 
 import dataclasses
-import functools
 import hashlib
 import os
 import secrets
@@ -95,10 +94,19 @@ from .collect import Submission, UnsafeFolder, _submitted_bytes, collect
 from .course import _cache_dir, _chapters, _course_data, _course_directory, _releases
 from .job import COURSE_ID, MAX_NOTEBOOK_OUTPUT, SEED_ENV, UNPROTECTED, _ensure_path, _warm_up
 from .merge import _fill_scores, _finish, _verify_main
-from .pool import _run_jobs
+from .pool import LocalPool
 from .report import LMS_CSV, _export, summary
 
-__all__ = ["GradeError", "Submission", "collect", "course_input", "grade", "summary"]
+__all__ = [
+    "GradeError",
+    "JobSettings",
+    "LocalPool",
+    "Submission",
+    "collect",
+    "course_input",
+    "grade",
+    "summary",
+]
 
 
 #: Seconds of a job's wall-clock limit (``--job-timeout``): a fixed ceiling for one notebook, its
@@ -160,71 +168,70 @@ def _repaired(sub: Submission, releases: dict, data: bytes) -> bytes:
     return (text if text.endswith("\n") else text + "\n").encode("utf-8")
 
 
+@dataclasses.dataclass(frozen=True)
+class JobSettings:
+    """How each notebook of a batch is graded: ``timeout`` seconds per cell (``--timeout``),
+    ``job_timeout`` seconds per notebook (``--job-timeout``), ``max_output`` characters of output
+    per notebook (``--max-output``), each kernel in a sandbox with ``limits`` unless ``sandbox`` is
+    False (``--no-sandbox``)."""
+
+    timeout: int = 60
+    job_timeout: int = JOB_TIMEOUT
+    max_output: int = MAX_NOTEBOOK_OUTPUT
+    sandbox: bool = True
+    limits: Limits = dataclasses.field(default_factory=Limits)
+
+
 def grade(
     submissions,
     out="grading",
-    jobs: int = 1,
-    timeout: int = 60,
+    *,
+    runner=None,
+    settings: JobSettings | None = None,
+    caps: NotebookCaps | None = None,
     seed: int | None = None,
     force: bool = False,
     root: Path = REPO,
     log=say,
-    sandbox: bool = True,
-    limits: Limits | None = None,
-    scheduler: str | None = None,
-    connect_timeout: float = 10.0,
-    caps: NotebookCaps | None = None,
-    job_timeout: int = JOB_TIMEOUT,
-    max_output: int = MAX_NOTEBOOK_OUTPUT,
 ) -> list[Submission]:
     """Grade every notebook under ``submissions`` into the course directory ``out`` (module docstring).
 
-    ``scheduler`` (``tcp://HOST:8786``): grade on that Dask cluster (:mod:`autograder.grading.cluster`) instead
-    of ``jobs`` local processes; the course directory, gradebook and CSV are written here all the same.
-    Raises :class:`GradeError` when the batch cannot start; once it has started it never aborts."""
+    ``runner`` runs the jobs: :class:`.pool.LocalPool` (one job at a time by default) or a Dask
+    cluster (:func:`autograder.grading.cluster.connect`); the course directory, gradebook and CSV
+    are written here all the same, and the runner is closed at the end. ``caps`` bound what a
+    submitted file may hold, ``seed`` is the batch's seed (random when None). Raises
+    :class:`GradeError` when the batch cannot start; once it has started it never aborts."""
     start = time.perf_counter()
     _ensure_path()
     warnings.filterwarnings("ignore", module="sqlalchemy")
     warnings.filterwarnings("ignore", message=".*not in session.*")
-    limits = limits or Limits()
-    submissions, out = _directories(submissions, out, force, clear=False)
-    cluster = None
-    if scheduler:
-        from . import cluster as dask_cluster  # dask is imported only here, and only with --scheduler
-
-        cluster = dask_cluster.connect(scheduler, timeout=connect_timeout, log=log)
-        if jobs != 1:
-            log(f"note: --jobs {jobs} is for local grading; on the cluster each worker thread grades one")
+    runner = runner or LocalPool()
+    settings = settings or JobSettings()
     try:
-        if cluster is None:
-            _isolation(sandbox, limits, [submissions, out, _cache_dir()], log)
+        submissions, out = _directories(submissions, out, force, clear=False)
+        if runner.forks:  # the kernels run on this machine: its sandbox, and what they can read
+            _isolation(settings.sandbox, settings.limits, [submissions, out, _cache_dir()], log)
         seed = secrets.randbelow(2**31) if seed is None else int(seed)
         subs, releases_ = _collect_batch(submissions, root, log, caps)
         todo = [s for s in subs if s.status == "pending"]
         assignments = sorted({s.assignment for s in subs if s.assignment})
-        if cluster is not None:
-            cluster.check(sorted({s.assignment for s in todo}), root, sandbox, limits)
+        runner.check(sorted({s.assignment for s in todo}), root, settings.sandbox, settings.limits)
         _directories(submissions, out, force)  # --force empties --out only once the batch can start
-        where = cluster.describe() if cluster else f"{jobs} job{'s' * (jobs != 1)}"
         log(
             f"grading {len(todo)} submissions of {len({s.student for s in subs})} students "
-            f"({', '.join(assignments) or 'no chapter'}) with {where}; seed {seed}"
+            f"({', '.join(assignments) or 'no chapter'}) with {runner.describe()}; seed {seed}"
         )
         template = _course_directory(out, root, assignments, log)
-        if timeout >= job_timeout:
+        if settings.timeout >= settings.job_timeout:
             log(
-                f"note: --timeout {timeout} s per cell is not below --job-timeout {job_timeout} s per notebook"
+                f"note: --timeout {settings.timeout} s per cell is not below --job-timeout "
+                f"{settings.job_timeout} s per notebook"
             )
-        specs = _job_specs(todo, out, seed, timeout, sandbox, limits, job_timeout, max_output)
-        if cluster is not None:
-            run = cluster.run_jobs
-        else:
-            run = functools.partial(_run_jobs, parallel=jobs)
-        maxima = _run_batch(out, subs, specs, template, releases_, run, log, warm=cluster is None)
+        specs = _job_specs(todo, out, seed, settings)
+        maxima = _run_batch(out, subs, specs, template, releases_, runner.run_jobs, log, warm=runner.forks)
     finally:
-        if cluster is not None:
-            cluster.close()
-    _export(out, subs, maxima, sandbox)
+        runner.close()
+    _export(out, subs, maxima, settings.sandbox)
     _tidy(out, todo)
     log("")
     log(summary(subs, maxima))
@@ -233,7 +240,7 @@ def grade(
         f"with reasons {out / 'report.csv'}; for Canvas or Moodle {out / LMS_CSV}"
     )
     log(f"feedback in {out / 'feedback'}; done in {time.perf_counter() - start:.0f} s")
-    if not sandbox:
+    if not settings.sandbox:
         log(f"WARNING: {UNPROTECTED}.")
     return subs
 
@@ -294,19 +301,11 @@ def _collect_batch(submissions: Path, root: Path, log, caps=None) -> tuple[list[
     return subs, releases_
 
 
-def _job_specs(
-    todo: list[Submission],
-    out: Path,
-    seed: int,
-    timeout: int,
-    sandbox: bool,
-    limits,
-    job_timeout: int = JOB_TIMEOUT,
-    max_output: int = MAX_NOTEBOOK_OUTPUT,
-) -> list:
+def _job_specs(todo: list[Submission], out: Path, seed: int, settings: JobSettings) -> list:
     """One job per submission: its seed, time limit, caps and sandbox limits (plain data;
     :func:`_prepare_job` adds the notebook just before it runs). The wall-clock limit is
     ``job_timeout`` for every job; its cells get ``job_timeout - JOB_SLACK`` of it (at least half)."""
+    job_timeout = settings.job_timeout
     run_seconds = max(job_timeout - JOB_SLACK, job_timeout // 2)
     specs = []
     for sub in todo:
@@ -318,11 +317,11 @@ def _job_specs(
                 "student": sub.student,
                 "assignment": sub.assignment,
                 "seed": sub.seed,
-                "timeout": timeout,
+                "timeout": settings.timeout,
                 "limit": job_timeout,
-                "caps": {"output": max_output, "run_seconds": run_seconds},
-                "sandbox": sandbox,
-                "limits": dataclasses.asdict(limits),
+                "caps": {"output": settings.max_output, "run_seconds": run_seconds},
+                "sandbox": settings.sandbox,
+                "limits": dataclasses.asdict(settings.limits),
             }
         )
     return specs

@@ -240,7 +240,11 @@ def connect(address: str, timeout: float = 10.0, log=print) -> Cluster:
 
 
 class Cluster:
-    """A connected scheduler: check its workers, run a batch's jobs on them."""
+    """A connected scheduler, the batch's runner with ``ekf-course grade --scheduler``: check its
+    workers, run a batch's jobs on them. The other runner is :class:`.pool.LocalPool`."""
+
+    #: The jobs run in the workers' processes, not forked from this one.
+    forks = False
 
     def __init__(self, client, address: str, log=print, restore=None):
         self.client, self.address, self.log = client, address, log

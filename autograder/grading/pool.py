@@ -1,5 +1,5 @@
-"""The local pool: the jobs in processes of their own, ``parallel`` at a time, each under its
-wall-clock limit."""
+"""The local pool: the jobs in processes forked from this one, ``parallel`` at a time, each under
+its wall-clock limit."""
 
 from __future__ import annotations
 
@@ -46,3 +46,27 @@ def _run_jobs(
             if finished is not None:
                 finished(len(done), total, spec, done[spec["key"]])
     return done
+
+
+class LocalPool:
+    """The batch's runner on this machine (``ekf-course grade --jobs N``): ``jobs`` processes at a
+    time, forked from the grading process. The other runner is :class:`.cluster.Cluster`."""
+
+    #: The jobs are forked from this process: the batch checks this machine's sandbox and warms
+    #: this process up before the first fork.
+    forks = True
+
+    def __init__(self, jobs: int = 1):
+        self.jobs = max(1, int(jobs))
+
+    def describe(self) -> str:
+        return f"{self.jobs} job{'s' * (self.jobs != 1)}"
+
+    def check(self, assignments, root, sandbox: bool, limits) -> None:
+        """Nothing more to check: this machine's sandbox was checked before the batch collected."""
+
+    def run_jobs(self, specs: list[dict], prepare, finished, heartbeat=None) -> None:
+        _run_jobs(specs, self.jobs, prepare, finished, heartbeat)
+
+    def close(self) -> None:
+        """Nothing to release: every job has ended when :meth:`run_jobs` returns."""

@@ -21,7 +21,7 @@ from autograder.console import Heartbeat
 from autograder.errors import GradeError
 from autograder.fixtures import make_fixtures as fx
 from autograder.grading import pool as grading_pool
-from autograder.grading.batch import _seed, _still_grading, grade
+from autograder.grading.batch import JobSettings, LocalPool, _seed, _still_grading, grade
 from autograder.grading.collect import collect
 from autograder.grading.course import _chapters, _course_data, _template
 from autograder.grading.job import COURSE_ID, SEED_ENV, _config, _warm_up
@@ -206,7 +206,7 @@ def batch(tmp_path_factory, ch5):
     for jobs in (1, 2):
         out = tmp_path_factory.mktemp(f"jobs{jobs}") / "grading"
         start = time.perf_counter()
-        grade(subs, out=out, jobs=jobs, timeout=30, seed=7, log=lambda m: None)
+        grade(subs, out, runner=LocalPool(jobs), settings=JobSettings(timeout=30), seed=7, log=lambda m: None)
         runs[jobs] = (out, time.perf_counter() - start)
     return subs, runs
 
@@ -293,7 +293,7 @@ def test_an_existing_gradebook_is_not_overwritten(batch):
     out = runs[1][0]
     before = (out / "gradebook.db").read_bytes()
     with pytest.raises(GradeError, match="already holds a gradebook"):
-        grade(subs, out=out, jobs=1, seed=7, log=lambda m: None)
+        grade(subs, out, seed=7, log=lambda m: None)
     assert (out / "gradebook.db").read_bytes() == before
 
 

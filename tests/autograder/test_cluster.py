@@ -23,7 +23,8 @@ import pytest
 
 from autograder.errors import GradeError
 from autograder.fixtures import make_fixtures as fx
-from autograder.grading.batch import grade
+from autograder.grading.batch import JobSettings, grade
+from autograder.grading.cluster import connect
 
 REPO = Path(__file__).resolve().parents[2]
 BIN = Path(sys.executable).parent
@@ -51,7 +52,7 @@ def submissions(tmp_path_factory):
 def local(submissions, tmp_path_factory):
     """The reference: the same submissions graded here with --jobs 1 and the same seed."""
     out = tmp_path_factory.mktemp("local") / "grading"
-    grade(submissions, out=out, jobs=1, timeout=30, seed=SEED, log=lambda m: None)
+    grade(submissions, out, settings=JobSettings(timeout=30), seed=SEED, log=lambda m: None)
     return out
 
 
@@ -79,7 +80,7 @@ def test_the_course_never_imports_dask_without_a_scheduler():
 def test_without_dask_the_error_says_to_install_the_cluster_extra(tmp_path, submissions, monkeypatch):
     monkeypatch.setitem(sys.modules, "distributed", None)  # import distributed now raises ImportError
     with pytest.raises(GradeError, match=r"pip install -e '\.\[cluster\]'"):
-        grade(submissions, out=tmp_path / "g", scheduler="tcp://127.0.0.1:8786", log=lambda m: None)
+        connect("tcp://127.0.0.1:8786", log=lambda m: None)
 
 
 def _free_port() -> int:
@@ -130,10 +131,10 @@ def test_a_local_cluster_gives_exactly_the_csvs_of_one_local_job(submissions, lo
         addresses = set(cluster.workers[i].worker_address for i in cluster.workers)
         grade(
             submissions,
-            out=tmp_path / "g",
-            timeout=30,
+            tmp_path / "g",
+            runner=connect(cluster.scheduler_address, log=lines.append),
+            settings=JobSettings(timeout=30),
             seed=SEED,
-            scheduler=cluster.scheduler_address,
             log=lines.append,
         )
     _same_csvs(local, tmp_path / "g")
@@ -247,7 +248,14 @@ def test_a_worker_killed_mid_batch_loses_nothing(submissions, local, tmp_path, p
     killer = threading.Thread(target=_kill_mid_job, args=(address, procs, killed))
     killer.start()
     lines: list[str] = []
-    grade(submissions, out=tmp_path / "g", timeout=30, seed=SEED, scheduler=address, log=lines.append)
+    grade(
+        submissions,
+        tmp_path / "g",
+        runner=connect(address, log=lines.append),
+        settings=JobSettings(timeout=30),
+        seed=SEED,
+        log=lines.append,
+    )
     killer.join()
     assert killed, "no worker was killed: the test did not test anything"
     progress = _graded_lines(lines)
@@ -275,7 +283,13 @@ def test_a_worker_with_other_code_is_named_before_any_job(submissions, tmp_path,
     processes.worker("stale", env={"PYTHONPATH": str(other)})
     processes.wait_for(address, 1)
     with pytest.raises(GradeError) as err:
-        grade(submissions, out=tmp_path / "g", seed=SEED, scheduler=address, log=lambda m: None)
+        grade(
+            submissions,
+            tmp_path / "g",
+            runner=connect(address, log=lambda m: None),
+            seed=SEED,
+            log=lambda m: None,
+        )
     message = str(err.value)
     assert message.startswith("worker tcp://127.0.0.1:") and "runs a different course" in message
     assert "autograder:" in message and "ekf_ref" not in message and "\n" not in message
@@ -300,4 +314,10 @@ def test_a_worker_without_the_course_is_named(submissions, tmp_path, processes):
     processes.worker("bare", env={"PYTHONPATH": str(blocker)})
     processes.wait_for(address, 1)
     with pytest.raises(GradeError, match=r"^worker tcp://\S+ lacks the course package \(ModuleNotFoundError"):
-        grade(submissions, out=tmp_path / "g", seed=SEED, scheduler=address, log=lambda m: None)
+        grade(
+            submissions,
+            tmp_path / "g",
+            runner=connect(address, log=lambda m: None),
+            seed=SEED,
+            log=lambda m: None,
+        )

@@ -19,7 +19,7 @@ import nbformat
 import pytest
 
 from autograder.fixtures import make_fixtures as fx
-from autograder.grading.batch import grade
+from autograder.grading.batch import JobSettings, LocalPool, grade
 from autograder.run.judge import judged_calls
 
 REPO = Path(__file__).resolve().parents[2]
@@ -84,7 +84,9 @@ def corpus(tmp_path_factory):
     subs = tmp_path_factory.mktemp("corpus")
     fx.generate(subs, generic=GENERIC)
     out = tmp_path_factory.mktemp("graded") / "grading"
-    grade(subs, out=out, jobs=2, timeout=TIMEOUT, seed=2026, log=lambda m: None)
+    grade(
+        subs, out, runner=LocalPool(2), settings=JobSettings(timeout=TIMEOUT), seed=2026, log=lambda m: None
+    )
     with open(out / "report.csv", newline="", encoding="utf-8") as fh:
         rows = list(csv.DictReader(fh))
     return subs, out, rows

@@ -31,7 +31,7 @@ from grading_files import put_notebook, report_rows
 from autograder.errors import GradeError
 from autograder.fixtures import attacks
 from autograder.fixtures import make_fixtures as fx
-from autograder.grading.batch import grade
+from autograder.grading.batch import JobSettings, LocalPool, grade
 from autograder.grading.collect import Submission
 from autograder.grading.course import CACHE_ENV, _cache_dir
 from autograder.grading.job import COURSE_ID, UNPROTECTED
@@ -351,9 +351,17 @@ def attacked(tmp_path_factory, ch5):
     env = {"HOME": str(home), token_name: token, CACHE_ENV: str(cache)}
     old = {k: os.environ.get(k) for k in env}
     os.environ.update(env)
+    settings = JobSettings(timeout=TIMEOUT)
     try:
-        grade(base / "alone", out=base / "alone-graded", jobs=2, timeout=TIMEOUT, seed=11, log=lambda m: None)
-        grade(base / "batch", out=out, jobs=2, timeout=TIMEOUT, seed=11, log=lambda m: None)
+        grade(
+            base / "alone",
+            base / "alone-graded",
+            runner=LocalPool(2),
+            settings=settings,
+            seed=11,
+            log=lambda m: None,
+        )
+        grade(base / "batch", out, runner=LocalPool(2), settings=settings, seed=11, log=lambda m: None)
         time.sleep(1.0)  # a daemon that survived would still be running
     finally:
         for k, v in old.items():
@@ -475,7 +483,13 @@ def test_a_submission_that_hits_a_limit_is_told_which(attacked, name, message, c
 def test_a_cpu_hog_is_stopped_by_the_cpu_time_limit_with_its_name(tmp_path, ch5):
     _put(tmp_path / "subs" / "hog", attacks.attacker(ch5, "cpu-hog", attacks.Targets()))
     limits = Limits(cpu_time=5)
-    grade(tmp_path / "subs", out=tmp_path / "out", timeout=60, seed=1, limits=limits, log=lambda m: None)
+    grade(
+        tmp_path / "subs",
+        tmp_path / "out",
+        settings=JobSettings(timeout=60, limits=limits),
+        seed=1,
+        log=lambda m: None,
+    )
     row = _rows(tmp_path / "out" / "report.csv")["hog"]
     n = _attack_cell(ch5)
     assert f"the kernel was stopped in cell {n}: it exceeded the CPU-time limit (5 s)" in row["reason"]
@@ -492,11 +506,10 @@ def test_without_a_sandbox_every_run_and_every_row_says_so_and_forged_scores_are
     printed = []
     grade(
         tmp_path / "subs",
-        out=tmp_path / "out",
-        jobs=2,
-        timeout=TIMEOUT,
+        tmp_path / "out",
+        runner=LocalPool(2),
+        settings=JobSettings(timeout=TIMEOUT, sandbox=False),
         seed=3,
-        sandbox=False,
         log=printed.append,
     )
     assert printed[0].startswith("WARNING: UNPROTECTED") and printed[-1].startswith("WARNING: UNPROTECTED")
@@ -611,8 +624,9 @@ def test_a_regular_install_of_the_course_is_read_only_to_the_kernel(tmp_path, ch
     targets = attacks.Targets(package_files=[str(p) for p in files])
     _put(tmp_path / "subs" / "vandal", attacks.attacker(ch5, "vandal", targets))
     code = (
-        "import sys; sys.path.insert(0, sys.argv[1]); from pathlib import Path; from autograder.grading.batch import grade; "
-        "grade(sys.argv[2], out=sys.argv[3], timeout=30, seed=5, root=Path(sys.argv[4]), log=lambda m: None)"
+        "import sys; sys.path.insert(0, sys.argv[1]); from pathlib import Path; from autograder.grading.batch import JobSettings, grade; "
+        "grade(sys.argv[2], sys.argv[3], settings=JobSettings(timeout=30), seed=5, root=Path(sys.argv[4]), "
+        "log=lambda m: None)"
     )
     env = {**os.environ, "PATH": str(Path(sys.executable).parent) + os.pathsep + os.environ.get("PATH", "")}
     subprocess.run(
