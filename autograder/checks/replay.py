@@ -72,80 +72,109 @@ def replay(
     """
     N, T1 = xs.shape[:2]
     T, L = T1 - 1, batch.landmarks.shape[0]
-    x = xs[:, :T].reshape(N * T, 3)
-    P = Ps[:, :T].reshape(N * T, 3, 3)
-    u = np.broadcast_to(batch.controls, (N, T, 2)).reshape(N * T, 2)
+    x_before = xs[:, :T].reshape(N * T, 3)
+    P_before = Ps[:, :T].reshape(N * T, 3, 3)
     z = batch.z.reshape(N * T, L, 2)
     visible = batch.visible.reshape(N * T, L)
     Q = q * (batch.Q if Q is None else Q)
     R = r * (batch.R if R is None else R)
-    x_before, P_before = x, P
-    first = np.ones(N * T, dtype=bool)
-
-    def F_jac(s, u):  # the mistake "F at the predicted state" evaluates it after the move
-        return ekf_ref.unicycle_F(ekf_ref.unicycle_f(s, u) if F_at_pred else s, u)
-
-    x, P = ekf_ref.ekf_predict_batch(x, P, u, Q, ekf_ref.unicycle_f, F_jac, validate=False)
-    none_seen = ~visible.any(-1)
-    if blind == "keep":
-        x = np.where(none_seen[:, None], x_before, x)
-        P = np.where(none_seen[:, None, None], P_before, P)
-    elif blind == "no_Q":
-        P = np.where(none_seen[:, None, None], P - Q, P)
-    nis = np.full((N * T, L), np.nan)
-    y_all = np.full((N * T, L, 2), np.nan)
-    y_raw_all = np.full((N * T, L, 2), np.nan)
-    S_all = np.full((N * T, L, 2, 2), np.nan)
-    x_post = np.full((N * T, L, 3), np.nan)
-    applied = visible
-    if only_sighting is not None:  # the one landmark per row whose update is kept
-        order = np.arange(L) if only_sighting == "first" else np.arange(L)[::-1]
-        pick = order[np.argmax(visible[:, order], axis=1)]
-        applied = visible & (np.arange(L)[None, :] == pick[:, None])
+    u = np.broadcast_to(batch.controls, (N, T, 2)).reshape(N * T, 2)
+    x, P = _predict(x_before, P_before, u, Q, ~visible.any(-1), F_at_pred, blind)
+    record = _Record(N * T, L)
     if update and joint:
-        x, P = _joint(batch, x, P, z, visible, R, (nis, y_all, y_raw_all, S_all, x_post))
+        x, P = _joint(batch, x, P, z, visible, R, record.arrays())
     elif update:
-        for j in range(L - 1, -1, -1) if reverse else range(L):
-            seen = visible[:, j]
-            if not seen.any():
-                continue
+        applied = visible
+        if only_sighting is not None:  # the one landmark per row whose update is kept
+            order = np.arange(L) if only_sighting == "first" else np.arange(L)[::-1]
+            pick = order[np.argmax(visible[:, order], axis=1)]
+            applied = visible & (np.arange(L)[None, :] == pick[:, None])
+        landmarks = range(L - 1, -1, -1) if reverse else range(L)
+        first = np.ones(N * T, dtype=bool)
+        for j in (j for j in landmarks if visible[:, j].any()):
             lm = batch.landmarks[j if landmark_index is None else landmark_index(j, L)]
-
             at_prior = first if lin_at_prior == "first" else np.full(N * T, lin_at_prior == "all")
-
-            def lin_point(s, at_prior=at_prior):
-                return np.where(at_prior[:, None], x_before, s)
-
-            def h(s, lm=lm):
-                return ekf_ref.range_bearing_h(lin_point(s), lm)
-
-            def H_jac(s, lm=lm):
-                H = ekf_ref.range_bearing_H(s if h_only else lin_point(s), lm)
-                return H if H_sign is None else H * H_sign
-
-            if gain is None:
-                up = ekf_ref.ekf_update_batch(
-                    x, P, z[:, j], R, h, H_jac, residual=residual, mask=seen, validate=False
-                )
-            else:
-                up = _wrong_gain_update(x, P, z[:, j], R, h, H_jac, residual, seen, gain)
-            nis[seen, j] = ekf_ref.nis(up.y[seen], up.S[seen])
-            y_all[seen, j], S_all[seen, j] = up.y[seen], up.S[seen]
-            y_raw_all[seen, j] = (z[:, j] - h(x))[seen]
-            x_post[seen, j] = up.x[seen]
+            h, H_jac = _linearized(lm, at_prior, x_before, h_only, H_sign)
+            up = _update(x, P, z[:, j], R, h, H_jac, residual, visible[:, j], gain)
+            record.sighting(j, visible[:, j], up, z[:, j] - h(x))
             keep = applied[:, j]
             x = np.where(keep[:, None], up.x, x)
             P = np.where(keep[:, None, None], up.P, P)
             first = first & ~keep
-    return Tick(
-        x.reshape(N, T, 3),
-        P.reshape(N, T, 3, 3),
-        nis.reshape(N, T, L),
-        y_all.reshape(N, T, L, 2),
-        y_raw_all.reshape(N, T, L, 2),
-        S_all.reshape(N, T, L, 2, 2),
-        x_post.reshape(N, T, L, 3),
-    )
+    return record.tick(N, T, x, P)
+
+
+def _predict(x, P, u, Q, none_seen, F_at_pred: bool, blind: str | None):
+    """The reference prediction of every row; ``F_at_pred`` evaluates F after the move; ``blind``
+    changes the rows ``none_seen`` (``"keep"`` the estimate before the move, or ``"no_Q"``)."""
+
+    def F_jac(s, u):
+        return ekf_ref.unicycle_F(ekf_ref.unicycle_f(s, u) if F_at_pred else s, u)
+
+    x_pred, P_pred = ekf_ref.ekf_predict_batch(x, P, u, Q, ekf_ref.unicycle_f, F_jac, validate=False)
+    if blind == "keep":
+        return np.where(none_seen[:, None], x, x_pred), np.where(none_seen[:, None, None], P, P_pred)
+    if blind == "no_Q":
+        return x_pred, np.where(none_seen[:, None, None], P_pred - Q, P_pred)
+    return x_pred, P_pred
+
+
+def _linearized(lm, at_prior, x_before, h_only: bool, H_sign):
+    """h and H of landmark ``lm``, evaluated at ``x_before`` (the state before the move) in the rows
+    ``at_prior`` and at the state given elsewhere; ``h_only``: H always at the state given;
+    ``H_sign`` multiplies H entry by entry."""
+
+    def at(s):
+        return np.where(at_prior[:, None], x_before, s)
+
+    def h(s):
+        return ekf_ref.range_bearing_h(at(s), lm)
+
+    def H_jac(s):
+        H = ekf_ref.range_bearing_H(s if h_only else at(s), lm)
+        return H if H_sign is None else H * H_sign
+
+    return h, H_jac
+
+
+def _update(x, P, z, R, h, H_jac, residual, seen, gain: str | None):
+    """The reference update of the rows ``seen``, or one with the gain computed wrong (``gain``)."""
+    if gain is None:
+        return ekf_ref.ekf_update_batch(x, P, z, R, h, H_jac, residual=residual, mask=seen, validate=False)
+    return _wrong_gain_update(x, P, z, R, h, H_jac, residual, seen, gain)
+
+
+class _Record:
+    """What each sighting of a tick leaves, row by row (NaN where not seen): its NIS, innovation
+    (wrapped and raw), S and the estimate right after its update."""
+
+    def __init__(self, rows: int, L: int):
+        self.nis = np.full((rows, L), np.nan)
+        self.y = np.full((rows, L, 2), np.nan)
+        self.y_raw = np.full((rows, L, 2), np.nan)
+        self.S = np.full((rows, L, 2, 2), np.nan)
+        self.x_post = np.full((rows, L, 3), np.nan)
+
+    def arrays(self) -> tuple:
+        return self.nis, self.y, self.y_raw, self.S, self.x_post
+
+    def sighting(self, j: int, seen, up, y_raw) -> None:
+        self.nis[seen, j] = ekf_ref.nis(up.y[seen], up.S[seen])
+        self.y[seen, j], self.S[seen, j] = up.y[seen], up.S[seen]
+        self.y_raw[seen, j] = y_raw[seen]
+        self.x_post[seen, j] = up.x[seen]
+
+    def tick(self, N: int, T: int, x, P) -> Tick:
+        L = self.nis.shape[1]
+        return Tick(
+            x.reshape(N, T, 3),
+            P.reshape(N, T, 3, 3),
+            self.nis.reshape(N, T, L),
+            self.y.reshape(N, T, L, 2),
+            self.y_raw.reshape(N, T, L, 2),
+            self.S.reshape(N, T, L, 2, 2),
+            self.x_post.reshape(N, T, L, 3),
+        )
 
 
 #: Gains computed the wrong way, ``K(S, HP, R)`` (the right one: ``(S⁻¹ H P)ᵀ = P Hᵀ S⁻¹``).
