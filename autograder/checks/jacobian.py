@@ -165,28 +165,7 @@ def jacobian_verdict(
     """
     m, n = len(out_names), len(in_names)
     name = fn.name
-    yours, fds, dtypes = [], [], []
-    for args, out in zip(points, fn.each(points), strict=True):
-        value = fn.returned(out, args)
-        if out.changed:
-            arg = out.changed[0]
-            raise failure(
-                str(
-                    in_place(
-                        name,
-                        arg,
-                        "",
-                        "a Jacobian only reads the point it is evaluated at: compute into "
-                        "new variables (`th = x[2] + ...`, `d = landmark - x[:2]`)",
-                    )
-                ),
-                f"At {describe(args)}.",
-            )
-        yours.append(as_result(value, (m, n), name, "matrix"))
-        dtypes.append(lowest_dtype(value))
-        fds.append(fd_at(model, args))
-    yours, fds = np.array(yours), np.array(fds)
-    single = any(d != np.dtype(float) for d in dtypes)
+    yours, fds, single = _jacobians_at(fn, model, points, (m, n), describe)
     ok = _close(yours, fds, single)
     where = f"checked at {len(points)} points" + (
         f", random ones from seed {seed}" if seed is not None else ""
@@ -207,18 +186,15 @@ def jacobian_verdict(
     all_factors = [*input_factors([in_names]), *factors]
     values = {f.name: np.array([f.value(args) for args in points], dtype=float) for f in all_factors}
     lines, by_diagnosis = [], {}
-    for i in range(m):
-        for j in range(n):
-            if ok[:, i, j].all():
-                continue
-            k = int(np.argmin(ok[:, i, j]))
-            diag = _ratio_diagnosis(yours[:, i, j], fds[:, i, j], values)
-            entry = f"∂{out_names[i]}/∂{in_names[j]}"
-            by_diagnosis.setdefault(diag, []).append(entry)
-            lines.append(
-                f"  {entry}: yours {fmt(yours[k, i, j])}, finite difference "
-                f"{fmt(fds[k, i, j])} at {describe(points[k])}" + (f" — {diag}" if diag else "")
-            )
+    for i, j in zip(*np.nonzero(~ok.all(axis=0)), strict=True):
+        k = int(np.argmin(ok[:, i, j]))
+        diag = _ratio_diagnosis(yours[:, i, j], fds[:, i, j], values)
+        entry = f"∂{out_names[i]}/∂{in_names[j]}"
+        by_diagnosis.setdefault(diag, []).append(entry)
+        lines.append(
+            f"  {entry}: yours {fmt(yours[k, i, j])}, finite difference "
+            f"{fmt(fds[k, i, j])} at {describe(points[k])}" + (f" — {diag}" if diag else "")
+        )
     note = diagnose(yours, fds, cases, notes, close=_all_close, across=True)
     summary = note or "; ".join(
         f"{_and(entries)}: {diag}"
@@ -229,6 +205,25 @@ def jacobian_verdict(
     raise failure(
         f"{name} is wrong in {len(lines)} of {m * n} entries: {summary}", f"Entry by entry ({where}):", *lines
     )
+
+
+def _jacobians_at(fn: Fn, model: Callable, points, shape: tuple, describe):
+    """The learner's Jacobians and the finite-difference ones at ``points``, stacked, and whether
+    any answer came in single precision; an argument changed in place is refused (the finite
+    difference would then be taken at a point the learner moved, and a wrong Jacobian could pass)."""
+    yours, fds, dtypes = [], [], []
+    for args, out in zip(points, fn.each(points), strict=True):
+        value = fn.returned(out, args)
+        if out.changed:
+            fix = (
+                "a Jacobian only reads the point it is evaluated at: compute into new variables "
+                "(`th = x[2] + ...`, `d = landmark - x[:2]`)"
+            )
+            raise failure(str(in_place(fn.name, out.changed[0], "", fix)), f"At {describe(args)}.")
+        yours.append(as_result(value, shape, fn.name, "matrix"))
+        dtypes.append(lowest_dtype(value))
+        fds.append(fd_at(model, args))
+    return np.array(yours), np.array(fds), any(d != np.dtype(float) for d in dtypes)
 
 
 def _and(items: Sequence[str]) -> str:
