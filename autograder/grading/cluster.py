@@ -32,10 +32,13 @@ What goes where, and why:
   that submission with the reason, it does not grade it with other code.
 - **Processes on a worker.** A Dask worker process is daemonic by default
   (``distributed.worker.daemon``), and Python refuses to start a ``multiprocessing`` child from a daemonic
-  process. The job process is started through a ``forkserver`` that has the grading code imported once
-  (a spawned interpreter would import nbgrader again for every job: about 2 s of CPU), with the
-  daemon check lifted for that one call (:func:`_start`); the job process is itself daemonic, so a
-  worker that shuts down stops it.
+  process. The job process is started through a ``forkserver`` (:mod:`.cluster_preload`) that does
+  once what ``ekf-course grade`` does before it forks a local job: it imports the grading code (a
+  spawned interpreter would import nbgrader again for every job: about 2 s of CPU), runs the trial
+  sandbox and grades the first job's chapter once without a kernel (the warm-up), and it runs the
+  worker's main script once, which a job would otherwise run again. The first job starts it, with
+  the daemon check lifted for that one call (:func:`_start`); the job process is itself daemonic, so
+  a worker that shuts down stops it. The worker process itself never imports nbgrader.
 - **Parallelism** is the cluster's: a worker runs as many jobs at once as it has threads. Start
   workers with ``--nthreads 1`` per core you give to grading (each job is a process with a kernel).
 """
@@ -57,8 +60,15 @@ from .job import UNPROTECTED, _job_main, _wait
 
 CLUSTER_EXTRA = "install the cluster extra: pip install -e '.[cluster]'"
 PACKAGES = ("ekf_ref", "autograder", "ekf_course")
-#: What the worker's forkserver imports once (the grading code, the trial sandbox), so a job starts warm.
+#: What the worker's forkserver imports once (the grading code, the trial sandbox, the warm-up), so a
+#: job starts warm.
 PRELOAD = ["autograder.grading.cluster_preload"]
+#: Set by the worker for its forkserver (:mod:`.cluster_preload`) before the first job starts it: the
+#: batch's sandbox limits (JSON), for the trial sandbox; the worker's main script, run there once; and
+#: a file with the first job's chapter, to warm up with.
+LIMITS_ENV = "EKF_FORKSERVER_LIMITS"
+MAIN_ENV = "EKF_FORKSERVER_MAIN"
+WARM_UP_ENV = "EKF_FORKSERVER_WARM_UP"
 
 # Sent to every worker by value (a function of a module nobody can import is pickled whole), so that it
 # answers even on a worker where ``import autograder`` fails.
@@ -112,15 +122,15 @@ def fingerprint(assignments, root: Path | None = None) -> dict[str, str]:
 def _versions() -> dict[str, str]:
     from importlib.metadata import PackageNotFoundError, version
 
-    import nbgrader
+    def installed(name: str) -> str:
+        try:
+            return version(name)
+        except PackageNotFoundError:
+            return "not installed"
 
-    try:
-        course = version("ekf-course")
-    except PackageNotFoundError:
-        course = "not installed"
     return {
-        "ekf-course": course,
-        "nbgrader": nbgrader.__version__,
+        "ekf-course": installed("ekf-course"),
+        "nbgrader": installed("nbgrader"),
         "python": ".".join(map(str, sys.version_info[:2])),
     }
 
@@ -140,28 +150,53 @@ _CHECKED: dict = {}
 
 
 def _start(spec: dict):
-    """The job's process, from a forkserver that has the grading code imported; daemonic workers allowed."""
+    """The job's process, from a forkserver that has the grading code imported and warmed up;
+    daemonic workers allowed."""
     import json
-
-    from .cluster_preload import LIMITS_ENV
+    from multiprocessing import spawn
 
     ctx = multiprocessing.get_context("forkserver")
     ctx.set_forkserver_preload(PRELOAD)
     proc = ctx.Process(target=_job_main, args=(spec,), daemon=True)
-    with _START_LOCK:
-        if spec.get("sandbox", True) and LIMITS_ENV not in os.environ:  # read when the forkserver starts
+    warm = None
+    with _START_LOCK:  # the environment is read when the forkserver starts, with the first job
+        if spec.get("sandbox", True) and LIMITS_ENV not in os.environ:
             os.environ[LIMITS_ENV] = json.dumps(spec.get("limits") or {})
+        if MAIN_ENV not in os.environ:
+            os.environ[MAIN_ENV] = spawn.get_preparation_data("job").get("init_main_from_path") or ""
+        if WARM_UP_ENV not in os.environ and spec.get("course"):
+            warm = _warm_up_file(spec["course"])
+            os.environ[WARM_UP_ENV] = warm
         config = multiprocessing.current_process()._config
         was = config.get("daemon")
         config["daemon"] = False  # multiprocessing's check for daemonic parents; see the module docstring
         try:
-            proc.start()
+            proc.start()  # returns once the forkserver has forked it: its preload (and warm-up) is done
         finally:
             if was is None:
                 config.pop("daemon", None)
             else:
                 config["daemon"] = was
+            if warm is not None:
+                Path(warm).unlink(missing_ok=True)
     return proc
+
+
+def _warm_up_file(course: dict) -> str:
+    """The chapter's data for the forkserver's warm-up (:mod:`.cluster_preload`), in a file of this
+    worker's user only (JSON, so that reading it runs nothing); removed once the forkserver runs."""
+    import base64
+    import json
+
+    data = {
+        "assignment": course["assignment"],
+        "gradebook": base64.b64encode(course["gradebook"]).decode("ascii"),
+        "source": {rel: base64.b64encode(b).decode("ascii") for rel, b in course["source"].items()},
+    }
+    fd, path = tempfile.mkstemp(prefix="ekf-warm-up-", suffix=".json")
+    with os.fdopen(fd, "w", encoding="utf-8") as f:
+        json.dump(data, f)
+    return path
 
 
 def _mismatch(assignment: str, expected: dict) -> str:

@@ -122,17 +122,29 @@ WARM_UP_STUDENT = "warm-up"
 
 def _warm_up(course: dict, template: Path) -> None:
     """Do once, in this process, what every job does on first use, so that the jobs forked from it
-    start with it done: nbgrader's autograde (its sanitizing preprocessors, ``SaveAutoGrades``, the
-    gradebook's queries) and ``generate_feedback`` (the HTML exporter, its templates, code
-    highlighting, markdown and the sanitizer), then reading the results back — about 0.2 s of CPU per
-    job (``bench/README.md``).
+    start with it done (:func:`warm_up_with` of the chapter's untouched release, ``template``'s: not a
+    submission, no job's notebook is ever opened here)."""
+    assignment = course["assignment"]
+    try:
+        release = (template / "release" / assignment / f"{assignment}.ipynb").read_bytes()
+    except (OSError, TypeError):  # no release: the jobs do the work themselves
+        return
+    warm_up_with(course, release)
 
-    It grades the chapter's untouched release (``template``'s, not a submission: no job's notebook is
-    ever opened here) in a throwaway course folder, with the executor taken out of the pipeline: no
-    kernel is started and no code of the notebook runs. Nothing of it reaches the batch: not its
-    files (the folder is removed), not the environment (:func:`grade_job` sets the seed in its own
-    process only; here nothing is set), not the main gradebook. A warm-up that fails costs nothing
-    but its speed-up: the jobs do the same work themselves, as before."""
+
+def warm_up_with(course: dict, notebook: bytes) -> bool:
+    """Grade ``notebook`` (a chapter's release or source, never a submission) once in a throwaway
+    course folder, so that what every job does on first use is done in this process and the jobs
+    forked from it start with it: nbgrader's autograde (its sanitizing preprocessors,
+    ``SaveAutoGrades``, the gradebook's queries) and ``generate_feedback`` (the HTML exporter, its
+    templates, code highlighting, markdown and the sanitizer), then reading the results back. Forked
+    from a cold process, a job spends about 0.3 s more CPU on its feedback alone (``bench/README.md``).
+
+    The executor is taken out of the pipeline: no kernel is started and no code of the notebook runs.
+    Nothing of it reaches the batch: not its files (the folder is removed), not the environment
+    (:func:`grade_job` sets the seed in its own process only; here nothing is set), not the main
+    gradebook. A warm-up that fails costs nothing but its speed-up: the jobs do the same work
+    themselves. Returns whether the feedback was made (the whole warm-up ran)."""
     assignment = course["assignment"]
     work = Path(tempfile.mkdtemp(prefix="ekf-warm-up-"))
     try:
@@ -140,8 +152,7 @@ def _warm_up(course: dict, template: Path) -> None:
 
         from ..run.executor import GuardedExecute
 
-        release = template / "release" / assignment / f"{assignment}.ipynb"
-        job = {"student": WARM_UP_STUDENT, "assignment": assignment, "notebook": release.read_bytes()}
+        job = {"student": WARM_UP_STUDENT, "assignment": assignment, "notebook": notebook}
         _materialize(job, course, work)
         cfg = _config(work, 60)
         cfg.Autograde.autograde_preprocessors = [
@@ -150,14 +161,16 @@ def _warm_up(course: dict, template: Path) -> None:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             api = NbGraderAPI(config=cfg)
-            if api.autograde(assignment, WARM_UP_STUDENT, force=True, create=True)["success"]:
-                api.generate_feedback(assignment, WARM_UP_STUDENT, force=True)
-                _read_grades(work / "gradebook.db", assignment, WARM_UP_STUDENT)
-                graded = work / "autograded" / WARM_UP_STUDENT / assignment / f"{assignment}.ipynb"
-                if graded.exists():
-                    _read_autograded(graded)
-    except Exception:  # noqa: BLE001, S110 - only a speed-up: the jobs do this work anyway
-        pass
+            if not api.autograde(assignment, WARM_UP_STUDENT, force=True, create=True)["success"]:
+                return False
+            made = api.generate_feedback(assignment, WARM_UP_STUDENT, force=True)["success"]
+            _read_grades(work / "gradebook.db", assignment, WARM_UP_STUDENT)
+            graded = work / "autograded" / WARM_UP_STUDENT / assignment / f"{assignment}.ipynb"
+            if graded.exists():
+                _read_autograded(graded)
+            return bool(made)
+    except Exception:  # noqa: BLE001 - only a speed-up: the jobs do this work anyway
+        return False
     finally:
         shutil.rmtree(work, ignore_errors=True)
 

@@ -60,6 +60,21 @@ def _same_csvs(a: Path, b: Path) -> None:
         assert (a / name).read_bytes() == (b / name).read_bytes(), name
 
 
+def _worker_state() -> dict:
+    """Run on a worker after a batch: whether it imported nbgrader, whether the warm-up file it gave
+    its forkserver is still there, whether it has a forkserver."""
+    from multiprocessing import forkserver
+
+    from autograder.grading.cluster import WARM_UP_ENV
+
+    warm = os.environ.get(WARM_UP_ENV)
+    return {
+        "nbgrader": "nbgrader" in sys.modules,
+        "warm-up file": bool(warm) and os.path.exists(warm),
+        "forkserver": forkserver._forkserver._forkserver_pid is not None,
+    }
+
+
 def _graded_lines(lines: list[str]) -> list[str]:
     return [line for line in lines if line.lstrip().startswith("[") and "(worker tcp://" in line]
 
@@ -106,6 +121,22 @@ def test_an_unreachable_scheduler_is_one_line_after_the_timeout(tmp_path, submis
     assert not (tmp_path / "g" / "gradebook.db").exists()
 
 
+def test_a_workers_checks_never_import_nbgrader():
+    """Only the forkserver imports the grading code: the worker process answers the probe (versions,
+    fingerprint) and checks each job's chapter without it."""
+    code = (
+        "import sys\n"
+        "from autograder.grading import cluster\n"
+        f"facts = cluster.worker_facts([{CH!r}], False, None)\n"
+        f"assert cluster._mismatch({CH!r}, cluster.fingerprint([{CH!r}])) == ''\n"
+        "print(facts['versions']['nbgrader'], 'nbgrader' in sys.modules, 'nbconvert' in sys.modules)"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    from importlib.metadata import version
+
+    assert out.split() == [version("nbgrader"), "False", "False"]
+
+
 def test_a_job_checks_its_own_chapter_of_a_many_chapter_batch(monkeypatch):
     from autograder.grading import cluster
 
@@ -115,6 +146,63 @@ def test_a_job_checks_its_own_chapter_of_a_many_chapter_batch(monkeypatch):
     stale = {**expected, f"solutions/{CH}": "0" * 16}
     assert cluster._mismatch(CH, stale).startswith(f"solutions/{CH}: {expected[f'solutions/{CH}']} there")
     assert cluster._mismatch("ch05_ekf_update", stale) == ""  # not that job's chapter
+
+
+@pytest.mark.slow
+def test_the_forkserver_preload_warms_up_and_runs_the_main_script_once(tmp_path):
+    """What :mod:`autograder.grading.cluster_preload` does in a worker's forkserver, in a fresh
+    interpreter: it grades the chapter's source once without a kernel (the feedback page's templates
+    are compiled for the jobs), runs the worker's main script once, and a job forked from it then
+    finds that script run (multiprocessing does not run it again)."""
+    from autograder.grading import cluster
+    from autograder.grading.course import _template
+
+    template = _template(REPO, [CH], log=lambda m: None)
+    source = REPO / "solutions" / CH
+    course = {
+        "assignment": CH,
+        "gradebook": (template / "gradebook.db").read_bytes(),
+        "source": {str(p.relative_to(source)): p.read_bytes() for p in source.rglob("*") if p.is_file()},
+    }
+    warm = cluster._warm_up_file(course)
+    assert oct(os.stat(warm).st_mode & 0o777) == "0o600"
+    main = tmp_path / "worker_main.py"
+    ran = tmp_path / "ran"
+    main.write_text(f"open({str(ran)!r}, 'a').write(__name__ + '\\n')\n", encoding="utf-8")
+    code = (
+        "import os\n"
+        "from multiprocessing import spawn\n"
+        "import autograder.grading.cluster_preload\n"
+        "from autograder.run import executor, pipeline\n"
+        f"runs = lambda: open({str(ran)!r}).read().count('__mp_main__')\n"
+        "before = runs()\n"
+        "spawn.prepare({'init_main_from_path': os.environ['EKF_FORKSERVER_MAIN']})  # what a job does\n"
+        "print(bool(pipeline.FeedbackExporter._code.code), 'GuardedExecute' in vars(executor), before, runs())"
+    )
+    env = {**os.environ, cluster.WARM_UP_ENV: warm, cluster.MAIN_ENV: str(main)}
+    env.pop(cluster.LIMITS_ENV, None)  # no trial sandbox: not what this tests
+    scratch = tmp_path / "tmp"
+    scratch.mkdir()
+    env["TMPDIR"] = str(scratch)
+    try:
+        proc = subprocess.run(
+            [sys.executable, "-c", code], capture_output=True, text=True, env=env, cwd=tmp_path, timeout=300
+        )
+    finally:
+        os.unlink(warm)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    # warmed up (the feedback page's templates, the executor); the main script run in the preload,
+    # and not again when a job is prepared
+    assert proc.stdout.split() == ["True", "True", "1", "1"]
+    assert list(scratch.iterdir()) == []  # the warm-up's course folder is removed
+
+
+def test_a_missing_warm_up_file_is_only_a_lost_speed_up(tmp_path):
+    from autograder.grading import cluster_preload
+
+    assert cluster_preload._warm_up(str(tmp_path / "gone.json")) is False  # a restarted forkserver
+    (tmp_path / "bad.json").write_text("{}", encoding="utf-8")
+    assert cluster_preload._warm_up(str(tmp_path / "bad.json")) is False
 
 
 # --- a LocalCluster ------------------------------------------------------------------------------------------
@@ -136,7 +224,12 @@ def test_a_local_cluster_gives_exactly_the_csvs_of_one_local_job(submissions, lo
             scheduler=cluster.scheduler_address,
             log=lines.append,
         )
+        with distributed.Client(cluster.scheduler_address, timeout=30) as client:
+            facts = client.run(_worker_state)
     _same_csvs(local, tmp_path / "g")
+    assert len(facts) == 2
+    for state in facts.values():  # the forkserver has the grading code; the worker process does not
+        assert state == {"nbgrader": False, "warm-up file": False, "forkserver": True}, facts
     progress = _graded_lines(lines)
     assert len(progress) == len(CASES), lines
     assert {line.split("(worker ")[1].rstrip(")") for line in progress} <= addresses
