@@ -22,6 +22,14 @@
    cluster would) — the throughput ratio of two workers to one, target ≥ 1.7× on 2 cores; also what a
    one-worker cluster costs against a local job, and whether the three ``grades.csv`` are identical.
    Not in the default parts.
+5b. Dask against the local pool (``--parts dask``, needs the cluster extra; ``--repeat`` rounds, at
+   least 2): the N submissions with ``--jobs 2`` and on a ``LocalCluster`` of two one-thread worker
+   processes (loopback), on the same cores, alternating (local, then Dask; then Dask, then local...).
+   Each Dask round grades the batch twice on one fresh cluster: first on new workers (their
+   forkserver's start, trial sandbox and warm-up inside the timing, as the first batch on a new
+   cluster), then again on the same workers (as every later batch); the cluster's own start is
+   outside. Prints the medians, the ratios to ``--jobs 2`` (target ≤ 1.05), the load average before
+   each run, and whether ``grades.csv`` and ``report.csv`` are byte-identical across all the runs.
 
 6. the fixture corpus (``--parts corpus``): the 61 cases of ``autograder/fixtures`` that
    ``tests/autograder/test_fixtures.py`` grades, with ``--jobs 2``, ``--timeout`` (default 15, the
@@ -107,7 +115,7 @@ def main(argv=None) -> int:
     parser.add_argument(
         "--parts",
         default="one,jobs,sandbox,notebook",
-        help="which parts to run (default: one,jobs,sandbox,notebook; also corpus, cells, cluster)",
+        help="which parts to run (default: one,jobs,sandbox,notebook; also corpus, cells, cluster, dask)",
     )
     parser.add_argument("--baseline", default=None, help="another checkout, run beside this one")
     parser.add_argument("--repeat", type=int, default=1, help="rounds of the baseline comparison")
@@ -164,6 +172,8 @@ def main(argv=None) -> int:
         _notebook(work, ch)
     if "cluster" in parts:
         _cluster(work, many, args.n)
+    if "dask" in parts:
+        _dask_against_local(work, many, args.n, max(2, args.repeat))
     shutil.rmtree(work, ignore_errors=True)
     return 0
 
@@ -442,6 +452,40 @@ def _cluster(work: Path, many: Path, n: int) -> None:
         f"throughput ratio {times[1] / times[2]:.2f}  (target ≥ 1.7)"
     )
     print(f"grades.csv identical for local, 1 worker, 2 workers: {csvs[0] == csvs[1] == csvs[2]}")
+
+
+def _dask_against_local(work: Path, many: Path, n: int, repeat: int) -> None:
+    from distributed import LocalCluster
+
+    times: dict = {"--jobs 2": [], "Dask, new workers": [], "Dask, same workers": []}
+    outs = []
+
+    def run(label: str, *extra) -> None:
+        out = work / f"d{len(outs)}"
+        load = os.getloadavg()[0]
+        times[label].append(_grade(many, out, 2 if not extra else 1, *extra))
+        outs.append(out)
+        print(f"  {label:<20} {times[label][-1]:7.1f} s   (load {load:.1f})", flush=True)
+
+    for k in range(repeat):
+        for what in ("local", "dask") if k % 2 == 0 else ("dask", "local"):
+            if what == "local":
+                run("--jobs 2")
+                continue
+            with LocalCluster(
+                n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None
+            ) as cluster:
+                run("Dask, new workers", "--scheduler", cluster.scheduler_address)
+                run("Dask, same workers", "--scheduler", cluster.scheduler_address)
+    local = statistics.median(times["--jobs 2"])
+    print(f"{n} submissions, median of {repeat} alternating rounds (load now {os.getloadavg()[0]:.1f}):")
+    for label, values in times.items():
+        seconds = statistics.median(values)
+        ratio = "" if label == "--jobs 2" else f"   ratio to --jobs 2 {seconds / local:.3f}  (target ≤ 1.05)"
+        print(f"  {label:<20} {seconds:7.1f} s ({', '.join(f'{t:.1f}' for t in values)}){ratio}")
+    for name in ("grades.csv", "report.csv"):
+        same = len({(out / name).read_bytes() for out in outs}) == 1
+        print(f"  {name} byte-identical in all {len(outs)} runs: {same}")
 
 
 def _show_differences(a: Path, b: Path) -> None:
