@@ -28,8 +28,10 @@
    Each Dask round grades the batch twice on one fresh cluster: first on new workers (their
    forkserver's start, trial sandbox and warm-up inside the timing, as the first batch on a new
    cluster), then again on the same workers (as every later batch); the cluster's own start is
-   outside. Prints the medians, the ratios to ``--jobs 2`` (target ≤ 1.05), the load average before
-   each run, and whether ``grades.csv`` and ``report.csv`` are byte-identical across all the runs.
+   outside. Prints each run's wall time and CPU seconds (all its processes, :func:`_tree_cpu`: what
+   the shared machine's load changes least), the load average before and after it, the medians and
+   their ratios to ``--jobs 2`` (target ≤ 1.05), and whether ``grades.csv`` and ``report.csv`` are
+   byte-identical across all the runs.
 
 6. the fixture corpus (``--parts corpus``): the 61 cases of ``autograder/fixtures`` that
    ``tests/autograder/test_fixtures.py`` grades, with ``--jobs 2``, ``--timeout`` (default 15, the
@@ -454,18 +456,42 @@ def _cluster(work: Path, many: Path, n: int) -> None:
     print(f"grades.csv identical for local, 1 worker, 2 workers: {csvs[0] == csvs[1] == csvs[2]}")
 
 
+def _tree_cpu() -> float:
+    """CPU seconds of this process and every live descendant, each with the children it has reaped:
+    over one run, all the processes of a batch (the ``ekf-course`` command, its jobs and kernels, or
+    the cluster's scheduler, workers, forkservers, jobs and kernels), whatever else the machine runs."""
+    import psutil
+
+    total = 0.0
+    me = psutil.Process()
+    for proc in [me, *me.children(recursive=True)]:
+        try:
+            t = proc.cpu_times()
+        except psutil.Error:  # ended meanwhile: its parent has it among its children
+            continue
+        total += t.user + t.system + t.children_user + t.children_system
+    return total
+
+
 def _dask_against_local(work: Path, many: Path, n: int, repeat: int) -> None:
     from distributed import LocalCluster
 
-    times: dict = {"--jobs 2": [], "Dask, new workers": [], "Dask, same workers": []}
+    labels = ("--jobs 2", "Dask, new workers", "Dask, same workers")
+    times: dict = {label: [] for label in labels}
+    cpus: dict = {label: [] for label in labels}
     outs = []
 
     def run(label: str, *extra) -> None:
         out = work / f"d{len(outs)}"
-        load = os.getloadavg()[0]
+        load, cpu = os.getloadavg()[0], _tree_cpu()
         times[label].append(_grade(many, out, 2 if not extra else 1, *extra))
+        cpus[label].append(_tree_cpu() - cpu)
         outs.append(out)
-        print(f"  {label:<20} {times[label][-1]:7.1f} s   (load {load:.1f})", flush=True)
+        print(
+            f"  {label:<20} {times[label][-1]:7.1f} s, {cpus[label][-1]:6.1f} s of CPU "
+            f"(load {load:.1f} to {os.getloadavg()[0]:.1f})",
+            flush=True,
+        )
 
     for k in range(repeat):
         for what in ("local", "dask") if k % 2 == 0 else ("dask", "local"):
@@ -477,12 +503,14 @@ def _dask_against_local(work: Path, many: Path, n: int, repeat: int) -> None:
             ) as cluster:
                 run("Dask, new workers", "--scheduler", cluster.scheduler_address)
                 run("Dask, same workers", "--scheduler", cluster.scheduler_address)
-    local = statistics.median(times["--jobs 2"])
     print(f"{n} submissions, median of {repeat} alternating rounds (load now {os.getloadavg()[0]:.1f}):")
-    for label, values in times.items():
-        seconds = statistics.median(values)
-        ratio = "" if label == "--jobs 2" else f"   ratio to --jobs 2 {seconds / local:.3f}  (target ≤ 1.05)"
-        print(f"  {label:<20} {seconds:7.1f} s ({', '.join(f'{t:.1f}' for t in values)}){ratio}")
+    local, local_cpu = statistics.median(times[labels[0]]), statistics.median(cpus[labels[0]])
+    for label in labels:
+        seconds, cpu = statistics.median(times[label]), statistics.median(cpus[label])
+        line = f"  {label:<20} {seconds:7.1f} s ({', '.join(f'{t:.1f}' for t in times[label])}), {cpu:6.1f} s of CPU"
+        if label != labels[0]:
+            line += f"; to --jobs 2: {seconds / local:.3f} wall (target ≤ 1.05), {cpu / local_cpu:.3f} CPU"
+        print(line)
     for name in ("grades.csv", "report.csv"):
         same = len({(out / name).read_bytes() for out in outs}) == 1
         print(f"  {name} byte-identical in all {len(outs)} runs: {same}")
