@@ -38,7 +38,8 @@ What goes where, and why:
   sandbox and grades the first job's chapter once without a kernel (the warm-up), and it runs the
   worker's main script once, which a job would otherwise run again. The first job starts it, with
   the daemon check lifted for that one call (:func:`_start`); the job process is itself daemonic, so
-  a worker that shuts down stops it. The worker process itself never imports nbgrader.
+  a worker that shuts down stops it. The worker process itself never imports nbgrader, and its
+  statistical profiler is paused while it grades (:func:`_unprofiled`).
 - **Parallelism** is the cluster's: a worker runs as many jobs at once as it has threads. Start
   workers with ``--nthreads 1`` per core you give to grading (each job is a process with a kernel).
 """
@@ -53,6 +54,7 @@ import shutil
 import sys
 import tempfile
 import threading
+from contextlib import contextmanager
 from pathlib import Path
 
 from ..errors import GradeError
@@ -211,13 +213,53 @@ def _mismatch(assignment: str, expected: dict) -> str:
     )
 
 
+_PROFILER_LOCK = threading.Lock()
+#: Grading tasks running in this worker process, and whether they stopped its profiler.
+_UNPROFILED = {"tasks": 0, "stopped": False}
+
+
+@contextmanager
+def _unprofiled(worker):
+    """The worker's statistical profiler (``distributed.worker.profile``: the stack of every running
+    task, 100 times a second) paused while grading tasks run, and started again after the last one
+    ends. A grading task's thread only waits for its job process; sampling that wait cost a worker
+    2–3 % of a core, what the job process and its kernel then lack (``bench/README.md``). Nothing is
+    paused on a worker whose profiler is off; the callback is stopped and started on the worker's
+    event loop, where it runs."""
+    profile = getattr(worker, "periodic_callbacks", {}).get("profile")
+    if profile is None:
+        yield
+        return
+    with _PROFILER_LOCK:
+        _UNPROFILED["tasks"] += 1
+        if _UNPROFILED["tasks"] == 1 and profile.is_running():
+            _UNPROFILED["stopped"] = True
+            _on_loop(worker, profile.stop)
+    try:
+        yield
+    finally:
+        with _PROFILER_LOCK:
+            _UNPROFILED["tasks"] -= 1
+            if _UNPROFILED["tasks"] == 0 and _UNPROFILED["stopped"]:
+                _UNPROFILED["stopped"] = False
+                _on_loop(worker, profile.start)
+
+
+def _on_loop(worker, callback) -> None:
+    try:
+        worker.loop.add_callback(callback)
+    except RuntimeError:  # the worker's loop is closed: it is shutting down
+        pass
+
+
 def grade_task(job: dict, course: dict, expected: dict) -> dict:
     """A Dask task: :func:`autograder.grading.job.grade_job` of one submission, in its own process in a
     fresh temporary folder (removed after), under the job's wall-clock limit; its outcome as data,
     with the worker's address. ``expected`` is the submitting side's :func:`fingerprint`."""
     from distributed import get_worker
 
-    address = get_worker().address
+    worker = get_worker()
+    address = worker.address
     differs = _mismatch(job["assignment"], expected)
     if differs:
         return {
@@ -228,8 +270,9 @@ def grade_task(job: dict, course: dict, expected: dict) -> dict:
     root = Path(tempfile.mkdtemp(prefix=f"ekf-grade-{job['key'][:60]}-"))
     try:
         spec = {**job, "root": str(root / "job"), "course": course}
-        proc = _start(spec)
-        outcome = _wait(proc, spec)
+        with _unprofiled(worker):
+            proc = _start(spec)
+            outcome = _wait(proc, spec)
         log = root / "job" / "job.log"
         if "files" not in outcome and log.exists():  # not graded: the log helps, as a local job's does
             outcome["job_log"] = log.read_text(encoding="utf-8", errors="replace")[-20000:]

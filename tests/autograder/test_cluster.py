@@ -60,9 +60,9 @@ def _same_csvs(a: Path, b: Path) -> None:
         assert (a / name).read_bytes() == (b / name).read_bytes(), name
 
 
-def _worker_state() -> dict:
+def _worker_state(dask_worker) -> dict:
     """Run on a worker after a batch: whether it imported nbgrader, whether the warm-up file it gave
-    its forkserver is still there, whether it has a forkserver."""
+    its forkserver is still there, whether it has a forkserver, whether its profiler runs again."""
     from multiprocessing import forkserver
 
     from autograder.grading.cluster import WARM_UP_ENV
@@ -72,6 +72,7 @@ def _worker_state() -> dict:
         "nbgrader": "nbgrader" in sys.modules,
         "warm-up file": bool(warm) and os.path.exists(warm),
         "forkserver": forkserver._forkserver._forkserver_pid is not None,
+        "profiler": dask_worker.periodic_callbacks["profile"].is_running(),
     }
 
 
@@ -197,6 +198,63 @@ def test_the_forkserver_preload_warms_up_and_runs_the_main_script_once(tmp_path)
     assert list(scratch.iterdir()) == []  # the warm-up's course folder is removed
 
 
+class _Callback:
+    def __init__(self, running: bool):
+        self.running, self.calls = running, []
+
+    def is_running(self) -> bool:
+        return self.running
+
+    def stop(self) -> None:
+        self.running = False
+        self.calls.append("stop")
+
+    def start(self) -> None:
+        self.running = True
+        self.calls.append("start")
+
+
+class _Worker:
+    """What :func:`cluster._unprofiled` uses of a Dask worker: its periodic callbacks and its loop."""
+
+    def __init__(self, profile):
+        self.periodic_callbacks = {"profile": profile} if profile else {}
+        self.loop = self
+        self.queued: list = []
+
+    def add_callback(self, callback) -> None:  # the loop runs it later, in its own thread
+        self.queued.append(callback)
+
+    def run_loop(self) -> None:
+        while self.queued:
+            self.queued.pop(0)()
+
+
+def test_grading_tasks_pause_the_workers_profiler_until_the_last_one_ends():
+    from autograder.grading import cluster
+
+    profile = _Callback(running=True)
+    worker = _Worker(profile)
+    with cluster._unprofiled(worker):
+        worker.run_loop()
+        assert not profile.running
+        with cluster._unprofiled(worker):  # a second task on a two-thread worker
+            worker.run_loop()
+        worker.run_loop()
+        assert not profile.running  # the first task still runs
+    worker.run_loop()
+    assert profile.running and profile.calls == ["stop", "start"]
+
+    off = _Callback(running=False)  # a worker whose profiler the operator turned off stays off
+    worker = _Worker(off)
+    with cluster._unprofiled(worker):
+        pass
+    worker.run_loop()
+    assert not off.running and off.calls == []
+    with cluster._unprofiled(_Worker(None)):  # profiling disabled in the config: no callback at all
+        pass
+
+
 def test_a_missing_warm_up_file_is_only_a_lost_speed_up(tmp_path):
     from autograder.grading import cluster_preload
 
@@ -229,7 +287,9 @@ def test_a_local_cluster_gives_exactly_the_csvs_of_one_local_job(submissions, lo
     _same_csvs(local, tmp_path / "g")
     assert len(facts) == 2
     for state in facts.values():  # the forkserver has the grading code; the worker process does not
-        assert state == {"nbgrader": False, "warm-up file": False, "forkserver": True}, facts
+        assert state == {"nbgrader": False, "warm-up file": False, "forkserver": True, "profiler": True}, (
+            facts
+        )
     progress = _graded_lines(lines)
     assert len(progress) == len(CASES), lines
     assert {line.split("(worker ")[1].rstrip(")") for line in progress} <= addresses
