@@ -5,7 +5,7 @@ import math
 
 import numpy as np
 import pytest
-from check_helpers import fails
+from check_helpers import fails, passes_everywhere
 
 import ekf_ref
 from autograder.checks.angles import check_residual_values, check_wrap_angle, check_wrapped_residual
@@ -34,11 +34,8 @@ def wrap_floor(a):
     return float(w) if w.ndim == 0 else w
 
 
-@pytest.mark.parametrize("seed", SEEDS)
-@pytest.mark.parametrize("answer", [wrap_mod, wrap_floor])
-def test_wrap_angle_passes_right_answers(answer, seed, capsys):
-    check_wrap_angle(answer, seed=seed)
-    assert "✓ wrap_angle" in capsys.readouterr().out
+def test_wrap_angle_passes_right_answers():
+    passes_everywhere(check_wrap_angle, [wrap_mod, wrap_floor], SEEDS, "✓ wrap_angle")
 
 
 def test_wrap_angle_accepts_arctan2_with_the_boundary_fixed(capsys):
@@ -153,9 +150,8 @@ def resid_right(z, z_pred):
     return y
 
 
-@pytest.mark.parametrize("seed", SEEDS)
-def test_wrapped_residual_value_part_passes_the_right_answer(seed):
-    check_residual_values(resid_right, seed=seed)
+def test_wrapped_residual_value_part_passes_the_right_answer():
+    passes_everywhere(check_residual_values, [resid_right], SEEDS)
 
 
 @pytest.mark.parametrize("seed", range(3))
@@ -256,10 +252,8 @@ def test_wrapped_residual_wants_every_stack_wrapped(seed):
 # --- issue 13: a residual is an angle that is used, and ±π are the same surprise --------------------------
 
 
-@pytest.mark.parametrize("seed", SEEDS)
-@pytest.mark.parametrize("answer", [_half_open, _atan2, _remainder])
-def test_wrapped_residual_accepts_either_sign_at_exactly_half_a_turn(answer, seed):
-    check_residual_values(answer, seed=seed)
+def test_wrapped_residual_accepts_either_sign_at_exactly_half_a_turn():
+    passes_everywhere(check_residual_values, [_half_open, _atan2, _remainder], SEEDS)
 
 
 @pytest.mark.parametrize("answer", [_half_open, _atan2, _remainder])

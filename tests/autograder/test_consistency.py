@@ -8,7 +8,7 @@ import sys
 import learner_variants as V
 import numpy as np
 import pytest
-from check_helpers import fails
+from check_helpers import every_case, fails, passes
 from learner_variants import update_inv, update_joseph
 
 import ekf_ref
@@ -91,10 +91,13 @@ def test_grading_band_passes_the_optimal_filter_at_1000_seeds():
         assert verdict == "consistent", (seed, avg, low, high)
 
 
-@pytest.mark.parametrize("seed", range(30))
-def test_reference_filter_passes_the_check(seed, capsys):
-    check_kf_consistency(predict_plain, update_joseph, seed=seed)
-    assert "is consistent" in capsys.readouterr().out
+def test_reference_filter_passes_the_check():
+    every_case(
+        range(30),
+        lambda seed: passes(
+            check_kf_consistency, predict_plain, update_joseph, seed=seed, shows="is consistent"
+        ),
+    )
 
 
 @pytest.mark.slow

@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 import pytest
-from check_helpers import diagnosed, fails
+from check_helpers import diagnosed, fails, passes_everywhere
 
 from autograder.checks.finite_difference import (
     check_fd_jacobian,
@@ -33,11 +33,8 @@ def slope_diff(xs, y):
     return np.diff(r) / np.diff(xs)
 
 
-@pytest.mark.parametrize("seed", SEEDS)
-@pytest.mark.parametrize("answer", [slope_loop, slope_diff])
-def test_slope_column_passes_right_answers(answer, seed, capsys):
-    check_slope_column(answer, seed=seed)
-    assert "✓ slope_column" in capsys.readouterr().out
+def test_slope_column_passes_right_answers():
+    passes_everywhere(check_slope_column, [slope_loop, slope_diff], SEEDS, "✓ slope_column")
 
 
 def test_reference_slope_column_reproduces_the_lesson_to_two_decimals():
@@ -132,11 +129,8 @@ def fj_transposed(fun, x, eps=1e-5):
     return fj_right(fun, x, eps).T
 
 
-@pytest.mark.parametrize("answer", [fj_right, fj_vectorized])
-@pytest.mark.parametrize("seed", FORWARD_SEEDS)
-def test_forward_jacobian_passes_right_answers(answer, seed, capsys):
-    check_forward_jacobian(answer, seed=seed)
-    assert "integer x" in capsys.readouterr().out
+def test_forward_jacobian_passes_right_answers():
+    passes_everywhere(check_forward_jacobian, [fj_right, fj_vectorized], FORWARD_SEEDS, "integer x")
 
 
 def test_forward_jacobian_names_an_integer_x():
@@ -229,11 +223,8 @@ def fd_forward(fun, x, eps=1e-5):
     return J
 
 
-@pytest.mark.parametrize("seed", SEEDS)
-@pytest.mark.parametrize("answer", [fd_central, fd_columns_then_stack])
-def test_fd_jacobian_passes_right_answers(answer, seed, capsys):
-    check_fd_jacobian(answer, seed=seed)
-    assert "✓ fd_jacobian" in capsys.readouterr().out
+def test_fd_jacobian_passes_right_answers():
+    passes_everywhere(check_fd_jacobian, [fd_central, fd_columns_then_stack], SEEDS, "✓ fd_jacobian")
 
 
 def test_fd_jacobian_names_a_forward_difference_and_measures_its_order():

@@ -3,7 +3,7 @@
 
 import numpy as np
 import pytest
-from check_helpers import diagnosed, fails
+from check_helpers import diagnosed, fails, passes_everywhere
 
 from autograder.checks.common import CheckFailed
 from autograder.checks.jacobian import (
@@ -23,9 +23,8 @@ def unicycle_F_ok(x, u):
     return np.array([[1, 0, -u[0] * np.sin(x[2])], [0, 1, u[0] * np.cos(x[2])], [0, 0, 1.0]])
 
 
-@pytest.mark.parametrize("seed", SEEDS)
-def test_unicycle_F_check_passes_the_chapter_solution(seed):
-    check_unicycle_F(unicycle_F_ok, seed=seed)
+def test_unicycle_F_check_passes_the_chapter_solution():
+    passes_everywhere(check_unicycle_F, [unicycle_F_ok], SEEDS)
 
 
 @pytest.mark.parametrize(
@@ -85,10 +84,8 @@ def H_single(x, landmark):
     return np.array([[-dx / r, -dy / r, 0.0], [dy / r2, -dx / r2, -1.0]])
 
 
-@pytest.mark.parametrize("seed", SEEDS)
-def test_fixed_H_jac_value_part_passes_the_right_answer(seed, capsys):
-    check_range_bearing_H(H_single, seed=seed, name="fixed_H_jac")
-    assert "✓" in capsys.readouterr().out
+def test_fixed_H_jac_value_part_passes_the_right_answer():
+    passes_everywhere(check_range_bearing_H, [H_single], SEEDS, "✓", name="fixed_H_jac")
 
 
 @pytest.mark.parametrize("seed", range(3))
@@ -129,12 +126,14 @@ def n_right(x, landmark):
     return n / np.linalg.norm(n)
 
 
-@pytest.mark.parametrize("seed", SEEDS)
-@pytest.mark.parametrize("answer", [n_right, lambda x, lm: -n_right(x, lm)])
-def test_unobservable_direction_passes_either_sign(answer, seed, capsys):
+def test_unobservable_direction_passes_either_sign():
     # a line, not an arrow: the exercise says so ("either way round")
-    check_unobservable_direction(answer, seed=seed)
-    assert "✓ unobservable_direction" in capsys.readouterr().out
+    passes_everywhere(
+        check_unobservable_direction,
+        [n_right, lambda x, lm: -n_right(x, lm)],
+        SEEDS,
+        "✓ unobservable_direction",
+    )
 
 
 def _no_heading(x, lm):

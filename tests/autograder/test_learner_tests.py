@@ -3,7 +3,7 @@ and fail every wrong one, loudly."""
 
 import numpy as np
 import pytest
-from check_helpers import fails
+from check_helpers import fails, passes_everywhere
 
 import ekf_ref
 from autograder.checks.learner_tests import check_jacobian_test
@@ -25,11 +25,13 @@ def asserts_with_numpy_testing(H_jac, h, x):
     np.testing.assert_allclose(H_jac(x), ekf_ref.fd_jacobian(h, x), rtol=1e-6, atol=1e-7)
 
 
-@pytest.mark.parametrize("seed", SEEDS)
-@pytest.mark.parametrize("answer", [good_test, asserts_with_numpy_testing])
-def test_jacobian_test_passes_tests_that_can_fail(answer, seed, capsys):
-    check_jacobian_test(answer, seed=seed)
-    assert "✓ test_jacobian passes 6 correct Jacobians and fails all" in capsys.readouterr().out
+def test_jacobian_test_passes_tests_that_can_fail():
+    passes_everywhere(
+        check_jacobian_test,
+        [good_test, asserts_with_numpy_testing],
+        SEEDS,
+        "✓ test_jacobian passes 6 correct Jacobians and fails all",
+    )
 
 
 def test_jacobian_test_rejects_a_test_that_cannot_fail():

@@ -4,7 +4,7 @@ import math
 
 import numpy as np
 import pytest
-from check_helpers import fails
+from check_helpers import every_case, fails, passes_everywhere
 
 from autograder.checks.linearization import (
     check_max_step_within,
@@ -70,11 +70,13 @@ def test_lesson_numbers_near_and_far_from_the_anchor():
     assert round(gap(3.0, 5.0), 2) == 0.77  # the lesson's "off by 0.76" subtracts the rounded 8.54 - 7.78
 
 
-@pytest.mark.parametrize("seed", range(200))
-def test_reference_max_step_agrees_with_the_closed_form(seed):
-    rng = np.random.default_rng(seed)
-    x0, tol, y = rng.uniform(-10, 10), rng.uniform(0.005, 0.5), rng.choice([-1, 1]) * rng.uniform(0.5, 6)
-    assert reference_max_step(x0, tol, y) == pytest.approx(max_step_closed_form(x0, tol, y), abs=1e-9)
+def test_reference_max_step_agrees_with_the_closed_form():
+    def agrees(seed):
+        rng = np.random.default_rng(seed)
+        x0, tol, y = rng.uniform(-10, 10), rng.uniform(0.005, 0.5), rng.choice([-1, 1]) * rng.uniform(0.5, 6)
+        assert reference_max_step(x0, tol, y) == pytest.approx(max_step_closed_form(x0, tol, y), abs=1e-9)
+
+    every_case(range(200), agrees)
 
 
 def test_reach_is_shortest_beside_the_beacon_where_the_curve_bends_most():
@@ -82,18 +84,22 @@ def test_reach_is_shortest_beside_the_beacon_where_the_curve_bends_most():
     assert reference_max_step(0.0) < reference_max_step(3.0) < reference_max_step(10.0)
 
 
-@pytest.mark.parametrize("seed", SEEDS)
-@pytest.mark.parametrize("answer", [tangent_chain_rule, tangent_central_difference])
-def test_tangent_passes_right_answers(answer, seed, capsys):
-    check_tangent(answer, seed=seed)
-    assert "✓ tangent(3.0) = (4.243, 0.707)" in capsys.readouterr().out
+def test_tangent_passes_right_answers():
+    passes_everywhere(
+        check_tangent,
+        [tangent_chain_rule, tangent_central_difference],
+        SEEDS,
+        "✓ tangent(3.0) = (4.243, 0.707)",
+    )
 
 
-@pytest.mark.parametrize("seed", SEEDS)
-@pytest.mark.parametrize("answer", [max_step_closed_form, max_step_bisection, max_step_scan])
-def test_max_step_passes_right_answers(answer, seed, capsys):
-    check_max_step_within(answer, seed=seed)
-    assert "✓ max_step_within(3.0) = 0.997 m" in capsys.readouterr().out
+def test_max_step_passes_right_answers():
+    passes_everywhere(
+        check_max_step_within,
+        [max_step_closed_form, max_step_bisection, max_step_scan],
+        SEEDS,
+        "✓ max_step_within(3.0) = 0.997 m",
+    )
 
 
 def _fails(check, fn, *fragments, seed=0):
@@ -158,7 +164,6 @@ def test_tangent_without_a_default_says_what_went_wrong():
 # --- max_step slips --------------------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("seed", range(10))
 @pytest.mark.parametrize(
     ("bug", "fragment"),
     [
@@ -180,8 +185,8 @@ def test_tangent_without_a_default_says_what_went_wrong():
         (lambda x0, tol=0.05, y=3.0: round(max_step_closed_form(x0, tol, y), 1), "search finer"),
     ],
 )
-def test_max_step_names_the_slip(bug, fragment, seed):
-    _fails(check_max_step_within, bug, fragment, seed=seed)
+def test_max_step_names_the_slip(bug, fragment):
+    every_case(range(10), lambda seed: _fails(check_max_step_within, bug, fragment, seed=seed))
 
 
 def test_max_step_counting_the_change_in_range_is_named():

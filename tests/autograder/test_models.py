@@ -5,7 +5,7 @@ import math
 
 import numpy as np
 import pytest
-from check_helpers import fails
+from check_helpers import every_case, fails, passes_everywhere
 
 from autograder.checks.models import check_range_bearing_h, check_range_to, check_unicycle_f
 
@@ -23,11 +23,8 @@ def range_power(x, y):
     return (x**2 + y**2) ** 0.5  # plain operators work on numbers and arrays alike
 
 
-@pytest.mark.parametrize("seed", SEEDS)
-@pytest.mark.parametrize("answer", [range_sqrt, range_power, np.hypot])
-def test_range_to_passes_right_answers(answer, seed, capsys):
-    check_range_to(answer, seed=seed)
-    assert "✓ range_to" in capsys.readouterr().out
+def test_range_to_passes_right_answers():
+    passes_everywhere(check_range_to, [range_sqrt, range_power, np.hypot], SEEDS, "✓ range_to")
 
 
 def test_visible_ok_message_quotes_the_table(capsys):
@@ -132,18 +129,17 @@ def rb_list(x, landmark):
     return [np.sqrt(dx**2 + dy**2), np.arctan2(np.sin(phi), np.cos(phi))]
 
 
-@pytest.mark.parametrize("seed", SEEDS)
-@pytest.mark.parametrize("answer", [unicycle_plain, unicycle_mod])
-def test_unicycle_passes_right_answers(answer, seed, capsys):
-    check_unicycle_f(answer, seed=seed)
-    assert "✓ unicycle_f drives (2, 1, 30°) to (2.866, 1.500)" in capsys.readouterr().out
+def test_unicycle_passes_right_answers():
+    passes_everywhere(
+        check_unicycle_f,
+        [unicycle_plain, unicycle_mod],
+        SEEDS,
+        "✓ unicycle_f drives (2, 1, 30°) to (2.866, 1.500)",
+    )
 
 
-@pytest.mark.parametrize("seed", SEEDS)
-@pytest.mark.parametrize("answer", [rb_plain, rb_list])
-def test_range_bearing_passes_right_answers(answer, seed, capsys):
-    check_range_bearing_h(answer, seed=seed)
-    assert "r = 5.000, φ = 0.627" in capsys.readouterr().out
+def test_range_bearing_passes_right_answers():
+    passes_everywhere(check_range_bearing_h, [rb_plain, rb_list], SEEDS, "r = 5.000, φ = 0.627")
 
 
 # --- unicycle slips ----------------------------------------------------------------------------------
@@ -165,7 +161,6 @@ def _uni(**kw):
     return f
 
 
-@pytest.mark.parametrize("seed", range(10))
 @pytest.mark.parametrize(
     ("kw", "fragment"),
     [
@@ -177,8 +172,8 @@ def _uni(**kw):
         ({"turn_first": True, "no_wrap": True}, "you turn first"),
     ],
 )
-def test_unicycle_names_the_slip(kw, fragment, seed):
-    _fails(check_unicycle_f, _uni(**kw), fragment, seed=seed)
+def test_unicycle_names_the_slip(kw, fragment):
+    every_case(range(10), lambda seed: _fails(check_unicycle_f, _uni(**kw), fragment, seed=seed))
 
 
 def test_unicycle_heading_in_0_2pi_is_a_wrap_error():
@@ -227,7 +222,6 @@ def _rb(angle="atan2", flip=False, relative="minus", wrapped=True, degrees=False
     return h
 
 
-@pytest.mark.parametrize("seed", range(10))
 @pytest.mark.parametrize(
     ("kw", "fragments"),
     [
@@ -244,10 +238,13 @@ def _rb(angle="atan2", flip=False, relative="minus", wrapped=True, degrees=False
         ({"squared": True, "angle": "arctan"}, ["squared distance", "np.arctan2"]),
     ],
 )
-def test_range_bearing_names_the_slip(kw, fragments, seed):
-    msg = _fails(check_range_bearing_h, _rb(**kw), *fragments, seed=seed)
-    if kw == {"angle": "arctan"}:
-        assert "offsets" not in msg and "east" not in msg  # the simplest explanation, not a combination
+def test_range_bearing_names_the_slip(kw, fragments):
+    def named(seed):
+        msg = _fails(check_range_bearing_h, _rb(**kw), *fragments, seed=seed)
+        if kw == {"angle": "arctan"}:
+            assert "offsets" not in msg and "east" not in msg  # the simplest explanation, not a combination
+
+    every_case(range(10), named)
 
 
 def test_range_bearing_arctan_fails_only_off_the_right_half_plane():

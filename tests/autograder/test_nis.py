@@ -3,7 +3,7 @@ and name each slip."""
 
 import numpy as np
 import pytest
-from check_helpers import fails
+from check_helpers import fails, passes_everywhere
 from scipy import stats
 
 import ekf_ref
@@ -31,11 +31,8 @@ def nis_loop(y, S):
     return out.reshape(y.shape[:-1]) if y.ndim > 1 else float(out[0])
 
 
-@pytest.mark.parametrize("seed", SEEDS)
-@pytest.mark.parametrize("answer", [nis_solve, nis_inverse, nis_loop])
-def test_nis_passes_right_answers(answer, seed, capsys):
-    check_nis(answer, seed=seed)
-    assert "✓ nis gives 0.323" in capsys.readouterr().out
+def test_nis_passes_right_answers():
+    passes_everywhere(check_nis, [nis_solve, nis_inverse, nis_loop], SEEDS, "✓ nis gives 0.323")
 
 
 @pytest.mark.parametrize(
@@ -71,11 +68,8 @@ def bounds_list(dof, n, confidence=0.95):
     return list(bounds_right(dof, n, confidence))
 
 
-@pytest.mark.parametrize("seed", SEEDS)
-@pytest.mark.parametrize("answer", [bounds_right, bounds_list])
-def test_chi2_bounds_passes_right_answers(answer, seed, capsys):
-    check_chi2_bounds(answer, seed=seed)
-    assert "[0.051, 7.38]" in capsys.readouterr().out
+def test_chi2_bounds_passes_right_answers():
+    passes_everywhere(check_chi2_bounds, [bounds_right, bounds_list], SEEDS, "[0.051, 7.38]")
 
 
 def test_chi2_bounds_that_returns_the_reference_band_is_refused():

@@ -3,7 +3,7 @@ written without ekf_ref and name each classic slip of the mean and the covarianc
 
 import numpy as np
 import pytest
-from check_helpers import diagnosed, fails
+from check_helpers import diagnosed, fails, passes_everywhere
 
 import ekf_ref
 from autograder.checks.common import CheckFailed
@@ -19,10 +19,8 @@ def predict_plain(x, P, F, Q):
     return F @ x, F @ P @ F.T + Q
 
 
-@pytest.mark.parametrize("seed", SEEDS)
-def test_predict_passes_the_textbook_answer(seed, capsys):
-    check_kf_predict(predict_plain, seed=seed)
-    assert "✓ kf_predict" in capsys.readouterr().out
+def test_predict_passes_the_textbook_answer():
+    passes_everywhere(check_kf_predict, [predict_plain], SEEDS, "✓ kf_predict")
 
 
 def _fails(check, fn, *fragments, seed=0):
@@ -179,10 +177,8 @@ def predict_not_implemented(x, P, u, Q, f, F_jac):
     raise NotImplementedError()
 
 
-@pytest.mark.parametrize("seed", SEEDS)
-def test_predict_check_passes_the_reference(seed, capsys):
-    check_ekf_predict(predict_ok, seed=seed)
-    assert "✓ ekf_predict matches" in capsys.readouterr().out
+def test_predict_check_passes_the_reference():
+    passes_everywhere(check_ekf_predict, [predict_ok], SEEDS, "✓ ekf_predict matches")
 
 
 @pytest.mark.parametrize("seed", SEEDS[:10])

@@ -4,7 +4,7 @@ sighting and a model that is not the unicycle, and names each classic slip of th
 import learner_variants
 import numpy as np
 import pytest
-from check_helpers import diagnosed
+from check_helpers import diagnosed, passes_everywhere
 
 import ekf_ref
 from autograder.checks.common import CheckFailed
@@ -45,10 +45,8 @@ def _step_with(**bugs):
     return step
 
 
-@pytest.mark.parametrize("seed", SEEDS)
-def test_step_check_passes_the_reference(seed, capsys):
-    check_ekf_step(step_ok, seed=seed)
-    assert "✓ ekf_step matches" in capsys.readouterr().out
+def test_step_check_passes_the_reference():
+    passes_everywhere(check_ekf_step, [step_ok], SEEDS, "✓ ekf_step matches")
 
 
 @pytest.mark.parametrize("seed", SEEDS[:10])

@@ -4,7 +4,7 @@ covariance."""
 
 import numpy as np
 import pytest
-from check_helpers import diagnosed, fails
+from check_helpers import diagnosed, fails, passes_everywhere
 from learner_variants import update_inv, update_joseph
 
 import ekf_ref
@@ -21,11 +21,8 @@ def update_lists(x, P, z, H, R):
     return [x_new.tolist(), P_new.tolist()]
 
 
-@pytest.mark.parametrize("seed", SEEDS)
-@pytest.mark.parametrize("answer", [update_inv, update_joseph, update_lists])
-def test_update_passes_textbook_answers(answer, seed, capsys):
-    check_kf_update(answer, seed=seed)
-    assert "✓ kf_update" in capsys.readouterr().out
+def test_update_passes_textbook_answers():
+    passes_everywhere(check_kf_update, [update_inv, update_joseph, update_lists], SEEDS, "✓ kf_update")
 
 
 def _fails(check, fn, *fragments, seed=0):
@@ -187,11 +184,8 @@ def scalar_wrap_lower_only(x, P, z, z_pred, H, R):
     return x + K * y, (1 - K * H) * P, K
 
 
-@pytest.mark.parametrize("answer", [scalar_right, scalar_joseph])
-@pytest.mark.parametrize("seed", EKF_SEEDS)
-def test_scalar_update_passes_right_answers(answer, seed, capsys):
-    check_scalar_update(answer, seed=seed)
-    assert "K = −0.8" in capsys.readouterr().out
+def test_scalar_update_passes_right_answers():
+    passes_everywhere(check_scalar_update, [scalar_right, scalar_joseph], EKF_SEEDS, "K = −0.8")
 
 
 def test_scalar_update_names_a_missing_wrap():
@@ -237,10 +231,8 @@ def update_no_wrap(x, P, z, R, h, H_jac):
     return x + K @ (z - h(x)), (np.eye(3) - K @ H) @ P
 
 
-@pytest.mark.parametrize("seed", EKF_SEEDS)
-def test_ekf_update_passes_a_right_answer(seed, capsys):
-    check_ekf_update(update_right, seed=seed)
-    assert "matches the reference update" in capsys.readouterr().out
+def test_ekf_update_passes_a_right_answer():
+    passes_everywhere(check_ekf_update, [update_right], EKF_SEEDS, "matches the reference update")
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
@@ -366,11 +358,10 @@ def gain_inverse(P, H, R):
     return P @ H.T @ np.linalg.inv(H @ P @ H.T + R)
 
 
-@pytest.mark.parametrize("seed", SEEDS)
-@pytest.mark.parametrize("answer", [gain_solve, gain_inverse])
-def test_kalman_gain_passes_right_answers(answer, seed, capsys):
-    check_kalman_gain(answer, seed=seed)
-    assert "✓ kalman_gain reproduces K = −0.8" in capsys.readouterr().out
+def test_kalman_gain_passes_right_answers():
+    passes_everywhere(
+        check_kalman_gain, [gain_solve, gain_inverse], SEEDS, "✓ kalman_gain reproduces K = −0.8"
+    )
 
 
 def test_kalman_gain_names_a_missing_R():
@@ -508,13 +499,13 @@ def test_scalar_update_names_a_covariance_slip(P_of, fragment):
     diagnosed(check_scalar_update, answer, "returns a wrong P_new", fragment)
 
 
-@pytest.mark.parametrize("seed", EKF_SEEDS)
-def test_scalar_update_may_wrap_its_posterior_heading(seed, capsys):
+def test_scalar_update_may_wrap_its_posterior_heading():
     # the state of this update is a heading: x + K y and its wrap into (−π, π] are the same angle
-    check_scalar_update(
-        lambda *a: (lambda r: (ekf_ref.wrap_angle(r[0]), r[1], r[2]))(scalar_right(*a)), seed=seed
-    )
-    assert "✓" in capsys.readouterr().out
+    def scalar_wrapped(*a):
+        x, P, K = scalar_right(*a)
+        return ekf_ref.wrap_angle(x), P, K
+
+    passes_everywhere(check_scalar_update, [scalar_wrapped], EKF_SEEDS, "✓")
 
 
 def test_scalar_update_puts_the_wrap_diagnosis_first():
