@@ -8,7 +8,12 @@ the packages of those names.
 hundreds of seeds. They measure how the checks were designed, not whether the course works, and
 take 13 minutes on 2 cores (57 tests), so they run when a statistical check or its thresholds change
 (CONTRIBUTING.md, "Checks"), not in every CI run; without the option each is skipped
-with that reason."""
+with that reason.
+
+The collection puts the modules holding a ``slow`` test first (their order kept, and every module's
+own order). ``-n 2 --dist loadgroup`` hands out the xdist groups largest first and the other tests in
+collection order, so the long end-to-end tests (the hub's, 60-140 s) start while fast tests are left
+for the other worker, instead of one of them running alone at the end of the run."""
 
 from __future__ import annotations
 
@@ -28,7 +33,10 @@ def pytest_addoption(parser):
     )
 
 
+@pytest.hookimpl(trylast=True)  # after pytest's own order (by parametrized fixture), which it keeps
 def pytest_collection_modifyitems(config, items):
+    with_slow = {item.path for item in items if item.get_closest_marker("slow")}
+    items.sort(key=lambda item: item.path not in with_slow)  # stable: a module's tests stay together
     if config.getoption("--power"):
         return
     skip = pytest.mark.skip(reason="the power analysis of the statistical checks: run with --power")
