@@ -176,33 +176,7 @@ def test_a_code_line_that_stops_fitting_when_the_column_narrows_is_marked(browse
 
 
 WIDTHS = {"small": SMALL_PHONE, "phone": PHONE, "tablet": TABLET, "desktop": DESKTOP}
-#: Up from this window width the search box is in the page itself, not behind a button.
-SEARCH_BOX_FROM_PX = 960
-
-
-@pytest.mark.parametrize("screen", WIDTHS)
-def test_search_is_visible_without_scrolling(browser, book_url, screen):
-    """At 960 px and wider a search box is in view at the top of the page (before: only Ctrl+K found
-    it); narrower, the header's search button is."""
-    visit = open_page(browser, urljoin(book_url, "chapters/ch04_ekf_predict.html"), WIDTHS[screen])
-    try:
-        page, width = visit.page, WIDTHS[screen]["width"]
-        shown = page.evaluate(
-            """() => [...document.querySelectorAll('.search-button-field, .search-button__button, form.bd-search input')]
-                .filter(el => el.checkVisibility())
-                .map(el => { const r = el.getBoundingClientRect();
-                             return {tag: el.tagName, cls: el.className, top: r.top, bottom: r.bottom,
-                                     left: r.left, right: r.right, w: r.width}; })
-                .filter(r => r.w > 0 && r.top >= 0 && r.bottom <= window.innerHeight
-                             && r.left >= 0 && r.right <= window.innerWidth)"""
-        )
-        assert shown, f"no search control in view at {width} px"
-        if width >= SEARCH_BOX_FROM_PX:
-            assert any(
-                r["tag"] == "INPUT" or "search-button-field" in r["cls"] and r["w"] >= 150 for r in shown
-            ), shown
-    finally:
-        close(visit)
+# Whether search is in view at the top of a page is test_screens.py's, on the visits it makes anyway.
 
 
 @pytest.mark.parametrize("screen", WIDTHS)
@@ -319,10 +293,12 @@ def served_by_the_cli(built_book):
     server.server_close()
 
 
-@pytest.mark.parametrize("screen", WIDTHS)
-def test_ekf_course_serve_compresses_the_pages(browser, served_by_the_cli, built_book, screen):
-    """ch09's page is 4.7 MB of HTML: served, it travels gzip-compressed, and the page still works."""
-    visit = open_page(browser, urljoin(served_by_the_cli, "chapters/ch09_debugging.html"), WIDTHS[screen])
+def test_ekf_course_serve_compresses_the_pages(browser, served_by_the_cli, built_book):
+    """ch09's page is 4.7 MB of HTML: served, it travels gzip-compressed, and the page still works.
+
+    On a phone, where the bytes matter: what the server sends does not depend on the window's width,
+    and the page at every width is test_screens.py's (the browser decompresses before it renders)."""
+    visit = open_page(browser, urljoin(served_by_the_cli, "chapters/ch09_debugging.html"), PHONE)
     try:
         page = visit.page
         response = page.context.request.get(

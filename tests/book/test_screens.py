@@ -16,8 +16,8 @@ with no serious or critical violation, demos that work from the keyboard, and no
 failed request or HTTP error. At the desktop width, each chapter also: equations typeset by MathJax
 and within the text column, figures in its outputs, animations that scrub, solutions that open and
 close, the download link serving the lesson notebook, an icon declared; and the intro's table of
-contents lists every chapter. Search, and the tests that change a page, open pages of their own:
-``test_browser.py``.
+contents lists every chapter. At every width, chapter 4 has a search control in view at its top.
+Search results, and the tests that change a page, open pages of their own: ``test_browser.py``.
 
 A test that runs on some visits only names them with ``on(...)``: pytest keys a module-scoped
 parameter by its value, so the test shares the visit the other tests of that page use.
@@ -160,6 +160,32 @@ def test_the_images_a_page_shows_load(shown):
     assert not shown.unloaded, (
         f"{shown.name} at {shown.screen} width: images that did not load: {shown.unloaded}"
     )
+
+
+#: Up from this window width the search box is in the page itself, not behind a button.
+SEARCH_BOX_FROM_PX = 960
+
+
+@on([_visit(screen, "chapters/ch04_ekf_predict.html") for screen in SCREENS])
+def test_search_is_visible_without_scrolling(shown):
+    """At 960 px and wider a search box is in view at the top of the page (before: only Ctrl+K found
+    it); narrower, the header's search button is. (Before any test here scrolls or presses a key.)"""
+    page, width = shown.page, SCREENS[shown.screen]["width"]
+    assert page.evaluate("() => window.scrollY") == 0, "the page is not at its top"
+    in_view = page.evaluate(
+        """() => [...document.querySelectorAll('.search-button-field, .search-button__button, form.bd-search input')]
+            .filter(el => el.checkVisibility())
+            .map(el => { const r = el.getBoundingClientRect();
+                         return {tag: el.tagName, cls: el.className, top: r.top, bottom: r.bottom,
+                                 left: r.left, right: r.right, w: r.width}; })
+            .filter(r => r.w > 0 && r.top >= 0 && r.bottom <= window.innerHeight
+                         && r.left >= 0 && r.right <= window.innerWidth)"""
+    )
+    assert in_view, f"no search control in view at {width} px"
+    if width >= SEARCH_BOX_FROM_PX:
+        assert any(
+            r["tag"] == "INPUT" or "search-button-field" in r["cls"] and r["w"] >= 150 for r in in_view
+        ), in_view
 
 
 # --- the chapters at the desktop width: math, figures; the intro's contents -----------------------------
@@ -539,18 +565,23 @@ def test_formulas_are_not_tab_stops(shown):
     chapter 0's inline formulas in the tab order."""
     page = shown.page
     _keyboard_at_the_top(page)
-    stops = []
+    # Each element the Tab presses focus is recorded by the page as it takes the focus, so that the
+    # walk is one round trip to the browser per key press, not two.
+    page.evaluate(
+        """() => { window.ekfTabStops = [];
+            window.ekfOnFocus = (event) => { const el = event.target;
+                const math = el.closest && el.closest('mjx-container, span.math, div.math');
+                if (math && !math.classList.contains('ekf-scrolls') && !el.closest('.ekf-scrolls'))
+                    window.ekfTabStops.push((math.textContent || '').slice(0, 30)); };
+            document.addEventListener('focusin', window.ekfOnFocus, true); }"""
+    )
     for _ in range(TAB_WALK):
         page.keyboard.press("Tab")
-        stop = page.evaluate(
-            """() => { const el = document.activeElement;
-                const math = el.closest('mjx-container, span.math, div.math');
-                return math && !math.classList.contains('ekf-scrolls') && !el.closest('.ekf-scrolls')
-                    ? (math.textContent || '').slice(0, 30) : null; }"""
-        )
-        if stop is not None:
-            stops.append(stop)
-    page.evaluate("() => document.activeElement && document.activeElement.blur()")
+    stops = page.evaluate(
+        """() => { document.removeEventListener('focusin', window.ekfOnFocus, true);
+            document.activeElement && document.activeElement.blur();
+            return window.ekfTabStops; }"""
+    )
     assert not stops, (
         f"{shown.name} at {shown.screen} width: {len(stops)} formulas are tab stops: {stops[:5]}"
     )
