@@ -61,20 +61,28 @@ def _same_csvs(a: Path, b: Path) -> None:
         assert (a / name).read_bytes() == (b / name).read_bytes(), name
 
 
-def _worker_state(dask_worker) -> dict:
-    """Run on a worker after a batch: whether it imported nbgrader, whether the warm-up file it gave
-    its forkserver is still there, whether it has a forkserver, whether its profiler runs again."""
-    from multiprocessing import forkserver
+def _worker_state():
+    """A function to run on a worker after a batch: whether it imported nbgrader, whether the warm-up
+    file it gave its forkserver is still there, whether it has a forkserver, whether its profiler
+    runs again. Built here, inside a function, so that Dask sends it by value: a worker cannot
+    import this test module (``tests`` is not on its path when pytest runs as ``.venv/bin/pytest``)."""
 
-    from autograder.grading.cluster import WARM_UP_ENV
+    def state(dask_worker) -> dict:
+        import os
+        import sys
+        from multiprocessing import forkserver
 
-    warm = os.environ.get(WARM_UP_ENV)
-    return {
-        "nbgrader": "nbgrader" in sys.modules,
-        "warm-up file": bool(warm) and os.path.exists(warm),
-        "forkserver": forkserver._forkserver._forkserver_pid is not None,
-        "profiler": dask_worker.periodic_callbacks["profile"].is_running(),
-    }
+        from autograder.grading.cluster import WARM_UP_ENV
+
+        warm = os.environ.get(WARM_UP_ENV)
+        return {
+            "nbgrader": "nbgrader" in sys.modules,
+            "warm-up file": bool(warm) and os.path.exists(warm),
+            "forkserver": forkserver._forkserver._forkserver_pid is not None,
+            "profiler": dask_worker.periodic_callbacks["profile"].is_running(),
+        }
+
+    return state
 
 
 def _graded_lines(lines: list[str]) -> list[str]:
@@ -284,7 +292,7 @@ def test_a_local_cluster_gives_exactly_the_csvs_of_one_local_job(submissions, lo
             log=lines.append,
         )
         with distributed.Client(cluster.scheduler_address, timeout=30) as client:
-            facts = client.run(_worker_state)
+            facts = client.run(_worker_state())
     _same_csvs(local, tmp_path / "g")
     assert len(facts) == 2
     for state in facts.values():  # the forkserver has the grading code; the worker process does not
