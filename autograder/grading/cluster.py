@@ -42,6 +42,10 @@ What goes where, and why:
   statistical profiler is paused while it grades (:func:`_unprofiled`).
 - **Parallelism** is the cluster's: a worker runs as many jobs at once as it has threads. Start
   workers with ``--nthreads 1`` per core you give to grading (each job is a process with a kernel).
+  A worker's own event loop takes about 3 % of a core while it grades (its 20 ms tick and 500 ms
+  system monitor); where every core grades, ``distributed.admin.tick.interval: 200ms`` and
+  ``distributed.admin.system-monitor.interval: 2s`` in the workers' Dask configuration bring that to
+  about 1 % (``bench/README.md``).
 """
 
 from __future__ import annotations
