@@ -14,16 +14,47 @@ the worker's main script (:data:`.cluster.MAIN_ENV`) and a file with the chapter
 
 from __future__ import annotations
 
+import base64
 import json
 import os
 
-import nbgrader.api  # noqa: F401 - imported here once, not in every job
-import nbgrader.apps  # noqa: F401
-
-from ..run import executor, notebooks, pipeline  # noqa: F401
-from ..run import sandbox as sandboxing
-from . import job  # what the job process runs
 from .cluster import LIMITS_ENV, MAIN_ENV, WARM_UP_ENV
+
+
+def _read_warm_up(path: str | None) -> dict | None:
+    """The chapter in the file at ``path`` (:func:`.cluster._warm_up_file`), read and removed before
+    anything else is imported, so that a worker killed while its forkserver starts leaves no copy of
+    the chapter behind; None when there is none (a restarted forkserver) or it cannot be read."""
+    if not path:
+        return None
+    try:
+        with open(path, encoding="utf-8") as f:
+            data = json.load(f)
+        course = {
+            "assignment": data["assignment"],
+            "gradebook": base64.b64decode(data["gradebook"]),
+            "source": {rel: base64.b64decode(b) for rel, b in data["source"].items()},
+        }
+        if f"{course['assignment']}.ipynb" not in course["source"]:
+            return None
+        return course
+    except (OSError, ValueError, KeyError, TypeError, AttributeError):
+        return None
+    finally:
+        try:
+            os.unlink(path)
+        except OSError:
+            pass
+
+
+_COURSE = _read_warm_up(os.environ.get(WARM_UP_ENV))
+
+import nbgrader.api  # noqa: E402, F401 - imported here once, not in every job
+import nbgrader.apps  # noqa: E402, F401
+
+from ..run import executor, notebooks, pipeline  # noqa: E402, F401
+from ..run import sandbox as sandboxing  # noqa: E402
+from . import job  # noqa: E402 - what the job process runs
 
 
 def _import_main(path: str) -> None:
@@ -42,29 +73,18 @@ def _import_main(path: str) -> None:
         del process.current_process()._inheriting
 
 
-def _warm_up(path: str) -> bool:
-    """:func:`.job.warm_up_with` of the chapter's source notebook (not a submission's) from ``path``,
-    as ``ekf-course grade`` does with the release before it forks a local job; False when there is
-    nothing to warm up with (no file: a restarted forkserver) or it failed."""
-    import base64
-
-    try:
-        with open(path, encoding="utf-8") as f:
-            data = json.load(f)
-        course = {
-            "assignment": data["assignment"],
-            "gradebook": base64.b64decode(data["gradebook"]),
-            "source": {rel: base64.b64decode(b) for rel, b in data["source"].items()},
-        }
-        notebook = course["source"][f"{course['assignment']}.ipynb"]
-    except (OSError, ValueError, KeyError, TypeError):
+def _warm_up(course: dict | None) -> bool:
+    """:func:`.job.warm_up_with` of the chapter's source notebook (not a submission's), as
+    ``ekf-course grade`` does with the release before it forks a local job; False when there is
+    nothing to warm up with or it failed."""
+    if course is None:
         return False
-    return job.warm_up_with(course, notebook)
+    return job.warm_up_with(course, course["source"][f"{course['assignment']}.ipynb"])
 
 
 if os.environ.get(MAIN_ENV):
     _import_main(os.environ[MAIN_ENV])
 if os.environ.get(LIMITS_ENV):
     sandboxing.unavailable(sandboxing.Limits(**json.loads(os.environ[LIMITS_ENV])))
-if os.environ.get(WARM_UP_ENV):
-    _warm_up(os.environ[WARM_UP_ENV])
+_warm_up(_COURSE)
+_COURSE = None  # not kept in every job's memory

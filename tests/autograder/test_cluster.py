@@ -190,8 +190,10 @@ def test_the_forkserver_preload_warms_up_and_runs_the_main_script_once(tmp_path)
             [sys.executable, "-c", code], capture_output=True, text=True, env=env, cwd=tmp_path, timeout=300
         )
     finally:
-        os.unlink(warm)
+        gone = not os.path.exists(warm)
+        Path(warm).unlink(missing_ok=True)
     assert proc.returncode == 0, proc.stderr[-3000:]
+    assert gone  # the preload removed the chapter's file once it had read it
     # warmed up (the feedback page's templates, the executor); the main script run in the preload,
     # and not again when a job is prepared
     assert proc.stdout.split() == ["True", "True", "1", "1"]
@@ -255,12 +257,15 @@ def test_grading_tasks_pause_the_workers_profiler_until_the_last_one_ends():
         pass
 
 
-def test_a_missing_warm_up_file_is_only_a_lost_speed_up(tmp_path):
+def test_a_missing_or_broken_warm_up_file_is_only_a_lost_speed_up(tmp_path):
     from autograder.grading import cluster_preload
 
-    assert cluster_preload._warm_up(str(tmp_path / "gone.json")) is False  # a restarted forkserver
-    (tmp_path / "bad.json").write_text("{}", encoding="utf-8")
-    assert cluster_preload._warm_up(str(tmp_path / "bad.json")) is False
+    assert cluster_preload._read_warm_up(str(tmp_path / "gone.json")) is None  # a restarted forkserver
+    assert cluster_preload._warm_up(None) is False
+    broken = tmp_path / "broken.json"
+    broken.write_text("{}", encoding="utf-8")
+    assert cluster_preload._read_warm_up(str(broken)) is None
+    assert not broken.exists()  # removed all the same
 
 
 # --- a LocalCluster ------------------------------------------------------------------------------------------
