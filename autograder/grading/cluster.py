@@ -190,7 +190,8 @@ def _start(spec: dict):
 
 def _warm_up_file(course: dict) -> str:
     """The chapter's data for the forkserver's warm-up (:mod:`.cluster_preload`), in a file of this
-    worker's user only (JSON, so that reading it runs nothing); removed once the forkserver runs."""
+    worker's user only (JSON, so that reading it runs nothing); the forkserver removes it as soon as
+    it has read it, this worker once the forkserver runs."""
     import base64
     import json
 
