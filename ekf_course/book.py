@@ -188,6 +188,26 @@ class Progress:
         self._flush_cached()
 
 
+def execution_cache(root: Path = REPO) -> Path:
+    return root / "book" / "_build" / ".jupyter_cache"
+
+
+def ensure_execution_cache(root: Path = REPO) -> Path:
+    """Create the execution cache's database, if there is none yet, before Sphinx starts.
+
+    jupyter-cache creates it on first use, by looking whether the file exists and then creating its
+    tables; Sphinx's parallel readers each do that on a first build, and the one that comes second
+    fails with "table nbcache already exists", which ends the build. Created here, in one process,
+    the readers only open it."""
+    folder = execution_cache(root)
+    if not (folder / "global.db").exists():
+        from jupyter_cache import get_cache
+
+        folder.mkdir(parents=True, exist_ok=True)
+        get_cache(folder).db  # noqa: B018 - the property creates the database and its tables
+    return folder
+
+
 def build(root: Path = REPO, log=print) -> Path:
     """Run Jupyter Book (warnings are errors), then check the HTML; returns the HTML folder.
 
@@ -205,6 +225,7 @@ def build(root: Path = REPO, log=print) -> Path:
         "PYTHONUNBUFFERED": "1",  # the log arrives line by line, not when the build ends
     }
     jobs = build_jobs()
+    ensure_execution_cache(root)
     cmd = [
         sys.executable,
         "-c",
@@ -302,7 +323,7 @@ def execution_report(root: Path = REPO) -> list[tuple[str, float | None]]:
         import nbformat
         from jupyter_cache import get_cache
 
-        cache = get_cache(root / "book" / "_build" / ".jupyter_cache")
+        cache = get_cache(execution_cache(root))
         for path in missing:
             try:
                 record = cache.match_cache_notebook(nbformat.read(path, as_version=4))

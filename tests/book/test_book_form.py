@@ -271,6 +271,36 @@ def test_missing_assets_are_listed_and_stop_the_build_with_the_setup_hint(tmp_pa
         book.build(root=tmp_path)
 
 
+def test_the_execution_cache_exists_before_sphinx_reads_in_parallel(tmp_path, monkeypatch):
+    """A first build's parallel readers each created the cache's tables, and the second one failed
+    ("table nbcache already exists"); the build creates the database before it starts them."""
+    import sqlite3
+    import subprocess
+
+    (tmp_path / "book").mkdir()
+    monkeypatch.setattr(vendor, "missing", lambda folder: [])
+    monkeypatch.setattr(book, "ensure_tools_on_path", lambda: None)
+    seen = {}
+
+    def started(cmd, **kwargs):
+        db = book.execution_cache(tmp_path) / "global.db"
+        with sqlite3.connect(db) as conn:
+            seen["tables"] = {
+                row[0] for row in conn.execute("select name from sqlite_master where type='table'")
+            }
+        raise RuntimeError("stop here")
+
+    monkeypatch.setattr(subprocess, "Popen", started)
+    with pytest.raises(RuntimeError, match="stop here"):
+        book.build(root=tmp_path, log=lambda *_: None)
+    assert "nbcache" in seen["tables"]
+    # a second call keeps the database it finds (the cached executions in it)
+    db = book.execution_cache(tmp_path) / "global.db"
+    before = db.stat().st_mtime_ns
+    book.ensure_execution_cache(tmp_path)
+    assert db.stat().st_mtime_ns == before
+
+
 def test_config_points_mathjax_and_widgets_at_vendored_files():
     config = yaml.safe_load((REPO / "book" / "_config.yml").read_text())["sphinx"]["config"]
     assert config["mathjax_path"] == vendor.MATHJAX_JS
