@@ -5,6 +5,8 @@
   (:func:`failure` builds it).
 - :class:`ProtocolError`: what came back from a learner's kernel cannot be read (malformed, too big,
   too deep, not an answer to what was asked). The judge turns it into that exercise's failure.
+- :class:`NotebookProblem`: a notebook file cannot be read, or is over one of its caps; the message
+  says why.
 - :class:`GradeError`: the batch cannot go on as asked (bad arguments, no sandbox); ``ekf-course
   grade`` prints it and exits with status 1.
 """
@@ -18,6 +20,10 @@ class CheckFailed(AssertionError):
 
 class ProtocolError(CheckFailed):
     """What a kernel sent back is not a readable answer; the message says what is wrong with it."""
+
+
+class NotebookProblem(Exception):
+    """A notebook file cannot be checked or graded; the message says why, for the learner or instructor."""
 
 
 class GradeError(Exception):

@@ -8,16 +8,20 @@ import argparse
 from pathlib import Path
 
 from autograder.console import say
+from autograder.grading.settings import JobSettings
+from autograder.run.limits import Limits, NotebookCaps, format_size
+
+#: The defaults of the flags: the settings' own (these modules are leaves, importable without the
+#: ``grade`` extra, so ``--help`` works on a learner's install).
+JOB, LIMITS, CAPS = JobSettings(), Limits(), NotebookCaps()
 
 
 def cmd_grade(args) -> int:
     from autograder.course_files import course_root
     from autograder.errors import GradeError
     from autograder.grading import batch
-    from autograder.run.limits import Limits
-    from autograder.run.notebooks import NotebookCaps
 
-    settings = batch.JobSettings(
+    settings = JobSettings(
         timeout=args.timeout,
         job_timeout=args.job_timeout,
         max_output=args.max_output,
@@ -106,6 +110,11 @@ def cmd_export(args) -> int:
     return 0
 
 
+def _bytes(n: int) -> str:
+    """A size as the flags take it: 2GiB, 256MiB (binary units)."""
+    return format_size(n).replace(" ", "")
+
+
 def _size(text: str) -> int:
     from autograder.run.limits import parse_size
 
@@ -145,12 +154,14 @@ def add_grade(sub) -> None:
         help="course directory to create (default ./grading; for a course directory COURSE given as "
         "input: COURSE-grading beside it)",
     )
-    p.add_argument("--timeout", type=_positive, default=60, help="seconds per cell (default 60)")
+    p.add_argument(
+        "--timeout", type=_positive, default=JOB.timeout, help=f"seconds per cell (default {JOB.timeout})"
+    )
     p.add_argument(
         "--job-timeout",
         type=_positive,
-        default=300,
-        help="seconds per notebook, all cells and its feedback: a fixed ceiling (default 300)",
+        default=JOB.job_timeout,
+        help=f"seconds per notebook, all cells and its feedback: a fixed ceiling (default {JOB.job_timeout})",
     )
     p.add_argument("--seed", type=int, help="batch seed of the hidden inputs (default: random, printed)")
     p.add_argument("--force", action="store_true", help="replace the gradebook already in --out")
@@ -182,21 +193,35 @@ def _sandbox_options(p) -> None:
     box = p.add_argument_group(
         "sandbox", "each submission's kernel runs in a bubblewrap sandbox with these limits"
     )
-    box.add_argument("--memory", type=_size, default="2GiB", help="address space per process (default 2GiB)")
     box.add_argument(
-        "--max-procs", type=_positive, default=64, help="processes and threads per kernel (default 64)"
+        "--memory",
+        type=_size,
+        default=LIMITS.memory,
+        help=f"address space per process (default {_bytes(LIMITS.memory)})",
     )
     box.add_argument(
-        "--max-file-size", type=_size, default="64MiB", help="largest file a kernel writes (default 64MiB)"
+        "--max-procs",
+        type=_positive,
+        default=LIMITS.procs,
+        help=f"processes and threads per kernel (default {LIMITS.procs})",
     )
     box.add_argument(
-        "--cpu-time", type=_positive, default=600, help="CPU seconds per kernel process (default 600)"
+        "--max-file-size",
+        type=_size,
+        default=LIMITS.file_size,
+        help=f"largest file a kernel writes (default {_bytes(LIMITS.file_size)})",
+    )
+    box.add_argument(
+        "--cpu-time",
+        type=_positive,
+        default=LIMITS.cpu_time,
+        help=f"CPU seconds per kernel process (default {LIMITS.cpu_time})",
     )
     box.add_argument(
         "--scratch",
         type=_size,
-        default="256MiB",
-        help="a kernel's writable space, in memory (default 256MiB)",
+        default=LIMITS.scratch,
+        help=f"a kernel's writable space, in memory (default {_bytes(LIMITS.scratch)})",
     )
     box.add_argument(
         "--no-sandbox",
@@ -212,21 +237,23 @@ def _cap_options(p) -> None:
     caps.add_argument(
         "--max-notebook-size",
         type=_size,
-        default="20MiB",
-        help="size of a submitted notebook (default 20MiB)",
+        default=CAPS.file_size,
+        help=f"size of a submitted notebook (default {_bytes(CAPS.file_size)})",
     )
-    caps.add_argument("--max-cells", type=_positive, default=1000, help="cells of a notebook (default 1000)")
+    caps.add_argument(
+        "--max-cells", type=_positive, default=CAPS.cells, help=f"cells of a notebook (default {CAPS.cells})"
+    )
     caps.add_argument(
         "--max-metadata",
         type=_size,
-        default="2MiB",
-        help="characters of a submitted notebook's metadata, its own and its cells' (default 2MiB)",
+        default=CAPS.metadata,
+        help=f"characters of a submitted notebook's metadata, its own and its cells' (default {_bytes(CAPS.metadata)})",
     )
     caps.add_argument(
         "--max-output",
         type=_size,
-        default="5000000",
-        help="characters of output (data and metadata) kept of a whole graded notebook (default 5000000)",
+        default=JOB.max_output,
+        help=f"characters of output (data and metadata) kept of a whole graded notebook (default {JOB.max_output})",
     )
 
 

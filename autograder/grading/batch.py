@@ -46,7 +46,7 @@ How it works, and why:
    none of them, nor any other submission, nor this course directory. Without a sandbox the batch
    refuses to start, unless ``sandbox=False`` (``--no-sandbox``), which is printed on every run and
    written into every row of ``report.csv``.
-3. **Every job ends.** Each job has a wall-clock limit (``--job-timeout``, :data:`JOB_TIMEOUT` by
+3. **Every job ends.** Each job has a wall-clock limit (``--job-timeout``, :data:`.settings.JOB_TIMEOUT` by
    default, whatever the number of cells); a job over it is killed with its kernel, and the student recorded as "stopped". A job whose nbgrader run
    fails is recorded as "failed" with nbgrader's last error. The batch never aborts.
 4. **Merge.** As each job ends, this process checks the job's grades against the notebook's own
@@ -88,14 +88,14 @@ from ..course_files import REPO
 from ..errors import GradeError
 from ..run import sandbox as sandboxing
 from ..run.bwrap import readonly_paths
-from ..run.limits import Limits
-from ..run.notebooks import NotebookCaps
+from ..run.limits import NotebookCaps
 from .collect import Submission, UnsafeFolder, _submitted_bytes, collect
 from .course import _cache_dir, _chapters, _course_data, _course_directory, _releases
-from .job import COURSE_ID, MAX_NOTEBOOK_OUTPUT, SEED_ENV, UNPROTECTED, _ensure_path, _warm_up
+from .job import COURSE_ID, SEED_ENV, UNPROTECTED, _ensure_path, _warm_up
 from .merge import _fill_scores, _finish, _verify_main
 from .pool import LocalPool
 from .report import LMS_CSV, _export, summary
+from .settings import JOB_SLACK, JobSettings
 
 __all__ = [
     "GradeError",
@@ -107,18 +107,6 @@ __all__ = [
     "grade",
     "summary",
 ]
-
-
-#: Seconds of a job's wall-clock limit (``--job-timeout``): a fixed ceiling for one notebook, its
-#: kernel, nbgrader and the feedback, whatever the number of cells (the per-cell timeout times the
-#: cells would give a notebook of 10,000 cells about 7 days). A chapter's notebook is graded in
-#: 10-20 s here.
-JOB_TIMEOUT = 300
-
-#: Seconds of the job's limit kept for what follows the last cell (nbgrader's saving, the feedback):
-#: the cells stop at ``job_timeout - JOB_SLACK`` (later tests score 0, "not run"), before the job is
-#: killed, so the tests that ran keep their points.
-JOB_SLACK = 60
 
 
 def course_input(path, out=None, log=say) -> tuple[Path, Path]:
@@ -166,20 +154,6 @@ def _repaired(sub: Submission, releases: dict, data: bytes) -> bytes:
     sub.reason = "; ".join(notes + ([sub.reason] if sub.reason else []))
     text = nbformat.writes(nb)
     return (text if text.endswith("\n") else text + "\n").encode("utf-8")
-
-
-@dataclasses.dataclass(frozen=True)
-class JobSettings:
-    """How each notebook of a batch is graded: ``timeout`` seconds per cell (``--timeout``),
-    ``job_timeout`` seconds per notebook (``--job-timeout``), ``max_output`` characters of output
-    per notebook (``--max-output``), each kernel in a sandbox with ``limits`` unless ``sandbox`` is
-    False (``--no-sandbox``)."""
-
-    timeout: int = 60
-    job_timeout: int = JOB_TIMEOUT
-    max_output: int = MAX_NOTEBOOK_OUTPUT
-    sandbox: bool = True
-    limits: Limits = dataclasses.field(default_factory=Limits)
 
 
 def grade(

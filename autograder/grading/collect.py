@@ -10,8 +10,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from ..course_files import CHAPTER_RE
+from ..errors import NotebookProblem
 from ..run.flags import flags
-from ..run.notebooks import NotebookCaps, NotebookProblem, grade_ids, identify, read_notebook
+from ..run.limits import NotebookCaps
+from ..run.notebooks import grade_ids, identify, read_notebook
 
 _SAFE_ID = re.compile(r"[^A-Za-z0-9_.-]+")
 

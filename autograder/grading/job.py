@@ -20,14 +20,11 @@ import warnings
 from pathlib import Path
 
 from ..run.limits import Limits
+from .settings import MAX_NOTEBOOK_OUTPUT
 
 COURSE_ID = "ekf-lesson7"
 
 SEED_ENV = "EKF_GRADING_SEED"
-
-#: Characters of output (data and metadata) kept in a whole notebook (``--max-output``); each cell
-#: keeps at most :data:`autograder.run.run_caps.MAX_OUTPUT_CHARS` of it.
-MAX_NOTEBOOK_OUTPUT = 5_000_000
 
 #: Put in front of every report.csv reason of a batch graded with ``--no-sandbox``.
 UNPROTECTED = "UNPROTECTED (graded with --no-sandbox: learner code ran as the grader)"

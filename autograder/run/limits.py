@@ -5,12 +5,19 @@ Each limit has a default and an ``ekf-course grade`` flag: address space (``RLIM
 and threads (``RLIMIT_NPROC``), file size (``RLIMIT_FSIZE``), CPU seconds (``RLIMIT_CPU``, soft then
 hard) and the scratch tmpfs (bwrap's ``--size``). The shim of :mod:`autograder.run.inside` sets the
 rlimits inside the sandbox before it starts the kernel, so no ``prlimit`` is needed.
+
+What a submitted notebook may be (:class:`NotebookCaps`: its size, cells and metadata) is here too.
+A leaf (it imports only :mod:`autograder.errors`), so the command line's flags take their defaults
+from these classes without importing nbformat or nbgrader.
 """
 
 from __future__ import annotations
 
+import json
 import re
 from dataclasses import dataclass
+
+from ..errors import NotebookProblem
 
 #: Seconds between the soft CPU limit (SIGXCPU, which stops the kernel) and the hard one (SIGKILL).
 CPU_GRACE = 5
@@ -99,3 +106,43 @@ def exit_kind(returncode: int | None) -> str | None:
     if returncode in (-signal.SIGXFSZ, 128 + signal.SIGXFSZ):
         return "file_size"
     return None
+
+
+# --- what one submitted notebook may be ---------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class NotebookCaps:
+    """What one submitted notebook may be, checked before it is graded (each a flag of
+    ``ekf-course grade``). A chapter's own notebook is 14-62 cells, at most 60 KB without outputs,
+    with 1-4 KB of metadata; with figures a learner's is a few MB."""
+
+    file_size: int = 20 * MiB  # bytes of the file (--max-notebook-size)
+    cells: int = 1000  # cells of every kind (--max-cells)
+    metadata: int = 2 * MiB  # characters of metadata: the notebook's and every cell's (--max-metadata)
+
+    def check_size(self, name: str, size: int) -> None:
+        if size > self.file_size:
+            raise NotebookProblem(
+                f"{name} is {_size(size)}, over the {_size(self.file_size)} limit of a notebook "
+                "(--max-notebook-size): not graded"
+            )
+
+    def check_cells(self, name: str, n: int) -> None:
+        if n > self.cells:
+            raise NotebookProblem(
+                f"{name} has {n:,} cells, over the limit of {self.cells:,} (--max-cells): not graded"
+            )
+
+    def check(self, name: str, nb) -> None:
+        self.check_cells(name, len(nb.cells))
+        meta = len(json.dumps(nb.metadata)) + sum(len(json.dumps(c.get("metadata", {}))) for c in nb.cells)
+        if meta > self.metadata:
+            raise NotebookProblem(
+                f"{name} holds {meta:,} characters of metadata, over the limit of {self.metadata:,} "
+                "(--max-metadata): not graded"
+            )
+
+
+def _size(n: int) -> str:
+    return f"{n / MiB:.1f} MiB" if n >= MiB else f"{n / KiB:.0f} KiB" if n >= KiB else f"{n} bytes"

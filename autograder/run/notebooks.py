@@ -19,6 +19,8 @@ from nbformat.notebooknode import NotebookNode
 
 from ..console import ANSI
 from ..course_files import RELEASE, REPO, chapter_notebook, chapters
+from ..errors import NotebookProblem
+from .limits import NotebookCaps
 
 #: Set in the kernel by the grader and the self-check, so ``check_me`` never recurses.
 UNDER_CHECKER_ENV = "EKF_UNDER_CHECKER"
@@ -36,53 +38,11 @@ def _first_line(text) -> str:
 # --- reading a notebook ----------------------------------------------------------------------------
 
 
-class NotebookProblem(Exception):
-    """The file cannot be checked or graded; the message says why, for the learner or instructor."""
-
-
-KiB, MiB = 1 << 10, 1 << 20
 #: Deepest nesting of JSON arrays and objects a notebook may have. A chapter's notebook, widget state
 #: included, nests under 12; Python's json parser (and nbformat's validator after it) recurse once per
 #: level, so a file nested 100,000 deep would raise RecursionError out of the grader: the depth is
 #: measured before anything parses the file (:func:`json_depth`).
 MAX_JSON_DEPTH = 100
-
-
-@dataclass(frozen=True)
-class NotebookCaps:
-    """What one submitted notebook may be, checked before it is graded (each a flag of
-    ``ekf-course grade``). A chapter's own notebook is 14-62 cells, at most 60 KB without outputs,
-    with 1-4 KB of metadata; with figures a learner's is a few MB."""
-
-    file_size: int = 20 * MiB  # bytes of the file (--max-notebook-size)
-    cells: int = 1000  # cells of every kind (--max-cells)
-    metadata: int = 2 * MiB  # characters of metadata: the notebook's and every cell's (--max-metadata)
-
-    def check_size(self, name: str, size: int) -> None:
-        if size > self.file_size:
-            raise NotebookProblem(
-                f"{name} is {_size(size)}, over the {_size(self.file_size)} limit of a notebook "
-                "(--max-notebook-size): not graded"
-            )
-
-    def check_cells(self, name: str, n: int) -> None:
-        if n > self.cells:
-            raise NotebookProblem(
-                f"{name} has {n:,} cells, over the limit of {self.cells:,} (--max-cells): not graded"
-            )
-
-    def check(self, name: str, nb) -> None:
-        self.check_cells(name, len(nb.cells))
-        meta = len(json.dumps(nb.metadata)) + sum(len(json.dumps(c.get("metadata", {}))) for c in nb.cells)
-        if meta > self.metadata:
-            raise NotebookProblem(
-                f"{name} holds {meta:,} characters of metadata, over the limit of {self.metadata:,} "
-                "(--max-metadata): not graded"
-            )
-
-
-def _size(n: int) -> str:
-    return f"{n / MiB:.1f} MiB" if n >= MiB else f"{n / KiB:.0f} KiB" if n >= KiB else f"{n} bytes"
 
 
 _JSON_STRING = re.compile(rb'"[^"\\]*(?:\\.[^"\\]*)*"', re.S)

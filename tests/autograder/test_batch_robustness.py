@@ -34,7 +34,7 @@ from autograder.fixtures import make_fixtures as fx
 from autograder.grading import batch as grading_batch
 from autograder.grading.collect import collect
 from autograder.grading.course import _chapters
-from autograder.grading.job import MAX_NOTEBOOK_OUTPUT
+from autograder.grading.settings import MAX_NOTEBOOK_OUTPUT
 from autograder.run import notebooks
 
 REPO = Path(__file__).resolve().parents[2]

@@ -92,6 +92,33 @@ def test_grading_without_its_extra_says_which_to_install(tmp_path):
     assert "needs the 'grade' extra" in proc.stdout and "pip install 'ekf-course[grade]'" in proc.stdout
 
 
+def test_grade_help_shows_the_settings_defaults_without_the_extras(tmp_path):
+    """The flags' defaults are the settings' own (one number each, in leaf modules), and listing them
+    imports no nbgrader."""
+    code = (
+        "import sys\nfrom ekf_course.cli import main\ntry:\n    main(['grade', '--help'])\nfinally:\n"
+        "    print('IMPORTED', sorted(m for m in sys.modules if m.startswith('nbgrader')))\n"
+    )
+    proc = _run(code, tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    from autograder.grading.settings import JobSettings
+    from autograder.run.limits import Limits, NotebookCaps
+
+    help_text = " ".join(proc.stdout.split())
+    job, limits, caps = JobSettings(), Limits(), NotebookCaps()
+    for flag, value in [
+        ("--timeout TIMEOUT seconds per cell", job.timeout),
+        ("a fixed ceiling", job.job_timeout),
+        ("processes and threads per kernel", limits.procs),
+        ("CPU seconds per kernel process", limits.cpu_time),
+        ("cells of a notebook", caps.cells),
+        ("whole graded notebook", job.max_output),
+    ]:
+        assert f"{flag} (default {value})" in help_text, flag
+    assert "address space per process (default 2GiB)" in help_text
+    assert "IMPORTED []" in proc.stdout
+
+
 # --- grading from a regular (non-editable) install ---------------------------------------------------------
 
 
