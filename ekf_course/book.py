@@ -21,6 +21,7 @@ from pathlib import Path
 
 from autograder.console import ANSI, Heartbeat
 from autograder.course_files import RELEASE, REPO, SOURCE, chapters, files_digest, tree_files
+from autograder.optional_imports import SLOW_OPTIONAL_MODULES
 
 from . import vendor
 from .book_chapters import BuildError, write_if_changed
@@ -41,10 +42,6 @@ KERNEL_STARTUP = (
 )
 #: Written after a successful build: what it was built from (see :func:`inputs_fingerprint`).
 STAMP = "ekf-build.json"
-#: Optional imports that cost seconds and that nothing in the build uses: jsonschema loads
-#: ``rfc3987_syntax`` (IRI formats) when it is installed, and that builds a grammar at import (2-3 s
-#: here, paid by every process that imports nbformat). Validation of notebooks never checks IRIs.
-SLOW_OPTIONAL_MODULES = ("rfc3987_syntax",)
 
 
 def build_jobs() -> int:
@@ -75,12 +72,6 @@ def jupyter_book_script(jobs: int) -> str:
         "from jupyter_book.cli.main import main\n"
         "main()"
     )
-
-
-def skip_slow_optional_imports() -> None:
-    """Make :data:`SLOW_OPTIONAL_MODULES` unimportable in this process (unless already imported)."""
-    for name in SLOW_OPTIONAL_MODULES:
-        sys.modules.setdefault(name, None)
 
 
 def html_dir(root: Path = REPO) -> Path:

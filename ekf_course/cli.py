@@ -20,6 +20,7 @@ from pathlib import Path
 
 from autograder.console import say
 from autograder.course_files import chapters
+from autograder.optional_imports import skip_slow_optional_imports
 
 from . import book, book_chapters, book_html, cli_grade, release, vendor
 
@@ -100,7 +101,6 @@ def cmd_setup(args) -> int:
 
 def cmd_build(args) -> int:
     start = time.perf_counter()
-    book.skip_slow_optional_imports()
     missing = vendor.missing()
     if missing:
         say(f"the book's offline assets are missing ({', '.join(missing)}): {vendor.SETUP_HINT}")
@@ -312,6 +312,7 @@ COMMANDS = (
 
 
 def main(argv=None) -> int:
+    skip_slow_optional_imports()
     parser = argparse.ArgumentParser(
         prog="ekf-course", description="Build, release and grade the EKF course."
     )

@@ -18,6 +18,7 @@ import base64
 import json
 import os
 
+from ..optional_imports import skip_slow_optional_imports
 from .cluster import LIMITS_ENV, MAIN_ENV, WARM_UP_ENV
 
 
@@ -48,6 +49,7 @@ def _read_warm_up(path: str | None) -> dict | None:
 
 
 _COURSE = _read_warm_up(os.environ.get(WARM_UP_ENV))
+skip_slow_optional_imports()  # before nbformat is imported: a forkserver is a fresh interpreter
 
 import nbgrader.api  # noqa: E402, F401 - imported here once, not in every job
 import nbgrader.apps  # noqa: E402, F401
