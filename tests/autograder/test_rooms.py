@@ -113,9 +113,13 @@ def test_the_graph_sees_imports():
 
 
 def test_the_job_is_the_bottom_of_the_batch():
+    """The job imports no module of the batch but its leaves (the settings, which import nothing of
+    grading/): nothing above it can be part of an import circle through it."""
     graph = import_graph()
     grading = {m for m in graph if m.startswith("autograder.grading.")}
-    assert not graph["autograder.grading.job"] & grading
+    leaves = {m for m in grading if not graph[m] & grading}
+    assert "autograder.grading.settings" in leaves
+    assert graph["autograder.grading.job"] & grading <= leaves
     assert not graph["autograder.errors"]
 
 
