@@ -7,6 +7,7 @@ and recorded, so "nothing is fetched from the network" is checked by what the pa
 from __future__ import annotations
 
 import re
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from urllib.parse import unquote, urlsplit
@@ -69,14 +70,32 @@ def open_page(browser, url: str, viewport=DESKTOP, **context_options) -> Visit:
         "response",
         lambda res: visit.bad_status.append(f"{res.status} {res.url}") if res.status >= 400 else None,
     )
+    in_flight = set()
+    page.on("request", in_flight.add)
+    page.on("requestfinished", in_flight.discard)
+    page.on("requestfailed", in_flight.discard)
     page.goto(url, wait_until="load")
     if page.locator("script[src*='mathjax']").count():
         page.wait_for_function("() => window.MathJax && MathJax.startup && MathJax.startup.promise")
         page.evaluate("() => MathJax.startup.promise.then(() => true)")
     if page.locator("script[src*='ekf-book.js']").count():
         page.wait_for_function("() => document.documentElement.dataset.ekfScrollers === 'ready'")
-    page.wait_for_load_state("networkidle")
+    _settle(page, in_flight)
     return visit
+
+
+#: How long :func:`open_page` waits for the requests a page started while it loaded to end.
+SETTLE_TIMEOUT_S = 15.0
+
+
+def _settle(page, in_flight: set) -> None:
+    """Wait until no request the page started is still open (what a test reads then is what the
+    page fetched). Playwright's "networkidle" waits for 500 ms without any request, every visit;
+    a request that starts later is still recorded, and the last test of a visit checks them all
+    (:func:`assert_clean`)."""
+    deadline = time.monotonic() + SETTLE_TIMEOUT_S
+    while in_flight and time.monotonic() < deadline:
+        page.wait_for_timeout(20)
 
 
 def close(visit: Visit) -> None:

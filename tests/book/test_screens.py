@@ -1,4 +1,4 @@
-"""Every page of the built book in headless Chromium, on a phone (390 px) and a desktop (1280 px),
+"""Every page of the built book in headless Chromium at four widths (360, 390, 820 and 1280 px),
 served from 127.0.0.1 with every other host refused and recorded (``book_pages.open_page``).
 
 Each page is loaded once per screen, by the ``shown`` fixture: a new browser context, the page with
@@ -6,7 +6,7 @@ MathJax done, every image it shows loaded, one full-page screenshot. That one vi
 test of the page at that width, in the order they are written here: what only reads the page
 first, then axe-core, then what clicks and types, and last the console and the requests, so that
 those cover the clicks too. The screenshots, one per page per width, are
-``test-artifacts/screenshots/<page>-phone.png`` and ``<page>-desktop.png``: look at them when a
+``test-artifacts/screenshots/<page>-<screen>.jpg``: look at them when a
 page changes.
 
 On every page at both widths: nothing fetched from the network (checked by what the page tried),
@@ -127,7 +127,9 @@ def shown(request, browser, book_url, screenshots):
     visit = open_page(browser, urljoin(book_url, path), SCREENS[screen])
     visit.name, visit.screen, visit.path = Path(path).stem, screen, path
     visit.unloaded = load_images(visit.page)
-    visit.page.screenshot(path=str(screenshots / f"{visit.name}-{screen}.png"), full_page=True)
+    # JPEG: the page as a reader sees it, written in half the time of a PNG of the same page
+    shot = screenshots / f"{visit.name}-{screen}.jpg"
+    visit.page.screenshot(path=str(shot), full_page=True, type="jpeg", quality=80)
     yield visit
     close(visit)
 
