@@ -9,7 +9,7 @@ from pathlib import Path
 
 from autograder.console import say
 from autograder.grading.settings import JobSettings
-from autograder.run.limits import Limits, NotebookCaps, format_size
+from autograder.run.limits import Limits, NotebookCaps, format_size, parse_size
 
 #: The defaults of the flags: the settings' own (these modules are leaves, importable without the
 #: ``grade`` extra, so ``--help`` works on a learner's install).
@@ -116,8 +116,6 @@ def _bytes(n: int) -> str:
 
 
 def _size(text: str) -> int:
-    from autograder.run.limits import parse_size
-
     try:
         return parse_size(text)
     except ValueError as exc:
