@@ -70,8 +70,16 @@ def _changed(name: str, before, after) -> list[str]:
 
 
 def _same(a, b) -> bool:
+    """Whether ``a`` (the copy the learner's function was given, afterwards) still holds the values of
+    ``b`` (the argument). The same bytes are the same values, the common case and a loop's hot
+    path (4,000 calls a check), tested without numpy's comparison machinery; otherwise the values
+    are compared (``-0.0`` written over ``0.0`` is no change), NaN equal to NaN."""
     try:
-        return a.shape == b.shape and bool(np.array_equal(a, b, equal_nan=True))
+        if a.shape != b.shape:
+            return False
+        if a.dtype == b.dtype and a.tobytes() == b.tobytes():
+            return True
+        return bool(np.array_equal(a, b, equal_nan=True))
     except Exception:  # noqa: BLE001 - the learner replaced the array by something odd
         return False
 

@@ -47,6 +47,27 @@ def test_the_recorder_calls_on_copies_and_records_what_changed():
     assert np.array_equal(out.value, [100.0, 1.0])
 
 
+@pytest.mark.parametrize(
+    "write, changed",
+    [
+        (lambda x: None, []),  # untouched
+        (lambda x: x.__setitem__(0, x[0]), []),  # the same value written back
+        (lambda x: x.__setitem__(1, -0.0), []),  # -0.0 over 0.0: other bytes, the same value
+        (lambda x: x.__setitem__(2, np.nan), []),  # NaN over NaN
+        (lambda x: x.__setitem__(0, 1.0 + 1e-15), ["x"]),  # one ulp-sized change
+        (lambda x: x.__setitem__(slice(None), x[::-1]), ["x"]),  # reversed in place
+        (lambda x: setattr(x, "shape", (3, 1)), ["x"]),  # reshaped in place
+    ],
+)
+def test_a_change_in_place_is_a_change_of_value(write, changed):
+    def f(x):
+        write(x)
+        return 0.0
+
+    x = np.array([1.0, 0.0, np.nan])
+    assert list(Recorder(f, "f", ("x",))(x).changed) == changed
+
+
 def test_the_recorder_records_an_exception_as_its_type_and_message():
     out = Recorder(lambda x: x / 0, "f", ("x",))(1)
     assert out.raised.type_name == "ZeroDivisionError" and "division" in out.raised.message
