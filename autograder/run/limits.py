@@ -124,7 +124,7 @@ class NotebookCaps:
     def check_size(self, name: str, size: int) -> None:
         if size > self.file_size:
             raise NotebookProblem(
-                f"{name} is {_size(size)}, over the {_size(self.file_size)} limit of a notebook "
+                f"{name} is {format_size(size)}, over the {format_size(self.file_size)} limit of a notebook "
                 "(--max-notebook-size): not graded"
             )
 
@@ -142,7 +142,3 @@ class NotebookCaps:
                 f"{name} holds {meta:,} characters of metadata, over the limit of {self.metadata:,} "
                 "(--max-metadata): not graded"
             )
-
-
-def _size(n: int) -> str:
-    return f"{n / MiB:.1f} MiB" if n >= MiB else f"{n / KiB:.0f} KiB" if n >= KiB else f"{n} bytes"

@@ -116,6 +116,26 @@ def test_a_notebook_nested_100000_deep_is_a_problem_of_that_file_not_a_recursion
         notebooks.read_notebook(path)
 
 
+def test_each_notebook_cap_names_the_file_its_size_and_the_flag_to_raise_it(tmp_path):
+    from autograder.errors import NotebookProblem
+    from autograder.run.limits import NotebookCaps
+
+    caps = NotebookCaps(file_size=1000, cells=3, metadata=50)
+    caps.check_size("a.ipynb", 1000)  # at the cap: graded
+    with pytest.raises(
+        NotebookProblem, match=r"^a.ipynb is 2 KiB, over the 1000 bytes limit .*--max-notebook-size"
+    ):
+        caps.check_size("a.ipynb", 2048)
+    nb = nbformat.v4.new_notebook(cells=[nbformat.v4.new_code_cell(str(k)) for k in range(4)])
+    with pytest.raises(NotebookProblem, match=r"has 4 cells, over the limit of 3 \(--max-cells\)"):
+        caps.check("b.ipynb", nb)
+    nb = nbformat.v4.new_notebook(metadata={"x": "y" * 60})
+    with pytest.raises(
+        NotebookProblem, match=r"holds \d+ characters of metadata, over the limit of 50 \(--max-metadata\)"
+    ):
+        caps.check("c.ipynb", nb)
+
+
 def test_collect_reads_nothing_through_a_link_and_names_it(tmp_path, ch):
     secret = tmp_path / "secret.txt"
     secret.write_text("not for students")
