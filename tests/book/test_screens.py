@@ -9,7 +9,7 @@ those cover the clicks too. The screenshots, one per page per width, are
 ``test-artifacts/screenshots/<page>-<screen>.jpg``: look at them when a
 page changes.
 
-On every page at both widths: nothing fetched from the network (checked by what the page tried),
+On every page at every width: nothing fetched from the network (checked by what the page tried),
 every image it shows loaded, nothing wider than the window unless it says that it scrolls, figure
 text at least ``LEGIBLE_PX`` on screen, alt text on every figure, an accessibility audit (axe-core)
 with no serious or critical violation, demos that work from the keyboard, and no console error,
