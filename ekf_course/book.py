@@ -21,7 +21,6 @@ from pathlib import Path
 
 from autograder.console import ANSI, Heartbeat
 from autograder.course_files import RELEASE, REPO, SOURCE, chapters, files_digest, tree_files
-from autograder.optional_imports import SLOW_OPTIONAL_MODULES
 
 from . import vendor
 from .book_chapters import BuildError, write_if_changed
@@ -61,11 +60,12 @@ def build_jobs() -> int:
 
 
 def jupyter_book_script(jobs: int) -> str:
-    """``jupyter-book`` run by this interpreter, without :data:`SLOW_OPTIONAL_MODULES`, reading with
-    ``jobs`` processes."""
+    """``jupyter-book`` run by this interpreter, without the slow optional imports
+    (:mod:`autograder.optional_imports`), reading with ``jobs`` processes."""
     return (
         "import functools, sys\n"
-        f"for name in {SLOW_OPTIONAL_MODULES!r}: sys.modules.setdefault(name, None)\n"
+        "from autograder.optional_imports import skip_slow_optional_imports\n"
+        "skip_slow_optional_imports()\n"
         "import jupyter_book.sphinx\n"
         f"jupyter_book.sphinx.build_sphinx = functools.partial(jupyter_book.sphinx.build_sphinx, jobs={jobs})\n"
         "sys.argv[0] = 'jupyter-book'\n"
