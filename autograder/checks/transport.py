@@ -54,9 +54,18 @@ class Part(NamedTuple):
         }
 
 
+#: Why a program stopped early: the grader's timeout interrupted the kernel. Only the transport that
+#: sent the interrupt says so (:func:`stopped_as_judged`), never the kernel.
+INTERRUPTED = "interrupted"
+
+#: Why a program stopped early: a KeyboardInterrupt the grader did not send (the learner's code raised it).
+RAISED_INTERRUPT = "KeyboardInterrupt"
+
+
 class Answers(NamedTuple):
     """What a learner's kernel answered: each part's outcomes, in order, and why it stopped early
-    ("interrupted": the grader's timeout; None: it did not)."""
+    (:data:`INTERRUPTED`, :data:`RAISED_INTERRUPT`, the name of another exception that stopped the
+    program; None: it did not)."""
 
     outcomes: dict[str, list[Outcome]]
     stopped: str | None = None
@@ -120,7 +129,8 @@ class LocalLearner(Learner):
         response = serve.roundtrip(
             serve.respond(serve.roundtrip(request(program, data, parts)), self.namespace)
         )
-        return read_answers(response, parts)
+        answers = read_answers(response, parts)
+        return answers._replace(stopped=stopped_as_judged(answers.stopped, interrupted=False))
 
     def show(self, draw: Callable[[], Any]) -> None:
         """Draw the figure and display it in the cell's output, when this runs in IPython (a test
@@ -154,12 +164,27 @@ def _built(data):
     return data
 
 
+def stopped_as_judged(said: str | None, interrupted: bool) -> str | None:
+    """Why a kernel's program stopped early, as the transport states it: :data:`INTERRUPTED` when
+    the transport itself interrupted the kernel (its timeout), whatever the kernel ``said``;
+    otherwise what the kernel said, where a claim of :data:`INTERRUPTED` (no interrupt was sent)
+    reads as :data:`RAISED_INTERRUPT`. Only a failure's wording depends on it."""
+    if interrupted:
+        return INTERRUPTED
+    return RAISED_INTERRUPT if said == INTERRUPTED else said
+
+
 def cut_short(name: str, calls: int, stopped: str | None) -> CheckFailed:
     """The failure of a kernel that answered only ``calls`` calls of ``name``."""
-    if stopped == "interrupted":
+    if stopped == INTERRUPTED:
         return CheckFailed(
             f"{name} did not return in time: the grader's timeout stopped it during call "
             f"{calls + 1} of this check (an endless loop?)"
+        )
+    if stopped == RAISED_INTERRUPT:
+        return CheckFailed(
+            f"{name} raised KeyboardInterrupt itself during call {calls + 1} of this check (the "
+            "grader's timeout did not stop it): a function must return its answer, not interrupt the check"
         )
     return ProtocolError(
         f"the kernel gave no answer for call {calls + 1} of {name}"

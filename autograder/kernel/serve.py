@@ -8,9 +8,10 @@ expression). ``REQUEST`` is a :func:`autograder.wire.dumps` text of::
 
 and the answer is the same kind of text of ``{"v": 1, "outcomes": {part: [...]}, "stopped": null}``:
 the :class:`~autograder.wire.Outcome` of every call each part got, until the program ended or was
-stopped (``"interrupted"``: the judge's timeout). Nothing the learner's code prints leaves the
-kernel while it runs. Whatever this function is replaced by, the judge reads its answer as untrusted
-data (:func:`autograder.wire.decode_outcomes`).
+stopped (the name of the exception that stopped the program: ``"KeyboardInterrupt"`` for the judge's
+interrupt and for one the learner's code raised alike, since only the judge knows whether it sent
+one). Nothing the learner's code prints leaves the kernel while it runs. Whatever this function is
+replaced by, the judge reads its answer as untrusted data (:func:`autograder.wire.decode_outcomes`).
 """
 
 from __future__ import annotations
@@ -50,7 +51,7 @@ def respond(request: dict, namespace: dict) -> dict:
     except CheckFailed:
         pass  # the learner's answer stopped the program; the judge's replay stops at the same place
     except KeyboardInterrupt:
-        stopped = "interrupted"
+        stopped = "KeyboardInterrupt"  # the judge's timeout, or the learner's code: the judge says which
     except Exception as exc:  # noqa: BLE001 - a learner's object that breaks the loop: the replay says how
         stopped = f"{type(exc).__name__}"
     return {

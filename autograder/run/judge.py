@@ -35,7 +35,7 @@ import nbformat
 
 from ..checks.common import VISIBLE_SEED
 from ..checks.kit import CHECKS, conceal
-from ..checks.transport import Answers, Learner, read_answers, request
+from ..checks.transport import Answers, Learner, read_answers, request, stopped_as_judged
 from ..errors import CheckFailed, ProtocolError
 from ..wire import LIMITS, dumps, loads
 
@@ -141,19 +141,24 @@ def hidden_seed(value: str | None) -> int:
 class KernelLearner(Learner):
     """The learner's functions in a running kernel, reached through its client ``kc`` (nbclient's
     asynchronous client) and manager ``km``; every call must end by ``deadline`` (monotonic seconds),
-    after which the kernel is interrupted and has ``probe`` seconds to answer."""
+    after which the kernel is interrupted and has ``probe`` seconds to answer. Whether a request
+    was cut short by that interrupt is this side's knowledge (``interrupted``), not the kernel's
+    word: a KeyboardInterrupt it did not send was raised by the learner's code."""
 
     def __init__(self, kc, km, deadline: float, probe: float, limits=LIMITS):
         self.kc, self.km, self.deadline, self.probe, self.limits = kc, km, deadline, probe, limits
         self.requests = 0
         self.seconds = 0.0
+        self.interrupted = False  # whether the last request's deadline passed and the kernel was interrupted
 
     def call(self, program: str, data, parts) -> Answers:
         started = time.perf_counter()
         self.requests += 1
+        self.interrupted = False
         try:
             text = self._answer(f"{_SERVE}({dumps(request(program, data, parts))!r})")
-            return read_answers(loads(text, self.limits), parts)
+            answers = read_answers(loads(text, self.limits), parts)
+            return answers._replace(stopped=stopped_as_judged(answers.stopped, self.interrupted))
         finally:
             self.seconds += time.perf_counter() - started
 
@@ -170,6 +175,7 @@ class KernelLearner(Learner):
         )
         reply = await self._reply(msg_id, self.deadline - time.monotonic())
         if reply is None:  # the cell's time is up: interrupt, then give it the probe's seconds
+            self.interrupted = True
             await ensure_async(self.km.interrupt_kernel())
             reply = await self._reply(msg_id, self.probe)
             if reply is None:

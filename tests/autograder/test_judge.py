@@ -75,6 +75,10 @@ def kf_update_returns_object(x, P, z, H, R):
     return object()
 
 
+def kf_update_raises_interrupt(x, P, z, H, R):
+    raise KeyboardInterrupt
+
+
 def range_bearing_H(x, landmark):
     dx, dy = landmark[0] - x[0], landmark[1] - x[1]
     r2 = dx * dx + dy * dy
@@ -186,6 +190,7 @@ SAME_MESSAGE = [
     ("check_kf_update", "kf_update_in_place"),
     ("check_kf_update", "kf_update_raises"),
     ("check_kf_update", "kf_update_returns_object"),
+    ("check_kf_update", "kf_update_raises_interrupt"),
     ("check_range_bearing_H", "range_bearing_H"),
     ("check_range_bearing_H", "range_bearing_H_transposed"),
     ("check_range_bearing_H", "range_bearing_H_sign"),
@@ -225,7 +230,20 @@ def test_a_call_that_hangs_fails_its_exercise_and_the_kernel_is_interrupted(kern
     verdict = judge_cell(judged_calls("check_kf_update(kf_update_hangs)"), learner, 1)
     assert not verdict.passed
     assert "did not return in time" in verdict.outputs[-1]["evalue"]
+    assert "raised KeyboardInterrupt" not in verdict.outputs[-1]["evalue"]
     # the kernel answers again: the next exercise is judged
+    assert judge_cell(judged_calls("check_kf_update(kf_update)"), _remote(kernel), 1).passed
+
+
+def test_a_function_that_raises_keyboard_interrupt_itself_is_not_called_a_timeout(kernel):
+    learner = _remote(kernel)
+    verdict = judge_cell(judged_calls("check_kf_update(kf_update_raises_interrupt)"), learner, 1)
+    message = verdict.outputs[-1]["evalue"]
+    assert not verdict.passed and verdict.outputs[-1]["ename"] == "CheckFailed"
+    assert message.startswith("kf_update_raises_interrupt raised KeyboardInterrupt itself during call 1"), (
+        message
+    )
+    assert "did not return in time" not in message and not learner.interrupted
     assert judge_cell(judged_calls("check_kf_update(kf_update)"), _remote(kernel), 1).passed
 
 
@@ -316,6 +334,41 @@ def test_forged_statuses_and_outputs_earn_nothing():
     for answer in forged:
         verdict = _grade(answer)
         assert verdict is None or not verdict.passed
+
+
+def _stopped(said):
+    """A kernel whose every answer holds no outcome and says it stopped because of ``said``."""
+
+    def answer(request, msg_id):
+        outcomes = {key: [] for key in request["parts"]}
+        return [reply(msg_id, answered(repr(dumps({"v": 1, "outcomes": outcomes, "stopped": said}))))]
+
+    return answer
+
+
+class SlowKernel(FakeKernel):
+    """Answers a request only once it is interrupted, as a kernel running an endless loop does."""
+
+    def __init__(self, answer):
+        super().__init__(lambda request, msg_id: self.held.extend(answer(request, msg_id)) or [])
+        self.held = []
+
+    def interrupt_kernel(self):
+        self.queue.extend(self.held)
+
+
+def test_only_the_judge_says_that_its_timeout_stopped_a_call():
+    import time
+
+    for said in ("interrupted", "KeyboardInterrupt"):  # the kernel's word, no interrupt sent
+        message = _grade(_stopped(said)).outputs[-1]["evalue"]
+        assert message.startswith("kf_update raised KeyboardInterrupt itself during call 1"), message
+    for said in ("KeyboardInterrupt", None, "ValueError"):  # the judge interrupted: whatever the kernel says
+        slow = SlowKernel(_stopped(said))
+        learner = KernelLearner(slow, slow, time.monotonic() + 0.2, 1.0)
+        verdict = judge_cell(judged_calls("check_kf_update(kf_update)"), learner, 7)
+        assert learner.interrupted and not verdict.passed
+        assert "did not return in time: the grader's timeout stopped it" in verdict.outputs[-1]["evalue"]
 
 
 def test_a_reply_to_a_request_never_sent_is_ignored():
