@@ -11,8 +11,9 @@ Output: ``--out`` (default ``./grading``) is an ordinary nbgrader course directo
 ``autograded/``, ``feedback/`` and ``gradebook.db`` (nbgrader's own SQLite gradebook) — so an
 instructor can continue in formgrader. Next to it:
 
-- ``grades.csv``: nbgrader's CSV export of the gradebook, untouched (every student in the input
-  is in the gradebook, so every student is in it);
+- ``grades.csv``: nbgrader's CSV export of the gradebook (every student in the input is in the
+  gradebook, so every student is in it), with a text cell that a spreadsheet would read as a
+  formula quoted, as in every CSV of the batch (:mod:`.report`);
 - ``report.csv``: the same rows with ``status`` (graded / rejected / failed / stopped / missing),
   ``reason``, ``flags`` (code worth a look: replacing numpy, the checker or IPython), the hidden
   inputs' ``seed`` and the file that was graded;

@@ -316,7 +316,7 @@ def _collect_student(base: Path, folder: str, sid: str, known: dict, releases, c
                 if not grade_ids(nb)
                 else ("its cells belong to no chapter of this course")
             )
-            out.append(Submission(sid, folder, path, guess, "rejected", f"{path.name}: {what}"))
+            out.append(Submission(sid, folder, path, guess, "rejected", f'file "{path.name}": {what}'))
             continue
         if guess and actual != guess:
             out.append(
@@ -326,7 +326,7 @@ def _collect_student(base: Path, folder: str, sid: str, known: dict, releases, c
                     path,
                     guess,
                     "rejected",
-                    f"{path.name} is named after {guess} but holds the exercises of {actual} "
+                    f'file "{path.name}" is named after {guess} but holds the exercises of {actual} '
                     "(a different assignment)",
                 )
             )

@@ -1,10 +1,33 @@
 """What the batch hands back: ``grades.csv`` (nbgrader's export), ``report.csv`` and
-``report.json`` (with status and reason), the LMS export and the summary table."""
+``report.json`` (with status and reason), the LMS export and the summary table.
+
+The three CSVs are opened in spreadsheets, and a cell that starts with ``=``, ``+``, ``-``, ``@``, a
+tab or a carriage return is a formula there (OWASP's "CSV injection"). Students choose some of the
+text in them: file and folder names (a reason quoting ``=HYPERLINK(...).ipynb``, the ``file``
+column), what their code raises or prints (reasons), their student id (a folder name, kept to
+letters, digits, ``_``, ``.`` and ``-`` by :mod:`.collect`, so it may start with ``-``; or whatever
+formgrader's gradebook holds, names and emails included, for ``ekf-course export``). So every cell
+is written through :func:`spreadsheet_cell`, column by column:
+
+- *number columns* (:data:`NUMBER_COLUMNS`: ``raw_score``, ``late_submission_penalty``, ``score``,
+  ``max_score``, ``seed``; in ``lms.csv`` every chapter and the total) hold numbers the grader
+  formats. A number, a negative one included, is written as it is; anything else in them is text.
+- *text columns*, all the others (``student_id``, names, ``email``, ``assignment``, the dates,
+  ``status``, ``reason``, ``flags``, ``file``, ``feedback``; ``Student`` and ``SIS Login ID``) get a
+  leading ``'`` when they start with one of :data:`FORMULA_START`. A student id is text too: an id
+  starting with ``-`` or ``@`` then reads ``'-bob`` in every CSV, and an LMS import does not match it,
+  which the instructor sees, rather than a formula running in the instructor's spreadsheet.
+
+``grades.csv`` is nbgrader's ``CsvExportPlugin`` output, written again through the same rule (the
+same columns and values, each line ending in a line feed as nbgrader's do). ``report.json`` is not
+a spreadsheet's input: it keeps every string as it is.
+"""
 
 from __future__ import annotations
 
 import csv
 import json
+import re
 from pathlib import Path
 
 from .collect import Submission, _rel
@@ -13,6 +36,34 @@ from .job import COURSE_ID, UNPROTECTED, _ensure_path
 STATUSES = ("graded", "rejected", "failed", "stopped", "missing")
 
 _RANK = {"graded": 0, "failed": 1, "stopped": 2, "rejected": 3, "missing": 4, "pending": 5}
+
+#: The first characters that make a spreadsheet read a cell as a formula (OWASP, "CSV Injection").
+FORMULA_START = ("=", "+", "-", "@", "\t", "\r")
+
+#: The columns of grades.csv and report.csv that hold numbers (lms.csv: all but the two ids).
+NUMBER_COLUMNS = frozenset({"raw_score", "late_submission_penalty", "score", "max_score", "seed"})
+
+_NUMBER = re.compile(r"-?\d+(\.\d*)?([eE][-+]?\d+)?")
+
+
+def spreadsheet_cell(value, number: bool = False) -> str:
+    """``value`` as a CSV cell no spreadsheet evaluates: text that starts with one of
+    :data:`FORMULA_START` gets a leading ``'``. In a number column (``number``) a number
+    (``-0.5``, ``7``, ``1e+06``) is kept as it is; anything else there is treated as text."""
+    text = "" if value is None else str(value)
+    if number and _NUMBER.fullmatch(text):
+        return text
+    return "'" + text if text.startswith(FORMULA_START) else text
+
+
+def _write_csv(path: Path, fields: list[str], rows, numbers=NUMBER_COLUMNS, **dialect) -> None:
+    """``rows`` (dicts over ``fields``) as a CSV with a header, every cell through
+    :func:`spreadsheet_cell` (``numbers``: the number columns)."""
+    with open(path, "w", newline="", encoding="utf-8") as fh:
+        writer = csv.DictWriter(fh, fieldnames=fields, **dialect)
+        writer.writeheader()
+        for row in rows:
+            writer.writerow({k: spreadsheet_cell(v, k in numbers) for k, v in row.items()})
 
 
 def _primary(subs: list[Submission]) -> tuple[dict, list[Submission]]:
@@ -26,9 +77,10 @@ def _primary(subs: list[Submission]) -> tuple[dict, list[Submission]]:
 
 
 def _export(out: Path, subs: list[Submission], maxima: dict, sandbox: bool = True) -> None:
-    """grades.csv through nbgrader's exporter; report.csv = its rows plus status and reason, then a
-    row for every file that speaks for no (student, chapter) of the gradebook; report.json, every
-    submission in full. Without a sandbox every reason starts with :data:`.job.UNPROTECTED`."""
+    """grades.csv through nbgrader's exporter (then written again, safe for a spreadsheet: the module
+    docstring); report.csv = its rows plus status and reason, then a row for every file that speaks
+    for no (student, chapter) of the gradebook; report.json, every submission in full. Without a
+    sandbox every reason starts with :data:`.job.UNPROTECTED`."""
     from nbgrader.api import Gradebook
     from nbgrader.plugins.export import CsvExportPlugin
 
@@ -36,12 +88,12 @@ def _export(out: Path, subs: list[Submission], maxima: dict, sandbox: bool = Tru
         CsvExportPlugin(to=str(out / "grades.csv")).export(gb)
     export_lms(out / "gradebook.db", out / LMS_CSV)
     with open(out / "grades.csv", newline="", encoding="utf-8") as fh:
-        rows = list(csv.DictReader(fh))
-    fields = list(rows[0].keys()) if rows else ["assignment", "student_id", "raw_score", "score", "max_score"]
-    with open(out / "report.csv", "w", newline="", encoding="utf-8") as fh:
-        writer = csv.DictWriter(fh, fieldnames=fields + REPORT_COLUMNS)
-        writer.writeheader()
-        writer.writerows(_report_rows(rows, fields, subs, maxima, "" if sandbox else f"{UNPROTECTED} | "))
+        reader = csv.DictReader(fh)
+        rows = list(reader)
+    fields = list(reader.fieldnames or ["assignment", "student_id", "raw_score", "score", "max_score"])
+    _write_csv(out / "grades.csv", fields, rows, lineterminator="\n")
+    mark = "" if sandbox else f"{UNPROTECTED} | "
+    _write_csv(out / "report.csv", fields + REPORT_COLUMNS, _report_rows(rows, fields, subs, maxima, mark))
     report = [_report_entry(s) for s in sorted(subs, key=_order)]
     (out / "report.json").write_text(json.dumps(report, indent=1, ensure_ascii=False), encoding="utf-8")
 
@@ -116,7 +168,8 @@ LMS_CSV = "lms.csv"
 def export_lms(db: Path, path: Path, course_id: str = COURSE_ID) -> list[dict]:
     """The gradebook as the CSV an LMS imports: the student id, one column per chapter (points, the
     chapter's maximum in the column's name), ``Total``; one row per student of the gradebook, a
-    chapter not submitted counting 0. Returns the rows written."""
+    chapter not submitted counting 0. The ids are text cells, the points numbers (module
+    docstring). Returns the rows, as the gradebook gives them."""
     from nbgrader.api import Gradebook, MissingEntry
 
     _ensure_path()  # a gradebook without its alembic_version table runs alembic when opened
@@ -139,10 +192,7 @@ def export_lms(db: Path, path: Path, course_id: str = COURSE_ID) -> list[dict]:
             row[f"Total ({sum(maxima.values()):g})"] = f"{total:g}"
             rows.append(row)
     fields = ["Student", LMS_ID, *heads.values(), f"Total ({sum(maxima.values()):g})"]
-    with open(path, "w", newline="", encoding="utf-8") as fh:
-        writer = csv.DictWriter(fh, fieldnames=fields)
-        writer.writeheader()
-        writer.writerows(rows)
+    _write_csv(path, fields, rows, numbers=frozenset(fields[2:]))
     return rows
 
 

@@ -91,7 +91,7 @@ def read_notebook(path: Path, caps: NotebookCaps | None = None, data: bytes | No
         data = json.loads(text)
     except json.JSONDecodeError as exc:
         raise NotebookProblem(
-            f"{path.name} is not a valid notebook: its JSON is broken at line {exc.lineno}, "
+            f'file "{path.name}" is not a valid notebook: its JSON is broken at line {exc.lineno}, '
             f"column {exc.colno} "
             f"({exc.msg}). Was it edited in a text editor, or cut short while saving?"
         ) from None
@@ -104,7 +104,7 @@ def read_notebook(path: Path, caps: NotebookCaps | None = None, data: bytes | No
         nb = nbformat.reads(text, as_version=4)
         nbformat.validate(nb)
     except Exception as exc:  # noqa: BLE001 - nbformat raises several kinds
-        raise NotebookProblem(f"{path.name} is not a valid notebook: {_first_line(exc)}") from None
+        raise NotebookProblem(f'file "{path.name}" is not a valid notebook: {_first_line(exc)}') from None
     caps.check(path.name, nb)
     return nb
 
