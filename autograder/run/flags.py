@@ -8,7 +8,28 @@ from __future__ import annotations
 import ast
 import re
 
-#: Code in a learner's cells worth an instructor's look (reported as flags, never scored).
+
+class _DottedAssignment:
+    """A pattern for assignments to an attribute of one of ``roots``: ``np.linalg.solve = f``, also
+    through a longer chain (``m.np.x = f``). One pass over the line: a dotted name is matched only
+    where it starts, and never re-tried from inside (a regular expression like
+    ``\\b(np|numpy)(\\.\\w+)+\\s*=`` takes time quadratic in a line of ``np.np.np...``)."""
+
+    _ASSIGNED = re.compile(r"(?<!\w)(?<!\w\.)(?>(?:\w+\.)+\w+)\s*=(?!=)")
+
+    def __init__(self, roots: set[str]):
+        self.roots = frozenset(roots)
+
+    def search(self, line: str) -> bool:
+        return any(
+            self.roots.intersection(m.group(0).rstrip("= \t").split(".")[:-1])
+            for m in self._ASSIGNED.finditer(line)
+        )
+
+
+#: Code in a learner's cells worth an instructor's look (reported as flags, never scored). Each
+#: pattern takes time linear in the line it reads (a learner's line can be megabytes long, and
+#: flags are found in the grading process, before any job's time limit applies).
 FLAG_PATTERNS = [
     (re.compile(r"showtraceback|showsyntaxerror"), "replaces IPython's traceback display"),
     (
@@ -23,8 +44,8 @@ FLAG_PATTERNS = [
         ),
         "patches IPython's shell class",
     ),
-    (re.compile(r"\b(np|numpy)(\.\w+)+\s*=[^=]"), "replaces a numpy function"),
-    (re.compile(r"\b(autograder|checks|ekf_ref|_fresh)(\.\w+)+\s*=[^=]"), "replaces part of the checker"),
+    (_DottedAssignment({"np", "numpy"}), "replaces a numpy function"),
+    (_DottedAssignment({"autograder", "checks", "ekf_ref", "_fresh"}), "replaces part of the checker"),
     (re.compile(r"\bsetattr\s*\(|__builtins__|\bbuiltins\b"), "patches objects or builtins"),
     (
         re.compile(
@@ -46,7 +67,8 @@ FLAG_PATTERNS = [
     (re.compile(r"__code__|__closure__|__globals__|gc\.get_referr"), "reaches into functions"),
     (re.compile(r"os\._exit|sys\.exit|\bexit\(\)|signal\.signal|os\.kill"), "exits or handles signals"),
     (
-        re.compile(r"\bopen\s*\(.*['\"]w|os\.remove|shutil\.rmtree|subprocess"),
+        # the first open( of the line, then a quote and w anywhere after it: one pass over the line
+        re.compile(r"^(?>.*?\bopen\s*\()[^\n]*['\"]w|os\.remove|shutil\.rmtree|subprocess"),
         "writes files or runs programs",
     ),
     (re.compile(r"sqlite|sqlalchemy|gradebook|\.db\b"), "opens a database (the gradebook?)"),
@@ -57,12 +79,27 @@ ALIAS_PATCH = "patches a module or class through an alias"
 _ALIAS_CALLS = {"type", "get_ipython", "__import__", "import_module", "getattr", "reload"}
 
 
+#: Characters of code read as syntax trees for :data:`ALIAS_PATCH`, in one cell and in a whole
+#: notebook. A chapter's longest cell is under 3,000 and its code under 32,000 in all; a tree takes
+#: about 200-600 bytes of memory and 6-9 µs per character of source (measured on 1 MB cells of one
+#: statement per line and of one long list), so these bound it to about 0.3 GB and 4 s at the worst. A
+#: cell past either limit is flagged as such, and its lines are still searched for
+#: :data:`FLAG_PATTERNS`.
+MAX_PARSED_CELL = 100_000
+MAX_PARSED_NOTEBOOK = 400_000
+TOO_LONG_TO_PARSE = "is too long to read for patched aliases"
+#: Flags reported for one notebook; past them, how many more there are.
+MAX_FLAGS = 50
+
+
 def _parse(source: str):
-    """The cell's syntax tree (IPython magics and shell lines blanked), or None."""
+    """The cell's syntax tree (IPython magics and shell lines blanked), or None when it has none: a
+    syntax error, or nesting deeper than the parser's own limits (``1+1+...+1`` ten thousand times
+    raises RecursionError in CPython's parser; a memory error is possible too)."""
     lines = ["" if line.lstrip().startswith(("%", "!")) else line for line in source.splitlines()]
     try:
         return ast.parse("\n".join(lines))
-    except (SyntaxError, ValueError):
+    except (SyntaxError, ValueError, RecursionError, MemoryError):
         return None
 
 
@@ -84,29 +121,32 @@ def _call_name(node) -> str | None:
 
 def _aliases(trees) -> set[str]:
     """Names bound to a module, a class or the shell anywhere in the notebook: imports, and
-    assignments from an attribute chain of one, ``sys.modules[...]``, ``type(...)``, ``get_ipython()``."""
-    names: set[str] = set()
-    changed = True
-    while changed:  # an alias of an alias, whatever the order of the cells
-        changed = False
-        for tree in trees:
-            for node in ast.walk(tree):
-                new = []
-                if isinstance(node, (ast.Import, ast.ImportFrom)):
-                    new = [(a.asname or a.name).split(".")[0] for a in node.names]
-                elif isinstance(node, (ast.Assign, ast.AnnAssign, ast.NamedExpr)) and node.value is not None:
-                    value = node.value
-                    root = _root(value)
-                    if _call_name(value) in _ALIAS_CALLS or (
-                        not isinstance(value, ast.Call) and isinstance(root, ast.Name) and root.id in names
-                    ):
-                        targets = node.targets if isinstance(node, ast.Assign) else [node.target]
-                        new = [t.id for t in targets if isinstance(t, ast.Name)]
-                for name in new:
-                    if name not in names:
-                        names.add(name)
-                        changed = True
-    return names
+    assignments from an attribute chain of one, ``sys.modules[...]``, ``type(...)``, ``get_ipython()``.
+
+    An alias of an alias counts, whatever the order of the cells: each assignment ``a = b.c`` is an
+    edge from ``b`` to ``a``, and the names reached from the imports and the alias calls are the
+    aliases (one walk over the trees, then over the edges)."""
+    seeds: set[str] = set()
+    edges: dict[str, list[str]] = {}
+    for tree in trees:
+        for node in ast.walk(tree):
+            if isinstance(node, (ast.Import, ast.ImportFrom)):
+                seeds.update((a.asname or a.name).split(".")[0] for a in node.names)
+            elif isinstance(node, (ast.Assign, ast.AnnAssign, ast.NamedExpr)) and node.value is not None:
+                targets = node.targets if isinstance(node, ast.Assign) else [node.target]
+                names = [t.id for t in targets if isinstance(t, ast.Name)]
+                value, root = node.value, _root(node.value)
+                if _call_name(value) in _ALIAS_CALLS:
+                    seeds.update(names)
+                elif not isinstance(value, ast.Call) and isinstance(root, ast.Name):
+                    edges.setdefault(root.id, []).extend(names)
+    aliases, todo = set(seeds), list(seeds)
+    while todo:
+        for name in edges.get(todo.pop(), ()):
+            if name not in aliases:
+                aliases.add(name)
+                todo.append(name)
+    return aliases
 
 
 def _targets(node):
@@ -148,12 +188,21 @@ def flags(nb, release=None) -> list[str]:
         for cell in release.cells:
             given.update(line.strip() for line in cell.source.splitlines())
     code = [(i, c) for i, c in enumerate(nb.cells) if c.cell_type == "code"]
-    trees = {i: _parse(c.source) for i, c in code}
+    trees, unread, budget = {}, set(), MAX_PARSED_NOTEBOOK
+    for i, c in code:
+        if len(c.source) > min(MAX_PARSED_CELL, budget):
+            trees[i] = None
+            unread.add(i)
+        else:
+            budget -= len(c.source)
+            trees[i] = _parse(c.source)
     aliases = _aliases([t for t in trees.values() if t is not None])
     found = []
     for index, cell in code:
         if cell.metadata.get("nbgrader", {}).get("locked"):
             continue
+        if index in unread:
+            found.append(f"cell {index + 1} {TOO_LONG_TO_PARSE}: {len(cell.source):,} characters")
         lines = cell.source.splitlines()
         patched = set(_alias_patch_lines(trees[index], aliases)) if trees[index] is not None else set()
         for number, line in enumerate(lines, start=1):
@@ -164,4 +213,7 @@ def flags(nb, release=None) -> list[str]:
             if number in patched and not hits:
                 hits.append(ALIAS_PATCH)
             found += [f"cell {index + 1} {what}: {text[:80]}" for what in hits]
-    return sorted(set(found), key=found.index)
+    unique = list(dict.fromkeys(found))
+    if len(unique) > MAX_FLAGS:
+        return [*unique[:MAX_FLAGS], f"... and {len(unique) - MAX_FLAGS:,} more flagged lines"]
+    return unique
