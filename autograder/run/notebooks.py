@@ -106,7 +106,64 @@ def read_notebook(path: Path, caps: NotebookCaps | None = None, data: bytes | No
     except Exception as exc:  # noqa: BLE001 - nbformat raises several kinds
         raise NotebookProblem(f"{path.name} is not a valid notebook: {_first_line(exc)}") from None
     caps.check(path.name, nb)
+    check_nbgrader_metadata(path.name, nb)
     return nb
+
+
+#: The types of the keys of a cell's ``metadata.nbgrader`` that the course reads (nbgrader's own
+#: schema, version 3); other keys are left to nbgrader.
+NBGRADER_KEYS = {
+    "grade_id": (str,),
+    "points": (int, float),
+    "grade": (bool,),
+    "solution": (bool,),
+    "locked": (bool,),
+    "task": (bool,),
+    "schema_version": (int,),
+    "cell_type": (str,),
+    "checksum": (str,),
+}
+
+
+def _kind(value) -> str:
+    return {dict: "an object", list: "a list", str: "text", bool: "true/false", type(None): "null"}.get(
+        type(value), "a number" if isinstance(value, (int, float)) else type(value).__name__
+    )
+
+
+def check_nbgrader_metadata(name: str, nb) -> None:
+    """Raise :class:`NotebookProblem` naming the first cell whose ``metadata.nbgrader`` is not what
+    nbgrader writes: not an object, or a key of :data:`NBGRADER_KEYS` of another type (a list as
+    ``grade_id``, text as ``points``), or points that are negative or not finite. nbformat does not
+    look inside it, and the grader reads it before any job runs."""
+    import math
+
+    for index, cell in enumerate(nb.cells, start=1):
+        if "nbgrader" not in cell.get("metadata", {}):
+            continue
+        meta = cell.metadata["nbgrader"]
+        fix = "was it edited outside Jupyter? Copy your answers into a fresh download of the lesson"
+        if not isinstance(meta, dict):
+            raise NotebookProblem(
+                f"{name} has broken nbgrader data in cell {index}: {_kind(meta)} where nbgrader "
+                f"writes an object ({fix})"
+            )
+        for key, types in NBGRADER_KEYS.items():
+            if key not in meta:
+                continue
+            value = meta[key]
+            wrong = not isinstance(value, types) or (bool not in types and isinstance(value, bool))
+            if not wrong and key == "points":
+                wrong = not math.isfinite(value) or value < 0
+            if wrong:
+                expected = {"grade_id": "text", "points": "a number of points, 0 or more"}.get(
+                    key, "text" if str in types else "a whole number" if int in types else "true/false"
+                )
+                number = isinstance(value, (int, float)) and not isinstance(value, bool)
+                raise NotebookProblem(
+                    f"{name} has broken nbgrader data in cell {index}: its {key} is "
+                    f"{repr(value) if number else _kind(value)}, expected {expected} ({fix})"
+                )
 
 
 def grade_ids(nb) -> list[str]:
