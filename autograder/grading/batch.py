@@ -188,8 +188,11 @@ def grade(
         seed = secrets.randbelow(2**31) if seed is None else int(seed)
         subs, releases_ = _collect_batch(submissions, root, log, caps)
         todo = [s for s in subs if s.status == "pending"]
-        assignments = sorted({s.assignment for s in subs if s.assignment})
-        runner.check(sorted({s.assignment for s in todo}), root, settings.sandbox, settings.limits)
+        # The gradebook and the exports hold the chapters with a notebook to grade: a file that was
+        # rejected adds no chapter (an empty ch09 file would give the whole class a ch09 of zero)
+        assignments = sorted({s.assignment for s in todo})
+        _say_rejected_only(subs, assignments, log)
+        runner.check(assignments, root, settings.sandbox, settings.limits)
         _directories(submissions, out, force)  # --force empties --out only once the batch can start
         log(
             f"grading {len(todo)} submissions of {len({s.student for s in subs})} students "
@@ -217,6 +220,13 @@ def grade(
     if not settings.sandbox:
         log(f"WARNING: {UNPROTECTED}.")
     return subs
+
+
+def _say_rejected_only(subs: list[Submission], assignments: list[str], log) -> None:
+    """Name the chapters that only rejected files were matched to (listed in report.csv only)."""
+    only = sorted({s.assignment for s in subs if s.assignment and s.assignment not in assignments})
+    for name in only:
+        log(f"{name}: every file for it was rejected; it is left out of the gradebook (see report.csv)")
 
 
 def _directories(submissions, out, force: bool, clear: bool = True) -> tuple[Path, Path]:

@@ -309,43 +309,61 @@ def _collect_student(base: Path, folder: str, sid: str, known: dict, releases, c
         except NotebookProblem as exc:
             out.append(Submission(sid, folder, path, guess, "rejected", str(exc)))
             continue
-        actual = identify(nb, known)
-        if actual is None:
-            what = (
-                "no nbgrader cells: was it copied into a new notebook?"
-                if not grade_ids(nb)
-                else ("its cells belong to no chapter of this course")
+        try:
+            sub = _matched(sid, folder, path, guess, nb, known, releases)
+        except Exception as exc:  # noqa: BLE001 - one student's file never stops the class's batch
+            why = " ".join(str(exc).split())[:200]
+            sub = Submission(
+                sid,
+                folder,
+                path,
+                guess,
+                "rejected",
+                f"the grader could not read {path.name} ({type(exc).__name__}: {why}): not graded, "
+                "look at it by hand",
             )
-            out.append(Submission(sid, folder, path, guess, "rejected", f"{path.name}: {what}"))
+        if sub.status == "rejected":
+            out.append(sub)
             continue
-        if guess and actual != guess:
-            out.append(
-                Submission(
-                    sid,
-                    folder,
-                    path,
-                    guess,
-                    "rejected",
-                    f"{path.name} is named after {guess} but holds the exercises of {actual} "
-                    "(a different assignment)",
-                )
-            )
-            continue
-        sub = Submission(sid, folder, path, actual, flags=flags(nb, (releases or {}).get(actual)))
-        sub.ids = set(grade_ids(nb))
         sub.source = (base, rel, st)
         sub.digest = hashlib.sha256(data).hexdigest()
         sub.stamp = stamp
-        previous = chosen.get(actual)
-        if previous is None or _preferred(sub.path, previous.path, actual):
+        previous = chosen.get(sub.assignment)
+        if previous is None or _preferred(sub.path, previous.path, sub.assignment):
             if previous is not None:
                 sub.reason = f"also found {previous.path.name} (not graded)"
-            chosen[actual] = sub
+            chosen[sub.assignment] = sub
         else:
             previous.reason = (
                 previous.reason + "; " if previous.reason else ""
             ) + f"also found {path.name} (not graded)"
     return out + list(chosen.values())
+
+
+def _matched(sid, folder, path: Path, guess, nb, known: dict, releases) -> Submission:
+    """The submission of a readable notebook: matched to its chapter by its cells, with its flags,
+    or rejected when its cells belong to no chapter or to another than its name says."""
+    actual = identify(nb, known)
+    if actual is None:
+        what = (
+            "no nbgrader cells: was it copied into a new notebook?"
+            if not grade_ids(nb)
+            else ("its cells belong to no chapter of this course")
+        )
+        return Submission(sid, folder, path, guess, "rejected", f"{path.name}: {what}")
+    if guess and actual != guess:
+        return Submission(
+            sid,
+            folder,
+            path,
+            guess,
+            "rejected",
+            f"{path.name} is named after {guess} but holds the exercises of {actual} "
+            "(a different assignment)",
+        )
+    sub = Submission(sid, folder, path, actual, flags=flags(nb, (releases or {}).get(actual)))
+    sub.ids = set(grade_ids(nb))
+    return sub
 
 
 def _submitted_bytes(sub: Submission, caps: NotebookCaps | None = None) -> bytes:
