@@ -386,3 +386,32 @@ def test_the_job_wall_clock_is_a_fixed_ceiling_not_the_cell_timeout_times_the_ce
     assert "(--job-timeout)" in row["reason"]
     assert float(row["score"]) == 7.0, row["reason"]  # its tests ran before the added cells
     assert seconds < 40 + 30, seconds  # the ceiling, and the batch's own start and export
+
+
+# --- a rejected file and the exports -------------------------------------------------------------------------
+
+
+@pytest.mark.slow
+def test_a_rejected_file_adds_no_chapter_to_the_gradebook_or_the_exports(tmp_path, ch):
+    # An empty ch09 file beside one student's ch01 gave every classmate a ch09 of 0 in grades.csv and
+    # lms.csv (importing that lms.csv would have written zeros over the class's ch09 grades).
+    other = "ch09_debugging"
+    _put(tmp_path / "subs" / "alice", fx.correct(ch))
+    _put(tmp_path / "subs" / "bob", fx.correct(ch))
+    (tmp_path / "subs" / "bob" / f"{other}.ipynb").write_bytes(b"")
+    run = ekf_course("grade", str(tmp_path / "subs"), "--out", str(tmp_path / "out"), "--seed", SEED)
+    assert run.returncode == 0 and "Traceback" not in run.stdout + run.stderr, run.stdout[-2000:]
+    assert f"{other}: every file for it was rejected; it is left out of the gradebook" in run.stdout
+    out = tmp_path / "out"
+    for name in ("grades.csv", "lms.csv"):
+        text = (out / name).read_text(encoding="utf-8")
+        assert other not in text and CH in text, (name, text)
+    with open(out / "report.csv", newline="", encoding="utf-8") as fh:
+        rows = list(csv.DictReader(fh))
+    (rejected,) = [r for r in rows if r["assignment"] == other]
+    assert rejected["student_id"] == "bob" and rejected["status"] == "rejected"
+    assert "is empty" in rejected["reason"]
+    assert {(r["student_id"], r["status"], r["score"]) for r in rows if r["assignment"] == CH} == {
+        ("alice", "graded", "7.0"),
+        ("bob", "graded", "7.0"),
+    }
