@@ -67,7 +67,17 @@ def worst_entry(got, want) -> tuple:
 SYMMETRY_TOL = 1e-9
 
 
-def is_symmetric(P, tol: float = SYMMETRY_TOL) -> bool:
+#: An answer computed in single (or half) precision is symmetric to this many of its type's rounding
+#: steps: a float32 ``F @ P @ F.T + Q`` or Joseph form is off its transpose by a few of them.
+SYMMETRY_ULPS = 64
+
+
+def is_symmetric(P, tol: float = SYMMETRY_TOL, dtype=None) -> bool:
+    """Whether ``P`` equals its transpose to ``tol`` of its largest entry (at least 1), or, for an
+    answer that came back in a coarser float type ``dtype``, to :data:`SYMMETRY_ULPS` of that type's
+    rounding steps (the tolerance policy: a right answer in single precision passes)."""
+    if dtype is not None and np.dtype(dtype).kind == "f":
+        tol = max(tol, SYMMETRY_ULPS * float(np.finfo(dtype).eps))
     return bool(np.max(np.abs(P - P.T)) <= tol * max(1.0, float(np.max(np.abs(P)))))
 
 

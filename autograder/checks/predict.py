@@ -142,7 +142,7 @@ KF_TOL = Tol(KF_ATOL, KF_RTOL)
 def _symmetric_P(index: int, what: str = "P") -> Condition:
     """A right answer's covariance (part ``index``) is symmetric: the next step relies on it."""
     return Condition(
-        lambda a, c: is_symmetric(a.parts[index]),
+        lambda a, c: is_symmetric(a.parts[index], dtype=a.dtype),
         lambda name, label: f"{name} on {label}: {what} is not symmetric",
     )
 
@@ -339,6 +339,16 @@ COV_MISTAKES = [
     Mistake(
         "F is missing: the covariance must go through the Jacobian, F P Fᵀ + Q, not P + Q",
         lambda c: c.P + c.Q,
+    ),
+    Mistake(
+        "`*` multiplies entry by entry: the matrix product is `@`, P_pred = F @ P @ F.T + Q",
+        lambda c: _F(c) * c.P * _F(c).T + c.Q,
+    ),
+    Mistake(
+        "only Q's diagonal is added (`Q * np.eye(n)` keeps the diagonal entry by entry): add Q whole, "
+        "F P Fᵀ + Q",
+        lambda c: _sandwich(_F(c), c) - c.Q + c.Q * np.eye(c.Q.shape[0]),
+        lambda c: bool(np.any(c.Q - np.diag(np.diag(c.Q)))),
     ),
     Mistake(
         "the covariance ignores the F_jac you were given and uses the unicycle's Jacobian: call F_jac(x, u), "

@@ -77,7 +77,7 @@ def kf_update_cases(seed: int) -> list[Case]:
 
 def _symmetric(index: int, what: str, fix: str) -> Condition:
     return Condition(
-        lambda a, c: is_symmetric(a.parts[index]),
+        lambda a, c: is_symmetric(a.parts[index], dtype=a.dtype),
         lambda name, label: f"{name} on {label}: {what} is not symmetric ({fix})",
     )
 

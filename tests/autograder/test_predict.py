@@ -177,6 +177,30 @@ def predict_not_implemented(x, P, u, Q, f, F_jac):
     raise NotImplementedError()
 
 
+def predict_float32(x, P, u, Q, f, F_jac):
+    # computed in single precision: F P Fᵀ is then off its transpose by a few float32 rounding steps
+    F = np.asarray(F_jac(x, u), np.float32)
+    P32, Q32 = np.asarray(P, np.float32), np.asarray(Q, np.float32)
+    return np.asarray(f(x, u), np.float32), F @ P32 @ F.T + Q32
+
+
+def predict_asymmetric_by_1e7(x, P, u, Q, f, F_jac):
+    # float64, off its transpose by 1e-7 of its largest entry: more than rounding in float64
+    F = F_jac(x, u)
+    P_pred = F @ P @ F.T + Q
+    P_pred[0, 1] += 1e-7 * np.max(np.abs(P_pred))
+    return f(x, u), P_pred
+
+
+def test_a_right_predict_in_single_precision_passes_and_its_rounding_is_not_called_asymmetric():
+    # The tolerance policy accepts a right float32 answer; its P was failed as "not symmetric"
+    passes_everywhere(check_ekf_predict, [predict_float32], SEEDS[:10], "✓ ekf_predict matches")
+
+
+def test_a_float64_predict_off_its_transpose_by_more_than_rounding_is_still_asymmetric():
+    fails(check_ekf_predict, predict_asymmetric_by_1e7, "P_pred is not symmetric")
+
+
 def test_predict_check_passes_the_reference():
     passes_everywhere(check_ekf_predict, [predict_ok], SEEDS, "✓ ekf_predict matches")
 
@@ -293,3 +317,18 @@ def test_kf_predict_puts_its_diagnosis_before_the_numbers():
 
 def test_ekf_predict_puts_its_diagnosis_before_the_numbers():
     diagnosed(check_ekf_predict, predict_F_at_predicted, "F is evaluated at the predicted state")
+
+
+def predict_entry_by_entry(x, P, u, Q, f, F_jac):
+    F = F_jac(x, u)
+    return f(x, u), F * P * F.T + Q
+
+
+def predict_Q_diagonal_only(x, P, u, Q, f, F_jac):
+    F = F_jac(x, u)
+    return f(x, u), F @ P @ F.T + Q * np.eye(3)
+
+
+def test_predict_check_names_entry_by_entry_products_and_a_diagonal_Q():
+    fails(check_ekf_predict, predict_entry_by_entry, "`*` multiplies entry by entry", "F @ P @ F.T + Q")
+    fails(check_ekf_predict, predict_Q_diagonal_only, "only Q's diagonal is added")
