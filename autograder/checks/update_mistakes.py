@@ -124,10 +124,18 @@ GAIN_RECIPROCAL_S = Mistake(
     lambda c: c.P @ c.H.T @ (1 / c.S),
     close=_alike_or_blown_up,
 )
+#: R inverted where S belongs (``P @ H.T @ inv(R)``, ``P * H / R``): the gain weighs the prediction's
+#: doubt against the sensor's, S = H P Hᵀ + R holds both.
+GAIN_R_FOR_S = Mistake(
+    "R is used where S belongs: the gain divides by the innovation covariance S = H P Hᵀ + R, the "
+    "prediction's doubt and the sensor's together, not by R alone: K = P Hᵀ S⁻¹",
+    lambda c: c.P @ c.H.T @ np.linalg.inv(c.R),
+)
 #: Ways to get the gain K = P Hᵀ S⁻¹ wrong, as chapter 1 names them.
 KF_GAIN_MISTAKES = [
     Mistake("K = P Hᵀ S: S must be inverted, K = P Hᵀ S⁻¹", lambda c: c.P @ c.H.T @ c.S),
     Mistake("R is missing from S: S = H P Hᵀ + R", lambda c: c.P @ c.H.T @ np.linalg.inv(c.H @ c.P @ c.H.T)),
+    GAIN_R_FOR_S,
     *R_SCALED,
     GAIN_WITHOUT_P,
     Mistake(
@@ -190,6 +198,7 @@ KF_UPDATE_COVARIANCE_MISTAKES = [
 #: S[0, 0] alone, 1/S).
 GAIN_MISTAKES = [
     Mistake("R is missing from S = H P Hᵀ + R", lambda c: c.P @ c.H.T @ np.linalg.inv(c.H @ c.P @ c.H.T)),
+    GAIN_R_FOR_S,
     Mistake("S is multiplied, not inverted: K = P Hᵀ S⁻¹", lambda c: c.P @ c.H.T @ c.S),
     GAIN_ENTRYWISE_INVERSE,
     Mistake(
@@ -368,10 +377,30 @@ EKF_UPDATE_MEAN_MISTAKES = [
     *(m.then(lambda c, K: c.x + K @ c.y) for m in KF_GAIN_MISTAKES),
     *innovation_mistakes("z − h(x̂⁻)"),
 ]
+
+
 #: Ways to get the covariance update wrong once the mean (so S and K) is right: chapter 5's words,
 #: then the rest of chapter 1's.
+def _H_at_updated(joseph: bool) -> Callable:
+    """P⁺ with H taken again at the updated mean (K, the mean and the rest right), in the simple
+    form (I − K H) P or the Joseph form."""
+
+    def compute(c) -> np.ndarray:
+        A = c.eye - c.K @ np.asarray(c.H_jac(c.x + c.K @ c.y), dtype=float)
+        return A @ c.P @ A.T + c.K @ c.R @ c.K.T if joseph else A @ c.P
+
+    return compute
+
+
+H_AT_UPDATED = (
+    "H is taken again at the updated x for P_new: the whole update uses the one H = H_jac(x̂⁻) at the "
+    "predicted state, the one the gain was computed with"
+)
+
+
 EKF_UPDATE_COVARIANCE_MISTAKES = [
     Mistake("the sign in (I − K H) is flipped: P⁺ = (I − K H) P", lambda c: (c.eye + c.K @ c.H) @ c.P),
+    *(Mistake(H_AT_UPDATED, _H_at_updated(j), lambda c: hasattr(c, "H_jac")) for j in (False, True)),
     Mistake(
         "the Joseph form is missing its + K R Kᵀ term",
         lambda c: (c.eye - c.K @ c.H) @ c.P @ (c.eye - c.K @ c.H).T,

@@ -203,6 +203,24 @@ def test_scalar_update_catches_a_wrap_on_one_side_only_at_any_seed(answer, seed)
 # --- ekf_update -------------------------------------------------------------------------------------------
 
 
+def update_float32_joseph(x, P, z, R, h, H_jac):
+    # the Joseph form in single precision, not symmetrized: symmetric to float32's rounding only
+    f32 = lambda a: np.asarray(a, np.float32)  # noqa: E731
+    H, P32, R32 = f32(H_jac(x)), f32(P), f32(R)
+    y = f32(z) - f32(h(x))
+    y[1] = ekf_ref.wrap_angle(float(y[1]))
+    S = H @ P32 @ H.T + R32
+    K = np.linalg.solve(S, H @ P32).T
+    A = np.eye(3, dtype=np.float32) - K @ H
+    return f32(x) + K @ y, A @ P32 @ A.T + K @ R32 @ K.T
+
+
+def test_a_right_update_in_single_precision_passes():
+    passes_everywhere(
+        check_ekf_update, [update_float32_joseph], EKF_SEEDS[:10], "matches the reference update"
+    )
+
+
 def update_right(x, P, z, R, h, H_jac):
     H = H_jac(x)
     y = z - h(x)
@@ -560,3 +578,42 @@ def test_scalar_update_names_a_scaled_R():
         return x + K * ekf_ref.wrap_angle(z - z_pred), (1 - K * H) * P, K
 
     diagnosed(check_scalar_update, r_over_10, "S has R/10 where it needs R")
+
+
+# --- R where S belongs, H taken again at the updated state ----------------------------------------------
+
+R_FOR_S = "R is used where S belongs"
+
+
+def test_a_gain_with_R_where_S_belongs_is_named_in_every_update():
+    def kf(x, P, z, H, R):
+        K = P @ H.T @ np.linalg.inv(R)
+        return x + K @ (z - H @ x), (np.eye(len(x)) - K @ H) @ P
+
+    def scalar(x, P, z, z_pred, H, R):
+        K = P * H / R
+        return x + K * ekf_ref.wrap_angle(z - z_pred), (1 - K * H) * P, K
+
+    def ekf(x, P, z, R, h, H_jac):
+        H, y = H_jac(x), z - h(x)
+        y[1] = ekf_ref.wrap_angle(y[1])
+        K = P @ H.T @ np.linalg.inv(R)
+        return x + K @ y, (np.eye(3) - K @ H) @ P
+
+    fails(check_kf_update, kf, R_FOR_S)
+    fails(check_scalar_update, scalar, R_FOR_S)
+    fails(check_ekf_update, ekf, R_FOR_S)
+    fails(check_kalman_gain, lambda P, H, R: P @ H.T @ np.linalg.inv(R), R_FOR_S)
+
+
+@pytest.mark.parametrize("joseph", [False, True], ids=["simple form", "Joseph form"])
+def test_an_update_that_takes_H_again_at_the_updated_state_is_named(joseph):
+    def update(x, P, z, R, h, H_jac):
+        H, y = H_jac(x), z - h(x)
+        y[1] = ekf_ref.wrap_angle(y[1])
+        K = np.linalg.solve(H @ P @ H.T + R, H @ P).T
+        x_new = x + K @ y
+        A = np.eye(3) - K @ H_jac(x_new)
+        return x_new, (A @ P @ A.T + K @ R @ K.T) if joseph else A @ P
+
+    fails(check_ekf_update, update, "H is taken again at the updated x for P_new")
