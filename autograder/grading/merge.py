@@ -42,16 +42,30 @@ def _describe(sub: Submission, exercises: list[dict], problems: list[str]) -> st
     return " | ".join(parts)
 
 
+#: The last line of a Python traceback: ``module.path.Name: message``.
+_RAISED = re.compile(r"^\s*((?:[A-Za-z_]\w*\.)*[A-Z]\w*): (.+)$")
+#: nbgrader's words for a graded cell the assignment does not have, and what they mean for a reader.
+_NO_SUCH_CELL = re.compile(r"No such (grade|solution|source|task) cell: [^/\s]+/[^/\s]+/(\S+)")
+
+
 def _nbgrader_error(result: dict) -> str:
-    """The exception that made nbgrader give up on a submission, from its log."""
+    """The exception that made nbgrader give up on a submission, from its log: the last traceback's
+    own line (not nbgrader's "see the above traceback"), said plainly where nbgrader's words are its
+    database's (a cell the assignment does not know)."""
     text = (result.get("log") or "") + "\n" + (result.get("error") or "")
     found = [
-        line.strip()
-        for line in text.splitlines()
-        if re.match(r"^\s*[\w.]*(Error|Exception)\b.*", line) and "NbGraderException" not in line
+        m for m in map(_RAISED.match, text.splitlines()) if m and not m.group(1).endswith("NbGraderException")
     ]
     if found:
-        return found[-1][:300]
+        name, message = found[-1].group(1).rsplit(".", 1)[-1], found[-1].group(2).strip()
+        cell = _NO_SUCH_CELL.search(message)
+        if cell:
+            kind = {"grade": "graded"}.get(cell.group(1), cell.group(1))
+            return (
+                f"the nbgrader metadata of cell {cell.group(2)} was changed: it claims to be a {kind} "
+                "cell, which the chapter's cell of that name is not"
+            )
+        return f"{name}: {message}"[:300]
     errors = [line for line in text.splitlines() if "ERROR" in line]
     return errors[-1].split("]", 1)[-1].strip()[:300] if errors else "no details"
 

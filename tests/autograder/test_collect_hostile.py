@@ -260,3 +260,31 @@ def test_flags_are_capped_and_say_how_many_more():
     found = flagging.flags(_code_notebook(lines))
     assert len(found) == flagging.MAX_FLAGS + 1
     assert found[-1].startswith("... and ") and found[-1].endswith(" more flagged lines")
+
+
+# --- what nbgrader said when it gave up ----------------------------------------------------------------
+
+NBGRADER_GAVE_UP = """[INFO] Overwriting files with master versions from the source directory
+    Traceback (most recent call last):
+      File ".../nbgrader/api.py", line 1846, in find_graded_cell
+        raise MissingEntry("No such grade cell: {}/{}/{}".format(assignment, notebook, name))
+    nbgrader.api.MissingEntry: No such grade cell: ch01_kf_recap/ch01_kf_recap/ex1_kf_predict
+
+[ERROR] There was an error processing assignment 'ch01_kf_recap' for student 'm4'
+[ERROR] Please see the the above traceback for details on the specific errors on the above failures.
+"""
+
+
+def test_nbgrader_giving_up_is_reported_by_its_traceback_not_by_see_the_above():
+    from autograder.grading.merge import _nbgrader_error
+
+    error = "nbgrader.converters.base.NbGraderException: Please see the the above traceback for details"
+    said = _nbgrader_error({"log": NBGRADER_GAVE_UP, "error": error})
+    assert said == (
+        "the nbgrader metadata of cell ex1_kf_predict was changed: it claims to be a graded cell, which "
+        "the chapter's cell of that name is not"
+    )
+    assert _nbgrader_error({"log": "  File x\n    numpy.linalg.LinAlgError: Singular matrix\n"}) == (
+        "LinAlgError: Singular matrix"
+    )
+    assert _nbgrader_error({"log": "[ERROR] the database is locked"}) == "the database is locked"
