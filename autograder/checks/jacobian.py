@@ -10,6 +10,7 @@ evaluated at the wrong state, or the whole matrix transposed.
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Callable, Sequence
 from typing import NamedTuple
 
@@ -179,7 +180,8 @@ def jacobian_verdict(
         lambda p: p.fd.T,
         lambda p: m == n,
     )
-    why = diagnose(yours, fds, cases, [transposed, *mistakes], close=_all_close, across=True)
+    permuted = permutation_mistakes(out_names, in_names)
+    why = diagnose(yours, fds, cases, [transposed, *permuted, *mistakes], close=_all_close, across=True)
     if why:
         raise CheckFailed(f"{name} {why}")
 
@@ -205,6 +207,39 @@ def jacobian_verdict(
     raise failure(
         f"{name} is wrong in {len(lines)} of {m * n} entries: {summary}", f"Entry by entry ({where}):", *lines
     )
+
+
+def _order(names: Sequence[str], perm: Sequence[int], what: str) -> str:
+    """How rows or columns in the order ``perm`` are told: two swapped by name, else the order."""
+    moved = [k for k, p in enumerate(perm) if p != k]
+    if len(moved) == 2:
+        a, b = (names[k] for k in moved)
+        return f"{what} {a} and {b} swapped"
+    return f"{what} in the order ({', '.join(names[p] for p in perm)})"
+
+
+def permutation_mistakes(out_names: Sequence[str], in_names: Sequence[str]) -> list[Mistake]:
+    """A Jacobian with its rows, or its columns, in another order: every other order of either, each
+    named with the order it should have (rows are outputs, columns are inputs)."""
+    rows_are = f"row i is output i ({', '.join(out_names)}), column j is input j ({', '.join(in_names)})"
+    out = []
+    for perm in itertools.permutations(range(len(out_names))):
+        if list(perm) != sorted(perm):
+            out.append(
+                Mistake(
+                    f"has {_order(out_names, perm, 'the rows')}: {rows_are}",
+                    lambda p, perm=perm: p.fd[list(perm), :],
+                )
+            )
+    for perm in itertools.permutations(range(len(in_names))):
+        if list(perm) != sorted(perm):
+            out.append(
+                Mistake(
+                    f"has {_order(in_names, perm, 'the columns')}: {rows_are}",
+                    lambda p, perm=perm: p.fd[:, list(perm)],
+                )
+            )
+    return out
 
 
 def _jacobians_at(fn: Fn, model: Callable, points, shape: tuple, describe):
@@ -323,6 +358,45 @@ def _after_turn(args):
     return (np.array([x[0], x[1], x[2] + u[1]]), u)
 
 
+def _unicycle_F(args, *, heading=None, swap=False, controls=False) -> np.ndarray:
+    """The unicycle's F at ``args`` = (x, u), computed the way a slip computes it: ``heading`` applied
+    to θ before its sin and cos, sin and cos ``swap``-ped, or v and ω exchanged (``controls``)."""
+    x, u = (np.asarray(a, dtype=float) for a in args)
+    th = x[2] if heading is None else heading(x[2])
+    v = u[1] if controls else u[0]
+    c, s = np.cos(th), np.sin(th)
+    if swap:
+        c, s = s, c
+    return np.array([[1.0, 0.0, -v * s], [0.0, 1.0, v * c], [0.0, 0.0, 1.0]])
+
+
+#: The slips of a unicycle_F, each as the F it returns at a point (named instead of the entries).
+UNICYCLE_F_MISTAKES = [
+    Mistake(
+        "is evaluated at the heading after the turn (θ + ω) instead of the current heading θ",
+        lambda p: fd_at(ekf_ref.unicycle_f, _after_turn(p.args)),
+    ),
+    Mistake(
+        "treats the heading as degrees (np.deg2rad / np.radians applied to θ): θ is already in radians, "
+        "so take np.sin(θ) and np.cos(θ) directly",
+        lambda p: _unicycle_F(p.args, heading=np.deg2rad),
+    ),
+    Mistake(
+        "takes sin and cos of the heading in degrees (np.degrees applied to θ): θ is in radians, and "
+        "np.sin and np.cos take radians",
+        lambda p: _unicycle_F(p.args, heading=np.rad2deg),
+    ),
+    Mistake(
+        "has cos and sin swapped: ∂x'/∂θ = −v sin θ and ∂y'/∂θ = v cos θ (x' = x + v cos θ, y' = y + v sin θ)",
+        lambda p: _unicycle_F(p.args, swap=True),
+    ),
+    Mistake(
+        "uses ω where v belongs: u = (v, ω), so v = u[0] and ω = u[1] (∂x'/∂θ = −v sin θ, ∂y'/∂θ = v cos θ)",
+        lambda p: _unicycle_F(p.args, controls=True),
+    ),
+]
+
+
 @check("check_unicycle_F", ("unicycle_F",))
 def check_unicycle_F(learner, seed: int, names=("unicycle_F",)) -> str:
     """A learner's ``unicycle_F(x, u)`` at the lesson's pose (2, 1, 30°), v = 1, and random ones."""
@@ -335,12 +409,7 @@ def check_unicycle_F(learner, seed: int, names=("unicycle_F",)) -> str:
         in_names=("x", "y", "θ"),
         out_names=("x'", "y'", "θ'"),
         describe=lambda a: f"{_pose_text(a[0])}, u [{a[1][0]:.2f}, {a[1][1]:.2f}]",
-        mistakes=[
-            Mistake(
-                "is evaluated at the heading after the turn (θ + ω) instead of the current heading θ",
-                lambda p: fd_at(ekf_ref.unicycle_f, _after_turn(p.args)),
-            )
-        ],
+        mistakes=UNICYCLE_F_MISTAKES,
         seed=seed,
         factors=UNICYCLE_FACTORS,
     )

@@ -12,6 +12,8 @@ from east instead of from the robot's heading, offsets taken robot-minus-landmar
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 
 import ekf_ref
@@ -141,6 +143,10 @@ def random_motion_cases(rng: np.random.Generator, n: int = 12) -> list[tuple[np.
     return out
 
 
+#: A move whose new heading is exactly π in float64: (−π, π] keeps it, [−π, π) sends it to −π.
+ARRIVES_AT_PI = (np.array([1.0, 2.0, np.deg2rad(170.0)]), np.array([1.0, np.deg2rad(10.0)]))
+
+
 def unicycle_cases(seed: int) -> list[Case]:
     """The lesson's drive at 30° (and with a turn), a turn across ±π from either side, random moves."""
     cases = [
@@ -155,6 +161,8 @@ def unicycle_cases(seed: int) -> list[Case]:
             "heading −170°, turning −20° (to 170°)",
             (np.array([1.0, 2.0, np.deg2rad(-170.0)]), np.array([1.0, np.deg2rad(-20.0)])),
         ),
+        # a turn onto exactly π (170° + 10° is π in float64), which a wrap into [−π, π) sends to −π
+        ("heading 170°, turning +10° (to exactly 180°)", ARRIVES_AT_PI),
     ]
     cases += [
         (f"random case {k} (seed {seed})", c)
@@ -178,6 +186,26 @@ def wrapped(index: int, text: str) -> Condition:
         return -np.pi - slack < a <= np.pi + slack
 
     return Condition(holds, lambda name, label: f"{name} on {label}: {text}")
+
+
+#: What a heading of π sent to −π is told: the wording of chapter 8's wrap_angle check.
+PI_TO_MINUS_PI = (
+    "π came back as −π: that is the interval [−π, π), which `(a + π) % (2π) − π` gives. The course's "
+    "interval is (−π, π]: use `π − (π − a) % (2π)` or ekf_ref.wrap_angle, or send −π to π afterwards"
+)
+
+
+def keeps_pi(index: int, reference: Callable[[Case], float]) -> Condition:
+    """Entry ``index`` (an angle) is not −π where the right answer, ``reference(case)``, is π: the
+    interval (−π, π] is closed at π (the comparison itself wraps the difference, so cannot see it);
+    else the message ``"{name} on {label}: " + PI_TO_MINUS_PI``."""
+
+    def holds(answer: Answer, case: Case) -> bool:
+        slack = WRAP_SLACK if answer.dtype == np.dtype(float) else 1e-6
+        a = float(answer.parts[0][index])
+        return not (abs(reference(case) - np.pi) <= WRAP_SLACK and abs(a + np.pi) <= slack)
+
+    return Condition(holds, lambda name, label: f"{name} on {label}: {PI_TO_MINUS_PI}")
 
 
 def _unicycle_otherwise(got, want) -> str:
@@ -213,6 +241,7 @@ UNICYCLE_F = FunctionCheck(
             "the heading is right but not wrapped into (−π, π] — wrap θ + ω (ekf_ref.wrap_angle, or "
             "np.arctan2(np.sin(a), np.cos(a)))",
         ),
+        keeps_pi(2, lambda c: float(ekf_ref.unicycle_f(c.of.x, c.of.u)[2])),
     ),
     rule=RULES["check_unicycle_f"],
     in_place={"x": "build a new array and return it — the filter still needs the old one"},

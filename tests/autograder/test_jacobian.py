@@ -31,7 +31,7 @@ def test_unicycle_F_check_passes_the_chapter_solution():
     "bad, fragment",
     [
         (lambda x, u: unicycle_F_ok(x, u).T, "transposed"),
-        (lambda x, u: unicycle_F_ok(np.array([x[0], x[1], np.degrees(x[2])]), u), "∂x'/∂θ"),
+        (lambda x, u: unicycle_F_ok(np.array([x[0], x[1], np.degrees(x[2])]), u), "heading in degrees"),
         (lambda x, u: unicycle_F_ok(x, u) * np.array([[1, 1, -1], [1, 1, -1], [1, 1, 1]]), "sign error"),
         (lambda x, u: np.eye(3), "missing term"),
     ],
@@ -40,6 +40,28 @@ def test_unicycle_F_check_diagnoses_the_chapter_mistakes(bad, fragment):
     with pytest.raises(CheckFailed) as err:
         check_unicycle_F(bad)
     assert fragment in str(err.value), str(err.value)
+
+
+def _F_entries(x_theta, v, *, swap=False):
+    c, s = np.cos(x_theta), np.sin(x_theta)
+    if swap:
+        c, s = s, c
+    return np.array([[1, 0, -v * s], [0, 1, v * c], [0, 0, 1.0]])
+
+
+@pytest.mark.parametrize(
+    ("bad", "fragment"),
+    [
+        # np.radians applied to a heading already in radians: cos(θ/57.3) ≈ 1 looks like "missing cos θ"
+        (lambda x, u: _F_entries(np.radians(x[2]), u[0]), "treats the heading as degrees (np.deg2rad"),
+        (lambda x, u: _F_entries(x[2], u[0], swap=True), "has cos and sin swapped"),
+        (lambda x, u: _F_entries(x[2], u[1]), "uses ω where v belongs: u = (v, ω)"),
+    ],
+)
+@pytest.mark.parametrize("seed", [0, 1, 5])
+def test_unicycle_F_names_degrees_swapped_sin_cos_and_swapped_controls(bad, fragment, seed):
+    msg = diagnosed(check_unicycle_F, bad, fragment, seed=seed)
+    assert "missing a factor" not in msg and "are wrong" not in msg
 
 
 def test_unicycle_F_check_names_the_after_turn_heading():
@@ -214,6 +236,20 @@ def test_range_bearing_H_offsets_flipped_summary_comes_first():
 
     msg = diagnosed(check_range_bearing_H, reversed_offsets, "all four position entries are flipped")
     assert "∂r/∂x: yours" in msg.split("\n\n", 1)[1]  # the entry list follows, behind the blank line
+
+
+@pytest.mark.parametrize(
+    ("edit", "fragment"),
+    [
+        (lambda J, r: J[::-1], "range_bearing_H has the rows r and φ swapped: row i is output i (r, φ)"),
+        (lambda J, r: J[:, [1, 0, 2]], "range_bearing_H has the columns x and y swapped"),
+        (lambda J, r: J[:, [1, 2, 0]], "range_bearing_H has the columns in the order (y, θ, x)"),
+    ],
+)
+@pytest.mark.parametrize("seed", [0, 3])
+def test_range_bearing_H_rows_or_columns_swapped_are_named(edit, fragment, seed):
+    msg = diagnosed(check_range_bearing_H, _H_edited(edit), fragment, seed=seed)
+    assert "missing term" not in msg
 
 
 def test_a_constant_factor_is_still_named_as_one():

@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 from check_helpers import every_case, fails, passes_everywhere
 
-from autograder.checks.models import check_range_bearing_h, check_range_to, check_unicycle_f
+import ekf_ref
+from autograder.checks.models import ARRIVES_AT_PI, check_range_bearing_h, check_range_to, check_unicycle_f
 
 SEEDS = range(60)
 
@@ -114,7 +115,7 @@ def unicycle_plain(x, u):
 
 
 def unicycle_mod(x, u):
-    th = (x[2] + u[1] + np.pi) % (2 * np.pi) - np.pi  # [-π, π): differs from (-π, π] only at -π itself
+    th = np.pi - (np.pi - (x[2] + u[1])) % (2 * np.pi)  # (-π, π]: keeps π, sends -π to π
     return np.array([x[0] + u[0] * math.cos(x[2]), x[1] + u[0] * math.sin(x[2]), th])
 
 
@@ -181,6 +182,31 @@ def test_unicycle_heading_in_0_2pi_is_a_wrap_error():
         check_unicycle_f,
         lambda x, u: np.array([*unicycle_plain(x, u)[:2], (x[2] + u[1]) % (2 * np.pi)]),
         "not wrapped",
+    )
+
+
+def test_unicycle_case_arrives_at_exactly_pi():
+    x, u = ARRIVES_AT_PI
+    assert x[2] + u[1] == np.pi  # 170° + 10° in float64
+    assert ekf_ref.unicycle_f(x, u)[2] == np.pi
+
+
+def test_unicycle_wrap_into_minus_pi_pi_open_at_pi_is_named():
+    """The popular one-liner `(a + π) % (2π) − π` wraps into [−π, π): π comes back as −π."""
+
+    def popular(x, u):
+        return np.array([*unicycle_plain(x, u)[:2], (x[2] + u[1] + np.pi) % (2 * np.pi) - np.pi])
+
+    every_case(
+        range(5),
+        lambda seed: _fails(
+            check_unicycle_f,
+            popular,
+            "on heading 170°, turning +10° (to exactly 180°): π came back as −π",
+            "[−π, π)",
+            "`π − (π − a) % (2π)`",
+            seed=seed,
+        ),
     )
 
 
