@@ -293,8 +293,14 @@ def sighting_cases(seed: int) -> list[Case]:
 
 
 def _sighting(value, case: Case, name: str) -> Answer:
+    """The vector, then its range and bearing: read from where the answer puts them, [φ, r] when it
+    is the right pair swapped (whose one diagnosis is the swap, not a wrong range and bearing)."""
     got = as_result(value, (2,), name, "vector")
-    return Answer((got, got[0], got[1]), lowest_dtype(value))
+    r, phi = got[0], got[1]
+    right = ekf_ref.range_bearing_h(case.of.x, case.of.landmark)
+    if RANGE_TOL.close(got[1], right[0]) and BEARING_TOL.close(got[0], right[1]):
+        r, phi = got[1], got[0]
+    return Answer((got, r, phi), lowest_dtype(value))
 
 
 BEARING_TOL = Tol(ATOL, 0.0, angles=(0,))

@@ -5,7 +5,7 @@ import math
 
 import numpy as np
 import pytest
-from check_helpers import every_case, fails, passes_everywhere
+from check_helpers import diagnosed, every_case, fails, passes_everywhere
 
 import ekf_ref
 from autograder.checks.models import ARRIVES_AT_PI, check_range_bearing_h, check_range_to, check_unicycle_f
@@ -375,9 +375,14 @@ def test_hostile_objects_and_exceptions_become_messages(answer, fragment):
     fails(check_unicycle_f, answer, fragment)
 
 
-def test_range_and_bearing_swapped_are_named():
-    fails(
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_range_and_bearing_swapped_are_named_alone(seed):
+    msg = diagnosed(
         check_range_bearing_h,
         lambda x, lm: rb_plain(x, lm)[::-1].copy(),
-        "the range and the bearing are swapped: return [r, φ]",
+        "range_bearing_h returns a wrong answer on the lesson's sighting: the range and the bearing are "
+        "swapped: return [r, φ]",
+        seed=seed,
     )
+    assert "wrong range" not in msg and "wrong bearing" not in msg and "√(dx² + dy²)" not in msg
+    assert msg.count("returned") == 1  # one value line
