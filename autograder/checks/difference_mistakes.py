@@ -71,6 +71,94 @@ SLOPE_MISTAKES = [
 ]
 
 
+# --- difference quotients, and the slips of a loop that computes one --------------------------------
+
+
+def difference_quotient(fun, x, eps, kind):
+    """Reference differences of several kinds, for diagnosis (x is float)."""
+    f0 = np.asarray(fun(x), dtype=float)
+    J = np.empty((f0.size, x.size))
+    for j in range(x.size):
+        e = np.zeros(x.size)
+        e[j] = eps
+        if kind == "central":
+            J[:, j] = (fun(x + e) - fun(x - e)) / (2 * eps)
+        elif kind == "forward":
+            J[:, j] = (fun(x + e) - f0) / eps
+        elif kind == "backward":
+            J[:, j] = (f0 - fun(x - e)) / eps
+        elif kind == "central_over_eps":
+            J[:, j] = (fun(x + e) - fun(x - e)) / eps
+        elif kind == "forward_over_2eps":
+            J[:, j] = (fun(x + e) - f0) / (2 * eps)
+    return J
+
+
+def slipped_quotient(fun, x, eps, kind, slip):
+    """The difference quotient of ``kind`` as a loop's slip computes it: ``"negated"`` (the two values
+    subtracted the wrong way round), ``"first column"`` or ``"last column"`` (a loop that skips it,
+    leaving the zeros it started with), ``"all at once"`` (every coordinate nudged together, x + ε)."""
+    if slip == "all at once":
+        f0, ones = np.asarray(fun(x), dtype=float), np.full(x.size, eps)
+        col = {
+            "forward": (np.asarray(fun(x + ones)) - f0) / eps,
+            "central": (np.asarray(fun(x + ones)) - np.asarray(fun(x - ones))) / (2 * eps),
+        }[kind]
+        return np.column_stack([col] * x.size)
+    J = difference_quotient(fun, x, eps, kind)
+    if slip == "negated":
+        return -J
+    J[:, 0 if slip == "first column" else -1] = 0.0
+    return J
+
+
+#: What each slip of :func:`slipped_quotient` is told (``{formula}``: the quotient asked for).
+SLIP_TEXT = {
+    "negated": "every entry has the wrong sign: the nudged-up value comes first, column j is {formula}",
+    "first column": "column 0 is all zeros: the loop skips j = 0 (`range(1, n)`?); loop over every "
+    "column, range(x.size)",
+    "last column": "the last column is all zeros: the loop stops one short (`range(n - 1)`?); loop over "
+    "every column, range(x.size)",
+    "all at once": "every column is the same: all coordinates are nudged at once (x + ε); column j nudges "
+    "coordinate j only, x + ε e_j, and is {formula}",
+}
+
+_FORMULA = {"forward": "(f(x + ε e_j) − f(x)) / ε", "central": "(f(x + εe_j) − f(x − εe_j)) / 2ε"}
+
+
+def slip_mistakes(kind: str) -> list[Mistake]:
+    """The loop's slips of :func:`slipped_quotient` for a quotient of ``kind``, over a case with
+    ``fun``, ``x`` and ``eps`` (a :class:`Difference` or a :class:`Quotient`)."""
+    return [
+        Mistake(
+            text.format(formula=_FORMULA[kind]),
+            lambda c, slip=slip: slipped_quotient(c.fun, c.x, c.eps, kind, slip),
+            lambda c, slip=slip: slip in ("negated", "first column") or c.x.size > 1,
+        )
+        for slip, text in SLIP_TEXT.items()
+    ]
+
+
+#: float32's relative rounding (2⁻²³): a difference quotient in single precision is off by about
+#: this times |f| / ε.
+SINGLE_EPS = float(np.finfo(np.float32).eps)
+
+
+def single_rounding(scale: float, eps: float) -> float:
+    """How far a difference quotient of a function of size ``scale`` at step ``eps`` can be off when
+    computed in single precision (with a margin of 8 roundings)."""
+    return 8 * SINGLE_EPS * (1.0 + scale) / eps
+
+
+def single_text(dtype, step: str) -> str:
+    """What a difference quotient in single precision is told (``step``: what it divides by)."""
+    return (
+        f"it came back as {dtype}: single precision keeps about 7 digits of f, and the difference "
+        f"quotient divides their rounding by {step}, which leaves only a few: compute in float64 "
+        "(x = np.asarray(x, dtype=float))"
+    )
+
+
 # --- the forward difference (chapter 5) ---------------------------------------------------------------
 
 
@@ -117,6 +205,7 @@ FORWARD_DIFFERENCE_MISTAKES = [
     ),
     Mistake(_KEPT_NUDGES, _kept_nudges_vs_start),
     Mistake(_KEPT_NUDGES, _kept_nudges_vs_previous),
+    *slip_mistakes("forward"),
 ]
 
 
@@ -166,6 +255,22 @@ LESSON_DIFFERENCE_MISTAKES = [
         for kind in ("forward", "central")
     ),
     Mistake(
+        "that is a backward difference (r(x) − r(x − ε)) / ε; this exercise asks for the forward one, "
+        "(r(x + ε) − r(x)) / ε, the lesson's hand computation",
+        lambda _: (_r(2.0) - _r(1.999)) / 1e-3,
+    ),
+    Mistake(SLIP_TEXT["negated"].format(formula=_FORMULA["forward"]), lambda _: -LESSON_FORWARD_DIFFERENCE),
+    Mistake(
+        "your ∂r/∂x, in column 0, is 0: " + SLIP_TEXT["first column"].split(": ", 1)[1],
+        lambda _: 0.0,
+        close=within(1e-12),
+    ),
+    Mistake(
+        SLIP_TEXT["all at once"].format(formula=_FORMULA["forward"]),
+        # x and y both nudged: the range to (5, 5) from (2.001, 1.001); θ does not move it
+        lambda _: (np.hypot(5 - 2.001, 5 - 1.001) - 5.0) / 1e-3,
+    ),
+    Mistake(
         "that is the exact slope −0.6 (the analytic derivative?); this exercise asks for the forward "
         "difference (r(x + ε) − r(x)) / ε with the ε given",
         lambda _: LESSON_TRUE_SLOPE,
@@ -203,26 +308,6 @@ FD_ROUND_TOL = 1e-12
 
 
 FD_ABS_TOL = 1e-9
-
-
-def difference_quotient(fun, x, eps, kind):
-    """Reference differences of several kinds, for diagnosis (x is float)."""
-    f0 = np.asarray(fun(x), dtype=float)
-    J = np.empty((f0.size, x.size))
-    for j in range(x.size):
-        e = np.zeros(x.size)
-        e[j] = eps
-        if kind == "central":
-            J[:, j] = (fun(x + e) - fun(x - e)) / (2 * eps)
-        elif kind == "forward":
-            J[:, j] = (fun(x + e) - f0) / eps
-        elif kind == "backward":
-            J[:, j] = (f0 - fun(x - e)) / eps
-        elif kind == "central_over_eps":
-            J[:, j] = (fun(x + e) - fun(x - e)) / eps
-        elif kind == "forward_over_2eps":
-            J[:, j] = (fun(x + e) - f0) / (2 * eps)
-    return J
 
 
 def within_rounding(a, b, eps, scale) -> bool:

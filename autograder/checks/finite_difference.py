@@ -43,6 +43,9 @@ from .difference_mistakes import (
     difference_quotient,
     ignored_eps,
     lesson_measured,
+    single_rounding,
+    single_text,
+    slip_mistakes,
     within_rounding,
 )
 from .kit import Answer, Case, Compare, FunctionCheck, Tol, check, shown
@@ -174,6 +177,8 @@ def _forward_lesson(fn: Fn, out, args) -> None:
     expected = LESSON_FORWARD_DIFFERENCE
     if not Tol(1e-6, 0.0).close(J[0, 0], expected, dtype):
         hint = diagnose(J[0, 0], expected, None, LESSON_DIFFERENCE_MISTAKES, close=within(1e-10))
+        if not hint and dtype != np.dtype(float) and abs(J[0, 0] - expected) <= single_rounding(5.0, 1e-3):
+            hint = single_text(dtype, "ε = 0.001")
         yours, want = shown(J[0, 0], expected, 6)
         raise failure(
             f"{fn.name} at the lesson's pose with ε = 0.001: " + (hint or lesson_measured(float(J[0, 0]))),
@@ -219,6 +224,10 @@ def _forward_verdict(fn: Fn, out, what: str, args, jac, seed: int) -> None:
     right = lambda g, w: bool(np.all(np.abs(g - w) <= tol))  # noqa: E731
     c = Difference(build(fun), x, eps, jac)
     hint = diagnose(got, want, c, FORWARD_DIFFERENCE_MISTAKES, close=Tol(1e-9, 1e-6).close, right=right)
+    scale = float(np.max(np.abs(c.fun(x.astype(float)))))
+    if not hint and lowest_dtype(value) != np.dtype(float):
+        if np.all(np.abs(got - want) <= tol + single_rounding(scale, eps)):
+            hint = single_text(lowest_dtype(value), f"ε = {eps:.1e}")
     raise failure(
         f"{fn.name} is wrong on a random test function: "
         + (hint or f"entry [{i}, {j}] is off the true slope by more than a forward difference can be"),
@@ -240,6 +249,10 @@ def check_forward_jacobian(learner, seed: int, names=("forward_jacobian",)) -> s
         f"✓ {fn.name} reproduces the lesson's −0.600 and matches 8 random functions, one from R² to R³ and an "
         f"integer x (seed {seed})"
     )
+
+
+#: The loop's slips of a central difference (negated, a column skipped, all coordinates nudged at once).
+FD_SLIP_MISTAKES = slip_mistakes("central")
 
 
 # --- fd_jacobian (chapter 8) --------------------------------------------------------------------------
@@ -313,12 +326,16 @@ def _fd_verdict(fn: Fn, out, case: _TestFunction, x, eps, where: str) -> np.ndar
         f"At x = {np.round(xf, 3).tolist()} with {eps_text}: entry [{i}, {j}] is {got[i, j]:+.8f}, the central "
         f"difference (f(x + εe_j) − f(x − εe_j)) / 2ε is {ref[i, j]:+.8f} (true slope {true[i, j]:+.8f})"
     )
-    mistakes = [*FD_KIND_MISTAKES, ignored_eps(scale), FD_TRANSPOSED]
+    mistakes = [*FD_KIND_MISTAKES, ignored_eps(scale), FD_TRANSPOSED, *FD_SLIP_MISTAKES]
     close = lambda a, b: within_rounding(a, b, eps_used, scale)  # noqa: E731
     hint = diagnose(got, ref, Quotient(case.fun, xf, eps_used, eps is not None), mistakes, close=close)
     if hint:
         order = _fd_order_text(fn, case, xf) if hint in (FD_FORWARD, FD_BACKWARD) else ""
         raise failure(f"{fn.name} on {where}: {hint}", numbers, order)
+    if lowest_dtype(value) != np.dtype(float) and np.all(
+        np.abs(got - ref) <= FD_ABS_TOL + single_rounding(scale, 2 * eps_used)
+    ):
+        raise failure(f"{fn.name} on {where}: {single_text(lowest_dtype(value), '2ε')}", numbers)
     if lowest_dtype(value) != np.dtype(float):
         raise failure(
             f"{fn.name} on {where}: it came back as {lowest_dtype(value)}, and is not right even to single precision: compute in float64",

@@ -388,3 +388,80 @@ def test_forward_jacobian_not_divided_by_eps_is_named(kind):
 
     msg = diagnosed(check_forward_jacobian, not_divided, "ε times the slope", "not divided by ε")
     assert "6.0e-01" not in msg
+
+
+# --- the loop's slips, named; a difference in single precision ------------------------------------------
+
+
+def _loop(kind, slip=None, dtype=float):
+    """A difference loop of ``kind`` ("forward" or "central") in ``dtype``, with one ``slip``."""
+
+    def jac(fun, x, eps=1e-5):
+        x = np.asarray(x, dtype=dtype)
+        f0 = np.asarray(fun(x), dtype=dtype)
+        J = np.zeros((f0.size, x.size), dtype=dtype)
+        cols = {"first column": range(1, x.size), "last column": range(x.size - 1)}.get(slip, range(x.size))
+        for j in cols:
+            e = np.full(x.size, eps, dtype=dtype) if slip == "all at once" else np.zeros(x.size, dtype=dtype)
+            e[j] = eps
+            hi = np.asarray(fun(x + e), dtype=dtype)
+            lo = np.asarray(fun(x - e), dtype=dtype) if kind == "central" else f0
+            if slip == "backward":
+                hi, lo = f0, np.asarray(fun(x - e), dtype=dtype)
+            diff = lo - hi if slip == "negated" else hi - lo
+            J[:, j] = diff / (dtype(2 * eps) if kind == "central" else dtype(eps))
+        return J
+
+    return jac
+
+
+_SLIPS = [
+    ("negated", "every entry has the wrong sign: the nudged-up value comes first"),
+    ("first column", "the loop skips j = 0 (`range(1, n)`?)"),
+    ("last column", "the last column is all zeros: the loop stops one short (`range(n - 1)`?)"),
+    ("all at once", "every column is the same: all coordinates are nudged at once (x + ε)"),
+]
+
+
+@pytest.mark.parametrize(("slip", "fragment"), _SLIPS)
+@pytest.mark.parametrize("seed", [0, 4])
+def test_forward_jacobian_names_the_loops_slip(slip, fragment, seed):
+    diagnosed(check_forward_jacobian, _loop("forward", slip), fragment, seed=seed)
+
+
+@pytest.mark.parametrize(("slip", "fragment"), _SLIPS)
+@pytest.mark.parametrize("seed", [0, 4])
+def test_fd_jacobian_names_the_loops_slip(slip, fragment, seed):
+    msg = diagnosed(check_fd_jacobian, _loop("central", slip), fragment, seed=seed)
+    assert "is not the central difference" not in msg
+
+
+def test_forward_jacobian_names_a_backward_difference():
+    diagnosed(
+        check_forward_jacobian,
+        _loop("forward", "backward"),
+        "that is a backward difference (r(x) − r(x − ε)) / ε; this exercise asks for the forward one",
+    )
+
+
+@pytest.mark.parametrize("seed", [0, 4])
+def test_forward_jacobian_computed_in_float32_is_told_single_precision(seed):
+    diagnosed(
+        check_forward_jacobian,
+        _loop("forward", dtype=np.float32),
+        "it came back as float32: single precision keeps about 7 digits of f",
+        "compute in float64",
+        seed=seed,
+    )
+
+
+@pytest.mark.parametrize("seed", [0, 4])
+def test_fd_jacobian_computed_in_float32_is_told_single_precision(seed):
+    msg = diagnosed(
+        check_fd_jacobian,
+        _loop("central", dtype=np.float32),
+        "it came back as float32: single precision keeps about 7 digits of f",
+        "divides their rounding by 2ε",
+        seed=seed,
+    )
+    assert "not right even to single precision" not in msg
