@@ -21,26 +21,16 @@ are unchanged, so a validated cell fails exactly as before; outside validation n
 from __future__ import annotations
 
 import os
-import re
-import textwrap
 
-from .console import ANSI
+from .console import ANSI, wrap
 
 #: Columns of a wrapped line: 4 of the validator's indent + 80 fit its default cut at 87.
 WIDTH = 80
 
 
 def wrap_message(text: str, width: int = WIDTH) -> list[str]:
-    """``text`` as lines of at most ``width`` characters (a longer unbreakable word aside): each line
-    wrapped on its own, continuation lines indented two more spaces than the line they continue,
-    blank lines kept."""
-    lines = []
-    for raw in text.splitlines() or [""]:
-        lead = re.match(r"\s*", raw).group(0)
-        lines += textwrap.wrap(
-            raw, width, subsequent_indent=lead + "  ", break_on_hyphens=False, drop_whitespace=True
-        ) or [""]
-    return lines
+    """``text`` as lines of at most ``width`` characters (:func:`autograder.console.wrap`)."""
+    return wrap(text, width)
 
 
 def _is_check_failed(etype) -> bool:

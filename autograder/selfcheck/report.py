@@ -18,12 +18,11 @@ from __future__ import annotations
 
 import re
 import sys
-import textwrap
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from ..console import ERASE_LINE, Heartbeat
+from ..console import ERASE_LINE, Heartbeat, wrap
 from ..run.notebooks import Exercise, exercise_cells, outcome
 
 
@@ -60,11 +59,7 @@ VERBOSE_HINT = "`ekf-course check --verbose NOTEBOOK` shows"
 
 
 def _wrap(text: str, width: int, indent: str) -> list[str]:
-    lines = []
-    for raw in text.splitlines() or [""]:
-        lead = re.match(r"\s*", raw).group(0)
-        lines += textwrap.wrap(raw, width, subsequent_indent=lead + "  ", drop_whitespace=True) or [""]
-    return [indent + line for line in lines]
+    return [indent + line for line in wrap(text, width)]
 
 
 def message_lines(
