@@ -304,15 +304,20 @@ def _decode_array(body, budget: _Budget) -> np.ndarray:
 class Raised(NamedTuple):
     """What a learner's function raised: ``kind`` ("error", "not_implemented", "exit", or what the
     kernel says kept it from calling: "undefined", "not_callable"), the exception's type name and
-    its message (cut to :data:`MESSAGE_CHARS`)."""
+    its message (cut to :data:`MESSAGE_CHARS`); ``line``: the line of the learner's own notebook
+    cell it was raised at, as text for the message (empty if none; wording only, never judged)."""
 
     kind: str
     type_name: str
     message: str
+    line: str = ""
 
 
 #: Characters of an exception's message that cross.
 MESSAGE_CHARS = 2000
+
+#: Characters of the learner's line an exception was raised at that cross.
+LINE_CHARS = 300
 
 
 class Outcome(NamedTuple):
@@ -373,6 +378,7 @@ def encode_outcomes(outcomes, limits: Limits = LIMITS) -> list:
                     str(o.raised.kind),
                     str(o.raised.type_name)[:200],
                     str(o.raised.message)[:MESSAGE_CHARS],
+                    *([str(o.raised.line)[:LINE_CHARS]] if o.raised.line else []),
                 ]
             }
         if o.changed:
@@ -405,9 +411,11 @@ def decode_outcomes(nodes, limits: Limits = LIMITS) -> list[Outcome]:
         value = None
         if "e" in node:
             e = node["e"]
-            if not (isinstance(e, list) and len(e) == 3 and all(isinstance(s, str) for s in e)):
+            if not (isinstance(e, list) and len(e) in (3, 4) and all(isinstance(s, str) for s in e)):
                 raise ProtocolError("an error that is not a kind, a type and a message")
-            raised = Raised(e[0][:40], e[1][:200], e[2][:MESSAGE_CHARS])
+            raised = Raised(
+                e[0][:40], e[1][:200], e[2][:MESSAGE_CHARS], e[3][:LINE_CHARS] if len(e) == 4 else ""
+            )
         else:
             value = decode(node["v"], limits, _budget=budget)
         changed = node.get("c", [])

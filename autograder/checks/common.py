@@ -99,22 +99,24 @@ def random_spd(rng: np.random.Generator, n: int, scale=1.0, ridge: float = 0.1) 
 
 
 def filter_shape_hint(name: str, msg: str, case=None) -> CheckFailed | None:
-    """A better message for a linear filter step (kf_predict, kf_update) that raised a shape error."""
-    shapes = [tuple(map(int, m.split(","))) for m in re.findall(r"\((\d+,\d+)\)", msg.replace(" ", ""))]
+    """A better message for a linear filter step (kf_predict, kf_update) that raised a shape error
+    (the shapes are read from the error's own text, after the call's description)."""
+    said = msg.split(" raised ", 1)[-1]
+    shapes = [tuple(map(int, m.split(","))) for m in re.findall(r"\((\d+,\d+)\)", said.replace(" ", ""))]
     squares = [sh for sh in shapes if sh[0] == sh[1]]
     hint = ""
-    if "broadcast" in msg and len(squares) >= 2 and squares[0] != squares[1]:
+    if "broadcast" in said and len(squares) >= 2 and squares[0] != squares[1]:
         hint = (
             f"a {squares[0][0]} × {squares[0][0]} and a {squares[1][0]} × {squares[1][0]} matrix meet: "
             "an identity or zeros of a fixed size (np.eye(2))? Size it from the inputs, np.eye(len(x))"
         )
-    elif "broadcast" in msg:
+    elif "broadcast" in said:
         hint = (
             "`*` and `/` work entry by entry and need matching shapes: products of matrices are `@`, "
             "and dividing by a matrix S means multiplying by its inverse (np.linalg.inv or "
             "np.linalg.solve)"
         )
-    elif any(s in msg for s in ("matmul", "shapes", "aligned", "dimension")):
+    elif any(s in said for s in ("matmul", "shapes", "aligned", "dimension")):
         hint = (
             "a product with mismatched shapes: with n states and m measurements, P is n × n, H is m × n, "
             "S = H P Hᵀ + R is m × m and K = P Hᵀ S⁻¹ is n × m (S⁻¹ multiplies from the right; "

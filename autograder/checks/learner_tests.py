@@ -14,12 +14,13 @@ verdict is drawn here from those outcomes.
 
 from __future__ import annotations
 
+import re
 from typing import NamedTuple
 
 import numpy as np
 
 from ..errors import CheckFailed, failure
-from ..kernel.gate import raised_message
+from ..kernel.gate import error_text, raised_message
 from ..wire import Callback, Outcome
 from .kit import check
 from .transport import Fn, Replay
@@ -65,7 +66,7 @@ def _range_bearing_case(x, L) -> JacobianCase:
             ),
             ("all zeros", Callback("constant_matrix", matrix=np.zeros((2, 3)))),
             (
-                "with an extra leading axis, (1, 2, 3): np.allclose broadcasts it away",
+                "an extra leading axis, (1, 2, 3): np.allclose broadcasts it away",
                 Callback("jacobian_leading_axis", jacobian=H),
             ),
         ),
@@ -140,6 +141,21 @@ def _result(name: str, out: Outcome):
     return r  # a failing test is what a wrong Jacobian should get
 
 
+#: What numpy-style code raises when it is handed a list: ``.shape`` of a list, a list indexed by a
+#: pair, a list subtracted from an array's list.
+_LIST_AS_ARRAY = re.compile(
+    r"'(list|tuple)' object has no attribute|list indices must be integers or slices, not tuple"
+    r"|unsupported operand type\(s\) for [-+*/@]+: '(list|tuple)' and '(list|tuple)'"
+)
+
+
+def _list_used_as_array(res) -> str:
+    """The words of the error a test raised on a right Jacobian that show array code handed a list
+    (empty if it is another error)."""
+    m = None if isinstance(res, str) else _LIST_AS_ARRAY.search(res.message)
+    return m[0] if m else ""
+
+
 def _judged(name: str, case: JacobianCase, what: str | None, res) -> None:
     """Raise if the test's result ``res`` on ``case``'s right Jacobian (``what`` None) or on the
     wrong one ``what`` describes is not what a test that can fail gives."""
@@ -151,13 +167,22 @@ def _judged(name: str, case: JacobianCase, what: str | None, res) -> None:
             "(assert ...), and success by returning quietly. pytest ignores return values.",
             at,
         )
+    if what is None and res != "pass" and _list_used_as_array(res):
+        raise failure(
+            f"{name} fails on a correct Jacobian ({kind}): it uses a list as an array ({_list_used_as_array(res)}). "
+            "The Jacobian it is given is an array, so the list is most likely what your fd_jacobian "
+            "(exercise 2) returns: test_jacobian needs an array, so wrap it, np.asarray(fd_jacobian(h, x)), "
+            "or return an array from fd_jacobian.",
+            at,
+            f"It raised {error_text(res)}",
+        )
     if what is None and res != "pass":
         raise failure(
             f"{name} fails on a correct Jacobian ({kind}). A central difference agrees with the "
             "true slope to ~1e-9; is your tolerance tighter than that, or is your fd_jacobian (exercise "
             "2) still wrong?",
             at,
-            f"It raised {res.type_name}: {res.message}",
+            f"It raised {error_text(res)}",
         )
     if what is not None and res == "false":
         raise failure(

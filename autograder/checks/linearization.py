@@ -19,7 +19,7 @@ import numpy as np
 from scipy.optimize import brentq
 
 from ..errors import CheckFailed, failure
-from ..kernel.gate import as_result
+from ..kernel.gate import as_result, shape_of
 from ..wire import Foreign
 from .common import lowest_dtype
 from .kit import Tol, check, shown
@@ -89,6 +89,9 @@ def _first_crossing(fun, hi: float = 200.0, n: int = 20001) -> float:
 
 def _number(fn: Fn, out, args, name: str) -> tuple[float, np.dtype]:
     value = fn.returned(out, args)
+    got = shape_of(value)
+    if got not in (None, ()) and int(np.prod(got)) == 1 and not isinstance(value, (str, bytes, dict)):
+        raise CheckFailed(f"{name} returned shape {got}, expected (): return a number: float(d)")
     return float(as_result(value, (), name, "number")), lowest_dtype(value)
 
 
@@ -327,7 +330,7 @@ def step_cases(seed: int) -> list[tuple[str, Reach]]:
 def _step_hint(seen: list[tuple[Reach, float]], c: Reach, got: float) -> str:
     """Why the reach ``got`` at ``c`` is wrong, from every reach answered so far (``seen``)."""
     if got < 0:
-        return "a distance: d ≥ 0 (this function steps right, to x0 + d)"
+        return "d must be ≥ 0: it is a distance, the step to the right to x0 + d"
     hint = diagnose(
         [g for _, g in seen],
         [reference_max_step(*r) for r, _ in seen],

@@ -274,7 +274,7 @@ class Fn:
         refusal = refused(self.name, out, self.rule)
         if refusal is not None:
             raise refusal
-        return gate.returned(self.name, out, args, on_error=on_error)
+        return gate.returned(self.name, out, args, on_error=on_error, params=self.params)
 
     def answer(self, out: Outcome, args=(), where: str = "", hint: str | dict = "", *, on_error=None):
         """:meth:`returned`, refused also if the call changed an argument in place (``where``: the

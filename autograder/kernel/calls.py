@@ -10,6 +10,8 @@ function, so both ways give the same verdict and the same message.
 from __future__ import annotations
 
 import contextlib
+import linecache
+import re
 import sys
 import warnings
 
@@ -84,13 +86,45 @@ def _same(a, b) -> bool:
         return False
 
 
+#: The file names IPython gives a notebook cell's code (its source is in :mod:`linecache`):
+#: ``<ipython-input-3-…>``, or ipykernel's ``…/ipykernel_1234/567.py``.
+_CELL_FILE = re.compile(r"^<ipython-input-\d+-[0-9a-f]+>$|ipykernel_\d+[/\\]\d+\.py$")
+
+
+def cell_line(exc: BaseException) -> str:
+    """The innermost line of a notebook cell in ``exc``'s traceback, as a message quotes
+    it ("`K = P @ H @ inv(S)` (line 4 of the cell that defines ekf_update)"); empty if none of its
+    traceback is in a cell. Wording only: the judge decides nothing from it."""
+    found = None
+    tb = exc.__traceback__
+    while tb is not None:
+        code = tb.tb_frame.f_code
+        if _CELL_FILE.search(code.co_filename):
+            found = (code.co_filename, tb.tb_lineno, code.co_name)
+        tb = tb.tb_next
+    if found is None:
+        return ""
+    filename, lineno, function = found
+    source = linecache.getline(filename, lineno).strip()
+    if len(source) > 120:
+        source = source[:119] + "…"
+    where = f"line {lineno} of the cell that defines {function}"
+    if function == "<module>":
+        where = f"line {lineno} of a cell"
+    return f"`{source}` ({where})" if source else where
+
+
 def raised(exc: BaseException) -> Raised:
     """What an exception raised by learner code says, as data."""
     if isinstance(exc, NotImplementedError):
         return Raised("not_implemented", "NotImplementedError", text_of(exc))
     if isinstance(exc, SystemExit):
         return Raised("exit", "SystemExit", "" if exc.code is None else text_of(exc.code))
-    return Raised("error", type(exc).__name__[:200], text_of(exc))
+    try:
+        line = cell_line(exc)
+    except Exception:  # noqa: BLE001 - a traceback it cannot read: no line to show
+        line = ""
+    return Raised("error", type(exc).__name__[:200], text_of(exc), line)
 
 
 class Missing:

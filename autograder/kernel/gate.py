@@ -11,35 +11,104 @@ made. A value is whatever the learner's code returned, as it came back from the 
 
 from __future__ import annotations
 
+import re
 from collections.abc import Callable, Sequence
 
 import numpy as np
 
 from ..errors import CheckFailed, failure
-from ..wire import Callback, Foreign, Outcome
+from ..wire import Callback, Foreign, Outcome, Raised
 from .calls import quiet
 
 # --- what a call raised --------------------------------------------------------------------------------------
 
 #: Longest quote of one argument in a message: a whole scenario would bury the error itself.
-ARG_TEXT_MAX = 80
+ARG_TEXT_MAX = 40
+
+#: Multiples of π a number is written as (π, −π/2, 3π/4...): the denominators and the largest numerator.
+_PI_DENOMINATORS = (1, 2, 3, 4, 6)
+_PI_NUMERATOR_MAX = 12
 
 
-def args_text(args) -> str:
-    """The arguments of a call, short, for a message."""
+def number_text(v: float) -> str:
+    """A number as a message writes it: a multiple of π as such (``π``, ``−π/2``, ``3π``), else with
+    4 decimals at most (``3.1416``, ``0.3``), a very small or large one in 3 significant digits."""
+    v = float(v)
+    if not np.isfinite(v):
+        return str(v).replace("-", "−")
+    for d in _PI_DENOMINATORS:
+        k = round(v * d / np.pi)
+        if k and abs(k) <= _PI_NUMERATOR_MAX and abs(v - k * np.pi / d) <= 1e-12 * abs(v):
+            num = "π" if abs(k) == 1 else f"{abs(k)}π"
+            return ("−" if k < 0 else "") + num + (f"/{d}" if d > 1 else "")
+    if v != 0 and (abs(v) < 1e-3 or abs(v) >= 1e6):
+        return f"{v:.3g}"
+    text = f"{v:.4f}".rstrip("0")
+    return text + "0" if text.endswith(".") else text
 
-    def short(a):
-        if isinstance(a, Callback):
-            text = a.kind
-        elif isinstance(a, np.ndarray):
-            text = np.array2string(a, precision=3, separator=", ", threshold=12)
-        elif hasattr(a, "_fields"):  # a named tuple (a Scenario, say): its name and fields
-            text = f"{type(a).__name__}({', '.join(a._fields)})"
-        else:
-            text = repr(a)
-        return text if len(text) <= ARG_TEXT_MAX else text[: ARG_TEXT_MAX - 1] + "…"
 
-    return "(" + ", ".join(short(a) for a in args) + ")"
+def _arg_text(a, param: str = "") -> str:
+    """One argument of a call, short: an array by its name and shape (``P (3, 3)``), a function by
+    its name, a number by :func:`number_text`."""
+    if isinstance(a, Callback):
+        return param or a.kind
+    if callable(a):
+        return param or str(getattr(a, "__name__", type(a).__name__))
+    if isinstance(a, np.ndarray) and a.ndim == 0:
+        a = a[()]
+    if isinstance(a, np.ndarray):
+        return f"{param or 'array'} {a.shape}"
+    if isinstance(a, (float, np.floating)) and not isinstance(a, bool):
+        return number_text(a)
+    if isinstance(a, (int, np.integer)) and not isinstance(a, bool):
+        return str(int(a))
+    if hasattr(a, "_fields"):  # a named tuple (a Scenario, say): its type's name
+        return f"{param} {type(a).__name__}".strip()
+    if isinstance(a, (list, tuple)):
+        return f"{param} (a {type(a).__name__} of {len(a)})" if param else f"a {type(a).__name__} of {len(a)}"
+    text = repr(a)
+    return text if len(text) <= ARG_TEXT_MAX else text[: ARG_TEXT_MAX - 1] + "…"
+
+
+def args_text(args, params=()) -> str:
+    """The arguments of a call, one short line for a message (``params``: their names):
+    ``(x (3,), P (3, 3), z (2,), R (2, 2), h, H_jac)``, ``(π)``."""
+    names = tuple(params) + ("",) * max(0, len(args) - len(params))
+    return "(" + ", ".join(_arg_text(a, p) for a, p in zip(args, names)) + ")"
+
+
+_MATMUL = re.compile(
+    r"matmul: Input operand 1 has a mismatch in its core dimension 0.*\(size (\d+) is different from (\d+)\)"
+)
+_DOT = re.compile(r"shapes \((\d+(?:, ?\d+)*),?\) and \((\d+(?:, ?\d+)*),?\) not aligned")
+
+
+def _shape(text: str) -> str:
+    sizes = [s.strip() for s in text.split(",")]
+    return f"({sizes[0]},)" if len(sizes) == 1 else f"({', '.join(sizes)})"
+
+
+def product_hint(message: str) -> str:
+    """numpy's message of a matrix product with mismatched sizes, in plain words (or empty)."""
+    m = _MATMUL.search(message)
+    if m:
+        rows, cols = m.groups()
+        return (
+            f"a matrix product A @ B where A has {cols} columns and B has {rows} rows (they must be equal): "
+            "is a transpose missing?"
+        )
+    m = _DOT.search(message)
+    if m:
+        return f"a matrix product of a {_shape(m[1])} and a {_shape(m[2])}: is a transpose missing?"
+    return ""
+
+
+def error_text(r: Raised) -> str:
+    """What a learner's code raised, as a message says it: ``ValueError: its text`` (or
+    ``AssertionError (no message)``), with the line of the learner's cell it was raised at."""
+    text = r.message.strip()
+    at = f" at {r.line}" if r.line else ""
+    return f"{r.type_name}{at}: {text}" if text else f"{r.type_name}{at} (no message)"
 
 
 def not_implemented(name: str) -> CheckFailed:
@@ -47,13 +116,14 @@ def not_implemented(name: str) -> CheckFailed:
     return CheckFailed(f"{name} is not implemented yet: replace `raise NotImplementedError()` with your code")
 
 
-def raised_message(name: str, out: Outcome, args=()) -> CheckFailed:
-    """What a call that raised (or could not be made) tells the learner."""
+def raised_message(name: str, out: Outcome, args=(), params=()) -> CheckFailed:
+    """What a call that raised (or could not be made) tells the learner; ``params``: the names of
+    the call's arguments, to describe them."""
     r = out.raised
     if r.kind == "not_implemented":
         return not_implemented(name)
     if r.kind == "exit":
-        return CheckFailed(f"{name}{args_text(args)} called sys.exit({r.message})")
+        return CheckFailed(f"{name}{args_text(args, params)} called sys.exit({r.message})")
     if r.kind == "undefined":
         return CheckFailed(
             f"{name} is not defined: run the cell that defines it (did you rename it, or is there an "
@@ -61,15 +131,20 @@ def raised_message(name: str, out: Outcome, args=()) -> CheckFailed:
         )
     if r.kind == "not_callable":
         return CheckFailed(f"{name} is not a function (got {r.type_name}); did you rename or overwrite it?")
-    return CheckFailed(f"{name}{args_text(args)} raised {r.type_name}: {r.message}")
+    hint = product_hint(r.message)
+    call = f"{name}{args_text(args, params)} raised"
+    if hint:
+        at = f" at {r.line}" if r.line else ""
+        return failure(f"{call} {r.type_name}{at}: {hint}", f"{r.type_name}: {r.message.strip()}")
+    return CheckFailed(f"{call} {error_text(r)}")
 
 
-def returned(name: str, out: Outcome, args=(), *, on_error: Callable | None = None):
+def returned(name: str, out: Outcome, args=(), *, on_error: Callable | None = None, params=()):
     """The value a call of ``name`` returned, or CheckFailed if it raised. ``on_error(message)``: a
-    better CheckFailed for an error's message, or None."""
+    better CheckFailed for an error's message, or None; ``params``: the names of the arguments."""
     if out.raised is None:
         return out.value
-    exc = raised_message(name, out, args)
+    exc = raised_message(name, out, args, params)
     better = on_error(str(exc)) if on_error is not None and out.raised.kind == "error" else None
     raise better or exc
 

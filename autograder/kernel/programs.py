@@ -26,7 +26,7 @@ import ekf_ref
 
 from ..errors import CheckFailed
 from .calls import quiet
-from .gate import as_items, as_result, as_state, returned, shape_of, unpack_state
+from .gate import as_items, as_result, as_state, error_text, returned, shape_of, unpack_state
 
 #: name -> program(data, **parts)
 PROGRAMS: dict[str, Callable] = {}
@@ -211,7 +211,7 @@ def _step_state(step, out, args, i: int, k: int, j):
             else f"with the sighting of landmark {j}"
         )
         raise CheckFailed(
-            f"{step.name} raised {out.raised.type_name}: {out.raised.message}\n(at step {k + 1} of run {i}: {what})"
+            f"{step.name} raised {error_text(out.raised)}\n(at step {k + 1} of run {i}: {what})"
         )
     x_new, P_new = as_items(returned(step.name, out, args), ("x_new", "P_new"), step.name, more=True)
     return as_state(x_new, P_new, 3, step.name, ("x_new", "P_new"), f" in run {i}", finite=False)
@@ -255,9 +255,7 @@ def per_row(part) -> Callable:
 def _rerun_value(part, args):
     out = part(*args)
     if out.raised is not None and out.raised.kind == "error":
-        raise CheckFailed(
-            f"{part.name} raised {out.raised.type_name}: {out.raised.message} (while the filter was rerun with it)"
-        )
+        raise CheckFailed(f"{part.name} raised {error_text(out.raised)} (while the filter was rerun with it)")
     return returned(part.name, out, args)
 
 

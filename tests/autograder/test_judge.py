@@ -161,12 +161,28 @@ def kernel():
     from jupyter_client.manager import start_new_kernel
 
     km, kc = start_new_kernel(kernel_name="python3")
-    source = open(__file__, encoding="utf-8").read()
-    head = source[: source.index("# --- what a test cell may hold")]
-    kc.execute_interactive(head.split('"""', 2)[2], timeout=60)
+    kc.execute_interactive(_learner_cell(), timeout=60)
     yield km, kc
     kc.stop_channels()
     km.shutdown_kernel(now=True)
+
+
+def _learner_cell() -> str:
+    """The learner functions of this module, as the kernel fixture runs them: one cell's code."""
+    source = open(__file__, encoding="utf-8").read()
+    return source[: source.index("# --- what a test cell may hold")].split('"""', 2)[2].lstrip("\n")
+
+
+def _as_a_cell() -> dict:
+    """The learner functions run in this process as a notebook cell is (IPython's file name for the
+    cell, its source in linecache), so that their errors name the cell's line as the kernel's do."""
+    import linecache
+
+    source, filename = _learner_cell(), "/tmp/ipykernel_0/1.py"
+    linecache.cache[filename] = (len(source), None, source.splitlines(True), filename)
+    namespace: dict = {}
+    exec(compile(source, filename, "exec"), namespace)
+    return namespace
 
 
 def _remote(kernel, deadline=30.0):
@@ -202,7 +218,7 @@ SAME_MESSAGE = [
 
 def test_a_check_says_the_same_in_this_process_and_through_a_kernel(kernel):
     checks = load_checks()
-    here = globals()
+    here = _as_a_cell()
     for check_name, fn in SAME_MESSAGE:
         check = checks[check_name]
         local = _message(check, LocalLearner({fn: here[fn]}), (fn,))
