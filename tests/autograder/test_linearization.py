@@ -181,7 +181,10 @@ def test_tangent_without_a_default_says_what_went_wrong():
             lambda x0, tol=0.05, y=3.0: math.sqrt(2 * tol * math.hypot(x0, y) ** 3 / y**2),
             "quadratic estimate",
         ),
-        (lambda x0, tol=0.05, y=3.0: -max_step_closed_form(x0, tol, y), "d must be ≥ 0: it is a distance, the step to the right"),
+        (
+            lambda x0, tol=0.05, y=3.0: -max_step_closed_form(x0, tol, y),
+            "d must be ≥ 0: it is a distance, the step to the right",
+        ),
         (lambda x0, tol=0.05, y=3.0: round(max_step_closed_form(x0, tol, y), 1), "search finer"),
     ],
 )
