@@ -7,7 +7,8 @@ instructor who runs ``nbgrader autograde`` / ``generate_feedback`` directly gets
   kernel in a bubblewrap sandbox (:mod:`autograder.run.sandbox`) unless ``sandbox=False`` (for plain nbgrader:
   the environment variable ``EKF_NO_SANDBOX=1``, which logs a warning for every notebook);
 - a deleted test cell put back from the source (``OverwriteCells.add_missing_cells``);
-- feedback with hidden tests cleared and HTML sanitized, its templates compiled once per process
+- feedback with hidden tests cleared, its markdown cells and HTML outputs sanitized and a
+  Content-Security-Policy on the page, its templates compiled once per process
   (:class:`FeedbackExporter`), and an output nbconvert's ANSI filter would fail on stripped of its
   escape sequences (:class:`PrintableAnsi`);
 - :class:`RestoreHiddenTests` before ``OverwriteCells``, so that nbgrader's "checksum has changed"
@@ -29,6 +30,9 @@ done anyway; an edited cell still differs and is still reported and restored by 
 
 from __future__ import annotations
 
+import base64
+import functools
+import hashlib
 import os
 import re
 import sys
@@ -37,6 +41,7 @@ from pathlib import Path
 from jinja2 import BytecodeCache
 from nbconvert.exporters import HTMLExporter
 from nbgrader.preprocessors import NbGraderPreprocessor
+from traitlets import default
 
 from ..course_files import REPO
 from .sandbox import NO_SANDBOX_ENV
@@ -125,9 +130,117 @@ def _printable(text):
     return text
 
 
+#: The feedback page's template: nbgrader's ``feedback`` template (``index.html.j2`` on the
+#: exporter's template path, where nbgrader's configuration puts it first) with its markdown cells
+#: sanitized. nbgrader's own block renders a markdown cell as ``markdown2html | strip_files_prefix``
+#: and leaves out the ``clean_html`` that nbconvert's classic template adds under ``sanitize_html``,
+#: so a student's markdown cell reached the page as raw HTML (a ``<script>`` ran, a ``<style>``
+#: faked the score). This is nbgrader's block with the cell's HTML sanitized last: after the markdown
+#: is rendered (so that a ``[x](javascript:...)`` link is caught) and after ``strip_files_prefix``
+#: (which turns ``files/javascript:...``, a harmless relative link, into ``javascript:...``). A
+#: template, not a replaced ``markdown2html`` filter, because only the template runs after
+#: ``strip_files_prefix``; ``clean_html`` is the exporter's (:func:`sanitize_feedback_html`).
+FEEDBACK_TEMPLATE = """{%- extends 'index.html.j2' -%}
+{% block markdowncell scoped %}
+{%- set html_value = cell.source | markdown2html | strip_files_prefix | clean_html -%}
+<div class="cell border-box-sizing text_cell rendered">
+  {{ self.empty_in_prompt() }}
+  {%- if 'nbgrader' in cell.metadata and (cell.metadata.nbgrader.solution or cell.metadata.nbgrader.grade or cell.metadata.nbgrader.task) -%}
+  <div class="panel panel-primary nbgrader_cell">
+    {{ nbgrader_heading(cell) }}
+    <div class="panel-body">
+      <div class="text_cell_render border-box-sizing rendered_html">
+        {{ html_value }}
+      </div>
+    </div>
+    {{ nbgrader_footer(cell) }}
+  </div>
+  {%- else -%}
+  <div class="inner_cell">
+    <div class="text_cell_render border-box-sizing rendered_html">
+      {{ html_value }}
+    </div>
+  </div>
+  {%- endif -%}
+</div>
+{% endblock markdowncell %}
+"""
+
+#: What the feedback page keeps of a notebook's HTML (a markdown cell, an HTML or markdown output):
+#: what nbconvert's markdown renderer makes, headings with their anchors, paragraphs, lists,
+#: definition lists, tables with their columns' alignment, images with a relative or web address,
+#: code highlighted by pygments; everything else is shown escaped, as text. nbconvert's own
+#: ``clean_html`` keeps less (no headings, paragraphs, images or table headers: it shows them as
+#: ``&lt;h1&gt;``...), and keeps every ``class`` and ``id``, which a student could use to borrow the
+#: page's own positioning (Bootstrap's ``navbar-fixed-top``) or the ids its links point at.
+_FEEDBACK_TAGS = frozenset(
+    "a abbr acronym b blockquote br code dd del div dl dt em h1 h2 h3 h4 h5 h6 hr i img kbd li ol p "
+    "pre s span strong sub sup table tbody td th thead tr ul".split()
+)
+_FEEDBACK_ATTRIBUTES = {
+    "a": {"href", "title"},
+    "abbr": {"title"},
+    "acronym": {"title"},
+    "img": {"src", "alt", "title", "width", "height"},
+    "th": {"style", "colspan", "rowspan"},  # style: the column's text-align, the only CSS kept
+    "td": {"style", "colspan", "rowspan"},
+}
+_HEADINGS = frozenset({"h1", "h2", "h3", "h4", "h5", "h6"})
+
+
+@functools.cache
+def _feedback_classes() -> dict[str, frozenset[str]]:
+    """The classes nbconvert's markdown renderer gives each element (code ``language-*`` aside)."""
+    from pygments.token import STANDARD_TYPES
+
+    return {
+        "a": frozenset({"anchor-link"}),
+        "div": frozenset({"highlight", "jp-Mermaid"}),
+        "pre": frozenset({"mermaid"}),
+        "li": frozenset({"task-list-item"}),
+        "span": frozenset(name for name in STANDARD_TYPES.values() if name),  # pygments' tokens
+    }
+
+
+def _kept_attribute(tag: str, name: str, value: str) -> bool:
+    """Whether the sanitizer keeps attribute ``name`` of a ``tag``: the sanitizer itself still drops
+    every ``on*`` handler, a ``javascript:`` (or any non-web) address and a style other than
+    ``text-align``, whatever this says."""
+    if name in _FEEDBACK_ATTRIBUTES.get(tag, ()):
+        return True
+    if name == "id":
+        return tag in _HEADINGS  # a heading's anchor
+    if name == "class":
+        kept = _feedback_classes().get(tag, frozenset())
+        return all(c in kept or (tag == "code" and c.startswith("language-")) for c in value.split())
+    return False
+
+
+@functools.cache
+def _sanitizer():
+    from nbconvert.preprocessors.sanitize import SanitizeHTML
+
+    return SanitizeHTML(tags=sorted(_FEEDBACK_TAGS), attributes=_kept_attribute, styles=["text-align"])
+
+
+def sanitize_feedback_html(html) -> str:
+    """``html`` as the feedback page shows it: cleaned by nbconvert's own sanitizer
+    (``SanitizeHTML``, the same engine as its ``clean_html``) with the page's allowlist above. A
+    ``data:`` address is dropped too (nbconvert's sanitizer keeps web addresses only), so an image
+    attached to a student's markdown cell shows its alt text; the course's notebooks attach none."""
+    html = html.decode() if isinstance(html, bytes) else str(html)
+    return _sanitizer().sanitize_html_tags(html)
+
+
 class FeedbackExporter(HTMLExporter):
-    """nbconvert's HTML exporter (with nbgrader's ``feedback`` template, as configured), whose Jinja
-    templates are compiled once per process instead of once per notebook.
+    """nbconvert's HTML exporter with nbgrader's ``feedback`` template (as configured), its markdown
+    cells and HTML outputs sanitized, and its Jinja templates compiled once per process instead of
+    once per notebook.
+
+    The page's template is :data:`FEEDBACK_TEMPLATE`, and its ``clean_html`` filter is
+    :func:`sanitize_feedback_html`, so a markdown cell is sanitized always and an HTML or markdown
+    output under ``sanitize_html`` (:func:`configure` sets it, and it is this exporter's default).
+    :func:`offline_feedback` then gives the page its MathJax and its Content-Security-Policy.
 
     nbgrader makes a new exporter, hence a new Jinja environment, for each ``generate_feedback``, and
     compiling the nine templates of the feedback page took 0.1-0.2 s of every submission's job
@@ -137,6 +250,18 @@ class FeedbackExporter(HTMLExporter):
     forks the jobs (:func:`autograder.grading.job._warm_up`)."""
 
     _code = _TemplateCode()
+
+    @default("raw_template")
+    def _feedback_template(self):
+        return FEEDBACK_TEMPLATE
+
+    @default("sanitize_html")
+    def _sanitized(self):
+        return True
+
+    def default_filters(self):
+        yield from super().default_filters()
+        yield ("clean_html", sanitize_feedback_html)
 
     def _create_environment(self):
         environment = super()._create_environment()
@@ -153,25 +278,55 @@ class FeedbackExporter(HTMLExporter):
 FEEDBACK_MATHJAX = REPO / "book/node_modules/mathjax/es5/tex-svg.js"
 _MATHJAX_BLOCK = re.compile(r"<!-- Load mathjax -->.*?<!-- End of mathjax configuration -->", re.S)
 _MATHJAX_CONFIG = (
-    "<script>window.MathJax = {tex: {inlineMath: [['$', '$'], ['\\\\(', '\\\\)']], "
+    "window.MathJax = {tex: {inlineMath: [['$', '$'], ['\\\\(', '\\\\)']], "
     "displayMath: [['$$', '$$'], ['\\\\[', '\\\\]']], processEscapes: true}, "
-    "svg: {fontCache: 'global'}, options: {enableMenu: false}};</script>"
+    "svg: {fontCache: 'global'}, options: {enableMenu: false}};"
 )
 #: A diagnosis (an error or printed output) wraps to the page instead of scrolling sideways.
 _WRAP_CSS = (
     "<style>.output_area pre, .output_subarea pre { white-space: pre-wrap; overflow-wrap: anywhere; "
     "overflow-x: visible; }</style>"
 )
+#: What every feedback page forbids: plugins, a <base> that moves its relative links, forms, frames.
+_CSP_ALWAYS = "object-src 'none'; base-uri 'none'; form-action 'none'; frame-src 'none'"
+
+
+def feedback_csp(scripts: list[str] | None) -> str:
+    """The Content-Security-Policy of a feedback page whose only scripts are ``scripts`` (their
+    text, allowed by hash), or, for ``None``, of a page that loads nbconvert's MathJax from its CDN.
+
+    With the course's MathJax inlined nothing else may run or load: no other script, inline or
+    not, no event handler, no ``javascript:`` address; styles inline only (the page's and
+    MathJax's); images inline or beside the page. The CDN's MathJax 2 loads further scripts, fonts
+    and styles from the CDN as it goes, which no test here can follow offline, so that page's policy
+    leaves scripts, styles, fonts and images alone and forbids only what neither needs."""
+    if scripts is None:
+        return _CSP_ALWAYS
+    hashes = " ".join(
+        "'sha256-" + base64.b64encode(hashlib.sha256(s.encode("utf-8")).digest()).decode() + "'"
+        for s in scripts
+    )
+    return (
+        f"default-src 'none'; script-src {hashes}; style-src 'unsafe-inline'; img-src 'self' data:; "
+        f"font-src 'self' data:; {_CSP_ALWAYS}"
+    )
 
 
 def offline_feedback(html: str, mathjax: Path = FEEDBACK_MATHJAX) -> str:
     """A feedback page that reads offline: nbconvert's MathJax from a CDN replaced by the course's
-    own copy, inlined (about 2 MB; without ``ekf-course setup``'s npm install the CDN stays), and
-    outputs wrapped to the page's width."""
+    own copy, inlined (about 2 MB; without ``ekf-course setup``'s npm install the CDN stays),
+    outputs wrapped to the page's width, and the page's Content-Security-Policy
+    (:func:`feedback_csp`) first in its head."""
+    scripts = None
     if mathjax.is_file() and _MATHJAX_BLOCK.search(html):
+        # Read as text, a CR or CRLF is LF, as the HTML parser reads it in a script: the hash is of
+        # what the browser runs.
         script = mathjax.read_text(encoding="utf-8")
-        block = f"{_MATHJAX_CONFIG}\n<script>{script}</script>"
+        scripts = [_MATHJAX_CONFIG, script]
+        block = "\n".join(f"<script>{s}</script>" for s in scripts)
         html = _MATHJAX_BLOCK.sub(lambda _: block, html, count=1)
+    csp = f'<meta http-equiv="Content-Security-Policy" content="{feedback_csp(scripts)}">'
+    html = html.replace("<head>", "<head>\n" + csp, 1)
     return html.replace("</head>", _WRAP_CSS + "\n</head>", 1)
 
 

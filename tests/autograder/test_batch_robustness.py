@@ -5,7 +5,8 @@ runs it), and judged from outside: the command ends without a traceback and with
 for every student; the honest students' rows are exactly their rows of a batch without the attackers
 (same seed); a secret planted in a file of the grader's appears in no output, no log line and no
 file of the course directory; each rejected student's reason names the file and why; the floods are
-capped per notebook; the host socket a kernel points its sockets at is never connected to.
+capped per notebook; the host socket a kernel points its sockets at is never connected to; a
+markdown cell written to script or restyle the feedback page does neither.
 
 Fast tests: the readers on their own (depth counted without parsing, a folder walked with nothing
 followed), the command's refusal of a bad cap and of a missing folder, a grader bug. Slow ones grade
@@ -27,7 +28,7 @@ from pathlib import Path
 
 import nbformat
 import pytest
-from grading_files import put_notebook, report_rows
+from grading_files import hostile_markup, put_notebook, report_rows
 
 from autograder.fixtures import attacks
 from autograder.fixtures import make_fixtures as fx
@@ -332,6 +333,15 @@ def test_a_submission_whose_output_broke_the_feedback_page_gets_its_page(attacke
     assert row["status"] == "graded" and float(row["score"]) == 7.0, row["reason"]
     assert row["feedback"] == "ok", row["feedback"]
     assert _feedback_page(attacked, name).exists()
+
+
+@pytest.mark.slow
+@ONE_WORKER
+def test_a_markdown_cell_cannot_script_or_restyle_its_feedback_page(attacked):
+    row = _rows(attacked["out"] / "report.csv")["markdown-xss"]
+    assert row["status"] == "graded" and float(row["score"]) == 7.0, row["reason"]
+    page = _feedback_page(attacked, "markdown-xss").read_text(encoding="utf-8")
+    assert hostile_markup(page) == [] and "<b>bold</b>" in page
 
 
 @pytest.mark.slow
