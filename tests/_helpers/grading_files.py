@@ -36,14 +36,21 @@ def page_scripts_and_policy(html: str) -> tuple[list[str], str]:
 
 def hostile_markup(html: str) -> list[str]:
     """What in a feedback page could run a script or restyle the page beyond the page's own: a
-    ``<script>`` whose hash its Content-Security-Policy does not list, an ``on*`` attribute, a
-    ``javascript:`` (or ``vbscript:``, ``data:text/html``) address, a ``<style>`` after the head, a
-    ``style`` attribute other than a table column's ``text-align``, a frame, plugin or form."""
+    ``<script>`` in its body, or one in its head that its Content-Security-Policy does not list by
+    hash (when the policy lists scripts at all: with the CDN's MathJax it leaves them alone), an
+    ``on*`` attribute, a ``javascript:`` (or ``vbscript:``, ``data:text/html``) address, a
+    ``<style>`` after the head, a ``style`` attribute other than a table column's ``text-align``,
+    a frame, plugin or form."""
     found = _PageParts()
     found.feed(html)
     found.close()
+    listed = "script-src" in found.policy
     allowed = set(re.findall(r"'sha256-([^']+)'", found.policy))
-    bad = [f"<script> {s[:60]!r}" for s in found.scripts if _sha256(s) not in allowed]
+    bad = [
+        f"<script> {text[:60]!r}"
+        for text, in_body in found.located_scripts
+        if in_body or (listed and _sha256(text) not in allowed)
+    ]
     return bad + found.hostile
 
 
@@ -59,6 +66,7 @@ class _PageParts(HTMLParser):
     def __init__(self):
         super().__init__(convert_charrefs=True)
         self.scripts: list[str] = []
+        self.located_scripts: list[tuple[str, bool]] = []  # (text, in the body)
         self.policy = ""
         self.hostile: list[str] = []
         self._in_script = False
@@ -92,4 +100,5 @@ class _PageParts(HTMLParser):
     def handle_endtag(self, tag):
         if tag == "script" and self._in_script:
             self.scripts.append("".join(self._script))
+            self.located_scripts.append((self.scripts[-1], self._body))
             self._in_script = False
