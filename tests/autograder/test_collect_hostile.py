@@ -176,7 +176,7 @@ def test_a_line_the_parser_cannot_nest_has_no_tree_and_its_lines_are_still_read(
 
 
 def test_a_megabyte_line_of_open_is_read_in_one_pass():
-    with at_most(20):  # hours with a backtracking pattern; about 0.05 s now
+    with at_most(20):  # about 30 min with the backtracking pattern (2.8 s for 8,000, quadratic); 0.05 s now
         found = flagging.flags(_code_notebook(reader_attacks.OPEN_FLOOD, reader_attacks.OPEN_FLOOD + " 'w'"))
     writes = [f for f in found if "writes files" in f]
     assert len(writes) == 1 and writes[0].startswith("cell 2 writes files or runs programs: _x = 0  # open(")
