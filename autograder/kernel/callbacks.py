@@ -61,9 +61,24 @@ def _named_tuple(name: str, fields: dict):
 # --- the lesson's models ---------------------------------------------------------------------------------
 
 
+def _in_order(name: str, x, u) -> None:
+    """Refuse a call of the unicycle's ``name`` with the pose and the control swapped, saying the
+    order (the reference's own message would only say that x has the wrong shape)."""
+    try:
+        swapped = np.shape(x) == (2,) and np.shape(u) == (3,)
+    except Exception:  # noqa: BLE001 - not array-like: the reference says what is wrong
+        return
+    if swapped:
+        raise TypeError(
+            f"{name} is called {name}(x, u): the pose x, shape (3,), first, then the control u, "
+            "shape (2,); it was given them the other way round"
+        )
+
+
 @kind("unicycle_f")
 def _unicycle_f():
     def f(x, u):
+        _in_order("f", x, u)
         return ekf_ref.unicycle_f(x, u)
 
     return f
@@ -72,6 +87,7 @@ def _unicycle_f():
 @kind("unicycle_F")
 def _unicycle_F():
     def F_jac(x, u):
+        _in_order("F_jac", x, u)
         return ekf_ref.unicycle_F(x, u)
 
     return F_jac

@@ -332,3 +332,16 @@ def predict_Q_diagonal_only(x, P, u, Q, f, F_jac):
 def test_predict_check_names_entry_by_entry_products_and_a_diagonal_Q():
     fails(check_ekf_predict, predict_entry_by_entry, "`*` multiplies entry by entry", "F @ P @ F.T + Q")
     fails(check_ekf_predict, predict_Q_diagonal_only, "only Q's diagonal is added")
+
+
+def test_predict_check_says_the_order_of_f_and_F_jac_s_arguments():
+    def jac_swapped(x, P, u, Q, f, F_jac):
+        F = F_jac(u, x)
+        return f(x, u), F @ P @ F.T + Q
+
+    def f_swapped(x, P, u, Q, f, F_jac):
+        F = F_jac(x, u)
+        return f(u, x), F @ P @ F.T + Q
+
+    fails(check_ekf_predict, jac_swapped, "F_jac is called F_jac(x, u): the pose x, shape (3,), first")
+    fails(check_ekf_predict, f_swapped, "f is called f(x, u)", "the other way round")
