@@ -3,7 +3,7 @@
 - :data:`ANSI`: a terminal's escape sequences (colours, cursor moves), stripped from text that is
   read back: a check's message, a test cell's error, Jupyter Book's log.
 - :func:`wrap`: a message as lines of a width, continuation lines indented, a short vector
-  ``[5.00, 5.00]`` never broken inside (the self-check's report and nbgrader's validate).
+  ``[5.00, 5.00]`` or a quoted line of code never broken inside (the self-check's report and nbgrader's validate).
 - :class:`Heartbeat`: a "still ..." line during a long silence: ``ekf-course check`` while a cell
   runs long (:class:`autograder.selfcheck.report.Streamer`), ``ekf-course build`` while Sphinx reads
   chapters in parallel (:class:`ekf_course.book.Progress`), ``ekf-course grade`` while no job ends
@@ -25,15 +25,17 @@ ANSI = re.compile(r"\x1b\[[0-9;]*[A-Za-z]")
 ERASE_LINE = "\x1b[K"
 
 
-#: A vector or a short list as a check quotes it, ``[5.00, 5.00]``: wrapped as one word.
-_BRACKETED = re.compile(r"\[[^\[\]\n]{0,40}\]")
+#: A vector or a short list as a check quotes it, ``[5.00, 5.00]``, or a short piece of code in
+#: backticks, ``F = F_jac(u, x)``: wrapped as one word.
+_BRACKETED = re.compile(r"\[[^\[\]\n]{0,40}\]|`[^`\n]{1,60}`")
 _KEPT = "\x00"  # stands for a space inside a bracketed vector while the text is wrapped
 
 
 def wrap(text: str, width: int) -> list[str]:
     """``text`` as lines of at most ``width`` characters (a longer unbreakable word aside): each line
     wrapped on its own, continuation lines indented two more spaces than the line they continue,
-    blank lines kept, a bracketed vector of up to 40 characters kept on one line."""
+    blank lines kept, a bracketed vector of up to 40 characters and a piece of code in backticks of
+    up to 60 kept on one line."""
     lines = []
     for raw in text.splitlines() or [""]:
         lead = re.match(r"\s*", raw).group(0)

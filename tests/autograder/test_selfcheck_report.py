@@ -438,19 +438,21 @@ def test_nbgrader_validate_with_the_course_config_survives_a_kernel_that_ignores
     assert "an earlier one still running" in _flat(proc.stdout)
 
 
-def test_a_message_is_wrapped_without_breaking_a_vector_it_quotes():
+def test_a_message_is_wrapped_without_breaking_a_vector_or_a_line_of_code_it_quotes():
     from autograder.console import wrap
     from autograder.nbgrader_validate import wrap_message
 
     text = (
         "∂φ/∂y: yours −0.160, finite difference +0.160 at pose [2.000, 1.000, 0.300], landmark "
-        "[5.00, 5.00] — sign error? A long line of prose after the numbers, broken where it must"
+        "[5.00, 5.00] — sign error? A long line of prose after the numbers, raised at `F = F_jac(u, x)` "
+        "(line 2), broken where it must"
     )
     for width in range(30, 100, 7):
         lines = wrap(text, width)
         assert " ".join(line.strip() for line in lines) == text
         for line in lines:
             assert line.count("[") == line.count("]"), (width, lines)  # no vector split in two
+            assert line.count("`") % 2 == 0, (width, lines)  # nor a quoted line of code
             assert len(line) <= width or "[" in line, (width, line)
         assert lines[1:] == [] or all(line.startswith("  ") for line in lines[1:])
         assert wrap_message(text, width) == lines
