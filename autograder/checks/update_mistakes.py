@@ -131,6 +131,14 @@ GAIN_R_FOR_S = Mistake(
     "prediction's doubt and the sensor's together, not by R alone: K = P Hᵀ S⁻¹",
     lambda c: c.P @ c.H.T @ np.linalg.inv(c.R),
 )
+#: ``solve(S, H @ P).reshape(n, m)`` for its transpose: the same entries, read in another order
+#: (the same matrix only when there is one measurement).
+GAIN_RESHAPED = Mistake(
+    "`.reshape(n, m)` is not a transpose: it keeps the entries of solve(S, H P) in their order and "
+    "cuts them into rows again; K = np.linalg.solve(S, H @ P).T",
+    lambda c: np.linalg.solve(c.S, c.H @ c.P).reshape(c.P.shape[0], c.S.shape[0]),
+    lambda c: c.S.shape[0] > 1,
+)
 #: Ways to get the gain K = P Hᵀ S⁻¹ wrong, as chapter 1 names them.
 KF_GAIN_MISTAKES = [
     Mistake("K = P Hᵀ S: S must be inverted, K = P Hᵀ S⁻¹", lambda c: c.P @ c.H.T @ c.S),
@@ -149,6 +157,7 @@ KF_GAIN_MISTAKES = [
     GAIN_ENTRYWISE_INVERSE,
     GAIN_S_00,
     GAIN_RECIPROCAL_S,
+    GAIN_RESHAPED,
 ]
 
 
@@ -212,6 +221,7 @@ GAIN_MISTAKES = [
     *R_SCALED,
     GAIN_S_00,
     GAIN_RECIPROCAL_S,
+    GAIN_RESHAPED,
 ]
 
 

@@ -617,3 +617,19 @@ def test_an_update_that_takes_H_again_at_the_updated_state_is_named(joseph):
         return x_new, (A @ P @ A.T + K @ R @ K.T) if joseph else A @ P
 
     fails(check_ekf_update, update, "H is taken again at the updated x for P_new")
+
+
+def test_a_gain_reshaped_instead_of_transposed_is_named():
+    def update(x, P, z, R, h, H_jac):
+        H, y = H_jac(x), z - h(x)
+        y[1] = ekf_ref.wrap_angle(y[1])
+        K = np.linalg.solve(H @ P @ H.T + R, H @ P).reshape(3, 2)
+        A = np.eye(3) - K @ H
+        return x + K @ y, A @ P @ A.T + K @ R @ K.T
+
+    fails(check_ekf_update, update, "`.reshape(n, m)` is not a transpose")
+    fails(
+        check_kalman_gain,
+        lambda P, H, R: np.linalg.solve(H @ P @ H.T + R, H @ P).reshape(P.shape[0], H.shape[0]),
+        "`.reshape(n, m)` is not a transpose",
+    )
