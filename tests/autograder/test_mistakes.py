@@ -260,8 +260,8 @@ def test_the_linear_updates_catalogue_applies_to_an_ekf_update_unchanged():
     S = H @ P @ H.T + R
     hand = _Fields(x, P, z, H, R, y, S, P @ H.T @ np.linalg.inv(S), np.eye(3))
     for mistake in KF_GAIN_MISTAKES + KF_UPDATE_MEAN_MISTAKES:
-        if mistake.applies is not None:  # S⁻¹ on the wrong side needs a square H; this one is 2 × 3
-            assert mistake.answer(ekf) is None
+        if mistake.applies is not None and not mistake.applies(hand):  # S⁻¹ on the wrong side
+            assert mistake.answer(ekf) is None  # needs a square H; this one is 2 × 3
             continue
         np.testing.assert_allclose(
             mistake.answer(ekf), mistake.answer(hand), rtol=1e-9, atol=1e-15, err_msg=mistake.hint
