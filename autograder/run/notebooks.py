@@ -288,9 +288,11 @@ def explain(ename: str, evalue: str) -> str:
             f"{what} is not defined: was its cell run, renamed or deleted? (If an earlier cell failed, "
             "fix that first.)"
         )
-    if ename in ("CellTimeoutError", "KeyboardInterrupt"):
+    if ename == "CellTimeoutError":
         when = evalue if evalue.startswith("timed out") else "timed out"
         return f"{when} and was interrupted: an infinite loop, or far too much work?"
+    if ename == "KeyboardInterrupt":  # without the executor's timeout beside it: the cell's own
+        return "raised KeyboardInterrupt itself (the grader did not interrupt it): remove the raise"
     if ename == "SystemExit":
         return "called sys.exit(): remove it, a notebook must run to the end"
     if ename in ("NotRun", "DeadKernelError"):
@@ -375,7 +377,8 @@ def outcome(nb, index: int) -> Exercise:
     errors = [o for o in cell.get("outputs", []) if o.get("output_type") == "error"]
     if errors:
         message = explain(errors[-1].get("ename", ""), errors[-1].get("evalue", ""))
-        timeouts = [o for o in errors if o.get("ename") in ("CellTimeoutError", "KeyboardInterrupt")]
+        # a timeout is the executor's CellTimeoutError (the kernel's KeyboardInterrupt comes with it)
+        timeouts = [o for o in errors if o.get("ename") == "CellTimeoutError"]
         if timeouts:
             message = explain("CellTimeoutError", max((o.get("evalue", "") for o in timeouts), key=len))
     elif points is not None and points < max_points:

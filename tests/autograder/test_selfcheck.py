@@ -120,6 +120,7 @@ def test_untouched_release_needs_no_restoring(ch5):
             "range_bearing_H is not defined: was its cell run",
         ),
         ("CellTimeoutError", "timed out after 5 s", "timed out after 5 s and was interrupted"),
+        ("KeyboardInterrupt", "", "raised KeyboardInterrupt itself (the grader did not interrupt it)"),
         ("SystemExit", "1", "called sys.exit()"),
         ("NotImplementedError", "", "not implemented yet"),
         ("ZeroDivisionError", "division by zero", "ZeroDivisionError: division by zero"),
@@ -127,6 +128,21 @@ def test_untouched_release_needs_no_restoring(ch5):
 )
 def test_explain_turns_an_error_into_a_diagnosis(ename, evalue, fragment):
     assert fragment in notebooks.explain(ename, evalue)
+
+
+def test_a_test_cell_interrupted_by_the_grader_is_told_apart_from_one_that_raised_the_interrupt(ch5):
+    nb = fx.blank(ch5)
+    cell_id = "ex2_forward_jacobian_test"
+    index = next(
+        i for i, c in enumerate(nb.cells) if c.metadata.get("nbgrader", {}).get("grade_id") == cell_id
+    )
+    nb.cells[index].outputs = [
+        error_output("KeyboardInterrupt", ""),
+        error_output("CellTimeoutError", "timed out after 12 s"),
+    ]
+    assert notebooks.outcome(nb, index).message.startswith("timed out after 12 s and was interrupted")
+    nb.cells[index].outputs = [error_output("KeyboardInterrupt", "")]
+    assert notebooks.outcome(nb, index).message.startswith("raised KeyboardInterrupt itself")
 
 
 def test_outcomes_score_like_nbgrader_and_label_by_heading(ch5):
