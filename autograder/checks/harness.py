@@ -130,9 +130,15 @@ def subset(batch: ekf_ref.Scenario, runs) -> ekf_ref.Scenario:
     return batch._replace(**per_run)
 
 
+#: The seed a scenario sent to the kernel carries: none (the judge's seed would let
+#: ``ekf_ref.simulate`` draw the hidden truth and noise again).
+HIDDEN_SEED = -1
+
+
 def single_run(batch: ekf_ref.Scenario, i: int, *, hide_truth: bool = False) -> ekf_ref.Scenario:
     """Run ``i`` of a batched scenario as its own Scenario, in fresh copies (learner code may write
-    to them). With ``hide_truth`` the truth and the noise draws are NaN: a filter must not need them."""
+    to them). With ``hide_truth`` the truth and the noise draws are NaN and the seed is
+    :data:`HIDDEN_SEED`: a filter must not need them, and must not be able to draw them again."""
 
     def c(a):
         return np.array(a, copy=True)
@@ -152,6 +158,7 @@ def single_run(batch: ekf_ref.Scenario, i: int, *, hide_truth: bool = False) -> 
         R=c(batch.R),
         process_noise=secret(batch.process_noise[i]),
         sensor_noise=secret(batch.sensor_noise[i]),
+        seed=HIDDEN_SEED if hide_truth else batch.seed,
     )
 
 
@@ -260,11 +267,13 @@ STEP_PARAMS = ("x", "P", "u", "z", "Q", "R", "f", "h", "F_jac", "H_jac")
 
 
 def hidden(scenario: ekf_ref.Scenario) -> ekf_ref.Scenario:
-    """``scenario`` as a learner's kernel gets it: the truth and the noise draws NaN."""
+    """``scenario`` as a learner's kernel gets it: the truth and the noise draws NaN, and no seed
+    (with the seed, ``ekf_ref.simulate`` would draw the truth again)."""
     return scenario._replace(
         truth=np.full(scenario.truth.shape, np.nan),
         process_noise=np.full(scenario.process_noise.shape, np.nan),
         sensor_noise=np.full(scenario.sensor_noise.shape, np.nan),
+        seed=HIDDEN_SEED,
     )
 
 

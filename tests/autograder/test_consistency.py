@@ -1030,3 +1030,23 @@ def test_the_judge_through_a_kernel_says_what_the_test_cell_says(kernel, check, 
     judged = _verdict(check, KernelLearner(kc, km, time.monotonic() + 120, 5.0), names)
     assert judged.startswith(start), judged
     assert judged == _verdict(check, LocalLearner(dict(zip(names, local, strict=True))), names)
+
+
+def test_the_scenarios_a_localizer_is_given_hold_no_truth_no_noise_and_no_seed():
+    # With the judge's seed a localizer could draw the hidden truth again with ekf_ref.simulate
+    # (the red team's second round did, for 11/11); every scenario it gets has the hidden seed.
+    seen = []
+    right = V.localizer()
+
+    def recording(scenario):
+        seen.append(scenario)
+        return right(scenario)
+
+    check_localizer_consistency(recording, seed=3, show=False)
+    assert seen
+    for scenario in seen:
+        assert scenario.seed == harness.HIDDEN_SEED
+        assert np.isnan(scenario.truth).all() and np.isnan(scenario.process_noise).all()
+        assert np.isnan(scenario.sensor_noise).all()
+    trap = harness.hidden(harness.trap_scenario(runs=2))
+    assert trap.seed == harness.HIDDEN_SEED and np.isnan(trap.truth).all()
