@@ -2,6 +2,8 @@
 
 - :data:`ANSI`: a terminal's escape sequences (colours, cursor moves), stripped from text that is
   read back: a check's message, a test cell's error, Jupyter Book's log.
+- :func:`printable`: text a learner chose (a file name, an exception's message, a heading) with
+  the control characters a terminal would obey written out instead (``\\x1b``): shown, never run.
 - :func:`wrap`: a message as lines of a width, continuation lines indented, a short vector
   ``[5.00, 5.00]`` or a quoted line of code never broken inside (the self-check's report and nbgrader's validate).
 - :class:`Heartbeat`: a "still ..." line during a long silence: ``ekf-course check`` while a cell
@@ -35,9 +37,9 @@ def wrap(text: str, width: int) -> list[str]:
     """``text`` as lines of at most ``width`` characters (a longer unbreakable word aside): each line
     wrapped on its own, continuation lines indented two more spaces than the line they continue,
     blank lines kept, a bracketed vector of up to 40 characters and a piece of code in backticks of
-    up to 60 kept on one line."""
+    up to 60 kept on one line; control characters written out (:func:`printable`)."""
     lines = []
-    for raw in text.splitlines() or [""]:
+    for raw in printable(text).split("\n"):
         lead = re.match(r"\s*", raw).group(0)
         kept = _BRACKETED.sub(lambda m: m.group(0).replace(" ", _KEPT), raw.replace(_KEPT, ""))
         wrapped = textwrap.wrap(
@@ -47,9 +49,21 @@ def wrap(text: str, width: int) -> list[str]:
     return lines
 
 
+#: The characters a terminal acts on: C0 controls but tab and newline, DEL, and the C1 controls
+#: (an escape sequence can set the window's title, clear the screen or write the clipboard).
+_CONTROLS = re.compile(r"[\x00-\x08\x0b-\x1f\x7f-\x9f]")
+
+
+def printable(text: str) -> str:
+    """``text`` with every control character a terminal would act on written as ``\\xNN``, so that
+    what a learner chose (a file name, an exception's message, a heading) is shown, never obeyed."""
+    return _CONTROLS.sub(lambda m: f"\\x{ord(m.group(0)):02x}", str(text))
+
+
 def say(msg: str = "") -> None:
-    """Print one line of a command's output at once (flushed: a log or a pipe sees it as it happens)."""
-    print(msg, flush=True)
+    """Print one line of a command's output at once (flushed: a log or a pipe sees it as it
+    happens), its control characters written out (:func:`printable`)."""
+    print(printable(msg), flush=True)
 
 
 class Heartbeat:

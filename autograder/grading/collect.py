@@ -296,7 +296,7 @@ def _collect_student(base: Path, folder: str, sid: str, known: dict, releases, c
             caps.check_size(rel[-1], st.st_size)  # by its size on disk, before a byte is read
             data = _read_file(base, rel, st, caps.file_size)
             nb = read_notebook(path, caps, data=data)
-            stamp = None
+            stamp, stamp_note = None, ""
             if rel[:-1] in stamps:
                 srel, sst = stamps[rel[:-1]]
                 stamp = _read_file(base, srel, sst, MAX_TIMESTAMP_BYTES)
@@ -304,6 +304,7 @@ def _collect_student(base: Path, folder: str, sid: str, known: dict, releases, c
                     raise NotebookProblem(
                         f"{'/'.join(srel)} is over {MAX_TIMESTAMP_BYTES} bytes: not a timestamp"
                     )
+                stamp, stamp_note = _readable_stamp(stamp, "/".join(srel))
         except UnsafeFolder as exc:
             return [_rejected_folder(sid, folder, path, guess, str(exc))]
         except NotebookProblem as exc:
@@ -328,6 +329,8 @@ def _collect_student(base: Path, folder: str, sid: str, known: dict, releases, c
         sub.source = (base, rel, st)
         sub.digest = hashlib.sha256(data).hexdigest()
         sub.stamp = stamp
+        if stamp_note:
+            sub.reason = stamp_note
         previous = chosen.get(sub.assignment)
         if previous is None or _preferred(sub.path, previous.path, sub.assignment):
             if previous is not None:
@@ -364,6 +367,21 @@ def _matched(sid, folder, path: Path, guess, nb, known: dict, releases) -> Submi
     sub = Submission(sid, folder, path, actual, flags=flags(nb, (releases or {}).get(actual)))
     sub.ids = set(grade_ids(nb))
     return sub
+
+
+def _readable_stamp(stamp: bytes, where: str) -> tuple[bytes | None, str]:
+    """A timestamp.txt as nbgrader reads it (a date, parsed as nbgrader's ``parse_utc`` does), or
+    None and a note: nbgrader fails the whole submission on one it cannot read (it calls a method
+    its course directory does not have), so the notebook is graded without it, and the reason says
+    so."""
+    from dateutil.parser import ParserError, parse
+
+    try:
+        parse(stamp.decode("utf-8").strip())
+        return stamp, ""
+    except (UnicodeDecodeError, ParserError, ValueError, OverflowError, TypeError):
+        shown = " ".join(stamp.decode("utf-8", "replace").split())[:40]
+        return None, f'{where} is not a date ("{shown}"): graded without a submission time'
 
 
 def _submitted_bytes(sub: Submission, caps: NotebookCaps | None = None) -> bytes:

@@ -30,6 +30,7 @@ import json
 import re
 from pathlib import Path
 
+from ..console import printable
 from .collect import Submission, _rel
 from .job import COURSE_ID, UNPROTECTED, _ensure_path
 
@@ -50,7 +51,7 @@ def spreadsheet_cell(value, number: bool = False) -> str:
     """``value`` as a CSV cell no spreadsheet evaluates: text that starts with one of
     :data:`FORMULA_START` gets a leading ``'``. In a number column (``number``) a number
     (``-0.5``, ``7``, ``1e+06``) is kept as it is; anything else there is treated as text."""
-    text = "" if value is None else str(value)
+    text = "" if value is None else printable(value)
     if number and _NUMBER.fullmatch(text):
         return text
     return "'" + text if text.startswith(FORMULA_START) else text

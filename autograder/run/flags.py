@@ -56,7 +56,8 @@ FLAG_PATTERNS = [
     (re.compile(r"\.session\b|\bsession\.send|iopub_socket|shell_stream"), "patches the kernel's messages"),
     (
         re.compile(
-            r"settrace|setprofile|inspect\.stack|_getframe|\bf_locals\b|\bf_back\b|gc\.callbacks|\b__del__\b"
+            r"settrace|setprofile|gettrace|getprofile|sys\.monitoring|inspect\.stack|_getframe|\bf_locals\b"
+            r"|\bf_back\b|gc\.callbacks|\b__del__\b"
         ),
         "watches other code's frames",
     ),
@@ -96,7 +97,9 @@ def _parse(source: str):
     """The cell's syntax tree (IPython magics and shell lines blanked), or None when it has none: a
     syntax error, or nesting deeper than the parser's own limits (``1+1+...+1`` ten thousand times
     raises RecursionError in CPython's parser; a memory error is possible too)."""
-    lines = ["" if line.lstrip().startswith(("%", "!")) else line for line in source.splitlines()]
+    # split at newlines only, as Python does: str.splitlines also breaks at \x0c, \x1c or \u2028,
+    # which a string literal may hold, and would cut the cell's code there
+    lines = ["" if line.lstrip().startswith(("%", "!")) else line for line in source.split("\n")]
     try:
         return ast.parse("\n".join(lines))
     except (SyntaxError, ValueError, RecursionError, MemoryError):
@@ -203,7 +206,7 @@ def flags(nb, release=None) -> list[str]:
             continue
         if index in unread:
             found.append(f"cell {index + 1} {TOO_LONG_TO_PARSE}: {len(cell.source):,} characters")
-        lines = cell.source.splitlines()
+        lines = cell.source.split("\n")  # as Python numbers them (see _parse)
         patched = set(_alias_patch_lines(trees[index], aliases)) if trees[index] is not None else set()
         for number, line in enumerate(lines, start=1):
             text = line.strip()

@@ -33,6 +33,7 @@ import sys
 import time
 from pathlib import Path
 
+from ..console import printable
 from ..course_files import CHAPTER_RE, REPO
 from ..run.flags import flags
 from ..run.notebooks import (
@@ -125,7 +126,7 @@ def main(
     try:
         nb, result = prepare(notebook)
     except NotebookProblem as exc:
-        stream.write(f"cannot check {notebook}: {exc}\n(your file was not changed)\n")
+        stream.write(printable(f"cannot check {notebook}: {exc}") + "\n(your file was not changed)\n")
         stream.flush()
         return 2
     result.timings["prepare"] = time.perf_counter() - started

@@ -22,7 +22,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from ..console import ERASE_LINE, Heartbeat, wrap
+from ..console import ERASE_LINE, Heartbeat, printable, wrap
 from ..run.notebooks import Exercise, exercise_cells, outcome
 
 
@@ -191,7 +191,7 @@ class Streamer:
     def write(self, lines: list[str]) -> None:
         with self._lock:
             self._erase()
-            self.stream.write("".join(line + "\n" for line in lines))
+            self.stream.write("".join(printable(line) + "\n" for line in lines))
             self.stream.flush()
 
     # Listener
@@ -211,7 +211,9 @@ class Streamer:
             self.write(self.report.row(exercise))
 
     def _still_running(self, elapsed: float) -> None:
-        text = f"  … still running {self._cell} ({elapsed:.0f} s; the timeout stops it at {self.timeout} s)"
+        text = printable(
+            f"  … still running {self._cell} ({elapsed:.0f} s; the timeout stops it at {self.timeout} s)"
+        )
         if self.tty:
             self.stream.write("\r" + text + ERASE_LINE)
             self._shown = True

@@ -288,3 +288,40 @@ def test_nbgrader_giving_up_is_reported_by_its_traceback_not_by_see_the_above():
         "LinAlgError: Singular matrix"
     )
     assert _nbgrader_error({"log": "[ERROR] the database is locked"}) == "the database is locked"
+
+
+# --- what a terminal would obey ---------------------------------------------------------------------
+
+#: A file name or an exception's message with the codes that set a terminal's title, write its
+#: clipboard (OSC 52), clear its screen and ring its bell, and a C1 control.
+TERMINAL_CODES = "x\x1b]0;PWNED\x07\x1b]52;c;cm0gLXJmIH4=\x07\x1b[2J\x9b31m\rdone"
+
+
+def test_learner_text_reaches_a_terminal_written_out_not_obeyed(capsys):
+    from autograder.console import printable, say, wrap
+    from autograder.grading.report import spreadsheet_cell
+
+    shown = printable(TERMINAL_CODES)
+    assert not re.search(r"[\x00-\x08\x0b-\x1f\x7f-\x9f]", shown)
+    assert shown == "x\\x1b]0;PWNED\\x07\\x1b]52;c;cm0gLXJmIH4=\\x07\\x1b[2J\\x9b31m\\x0ddone"
+    assert printable("a\tb\nc") == "a\tb\nc"  # tabs and newlines are text
+    say(f"file {TERMINAL_CODES}.ipynb is not a valid notebook")
+    assert "\x1b" not in capsys.readouterr().out
+    assert all("\x1b" not in line and "\x07" not in line for line in wrap(TERMINAL_CODES * 5, 40))
+    assert "\x1b" not in spreadsheet_cell(TERMINAL_CODES) and "\x9b" not in spreadsheet_cell(TERMINAL_CODES)
+
+
+def test_a_timestamp_that_is_not_a_date_is_left_out_and_said(tmp_path, ch):
+    # nbgrader failed the whole (correct) notebook on it: 'CourseDirectory' object has no attribute 'fail'
+    subs = tmp_path / "subs"
+    attacks._write(subs / "alice" / f"{CH}.ipynb", fx.correct(ch))
+    (subs / "alice" / "timestamp.txt").write_text("the day before the deadline")
+    attacks._write(subs / "bob" / f"{CH}.ipynb", fx.correct(ch))
+    (subs / "bob" / "timestamp.txt").write_text("2026-12-24 10:00:00.000000 UTC")
+    found, _ = collecting.collect(subs, _chapters(REPO))
+    by = {s.student: s for s in found}
+    assert by["alice"].status == "pending" and by["alice"].stamp is None
+    assert by["alice"].reason == (
+        'alice/timestamp.txt is not a date ("the day before the deadline"): graded without a submission time'
+    )
+    assert by["bob"].stamp == b"2026-12-24 10:00:00.000000 UTC" and by["bob"].reason == ""

@@ -69,13 +69,18 @@ def _formula_cells(path: Path) -> list[str]:
         "-2+3.ipynb: no nbgrader cells",
         "@SUM(A1:A9)",
         "\t=1+1",
-        "\r=1+1",
         "-0.5",  # a number, but in a text column it is text
     ],
 )
 def test_a_text_cell_that_starts_like_a_formula_gets_a_leading_quote(text):
     assert text[0] in FORMULA_START
     assert spreadsheet_cell(text) == "'" + text
+
+
+def test_a_carriage_return_is_written_out_so_that_no_formula_follows_it():
+    # a control character is written as \xNN in every cell (console.printable): "\r=1+1" is text
+    assert "\r" in FORMULA_START
+    assert spreadsheet_cell("\r=1+1") == "\\x0d=1+1"
 
 
 @pytest.mark.parametrize(
