@@ -21,10 +21,10 @@ from ..errors import CheckFailed, failure
 from ..kernel.callbacks import build
 from ..kernel.gate import as_items, as_result, as_state
 from ..wire import Callback
-from .common import fmt_array, fmt_matrix, is_symmetric, random_spd
+from .common import fmt_array, fmt_matrix, is_symmetric, lowest_dtype, random_spd
 from .harness import STEP_PARAMS, H_of, h_of
 from .jacobian import random_measurement_points
-from .kit import Tol, check
+from .kit import SINGLE_RTOL, Tol, check, shown
 from .mistakes import Mistake, diagnose
 from .predict import ATOL, LESSON_P, LESSON_Q, LESSON_U, RTOL, smooth_model
 from .reference_use import RULES
@@ -247,9 +247,17 @@ def _why(got, refs, cases, with_innovation) -> str | None:
     return why
 
 
-def _matches(got, want, with_innovation: bool) -> bool:
+def _matches(got, want, with_innovation: bool, dtype=None, z_scale: float = 1.0) -> bool:
+    """Whether a step's answer is the reference's (to single precision for a float32 answer: its
+    innovation y = z − h(x⁻) then keeps single precision of z, ``z_scale``, not of y itself)."""
     parts = [1] + ([2, 3] if with_innovation and want[2] is not None else [])
-    return POSE_TOL.close(got[0], want[0]) and all(STEP_TOL.close(got[i], want[i]) for i in parts)
+
+    def close(i: int) -> bool:
+        if i == 2 and dtype is not None and np.dtype(dtype).itemsize < 8:
+            return Tol(SINGLE_RTOL * max(1.0, z_scale), SINGLE_RTOL).close(got[i], want[i])
+        return STEP_TOL.close(got[i], want[i], dtype)
+
+    return POSE_TOL.close(got[0], want[0], dtype) and all(close(i) for i in parts)
 
 
 #: The made-up models of the last case: a step that calls the unicycle or the range-bearing sensor
@@ -333,21 +341,26 @@ def check_ekf_step(learner, seed: int, names=("ekf_step",), with_innovation: boo
     refs = [
         _reference(tuple(build(a) if isinstance(a, Callback) else a for a in _step_args(c))) for c in cases
     ]
-    _step_verdict(fn.name, cases, got, refs, seed, with_innovation)
+    dtype = _answered_dtype(outcomes[: len(cases)])
+    _step_verdict(fn.name, cases, got, refs, seed, with_innovation, dtype)
     for (_, P_new, _, _), c in zip(got, cases, strict=True):
-        if not is_symmetric(P_new):
+        if not is_symmetric(P_new, dtype=dtype):
             raise CheckFailed(
                 f"{fn.name} on {c.label}: P_new is not symmetric — use the Joseph form or symmetrize"
             )
-    _uses_its_models(fn, outcomes[-1], generic, judged, seed)
+    _uses_its_models(fn, outcomes[-1], generic, judged, seed, dtype)
     return (
         f"✓ {fn.name} matches the reference step on {len(cases) + 1} cases, incl. bearings near ±180° after "
         f"the move, a tick without a sighting and a model that is not the unicycle (seed {seed})"
     )
 
 
-def _step_verdict(name, cases, got, refs, seed, with_innovation) -> None:
-    bad = [k for k, (g, r) in enumerate(zip(got, refs, strict=True)) if not _matches(g, r, with_innovation)]
+def _step_verdict(name, cases, got, refs, seed, with_innovation, dtype=None) -> None:
+    bad = [
+        k
+        for k, (g, r) in enumerate(zip(got, refs, strict=True))
+        if not _matches(g, r, with_innovation, dtype, _z_scale(cases[k]))
+    ]
     if not bad:
         return
     c, g, r = cases[bad[0]], got[bad[0]], refs[bad[0]]
@@ -358,9 +371,12 @@ def _step_verdict(name, cases, got, refs, seed, with_innovation) -> None:
     for i, label in enumerate(("x_new", "P_new", "y", "S")):
         if i >= 2 and (not with_innovation or r[i] is None):
             continue
-        if not (POSE_TOL if i == 0 else STEP_TOL).close(g[i], r[i]):
-            show = fmt_array if i in (0, 2) else fmt_matrix
-            lines.append(f"  {label}: yours {show(g[i])}, expected {show(r[i])}")
+        if not (POSE_TOL if i == 0 else STEP_TOL).close(g[i], r[i], dtype):
+            if i in (0, 2):  # as many decimals as it takes to see the difference
+                yours, expected = shown(g[i], r[i])
+            else:
+                yours, expected = fmt_matrix(g[i]), fmt_matrix(r[i])
+            lines.append(f"  {label}: yours {yours}, expected {expected}")
     if why:
         cause = f"likely cause: {why}"
     elif not STEP_TOL.close(g[1], g[1].T):
@@ -373,14 +389,28 @@ def _step_verdict(name, cases, got, refs, seed, with_innovation) -> None:
     raise failure(f"{name} is wrong on {c.label} — {cause}", *lines)
 
 
-def _uses_its_models(fn: Fn, out, sent, judged, seed) -> None:
+def _z_scale(case) -> float:
+    """The size of a case's reading (its range), 0 without one."""
+    return float(np.max(np.abs(case.z))) if case.z is not None else 0.0
+
+
+def _answered_dtype(outcomes) -> np.dtype:
+    """The least precise float dtype the step answered in at any case (float64 unless it computed
+    in single precision: the tolerance policy accepts a right float32 answer)."""
+    dtypes = [
+        lowest_dtype(o.value) for o in outcomes if o.raised is None and isinstance(o.value, (tuple, list))
+    ]
+    return min(dtypes, key=lambda d: d.itemsize, default=np.dtype(float))
+
+
+def _uses_its_models(fn: Fn, out, sent, judged, seed, dtype=None) -> None:
     """The made-up models' step: a step that calls unicycle_f or range_bearing_h itself instead of
     the functions it is given fails here."""
     names = ("x_new", "P_new")
     x_new, P_new = as_items(fn.returned(out, sent), names, fn.name, more=True, where=f" (on {GENERIC_LABEL})")
     x_new, P_new = as_state(x_new, P_new, 3, fn.name, names, f" on {GENERIC_LABEL}")
     ref = ekf_ref.ekf_step(*judged, ekf_ref.range_bearing_residual)
-    if STEP_TOL.close(x_new, ref.x) and STEP_TOL.close(P_new, ref.P):
+    if STEP_TOL.close(x_new, ref.x, dtype) and STEP_TOL.close(P_new, ref.P, dtype):
         return
     x, P, u, z, Q, R, _, h, _, H_jac = judged
     uni = ekf_ref.ekf_predict(x, P, u, Q, ekf_ref.unicycle_f, ekf_ref.unicycle_F)

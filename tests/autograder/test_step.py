@@ -229,3 +229,37 @@ def test_step_check_wants_exactly_four_things_back():
 def test_step_check_passes_a_wrap_by_arctan2(seed, capsys):
     check_ekf_step(_step_slip(wrap="atan2"), seed=seed)
     assert "✓" in capsys.readouterr().out
+
+
+def step_float32(x, P, u, z, Q, R, f, h, F_jac, H_jac):
+    # a right step computed in single precision, P symmetrized (the tolerance policy accepts it)
+    f32 = lambda a: np.asarray(a, np.float32)  # noqa: E731
+    F, P32 = f32(F_jac(x, u)), f32(P)
+    x_pred, P_pred = f32(f(x, u)), F @ P32 @ F.T + f32(Q)
+    if z is None:
+        return x_pred, P_pred, None, None
+    H = f32(H_jac(x_pred))
+    y = f32(z) - f32(h(x_pred))
+    y[1] = ekf_ref.wrap_angle(float(y[1]))
+    S = H @ P_pred @ H.T + f32(R)
+    K = P_pred @ H.T @ np.linalg.inv(S)
+    P_new = (np.eye(3, dtype=np.float32) - K @ H) @ P_pred
+    return x_pred + K @ y, (P_new + P_new.T) / 2, y, S
+
+
+def step_off_by_1e6(x, P, u, z, Q, R, f, h, F_jac, H_jac):
+    x_new, P_new, y, S = step_ok(x, P, u, z, Q, R, f, h, F_jac, H_jac)
+    return x_new + 1e-6, P_new, y, S
+
+
+def test_a_right_step_in_single_precision_passes():
+    passes_everywhere(check_ekf_step, [step_float32], range(10), "✓ ekf_step matches the reference step")
+
+
+def test_a_float64_step_off_by_a_millionth_fails_and_shows_the_digits_that_differ():
+    with pytest.raises(CheckFailed) as info:
+        check_ekf_step(step_off_by_1e6)
+    message = str(info.value)
+    yours = next(line for line in message.splitlines() if line.strip().startswith("x_new: yours"))
+    got, want = (part.split("[")[1].split("]")[0] for part in yours.split(", expected"))
+    assert got != want, yours  # the values shown differ on screen
