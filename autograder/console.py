@@ -5,7 +5,8 @@
 - :func:`printable`: text a learner chose (a file name, an exception's message, a heading) with
   the control characters a terminal would obey written out instead (``\\x1b``): shown, never run.
 - :func:`wrap`: a message as lines of a width, continuation lines indented, a short vector
-  ``[5.00, 5.00]`` or a quoted line of code never broken inside (the self-check's report and nbgrader's validate).
+  ``[5.00, 5.00]`` or a quoted line of code never broken inside (the self-check's report and
+  nbgrader's validate).
 - :class:`Heartbeat`: a "still ..." line during a long silence: ``ekf-course check`` while a cell
   runs long (:class:`autograder.selfcheck.report.Streamer`), ``ekf-course build`` while Sphinx reads
   chapters in parallel (:class:`ekf_course.book.Progress`), ``ekf-course grade`` while no job ends
@@ -39,7 +40,11 @@ def wrap(text: str, width: int) -> list[str]:
     blank lines kept, a bracketed vector of up to 40 characters and a piece of code in backticks of
     up to 60 kept on one line; control characters written out (:func:`printable`)."""
     lines = []
-    for raw in printable(text).split("\n"):
+    text = printable(text)
+    rows = text.split("\n")  # at newlines only: a \x0c or \u2028 in a quoted value is not a line end
+    if len(rows) > 1 and text.endswith("\n"):
+        rows.pop()  # a final newline ends the last line, as str.splitlines reads it
+    for raw in rows:
         lead = re.match(r"\s*", raw).group(0)
         kept = _BRACKETED.sub(lambda m: m.group(0).replace(" ", _KEPT), raw.replace(_KEPT, ""))
         wrapped = textwrap.wrap(

@@ -457,3 +457,5 @@ def test_a_message_is_wrapped_without_breaking_a_vector_or_a_line_of_code_it_quo
         assert lines[1:] == [] or all(line.startswith("  ") for line in lines[1:])
         assert wrap_message(text, width) == lines
     assert wrap("a\n\n  b c", 3) == ["a", "", "  b", "    c"]  # blank lines kept, indent carried
+    assert wrap("a\n", 10) == ["a"] and wrap("", 10) == [""]  # a final newline ends the line
+    assert wrap("x = '\x0c'", 20) == ["x = '\\x0c'"]  # a form feed is shown, not a line end
