@@ -42,6 +42,7 @@ from ..run.notebooks import (
     exercise_cells,
     grade_ids,
     identify,
+    is_grade,
     outcomes,
     read_notebook,
     releases,
@@ -71,6 +72,7 @@ def prepare(path, root: Path = REPO) -> tuple:
         )
     if assignment in known:
         result.notes += restore_locked(nb, known[assignment])
+        result.blocking += foreign_tests(nb, known[assignment])
         result.notes += [
             f"{flag} — grading does not let that change a grade" for flag in flags(nb, known[assignment])
         ]
@@ -83,6 +85,26 @@ def prepare(path, root: Path = REPO) -> tuple:
             f"{path.name} has no exercises to check (no nbgrader cells): is it a lesson notebook?"
         )
     return nb, result
+
+
+def foreign_tests(nb, release) -> list[str]:
+    """Take out of the check every test cell of ``nb`` that the lesson (``release``) does not have
+    (a cell whose nbgrader metadata was edited to be graded): it is not an exercise, and grading
+    fails the whole notebook for it; one problem each, naming the cell."""
+    theirs = {c.metadata["nbgrader"]["grade_id"] for c in release.cells if is_grade(c)}
+    problems = []
+    for index, cell in enumerate(nb.cells, start=1):
+        if not is_grade(cell) or cell.metadata["nbgrader"].get("grade_id") in theirs:
+            continue
+        gid = str(cell.metadata["nbgrader"].get("grade_id", ""))
+        gid = gid if len(gid) <= 40 else gid[:39] + "…"
+        cell.metadata["nbgrader"]["grade"] = False
+        cell.metadata["nbgrader"].pop("points", None)
+        problems.append(
+            f"cell {index} ({gid}) is marked as a test cell the lesson does not have: grading fails the "
+            "notebook for it. Copy your answers into a fresh download of the lesson"
+        )
+    return problems
 
 
 def run(nb, result: Result, timeout: int = 60, env: dict | None = None, listener=None) -> Result:
@@ -150,7 +172,7 @@ def main(
         if timings:
             lines += [""] + [f"  timing {part}: {seconds:.2f} s" for part, seconds in result.timings.items()]
         streamer.write(lines)
-    return 0 if result.passed and result.exercises else 1
+    return 0 if result.passed and result.exercises and not result.blocking else 1
 
 
 def _running_notebook() -> Path | None:

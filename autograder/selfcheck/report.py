@@ -33,6 +33,8 @@ class Result:
     exercises: list[Exercise] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
     problems: list[str] = field(default_factory=list)
+    #: What grading fails the whole notebook for (a test cell the lesson does not have).
+    blocking: list[str] = field(default_factory=list)
     #: Seconds by part (``prepare``, and :attr:`autograder.run.executor.SelfCheckExecute.timings`).
     timings: dict = field(default_factory=dict)
 
@@ -115,15 +117,17 @@ class Report:
 
     def footer(self, result: Result) -> list[str]:
         out = [f"  {'total':<{self.label_width}}  {f'{result.score:g} / {result.max_score:g}':>9}"]
-        if result.problems:
+        if result.problems or result.blocking:
             out.append("")
-        out += [f"  problem: {problem}" for problem in result.problems]
+        out += [f"  problem: {problem}" for problem in [*result.blocking, *result.problems]]
         failed = sum(not e.passed for e in result.exercises)
         out.append("")
         if failed:
             out.append(
                 f"{failed} of {len(result.exercises)} exercises need{'s' if failed == 1 else ''} work."
             )
+        elif result.blocking:
+            out.append("Every exercise passes here, but grading fails this notebook: see the problem above.")
         else:
             out.append("Every exercise passes. Grading runs the same tests at fresh random inputs too.")
         return out

@@ -287,3 +287,31 @@ def test_check_me_inside_the_notebook_checks_it_once(tmp_path, ch5):
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, cwd=tmp_path)
     assert "11 / 11" in proc.stdout, proc.stdout + proc.stderr
     assert proc.stdout.count("Self-check of") == 1
+
+
+def test_a_test_cell_the_lesson_does_not_have_is_no_exercise_and_blocks_the_all_pass(tmp_path):
+    from autograder import selfcheck
+    from autograder.selfcheck.report import Report
+
+    ch = fx.load_chapter("ch01_kf_recap")
+    nb = fx.correct(ch)
+    extra = nbformat.v4.new_code_cell("print('bonus')")
+    extra.metadata["nbgrader"] = {
+        "grade": True, "grade_id": "bonus_test", "points": 50, "locked": True, "solution": False,
+        "schema_version": 3, "task": False,
+    }  # fmt: skip
+    nb.cells.append(extra)
+    path = tmp_path / "ch01_kf_recap.ipynb"
+    nbformat.write(nb, path)
+    prepared, result = selfcheck.prepare(path)
+    assert [gid for _, gid, _ in notebooks.exercise_cells(prepared)] == [
+        gid for _, gid, _ in notebooks.exercise_cells(fx.correct(ch))
+    ]  # the bonus cell is not listed, nor scored
+    (problem,) = result.blocking
+    assert problem.startswith(
+        f"cell {len(nb.cells)} (bonus_test) is marked as a test cell the lesson does not have"
+    )
+    result.exercises = [notebooks.Exercise("ex1", "Exercise 1", 2.0, 2.0)]
+    footer = "\n".join(Report().footer(result))
+    assert "Every exercise passes here, but grading fails this notebook" in footer
+    assert "Every exercise passes. Grading runs" not in footer
