@@ -44,6 +44,15 @@ class Innovation(NamedTuple):
 NIS_MISTAKES = [
     Mistake("you multiplied by S instead of S⁻¹ (yᵀ S y)", lambda c: c.quadratic(c.S)),
     Mistake(
+        "S⁻¹ is missing: yᵀ y is the innovation's squared length; the NIS weighs it by S⁻¹, "
+        "y @ np.linalg.solve(S, y)",
+        lambda c: np.sum(c.y * c.y, axis=-1),
+    ),
+    Mistake(
+        "the sign is flipped: the NIS is a sum of squares weighed by S⁻¹, never negative",
+        lambda c: -c.quadratic(np.linalg.inv(c.S)),
+    ),
+    Mistake(
         "that is the square root of the NIS (a Mahalanobis distance); NIS is its square",
         lambda c: np.sqrt(c.quadratic(np.linalg.inv(c.S))),
     ),

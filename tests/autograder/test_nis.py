@@ -42,6 +42,8 @@ def test_nis_passes_right_answers():
         (lambda y, S: np.sqrt(nis_solve(y, S)), "square root"),
         (lambda y, S: np.sum(y**2 / np.diagonal(S, axis1=-2, axis2=-1), axis=-1), "only the diagonal"),
         (lambda y, S: nis_solve(y, S) / np.shape(y)[-1], "divided by the dimension"),
+        (lambda y, S: np.sum(y * y, axis=-1), "S⁻¹ is missing: yᵀ y"),
+        (lambda y, S: -nis_solve(y, S), "the sign is flipped"),
     ],
 )
 def test_nis_names_the_slip(answer, fragment):
