@@ -334,7 +334,9 @@ def _collect_student(base: Path, folder: str, sid: str, known: dict, releases, c
         previous = chosen.get(sub.assignment)
         if previous is None or _preferred(sub.path, previous.path, sub.assignment):
             if previous is not None:
-                sub.reason = f"also found {previous.path.name} (not graded)"
+                sub.reason = (
+                    sub.reason + "; " if sub.reason else ""
+                ) + f"also found {previous.path.name} (not graded)"
             chosen[sub.assignment] = sub
         else:
             previous.reason = (
@@ -374,12 +376,12 @@ def _readable_stamp(stamp: bytes, where: str) -> tuple[bytes | None, str]:
     None and a note: nbgrader fails the whole submission on one it cannot read (it calls a method
     its course directory does not have), so the notebook is graded without it, and the reason says
     so."""
-    from dateutil.parser import ParserError, parse
+    from dateutil.parser import parse
 
     try:
         parse(stamp.decode("utf-8").strip())
         return stamp, ""
-    except (UnicodeDecodeError, ParserError, ValueError, OverflowError, TypeError):
+    except (ValueError, OverflowError, TypeError):  # UnicodeDecodeError and dateutil's ParserError too
         shown = " ".join(stamp.decode("utf-8", "replace").split())[:40]
         return None, f'{where} is not a date ("{shown}"): graded without a submission time'
 

@@ -325,3 +325,18 @@ def test_a_timestamp_that_is_not_a_date_is_left_out_and_said(tmp_path, ch):
         'alice/timestamp.txt is not a date ("the day before the deadline"): graded without a submission time'
     )
     assert by["bob"].stamp == b"2026-12-24 10:00:00.000000 UTC" and by["bob"].reason == ""
+
+
+def test_a_timestamp_note_and_a_second_copy_are_both_said(tmp_path, ch):
+    subs = tmp_path / "subs"
+    attacks._write(subs / "alice" / f"{CH}.ipynb", fx.correct(ch))
+    (subs / "alice" / "timestamp.txt").write_text("yesterday-ish")
+    # read first (folder "a" sorts before the notebook), then replaced by the chapter's own name
+    attacks._write(subs / "alice" / "a" / f"{CH}-old.ipynb", fx.correct(ch))
+    found, _ = collecting.collect(subs, _chapters(REPO))
+    (alice,) = [s for s in found if s.student == "alice"]
+    assert alice.path.name == f"{CH}.ipynb"
+    assert alice.reason == (
+        'alice/timestamp.txt is not a date ("yesterday-ish"): graded without a submission time; '
+        f"also found {CH}-old.ipynb (not graded)"
+    )
