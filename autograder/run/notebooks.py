@@ -125,7 +125,7 @@ NBGRADER_KEYS = {
 }
 
 
-def _kind(value) -> str:
+def _json_kind(value) -> str:
     return {dict: "an object", list: "a list", str: "text", bool: "true/false", type(None): "null"}.get(
         type(value), "a number" if isinstance(value, (int, float)) else type(value).__name__
     )
@@ -145,7 +145,7 @@ def check_nbgrader_metadata(name: str, nb) -> None:
         broken = f'file "{name}" has broken nbgrader data in cell {index}'
         fix = "was it edited outside Jupyter? Copy your answers into a fresh download of the lesson"
         if not isinstance(meta, dict):
-            raise NotebookProblem(f"{broken}: {_kind(meta)} where nbgrader writes an object ({fix})")
+            raise NotebookProblem(f"{broken}: {_json_kind(meta)} where nbgrader writes an object ({fix})")
         for key, types in NBGRADER_KEYS.items():
             if key not in meta:
                 continue
@@ -159,7 +159,7 @@ def check_nbgrader_metadata(name: str, nb) -> None:
                 )
                 number = isinstance(value, (int, float)) and not isinstance(value, bool)
                 raise NotebookProblem(
-                    f"{broken}: its {key} is {repr(value) if number else _kind(value)}, "
+                    f"{broken}: its {key} is {repr(value) if number else _json_kind(value)}, "
                     f"expected {expected} ({fix})"
                 )
 
